@@ -1,0 +1,578 @@
+"""Dataset directories: sharded Parquet tables written atomically, a manifest, and readers.
+
+Layout (see DESIGN.md)::
+
+    <dataset>/manifest.json
+    <dataset>/<table>/part-00000.parquet     part k of every table covers the same scenarios
+
+A part is written table by table, each to a hidden temporary name, fsynced and renamed; then a small
+*part record* (``_parts/part-00000.json``: rows, bytes and sha256 of every file) is written the same way.
+The record is the commit marker: a part without one is invisible and is rewritten on resume, a part with
+one whose files still hash to the recorded values is kept. ``finalize`` folds the records into
+``manifest.json`` (atomically) and removes ``_parts``. Manifests hold no wall-clock times, so the same
+inputs, config and seed give byte-identical datasets.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rmpdata import schema
+from rmpdata.errors import RmpdataError
+
+MANIFEST_NAME = "manifest.json"
+PART_RECORDS_DIR = "_parts"
+FORMAT_NAME = "rmpdata-dataset"
+PARQUET_COMPRESSION = "zstd"
+PARQUET_COMPRESSION_LEVEL = 3
+
+
+def part_name(index: int) -> str:
+    """The name of part ``index``: ``part-00000``, ``part-00001``, ..."""
+    return f"part-{index:05d}"
+
+
+def sha256_file(path: Path, chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file, read in bounded chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while chunk := handle.read(chunk_bytes):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def canonical_json(value: Any) -> str:
+    """JSON with sorted keys and no whitespace variation: stable bytes for hashing configs."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def config_hash(value: Any) -> str:
+    """sha256 of :func:`canonical_json` of ``value``."""
+    return hashlib.sha256(canonical_json(value).encode()).hexdigest()
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _temporary_path(final: Path) -> Path:
+    # Hidden (leading dot) and pid-tagged, so globs over *.parquet never see it and two writers never collide.
+    return final.with_name(f".{final.name}.tmp-{os.getpid()}")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temporary_path(path)
+    with open(tmp, "wb") as handle:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def atomic_write_json(path: Path, value: Any) -> None:
+    """Write ``value`` as indented, key-sorted JSON atomically."""
+    atomic_write_bytes(path, (json.dumps(value, indent=2, sort_keys=True, default=str) + "\n").encode())
+
+
+def write_parquet_atomic(table: pa.Table, path: Path) -> None:
+    """Write one Parquet file (zstd, plain encodings every reader understands) atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temporary_path(path)
+    pq.write_table(
+        table,
+        tmp,
+        compression=PARQUET_COMPRESSION,
+        compression_level=PARQUET_COMPRESSION_LEVEL,
+        row_group_size=1 << 20,
+    )
+    with open(tmp, "rb+") as handle:
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def remove_temporaries(root: Path) -> None:
+    """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>`` files)."""
+    if not root.is_dir():
+        return
+    for tmp in root.rglob(".*.tmp-*"):
+        tmp.unlink(missing_ok=True)
+
+
+def _part_record_path(dataset_dir: Path, part: str) -> Path:
+    return dataset_dir / PART_RECORDS_DIR / f"{part}.json"
+
+
+def write_table_file(dataset_dir: Path | str, name: str, part: str, table: pa.Table) -> dict[str, Any]:
+    """Write table ``name`` of ``part`` atomically (cast to the schema); return its file info.
+
+    The info (``path`` relative to the dataset, ``rows``, ``bytes``, ``sha256``) is what manifests record.
+    """
+    dataset_dir = Path(dataset_dir)
+    table = schema.conform(table, name)
+    path = dataset_dir / name / f"{part}.parquet"
+    write_parquet_atomic(table, path)
+    return {
+        "path": f"{name}/{part}.parquet",
+        "rows": table.num_rows,
+        "bytes": path.stat().st_size,
+        "sha256": sha256_file(path),
+    }
+
+
+def write_part_files(
+    dataset_dir: Path | str,
+    part: str,
+    tables: Mapping[str, pa.Table],
+    *,
+    inputs: Sequence[str] = (),
+    drops: Sequence[Mapping[str, Any]] = (),
+    errors: Sequence[Mapping[str, Any]] = (),
+    stage_hash: str = "",
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Write every table of one part atomically, then its part record; return the record.
+
+    ``tables`` maps table name -> table in the common schema (cast with :func:`rmpdata.schema.conform`).
+    Safe to call from worker processes: it touches only this part's files.
+    """
+    dataset_dir = Path(dataset_dir)
+    files = {name: write_table_file(dataset_dir, name, part, tables[name]) for name in sorted(tables)}
+    scenario_table = tables.get("scenarios")
+    record = {
+        "part": part,
+        "inputs": list(inputs),
+        "num_scenarios": 0 if scenario_table is None else scenario_table.num_rows,
+        "files": files,
+        "drops": [dict(d) for d in drops],
+        "errors": [dict(e) for e in errors],
+        "stage_hash": stage_hash,
+        **(dict(extra) if extra else {}),
+    }
+    atomic_write_json(_part_record_path(dataset_dir, part), record)
+    return record
+
+
+def verify_part_record(dataset_dir: Path, record: Mapping[str, Any]) -> bool:
+    """True when every file of ``record`` exists with the recorded size and sha256."""
+    for info in record.get("files", {}).values():
+        path = dataset_dir / info["path"]
+        if not path.is_file() or path.stat().st_size != info["bytes"]:
+            return False
+        if sha256_file(path) != info["sha256"]:
+            return False
+    return True
+
+
+def read_manifest(path: Path | str) -> dict[str, Any]:
+    """The parsed manifest.json of a dataset directory (``RmpdataError`` naming the file if unreadable)."""
+    manifest_path = Path(path) / MANIFEST_NAME
+    if not manifest_path.is_file():
+        raise RmpdataError(f"{path}: not a dataset directory (no {MANIFEST_NAME})")
+    try:
+        return json.loads(manifest_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RmpdataError(f"{manifest_path}: cannot read the manifest: {exc}") from exc
+
+
+def manifest_sha256(path: Path | str) -> str:
+    """sha256 of a dataset's manifest.json: the identity of a dataset (it hashes every file)."""
+    return sha256_file(Path(path) / MANIFEST_NAME)
+
+
+class DatasetWriter:
+    """Writes a dataset directory part by part, resumably, and finalises its manifest.
+
+    Args:
+        path: the output directory (created).
+        source: ``womd``, ``av1``, ``av2`` or ``synthetic``.
+        stage: the stage that writes it (``convert``, ``synthetic``, ``mask``, ...).
+        config: JSON-able stage configuration; recorded in the manifest. A re-run with a different
+            source, stage or config refuses to resume into the same directory unless ``overwrite``.
+        parent: the dataset this one derives from (a split's parent); recorded with its manifest hash.
+        overwrite: delete an existing dataset at ``path`` first.
+    """
+
+    def __init__(
+        self,
+        path: Path | str,
+        *,
+        source: str,
+        stage: str,
+        config: Mapping[str, Any] | None = None,
+        parent: Dataset | Path | str | None = None,
+        overwrite: bool = False,
+    ) -> None:
+        self.path = Path(path)
+        self.source = source
+        self.stage = stage
+        self.config = dict(config or {})
+        self.parent_info: dict[str, Any] | None = None
+        if parent is not None:
+            parent_path = parent.path if isinstance(parent, Dataset) else Path(parent)
+            if self.path.resolve() == parent_path.resolve():
+                raise RmpdataError(f"{self.path}: refusing to write a derived dataset over its parent")
+            self.parent_info = {
+                "path": str(parent_path),
+                "manifest_sha256": manifest_sha256(parent_path),
+            }
+        self.stage_hash = config_hash(
+            {"source": source, "stage": stage, "config": self.config, "parent": self.parent_info}
+        )
+        if overwrite and self.path.exists():
+            shutil.rmtree(self.path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        remove_temporaries(self.path)
+        self._records: dict[str, dict[str, Any]] = {}
+        self._load_existing_records()
+
+    def _load_existing_records(self) -> None:
+        existing: list[dict[str, Any]] = []
+        manifest_path = self.path / MANIFEST_NAME
+        if manifest_path.is_file():
+            manifest = read_manifest(self.path)
+            if manifest.get("stage_hash") != self.stage_hash:
+                raise RmpdataError(
+                    f"{self.path} already holds a dataset written with another source, stage, config or "
+                    "parent; choose another output directory or pass overwrite (--overwrite)"
+                )
+            existing.extend(manifest.get("parts", []))
+        records_dir = self.path / PART_RECORDS_DIR
+        if records_dir.is_dir():
+            for record_path in sorted(records_dir.glob("part-*.json")):
+                try:
+                    existing.append(json.loads(record_path.read_text()))
+                except (OSError, json.JSONDecodeError):
+                    record_path.unlink(missing_ok=True)  # a torn record: the part is simply redone
+        for record in existing:
+            if record.get("stage_hash") != self.stage_hash:
+                raise RmpdataError(
+                    f"{self.path}: part {record.get('part')} was written with another config; "
+                    "choose another output directory or pass overwrite (--overwrite)"
+                )
+            self._records[record["part"]] = record
+
+    def part_done(self, part: str) -> bool:
+        """True when ``part`` was written earlier and its files still verify (so a re-run keeps it)."""
+        record = self._records.get(part)
+        if record is None:
+            return False
+        if verify_part_record(self.path, record):
+            return True
+        del self._records[part]
+        return False
+
+    def record(self, part: str) -> dict[str, Any] | None:
+        """The part record of a part already written (or ``None``)."""
+        return self._records.get(part)
+
+    def write_part(
+        self,
+        part: str,
+        tables: Mapping[str, pa.Table],
+        *,
+        inputs: Sequence[str] = (),
+        drops: Sequence[Mapping[str, Any]] = (),
+        errors: Sequence[Mapping[str, Any]] = (),
+        extra: Mapping[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        """Write one part in this process (see :func:`write_part_files`)."""
+        record = write_part_files(
+            self.path,
+            part,
+            tables,
+            inputs=inputs,
+            drops=drops,
+            errors=errors,
+            stage_hash=self.stage_hash,
+            extra=extra,
+        )
+        self._records[part] = record
+        return record
+
+    def add_record(self, record: Mapping[str, Any]) -> None:
+        """Register a part record written by a worker process."""
+        self._records[record["part"]] = dict(record)
+
+    def finalize(
+        self,
+        *,
+        parts: Sequence[str] | None = None,
+        failures: Sequence[Mapping[str, Any]] = (),
+        extra: Mapping[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        """Write manifest.json from the part records and return it.
+
+        Args:
+            parts: the parts the dataset consists of, in order (default: every part written, sorted).
+            failures: errors of parts that could not be written at all (each names file and reason);
+                the manifest then says ``complete: false``.
+            extra: stage-specific figures merged into the manifest (e.g. realised masking statistics).
+        """
+        part_names = sorted(self._records) if parts is None else list(parts)
+        records = [self._records[p] for p in part_names if p in self._records]
+        tables = sorted({name for r in records for name in r["files"]})
+        for record in records:  # every table has every part, even where a part has no rows for it
+            for name in tables:
+                if name not in record["files"]:
+                    record["files"][name] = write_table_file(
+                        self.path, name, record["part"], schema.empty_table(name)
+                    )
+            atomic_write_json(_part_record_path(self.path, record["part"]), record)
+        counts = {name: sum(r["files"][name]["rows"] for r in records) for name in tables}
+        is_split = False
+        if records and "agents" in records[0]["files"]:
+            agents_file = self.path / records[0]["files"]["agents"]["path"]
+            is_split = "gt_valid" in pq.read_schema(agents_file).names
+        manifest: dict[str, Any] = {
+            "format": FORMAT_NAME,
+            "schema_version": schema.SCHEMA_VERSION,
+            "rmpdata_version": _package_version(),
+            "source": self.source,
+            "stage": self.stage,
+            "config": self.config,
+            "stage_hash": self.stage_hash,
+            "parent": self.parent_info,
+            "is_split": is_split,
+            "tables": tables,
+            "counts": {"scenarios": counts.get("scenarios", 0), "rows": counts},
+            "parts": records,
+            "drops": [d for r in records for d in r.get("drops", [])],
+            "errors": [e for r in records for e in r.get("errors", [])] + [dict(f) for f in failures],
+            "complete": not failures,
+        }
+        if extra:
+            manifest.update(dict(extra))
+        atomic_write_json(self.path / MANIFEST_NAME, manifest)
+        shutil.rmtree(self.path / PART_RECORDS_DIR, ignore_errors=True)
+        return manifest
+
+
+def _package_version() -> str:
+    from rmpdata import __version__
+
+    return __version__
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One scenario of a dataset: its ``scenarios`` row and its rows of every other table."""
+
+    scenario_id: str
+    info: dict[str, Any]
+    tables: dict[str, pa.Table] = field(repr=False)
+
+
+def scenario_row_slices(table: pa.Table, scenario_ids: Sequence[str]) -> np.ndarray:
+    """Row offsets of each scenario in a table grouped by scenario in ``scenario_ids`` order.
+
+    Returns:
+        (S + 1,) int64 offsets: scenario ``i`` occupies rows ``offsets[i]:offsets[i + 1]``.
+
+    Raises:
+        RmpdataError when the table's rows are not grouped in that order or name another scenario.
+    """
+    num = len(scenario_ids)
+    if table.num_rows == 0:
+        return np.zeros(num + 1, dtype=np.int64)
+    codes = pa.compute.index_in(table.column("scenario_id"), value_set=pa.array(list(scenario_ids)))
+    if codes.null_count:
+        raise RmpdataError("rows name a scenario that is not in this part's scenarios table")
+    codes_np = codes.to_numpy(zero_copy_only=False).astype(np.int64)
+    if np.any(np.diff(codes_np) < 0):
+        raise RmpdataError("rows are not grouped by scenario in the scenarios-table order")
+    return np.searchsorted(codes_np, np.arange(num + 1), side="left").astype(np.int64)
+
+
+class Dataset:
+    """A dataset directory opened for reading.
+
+    ``Dataset.agents`` (and ``scenarios``, ``map``, ``signals``, ``relative_motion``) are polars
+    LazyFrames over every part, so queries stream; ``iter_scenarios``/``iter_batches`` read one part at
+    a time, so memory stays bounded by the largest part.
+    """
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.manifest = read_manifest(self.path)
+        if self.manifest.get("format") != FORMAT_NAME:
+            raise RmpdataError(f"{self.path}: manifest is not an rmpdata dataset manifest")
+        self._records = {r["part"]: r for r in self.manifest.get("parts", [])}
+
+    def __repr__(self) -> str:
+        return f"Dataset({str(self.path)!r}, source={self.source!r}, parts={len(self.parts)})"
+
+    @property
+    def parts(self) -> list[str]:
+        """Part names in order (``part-00000``, ...)."""
+        return [r["part"] for r in self.manifest.get("parts", [])]
+
+    @property
+    def source(self) -> str:
+        return self.manifest.get("source", "")
+
+    @property
+    def is_split(self) -> bool:
+        """True for a masking split (agents carry ``gt_*`` ground-truth columns)."""
+        return bool(self.manifest.get("is_split", False))
+
+    @property
+    def tables(self) -> list[str]:
+        """Names of the tables this dataset has."""
+        return list(self.manifest.get("tables", []))
+
+    @property
+    def num_scenarios(self) -> int:
+        return int(self.manifest.get("counts", {}).get("scenarios", 0))
+
+    def has_table(self, table: str) -> bool:
+        return table in self.tables
+
+    def files(self, table: str) -> list[Path]:
+        """The Parquet files of ``table``, one per part, in part order."""
+        if not self.has_table(table):
+            raise KeyError(f"{self.path}: dataset has no {table!r} table (it has {', '.join(self.tables)})")
+        return [self.path / r["files"][table]["path"] for r in self.manifest["parts"]]
+
+    def lazy(self, table: str) -> pl.LazyFrame:
+        """A polars LazyFrame over every part of ``table``."""
+        files = self.files(table)
+        if not files:
+            return pl.LazyFrame(schema=pl.from_arrow(schema.empty_table(table)).schema)
+        return pl.scan_parquet([str(f) for f in files])
+
+    @property
+    def scenarios(self) -> pl.LazyFrame:
+        return self.lazy("scenarios")
+
+    @property
+    def agents(self) -> pl.LazyFrame:
+        return self.lazy("agents")
+
+    @property
+    def map(self) -> pl.LazyFrame:
+        return self.lazy("map")
+
+    @property
+    def signals(self) -> pl.LazyFrame:
+        return self.lazy("signals")
+
+    @property
+    def relative_motion(self) -> pl.LazyFrame:
+        return self.lazy("relative_motion")
+
+    def read_part(
+        self,
+        part: str,
+        tables: Iterable[str] | None = None,
+        columns: Mapping[str, Sequence[str]] | None = None,
+    ) -> dict[str, pa.Table]:
+        """Read one part's tables (all, or those named) as Arrow tables; ``columns`` limits columns per table."""
+        record = self._records[part]
+        names = self.tables if tables is None else list(tables)
+        out = {}
+        for name in names:
+            if name not in record["files"]:
+                raise KeyError(f"{self.path}: dataset has no {name!r} table")
+            cols = None if columns is None else columns.get(name)
+            out[name] = pq.read_table(self.path / record["files"][name]["path"], columns=cols)
+        return out
+
+    def iter_parts(self, tables: Iterable[str] | None = None) -> Iterator[tuple[str, dict[str, pa.Table]]]:
+        """Yield ``(part, tables)`` for every part, reading one part at a time."""
+        names = None if tables is None else list(tables)
+        for part in self.parts:
+            yield part, self.read_part(part, names)
+
+    def iter_batches(
+        self, num_scenarios: int, tables: Iterable[str] | None = None
+    ) -> Iterator[dict[str, pa.Table]]:
+        """Yield tables of at most ``num_scenarios`` consecutive scenarios (batches never span parts)."""
+        if num_scenarios < 1:
+            raise ValueError("num_scenarios must be >= 1")
+        names = self.tables if tables is None else list(tables)
+        if "scenarios" not in names:
+            names = ["scenarios", *names]
+        for _, part_tables in self.iter_parts(names):
+            scenario_ids = part_tables["scenarios"].column("scenario_id").to_pylist()
+            offsets = {
+                name: scenario_row_slices(t, scenario_ids)
+                for name, t in part_tables.items()
+                if name != "scenarios"
+            }
+            for start in range(0, len(scenario_ids), num_scenarios):
+                stop = min(start + num_scenarios, len(scenario_ids))
+                batch = {"scenarios": part_tables["scenarios"].slice(start, stop - start)}
+                for name, off in offsets.items():
+                    batch[name] = part_tables[name].slice(off[start], off[stop] - off[start])
+                yield batch
+
+    def iter_scenarios(self, tables: Iterable[str] | None = None) -> Iterator[Scene]:
+        """Yield every scenario as a :class:`Scene`, reading one part at a time."""
+        for batch in self.iter_batches(1, tables):
+            info = batch["scenarios"].to_pylist()[0]
+            yield Scene(scenario_id=info["scenario_id"], info=info, tables=batch)
+
+
+def open_dataset(path: Path | str) -> Dataset:
+    """Open a dataset directory for reading (``rmpdata.open``)."""
+    return Dataset(path)
+
+
+def add_table(
+    dataset: Dataset | Path | str,
+    name: str,
+    part_tables: Iterable[tuple[str, pa.Table]],
+    *,
+    config: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Add (or replace) a derived table, e.g. ``relative_motion``, to an existing dataset.
+
+    ``part_tables`` yields ``(part, table)`` for every part of the dataset (it may be a generator, so only
+    one part's table is in memory at a time). Each file is written atomically; the manifest is rewritten
+    atomically only after all parts are written, so an interrupted run leaves the dataset as it was (a
+    stale new file is harmless: the manifest does not name it). ``config`` is recorded under
+    ``manifest["derived"][name]``. Returns the new manifest.
+    """
+    path = dataset.path if isinstance(dataset, Dataset) else Path(dataset)
+    manifest = read_manifest(path)
+    parts = [r["part"] for r in manifest["parts"]]
+    infos: dict[str, dict[str, Any]] = {}
+    for part, table in part_tables:
+        if part not in parts:
+            raise RmpdataError(f"{path}: dataset has no part {part!r}")
+        infos[part] = write_table_file(path, name, part, table)
+    missing = [p for p in parts if p not in infos]
+    if missing:
+        raise RmpdataError(f"{path}: table {name!r} was not given parts {', '.join(missing[:5])}")
+    for record in manifest["parts"]:
+        record["files"][name] = infos[record["part"]]
+    manifest["tables"] = sorted(set(manifest["tables"]) | {name})
+    manifest["counts"]["rows"][name] = sum(info["rows"] for info in infos.values())
+    manifest.setdefault("derived", {})[name] = dict(config or {})
+    atomic_write_json(path / MANIFEST_NAME, manifest)
+    return manifest

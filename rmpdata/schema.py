@@ -1,0 +1,243 @@
+"""Arrow schemas of every table in a dataset directory, the enums, and the schema version.
+
+A dataset directory holds one Parquet file per *part* and per table (see ``rmpdata.dataset``). Every
+source (WOMD, Argoverse 1, Argoverse 2, synthetic) is converted into exactly these tables, so every
+later stage (masking, stats, relative motion, training, metrics) reads one format.
+
+Row order inside a part is part of the contract, because consumers reshape columns into dense
+``(num_tracks, num_steps)`` grids without sorting:
+
+- ``scenarios``: one row per scenario, in part order;
+- ``agents``: grouped by scenario in the order of ``scenarios``, then by ``track_index`` (0..N-1), then
+  by ``step`` (0..num_steps-1): a dense grid, every track has ``num_steps`` rows;
+- ``map``: grouped by scenario, then ``polyline_index`` (0..P-1), then ``point_index``;
+- ``signals``: grouped by scenario, then ``step``;
+- ``relative_motion``: grouped by scenario, then agent, then ``rank``, then ``step``.
+
+Validation of a whole dataset directory lives in :func:`rmpdata.validate.validate`.
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+SCHEMA_VERSION = "1.0"
+
+TABLES: tuple[str, ...] = ("scenarios", "agents", "map", "signals", "relative_motion")
+#: Tables every dataset has; the others are optional.
+REQUIRED_TABLES: tuple[str, ...] = ("scenarios", "agents", "map")
+
+SOURCES: tuple[str, ...] = ("womd", "av1", "av2", "synthetic")
+
+OBJECT_TYPES: tuple[str, ...] = (
+    "vehicle",
+    "pedestrian",
+    "cyclist",
+    "motorcyclist",
+    "bus",
+    "static",
+    "background",
+    "construction",
+    "riderless_bicycle",
+    "other",
+    "unknown",
+)
+
+POLYLINE_TYPES: tuple[str, ...] = (
+    "lane_center",
+    "lane_boundary",
+    "road_line",
+    "road_edge",
+    "crosswalk",
+    "stop_sign",
+    "speed_bump",
+    "driveway",
+    "drivable_area",
+)
+
+#: Polyline types whose points form a closed polygon (the last point connects back to the first).
+POLYGON_TYPES: frozenset[str] = frozenset({"crosswalk", "speed_bump", "driveway", "drivable_area"})
+
+#: Traffic-signal states (WOMD ``TrafficSignalLaneState.State``, lower case without the prefix).
+SIGNAL_STATES: tuple[str, ...] = (
+    "unknown",
+    "arrow_stop",
+    "arrow_caution",
+    "arrow_go",
+    "stop",
+    "caution",
+    "go",
+    "flashing_stop",
+    "flashing_caution",
+)
+
+SCENARIOS_SCHEMA = pa.schema(
+    [
+        pa.field("scenario_id", pa.string(), nullable=False),
+        pa.field("source", pa.string(), nullable=False),
+        pa.field("split", pa.string()),
+        pa.field("city", pa.string()),
+        pa.field("num_steps", pa.int32(), nullable=False),
+        pa.field("current_step", pa.int32(), nullable=False),
+        pa.field("dt", pa.float64(), nullable=False),
+        pa.field("timestamps_s", pa.list_(pa.float64()), nullable=False),
+        pa.field("sdc_track_id", pa.string()),
+        pa.field("num_agents", pa.int32(), nullable=False),
+        pa.field("num_polylines", pa.int32(), nullable=False),
+    ],
+    metadata={"rmpdata.table": "scenarios", "rmpdata.schema_version": SCHEMA_VERSION},
+)
+
+#: Columns a masking split adds beside the observed state: the source truth.
+GROUND_TRUTH_FIELDS: tuple[pa.Field, ...] = (
+    pa.field("gt_valid", pa.bool_(), nullable=False),
+    pa.field("gt_x", pa.float64()),
+    pa.field("gt_y", pa.float64()),
+    pa.field("gt_heading", pa.float32()),
+    pa.field("gt_vx", pa.float32()),
+    pa.field("gt_vy", pa.float32()),
+    pa.field("gt_track_id", pa.string(), nullable=False),
+)
+
+AGENTS_SCHEMA = pa.schema(
+    [
+        pa.field("scenario_id", pa.string(), nullable=False),
+        pa.field("track_id", pa.string(), nullable=False),
+        pa.field("track_index", pa.int32(), nullable=False),
+        pa.field("step", pa.int32(), nullable=False),
+        pa.field("valid", pa.bool_(), nullable=False),
+        pa.field("x", pa.float64()),
+        pa.field("y", pa.float64()),
+        pa.field("z", pa.float64()),
+        pa.field("heading", pa.float32()),
+        pa.field("vx", pa.float32()),
+        pa.field("vy", pa.float32()),
+        pa.field("length", pa.float32()),
+        pa.field("width", pa.float32()),
+        pa.field("height", pa.float32()),
+        pa.field("object_type", pa.string(), nullable=False),
+        pa.field("source_type", pa.string()),
+        pa.field("is_sdc", pa.bool_(), nullable=False),
+        pa.field("is_target", pa.bool_(), nullable=False),
+        pa.field("is_scored", pa.bool_(), nullable=False),
+        pa.field("is_interest", pa.bool_(), nullable=False),
+        pa.field("difficulty", pa.int8()),
+        pa.field("category", pa.string()),
+    ],
+    metadata={"rmpdata.table": "agents", "rmpdata.schema_version": SCHEMA_VERSION},
+)
+
+SPLIT_AGENTS_SCHEMA = pa.schema(
+    list(AGENTS_SCHEMA) + list(GROUND_TRUTH_FIELDS),
+    metadata={"rmpdata.table": "agents", "rmpdata.schema_version": SCHEMA_VERSION},
+)
+
+MAP_SCHEMA = pa.schema(
+    [
+        pa.field("scenario_id", pa.string(), nullable=False),
+        pa.field("polyline_id", pa.string(), nullable=False),
+        pa.field("polyline_index", pa.int32(), nullable=False),
+        pa.field("point_index", pa.int32(), nullable=False),
+        pa.field("x", pa.float64(), nullable=False),
+        pa.field("y", pa.float64(), nullable=False),
+        pa.field("z", pa.float64()),
+        pa.field("polyline_type", pa.string(), nullable=False),
+        pa.field("subtype", pa.string()),
+        pa.field("speed_limit_mph", pa.float32()),
+        pa.field("is_intersection", pa.bool_()),
+        # Lanes a stop sign controls, lanes a boundary belongs to, ... (source ids, as in polyline_id).
+        pa.field("related_ids", pa.list_(pa.string())),
+    ],
+    metadata={"rmpdata.table": "map", "rmpdata.schema_version": SCHEMA_VERSION},
+)
+
+SIGNALS_SCHEMA = pa.schema(
+    [
+        pa.field("scenario_id", pa.string(), nullable=False),
+        pa.field("step", pa.int32(), nullable=False),
+        pa.field("lane_id", pa.string(), nullable=False),
+        pa.field("state", pa.string(), nullable=False),
+        pa.field("stop_x", pa.float64()),
+        pa.field("stop_y", pa.float64()),
+        pa.field("stop_z", pa.float64()),
+    ],
+    metadata={"rmpdata.table": "signals", "rmpdata.schema_version": SCHEMA_VERSION},
+)
+
+RELATIVE_MOTION_SCHEMA = pa.schema(
+    [
+        pa.field("scenario_id", pa.string(), nullable=False),
+        pa.field("track_id", pa.string(), nullable=False),
+        # Rank of the segment by distance to the agent at the current step (0 = nearest).
+        pa.field("rank", pa.int32(), nullable=False),
+        pa.field("segment_index", pa.int32(), nullable=False),
+        pa.field("polyline_index", pa.int32(), nullable=False),
+        pa.field("step", pa.int32(), nullable=False),
+        pa.field("valid", pa.bool_(), nullable=False),
+        # Segment centre in the agent's frame at this step (m), its distance (m), and the segment
+        # direction minus the agent heading (rad, wrapped to [-pi, pi)).
+        pa.field("dx", pa.float32()),
+        pa.field("dy", pa.float32()),
+        pa.field("distance", pa.float32()),
+        pa.field("rel_orientation", pa.float32()),
+    ],
+    metadata={"rmpdata.table": "relative_motion", "rmpdata.schema_version": SCHEMA_VERSION},
+)
+
+SCHEMAS: dict[str, pa.Schema] = {
+    "scenarios": SCENARIOS_SCHEMA,
+    "agents": AGENTS_SCHEMA,
+    "map": MAP_SCHEMA,
+    "signals": SIGNALS_SCHEMA,
+    "relative_motion": RELATIVE_MOTION_SCHEMA,
+}
+
+#: Sort keys within a scenario (the scenario order itself is the order of the ``scenarios`` table).
+ORDER_KEYS: dict[str, tuple[str, ...]] = {
+    "scenarios": (),
+    "agents": ("track_index", "step"),
+    "map": ("polyline_index", "point_index"),
+    "signals": ("step",),
+    "relative_motion": ("track_id", "rank", "step"),
+}
+
+
+def schema_for(table: str, *, split: bool = False) -> pa.Schema:
+    """The Arrow schema of ``table``; with ``split=True`` the agents schema carries the ``gt_*`` columns."""
+    if table not in SCHEMAS:
+        raise KeyError(f"unknown table {table!r}; tables are {', '.join(TABLES)}")
+    if table == "agents" and split:
+        return SPLIT_AGENTS_SCHEMA
+    return SCHEMAS[table]
+
+
+def conform(table: pa.Table, name: str, *, split: bool | None = None) -> pa.Table:
+    """Cast ``table`` to the schema of table ``name``, in the schema's column order.
+
+    Columns the schema has and ``table`` lacks are added as nulls when nullable; a missing non-nullable
+    column or an extra column raises ``ValueError`` naming it. ``split=None`` picks the split agents
+    schema when ``table`` has ``gt_valid``.
+    """
+    if split is None:
+        split = "gt_valid" in table.column_names
+    schema = schema_for(name, split=split)
+    extra = [c for c in table.column_names if schema.get_field_index(c) < 0]
+    if extra:
+        raise ValueError(f"table {name!r}: columns not in the schema: {', '.join(extra)}")
+    columns = []
+    for field in schema:
+        if field.name in table.column_names:
+            column = table.column(field.name)
+            if column.type != field.type:
+                column = column.cast(field.type)
+        elif field.nullable:
+            column = pa.nulls(table.num_rows, type=field.type)
+        else:
+            raise ValueError(f"table {name!r}: required column {field.name!r} is missing")
+        columns.append(column)
+    return pa.Table.from_arrays(columns, schema=schema)
+
+
+def empty_table(name: str, *, split: bool = False) -> pa.Table:
+    """A table with no rows in the schema of ``name``."""
+    return schema_for(name, split=split).empty_table()
