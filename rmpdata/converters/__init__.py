@@ -31,3 +31,46 @@ def converter_module(source: str) -> ModuleType:
     if source not in CONVERTERS:
         raise KeyError(f"unknown source {source!r}; known: {', '.join(CONVERTERS)}")
     return importlib.import_module(CONVERTERS[source])
+
+
+def convert(
+    source: str,
+    inputs: list[str],
+    out: str,
+    *,
+    options: dict | None = None,
+    workers: int = 1,
+    skip_corrupt: bool = False,
+    overwrite: bool = False,
+    progress: bool | None = None,
+):
+    """Convert native files of ``source`` into a dataset directory at ``out``.
+
+    Args:
+        source: ``womd``, ``av1`` or ``av2``.
+        inputs: files, globs or directories (each converter says which it accepts).
+        out: the output dataset directory; an interrupted run re-run with the same arguments resumes.
+        options: converter-specific options (see each module's ``add_arguments``).
+        workers: processes (one output part per task; the output does not depend on this).
+        skip_corrupt: skip corrupt scenarios (recorded in the manifest) instead of failing their part.
+
+    Returns:
+        The :class:`rmpdata.stage.StageSummary`.
+    """
+    from rmpdata.stage import run_stage
+
+    module = converter_module(source)
+    options = dict(options or {})
+    tasks = module.plan(list(inputs), options)
+    return run_stage(
+        tasks,
+        module.build_part,
+        out,
+        source=module.SOURCE,
+        stage="convert",
+        config=module.config(options),
+        workers=workers,
+        progress=progress,
+        skip_corrupt=skip_corrupt,
+        overwrite=overwrite,
+    )

@@ -1,0 +1,110 @@
+"""Core subcommands: ``convert``, ``validate``, ``info`` and ``demo``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from rmpdata.cli import EXIT_FAILED, EXIT_OK
+
+
+def _add_common_run_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--workers", type=int, default=1, help="worker processes (output is the same for any count)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="delete an existing output instead of resuming"
+    )
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from rmpdata.converters import CONVERTERS, converter_module
+
+    convert = subparsers.add_parser("convert", help="convert native dataset files into an rmpdata dataset")
+    sources = convert.add_subparsers(dest="source", metavar="SOURCE", required=True)
+    for source in CONVERTERS:
+        try:
+            module = converter_module(source)
+        except ImportError:  # a converter whose optional dependency is missing is simply not offered
+            continue
+        sub = sources.add_parser(source, help=(module.__doc__ or source).strip().splitlines()[0])
+        sub.add_argument("inputs", nargs="+", metavar="INPUT", help="files, globs or directories")
+        sub.add_argument("-o", "--out", required=True, help="output dataset directory")
+        sub.add_argument(
+            "--skip-corrupt", action="store_true", help="skip corrupt scenarios (recorded in the manifest)"
+        )
+        _add_common_run_options(sub)
+        module.add_arguments(sub)
+        sub.set_defaults(func=_convert)
+
+    validate = subparsers.add_parser("validate", help="check a dataset against the schema and its manifest")
+    validate.add_argument("dataset")
+    validate.add_argument("--no-hashes", action="store_true", help="skip sha256 checks of the part files")
+    validate.set_defaults(func=_validate)
+
+    info = subparsers.add_parser("info", help="counts per table, sources, steps, agent types, valid fraction")
+    info.add_argument("dataset")
+    info.add_argument("--json", action="store_true", help="print JSON")
+    info.set_defaults(func=_info)
+
+    demo = subparsers.add_parser("demo", help="the whole pipeline on synthetic scenes (no downloads)")
+    demo.add_argument("-o", "--out", default="rmpdata-demo", help="output folder (default ./rmpdata-demo)")
+    demo.add_argument("--scenes", type=int, default=64, help="synthetic scenes (default 64)")
+    demo.add_argument("--seed", type=int, default=0)
+    _add_common_run_options(demo)
+    demo.set_defaults(func=_demo)
+
+
+def _convert(args: argparse.Namespace) -> int:
+    from rmpdata.converters import convert
+
+    options = {k: v for k, v in vars(args).items() if k not in {"func", "command", "source", "inputs", "out"}}
+    summary = convert(
+        args.source,
+        args.inputs,
+        args.out,
+        options=options,
+        workers=args.workers,
+        skip_corrupt=args.skip_corrupt,
+        overwrite=args.overwrite,
+        progress=False if args.quiet else None,
+    )
+    print(summary.describe())
+    return EXIT_OK if summary.ok else EXIT_FAILED
+
+
+def _validate(args: argparse.Namespace) -> int:
+    from rmpdata.validate import validate
+
+    problems = validate(args.dataset, check_hashes=not args.no_hashes, raise_on_error=False)
+    if problems:
+        print(f"{args.dataset}: INVALID, {len(problems)} problem(s):", file=sys.stderr)
+        for problem in problems:
+            print(f"  {problem}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"{args.dataset}: valid")
+    return EXIT_OK
+
+
+def _info(args: argparse.Namespace) -> int:
+    from rmpdata.info import dataset_info, format_info
+
+    info = dataset_info(args.dataset)
+    print(json.dumps(info, indent=2, default=str) if args.json else format_info(info))
+    return EXIT_OK
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from rmpdata.demo import run_demo
+
+    result = run_demo(
+        args.out,
+        num_scenes=args.scenes,
+        seed=args.seed,
+        workers=args.workers,
+        progress=False if args.quiet else None,
+        overwrite=args.overwrite,
+    )
+    return EXIT_OK if result.ok else EXIT_FAILED

@@ -1,0 +1,220 @@
+"""The machinery every stage shares: tasks -> parts, a process pool, resumability, progress, summary.
+
+A stage (a converter, masking, ...) is a list of :class:`PartTask` and a top-level ``build_part``
+function that turns one task into tables. :func:`run_stage` skips parts already written and verified,
+runs the rest in worker processes (each worker writes its own part atomically, so no table crosses a
+process boundary), records failures, and writes the manifest. The output does not depend on the
+worker count: a part's files depend only on its task.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+from tqdm.auto import tqdm
+
+from rmpdata.dataset import Dataset, DatasetWriter, write_part_files
+from rmpdata.errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PartTask:
+    """One output part: its name, the inputs it reads (files, or a parent part), and options.
+
+    ``size_bytes`` drives the progress bar (bytes of input); ``options`` must be JSON-able.
+    """
+
+    part: str
+    inputs: tuple[str, ...]
+    size_bytes: int = 0
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class PartOutput:
+    """What ``build_part`` returns: the part's tables and the scenarios it dropped or could not read."""
+
+    tables: dict[str, pa.Table]
+    drops: list[dict[str, Any]] = field(default_factory=list)
+    errors: list[dict[str, Any]] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+BuildPart = Callable[[PartTask, bool], PartOutput]
+
+
+@dataclass
+class StageSummary:
+    """What a stage did: parts written, kept from an earlier run, and failed; scenario/row counts."""
+
+    path: Path
+    parts_written: int
+    parts_kept: int
+    failures: list[dict[str, Any]]
+    manifest: dict[str, Any]
+    seconds: float
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+    @property
+    def num_scenarios(self) -> int:
+        return int(self.manifest["counts"]["scenarios"])
+
+    def describe(self) -> str:
+        """A few human lines for the end of a command."""
+        rows = self.manifest["counts"]["rows"]
+        lines = [
+            f"wrote {self.path}: {self.num_scenarios} scenarios, "
+            + ", ".join(f"{rows[t]:,} {t} rows" for t in sorted(rows)),
+            f"parts: {self.parts_written} written, {self.parts_kept} kept from an earlier run, "
+            f"{len(self.failures)} failed; {self.seconds:.1f} s",
+        ]
+        skipped = [e for e in self.manifest.get("errors", []) if e not in self.failures]
+        if skipped:
+            lines.append(f"skipped {len(skipped)} corrupt scenario(s) (listed in manifest.json 'errors')")
+        if self.manifest.get("drops"):
+            lines.append(f"dropped {len(self.manifest['drops'])} item(s) (listed in manifest.json 'drops')")
+        for failure in self.failures[:10]:
+            lines.append(f"FAILED {failure.get('part')}: {failure.get('message', failure.get('reason'))}")
+        return "\n".join(lines)
+
+
+def _execute(
+    build_part: BuildPart, task: PartTask, out: str, skip_corrupt: bool, stage_hash: str
+) -> tuple[str, dict[str, Any] | None, dict[str, Any] | None]:
+    """Build and write one part (in a worker). Returns ``(part, record, failure)``."""
+    try:
+        output = build_part(task, skip_corrupt)
+    except InputError as exc:
+        failure = {"part": task.part, **exc.as_record(), "message": str(exc)}
+        return task.part, None, failure
+    record = write_part_files(
+        out,
+        task.part,
+        output.tables,
+        inputs=task.inputs,
+        drops=output.drops,
+        errors=output.errors,
+        stage_hash=stage_hash,
+        extra=output.extra or None,
+    )
+    return task.part, record, None
+
+
+def show_progress(progress: bool | None) -> bool:
+    """Progress bars are on for a terminal unless turned off (``--quiet``)."""
+    if progress is None:
+        return sys.stderr.isatty()
+    return progress
+
+
+def run_stage(
+    tasks: Sequence[PartTask],
+    build_part: BuildPart,
+    out: Path | str,
+    *,
+    source: str,
+    stage: str,
+    config: Mapping[str, Any] | None = None,
+    parent: Dataset | Path | str | None = None,
+    workers: int = 1,
+    progress: bool | None = None,
+    skip_corrupt: bool = False,
+    overwrite: bool = False,
+    finalize_extra: Callable[[list[dict[str, Any]]], Mapping[str, Any]] | None = None,
+    unit: str = "B",
+) -> StageSummary:
+    """Run a stage: build every part not already written, then write the manifest.
+
+    Args:
+        tasks: one per output part, in dataset order (part names must be unique).
+        build_part: top-level function ``(task, skip_corrupt) -> PartOutput``; runs in workers.
+        out: the output dataset directory.
+        source, stage, config, parent: recorded in the manifest (see :class:`DatasetWriter`).
+        workers: processes; 1 runs in this process. The output is the same for any count.
+        progress: tqdm bar over input bytes (``None``: only on a terminal).
+        skip_corrupt: passed to ``build_part``; corrupt scenarios are recorded and skipped.
+        overwrite: delete an existing output first instead of resuming.
+        finalize_extra: computes extra manifest entries from all part records (e.g. summed figures).
+        unit: the progress unit (``B`` for bytes of input, ``part`` to count parts).
+
+    Returns:
+        A :class:`StageSummary`; ``summary.ok`` is false when some part failed (its error is in the
+        manifest and nothing was written for it; a re-run retries it).
+    """
+    started = time.perf_counter()
+    if len({t.part for t in tasks}) != len(tasks):
+        raise ValueError("task part names must be unique")
+    writer = DatasetWriter(out, source=source, stage=stage, config=config, parent=parent, overwrite=overwrite)
+    pending = [t for t in tasks if not writer.part_done(t.part)]
+    kept = len(tasks) - len(pending)
+    failures: list[dict[str, Any]] = []
+
+    def weight(task: PartTask) -> int:
+        return task.size_bytes if unit == "B" else 1
+
+    bar = tqdm(
+        total=sum(weight(t) for t in pending),
+        unit=unit,
+        unit_scale=unit == "B",
+        desc=stage,
+        disable=not show_progress(progress),
+    )
+
+    def collect(result: tuple[str, dict[str, Any] | None, dict[str, Any] | None], task: PartTask) -> None:
+        _, record, failure = result
+        if failure is not None:
+            failures.append(failure)
+            log.error("%s", failure["message"])
+        else:
+            writer.add_record(record)
+        bar.update(weight(task))
+
+    try:
+        if workers <= 1 or len(pending) <= 1:
+            for task in pending:
+                collect(_execute(build_part, task, str(writer.path), skip_corrupt, writer.stage_hash), task)
+        else:
+            # spawn, not fork: polars and pyarrow run thread pools that a fork can leave deadlocked.
+            context = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+                queue = list(reversed(pending))
+                running: dict[Future, PartTask] = {}
+                while queue or running:
+                    while queue and len(running) < 2 * workers:  # bounded: never all parts in flight
+                        task = queue.pop()
+                        fut = pool.submit(
+                            _execute, build_part, task, str(writer.path), skip_corrupt, writer.stage_hash
+                        )
+                        running[fut] = task
+                    done, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        collect(fut.result(), running.pop(fut))
+    finally:
+        bar.close()
+
+    good_parts = [t.part for t in tasks if writer.record(t.part) is not None]
+    records = [writer.record(p) for p in good_parts]
+    extra = dict(finalize_extra(records)) if finalize_extra is not None else None
+    manifest = writer.finalize(parts=good_parts, failures=failures, extra=extra)
+    return StageSummary(
+        path=writer.path,
+        parts_written=len(pending) - len(failures),
+        parts_kept=kept,
+        failures=failures,
+        manifest=manifest,
+        seconds=time.perf_counter() - started,
+    )
