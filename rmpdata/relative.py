@@ -1,0 +1,676 @@
+"""Relative-motion features: how the nearby map segments move in an agent's frame over its history.
+
+RMP-YOLO feeds its encoder, beside agents and map polylines, the relative movement between the selected
+agent and each road segment over the past steps, a tensor of shape ``(K, T, F)``. For every selected
+agent and every history step ``t = 0..current_step``, and for the ``K`` map segments
+(:mod:`rmpdata.segments`) nearest to the agent's reference position, this module computes:
+
+- ``dx, dy``: the segment centre in the agent's frame at ``t`` (origin at the agent's position at ``t``,
+  x axis along its heading at ``t``), metres;
+- ``distance``: ``hypot(dx, dy)``, metres;
+- ``rel_orientation``: segment direction minus agent heading at ``t``, radians wrapped to [-pi, pi)
+  (null/NaN for a segment without a direction: single points such as stop signs);
+- ``valid``: the agent was observed at ``t`` (its ``valid`` flag, with finite x, y and heading); the
+  values of an invalid step are null/NaN.
+
+The reference position is the agent's *last observed* position at or before ``current_step``; the
+segments are ranked by the distance of their centre to it (ties: lower segment index first). Only the
+observed columns (``valid``, ``x``, ``y``, ``heading``) are read, never the ``gt_*`` columns of a split,
+so under masking the features reflect only what a perception stack would have delivered. An agent never
+observed at or before ``current_step`` has no reference: it gets no rows, and the dataset-level function
+records it in the manifest.
+
+Two entry points: :func:`scene_relative_motion` computes one scenario in memory (the trainer uses it on
+the fly); :func:`compute_relative_motion` writes the ``relative_motion`` table into a dataset directory
+(same parts, atomically, manifest updated), also as ``rmpdata relative DATASET``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from collections import deque
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+from tqdm.auto import tqdm
+
+from rmpdata import schema
+from rmpdata.dataset import (
+    Dataset,
+    add_table,
+    open_dataset,
+    scenario_row_slices,
+    sha256_file,
+)
+from rmpdata.errors import InputError, RmpdataError
+from rmpdata.geometry import wrap_angle
+from rmpdata.grid import agent_grid
+from rmpdata.segments import MapSegments, SegmentConfig, segment_map
+from rmpdata.stage import show_progress
+
+TABLE = "relative_motion"
+#: Which agents get features: the prediction targets, the scored agents, or every track.
+AGENT_SETS: tuple[str, ...] = ("targets", "scored", "all")
+#: Bound on the elements of one (agents, K, T) working array, so ``k=all`` on big scenes stays in memory.
+MAX_CHUNK_ELEMENTS = 2_000_000
+
+_AGENT_COLUMNS = (
+    "scenario_id",
+    "track_id",
+    "track_index",
+    "step",
+    "valid",
+    "x",
+    "y",
+    "heading",
+    "is_target",
+    "is_scored",
+)
+_MAP_COLUMNS = (
+    "scenario_id",
+    "polyline_id",
+    "polyline_index",
+    "point_index",
+    "x",
+    "y",
+    "z",
+    "polyline_type",
+    "subtype",
+)
+_SCENARIO_COLUMNS = ("scenario_id", "num_steps", "current_step")
+
+
+@dataclass(frozen=True)
+class RelativeMotionConfig:
+    """What to compute.
+
+    Attributes:
+        k: number of nearest segments per agent; ``None`` means every segment of the scenario. A scene
+            with fewer segments gives all of them.
+        agents: ``targets`` (``is_target``), ``scored`` (``is_scored``) or ``all`` tracks.
+        segments: how polylines are cut into segments.
+    """
+
+    k: int | None = 256
+    agents: str = "targets"
+    segments: SegmentConfig = field(default_factory=SegmentConfig)
+
+    def __post_init__(self) -> None:
+        if self.k is not None and (int(self.k) != self.k or self.k < 1):
+            raise ValueError(f"k must be a positive integer or None (all segments), got {self.k!r}")
+        if self.agents not in AGENT_SETS:
+            raise ValueError(f"agents must be one of {', '.join(AGENT_SETS)}, got {self.agents!r}")
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-able form (recorded in the manifest)."""
+        return {
+            "k": "all" if self.k is None else int(self.k),
+            "agents": self.agents,
+            "segments": self.segments.as_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, value: Mapping[str, Any]) -> RelativeMotionConfig:
+        """Inverse of :meth:`as_dict`."""
+        return cls(
+            k=parse_k(value.get("k", 256)),
+            agents=str(value.get("agents", "targets")),
+            segments=SegmentConfig(**dict(value.get("segments", {}))),
+        )
+
+
+def parse_k(value: int | str | None) -> int | None:
+    """``"all"`` or ``None`` -> ``None``; otherwise a positive integer."""
+    if value is None or (isinstance(value, str) and value.strip().lower() == "all"):
+        return None
+    k = int(value)
+    if k < 1:
+        raise ValueError(f"k must be >= 1 or 'all', got {value!r}")
+    return k
+
+
+@dataclass(frozen=True)
+class RelativeMotion:
+    """Relative-motion features of ``A`` agents of one scenario, ``K`` segments, ``T = current_step + 1`` steps.
+
+    Agents are in ``track_index`` order. Segment ``rank`` r of agent a is ``segment_index[a, r]`` (index
+    into the scenario's :class:`~rmpdata.segments.MapSegments`, nearest first).
+
+    Attributes:
+        scenario_id: the scenario.
+        current_step: the last observed step; steps are ``0..current_step``.
+        track_index: (A,) int32.
+        track_id: (A,) object (str).
+        has_reference: (A,) bool False for an agent never observed at or before ``current_step`` (all its
+            values are NaN and its segment choice is meaningless).
+        reference_step: (A,) int32 the step of the reference position (0 where ``has_reference`` is False).
+        segment_index: (A, K) int32 segments, nearest first.
+        polyline_index: (A, K) int32 their source polylines.
+        step_valid: (A, T) bool the agent was observed at the step (valid, finite x, y, heading).
+        dx, dy: (A, K, T) float32 segment centre in the agent frame, metres; NaN where not valid.
+        distance: (A, K, T) float32 metres; NaN where not valid.
+        rel_orientation: (A, K, T) float32 radians in [-pi, pi); NaN where not valid or the segment has
+            no direction.
+    """
+
+    scenario_id: str
+    current_step: int
+    track_index: np.ndarray
+    track_id: np.ndarray
+    has_reference: np.ndarray
+    reference_step: np.ndarray
+    segment_index: np.ndarray
+    polyline_index: np.ndarray
+    step_valid: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    distance: np.ndarray
+    rel_orientation: np.ndarray
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.track_index.shape[0])
+
+    @property
+    def k(self) -> int:
+        return int(self.segment_index.shape[1])
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(A, K, T) bool validity of every feature row (a read-only broadcast view)."""
+        valid = self.step_valid & self.has_reference[:, None]
+        return np.broadcast_to(valid[:, None, :], self.dx.shape)
+
+    def features(self) -> np.ndarray:
+        """(A, K, T, 4) float32 ``[dx, dy, distance, rel_orientation]`` (NaN where invalid; mask with ``valid``)."""
+        return np.stack([self.dx, self.dy, self.distance, self.rel_orientation], axis=-1)
+
+    def to_table(self) -> pa.Table:
+        """The rows in the ``relative_motion`` schema: agents by ``track_id``, then rank, then step.
+
+        Agents without a reference position have no rows.
+        """
+        return _assemble_table([_row_block(self)])
+
+
+def _to_float32_wrapped(angle: np.ndarray) -> np.ndarray:
+    # float32(pi) is above pi, so a value just below pi in float64 can round up to it; keep [-pi, pi).
+    out = angle.astype(np.float32)
+    return np.where(out >= np.float32(np.pi), -np.float32(np.pi), out)
+
+
+def relative_features(
+    positions: np.ndarray,
+    headings: np.ndarray,
+    observed: np.ndarray,
+    centres: np.ndarray,
+    directions: np.ndarray,
+    has_direction: np.ndarray,
+    k: int | None,
+) -> dict[str, np.ndarray]:
+    """The numeric core: nearest segments and their relative motion, vectorised over agents, segments, steps.
+
+    Args:
+        positions: (A, T, 2) float64 agent (x, y) at steps 0..T-1, world frame, metres (NaN allowed where
+            not observed).
+        headings: (A, T) float64 radians.
+        observed: (A, T) bool the state at the step is observed (only those steps are used).
+        centres: (S, 2) float64 segment centres, world frame.
+        directions: (S,) float64 segment directions, radians.
+        has_direction: (S,) bool.
+        k: number of nearest segments (``None``: all ``S``); ``min(k, S)`` are returned.
+
+    Returns:
+        dict with ``has_reference`` (A,) bool, ``reference_step`` (A,) int32, ``segment`` (A, K) int64
+        (position in ``centres``, nearest first), ``step_valid`` (A, T) bool and ``dx``, ``dy``,
+        ``distance``, ``rel_orientation`` (A, K, T) float32 (NaN where not valid).
+    """
+    num_agents, num_steps = observed.shape
+    num_segments = centres.shape[0]
+    kk = num_segments if k is None else min(int(k), num_segments)
+    finite_position = np.isfinite(positions).all(axis=-1)
+    has_position = observed & finite_position
+    step_valid = has_position & np.isfinite(headings)
+    has_reference = has_position.any(axis=1)
+    reference_step = np.where(has_reference, num_steps - 1 - np.argmax(has_position[:, ::-1], axis=1), 0)
+    reference = positions[np.arange(num_agents), reference_step]
+    reference = np.where(has_reference[:, None], reference, 0.0)
+
+    segment = np.zeros((num_agents, kk), dtype=np.int64)
+    shape = (num_agents, kk, num_steps)
+    out = {
+        name: np.full(shape, np.nan, dtype=np.float32) for name in ("dx", "dy", "distance", "rel_orientation")
+    }
+    if kk and num_agents:
+        chunk = max(1, MAX_CHUNK_ELEMENTS // max(1, kk * num_steps, num_segments))
+        safe_positions = np.where(step_valid[..., None], positions, 0.0)
+        safe_headings = np.where(step_valid, headings, 0.0)
+        cos_h, sin_h = np.cos(safe_headings), np.sin(safe_headings)
+        for a0 in range(0, num_agents, chunk):  # loop over agent chunks only (bounded memory)
+            a1 = min(num_agents, a0 + chunk)
+            offset = centres[None, :, :] - reference[a0:a1, None, :]
+            squared = np.einsum("asd,asd->as", offset, offset)
+            # Stable sort: equal distances keep segment order, so the choice is deterministic.
+            nearest = np.argsort(squared, axis=1, kind="stable")[:, :kk]
+            segment[a0:a1] = nearest
+            rel = centres[nearest][:, :, None, :] - safe_positions[a0:a1, None, :, :]  # (a, K, T, 2)
+            c, s = cos_h[a0:a1, None, :], sin_h[a0:a1, None, :]
+            dx = c * rel[..., 0] + s * rel[..., 1]
+            dy = -s * rel[..., 0] + c * rel[..., 1]
+            orientation = wrap_angle(
+                directions[nearest][:, :, None] - safe_headings[a0:a1, None, :].astype(np.float64)
+            )
+            valid = np.broadcast_to(step_valid[a0:a1, None, :], dx.shape)
+            out["dx"][a0:a1] = np.where(valid, dx, np.nan)
+            out["dy"][a0:a1] = np.where(valid, dy, np.nan)
+            out["distance"][a0:a1] = np.where(valid, np.hypot(dx, dy), np.nan)
+            oriented = valid & has_direction[nearest][:, :, None]
+            out["rel_orientation"][a0:a1] = np.where(oriented, _to_float32_wrapped(orientation), np.nan)
+    out["step_valid"] = step_valid
+    out["has_reference"] = has_reference
+    out["reference_step"] = reference_step.astype(np.int32)
+    out["segment"] = segment
+    return out
+
+
+def _select_tracks(is_target: np.ndarray, is_scored: np.ndarray, agents: str) -> np.ndarray:
+    if agents == "targets":
+        return np.flatnonzero(is_target)
+    if agents == "scored":
+        return np.flatnonzero(is_scored)
+    return np.arange(is_target.shape[0])
+
+
+def scene_relative_motion(
+    agents: pa.Table | pl.DataFrame,
+    map_segments: MapSegments | pa.Table | pl.DataFrame,
+    *,
+    current_step: int,
+    config: RelativeMotionConfig | None = None,
+    num_steps: int | None = None,
+) -> RelativeMotion:
+    """Relative-motion features of one scenario, in memory.
+
+    Args:
+        agents: the scenario's agents rows (dense grid in contract order; a split's agents table works
+            the same: its ``gt_*`` columns are ignored).
+        map_segments: the scenario's map rows, or their :class:`MapSegments` (from :func:`segment_map`;
+            may hold several scenarios, then this scenario's are used).
+        current_step: the scenario's last observed step.
+        config: k, agent set and segmentation (the segmentation is used only when a map table is given).
+        num_steps: steps per track (default: inferred from the ``step`` column).
+
+    Returns:
+        :class:`RelativeMotion` for the selected agents.
+
+    Raises:
+        InputError: the agents are not one scenario's dense grid, or ``current_step`` is out of range.
+    """
+    config = config or RelativeMotionConfig()
+    table = agents.to_arrow() if isinstance(agents, pl.DataFrame) else agents
+    missing = [c for c in _AGENT_COLUMNS if c not in table.column_names]
+    if missing:
+        raise InputError(f"agents table lacks column(s) {', '.join(missing)}", table="agents")
+    scenario_ids = pc.unique(table.column("scenario_id")).to_pylist()
+    if len(scenario_ids) != 1:
+        raise InputError(f"expected the agents of one scenario, got {len(scenario_ids)}", table="agents")
+    scenario_id = scenario_ids[0]
+    if isinstance(map_segments, MapSegments):
+        segments = map_segments
+        if len(segments.scenario_ids) != 1 or segments.scenario_ids[0] != scenario_id:
+            if scenario_id not in segments.scenario_ids:
+                raise InputError(
+                    "map segments do not cover this scenario", scenario_id=scenario_id, table="map"
+                )
+            segments = segments.scenario(segments.scenario_ids.index(scenario_id))
+    else:
+        segments = segment_map(map_segments, config.segments, scenario_ids=(scenario_id,))
+    return _scene_from_grid(table, segments, scenario_id, current_step, config, num_steps)
+
+
+def _scene_from_grid(
+    table: pa.Table,
+    segments: MapSegments,
+    scenario_id: str,
+    current_step: int,
+    config: RelativeMotionConfig,
+    num_steps: int | None,
+) -> RelativeMotion:
+    try:
+        grid = agent_grid(table, ("valid", "x", "y", "heading", "is_target", "is_scored"), num_steps)
+    except RmpdataError as exc:
+        raise InputError(str(exc), table="agents", scenario_id=scenario_id) from exc
+    if not 0 <= current_step < grid.num_steps:
+        raise InputError(
+            f"current_step {current_step} is not in 0..{grid.num_steps - 1}",
+            table="scenarios",
+            scenario_id=scenario_id,
+        )
+    first_rows = pa.array(np.arange(grid.num_tracks, dtype=np.int64) * grid.num_steps)
+    track_index = pc.take(table.column("track_index"), first_rows).to_numpy().astype(np.int32)
+    if not np.array_equal(track_index, np.arange(grid.num_tracks)):
+        raise InputError("track_index is not 0..N-1 in row order", table="agents", scenario_id=scenario_id)
+    chosen = _select_tracks(grid["is_target"][:, 0], grid["is_scored"][:, 0], config.agents)
+    track_id = pc.take(table.column("track_id"), pa.array(first_rows.to_numpy()[chosen])).to_numpy(
+        zero_copy_only=False
+    )
+    steps = slice(0, current_step + 1)
+    positions = np.stack([grid["x"][chosen, steps], grid["y"][chosen, steps]], axis=-1).astype(np.float64)
+    raw = relative_features(
+        positions,
+        grid["heading"][chosen, steps].astype(np.float64),
+        grid["valid"][chosen, steps].astype(bool),
+        segments.centre,
+        segments.direction,
+        segments.has_direction,
+        config.k,
+    )
+    segment = raw["segment"]
+    return RelativeMotion(
+        scenario_id=scenario_id,
+        current_step=int(current_step),
+        track_index=chosen.astype(np.int32),
+        track_id=np.asarray(track_id, dtype=object),
+        has_reference=raw["has_reference"],
+        reference_step=raw["reference_step"],
+        segment_index=segments.segment_index[segment].astype(np.int32)
+        if segment.size
+        else segment.astype(np.int32),
+        polyline_index=segments.polyline_index[segment].astype(np.int32)
+        if segment.size
+        else segment.astype(np.int32),
+        step_valid=raw["step_valid"],
+        dx=raw["dx"],
+        dy=raw["dy"],
+        distance=raw["distance"],
+        rel_orientation=raw["rel_orientation"],
+    )
+
+
+def _row_block(result: RelativeMotion) -> dict[str, Any]:
+    """Flat row arrays of one scenario's result in table order (agents with a reference, by track_id)."""
+    keep = np.flatnonzero(result.has_reference)
+    # Table order is by track_id (schema.ORDER_KEYS); ties (never expected) by track_index.
+    keep = (
+        keep[np.lexsort((result.track_index[keep], result.track_id[keep].astype(str)))] if keep.size else keep
+    )
+    num_k, num_t = result.k, result.current_step + 1
+    num_agents = keep.size
+    per_agent = num_k * num_t
+    valid = np.broadcast_to(result.step_valid[keep][:, None, :], (num_agents, num_k, num_t))
+    return {
+        "scenario_id": result.scenario_id,
+        "track_ids": result.track_id[keep],
+        "agent_of_row": np.repeat(np.arange(num_agents, dtype=np.int32), per_agent),
+        "rank": np.tile(np.repeat(np.arange(num_k, dtype=np.int32), num_t), num_agents),
+        "segment_index": np.repeat(result.segment_index[keep].reshape(-1), num_t),
+        "polyline_index": np.repeat(result.polyline_index[keep].reshape(-1), num_t),
+        "step": np.tile(np.arange(num_t, dtype=np.int32), num_agents * num_k),
+        "valid": valid.reshape(-1),
+        "dx": result.dx[keep].reshape(-1),
+        "dy": result.dy[keep].reshape(-1),
+        "distance": result.distance[keep].reshape(-1),
+        "rel_orientation": result.rel_orientation[keep].reshape(-1),
+    }
+
+
+def _float_column(values: np.ndarray) -> pa.Array:
+    return pa.array(values, type=pa.float32(), mask=np.isnan(values))
+
+
+def _assemble_table(blocks: Sequence[Mapping[str, Any]]) -> pa.Table:
+    """One ``relative_motion`` table from row blocks (scenario order = block order)."""
+    if not blocks:
+        return schema.empty_table(TABLE)
+    rows_per_block = np.array([b["agent_of_row"].size for b in blocks], dtype=np.int64)
+    if rows_per_block.sum() == 0:
+        return schema.empty_table(TABLE)
+    scenario_dictionary = pa.array([b["scenario_id"] for b in blocks], type=pa.string())
+    scenario_codes = np.repeat(np.arange(len(blocks), dtype=np.int32), rows_per_block)
+    track_ids = np.concatenate([np.asarray(b["track_ids"], dtype=object) for b in blocks])
+    agent_offsets = np.cumsum([0] + [len(b["track_ids"]) for b in blocks[:-1]]).astype(np.int32)
+    track_codes = np.concatenate([b["agent_of_row"] + off for b, off in zip(blocks, agent_offsets)])
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([b[name] for b in blocks])
+
+    # Dictionary arrays decoded by a cast: the string columns cost one gather, not a Python object per row.
+    columns = {
+        "scenario_id": pa.DictionaryArray.from_arrays(pa.array(scenario_codes), scenario_dictionary).cast(
+            pa.string()
+        ),
+        "track_id": pa.DictionaryArray.from_arrays(
+            pa.array(track_codes), pa.array(list(track_ids), type=pa.string())
+        ).cast(pa.string()),
+        "rank": pa.array(cat("rank"), type=pa.int32()),
+        "segment_index": pa.array(cat("segment_index"), type=pa.int32()),
+        "polyline_index": pa.array(cat("polyline_index"), type=pa.int32()),
+        "step": pa.array(cat("step"), type=pa.int32()),
+        "valid": pa.array(cat("valid"), type=pa.bool_()),
+        "dx": _float_column(cat("dx")),
+        "dy": _float_column(cat("dy")),
+        "distance": _float_column(cat("distance")),
+        "rel_orientation": _float_column(cat("rel_orientation")),
+    }
+    return pa.Table.from_pydict(columns, schema=schema.RELATIVE_MOTION_SCHEMA)
+
+
+def _no_reference_drop(result: RelativeMotion) -> list[dict[str, Any]]:
+    return [
+        {
+            "scenario_id": result.scenario_id,
+            "track_id": str(tid),
+            "table": TABLE,
+            "reason": f"agent never observed at or before current_step {result.current_step}: no reference position",
+        }
+        for tid in result.track_id[~result.has_reference]
+    ]
+
+
+def relative_motion_tables(
+    tables: Mapping[str, pa.Table], config: RelativeMotionConfig | None = None
+) -> tuple[pa.Table, list[dict[str, Any]]]:
+    """The ``relative_motion`` table of a batch of scenarios (a part, or a batch from ``Dataset.iter_batches``).
+
+    Args:
+        tables: ``scenarios``, ``agents`` and ``map`` tables covering the same scenarios in the same order.
+        config: what to compute.
+
+    Returns:
+        ``(table, drops)``: the rows in schema and row order, and one drop record (scenario_id, track_id,
+        reason) per selected agent without a reference position.
+    """
+    config = config or RelativeMotionConfig()
+    scenarios = tables["scenarios"]
+    scenario_ids = scenarios.column("scenario_id").to_pylist()
+    current_steps = scenarios.column("current_step").to_numpy(zero_copy_only=False)
+    num_steps = scenarios.column("num_steps").to_numpy(zero_copy_only=False)
+    agents = tables["agents"]
+    try:
+        agent_offsets = scenario_row_slices(agents, scenario_ids)
+    except RmpdataError as exc:
+        raise InputError(str(exc), table="agents") from exc
+    segments = segment_map(tables["map"], config.segments, scenario_ids=scenario_ids)
+    blocks: list[dict[str, Any]] = []
+    drops: list[dict[str, Any]] = []
+    for index, scenario_id in enumerate(scenario_ids):  # per scenario; the work inside is vectorised
+        start, stop = int(agent_offsets[index]), int(agent_offsets[index + 1])
+        if stop == start:
+            continue
+        result = _scene_from_grid(
+            agents.slice(start, stop - start),
+            segments.scenario(index),
+            scenario_id,
+            int(current_steps[index]),
+            config,
+            int(num_steps[index]),
+        )
+        blocks.append(_row_block(result))
+        drops.extend(_no_reference_drop(result))
+    return _assemble_table(blocks), drops
+
+
+# ----------------------------------------------------------------------------------------------------
+# Dataset level: add the relative_motion table to an existing dataset directory.
+
+
+@dataclass(frozen=True)
+class RelativeMotionSummary:
+    """What :func:`compute_relative_motion` did."""
+
+    path: Path
+    config: RelativeMotionConfig
+    parts_written: int
+    rows: int
+    dropped_agents: int
+    seconds: float
+    up_to_date: bool = False
+
+    def describe(self) -> str:
+        """A few human lines for the end of the command."""
+        k = self.config.as_dict()["k"]
+        if self.up_to_date:
+            return f"{self.path}: relative_motion (k={k}, agents={self.config.agents}) is up to date, {self.rows:,} rows"
+        lines = [
+            f"wrote {self.path / TABLE}: {self.rows:,} rows (k={k}, agents={self.config.agents}), "
+            f"{self.parts_written} part(s), {self.seconds:.1f} s"
+        ]
+        if self.dropped_agents:
+            lines.append(
+                f"{self.dropped_agents} agent(s) never observed at or before the current step have no rows "
+                "(listed in manifest.json derived.relative_motion.drops)"
+            )
+        return "\n".join(lines)
+
+
+def compute_part(
+    dataset_path: str, part: str, config_dict: Mapping[str, Any]
+) -> tuple[pa.Table, list[dict[str, Any]]]:
+    """The ``relative_motion`` table and drops of one part of a dataset (top level: runs in worker processes).
+
+    Reads only the columns it needs (never the ``gt_*`` columns of a split).
+    """
+    dataset = open_dataset(dataset_path)
+    map_schema = pq.read_schema(dataset.files("map")[dataset.parts.index(part)]).names
+    columns = {
+        "scenarios": list(_SCENARIO_COLUMNS),
+        "agents": list(_AGENT_COLUMNS),
+        "map": [c for c in _MAP_COLUMNS if c in map_schema],
+    }
+    tables = dataset.read_part(part, ("scenarios", "agents", "map"), columns=columns)
+    try:
+        return relative_motion_tables(tables, RelativeMotionConfig.from_dict(config_dict))
+    except InputError as exc:
+        where = {k: getattr(exc, k) for k in ("record", "offset", "scenario_id", "row", "column", "table")}
+        table = exc.table if exc.table in ("scenarios", "agents", "map") else "agents"
+        raise InputError(
+            exc.reason, file=str(dataset.files(table)[dataset.parts.index(part)]), **where
+        ) from exc
+
+
+def _up_to_date(dataset: Dataset, config: RelativeMotionConfig) -> bool:
+    derived = dataset.manifest.get("derived", {}).get(TABLE) or {}
+    if not dataset.has_table(TABLE) or derived.get("config") != config.as_dict():
+        return False
+    for record in dataset.manifest["parts"]:
+        info = record["files"].get(TABLE)
+        if info is None:
+            return False
+        path = dataset.path / info["path"]
+        if not path.is_file() or path.stat().st_size != info["bytes"] or sha256_file(path) != info["sha256"]:
+            return False
+    return True
+
+
+def _computed_parts(
+    dataset_path: str, parts: Sequence[str], config_dict: Mapping[str, Any], workers: int
+) -> Iterator[tuple[str, tuple[pa.Table, list[dict[str, Any]]]]]:
+    """Yield ``(part, (table, drops))`` in part order, computing at most ``2 * workers`` parts ahead."""
+    if workers <= 1 or len(parts) <= 1:
+        for part in parts:
+            yield part, compute_part(dataset_path, part, config_dict)
+        return
+    # spawn, not fork: polars and pyarrow thread pools can deadlock in a forked child.
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        ahead: deque[tuple[str, Future]] = deque()
+        queue = deque(parts)
+        while queue or ahead:
+            while queue and len(ahead) < 2 * workers:  # bounded: memory holds a few parts, not all
+                part = queue.popleft()
+                ahead.append((part, pool.submit(compute_part, dataset_path, part, dict(config_dict))))
+            part, future = ahead.popleft()
+            yield part, future.result()
+
+
+def compute_relative_motion(
+    dataset_path: Path | str,
+    k: int | str | None = 256,
+    agents: str = "targets",
+    workers: int = 1,
+    *,
+    segments: SegmentConfig | None = None,
+    progress: bool | None = None,
+) -> RelativeMotionSummary:
+    """Compute the ``relative_motion`` table of a dataset (or split) and write it into the dataset.
+
+    One ``relative_motion`` part per existing part, written atomically through
+    :func:`rmpdata.dataset.add_table`; ``manifest.json`` is rewritten once all parts are written and
+    records ``derived.relative_motion`` = ``{"config": ..., "drops": [...]}`` (the selected agents that got
+    no rows because they were never observed at or before the current step). Re-running with the same
+    config on an unchanged table does nothing; another config replaces the table. The files do not depend
+    on ``workers``.
+
+    Args:
+        dataset_path: the dataset directory.
+        k: nearest segments per agent, or ``"all"``/``None``.
+        agents: ``targets``, ``scored`` or ``all``.
+        workers: processes (1: in this process).
+        segments: segmentation config (default :class:`SegmentConfig`).
+        progress: tqdm bar over parts (``None``: only on a terminal).
+
+    Raises:
+        InputError naming the part and scenario when a part's tables are inconsistent (the manifest is
+        then left as it was).
+    """
+    started = time.perf_counter()
+    config = RelativeMotionConfig(k=parse_k(k), agents=agents, segments=segments or SegmentConfig())
+    dataset = open_dataset(dataset_path)
+    for required in ("scenarios", "agents", "map"):
+        if not dataset.has_table(required):
+            raise RmpdataError(f"{dataset.path}: dataset has no {required!r} table")
+    if _up_to_date(dataset, config):
+        rows = int(dataset.manifest["counts"]["rows"][TABLE])
+        return RelativeMotionSummary(dataset.path, config, 0, rows, 0, time.perf_counter() - started, True)
+
+    drops: list[dict[str, Any]] = []
+    rows = 0
+
+    def tables() -> Iterator[tuple[str, pa.Table]]:
+        nonlocal rows
+        bar = tqdm(
+            total=len(dataset.parts), unit="part", desc="relative", disable=not show_progress(progress)
+        )
+        with bar:
+            for part, (table, part_drops) in _computed_parts(
+                str(dataset.path), dataset.parts, config.as_dict(), workers
+            ):
+                drops.extend(part_drops)
+                rows += table.num_rows
+                bar.update(1)
+                yield part, table
+
+    # add_table consumes the generator before it writes the manifest, so `drops` is complete by then.
+    add_table(dataset.path, TABLE, tables(), config={"config": config.as_dict(), "drops": drops})
+    return RelativeMotionSummary(
+        dataset.path, config, len(dataset.parts), rows, len(drops), time.perf_counter() - started
+    )

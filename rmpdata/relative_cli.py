@@ -1,0 +1,57 @@
+"""``rmpdata relative DATASET``: write the relative-motion table into a dataset (see :mod:`rmpdata.relative`)."""
+
+from __future__ import annotations
+
+import argparse
+
+from rmpdata.relative import AGENT_SETS, compute_relative_motion, parse_k
+from rmpdata.segments import SegmentConfig
+
+
+def _k(value: str) -> int | None:
+    try:
+        return parse_k(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'all', got {value!r}") from exc
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``relative`` subcommand."""
+    parser = subparsers.add_parser(
+        "relative",
+        help="compute relative-motion features (map segments in each agent's frame) into a dataset or split",
+        description=(
+            "For each selected agent and history step, the K map segments nearest to the agent's last observed "
+            "position: segment centre in the agent frame (dx, dy), distance and relative orientation. Writes the "
+            "relative_motion table into DATASET (same parts, atomically; manifest updated)."
+        ),
+    )
+    parser.add_argument("dataset", metavar="DATASET")
+    parser.add_argument(
+        "--k", type=_k, default=256, help="nearest segments per agent, or 'all' (default 256)"
+    )
+    parser.add_argument("--agents", choices=AGENT_SETS, default="targets", help="agent set (default targets)")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="worker processes (output is the same for any count)"
+    )
+    parser.add_argument(
+        "--max-points", type=int, default=20, help="points per map segment at most (default 20)"
+    )
+    parser.add_argument(
+        "--max-gap", type=float, default=1.0, help="break segments at gaps over this, m (default 1)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    summary = compute_relative_motion(
+        args.dataset,
+        k=args.k,
+        agents=args.agents,
+        workers=args.workers,
+        segments=SegmentConfig(max_points=args.max_points, max_gap_m=args.max_gap),
+        progress=False if args.quiet else None,
+    )
+    print(summary.describe())
+    return 0

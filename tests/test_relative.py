@@ -1,0 +1,373 @@
+"""Relative-motion features: hand-computed cases, invariance, splits, the dataset-level stage and CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from factories import tiny_scenes
+
+import rmpdata
+from rmpdata.cli import main as cli_main
+from rmpdata.dataset import DatasetWriter, part_name
+from rmpdata.errors import InputError
+from rmpdata.geometry import wrap_angle
+from rmpdata.relative import (
+    RelativeMotionConfig,
+    compute_relative_motion,
+    relative_motion_tables,
+    scene_relative_motion,
+)
+from rmpdata.schema import GROUND_TRUTH_FIELDS, RELATIVE_MOTION_SCHEMA, conform
+from rmpdata.segments import segment_map
+from rmpdata.validate import validate
+
+
+def agents_table(
+    x: np.ndarray,
+    y: np.ndarray,
+    heading: np.ndarray,
+    valid: np.ndarray,
+    *,
+    is_target: np.ndarray | None = None,
+    scenario_id: str = "s",
+    track_ids: list[str] | None = None,
+) -> pa.Table:
+    """Agents rows of one scenario from (N, T) arrays (invalid rows get nulls)."""
+    num_tracks, num_steps = valid.shape
+    track_ids = track_ids or [f"t{i}" for i in range(num_tracks)]
+    is_target = np.ones(num_tracks, bool) if is_target is None else is_target
+    rows = num_tracks * num_steps
+
+    def col(values: np.ndarray, kind: pa.DataType) -> pa.Array:
+        flat = np.asarray(values, dtype=np.float64).reshape(-1)
+        return pa.array(flat, type=kind, mask=~valid.reshape(-1) | np.isnan(flat))
+
+    table = pa.table(
+        {
+            "scenario_id": [scenario_id] * rows,
+            "track_id": np.repeat(np.asarray(track_ids, dtype=object), num_steps).tolist(),
+            "track_index": pa.array(np.repeat(np.arange(num_tracks), num_steps), pa.int32()),
+            "step": pa.array(np.tile(np.arange(num_steps), num_tracks), pa.int32()),
+            "valid": pa.array(valid.reshape(-1)),
+            "x": col(x, pa.float64()),
+            "y": col(y, pa.float64()),
+            "heading": col(heading, pa.float32()),
+            "object_type": ["vehicle"] * rows,
+            "is_sdc": pa.array(np.zeros(rows, bool)),
+            "is_target": pa.array(np.repeat(is_target, num_steps)),
+            "is_scored": pa.array(np.repeat(is_target, num_steps)),
+            "is_interest": pa.array(np.zeros(rows, bool)),
+        }
+    )
+    return conform(table, "agents")
+
+
+def map_table(
+    polylines: list[np.ndarray], scenario_id: str = "s", kinds: list[str] | None = None
+) -> pa.Table:
+    lengths = [len(p) for p in polylines]
+    points = np.concatenate(polylines)
+    kinds = kinds or ["lane_center"] * len(polylines)
+    return conform(
+        pa.table(
+            {
+                "scenario_id": [scenario_id] * len(points),
+                "polyline_id": [str(100 + i) for i, n in enumerate(lengths) for _ in range(n)],
+                "polyline_index": pa.array(np.repeat(np.arange(len(lengths)), lengths), pa.int32()),
+                "point_index": pa.array(np.concatenate([np.arange(n) for n in lengths]), pa.int32()),
+                "x": points[:, 0],
+                "y": points[:, 1],
+                "polyline_type": [k for k, n in zip(kinds, lengths) for _ in range(n)],
+            }
+        ),
+        "map",
+    )
+
+
+def test_agent_heading_north_beside_an_east_west_lane():
+    steps = 4
+    # Agent drives north along x = 0 (y = 0, 1, 2, 3); an east-bound lane at y = 2 from x = 4 to 6.
+    y = np.arange(steps, dtype=float)[None, :]
+    agents = agents_table(np.zeros((1, steps)), y, np.full((1, steps), np.pi / 2), np.ones((1, steps), bool))
+    east = np.array([[4.0, 2.0], [5.0, 2.0], [6.0, 2.0]])
+    west = east[::-1] + [0.0, 10.0]  # a west-bound lane further away, at y = 12
+    result = scene_relative_motion(agents, map_table([east, west]), current_step=3)
+    assert result.segment_index.tolist() == [[0, 1]]
+    # Agent frame: x forward (north), y to the left (west). The lane centre (5, 2) is seen at
+    # forward 2 - y_t, left -5; its direction (east) is -pi/2 relative to a northward heading.
+    assert np.allclose(result.dx[0, 0], 2.0 - y[0], atol=1e-5)
+    assert np.allclose(result.dy[0, 0], -5.0, atol=1e-5)
+    assert np.allclose(result.distance[0, 0], np.hypot(2.0 - y[0], 5.0), atol=1e-5)
+    assert np.allclose(result.rel_orientation[0, 0], -np.pi / 2, atol=1e-6)
+    # West-bound lane: direction pi (stored as -pi) minus pi/2 -> pi/2.
+    assert np.allclose(result.rel_orientation[0, 1], np.pi / 2, atol=1e-6)
+    assert result.valid.all() and result.features().shape == (1, 2, 4, 4)
+
+    table = result.to_table()
+    assert table.schema.equals(RELATIVE_MOTION_SCHEMA, check_metadata=False)
+    assert table.num_rows == 1 * 2 * 4
+    assert table.column("rank").to_pylist() == [0] * 4 + [1] * 4
+    assert table.column("step").to_pylist() == [0, 1, 2, 3] * 2
+    assert table.column("polyline_index").to_pylist() == [0] * 4 + [1] * 4
+    assert np.allclose(table.column("dy").to_numpy()[:4], -5.0, atol=1e-5)
+
+
+def test_orientation_is_wrapped_and_single_points_have_none():
+    agents = agents_table(np.zeros((1, 1)), np.zeros((1, 1)), np.full((1, 1), -3.0), np.ones((1, 1), bool))
+    lane = np.array([[1.0, 0.0], [1.0, 1.0]])  # north: pi/2 - (-3) = 4.57 -> wraps to 4.57 - 2 pi
+    stop = np.array([[0.0, 2.0]])
+    result = scene_relative_motion(
+        agents, map_table([lane, stop], kinds=["lane_center", "stop_sign"]), current_step=0
+    )
+    order = result.segment_index[0].tolist()
+    assert order == [0, 1]
+    assert result.rel_orientation[0, 0, 0] == pytest.approx(np.pi / 2 + 3.0 - 2 * np.pi, abs=1e-6)
+    assert np.isnan(result.rel_orientation[0, 1, 0]) and np.isfinite(result.dx[0, 1, 0])
+    table = result.to_table()
+    assert table.column("rel_orientation").null_count == 1 and table.column("dx").null_count == 0
+
+
+def random_scene(rng: np.random.Generator, num_tracks: int = 5, num_steps: int = 8):
+    x = rng.uniform(-40, 40, (num_tracks, 1)) + np.cumsum(rng.normal(0, 1, (num_tracks, num_steps)), axis=1)
+    y = rng.uniform(-40, 40, (num_tracks, 1)) + np.cumsum(rng.normal(0, 1, (num_tracks, num_steps)), axis=1)
+    heading = rng.uniform(-np.pi, np.pi, (num_tracks, num_steps))
+    valid = rng.random((num_tracks, num_steps)) > 0.2
+    valid[:, -1] = True
+    polylines = []
+    for _ in range(30):
+        start = rng.uniform(-60, 60, 2)
+        angle = rng.uniform(-np.pi, np.pi)
+        n = int(rng.integers(1, 50))
+        steps = np.stack(
+            [
+                np.cos(angle + np.cumsum(rng.normal(0, 0.05, n))),
+                np.sin(angle + np.cumsum(rng.normal(0, 0.05, n))),
+            ],
+            1,
+        )
+        polylines.append(start + 0.5 * np.cumsum(steps, axis=0))
+    return x, y, heading, valid, polylines
+
+
+def test_rotating_and_translating_the_scene_changes_nothing():
+    rng = np.random.default_rng(3)
+    x, y, heading, valid, polylines = random_scene(rng)
+    config = RelativeMotionConfig(k=40)
+    base = scene_relative_motion(
+        agents_table(x, y, heading, valid), map_table(polylines), current_step=6, config=config
+    )
+
+    theta, shift = 1.1, np.array([2500.0, -1300.0])
+    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    xy = np.stack([x, y], -1) @ rot.T + shift
+    moved_agents = agents_table(xy[..., 0], xy[..., 1], wrap_angle(heading + theta), valid)
+    moved_map = map_table([p @ rot.T + shift for p in polylines])
+    moved = scene_relative_motion(moved_agents, moved_map, current_step=6, config=config)
+
+    assert np.array_equal(base.segment_index, moved.segment_index)
+    assert np.array_equal(base.valid, moved.valid)
+    for name in ("dx", "dy", "distance"):
+        a, b = getattr(base, name), getattr(moved, name)
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        assert np.allclose(a, b, atol=2e-4, equal_nan=True), name
+    diff = wrap_angle(base.rel_orientation.astype(np.float64) - moved.rel_orientation)
+    assert np.nanmax(np.abs(diff)) < 1e-5
+
+
+def test_nearest_segments_come_from_the_last_observed_position():
+    # Observed at steps 0 and 1 near lane A, unobserved at 2 (the current step) where it would be near B.
+    x = np.array([[0.0, 0.0, 100.0]])
+    agents = agents_table(x, np.zeros((1, 3)), np.zeros((1, 3)), np.array([[True, True, False]]))
+    lane_a = np.array([[0.0, 1.0], [1.0, 1.0]])
+    lane_b = np.array([[100.0, 1.0], [101.0, 1.0]])
+    result = scene_relative_motion(
+        agents, map_table([lane_b, lane_a]), current_step=2, config=RelativeMotionConfig(k=1)
+    )
+    assert result.reference_step.tolist() == [1]
+    assert result.polyline_index.tolist() == [[1]]
+    assert result.step_valid.tolist() == [[True, True, False]]
+    table = result.to_table()
+    assert table.column("valid").to_pylist() == [True, True, False]
+    assert table.column("dx").to_pylist()[2] is None
+
+
+def split_of(agents: pa.Table, masked: np.ndarray, *, keep_values: bool = False) -> pa.Table:
+    """A hand-made split: rows where ``masked`` (flat) is True become unobserved; the truth moves to gt_*."""
+    truth = {
+        f.name: agents.column(f.name[3:]) for f in GROUND_TRUTH_FIELDS if f.name[3:] in agents.column_names
+    }
+    observed = agents.set_column(
+        agents.schema.get_field_index("valid"),
+        "valid",
+        pa.array(agents["valid"].to_numpy(zero_copy_only=False) & ~masked),
+    )
+    if not keep_values:  # a perception stack delivers nothing at masked steps
+        for name in ("x", "y", "heading"):
+            col = observed.column(name)
+            observed = observed.set_column(observed.schema.get_field_index(name), name, pc_mask(col, masked))
+    for field in GROUND_TRUTH_FIELDS:
+        if field.name == "gt_track_id":
+            observed = observed.append_column(field, agents.column("track_id"))
+        else:
+            observed = observed.append_column(field, truth[field.name].cast(field.type))
+    return conform(observed, "agents", split=True)
+
+
+def pc_mask(column: pa.ChunkedArray, masked: np.ndarray) -> pa.Array:
+    values = column.to_numpy()
+    return pa.array(values, type=column.type, mask=masked | np.isnan(values))
+
+
+@pytest.mark.parametrize("keep_values", [False, True])
+def test_split_masked_steps_give_invalid_rows_exactly_there(keep_values):
+    rng = np.random.default_rng(11)
+    x, y, heading, _, polylines = random_scene(rng, num_tracks=4, num_steps=9)
+    valid = np.ones_like(x, dtype=bool)
+    agents = agents_table(x, y, heading, valid)
+    current = 6
+    masked = np.zeros_like(valid)
+    masked[0, [1, 2]] = True  # gaps in the history (not the last observed step)
+    masked[2, :3] = True  # late detection
+    masked[:, current + 1 :] = False  # future steps are never corrupted
+    split = split_of(agents, masked.reshape(-1), keep_values=keep_values)
+    config = RelativeMotionConfig(k=12)
+    raw = scene_relative_motion(agents, map_table(polylines), current_step=current, config=config)
+    obs = scene_relative_motion(split, map_table(polylines), current_step=current, config=config)
+    expected_valid = ~masked[:, : current + 1]
+    assert np.array_equal(obs.step_valid, expected_valid)
+    assert np.array_equal(obs.segment_index, raw.segment_index)  # the last observed step is unmasked
+    for name in ("dx", "dy", "distance", "rel_orientation"):
+        values = getattr(obs, name)
+        assert np.all(np.isnan(values[~np.broadcast_to(expected_valid[:, None, :], values.shape)]))
+        both = obs.valid
+        assert np.array_equal(values[both], getattr(raw, name)[both], equal_nan=True)
+    table = obs.to_table()
+    valid_col = table.column("valid").to_numpy(zero_copy_only=False)
+    assert table.column("dx").null_count == int((~valid_col).sum()) > 0
+    rows = (
+        pl.from_arrow(table)
+        .filter(~pl.col("valid"))
+        .select("track_id", "step")
+        .unique()
+        .sort("track_id", "step")
+    )
+    assert rows.rows() == [("t0", 1), ("t0", 2), ("t2", 0), ("t2", 1), ("t2", 2)]
+
+    # The truth columns are never read: scrambling them changes nothing.
+    scrambled = split.set_column(
+        split.schema.get_field_index("gt_x"), "gt_x", pa.array(np.full(split.num_rows, 1e6))
+    )
+    again = scene_relative_motion(scrambled, map_table(polylines), current_step=current, config=config)
+    assert again.to_table().equals(table)
+
+
+def test_agent_sets_and_unobserved_agents():
+    x = np.zeros((3, 3))
+    valid = np.array([[True] * 3, [False] * 3, [True] * 3])
+    agents = agents_table(x, x, x, valid, is_target=np.array([False, True, True]), track_ids=["b", "c", "a"])
+    lane = map_table([np.array([[0.0, 1.0], [1.0, 1.0]])])
+    everyone = scene_relative_motion(agents, lane, current_step=2, config=RelativeMotionConfig(agents="all"))
+    assert everyone.track_index.tolist() == [0, 1, 2] and everyone.has_reference.tolist() == [
+        True,
+        False,
+        True,
+    ]
+    targets = scene_relative_motion(agents, lane, current_step=2)
+    assert targets.track_id.tolist() == ["c", "a"]
+    # Rows are ordered by track_id; the never-observed agent has none.
+    assert targets.to_table().column("track_id").to_pylist() == ["a"] * 3
+    assert everyone.to_table().column("track_id").to_pylist() == ["a"] * 3 + ["b"] * 3
+
+
+def test_k_all_and_k_larger_than_the_map():
+    rng = np.random.default_rng(5)
+    x, y, heading, valid, polylines = random_scene(rng, num_tracks=2, num_steps=3)
+    table = map_table(polylines)
+    segments = segment_map(table)
+    result = scene_relative_motion(
+        agents_table(x, y, heading, valid), segments, current_step=2, config=RelativeMotionConfig(k=None)
+    )
+    assert result.k == len(segments)
+    assert all(sorted(row) == list(range(len(segments))) for row in result.segment_index.tolist())
+    d = result.distance[:, :, -1]
+    assert np.all(np.diff(d, axis=1) >= -1e-4)  # nearest first (distance at the reference step)
+    big = scene_relative_motion(
+        agents_table(x, y, heading, valid), table, current_step=2, config=RelativeMotionConfig(k=10_000)
+    )
+    assert big.k == len(segments)
+
+
+def test_bad_scenes_raise_input_errors():
+    agents = agents_table(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3)), np.ones((1, 3), bool))
+    lane = map_table([np.array([[0.0, 1.0], [1.0, 1.0]])])
+    with pytest.raises(InputError, match="current_step 3"):
+        scene_relative_motion(agents, lane, current_step=3)
+    with pytest.raises(InputError, match="dense grid"):
+        scene_relative_motion(agents.slice(0, 2).take([1, 0]), lane, current_step=1, num_steps=2)
+    with pytest.raises(ValueError):
+        RelativeMotionConfig(agents="everyone")
+
+
+def write_dataset(path: Path, parts: int = 2) -> Path:
+    writer = DatasetWriter(path, source="synthetic", stage="test", config={"parts": parts})
+    for k in range(parts):
+        writer.write_part(part_name(k), tiny_scenes(2, offset=2 * k, current_step=2))
+    writer.finalize()
+    return path
+
+
+def test_dataset_stage_writes_a_valid_table_and_records_drops(tmp_path):
+    path = write_dataset(tmp_path / "ds")
+    summary = compute_relative_motion(path, k=4, agents="all", progress=False)
+    assert validate(path) == []
+    ds = rmpdata.open(path)
+    assert ds.has_table("relative_motion")
+    manifest = ds.manifest
+    assert manifest["derived"]["relative_motion"]["config"]["k"] == 4
+    # 4 scenes x 3 tracks x 1 segment (a 4-point lane) x 3 history steps.
+    assert summary.rows == manifest["counts"]["rows"]["relative_motion"] == 4 * 3 * 1 * 3
+    assert summary.dropped_agents == 0
+    in_memory, _ = relative_motion_tables(
+        ds.read_part("part-00001", ("scenarios", "agents", "map")), RelativeMotionConfig(k=4, agents="all")
+    )
+    assert pq.read_table(ds.files("relative_motion")[1]).equals(conform(in_memory, "relative_motion"))
+    rows = ds.relative_motion.filter(pl.col("scenario_id") == "scene0000").collect()
+    # Track 1 misses step 0 (see tests/factories.py): exactly those rows are invalid.
+    assert rows.filter(~pl.col("valid")).select("track_id", "step").rows() == [("101", 0)]
+
+    again = compute_relative_motion(path, k=4, agents="all", progress=False)
+    assert again.up_to_date
+    targets = compute_relative_motion(path, k="all", agents="targets", progress=False)
+    assert targets.rows == 4 * 1 * 1 * 3 and validate(path) == []
+
+
+def test_dataset_stage_is_independent_of_workers_and_names_drops(tmp_path):
+    one = write_dataset(tmp_path / "one")
+    two = write_dataset(tmp_path / "two")
+    writer = DatasetWriter(tmp_path / "late", source="synthetic", stage="test", config={})
+    writer.write_part(part_name(0), tiny_scenes(1, current_step=0))
+    writer.finalize()
+    compute_relative_motion(one, agents="all", workers=1, progress=False)
+    compute_relative_motion(two, agents="all", workers=2, progress=False)
+    for a, b in zip(rmpdata.open(one).files("relative_motion"), rmpdata.open(two).files("relative_motion")):
+        assert a.read_bytes() == b.read_bytes()
+    late = compute_relative_motion(tmp_path / "late", agents="all", progress=False)
+    drops = json.loads((tmp_path / "late" / "manifest.json").read_text())["derived"]["relative_motion"][
+        "drops"
+    ]
+    assert (
+        late.dropped_agents == 1 and drops[0]["track_id"] == "101" and "never observed" in drops[0]["reason"]
+    )
+
+
+def test_cli_relative(tmp_path, capsys):
+    path = write_dataset(tmp_path / "ds", parts=1)
+    assert cli_main(["relative", str(path), "--k", "all", "--agents", "scored", "--quiet"]) == 0
+    assert "relative_motion" in capsys.readouterr().out
+    assert rmpdata.open(path).manifest["derived"]["relative_motion"]["config"]["agents"] == "scored"

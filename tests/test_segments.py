@@ -1,0 +1,162 @@
+"""Map segmentation: hand-checked cuts, invariants on random and real maps, clear errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from rmpdata.errors import InputError
+from rmpdata.schema import conform
+from rmpdata.segments import SegmentConfig, segment_map
+
+
+def map_table(
+    polylines: list[tuple[str, list[tuple[float, float]], str]], scenario_id: str = "s"
+) -> pa.Table:
+    """Map rows of one scenario from ``(polyline_id, points, polyline_type)`` in order."""
+    rows: dict[str, list] = {
+        k: [] for k in ("polyline_id", "polyline_index", "point_index", "x", "y", "polyline_type")
+    }
+    for index, (pid, points, kind) in enumerate(polylines):
+        for j, (x, y) in enumerate(points):
+            rows["polyline_id"].append(pid)
+            rows["polyline_index"].append(index)
+            rows["point_index"].append(j)
+            rows["x"].append(float(x))
+            rows["y"].append(float(y))
+            rows["polyline_type"].append(kind)
+    rows["scenario_id"] = [scenario_id] * len(rows["x"])
+    rows["subtype"] = [f"sub-{pid}" for pid in rows["polyline_id"]]
+    return conform(pa.table(rows), "map")
+
+
+def check_invariants(table: pa.Table, config: SegmentConfig) -> None:
+    """No segment over P points or spanning a gap over G; every point in exactly one segment of its polyline."""
+    seg = segment_map(table, config)
+    x = table.column("x").to_numpy()
+    y = table.column("y").to_numpy()
+    polyline = table.column("polyline_index").to_numpy()
+    scenario = np.asarray(table.column("scenario_id").to_pylist())
+    assert seg.num_points.max() <= config.max_points
+    assert int(seg.num_points.sum()) == table.num_rows  # points conserved
+    assert np.array_equal(np.bincount(seg.point_segment, minlength=len(seg)), seg.num_points)
+    assert np.array_equal(seg.first_row, np.flatnonzero(np.diff(np.append(-1, seg.point_segment))))
+    same = seg.point_segment[1:] == seg.point_segment[:-1]
+    gaps = np.hypot(np.diff(x), np.diff(y))
+    assert np.all(gaps[same] <= config.max_gap_m)
+    assert np.all(polyline[1:][same] == polyline[:-1][same]) and np.all(
+        scenario[1:][same] == scenario[:-1][same]
+    )
+    assert np.array_equal(seg.polyline_index, polyline[seg.first_row])
+    centre_x = np.bincount(seg.point_segment, weights=x) / seg.num_points
+    assert np.allclose(seg.centre[:, 0], centre_x)
+    assert np.all((seg.direction >= -np.pi) & (seg.direction < np.pi))
+    # Segment indices restart at 0 per scenario.
+    for c in range(len(seg.scenario_ids)):
+        part = seg.segment_index[seg.scenario_offsets[c] : seg.scenario_offsets[c + 1]]
+        assert np.array_equal(part, np.arange(part.size))
+
+
+def test_long_lane_is_cut_into_balanced_segments():
+    lane = [(0.5 * i, 0.0) for i in range(45)]
+    seg = segment_map(map_table([("L", lane, "lane_center")]))
+    assert seg.num_points.tolist() == [15, 15, 15]
+    assert seg.first_point_index.tolist() == [0, 15, 30]
+    assert np.allclose(seg.centre, [[3.5, 0.0], [11.0, 0.0], [18.5, 0.0]])
+    assert np.allclose(seg.direction, 0.0) and seg.has_direction.all()
+    assert seg.polyline_id.tolist() == ["L"] * 3 and seg.polyline_type.tolist() == ["lane_center"] * 3
+    assert seg.subtype.tolist() == ["sub-L"] * 3
+    greedy = segment_map(map_table([("L", lane, "lane_center")]), SegmentConfig(balance_chunks=False))
+    assert greedy.num_points.tolist() == [20, 20, 5]
+
+
+def test_gap_breaks_a_segment_and_single_points_have_no_direction():
+    points = [(0, 0), (0.5, 0), (1.0, 0), (2.5, 0), (3.0, 0)]  # 1.5 m gap after the third point
+    seg = segment_map(map_table([("E", points, "road_edge"), ("stop", [(9, 9)], "stop_sign")]))
+    assert seg.num_points.tolist() == [3, 2, 1]
+    assert np.allclose(seg.centre, [[0.5, 0], [2.75, 0], [9, 9]])
+    assert seg.has_direction.tolist() == [True, True, False]
+    assert seg.direction[2] == 0.0
+    # A gap of exactly G does not break.
+    exact = segment_map(map_table([("E", [(0, 0), (1.0, 0), (2.0, 0)], "road_edge")]))
+    assert exact.num_points.tolist() == [3]
+
+
+def test_direction_is_the_mean_of_unit_edge_directions():
+    # One long east edge and one short north edge: unit vectors weigh equally -> 45 degrees.
+    seg = segment_map(map_table([("A", [(0, 0), (0.9, 0), (0.9, 0.1)], "lane_center")]))
+    assert seg.direction[0] == pytest.approx(np.pi / 4)
+    # Due west is -pi (the interval is [-pi, pi)), and repeated points don't count as edges.
+    west = segment_map(map_table([("W", [(0, 0), (0, 0), (-0.5, 0), (-1, 0)], "road_line")]))
+    assert west.direction[0] == -np.pi and west.has_direction[0]
+    # All points coincide: no direction.
+    same = segment_map(map_table([("P", [(1, 1), (1, 1)], "crosswalk")]))
+    assert not same.has_direction[0] and same.direction[0] == 0.0
+
+
+def test_padded_points_and_per_scenario_views():
+    a = map_table([("L", [(0.5 * i, 0.0) for i in range(25)], "lane_center")], "a")
+    b = map_table([("M", [(0, 5), (0, 5.5)], "road_line"), ("N", [(3, 3)], "stop_sign")], "b")
+    seg = segment_map(pa.concat_tables([a, b]), scenario_ids=["a", "empty", "b"])
+    assert seg.scenario_ids == ("a", "empty", "b")
+    assert seg.scenario_offsets.tolist() == [0, 2, 2, 4]
+    points, mask = seg.padded_points()
+    assert points.shape == (4, 20, 2) and mask.sum(axis=1).tolist() == [13, 12, 2, 1]
+    assert np.allclose(points[1, :12, 0], 0.5 * np.arange(13, 25)) and np.all(points[1, 12:] == 0)
+    only_b = seg.scenario(2)
+    assert len(only_b) == 2 and only_b.segment_index.tolist() == [0, 1]
+    assert only_b.first_row.tolist() == [0, 2] and only_b.point_segment.tolist() == [0, 0, 1]
+    assert np.allclose(only_b.padded_points()[0][0, :2], [[0, 5], [0, 5.5]])
+    assert len(seg.scenario(1)) == 0
+
+
+def test_random_maps_keep_the_invariants():
+    rng = np.random.default_rng(7)
+    tables = []
+    for scene in range(3):
+        polylines = []
+        for p in range(40):
+            n = int(rng.integers(1, 90))
+            steps = rng.exponential(0.4, size=(n, 2)) * rng.choice([-1, 1], size=(n, 2))
+            steps[rng.random(n) < 0.05] *= 8  # occasional gaps
+            polylines.append((f"{scene}-{p}", np.cumsum(steps, axis=0).tolist(), "lane_boundary"))
+        tables.append(map_table(polylines, f"scene{scene}"))
+    table = pa.concat_tables(tables)
+    for config in (
+        SegmentConfig(),
+        SegmentConfig(max_points=7, max_gap_m=0.3),
+        SegmentConfig(balance_chunks=False),
+    ):
+        check_invariants(table, config)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "message"),
+    [
+        (lambda t: t.take([1, 0, 2, 3]), "point_index"),
+        (lambda t: t.set_column(5, "y", pa.array([0.0, np.nan, 0.0, 0.0])), "non-finite"),
+        (lambda t: t.set_column(7, "polyline_type", pa.array(["lane"] * 4)), "unknown polyline_type"),
+    ],
+)
+def test_bad_maps_raise_naming_the_scenario(mutate, message):
+    table = map_table([("L", [(0, 0), (0.5, 0), (1, 0), (1.5, 0)], "lane_center")], "scene-x")
+    with pytest.raises(InputError, match=message) as info:
+        segment_map(mutate(table))
+    assert "scenario scene-x" in str(info.value)
+
+
+def test_map_rows_must_be_grouped_by_scenario():
+    a = map_table([("L", [(0, 0)], "lane_center")], "a")
+    b = map_table([("L", [(0, 0)], "lane_center")], "b")
+    with pytest.raises(InputError, match="not grouped by scenario"):
+        segment_map(pa.concat_tables([a, b, a]))
+    with pytest.raises(InputError, match="not listed"):
+        segment_map(a, scenario_ids=["b"])
+
+
+def test_config_is_checked():
+    with pytest.raises(ValueError):
+        SegmentConfig(max_points=0)
+    with pytest.raises(ValueError):
+        SegmentConfig(max_gap_m=-1)
