@@ -1,0 +1,263 @@
+"""Ground truth for the metrics, extracted from a batch of a dataset's ``scenarios`` and ``agents`` rows.
+
+The agents table is a dense grid in contract order (scenario, track_index, step), so after filtering
+the steps a metric needs, every column reshapes into ``(tracks, steps)`` without sorting; the reshape
+is verified (an :class:`InputError` names the scenario if the grid is broken).
+
+For a masking split (agents carry ``gt_*`` columns) the metrics read the source truth (``gt_valid``,
+``gt_x``, ``gt_y``, ``gt_heading``, ``gt_vx``, ``gt_vy``), not the corrupted observation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+
+from rmpdata.errors import InputError
+from rmpdata.metrics.waymo import (
+    TYPE_OTHER,
+    WAYMO_OBJECT_TYPE,
+    WaymoGroundTruth,
+    WaymoMetricsConfig,
+    classify_trajectories,
+)
+
+#: Columns every metric reads from the agents table (besides the target flag).
+STATE_COLUMNS = ("valid", "x", "y", "heading", "vx", "vy")
+
+
+def agents_columns(agents_schema_names: list[str], target_column: str, *, waymo: bool) -> list[str]:
+    """The agents columns a metric needs, with the ``gt_*`` truth columns when the table has them."""
+    cols = ["scenario_id", "track_id", "track_index", "step", target_column]
+    split = "gt_valid" in agents_schema_names
+    cols += [f"gt_{c}" if split else c for c in STATE_COLUMNS]
+    if waymo:
+        cols += ["length", "width", "object_type"]
+    return list(dict.fromkeys(cols))
+
+
+def _frame(agents: pa.Table | pl.DataFrame) -> pl.DataFrame:
+    frame = agents if isinstance(agents, pl.DataFrame) else pl.from_arrow(agents)
+    assert isinstance(frame, pl.DataFrame)
+    if "gt_valid" in frame.columns:
+        frame = frame.drop([c for c in STATE_COLUMNS if c in frame.columns]).rename(
+            {f"gt_{c}": c for c in STATE_COLUMNS}
+        )
+    return frame
+
+
+def _scenario_frame(scenarios: pa.Table | pl.DataFrame) -> pl.DataFrame:
+    frame = scenarios if isinstance(scenarios, pl.DataFrame) else pl.from_arrow(scenarios)
+    assert isinstance(frame, pl.DataFrame)
+    return frame.select("scenario_id", "num_steps", "current_step").with_row_index("scenario_index")
+
+
+def _reshape_checked(sub: pl.DataFrame, width: int, what: str, expected_steps: np.ndarray | None) -> int:
+    """Number of tracks in ``sub`` (rows grouped per track, ``width`` rows each); verify the grid."""
+    if sub.height % width:
+        raise InputError(
+            f"agents rows do not form a dense grid ({what}: {sub.height} rows, not a multiple of {width})",
+            table="agents",
+            scenario_id=str(sub["scenario_id"][0]) if sub.height else None,
+        )
+    n = sub.height // width
+    if n == 0:
+        return 0
+    track_index = sub["track_index"].to_numpy().reshape(n, width)
+    steps = sub["step"].to_numpy().reshape(n, width)
+    bad = (track_index != track_index[:, :1]).any(axis=1)
+    if expected_steps is not None:
+        bad |= (steps != expected_steps[None, :]).any(axis=1)
+    else:
+        bad |= (np.diff(steps, axis=1) != 1).any(axis=1)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0]) * width
+        raise InputError(
+            f"agents rows are not in (track_index, step) order or miss steps ({what})",
+            table="agents",
+            scenario_id=str(sub["scenario_id"][row]),
+            row=row,
+        )
+    return n
+
+
+def _check_timing(scen: pl.DataFrame, num_steps: int | None, current_step: int | None, metric: str) -> None:
+    bad = np.zeros(scen.height, dtype=bool)
+    if num_steps is not None:
+        bad |= scen["num_steps"].to_numpy() != num_steps
+    if current_step is not None:
+        bad |= scen["current_step"].to_numpy() != current_step
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(
+            f"{metric} needs {num_steps} steps with current step {current_step}; this scenario has "
+            f"{scen['num_steps'][i]} steps, current step {scen['current_step'][i]}",
+            table="scenarios",
+            scenario_id=str(scen["scenario_id"][i]),
+        )
+
+
+@dataclass(frozen=True)
+class TargetKeys:
+    """Which ground-truth rows are targets: ``scenario_id, track_id, gt_row, scenario_index`` per target."""
+
+    frame: pl.DataFrame
+
+
+def waymo_ground_truth(
+    scenarios: pa.Table | pl.DataFrame,
+    agents: pa.Table | pl.DataFrame,
+    config: WaymoMetricsConfig,
+    *,
+    target_column: str = "is_target",
+) -> tuple[WaymoGroundTruth, TargetKeys]:
+    """Waymo ground truth of a batch: every track at the current and prediction steps.
+
+    Returns:
+        the :class:`WaymoGroundTruth` (trajectory types filled for the targets) and the targets' keys.
+    Raises:
+        InputError when a scenario does not have 91 steps with current step 10 (challenge config), or
+        the grid is broken.
+    """
+    scen = _scenario_frame(scenarios)
+    _check_timing(scen, config.num_track_steps, config.current_step, "the Waymo metrics")
+    frame = _frame(agents)
+    steps = np.concatenate(([config.current_step], config.prediction_track_steps())).astype(np.int64)
+    width = steps.size
+    sub = frame.filter(pl.col("step").is_in(steps.tolist()))
+    n = _reshape_checked(sub, width, "Waymo steps", steps)
+
+    def grid(name: str, dtype: type = np.float64) -> np.ndarray:
+        return sub[name].to_numpy().astype(dtype).reshape(n, width)
+
+    valid = sub["valid"].fill_null(False).to_numpy().reshape(n, width)
+    xy = np.stack([grid("x"), grid("y")], axis=-1)
+    length = np.where(valid, np.nan_to_num(grid("length")), 0.0)
+    width_m = np.where(valid, np.nan_to_num(grid("width")), 0.0)
+    vx, vy = grid("vx")[:, 0], grid("vy")[:, 0]
+    # The op reads float velocities; invalid current states have none (speed 0).
+    speed = np.where(valid[:, 0], np.hypot(np.nan_to_num(vx), np.nan_to_num(vy)), 0.0)
+    first = sub.gather_every(width)
+    object_type = (
+        first["object_type"]
+        .replace_strict(WAYMO_OBJECT_TYPE, default=TYPE_OTHER, return_dtype=pl.Int8)
+        .to_numpy()
+        .astype(np.int8)
+    )
+    scenario_index = (
+        first.select("scenario_id")
+        .join(
+            scen.select("scenario_id", "scenario_index"), on="scenario_id", how="left", maintain_order="left"
+        )["scenario_index"]
+        .to_numpy()
+    )
+    if np.any(np.diff(scenario_index.astype(np.int64)) < 0):
+        raise InputError("agents rows are not grouped in the scenarios-table order", table="agents")
+    is_target = first[target_column].fill_null(False).to_numpy()
+
+    # Trajectory types of the targets from their whole future (independent of the measurement step).
+    trajectory_type = np.full(n, -1, dtype=np.int8)
+    target_rows = np.flatnonzero(is_target)
+    if target_rows.size:
+        fut = frame.filter(pl.col(target_column) & (pl.col("step") >= config.current_step))
+        future_width = config.num_track_steps - config.current_step
+        m = _reshape_checked(fut, future_width, "target futures", None)
+        if m != target_rows.size:
+            raise InputError("target tracks do not have every future step", table="agents")
+
+        def fgrid(name: str) -> np.ndarray:
+            return np.nan_to_num(fut[name].to_numpy().astype(np.float64)).reshape(m, future_width)
+
+        f_valid = fut["valid"].fill_null(False).to_numpy().reshape(m, future_width)
+        trajectory_type[target_rows] = classify_trajectories(
+            f_valid,
+            np.stack([fgrid("x"), fgrid("y")], axis=-1),
+            fgrid("heading"),
+            np.stack([fgrid("vx"), fgrid("vy")], axis=-1),
+            start_step=0,
+            version=config.trajectory_types,
+        )
+    gt = WaymoGroundTruth(
+        scenario_index=scenario_index.astype(np.int64),
+        valid=valid,
+        xy=xy,
+        heading=np.nan_to_num(grid("heading")),
+        length=length,
+        width=width_m,
+        speed=speed,
+        object_type=object_type,
+        trajectory_type=trajectory_type,
+    )
+    keys = first.select("scenario_id", "track_id").with_columns(
+        gt_row=pl.Series(np.arange(n, dtype=np.int64)),
+        scenario_index=pl.Series(scenario_index.astype(np.int64)),
+    )
+    return gt, TargetKeys(keys.filter(pl.Series(is_target)))
+
+
+@dataclass(frozen=True)
+class FutureGroundTruth:
+    """Future ground truth of the target tracks of a batch (Argoverse metrics).
+
+    Attributes:
+        keys: ``scenario_id, track_id, gt_row, scenario_index`` per target.
+        xy: (n, T, 2) m; valid: (n, T) bool; steps current + 1 .. current + T.
+        num_scenarios: scenarios in the batch (``scenario_index`` is in [0, num_scenarios)).
+    """
+
+    keys: TargetKeys
+    xy: np.ndarray
+    valid: np.ndarray
+    num_scenarios: int
+
+
+def future_ground_truth(
+    scenarios: pa.Table | pl.DataFrame,
+    agents: pa.Table | pl.DataFrame,
+    horizon: int,
+    *,
+    target_column: str = "is_target",
+    metric: str = "the metric",
+) -> FutureGroundTruth:
+    """The next ``horizon`` steps after each scenario's current step, for the target tracks.
+
+    Raises:
+        InputError when a scenario has fewer than ``horizon`` future steps or the grid is broken.
+    """
+    scen = _scenario_frame(scenarios)
+    short = (scen["num_steps"] - scen["current_step"] - 1 < horizon).to_numpy()
+    if short.any():
+        i = int(np.flatnonzero(short)[0])
+        raise InputError(
+            f"{metric} scores {horizon} future steps; this scenario has only "
+            f"{scen['num_steps'][i] - scen['current_step'][i] - 1}",
+            table="scenarios",
+            scenario_id=str(scen["scenario_id"][i]),
+        )
+    frame = _frame(agents).filter(pl.col(target_column).fill_null(False))
+    frame = frame.join(
+        scen.select("scenario_id", "current_step", "scenario_index"),
+        on="scenario_id",
+        how="left",
+        maintain_order="left",
+    )
+    rel = pl.col("step") - pl.col("current_step")
+    sub = frame.filter((rel >= 1) & (rel <= horizon))
+    n = _reshape_checked(sub, horizon, "target futures", None)
+    valid = sub["valid"].fill_null(False).to_numpy().reshape(n, horizon)
+    xy = np.stack(
+        [
+            sub["x"].to_numpy().astype(np.float64).reshape(n, horizon),
+            sub["y"].to_numpy().astype(np.float64).reshape(n, horizon),
+        ],
+        axis=-1,
+    )
+    xy = np.where(valid[..., None], xy, np.nan)
+    first = sub.gather_every(horizon)
+    keys = first.select("scenario_id", "track_id", "scenario_index").with_columns(
+        gt_row=pl.Series(np.arange(n, dtype=np.int64)), scenario_index=pl.col("scenario_index").cast(pl.Int64)
+    )
+    return FutureGroundTruth(TargetKeys(keys), xy, valid, scen.height)

@@ -1,0 +1,391 @@
+"""Straightforward per-trajectory Python implementations of the same metric definitions.
+
+They follow the official C++/Python code's control flow literally (one object, one mode, one step, one
+obstacle at a time, plain ``math``), so they serve as the oracle of the vectorised modules in the tests
+and as the named baseline of ``bench/bench_metrics.py``. They are slow on purpose; do not use them to
+score a split.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rmpdata.metrics.waymo import (
+    NUM_TRAJECTORY_TYPES,
+    OBJECT_TYPE_NAMES,
+    REPORTED_OBJECT_TYPES,
+    TrajectoryType,
+    WaymoGroundTruth,
+    WaymoMetricsConfig,
+    WaymoPredictionBatch,
+)
+
+
+def _f32(x: float) -> float:
+    return float(np.float32(x))
+
+
+def _speed_scale(speed: float, config: WaymoMetricsConfig) -> float:
+    lo, hi = config._value(config.speed_lower_bound), config._value(config.speed_upper_bound)
+    s_lo, s_hi = config._value(config.speed_scale_lower), config._value(config.speed_scale_upper)
+    if speed < lo:
+        return s_lo
+    if speed > hi:
+        return s_hi
+    return s_lo + (s_hi - s_lo) * (speed - lo) / (hi - lo)
+
+
+def _box_corners(
+    cx: float, cy: float, heading: float, length: float, width: float
+) -> list[tuple[float, float]]:
+    c, s = math.cos(heading), math.sin(heading)
+    out = []
+    for dl, dw in ((1, 1), (-1, 1), (-1, -1), (1, -1)):
+        x = cx + dl * length / 2 * c - dw * width / 2 * s
+        y = cy + dl * length / 2 * s + dw * width / 2 * c
+        out.append((x, y))
+    return out
+
+
+def _clip(subject: list[tuple[float, float]], clip: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Sutherland-Hodgman clipping of a convex polygon by a convex counter-clockwise polygon."""
+    output = subject
+    for i in range(len(clip)):
+        ax, ay = clip[i]
+        bx, by = clip[(i + 1) % len(clip)]
+        inputs, output = output, []
+        if not inputs:
+            break
+
+        def side(
+            p: tuple[float, float], ax: float = ax, ay: float = ay, bx: float = bx, by: float = by
+        ) -> float:
+            return (bx - ax) * (p[1] - ay) - (by - ay) * (p[0] - ax)
+
+        for j in range(len(inputs)):
+            cur, prev = inputs[j], inputs[j - 1]
+            sc, sp = side(cur), side(prev)
+            if sc >= 0:
+                if sp < 0:
+                    output.append(_intersect(prev, cur, sp, sc))
+                output.append(cur)
+            elif sp >= 0:
+                output.append(_intersect(prev, cur, sp, sc))
+    return output
+
+
+def _intersect(p: tuple[float, float], q: tuple[float, float], sp: float, sq: float) -> tuple[float, float]:
+    t = sp / (sp - sq)
+    return (p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]))
+
+
+def _area(poly: list[tuple[float, float]]) -> float:
+    total = 0.0
+    for i in range(len(poly)):
+        x1, y1 = poly[i - 1]
+        x2, y2 = poly[i]
+        total += x1 * y2 - x2 * y1
+    return abs(total) / 2.0
+
+
+def box_intersection_area(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """Intersection area (m^2) of two oriented boxes ``(cx, cy, heading, length, width)``."""
+    if a[3] <= 0 or a[4] <= 0 or b[3] <= 0 or b[4] <= 0:
+        return 0.0
+    return _area(_clip(_box_corners(*a), _box_corners(*b)))
+
+
+def classify_track(
+    valid: list[bool],
+    xy: list[tuple[float, float]],
+    heading: list[float],
+    velocity: list[tuple[float, float]],
+    start: int,
+    version: str = "current",
+) -> int:
+    """``ClassifyTrack`` for one track; -1 when unclassifiable."""
+    last = -1
+    for i in range(len(valid) - 1, start, -1):
+        if valid[i]:
+            last = i
+            break
+    if last == -1 or not valid[start]:
+        return -1
+    dxw = xy[last][0] - xy[start][0]
+    dyw = xy[last][1] - xy[start][1]
+    displacement = math.hypot(dxw, dyw)
+    h0 = _f32(heading[start])
+    diff = _f32(heading[last]) - h0
+    if version == "current":
+        diff = math.fmod(diff + math.pi, 2 * math.pi)
+        diff = diff + math.pi if diff < 0 else diff - math.pi
+    diff = _f32(diff)
+    c, s = math.cos(-h0), math.sin(-h0)
+    dx = _f32(c * dxw - s * dyw)
+    dy = _f32(s * dxw + c * dyw)
+    speed = max(
+        math.hypot(_f32(velocity[start][0]), _f32(velocity[start][1])),
+        math.hypot(_f32(velocity[last][0]), _f32(velocity[last][1])),
+    )
+    speed = _f32(speed)
+    stationary_d, straight_lat, u_turn = (3.0, 2.5, 0.0) if version == "current" else (5.0, 5.0, -5.0)
+    straight_h = _f32(math.pi / 6)
+    if speed < 2.0 and displacement < stationary_d:
+        return TrajectoryType.STATIONARY
+    if abs(diff) < straight_h:
+        if abs(dy) < straight_lat:
+            return TrajectoryType.STRAIGHT
+        return TrajectoryType.STRAIGHT_RIGHT if dy < 0 else TrajectoryType.STRAIGHT_LEFT
+    if (dy < 0) if version == "current" else (diff < -straight_h and dy < 0):
+        return TrajectoryType.RIGHT_U_TURN if dx < u_turn else TrajectoryType.RIGHT_TURN
+    return TrajectoryType.LEFT_U_TURN if dx < u_turn else TrajectoryType.LEFT_TURN
+
+
+def reference_average_precision(samples: list[tuple[float, bool]], num_gt: int) -> float:
+    """The official backward walk over the PR curve, literally."""
+    if not samples:
+        return 0.0
+    samples = sorted(samples, key=lambda s: (-s[0], s[1]))
+    curve = []
+    tp = 0
+    for i, (_, is_tp) in enumerate(samples):
+        tp += int(is_tp)
+        curve.append((tp / (i + 1), tp / num_gt if num_gt else 0.0))
+    highest = curve[-1]
+    area = 0.0
+    for i in range(len(curve) - 1, -1, -1):
+        if curve[i][0] > highest[0]:
+            area += highest[0] * (highest[1] - curve[i][1])
+            highest = curve[i]
+    return area + highest[1] * highest[0]
+
+
+def reference_waymo_metrics(
+    gt: WaymoGroundTruth, preds: WaymoPredictionBatch, config: WaymoMetricsConfig | None = None
+) -> dict[str, dict[str, float]]:
+    """Waymo metrics of one batch with a Python loop per object, mode, step and obstacle.
+
+    Returns ``{"TYPE_VEHICLE_5": {"min_ade": ..., ..., "soft_map": ...}, ...}`` for the reported
+    types that have samples.
+    """
+    config = config or WaymoMetricsConfig()
+    k_max = config.max_predictions
+    per_step = [s.measurement_step for s in config.step_configurations]
+    stats: dict[tuple[int, int], dict] = {}
+    n_tracks = gt.valid.shape[0]
+    for a in range(preds.track.shape[0]):
+        row = int(preds.track[a])
+        otype = int(gt.object_type[row])
+        modes = [k for k in range(preds.xy.shape[1]) if preds.mode_valid[a, k]][:k_max]
+        traj = {
+            k: [
+                (_r(preds.xy[a, k, p, 0], config), _r(preds.xy[a, k, p, 1], config))
+                for p in range(preds.xy.shape[2])
+            ]
+            for k in modes
+        }
+        conf = {k: _r(preds.confidence[a, k], config) for k in modes}
+        scale = _speed_scale(float(gt.speed[row]), config)
+        ttype = int(gt.trajectory_type[row])
+        bucket = TrajectoryType.RIGHT_TURN if ttype == TrajectoryType.RIGHT_U_TURN else ttype
+        for m_i, m in enumerate(per_step):
+            st = stats.setdefault(
+                (otype, m), {"ade": [], "fde": [], "miss": [], "overlap": [], "pr": {}, "soft": {}, "ngt": {}}
+            )
+            # minADE / minFDE
+            best_ade, best_fde = math.inf, math.inf
+            for k in modes:
+                total, count = 0.0, 0
+                for p in range(m + 1):
+                    if gt.valid[row, 1 + p]:
+                        total += math.hypot(
+                            traj[k][p][0] - gt.xy[row, 1 + p, 0], traj[k][p][1] - gt.xy[row, 1 + p, 1]
+                        )
+                        count += 1
+                if count:
+                    best_ade = min(best_ade, total / count)
+                if gt.valid[row, 1 + m]:
+                    best_fde = min(
+                        best_fde,
+                        math.hypot(
+                            traj[k][m][0] - gt.xy[row, 1 + m, 0], traj[k][m][1] - gt.xy[row, 1 + m, 1]
+                        ),
+                    )
+            if best_ade < math.inf:
+                st["ade"].append(best_ade)
+            if best_fde < math.inf:
+                st["fde"].append(best_fde)
+
+            measured = False
+            found = False
+            for k in modes:
+                tp = _is_match(gt, row, traj[k][m], m_i, scale, config)
+                if tp is None:
+                    continue
+                if tp:
+                    found = True
+                    break
+                measured = True
+            if found:
+                st["miss"].append(0.0)
+            elif measured:
+                st["miss"].append(1.0)
+
+            # Overlap with the most confident mode.
+            total_conf = sum(conf.values())
+            norm = {k: (1.0 / len(modes) if total_conf == 0 else conf[k] / total_conf) for k in modes}
+            chosen = max(modes, key=lambda k: (norm[k], -k))
+            path = traj[chosen]
+            overlap = 0.0
+            for p in range(m + 1):
+                if overlap:
+                    break
+                if p == 0:
+                    h = math.atan2(path[1][1] - path[0][1], path[1][0] - path[0][0])
+                elif p == len(path) - 1:
+                    h = math.atan2(path[p][1] - path[p - 1][1], path[p][0] - path[p - 1][0])
+                else:
+                    a1 = math.atan2(path[p + 1][1] - path[p][1], path[p + 1][0] - path[p][0])
+                    a2 = math.atan2(path[p][1] - path[p - 1][1], path[p][0] - path[p - 1][0])
+                    if config.overlap_heading == "circular":
+                        h = math.atan2(math.sin(a1) + math.sin(a2), math.cos(a1) + math.cos(a2))
+                    else:
+                        h = (a1 + a2) / 2
+                box = (path[p][0], path[p][1], h, float(gt.length[row, 1 + p]), float(gt.width[row, 1 + p]))
+                for o in range(n_tracks):
+                    if gt.scenario_index[o] != gt.scenario_index[row] or o == row or not gt.valid[o, 0]:
+                        continue
+                    if not gt.valid[o, 1 + p]:
+                        continue
+                    other = (
+                        float(gt.xy[o, 1 + p, 0]),
+                        float(gt.xy[o, 1 + p, 1]),
+                        _f32(gt.heading[o, 1 + p]),
+                        float(gt.length[o, 1 + p]),
+                        float(gt.width[o, 1 + p]),
+                    )
+                    if box_intersection_area(box, other) > 0:
+                        overlap = 1.0
+                        break
+            st["overlap"].append(overlap)
+
+            # mAP / Soft mAP samples.
+            if bucket < 0:
+                continue
+            order = sorted(modes, key=lambda k: -conf[k])
+            taken = False
+            already = False
+            for k in order:
+                tp = _is_match(gt, row, traj[k][m], m_i, scale, config)
+                if tp is None:
+                    continue
+                st["pr"].setdefault(bucket, []).append((conf[k], tp and not already))
+                if not (tp and already):
+                    st["soft"].setdefault(bucket, []).append((conf[k], tp and not already))
+                already = already or tp
+                taken = True
+            if taken:
+                st["ngt"][bucket] = st["ngt"].get(bucket, 0) + 1
+    out: dict[str, dict[str, float]] = {}
+    for (otype, m), st in stats.items():
+        if otype not in REPORTED_OBJECT_TYPES:
+            continue
+
+        def mean(v: list[float]) -> float:
+            return sum(v) / len(v) if v else 0.0
+
+        def m_ap(samples: dict, ngt: dict = st["ngt"]) -> float:
+            aps = [
+                reference_average_precision(samples[b], ngt.get(b, 0))
+                for b in range(NUM_TRAJECTORY_TYPES)
+                if samples.get(b)
+            ]
+            return sum(aps) / len(aps) if aps else 0.0
+
+        out[f"{OBJECT_TYPE_NAMES[otype]}_{m}"] = {
+            "min_ade": mean(st["ade"]),
+            "min_fde": mean(st["fde"]),
+            "miss_rate": mean(st["miss"]),
+            "overlap_rate": mean(st["overlap"]),
+            "map": m_ap(st["pr"]),
+            "soft_map": m_ap(st["soft"]),
+        }
+    return out
+
+
+def _is_match(
+    gt: WaymoGroundTruth,
+    row: int,
+    point: tuple[float, float],
+    m_i: int,
+    scale: float,
+    config: WaymoMetricsConfig,
+) -> bool | None:
+    """``IsTruePositive`` for one single-object joint prediction; None when not measurable."""
+    m = config.step_configurations[m_i].measurement_step
+    if not gt.valid[row, 1 + m]:
+        return None
+    dx = point[0] - gt.xy[row, 1 + m, 0]
+    dy = point[1] - gt.xy[row, 1 + m, 1]
+    h = _f32(gt.heading[row, 1 + m])
+    lon = dx * math.cos(h) + dy * math.sin(h)
+    lat = -dx * math.sin(h) + dy * math.cos(h)
+    step_cfg = config.step_configurations[m_i]
+    return not (
+        abs(lat) / scale > config._value(step_cfg.lateral_miss_threshold)
+        or abs(lon) / scale > config._value(step_cfg.longitudinal_miss_threshold)
+    )
+
+
+def _r(value: float, config: WaymoMetricsConfig) -> float:
+    return _f32(value) if config.float32_like_official else float(value)
+
+
+def reference_argoverse_single(
+    predictions: np.ndarray,
+    gt: np.ndarray,
+    probabilities: np.ndarray | None,
+    k: int,
+    miss_threshold: float = 2.0,
+    version: str = "av2",
+) -> dict[str, float]:
+    """AV1 ``get_displacement_errors_and_miss_rate`` semantics, one sequence at a time.
+
+    Args:
+        predictions: (A, M, T, 2); gt: (A, T, 2); probabilities: (A, M) or None.
+    """
+    sums: dict[str, float] = {}
+    n = predictions.shape[0]
+    for a in range(n):
+        num = min(k, predictions.shape[1])
+        if probabilities is not None:
+            order = sorted(range(predictions.shape[1]), key=lambda i: -probabilities[a, i])[:num]
+            kept = [probabilities[a, i] for i in order]
+            total = sum(kept)
+            probs = [p / total for p in kept]
+        else:
+            order = list(range(num))
+            probs = None
+        best, best_fde, best_ade = 0, math.inf, math.inf
+        for j, i in enumerate(order):
+            errs = [
+                math.hypot(predictions[a, i, t, 0] - gt[a, t, 0], predictions[a, i, t, 1] - gt[a, t, 1])
+                for t in range(gt.shape[1])
+            ]
+            if errs[-1] < best_fde:
+                best, best_fde, best_ade = j, errs[-1], sum(errs) / len(errs)
+        values = {"minADE": best_ade, "minFDE": best_fde, "MR": float(best_fde > miss_threshold)}
+        if probs is not None:
+            p = probs[best]
+            values["brier-minADE"] = best_ade + (1 - p) ** 2
+            values["brier-minFDE"] = best_fde + (1 - p) ** 2
+            if version == "av1":
+                penalty = min(-math.log(p) if p > 0 else math.inf, -math.log(0.05))
+                values["p-minADE"] = best_ade + penalty
+                values["p-minFDE"] = best_fde + penalty
+                values["p-MR"] = 1.0 if best_fde > miss_threshold else 1 - p
+        for key, v in values.items():
+            sums[key] = sums.get(key, 0.0) + v
+    return {f"{key}_{k}": v / n for key, v in sums.items()}
