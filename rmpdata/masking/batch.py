@@ -1,0 +1,358 @@
+"""A batch of tracks as dense history grids, and turning a corrupted batch back into split agents rows.
+
+Generators only ever touch the *history* (steps ``0..current_step``), so a :class:`TrackBatch` holds
+``(num_tracks, history_steps)`` grids: the truth, the parent's observation and the observation being
+corrupted, the integer noise added so far, and the id-switch step per track. :func:`split_agents`
+writes the result as rows of ``SPLIT_AGENTS_SCHEMA``: observed ``valid`` and state columns (masked rows
+get ``valid = False`` and null states), the truth beside them in ``gt_*``, future rows exactly as in
+the parent, and a new short track for every id switch.
+
+Id-switch fragments (the part of a track before its switch step ``s``) become their own tracks:
+
+- ``track_id`` ``<observed track id>~<s>``, ``track_index`` after the scenario's other tracks (in the
+  order of the tracks they came from), ``num_steps`` rows like every track;
+- ``valid`` and the state columns: what was observed of the agent at steps ``< s``; nothing after;
+- ``gt_track_id``: the true agent's id; ``gt_valid``/``gt_x``/... : the true agent's truth at steps
+  ``< s`` (the stretch the fragment stands for), ``False``/null from ``s`` on. The truth of later steps
+  is on the agent's own rows, so rows with ``gt_track_id == track_id`` reproduce the parent's truth
+  exactly, and ``observed - truth`` works on every row;
+- ``is_sdc``, ``is_target``, ``is_scored``, ``is_interest``: false; ``difficulty``, ``category``: null;
+  ``object_type``, ``source_type``, ``z`` and the box size: the agent's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from rmpdata.errors import InputError
+from rmpdata.masking import hashing
+from rmpdata.schema import OBJECT_TYPES, SPLIT_AGENTS_SCHEMA
+
+#: Columns that are nulled on masked rows.
+STATE_COLUMNS: tuple[str, ...] = ("x", "y", "z", "heading", "vx", "vy", "length", "width", "height")
+#: Columns noise acts on, and the quantum (units of the column) noise is rounded to. Powers of two, so
+#: ``value + q * quantum`` is one exact rounding, and coarse enough that ``q`` is recovered exactly from
+#: ``observed - base`` (float64 positions to well below 2**-21 m, float32 headings/velocities below 2**-13).
+NOISE_QUANTUM: dict[str, float] = {
+    "x": 2.0**-20,
+    "y": 2.0**-20,
+    "heading": 2.0**-12,
+    "vx": 2.0**-12,
+    "vy": 2.0**-12,
+}
+NOISE_COLUMNS: tuple[str, ...] = tuple(NOISE_QUANTUM)
+#: Truth column -> the parent column it copies (when the parent is not itself a split).
+TRUTH_OF: dict[str, str] = {
+    "gt_valid": "valid",
+    "gt_x": "x",
+    "gt_y": "y",
+    "gt_heading": "heading",
+    "gt_vx": "vx",
+    "gt_vy": "vy",
+    "gt_track_id": "track_id",
+}
+FRAGMENT_SEPARATOR = "~"
+UNKNOWN_TYPE_CODE = len(OBJECT_TYPES)
+
+
+@dataclass
+class TrackBatch:
+    """Tracks of consecutive scenarios that share ``num_steps`` and ``current_step``.
+
+    Attributes (N tracks, H = current_step + 1 history steps):
+        num_steps, current_step: the scenarios' step count and last observed step.
+        scenario_ids: (S,) ids of the batch's scenarios, in order.
+        track_scenario: (N,) int64 scenario of each track (index into ``scenario_ids``).
+        track_index: (N,) int32 the parent's track index.
+        keys: (N,) uint64 random keys from (seed, scenario_id, track_id) (see ``hashing``).
+        type_code: (N,) int16 index of ``object_type`` in ``OBJECT_TYPES`` (``len(OBJECT_TYPES)`` if unknown).
+        is_target, is_scored, is_sdc: (N,) bool.
+        truth_valid: (N, H) bool truth (``gt_valid`` of a parent split, else the parent's ``valid``).
+        base_valid: (N, H) bool what the parent observes.
+        valid: (N, H) bool what stays observed (generators clear entries).
+        noise: column -> (N, H) int64 noise in units of ``NOISE_QUANTUM[column]``.
+        switch_step: (N,) int32 id-switch step, -1 for none.
+    """
+
+    num_steps: int
+    current_step: int
+    scenario_ids: list[str]
+    track_scenario: np.ndarray
+    track_index: np.ndarray
+    keys: np.ndarray
+    type_code: np.ndarray
+    is_target: np.ndarray
+    is_scored: np.ndarray
+    is_sdc: np.ndarray
+    truth_valid: np.ndarray
+    base_valid: np.ndarray
+    valid: np.ndarray
+    noise: dict[str, np.ndarray] = field(default_factory=dict)
+    switch_step: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.switch_step is None:
+            self.switch_step = np.full(self.num_tracks, -1, dtype=np.int32)
+
+    @property
+    def num_tracks(self) -> int:
+        return int(self.keys.shape[0])
+
+    @property
+    def history_steps(self) -> int:
+        return self.current_step + 1
+
+    def noise_array(self, column: str) -> np.ndarray:
+        """The (N, H) int64 noise accumulator of ``column`` (created as zeros)."""
+        if column not in self.noise:
+            self.noise[column] = np.zeros((self.num_tracks, self.history_steps), dtype=np.int64)
+        return self.noise[column]
+
+
+def _bool_numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    if column.null_count:
+        column = column.fill_null(False)
+    return column.to_numpy(zero_copy_only=False)
+
+
+def _first_rows(column: pa.ChunkedArray, num_tracks: int, num_steps: int) -> pa.Array:
+    """The column's value on each track's first row."""
+    return column.take(pa.array(np.arange(num_tracks, dtype=np.int64) * num_steps)).combine_chunks()
+
+
+def track_batch(
+    agents: pa.Table,
+    scenario_ids: list[str],
+    num_steps: int,
+    current_step: int,
+    seed: int,
+    *,
+    where: str = "",
+) -> TrackBatch:
+    """Read an agents table (rows of ``scenario_ids``, in contract order) into a :class:`TrackBatch`.
+
+    Raises:
+        InputError (naming ``where``) when the rows are not a dense grid in contract order.
+    """
+    rows = agents.num_rows
+    if num_steps <= 0 or rows % num_steps:
+        raise InputError(
+            f"agents rows ({rows}) are not a whole number of {num_steps}-step tracks", file=where
+        )
+    num_tracks = rows // num_steps
+    steps = agents.column("step").to_numpy().reshape(num_tracks, num_steps)
+    if num_tracks and not np.array_equal(steps, np.broadcast_to(np.arange(num_steps), steps.shape)):
+        raise InputError(
+            "agents rows are not a dense grid ordered by track then step", file=where, table="agents"
+        )
+    scen_first = _first_rows(agents.column("scenario_id"), num_tracks, num_steps)
+    codes = pc.index_in(scen_first, value_set=pa.array(scenario_ids, type=pa.string()))
+    if codes.null_count:
+        raise InputError("agents rows name a scenario not in the scenarios table", file=where, table="agents")
+    track_scenario = codes.to_numpy(zero_copy_only=False).astype(np.int64)
+    if np.any(np.diff(track_scenario) < 0):
+        raise InputError(
+            "agents rows are not grouped by scenario in scenarios order", file=where, table="agents"
+        )
+    track_ids = _first_rows(agents.column("track_id"), num_tracks, num_steps)
+    scenario_hashes = hashing.hash_strings(scenario_ids)
+    keys = hashing.track_keys(seed, scenario_hashes[track_scenario], hashing.hash_strings(track_ids))
+    type_codes = pc.index_in(
+        _first_rows(agents.column("object_type"), num_tracks, num_steps), value_set=pa.array(OBJECT_TYPES)
+    )
+    type_code = type_codes.fill_null(UNKNOWN_TYPE_CODE).to_numpy(zero_copy_only=False).astype(np.int16)
+    history = current_step + 1
+    base_valid = _bool_numpy(agents.column("valid")).reshape(num_tracks, num_steps)[:, :history]
+    if "gt_valid" in agents.column_names:
+        truth_valid = _bool_numpy(agents.column("gt_valid")).reshape(num_tracks, num_steps)[:, :history]
+    else:
+        truth_valid = base_valid
+    return TrackBatch(
+        num_steps=num_steps,
+        current_step=current_step,
+        scenario_ids=list(scenario_ids),
+        track_scenario=track_scenario,
+        track_index=_first_rows(agents.column("track_index"), num_tracks, num_steps)
+        .to_numpy(zero_copy_only=False)
+        .astype(np.int32),
+        keys=keys,
+        type_code=type_code,
+        is_target=_bool_numpy(_first_rows(agents.column("is_target"), num_tracks, num_steps)),
+        is_scored=_bool_numpy(_first_rows(agents.column("is_scored"), num_tracks, num_steps)),
+        is_sdc=_bool_numpy(_first_rows(agents.column("is_sdc"), num_tracks, num_steps)),
+        truth_valid=np.ascontiguousarray(truth_valid),
+        base_valid=np.ascontiguousarray(base_valid),
+        valid=base_valid.copy(),
+    )
+
+
+@dataclass(frozen=True)
+class SplitLayout:
+    """Where the observation of each track ends up (derived from a corrupted batch).
+
+    Attributes:
+        kept_valid: (N, H) bool observed history left on the track's own rows.
+        fragment_tracks: (F,) int64 tracks whose id switch produced a non-empty fragment.
+        fragment_valid: (F, H) bool observed history of each fragment.
+    """
+
+    kept_valid: np.ndarray
+    fragment_tracks: np.ndarray
+    fragment_valid: np.ndarray
+
+
+def split_layout(batch: TrackBatch) -> SplitLayout:
+    """Separate each track's observation into the part it keeps and its id-switch fragment."""
+    switched = batch.switch_step >= 0
+    if not switched.any():
+        return SplitLayout(batch.valid, np.zeros(0, np.int64), np.zeros((0, batch.history_steps), bool))
+    before = np.arange(batch.history_steps)[None, :] < batch.switch_step[:, None]
+    fragment_all = batch.valid & before
+    kept = batch.valid & ~before
+    tracks = np.flatnonzero(fragment_all.any(axis=1))
+    return SplitLayout(kept, tracks, fragment_all[tracks])
+
+
+def _values_and_nulls(column: pa.ChunkedArray) -> tuple[np.ndarray, np.ndarray | None, pa.Array]:
+    array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
+    nulls = None
+    if array.null_count:
+        nulls = ~array.is_valid().to_numpy(zero_copy_only=False)
+    values = array.to_numpy(zero_copy_only=False)
+    return values, nulls, array
+
+
+def _apply_noise(
+    values: np.ndarray, q: np.ndarray, column: str, num_tracks: int, num_steps: int
+) -> np.ndarray:
+    """``values`` (flat, N*T) with ``q * quantum`` added on the history block; heading is wrapped."""
+    out = values.copy()
+    grid = out.reshape(num_tracks, num_steps)
+    history = q.shape[1]
+    noisy = grid[:, :history].astype(np.float64) + q * NOISE_QUANTUM[column]
+    if column == "heading":
+        noisy = np.mod(noisy + np.pi, 2.0 * np.pi) - np.pi
+    grid[:, :history] = noisy.astype(out.dtype)
+    return out
+
+
+def split_agents(agents: pa.Table, batch: TrackBatch) -> tuple[pa.Table, SplitLayout]:
+    """The split's agents rows for a corrupted batch (see the module docstring for fragments).
+
+    Args:
+        agents: the parent's agents rows of the batch (``AGENTS_SCHEMA`` or ``SPLIT_AGENTS_SCHEMA``).
+        batch: the corrupted batch read from them.
+
+    Returns:
+        (rows in ``SPLIT_AGENTS_SCHEMA`` and contract order, the layout of kept/fragment observations).
+    """
+    n, t, h = batch.num_tracks, batch.num_steps, batch.history_steps
+    layout = split_layout(batch)
+    parent_is_split = "gt_valid" in agents.column_names
+    valid_full = _bool_numpy(agents.column("valid")).reshape(n, t).copy()
+    masked = np.zeros((n, t), dtype=bool)
+    masked[:, :h] = batch.base_valid & ~layout.kept_valid
+    valid_full[:, :h] = layout.kept_valid
+    any_masked = bool(masked.any())
+    masked_flat = masked.ravel()
+    fragments = layout.fragment_tracks.size > 0
+    schema = SPLIT_AGENTS_SCHEMA
+    columns: dict[str, pa.Array | pa.ChunkedArray] = {}
+    fragment_state: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
+    for name in STATE_COLUMNS:
+        column = agents.column(name)
+        noisy = name in batch.noise and bool(batch.noise[name].any())
+        if not (any_masked or noisy or fragments):
+            columns[name] = column
+            continue
+        values, nulls, _ = _values_and_nulls(column)
+        if noisy:
+            values = _apply_noise(values, batch.noise[name], name, n, t)
+        if fragments:
+            fragment_state[name] = (values, nulls)
+        if any_masked or noisy:
+            mask = masked_flat if nulls is None else (masked_flat | nulls)
+            columns[name] = pa.array(values, type=schema.field(name).type, mask=mask if mask.any() else None)
+        else:
+            columns[name] = column
+    columns["valid"] = pa.array(valid_full.ravel(), type=pa.bool_())
+    for truth, source in TRUTH_OF.items():
+        columns[truth] = agents.column(truth if parent_is_split else source)
+    for f in schema:
+        if f.name not in columns:
+            columns[f.name] = agents.column(f.name)
+    table = pa.Table.from_arrays([columns[f.name] for f in schema], schema=schema)
+    if fragments:
+        table = _with_fragments(table, agents, batch, layout, fragment_state)
+    return table, layout
+
+
+def _with_fragments(
+    table: pa.Table,
+    agents: pa.Table,
+    batch: TrackBatch,
+    layout: SplitLayout,
+    state: dict[str, tuple[np.ndarray, np.ndarray | None]],
+) -> pa.Table:
+    """Append the id-switch fragments as new tracks and restore contract order."""
+    t, h = batch.num_steps, batch.history_steps
+    tracks = layout.fragment_tracks
+    count = tracks.size
+    rows = (tracks[:, None] * t + np.arange(t)[None, :]).ravel()
+    row_index = pa.array(rows)
+    frag_valid = np.zeros((count, t), dtype=bool)
+    frag_valid[:, :h] = layout.fragment_valid
+    frag_valid_flat = frag_valid.ravel()
+    switch = batch.switch_step[tracks].astype(np.int64)
+    covered = (np.arange(t)[None, :] < switch[:, None]).ravel()  # steps the fragment stands for
+    schema = SPLIT_AGENTS_SCHEMA
+    cols: dict[str, pa.Array] = {}
+    for name, (values, nulls) in state.items():
+        mask = ~frag_valid_flat if nulls is None else (~frag_valid_flat | nulls[rows])
+        cols[name] = pa.array(values[rows], type=schema.field(name).type, mask=mask)
+    cols["valid"] = pa.array(frag_valid_flat, type=pa.bool_())
+    # New ids: "<observed id>~<switch step>", vectorised.
+    first_rows = pa.array(tracks * t)
+    source_ids = table.column("track_id").take(first_rows).combine_chunks()
+    new_ids = pc.binary_join_element_wise(
+        source_ids, pc.cast(pa.array(switch), pa.string()), FRAGMENT_SEPARATOR
+    )
+    cols["track_id"] = new_ids.take(pa.array(np.repeat(np.arange(count), t)))
+    per_scenario = np.bincount(batch.track_scenario, minlength=len(batch.scenario_ids))
+    frag_scenario = batch.track_scenario[tracks]
+    rank = np.arange(count) - np.searchsorted(frag_scenario, frag_scenario, side="left")
+    new_index = per_scenario[frag_scenario] + rank
+    cols["track_index"] = pa.array(np.repeat(new_index, t).astype(np.int32))
+    for name in ("is_sdc", "is_target", "is_scored", "is_interest"):
+        cols[name] = pa.array(np.zeros(count * t, dtype=bool))
+    for name in ("difficulty", "category"):
+        cols[name] = pa.nulls(count * t, type=schema.field(name).type)
+    truth_valid = _bool_numpy(table.column("gt_valid").take(row_index)) & covered
+    cols["gt_valid"] = pa.array(truth_valid, type=pa.bool_())
+    for name in ("gt_x", "gt_y", "gt_heading", "gt_vx", "gt_vy"):
+        values, nulls, _ = _values_and_nulls(table.column(name).take(row_index))
+        mask = ~covered if nulls is None else (~covered | nulls)
+        cols[name] = pa.array(values, type=schema.field(name).type, mask=mask)
+    for f in schema:
+        if f.name not in cols:
+            cols[f.name] = table.column(f.name).take(row_index).combine_chunks()
+    fragment_table = pa.Table.from_arrays([cols[f.name] for f in schema], schema=schema)
+    # Contract order: by scenario, then track_index (fragments come after their scenario's tracks).
+    order = np.lexsort(
+        (
+            np.concatenate([batch.track_index.astype(np.int64), new_index.astype(np.int64)]),
+            np.concatenate([batch.track_scenario, frag_scenario]),
+        )
+    )
+    combined = pa.concat_tables([table, fragment_table])
+    take = (order[:, None] * t + np.arange(t)[None, :]).ravel()
+    return combined.take(pa.array(take))
+
+
+def fragment_counts(batch: TrackBatch, layout: SplitLayout) -> np.ndarray:
+    """(S,) int64 number of fragment tracks added to each scenario of the batch."""
+    return np.bincount(batch.track_scenario[layout.fragment_tracks], minlength=len(batch.scenario_ids))

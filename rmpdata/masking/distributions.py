@@ -1,0 +1,131 @@
+"""Integer distributions for generator parameters (truncation lengths, gap counts, gap lengths).
+
+A parameter is written in a pipeline file as one of:
+
+- an integer: ``gap_length = 3`` (always 3);
+- ``{uniform = [lo, hi]}``: uniform on ``lo..hi`` inclusive;
+- ``{values = [1, 2, 5], weights = [0.5, 0.3, 0.2]}``: categorical (weights are normalised);
+- ``{poisson = 1.5, max = 10}``: Poisson truncated at ``max`` (the tail mass goes to ``max``).
+
+Sampling is by inverse CDF on a uniform draw, so it is vectorised and deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+class DistributionError(ValueError):
+    """A distribution spec that cannot be parsed; the message names the field."""
+
+
+@dataclass(frozen=True)
+class IntDistribution:
+    """A distribution over integers, kept as (sorted values, probabilities).
+
+    Attributes:
+        values: (K,) distinct integers, ascending.
+        probabilities: (K,) probabilities summing to 1.
+    """
+
+    values: tuple[int, ...]
+    probabilities: tuple[float, ...]
+
+    @classmethod
+    def fixed(cls, value: int) -> IntDistribution:
+        return cls((int(value),), (1.0,))
+
+    @classmethod
+    def categorical(cls, values: Any, weights: Any, *, field: str = "value") -> IntDistribution:
+        """A categorical distribution; zero-weight values are dropped, duplicates merged."""
+        vals = np.asarray(values)
+        wts = np.asarray(weights, dtype=np.float64)
+        if vals.ndim != 1 or wts.shape != vals.shape or vals.size == 0:
+            raise DistributionError(f"{field}: values and weights must be non-empty lists of equal length")
+        if not np.all(np.isfinite(wts)) or np.any(wts < 0) or wts.sum() <= 0:
+            raise DistributionError(f"{field}: weights must be finite, >= 0 and not all 0")
+        if not np.all(np.equal(np.mod(vals, 1), 0)):
+            raise DistributionError(f"{field}: values must be integers")
+        vals = vals.astype(np.int64)
+        uniq, inverse = np.unique(vals, return_inverse=True)
+        summed = np.bincount(inverse, weights=wts, minlength=uniq.size)
+        keep = summed > 0
+        probs = summed[keep] / summed[keep].sum()
+        return cls(tuple(int(v) for v in uniq[keep]), tuple(float(p) for p in probs))
+
+    @classmethod
+    def parse(cls, spec: Any, *, field: str) -> IntDistribution:
+        """Parse a spec (see the module docstring); ``field`` names the parameter in errors."""
+        if isinstance(spec, IntDistribution):
+            return spec
+        if isinstance(spec, bool):
+            raise DistributionError(f"{field}: expected an integer or a distribution, got {spec!r}")
+        if isinstance(spec, int) or (isinstance(spec, float) and spec.is_integer()):
+            return cls.fixed(int(spec))
+        if not isinstance(spec, dict):
+            raise DistributionError(f"{field}: expected an integer or a distribution table, got {spec!r}")
+        keys = set(spec)
+        if keys == {"uniform"}:
+            bounds = spec["uniform"]
+            if not (isinstance(bounds, (list, tuple)) and len(bounds) == 2):
+                raise DistributionError(f"{field}: uniform needs [lo, hi]")
+            lo, hi = (int(b) for b in bounds)
+            if hi < lo:
+                raise DistributionError(f"{field}: uniform [lo, hi] needs lo <= hi, got [{lo}, {hi}]")
+            return cls(tuple(range(lo, hi + 1)), tuple([1.0 / (hi - lo + 1)] * (hi - lo + 1)))
+        if keys == {"values", "weights"}:
+            return cls.categorical(spec["values"], spec["weights"], field=field)
+        if keys in ({"poisson"}, {"poisson", "max"}):
+            lam = float(spec["poisson"])
+            if not lam >= 0 or not math.isfinite(lam):
+                raise DistributionError(f"{field}: poisson rate must be a finite number >= 0")
+            top = int(spec.get("max", max(10, math.ceil(lam + 10 * math.sqrt(lam + 1)))))
+            ks = np.arange(top + 1)
+            log_pmf = (
+                ks * math.log(lam) - lam - np.array([math.lgamma(k + 1) for k in ks]) if lam > 0 else None
+            )
+            pmf = np.exp(log_pmf) if log_pmf is not None else (ks == 0).astype(np.float64)
+            pmf[-1] += max(0.0, 1.0 - pmf.sum())  # truncated tail folded into the cap
+            return cls.categorical(ks, pmf, field=field)
+        raise DistributionError(
+            f"{field}: unknown distribution {spec!r}; use an integer, {{uniform = [lo, hi]}}, "
+            "{values = [...], weights = [...]} or {poisson = rate, max = cap}"
+        )
+
+    @property
+    def min(self) -> int:
+        return self.values[0]
+
+    @property
+    def max(self) -> int:
+        return self.values[-1]
+
+    @property
+    def mean(self) -> float:
+        return float(np.dot(self.values, self.probabilities))
+
+    def sample(self, u: np.ndarray) -> np.ndarray:
+        """Inverse-CDF samples.
+
+        Args:
+            u: uniforms in [0, 1), any shape.
+
+        Returns:
+            int64 array of the same shape.
+        """
+        values = np.asarray(self.values, dtype=np.int64)
+        if values.size == 1:
+            return np.full(np.shape(u), values[0], dtype=np.int64)
+        cdf = np.cumsum(np.asarray(self.probabilities, dtype=np.float64))
+        index = np.searchsorted(cdf[:-1], u, side="right")
+        return values[index]
+
+    def to_json(self) -> int | dict[str, list]:
+        """The canonical spec: an integer when fixed, else ``{values, weights}``."""
+        if len(self.values) == 1:
+            return self.values[0]
+        return {"values": list(self.values), "weights": list(self.probabilities)}

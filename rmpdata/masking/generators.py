@@ -1,0 +1,236 @@
+"""The corruption generators, each a vectorised function over a :class:`TrackBatch`'s history grids.
+
+Each function ``(batch, config, stream) -> None`` clears entries of ``batch.valid`` (or adds to
+``batch.noise`` / sets ``batch.switch_step``) for the agents ``config`` selects; it never touches the
+future, never makes a step observed that was not, and draws all its random numbers from
+``hashing`` with the track keys and its ``stream``, so a track's result depends only on (seed,
+scenario_id, track_id, generator position and name, step).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from rmpdata.masking import hashing
+from rmpdata.masking.batch import NOISE_QUANTUM, UNKNOWN_TYPE_CODE, TrackBatch
+from rmpdata.masking.config import (
+    Downsample,
+    DropAgent,
+    GeneratorConfig,
+    IdSwitch,
+    Noise,
+    Occlusion,
+    Pipeline,
+    RandomSteps,
+    Truncate,
+)
+from rmpdata.schema import OBJECT_TYPES
+
+
+def selected_tracks(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:
+    """(N,) bool: the tracks ``config.agents`` / ``types`` / ``include_sdc`` select."""
+    group = config.agents
+    if group == "all":
+        chosen = np.ones(batch.num_tracks, dtype=bool)
+    elif group == "targets":
+        chosen = batch.is_target.copy()
+    elif group == "scored":
+        chosen = batch.is_scored.copy()
+    elif group == "non_targets":
+        chosen = ~batch.is_target
+    else:  # checked when the config was built
+        raise ValueError(f"unknown agent group {group!r}")
+    if not config.include_sdc:
+        chosen &= ~batch.is_sdc
+    if config.types:
+        codes = np.array([OBJECT_TYPES.index(t) for t in config.types], dtype=np.int16)
+        chosen &= np.isin(batch.type_code, codes)
+    return chosen
+
+
+def kept_current(batch: TrackBatch, config: GeneratorConfig, selected: np.ndarray) -> np.ndarray:
+    """(N,) bool: selected tracks whose current step must stay observed."""
+    if config.keep_current is None:
+        return selected & (batch.is_target | batch.is_scored)
+    if config.keep_current:
+        return selected.copy()
+    return np.zeros_like(selected)
+
+
+def eligible_steps(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:
+    """(N, H) bool: observed history steps of selected tracks that the generator may drop."""
+    selected = selected_tracks(batch, config)
+    eligible = batch.valid & selected[:, None]
+    keep = kept_current(batch, config, selected)
+    eligible[:, batch.current_step] &= ~keep
+    return eligible
+
+
+def _track_uniforms(batch: TrackBatch, stream: np.uint64, count: int) -> np.ndarray:
+    return hashing.uniform(batch.keys, stream, hashing.track_counters(count))
+
+
+def random_steps(batch: TrackBatch, config: RandomSteps, stream: np.uint64) -> None:
+    """Drop each eligible step with probability ``ratio``, or exactly ``floor(ratio * n + 0.5)`` of a
+    track's ``n`` eligible steps (``exact``)."""
+    eligible = eligible_steps(batch, config)
+    u = hashing.uniform(batch.keys, stream, hashing.step_counters(batch.history_steps, 0))
+    if config.exact:
+        count = np.floor(config.ratio * eligible.sum(axis=1) + 0.5).astype(np.int64)
+        score = np.where(eligible, u, 2.0)  # ineligible steps sort last
+        rank = np.argsort(np.argsort(score, axis=1, kind="stable"), axis=1, kind="stable")
+        drop = eligible & (rank < count[:, None])
+    else:
+        drop = eligible & (u < config.ratio)
+    batch.valid &= ~drop
+
+
+def truncate(batch: TrackBatch, config: Truncate, stream: np.uint64) -> None:
+    """Late detection: steps before ``current_step - length + 1`` are dropped (``length`` drawn per track)."""
+    eligible = eligible_steps(batch, config)
+    length = config.length.sample(_track_uniforms(batch, stream, 1)[:, 0])
+    first_kept = batch.history_steps - length
+    drop = eligible & (np.arange(batch.history_steps)[None, :] < first_kept[:, None])
+    batch.valid &= ~drop
+
+
+def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First and last observed step of each row of ``valid`` (N, H) and whether it has any.
+
+    Returns:
+        (first (N,) int64, last (N,) int64, any (N,) bool); first = last = -1 where nothing is observed.
+    """
+    any_obs = valid.any(axis=1)
+    h = valid.shape[1]
+    first = np.where(any_obs, np.argmax(valid, axis=1), -1)
+    last = np.where(any_obs, h - 1 - np.argmax(valid[:, ::-1], axis=1), -1)
+    return first.astype(np.int64), last.astype(np.int64), any_obs
+
+
+def occlusion(batch: TrackBatch, config: Occlusion, stream: np.uint64) -> None:
+    """Place ``gap_count`` non-overlapping gaps of ``gap_length`` steps strictly between the first and
+    last observed history step of each selected track (at least one observed step between gaps)."""
+    selected = selected_tracks(batch, config)
+    max_gaps = config.gap_count.max
+    if max_gaps == 0 or not selected.any():
+        return
+    idx = np.flatnonzero(selected)
+    keys = batch.keys[idx]
+    draws = hashing.uniform(keys, stream, hashing.track_counters(1 + 2 * max_gaps))
+    count = config.gap_count.sample(draws[:, 0])
+    lengths = config.gap_length.sample(draws[:, 1 : 1 + max_gaps])  # (n, G)
+    valid = batch.valid[idx]
+    first, last, _ = observed_span(valid)
+    interior = np.maximum(last - first - 1, 0)
+    # Steps needed by the first j+1 gaps: their lengths plus one observed step between neighbours.
+    need = np.cumsum(lengths, axis=1) + np.arange(max_gaps)[None, :]
+    fits = (need <= interior[:, None]) & (np.arange(max_gaps)[None, :] < count[:, None])
+    placed = fits.sum(axis=1)  # fits is a prefix: need grows with j
+    if not placed.any():
+        return
+    total_need = np.where(
+        placed > 0, np.take_along_axis(need, np.maximum(placed - 1, 0)[:, None], 1)[:, 0], 0
+    )
+    slack = interior - total_need
+    offset_u = np.where(np.arange(max_gaps)[None, :] < placed[:, None], draws[:, 1 + max_gaps :], 2.0)
+    offset_u = np.sort(offset_u, axis=1)
+    offsets = np.floor(np.minimum(offset_u, 1.0) * (slack[:, None] + 1)).astype(np.int64)
+    offsets = np.minimum(offsets, slack[:, None])
+    before = np.cumsum(lengths + 1, axis=1) - (lengths + 1)  # room taken by earlier gaps
+    starts = first[:, None] + 1 + offsets + before
+    steps = np.arange(batch.history_steps)[None, :]
+    drop = np.zeros_like(valid)
+    for j in range(max_gaps):  # loop over gap slots (a handful), vectorised over tracks
+        on = (placed > j)[:, None]
+        drop |= on & (steps >= starts[:, j : j + 1]) & (steps < starts[:, j : j + 1] + lengths[:, j : j + 1])
+    batch.valid[idx] = valid & ~drop
+
+
+def id_switch(batch: TrackBatch, config: IdSwitch, stream: np.uint64) -> None:
+    """Pick, with ``probability``, a switch step among a track's observed history steps after its first."""
+    selected = selected_tracks(batch, config) & (batch.switch_step < 0)
+    draws = _track_uniforms(batch, stream, 2)
+    observed = batch.valid.sum(axis=1)
+    candidates = selected & (draws[:, 0] < config.probability) & (observed >= 2)
+    if not candidates.any():
+        return
+    idx = np.flatnonzero(candidates)
+    choices = observed[idx] - 1
+    rank = np.minimum(np.floor(draws[idx, 1] * choices).astype(np.int64), choices - 1) + 2
+    cumulative = np.cumsum(batch.valid[idx], axis=1)
+    batch.switch_step[idx] = np.argmax(cumulative >= rank[:, None], axis=1).astype(np.int32)
+
+
+def drop_agent(batch: TrackBatch, config: DropAgent, stream: np.uint64) -> None:
+    """Miss a selected agent for its whole history with ``probability`` (its current step kept if kept)."""
+    eligible = eligible_steps(batch, config)
+    dropped = _track_uniforms(batch, stream, 1)[:, 0] < config.probability
+    batch.valid &= ~(eligible & dropped[:, None])
+
+
+def downsample(batch: TrackBatch, config: Downsample, stream: np.uint64) -> None:
+    """Keep every ``every``-th history step counted back from the current step."""
+    eligible = eligible_steps(batch, config)
+    off_beat = (batch.current_step - np.arange(batch.history_steps)) % config.every != 0
+    batch.valid &= ~(eligible & off_beat[None, :])
+
+
+#: (column, standard-deviation field, first per-step draw number)
+_NOISE_FIELDS: tuple[tuple[str, str, int], ...] = (
+    ("x", "position_std", 0),
+    ("y", "position_std", 2),
+    ("heading", "heading_std", 4),
+    ("vx", "velocity_std", 6),
+    ("vy", "velocity_std", 8),
+)
+
+
+def noise(batch: TrackBatch, config: Noise, stream: np.uint64) -> None:
+    """Add Gaussian or AR(1)/random-walk noise to the observed history states of selected tracks."""
+    selected = selected_tracks(batch, config)
+    if not selected.any():
+        return
+    idx = np.flatnonzero(selected)
+    scale_of_type = np.ones(UNKNOWN_TYPE_CODE + 1, dtype=np.float64)
+    for type_name, scale in config.type_scale:
+        scale_of_type[OBJECT_TYPES.index(type_name)] = scale
+    scale = scale_of_type[batch.type_code[idx]][:, None]
+    observed = batch.valid[idx]
+    h = batch.history_steps
+    rho = config.correlation
+    for column, std_field, draw in _NOISE_FIELDS:
+        std = float(getattr(config, std_field))
+        if std == 0.0:
+            continue
+        z = hashing.standard_normal(batch.keys[idx], stream, h, draw)
+        if config.kind == "random_walk":
+            # AR(1) over the history; rho = 1 is a pure random walk (per-step increment std).
+            innovation = 1.0 if rho >= 1.0 else np.sqrt(1.0 - rho * rho)
+            error = np.empty_like(z)
+            error[:, 0] = z[:, 0]
+            for step in range(1, h):  # loop over steps, vectorised over tracks
+                error[:, step] = rho * error[:, step - 1] + innovation * z[:, step]
+        else:
+            error = z
+        quanta = np.rint(error * (std / NOISE_QUANTUM[column]) * scale).astype(np.int64)
+        target = batch.noise_array(column)
+        target[idx] += np.where(observed, quanta, 0)
+
+
+GENERATOR_FUNCTIONS: dict[str, Callable[[TrackBatch, GeneratorConfig, np.uint64], None]] = {
+    RandomSteps.name: random_steps,
+    Truncate.name: truncate,
+    Occlusion.name: occlusion,
+    IdSwitch.name: id_switch,
+    DropAgent.name: drop_agent,
+    Downsample.name: downsample,
+    Noise.name: noise,
+}
+
+
+def apply_pipeline(batch: TrackBatch, pipeline: Pipeline) -> None:
+    """Run every generator of ``pipeline`` on ``batch`` in order (in place)."""
+    for position, config in enumerate(pipeline.generators):
+        GENERATOR_FUNCTIONS[config.name](batch, config, hashing.stream_id(position, config.name))

@@ -1,0 +1,323 @@
+"""Make a split: run a pipeline over every part of a dataset and write the result beside its truth.
+
+Part k of the split comes from part k of the parent (through ``rmpdata.stage.run_stage``, so it is
+resumable and the same for any worker count). The split keeps the parent's tables: ``agents`` in
+``SPLIT_AGENTS_SCHEMA`` (observed + ``gt_*``), ``scenarios`` with ``num_agents`` counting id-switch
+fragments, ``map`` and ``signals`` copied. ``relative_motion`` is not copied (it would describe the
+truth); recompute it on the split with ``rmpdata relative``.
+
+The manifest's ``masking`` entry holds the pipeline, the seed, the parent's manifest hash, the
+calibration (if any) and the realised figures (``rmpdata.masking.figures``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
+from rmpdata.errors import InputError, RmpdataError
+from rmpdata.masking.batch import fragment_counts, split_agents, track_batch
+from rmpdata.masking.config import ConfigError, Pipeline, load_pipeline, load_preset
+from rmpdata.masking.figures import add_figures, part_figures, summarise
+from rmpdata.masking.generators import apply_pipeline
+from rmpdata.stage import PartOutput, PartTask, StageSummary, run_stage
+
+MASK_STAGE = "mask"
+#: Tables a split copies from its parent unchanged.
+COPIED_TABLES: tuple[str, ...] = ("map", "signals")
+
+
+@dataclass(frozen=True)
+class MaskSummary:
+    """What ``mask_dataset`` did.
+
+    Attributes:
+        path: the split directory.
+        pipeline: the pipeline as run (after calibration).
+        seed: the seed.
+        realised: the realised figures (``figures.summarise``), as in the manifest.
+        stage: the stage summary (parts written / kept / failed).
+    """
+
+    path: Path
+    pipeline: Pipeline
+    seed: int
+    realised: dict[str, Any]
+    stage: StageSummary
+
+    @property
+    def ok(self) -> bool:
+        return self.stage.ok
+
+    @property
+    def observed_fraction(self) -> float | None:
+        """Observed fraction of the true history over all agents."""
+        return self.realised["observed_fraction"].get("all")
+
+    def describe(self) -> str:
+        """Human lines: the stage summary, then the realised observed fraction per group."""
+        fractions = self.realised["observed_fraction"]
+        shown = ", ".join(f"{g} {v:.3f}" for g, v in fractions.items() if v is not None)
+        lines = [self.stage.describe(), f"observed fraction of history: {shown}"]
+        if self.realised.get("switches"):
+            lines.append(f"id switches: {self.realised['switches']}")
+        if self.realised.get("noise_rms"):
+            lines.append(
+                "noise rms: " + ", ".join(f"{c} {v:.4g}" for c, v in self.realised["noise_rms"].items())
+            )
+        return "\n".join(lines)
+
+
+def _scenario_runs(scenarios: pa.Table, where: str) -> list[tuple[int, int, int, int]]:
+    """Maximal runs of consecutive scenarios with equal (num_steps, current_step).
+
+    Returns:
+        ``(first scenario, end scenario, num_steps, current_step)`` per run.
+    """
+    steps = scenarios.column("num_steps").to_numpy(zero_copy_only=False).astype(np.int64)
+    current = scenarios.column("current_step").to_numpy(zero_copy_only=False).astype(np.int64)
+    if steps.size == 0:
+        return []
+    bad = np.flatnonzero((current < 0) | (current >= steps))
+    if bad.size:
+        sid = scenarios.column("scenario_id")[int(bad[0])].as_py()
+        raise InputError("current_step is outside 0..num_steps-1", file=where, scenario_id=sid)
+    change = np.flatnonzero((np.diff(steps) != 0) | (np.diff(current) != 0)) + 1
+    bounds = np.concatenate([[0], change, [steps.size]])
+    return [(int(a), int(b), int(steps[a]), int(current[a])) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def corrupt_part(
+    tables: Mapping[str, pa.Table], pipeline: Pipeline, seed: int, *, where: str = ""
+) -> tuple[dict[str, pa.Table], dict[str, Any]]:
+    """Corrupt one part's tables with ``pipeline``.
+
+    Args:
+        tables: the parent part's tables (``scenarios`` and ``agents`` at least).
+        pipeline: the generators to run.
+        seed: the split's seed.
+        where: the part's name for errors.
+
+    Returns:
+        (the split part's tables, the part's figures (``figures.part_figures`` summed over batches)).
+    """
+    scenarios = tables["scenarios"]
+    agents = tables["agents"]
+    runs = _scenario_runs(scenarios, where)
+    num_agents = scenarios.column("num_agents").to_numpy(zero_copy_only=False).astype(np.int64)
+    steps = scenarios.column("num_steps").to_numpy(zero_copy_only=False).astype(np.int64)
+    row_offsets = np.concatenate([[0], np.cumsum(num_agents * steps)])
+    if row_offsets[-1] != agents.num_rows:
+        raise InputError(
+            f"agents has {agents.num_rows} rows but the scenarios table implies {int(row_offsets[-1])} "
+            "(num_agents x num_steps)",
+            file=where,
+            table="agents",
+        )
+    scenario_ids = scenarios.column("scenario_id").to_pylist()
+    pieces: list[pa.Table] = []
+    figures: list[dict[str, Any]] = []
+    added = np.zeros(len(scenario_ids), dtype=np.int64)
+    for first, end, num_steps, current in runs:
+        rows = agents.slice(int(row_offsets[first]), int(row_offsets[end] - row_offsets[first]))
+        batch = track_batch(rows, scenario_ids[first:end], num_steps, current, seed, where=where)
+        apply_pipeline(batch, pipeline)
+        table, layout = split_agents(rows, batch)
+        pieces.append(table)
+        figures.append(part_figures(batch, layout))
+        added[first:end] = fragment_counts(batch, layout)
+    out: dict[str, pa.Table] = {}
+    if added.any():
+        scen_columns = {name: scenarios.column(name) for name in scenarios.column_names}
+        scen_columns["num_agents"] = pa.array((num_agents + added).astype(np.int32))
+        out["scenarios"] = pa.table(scen_columns, schema=scenarios.schema)
+    else:
+        out["scenarios"] = scenarios
+    if pieces:
+        out["agents"] = pa.concat_tables(pieces) if len(pieces) > 1 else pieces[0]
+    else:
+        from rmpdata.schema import empty_table
+
+        out["agents"] = empty_table("agents", split=True)
+    for name in COPIED_TABLES:
+        if name in tables:
+            out[name] = tables[name]
+    return out, add_figures(figures)
+
+
+def _build_mask_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
+    """Worker: read part ``task.part`` of the parent, corrupt it, return the split's tables."""
+    options = task.options
+    parent = open_dataset(options["parent"])
+    names = [t for t in parent.tables if t in ("scenarios", "agents", *COPIED_TABLES)]
+    tables = parent.read_part(task.part, names)
+    pipeline = Pipeline.from_dict(options["pipeline"], source="pipeline")
+    out, figures = corrupt_part(tables, pipeline, int(options["seed"]), where=f"{parent.path}/{task.part}")
+    return PartOutput(tables=out, extra={"masking": figures})
+
+
+def resolve_pipeline(
+    config: Pipeline | str | Path | Mapping[str, Any] | None = None, preset: str | None = None
+) -> Pipeline:
+    """A pipeline from exactly one of: a :class:`Pipeline`, a dict, a TOML/JSON file path, a preset name."""
+    if (config is None) == (preset is None):
+        raise ConfigError("give exactly one of a pipeline config (--config FILE) or a preset (--preset NAME)")
+    if preset is not None:
+        return load_preset(preset)
+    if isinstance(config, Pipeline):
+        return config
+    if isinstance(config, Mapping):
+        return Pipeline.from_dict(dict(config))
+    return load_pipeline(config)
+
+
+def history_lengths(dataset: Dataset) -> list[int]:
+    """The distinct history lengths (current_step + 1) of a dataset's scenarios."""
+    frame = dataset.scenarios.select("current_step").unique().collect()
+    return sorted(int(c) + 1 for c in frame["current_step"].to_list())
+
+
+def check_pipeline_fits(pipeline: Pipeline, dataset: Dataset) -> None:
+    """Raise :class:`ConfigError` when a generator does not fit the dataset's history length(s)."""
+    for history in history_lengths(dataset):
+        pipeline.check_history(history, source=pipeline.name or "pipeline")
+
+
+def _check_parent(dataset: Dataset, out: Path, validate_parent: bool) -> None:
+    if out.resolve() == dataset.path.resolve():
+        raise RmpdataError(f"{out}: refusing to write a split over its parent dataset")
+    if dataset.path.resolve() in out.resolve().parents:
+        raise RmpdataError(f"{out}: refusing to write a split inside its parent dataset {dataset.path}")
+    if not dataset.manifest.get("complete", True):
+        raise RmpdataError(f"{dataset.path}: the dataset is incomplete (a part failed); fix it first")
+    if validate_parent:
+        from rmpdata.validate import validate
+
+        validate(dataset.path)
+
+
+def run_mask_stage(
+    dataset: Dataset,
+    out: Path,
+    pipeline: Pipeline,
+    seed: int,
+    *,
+    config_extra: Mapping[str, Any] | None = None,
+    workers: int = 1,
+    progress: bool | None = None,
+    overwrite: bool = False,
+    parts: Sequence[str] | None = None,
+) -> MaskSummary:
+    """Run the mask stage (checks already done): one task per parent part."""
+    pipeline_json = pipeline.to_json()
+    config = {"pipeline": pipeline_json, "seed": int(seed), **dict(config_extra or {})}
+    parent_hash = manifest_sha256(dataset.path)
+    records = {r["part"]: r for r in dataset.manifest.get("parts", [])}
+    tasks = []
+    for part in parts if parts is not None else dataset.parts:
+        record = records[part]
+        size = int(record["files"].get("agents", {}).get("bytes", 0))
+        options = {"parent": str(dataset.path), "pipeline": pipeline_json, "seed": int(seed)}
+        tasks.append(
+            PartTask(part=part, inputs=(f"{dataset.path}:{part}",), size_bytes=size, options=options)
+        )
+
+    def finalize_extra(records: list[dict[str, Any]]) -> dict[str, Any]:
+        total = add_figures(r.get("masking", {}) for r in records)
+        return {
+            "masking": {
+                "pipeline": pipeline_json,
+                "seed": int(seed),
+                "parent_manifest_sha256": parent_hash,
+                **dict(config_extra or {}),
+                "realised": summarise(total),
+            }
+        }
+
+    summary = run_stage(
+        tasks,
+        _build_mask_part,
+        out,
+        source=dataset.source,
+        stage=MASK_STAGE,
+        config=config,
+        parent=dataset,
+        workers=workers,
+        progress=progress,
+        overwrite=overwrite,
+        finalize_extra=finalize_extra,
+    )
+    realised = summary.manifest.get("masking", {}).get("realised", summarise({}))
+    return MaskSummary(path=Path(out), pipeline=pipeline, seed=int(seed), realised=realised, stage=summary)
+
+
+def mask_dataset(
+    dataset: Dataset | Path | str,
+    out: Path | str,
+    *,
+    config: Pipeline | str | Path | Mapping[str, Any] | None = None,
+    preset: str | None = None,
+    seed: int = 0,
+    workers: int = 1,
+    calibrate_from: Dataset | Path | str | None = None,
+    progress: bool | None = None,
+    overwrite: bool = False,
+    validate_parent: bool = True,
+) -> MaskSummary:
+    """Make a split of ``dataset`` at ``out`` (``rmpdata mask``).
+
+    Args:
+        dataset: the parent dataset (or split) directory.
+        out: the split directory (never the parent, never inside it).
+        config: a pipeline (object, dict, or TOML/JSON file); or ``preset``: a shipped preset name.
+        seed: the seed of every random draw (0 <= seed < 2**63).
+        workers: processes; the split is the same for any count.
+        calibrate_from: a reference dataset; generators with ``calibrate = true`` are fitted to it.
+        progress: a progress bar (``None``: only on a terminal).
+        overwrite: delete an existing split at ``out`` first (otherwise an interrupted run resumes).
+        validate_parent: validate the parent before any work (on by default).
+
+    Raises:
+        ConfigError / RmpdataError before any work for a bad config, a parent that fails validation,
+        or ``out`` equal to (or inside) the parent.
+    """
+    from rmpdata.masking.hashing import seed_key
+
+    try:
+        seed_key(seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
+    out = Path(out)
+    pipeline = resolve_pipeline(config, preset)
+    calibration: dict[str, Any] | None = None
+    if calibrate_from is not None:
+        from rmpdata.masking.calibrate import calibrate_pipeline
+
+        reference = calibrate_from if isinstance(calibrate_from, Dataset) else open_dataset(calibrate_from)
+        pipeline, calibration = calibrate_pipeline(pipeline, reference)
+    _check_parent(dataset, out, validate_parent)
+    check_pipeline_fits(pipeline, dataset)
+    return run_mask_stage(
+        dataset,
+        out,
+        pipeline,
+        seed,
+        config_extra={"calibration": calibration} if calibration else None,
+        workers=workers,
+        progress=progress,
+        overwrite=overwrite,
+    )
+
+
+def make_split(
+    dataset_path: Path | str, out: Path | str, *, preset: str = "rmp70", seed: int = 0, workers: int = 1
+) -> MaskSummary:
+    """The demo's entry point: a split of ``dataset_path`` with a preset; ``.observed_fraction`` is realised."""
+    return mask_dataset(dataset_path, out, preset=preset, seed=seed, workers=workers, progress=False)
