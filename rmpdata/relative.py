@@ -54,7 +54,7 @@ from rmpdata.dataset import (
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.geometry import wrap_angle
 from rmpdata.grid import agent_grid
-from rmpdata.segments import MapSegments, SegmentConfig, segment_map
+from rmpdata.segments import MapSegments, SegmentConfig, segment_config_for, segment_map
 from rmpdata.stage import show_progress
 
 TABLE = "relative_motion"
@@ -635,7 +635,8 @@ def compute_relative_motion(
         k: nearest segments per agent, or ``"all"``/``None``.
         agents: ``targets``, ``scored`` or ``all``.
         workers: processes (1: in this process).
-        segments: segmentation config (default :class:`SegmentConfig`).
+        segments: segmentation config (default: :func:`rmpdata.segments.segment_config_for` the
+            dataset's source: P 20, G 1 m, Argoverse maps densified to 0.5 m).
         progress: tqdm bar over parts (``None``: only on a terminal).
 
     Raises:
@@ -643,8 +644,9 @@ def compute_relative_motion(
         then left as it was).
     """
     started = time.perf_counter()
-    config = RelativeMotionConfig(k=parse_k(k), agents=agents, segments=segments or SegmentConfig())
     dataset = open_dataset(dataset_path)
+    segments = segments or segment_config_for(dataset.source)
+    config = RelativeMotionConfig(k=parse_k(k), agents=agents, segments=segments)
     for required in ("scenarios", "agents", "map"):
         if not dataset.has_table(required):
             raise RmpdataError(f"{dataset.path}: dataset has no {required!r} table")

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+from rmpdata.dataset import open_dataset
 from rmpdata.relative import AGENT_SETS, compute_relative_motion, parse_k
-from rmpdata.segments import SegmentConfig
+from rmpdata.segments import SegmentConfig, segment_config_for
 
 
 def _k(value: str) -> int | None:
@@ -13,6 +14,18 @@ def _k(value: str) -> int | None:
         return parse_k(value)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected a positive integer or 'all', got {value!r}") from exc
+
+
+def _densify(value: str) -> float | str | None:
+    if value in ("auto", "none"):
+        return None if value == "none" else value
+    try:
+        metres = float(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected metres, 'none' or 'auto', got {value!r}") from exc
+    if not metres > 0:
+        raise argparse.ArgumentTypeError(f"--densify must be positive, got {value!r}")
+    return metres
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,17 +53,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--max-gap", type=float, default=1.0, help="break segments at gaps over this, m (default 1)"
     )
+    parser.add_argument(
+        "--densify",
+        type=_densify,
+        default="auto",
+        help="interpolate map points so that no edge exceeds this many metres; 'none'; or 'auto' (default: "
+        "0.5 for av1/av2 maps, whose polylines are sparse vertex lists, none otherwise)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    options = {"max_points": args.max_points, "max_gap_m": args.max_gap}
+    if args.densify == "auto":
+        segments = segment_config_for(open_dataset(args.dataset).source, **options)
+    else:
+        segments = SegmentConfig(densify_m=args.densify, **options)
     summary = compute_relative_motion(
         args.dataset,
         k=args.k,
         agents=args.agents,
         workers=args.workers,
-        segments=SegmentConfig(max_points=args.max_points, max_gap_m=args.max_gap),
+        segments=segments,
         progress=False if args.quiet else None,
     )
     print(summary.describe())

@@ -19,6 +19,13 @@ Decisions (documented here because both consumers depend on them):
 - Segments do not share points: every map point belongs to exactly one segment (points are conserved);
   the edge between the last point of one segment and the first of the next belongs to neither.
 - Polygon types (crosswalk, ...) are cut like open polylines; their closing edge is not used.
+- Optional densification (``densify_m``): sources whose polylines are sparse vertex lists (Argoverse 1
+  and 2: a straight lane boundary may be two points 30 m apart, a lane centre ten points) would lose
+  almost every point to the gap rule, leaving single-point segments without direction. With
+  ``densify_m`` set, every edge longer than it first gets evenly spaced interpolated points (so no edge
+  exceeds ``densify_m``), then the cut above runs on the denser points. Original points keep their
+  exact coordinates and each is in exactly one segment; ``point_is_original`` tells them apart.
+  :func:`segment_config_for` picks 0.5 m (WOMD's own sampling) for ``av1``/``av2`` and none otherwise.
 - Direction = angle of the mean of the unit vectors of the segment's edges, in [-pi, pi). It is
   undefined for a single-point segment (stop signs, isolated points), for a segment whose points all
   coincide, and where the edge directions cancel out; there ``direction`` is 0 and ``has_direction``
@@ -52,17 +59,22 @@ class SegmentConfig:
         max_gap_m: a segment never spans two consecutive points more than this far apart (G, metres).
         balance_chunks: cut a run of ``n`` points into ``ceil(n / P)`` near-equal segments (True) or
             greedily into ``P, P, ..., rest`` (False).
+        densify_m: when set, first interpolate points so that no edge of a polyline is longer than this
+            (metres); ``None`` uses the map's points as they are.
     """
 
     max_points: int = 20
     max_gap_m: float = 1.0
     balance_chunks: bool = True
+    densify_m: float | None = None
 
     def __post_init__(self) -> None:
         if int(self.max_points) != self.max_points or self.max_points < 1:
             raise ValueError(f"max_points must be a positive integer, got {self.max_points!r}")
         if not np.isfinite(self.max_gap_m) or self.max_gap_m <= 0:
             raise ValueError(f"max_gap_m must be a positive number of metres, got {self.max_gap_m!r}")
+        if self.densify_m is not None and not (np.isfinite(self.densify_m) and self.densify_m > 0):
+            raise ValueError(f"densify_m must be a positive number of metres or None, got {self.densify_m!r}")
 
     def as_dict(self) -> dict[str, object]:
         """JSON-able form (for manifests)."""
@@ -70,15 +82,33 @@ class SegmentConfig:
             "max_points": int(self.max_points),
             "max_gap_m": float(self.max_gap_m),
             "balance_chunks": bool(self.balance_chunks),
+            "densify_m": None if self.densify_m is None else float(self.densify_m),
         }
+
+
+#: Sources whose polylines are sparse vertex lists and get densified by default (see the module docstring).
+SPARSE_POLYLINE_SOURCES: frozenset[str] = frozenset({"av1", "av2"})
+#: Spacing used for them: WOMD's own map sampling.
+DEFAULT_DENSIFY_M = 0.5
+
+
+def segment_config_for(source: str, **overrides: object) -> SegmentConfig:
+    """The default segmentation for a dataset ``source`` (``womd``, ``av1``, ``av2``, ``synthetic``).
+
+    P = 20 points and G = 1 m everywhere; Argoverse maps are first densified to 0.5 m. ``overrides``
+    replace any field.
+    """
+    densify = DEFAULT_DENSIFY_M if source in SPARSE_POLYLINE_SOURCES else None
+    fields: dict[str, object] = {"densify_m": densify, **overrides}
+    return SegmentConfig(**fields)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
 class MapSegments:
     """The segments of a map table holding one or more scenarios.
 
-    ``S`` is the number of segments, ``M`` the number of map points (rows of the map table), ``C`` the
-    number of scenarios. Segments are ordered like the map rows: by scenario (first-appearance order),
+    ``S`` is the number of segments, ``M`` the number of points (the map table's rows, plus the
+    interpolated ones when ``config.densify_m`` is set), ``C`` the number of scenarios. Segments are ordered like the map rows: by scenario (first-appearance order),
     polyline, point. Segments of scenario ``c`` are ``scenario_offsets[c]:scenario_offsets[c + 1]``.
 
     Attributes:
@@ -91,15 +121,19 @@ class MapSegments:
         polyline_id: (S,) object (str) the source polyline's id.
         type_code: (S,) int8 index of the polyline type in :data:`rmpdata.schema.POLYLINE_TYPES`.
         subtype: (S,) object (str or None) the source polyline's subtype.
-        first_row: (S,) int64 row of the segment's first point in the map table.
-        first_point_index: (S,) int32 ``point_index`` of that point within its polyline.
+        first_point: (S,) int64 position of the segment's first point in ``points``; its points are
+            ``points[first_point[s] : first_point[s] + num_points[s]]``.
+        first_point_index: (S,) int32 ``point_index`` of the map row of that point (for an
+            interpolated point: of the row it follows).
         num_points: (S,) int32 number of points (1..max_points).
         centre: (S, 2) float64 mean of the points' (x, y), metres, world frame.
         centre_z: (S,) float64 mean z of the points that have one (NaN where none has).
         direction: (S,) float64 mean edge direction, radians in [-pi, pi); 0 where undefined.
         has_direction: (S,) bool False for single-point or degenerate segments (direction undefined).
-        point_segment: (M,) int64 segment (global position, 0..S-1) of every map row.
-        points: (M, 2) float64 (x, y) of every map row, for :meth:`padded_points`.
+        points: (M, 2) float64 (x, y) of every point, metres, world frame.
+        point_segment: (M,) int64 segment (position 0..S-1 in this structure) of every point.
+        point_row: (M,) int64 map-table row of every point (for an interpolated point: the row it follows).
+        point_is_original: (M,) bool True for points that are map rows, False for interpolated ones.
     """
 
     config: SegmentConfig
@@ -111,15 +145,17 @@ class MapSegments:
     polyline_id: np.ndarray
     type_code: np.ndarray
     subtype: np.ndarray
-    first_row: np.ndarray
+    first_point: np.ndarray
     first_point_index: np.ndarray
     num_points: np.ndarray
     centre: np.ndarray
     centre_z: np.ndarray
     direction: np.ndarray
     has_direction: np.ndarray
-    point_segment: np.ndarray = field(repr=False)
     points: np.ndarray = field(repr=False)
+    point_segment: np.ndarray = field(repr=False)
+    point_row: np.ndarray = field(repr=False)
+    point_is_original: np.ndarray = field(repr=False)
 
     def __len__(self) -> int:
         return int(self.segment_index.shape[0])
@@ -130,11 +166,12 @@ class MapSegments:
         return np.asarray(POLYLINE_TYPES, dtype=object)[self.type_code]
 
     def scenario(self, index: int) -> MapSegments:
-        """The segments of scenario ``scenario_ids[index]`` alone (``point_segment``/``points`` re-based)."""
+        """The segments of scenario ``scenario_ids[index]`` alone (point positions and rows re-based)."""
         start, stop = int(self.scenario_offsets[index]), int(self.scenario_offsets[index + 1])
-        # Map rows are grouped by scenario, so the scenario's points are one contiguous row range.
-        row0 = int(self.first_row[start]) if stop > start else 0
-        row1 = int(self.first_row[stop - 1] + self.num_points[stop - 1]) if stop > start else 0
+        # Points are grouped by scenario, so the scenario's points are one contiguous range.
+        p0 = int(self.first_point[start]) if stop > start else 0
+        p1 = int(self.first_point[stop - 1] + self.num_points[stop - 1]) if stop > start else 0
+        row0 = int(self.point_row[p0]) if stop > start else 0
         return MapSegments(
             config=self.config,
             scenario_ids=(self.scenario_ids[index],),
@@ -145,33 +182,34 @@ class MapSegments:
             polyline_id=self.polyline_id[start:stop],
             type_code=self.type_code[start:stop],
             subtype=self.subtype[start:stop],
-            first_row=self.first_row[start:stop] - row0,
+            first_point=self.first_point[start:stop] - p0,
             first_point_index=self.first_point_index[start:stop],
             num_points=self.num_points[start:stop],
             centre=self.centre[start:stop],
             centre_z=self.centre_z[start:stop],
             direction=self.direction[start:stop],
             has_direction=self.has_direction[start:stop],
-            point_segment=self.point_segment[row0:row1] - start,
-            points=self.points[row0:row1],
+            points=self.points[p0:p1],
+            point_segment=self.point_segment[p0:p1] - start,
+            point_row=self.point_row[p0:p1] - row0,
+            point_is_original=self.point_is_original[p0:p1],
         )
 
-    def padded_rows(self) -> tuple[np.ndarray, np.ndarray]:
-        """Map-table rows of every segment's points, padded to ``max_points``.
+    def padded_point_indices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions in ``points`` of every segment's points, padded to ``max_points``.
 
         Returns:
-            rows: (S, P) int64 row in the map table (0 where padded).
+            indices: (S, P) int64 (0 where padded).
             mask: (S, P) bool True for a real point.
         """
         offsets = np.arange(self.config.max_points, dtype=np.int64)
         mask = offsets[None, :] < self.num_points[:, None]
-        rows = np.where(mask, self.first_row[:, None] + offsets[None, :], 0)
-        return rows, mask
+        return np.where(mask, self.first_point[:, None] + offsets[None, :], 0), mask
 
     def padded_points(self) -> tuple[np.ndarray, np.ndarray]:
-        """(x, y) of every segment's points, padded: ((S, P, 2) float64 metres, zeros where padded; (S, P) bool mask)."""
-        rows, mask = self.padded_rows()
-        points = self.points[rows] if len(self.points) else np.zeros((*rows.shape, 2))
+        """Every segment's (x, y) points, padded: ((S, P, 2) float64 metres, 0 where padded; (S, P) bool mask)."""
+        indices, mask = self.padded_point_indices()
+        points = self.points[indices] if len(self.points) else np.zeros((*indices.shape, 2))
         return np.where(mask[..., None], points, 0.0), mask
 
 
@@ -223,16 +261,50 @@ def _empty_segments(config: SegmentConfig, scenario_ids: tuple[str, ...]) -> Map
         polyline_id=np.zeros(0, dtype=object),
         type_code=np.zeros(0, dtype=np.int8),
         subtype=np.zeros(0, dtype=object),
-        first_row=np.zeros(0, dtype=np.int64),
+        first_point=np.zeros(0, dtype=np.int64),
         first_point_index=empty_int,
         num_points=empty_int,
         centre=np.zeros((0, 2)),
         centre_z=np.zeros(0),
         direction=np.zeros(0),
         has_direction=np.zeros(0, dtype=bool),
-        point_segment=np.zeros(0, dtype=np.int64),
         points=np.zeros((0, 2)),
+        point_segment=np.zeros(0, dtype=np.int64),
+        point_row=np.zeros(0, dtype=np.int64),
+        point_is_original=np.zeros(0, dtype=bool),
     )
+
+
+def _densify(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, same_polyline: np.ndarray, spacing: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Interpolate points on every edge longer than ``spacing``.
+
+    Args:
+        x, y, z: (M,) float64 points (z may be NaN).
+        same_polyline: (M - 1,) bool edge i (row i -> i + 1) lies inside one polyline.
+        spacing: the longest edge allowed, metres.
+
+    Returns:
+        ``(x, y, z, row)`` for the M' >= M points; ``row`` (M',) int64 is the map row each point is or follows.
+    """
+    length = np.hypot(np.diff(x), np.diff(y))
+    inserted = np.zeros(x.shape[0], dtype=np.int64)
+    long_edge = same_polyline & (length > spacing)
+    inserted[:-1][long_edge] = np.ceil(length[long_edge] / spacing).astype(np.int64) - 1
+    pieces = inserted + 1
+    row = np.repeat(np.arange(x.shape[0], dtype=np.int64), pieces)
+    starts = np.cumsum(pieces) - pieces
+    fraction = (np.arange(row.shape[0]) - starts[row]) / pieces[row]  # 0 for original points: exact
+    after = np.minimum(row + 1, x.shape[0] - 1)
+
+    def lerp(values: np.ndarray) -> np.ndarray:
+        out = values[row].copy()
+        moved = fraction > 0
+        out[moved] += fraction[moved] * (values[after[moved]] - values[row[moved]])
+        return out
+
+    return lerp(x), lerp(y), lerp(z), row
 
 
 def segment_map(
@@ -311,15 +383,32 @@ def segment_map(
             scenario_id=own_ids[codes[row]],
         )
 
+    z = np.asarray(table.column("z").to_numpy(), dtype=np.float64) if "z" in table.column_names else None
+    if config.densify_m is not None:
+        x, y, z_dense, row_of = _densify(
+            x, y, np.full(num_rows, np.nan) if z is None else z, same_polyline, config.densify_m
+        )
+        z = None if z is None else z_dense
+        num_points_total = x.shape[0]
+        same_polyline = (codes[row_of[1:]] == codes[row_of[:-1]]) & (
+            polyline[row_of[1:]] == polyline[row_of[:-1]]
+        )
+        is_original = np.ones(num_points_total, dtype=bool)
+        is_original[1:] = row_of[1:] != row_of[:-1]
+    else:
+        num_points_total = num_rows
+        row_of = np.arange(num_rows, dtype=np.int64)
+        is_original = np.ones(num_rows, dtype=bool)
+
     # A "run" is a maximal stretch of a polyline without a gap over max_gap_m.
     step_x, step_y = np.diff(x), np.diff(y)
     step_length = np.hypot(step_x, step_y)
-    run_start = np.ones(num_rows, dtype=bool)
+    run_start = np.ones(num_points_total, dtype=bool)
     run_start[1:] = ~same_polyline | (step_length > config.max_gap_m)
     run_first = np.flatnonzero(run_start)
-    run_length = np.diff(np.append(run_first, num_rows))
+    run_length = np.diff(np.append(run_first, num_points_total))
     run_of = np.cumsum(run_start) - 1
-    position_in_run = np.arange(num_rows) - run_first[run_of]
+    position_in_run = np.arange(num_points_total) - run_first[run_of]
     if config.balance_chunks:
         chunks = -(-run_length // config.max_points)  # ceil
         chunk = position_in_run * chunks[run_of] // run_length[run_of]
@@ -327,16 +416,17 @@ def segment_map(
         chunk = position_in_run // config.max_points
     segment_start = run_start.copy()
     segment_start[1:] |= chunk[1:] != chunk[:-1]
-    first_row = np.flatnonzero(segment_start)
-    num_segments = first_row.size
-    num_points = np.diff(np.append(first_row, num_rows))
+    first_point = np.flatnonzero(segment_start)
+    num_segments = first_point.size
+    num_points = np.diff(np.append(first_point, num_points_total))
     point_segment = np.cumsum(segment_start) - 1
+    first_row = row_of[first_point]
 
     centre = (
-        np.stack([np.add.reduceat(x, first_row), np.add.reduceat(y, first_row)], axis=1) / num_points[:, None]
+        np.stack([np.add.reduceat(x, first_point), np.add.reduceat(y, first_point)], axis=1)
+        / num_points[:, None]
     )
-    if "z" in table.column_names:
-        z = np.asarray(table.column("z").to_numpy(), dtype=np.float64)  # nulls -> NaN
+    if z is not None:  # nulls are NaN: the mean of the points that have a z
         has_z = np.isfinite(z)
         z_sum = np.bincount(point_segment, weights=np.where(has_z, z, 0.0), minlength=num_segments)
         z_count = np.bincount(point_segment, weights=has_z, minlength=num_segments)
@@ -395,13 +485,15 @@ def segment_map(
         polyline_id=polyline_id,
         type_code=type_code,
         subtype=subtype,
-        first_row=first_row.astype(np.int64),
+        first_point=first_point.astype(np.int64),
         first_point_index=point[first_row].astype(np.int32),
         num_points=num_points.astype(np.int32),
         centre=centre,
         centre_z=centre_z,
         direction=direction,
         has_direction=has_direction,
-        point_segment=point_segment.astype(np.int64),
         points=np.stack([x, y], axis=1),
+        point_segment=point_segment.astype(np.int64),
+        point_row=row_of,
+        point_is_original=is_original,
     )

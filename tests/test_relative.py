@@ -10,6 +10,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+import test_segments
 from factories import tiny_scenes
 
 import rmpdata
@@ -26,6 +27,9 @@ from rmpdata.relative import (
 from rmpdata.schema import GROUND_TRUTH_FIELDS, RELATIVE_MOTION_SCHEMA, conform
 from rmpdata.segments import segment_map
 from rmpdata.validate import validate
+
+#: The real-sample fixture (converted WOMD / AV2 datasets) shared with the segmentation tests.
+converted = test_segments.converted
 
 
 def agents_table(
@@ -371,3 +375,27 @@ def test_cli_relative(tmp_path, capsys):
     assert cli_main(["relative", str(path), "--k", "all", "--agents", "scored", "--quiet"]) == 0
     assert "relative_motion" in capsys.readouterr().out
     assert rmpdata.open(path).manifest["derived"]["relative_motion"]["config"]["agents"] == "scored"
+
+
+def test_real_samples_end_to_end(converted):
+    """The stage on the converted WOMD / AV2 samples: a valid table with K x history rows per target."""
+    source, dataset = converted
+    summary = compute_relative_motion(dataset.path, progress=False)
+    assert validate(dataset.path) == []
+    scenario = dataset.scenarios.collect().row(0, named=True)
+    targets = dataset.agents.filter(pl.col("is_target") & (pl.col("step") == 0)).collect()
+    table = rmpdata.open(dataset.path).relative_motion.collect()
+    history = scenario["current_step"] + 1
+    assert (
+        summary.rows == table.height == targets.height * min(256, table["segment_index"].max() + 1) * history
+    )
+    assert sorted(table["track_id"].unique().to_list()) == sorted(targets["track_id"].to_list())
+    # Valid rows are exactly the targets' observed history steps.
+    observed = dataset.agents.filter(
+        pl.col("is_target") & (pl.col("step") <= scenario["current_step"])
+    ).collect()
+    joined = table.join(
+        observed.select("track_id", "step", pl.col("valid").alias("observed")), on=["track_id", "step"]
+    )
+    assert joined.height == table.height and (joined["valid"] == joined["observed"]).all()
+    assert table.filter(pl.col("valid"))["distance"].null_count() == 0

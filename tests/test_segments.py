@@ -6,9 +6,10 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
+import rmpdata
 from rmpdata.errors import InputError
 from rmpdata.schema import conform
-from rmpdata.segments import SegmentConfig, segment_map
+from rmpdata.segments import SegmentConfig, segment_config_for, segment_map
 
 
 def map_table(
@@ -31,31 +32,54 @@ def map_table(
     return conform(pa.table(rows), "map")
 
 
-def check_invariants(table: pa.Table, config: SegmentConfig) -> None:
-    """No segment over P points or spanning a gap over G; every point in exactly one segment of its polyline."""
+def check_invariants(table: pa.Table, config: SegmentConfig):
+    """No segment over P points or spanning a gap over G; every map point in exactly one segment of its polyline."""
     seg = segment_map(table, config)
-    x = table.column("x").to_numpy()
-    y = table.column("y").to_numpy()
-    polyline = table.column("polyline_index").to_numpy()
-    scenario = np.asarray(table.column("scenario_id").to_pylist())
+    xy = np.stack([table.column("x").to_numpy(), table.column("y").to_numpy()], axis=1)
+    polyline = table.column("polyline_index").to_numpy()[seg.point_row]
+    scenario = np.asarray(table.column("scenario_id").to_pylist())[seg.point_row]
     assert seg.num_points.max() <= config.max_points
-    assert int(seg.num_points.sum()) == table.num_rows  # points conserved
+    # Points conserved: every map row appears exactly once, unchanged, as an original point.
+    assert np.array_equal(seg.point_row[seg.point_is_original], np.arange(table.num_rows))
+    assert np.array_equal(seg.points[seg.point_is_original], xy)
+    assert int(seg.num_points.sum()) == seg.points.shape[0]
     assert np.array_equal(np.bincount(seg.point_segment, minlength=len(seg)), seg.num_points)
-    assert np.array_equal(seg.first_row, np.flatnonzero(np.diff(np.append(-1, seg.point_segment))))
+    assert np.array_equal(seg.first_point, np.flatnonzero(np.diff(np.append(-1, seg.point_segment))))
     same = seg.point_segment[1:] == seg.point_segment[:-1]
-    gaps = np.hypot(np.diff(x), np.diff(y))
+    gaps = np.hypot(*np.diff(seg.points, axis=0).T)
     assert np.all(gaps[same] <= config.max_gap_m)
     assert np.all(polyline[1:][same] == polyline[:-1][same]) and np.all(
         scenario[1:][same] == scenario[:-1][same]
     )
-    assert np.array_equal(seg.polyline_index, polyline[seg.first_row])
-    centre_x = np.bincount(seg.point_segment, weights=x) / seg.num_points
+    assert np.array_equal(seg.polyline_index, polyline[seg.first_point])
+    centre_x = np.bincount(seg.point_segment, weights=seg.points[:, 0]) / seg.num_points
     assert np.allclose(seg.centre[:, 0], centre_x)
     assert np.all((seg.direction >= -np.pi) & (seg.direction < np.pi))
     # Segment indices restart at 0 per scenario.
     for c in range(len(seg.scenario_ids)):
         part = seg.segment_index[seg.scenario_offsets[c] : seg.scenario_offsets[c + 1]]
         assert np.array_equal(part, np.arange(part.size))
+    return seg
+
+
+def test_densify_interpolates_long_edges_and_keeps_the_original_points():
+    table = map_table([("L", [(0, 0), (2.0, 0), (2.0, 0.3)], "lane_center"), ("S", [(10, 10)], "stop_sign")])
+    seg = check_invariants(table, SegmentConfig(densify_m=0.5))
+    assert np.allclose(seg.points[:, 0], [0, 0.5, 1.0, 1.5, 2.0, 2.0, 10])
+    assert seg.point_is_original.tolist() == [True, False, False, False, True, True, True]
+    assert seg.point_row.tolist() == [0, 0, 0, 0, 1, 2, 3]
+    assert seg.num_points.tolist() == [6, 1] and seg.has_direction.tolist() == [True, False]
+    # Without densify the 2 m edge is a gap: the first point is left alone, without a direction.
+    plain = check_invariants(table, SegmentConfig())
+    assert plain.num_points.tolist() == [1, 2, 1] and plain.has_direction.tolist() == [False, True, False]
+
+
+def test_segment_config_for_sources():
+    assert segment_config_for("womd") == SegmentConfig()
+    assert (
+        segment_config_for("av2").densify_m == 0.5
+        and segment_config_for("av1", max_points=10).max_points == 10
+    )
 
 
 def test_long_lane_is_cut_into_balanced_segments():
@@ -106,7 +130,11 @@ def test_padded_points_and_per_scenario_views():
     assert np.allclose(points[1, :12, 0], 0.5 * np.arange(13, 25)) and np.all(points[1, 12:] == 0)
     only_b = seg.scenario(2)
     assert len(only_b) == 2 and only_b.segment_index.tolist() == [0, 1]
-    assert only_b.first_row.tolist() == [0, 2] and only_b.point_segment.tolist() == [0, 0, 1]
+    assert (
+        only_b.first_point.tolist() == [0, 2]
+        and only_b.point_row.tolist() == [0, 1, 2]
+        and only_b.point_segment.tolist() == [0, 0, 1]
+    )
     assert np.allclose(only_b.padded_points()[0][0, :2], [[0, 5], [0, 5.5]])
     assert len(seg.scenario(1)) == 0
 
@@ -127,6 +155,8 @@ def test_random_maps_keep_the_invariants():
         SegmentConfig(),
         SegmentConfig(max_points=7, max_gap_m=0.3),
         SegmentConfig(balance_chunks=False),
+        SegmentConfig(densify_m=0.3),
+        SegmentConfig(densify_m=2.0, max_points=5),
     ):
         check_invariants(table, config)
 
@@ -160,3 +190,39 @@ def test_config_is_checked():
         SegmentConfig(max_points=0)
     with pytest.raises(ValueError):
         SegmentConfig(max_gap_m=-1)
+
+
+REAL_SAMPLES = {
+    "womd": "womd/motion_data_one_scenario.tfrecord",
+    "av2": "av2/0a1e6f0a-1817-4a98-b02e-db8c9327d151",
+}
+
+
+@pytest.fixture(scope="module", params=sorted(REAL_SAMPLES))
+def converted(request, shared_data, tmp_path_factory):
+    """``(source, dataset)`` of a real sample converted with the project's converter."""
+    from conftest import sample_path
+
+    source = request.param
+    sample = sample_path(shared_data, REAL_SAMPLES[source])
+    pytest.importorskip(f"rmpdata.converters.{source}", reason=f"the {source} converter is not available")
+    from rmpdata.converters import convert
+
+    path = tmp_path_factory.mktemp(source) / "ds"
+    convert(source, [str(sample)], str(path), progress=False)
+    return source, rmpdata.open(path)
+
+
+def test_real_sample_maps_segment_within_the_limits(converted):
+    source, dataset = converted
+    table = dataset.map.collect().to_arrow()
+    for config in (SegmentConfig(), segment_config_for(source), SegmentConfig(max_points=5, max_gap_m=0.25)):
+        seg = check_invariants(table, config)
+        # Every polyline of the map is represented, with its own type.
+        assert set(seg.polyline_index.tolist()) == set(table.column("polyline_index").to_pylist())
+        types = np.asarray(table.column("polyline_type").to_pylist(), dtype=object)
+        assert np.array_equal(seg.polyline_type, types[seg.point_row[seg.first_point]])
+    seg = segment_map(table, segment_config_for(source))
+    # With the source's default (Argoverse densified, WOMD as sampled) nearly every line segment has a direction.
+    lines = seg.polyline_type != "stop_sign"
+    assert seg.has_direction[lines].mean() > 0.95
