@@ -1,0 +1,405 @@
+"""Per-agent observation completeness: how much of each agent's history (and future) was observed.
+
+One row per agent (a ``(scenario_id, track_index)`` track of the ``agents`` table) with:
+
+- ``history_steps``: ``current_step + 1`` (steps ``0..current_step`` are the history);
+- ``history_observed``: valid steps in the history; ``observed_fraction`` = ``history_observed / history_steps``;
+  ``complete_history``: every history step valid;
+- ``observed_at_current``: valid at ``current_step``;
+- ``first_observed_step`` / ``last_observed_step``: first and last valid history step (null: never observed
+  in the history);
+- gaps: a *gap* is a maximal run of unobserved history steps strictly between two observed history steps
+  (an occlusion). Steps before the first observation (late detection) and after the last one (a track lost
+  before the current step) are not gaps; they show in ``first_observed_step`` and ``last_observed_step``.
+  ``num_gaps``, ``gap_steps`` (their total length), ``longest_gap`` and ``gap_lengths`` (every gap's length,
+  ascending);
+- future: ``future_steps`` = ``num_steps - history_steps``, ``future_observed`` valid future steps,
+  ``future_observed_fraction`` (null without a future);
+- the agent group: ``target`` > ``scored`` > ``sdc`` > ``other`` (the first that applies, in that precedence,
+  so a WOMD SDC that is also a track to predict counts as a target) and ``is_selected`` = ``is_target`` or
+  ``is_scored`` (the agents a benchmark selects for prediction).
+
+A split (masking output) has the same ``agents`` columns plus ``gt_*``; the statistics read ``valid``, i.e.
+what was observed after corruption, so the same code measures a raw dataset and a split.
+
+How it is computed: one streaming group-by over the agents rows folds each track's validity into a 64-bit
+mask (bit ``s`` = valid at step ``s``) plus its count of valid steps; everything else is bit arithmetic on
+that one integer per track (popcount, trailing/leading zeros; gap runs of length >= L are counted by
+eroding the mask of interior unobserved steps L - 1 times). No per-agent Python, one pass over the rows.
+Histories up to 64 steps are supported (WOMD 11, Argoverse 1 20, Argoverse 2 50).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import polars as pl
+
+from rmpdata.dataset import Dataset
+from rmpdata.errors import InputError
+
+#: Longest history (``current_step + 1``) the 64-bit step masks hold.
+MAX_HISTORY_STEPS = 64
+
+#: Agent groups in precedence order (an agent belongs to the first that applies).
+AGENT_GROUPS: tuple[str, ...] = ("target", "scored", "sdc", "other")
+
+#: Columns the statistics read from the ``agents`` table.
+AGENT_INPUT_COLUMNS: tuple[str, ...] = (
+    "scenario_id",
+    "track_id",
+    "track_index",
+    "step",
+    "valid",
+    "object_type",
+    "is_sdc",
+    "is_target",
+    "is_scored",
+)
+
+#: Columns the statistics read from the ``scenarios`` table.
+SCENARIO_INPUT_COLUMNS: tuple[str, ...] = ("scenario_id", "source", "split", "num_steps", "current_step")
+
+#: The per-agent completeness table: column -> dtype, in order.
+AGENT_COMPLETENESS_SCHEMA: dict[str, pl.DataType] = {
+    "dataset": pl.String(),
+    "scenario_id": pl.String(),
+    "track_id": pl.String(),
+    "track_index": pl.Int32(),
+    "source": pl.String(),
+    "split": pl.String(),
+    "object_type": pl.String(),
+    "agent_group": pl.String(),
+    "is_selected": pl.Boolean(),
+    "is_target": pl.Boolean(),
+    "is_scored": pl.Boolean(),
+    "is_sdc": pl.Boolean(),
+    "num_steps": pl.Int32(),
+    "current_step": pl.Int32(),
+    "history_steps": pl.Int32(),
+    "history_observed": pl.Int32(),
+    "observed_fraction": pl.Float64(),
+    "complete_history": pl.Boolean(),
+    "observed_at_current": pl.Boolean(),
+    "first_observed_step": pl.Int32(),
+    "last_observed_step": pl.Int32(),
+    "num_gaps": pl.Int32(),
+    "gap_steps": pl.Int32(),
+    "longest_gap": pl.Int32(),
+    "gap_lengths": pl.List(pl.Int32()),
+    "future_steps": pl.Int32(),
+    "future_observed": pl.Int32(),
+    "future_observed_fraction": pl.Float64(),
+}
+
+#: The per-scenario completeness table: column -> dtype, in order.
+SCENARIO_COMPLETENESS_SCHEMA: dict[str, pl.DataType] = {
+    "dataset": pl.String(),
+    "scenario_id": pl.String(),
+    "source": pl.String(),
+    "split": pl.String(),
+    "current_step": pl.Int32(),
+    "agents": pl.UInt32(),
+    "targets": pl.UInt32(),
+    "selected": pl.UInt32(),
+    "complete_agents": pl.UInt32(),
+    "complete_share": pl.Float64(),
+    "selected_complete_share": pl.Float64(),
+    "observed_fraction_mean": pl.Float64(),
+}
+
+_U64 = pl.UInt64()
+_ALL_BITS = (1 << 64) - 1
+
+
+def _low_bits(count: pl.Expr) -> pl.Expr:
+    """``2**count - 1`` as UInt64 for ``count`` in 0..64: a mask of bits ``0..count-1``."""
+    # 2.0**k is exact in float64 for k < 64; 64 itself would overflow the cast, so it is a literal.
+    below = (pl.lit(2.0).pow(pl.min_horizontal(count, pl.lit(63))).cast(_U64) - pl.lit(1, _U64)).cast(_U64)
+    return pl.when(count >= MAX_HISTORY_STEPS).then(pl.lit(_ALL_BITS, _U64)).otherwise(below)
+
+
+def _run_starts(mask: pl.Expr) -> pl.Expr:
+    """Number of runs of set bits in ``mask`` (bits set whose lower neighbour is clear)."""
+    return (mask & ~(mask * pl.lit(2, _U64))).bitwise_count_ones().cast(pl.Int32)
+
+
+def agent_completeness(
+    agents: pl.LazyFrame,
+    scenarios: pl.LazyFrame,
+    *,
+    dataset: str = "",
+    max_history_steps: int = MAX_HISTORY_STEPS,
+) -> pl.LazyFrame:
+    """Per-agent completeness of the agents rows in ``agents`` (a lazy query; nothing is read yet).
+
+    Args:
+        agents: rows of the ``agents`` table (raw dataset or split; at least :data:`AGENT_INPUT_COLUMNS`).
+        scenarios: rows of the ``scenarios`` table covering those agents (:data:`SCENARIO_INPUT_COLUMNS`).
+        dataset: label put in the ``dataset`` column (which dataset of a comparison a row comes from).
+        max_history_steps: the longest ``current_step + 1`` among these scenarios (<= 64); it bounds the
+            gap-length columns, so a smaller value is faster. Histories longer than it give wrong gap
+            figures: callers pass the true maximum (:func:`max_history_steps` computes it).
+
+    Returns:
+        LazyFrame with the columns of :data:`AGENT_COMPLETENESS_SCHEMA`, one row per track, in no
+        particular order (sort by scenario and ``track_index`` when order matters).
+    """
+    if not 1 <= max_history_steps <= MAX_HISTORY_STEPS:
+        raise ValueError(f"max_history_steps must be in 1..{MAX_HISTORY_STEPS}, got {max_history_steps}")
+    step_bit = (
+        pl.when(pl.col("valid") & (pl.col("step") < MAX_HISTORY_STEPS))
+        .then(pl.lit(2.0).pow(pl.col("step").clip(0, MAX_HISTORY_STEPS - 1)).cast(_U64))
+        .otherwise(pl.lit(0, _U64))
+    )
+    tracks = agents.group_by("scenario_id", "track_index").agg(
+        # OR, not sum: a duplicated row can then never carry into a neighbouring step's bit.
+        step_mask=step_bit.bitwise_or(),
+        valid_steps=pl.col("valid").sum().cast(pl.Int32),
+        track_id=pl.col("track_id").first(),
+        object_type=pl.col("object_type").first(),
+        is_sdc=pl.col("is_sdc").any(),
+        is_target=pl.col("is_target").any(),
+        is_scored=pl.col("is_scored").any(),
+    )
+    scene_info = scenarios.select(
+        pl.col("scenario_id"),
+        pl.col("source").cast(pl.String),
+        pl.col("split").cast(pl.String),
+        pl.col("num_steps").cast(pl.Int32),
+        pl.col("current_step").cast(pl.Int32),
+    )
+    # Left join: a track whose scenario is missing keeps null scenario figures, which callers report.
+    frame = tracks.join(scene_info, on="scenario_id", how="left")
+
+    history_steps = (pl.col("current_step") + 1).cast(pl.Int32)
+    frame = frame.with_columns(history_steps=history_steps).with_columns(
+        history_mask=pl.col("step_mask") & _low_bits(pl.col("history_steps"))
+    )
+    observed = pl.col("history_mask") != 0
+    frame = frame.with_columns(
+        history_observed=pl.col("history_mask").bitwise_count_ones().cast(pl.Int32),
+        first_observed_step=pl.when(observed).then(
+            pl.col("history_mask").bitwise_trailing_zeros().cast(pl.Int32)
+        ),
+        last_observed_step=pl.when(observed).then(
+            (63 - pl.col("history_mask").bitwise_leading_zeros().cast(pl.Int32)).cast(pl.Int32)
+        ),
+    )
+    # Unobserved steps strictly inside [first, last]: the union of all gaps.
+    span = pl.when(observed).then(
+        _low_bits(pl.col("last_observed_step") + 1) ^ _low_bits(pl.col("first_observed_step"))
+    )
+    frame = frame.with_columns(gap_mask=(span & ~pl.col("history_mask")).fill_null(pl.lit(0, _U64)))
+
+    # Runs of length >= L in gap_mask are the runs of the mask eroded L - 1 times (bit s survives when
+    # bits s..s+L-1 are all set); counting run starts of each erosion gives the gap-length histogram.
+    longest_possible = max(max_history_steps - 2, 0)
+    at_least = []
+    eroded = "gap_mask"
+    for length in range(1, longest_possible + 1):
+        if length > 1:
+            previous = eroded
+            eroded = f"_eroded_{length}"
+            frame = frame.with_columns(
+                (pl.col(previous) & (pl.col(previous) // pl.lit(2, _U64))).alias(eroded)
+            )
+        frame = frame.with_columns(_run_starts(pl.col(eroded)).alias(f"_gaps_ge_{length}"))
+        at_least.append(f"_gaps_ge_{length}")
+    if at_least:
+        exactly = [
+            pl.col(at_least[i]) - (pl.col(at_least[i + 1]) if i + 1 < len(at_least) else 0)
+            for i in range(len(at_least))
+        ]
+        gap_lengths = pl.concat_list(
+            [pl.lit(i + 1, pl.Int32).repeat_by(count) for i, count in enumerate(exactly)]
+        ).cast(pl.List(pl.Int32))
+        num_gaps = pl.col(at_least[0])
+        longest_gap = pl.sum_horizontal([(pl.col(c) > 0).cast(pl.Int32) for c in at_least]).cast(pl.Int32)
+    else:
+        gap_lengths = pl.lit([], dtype=pl.List(pl.Int32))
+        num_gaps = pl.lit(0, pl.Int32)
+        longest_gap = pl.lit(0, pl.Int32)
+
+    agent_group = (
+        pl.when(pl.col("is_target"))
+        .then(pl.lit("target"))
+        .when(pl.col("is_scored"))
+        .then(pl.lit("scored"))
+        .when(pl.col("is_sdc"))
+        .then(pl.lit("sdc"))
+        .otherwise(pl.lit("other"))
+    )
+    future_steps = (pl.col("num_steps") - pl.col("history_steps")).cast(pl.Int32)
+    future_observed = (pl.col("valid_steps") - pl.col("history_observed")).cast(pl.Int32)
+    return frame.select(
+        pl.lit(dataset, pl.String).alias("dataset"),
+        pl.col("scenario_id"),
+        pl.col("track_id"),
+        pl.col("track_index").cast(pl.Int32),
+        pl.col("source"),
+        pl.col("split"),
+        pl.col("object_type"),
+        agent_group.alias("agent_group"),
+        (pl.col("is_target") | pl.col("is_scored")).alias("is_selected"),
+        pl.col("is_target"),
+        pl.col("is_scored"),
+        pl.col("is_sdc"),
+        pl.col("num_steps"),
+        pl.col("current_step"),
+        pl.col("history_steps"),
+        pl.col("history_observed"),
+        (pl.col("history_observed") / pl.col("history_steps")).alias("observed_fraction"),
+        (pl.col("history_observed") == pl.col("history_steps")).alias("complete_history"),
+        (pl.col("last_observed_step") == pl.col("current_step"))
+        .fill_null(False)
+        .alias("observed_at_current"),
+        pl.col("first_observed_step"),
+        pl.col("last_observed_step"),
+        num_gaps.cast(pl.Int32).alias("num_gaps"),
+        pl.col("gap_mask").bitwise_count_ones().cast(pl.Int32).alias("gap_steps"),
+        longest_gap.alias("longest_gap"),
+        gap_lengths.alias("gap_lengths"),
+        future_steps.alias("future_steps"),
+        future_observed.alias("future_observed"),
+        pl.when(future_steps > 0)
+        .then(future_observed / future_steps)
+        .cast(pl.Float64)
+        .alias("future_observed_fraction"),
+    )
+
+
+def scenario_completeness(
+    agent_table: pl.LazyFrame | pl.DataFrame,
+    scenarios: pl.LazyFrame | pl.DataFrame | None = None,
+    *,
+    dataset: str | None = None,
+) -> pl.LazyFrame:
+    """Per-scenario figures from a per-agent completeness table (:func:`agent_completeness` rows).
+
+    Args:
+        agent_table: per-agent completeness rows.
+        scenarios: the ``scenarios`` rows they come from; when given, every one of them gets a row (a
+            scenario without agents shows 0 agents) in this table's order, and ``dataset`` labels them.
+            Without it, scenarios come in the order they first appear in ``agent_table``.
+
+    Returns:
+        LazyFrame with :data:`SCENARIO_COMPLETENESS_SCHEMA`: agents, targets, selected agents, agents with a
+        complete history, their share, the share among selected agents (null without any) and the mean
+        observed fraction; one row per ``(dataset, scenario_id)``.
+    """
+    # Integer sums, then one division: exact, whatever the row order.
+    figures = (
+        agent_table.lazy()
+        .group_by("dataset", "scenario_id", maintain_order=True)
+        .agg(
+            source=pl.col("source").first(),
+            split=pl.col("split").first(),
+            current_step=pl.col("current_step").first(),
+            history_steps=pl.col("history_steps").first(),
+            agents=pl.len(),
+            targets=pl.col("is_target").sum(),
+            selected=pl.col("is_selected").sum(),
+            complete_agents=pl.col("complete_history").sum(),
+            selected_complete=(pl.col("complete_history") & pl.col("is_selected")).sum(),
+            observed_sum=pl.col("history_observed").cast(pl.Int64).sum(),
+        )
+        .with_columns(
+            complete_share=pl.col("complete_agents") / pl.col("agents"),
+            selected_complete_share=pl.when(pl.col("selected") > 0).then(
+                pl.col("selected_complete") / pl.col("selected")
+            ),
+            observed_fraction_mean=pl.col("observed_sum") / (pl.col("agents") * pl.col("history_steps")),
+        )
+    )
+    if scenarios is not None:
+        counts = ("agents", "targets", "selected", "complete_agents")
+        figures = (
+            scenarios.lazy()
+            .select("scenario_id", "source", "split", "current_step")
+            .with_columns(dataset=pl.lit(dataset or "", pl.String))
+            .join(
+                figures.drop("dataset", "source", "split", "current_step"),
+                on="scenario_id",
+                how="left",
+                maintain_order="left",
+            )
+            .with_columns([pl.col(c).fill_null(0) for c in counts])
+        )
+    return figures.select([pl.col(name).cast(dtype) for name, dtype in SCENARIO_COMPLETENESS_SCHEMA.items()])
+
+
+def max_history_steps(scenarios: pl.LazyFrame, *, where: str = "") -> int:
+    """The longest history (``current_step + 1``) among ``scenarios``; ``InputError`` above 64 steps.
+
+    ``where`` names the dataset in the error message.
+    """
+    figures = scenarios.select(
+        pl.col("current_step").max().alias("max"), pl.col("current_step").min().alias("min")
+    ).collect()
+    if figures.height == 0 or figures["max"][0] is None:
+        return 1
+    low, high = int(figures["min"][0]), int(figures["max"][0])
+    if low < 0:
+        raise InputError(f"current_step {low} is negative", file=where or None, table="scenarios")
+    if high + 1 > MAX_HISTORY_STEPS:
+        raise InputError(
+            f"current_step {high} gives a history of {high + 1} steps; completeness statistics support "
+            f"histories of at most {MAX_HISTORY_STEPS} steps",
+            file=where or None,
+            table="scenarios",
+            column="current_step",
+        )
+    return high + 1
+
+
+def check_columns(dataset: Dataset) -> None:
+    """``InputError`` naming the dataset when its agents or scenarios table lacks a column the stats read."""
+    for table, needed in (("agents", AGENT_INPUT_COLUMNS), ("scenarios", SCENARIO_INPUT_COLUMNS)):
+        if not dataset.has_table(table):
+            raise InputError(f"dataset has no {table} table", file=str(dataset.path))
+        names = dataset.lazy(table).collect_schema().names()
+        missing = [c for c in needed if c not in names]
+        if missing:
+            raise InputError(f"missing column(s) {', '.join(missing)}", file=str(dataset.path), table=table)
+
+
+def iter_dataset_completeness(
+    dataset: Dataset, *, label: str = ""
+) -> Iterator[tuple[str, pl.DataFrame, pl.DataFrame]]:
+    """Per-agent and per-scenario completeness of a dataset (or split), one part at a time.
+
+    Each part is one streaming polars query, so memory is bounded by the largest part however many parts
+    there are; rows come out in the dataset's order (scenarios-table order, then ``track_index``), so the
+    output does not depend on threads or scheduling.
+
+    Yields:
+        ``(part, agents, scenarios)``: the part name, its :data:`AGENT_COMPLETENESS_SCHEMA` frame and its
+        :data:`SCENARIO_COMPLETENESS_SCHEMA` frame.
+    """
+    check_columns(dataset)
+    history = max_history_steps(dataset.lazy("scenarios"), where=str(dataset.path))
+    label = label or dataset.path.name
+    agent_files = dataset.files("agents")
+    scenario_files = dataset.files("scenarios")
+    for part, agent_file, scenario_file in zip(dataset.parts, agent_files, scenario_files):
+        scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
+        agents = pl.scan_parquet(agent_file).select(AGENT_INPUT_COLUMNS)
+        order = scenarios.select("scenario_id").with_row_index("_scenario_order")
+        per_agent = (
+            agent_completeness(agents, scenarios, dataset=label, max_history_steps=history)
+            .join(order, on="scenario_id", how="left")
+            .sort("_scenario_order", "track_index", nulls_last=True)
+            .drop("_scenario_order")
+            .collect(engine="streaming")
+        )
+        orphans = per_agent.filter(pl.col("current_step").is_null())
+        if orphans.height:
+            raise InputError(
+                f"{orphans.height} track(s) belong to no scenario of the part's scenarios table",
+                file=str(agent_file),
+                table="agents",
+                scenario_id=orphans["scenario_id"][0],
+            )
+        per_scenario = scenario_completeness(per_agent, scenarios, dataset=label).collect()
+        yield part, per_agent, per_scenario

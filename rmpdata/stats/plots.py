@@ -1,0 +1,226 @@
+"""PNG plots of completeness distributions (matplotlib, the optional ``plot`` extra, imported lazily).
+
+Every function takes the small distribution tables of :mod:`rmpdata.stats.distributions` and writes one
+PNG. Figures are drawn on the Agg canvas directly (no pyplot, so a user's interactive backend and global
+figure state are left alone) and saved without a timestamp, so the same tables give the same bytes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+SELECTED_COLOUR = "#1f77b4"
+OTHER_COLOUR = "#ff7f0e"
+PARENT_COLOUR = "#4c72b0"
+SPLIT_COLOUR = "#c44e52"
+DPI = 100
+_PANEL_WIDTH_IN = 5.0
+_PANEL_HEIGHT_IN = 3.6
+_MAX_COLUMNS = 3
+
+
+def matplotlib_available() -> bool:
+    """True when matplotlib can be imported (``pip install rmpdata[plot]``)."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _figure(num_panels: int) -> tuple[Any, list[Any]]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    columns = max(1, min(num_panels, _MAX_COLUMNS))
+    rows = max(1, math.ceil(num_panels / columns))
+    figure = Figure(
+        figsize=(_PANEL_WIDTH_IN * columns, _PANEL_HEIGHT_IN * rows), dpi=DPI, layout="constrained"
+    )
+    FigureCanvasAgg(figure)
+    axes = [figure.add_subplot(rows, columns, i + 1) for i in range(num_panels)]
+    return figure, axes
+
+
+def _save(figure: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, format="png", dpi=DPI, metadata={"Software": None})
+    return path
+
+
+def _bars(axis: Any, positions: Sequence[float], series: Sequence[tuple[str, str, Sequence[float]]]) -> None:
+    """Grouped bars: ``series`` is ``(label, colour, heights)``; heights align with ``positions``."""
+    width = 0.8 / max(1, len(series))
+    for i, (label, colour, heights) in enumerate(series):
+        offset = (i - (len(series) - 1) / 2) * width
+        axis.bar([p + offset for p in positions], heights, width=width, color=colour, label=label)
+
+
+def _selection_series(
+    table: pl.DataFrame, key: str, keys: Sequence[Any], value: str, count: str, flag: str = "is_selected"
+) -> list[tuple[str, str, list[float]]]:
+    """Selected / not-selected series of ``value`` (a share, drawn in %) at ``keys`` of column ``key``."""
+    series = []
+    for selected, name, colour in (
+        (True, "selected", SELECTED_COLOUR),
+        (False, "not selected", OTHER_COLOUR),
+    ):
+        rows = table.filter(pl.col(flag) == selected)
+        lookup = dict(zip(rows[key].to_list(), rows[value].to_list()))
+        total = int(rows[count].sum()) if rows.height else 0
+        series.append((f"{name} (n={total:,})", colour, [100.0 * (lookup.get(k) or 0.0) for k in keys]))
+    return series
+
+
+def plot_observed_fraction_by_selection(
+    histogram: pl.DataFrame, datasets: Sequence[str], path: Path, *, titles: dict[str, str] | None = None
+) -> Path:
+    """Observed fraction of history, selected against non-selected agents, one panel per dataset.
+
+    Args:
+        histogram: :func:`~rmpdata.stats.distributions.observed_fraction_histogram` by
+            ``[dataset, is_selected]``.
+        datasets: dataset labels in panel order.
+        path: the PNG to write.
+        titles: panel title per label (default the label).
+    """
+    figure, axes = _figure(len(datasets))
+    for axis, label in zip(axes, datasets):
+        rows = histogram.filter(pl.col("dataset") == label)
+        bins = rows.select("bin", "bin_label").unique().sort("bin")
+        series = _selection_series(rows, "bin", bins["bin"].to_list(), "share", "agents")
+        _bars(axis, list(range(bins.height)), series)
+        axis.set_xticks(list(range(bins.height)), bins["bin_label"].to_list(), rotation=60, fontsize=7)
+        axis.set_xlabel("observed fraction of history")
+        axis.set_ylabel("% of agents")
+        axis.set_title((titles or {}).get(label, label), fontsize=10)
+        axis.legend(fontsize=8)
+        axis.grid(axis="y", alpha=0.3)
+    return _save(figure, path)
+
+
+def plot_gap_lengths_by_selection(
+    gaps: pl.DataFrame, datasets: Sequence[str], path: Path, *, titles: dict[str, str] | None = None
+) -> Path:
+    """Gap-length distribution (share of gaps per length in steps), selected against not, per dataset.
+
+    Args:
+        gaps: :func:`~rmpdata.stats.distributions.gap_length_distribution` by ``[dataset, is_selected]``.
+    """
+    figure, axes = _figure(len(datasets))
+    for axis, label in zip(axes, datasets):
+        rows = gaps.filter(pl.col("dataset") == label)
+        axis.set_title((titles or {}).get(label, label), fontsize=10)
+        axis.set_xlabel("gap length (steps)")
+        axis.set_ylabel("% of gaps")
+        if rows.height == 0:
+            axis.text(0.5, 0.5, "no gaps", ha="center", va="center", transform=axis.transAxes)
+            axis.set_xticks([])
+            continue
+        lengths = list(range(1, int(rows["gap_length"].max()) + 1))
+        series = _selection_series(rows, "gap_length", lengths, "gap_share", "gaps")
+        series = [(name.replace("n=", "gaps="), colour, heights) for name, colour, heights in series]
+        _bars(axis, lengths, series)
+        axis.legend(fontsize=8)
+        axis.grid(axis="y", alpha=0.3)
+    return _save(figure, path)
+
+
+def _first_step_keys(table: pl.DataFrame) -> tuple[list[Any], list[str]]:
+    steps = sorted(s for s in table["first_observed_step"].unique().to_list() if s is not None)
+    keys: list[Any] = list(range(0, (steps[-1] if steps else 0) + 1))
+    labels = [str(k) for k in keys]
+    if table["first_observed_step"].null_count():
+        keys.append(None)
+        labels.append("never")
+    return keys, labels
+
+
+def plot_first_observed_by_selection(
+    first: pl.DataFrame, datasets: Sequence[str], path: Path, *, titles: dict[str, str] | None = None
+) -> Path:
+    """Share of agents first observed at each history step ("never": not in the history), per dataset.
+
+    Args:
+        first: :func:`~rmpdata.stats.distributions.first_observed_step_distribution` by
+            ``[dataset, is_selected]``.
+    """
+    figure, axes = _figure(len(datasets))
+    for axis, label in zip(axes, datasets):
+        rows = first.filter(pl.col("dataset") == label)
+        keys, tick_labels = _first_step_keys(rows)
+        series = _selection_series(rows, "first_observed_step", keys, "share", "agents")
+        positions = list(range(len(keys)))
+        _bars(axis, positions, series)
+        step = max(1, len(keys) // 12)
+        axis.set_xticks(positions[::step], tick_labels[::step], fontsize=7)
+        axis.set_xlabel("first observed step")
+        axis.set_ylabel("% of agents")
+        axis.set_title((titles or {}).get(label, label), fontsize=10)
+        axis.legend(fontsize=8)
+        axis.grid(axis="y", alpha=0.3)
+    return _save(figure, path)
+
+
+def plot_split_against_parent(
+    parent: str,
+    split: str,
+    histogram: pl.DataFrame,
+    gaps: pl.DataFrame,
+    first: pl.DataFrame,
+    path: Path,
+) -> Path:
+    """A split beside the dataset it was made from: observed fraction, gap lengths, first observed step.
+
+    Args:
+        parent, split: dataset labels.
+        histogram, gaps, first: the distributions by ``[dataset]`` (all agents).
+    """
+    figure, axes = _figure(3)
+    pair = ((parent, f"{parent} (parent)", PARENT_COLOUR), (split, f"{split} (split)", SPLIT_COLOUR))
+
+    def series(table: pl.DataFrame, key: str, keys: Sequence[Any], value: str) -> list:
+        out = []
+        for label, name, colour in pair:
+            rows = table.filter(pl.col("dataset") == label)
+            lookup = dict(zip(rows[key].to_list(), rows[value].to_list()))
+            out.append((name, colour, [100.0 * (lookup.get(k) or 0.0) for k in keys]))
+        return out
+
+    bins = histogram.select("bin", "bin_label").unique().sort("bin")
+    _bars(axes[0], list(range(bins.height)), series(histogram, "bin", bins["bin"].to_list(), "share"))
+    axes[0].set_xticks(list(range(bins.height)), bins["bin_label"].to_list(), rotation=60, fontsize=7)
+    axes[0].set_xlabel("observed fraction of history")
+    axes[0].set_ylabel("% of agents")
+    axes[0].set_title("observed fraction (all agents)", fontsize=10)
+
+    axes[1].set_title("gap lengths (all agents)", fontsize=10)
+    axes[1].set_xlabel("gap length (steps)")
+    axes[1].set_ylabel("% of gaps")
+    pair_gaps = gaps.filter(pl.col("dataset").is_in([parent, split]))
+    if pair_gaps.height:
+        lengths = list(range(1, int(pair_gaps["gap_length"].max()) + 1))
+        _bars(axes[1], lengths, series(pair_gaps, "gap_length", lengths, "gap_share"))
+    else:
+        axes[1].text(0.5, 0.5, "no gaps", ha="center", va="center", transform=axes[1].transAxes)
+
+    pair_first = first.filter(pl.col("dataset").is_in([parent, split]))
+    keys, tick_labels = _first_step_keys(pair_first)
+    positions = list(range(len(keys)))
+    _bars(axes[2], positions, series(pair_first, "first_observed_step", keys, "share"))
+    step = max(1, len(keys) // 12)
+    axes[2].set_xticks(positions[::step], tick_labels[::step], fontsize=7)
+    axes[2].set_xlabel("first observed step")
+    axes[2].set_ylabel("% of agents")
+    axes[2].set_title("first observed step (all agents)", fontsize=10)
+    for axis in axes:
+        axis.grid(axis="y", alpha=0.3)
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(fontsize=8)
+    figure.suptitle(f"{split} against its parent {parent}", fontsize=11)
+    return _save(figure, path)

@@ -1,0 +1,626 @@
+"""``make_report``: completeness tables, plots and a report for one or more datasets and splits.
+
+Output directory layout::
+
+    REPORT/report.md            Markdown report (plots linked from plots/)
+    REPORT/report.html          the same report as one self-contained page (plots embedded)
+    REPORT/report.json          what was measured: datasets, labels, split/parent pairs, files
+    REPORT/tables/<name>.parquet and <name>.csv   every table (see TABLE_DESCRIPTIONS)
+    REPORT/plots/<name>.png     the plots (needs matplotlib; tables and report are written without it)
+
+The report is built in a hidden temporary directory beside ``REPORT`` and renamed into place at the end,
+so an interrupted run leaves no half-written report.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
+from rmpdata.errors import RmpdataError
+from rmpdata.stats import distributions as dist
+from rmpdata.stats import plots
+from rmpdata.stats.completeness import (
+    AGENT_COMPLETENESS_SCHEMA,
+    SCENARIO_COMPLETENESS_SCHEMA,
+    iter_dataset_completeness,
+)
+from rmpdata.stats.render import ImageBlock, Section, TableBlock, render_html, render_markdown
+
+REPORT_MARKER = "report.json"
+REPORT_FORMAT = "rmpdata-stats-report"
+
+TABLE_DESCRIPTIONS: dict[str, str] = {
+    "agent_completeness": "one row per agent: observed fraction, gaps, first/last observed step, future",
+    "scenario_completeness": "one row per scenario: agents, targets, selected, share complete",
+    "datasets": "the datasets measured, their labels, sources and split/parent relations",
+    "summary_by_dataset": "headline figures per dataset",
+    "summary_by_selection": "per dataset, selected (target or scored) against other agents",
+    "summary_by_group": "per dataset and agent group (target > scored > sdc > other)",
+    "summary_by_object_type": "per dataset and object type",
+    "summary_by_source_split": "per dataset, source and source split",
+    "observed_fraction_histogram": "observed fraction of history in fixed bins, per dataset and selection",
+    "first_observed_step": "agents by first observed history step, per dataset and selection",
+    "gap_lengths": "gaps by length in steps, per dataset and selection",
+    "split_comparison": "each split beside the dataset it was made from",
+}
+
+#: Columns of the summaries shown in the report (the files have every column).
+_REPORT_SUMMARY_COLUMNS = (
+    "agents",
+    "complete_share",
+    "observed_fraction_mean",
+    "observed_fraction_q05",
+    "observed_fraction_q50",
+    "observed_at_current_share",
+    "never_observed_share",
+    "with_gap_share",
+    "longest_gap_max",
+    "future_observed_fraction_mean",
+)
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """What :func:`make_report` writes.
+
+    Attributes:
+        plots: draw PNG plots (needs matplotlib; without it the report says so and has tables only).
+        agent_csv: also write the per-agent table as CSV (it has one row per agent; Parquet is always written).
+        max_report_rows: rows of a long table shown in report.md/html (the files have them all).
+        progress: tqdm progress bar over dataset parts (``None``: only when stderr is a terminal).
+    """
+
+    plots: bool = True
+    agent_csv: bool = True
+    max_report_rows: int = 40
+    progress: bool | None = None
+
+
+@dataclass(frozen=True)
+class DatasetFigures:
+    """Headline figures of one measured dataset."""
+
+    label: str
+    path: Path
+    source: str
+    is_split: bool
+    parent: str | None  # label of its parent among the inputs
+    scenarios: int
+    agents: int
+    selected_agents: int
+    selected_complete_share: float | None
+    other_complete_share: float | None
+
+
+@dataclass(frozen=True)
+class ReportSummary:
+    """Where a report was written and its headline figures."""
+
+    out: Path
+    report_md: Path
+    report_html: Path
+    tables: dict[str, Path]
+    plots: dict[str, Path]
+    datasets: tuple[DatasetFigures, ...]
+    pairs: tuple[tuple[str, str], ...] = field(default_factory=tuple)  # (parent, split) labels
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def describe(self) -> str:
+        """A few lines for a terminal: where the report is and selected vs other complete shares."""
+
+        def pct(value: float | None) -> str:
+            return "–" if value is None else f"{100 * value:.1f}%"
+
+        lines = [f"report: {self.report_html}", f"        {self.report_md}"]
+        for d in self.datasets:
+            lines.append(
+                f"  {d.label}: {d.scenarios:,} scenarios, {d.agents:,} agents; complete history: "
+                f"selected {pct(d.selected_complete_share)}, others {pct(d.other_complete_share)}"
+            )
+        for parent, split in self.pairs:
+            lines.append(f"  {split} is a split of {parent} (compared side by side)")
+        lines.extend(f"  note: {n}" for n in self.notes)
+        return "\n".join(lines)
+
+
+def _unique_labels(datasets: Sequence[Dataset], labels: Sequence[str] | None) -> list[str]:
+    if labels is not None:
+        if len(labels) != len(datasets) or len(set(labels)) != len(labels):
+            raise RmpdataError("labels must be unique and one per dataset")
+        return list(labels)
+    out: list[str] = []
+    for dataset in datasets:
+        base = dataset.path.resolve().name or "dataset"
+        label, n = base, 2
+        while label in out:
+            label, n = f"{base}-{n}", n + 1
+        out.append(label)
+    return out
+
+
+def _find_pairs(
+    datasets: Sequence[Dataset], labels: Sequence[str]
+) -> tuple[list[tuple[str, str]], list[str]]:
+    """(parent label, split label) for every input whose manifest names another input as its parent."""
+    hashes = {label: manifest_sha256(d.path) for d, label in zip(datasets, labels)}
+    paths = {label: d.path.resolve() for d, label in zip(datasets, labels)}
+    pairs, notes = [], []
+    for dataset, label in zip(datasets, labels):
+        parent = dataset.manifest.get("parent")
+        if not parent:
+            continue
+        match = [
+            other for other, h in hashes.items() if other != label and h == parent.get("manifest_sha256")
+        ]
+        if not match and parent.get("path"):
+            match = [o for o, p in paths.items() if o != label and p == Path(parent["path"]).resolve()]
+            if match:
+                notes.append(
+                    f"{label}: its parent {match[0]} changed since the split was made (manifest hash differs)"
+                )
+        if match:
+            pairs.append((match[0], label))
+        else:
+            notes.append(
+                f"{label}: its parent ({parent.get('path')}) is not among the inputs, so it is not paired"
+            )
+    return pairs, notes
+
+
+def _write_table(frame: pl.DataFrame, tables_dir: Path, name: str, written: dict[str, Path]) -> None:
+    parquet = tables_dir / f"{name}.parquet"
+    frame.write_parquet(parquet, compression="zstd", statistics=False)
+    frame.write_csv(tables_dir / f"{name}.csv")
+    written[name] = parquet
+
+
+def _arrow_schema(columns: dict[str, pl.DataType]) -> pa.Schema:
+    return pl.DataFrame(schema=columns).to_arrow().schema
+
+
+def _pooled(table: pl.DataFrame, keys: Sequence[str], count: str, share: str) -> pl.DataFrame:
+    """Sum ``count`` over selection to per-dataset figures and recompute ``share`` (for split comparisons)."""
+    pooled = table.group_by(["dataset", *keys], maintain_order=True).agg(pl.col(count).sum())
+    return pooled.with_columns(
+        (pl.col(count) / pl.col(count).sum().over("dataset")).fill_nan(None).alias(share)
+    )
+
+
+def _split_comparison(summary: pl.DataFrame, pairs: Sequence[tuple[str, str]]) -> pl.DataFrame:
+    metrics = [c for c in summary.columns if c != "dataset"]
+    rows = []
+    for parent, split in pairs:
+        a = summary.filter(pl.col("dataset") == parent).row(0, named=True)
+        b = summary.filter(pl.col("dataset") == split).row(0, named=True)
+        for metric in metrics:
+            pv = None if a[metric] is None else float(a[metric])
+            sv = None if b[metric] is None else float(b[metric])
+            rows.append(
+                {
+                    "parent": parent,
+                    "split": split,
+                    "metric": metric,
+                    "parent_value": pv,
+                    "split_value": sv,
+                    "change": None if pv is None or sv is None else sv - pv,
+                }
+            )
+    schema = {
+        "parent": pl.String,
+        "split": pl.String,
+        "metric": pl.String,
+        "parent_value": pl.Float64,
+        "split_value": pl.Float64,
+        "change": pl.Float64,
+    }
+    return pl.DataFrame(rows, schema=schema)
+
+
+def _share_or_none(frame: pl.DataFrame, label: str, selected: bool) -> float | None:
+    rows = frame.filter((pl.col("dataset") == label) & (pl.col("is_selected") == selected))
+    return None if rows.height == 0 else rows["complete_share"][0]
+
+
+def _progress(total: int, enabled: bool | None):
+    from tqdm import tqdm
+
+    disable = (not sys.stderr.isatty()) if enabled is None else not enabled
+    return tqdm(total=total, unit="part", desc="stats", disable=disable)
+
+
+def _replace_directory(tmp: Path, out: Path) -> None:
+    if out.exists():
+        if not out.is_dir():
+            raise RmpdataError(f"{out}: exists and is not a directory")
+        if any(out.iterdir()) and not (out / REPORT_MARKER).is_file():
+            raise RmpdataError(f"{out}: exists and is not an rmpdata stats report; choose another -o")
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def make_report(
+    paths: Sequence[Path | str | Dataset],
+    out: Path | str,
+    *,
+    config: ReportConfig | None = None,
+    labels: Sequence[str] | None = None,
+) -> ReportSummary:
+    """Measure observation completeness of datasets and splits and write tables, plots and a report.
+
+    Args:
+        paths: dataset or split directories (or opened datasets); several are compared in one report, and a
+            split whose parent is also given is shown beside it.
+        out: the report directory (replaced if it holds an earlier report; refused if it holds anything else).
+        config: what to write (:class:`ReportConfig`).
+        labels: names of the datasets in the report (default: their directory names, made unique).
+
+    Returns:
+        :class:`ReportSummary` with the paths written and each dataset's headline figures.
+    """
+    config = config or ReportConfig()
+    if not paths:
+        raise RmpdataError("give at least one dataset")
+    datasets = [p if isinstance(p, Dataset) else open_dataset(p) for p in paths]
+    labels = _unique_labels(datasets, labels)
+    pairs, notes = _find_pairs(datasets, labels)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        summary = _build(datasets, labels, pairs, notes, tmp, config)
+        _replace_directory(tmp, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    relocate = lambda p: out / p.relative_to(tmp)  # noqa: E731  (paths were built under tmp)
+    return ReportSummary(
+        out=out,
+        report_md=out / "report.md",
+        report_html=out / "report.html",
+        tables={k: relocate(v) for k, v in summary.tables.items()},
+        plots={k: relocate(v) for k, v in summary.plots.items()},
+        datasets=summary.datasets,
+        pairs=summary.pairs,
+        notes=summary.notes,
+    )
+
+
+def _build(
+    datasets: Sequence[Dataset],
+    labels: Sequence[str],
+    pairs: Sequence[tuple[str, str]],
+    notes: list[str],
+    root: Path,
+    config: ReportConfig,
+) -> ReportSummary:
+    tables_dir, plots_dir = root / "tables", root / "plots"
+    tables_dir.mkdir(parents=True)
+    written: dict[str, Path] = {}
+
+    # 1. Per-agent and per-scenario tables, one dataset part at a time (bounded memory).
+    agent_path = tables_dir / "agent_completeness.parquet"
+    scenario_path = tables_dir / "scenario_completeness.parquet"
+    agent_writer = pq.ParquetWriter(agent_path, _arrow_schema(AGENT_COMPLETENESS_SCHEMA), compression="zstd")
+    scenario_writer = pq.ParquetWriter(
+        scenario_path, _arrow_schema(SCENARIO_COMPLETENESS_SCHEMA), compression="zstd"
+    )
+    try:
+        with _progress(sum(len(d.parts) for d in datasets), config.progress) as bar:
+            for dataset, label in zip(datasets, labels):
+                for _, per_agent, per_scenario in iter_dataset_completeness(dataset, label=label):
+                    agent_writer.write_table(per_agent.to_arrow())
+                    scenario_writer.write_table(per_scenario.to_arrow())
+                    bar.update(1)
+    finally:
+        agent_writer.close()
+        scenario_writer.close()
+    written["agent_completeness"] = agent_path
+    written["scenario_completeness"] = scenario_path
+    agents = pl.scan_parquet(agent_path)
+    scenario_frame = pl.scan_parquet(scenario_path)
+    if config.agent_csv:
+        agents.with_columns(
+            pl.col("gap_lengths").list.eval(pl.element().cast(pl.String)).list.join(" ")
+        ).sink_csv(tables_dir / "agent_completeness.csv", engine="streaming")
+    scenario_frame.sink_csv(tables_dir / "scenario_completeness.csv", engine="streaming")
+
+    # 2. Distributions (small tables).
+    summary_by_dataset = dist.completeness_summary(agents, ["dataset"])
+    by_selection = dist.completeness_summary(agents, ["dataset", "is_selected"])
+    tables = {
+        "summary_by_dataset": summary_by_dataset,
+        "summary_by_selection": by_selection,
+        "summary_by_group": dist.completeness_summary(agents, ["dataset", "agent_group"]),
+        "summary_by_object_type": dist.completeness_summary(agents, ["dataset", "object_type"]),
+        "summary_by_source_split": dist.completeness_summary(agents, ["dataset", "source", "split"]),
+        "observed_fraction_histogram": dist.observed_fraction_histogram(agents, ["dataset", "is_selected"]),
+        "first_observed_step": dist.first_observed_step_distribution(agents, ["dataset", "is_selected"]),
+        "gap_lengths": dist.gap_length_distribution(agents, ["dataset", "is_selected"]),
+    }
+    order = {label: i for i, label in enumerate(labels)}
+    for name, frame in tables.items():  # datasets in input order, not alphabetical
+        tables[name] = frame.sort(
+            pl.col("dataset").replace_strict(order, return_dtype=pl.Int32), maintain_order=True
+        )
+    summary_by_dataset = tables["summary_by_dataset"]
+    by_selection = tables["summary_by_selection"]
+    if pairs:
+        tables["split_comparison"] = _split_comparison(summary_by_dataset, pairs)
+
+    # 3. The datasets table and headline figures.
+    scenario_counts = scenario_frame.group_by("dataset").agg(scenarios=pl.len()).collect()
+    scenario_count = dict(zip(scenario_counts["dataset"].to_list(), scenario_counts["scenarios"].to_list()))
+    agent_count = dict(zip(summary_by_dataset["dataset"].to_list(), summary_by_dataset["agents"].to_list()))
+    selected = by_selection.filter(pl.col("is_selected"))
+    selected_count = dict(zip(selected["dataset"].to_list(), selected["agents"].to_list()))
+    parent_of = {split: parent for parent, split in pairs}
+    figures = tuple(
+        DatasetFigures(
+            label=label,
+            path=dataset.path,
+            source=dataset.source,
+            is_split=dataset.is_split,
+            parent=parent_of.get(label),
+            scenarios=int(scenario_count.get(label, 0)),
+            agents=int(agent_count.get(label, 0)),
+            selected_agents=int(selected_count.get(label, 0)),
+            selected_complete_share=_share_or_none(by_selection, label, True),
+            other_complete_share=_share_or_none(by_selection, label, False),
+        )
+        for dataset, label in zip(datasets, labels)
+    )
+    tables["datasets"] = pl.DataFrame(
+        [
+            {
+                "dataset": f.label,
+                "path": str(f.path),
+                "source": f.source,
+                "is_split": f.is_split,
+                "parent": f.parent,
+                "scenarios": f.scenarios,
+                "agents": f.agents,
+                "selected_agents": f.selected_agents,
+            }
+            for f in figures
+        ],
+        schema={
+            "dataset": pl.String,
+            "path": pl.String,
+            "source": pl.String,
+            "is_split": pl.Boolean,
+            "parent": pl.String,
+            "scenarios": pl.Int64,
+            "agents": pl.Int64,
+            "selected_agents": pl.Int64,
+        },
+    )
+    for name, frame in tables.items():
+        _write_table(frame, tables_dir, name, written)
+
+    # 4. Plots.
+    plot_paths: dict[str, Path] = {}
+    if config.plots and not plots.matplotlib_available():
+        notes.append("plots skipped: matplotlib is not installed (pip install 'rmpdata[plot]')")
+    elif config.plots:
+        titles = {f.label: f"{f.label} ({f.source}{', split' if f.is_split else ''})" for f in figures}
+        plot_paths["observed_fraction"] = plots.plot_observed_fraction_by_selection(
+            tables["observed_fraction_histogram"], labels, plots_dir / "observed_fraction.png", titles=titles
+        )
+        plot_paths["gap_lengths"] = plots.plot_gap_lengths_by_selection(
+            tables["gap_lengths"], labels, plots_dir / "gap_lengths.png", titles=titles
+        )
+        plot_paths["first_observed_step"] = plots.plot_first_observed_by_selection(
+            tables["first_observed_step"], labels, plots_dir / "first_observed_step.png", titles=titles
+        )
+        if pairs:
+            histogram_all = _pooled(
+                tables["observed_fraction_histogram"], ["bin", "bin_label"], "agents", "share"
+            )
+            gaps_all = _pooled(tables["gap_lengths"], ["gap_length"], "gaps", "gap_share")
+            first_all = _pooled(tables["first_observed_step"], ["first_observed_step"], "agents", "share")
+            for i, (parent, split) in enumerate(pairs):
+                plot_paths[f"split_{i}"] = plots.plot_split_against_parent(
+                    parent, split, histogram_all, gaps_all, first_all, plots_dir / f"split_{i}.png"
+                )
+
+    # 5. Report text.
+    sections = _sections(tables, scenario_frame, figures, pairs, plot_paths, root, notes, config)
+    title = "Observation completeness: " + ", ".join(labels)
+    (root / "report.md").write_text(render_markdown(title, sections), encoding="utf-8")
+    (root / "report.html").write_text(render_html(title, sections, root), encoding="utf-8")
+    marker = {
+        "format": REPORT_FORMAT,
+        "datasets": [
+            {
+                "label": f.label,
+                "path": str(f.path),
+                "source": f.source,
+                "is_split": f.is_split,
+                "parent": f.parent,
+            }
+            for f in figures
+        ],
+        "pairs": [list(p) for p in pairs],
+        "tables": {k: str(v.relative_to(root)) for k, v in sorted(written.items())},
+        "plots": {k: str(v.relative_to(root)) for k, v in sorted(plot_paths.items())},
+        "notes": list(notes),
+    }
+    (root / REPORT_MARKER).write_text(json.dumps(marker, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    return ReportSummary(
+        out=root,
+        report_md=root / "report.md",
+        report_html=root / "report.html",
+        tables=written,
+        plots=plot_paths,
+        datasets=figures,
+        pairs=tuple(pairs),
+        notes=tuple(notes),
+    )
+
+
+def _summary_view(frame: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
+    return frame.select([*keys, *[c for c in _REPORT_SUMMARY_COLUMNS if c in frame.columns]])
+
+
+def _histogram_view(histogram: pl.DataFrame) -> pl.DataFrame:
+    """One row per (dataset, selection), one column per bin: the shares a reader compares."""
+    if histogram.height == 0:
+        return histogram
+    labels = histogram.select("bin", "bin_label").unique().sort("bin")["bin_label"].to_list()
+    wide = histogram.pivot(
+        on="bin_label", index=["dataset", "is_selected"], values="share", maintain_order=True
+    )
+    return wide.select("dataset", "is_selected", *labels)
+
+
+def _head(name: str, caption: str, frame: pl.DataFrame, limit: int) -> TableBlock:
+    return TableBlock(
+        name, caption, frame.head(limit), total_rows=frame.height if frame.height > limit else None
+    )
+
+
+def _sections(
+    tables: dict[str, pl.DataFrame],
+    scenario_frame: pl.LazyFrame,
+    figures: Sequence[DatasetFigures],
+    pairs: Sequence[tuple[str, str]],
+    plot_paths: dict[str, Path],
+    root: Path,
+    notes: Sequence[str],
+    config: ReportConfig,
+) -> list[Section]:
+    limit = config.max_report_rows
+
+    def image(name: str, caption: str) -> list[ImageBlock]:
+        if name not in plot_paths:
+            return []
+        return [ImageBlock(name, caption, plot_paths[name].relative_to(root))]
+
+    headline = []
+    for f in figures:
+        if f.selected_agents and f.selected_complete_share is not None and f.other_complete_share is not None:
+            headline.append(
+                f"{f.label}: {100 * f.selected_complete_share:.1f}% of the {f.selected_agents:,} selected agents "
+                f"have a complete history, against {100 * f.other_complete_share:.1f}% of the "
+                f"{f.agents - f.selected_agents:,} others."
+            )
+    sections = [
+        Section(
+            "Datasets",
+            [
+                "Observation completeness of every agent's history (steps 0 to the current step). An agent is "
+                "selected when the benchmark asks for its prediction (target or scored). A gap is a run of "
+                "unobserved history steps between two observed ones; steps before the first observation and "
+                "after the last one are counted by the first and last observed step instead.",
+                *notes,
+            ],
+            [TableBlock("datasets", "Datasets measured", tables["datasets"])],
+        ),
+        Section(
+            "Selected against other agents",
+            headline,
+            [
+                *image(
+                    "observed_fraction",
+                    "Observed fraction of history: selected (target or scored) against other agents",
+                ),
+                TableBlock(
+                    "summary_by_selection",
+                    "Completeness by selection",
+                    _summary_view(tables["summary_by_selection"], ["dataset", "is_selected"]),
+                ),
+                _head(
+                    "observed_fraction_histogram",
+                    "Observed fraction of history: share of agents per bin",
+                    _histogram_view(tables["observed_fraction_histogram"]),
+                    limit,
+                ),
+            ],
+        ),
+        Section(
+            "Agent groups and object types",
+            ["Agent groups in precedence order: target > scored > sdc > other."],
+            [
+                TableBlock(
+                    "summary_by_group",
+                    "Completeness by agent group",
+                    _summary_view(tables["summary_by_group"], ["dataset", "agent_group"]),
+                ),
+                TableBlock(
+                    "summary_by_object_type",
+                    "Completeness by object type",
+                    _summary_view(tables["summary_by_object_type"], ["dataset", "object_type"]),
+                ),
+                TableBlock(
+                    "summary_by_source_split",
+                    "Completeness by source and source split",
+                    _summary_view(tables["summary_by_source_split"], ["dataset", "source", "split"]),
+                ),
+            ],
+        ),
+        Section(
+            "Gaps",
+            [],
+            [
+                *image("gap_lengths", "Gap lengths (steps): selected against other agents"),
+                _head("gap_lengths", "Gaps by length", tables["gap_lengths"], limit),
+            ],
+        ),
+        Section(
+            "First observed step",
+            [],
+            [
+                *image("first_observed_step", "First observed history step: selected against other agents"),
+                _head(
+                    "first_observed_step",
+                    "Agents by first observed step",
+                    tables["first_observed_step"],
+                    limit,
+                ),
+            ],
+        ),
+    ]
+    if pairs:
+        blocks: list[TableBlock | ImageBlock] = []
+        for i, (parent, split) in enumerate(pairs):
+            blocks += image(f"split_{i}", f"{split} (split) beside {parent} (parent)")
+        blocks.append(
+            TableBlock("split_comparison", "Splits against their parents", tables["split_comparison"])
+        )
+        sections.append(
+            Section(
+                "Splits against their parents", ["What the corruption removed, figure by figure."], blocks
+            )
+        )
+    scenario_rows = scenario_frame.head(limit).collect()
+    total = sum(f.scenarios for f in figures)
+    sections.append(
+        Section(
+            "Scenarios",
+            [],
+            [
+                TableBlock(
+                    "scenario_completeness",
+                    "Completeness per scenario",
+                    scenario_rows,
+                    total_rows=total if total > scenario_rows.height else None,
+                )
+            ],
+        )
+    )
+    return sections
