@@ -76,6 +76,7 @@ class TrackBatch:
         valid: (N, H) bool what stays observed (generators clear entries).
         noise: column -> (N, H) int64 noise in units of ``NOISE_QUANTUM[column]``.
         switch_step: (N,) int32 id-switch step, -1 for none.
+        track_ids: (N,) the parent's (observed) track ids.
     """
 
     num_steps: int
@@ -93,6 +94,7 @@ class TrackBatch:
     valid: np.ndarray
     noise: dict[str, np.ndarray] = field(default_factory=dict)
     switch_step: np.ndarray | None = None
+    track_ids: pa.Array | None = None
 
     def __post_init__(self) -> None:
         if self.switch_step is None:
@@ -111,6 +113,54 @@ class TrackBatch:
         if column not in self.noise:
             self.noise[column] = np.zeros((self.num_tracks, self.history_steps), dtype=np.int64)
         return self.noise[column]
+
+
+@dataclass(frozen=True)
+class ScenarioRun:
+    """Consecutive scenarios of a part that share ``num_steps`` and ``current_step``, and their agents rows."""
+
+    first: int
+    end: int
+    num_steps: int
+    current_step: int
+    row_start: int
+    row_stop: int
+    scenario_ids: list[str]
+
+
+def scenario_runs(scenarios: pa.Table, agents: pa.Table, where: str = "") -> list[ScenarioRun]:
+    """Split a part into maximal runs of scenarios with equal (num_steps, current_step).
+
+    Raises:
+        InputError when ``current_step`` is out of range or the agents row count does not match
+        ``num_agents * num_steps`` summed over the scenarios.
+    """
+    steps = scenarios.column("num_steps").to_numpy(zero_copy_only=False).astype(np.int64)
+    current = scenarios.column("current_step").to_numpy(zero_copy_only=False).astype(np.int64)
+    num_agents = scenarios.column("num_agents").to_numpy(zero_copy_only=False).astype(np.int64)
+    offsets = np.concatenate([[0], np.cumsum(num_agents * steps)]).astype(np.int64)
+    if offsets[-1] != agents.num_rows:
+        raise InputError(
+            f"agents has {agents.num_rows} rows but the scenarios table implies {int(offsets[-1])} "
+            "(num_agents x num_steps)",
+            file=where,
+            table="agents",
+        )
+    if steps.size == 0:
+        return []
+    bad = np.flatnonzero((current < 0) | (current >= steps))
+    if bad.size:
+        sid = scenarios.column("scenario_id")[int(bad[0])].as_py()
+        raise InputError("current_step is outside 0..num_steps-1", file=where, scenario_id=sid)
+    ids = scenarios.column("scenario_id").to_pylist()
+    change = np.flatnonzero((np.diff(steps) != 0) | (np.diff(current) != 0)) + 1
+    bounds = np.concatenate([[0], change, [steps.size]])
+    return [
+        ScenarioRun(
+            int(a), int(b), int(steps[a]), int(current[a]), int(offsets[a]), int(offsets[b]), ids[a:b]
+        )
+        for a, b in zip(bounds[:-1], bounds[1:])
+    ]
 
 
 def _bool_numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
@@ -187,6 +237,7 @@ def track_batch(
         truth_valid=np.ascontiguousarray(truth_valid),
         base_valid=np.ascontiguousarray(base_valid),
         valid=base_valid.copy(),
+        track_ids=track_ids,
     )
 
 

@@ -12,7 +12,7 @@ calibration (if any) and the realised figures (``rmpdata.masking.figures``).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,11 +21,19 @@ import numpy as np
 import pyarrow as pa
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
-from rmpdata.errors import InputError, RmpdataError
-from rmpdata.masking.batch import fragment_counts, split_agents, track_batch
+from rmpdata.errors import RmpdataError
+from rmpdata.masking.batch import (
+    ScenarioRun,
+    TrackBatch,
+    fragment_counts,
+    scenario_runs,
+    split_agents,
+    track_batch,
+)
 from rmpdata.masking.config import ConfigError, Pipeline, load_pipeline, load_preset
 from rmpdata.masking.figures import add_figures, part_figures, summarise
 from rmpdata.masking.generators import apply_pipeline
+from rmpdata.schema import empty_table
 from rmpdata.stage import PartOutput, PartTask, StageSummary, run_stage
 
 MASK_STAGE = "mask"
@@ -74,64 +82,38 @@ class MaskSummary:
         return "\n".join(lines)
 
 
-def _scenario_runs(scenarios: pa.Table, where: str) -> list[tuple[int, int, int, int]]:
-    """Maximal runs of consecutive scenarios with equal (num_steps, current_step).
-
-    Returns:
-        ``(first scenario, end scenario, num_steps, current_step)`` per run.
-    """
-    steps = scenarios.column("num_steps").to_numpy(zero_copy_only=False).astype(np.int64)
-    current = scenarios.column("current_step").to_numpy(zero_copy_only=False).astype(np.int64)
-    if steps.size == 0:
-        return []
-    bad = np.flatnonzero((current < 0) | (current >= steps))
-    if bad.size:
-        sid = scenarios.column("scenario_id")[int(bad[0])].as_py()
-        raise InputError("current_step is outside 0..num_steps-1", file=where, scenario_id=sid)
-    change = np.flatnonzero((np.diff(steps) != 0) | (np.diff(current) != 0)) + 1
-    bounds = np.concatenate([[0], change, [steps.size]])
-    return [(int(a), int(b), int(steps[a]), int(current[a])) for a, b in zip(bounds[:-1], bounds[1:])]
-
-
-def corrupt_part(
-    tables: Mapping[str, pa.Table], pipeline: Pipeline, seed: int, *, where: str = ""
+def build_split_part(
+    tables: Mapping[str, pa.Table],
+    seed: int,
+    corrupt: Callable[[TrackBatch, ScenarioRun], None],
+    *,
+    where: str = "",
 ) -> tuple[dict[str, pa.Table], dict[str, Any]]:
-    """Corrupt one part's tables with ``pipeline``.
+    """Build one split part: read each run of scenarios into a batch, ``corrupt`` it, write it out.
 
     Args:
         tables: the parent part's tables (``scenarios`` and ``agents`` at least).
-        pipeline: the generators to run.
-        seed: the split's seed.
+        seed: the split's seed (it keys the batch's random streams).
+        corrupt: changes a batch in place (a pipeline, or a mask file's recorded observation).
         where: the part's name for errors.
 
     Returns:
-        (the split part's tables, the part's figures (``figures.part_figures`` summed over batches)).
+        (the split part's tables, the part's figures (``figures.part_figures`` summed over runs)).
     """
     scenarios = tables["scenarios"]
     agents = tables["agents"]
-    runs = _scenario_runs(scenarios, where)
     num_agents = scenarios.column("num_agents").to_numpy(zero_copy_only=False).astype(np.int64)
-    steps = scenarios.column("num_steps").to_numpy(zero_copy_only=False).astype(np.int64)
-    row_offsets = np.concatenate([[0], np.cumsum(num_agents * steps)])
-    if row_offsets[-1] != agents.num_rows:
-        raise InputError(
-            f"agents has {agents.num_rows} rows but the scenarios table implies {int(row_offsets[-1])} "
-            "(num_agents x num_steps)",
-            file=where,
-            table="agents",
-        )
-    scenario_ids = scenarios.column("scenario_id").to_pylist()
     pieces: list[pa.Table] = []
     figures: list[dict[str, Any]] = []
-    added = np.zeros(len(scenario_ids), dtype=np.int64)
-    for first, end, num_steps, current in runs:
-        rows = agents.slice(int(row_offsets[first]), int(row_offsets[end] - row_offsets[first]))
-        batch = track_batch(rows, scenario_ids[first:end], num_steps, current, seed, where=where)
-        apply_pipeline(batch, pipeline)
+    added = np.zeros(scenarios.num_rows, dtype=np.int64)
+    for run in scenario_runs(scenarios, agents, where):
+        rows = agents.slice(run.row_start, run.row_stop - run.row_start)
+        batch = track_batch(rows, run.scenario_ids, run.num_steps, run.current_step, seed, where=where)
+        corrupt(batch, run)
         table, layout = split_agents(rows, batch)
         pieces.append(table)
         figures.append(part_figures(batch, layout))
-        added[first:end] = fragment_counts(batch, layout)
+        added[run.first : run.end] = fragment_counts(batch, layout)
     out: dict[str, pa.Table] = {}
     if added.any():
         scen_columns = {name: scenarios.column(name) for name in scenarios.column_names}
@@ -139,16 +121,23 @@ def corrupt_part(
         out["scenarios"] = pa.table(scen_columns, schema=scenarios.schema)
     else:
         out["scenarios"] = scenarios
-    if pieces:
-        out["agents"] = pa.concat_tables(pieces) if len(pieces) > 1 else pieces[0]
+    if len(pieces) == 1:
+        out["agents"] = pieces[0]
+    elif pieces:
+        out["agents"] = pa.concat_tables(pieces)
     else:
-        from rmpdata.schema import empty_table
-
         out["agents"] = empty_table("agents", split=True)
     for name in COPIED_TABLES:
         if name in tables:
             out[name] = tables[name]
     return out, add_figures(figures)
+
+
+def corrupt_part(
+    tables: Mapping[str, pa.Table], pipeline: Pipeline, seed: int, *, where: str = ""
+) -> tuple[dict[str, pa.Table], dict[str, Any]]:
+    """Corrupt one part's tables with ``pipeline`` (see :func:`build_split_part`)."""
+    return build_split_part(tables, seed, lambda batch, run: apply_pipeline(batch, pipeline), where=where)
 
 
 def _build_mask_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
@@ -302,6 +291,12 @@ def mask_dataset(
 
         reference = calibrate_from if isinstance(calibrate_from, Dataset) else open_dataset(calibrate_from)
         pipeline, calibration = calibrate_pipeline(pipeline, reference)
+        histories = history_lengths(dataset)
+        if histories != [calibration["history_steps"]]:
+            raise ConfigError(
+                f"{reference.path} has a history of {calibration['history_steps']} steps but {dataset.path} has "
+                f"{', '.join(map(str, histories))}; calibrate from a reference of the same source"
+            )
     _check_parent(dataset, out, validate_parent)
     check_pipeline_fits(pipeline, dataset)
     return run_mask_stage(

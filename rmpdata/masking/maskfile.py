@@ -1,0 +1,538 @@
+"""Share a split without sharing data: export its mask file, and rebuild the split from a dataset copy.
+
+WOMD's and Argoverse's licences forbid republishing the data, so a split travels as a *mask file*: one
+Parquet file (zstd; no pickle) with a row for every track the split changed:
+
+=================  =============================================================================
+``part``           the part the track is in
+``scenario_id``    its scenario
+``track_id``       its id in the split (``<id>~<s>`` for an id-switch fragment)
+``track_index``    its index in the split
+``source_track_id`` the parent's track it comes from (itself, or the track a fragment split off)
+``switch_step``    for a fragment: the step its source's identity switched at; null otherwise
+``observed``       bitmask (little-endian bit order) of the history steps observed in the split
+``noise_<col>``    for x, y, heading, vx, vy: the noise at each observed step, as integers in units
+                   of ``NOISE_QUANTUM`` (null when the track has none); heading noise is wrapped
+=================  =============================================================================
+
+The file's Parquet metadata key ``rmpdata.mask`` holds JSON: the split's stage config (pipeline, seed,
+calibration), the parent's manifest hash, a content sha256 of every parent table per part (what
+``apply`` checks the recipient's copy against) and of every split agents part (what the rebuilt split
+is verified against). Content digests hash column values and null masks, not Parquet bytes, so they do
+not depend on the Parquet writer's version.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from rmpdata.dataset import Dataset, manifest_sha256, open_dataset, sha256_file, write_parquet_atomic
+from rmpdata.errors import InputError, RmpdataError
+from rmpdata.masking.batch import (
+    FRAGMENT_SEPARATOR,
+    NOISE_COLUMNS,
+    NOISE_QUANTUM,
+    ScenarioRun,
+    TrackBatch,
+    scenario_runs,
+)
+from rmpdata.masking.config import Pipeline
+from rmpdata.masking.figures import add_figures, summarise
+from rmpdata.masking.split import (
+    COPIED_TABLES,
+    MASK_STAGE,
+    MaskSummary,
+    build_split_part,
+)
+from rmpdata.stage import PartOutput, PartTask, run_stage
+
+MASK_FORMAT = "rmpdata-mask"
+MASK_VERSION = 1
+METADATA_KEY = b"rmpdata.mask"
+#: Parent tables whose content a mask file pins (the split copies or rebuilds them).
+PINNED_TABLES: tuple[str, ...] = ("scenarios", "agents", *COPIED_TABLES)
+
+MASK_SCHEMA = pa.schema(
+    [
+        pa.field("part", pa.string(), nullable=False),
+        pa.field("scenario_id", pa.string(), nullable=False),
+        pa.field("track_id", pa.string(), nullable=False),
+        pa.field("track_index", pa.int32(), nullable=False),
+        pa.field("source_track_id", pa.string(), nullable=False),
+        pa.field("switch_step", pa.int16()),
+        pa.field("observed", pa.binary(), nullable=False),
+        *[pa.field(f"noise_{c}", pa.list_(pa.int32())) for c in NOISE_COLUMNS],
+    ]
+)
+
+
+# ----------------------------------------------------------------------------------------- digests
+
+
+def _digest_array(h: Any, array: pa.Array) -> None:
+    kind = array.type
+    h.update(str(kind).encode())
+    h.update(len(array).to_bytes(8, "little"))
+    if array.null_count:
+        h.update(np.packbits(~array.is_valid().to_numpy(zero_copy_only=False)).tobytes())
+    if pa.types.is_boolean(kind):
+        h.update(np.packbits(array.fill_null(False).to_numpy(zero_copy_only=False)).tobytes())
+    elif pa.types.is_integer(kind) or pa.types.is_floating(kind):
+        filled = array.fill_null(0) if array.null_count else array
+        h.update(np.ascontiguousarray(filled.to_numpy(zero_copy_only=False)).tobytes())
+    elif pa.types.is_string(kind) or pa.types.is_large_string(kind) or pa.types.is_binary(kind):
+        filled = array.fill_null("" if not pa.types.is_binary(kind) else b"")
+        lengths = pc.binary_length(filled).to_numpy(zero_copy_only=False).astype(np.int64)
+        h.update(lengths.tobytes())
+        offsets_type = np.int64 if pa.types.is_large_string(kind) else np.int32
+        _, offsets_buf, data_buf = filled.buffers()
+        offsets = np.frombuffer(offsets_buf, dtype=offsets_type)[
+            filled.offset : filled.offset + len(filled) + 1
+        ]
+        if data_buf is not None and len(filled):
+            h.update(memoryview(data_buf)[int(offsets[0]) : int(offsets[-1])])
+    elif pa.types.is_list(kind) or pa.types.is_large_list(kind):
+        lengths = pc.list_value_length(array).fill_null(0).to_numpy(zero_copy_only=False).astype(np.int64)
+        h.update(lengths.tobytes())
+        _digest_array(h, array.flatten())
+    else:
+        raise TypeError(f"no content digest for Arrow type {kind}")
+
+
+def content_digest(table: pa.Table) -> str:
+    """sha256 of a table's content: column names, types, values and null masks (not Parquet bytes)."""
+    h = hashlib.sha256()
+    for name in table.column_names:
+        column = table.column(name).combine_chunks()
+        h.update(name.encode() + b"\0")
+        _digest_array(h, column)
+    return h.hexdigest()
+
+
+def dataset_part_digests(dataset: Dataset, part: str) -> dict[str, str]:
+    """Content digests of the pinned tables of one part of ``dataset``."""
+    names = [t for t in PINNED_TABLES if dataset.has_table(t)]
+    tables = dataset.read_part(part, names)
+    return {name: content_digest(tables[name]) for name in names}
+
+
+# ----------------------------------------------------------------------------------------- export
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    """What ``export_mask`` wrote: the file, its size, the tracks it records, the split it describes."""
+
+    path: Path
+    bytes: int
+    tracks: int
+    split: Path
+
+
+def _first_row_values(table: pa.Table, column: str, num_tracks: int, num_steps: int) -> pa.Array:
+    return (
+        table.column(column)
+        .take(pa.array(np.arange(num_tracks, dtype=np.int64) * num_steps))
+        .combine_chunks()
+    )
+
+
+def _float_grid(table: pa.Table, column: str, num_tracks: int, num_steps: int, history: int) -> np.ndarray:
+    values = table.column(column).combine_chunks().to_numpy(zero_copy_only=False).astype(np.float64)
+    return values.reshape(num_tracks, num_steps)[:, :history]
+
+
+def _bool_grid(table: pa.Table, column: str, num_tracks: int, num_steps: int, history: int) -> np.ndarray:
+    values = table.column(column).combine_chunks().fill_null(False).to_numpy(zero_copy_only=False)
+    return values.reshape(num_tracks, num_steps)[:, :history]
+
+
+def _noise_quanta(observed: np.ndarray, base: np.ndarray, column: str) -> np.ndarray:
+    """Integer noise recovered from observed and base values (zero where either is missing)."""
+    delta = observed - base
+    if column == "heading":
+        delta = np.mod(delta + np.pi, 2.0 * np.pi) - np.pi
+    quanta = np.rint(delta / NOISE_QUANTUM[column])
+    return np.where(np.isfinite(quanta), quanta, 0).astype(np.int64)
+
+
+def _binary_rows(bits: np.ndarray) -> pa.Array:
+    """(M, H) bool -> M binary values of ``ceil(H / 8)`` bytes (little-endian bit order)."""
+    packed = np.packbits(bits, axis=1, bitorder="little")
+    count, width = packed.shape
+    offsets = (np.arange(count + 1, dtype=np.int32) * width).astype(np.int32)
+    return pa.Array.from_buffers(
+        pa.binary(), count, [None, pa.py_buffer(offsets.tobytes()), pa.py_buffer(packed.tobytes())]
+    )
+
+
+def _unpack_rows(values: pa.Array, history: int, where: str) -> np.ndarray:
+    """Inverse of :func:`_binary_rows` for a history of ``history`` steps."""
+    width = (history + 7) // 8
+    if isinstance(values, pa.ChunkedArray):
+        values = values.combine_chunks()
+    if values.type != pa.binary():
+        values = values.cast(pa.binary())
+    lengths = pc.binary_length(values).to_numpy(zero_copy_only=False)
+    if np.any(lengths != width):
+        raise InputError(f"observed bitmask is not {width} bytes for a {history}-step history", file=where)
+    if len(values) == 0:
+        return np.zeros((0, history), dtype=bool)
+    flat = np.frombuffer(values.buffers()[2], dtype=np.uint8)
+    offsets = np.frombuffer(values.buffers()[1], dtype=np.int32)[
+        values.offset : values.offset + len(values) + 1
+    ]
+    packed = flat[int(offsets[0]) : int(offsets[-1])].reshape(len(values), width)
+    return np.unpackbits(packed, axis=1, bitorder="little", count=history).astype(bool)
+
+
+def _noise_lists(quanta: np.ndarray, observed: np.ndarray) -> pa.Array:
+    """One list per row: ``quanta`` at the row's observed steps; null where the row has no noise."""
+    has = np.any((quanta != 0) & observed, axis=1)
+    counts = np.where(has, observed.sum(axis=1), 0)
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    values = quanta[observed & has[:, None]].astype(np.int32)
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(values, type=pa.int32()), mask=pa.array(~has))
+
+
+def _run_rows(
+    part: str, run_split: ScenarioRun, split_rows: pa.Table, run_parent: ScenarioRun, parent_rows: pa.Table
+) -> pa.Table | None:
+    """Mask rows of one run of scenarios: the changed tracks and every fragment."""
+    t, h = run_parent.num_steps, run_parent.current_step + 1
+    n_parent = parent_rows.num_rows // t
+    n_split = split_rows.num_rows // t
+    ids = pa.array(run_parent.scenario_ids, pa.string())
+    parent_scen = pc.index_in(_first_row_values(parent_rows, "scenario_id", n_parent, t), value_set=ids)
+    parent_scen = parent_scen.to_numpy(zero_copy_only=False).astype(np.int64)
+    split_scen_ids = _first_row_values(split_rows, "scenario_id", n_split, t)
+    split_scen = pc.index_in(split_scen_ids, value_set=ids).to_numpy(zero_copy_only=False).astype(np.int64)
+    per_scenario = np.bincount(parent_scen, minlength=len(ids))
+    first_track = np.concatenate([[0], np.cumsum(per_scenario)])
+    split_index = _first_row_values(split_rows, "track_index", n_split, t).to_numpy(zero_copy_only=False)
+    split_ids = _first_row_values(split_rows, "track_id", n_split, t)
+    parent_ids = _first_row_values(parent_rows, "track_id", n_parent, t)
+    original = split_index < per_scenario[split_scen]
+    source = np.full(n_split, -1, dtype=np.int64)
+    source[original] = first_track[split_scen[original]] + split_index[original]
+    if not pc.all(
+        pc.equal(split_ids.filter(pa.array(original)), parent_ids.take(pa.array(source[original])))
+    ).as_py():
+        raise RmpdataError(f"part {part}: the split's tracks do not match its parent's; is this its parent?")
+    switch = np.full(n_split, -1, dtype=np.int64)
+    fragments = np.flatnonzero(~original)
+    if fragments.size:
+        parsed = pc.extract_regex(
+            split_ids.take(pa.array(fragments)), rf"^(?P<src>.*){FRAGMENT_SEPARATOR}(?P<s>[0-9]+)$"
+        )
+        if parsed.null_count:
+            raise RmpdataError(
+                f"part {part}: an extra track's id is not a fragment id (<id>{FRAGMENT_SEPARATOR}<step>)"
+            )
+        src_ids = parsed.field("src")
+        switch[fragments] = pc.cast(parsed.field("s"), pa.int64()).to_numpy(zero_copy_only=False)
+        parent_keys = pl.DataFrame(
+            {"scen": parent_scen, "id": pl.from_arrow(parent_ids), "pos": np.arange(n_parent)}
+        )
+        wanted = pl.DataFrame({"scen": split_scen[fragments], "id": pl.from_arrow(src_ids)})
+        matched = wanted.join(parent_keys, on=["scen", "id"], how="left", maintain_order="left")["pos"]
+        if matched.null_count():
+            raise RmpdataError(f"part {part}: a fragment's source track is not in the parent")
+        source[fragments] = matched.to_numpy()
+    split_valid = _bool_grid(split_rows, "valid", n_split, t, h)
+    base_valid = _bool_grid(parent_rows, "valid", n_parent, t, h)[source]
+    changed = ~original | np.any(split_valid != base_valid, axis=1)
+    quanta: dict[str, np.ndarray] = {}
+    for column in NOISE_COLUMNS:
+        observed_values = _float_grid(split_rows, column, n_split, t, h)
+        base_values = _float_grid(parent_rows, column, n_parent, t, h)[source]
+        q = np.where(split_valid, _noise_quanta(observed_values, base_values, column), 0)
+        quanta[column] = q
+        changed |= np.any(q != 0, axis=1)
+    rows = np.flatnonzero(changed)
+    if rows.size == 0:
+        return None
+    take = pa.array(rows)
+    observed = split_valid[rows]
+    source_ids = parent_ids.take(pa.array(source[rows]))
+    switch_rows = switch[rows]
+    columns: dict[str, pa.Array] = {
+        "part": pa.array([part] * rows.size, pa.string()),
+        "scenario_id": split_scen_ids.take(take),
+        "track_id": split_ids.take(take),
+        "track_index": pa.array(split_index[rows].astype(np.int32)),
+        "source_track_id": source_ids,
+        "switch_step": pa.array(switch_rows.astype(np.int16), mask=switch_rows < 0),
+        "observed": _binary_rows(observed),
+    }
+    for column in NOISE_COLUMNS:
+        columns[f"noise_{column}"] = _noise_lists(quanta[column][rows], observed)
+    return pa.Table.from_arrays([columns[f.name] for f in MASK_SCHEMA], schema=MASK_SCHEMA)
+
+
+def export_mask(
+    split: Dataset | Path | str, out: Path | str, *, parent: Dataset | Path | str | None = None
+) -> ExportSummary:
+    """Write the mask file of ``split`` to ``out`` (``rmpdata splits export``).
+
+    Args:
+        split: a split made by ``rmpdata mask`` (or ``splits apply``).
+        out: the mask file to write (atomically).
+        parent: the split's parent dataset (default: the path its manifest records). It must be the
+            dataset the split was made from (same manifest hash): the mask file pins its content.
+
+    Raises:
+        RmpdataError when ``split`` is not a split, or the parent is missing or not the split's parent.
+    """
+    split = split if isinstance(split, Dataset) else open_dataset(split)
+    manifest = split.manifest
+    if not split.is_split or manifest.get("stage") != MASK_STAGE or "masking" not in manifest:
+        raise RmpdataError(f"{split.path}: not a masking split (made by rmpdata mask)")
+    recorded = manifest.get("parent") or {}
+    parent_path = Path(parent.path if isinstance(parent, Dataset) else parent) if parent else None
+    if parent_path is None:
+        if not recorded.get("path"):
+            raise RmpdataError(
+                f"{split.path}: the manifest names no parent; pass the parent dataset (--parent)"
+            )
+        parent_path = Path(recorded["path"])
+    if not (parent_path / "manifest.json").is_file():
+        raise RmpdataError(f"{parent_path}: the split's parent dataset is not there; pass it with --parent")
+    parent_ds = open_dataset(parent_path)
+    if manifest_sha256(parent_ds.path) != recorded.get("manifest_sha256"):
+        raise RmpdataError(
+            f"{parent_ds.path}: this is not the dataset {split.path} was made from (manifest sha256 differs)"
+        )
+    if parent_ds.parts != split.parts:
+        raise RmpdataError(f"{split.path}: its parts differ from its parent's {parent_ds.path}")
+    pieces: list[pa.Table] = []
+    parent_digests: dict[str, dict[str, str]] = {}
+    split_digests: dict[str, str] = {}
+    for part in split.parts:
+        split_tables = split.read_part(part, ["scenarios", "agents"])
+        names = [t for t in PINNED_TABLES if parent_ds.has_table(t)]
+        parent_tables = parent_ds.read_part(part, names)
+        parent_digests[part] = {name: content_digest(parent_tables[name]) for name in names}
+        split_digests[part] = content_digest(split_tables["agents"])
+        where = f"{split.path}/{part}"
+        split_runs = scenario_runs(split_tables["scenarios"], split_tables["agents"], where)
+        parent_runs = scenario_runs(
+            parent_tables["scenarios"], parent_tables["agents"], f"{parent_ds.path}/{part}"
+        )
+        if [(r.first, r.end) for r in split_runs] != [(r.first, r.end) for r in parent_runs]:
+            raise RmpdataError(f"{where}: its scenarios differ from the parent's")
+        for rs, rp in zip(split_runs, parent_runs):
+            table = _run_rows(
+                part,
+                rs,
+                split_tables["agents"].slice(rs.row_start, rs.row_stop - rs.row_start),
+                rp,
+                parent_tables["agents"].slice(rp.row_start, rp.row_stop - rp.row_start),
+            )
+            if table is not None:
+                pieces.append(table)
+    rows = pa.concat_tables(pieces) if pieces else MASK_SCHEMA.empty_table()
+    metadata = {
+        "format": MASK_FORMAT,
+        "version": MASK_VERSION,
+        "config": manifest["config"],
+        "masking": {k: v for k, v in manifest["masking"].items() if k != "realised"},
+        "realised": manifest["masking"].get("realised"),
+        "source": manifest.get("source"),
+        "parts": split.parts,
+        "parent": {"manifest_sha256": recorded.get("manifest_sha256"), "content_sha256": parent_digests},
+        "split": {"agents_content_sha256": split_digests},
+    }
+    rows = rows.replace_schema_metadata({METADATA_KEY: json.dumps(metadata, sort_keys=True).encode()})
+    out = Path(out)
+    write_parquet_atomic(rows, out)
+    return ExportSummary(path=out, bytes=out.stat().st_size, tracks=rows.num_rows, split=split.path)
+
+
+# ----------------------------------------------------------------------------------------- apply
+
+
+def read_mask_metadata(path: Path | str) -> dict[str, Any]:
+    """The JSON metadata of a mask file (``RmpdataError`` naming the file if it is not one)."""
+    path = Path(path)
+    try:
+        schema = pq.read_schema(path)
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise RmpdataError(f"{path}: cannot read the mask file: {exc}") from exc
+    raw = (schema.metadata or {}).get(METADATA_KEY)
+    if raw is None:
+        raise RmpdataError(f"{path}: not an rmpdata mask file (no {METADATA_KEY.decode()} metadata)")
+    metadata = json.loads(raw)
+    if metadata.get("format") != MASK_FORMAT or metadata.get("version") != MASK_VERSION:
+        raise RmpdataError(
+            f"{path}: unsupported mask file format {metadata.get('format')} v{metadata.get('version')}"
+        )
+    return metadata
+
+
+def _set_observation(batch: TrackBatch, run: ScenarioRun, rows: pl.DataFrame, where: str) -> int:
+    """Set a batch's observation (valid, switch steps, noise) from the mask rows of its scenarios.
+
+    Returns:
+        The number of mask rows used.
+    """
+    h = batch.history_steps
+    if rows.height == 0:
+        return 0
+    scenario_ids = pa.array(run.scenario_ids, pa.string())
+    keys = pl.DataFrame(
+        {
+            "scen": batch.track_scenario,
+            "source_track_id": pl.from_arrow(batch.track_ids),
+            "pos": np.arange(batch.num_tracks),
+        }
+    )
+    scen = pc.index_in(rows["scenario_id"].to_arrow(), value_set=scenario_ids).to_numpy(zero_copy_only=False)
+    joined = rows.with_columns(pl.Series("scen", scen.astype(np.int64))).join(
+        keys, on=["scen", "source_track_id"], how="left", maintain_order="left"
+    )
+    if joined["pos"].null_count():
+        raise InputError("the mask file names a track the dataset does not have", file=where)
+    pos = joined["pos"].to_numpy()
+    observed = _unpack_rows(joined["observed"].to_arrow(), h, where)
+    if np.any(observed & ~batch.base_valid[pos]):
+        raise InputError("the mask file marks a step observed that the dataset does not observe", file=where)
+    switch = joined["switch_step"].fill_null(-1).to_numpy().astype(np.int64)
+    is_fragment = switch >= 0
+    originals = ~is_fragment
+    batch.valid[pos[originals]] = observed[originals]
+    if is_fragment.any():
+        batch.valid[pos[is_fragment]] |= observed[is_fragment]
+        batch.switch_step[pos[is_fragment]] = switch[is_fragment].astype(np.int32)
+    for column in NOISE_COLUMNS:
+        lists = joined[f"noise_{column}"].to_arrow()
+        if isinstance(lists, pa.ChunkedArray):
+            lists = lists.combine_chunks()
+        if lists.null_count == len(lists):
+            continue
+        present = lists.is_valid().to_numpy(zero_copy_only=False)
+        counts = pc.list_value_length(lists).fill_null(0).to_numpy(zero_copy_only=False)
+        if np.any(counts[present] != observed[present].sum(axis=1)):
+            raise InputError(f"noise_{column} lists do not match the observed steps", file=where)
+        row_index, step_index = np.nonzero(observed & present[:, None])
+        values = lists.filter(pa.array(present)).flatten().to_numpy(zero_copy_only=False).astype(np.int64)
+        target = batch.noise_array(column)
+        target[pos[row_index], step_index] += values
+    return joined.height
+
+
+def _build_applied_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
+    """Worker: rebuild one split part from the recipient's parent part and the mask file's rows."""
+    options = task.options
+    parent = open_dataset(options["parent"])
+    mask_file = options["mask_file"]
+    where = f"{mask_file} ({task.part})"
+    names = [t for t in parent.tables if t in PINNED_TABLES]
+    tables = parent.read_part(task.part, names)
+    rows = pl.from_arrow(pq.read_table(mask_file, filters=[("part", "=", task.part)]))
+    used = [0]
+
+    def corrupt(batch: TrackBatch, run: ScenarioRun) -> None:
+        run_rows = rows.filter(pl.col("scenario_id").is_in(run.scenario_ids))
+        used[0] += _set_observation(batch, run, run_rows, where)
+
+    out, figures = build_split_part(tables, int(options["seed"]), corrupt, where=where)
+    if used[0] != rows.height:
+        raise InputError(
+            f"{rows.height - used[0]} mask rows name scenarios the dataset part does not have", file=where
+        )
+    digest = content_digest(out["agents"])
+    if digest != options["agents_content_sha256"]:
+        raise InputError(
+            f"the rebuilt split's agents differ from the exported split (content sha256 {digest[:16]}..., "
+            f"expected {options['agents_content_sha256'][:16]}...)",
+            file=where,
+        )
+    return PartOutput(tables=out, extra={"masking": figures})
+
+
+def apply_mask(
+    mask_file: Path | str,
+    dataset: Dataset | Path | str,
+    out: Path | str,
+    *,
+    workers: int = 1,
+    progress: bool | None = None,
+    overwrite: bool = False,
+) -> MaskSummary:
+    """Rebuild the split a mask file describes from ``dataset`` at ``out`` (``rmpdata splits apply``).
+
+    Every part of ``dataset`` is checked against the content digests of the split's parent first;
+    any difference refuses (naming the part and table) before anything is written. Each rebuilt part
+    is verified against the exported split's agents digest.
+    """
+    mask_file = Path(mask_file)
+    metadata = read_mask_metadata(mask_file)
+    dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
+    out = Path(out)
+    if out.resolve() == dataset.path.resolve() or dataset.path.resolve() in out.resolve().parents:
+        raise RmpdataError(f"{out}: refusing to write a split over (or inside) its parent dataset")
+    if dataset.parts != metadata["parts"]:
+        raise RmpdataError(
+            f"{dataset.path} is not the split's parent: it has parts {dataset.parts[:3]}... "
+            f"({len(dataset.parts)}), the mask file expects {len(metadata['parts'])}; refusing to apply"
+        )
+    expected = metadata["parent"]["content_sha256"]
+    for part in dataset.parts:
+        got = dataset_part_digests(dataset, part)
+        for table, digest in expected[part].items():
+            if got.get(table) != digest:
+                raise RmpdataError(
+                    f"{dataset.path} is not the split's parent: {table}/{part} content differs "
+                    f"(sha256 {str(got.get(table))[:16]}..., expected {digest[:16]}...); refusing to apply"
+                )
+    config = metadata["config"]
+    pipeline = Pipeline.from_dict(config["pipeline"], source=str(mask_file))
+    seed = int(config["seed"])
+    tasks = []
+    records = {r["part"]: r for r in dataset.manifest.get("parts", [])}
+    for part in dataset.parts:
+        options = {
+            "parent": str(dataset.path),
+            "mask_file": str(mask_file),
+            "seed": seed,
+            "agents_content_sha256": metadata["split"]["agents_content_sha256"][part],
+        }
+        size = int(records[part]["files"].get("agents", {}).get("bytes", 0))
+        tasks.append(
+            PartTask(part=part, inputs=(f"{dataset.path}:{part}",), size_bytes=size, options=options)
+        )
+    mask_sha = sha256_file(mask_file)
+
+    def finalize_extra(part_records: list[dict[str, Any]]) -> dict[str, Any]:
+        total = add_figures(r.get("masking", {}) for r in part_records)
+        masking = dict(metadata["masking"])
+        masking["parent_manifest_sha256"] = metadata["parent"]["manifest_sha256"]
+        masking["realised"] = summarise(total)
+        return {"masking": masking, "mask_file": {"path": str(mask_file), "sha256": mask_sha}}
+
+    summary = run_stage(
+        tasks,
+        _build_applied_part,
+        out,
+        source=metadata.get("source") or dataset.source,
+        stage=MASK_STAGE,
+        config=config,
+        parent=dataset,
+        workers=workers,
+        progress=progress,
+        overwrite=overwrite,
+        finalize_extra=finalize_extra,
+    )
+    realised = summary.manifest.get("masking", {}).get("realised", summarise({}))
+    return MaskSummary(path=out, pipeline=pipeline, seed=seed, realised=realised, stage=summary)
