@@ -24,7 +24,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 import rmpdata
-from rmpdata.dataset import PARQUET_COMPRESSION, PARQUET_COMPRESSION_LEVEL, DatasetWriter, part_name
+from rmpdata.dataset import DatasetWriter, parquet_write_options, part_name
 from rmpdata.synthetic import SceneConfig, generate_scenes
 
 
@@ -66,11 +66,11 @@ def main() -> None:
             for k, tables in enumerate(parts):
                 for name, table in tables.items():
                     (root / "plain" / name).mkdir(parents=True, exist_ok=True)
-                    pq.write_table(table, root / "plain" / name / f"{part_name(k)}.parquet", **options)
+                    opts = parquet_write_options(table.schema) if options.get("same") else {}
+                    pq.write_table(table, root / "plain" / name / f"{part_name(k)}.parquet", **opts)
 
-        same = {"compression": PARQUET_COMPRESSION, "compression_level": PARQUET_COMPRESSION_LEVEL}
         t_plain_default = best_of(args.repeats, plain_write)
-        t_plain = best_of(args.repeats, lambda: plain_write(**same))
+        t_plain = best_of(args.repeats, lambda: plain_write(same=True))
         t_layer = best_of(args.repeats, layer_write)
 
         dataset = rmpdata.open(root / "layer")
@@ -87,7 +87,7 @@ def main() -> None:
         f"  write  rmpdata DatasetWriter      {t_layer:7.3f} s  {agent_rows / t_layer / 1e6:6.2f} M agent rows/s"
     )
     print(
-        f"  write  pyarrow write_table (zstd) {t_plain:7.3f} s  {agent_rows / t_plain / 1e6:6.2f} M agent rows/s"
+        f"  write  pyarrow write_table (same opts) {t_plain:7.3f} s  {agent_rows / t_plain / 1e6:6.2f} M agent rows/s"
     )
     print(f"  write  pyarrow write_table (default snappy) {t_plain_default:7.3f} s")
     print(

@@ -81,7 +81,7 @@ def _temporary_path(final: Path) -> Path:
     return final.with_name(f".{final.name}.tmp-{os.getpid()}")
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data: bytes | pa.Buffer) -> None:
     """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temporary_path(path)
@@ -98,21 +98,34 @@ def atomic_write_json(path: Path, value: Any) -> None:
     atomic_write_bytes(path, (json.dumps(value, indent=2, sort_keys=True, default=str) + "\n").encode())
 
 
-def write_parquet_atomic(table: pa.Table, path: Path) -> None:
-    """Write one Parquet file (zstd, plain encodings every reader understands) atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary_path(path)
-    pq.write_table(
-        table,
-        tmp,
-        compression=PARQUET_COMPRESSION,
-        compression_level=PARQUET_COMPRESSION_LEVEL,
-        row_group_size=1 << 20,
-    )
-    with open(tmp, "rb+") as handle:
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
+def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
+    """The ``pyarrow.parquet.write_table`` options of every rmpdata file.
+
+    Float columns use the standard BYTE_STREAM_SPLIT encoding (about half the bytes of dictionary/plain
+    encoding for coordinates under zstd, and faster to read); every other column is dictionary encoded.
+    Both are plain Parquet that pyarrow, polars, pandas and DuckDB read.
+    """
+    floats = [f.name for f in table_schema if pa.types.is_floating(f.type)]
+    others = [f.name for f in table_schema if not pa.types.is_floating(f.type)]
+    return {
+        "compression": PARQUET_COMPRESSION,
+        "compression_level": PARQUET_COMPRESSION_LEVEL,
+        "use_dictionary": others,
+        "use_byte_stream_split": floats or False,
+        "row_group_size": 1 << 20,
+    }
+
+
+def write_parquet_atomic(table: pa.Table, path: Path) -> str:
+    """Write one Parquet file (see :func:`parquet_write_options`) atomically; return its sha256.
+
+    The file is encoded in memory (parts are bounded), so it is hashed without being read back.
+    """
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, **parquet_write_options(table.schema))
+    data = sink.getvalue()
+    atomic_write_bytes(path, data)
+    return hashlib.sha256(data).hexdigest()
 
 
 def remove_temporaries(root: Path) -> None:
@@ -135,12 +148,12 @@ def write_table_file(dataset_dir: Path | str, name: str, part: str, table: pa.Ta
     dataset_dir = Path(dataset_dir)
     table = schema.conform(table, name)
     path = dataset_dir / name / f"{part}.parquet"
-    write_parquet_atomic(table, path)
+    digest = write_parquet_atomic(table, path)
     return {
         "path": f"{name}/{part}.parquet",
         "rows": table.num_rows,
         "bytes": path.stat().st_size,
-        "sha256": sha256_file(path),
+        "sha256": digest,
     }
 
 

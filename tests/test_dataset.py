@@ -141,20 +141,19 @@ WRITER_SCRIPT = textwrap.dedent(
     """
     import os, signal, sys
     sys.path.insert(0, {tests!r})
-    import pyarrow.parquet as pq
     from factories import tiny_scenes
     from rmpdata import dataset
     from rmpdata.dataset import DatasetWriter, part_name
 
     crash = sys.argv[2] == "crash"
-    real_write = pq.write_table
-    def write_then_die(table, where, **kw):
-        real_write(table, where, **kw)
-        if crash and "part-00001" in str(where) and "agents" in str(where):
-            with open(where, "r+b") as f:
-                f.truncate(100)  # half a file on disk, then the process dies
+    real_replace = os.replace
+    def die_mid_part(src, dst):
+        if crash and "part-00001" in str(dst) and "agents" in str(dst):
+            with open(src, "r+b") as f:
+                f.truncate(100)  # half a file on disk under its temporary name, then the process dies
             os.kill(os.getpid(), signal.SIGKILL)
-    dataset.pq.write_table = write_then_die
+        real_replace(src, dst)
+    dataset.os.replace = die_mid_part
     writer = DatasetWriter(sys.argv[1], source="synthetic", stage="test", config={{}})
     for k in range(3):
         if not writer.part_done(part_name(k)):
