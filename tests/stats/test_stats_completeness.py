@@ -7,44 +7,11 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
-from stats_scenes import HandScene, Track, random_patterns, scene_tables, write_hand_dataset
+from stats_scenes import HandScene, Track, random_patterns, reference, scene_tables, write_hand_dataset
 
 import rmpdata
 from rmpdata.errors import InputError
 from rmpdata.stats import AGENT_COMPLETENESS_SCHEMA, SCENARIO_COMPLETENESS_SCHEMA, iter_dataset_completeness
-
-
-def reference(pattern: str, current_step: int) -> dict:
-    """Straightforward per-track figures, the definition written out step by step."""
-    history = [c == "1" for c in pattern[: current_step + 1]]
-    future = [c == "1" for c in pattern[current_step + 1 :]]
-    observed = [s for s, v in enumerate(history) if v]
-    gaps: list[int] = []
-    if observed:
-        run = 0
-        for step in range(observed[0], observed[-1] + 1):
-            if history[step]:
-                if run:
-                    gaps.append(run)
-                run = 0
-            else:
-                run += 1
-    return {
-        "history_steps": current_step + 1,
-        "history_observed": len(observed),
-        "observed_fraction": len(observed) / (current_step + 1),
-        "complete_history": len(observed) == current_step + 1,
-        "observed_at_current": history[-1],
-        "first_observed_step": observed[0] if observed else None,
-        "last_observed_step": observed[-1] if observed else None,
-        "num_gaps": len(gaps),
-        "gap_steps": sum(gaps),
-        "longest_gap": max(gaps, default=0),
-        "gap_lengths": sorted(gaps),
-        "future_steps": len(future),
-        "future_observed": sum(future),
-        "future_observed_fraction": (sum(future) / len(future)) if future else None,
-    }
 
 
 def completeness(path: Path) -> tuple[pl.DataFrame, pl.DataFrame]:
