@@ -290,10 +290,8 @@ class ArgoverseAccumulator:
 
     def result(self) -> dict[str, object]:
         """``{"metric": ..., "values": {name: mean}, "counts": {name: n}}``; names like ``brier-minFDE_6``."""
-        values = {
-            name: (self._sums[name] / self._counts[name] if self._counts[name] else float("nan"))
-            for name in self._sums
-        }
+        # A value no agent contributed to (e.g. brier-minFDE without probabilities) is left out.
+        values = {name: self._sums[name] / self._counts[name] for name in self._sums if self._counts[name]}
         return {
             "metric": self.config.version + ("-multi" if self.multi_agent else ""),
             "values": values,

@@ -107,9 +107,18 @@ class SyntheticScenes:
 
 
 def synthetic_scenes(
-    num_scenarios: int, seed: int, *, max_targets: int = 8, tracks_per_scenario: tuple[int, int] = (16, 96)
+    num_scenarios: int,
+    seed: int,
+    *,
+    max_targets: int = 8,
+    tracks_per_scenario: tuple[int, int] = (16, 96),
+    num_steps: int = 91,
+    current_step: int = 10,
 ) -> SyntheticScenes:
-    """Random scenes: ``num_scenarios`` with 1..``max_targets`` targets among the tracks."""
+    """Random scenes: ``num_scenarios`` with 1..``max_targets`` targets among the tracks.
+
+    Defaults are WOMD's timing (91 steps, current step 10); AV2 is 110/49, AV1 50/19.
+    """
     rng = np.random.default_rng(seed)
     counts = rng.integers(tracks_per_scenario[0], tracks_per_scenario[1] + 1, num_scenarios)
     targets = np.minimum(rng.integers(1, max_targets + 1, num_scenarios), counts)
@@ -143,11 +152,12 @@ def synthetic_scenes(
     x0 = rng.uniform(-1, 1, n) * half_box + np.repeat(rng.uniform(-5e3, 5e3, num_scenarios), counts)
     y0 = rng.uniform(-1, 1, n) * half_box + np.repeat(rng.uniform(-5e3, 5e3, num_scenarios), counts)
     heading0 = rng.uniform(-np.pi, np.pi, n)
-    first_step = np.where(rng.random(n) < 0.15, rng.integers(0, 60, n), 0)
-    last_step = np.where(rng.random(n) < 0.15, rng.integers(11, 91, n), 90)
-    first_step[is_target] = np.minimum(first_step[is_target], 10)
+    last = num_steps - 1
+    first_step = np.where(rng.random(n) < 0.15, rng.integers(0, max(1, last - 30), n), 0)
+    last_step = np.where(rng.random(n) < 0.15, rng.integers(current_step + 1, num_steps, n), last)
+    first_step[is_target] = np.minimum(first_step[is_target], current_step)
     last_step = np.maximum(last_step, first_step)
-    last_step[is_target] = np.maximum(last_step[is_target], 11)
+    last_step[is_target] = np.maximum(last_step[is_target], current_step + 1)
     return SyntheticScenes(
         scenario_index=scenario_index.astype(np.int64),
         object_type=object_type.astype(np.int8),
@@ -163,6 +173,8 @@ def synthetic_scenes(
         drop_seed=rng.integers(0, 1 << 30, n),
         target_rows=np.flatnonzero(is_target),
         num_scenarios=num_scenarios,
+        num_steps=num_steps,
+        current_step=current_step,
     )
 
 
