@@ -17,7 +17,9 @@ from rmpdata.errors import RmpdataError
 #: Modules that add subcommands (each has ``register(subparsers)``).
 COMMAND_MODULES: list[str] = [
     "rmpdata.commands",
+    "rmpdata.stats.cli",
     "rmpdata.relative_cli",
+    "rmpdata.metrics.cli",
 ]
 
 EXIT_OK = 0
