@@ -1,0 +1,235 @@
+"""What the Argoverse 1 and Argoverse 2 converters share: part planning, per-scenario error handling,
+split names, and assembling dense agents tables from flat numpy arrays.
+
+The stage machinery itself (workers, resumability, progress, manifest) is :mod:`rmpdata.stage`, shared
+with every other converter; this module only holds the Argoverse-specific glue around it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+import pyarrow as pa
+
+from rmpdata import schema
+from rmpdata.dataset import part_name
+from rmpdata.errors import InputError
+from rmpdata.stage import PartTask
+
+#: Folder names that say which split a file belongs to (AV2 ``train/val/test``, AV1 ``.../<split>/data``).
+KNOWN_SPLITS: tuple[str, ...] = ("train", "val", "test", "test_obs", "forecasting_sample", "sample")
+
+T = TypeVar("T")
+
+
+def infer_split(path: Path) -> str | None:
+    """The split a native file belongs to, from the nearest known folder name above it (or ``None``)."""
+    for parent in list(path.parents)[:3]:
+        if parent.name in KNOWN_SPLITS:
+            return parent.name
+    return None
+
+
+def chunk_tasks(
+    groups: Sequence[Sequence[Path]], per_part: int, options: Mapping[str, Any]
+) -> list[PartTask]:
+    """One :class:`PartTask` per ``per_part`` consecutive input groups (a group: the files of one scenario).
+
+    ``inputs`` lists every file of the part (so the manifest records them); ``size_bytes`` sums their sizes.
+    """
+    if per_part < 1:
+        raise ValueError(f"per-part count must be >= 1, got {per_part}")
+    tasks = []
+    for index, start in enumerate(range(0, len(groups), per_part)):
+        files = [str(f) for group in groups[start : start + per_part] for f in group]
+        size = sum(Path(f).stat().st_size for f in files if Path(f).exists())
+        tasks.append(
+            PartTask(part=part_name(index), inputs=tuple(files), size_bytes=size, options=dict(options))
+        )
+    return tasks
+
+
+def convert_each(
+    items: Sequence[T], convert: Callable[[T], dict[str, pa.Table]], skip_corrupt: bool
+) -> tuple[list[dict[str, pa.Table]], list[dict[str, Any]]]:
+    """Convert every item; an :class:`InputError` fails the call, or with ``skip_corrupt`` is recorded.
+
+    Returns the converted scenarios' tables and the error records (``InputError.as_record()``).
+    """
+    converted: list[dict[str, pa.Table]] = []
+    errors: list[dict[str, Any]] = []
+    for item in items:
+        try:
+            converted.append(convert(item))
+        except InputError as exc:
+            if not skip_corrupt:
+                raise
+            errors.append(exc.as_record())
+    return converted, errors
+
+
+def concat_scenes(scenes: Sequence[Mapping[str, pa.Table]], names: Sequence[str]) -> dict[str, pa.Table]:
+    """Concatenate per-scenario tables into the part's tables (empty tables when nothing converted)."""
+    out = {}
+    for name in names:
+        target = schema.schema_for(name)
+        parts = [
+            s[name] if s[name].schema.equals(target) else schema.conform(s[name], name)
+            for s in scenes
+            if name in s
+        ]
+        out[name] = pa.concat_tables(parts) if parts else schema.empty_table(name)
+    return out
+
+
+def _nullable(values: np.ndarray, mask: np.ndarray, kind: pa.DataType) -> pa.Array:
+    """A float column with nulls where ``mask`` is False or the value is NaN."""
+    values = np.asarray(values, dtype=np.float64)
+    keep = mask & np.isfinite(values)
+    return pa.array(np.where(keep, values, 0.0), type=pa.float64(), mask=~keep).cast(kind)
+
+
+def agents_table(
+    *,
+    scenario_ids: np.ndarray,
+    track_ids: np.ndarray,
+    num_steps: np.ndarray,
+    valid: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    heading: np.ndarray,
+    vx: np.ndarray,
+    vy: np.ndarray,
+    object_type: np.ndarray,
+    source_type: np.ndarray,
+    is_sdc: np.ndarray,
+    is_target: np.ndarray,
+    is_scored: np.ndarray,
+    category: np.ndarray | None = None,
+) -> pa.Table:
+    """An agents table (dense grid, contract order) from per-track and flat per-row arrays.
+
+    Args:
+        scenario_ids, track_ids, object_type, source_type: (N,) object arrays, one per track, tracks in
+            ``track_index`` order within each scenario and scenarios in part order.
+        num_steps: (N,) int steps of each track (its scenario's ``num_steps``).
+        valid: (R,) bool with R = ``num_steps.sum()``, rows track-major then step.
+        x, y: (R,) float64 metres; heading (R,) radians; vx, vy (R,) m/s. Invalid rows and NaN values
+            become nulls.
+        is_sdc, is_target, is_scored: (N,) bool per track.
+        category: (N,) object array of category names (or ``None``: all null).
+
+    Returns:
+        A table in :data:`rmpdata.schema.AGENTS_SCHEMA` (z, sizes, difficulty null; is_interest false).
+    """
+    num_steps = np.asarray(num_steps, dtype=np.int64)
+    rows = int(num_steps.sum())
+    num_tracks = num_steps.shape[0]
+    track_of_row = np.repeat(np.arange(num_tracks), num_steps)
+    scenario_start = np.ones(num_tracks, dtype=bool)
+    if num_tracks > 1:
+        scenario_start[1:] = scenario_ids[1:] != scenario_ids[:-1]
+    scenario_group = np.cumsum(scenario_start) - 1
+    first_track = np.flatnonzero(scenario_start)
+    track_index = np.arange(num_tracks) - first_track[scenario_group]
+    row_start = np.concatenate([[0], np.cumsum(num_steps)[:-1]])
+    step = np.arange(rows) - row_start[track_of_row]
+    valid = np.asarray(valid, dtype=bool)
+
+    track_rows = pa.array(track_of_row.astype(np.int32))
+
+    def per_row(values: np.ndarray, kind: pa.DataType) -> pa.Array:
+        return pa.array(list(values), kind).take(track_rows)
+
+    def per_row_bool(values: np.ndarray) -> pa.Array:
+        return pa.array(np.asarray(values, dtype=bool)[track_of_row])
+
+    columns = {
+        "scenario_id": per_row(scenario_ids, pa.string()),
+        "track_id": per_row(track_ids, pa.string()),
+        "track_index": pa.array(track_index[track_of_row].astype(np.int32)),
+        "step": pa.array(step.astype(np.int32)),
+        "valid": pa.array(valid),
+        "x": _nullable(x, valid, pa.float64()),
+        "y": _nullable(y, valid, pa.float64()),
+        "heading": _nullable(heading, valid, pa.float32()),
+        "vx": _nullable(vx, valid, pa.float32()),
+        "vy": _nullable(vy, valid, pa.float32()),
+        "object_type": per_row(object_type, pa.string()),
+        "source_type": per_row(source_type, pa.string()),
+        "is_sdc": per_row_bool(is_sdc),
+        "is_target": per_row_bool(is_target),
+        "is_scored": per_row_bool(is_scored),
+        "is_interest": pa.array(np.zeros(rows, dtype=bool)),
+    }
+    if category is not None:
+        columns["category"] = per_row(category, pa.string())
+    return _table(columns, schema.AGENTS_SCHEMA, rows)
+
+
+def map_table(
+    *,
+    scenario_id: str,
+    polyline_ids: Sequence[str],
+    points: np.ndarray,
+    offsets: np.ndarray,
+    polyline_type: Sequence[str],
+    subtype: Sequence[str | None],
+    is_intersection: Sequence[bool | None] | None = None,
+    related_ids: Sequence[list[str] | None] | None = None,
+) -> pa.Table:
+    """A map table of one scenario from flat polyline points.
+
+    Args:
+        polyline_ids, polyline_type, subtype, is_intersection, related_ids: one entry per polyline.
+        points: (M, 3) float64 x, y, z (NaN z becomes null).
+        offsets: (P + 1,) int64 polyline boundaries into ``points``.
+    """
+    offsets = np.asarray(offsets, dtype=np.int64)
+    counts = np.diff(offsets)
+    num_polylines = counts.shape[0]
+    polyline_of_point = np.repeat(np.arange(num_polylines), counts)
+    point_index = np.arange(points.shape[0]) - offsets[:-1][polyline_of_point]
+    indices = pa.array(polyline_of_point, pa.int32())
+
+    def per_point(values: Sequence[Any], kind: pa.DataType) -> pa.Array:
+        return pa.array(list(values), kind).take(indices)
+
+    z = points[:, 2] if points.shape[0] else np.zeros(0)
+    columns = {
+        "scenario_id": pa.array(np.full(points.shape[0], scenario_id, dtype=object), pa.string()),
+        "polyline_id": per_point(polyline_ids, pa.string()),
+        "polyline_index": indices,
+        "point_index": pa.array(point_index.astype(np.int32)),
+        "x": pa.array(points[:, 0]),
+        "y": pa.array(points[:, 1]),
+        "z": pa.array(np.where(np.isfinite(z), z, 0.0), mask=~np.isfinite(z)),
+        "polyline_type": per_point(polyline_type, pa.string()),
+        "subtype": per_point(subtype, pa.string()),
+    }
+    if is_intersection is not None:
+        columns["is_intersection"] = per_point(is_intersection, pa.bool_())
+    if related_ids is not None:
+        # take() on a list array repeats each polyline's list for its points.
+        columns["related_ids"] = pa.array(list(related_ids), pa.list_(pa.string())).take(indices)
+    return _table(columns, schema.MAP_SCHEMA, points.shape[0])
+
+
+def _table(columns: Mapping[str, pa.Array], target: pa.Schema, rows: int) -> pa.Table:
+    """A table in ``target`` from arrays of exactly its types; absent columns become nulls."""
+    arrays = [columns[f.name] if f.name in columns else pa.nulls(rows, f.type) for f in target]
+    return pa.Table.from_arrays(arrays, schema=target)
+
+
+def scenarios_table(rows: Sequence[Mapping[str, Any]]) -> pa.Table:
+    """A scenarios table from one dict per scenario (keys: the scenarios schema's columns)."""
+    columns = {field.name: [row.get(field.name) for row in rows] for field in schema.SCENARIOS_SCHEMA}
+    return pa.table(columns, schema=schema.SCENARIOS_SCHEMA)
+
+
+def first_bad_row(bad: np.ndarray) -> int:
+    """Index of the first True in a boolean mask (the caller knows there is one)."""
+    return int(np.flatnonzero(bad)[0])

@@ -1,0 +1,590 @@
+"""Argoverse 1 (v1.1) motion forecasting -> the common schema.
+
+Input: sequence CSVs (``<seq_id>.csv`` with ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME``), folders
+of them (searched recursively) or globs; ordered by folder, then sequence id (numerically).
+``scenario_id`` is the file's stem. A part reads all its files in one multi-threaded polars scan.
+
+Agents: steps are the sequence's sorted unique timestamps (50 in train/val, 20 in test; the current
+step is 19, the last of the 2 s observed); ``timestamps_s`` keeps the real times from the first, and
+``dt`` is the median interval. Tracks are ordered by ``TRACK_ID`` (lexicographic, so the AV's all-zero
+id comes first). ``OBJECT_TYPE`` goes to ``source_type``; ``AV`` -> ``is_sdc``; ``AGENT`` ->
+``is_target`` and ``is_scored``; ``object_type`` is ``vehicle`` for AV and AGENT (both are cars) and
+``unknown`` for OTHERS (the format has no classes). No sizes and no z.
+
+Velocity and heading are *derived* (the format has neither): finite differences over the real time
+stamps (central inside a run of consecutive observed steps, one-sided at its ends, undefined for a
+lone observation), heading = direction of the velocity where the speed is at least
+``heading_min_speed`` and held from the nearest faster step of the run below it. The manifest's
+config says so.
+
+Map: with ``map_dir`` (the folder of ``pruned_argoverse_<CITY>_<id>_vector_map.xml``) every scenario
+gets the ``lane_center`` polylines of its city with a vertex within ``map_radius`` metres of an agent
+position observed in the history (steps 0..19; the future is not used, so the crop leaks nothing about
+it). Without it the map table is empty and the manifest records ``map: none``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+
+from rmpdata import geometry
+from rmpdata.converters import av1_map
+from rmpdata.converters.argoverse_common import (
+    agents_table,
+    chunk_tasks,
+    infer_split,
+    map_table,
+    scenarios_table,
+)
+from rmpdata.errors import InputError
+from rmpdata.schema import empty_table
+from rmpdata.stage import PartOutput, PartTask
+
+SOURCE = "av1"
+
+OBSERVED_STEPS = 20
+CURRENT_STEP = OBSERVED_STEPS - 1
+TOTAL_STEPS = 50
+CSV_COLUMNS: tuple[str, ...] = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
+CSV_SCHEMA = {
+    "TIMESTAMP": pl.Float64,
+    "TRACK_ID": pl.String,
+    "OBJECT_TYPE": pl.String,
+    "X": pl.Float64,
+    "Y": pl.Float64,
+    "CITY_NAME": pl.String,
+}
+#: OBJECT_TYPE -> rmpdata object type (AV and AGENT are vehicles; OTHERS carry no class).
+OBJECT_TYPES: dict[str, str] = {"AV": "vehicle", "AGENT": "vehicle", "OTHERS": "unknown"}
+DEFAULT_MAP_RADIUS_M = 100.0
+DEFAULT_HEADING_MIN_SPEED = 0.5
+
+
+@dataclass(frozen=True)
+class Av1Options:
+    """Options of ``rmpdata convert av1``.
+
+    Attributes:
+        files_per_part: sequence files per output part.
+        map_dir: folder with the city vector-map XMLs; ``None`` converts agents only (``map: none``).
+        map_radius: metres around the observed agent positions within which lanes are kept.
+        heading_min_speed: m/s below which a derived heading is held instead of recomputed.
+        split: ``scenarios.split``; ``None`` infers it from a ``train``/``val``/``test_obs``/... folder.
+    """
+
+    files_per_part: int = 1000
+    map_dir: str | None = None
+    map_radius: float = DEFAULT_MAP_RADIUS_M
+    heading_min_speed: float = DEFAULT_HEADING_MIN_SPEED
+    split: str | None = None
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any] | None) -> Av1Options:
+        """The options from a dict (e.g. ``vars(args)``); unknown keys and ``None`` values are ignored."""
+        options = options or {}
+        names = ("files_per_part", "map_dir", "map_radius", "heading_min_speed", "split")
+        known = {k: options[k] for k in names if options.get(k) is not None}
+        if "map_dir" in known:
+            known["map_dir"] = str(known["map_dir"])
+        opts = cls(**known)
+        if opts.files_per_part < 1 or not opts.map_radius > 0 or opts.heading_min_speed < 0:
+            raise ValueError("files_per_part must be >= 1, map_radius > 0 and heading_min_speed >= 0")
+        return opts
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``rmpdata convert av1``."""
+    parser.add_argument(
+        "--files-per-part", type=int, default=1000, help="sequence CSVs per output part (default 1000)"
+    )
+    parser.add_argument(
+        "--map-dir",
+        default=None,
+        help="folder with pruned_argoverse_<CITY>_<id>_vector_map.xml; without it only agents are converted",
+    )
+    parser.add_argument(
+        "--map-radius",
+        type=float,
+        default=DEFAULT_MAP_RADIUS_M,
+        help="keep lanes with a vertex within this many metres of an observed agent position (default 100)",
+    )
+    parser.add_argument(
+        "--heading-min-speed",
+        type=float,
+        default=DEFAULT_HEADING_MIN_SPEED,
+        help="m/s below which the derived heading is held from the nearest faster step (default 0.5)",
+    )
+    parser.add_argument(
+        "--split", default=None, help="split name for scenarios.split (default: from the folder)"
+    )
+
+
+def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The stage config recorded in the manifest (says which columns are derived and whether a map is)."""
+    opts = Av1Options.from_options(options)
+    derived = (
+        "heading, vx, vy derived by finite differences over the real timestamps (central within a run of "
+        "consecutive observed steps, one-sided at its ends; heading = velocity direction, held below "
+        f"{opts.heading_min_speed} m/s)"
+    )
+    if opts.map_dir is None:
+        map_config: Any = "none"
+        map_note = "map: none (converted without --map-dir; the map table is empty)"
+    else:
+        map_config = {
+            "dir": opts.map_dir,
+            "radius_m": opts.map_radius,
+            "crop": "lane centerlines with a vertex within radius_m of an agent position at steps 0..19",
+        }
+        map_note = f"map: city vector maps from {opts.map_dir}, lanes within {opts.map_radius:g} m of observed agents"
+    return {
+        **asdict(opts),
+        "map": map_config,
+        "derived_columns": {"heading": derived, "vx": derived, "vy": derived},
+        "track_order": "TRACK_ID, lexicographic",
+        "object_types": dict(OBJECT_TYPES),
+        "sizes": "none (the format has no object sizes)",
+        "notes": [map_note, derived],
+    }
+
+
+# ----------------------------------------------------------------------------------------- planning
+
+
+def _sequence_key(path: Path) -> tuple[str, int, str]:
+    stem = path.stem
+    return (str(path.parent), int(stem) if stem.isdigit() else -1, path.name)
+
+
+def find_sequences(inputs: Sequence[str | Path]) -> list[Path]:
+    """The sequence CSVs named by ``inputs`` (files, folders searched recursively, globs), in order."""
+    found: set[Path] = set()
+    for item in inputs:
+        text = str(item)
+        matches = [Path(p) for p in sorted(glob.glob(text))] if glob.has_magic(text) else [Path(text)]
+        if not matches:
+            raise InputError("no file or folder matches this pattern", file=text)
+        for path in matches:
+            if path.is_dir():
+                files = sorted(path.rglob("*.csv"))
+                if not files:
+                    raise InputError("no Argoverse 1 sequence CSVs in this folder", file=str(path))
+                found.update(files)
+            elif path.is_file():
+                found.add(path)
+            else:
+                raise InputError("no such file or folder", file=str(path))
+    return sorted(found, key=_sequence_key)
+
+
+def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> list[PartTask]:
+    """One task per ``files_per_part`` sequence files (in :func:`find_sequences` order)."""
+    opts = Av1Options.from_options(options)
+    if opts.map_dir is not None and not Path(opts.map_dir).is_dir():
+        raise InputError("the --map-dir folder does not exist", file=opts.map_dir)
+    return chunk_tasks([[p] for p in find_sequences(inputs)], opts.files_per_part, asdict(opts))
+
+
+def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
+    """Convert the sequences of one task (runs in a worker process)."""
+    opts = Av1Options.from_options(task.options)
+    tables, errors = read_sequences([Path(p) for p in task.inputs], opts, skip_corrupt=skip_corrupt)
+    return PartOutput(tables=tables, errors=errors)
+
+
+# ------------------------------------------------------------------------------------------ reading
+
+
+def _check_header(path: Path) -> None:
+    try:
+        with open(path, encoding="utf-8", newline="") as handle:
+            header = handle.readline().strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read the sequence file: {exc}", file=str(path)) from None
+    if tuple(c.strip() for c in header.split(",")) != CSV_COLUMNS:
+        raise InputError(f"header is {header!r}, expected {','.join(CSV_COLUMNS)}", file=str(path), row=None)
+
+
+def _scan(files: Sequence[Path]) -> pl.DataFrame:
+    """All rows of ``files`` with ``_file`` (index into ``files``) and ``_row`` (data row within the file)."""
+    frame = pl.scan_csv(
+        [str(f) for f in files], schema=CSV_SCHEMA, include_file_paths="_path", has_header=True
+    ).collect()
+    index = {str(f): i for i, f in enumerate(files)}
+    return (
+        frame.with_columns(
+            pl.col("_path").replace_strict(index, return_dtype=pl.Int64).alias("_file"),
+        )
+        .with_columns(pl.int_range(pl.len(), dtype=pl.Int64).over("_file").alias("_row"))
+        .drop("_path")
+    )
+
+
+_NUMBER = re.compile(r"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*$")
+
+
+def _diagnose_csv(path: Path, exc: Exception) -> InputError:
+    """An InputError naming the first malformed row of a file polars could not parse (slow path)."""
+    try:
+        with open(path, encoding="utf-8", newline="") as handle:
+            reader = csv.reader(handle)
+            next(reader, None)
+            for row, fields in enumerate(reader):
+                line = row + 2
+                if len(fields) != len(CSV_COLUMNS):
+                    return InputError(
+                        f"line {line} has {len(fields)} fields, expected {len(CSV_COLUMNS)}",
+                        file=str(path),
+                        row=row,
+                    )
+                for name in ("TIMESTAMP", "X", "Y"):
+                    value = fields[CSV_COLUMNS.index(name)]
+                    if (
+                        value.strip()
+                        and not _NUMBER.match(value)
+                        and value.strip().lower() not in ("nan", "inf", "-inf")
+                    ):
+                        return InputError(
+                            f"line {line}: {name} {value!r} is not a number",
+                            file=str(path),
+                            row=row,
+                            column=name,
+                        )
+    except (OSError, UnicodeDecodeError) as read_error:
+        return InputError(f"cannot read the sequence file: {read_error}", file=str(path))
+    return InputError(f"cannot parse the sequence file: {exc}", file=str(path))
+
+
+def _read_frames(
+    files: Sequence[Path], skip_corrupt: bool
+) -> tuple[pl.DataFrame, list[Path], list[InputError]]:
+    """Rows of every readable file; a file that fails is an error (raised, or collected when skipping)."""
+    errors: list[InputError] = []
+    good: list[Path] = []
+    for path in files:
+        try:
+            _check_header(path)
+            good.append(path)
+        except InputError as exc:
+            if not skip_corrupt:
+                raise
+            errors.append(exc)
+    try:
+        return (_scan(good) if good else _empty_frame()), good, errors
+    except (pl.exceptions.PolarsError, OSError) as batch_error:
+        # Find the culprit(s) file by file, then read the rest in one batch again.
+        readable = []
+        for path in good:
+            try:
+                _scan([path])
+                readable.append(path)
+            except (pl.exceptions.PolarsError, OSError) as exc:
+                error = _diagnose_csv(path, exc)
+                if not skip_corrupt:
+                    raise error from None
+                errors.append(error)
+        if len(readable) == len(good):
+            raise InputError(f"cannot read the sequence files: {batch_error}", file=str(good[0])) from None
+        return (_scan(readable) if readable else _empty_frame()), readable, errors
+
+
+def _empty_frame() -> pl.DataFrame:
+    return pl.DataFrame(schema={**CSV_SCHEMA, "_file": pl.Int64, "_row": pl.Int64})
+
+
+def _first_error_per_file(
+    checks: Sequence[tuple[np.ndarray, Any]],
+    file_of_row: np.ndarray,
+    row_in_file: np.ndarray,
+    files: Sequence[Path],
+) -> dict[int, InputError]:
+    """For every file with a bad row: the error of its earliest bad row over all checks.
+
+    ``checks`` pairs a (R,) bad-row mask with ``reason(row) -> (text, column)``.
+    """
+    best: dict[int, tuple[int, InputError]] = {}
+    for mask, reason in checks:
+        rows = np.flatnonzero(mask)
+        if rows.size == 0:
+            continue
+        file_codes, first = np.unique(file_of_row[rows], return_index=True)
+        for code, row in zip(file_codes.tolist(), rows[first].tolist()):
+            local = int(row_in_file[row])
+            if code in best and best[code][0] <= local:
+                continue
+            text, column = reason(row)
+            best[code] = (
+                local,
+                InputError(f"line {local + 2}: {text}", file=str(files[code]), row=local, column=column),
+            )
+    return {code: error for code, (_, error) in best.items()}
+
+
+def read_sequences(
+    files: Sequence[Path | str], options: Av1Options | None = None, *, skip_corrupt: bool = False
+) -> tuple[dict[str, pa.Table], list[dict[str, Any]]]:
+    """Convert sequence CSVs into ``scenarios``, ``agents`` and ``map`` tables (one scenario per file).
+
+    Args:
+        files: the CSVs, in output order.
+        options: conversion options (map folder, crop radius, heading speed threshold, split).
+        skip_corrupt: record bad files in the returned errors instead of raising.
+
+    Returns:
+        ``(tables, errors)``; ``errors`` holds ``InputError.as_record()`` of every skipped file.
+
+    Raises:
+        InputError naming the file, the row (0-based data row; the message gives the line) and reason.
+    """
+    opts = options or Av1Options()
+    files = [Path(f) for f in files]
+    frame, files, read_errors = _read_frames(files, skip_corrupt)
+    errors = [e.as_record() for e in read_errors]
+    if frame.height == 0:
+        return _empty_tables(), errors
+
+    frame, files, bad = _validated(frame, files)
+    if bad:
+        if not skip_corrupt:
+            raise bad[min(bad)]
+        errors.extend(bad[code].as_record() for code in sorted(bad))
+        frame = frame.filter(~pl.col("_file").is_in(list(bad)))
+    if frame.height == 0:
+        return _empty_tables(), errors
+    tables = _convert(frame, files, opts, skip_corrupt, errors)
+    return tables, errors
+
+
+def _empty_tables() -> dict[str, pa.Table]:
+    return {name: empty_table(name) for name in ("scenarios", "agents", "map")}
+
+
+def _validated(
+    frame: pl.DataFrame, files: list[Path]
+) -> tuple[pl.DataFrame, list[Path], dict[int, InputError]]:
+    """Add ``_step``/``_track`` and find every file's first bad row (nulls, values, duplicates, too few steps)."""
+    frame = frame.with_columns(
+        (pl.col("TIMESTAMP").rank("dense").over("_file") - 1).cast(pl.Int64).alias("_step"),
+        (pl.col("TRACK_ID").rank("dense").over("_file") - 1).cast(pl.Int64).alias("_track"),
+    )
+    file_of_row = frame["_file"].to_numpy()
+    row_in_file = frame["_row"].to_numpy()
+    checks: list[tuple[np.ndarray, Any]] = []
+    for name in CSV_COLUMNS:
+        column = frame[name]
+        if column.null_count():
+            checks.append((column.is_null().to_numpy(), lambda row, name=name: (f"{name} is empty", name)))
+    object_type = frame["OBJECT_TYPE"]
+    checks.append(
+        (
+            (~object_type.is_in(list(OBJECT_TYPES)) & object_type.is_not_null()).to_numpy(),
+            lambda row: (f"OBJECT_TYPE {object_type[row]!r} is not one of AV, AGENT, OTHERS", "OBJECT_TYPE"),
+        )
+    )
+    for name in ("TIMESTAMP", "X", "Y"):
+        values = frame[name].to_numpy()
+        checks.append(
+            (
+                ~np.isfinite(values) & frame[name].is_not_null().to_numpy(),
+                lambda row, name=name, values=values: (f"non-finite {name} ({values[row]})", name),
+            )
+        )
+    city = frame["CITY_NAME"]
+    first_city = frame.select(pl.col("CITY_NAME").first().over("_file"))["CITY_NAME"]
+    checks.append(
+        (
+            (city != first_city).fill_null(False).to_numpy(),
+            lambda row: (
+                f"CITY_NAME {city[row]!r} differs from the sequence's first row ({first_city[row]!r})",
+                "CITY_NAME",
+            ),
+        )
+    )
+    # Second and later rows of a (file, track, step): the same track twice at one timestamp.
+    duplicate = frame.select(pl.int_range(pl.len()).over("_file", "_track", "_step") > 0).to_series()
+    track_id, timestamp = frame["TRACK_ID"], frame["TIMESTAMP"]
+    checks.append(
+        (
+            duplicate.to_numpy(),
+            lambda row: (
+                f"duplicate row: track {track_id[row]} already has a row at TIMESTAMP {timestamp[row]!r}",
+                "TRACK_ID",
+            ),
+        )
+    )
+    num_steps = frame.select(pl.col("_step").max().over("_file") + 1)["_step"].to_numpy()
+    short = (num_steps < OBSERVED_STEPS) & (row_in_file == 0)
+    checks.append(
+        (
+            short,
+            lambda row: (
+                f"the sequence has {num_steps[row]} timestamps; Argoverse 1 sequences have at least {OBSERVED_STEPS}",
+                "TIMESTAMP",
+            ),
+        )
+    )
+    return frame, files, _first_error_per_file(checks, file_of_row, row_in_file, files)
+
+
+def _convert(
+    frame: pl.DataFrame, files: list[Path], opts: Av1Options, skip_corrupt: bool, errors: list[dict[str, Any]]
+) -> dict[str, pa.Table]:
+    """Dense agents, scenarios and (optionally) cropped maps of validated rows of several files."""
+    codes = np.unique(frame["_file"].to_numpy())  # files present, in output order
+    file_of_row = np.searchsorted(codes, frame["_file"].to_numpy())
+    step = frame["_step"].to_numpy()
+    track = frame["_track"].to_numpy()
+    num_files = codes.size
+    steps_per_file = np.zeros(num_files, dtype=np.int64)
+    np.maximum.at(steps_per_file, file_of_row, step + 1)
+    tracks_per_file = np.zeros(num_files, dtype=np.int64)
+    np.maximum.at(tracks_per_file, file_of_row, track + 1)
+
+    first_track = np.concatenate([[0], np.cumsum(tracks_per_file)[:-1]])
+    global_track = first_track[file_of_row] + track
+    num_tracks = int(tracks_per_file.sum())
+    file_of_track = np.repeat(np.arange(num_files), tracks_per_file)
+    steps_of_track = steps_per_file[file_of_track]
+    track_row_start = np.concatenate([[0], np.cumsum(steps_of_track)[:-1]])
+    num_rows = int(steps_of_track.sum())
+    cell = track_row_start[global_track] + step
+
+    timestamp = frame["TIMESTAMP"].to_numpy()
+    step_start = np.concatenate([[0], np.cumsum(steps_per_file)[:-1]])
+    times = np.empty(int(steps_per_file.sum()))
+    times[step_start[file_of_row] + step] = timestamp  # every (file, step) has a row: steps are ranks
+    times -= np.repeat(times[step_start], steps_per_file)  # seconds from each sequence's first timestamp
+
+    valid = np.zeros(num_rows, dtype=bool)
+    valid[cell] = True
+    x = np.full(num_rows, np.nan)
+    y = np.full(num_rows, np.nan)
+    x[cell] = frame["X"].to_numpy()
+    y[cell] = frame["Y"].to_numpy()
+    track_of_row = np.repeat(np.arange(num_tracks), steps_of_track)
+    step_of_row = np.arange(num_rows) - track_row_start[track_of_row]
+    t = times[step_start[file_of_track][track_of_row] + step_of_row]
+    track_start = np.zeros(num_rows, dtype=bool)
+    track_start[track_row_start] = True
+    vx, vy = geometry.finite_difference_velocity(x, y, t, valid, track_start)
+    heading = geometry.heading_from_velocity(vx, vy, valid, track_start, opts.heading_min_speed)
+
+    _, first_row_of_track = np.unique(global_track, return_index=True)
+    track_ids = frame["TRACK_ID"].to_numpy()[first_row_of_track].astype(object)
+    source_type = frame["OBJECT_TYPE"].to_numpy()[first_row_of_track].astype(object)
+    object_type = np.array([OBJECT_TYPES[s] for s in source_type], dtype=object)
+    scenario_ids = np.array([files[c].stem for c in codes], dtype=object)
+    first_row_of_file = np.searchsorted(file_of_row, np.arange(num_files))
+    cities = frame["CITY_NAME"].to_numpy()[first_row_of_file]
+    is_sdc = source_type == "AV"
+    is_target = source_type == "AGENT"
+    agents = agents_table(
+        scenario_ids=scenario_ids[file_of_track],
+        track_ids=track_ids,
+        num_steps=steps_of_track,
+        valid=valid,
+        x=x,
+        y=y,
+        heading=heading,
+        vx=vx,
+        vy=vy,
+        object_type=object_type,
+        source_type=source_type,
+        is_sdc=is_sdc,
+        is_target=is_target,
+        is_scored=is_target,
+    )
+
+    map_tables, num_polylines = _maps(
+        frame, files, codes, file_of_row, step, scenario_ids, cities, opts, skip_corrupt, errors
+    )
+    failed = {e.get("scenario_id") for e in errors} & set(scenario_ids.tolist())
+    sdc_of_file: dict[int, str] = {}
+    for index in np.flatnonzero(is_sdc)[::-1]:  # the first AV track of each file wins
+        sdc_of_file[int(file_of_track[index])] = str(track_ids[index])
+    rows = []
+    for f in range(num_files):
+        if scenario_ids[f] in failed:
+            continue
+        ts = times[step_start[f] : step_start[f] + steps_per_file[f]]
+        rows.append(
+            {
+                "scenario_id": scenario_ids[f],
+                "source": SOURCE,
+                "split": opts.split if opts.split is not None else infer_split(files[codes[f]]),
+                "city": str(cities[f]),
+                "num_steps": int(steps_per_file[f]),
+                "current_step": CURRENT_STEP,
+                "dt": float(np.median(np.diff(ts))) if ts.size > 1 else math.nan,
+                "timestamps_s": ts.tolist(),
+                "sdc_track_id": sdc_of_file.get(f),
+                "num_agents": int(tracks_per_file[f]),
+                "num_polylines": int(num_polylines[f]),
+            }
+        )
+    if failed:
+        agents = agents.filter(
+            pa.compute.invert(pa.compute.is_in(agents.column("scenario_id"), pa.array(sorted(failed))))
+        )
+    map_all = pa.concat_tables(map_tables) if map_tables else empty_table("map")
+    return {"scenarios": scenarios_table(rows), "agents": agents, "map": map_all}
+
+
+def _maps(
+    frame: pl.DataFrame,
+    files: list[Path],
+    codes: np.ndarray,
+    file_of_row: np.ndarray,
+    step: np.ndarray,
+    scenario_ids: np.ndarray,
+    cities: np.ndarray,
+    opts: Av1Options,
+    skip_corrupt: bool,
+    errors: list[dict[str, Any]],
+) -> tuple[list[pa.Table], np.ndarray]:
+    """Cropped lane centerlines per scenario (none without a map folder); a missing city map is an error."""
+    num_files = codes.size
+    num_polylines = np.zeros(num_files, dtype=np.int64)
+    if opts.map_dir is None:
+        return [], num_polylines
+    observed = step <= CURRENT_STEP
+    xy = np.stack([frame["X"].to_numpy(), frame["Y"].to_numpy()], axis=1)[observed]
+    observed_file = file_of_row[observed]
+    bounds = np.searchsorted(observed_file, np.arange(num_files + 1))
+    tables = []
+    for f in range(num_files):
+        try:
+            vector_map = av1_map.read_vector_map(av1_map.find_city_map(opts.map_dir, str(cities[f])))
+        except InputError as exc:
+            error = InputError(exc.reason, file=exc.file, scenario_id=str(scenario_ids[f]))
+            if not skip_corrupt:
+                raise error from None
+            errors.append({**error.as_record(), "sequence": str(files[codes[f]])})
+            continue
+        lanes = av1_map.crop_lanes(vector_map, xy[bounds[f] : bounds[f + 1]], opts.map_radius)
+        points, offsets = geometry.select_polylines(vector_map.points, vector_map.offsets, lanes)
+        num_polylines[f] = lanes.size
+        tables.append(
+            map_table(
+                scenario_id=str(scenario_ids[f]),
+                polyline_ids=[str(i) for i in vector_map.lane_ids[lanes].tolist()],
+                points=points,
+                offsets=offsets,
+                polyline_type=["lane_center"] * lanes.size,
+                subtype=[None] * lanes.size,
+                is_intersection=vector_map.is_intersection[lanes].tolist(),
+            )
+        )
+    return tables, num_polylines

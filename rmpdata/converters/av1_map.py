@@ -1,0 +1,345 @@
+"""Argoverse 1 city vector maps: read and write ``pruned_argoverse_<CITY>_<id>_vector_map.xml``, crop lanes.
+
+The format (argoverse-api ``vector_map_loader``) is a modified OSM XML: the root's children are
+``<node id=".." x=".." y=".." [height=".."]/>`` and ``<way lane_id="..">`` elements. A way has
+``<tag k=.. v=../>`` entries (``has_traffic_control`` and ``is_intersection`` "True"/"False",
+``turn_direction`` LEFT/RIGHT/NONE, ``l_neighbor_id``/``r_neighbor_id`` an id or "None", repeated
+``predecessor``/``successor``) and an ordered list of ``<nd ref=".."/>``: the lane centerline.
+Argoverse 1 has centerlines only (no boundaries); z exists only where nodes carry ``height``.
+
+A city map is read once per process (cached by path) into flat numpy arrays, and each scenario takes
+the lanes near its agents with :func:`crop_lanes`.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from functools import cached_property, lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from rmpdata.errors import InputError
+from rmpdata.geometry import select_polylines
+
+#: Argoverse 1 city codes and the ids in their map file names (argoverse-api ``map_api``).
+CITY_IDS: dict[str, int] = {"PIT": 10314, "MIA": 10316}
+TURN_DIRECTIONS: tuple[str, ...] = ("NONE", "LEFT", "RIGHT")
+
+
+@dataclass(frozen=True)
+class VectorMap:
+    """The lanes of one city map as flat arrays (L lanes, M centerline points in all).
+
+    Attributes:
+        city: the city code (``PIT``, ``MIA``, ...).
+        lane_ids: (L,) int64 lane ids, in file order.
+        points: (M, 3) float64 centerline x, y (m, city frame) and z (``height``; NaN where absent).
+        offsets: (L + 1,) int64: lane ``i`` is ``points[offsets[i]:offsets[i + 1]]``.
+        has_traffic_control, is_intersection: (L,) bool.
+        turn_direction: (L,) object array of ``NONE``/``LEFT``/``RIGHT``.
+        left_neighbor, right_neighbor: (L,) int64 lane ids, -1 where there is none.
+        predecessors, successors: per lane, a tuple of lane ids.
+    """
+
+    city: str
+    lane_ids: np.ndarray
+    points: np.ndarray
+    offsets: np.ndarray
+    has_traffic_control: np.ndarray
+    is_intersection: np.ndarray
+    turn_direction: np.ndarray
+    left_neighbor: np.ndarray
+    right_neighbor: np.ndarray
+    predecessors: tuple[tuple[int, ...], ...]
+    successors: tuple[tuple[int, ...], ...]
+
+    @property
+    def num_lanes(self) -> int:
+        return int(self.lane_ids.shape[0])
+
+    @cached_property
+    def bboxes(self) -> np.ndarray:
+        """(L, 4) float64 ``xmin, ymin, xmax, ymax`` of every lane centerline (computed once)."""
+        if not self.num_lanes:
+            return np.zeros((0, 4))
+        starts = self.offsets[:-1]
+        xy = self.points[:, :2]
+        return np.concatenate(
+            [np.minimum.reduceat(xy, starts, axis=0), np.maximum.reduceat(xy, starts, axis=0)], axis=1
+        )
+
+
+def map_file_name(city: str, city_id: int | None = None) -> str:
+    """``pruned_argoverse_<CITY>_<id>_vector_map.xml`` (the id defaults to the known one of the city)."""
+    if city_id is None:
+        city_id = CITY_IDS.get(city, 0)
+    return f"pruned_argoverse_{city}_{city_id}_vector_map.xml"
+
+
+def find_city_map(map_dir: Path | str, city: str) -> Path:
+    """The vector-map XML of ``city`` in ``map_dir`` (exactly one ``pruned_argoverse_<CITY>_*_vector_map.xml``)."""
+    map_dir = Path(map_dir)
+    matches = sorted(map_dir.glob(f"pruned_argoverse_{city}_*_vector_map.xml"))
+    if len(matches) != 1:
+        what = "no" if not matches else f"{len(matches)}"
+        raise InputError(
+            f"{what} vector map for city {city!r} (pruned_argoverse_{city}_<id>_vector_map.xml) in this folder",
+            file=str(map_dir),
+        )
+    return matches[0]
+
+
+def _bool_tag(value: str, where: str, path: Path) -> bool:
+    if value not in ("True", "False"):
+        raise InputError(f"{where}: expected True or False, got {value!r}", file=str(path))
+    return value == "True"
+
+
+def _id_tag(value: str, where: str, path: Path) -> int:
+    if value == "None":
+        return -1
+    try:
+        return int(value)
+    except ValueError:
+        raise InputError(f"{where}: expected a lane id or None, got {value!r}", file=str(path)) from None
+
+
+def read_vector_map(path: Path | str) -> VectorMap:
+    """Read a city vector-map XML (cached per process by path, size and mtime: read once per worker).
+
+    Raises:
+        InputError naming the file and the element (node id / lane id, XML line) and the reason.
+    """
+    path = Path(path)
+    try:
+        stat = path.stat()
+    except OSError as exc:
+        raise InputError(f"cannot read the vector map: {exc}", file=str(path)) from None
+    return _read_vector_map(str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+
+
+@lru_cache(maxsize=8)
+def _read_vector_map(path_text: str, size: int, mtime_ns: int) -> VectorMap:
+    path = Path(path_text)
+    node_ids: list[int] = []
+    node_xyz: list[tuple[float, float, float]] = []
+    lane_ids: list[int] = []
+    refs: list[list[int]] = []
+    tags: list[dict[str, str]] = []
+    predecessors: list[tuple[int, ...]] = []
+    successors: list[tuple[int, ...]] = []
+    city = path.name.split("_")[2] if path.name.startswith("pruned_argoverse_") else path.stem
+    try:
+        for _, element in ET.iterparse(path, events=("end",)):
+            if element.tag == "node":
+                attrib = element.attrib
+                try:
+                    height = attrib.get("height")
+                    node_xyz.append(
+                        (
+                            float(attrib["x"]),
+                            float(attrib["y"]),
+                            float(height) if height is not None else np.nan,
+                        )
+                    )
+                    node_ids.append(int(attrib["id"]))
+                except (KeyError, ValueError):
+                    raise InputError(
+                        f"node {attrib.get('id')!r} needs an integer id and numeric x, y (and height)",
+                        file=str(path),
+                    ) from None
+                element.clear()
+            elif element.tag == "way":
+                lane = element.attrib.get("lane_id")
+                try:
+                    lane_ids.append(int(lane))
+                except (TypeError, ValueError):
+                    raise InputError(
+                        f"way with lane_id {lane!r}: expected an integer lane_id", file=str(path)
+                    ) from None
+                way_tags: dict[str, str] = {}
+                pred: list[int] = []
+                succ: list[int] = []
+                for child in element:
+                    if child.tag == "tag":
+                        key, value = child.attrib.get("k"), child.attrib.get("v", "")
+                        if key == "predecessor":
+                            pred.append(_id_tag(value, f"lane {lane} predecessor", path))
+                        elif key == "successor":
+                            succ.append(_id_tag(value, f"lane {lane} successor", path))
+                        elif key is not None:
+                            way_tags[key] = value
+                try:
+                    refs.append([int(child.attrib["ref"]) for child in element if child.tag == "nd"])
+                except (KeyError, ValueError):
+                    raise InputError(
+                        f"lane {lane}: an nd element has no integer ref", file=str(path)
+                    ) from None
+                if not refs[-1]:
+                    raise InputError(f"lane {lane} has no nodes (empty centerline)", file=str(path))
+                tags.append(way_tags)
+                predecessors.append(tuple(pred))
+                successors.append(tuple(succ))
+                element.clear()
+    except ET.ParseError as exc:
+        line, column = exc.position
+        raise InputError(f"malformed XML at line {line}, column {column}: {exc}", file=str(path)) from None
+    except OSError as exc:
+        raise InputError(f"cannot read the vector map: {exc}", file=str(path)) from None
+
+    ids = np.asarray(node_ids, dtype=np.int64)
+    xyz = np.asarray(node_xyz, dtype=np.float64).reshape(-1, 3)
+    order = np.argsort(ids, kind="stable")
+    sorted_ids = ids[order]
+    if sorted_ids.size > 1 and np.any(sorted_ids[1:] == sorted_ids[:-1]):
+        duplicate = sorted_ids[1:][sorted_ids[1:] == sorted_ids[:-1]][0]
+        raise InputError(f"node id {duplicate} is defined more than once", file=str(path))
+    bad = ~np.isfinite(xyz[:, :2]).all(axis=1)
+    if bad.any():
+        raise InputError(f"node {ids[np.flatnonzero(bad)[0]]} has a non-finite coordinate", file=str(path))
+    counts = np.array([len(r) for r in refs], dtype=np.int64)
+    flat_refs = np.fromiter((ref for r in refs for ref in r), dtype=np.int64, count=int(counts.sum()))
+    position = np.searchsorted(sorted_ids, flat_refs)
+    found = (
+        (position < sorted_ids.size)
+        & (sorted_ids[np.minimum(position, max(sorted_ids.size - 1, 0))] == flat_refs)
+        if sorted_ids.size
+        else np.zeros(flat_refs.size, dtype=bool)
+    )
+    if not found.all():
+        missing = int(np.flatnonzero(~found)[0])
+        lane = lane_ids[int(np.searchsorted(np.cumsum(counts), missing, side="right"))]
+        raise InputError(
+            f"lane {lane} references node {flat_refs[missing]}, which is not defined", file=str(path)
+        )
+
+    def tag_values(key: str, default: str) -> list[str]:
+        return [t.get(key, default) for t in tags]
+
+    turn = tag_values("turn_direction", "NONE")
+    for lane, value in zip(lane_ids, turn):
+        if value not in TURN_DIRECTIONS:
+            raise InputError(
+                f"lane {lane}: turn_direction {value!r} is not one of {TURN_DIRECTIONS}", file=str(path)
+            )
+    return VectorMap(
+        city=city,
+        lane_ids=np.asarray(lane_ids, dtype=np.int64),
+        points=xyz[order][position] if flat_refs.size else np.zeros((0, 3)),
+        offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        has_traffic_control=np.array(
+            [
+                _bool_tag(v, f"lane {lane} has_traffic_control", path)
+                for lane, v in zip(lane_ids, tag_values("has_traffic_control", "False"))
+            ],
+            dtype=bool,
+        ),
+        is_intersection=np.array(
+            [
+                _bool_tag(v, f"lane {lane} is_intersection", path)
+                for lane, v in zip(lane_ids, tag_values("is_intersection", "False"))
+            ],
+            dtype=bool,
+        ),
+        turn_direction=np.asarray(turn, dtype=object),
+        left_neighbor=np.array(
+            [
+                _id_tag(v, f"lane {lane} l_neighbor_id", path)
+                for lane, v in zip(lane_ids, tag_values("l_neighbor_id", "None"))
+            ],
+            dtype=np.int64,
+        ),
+        right_neighbor=np.array(
+            [
+                _id_tag(v, f"lane {lane} r_neighbor_id", path)
+                for lane, v in zip(lane_ids, tag_values("r_neighbor_id", "None"))
+            ],
+            dtype=np.int64,
+        ),
+        predecessors=tuple(predecessors),
+        successors=tuple(successors),
+    )
+
+
+def _number(value: float) -> str:
+    return repr(float(value))  # shortest text that reads back to the same float
+
+
+def write_vector_map(vector_map: VectorMap, path: Path | str) -> Path:
+    """Write a city vector-map XML in the Argoverse 1 layout (nodes first, then one way per lane).
+
+    Every centerline point becomes its own node (ids 0..M-1); ``height`` is written where z is finite.
+    Coordinates are written with full float precision, so :func:`read_vector_map` gives them back exactly.
+    """
+    path = Path(path)
+    points = vector_map.points
+    lines = ['<?xml version="1.0" encoding="utf-8"?>', "<ArgoverseVectorMap>"]
+    for node, (x, y, z) in enumerate(points.tolist()):
+        height = f' height="{_number(z)}"' if np.isfinite(z) else ""
+        lines.append(f'  <node id="{node}" x="{_number(x)}" y="{_number(y)}"{height}/>')
+    offsets = vector_map.offsets.tolist()
+    for lane in range(vector_map.num_lanes):
+        left, right = int(vector_map.left_neighbor[lane]), int(vector_map.right_neighbor[lane])
+        lines.append(f'  <way lane_id="{int(vector_map.lane_ids[lane])}">')
+        lines.append(f'    <tag k="has_traffic_control" v="{bool(vector_map.has_traffic_control[lane])}"/>')
+        lines.append(f'    <tag k="turn_direction" v="{vector_map.turn_direction[lane]}"/>')
+        lines.append(f'    <tag k="is_intersection" v="{bool(vector_map.is_intersection[lane])}"/>')
+        lines.append(f'    <tag k="l_neighbor_id" v="{left if left >= 0 else None}"/>')
+        lines.append(f'    <tag k="r_neighbor_id" v="{right if right >= 0 else None}"/>')
+        lines.extend(f'    <nd ref="{node}"/>' for node in range(offsets[lane], offsets[lane + 1]))
+        lines.extend(f'    <tag k="predecessor" v="{p}"/>' for p in vector_map.predecessors[lane])
+        lines.extend(f'    <tag k="successor" v="{s}"/>' for s in vector_map.successors[lane])
+        lines.append("  </way>")
+    lines.append("</ArgoverseVectorMap>")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def crop_lanes(
+    vector_map: VectorMap, positions: np.ndarray, radius: float, *, chunk: int = 4096
+) -> np.ndarray:
+    """Indices (ascending, i.e. file order) of the lanes with a centerline vertex within ``radius`` of a position.
+
+    Exact (Euclidean, in the ground plane) but cheap: positions are first summarised by the centres of
+    the occupied cells of a grid; a vertex whose distance to the nearest centre decides the question
+    with the cell's half-diagonal as margin is settled there, and only the few vertices near the
+    boundary are compared with every position.
+
+    Args:
+        vector_map: the city map.
+        positions: (N, 2) float64 agent positions (m, city frame).
+        radius: metres.
+    """
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    if positions.shape[0] == 0 or vector_map.num_lanes == 0:
+        return np.zeros(0, dtype=np.int64)
+    bbox = vector_map.bboxes
+    low = positions.min(axis=0) - radius
+    high = positions.max(axis=0) + radius
+    candidates = np.flatnonzero(
+        (bbox[:, 2] >= low[0]) & (bbox[:, 0] <= high[0]) & (bbox[:, 3] >= low[1]) & (bbox[:, 1] <= high[1])
+    )
+    if candidates.size == 0:
+        return candidates.astype(np.int64)
+    vertices, offsets = select_polylines(vector_map.points[:, :2], vector_map.offsets, candidates)
+
+    cell = max(radius / 16.0, 0.25)
+    margin = cell * np.sqrt(0.5)
+    centres = (np.unique(np.floor(positions / cell), axis=0) + 0.5) * cell
+    inside = np.zeros(vertices.shape[0], dtype=bool)
+    for start in range(0, vertices.shape[0], chunk):
+        block = vertices[start : start + chunk]
+        nearest = np.sqrt(((block[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2).min(axis=1))
+        settled_in = nearest + margin <= radius
+        unsure = np.flatnonzero(~settled_in & (nearest - margin <= radius))
+        inside[start : start + chunk] = settled_in
+        if unsure.size:
+            exact = np.sqrt(
+                ((block[unsure][:, None, :] - positions[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+            )
+            inside[start + unsure] = exact <= radius
+    keep = np.add.reduceat(inside.astype(np.int64), offsets[:-1]) > 0
+    return candidates[keep].astype(np.int64)

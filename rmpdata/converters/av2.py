@@ -1,0 +1,662 @@
+"""Argoverse 2 motion forecasting -> the common schema.
+
+Input: scenario folders ``<id>/scenario_<id>.parquet`` + ``<id>/log_map_archive_<id>.json``, a split
+folder of many (searched recursively), single ``scenario_*.parquet`` files, or globs of any of these.
+
+Agents: the Parquet file has one row per *observed* state; they are placed on the dense
+``num_timestamps``-step grid (110), ``valid`` false elsewhere. Tracks are ordered by ``track_id``
+(lexicographic, as the av2 API's ``groupby`` returns them); a track's type and category come from its
+first row (as in the API). ``object_type`` values are already rmpdata names (a value outside the AV2
+enum becomes ``other``, the original kept in ``source_type``); ``category`` is the ``TrackCategory``
+name; focal -> ``is_target``; scored or focal -> ``is_scored``; the ``AV`` track -> ``is_sdc``. The
+format has no sizes and no z: those stay null. Timestamps are the API's
+``linspace(start, end, num_timestamps)``, stored as seconds from the first (computed from the
+difference ``end - start``, so no precision is lost on 1e17 ns values); ``dt`` is 0.1 s and the current
+step is 49 (50 observed steps).
+
+Map: for every lane segment a ``lane_center`` polyline computed from the two lane boundaries as the
+av2 API does (both resampled to 10 points by chord length and averaged; the JSON's own ``centerline``
+key, which only some maps have, is not used), then its two ``lane_boundary`` polylines
+(``<lane>_left``/``<lane>_right``, subtype = mark type, ``related_ids = [lane]``), the pedestrian
+crossings as ``crosswalk`` polygons (``edge1`` then ``edge2`` reversed) and the ``drivable_area``
+polygons. Lane subtype = ``lane_type`` (VEHICLE/BIKE/BUS), ``is_intersection`` kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from functools import partial
+from operator import itemgetter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from rmpdata import geometry
+from rmpdata.converters.argoverse_common import (
+    agents_table,
+    chunk_tasks,
+    concat_scenes,
+    convert_each,
+    first_bad_row,
+    infer_split,
+    map_table,
+    scenarios_table,
+)
+from rmpdata.errors import InputError
+from rmpdata.stage import PartOutput, PartTask
+
+SOURCE = "av2"
+
+STEP_HZ = 10
+OBSERVED_STEPS = 50
+TOTAL_STEPS = 110
+CURRENT_STEP = OBSERVED_STEPS - 1
+DT_S = 1.0 / STEP_HZ
+SDC_TRACK_ID = "AV"
+
+#: ``TrackCategory`` names by value.
+TRACK_CATEGORIES: tuple[str, ...] = ("TRACK_FRAGMENT", "UNSCORED_TRACK", "SCORED_TRACK", "FOCAL_TRACK")
+SCORED_CATEGORIES: frozenset[str] = frozenset({"SCORED_TRACK", "FOCAL_TRACK"})
+_FIRST_SCORED_CATEGORY = TRACK_CATEGORIES.index("SCORED_TRACK")  # SCORED_TRACK = 2, FOCAL_TRACK = 3
+#: ``ObjectType`` values (all of them are rmpdata object types too).
+AV2_OBJECT_TYPES: tuple[str, ...] = (
+    "vehicle",
+    "pedestrian",
+    "motorcyclist",
+    "cyclist",
+    "bus",
+    "static",
+    "background",
+    "construction",
+    "riderless_bicycle",
+    "unknown",
+)
+LANE_MARK_TYPES: tuple[str, ...] = (
+    "DASH_SOLID_YELLOW",
+    "DASH_SOLID_WHITE",
+    "DASHED_WHITE",
+    "DASHED_YELLOW",
+    "DOUBLE_SOLID_YELLOW",
+    "DOUBLE_SOLID_WHITE",
+    "DOUBLE_DASH_YELLOW",
+    "DOUBLE_DASH_WHITE",
+    "SOLID_YELLOW",
+    "SOLID_WHITE",
+    "SOLID_DASH_WHITE",
+    "SOLID_DASH_YELLOW",
+    "SOLID_BLUE",
+    "NONE",
+    "UNKNOWN",
+)
+
+_AV2_TYPE_SET = frozenset(AV2_OBJECT_TYPES)
+
+SCENARIO_PREFIX = "scenario_"
+MAP_PREFIX = "log_map_archive_"
+
+_IS_STRING: Callable[[pa.DataType], bool] = lambda t: pa.types.is_string(t) or pa.types.is_large_string(t)  # noqa: E731
+_IS_NUMBER: Callable[[pa.DataType], bool] = lambda t: pa.types.is_integer(t) or pa.types.is_floating(t)  # noqa: E731
+
+#: Columns of a scenario file, with a test of their Arrow type and its description.
+REQUIRED_COLUMNS: dict[str, tuple[Callable[[pa.DataType], bool], str]] = {
+    "observed": (pa.types.is_boolean, "bool"),
+    "track_id": (_IS_STRING, "string"),
+    "object_type": (_IS_STRING, "string"),
+    "object_category": (pa.types.is_integer, "integer"),
+    "timestep": (pa.types.is_integer, "integer"),
+    "position_x": (pa.types.is_floating, "floating point"),
+    "position_y": (pa.types.is_floating, "floating point"),
+    "heading": (pa.types.is_floating, "floating point"),
+    "velocity_x": (pa.types.is_floating, "floating point"),
+    "velocity_y": (pa.types.is_floating, "floating point"),
+    "scenario_id": (_IS_STRING, "string"),
+    "start_timestamp": (_IS_NUMBER, "number"),
+    "end_timestamp": (_IS_NUMBER, "number"),
+    "num_timestamps": (pa.types.is_integer, "integer"),
+    "focal_track_id": (_IS_STRING, "string"),
+    "city": (_IS_STRING, "string"),
+}
+_CONSTANT_COLUMNS = (
+    "scenario_id",
+    "start_timestamp",
+    "end_timestamp",
+    "num_timestamps",
+    "focal_track_id",
+    "city",
+)
+_STATE_COLUMNS = ("position_x", "position_y", "heading", "velocity_x", "velocity_y")
+
+
+@dataclass(frozen=True)
+class Av2Options:
+    """Options of ``rmpdata convert av2``.
+
+    Attributes:
+        scenarios_per_part: scenarios per output part.
+        centerline_points: points per computed lane centerline (the av2 API uses 10).
+        split: the split name written into ``scenarios.split``; ``None`` infers it from a folder named
+            ``train``/``val``/``test`` above the scenario (else null).
+    """
+
+    scenarios_per_part: int = 1000
+    centerline_points: int = geometry.DEFAULT_CENTERLINE_POINTS
+    split: str | None = None
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any] | None) -> Av2Options:
+        """The options from a dict (e.g. ``vars(args)``); unknown keys and ``None`` values are ignored."""
+        options = options or {}
+        known = {
+            k: options[k]
+            for k in ("scenarios_per_part", "centerline_points", "split")
+            if options.get(k) is not None
+        }
+        opts = cls(**known)
+        if opts.scenarios_per_part < 1 or opts.centerline_points < 2:
+            raise ValueError("scenarios_per_part must be >= 1 and centerline_points >= 2")
+        return opts
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``rmpdata convert av2``."""
+    parser.add_argument(
+        "--scenarios-per-part", type=int, default=1000, help="scenarios per output part (default 1000)"
+    )
+    parser.add_argument(
+        "--centerline-points",
+        type=int,
+        default=geometry.DEFAULT_CENTERLINE_POINTS,
+        help="points per lane centerline computed from the lane boundaries (default 10, as the av2 API)",
+    )
+    parser.add_argument(
+        "--split", default=None, help="split name for scenarios.split (default: from a train/val/test folder)"
+    )
+
+
+def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The stage config recorded in the manifest."""
+    opts = Av2Options.from_options(options)
+    return {
+        **asdict(opts),
+        "track_order": "track_id, lexicographic (as the av2 API's groupby)",
+        "centerlines": f"computed from lane boundaries: both resampled to {opts.centerline_points} points "
+        "by chord length and averaged (av2 API); the map JSON's own 'centerline' key is not used",
+        "timestamps": "linspace(start_timestamp, end_timestamp, num_timestamps) as seconds from the first",
+        "sizes": "none (the format has no object sizes)",
+        "notes": [],
+    }
+
+
+# ----------------------------------------------------------------------------------------- planning
+
+
+def find_scenarios(inputs: Sequence[str | Path]) -> list[Path]:
+    """The scenario Parquet files named by ``inputs`` (files, folders searched recursively, globs), sorted."""
+    found: set[Path] = set()
+    for item in inputs:
+        text = str(item)
+        matches = [Path(p) for p in sorted(glob.glob(text))] if glob.has_magic(text) else [Path(text)]
+        if not matches:
+            raise InputError("no file or folder matches this pattern", file=text)
+        for path in matches:
+            if path.is_dir():
+                files = sorted(path.rglob(f"{SCENARIO_PREFIX}*.parquet"))
+                if not files:
+                    raise InputError(
+                        f"no AV2 scenario files ({SCENARIO_PREFIX}<id>.parquet) in this folder",
+                        file=str(path),
+                    )
+                found.update(files)
+            elif path.is_file():
+                found.add(path)
+            else:
+                raise InputError("no such file or folder", file=str(path))
+    return sorted(found, key=str)
+
+
+def scenario_id_from_name(path: Path) -> str:
+    """The scenario id in a ``scenario_<id>.parquet`` file name (the stem otherwise)."""
+    stem = path.stem
+    return stem[len(SCENARIO_PREFIX) :] if stem.startswith(SCENARIO_PREFIX) else stem
+
+
+def map_path_for(scenario_path: Path) -> Path | None:
+    """The map JSON of a scenario: ``log_map_archive_<id>.json`` beside it, else the folder's only map."""
+    exact = scenario_path.parent / f"{MAP_PREFIX}{scenario_id_from_name(scenario_path)}.json"
+    if exact.is_file():
+        return exact
+    candidates = sorted(scenario_path.parent.glob(f"{MAP_PREFIX}*.json"))
+    return candidates[0] if len(candidates) == 1 else None
+
+
+def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> list[PartTask]:
+    """One task per ``scenarios_per_part`` scenarios, in sorted path order (each lists parquet + map)."""
+    opts = Av2Options.from_options(options)
+    groups = []
+    for path in find_scenarios(inputs):
+        map_path = map_path_for(path)
+        groups.append([path] if map_path is None else [path, map_path])
+    return chunk_tasks(groups, opts.scenarios_per_part, asdict(opts))
+
+
+def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
+    """Convert the scenarios of one task (runs in a worker process)."""
+    opts = Av2Options.from_options(task.options)
+    scenario_files = [Path(p) for p in task.inputs if p.endswith(".parquet")]
+    convert = partial(read_scenario, split=opts.split, centerline_points=opts.centerline_points)
+    scenes, errors = convert_each(scenario_files, convert, skip_corrupt)
+    return PartOutput(tables=concat_scenes(scenes, ("scenarios", "agents", "map")), errors=errors)
+
+
+# ------------------------------------------------------------------------------------------ scenario
+
+
+def read_scenario(
+    path: Path | str,
+    map_path: Path | str | None = None,
+    *,
+    split: str | None = None,
+    centerline_points: int = geometry.DEFAULT_CENTERLINE_POINTS,
+) -> dict[str, pa.Table]:
+    """Convert one AV2 scenario (Parquet + map JSON) into ``scenarios``, ``agents`` and ``map`` tables.
+
+    Args:
+        path: the ``scenario_<id>.parquet`` file.
+        map_path: its map JSON; ``None`` looks beside it (:func:`map_path_for`).
+        split: ``scenarios.split``; ``None`` infers it from the folder names.
+        centerline_points: points per computed lane centerline.
+
+    Raises:
+        InputError naming the file, row/column or map element, and the reason.
+    """
+    path = Path(path)
+    if map_path is None:
+        map_path = map_path_for(path)
+        if map_path is None:
+            raise InputError(
+                f"the scenario's map file {MAP_PREFIX}{scenario_id_from_name(path)}.json is missing from {path.parent}",
+                file=str(path),
+            )
+    info, agents = read_scenario_agents(path)
+    map_rows = read_map(map_path, info["scenario_id"], centerline_points=centerline_points)
+    info["split"] = split if split is not None else infer_split(path)
+    info["num_polylines"] = (
+        int(map_rows.column("polyline_index").to_numpy()[-1]) + 1 if map_rows.num_rows else 0
+    )
+    return {"scenarios": scenarios_table([info]), "agents": agents, "map": map_rows}
+
+
+def _read_parquet(path: Path) -> pa.Table:
+    """The required columns of a scenario file; errors name a missing column, wrong type or null."""
+    try:
+        parquet = pq.ParquetFile(path)
+        file_schema = parquet.schema_arrow
+    except (OSError, pa.ArrowException) as exc:
+        raise InputError(f"cannot read the scenario Parquet file: {exc}", file=str(path)) from None
+    for name, (is_kind, kind) in REQUIRED_COLUMNS.items():
+        index = file_schema.get_field_index(name)
+        if index < 0:
+            raise InputError(
+                f"column {name!r} is missing from the scenario file", file=str(path), column=name
+            )
+        if not is_kind(file_schema.field(index).type):
+            raise InputError(
+                f"column {name!r} has type {file_schema.field(index).type}, expected {kind}",
+                file=str(path),
+                column=name,
+            )
+    try:
+        table = parquet.read(columns=list(REQUIRED_COLUMNS), use_threads=False)
+    except (OSError, pa.ArrowException) as exc:
+        raise InputError(f"cannot read the scenario Parquet file: {exc}", file=str(path)) from None
+    for name in REQUIRED_COLUMNS:
+        column = table.column(name)
+        if column.null_count:
+            row = first_bad_row(column.is_null().to_numpy(zero_copy_only=False))
+            raise InputError(f"null {name}", file=str(path), row=row, column=name)
+    return table
+
+
+def _numpy(table: pa.Table, name: str) -> np.ndarray:
+    return table.column(name).to_numpy()
+
+
+def read_scenario_agents(path: Path | str) -> tuple[dict[str, Any], pa.Table]:
+    """The scenarios row (as a dict, without ``split``/``num_polylines``) and the agents table of one file.
+
+    Tracks come in ``track_id`` order; rows are the dense ``(num_tracks, num_timestamps)`` grid.
+    """
+    path = Path(path)
+    table = _read_parquet(path)
+    if table.num_rows == 0:
+        raise InputError("the scenario file has no rows", file=str(path))
+    first = {name: table.column(name)[0].as_py() for name in _CONSTANT_COLUMNS}
+    for name in _CONSTANT_COLUMNS:
+        differs = pc.not_equal(table.column(name), first[name]).to_numpy(zero_copy_only=False)
+        if differs.any():
+            raise InputError(
+                f"{name} differs from the first row's ({first[name]!r})",
+                file=str(path),
+                row=first_bad_row(differs),
+                column=name,
+            )
+    scenario_id = str(first["scenario_id"])
+    if path.stem.startswith(SCENARIO_PREFIX) and scenario_id_from_name(path) != scenario_id:
+        raise InputError(
+            f"scenario_id {scenario_id!r} does not match the file name", file=str(path), column="scenario_id"
+        )
+    num_steps = int(first["num_timestamps"])
+    if num_steps <= CURRENT_STEP:
+        raise InputError(
+            f"num_timestamps is {num_steps}; AV2 scenarios have {TOTAL_STEPS}",
+            file=str(path),
+            column="num_timestamps",
+        )
+    duration_ns = first["end_timestamp"] - first["start_timestamp"]
+    if not (math.isfinite(duration_ns) and duration_ns > 0):
+        raise InputError("end_timestamp is not after start_timestamp", file=str(path), column="end_timestamp")
+
+    timestep = _numpy(table, "timestep").astype(np.int64)
+    bad = (timestep < 0) | (timestep >= num_steps)
+    if bad.any():
+        row = first_bad_row(bad)
+        raise InputError(
+            f"timestep {timestep[row]} is outside 0..{num_steps - 1}",
+            file=str(path),
+            row=row,
+            column="timestep",
+        )
+    states = {name: _numpy(table, name).astype(np.float64) for name in _STATE_COLUMNS}
+    for name, values in states.items():
+        bad = ~np.isfinite(values)
+        if bad.any():
+            row = first_bad_row(bad)
+            raise InputError(f"non-finite {name} ({values[row]})", file=str(path), row=row, column=name)
+    category_value = _numpy(table, "object_category").astype(np.int64)
+    bad = (category_value < 0) | (category_value >= len(TRACK_CATEGORIES))
+    if bad.any():
+        row = first_bad_row(bad)
+        raise InputError(
+            f"object_category {category_value[row]} is not a TrackCategory (0..3)",
+            file=str(path),
+            row=row,
+            column="object_category",
+        )
+
+    encoded = pc.dictionary_encode(table.column("track_id").combine_chunks())
+    track_names = np.asarray(encoded.dictionary.to_pylist(), dtype=object)
+    codes = encoded.indices.to_numpy().astype(np.int64)
+    order = np.argsort(track_names, kind="stable")  # lexicographic, like the API's groupby
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    num_tracks = track_names.size
+    flat = rank[codes] * num_steps + timestep
+    seen = np.zeros(num_tracks * num_steps, dtype=np.int64)
+    np.add.at(seen, flat, 1)
+    if (seen > 1).any():
+        by_cell = np.argsort(flat, kind="stable")
+        repeat = by_cell[1:][flat[by_cell[1:]] == flat[by_cell[:-1]]]
+        row = int(repeat.min())
+        raise InputError(
+            f"duplicate state: track {codes_name(track_names, codes, row)!r} has more than one row at timestep {timestep[row]}",
+            file=str(path),
+            row=row,
+        )
+    _, first_row = np.unique(codes, return_index=True)  # first row of each track, by dictionary code
+    first_row_sorted = first_row[order]
+
+    valid = np.zeros(num_tracks * num_steps, dtype=bool)
+    valid[flat] = True
+    dense = {}
+    for name, values in states.items():
+        grid = np.full(num_tracks * num_steps, np.nan)
+        grid[flat] = values
+        dense[name] = grid
+    dense["heading"] = geometry.wrap_angle(dense["heading"])
+
+    source_type = np.asarray(
+        table.column("object_type").take(pa.array(first_row_sorted)).to_pylist(), dtype=object
+    )
+    object_type = np.array([t if t in _AV2_TYPE_SET else "other" for t in source_type], dtype=object)
+    category = np.asarray(TRACK_CATEGORIES, dtype=object)[category_value[first_row_sorted]]
+    track_ids = track_names[order]
+    focal_id = str(first["focal_track_id"])
+    is_target = track_ids == focal_id
+    if not is_target.any():
+        raise InputError(f"the focal track {focal_id!r} has no rows", file=str(path), column="focal_track_id")
+    is_sdc = track_ids == SDC_TRACK_ID
+    agents = agents_table(
+        scenario_ids=np.full(num_tracks, scenario_id, dtype=object),
+        track_ids=track_ids,
+        num_steps=np.full(num_tracks, num_steps),
+        valid=valid,
+        x=dense["position_x"],
+        y=dense["position_y"],
+        heading=dense["heading"],
+        vx=dense["velocity_x"],
+        vy=dense["velocity_y"],
+        object_type=object_type,
+        source_type=source_type,
+        is_sdc=is_sdc,
+        is_target=is_target,
+        is_scored=(category_value[first_row_sorted] >= _FIRST_SCORED_CATEGORY) | is_target,
+        category=category,
+    )
+    info = {
+        "scenario_id": scenario_id,
+        "source": SOURCE,
+        "city": str(first["city"]),
+        "num_steps": num_steps,
+        "current_step": CURRENT_STEP,
+        "dt": DT_S,
+        "timestamps_s": (np.linspace(0.0, float(duration_ns), num_steps) / 1e9).tolist(),
+        "sdc_track_id": SDC_TRACK_ID if is_sdc.any() else None,
+        "num_agents": num_tracks,
+    }
+    return info, agents
+
+
+def codes_name(names: np.ndarray, codes: np.ndarray, row: int) -> str:
+    """The track id of a row, from the dictionary encoding."""
+    return str(names[codes[row]])
+
+
+# ----------------------------------------------------------------------------------------------- map
+
+_XYZ = itemgetter("x", "y", "z")
+_LANE_KEYS = (
+    "id",
+    "lane_type",
+    "is_intersection",
+    "left_lane_mark_type",
+    "right_lane_mark_type",
+    "left_lane_boundary",
+    "right_lane_boundary",
+)
+
+
+def _load_json(path: Path) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as handle:
+            data = json.load(handle)
+    except FileNotFoundError:
+        raise InputError("the map file does not exist", file=str(path)) from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read the map JSON: {exc}", file=str(path)) from None
+    if not isinstance(data, dict):
+        raise InputError("the map JSON is not an object", file=str(path))
+    return data
+
+
+def _elements(data: dict[str, Any], key: str, path: Path, required: bool) -> list[tuple[str, dict[str, Any]]]:
+    value = data.get(key)
+    if value is None:
+        if required:
+            raise InputError(f"the map has no {key!r}", file=str(path))
+        return []
+    if not isinstance(value, dict):
+        raise InputError(f"{key!r} is not an object keyed by id", file=str(path))
+    return list(value.items())
+
+
+def _flatten(polylines: list[Any], names: list[str], path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Flat (M, 3) points and (P + 1,) offsets of lists of xyz dicts; errors name the element."""
+    try:
+        counts = np.fromiter((len(p) for p in polylines), dtype=np.int64, count=len(polylines))
+        points = np.array([_XYZ(p) for polyline in polylines for p in polyline], dtype=np.float64).reshape(
+            -1, 3
+        )
+    except (KeyError, TypeError, ValueError):
+        _diagnose_points(polylines, names, path)
+        raise
+    empty = counts == 0
+    if empty.any():
+        raise InputError(f"{names[first_bad_row(empty)]} is empty", file=str(path))
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        row = first_bad_row(bad)
+        polyline = int(np.searchsorted(offsets, row, side="right") - 1)
+        raise InputError(
+            f"{names[polyline]}[{row - offsets[polyline]}] has a non-finite coordinate", file=str(path)
+        )
+    return points, offsets
+
+
+def _diagnose_points(polylines: list[Any], names: list[str], path: Path) -> None:
+    """Raise an InputError naming the first malformed polyline or point (slow; only after a failure)."""
+    for polyline, name in zip(polylines, names):
+        if not isinstance(polyline, list):
+            raise InputError(f"{name} is not a list of points", file=str(path))
+        for index, point in enumerate(polyline):
+            if not isinstance(point, dict) or any(k not in point for k in "xyz"):
+                raise InputError(f"{name}[{index}] is not an {{x, y, z}} point", file=str(path))
+            if not all(isinstance(point[k], (int, float)) and not isinstance(point[k], bool) for k in "xyz"):
+                raise InputError(f"{name}[{index}] has a non-numeric coordinate", file=str(path))
+
+
+def _field(element: dict[str, Any], key: str, name: str, path: Path) -> Any:
+    if not isinstance(element, dict) or key not in element:
+        raise InputError(f"{name} has no {key!r}", file=str(path))
+    return element[key]
+
+
+def read_map(
+    path: Path | str, scenario_id: str, *, centerline_points: int = geometry.DEFAULT_CENTERLINE_POINTS
+) -> pa.Table:
+    """The map table of one AV2 map JSON (``log_map_archive_<id>.json``), for ``scenario_id``.
+
+    Polylines in this order: every lane's computed centerline (file order), every lane's left and
+    right boundary, pedestrian crossings, drivable areas.
+
+    Raises:
+        InputError naming the file and the element (e.g. ``lane_segments['123'].left_lane_boundary``).
+    """
+    path = Path(path)
+    data = _load_json(path)
+    lanes = _elements(data, "lane_segments", path, required=True)
+    crossings = _elements(data, "pedestrian_crossings", path, required=False)  # the API tolerates its absence
+    areas = _elements(data, "drivable_areas", path, required=True)
+
+    lane_names = [f"lane_segments[{key!r}]" for key, _ in lanes]
+    values = [lane for _, lane in lanes]
+    try:
+        lane_ids = [str(lane["id"]) for lane in values]
+        lane_types = [str(lane["lane_type"]) for lane in values]
+        intersections = [bool(lane["is_intersection"]) for lane in values]
+        left_marks = [str(lane["left_lane_mark_type"]) for lane in values]
+        right_marks = [str(lane["right_lane_mark_type"]) for lane in values]
+        lefts = [lane["left_lane_boundary"] for lane in values]
+        rights = [lane["right_lane_boundary"] for lane in values]
+    except (KeyError, TypeError):
+        for lane, name in zip(values, lane_names):
+            for key in _LANE_KEYS:
+                _field(lane, key, name, path)
+        raise
+    left_pts, left_off = _flatten(lefts, [f"{n}.left_lane_boundary" for n in lane_names], path)
+    right_pts, right_off = _flatten(rights, [f"{n}.right_lane_boundary" for n in lane_names], path)
+    center_pts, center_off = geometry.lane_centerlines(
+        left_pts, left_off, right_pts, right_off, centerline_points
+    )
+
+    # Boundaries interleaved per lane: left of lane 0, right of lane 0, left of lane 1, ...
+    num_lanes = len(lanes)
+    both_pts = np.concatenate([left_pts, right_pts])
+    both_off = np.concatenate([left_off[:-1], right_off + left_off[-1]])
+    interleave = np.stack([np.arange(num_lanes), np.arange(num_lanes) + num_lanes], axis=1).ravel()
+    boundary_pts, boundary_off = geometry.select_polylines(both_pts, both_off, interleave)
+
+    crossing_names = [f"pedestrian_crossings[{key!r}]" for key, _ in crossings]
+    edge1 = [_field(c, "edge1", n, path) for (_, c), n in zip(crossings, crossing_names)]
+    edge2 = [_field(c, "edge2", n, path) for (_, c), n in zip(crossings, crossing_names)]
+    polygons = [
+        a + list(reversed(b)) if isinstance(a, list) and isinstance(b, list) else None
+        for a, b in zip(edge1, edge2)
+    ]
+    for polygon, a, b, n in zip(polygons, edge1, edge2, crossing_names):
+        if polygon is None:
+            raise InputError(f"{n}.edge1/edge2 are not lists of points", file=str(path))
+        if not a or not b:
+            raise InputError(f"{n}.{'edge1' if not a else 'edge2'} is empty", file=str(path))
+    crossing_pts, crossing_off = _flatten(polygons, crossing_names, path)
+    crossing_ids = [str(_field(c, "id", n, path)) for (_, c), n in zip(crossings, crossing_names)]
+
+    area_names = [f"drivable_areas[{key!r}]" for key, _ in areas]
+    area_pts, area_off = _flatten(
+        [_field(a, "area_boundary", n, path) for (_, a), n in zip(areas, area_names)],
+        [f"{n}.area_boundary" for n in area_names],
+        path,
+    )
+    area_ids = [str(_field(a, "id", n, path)) for (_, a), n in zip(areas, area_names)]
+
+    pieces = [
+        (center_pts, center_off),
+        (boundary_pts, boundary_off),
+        (crossing_pts, crossing_off),
+        (area_pts, area_off),
+    ]
+    points = np.concatenate([p for p, _ in pieces]).reshape(-1, 3)
+    counts = np.concatenate([np.diff(o) for _, o in pieces])
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    boundary_ids = [f"{lane}_{side}" for lane in lane_ids for side in ("left", "right")]
+    marks = [m for pair in zip(left_marks, right_marks) for m in pair]
+    num_crossings, num_areas = len(crossings), len(areas)
+    return map_table(
+        scenario_id=scenario_id,
+        polyline_ids=lane_ids + boundary_ids + crossing_ids + area_ids,
+        points=points,
+        offsets=offsets,
+        polyline_type=["lane_center"] * num_lanes
+        + ["lane_boundary"] * (2 * num_lanes)
+        + ["crosswalk"] * num_crossings
+        + ["drivable_area"] * num_areas,
+        subtype=lane_types + marks + [None] * (num_crossings + num_areas),
+        is_intersection=intersections + [None] * (2 * num_lanes + num_crossings + num_areas),
+        related_ids=[None] * num_lanes
+        + [[lane] for lane in lane_ids for _ in range(2)]
+        + [None] * (num_crossings + num_areas),
+    )
+
+
+__all__ = [
+    "SOURCE",
+    "Av2Options",
+    "add_arguments",
+    "build_part",
+    "config",
+    "find_scenarios",
+    "map_path_for",
+    "plan",
+    "read_map",
+    "read_scenario",
+    "read_scenario_agents",
+]
