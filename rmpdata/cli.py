@@ -20,6 +20,7 @@ COMMAND_MODULES: list[str] = [
     "rmpdata.stats.cli",
     "rmpdata.relative_cli",
     "rmpdata.metrics.cli",
+    "rmpdata.masking.cli",
 ]
 
 EXIT_OK = 0

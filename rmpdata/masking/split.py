@@ -178,7 +178,7 @@ def check_pipeline_fits(pipeline: Pipeline, dataset: Dataset) -> None:
         pipeline.check_history(history, source=pipeline.name or "pipeline")
 
 
-def _check_parent(dataset: Dataset, out: Path, validate_parent: bool) -> None:
+def check_parent(dataset: Dataset, out: Path, validate_parent: bool) -> None:
     if out.resolve() == dataset.path.resolve():
         raise RmpdataError(f"{out}: refusing to write a split over its parent dataset")
     if dataset.path.resolve() in out.resolve().parents:
@@ -297,7 +297,7 @@ def mask_dataset(
                 f"{reference.path} has a history of {calibration['history_steps']} steps but {dataset.path} has "
                 f"{', '.join(map(str, histories))}; calibrate from a reference of the same source"
             )
-    _check_parent(dataset, out, validate_parent)
+    check_parent(dataset, out, validate_parent)
     check_pipeline_fits(pipeline, dataset)
     return run_mask_stage(
         dataset,

@@ -1,0 +1,201 @@
+"""Benchmark suites: one split per corruption level, and a suite manifest (the input of robustness curves).
+
+``rmpdata splits make DATASET -o OUT --family random_steps --levels 0,0.1,...,0.9`` writes
+``OUT/random_steps-0.1/`` (a split) for every level and ``OUT/suite.json``: the family, the parent and
+its manifest hash, the seed, and per level the split's path, pipeline and realised observed fraction.
+
+Families and what a level means:
+
+- ``random_steps``: the drop ratio in [0, 1];
+- ``truncate``: the number of history steps kept (1 .. history);
+- ``occlusion``: the length of one interior gap (1 .. history - 2);
+- ``downsample``: keep every n-th step;
+- ``noise``: the position standard deviation in metres (heading and velocity scale along: 0.2 rad/m and
+  1 (m/s)/m).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rmpdata.dataset import Dataset, atomic_write_json, manifest_sha256, open_dataset
+from rmpdata.errors import RmpdataError
+from rmpdata.masking.config import (
+    ConfigError,
+    Downsample,
+    GeneratorConfig,
+    Noise,
+    Occlusion,
+    Pipeline,
+    RandomSteps,
+    Truncate,
+)
+from rmpdata.masking.distributions import IntDistribution
+from rmpdata.masking.split import MaskSummary, check_parent, check_pipeline_fits, run_mask_stage
+
+SUITE_FORMAT = "rmpdata-suite"
+SUITE_MANIFEST = "suite.json"
+FAMILIES: tuple[str, ...] = ("random_steps", "truncate", "occlusion", "downsample", "noise")
+_INTEGER_FAMILIES = frozenset({"truncate", "occlusion", "downsample"})
+
+
+def parse_levels(text: str) -> list[float]:
+    """Parse ``"0,0.1,...,0.9"`` (``a,b,...,z`` is the progression a, a + (b - a), ... up to z;
+    ``a,...,z`` steps by 1) or a plain comma list."""
+    items = [s.strip() for s in text.split(",") if s.strip()]
+    if not items:
+        raise ConfigError("--levels: no levels given")
+    out: list[float] = []
+    i = 0
+    while i < len(items):
+        item = items[i]
+        if item == "...":
+            if not out or i + 1 >= len(items):
+                raise ConfigError(f"--levels {text!r}: '...' needs a level before and after it")
+            step = out[-1] - out[-2] if len(out) >= 2 else 1.0
+            end = _number(items[i + 1], text)
+            if step <= 0 or end < out[-1]:
+                raise ConfigError(f"--levels {text!r}: '...' needs an increasing progression")
+            count = int(math.floor((end - out[-1]) / step + 1e-9))
+            start = out[-1]
+            out.extend(round(start + k * step, 10) for k in range(1, count + 1))
+            if abs(out[-1] - end) > 1e-9:
+                out.append(end)
+            i += 2
+            continue
+        out.append(_number(item, text))
+        i += 1
+    if len(set(out)) != len(out):
+        raise ConfigError(f"--levels {text!r}: levels repeat")
+    return out
+
+
+def _number(item: str, text: str) -> float:
+    try:
+        return float(item)
+    except ValueError as exc:
+        raise ConfigError(f"--levels {text!r}: {item!r} is not a number") from exc
+
+
+def level_generator(family: str, level: float, *, agents: str = "all") -> GeneratorConfig:
+    """The single generator of a suite level."""
+    where = f"suite {family} level {level:g}"
+    if family not in FAMILIES:
+        raise ConfigError(f"unknown suite family {family!r}; families are {', '.join(FAMILIES)}")
+    if family in _INTEGER_FAMILIES and float(level) != int(level):
+        raise ConfigError(f"{where}: {family} levels are integers")
+    if family == "random_steps":
+        config: GeneratorConfig = RandomSteps(ratio=float(level), agents=agents)
+    elif family == "truncate":
+        config = Truncate(length=IntDistribution.fixed(int(level)), agents=agents)
+    elif family == "occlusion":
+        config = Occlusion(
+            gap_count=IntDistribution.fixed(1), gap_length=IntDistribution.fixed(int(level)), agents=agents
+        )
+    elif family == "downsample":
+        config = Downsample(every=int(level), agents=agents)
+    else:
+        config = Noise(
+            position_std=float(level),
+            heading_std=0.2 * float(level),
+            velocity_std=float(level),
+            agents=agents,
+        )
+    config.check(where)
+    return config
+
+
+def level_name(family: str, level: float) -> str:
+    """The directory name of a level: ``random_steps-0.3``, ``truncate-05``."""
+    if family in _INTEGER_FAMILIES:
+        return f"{family}-{int(level):02d}"
+    return f"{family}-{level:g}"
+
+
+@dataclass(frozen=True)
+class SuiteSummary:
+    """What ``make_suite`` wrote: the suite manifest and the split of every level."""
+
+    path: Path
+    manifest: dict[str, Any]
+    splits: list[MaskSummary]
+
+    @property
+    def ok(self) -> bool:
+        return all(s.ok for s in self.splits)
+
+    def describe(self) -> str:
+        lines = [f"wrote suite {self.path} ({self.manifest['family']}, {len(self.splits)} levels)"]
+        for entry in self.manifest["levels"]:
+            fraction = entry["observed_fraction"]
+            shown = "n/a" if fraction is None else f"{fraction:.3f}"
+            lines.append(f"  {entry['name']}: observed fraction {shown}")
+        return "\n".join(lines)
+
+
+def make_suite(
+    dataset: Dataset | Path | str,
+    out: Path | str,
+    *,
+    family: str,
+    levels: list[float] | str,
+    seed: int = 0,
+    agents: str = "all",
+    workers: int = 1,
+    progress: bool | None = None,
+    overwrite: bool = False,
+    validate_parent: bool = True,
+) -> SuiteSummary:
+    """Write one split per level of ``family`` under ``out`` and ``out/suite.json`` (``rmpdata splits make``).
+
+    Every level's config is checked against the dataset before the first split is written.
+    """
+    dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
+    out = Path(out)
+    level_values = parse_levels(levels) if isinstance(levels, str) else [float(v) for v in levels]
+    pipelines = [
+        Pipeline(generators=(level_generator(family, v, agents=agents),), name=level_name(family, v))
+        for v in level_values
+    ]
+    check_parent(dataset, out, validate_parent)
+    for pipeline in pipelines:
+        check_pipeline_fits(pipeline, dataset)
+    if (out / "manifest.json").is_file():
+        raise RmpdataError(f"{out} is a dataset; a suite needs a directory of its own")
+    splits: list[MaskSummary] = []
+    entries: list[dict[str, Any]] = []
+    for value, pipeline in zip(level_values, pipelines):
+        summary = run_mask_stage(
+            dataset,
+            out / pipeline.name,
+            pipeline,
+            seed,
+            workers=workers,
+            progress=progress,
+            overwrite=overwrite,
+        )
+        splits.append(summary)
+        entries.append(
+            {
+                "level": int(value) if family in _INTEGER_FAMILIES else value,
+                "name": pipeline.name,
+                "path": pipeline.name,
+                "ok": summary.ok,
+                "pipeline": pipeline.to_json(),
+                "observed_fraction": summary.observed_fraction,
+                "observed_fraction_by_group": summary.realised["observed_fraction"],
+            }
+        )
+    manifest = {
+        "format": SUITE_FORMAT,
+        "family": family,
+        "agents": agents,
+        "seed": int(seed),
+        "parent": {"path": str(dataset.path), "manifest_sha256": manifest_sha256(dataset.path)},
+        "levels": entries,
+    }
+    atomic_write_json(out / SUITE_MANIFEST, manifest)
+    return SuiteSummary(path=out, manifest=manifest, splits=splits)
