@@ -1,0 +1,225 @@
+"""TFRecord files without TensorFlow: streaming reader and writer with both masked CRC-32C checks.
+
+A record on disk is ``uint64 length (LE)``, ``uint32 masked_crc32c(length bytes)``, ``data[length]``,
+``uint32 masked_crc32c(data)``. The CRC is CRC-32C (Castagnoli) from the ``crc32c`` package (C code, with
+hardware instructions where the CPU has them); the mask is ``((crc >> 15) | (crc << 17)) + 0xA282EAD8``.
+
+Reading streams one record at a time (memory is bounded by the largest record). Every problem raises
+:class:`rmpdata.errors.InputError` naming the file, the record index, the byte offset of the record's
+start and the reason.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import crc32c as _crc32c
+import numpy as np
+
+from rmpdata.errors import InputError
+
+_HEADER = struct.Struct("<QI")
+_FOOTER = struct.Struct("<I")
+_MASK_DELTA = 0xA282EAD8
+#: A length above this is certainly a corrupt header (a WOMD scenario is ~1 MB); refuse to allocate it.
+MAX_RECORD_BYTES = 1 << 31
+
+
+def masked_crc32c(data: bytes | bytearray | memoryview) -> int:
+    """TFRecord's masked CRC-32C of ``data`` (uint32)."""
+    crc = _crc32c.crc32c(data)
+    return (((crc >> 15) | (crc << 17)) + _MASK_DELTA) & 0xFFFFFFFF
+
+
+@dataclass(frozen=True)
+class Record:
+    """One TFRecord record: its payload, index in the file and byte offset of its header."""
+
+    data: bytes
+    index: int
+    offset: int
+
+
+def _read_exact(stream: BinaryIO, size: int) -> bytes:
+    chunks = []
+    remaining = size
+    while remaining:
+        chunk = stream.read(remaining)
+        if not chunk:
+            break
+        chunks.append(chunk)
+        remaining -= len(chunk)
+    return chunks[0] if len(chunks) == 1 else b"".join(chunks)
+
+
+def _find_next_header(stream: BinaryIO, start: int) -> int | None:
+    """Byte offset of the next plausible record header at or after ``start`` (None at end of file).
+
+    Used to resynchronise after a corrupt length field: a header is where the masked CRC of 8 bytes
+    equals the next 4 bytes and the length is plausible (a false match has probability 2**-32).
+    """
+    block = 1 << 20
+    position = start
+    while True:
+        stream.seek(position)
+        buffer = stream.read(block + _HEADER.size)
+        if len(buffer) < _HEADER.size:
+            return None
+        view = np.frombuffer(buffer, dtype=np.uint8)
+        count = len(buffer) - _HEADER.size + 1
+        # A plausible length < 2**31 has its 4 high bytes zero: a cheap vectorised pre-filter.
+        high = view[4 : 4 + count] | view[5 : 5 + count] | view[6 : 6 + count] | view[7 : 7 + count]
+        for candidate in np.flatnonzero((high == 0) & (view[3 : 3 + count] < 0x80)):
+            header = buffer[candidate : candidate + _HEADER.size]
+            length, length_crc = _HEADER.unpack(header)
+            if masked_crc32c(header[:8]) == length_crc:
+                return position + int(candidate)
+        if len(buffer) < block + _HEADER.size:
+            return None
+        position += count
+
+
+def read_records(
+    path: str | os.PathLike[str],
+    *,
+    verify_crc: bool = True,
+    errors: list[InputError] | None = None,
+) -> Iterator[Record]:
+    """Yield the records of one TFRecord file in order, checking both CRCs unless told not to.
+
+    A truncated header, length or payload, a length CRC mismatch or a data CRC mismatch raises
+    ``InputError(file=..., record=i, offset=byte offset of record i)``. With an ``errors`` list the
+    error is appended there instead and reading goes on: after a bad payload or data CRC with the next
+    record, after a bad length by scanning for the next valid header (so only the damaged record is lost;
+    record indices after such a resync count the records actually found).
+    """
+    name = str(path)
+    with open(path, "rb", buffering=1 << 20) as stream:
+        index = 0
+        offset = 0
+        while True:
+            stream.seek(offset)
+            header = _read_exact(stream, _HEADER.size)
+            if not header:
+                return
+            problem = None
+            resync = False
+            data = b""
+            length = 0
+            if len(header) < _HEADER.size:
+                problem = f"truncated record header ({len(header)} of {_HEADER.size} bytes; file cut short?)"
+            else:
+                length, length_crc = _HEADER.unpack(header)
+                computed = masked_crc32c(header[:8])
+                if verify_crc and computed != length_crc:
+                    problem = (
+                        f"length CRC mismatch (stored {length_crc:#010x}, computed {computed:#010x}); "
+                        "the length field is corrupt"
+                    )
+                    resync = True
+                elif length > MAX_RECORD_BYTES:
+                    problem = f"record length {length} is implausible"
+                    resync = True
+            if problem is None:
+                data = _read_exact(stream, length)
+                footer = _read_exact(stream, _FOOTER.size)
+                if len(data) < length or len(footer) < _FOOTER.size:
+                    found = len(data) + len(footer)
+                    problem = (
+                        f"truncated record: expected {length + _FOOTER.size} bytes after the header, "
+                        f"found {found} (file cut short?)"
+                    )
+                elif verify_crc:
+                    (data_crc,) = _FOOTER.unpack(footer)
+                    computed = masked_crc32c(data)
+                    if computed != data_crc:
+                        problem = (
+                            f"data CRC mismatch (stored {data_crc:#010x}, computed {computed:#010x}); "
+                            "the record's payload is corrupt"
+                        )
+            if problem is None:
+                yield Record(data, index, offset)
+            else:
+                error = InputError(problem, file=name, record=index, offset=offset)
+                if errors is None:
+                    raise error
+                errors.append(error)
+                if resync:
+                    next_offset = _find_next_header(stream, offset + 1)
+                    if next_offset is None:
+                        return
+                    offset = next_offset
+                    index += 1
+                    continue
+                if len(header) < _HEADER.size or len(data) < length:
+                    return
+            index += 1
+            offset += _HEADER.size + length + _FOOTER.size
+
+
+def encode_record(data: bytes) -> bytes:
+    """One framed TFRecord record (header, data, footer) for ``data``."""
+    length = struct.pack("<Q", len(data))
+    return length + struct.pack("<I", masked_crc32c(length)) + data + struct.pack("<I", masked_crc32c(data))
+
+
+def write_records(path: str | os.PathLike[str], records: Iterable[bytes]) -> int:
+    """Write ``records`` to a TFRecord file atomically (temporary name, fsync, rename); returns the count."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    count = 0
+    try:
+        with open(tmp, "wb") as stream:
+            for data in records:
+                stream.write(encode_record(bytes(data)))
+                count += 1
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return count
+
+
+def expand_inputs(inputs: Iterable[str | os.PathLike[str]], *, pattern: str = "*.tfrecord*") -> list[Path]:
+    """Files named by ``inputs``: files as given, globs expanded, directories searched recursively.
+
+    Directories contribute files whose name matches ``pattern`` (WOMD shards are named like
+    ``training.tfrecord-00000-of-01000``). The result is sorted and free of duplicates. An input that
+    matches nothing raises ``InputError``.
+    """
+    found: set[Path] = set()
+    for item in inputs:
+        text = str(item)
+        path = Path(text)
+        if path.is_file():
+            found.add(path)
+        elif path.is_dir():
+            matches = [p for p in path.rglob(pattern) if p.is_file() and not p.name.startswith(".")]
+            if not matches:
+                raise InputError(f"directory has no files matching {pattern!r}", file=text)
+            found.update(matches)
+        elif glob.has_magic(text):
+            matches = [Path(p) for p in glob.glob(text, recursive=True) if Path(p).is_file()]
+            if not matches:
+                raise InputError("glob matches no files", file=text)
+            found.update(matches)
+        else:
+            raise InputError("no such file or directory", file=text)
+    return sorted(found, key=lambda p: str(p))
+
+
+def iter_records(
+    paths: Iterable[str | os.PathLike[str]], *, verify_crc: bool = True
+) -> Iterator[tuple[Path, Record]]:
+    """Records of many files/globs/directories in sorted file order, as ``(file, record)`` pairs."""
+    for path in expand_inputs(paths):
+        for record in read_records(path, verify_crc=verify_crc):
+            yield path, record

@@ -1,0 +1,468 @@
+"""Waymo Open Motion Dataset (scenario format) -> the common schema, without TensorFlow.
+
+Reads WOMD scenario shards (TFRecord files of serialized ``Scenario`` protos, e.g.
+``training.tfrecord-00000-of-01000``) with :mod:`rmpdata.converters.tfrecord` (both CRCs verified) and the
+columnar decoder :mod:`rmpdata.converters.womd_decode`, and maps them to the ``scenarios``, ``agents``,
+``map`` and ``signals`` tables (DESIGN.md). One output part per input file.
+
+Mapping decisions (also in docs/womd.md):
+
+- ``timestamps_s`` = ``timestamps_seconds`` minus the first one (WOMD starts at 0.0, so unchanged);
+  ``dt`` = median step; ``current_step`` = ``current_time_index``; ``sdc_track_id`` = id of
+  ``tracks[sdc_track_index]``.
+- agents: every ``ObjectState`` field; rows with ``valid`` false carry nulls in every state column (the
+  files keep a stray ``center_z`` there). A valid state lacking a field has null there. ``object_type``:
+  TYPE_VEHICLE/PEDESTRIAN/CYCLIST/OTHER -> vehicle/pedestrian/cyclist/other, TYPE_UNSET -> unknown;
+  ``source_type`` keeps the enum name. ``is_target`` and ``is_scored`` = in ``tracks_to_predict`` (with
+  its ``difficulty``; null for other tracks); ``is_interest`` = id in ``objects_of_interest``.
+- map: one polyline per map feature, ``polyline_id`` = str(feature id), ``subtype`` = the WOMD enum name in
+  lower case without ``TYPE_`` (lane type ``surface_street``, road line type ``solid_single_white``, road
+  edge type ``road_edge_boundary``; absent -> the enum's 0 value, as protobuf reads it); lanes carry ``speed_limit_mph``; crosswalks, speed bumps and
+  driveways are polygons (implicitly closed, :data:`rmpdata.schema.POLYGON_TYPES`); a stop sign is one
+  point with ``related_ids`` = the lanes it controls. Lane topology (entry/exit lanes, neighbours,
+  boundaries) has no column in the common schema and is not kept. A feature without any point (no
+  geometry) is recorded in the part's drops.
+- signals: one row per lane state per step: ``lane_id`` = str(lane), ``state`` from
+  :data:`rmpdata.schema.SIGNAL_STATES`, the stop point.
+
+Bad input raises :class:`rmpdata.errors.InputError` naming file, record index, byte offset and reason
+(CRC mismatch, truncated record, malformed protobuf, a track whose states disagree with the timestamps,
+indices out of range, enum values outside the spec). With ``skip_corrupt`` the scenario is skipped and
+recorded instead; only the damaged record is lost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from rmpdata import schema
+from rmpdata.converters.tfrecord import Record, expand_inputs, read_records
+from rmpdata.converters.womd_decode import (
+    FEATURE_KINDS,
+    LANE,
+    ROAD_EDGE,
+    ROAD_LINE,
+    STOP_SIGN,
+    ScenarioColumns,
+    decode_scenarios,
+)
+from rmpdata.converters.womd_proto import (
+    LANE_TYPE_NAMES,
+    OBJECT_TYPE_NAMES,
+    ROAD_EDGE_TYPE_NAMES,
+    ROAD_LINE_TYPE_NAMES,
+    subtype_name,
+)
+from rmpdata.errors import InputError
+
+log = logging.getLogger(__name__)
+
+SOURCE = "womd"
+
+#: WOMD split names as they prefix the shard file names (``<split>.tfrecord-XXXXX-of-NNNNN``).
+KNOWN_SPLITS: tuple[str, ...] = (
+    "training",
+    "validation",
+    "testing",
+    "validation_interactive",
+    "testing_interactive",
+    "training_20s",
+)
+#: Common-schema object type of each ``Track.ObjectType`` value.
+OBJECT_TYPE_MAP: dict[int, str] = {0: "unknown", 1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "other"}
+#: Decode this many scenarios (or bytes) at once: large enough to amortise numpy call overhead,
+#: small enough to bound memory (~1 MB per scenario).
+BATCH_SCENARIOS = 32
+BATCH_BYTES = 48 << 20
+
+
+@dataclass(frozen=True)
+class WomdOptions:
+    """Options of the WOMD converter (``rmpdata convert womd``)."""
+
+    #: Verify both TFRecord CRCs of every record.
+    verify_crc: bool = True
+    #: ``scenarios.split``; None infers it from the file name (``training.tfrecord-...`` -> training).
+    split: str | None = None
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any] | argparse.Namespace | None) -> WomdOptions:
+        """Options from a CLI namespace or dict (unknown keys are ignored)."""
+        if options is None:
+            return cls()
+        if isinstance(options, argparse.Namespace):
+            options = vars(options)
+        return cls(
+            verify_crc=bool(options.get("verify_crc", True)),
+            split=options.get("split") or None,
+        )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Source-specific options of ``rmpdata convert womd``."""
+    parser.add_argument(
+        "--split",
+        default=None,
+        help="value of scenarios.split (default: inferred from file names like training.tfrecord-00000-of-01000)",
+    )
+    parser.add_argument(
+        "--no-verify-crc",
+        dest="verify_crc",
+        action="store_false",
+        help="skip the TFRecord CRC-32C checks (faster, but corruption goes unnoticed)",
+    )
+
+
+def config(options: Mapping[str, Any] | argparse.Namespace | None) -> dict[str, Any]:
+    """The stage config recorded in the manifest."""
+    opts = WomdOptions.from_mapping(options)
+    return {
+        "converter": "womd",
+        "verify_crc": opts.verify_crc,
+        "split": opts.split,
+        "decoder": "rmpdata-numpy",
+    }
+
+
+def plan(inputs: list[str], options: Mapping[str, Any] | argparse.Namespace | None) -> list:
+    """One task per input file (files, globs, directories searched for ``*.tfrecord*``), sorted by path."""
+    from rmpdata.stage import PartTask
+
+    opts = WomdOptions.from_mapping(options)
+    task_options = {"verify_crc": opts.verify_crc, "split": opts.split}
+    return [
+        PartTask(
+            part=f"part-{k:05d}", inputs=(str(path),), size_bytes=os.path.getsize(path), options=task_options
+        )
+        for k, path in enumerate(expand_inputs(inputs))
+    ]
+
+
+def infer_split(path: str | os.PathLike[str]) -> str | None:
+    """The WOMD split a shard belongs to, from its name (``validation.tfrecord-00003-of-00150``) or folder."""
+    path = Path(path)
+    match = re.match(r"^(.+?)\.tfrecord", path.name)
+    if match and match.group(1) in KNOWN_SPLITS:
+        return match.group(1)
+    if path.parent.name in KNOWN_SPLITS:
+        return path.parent.name
+    return None
+
+
+def build_part(task, skip_corrupt: bool):
+    """Convert one WOMD file into the part's tables (runs in a worker process)."""
+    from rmpdata.stage import PartOutput
+
+    opts = WomdOptions.from_mapping(task.options)
+    path = task.inputs[0]
+    split = opts.split if opts.split is not None else infer_split(path)
+    result = convert_file(path, split=split, verify_crc=opts.verify_crc, skip_corrupt=skip_corrupt)
+    return PartOutput(tables=result.tables, drops=result.drops, errors=result.errors, extra=result.extra)
+
+
+@dataclass
+class FileResult:
+    """What :func:`convert_file` gives: the tables and the drops/errors/warnings to record."""
+
+    tables: dict[str, pa.Table]
+    drops: list[dict[str, Any]]
+    errors: list[dict[str, Any]]
+    extra: dict[str, Any]
+
+
+def convert_file(
+    path: str | os.PathLike[str],
+    *,
+    split: str | None = None,
+    verify_crc: bool = True,
+    skip_corrupt: bool = False,
+) -> FileResult:
+    """Convert one WOMD scenario TFRecord file into tables in the common schema.
+
+    Streams records in batches of :data:`BATCH_SCENARIOS` (memory holds one batch of raw records plus
+    the part's output tables). Without ``skip_corrupt`` the first bad record or scenario raises
+    ``InputError``; with it, bad scenarios are left out and listed in ``errors``.
+    """
+    name = str(path)
+    frame_errors: list[InputError] | None = [] if skip_corrupt else None
+    decode_errors: list[InputError] = []
+    drops: list[dict[str, Any]] = []
+    pieces: list[dict[str, pa.Table]] = []
+    batch: list[Record] = []
+    batch_bytes = 0
+
+    def flush() -> None:
+        nonlocal batch, batch_bytes
+        if batch:
+            tables, batch_drops = _convert_batch(batch, name, split, skip_corrupt, decode_errors)
+            pieces.append(tables)
+            drops.extend(batch_drops)
+        batch, batch_bytes = [], 0
+
+    num_records = 0
+    for record in read_records(path, verify_crc=verify_crc, errors=frame_errors):
+        num_records += 1
+        batch.append(record)
+        batch_bytes += len(record.data)
+        if len(batch) >= BATCH_SCENARIOS or batch_bytes >= BATCH_BYTES:
+            flush()
+    flush()
+    all_errors = sorted((frame_errors or []) + decode_errors, key=lambda e: (e.offset or 0, e.record or 0))
+    extra: dict[str, Any] = {}
+    if num_records == 0 and not all_errors:
+        message = f"{name}: file holds no records (0 scenarios)"
+        log.warning(message)
+        extra["warnings"] = [message]
+    tables = _concat(pieces)
+    return FileResult(tables=tables, drops=drops, errors=[e.as_record() for e in all_errors], extra=extra)
+
+
+def read_womd(
+    inputs: list[str | os.PathLike[str]] | str | os.PathLike[str],
+    *,
+    split: str | None = None,
+    verify_crc: bool = True,
+) -> dict[str, pa.Table]:
+    """Convert WOMD files (files, globs, directories) in memory: tables of all their scenarios."""
+    if isinstance(inputs, (str, os.PathLike)):
+        inputs = [inputs]
+    results = [
+        convert_file(p, split=split if split is not None else infer_split(p), verify_crc=verify_crc).tables
+        for p in expand_inputs(inputs)
+    ]
+    return _concat(results)
+
+
+def _concat(pieces: list[dict[str, pa.Table]]) -> dict[str, pa.Table]:
+    names = ("scenarios", "agents", "map", "signals")
+    if not pieces:
+        return {n: schema.empty_table(n) for n in names}
+    return {n: pa.concat_tables([p[n] for p in pieces]) for n in names}
+
+
+def _convert_batch(
+    batch: list[Record], file: str, split: str | None, skip_corrupt: bool, errors: list[InputError]
+) -> tuple[dict[str, pa.Table], list[dict[str, Any]]]:
+    columns = decode_scenarios([r.data for r in batch])
+    if columns.problems:
+        found = [
+            InputError(
+                reason,
+                file=file,
+                record=batch[i].index,
+                offset=batch[i].offset,
+                scenario_id=columns.scenario_id[i] or None,
+            )
+            for i, reason in columns.problems.items()
+        ]
+        if not skip_corrupt:
+            raise found[0]
+        errors.extend(found)
+        batch = [r for i, r in enumerate(batch) if i not in columns.problems]
+        columns = decode_scenarios([r.data for r in batch])
+        if columns.problems:  # cannot happen: problems are per scenario
+            i, reason = next(iter(columns.problems.items()))
+            raise InputError(reason, file=file, record=batch[i].index, offset=batch[i].offset)
+    return scenario_tables(columns, split=split)
+
+
+def _names(lookup: dict[int, str], codes: np.ndarray) -> pa.Array:
+    """Strings of enum ``codes`` (every code is in ``lookup``)."""
+    keys = sorted(lookup)
+    table = pa.array([lookup[k] for k in keys], type=pa.string())
+    position = np.searchsorted(np.array(keys), codes)
+    return table.take(pa.array(position.astype(np.int64)))
+
+
+def _masked(values: np.ndarray, valid: np.ndarray, dtype: pa.DataType) -> pa.Array:
+    return pa.array(values, type=dtype, mask=~valid)
+
+
+def scenario_tables(
+    columns: ScenarioColumns, *, split: str | None = None
+) -> tuple[dict[str, pa.Table], list[dict[str, Any]]]:
+    """Map decoded scenarios to the ``scenarios``, ``agents``, ``map`` and ``signals`` tables.
+
+    Returns ``(tables, drops)``; ``drops`` lists map features without geometry.
+    """
+    c = columns
+    num = c.num_scenarios
+    scenario_ids = pa.array(c.scenario_id, type=pa.string())
+    num_steps = np.diff(c.timestamp_offsets)
+    tracks_per = np.diff(c.track_offsets)
+    num_tracks = c.track_id.size
+    track_scen = np.repeat(np.arange(num), tracks_per)
+    track_index = np.arange(num_tracks) - c.track_offsets[:-1][track_scen]
+    track_ids = pa.array(c.track_id).cast(pa.string())
+
+    # --- agents --------------------------------------------------------------------------------------
+    steps_per_track = num_steps[track_scen]
+    row_track = np.repeat(np.arange(num_tracks), steps_per_track)
+    row_start = np.cumsum(steps_per_track) - steps_per_track
+    step = np.arange(row_track.size) - row_start[row_track]
+    st, sp = c.states, c.states_present
+    valid = sp["valid"] & (st["valid"] != 0)
+    is_sdc = np.zeros(num_tracks, dtype=bool)
+    has_sdc = np.flatnonzero(c.sdc_track_index >= 0)
+    is_sdc[c.track_offsets[has_sdc] + c.sdc_track_index[has_sdc]] = True
+    is_target = np.zeros(num_tracks, dtype=bool)
+    difficulty = np.zeros(num_tracks, dtype=np.int8)
+    target_rows = c.track_offsets[c.predict_scenario] + c.predict_track_index
+    is_target[target_rows] = True
+    difficulty[target_rows] = c.predict_difficulty
+    interest_key = c.interest_scenario.astype(np.int64) * (1 << 33) + c.interest_id + (1 << 31)
+    is_interest = np.isin(track_scen.astype(np.int64) * (1 << 33) + c.track_id + (1 << 31), interest_key)
+    row_track_pa = pa.array(row_track.astype(np.int64))
+    track_object_type = pa.array([OBJECT_TYPE_MAP[int(t)] for t in c.track_type], type=pa.string())
+    track_source_type = pa.array([OBJECT_TYPE_NAMES[int(t)] for t in c.track_type], type=pa.string())
+    agents = {
+        "scenario_id": scenario_ids.take(pa.array(track_scen[row_track].astype(np.int64))),
+        "track_id": track_ids.take(row_track_pa),
+        "track_index": pa.array(track_index[row_track].astype(np.int32)),
+        "step": pa.array(step.astype(np.int32)),
+        "valid": pa.array(valid),
+    }
+    for out, name, dtype in (
+        ("x", "x", pa.float64()),
+        ("y", "y", pa.float64()),
+        ("z", "z", pa.float64()),
+        ("heading", "heading", pa.float32()),
+        ("vx", "vx", pa.float32()),
+        ("vy", "vy", pa.float32()),
+        ("length", "length", pa.float32()),
+        ("width", "width", pa.float32()),
+        ("height", "height", pa.float32()),
+    ):
+        agents[out] = _masked(st[name], valid & sp[name], dtype)
+    agents["object_type"] = track_object_type.take(row_track_pa)
+    agents["source_type"] = track_source_type.take(row_track_pa)
+    agents["is_sdc"] = pa.array(is_sdc[row_track])
+    agents["is_target"] = pa.array(is_target[row_track])
+    agents["is_scored"] = pa.array(is_target[row_track])
+    agents["is_interest"] = pa.array(is_interest[row_track])
+    agents["difficulty"] = _masked(difficulty[row_track], is_target[row_track], pa.int8())
+
+    # --- map -----------------------------------------------------------------------------------------
+    num_features = c.feature_id.size
+    feat_scen = np.repeat(np.arange(num), np.diff(c.feature_offsets))
+    points_per = np.diff(c.point_offsets)
+    has_points = points_per > 0
+    drops = [
+        {
+            "scenario_id": c.scenario_id[int(feat_scen[f])],
+            "table": "map",
+            "polyline_id": str(int(c.feature_id[f])),
+            "reason": f"map feature {int(c.feature_id[f])} "
+            f"({FEATURE_KINDS.get(int(c.feature_kind[f]), 'no feature_data')}) has no points",
+        }
+        for f in np.flatnonzero(~has_points)
+    ]
+    polyline_rank = np.cumsum(has_points) - 1
+    scen_first = np.r_[0, np.cumsum(has_points)][c.feature_offsets[:-1]]
+    polyline_index = polyline_rank - scen_first[feat_scen] if num_features else polyline_rank
+    num_polylines = np.bincount(feat_scen[has_points], minlength=num) if num_features else np.zeros(num, int)
+    row_feature = np.repeat(np.arange(num_features), points_per)
+    point_index = np.arange(row_feature.size) - c.point_offsets[:-1][row_feature]
+    row_feature_pa = pa.array(row_feature.astype(np.int64))
+    kind_names = {k: v for k, v in FEATURE_KINDS.items()}
+    kind_names[0] = "none"
+    subtype_names: list[str | None] = []
+    for kind, code in zip(c.feature_kind.tolist(), c.feature_subtype.tolist()):
+        if kind == LANE:
+            subtype_names.append(subtype_name(LANE_TYPE_NAMES[code]))
+        elif kind == ROAD_LINE:
+            subtype_names.append(subtype_name(ROAD_LINE_TYPE_NAMES[code]))
+        elif kind == ROAD_EDGE:
+            subtype_names.append(subtype_name(ROAD_EDGE_TYPE_NAMES[code]))
+        else:
+            subtype_names.append(None)
+    stop_counts = (
+        np.bincount(c.stop_lane_feature, minlength=num_features) if num_features else np.zeros(0, int)
+    )
+    related = pa.ListArray.from_arrays(
+        pa.array(np.r_[0, np.cumsum(stop_counts)].astype(np.int32)),
+        pa.array(c.stop_lane_id).cast(pa.string()),
+        mask=pa.array(c.feature_kind != STOP_SIGN),
+    )
+    pts, pp = c.points, c.points_present
+    map_columns = {
+        "scenario_id": scenario_ids.take(pa.array(feat_scen[row_feature].astype(np.int64))),
+        "polyline_id": pa.array(c.feature_id).cast(pa.string()).take(row_feature_pa),
+        "polyline_index": pa.array(polyline_index[row_feature].astype(np.int32)),
+        "point_index": pa.array(point_index.astype(np.int32)),
+        "x": pa.array(pts["x"]),
+        "y": pa.array(pts["y"]),
+        "z": _masked(pts["z"], pp["z"], pa.float64()),
+        "polyline_type": _names(kind_names, c.feature_kind).take(row_feature_pa),
+        "subtype": pa.array(subtype_names, type=pa.string()).take(row_feature_pa),
+        "speed_limit_mph": _masked(
+            c.speed_limit_mph[row_feature].astype(np.float32),
+            c.speed_limit_present[row_feature],
+            pa.float32(),
+        ),
+        "related_ids": related.take(row_feature_pa),
+    }
+    # x and y are required; an absent coordinate reads as 0.0 (protobuf's default), as in the official API.
+
+    # --- signals -------------------------------------------------------------------------------------
+    dms_per = np.diff(c.signal_step_offsets)
+    dms_scen = np.repeat(np.arange(num), dms_per)
+    dms_step = np.arange(dms_scen.size) - c.signal_step_offsets[:-1][dms_scen]
+    state_dms = np.repeat(np.arange(dms_scen.size), np.diff(c.signal_state_offsets))
+    signals = {
+        "scenario_id": scenario_ids.take(pa.array(dms_scen[state_dms].astype(np.int64))),
+        "step": pa.array(dms_step[state_dms].astype(np.int32)),
+        "lane_id": pa.array(c.signal_lane).cast(pa.string()),
+        "state": _names(dict(enumerate(schema.SIGNAL_STATES)), c.signal_state),
+        "stop_x": _masked(c.signal_stop["x"], c.signal_stop_present["x"], pa.float64()),
+        "stop_y": _masked(c.signal_stop["y"], c.signal_stop_present["y"], pa.float64()),
+        "stop_z": _masked(c.signal_stop["z"], c.signal_stop_present["z"], pa.float64()),
+    }
+
+    # --- scenarios -----------------------------------------------------------------------------------
+    ts = c.timestamps
+    first = ts[c.timestamp_offsets[:-1]] if ts.size else np.zeros(num)
+    relative = ts - np.repeat(first, num_steps)
+    dt = np.array(
+        [
+            float(np.median(np.diff(ts[a:b]))) if b - a > 1 else 0.1
+            for a, b in zip(c.timestamp_offsets[:-1], c.timestamp_offsets[1:])
+        ],
+        dtype=np.float64,
+    )
+    sdc_ids = [
+        str(int(c.track_id[c.track_offsets[s] + c.sdc_track_index[s]])) if c.sdc_track_index[s] >= 0 else None
+        for s in range(num)
+    ]
+    scenarios = {
+        "scenario_id": scenario_ids,
+        "source": pa.array([SOURCE] * num, type=pa.string()),
+        "split": pa.array([split] * num, type=pa.string()),
+        "city": pa.nulls(num, type=pa.string()),
+        "num_steps": pa.array(num_steps.astype(np.int32)),
+        "current_step": pa.array(c.current_time_index.astype(np.int32)),
+        "dt": pa.array(dt),
+        "timestamps_s": pa.ListArray.from_arrays(
+            pa.array(c.timestamp_offsets.astype(np.int32)), pa.array(relative)
+        ),
+        "sdc_track_id": pa.array(sdc_ids, type=pa.string()),
+        "num_agents": pa.array(tracks_per.astype(np.int32)),
+        "num_polylines": pa.array(num_polylines.astype(np.int32)),
+    }
+    tables = {
+        "scenarios": schema.conform(pa.table(scenarios), "scenarios"),
+        "agents": schema.conform(pa.table(agents), "agents"),
+        "map": schema.conform(pa.table(map_columns), "map"),
+        "signals": schema.conform(pa.table(signals), "signals"),
+    }
+    return tables, drops

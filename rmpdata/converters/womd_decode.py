@@ -1,0 +1,501 @@
+"""Decode a batch of serialized WOMD ``Scenario`` messages straight into numpy columns.
+
+Built on the lock-step walker of :mod:`rmpdata.converters.womd_wire`: one walk per message level
+(Scenario, Track, MapFeature, feature body, DynamicMapState, TrafficSignalLaneState, RequiredPrediction)
+for the whole batch, and layout-template decoding for the ~7.5k ``ObjectState`` and ~20k ``MapPoint``
+messages of each scenario. Field numbers are those of the spec (``shared/spec/womd-format.md``).
+
+The result (:class:`ScenarioColumns`) keeps protobuf's meaning of presence (``*_present`` masks) and
+its ordering (tracks, states, features, points in file order). Scenarios that are malformed or
+contradict themselves are listed in ``ScenarioColumns.problems`` (index -> reason); the caller decides
+to raise or skip, and decodes the batch again without them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rmpdata.converters.womd_proto import (
+    LANE_TYPE_NAMES,
+    OBJECT_TYPE_NAMES,
+    ROAD_EDGE_TYPE_NAMES,
+    ROAD_LINE_TYPE_NAMES,
+    SIGNAL_STATE_NAMES,
+)
+from rmpdata.converters.womd_wire import (
+    PAD,
+    REASONS,
+    WIRE_FIXED32,
+    WIRE_FIXED64,
+    WIRE_LEN,
+    WIRE_VARINT,
+    Fields,
+    FixedField,
+    decode_fixed,
+    gather_fixed,
+    repeated_fixed,
+    repeated_varint,
+    walk,
+    walk_sequential,
+)
+
+# MapFeature.feature_data field numbers.
+LANE, ROAD_LINE, ROAD_EDGE, STOP_SIGN, CROSSWALK, SPEED_BUMP, DRIVEWAY = 3, 4, 5, 7, 8, 9, 10
+FEATURE_KINDS: dict[int, str] = {
+    LANE: "lane_center",
+    ROAD_LINE: "road_line",
+    ROAD_EDGE: "road_edge",
+    STOP_SIGN: "stop_sign",
+    CROSSWALK: "crosswalk",
+    SPEED_BUMP: "speed_bump",
+    DRIVEWAY: "driveway",
+}
+#: Field number of the point list (or the single position) inside each feature body.
+_POINTS_FIELD = {LANE: 8, ROAD_LINE: 2, ROAD_EDGE: 2, STOP_SIGN: 2, CROSSWALK: 1, SPEED_BUMP: 1, DRIVEWAY: 1}
+
+OBJECT_STATE = (
+    FixedField("x", 2, "double"),
+    FixedField("y", 3, "double"),
+    FixedField("z", 4, "double"),
+    FixedField("length", 5, "float"),
+    FixedField("width", 6, "float"),
+    FixedField("height", 7, "float"),
+    FixedField("heading", 8, "float"),
+    FixedField("vx", 9, "float"),
+    FixedField("vy", 10, "float"),
+    FixedField("valid", 11, "varint"),
+)
+MAP_POINT = (FixedField("x", 1, "double"), FixedField("y", 2, "double"), FixedField("z", 3, "double"))
+
+_V, _F64, _L, _F32 = (WIRE_VARINT,), (WIRE_FIXED64,), (WIRE_LEN,), (WIRE_FIXED32,)
+_SCENARIO_WIRES = {
+    1: (WIRE_FIXED64, WIRE_LEN),
+    2: _L,
+    4: (WIRE_VARINT, WIRE_LEN),
+    5: _L,
+    6: _V,
+    7: _L,
+    8: _L,
+    10: _V,
+    11: _L,
+}
+_TRACK_WIRES = {1: _V, 2: _V, 3: _L}
+_FEATURE_WIRES = {1: _V, **{k: _L for k in FEATURE_KINDS}}
+_LANE_WIRES = {1: _F64, 2: _V, 3: _V, 8: _L, 9: (0, 2), 10: (0, 2), 11: _L, 12: _L, 13: _L, 14: _L}
+_LINE_WIRES = {1: _V, 2: _L}
+_STOP_WIRES = {1: (WIRE_VARINT, WIRE_LEN), 2: _L}
+_POLYGON_WIRES = {1: _L}
+_SIGNAL_WIRES = {1: _V, 2: _V, 3: _L}
+_REQUIRED_WIRES = {1: _V, 2: _V}
+
+
+def _int64(values: np.ndarray) -> np.ndarray:
+    return values.view(np.int64)
+
+
+def _int32(values: np.ndarray) -> np.ndarray:
+    # int32 fields are sign-extended to 64 bits on the wire; protobuf truncates to 32 bits.
+    return values.astype(np.int64).astype(np.int32)
+
+
+@dataclass
+class ScenarioColumns:
+    """Columns of a batch of scenarios (arrays are numpy; S scenarios, K tracks, R states, ...).
+
+    Offsets arrays have one more entry than their owners (``a[off[i]:off[i+1]]`` belongs to owner i).
+    """
+
+    num_scenarios: int
+    scenario_id: list[str]
+    timestamps: np.ndarray  # (sum T,) float64 s
+    timestamp_offsets: np.ndarray  # (S+1,)
+    current_time_index: np.ndarray  # (S,) int32
+    sdc_track_index: np.ndarray  # (S,) int32, -1 where absent
+    track_offsets: np.ndarray  # (S+1,) into tracks
+    track_id: np.ndarray  # (K,) int64
+    track_type: np.ndarray  # (K,) int64 enum value
+    states: dict[str, np.ndarray]  # (R,) per ObjectState field, R = sum over tracks of T
+    states_present: dict[str, np.ndarray]  # (R,) bool
+    predict_scenario: np.ndarray  # (Q,) scenario index of each tracks_to_predict entry
+    predict_track_index: np.ndarray  # (Q,) int32
+    predict_difficulty: np.ndarray  # (Q,) int32
+    interest_scenario: np.ndarray  # (I,) scenario index of each objects_of_interest id
+    interest_id: np.ndarray  # (I,) int64 object ids
+    feature_offsets: np.ndarray  # (S+1,) into features
+    feature_id: np.ndarray  # (P,) int64
+    feature_kind: np.ndarray  # (P,) int64: MapFeature field number of the body, 0 when none is set
+    feature_subtype: np.ndarray  # (P,) int64 enum value (lane/line/edge type), 0 for other kinds
+    speed_limit_mph: np.ndarray  # (P,) float64
+    speed_limit_present: np.ndarray  # (P,) bool
+    point_offsets: np.ndarray  # (P+1,) into points
+    points: dict[str, np.ndarray]  # (N,) x, y, z float64
+    points_present: dict[str, np.ndarray]  # (N,) bool
+    stop_lane_feature: np.ndarray  # (L,) feature index of each stop-sign controlled lane
+    stop_lane_id: np.ndarray  # (L,) int64
+    signal_step_offsets: np.ndarray  # (S+1,) into dynamic map states
+    signal_state_offsets: np.ndarray  # (D+1,) into lane states
+    signal_lane: np.ndarray  # (G,) int64 lane feature id
+    signal_state: np.ndarray  # (G,) int64 enum value
+    signal_stop: dict[str, np.ndarray]  # (G,) x, y, z float64
+    signal_stop_present: dict[str, np.ndarray]  # (G,) bool
+    problems: dict[int, str] = field(default_factory=dict)
+
+
+def _offsets(owner: np.ndarray, num_owners: int) -> np.ndarray:
+    """Offsets from a sorted owner index per item: (num_owners + 1,)."""
+    counts = np.bincount(owner, minlength=num_owners) if owner.size else np.zeros(num_owners, dtype=np.int64)
+    return np.r_[0, np.cumsum(counts)].astype(np.int64)
+
+
+class _Problems:
+    """Per-scenario reasons; the first problem found for a scenario is kept."""
+
+    def __init__(self) -> None:
+        self.reasons: dict[int, str] = {}
+
+    def add_bad(self, bad: np.ndarray, scenario_of: np.ndarray, what: str) -> None:
+        for i in np.flatnonzero(bad):
+            self.reasons.setdefault(
+                int(scenario_of[i]), f"malformed {what}: {REASONS.get(int(bad[i]), 'bad bytes')}"
+            )
+
+    def add(self, mask: np.ndarray, scenario_of: np.ndarray, reason) -> None:
+        for i in np.flatnonzero(mask):
+            self.reasons.setdefault(int(scenario_of[i]), reason(int(i)))
+
+
+def _children(
+    fields: Fields, num: int, parent_scenario: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sub-messages in field ``num``: ``(parent index, start, end, scenario index)`` in order."""
+    parent, start, length = fields.elements(fields.select(num, WIRE_LEN))
+    return parent, start, start + length, parent_scenario[parent]
+
+
+def decode_scenarios(records: list[bytes]) -> ScenarioColumns:
+    """Decode serialized ``Scenario`` messages (one per element of ``records``) into columns."""
+    sizes = np.fromiter((len(r) for r in records), dtype=np.int64, count=len(records))
+    data = b"".join(records) + bytes(PAD)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    scen_start = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64) if len(records) else np.empty(0, np.int64)
+    return _decode(data, buf, scen_start, scen_start + sizes)
+
+
+def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.ndarray) -> ScenarioColumns:
+    num = scen_start.size
+    problems = _Problems()
+    scen_index = np.arange(num)
+
+    # --- Scenario: ~600 fields per message, walked in Python -----------------------------------------
+    top = walk_sequential(data, scen_start, scen_end)
+    top.check_wire(_SCENARIO_WIRES)
+    ts_owner, timestamps = repeated_fixed(buf, top, 1, "<f8")
+    interest_scenario, interest_raw = repeated_varint(buf, top, 4)
+    problems.add_bad(top.bad, scen_index, "Scenario")
+
+    id_at = top.last(5, WIRE_LEN, num)
+    scenario_id = []
+    for i in range(num):
+        if id_at[i] < 0:
+            scenario_id.append("")
+            continue
+        begin = int(top.last_start(id_at[i : i + 1])[0])
+        raw = buf[begin : begin + int(top.length[id_at[i]])].tobytes()
+        try:
+            scenario_id.append(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            scenario_id.append("")
+            problems.reasons.setdefault(i, "scenario_id is not valid UTF-8")
+    problems.add(np.array([s == "" for s in scenario_id], dtype=bool), scen_index, lambda i: "no scenario_id")
+
+    def scalar(fields: Fields, n: int, count: int, default: int) -> tuple[np.ndarray, np.ndarray]:
+        at = fields.last(n, WIRE_VARINT, count)
+        has = at >= 0
+        out = np.full(count, default, dtype=np.int64)
+        out[has] = _int64(fields.value[at[has]])
+        return out, has
+
+    current, _ = scalar(top, 10, num, 0)
+    sdc, sdc_has = scalar(top, 6, num, -1)
+    current = _int32(current.view(np.uint64))
+    sdc = np.where(sdc_has, _int32(sdc.view(np.uint64)), -1).astype(np.int32)
+    ts_offsets = _offsets(ts_owner, num)
+    num_steps = np.diff(ts_offsets)
+    problems.add(num_steps == 0, scen_index, lambda i: "no timestamps_seconds")
+    problems.add(
+        (current < 0) | (current >= np.maximum(num_steps, 1)),
+        scen_index,
+        lambda i: f"current_time_index {current[i]} is outside the {num_steps[i]} timestamps",
+    )
+
+    # --- Tracks and their states -------------------------------------------------------------------
+    _, t_start, t_end, track_scen = _children(top, 2, scen_index)
+    track_offsets = _offsets(track_scen, num)
+    tracks = walk(buf, t_start, t_end)
+    tracks.check_wire(_TRACK_WIRES)
+    problems.add_bad(tracks.bad, track_scen, "Track")
+    num_tracks = t_start.size
+    track_id, _ = scalar(tracks, 1, num_tracks, 0)
+    track_id = _int32(track_id.view(np.uint64)).astype(np.int64)
+    track_type, _ = scalar(tracks, 2, num_tracks, 0)
+    state_track, s_start, s_end, state_scen = _children(tracks, 3, track_scen)
+    state_counts = (
+        np.bincount(state_track, minlength=num_tracks) if state_track.size else np.zeros(num_tracks, np.int64)
+    )
+    expected_steps = num_steps[track_scen] if num_tracks else np.zeros(0, np.int64)
+    mismatch = state_counts != expected_steps
+    problems.add(
+        mismatch,
+        track_scen,
+        lambda k: (
+            f"track {track_id[k]} (index {k - track_offsets[track_scen[k]]}) has {state_counts[k]} states but the "
+            f"scenario has {expected_steps[k]} timestamps"
+        ),
+    )
+    problems.add(
+        ~np.isin(track_type, list(OBJECT_TYPE_NAMES)),
+        track_scen,
+        lambda k: f"track {track_id[k]} has object_type {track_type[k]}, not a Track.ObjectType",
+    )
+    states, states_present, state_bad = decode_fixed(buf, s_start, s_end, OBJECT_STATE)
+    problems.add_bad(state_bad, state_scen, "ObjectState")
+
+    per_scen_tracks = np.diff(track_offsets)
+    problems.add(
+        (sdc >= per_scen_tracks) | (sdc_has & (sdc < 0)),
+        scen_index,
+        lambda i: f"sdc_track_index {sdc[i]} is not one of the {per_scen_tracks[i]} tracks",
+    )
+    if num_tracks:
+        # Duplicate object ids would make track_id ambiguous.
+        key = track_scen * (1 << 33) + (track_id + (1 << 31))
+        order = np.argsort(key, kind="stable")
+        dup = np.zeros(num_tracks, dtype=bool)
+        dup[order[1:][key[order][1:] == key[order][:-1]]] = True
+        problems.add(dup, track_scen, lambda k: f"track id {track_id[k]} appears twice")
+
+    # --- tracks_to_predict and objects_of_interest --------------------------------------------------
+    _, r_start, r_end, predict_scen = _children(top, 11, scen_index)
+    required = walk(buf, r_start, r_end)
+    required.check_wire(_REQUIRED_WIRES)
+    problems.add_bad(required.bad, predict_scen, "RequiredPrediction")
+    predict_index, _ = scalar(required, 1, r_start.size, 0)
+    predict_index = _int32(predict_index.view(np.uint64))
+    difficulty, _ = scalar(required, 2, r_start.size, 0)
+    out_of_range = (predict_index < 0) | (
+        predict_index >= per_scen_tracks[predict_scen] if predict_scen.size else False
+    )
+    problems.add(
+        np.asarray(out_of_range, dtype=bool),
+        predict_scen,
+        lambda q: f"tracks_to_predict index {predict_index[q]} is not a track index",
+    )
+    problems.add(
+        ~np.isin(difficulty, [0, 1, 2]),
+        predict_scen,
+        lambda q: f"tracks_to_predict difficulty {difficulty[q]} is not a DifficultyLevel",
+    )
+    interest_id = _int32(interest_raw).astype(np.int64)
+    if interest_id.size:
+        known = np.isin(
+            interest_scenario * (1 << 33) + interest_id + (1 << 31),
+            track_scen * (1 << 33) + track_id + (1 << 31),
+        )
+        problems.add(
+            ~known, interest_scenario, lambda j: f"objects_of_interest id {interest_id[j]} is not a track id"
+        )
+
+    # --- Map features ------------------------------------------------------------------------------
+    _, f_start, f_end, feat_scen = _children(top, 8, scen_index)
+    num_features = f_start.size
+    feature_offsets = _offsets(feat_scen, num)
+    features = walk(buf, f_start, f_end)
+    features.check_wire(_FEATURE_WIRES)
+    problems.add_bad(features.bad, feat_scen, "MapFeature")
+    feature_id, _ = scalar(features, 1, num_features, 0)
+    # The oneof: the last feature_data field set wins.
+    body_mask = np.isin(features.num, list(FEATURE_KINDS)) & (features.wire == WIRE_LEN)
+    body_index = np.flatnonzero(body_mask)
+    if body_index.size:
+        keep = np.r_[features.msg[body_index][1:] != features.msg[body_index][:-1], True]
+        body_index = body_index[keep]
+    body_feature = features.msg[body_index]
+    feature_kind = np.zeros(num_features, dtype=np.int64)
+    feature_kind[body_feature] = features.num[body_index]
+    b_start = features.last_start(body_index)
+    b_end = b_start + features.length[body_index]
+    body_kind = feature_kind[body_feature]
+    bodies = walk(buf, b_start, b_end)
+    body_scen = feat_scen[body_feature]
+    for kind, wires in (
+        (LANE, _LANE_WIRES),
+        (ROAD_LINE, _LINE_WIRES),
+        (ROAD_EDGE, _LINE_WIRES),
+        (STOP_SIGN, _STOP_WIRES),
+        (CROSSWALK, _POLYGON_WIRES),
+        (SPEED_BUMP, _POLYGON_WIRES),
+        (DRIVEWAY, _POLYGON_WIRES),
+    ):
+        of_kind = body_kind[bodies.msg] == kind
+        for n, allowed in wires.items():
+            wrong = of_kind & (bodies.num == n) & ~np.isin(bodies.wire, allowed)
+            bodies.mark(bodies.msg[wrong], 5)
+    stop_bodies = np.flatnonzero(body_kind == STOP_SIGN)
+    stop_fields = _subset(bodies, stop_bodies)
+    stop_lane_body, stop_lane_raw = repeated_varint(buf, stop_fields, 1)
+    _merge_bad(bodies, stop_bodies, stop_fields)
+    stop_lane_feature = (
+        body_feature[stop_bodies[stop_lane_body]] if stop_lane_body.size else np.empty(0, np.int64)
+    )
+    problems.add_bad(bodies.bad, body_scen, "map feature body")
+
+    entry_kind = body_kind[bodies.msg]
+    points_field = np.zeros(entry_kind.shape, dtype=np.int64)
+    for kind, n in _POINTS_FIELD.items():
+        points_field[entry_kind == kind] = n
+    point_entries = np.flatnonzero((bodies.num == points_field) & (bodies.wire == WIRE_LEN))
+    point_body, p_start, p_length = bodies.elements(point_entries)
+    point_feature = body_feature[point_body]
+    p_end = p_start + p_length
+    # A stop sign has one (optional) position: keep only its last occurrence.
+    is_stop = feature_kind[point_feature] == STOP_SIGN
+    if is_stop.any():
+        drop = is_stop & np.r_[point_feature[1:] == point_feature[:-1], False]
+        point_feature, p_start, p_end = point_feature[~drop], p_start[~drop], p_end[~drop]
+    points, points_present, point_bad = decode_fixed(buf, p_start, p_end, MAP_POINT)
+    problems.add_bad(point_bad, feat_scen[point_feature] if point_feature.size else point_feature, "MapPoint")
+    point_offsets = _offsets(point_feature, num_features)
+
+    # Lane speed limits and the type enums of lanes, road lines and road edges.
+    speed_limit = np.zeros(num_features, dtype=np.float64)
+    speed_present = np.zeros(num_features, dtype=bool)
+    lane_bodies = np.flatnonzero(body_kind == LANE)
+    lane_fields = _subset(bodies, lane_bodies)
+    at = lane_fields.last(1, WIRE_FIXED64, lane_bodies.size)
+    has = at >= 0
+    speed_limit[body_feature[lane_bodies[has]]] = gather_fixed(buf, lane_fields.last_start(at[has]), "<f8")
+    speed_present[body_feature[lane_bodies[has]]] = True
+    subtype = np.zeros(num_features, dtype=np.int64)
+    for kind, names, type_field in (
+        (LANE, LANE_TYPE_NAMES, 2),
+        (ROAD_LINE, ROAD_LINE_TYPE_NAMES, 1),
+        (ROAD_EDGE, ROAD_EDGE_TYPE_NAMES, 1),
+    ):
+        which = np.flatnonzero(body_kind == kind)
+        sub = _subset(bodies, which)
+        at = sub.last(type_field, WIRE_VARINT, which.size)
+        has = at >= 0
+        subtype[body_feature[which[has]]] = _int64(sub.value[at[has]])
+        bad_enum = np.zeros(num_features, dtype=bool)
+        bad_enum[body_feature[which]] = ~np.isin(subtype[body_feature[which]], list(names))
+        problems.add(
+            bad_enum,
+            feat_scen,
+            lambda p, kind=kind: (
+                f"map feature {feature_id[p]} ({FEATURE_KINDS[kind]}) has type {subtype[p]}, not in its enum"
+            ),
+        )
+
+    # --- Traffic signals ---------------------------------------------------------------------------
+    _, d_start, d_end, dms_scen = _children(top, 7, scen_index)
+    signal_step_offsets = _offsets(dms_scen, num)
+    problems.add(
+        np.diff(signal_step_offsets) > num_steps,
+        scen_index,
+        lambda i: (
+            f"{signal_step_offsets[i + 1] - signal_step_offsets[i]} dynamic_map_states but only {num_steps[i]} timestamps"
+        ),
+    )
+    dynamic = walk(buf, d_start, d_end)
+    dynamic.check_wire({1: _L})
+    problems.add_bad(dynamic.bad, dms_scen, "DynamicMapState")
+    lane_state_dms, g_start, g_end, signal_scen = _children(dynamic, 1, dms_scen)
+    signal_state_offsets = _offsets(lane_state_dms, d_start.size)
+    signals = walk(buf, g_start, g_end)
+    signals.check_wire(_SIGNAL_WIRES)
+    problems.add_bad(signals.bad, signal_scen, "TrafficSignalLaneState")
+    signal_lane, _ = scalar(signals, 1, g_start.size, 0)
+    signal_state, _ = scalar(signals, 2, g_start.size, 0)
+    problems.add(
+        ~np.isin(signal_state, list(SIGNAL_STATE_NAMES)),
+        signal_scen,
+        lambda g: f"traffic signal state {signal_state[g]} is not a TrafficSignalLaneState.State",
+    )
+    stop_at = signals.last(3, WIRE_LEN, g_start.size)
+    has_stop = np.flatnonzero(stop_at >= 0)
+    sp_start = signals.last_start(stop_at[has_stop])
+    stop_values, stop_present_sub, stop_bad = decode_fixed(
+        buf, sp_start, sp_start + signals.length[stop_at[has_stop]], MAP_POINT
+    )
+    problems.add_bad(stop_bad, signal_scen[has_stop], "stop_point")
+    signal_stop = {k: np.zeros(g_start.size, dtype=np.float64) for k in ("x", "y", "z")}
+    signal_stop_present = {k: np.zeros(g_start.size, dtype=bool) for k in ("x", "y", "z")}
+    for k in ("x", "y", "z"):
+        signal_stop[k][has_stop] = stop_values[k]
+        signal_stop_present[k][has_stop] = stop_present_sub[k]
+
+    return ScenarioColumns(
+        num_scenarios=num,
+        scenario_id=scenario_id,
+        timestamps=timestamps,
+        timestamp_offsets=ts_offsets,
+        current_time_index=current,
+        sdc_track_index=sdc,
+        track_offsets=track_offsets,
+        track_id=track_id,
+        track_type=track_type,
+        states=states,
+        states_present=states_present,
+        predict_scenario=predict_scen,
+        predict_track_index=predict_index,
+        predict_difficulty=difficulty.astype(np.int32),
+        interest_scenario=interest_scenario,
+        interest_id=interest_id,
+        feature_offsets=feature_offsets,
+        feature_id=feature_id,
+        feature_kind=feature_kind,
+        feature_subtype=subtype,
+        speed_limit_mph=speed_limit,
+        speed_limit_present=speed_present,
+        point_offsets=point_offsets,
+        points=points,
+        points_present=points_present,
+        stop_lane_feature=stop_lane_feature,
+        stop_lane_id=_int64(stop_lane_raw.astype(np.uint64)),
+        signal_step_offsets=signal_step_offsets,
+        signal_state_offsets=signal_state_offsets,
+        signal_lane=signal_lane,
+        signal_state=signal_state,
+        signal_stop=signal_stop,
+        signal_stop_present=signal_stop_present,
+        problems=dict(sorted(problems.reasons.items())),
+    )
+
+
+def _subset(fields: Fields, messages: np.ndarray) -> Fields:
+    """The fields of ``messages`` (sorted indices into the walked batch), renumbered 0..len-1.
+
+    The subset has its own ``bad`` array; merge it back with :func:`_merge_bad`.
+    """
+    lookup = np.full(fields.bad.size, -1, dtype=np.int64)
+    lookup[messages] = np.arange(messages.size)
+    keep = np.flatnonzero(lookup[fields.msg] >= 0) if fields.msg.size else fields.msg
+    return Fields(
+        lookup[fields.msg[keep]],
+        fields.num[keep],
+        fields.wire[keep],
+        fields.start[keep],
+        fields.length[keep],
+        fields.value[keep],
+        fields.count[keep],
+        fields.stride[keep],
+        fields.bad[messages].copy(),
+    )
+
+
+def _merge_bad(fields: Fields, messages: np.ndarray, subset: Fields) -> None:
+    """Copy reason codes found on a subset back to the parent's messages (first reason wins)."""
+    newly = (fields.bad[messages] == 0) & (subset.bad != 0)
+    fields.bad[messages[newly]] = subset.bad[newly]

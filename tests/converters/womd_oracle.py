@@ -1,0 +1,155 @@
+"""Test oracle: the common-schema columns of a Scenario, read slowly through protobuf message objects.
+
+Independent of the fast columnar decoder: it uses protobuf's own parser (upb) on the project's message
+classes and plain Python loops, following the mapping documented in rmpdata.converters.womd.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rmpdata import schema
+from rmpdata.converters import womd_proto as wp
+
+OBJECT_TYPES = {0: "unknown", 1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "other"}
+KINDS = {
+    "lane": "lane_center",
+    "road_line": "road_line",
+    "road_edge": "road_edge",
+    "stop_sign": "stop_sign",
+    "crosswalk": "crosswalk",
+    "speed_bump": "speed_bump",
+    "driveway": "driveway",
+}
+
+
+def parse(data: bytes):
+    scenario = wp.Scenario()
+    scenario.ParseFromString(data)
+    return scenario
+
+
+def agents_columns(scenario) -> dict[str, list]:
+    out: dict[str, list] = {
+        k: []
+        for k in (
+            "track_id",
+            "track_index",
+            "step",
+            "valid",
+            "x",
+            "y",
+            "z",
+            "heading",
+            "vx",
+            "vy",
+            "length",
+            "width",
+            "height",
+            "object_type",
+            "source_type",
+            "is_sdc",
+            "is_target",
+            "difficulty",
+            "is_interest",
+        )
+    }
+    targets = {r.track_index: int(r.difficulty) for r in scenario.tracks_to_predict}
+    interest = set(scenario.objects_of_interest)
+    names = {
+        "x": "center_x",
+        "y": "center_y",
+        "z": "center_z",
+        "heading": "heading",
+        "vx": "velocity_x",
+        "vy": "velocity_y",
+        "length": "length",
+        "width": "width",
+        "height": "height",
+    }
+    for k, track in enumerate(scenario.tracks):
+        for step, state in enumerate(track.states):
+            out["track_id"].append(str(track.id))
+            out["track_index"].append(k)
+            out["step"].append(step)
+            valid = state.HasField("valid") and state.valid
+            out["valid"].append(valid)
+            for column, field in names.items():
+                out[column].append(getattr(state, field) if valid and state.HasField(field) else None)
+            out["object_type"].append(OBJECT_TYPES[track.object_type])
+            out["source_type"].append(wp.OBJECT_TYPE_NAMES[track.object_type])
+            out["is_sdc"].append(scenario.HasField("sdc_track_index") and k == scenario.sdc_track_index)
+            out["is_target"].append(k in targets)
+            out["difficulty"].append(targets.get(k))
+            out["is_interest"].append(track.id in interest)
+    return out
+
+
+def map_columns(scenario) -> dict[str, list]:
+    out: dict[str, list] = {
+        k: []
+        for k in (
+            "polyline_id",
+            "polyline_index",
+            "point_index",
+            "x",
+            "y",
+            "z",
+            "polyline_type",
+            "subtype",
+            "speed_limit_mph",
+            "related_ids",
+        )
+    }
+    index = 0
+    for feature in scenario.map_features:
+        kind = feature.WhichOneof("feature_data")
+        if kind is None:
+            continue
+        body = getattr(feature, kind)
+        subtype = speed = related = None
+        if kind == "lane":
+            points = list(body.polyline)
+            subtype = wp.subtype_name(wp.LANE_TYPE_NAMES[body.type])
+            speed = float(np.float32(body.speed_limit_mph)) if body.HasField("speed_limit_mph") else None
+        elif kind == "road_line":
+            points = list(body.polyline)
+            subtype = wp.subtype_name(wp.ROAD_LINE_TYPE_NAMES[body.type])
+        elif kind == "road_edge":
+            points = list(body.polyline)
+            subtype = wp.subtype_name(wp.ROAD_EDGE_TYPE_NAMES[body.type])
+        elif kind == "stop_sign":
+            points = [body.position] if body.HasField("position") else []
+            related = [str(lane) for lane in body.lane]
+        else:
+            points = list(body.polygon)
+        if not points:
+            continue
+        for i, point in enumerate(points):
+            out["polyline_id"].append(str(feature.id))
+            out["polyline_index"].append(index)
+            out["point_index"].append(i)
+            out["x"].append(point.x)
+            out["y"].append(point.y)
+            out["z"].append(point.z if point.HasField("z") else None)
+            out["polyline_type"].append(KINDS[kind])
+            out["subtype"].append(subtype)
+            out["speed_limit_mph"].append(speed)
+            out["related_ids"].append(related)
+        index += 1
+    return out
+
+
+def signals_columns(scenario) -> dict[str, list]:
+    out: dict[str, list] = {k: [] for k in ("step", "lane_id", "state", "stop_x", "stop_y", "stop_z")}
+    for step, dynamic in enumerate(scenario.dynamic_map_states):
+        for lane_state in dynamic.lane_states:
+            out["step"].append(step)
+            out["lane_id"].append(str(lane_state.lane))
+            out["state"].append(schema.SIGNAL_STATES[lane_state.state])
+            has = lane_state.HasField("stop_point")
+            point = lane_state.stop_point
+            out["stop_x"].append(point.x if has and point.HasField("x") else None)
+            out["stop_y"].append(point.y if has and point.HasField("y") else None)
+            out["stop_z"].append(point.z if has and point.HasField("z") else None)
+    return out
