@@ -266,6 +266,10 @@ def reference_waymo_metrics(
                         float(gt.length[o, 1 + p]),
                         float(gt.width[o, 1 + p]),
                     )
+                    # Cheap reject first, like the op's MaybeHasIntersectionWith.
+                    reach = math.hypot(box[3], box[4]) / 2 + math.hypot(other[3], other[4]) / 2
+                    if math.hypot(box[0] - other[0], box[1] - other[1]) >= reach:
+                        continue
                     if box_intersection_area(box, other) > 0:
                         overlap = 1.0
                         break

@@ -596,7 +596,6 @@ def _find_overlaps(
     chunk_pairs: int,
 ) -> None:
     """Set ``out[a, p]`` where sample a's box at point p overlaps another track's GT box."""
-    num_points = path.shape[1]
     obstacle = np.flatnonzero(gt.valid[:, 0])  # valid at the current step
     if obstacle.size == 0:
         return
@@ -607,21 +606,19 @@ def _find_overlaps(
 
     # Broad phase on whole trajectories: axis-aligned bounds over all points, padded by the
     # largest half diagonal, must intersect for any step to overlap.
-    half_diag_pred = np.hypot(length, width).max(axis=1) / 2.0
-    pred_lo = path.min(axis=1) - half_diag_pred[:, None]
-    pred_hi = path.max(axis=1) + half_diag_pred[:, None]
+    pred_reach = np.hypot(length, width) / 2.0  # (A, P), 0 for empty boxes
+    pred_lo = path.min(axis=1) - pred_reach.max(axis=1)[:, None]
+    pred_hi = path.max(axis=1) + pred_reach.max(axis=1)[:, None]
     o_valid = gt.valid[obstacle, 1:]
     o_xy = gt.xy[obstacle, 1:]
     o_len = np.where(o_valid, np.nan_to_num(gt.length[obstacle, 1:]), 0.0)
     o_wid = np.where(o_valid, np.nan_to_num(gt.width[obstacle, 1:]), 0.0)
-    half_diag_obs = np.hypot(o_len, o_wid).max(axis=1) / 2.0
-    masked_xy = np.where(o_valid[..., None], o_xy, np.nan)
-    with np.errstate(invalid="ignore"):
-        obs_lo = np.nanmin(np.where(o_valid.any(axis=1)[:, None, None], masked_xy, 0.0), axis=1)
-        obs_hi = np.nanmax(np.where(o_valid.any(axis=1)[:, None, None], masked_xy, 0.0), axis=1)
-    obs_lo -= half_diag_obs[:, None]
-    obs_hi += half_diag_obs[:, None]
+    obs_reach = np.hypot(o_len, o_wid) / 2.0
+    # Obstacles never valid in the future get empty bounds (lo = +inf, hi = -inf).
+    obs_lo = np.where(o_valid[..., None], o_xy, np.inf).min(axis=1) - obs_reach.max(axis=1)[:, None]
+    obs_hi = np.where(o_valid[..., None], o_xy, -np.inf).max(axis=1) + obs_reach.max(axis=1)[:, None]
     has_area = (length > 0).any(axis=1)
+    pred_live = (length > 0) & (width > 0)
 
     num_samples = rows.size
     start = 0
@@ -646,18 +643,21 @@ def _find_overlaps(
         pair_sample, pair_obs = pair_sample[keep], pair_obs[keep]
         if pair_sample.size == 0:
             continue
-        # Narrow phase per (pair, point): both boxes present, circles touch, then the exact test.
-        ps = np.repeat(pair_sample, num_points)
-        po = np.repeat(pair_obs, num_points)
-        pt = np.tile(np.arange(num_points), pair_sample.size)
-        live = o_valid[po, pt] & (length[ps, pt] > 0)
-        ps, po, pt = ps[live], po[live], pt[live]
-        ca, cb = path[ps, pt], o_xy[po, pt]
-        reach = np.hypot(length[ps, pt], width[ps, pt]) / 2.0 + np.hypot(o_len[po, pt], o_wid[po, pt]) / 2.0
-        near = np.sum((ca - cb) ** 2, axis=1) < reach**2
-        ps, po, pt, ca, cb = ps[near], po[near], pt[near], ca[near], cb[near]
-        if ps.size == 0:
+        # Narrow phase per (pair, point): both boxes present and their circles overlap ...
+        delta = path[pair_sample] - o_xy[pair_obs]  # (pairs, P, 2); NaN where the obstacle is invalid
+        reach = pred_reach[pair_sample] + obs_reach[pair_obs]
+        with np.errstate(invalid="ignore"):
+            near = (
+                (delta[..., 0] ** 2 + delta[..., 1] ** 2 < reach**2)
+                & pred_live[pair_sample]
+                & o_valid[pair_obs]
+            )
+        pair_index, pt = np.nonzero(near)
+        if pair_index.size == 0:
             continue
+        # ... then the exact oriented-box test.
+        ps, po = pair_sample[pair_index], pair_obs[pair_index]
+        ca, cb = path[ps, pt], o_xy[po, pt]
         hit = boxes_intersect(
             ca,
             heading[ps, pt],
