@@ -25,12 +25,14 @@ world pose, as real datasets use city coordinates.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rmpdata import schema
 
@@ -135,26 +137,43 @@ def _rng(seed: int, index: int, name: str) -> np.random.Generator:
 
 
 def _arc_length(points: np.ndarray) -> np.ndarray:
-    """Cumulative arc length (N,) of a polyline (N, D)."""
-    seg = np.sqrt((np.diff(points, axis=0) ** 2).sum(axis=1))
-    return np.concatenate(([0.0], np.cumsum(seg)))
+    """Cumulative arc length (N,) in the x-y plane of a polyline (N, D >= 2); other columns ride along."""
+    d = np.diff(points[:, :2], axis=0)
+    out = np.empty(len(points))
+    out[0] = 0.0
+    np.cumsum(np.hypot(d[:, 0], d[:, 1]), out=out[1:])
+    return out
 
 
 def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Resample a polyline (N, D) to evenly spaced points (M, D), M >= 2, spacing <= ``spacing``."""
+    """Resample a polyline (N, D) to points evenly spaced in x-y (M, D), M >= 2, spacing <= ``spacing``;
+    the other columns (height offset, speed, ...) are interpolated linearly."""
     s = _arc_length(points)
-    keep = np.concatenate(([True], np.diff(s) > 1e-9))
-    points, s = points[keep], s[keep]
+    if np.any(s[1:] <= s[:-1]):
+        keep = np.concatenate(([True], s[1:] > s[:-1]))
+        points, s = points[keep], s[keep]
     count = max(int(math.ceil(s[-1] / spacing)), 1) + 1
     t = np.linspace(0.0, s[-1], count)
-    return np.stack([np.interp(t, s, points[:, d]) for d in range(points.shape[1])], axis=1)
+    out = np.empty((count, points.shape[1]))
+    for d in range(points.shape[1]):
+        out[:, d] = np.interp(t, s, points[:, d])
+    return out
+
+
+def _tangents(points: np.ndarray) -> np.ndarray:
+    """Unit tangents (N, 2) of a polyline (N, >= 2) by central differences (one-sided at the ends)."""
+    t = np.empty((len(points), 2))
+    t[1:-1] = points[2:, :2] - points[:-2, :2]
+    t[0] = points[1, :2] - points[0, :2]
+    t[-1] = points[-1, :2] - points[-2, :2]
+    t /= np.hypot(t[:, 0], t[:, 1])[:, None]
+    return t
 
 
 def _normals(points: np.ndarray) -> np.ndarray:
     """Unit left normals (N, 2) of a polyline (N, 2)."""
-    tangent = np.gradient(points, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    return np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    t = _tangents(points)
+    return np.stack([-t[:, 1], t[:, 0]], axis=1)
 
 
 def _offset(points: np.ndarray, distance: float) -> np.ndarray:
@@ -256,8 +275,9 @@ class _Lane:
     stop_sign: bool = False  # a stop sign controls the end of this lane
     polyline: int = -1  # index into the scene's polylines, set when the map is emitted
 
-    @property
+    @functools.cached_property
     def length(self) -> float:
+        """Length of the lane (m)."""
         return float(_arc_length(self.points)[-1])
 
 
@@ -729,8 +749,15 @@ def _walkway_across(
     # Sidewalks run away from the junction here; "left" is the counter-clockwise side (+n_u).
     start_side = walk_left[:60][::-1]
     end_side = walk_right[:60]
-    path = np.concatenate([start_side, [centre + left * n_u], [centre - right * n_u], end_side])
-    return _resample(path, spacing)
+    path = _resample(
+        np.concatenate([start_side, [centre + left * n_u], [centre - right * n_u], end_side]), 0.5
+    )
+    # Round the corners (people do not turn on the spot): a 2.5 m moving average, ends kept.
+    kernel = np.ones(5) / 5
+    smooth = path.copy()
+    smooth[2:-2, 0] = np.convolve(path[:, 0], kernel, mode="valid")
+    smooth[2:-2, 1] = np.convolve(path[:, 1], kernel, mode="valid")
+    return _resample(smooth, spacing)
 
 
 def _sidewalk(road: _Road, side: int) -> np.ndarray:
@@ -952,16 +979,28 @@ _KINEMATICS: dict[str, dict[str, tuple[float, float] | float]] = {
     ),
 }
 
+_KINEMATIC_TABLE = {
+    name: (
+        tuple(spec),
+        np.array([v[0] if isinstance(v, tuple) else v for v in spec.values()]),
+        np.array([v[1] if isinstance(v, tuple) else v for v in spec.values()]),
+    )
+    for name, spec in _KINEMATICS.items()
+}
+
 _ROUTE_SPACING = 0.5  # m between resampled route points
-_EXTRAPOLATE_M = 300.0  # routes continue straight past the map edge (agents there are unobserved)
+_EXTRAPOLATE_MARGIN_M = 10.0  # routes continue straight past the map edge (agents there are unobserved)
 _MAX_STOPS = 3
 
 
+_SIZE_TABLE = {name: np.array(spec).T for name, spec in _SIZES.items()}  # (4: mean sd low high, 3)
+
+
 def _sizes(rng: np.random.Generator, object_type: str) -> tuple[float, float, float]:
-    values = []
-    for mean, sd, low, high in _SIZES[object_type]:
-        values.append(float(np.clip(rng.normal(mean, sd), low, high)))
-    return values[0], values[1], values[2]
+    """Length, width, height (m) of one agent of ``object_type``."""
+    mean, sd, low, high = _SIZE_TABLE[object_type]
+    length, width, height = np.clip(rng.normal(mean, sd), low, high).tolist()
+    return length, width, height
 
 
 @dataclass
@@ -983,7 +1022,8 @@ def _lane_chain(net: _Network, start: int, rng: np.random.Generator, needed: flo
     chain = [start]
     total = net.lanes[start].length
     while total < needed and net.lanes[chain[-1]].successors:
-        nxt = int(rng.choice(net.lanes[chain[-1]].successors))
+        successors = net.lanes[chain[-1]].successors
+        nxt = successors[int(rng.integers(len(successors)))]
         chain.append(nxt)
         total += net.lanes[nxt].length
     return chain
@@ -1025,42 +1065,71 @@ class _Routes:
     on_map: np.ndarray
 
 
-def _build_routes(movers: list[_Mover], a_lat: np.ndarray, b_comf: np.ndarray) -> _Routes:
-    points, headings, caps, firsts, counts, steps, on_map = [], [], [], [], [], [], []
-    first = 0
-    for m, mover in enumerate(movers):
-        route = np.concatenate(mover.points)
-        length = float(_arc_length(route[:, :2])[-1])
-        tail = route[-1, :2] - route[-2, :2]
-        tail = tail / max(np.linalg.norm(tail), 1e-9)
-        far = np.concatenate([route[-1, :2] + _EXTRAPOLATE_M * tail, route[-1, 2:]])
-        route = _resample(np.concatenate([route, far[None, :]]), _ROUTE_SPACING)
-        step = float(_arc_length(route[:, :2])[-1]) / (len(route) - 1)  # actual (<= nominal) spacing
-        tangent = np.gradient(route[:, :2], axis=0)
-        heading = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
-        curvature = np.abs(np.gradient(heading)) / step
-        curvature = np.convolve(curvature, np.ones(5) / 5, mode="same")
-        v_curve_sq = np.minimum(a_lat[m] / np.maximum(curvature, 1e-6), route[:, 3] ** 2)
-        s = np.arange(len(route)) * step
-        # Slow down *before* a curve: the cap at s is the best speed from which every later cap is
-        # reachable with comfortable braking.
-        reach = np.minimum.accumulate((v_curve_sq + 2 * b_comf[m] * s)[::-1])[::-1] - 2 * b_comf[m] * s
-        points.append(route[:, :3])
-        headings.append(heading)
-        caps.append(np.sqrt(np.maximum(reach, 0.0)))
-        firsts.append(first)
-        counts.append(len(route))
-        steps.append(step)
-        on_map.append(length)
-        first += len(route)
+def _build_routes(movers: list[_Mover], a_lat: np.ndarray, b_comf: np.ndarray, horizon: float) -> _Routes:
+    """Resample every mover's route at once, extended straight past its end far enough for the mover
+    to stay on it for ``horizon`` seconds (movers never exceed their route's highest desired speed).
+
+    All routes are laid end to end on one long arc-length axis with a gap between them, so one
+    ``np.interp`` per column resamples all of them without mixing neighbours.
+    """
+    raw = [np.concatenate(mover.points) for mover in movers]
+    raw_count = np.array([len(r) for r in raw])
+    route_of_raw = np.repeat(np.arange(len(movers)), raw_count)
+    pts = np.concatenate(raw)  # (R, 4): x, y, height offset, desired speed
+    last = np.cumsum(raw_count) - 1
+    tail = pts[last, :2] - pts[last - 1, :2]
+    tail /= np.maximum(np.hypot(tail[:, 0], tail[:, 1]), 1e-9)[:, None]
+    d = np.diff(pts[:, :2], axis=0)
+    seg = np.hypot(d[:, 0], d[:, 1])
+    seg[last[:-1]] = 0.0  # no length between one route's end and the next route's start
+    s_raw = np.concatenate(([0.0], np.cumsum(seg)))
+    route_start = s_raw[last - raw_count + 1]
+    on_map = s_raw[last] - route_start
+    top_speed = np.maximum.reduceat(pts[:, 3], last - raw_count + 1)
+    s0 = np.array([mover.s0 for mover in movers])
+    extension = np.maximum(s0 + top_speed * horizon - on_map, 0.0) + _EXTRAPOLATE_MARGIN_M
+    length = on_map + extension
+    count = np.ceil(length / _ROUTE_SPACING).astype(np.int64) + 1
+    step = length / (count - 1)
+    gap = 4000.0  # > any reachable speed cap^2 / (2 b), keeps the backward pass inside one route
+    base = np.concatenate(([0.0], np.cumsum(length + gap)[:-1]))
+    # Raw points on the long axis, plus each route's far extrapolated end point.
+    axis_raw = s_raw - route_start[route_of_raw] + base[route_of_raw]
+    far = np.concatenate([pts[last, :2] + extension[:, None] * tail, pts[last, 2:]], axis=1)
+    axis_far = base + length
+    insert_at = last + 1
+    axis_all = np.insert(axis_raw, insert_at, axis_far)
+    pts_all = np.insert(pts, insert_at, far, axis=0)
+    keep = np.concatenate(([True], np.diff(axis_all) > 1e-9))
+    axis_all, pts_all = axis_all[keep], pts_all[keep]
+    first = np.concatenate(([0], np.cumsum(count)[:-1]))
+    route_of = np.repeat(np.arange(len(movers)), count)
+    local = (np.arange(count.sum()) - first[route_of]) * step[route_of]
+    grid = local + base[route_of]
+    route = np.stack([np.interp(grid, axis_all, pts_all[:, c]) for c in range(4)], axis=1)
+
+    tangent = np.empty((len(route), 2))
+    tangent[1:-1] = route[2:, :2] - route[:-2, :2]
+    ends = first + count - 1
+    tangent[first] = route[first + 1, :2] - route[first, :2]
+    tangent[ends] = route[ends, :2] - route[ends - 1, :2]
+    heading = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
+    turn = np.abs(np.diff(heading, append=heading[-1]))
+    turn[ends] = 0.0
+    curvature = np.convolve(turn, np.ones(5) / 5, mode="same") / step[route_of]
+    v_curve_sq = np.minimum(a_lat[route_of] / np.maximum(curvature, 1e-6), route[:, 3] ** 2)
+    # Slow down *before* a curve: the cap at s is the best speed from which every later cap is reachable
+    # with comfortable braking: cap(s)^2 = 2 b min_{s' >= s} (v(s')^2 / 2b + s' - s).
+    two_b = 2.0 * b_comf[route_of]
+    reach = np.minimum.accumulate((v_curve_sq / two_b + grid)[::-1])[::-1] - grid
     return _Routes(
-        points=np.concatenate(points),
-        heading=np.concatenate(headings),
-        speed_cap=np.concatenate(caps),
-        first=np.asarray(firsts),
-        count=np.asarray(counts),
-        step=np.asarray(steps),
-        on_map=np.asarray(on_map),
+        points=route[:, :3],
+        heading=heading,
+        speed_cap=np.sqrt(np.maximum(reach * two_b, 0.0)),
+        first=first,
+        count=count,
+        step=step,
+        on_map=on_map,
     )
 
 
@@ -1186,8 +1255,8 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
         for i, lane in enumerate(net.lanes)
         if not lane.is_intersection and not lane.is_bike and lane.length > 12
     ]
-    weights = np.array([net.lanes[i].length for i in road_lanes])
-    weights /= weights.sum()
+    cumulative_weights = np.cumsum([net.lanes[i].length for i in road_lanes])
+    cumulative_weights /= cumulative_weights[-1]
     sdc_lanes = [i for i in road_lanes if net.lanes[i].end_node == 0 and net.lanes[i].length > 25]
     bike_lanes = [i for i, lane in enumerate(net.lanes) if lane.is_bike and not lane.is_intersection]
     occupied: dict[int, list[tuple[float, float]]] = {}
@@ -1195,10 +1264,8 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
     params: dict[str, list[float]] = {k: [] for k in ("a_max", "b_comf", "b_max", "headway", "gap", "a_lat")}
 
     def kinematics(object_type: str) -> dict[str, float]:
-        values = {}
-        for key, spec in _KINEMATICS[object_type].items():
-            values[key] = float(rng.uniform(*spec)) if isinstance(spec, tuple) else float(spec)
-        return values
+        keys, low, high = _KINEMATIC_TABLE[object_type]
+        return dict(zip(keys, rng.uniform(low, high).tolist()))
 
     def place_on_lane(
         object_type: str, lanes: list[int], lane_weights: np.ndarray | None, sdc: bool = False
@@ -1207,7 +1274,10 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
         kin = kinematics(object_type)
         absolute = object_type == "cyclist"
         for _ in range(12):
-            lane = int(rng.choice(lanes, p=lane_weights))
+            if lane_weights is None:
+                lane = lanes[int(rng.integers(len(lanes)))]
+            else:
+                lane = lanes[min(int(np.searchsorted(lane_weights, rng.random())), len(lanes) - 1)]
             lane_length = net.lanes[lane].length
             factor, cap = (1.0, kin["speed"]) if absolute else (kin["speed"], 40.0)
             v_des = min(factor * net.lanes[lane].speed_mph * _MPH, cap)
@@ -1217,7 +1287,7 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
                 if sdc
                 else float(rng.uniform(0.0, lane_length - 1.0))
             )
-            margin = kin["gap"] + 0.8 * v0
+            margin = kin["gap"] + 1.0 * v0
             lo, hi = s0 - length / 2 - margin, s0 + length / 2 + margin
             if any(lo < b and a < hi for a, b in occupied.get(lane, [])):
                 continue
@@ -1244,7 +1314,7 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
         ("motorcyclist", counts["motorcyclist"]),
     ):
         for _ in range(count):
-            leftovers += not place_on_lane(object_type, road_lanes, weights)
+            leftovers += not place_on_lane(object_type, road_lanes, cumulative_weights)
     for _ in range(counts["cyclist"]):
         if bike_lanes:
             ok = place_on_lane("cyclist", bike_lanes, None)
@@ -1305,7 +1375,17 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
     for i, mv in enumerate(movers):
         for k, (s_stop, stop_kind, row) in enumerate(mv.stops[:_MAX_STOPS]):
             p["stop_s"][i, k], p["stop_kind"][i, k], p["stop_row"][i, k] = s_stop, stop_kind, row
-    routes = _build_routes(movers, p["a_lat"], p["b_comf"])
+    # Start slow enough to stop comfortably for a red light or stop sign ahead (else the first steps
+    # would run it or brake beyond the driver's limits).
+    to_line = p["stop_s"] - (p["s0"] + 0.5 * p["length"])[:, None]
+    if len(states):
+        red_now = np.isin(states[p["stop_row"], 0], np.concatenate([_RED, _CAUTION]))
+    else:
+        red_now = np.zeros(to_line.shape, dtype=bool)
+    must_stop = (to_line > 0) & (((p["stop_kind"] == 1) & red_now) | (p["stop_kind"] == 2))
+    safe = np.sqrt(2.0 * p["b_comf"][:, None] * np.maximum(to_line - 1.5, 0.0))
+    p["v0"] = np.minimum(p["v0"], np.where(must_stop, safe, np.inf).min(axis=1))
+    routes = _build_routes(movers, p["a_lat"], p["b_comf"], horizon)
     along, speed = _simulate(routes, p, states, cfg)
     x, y, z_off, heading = _route_states(routes, along)
     on_map = along <= routes.on_map[None, :]
@@ -1470,7 +1550,8 @@ def _scene(seed: int, index: int, cfg: SceneConfig) -> _Scene:
     valid = _imperfections(
         rng, valid, ordinary, cfg.late_start_prob, cfg.early_end_prob, cfg.gap_prob, 0, num_steps
     )
-    imperfect_future = cfg.target_future_imperfection_prob
+    # Half of the imperfect targets end early, half have a gap.
+    imperfect_future = cfg.target_future_imperfection_prob / 2
     valid = _imperfections(
         rng, valid, is_target, 0.0, imperfect_future, imperfect_future, cfg.current_step + 1, num_steps
     )
@@ -1588,6 +1669,13 @@ def _scene(seed: int, index: int, cfg: SceneConfig) -> _Scene:
     )
 
 
+def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
+    """``values[i]`` repeated ``counts[i]`` (> 0) times, by run-end decoding (much faster than ``take``
+    for strings with nulls)."""
+    ends = pa.array(np.cumsum(counts, dtype=np.int64))
+    return pc.run_end_decode(pa.RunEndEncodedArray.from_arrays(ends, values))
+
+
 def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
     """The four tables of ``scenes``, conforming to :mod:`rmpdata.schema`, rows in contract order."""
     num_steps = cfg.num_steps
@@ -1614,7 +1702,6 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
 
     # Agents: one row per (track, step); per-track values are taken from per-track arrays.
     track_of_row = np.repeat(np.arange(tracks.sum()), num_steps)
-    scene_of_track = np.repeat(np.arange(len(scenes)), tracks)
     valid = np.concatenate([sc.valid.reshape(-1) for sc in scenes])
     invalid = ~valid
 
@@ -1627,14 +1714,16 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
     def strings(name: str) -> pa.Array:
         return pa.array([v for sc in scenes for v in getattr(sc, name)], type=pa.string())
 
+    steps_per_track = np.full(int(tracks.sum()), num_steps)
+
     def masked(values: np.ndarray) -> pa.Array:
         return pa.array(values, mask=invalid)
 
     lengths = per_track("length")[track_of_row]
     agents = pa.table(
         {
-            "scenario_id": scenario_ids.take(pa.array(scene_of_track[track_of_row])),
-            "track_id": strings("track_id").take(pa.array(track_of_row)),
+            "scenario_id": _repeat(scenario_ids, tracks * num_steps),
+            "track_id": _repeat(strings("track_id"), steps_per_track),
             "track_index": pa.array(
                 np.concatenate([np.repeat(np.arange(n, dtype=np.int32), num_steps) for n in tracks])
             ),
@@ -1649,8 +1738,8 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
             "length": masked(lengths),
             "width": masked(per_track("width")[track_of_row]),
             "height": masked(per_track("height")[track_of_row]),
-            "object_type": strings("object_type").take(pa.array(track_of_row)),
-            "source_type": strings("object_type").take(pa.array(track_of_row)),
+            "object_type": _repeat(strings("object_type"), steps_per_track),
+            "source_type": _repeat(strings("object_type"), steps_per_track),
             "is_sdc": pa.array(per_track("is_sdc")[track_of_row]),
             "is_target": pa.array(per_track("is_target")[track_of_row]),
             "is_scored": pa.array(per_track("is_target")[track_of_row]),
@@ -1660,36 +1749,34 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
                 mask=~per_track("is_target")[track_of_row],
                 type=pa.int8(),
             ),
-            "category": strings("category").take(pa.array(track_of_row)),
+            "category": _repeat(strings("category"), steps_per_track),
         }
     )
 
-    # Map: one row per point; per-polyline values are taken by each point's global polyline number.
-    polyline_offset = np.concatenate([[0], np.cumsum(polylines)[:-1]])
-    global_polyline = np.concatenate([sc.map_polyline + off for sc, off in zip(scenes, polyline_offset)])
-    scene_of_polyline = np.repeat(np.arange(len(scenes)), polylines)
+    # Map: one row per point; per-polyline values are repeated over the polyline's points.
+    points_per_polyline = np.concatenate([np.bincount(sc.map_polyline) for sc in scenes])
+    points_per_scene = np.array([len(sc.map_points) for sc in scenes])
     points = np.concatenate([sc.map_points for sc in scenes])
-    take = pa.array(global_polyline)
+
+    def polyline_values(name: str, type_: pa.DataType) -> pa.Array:
+        return _repeat(
+            pa.array([v for sc in scenes for v in getattr(sc, name)], type=type_), points_per_polyline
+        )
+
     map_table = pa.table(
         {
-            "scenario_id": scenario_ids.take(pa.array(scene_of_polyline[global_polyline])),
-            "polyline_id": strings("polyline_id").take(take),
+            "scenario_id": _repeat(scenario_ids, points_per_scene),
+            "polyline_id": polyline_values("polyline_id", pa.string()),
             "polyline_index": pa.array(np.concatenate([sc.map_polyline for sc in scenes]).astype(np.int32)),
             "point_index": pa.array(np.concatenate([sc.map_point_index for sc in scenes]).astype(np.int32)),
             "x": pa.array(points[:, 0]),
             "y": pa.array(points[:, 1]),
             "z": pa.array(points[:, 2]),
-            "polyline_type": strings("polyline_type").take(take),
-            "subtype": strings("polyline_subtype").take(take),
-            "speed_limit_mph": pa.array(
-                [v for sc in scenes for v in sc.polyline_speed], type=pa.float32()
-            ).take(take),
-            "is_intersection": pa.array(
-                [v for sc in scenes for v in sc.polyline_intersection], type=pa.bool_()
-            ).take(take),
-            "related_ids": pa.array(
-                [v for sc in scenes for v in sc.polyline_related], type=pa.list_(pa.string())
-            ).take(take),
+            "polyline_type": polyline_values("polyline_type", pa.string()),
+            "subtype": polyline_values("polyline_subtype", pa.string()),
+            "speed_limit_mph": polyline_values("polyline_speed", pa.float32()),
+            "is_intersection": polyline_values("polyline_intersection", pa.bool_()),
+            "related_ids": polyline_values("polyline_related", pa.list_(pa.string())),
         }
     )
 
