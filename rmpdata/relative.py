@@ -48,13 +48,12 @@ from rmpdata.dataset import (
     Dataset,
     add_table,
     open_dataset,
-    scenario_row_slices,
     sha256_file,
 )
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.geometry import wrap_angle
-from rmpdata.grid import agent_grid
-from rmpdata.segments import MapSegments, SegmentConfig, segment_config_for, segment_map
+from rmpdata.grid import AgentGrid, agent_grid
+from rmpdata.segments import MapSegments, SegmentConfig, scenario_codes, segment_config_for, segment_map
 from rmpdata.stage import show_progress
 
 TABLE = "relative_motion"
@@ -82,9 +81,7 @@ _MAP_COLUMNS = (
     "point_index",
     "x",
     "y",
-    "z",
     "polyline_type",
-    "subtype",
 )
 _SCENARIO_COLUMNS = ("scenario_id", "num_steps", "current_step")
 
@@ -208,6 +205,32 @@ def _to_float32_wrapped(angle: np.ndarray) -> np.ndarray:
     return np.where(out >= np.float32(np.pi), -np.float32(np.pi), out)
 
 
+def nearest_segments(squared_distance: np.ndarray, k: int) -> np.ndarray:
+    """The ``k`` nearest segments per agent, nearest first; equal distances keep segment order.
+
+    Args:
+        squared_distance: (A, S) float64.
+        k: 1..S.
+
+    Returns:
+        (A, k) int64 segment positions. Identical to the first ``k`` columns of a stable argsort, but
+        partitions first (O(S) instead of O(S log S)) when no tie straddles the k-th distance.
+    """
+    num_agents, num_segments = squared_distance.shape
+    if k >= num_segments:
+        return np.argsort(squared_distance, axis=1, kind="stable")
+    kth = np.partition(squared_distance, k - 1, axis=1)[:, k - 1 : k]
+    # A tie at the k-th distance could be broken either way by the partition: sort those rows fully.
+    straddles = (squared_distance <= kth).sum(axis=1) != k
+    chosen = np.argpartition(squared_distance, k - 1, axis=1)[:, :k]
+    rows = np.arange(num_agents)[:, None]
+    order = np.lexsort((chosen, squared_distance[rows, chosen]), axis=1)
+    nearest = chosen[rows, order]
+    if straddles.any():
+        nearest[straddles] = np.argsort(squared_distance[straddles], axis=1, kind="stable")[:, :k]
+    return nearest
+
+
 def relative_features(
     positions: np.ndarray,
     headings: np.ndarray,
@@ -245,40 +268,43 @@ def relative_features(
     reference = positions[np.arange(num_agents), reference_step]
     reference = np.where(has_reference[:, None], reference, 0.0)
 
-    segment = np.zeros((num_agents, kk), dtype=np.int64)
-    shape = (num_agents, kk, num_steps)
-    out = {
-        name: np.full(shape, np.nan, dtype=np.float32) for name in ("dx", "dy", "distance", "rel_orientation")
-    }
+    names = ("dx", "dy", "distance", "rel_orientation")
+    pieces: dict[str, list[np.ndarray]] = {name: [] for name in (*names, "segment")}
     if kk and num_agents:
         chunk = max(1, MAX_CHUNK_ELEMENTS // max(1, kk * num_steps, num_segments))
         safe_positions = np.where(step_valid[..., None], positions, 0.0)
         safe_headings = np.where(step_valid, headings, 0.0)
         cos_h, sin_h = np.cos(safe_headings), np.sin(safe_headings)
+        nan32 = np.float32(np.nan)
         for a0 in range(0, num_agents, chunk):  # loop over agent chunks only (bounded memory)
             a1 = min(num_agents, a0 + chunk)
             offset = centres[None, :, :] - reference[a0:a1, None, :]
-            squared = np.einsum("asd,asd->as", offset, offset)
-            # Stable sort: equal distances keep segment order, so the choice is deterministic.
-            nearest = np.argsort(squared, axis=1, kind="stable")[:, :kk]
-            segment[a0:a1] = nearest
+            nearest = nearest_segments(np.einsum("asd,asd->as", offset, offset), kk)
             rel = centres[nearest][:, :, None, :] - safe_positions[a0:a1, None, :, :]  # (a, K, T, 2)
             c, s = cos_h[a0:a1, None, :], sin_h[a0:a1, None, :]
             dx = c * rel[..., 0] + s * rel[..., 1]
             dy = -s * rel[..., 0] + c * rel[..., 1]
-            orientation = wrap_angle(
-                directions[nearest][:, :, None] - safe_headings[a0:a1, None, :].astype(np.float64)
-            )
-            valid = np.broadcast_to(step_valid[a0:a1, None, :], dx.shape)
-            out["dx"][a0:a1] = np.where(valid, dx, np.nan)
-            out["dy"][a0:a1] = np.where(valid, dy, np.nan)
-            out["distance"][a0:a1] = np.where(valid, np.hypot(dx, dy), np.nan)
-            oriented = valid & has_direction[nearest][:, :, None]
-            out["rel_orientation"][a0:a1] = np.where(oriented, _to_float32_wrapped(orientation), np.nan)
+            values = {
+                "dx": dx.astype(np.float32),
+                "dy": dy.astype(np.float32),
+                "distance": np.hypot(dx, dy).astype(np.float32),
+                "rel_orientation": _to_float32_wrapped(
+                    wrap_angle(directions[nearest][:, :, None] - safe_headings[a0:a1, None, :])
+                ),
+            }
+            invalid = ~step_valid[a0:a1, None, :]
+            for name in names:
+                np.copyto(values[name], nan32, where=invalid)
+                pieces[name].append(values[name])
+            np.copyto(values["rel_orientation"], nan32, where=~has_direction[nearest][:, :, None])
+            pieces["segment"].append(nearest)
+        out = {name: np.concatenate(parts) if len(parts) > 1 else parts[0] for name, parts in pieces.items()}
+    else:
+        out = {name: np.full((num_agents, kk, num_steps), np.nan, dtype=np.float32) for name in names}
+        out["segment"] = np.zeros((num_agents, kk), dtype=np.int64)
     out["step_valid"] = step_valid
     out["has_reference"] = has_reference
     out["reference_step"] = reference_step.astype(np.int32)
-    out["segment"] = segment
     return out
 
 
@@ -320,7 +346,7 @@ def scene_relative_motion(
     missing = [c for c in _AGENT_COLUMNS if c not in table.column_names]
     if missing:
         raise InputError(f"agents table lacks column(s) {', '.join(missing)}", table="agents")
-    scenario_ids = pc.unique(table.column("scenario_id")).to_pylist()
+    scenario_ids, _ = scenario_codes(table.column("scenario_id"), table="agents")
     if len(scenario_ids) != 1:
         raise InputError(f"expected the agents of one scenario, got {len(scenario_ids)}", table="agents")
     scenario_id = scenario_ids[0]
@@ -334,41 +360,59 @@ def scene_relative_motion(
             segments = segments.scenario(segments.scenario_ids.index(scenario_id))
     else:
         segments = segment_map(map_segments, config.segments, scenario_ids=(scenario_id,))
-    return _scene_from_grid(table, segments, scenario_id, current_step, config, num_steps)
+    grid = _grid(table, num_steps, scenario_id)
+    return _scene_features(
+        grid.columns, table.column("track_id"), 0, grid.num_steps, segments, scenario_id, current_step, config
+    )
 
 
-def _scene_from_grid(
-    table: pa.Table,
+_GRID_COLUMNS = ("track_index", "valid", "x", "y", "heading", "is_target", "is_scored")
+
+
+def _grid(table: pa.Table, num_steps: int | None, scenario_id: str | None) -> AgentGrid:
+    """The (tracks, steps) arrays relative motion reads; only observed columns, never ``gt_*``."""
+    if pa.types.is_dictionary(table.schema.field("scenario_id").type):
+        index = table.schema.get_field_index("scenario_id")
+        table = table.set_column(index, "scenario_id", table.column(index).cast(pa.string()))
+    try:
+        return agent_grid(table.select(["scenario_id", "step", *_GRID_COLUMNS]), _GRID_COLUMNS, num_steps)
+    except RmpdataError as exc:
+        raise InputError(str(exc), table="agents", scenario_id=scenario_id) from exc
+
+
+def _scene_features(
+    columns: Mapping[str, np.ndarray],
+    track_ids: pa.ChunkedArray,
+    first_row: int,
+    num_steps: int,
     segments: MapSegments,
     scenario_id: str,
     current_step: int,
     config: RelativeMotionConfig,
-    num_steps: int | None,
 ) -> RelativeMotion:
-    try:
-        grid = agent_grid(table, ("valid", "x", "y", "heading", "is_target", "is_scored"), num_steps)
-    except RmpdataError as exc:
-        raise InputError(str(exc), table="agents", scenario_id=scenario_id) from exc
-    if not 0 <= current_step < grid.num_steps:
+    """Features of one scenario from its (N, num_steps) grid columns; its rows start at ``first_row``."""
+    if not 0 <= current_step < num_steps:
         raise InputError(
-            f"current_step {current_step} is not in 0..{grid.num_steps - 1}",
+            f"current_step {current_step} is not in 0..{num_steps - 1}",
             table="scenarios",
             scenario_id=scenario_id,
         )
-    first_rows = pa.array(np.arange(grid.num_tracks, dtype=np.int64) * grid.num_steps)
-    track_index = pc.take(table.column("track_index"), first_rows).to_numpy().astype(np.int32)
-    if not np.array_equal(track_index, np.arange(grid.num_tracks)):
+    num_tracks = columns["valid"].shape[0]
+    if not np.array_equal(columns["track_index"][:, 0], np.arange(num_tracks)):
         raise InputError("track_index is not 0..N-1 in row order", table="agents", scenario_id=scenario_id)
-    chosen = _select_tracks(grid["is_target"][:, 0], grid["is_scored"][:, 0], config.agents)
-    track_id = pc.take(table.column("track_id"), pa.array(first_rows.to_numpy()[chosen])).to_numpy(
-        zero_copy_only=False
-    )
+    chosen = _select_tracks(columns["is_target"][:, 0], columns["is_scored"][:, 0], config.agents)
+    rows = first_row + chosen.astype(np.int64) * num_steps
+    taken = pc.take(track_ids, pa.array(rows)).combine_chunks()
+    if pa.types.is_dictionary(taken.type):
+        taken = taken.cast(pa.string())
     steps = slice(0, current_step + 1)
-    positions = np.stack([grid["x"][chosen, steps], grid["y"][chosen, steps]], axis=-1).astype(np.float64)
+    positions = np.stack([columns["x"][chosen, steps], columns["y"][chosen, steps]], axis=-1).astype(
+        np.float64
+    )
     raw = relative_features(
         positions,
-        grid["heading"][chosen, steps].astype(np.float64),
-        grid["valid"][chosen, steps].astype(bool),
+        columns["heading"][chosen, steps].astype(np.float64),
+        columns["valid"][chosen, steps].astype(bool),
         segments.centre,
         segments.direction,
         segments.has_direction,
@@ -379,15 +423,11 @@ def _scene_from_grid(
         scenario_id=scenario_id,
         current_step=int(current_step),
         track_index=chosen.astype(np.int32),
-        track_id=np.asarray(track_id, dtype=object),
+        track_id=np.asarray(taken.to_numpy(zero_copy_only=False), dtype=object),
         has_reference=raw["has_reference"],
         reference_step=raw["reference_step"],
-        segment_index=segments.segment_index[segment].astype(np.int32)
-        if segment.size
-        else segment.astype(np.int32),
-        polyline_index=segments.polyline_index[segment].astype(np.int32)
-        if segment.size
-        else segment.astype(np.int32),
+        segment_index=segments.segment_index[segment].astype(np.int32),
+        polyline_index=segments.polyline_index[segment].astype(np.int32),
         step_valid=raw["step_valid"],
         dx=raw["dx"],
         dy=raw["dy"],
@@ -495,24 +535,47 @@ def relative_motion_tables(
     current_steps = scenarios.column("current_step").to_numpy(zero_copy_only=False)
     num_steps = scenarios.column("num_steps").to_numpy(zero_copy_only=False)
     agents = tables["agents"]
-    try:
-        agent_offsets = scenario_row_slices(agents, scenario_ids)
-    except RmpdataError as exc:
-        raise InputError(str(exc), table="agents") from exc
+    agent_ids, agent_codes = scenario_codes(agents.column("scenario_id"), table="agents")
+    position = {sid: i for i, sid in enumerate(scenario_ids)}
+    unknown = [sid for sid in agent_ids if sid not in position]
+    if unknown:
+        raise InputError(
+            "agents rows name a scenario that is not in the scenarios table", scenario_id=unknown[0]
+        )
+    in_order = np.array([position[sid] for sid in agent_ids], dtype=np.int64)
+    if np.any(np.diff(in_order) < 0):
+        raise InputError("agents rows are not in the order of the scenarios table", table="agents")
+    # Row offsets per scenario of the scenarios table (a scenario without agents has an empty range).
+    row_offsets = np.searchsorted(in_order[agent_codes], np.arange(len(scenario_ids) + 1), side="left")
     segments = segment_map(tables["map"], config.segments, scenario_ids=scenario_ids)
+    uniform = num_steps.size > 0 and np.all(num_steps == num_steps[0])
+    # One grid for the whole batch when every scenario has the same number of steps (the usual case).
+    grid = _grid(agents, int(num_steps[0]), None) if uniform and agents.num_rows else None
     blocks: list[dict[str, Any]] = []
     drops: list[dict[str, Any]] = []
     for index, scenario_id in enumerate(scenario_ids):  # per scenario; the work inside is vectorised
-        start, stop = int(agent_offsets[index]), int(agent_offsets[index + 1])
+        start, stop = int(row_offsets[index]), int(row_offsets[index + 1])
         if stop == start:
             continue
-        result = _scene_from_grid(
-            agents.slice(start, stop - start),
+        steps = int(num_steps[index])
+        if grid is not None:
+            if start % steps or stop % steps:
+                raise InputError(
+                    f"agents rows are not whole {steps}-step tracks", table="agents", scenario_id=scenario_id
+                )
+            t0, t1 = start // steps, stop // steps
+            columns = {name: values[t0:t1] for name, values in grid.columns.items()}
+        else:
+            columns = _grid(agents.slice(start, stop - start), steps, scenario_id).columns
+        result = _scene_features(
+            columns,
+            agents.column("track_id"),
+            start,
+            steps,
             segments.scenario(index),
             scenario_id,
             int(current_steps[index]),
             config,
-            int(num_steps[index]),
         )
         blocks.append(_row_block(result))
         drops.extend(_no_reference_drop(result))
@@ -560,13 +623,18 @@ def compute_part(
     Reads only the columns it needs (never the ``gt_*`` columns of a split).
     """
     dataset = open_dataset(dataset_path)
-    map_schema = pq.read_schema(dataset.files("map")[dataset.parts.index(part)]).names
-    columns = {
-        "scenarios": list(_SCENARIO_COLUMNS),
-        "agents": list(_AGENT_COLUMNS),
-        "map": [c for c in _MAP_COLUMNS if c in map_schema],
-    }
-    tables = dataset.read_part(part, ("scenarios", "agents", "map"), columns=columns)
+    index = dataset.parts.index(part)
+    wanted = {"scenarios": _SCENARIO_COLUMNS, "agents": _AGENT_COLUMNS, "map": _MAP_COLUMNS}
+    tables = {}
+    for name, columns in wanted.items():
+        path = dataset.files(name)[index]
+        file_schema = pq.read_schema(path)
+        present = [c for c in columns if c in file_schema.names]
+        # Strings stay dictionary-encoded: decoding every map point's ids costs more than the features.
+        strings = [c for c in present if pa.types.is_string(file_schema.field(c).type)]
+        tables[name] = pq.read_table(
+            path, columns=present, read_dictionary=strings if name != "scenarios" else None
+        )
     try:
         return relative_motion_tables(tables, RelativeMotionConfig.from_dict(config_dict))
     except InputError as exc:
@@ -620,6 +688,7 @@ def compute_relative_motion(
     *,
     segments: SegmentConfig | None = None,
     progress: bool | None = None,
+    force: bool = False,
 ) -> RelativeMotionSummary:
     """Compute the ``relative_motion`` table of a dataset (or split) and write it into the dataset.
 
@@ -638,6 +707,7 @@ def compute_relative_motion(
         segments: segmentation config (default: :func:`rmpdata.segments.segment_config_for` the
             dataset's source: P 20, G 1 m, Argoverse maps densified to 0.5 m).
         progress: tqdm bar over parts (``None``: only on a terminal).
+        force: recompute even when the table is up to date.
 
     Raises:
         InputError naming the part and scenario when a part's tables are inconsistent (the manifest is
@@ -650,7 +720,7 @@ def compute_relative_motion(
     for required in ("scenarios", "agents", "map"):
         if not dataset.has_table(required):
             raise RmpdataError(f"{dataset.path}: dataset has no {required!r} table")
-    if _up_to_date(dataset, config):
+    if not force and _up_to_date(dataset, config):
         rows = int(dataset.manifest["counts"]["rows"][TABLE])
         return RelativeMotionSummary(dataset.path, config, 0, rows, 0, time.perf_counter() - started, True)
 

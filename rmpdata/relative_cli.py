@@ -60,6 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="interpolate map points so that no edge exceeds this many metres; 'none'; or 'auto' (default: "
         "0.5 for av1/av2 maps, whose polylines are sparse vertex lists, none otherwise)",
     )
+    parser.add_argument("--force", action="store_true", help="recompute even when the table is up to date")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=_run)
 
@@ -77,6 +78,7 @@ def _run(args: argparse.Namespace) -> int:
         workers=args.workers,
         segments=segments,
         progress=False if args.quiet else None,
+        force=args.force,
     )
     print(summary.describe())
     return 0

@@ -130,7 +130,7 @@ class MapSegments:
         centre_z: (S,) float64 mean z of the points that have one (NaN where none has).
         direction: (S,) float64 mean edge direction, radians in [-pi, pi); 0 where undefined.
         has_direction: (S,) bool False for single-point or degenerate segments (direction undefined).
-        points: (M, 2) float64 (x, y) of every point, metres, world frame.
+        point_x, point_y: (M,) float64 x and y of every point, metres, world frame (``points`` stacks them).
         point_segment: (M,) int64 segment (position 0..S-1 in this structure) of every point.
         point_row: (M,) int64 map-table row of every point (for an interpolated point: the row it follows).
         point_is_original: (M,) bool True for points that are map rows, False for interpolated ones.
@@ -152,13 +152,19 @@ class MapSegments:
     centre_z: np.ndarray
     direction: np.ndarray
     has_direction: np.ndarray
-    points: np.ndarray = field(repr=False)
+    point_x: np.ndarray = field(repr=False)
+    point_y: np.ndarray = field(repr=False)
     point_segment: np.ndarray = field(repr=False)
     point_row: np.ndarray = field(repr=False)
     point_is_original: np.ndarray = field(repr=False)
 
     def __len__(self) -> int:
         return int(self.segment_index.shape[0])
+
+    @property
+    def points(self) -> np.ndarray:
+        """(M, 2) float64 (x, y) of every point, metres, world frame."""
+        return np.stack([self.point_x, self.point_y], axis=1)
 
     @property
     def polyline_type(self) -> np.ndarray:
@@ -189,7 +195,8 @@ class MapSegments:
             centre_z=self.centre_z[start:stop],
             direction=self.direction[start:stop],
             has_direction=self.has_direction[start:stop],
-            points=self.points[p0:p1],
+            point_x=self.point_x[p0:p1],
+            point_y=self.point_y[p0:p1],
             point_segment=self.point_segment[p0:p1] - start,
             point_row=self.point_row[p0:p1] - row0,
             point_is_original=self.point_is_original[p0:p1],
@@ -209,7 +216,9 @@ class MapSegments:
     def padded_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Every segment's (x, y) points, padded: ((S, P, 2) float64 metres, 0 where padded; (S, P) bool mask)."""
         indices, mask = self.padded_point_indices()
-        points = self.points[indices] if len(self.points) else np.zeros((*indices.shape, 2))
+        if not len(self.point_x):
+            return np.zeros((*indices.shape, 2)), mask
+        points = np.stack([self.point_x[indices], self.point_y[indices]], axis=-1)
         return np.where(mask[..., None], points, 0.0), mask
 
 
@@ -222,18 +231,43 @@ def _column_numpy(table: pa.Table, name: str, dtype: type) -> np.ndarray:
     return np.asarray(column.to_numpy(), dtype=dtype)
 
 
-def _scenario_codes(scenario_column: pa.ChunkedArray) -> tuple[tuple[str, ...], np.ndarray]:
-    """Scenario ids in first-appearance order and the (M,) int32 code of every row; rows must be grouped."""
-    encoded = pc.dictionary_encode(scenario_column).combine_chunks()
-    dictionary = encoded.dictionary.to_pylist()
-    codes = encoded.indices.to_numpy().astype(np.int32)
-    # dictionary_encode numbers values by first appearance, so grouped rows give non-decreasing codes.
-    if codes.size and np.any(np.diff(codes) < 0):
-        row = int(np.flatnonzero(np.diff(codes) < 0)[0]) + 1
+def scenario_codes(
+    column: pa.ChunkedArray | pa.Array, table: str = "map"
+) -> tuple[tuple[str, ...], np.ndarray]:
+    """Scenario ids in order of appearance and the (M,) int32 position of every row's scenario in them.
+
+    Works on plain or dictionary-encoded string columns (read with ``read_dictionary``: no string is
+    decoded per row). Rows must be grouped by scenario; otherwise ``InputError`` names the first row
+    that breaks the grouping.
+    """
+    if isinstance(column, pa.ChunkedArray):
+        column = column.unify_dictionaries() if pa.types.is_dictionary(column.type) else column
+        column = column.combine_chunks()
+    encoded = column if pa.types.is_dictionary(column.type) else pc.dictionary_encode(column)
+    indices = encoded.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+    if indices.size == 0:
+        return (), np.zeros(0, dtype=np.int32)
+    change = indices[1:] != indices[:-1]
+    starts = np.flatnonzero(np.concatenate([[True], change]))
+    heads = indices[starts]
+    order = np.argsort(heads, kind="stable")
+    repeated = order[1:][heads[order][1:] == heads[order][:-1]]  # runs of a scenario seen before
+    if repeated.size:
+        bad = int(repeated.min())
         raise InputError(
-            "map rows are not grouped by scenario", table="map", row=row, scenario_id=dictionary[codes[row]]
+            "rows are not grouped by scenario",
+            table=table,
+            row=int(starts[bad]),
+            scenario_id=encoded.dictionary[int(heads[bad])].as_py(),
         )
-    return tuple(dictionary), codes
+    codes = np.cumsum(np.concatenate([[0], change])).astype(np.int32)
+    return tuple(encoded.dictionary.take(pa.array(heads)).to_pylist()), codes
+
+
+def _take_strings(column: pa.ChunkedArray, rows: np.ndarray) -> pa.Array:
+    """``column[rows]`` as plain strings (dictionary-encoded columns decoded for these rows only)."""
+    taken = pc.take(column, pa.array(rows)).combine_chunks()
+    return taken.cast(pa.string()) if pa.types.is_dictionary(taken.type) else taken
 
 
 def _type_codes(types: pa.Array, scenario_ids: tuple[str, ...], scenario_of: np.ndarray) -> np.ndarray:
@@ -268,7 +302,8 @@ def _empty_segments(config: SegmentConfig, scenario_ids: tuple[str, ...]) -> Map
         centre_z=np.zeros(0),
         direction=np.zeros(0),
         has_direction=np.zeros(0, dtype=bool),
-        points=np.zeros((0, 2)),
+        point_x=np.zeros(0),
+        point_y=np.zeros(0),
         point_segment=np.zeros(0, dtype=np.int64),
         point_row=np.zeros(0, dtype=np.int64),
         point_is_original=np.zeros(0, dtype=bool),
@@ -336,7 +371,7 @@ def segment_map(
     missing = [c for c in _MAP_COLUMNS if c not in table.column_names]
     if missing:
         raise InputError(f"map table lacks column(s) {', '.join(missing)}", table="map")
-    own_ids, codes = _scenario_codes(table.column("scenario_id"))
+    own_ids, codes = scenario_codes(table.column("scenario_id"))
     if scenario_ids is not None:
         wanted = tuple(str(s) for s in scenario_ids)
         position = {sid: i for i, sid in enumerate(wanted)}
@@ -402,7 +437,7 @@ def segment_map(
 
     # A "run" is a maximal stretch of a polyline without a gap over max_gap_m.
     step_x, step_y = np.diff(x), np.diff(y)
-    step_length = np.hypot(step_x, step_y)
+    step_length = np.sqrt(step_x * step_x + step_y * step_y)
     run_start = np.ones(num_points_total, dtype=bool)
     run_start[1:] = ~same_polyline | (step_length > config.max_gap_m)
     run_first = np.flatnonzero(run_start)
@@ -435,14 +470,18 @@ def segment_map(
     else:
         centre_z = np.full(num_segments, np.nan)
 
-    # Mean of unit edge vectors; an edge belongs to a segment when both its ends do.
-    inner_edge = (point_segment[1:] == point_segment[:-1]) & (step_length > MIN_EDGE_LENGTH_M)
-    edge_segment = point_segment[:-1][inner_edge]
-    unit_x = step_x[inner_edge] / step_length[inner_edge]
-    unit_y = step_y[inner_edge] / step_length[inner_edge]
-    sum_x = np.bincount(edge_segment, weights=unit_x, minlength=num_segments)
-    sum_y = np.bincount(edge_segment, weights=unit_y, minlength=num_segments)
-    num_edges = np.bincount(edge_segment, minlength=num_segments)
+    # Mean of unit edge vectors; an edge belongs to a segment when both its ends do. Edge i joins
+    # points i and i + 1, so segment s owns edges first_point[s] .. first_point[s] + num_points[s] - 2:
+    # a reduceat over first_point sums them once the joining edges weigh 0 (padded to M entries).
+    inner_edge = np.zeros(num_points_total, dtype=bool)
+    inner_edge[:-1] = (point_segment[1:] == point_segment[:-1]) & (step_length > MIN_EDGE_LENGTH_M)
+    unit_x = np.zeros(num_points_total)
+    unit_y = np.zeros(num_points_total)
+    np.divide(step_x, step_length, out=unit_x[:-1], where=inner_edge[:-1])
+    np.divide(step_y, step_length, out=unit_y[:-1], where=inner_edge[:-1])
+    sum_x = np.add.reduceat(unit_x, first_point)
+    sum_y = np.add.reduceat(unit_y, first_point)
+    num_edges = np.add.reduceat(inner_edge.astype(np.int64), first_point)
     resultant = np.hypot(sum_x, sum_y)
     # Edges that cancel out (a segment doubling back on itself) have no meaningful mean direction.
     has_direction = (num_edges > 0) & (resultant > 1e-6 * np.maximum(num_edges, 1))
@@ -455,24 +494,17 @@ def segment_map(
     )
     segment_index = (np.arange(num_segments) - scenario_offsets[segment_scenario]).astype(np.int32)
 
-    take = pa.array(first_row)
     type_code = _type_codes(
-        pc.take(table.column("polyline_type"), take).combine_chunks(), own_ids, segment_scenario
+        _take_strings(table.column("polyline_type"), first_row), own_ids, segment_scenario
     )
     if "subtype" in table.column_names:
         subtype = (
-            pc.take(table.column("subtype"), take)
-            .combine_chunks()
-            .to_numpy(zero_copy_only=False)
-            .astype(object)
+            _take_strings(table.column("subtype"), first_row).to_numpy(zero_copy_only=False).astype(object)
         )
     else:
         subtype = np.full(num_segments, None, dtype=object)
     polyline_id = (
-        pc.take(table.column("polyline_id"), take)
-        .combine_chunks()
-        .to_numpy(zero_copy_only=False)
-        .astype(object)
+        _take_strings(table.column("polyline_id"), first_row).to_numpy(zero_copy_only=False).astype(object)
     )
 
     return MapSegments(
@@ -492,7 +524,8 @@ def segment_map(
         centre_z=centre_z,
         direction=direction,
         has_direction=has_direction,
-        points=np.stack([x, y], axis=1),
+        point_x=x,
+        point_y=y,
         point_segment=point_segment.astype(np.int64),
         point_row=row_of,
         point_is_original=is_original,
