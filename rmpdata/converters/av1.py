@@ -435,7 +435,14 @@ def _validated(
             ),
         )
     )
-    return frame, files, _first_error_per_file(checks, file_of_row, row_in_file, files)
+    errors = _first_error_per_file(checks, file_of_row, row_in_file, files)
+    for code, error in errors.items():
+        if error.reason.endswith("is empty"):
+            # polars fills missing trailing fields with nulls; a short row is the better explanation.
+            structural = _diagnose_csv(files[code], error)
+            if structural.row is not None and structural.row <= (error.row or 0):
+                errors[code] = structural
+    return frame, files, errors
 
 
 def _convert(

@@ -266,7 +266,12 @@ def test_round_trip_synthetic_scenes(tmp_path: Path) -> None:
     valid = joined.filter(pl.col("valid"))
     for a, b in (("x", "x_back"), ("y", "y_back"), ("heading", "heading_back"), ("vx", "vx_back")):
         np.testing.assert_array_equal(valid[a].to_numpy(), valid[b].to_numpy())
-    assert (joined["object_type"] == joined["object_type_back"]).all()
+    expected_type = (
+        pl.when(pl.col("object_type").is_in(list(av2.AV2_OBJECT_TYPES)))
+        .then("object_type")
+        .otherwise(pl.lit("unknown"))
+    )
+    assert (joined.select(expected_type)["object_type"] == joined["object_type_back"]).all()
     assert (joined["category"].str.to_uppercase() == joined["category_back"]).all()
     assert back.filter(pl.col("is_target") & (pl.col("step") == 0)).height == len(folders)
 

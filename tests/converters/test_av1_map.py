@@ -1,0 +1,168 @@
+"""Argoverse 1 city vector-map XML: reader and writer on small files written from the documented format."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rmpdata.converters import av1_map
+from rmpdata.errors import InputError
+
+#: A hand-written map in the layout of argoverse-api's vector_map_loader docstring.
+DOCUMENTED_XML = """<?xml version="1.0" encoding="utf-8"?>
+<ArgoverseVectorMap>
+  <node id="0" x="3168.066310258233" y="1674.663991981186"/>
+  <node id="1" x="3168.0663" y="1680.5" height="12.5"/>
+  <node id="2" x="3170.25" y="1690.0"/>
+  <node id="7" x="-5.0" y="0.25"/>
+  <way lane_id="9604854">
+    <tag k="has_traffic_control" v="True"/>
+    <tag k="turn_direction" v="LEFT"/>
+    <tag k="is_intersection" v="True"/>
+    <tag k="l_neighbor_id" v="None"/>
+    <tag k="r_neighbor_id" v="9604855"/>
+    <nd ref="0"/>
+    <nd ref="1"/>
+    <nd ref="2"/>
+    <tag k="predecessor" v="9608794"/>
+    <tag k="successor" v="9609147"/>
+    <tag k="successor" v="9609148"/>
+  </way>
+  <way lane_id="9604855">
+    <tag k="has_traffic_control" v="False"/>
+    <tag k="turn_direction" v="NONE"/>
+    <tag k="is_intersection" v="False"/>
+    <tag k="l_neighbor_id" v="9604854"/>
+    <tag k="r_neighbor_id" v="None"/>
+    <nd ref="2"/>
+    <nd ref="7"/>
+  </way>
+</ArgoverseVectorMap>
+"""
+
+
+def _write(tmp_path: Path, text: str, name: str = "pruned_argoverse_PIT_10314_vector_map.xml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_reads_the_documented_format(tmp_path: Path) -> None:
+    vector_map = av1_map.read_vector_map(_write(tmp_path, DOCUMENTED_XML))
+    assert vector_map.city == "PIT" and vector_map.num_lanes == 2
+    assert vector_map.lane_ids.tolist() == [9604854, 9604855]
+    assert vector_map.offsets.tolist() == [0, 3, 5]
+    np.testing.assert_array_equal(
+        vector_map.points[:, :2],
+        [
+            [3168.066310258233, 1674.663991981186],
+            [3168.0663, 1680.5],
+            [3170.25, 1690.0],
+            [3170.25, 1690.0],
+            [-5.0, 0.25],
+        ],
+    )
+    assert vector_map.points[1, 2] == 12.5 and np.isnan(vector_map.points[0, 2])
+    assert vector_map.has_traffic_control.tolist() == [True, False]
+    assert vector_map.is_intersection.tolist() == [True, False]
+    assert vector_map.turn_direction.tolist() == ["LEFT", "NONE"]
+    assert vector_map.left_neighbor.tolist() == [-1, 9604854] and vector_map.right_neighbor.tolist() == [
+        9604855,
+        -1,
+    ]
+    assert vector_map.predecessors == ((9608794,), ()) and vector_map.successors == ((9609147, 9609148), ())
+    np.testing.assert_array_equal(vector_map.bboxes[1], [-5.0, 0.25, 3170.25, 1690.0])
+
+
+def test_write_then_read_is_exact(tmp_path: Path) -> None:
+    original = av1_map.read_vector_map(_write(tmp_path, DOCUMENTED_XML))
+    path = av1_map.write_vector_map(original, tmp_path / "out" / av1_map.map_file_name("MIA"))
+    assert path.name == "pruned_argoverse_MIA_10316_vector_map.xml"
+    back = av1_map.read_vector_map(path)
+    assert back.city == "MIA"
+    np.testing.assert_array_equal(back.points, original.points)  # NaN heights stay absent
+    for name in (
+        "lane_ids",
+        "offsets",
+        "has_traffic_control",
+        "is_intersection",
+        "turn_direction",
+        "left_neighbor",
+        "right_neighbor",
+    ):
+        np.testing.assert_array_equal(getattr(back, name), getattr(original, name))
+    assert back.predecessors == original.predecessors and back.successors == original.successors
+    assert av1_map.find_city_map(tmp_path / "out", "MIA") == path
+
+
+def test_cache_sees_a_rewritten_file(tmp_path: Path) -> None:
+    path = _write(tmp_path, DOCUMENTED_XML)
+    assert av1_map.read_vector_map(path).num_lanes == 2
+    text = DOCUMENTED_XML.split('  <way lane_id="9604855">')[0] + "</ArgoverseVectorMap>\n"
+    path.write_text(text + " " * 3)  # a different size, so the cache key changes
+    assert av1_map.read_vector_map(path).num_lanes == 1
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            DOCUMENTED_XML.replace('<nd ref="7"/>', '<nd ref="8"/>'),
+            "lane 9604855 references node 8, which is not defined",
+        ),
+        (DOCUMENTED_XML.replace("</way>\n</Argo", "</wy>\n</Argo"), "malformed XML at line"),
+        (DOCUMENTED_XML.replace('x="-5.0"', 'x="west"'), "node '7' needs an integer id and numeric x, y"),
+        (DOCUMENTED_XML.replace('v="LEFT"', 'v="UP"'), "turn_direction 'UP'"),
+        (DOCUMENTED_XML.replace('<node id="7"', '<node id="2"'), "node id 2 is defined more than once"),
+        (DOCUMENTED_XML.replace('y="0.25"', 'y="nan"'), "node 7 has a non-finite coordinate"),
+        (DOCUMENTED_XML.replace('    <nd ref="2"/>\n    <nd ref="7"/>\n', ""), "lane 9604855 has no nodes"),
+    ],
+)
+def test_bad_maps_name_the_element(tmp_path: Path, text: str, message: str) -> None:
+    path = _write(tmp_path, text)
+    with pytest.raises(InputError, match=message) as info:
+        av1_map.read_vector_map(path)
+    assert info.value.file == str(path.resolve())
+
+
+def test_find_city_map_requires_exactly_one(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="no vector map for city 'MIA'"):
+        av1_map.find_city_map(tmp_path, "MIA")
+    _write(tmp_path, DOCUMENTED_XML, "pruned_argoverse_MIA_1_vector_map.xml")
+    _write(tmp_path, DOCUMENTED_XML, "pruned_argoverse_MIA_2_vector_map.xml")
+    with pytest.raises(InputError, match="2 vector map for city 'MIA'"):
+        av1_map.find_city_map(tmp_path, "MIA")
+
+
+def test_crop_equals_brute_force() -> None:
+    rng = np.random.default_rng(1)
+    counts = rng.integers(2, 12, 400)
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    starts = rng.uniform(-500, 500, (400, 2))
+    steps = rng.normal(0, 3, (int(offsets[-1]), 2))
+    points = (
+        np.repeat(starts, counts, axis=0)
+        + np.cumsum(steps, axis=0)
+        - np.repeat(np.cumsum(steps, axis=0)[offsets[:-1]], counts, axis=0)
+    )
+    vector_map = av1_map.VectorMap(
+        city="PIT",
+        lane_ids=np.arange(400),
+        points=np.column_stack([points, np.full(points.shape[0], np.nan)]),
+        offsets=offsets,
+        has_traffic_control=np.zeros(400, bool),
+        is_intersection=np.zeros(400, bool),
+        turn_direction=np.full(400, "NONE", object),
+        left_neighbor=np.full(400, -1),
+        right_neighbor=np.full(400, -1),
+        predecessors=((),) * 400,
+        successors=((),) * 400,
+    )
+    positions = np.cumsum(rng.normal(0, 2, (300, 2)), axis=0)
+    for radius in (5.0, 37.5, 100.0, 250.0):
+        distance = np.sqrt(((points[:, None, :] - positions[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+        expected = np.flatnonzero(np.maximum.reduceat(distance <= radius, offsets[:-1]))
+        np.testing.assert_array_equal(av1_map.crop_lanes(vector_map, positions, radius, chunk=97), expected)
+    assert av1_map.crop_lanes(vector_map, np.zeros((0, 2)), 10.0).size == 0
