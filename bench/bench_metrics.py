@@ -47,41 +47,45 @@ WOMD_VALIDATION_SCENARIOS = 44_097
 BATCH = 1000
 
 
-def run_vectorised(num_scenarios: int, config: WaymoMetricsConfig) -> tuple[float, float, int, int, dict]:
-    """Score the whole set batch by batch; returns (scoring s, generation s, objects, tracks, result)."""
+def run_vectorised(
+    num_scenarios: int, config: WaymoMetricsConfig
+) -> tuple[float, float, float, int, int, dict]:
+    """Score the whole set batch by batch: (scoring wall s, scoring CPU s, generation s, objects, tracks, result)."""
     accumulator = WaymoAccumulator(config)
-    scoring = generation = 0.0
+    scoring = generation = cpu = 0.0
     objects = tracks = 0
     for b, start in enumerate(range(0, num_scenarios, BATCH)):
         n = min(BATCH, num_scenarios - start)
         t0 = time.perf_counter()
         gt, preds = synthetic_waymo_batch(n, 1000 + b, config)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         accumulator.add(score_samples(gt, preds, config))
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         generation += t1 - t0
         scoring += t2 - t1
+        cpu += c2 - c1
         objects += preds.num_samples
         tracks += gt.num_tracks
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = accumulator.result().to_dict()
     scoring += time.perf_counter() - t0
-    return scoring, generation, objects, tracks, result
+    cpu += time.process_time() - c0
+    return scoring, cpu, generation, objects, tracks, result
 
 
-def run_loop_subset(num_scenarios: int, config: WaymoMetricsConfig) -> tuple[float, float, float]:
-    """Loop baseline and vectorised on the same subset: (loop s, vectorised s, max abs difference)."""
+def run_loop_subset(num_scenarios: int, config: WaymoMetricsConfig) -> tuple[float, float, float, float]:
+    """Loop baseline and vectorised on the same subset: (loop wall s, loop CPU s, vectorised s, max difference)."""
     gt, preds = synthetic_waymo_batch(num_scenarios, 7, config)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     expected = reference_waymo_metrics(gt, preds, config)
-    loop_s = time.perf_counter() - t0
+    loop_s, loop_cpu = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     accumulator = WaymoAccumulator(config)
     accumulator.add(score_samples(gt, preds, config))
     got = accumulator.result().to_dict()["breakdowns"]
     vec_s = time.perf_counter() - t0
     diff = max(abs(got[k][name] - v) for k, row in expected.items() for name, v in row.items())
-    return loop_s, vec_s, diff
+    return loop_s, loop_cpu, vec_s, diff
 
 
 def run_from_files(num_scenarios: int) -> float:
@@ -114,10 +118,11 @@ def main() -> None:
         f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}, one core"
     )
 
-    scoring, generation, objects, tracks, result = run_vectorised(full, config)
+    scoring, cpu, generation, objects, tracks, result = run_vectorised(full, config)
     print(
         f"vectorised: {full} scenarios, {objects} predicted objects x 6 modes, {tracks} tracks: "
-        f"{scoring:.2f} s scoring ({full / scoring:,.0f} scenarios/s; generation {generation:.1f} s, not timed)"
+        f"{scoring:.2f} s wall, {cpu:.2f} s CPU ({full / scoring:,.0f} scenarios/s; generation {generation:.1f} s, "
+        "not timed)"
     )
     averages = result["averages"]
     print("  averages: " + ", ".join(f"{k} {v:.4f}" for k, v in averages.items()))

@@ -174,7 +174,10 @@ def reference_waymo_metrics(
     k_max = config.max_predictions
     per_step = [s.measurement_step for s in config.step_configurations]
     stats: dict[tuple[int, int], dict] = {}
-    n_tracks = gt.valid.shape[0]
+    # Tracks of each scenario (the op loops over the scenario's own tracks).
+    scenario_tracks: dict[int, list[int]] = {}
+    for o in range(gt.valid.shape[0]):
+        scenario_tracks.setdefault(int(gt.scenario_index[o]), []).append(o)
     for a in range(preds.track.shape[0]):
         row = int(preds.track[a])
         otype = int(gt.object_type[row])
@@ -254,8 +257,8 @@ def reference_waymo_metrics(
                     else:
                         h = (a1 + a2) / 2
                 box = (path[p][0], path[p][1], h, float(gt.length[row, 1 + p]), float(gt.width[row, 1 + p]))
-                for o in range(n_tracks):
-                    if gt.scenario_index[o] != gt.scenario_index[row] or o == row or not gt.valid[o, 0]:
+                for o in scenario_tracks[int(gt.scenario_index[row])]:
+                    if o == row or not gt.valid[o, 0]:
                         continue
                     if not gt.valid[o, 1 + p]:
                         continue
