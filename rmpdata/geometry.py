@@ -241,3 +241,35 @@ def heading_from_velocity(
     source = np.where(earlier_ok, earlier, np.where(later_ok, later, -1))
     heading = np.where(valid & (source >= 0), raw[np.maximum(source, 0)], np.nan)
     return heading
+
+
+def fill_undefined_heading(
+    heading: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray, track_start: np.ndarray
+) -> np.ndarray:
+    """Give every valid row a heading: where ``heading`` is NaN, use the direction of the run's net motion.
+
+    A run of consecutive valid rows that never moved fast enough for :func:`heading_from_velocity`
+    (a parked car, a pedestrian standing) takes the direction from its first to its last position;
+    a run with no net displacement (a single observation, or no motion at all) gets 0. These values
+    say nothing about the object's real orientation; they exist because the schema requires a finite
+    heading on valid rows. Row layout as in :func:`finite_difference_velocity`.
+
+    Returns:
+        (R,) float64 radians in ``[-pi, pi)``, NaN exactly where ``valid`` is false.
+    """
+    valid = np.asarray(valid, dtype=bool)
+    out = np.where(valid, heading, np.nan)
+    missing = valid & ~np.isfinite(out)
+    if not missing.any():
+        return out
+    run_start = valid & (track_start | ~np.concatenate([[False], valid[:-1]]))
+    run_id = np.cumsum(run_start) - 1
+    rows = np.flatnonzero(valid)
+    first = np.flatnonzero(run_start)
+    last = np.zeros(first.size, dtype=np.int64)
+    np.maximum.at(last, run_id[rows], rows)
+    dx = x[last] - x[first]
+    dy = y[last] - y[first]
+    net = np.where(np.hypot(dx, dy) > 0, wrap_angle(np.arctan2(dy, dx)), 0.0)
+    out[missing] = net[run_id[missing]]
+    return out

@@ -14,8 +14,10 @@ id comes first). ``OBJECT_TYPE`` goes to ``source_type``; ``AV`` -> ``is_sdc``; 
 Velocity and heading are *derived* (the format has neither): finite differences over the real time
 stamps (central inside a run of consecutive observed steps, one-sided at its ends, undefined for a
 lone observation), heading = direction of the velocity where the speed is at least
-``heading_min_speed`` and held from the nearest faster step of the run below it. The manifest's
-config says so.
+``heading_min_speed`` and held from the nearest faster step of the run below it; a run that is never
+that fast takes the direction of its net displacement (0 when there is none, e.g. a lone
+observation), because the schema requires a finite heading on valid rows. The manifest's config says
+so.
 
 Map: with ``map_dir`` (the folder of ``pruned_argoverse_<CITY>_<id>_vector_map.xml``) every scenario
 gets the ``lane_center`` polylines of its city with a vertex within ``map_radius`` metres of an agent
@@ -137,7 +139,7 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
     derived = (
         "heading, vx, vy derived by finite differences over the real timestamps (central within a run of "
         "consecutive observed steps, one-sided at its ends; heading = velocity direction, held below "
-        f"{opts.heading_min_speed} m/s)"
+        f"{opts.heading_min_speed} m/s; a run never that fast takes its net-displacement direction, or 0)"
     )
     if opts.map_dir is None:
         map_config: Any = "none"
@@ -487,6 +489,7 @@ def _convert(
     track_start[track_row_start] = True
     vx, vy = geometry.finite_difference_velocity(x, y, t, valid, track_start)
     heading = geometry.heading_from_velocity(vx, vy, valid, track_start, opts.heading_min_speed)
+    heading = geometry.fill_undefined_heading(heading, x, y, valid, track_start)
 
     _, first_row_of_track = np.unique(global_track, return_index=True)
     track_ids = frame["TRACK_ID"].to_numpy()[first_row_of_track].astype(object)

@@ -16,6 +16,7 @@ from rmpdata.converters.argoverse_writers import write_av1_city_maps, write_av1_
 from rmpdata.dataset import open_dataset
 from rmpdata.errors import InputError
 from rmpdata.info import dataset_info
+from rmpdata.validate import validate
 
 HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME\n"
 AV_ID = "00000000-0000-0000-0000-000000000000"
@@ -121,8 +122,9 @@ def test_derived_velocity_and_heading_on_exact_motion(tmp_path: Path) -> None:
     np.testing.assert_allclose(target["heading"].to_numpy(), np.arctan2(-4.0, 3.0), rtol=1e-6)
     parked = agents.filter(pl.col("source_type") == "OTHERS")
     assert parked["valid"].to_list()[5] is False and parked["vx"][5] is None
-    # Below heading_min_speed the heading is undefined when the run never moves fast.
-    assert parked["heading"].null_count() == parked.height
+    # A run that never moves fast takes the direction of its net displacement (here: east).
+    assert parked["heading"].null_count() == 1  # only the invalid row
+    np.testing.assert_allclose(parked.filter(pl.col("valid"))["heading"].to_numpy(), 0.0, atol=1e-6)
     sdc = agents.filter(pl.col("is_sdc"))
     np.testing.assert_allclose(sdc["heading"].to_numpy(), 0.0, atol=1e-6)
     scenario = pl.from_arrow(tables["scenarios"]).row(0, named=True)
@@ -136,6 +138,7 @@ def test_config_and_info_say_there_is_no_map(tmp_path: Path) -> None:
     _write_csv(tmp_path / "in" / "1.csv", _sequence_rows())
     summary = convert("av1", [str(tmp_path / "in")], str(tmp_path / "out"), progress=False)
     assert summary.ok
+    assert validate(tmp_path / "out") == []
     manifest = open_dataset(tmp_path / "out").manifest
     assert manifest["config"]["map"] == "none"
     assert set(manifest["config"]["derived_columns"]) == {"heading", "vx", "vy"}
@@ -158,6 +161,7 @@ def test_round_trip_synthetic_scenes_with_a_city_map(tmp_path: Path) -> None:
     options = {"map_dir": str(tmp_path / "maps"), "map_radius": 10_000.0}
     summary = convert("av1", [str(tmp_path / "data")], str(tmp_path / "out"), options=options, progress=False)
     assert summary.ok and len(files) == 1
+    assert validate(tmp_path / "out") == []
     dataset = open_dataset(tmp_path / "out")
     back = dataset.agents.collect()
     source = pl.from_arrow(scenes["agents"])

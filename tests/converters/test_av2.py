@@ -19,6 +19,7 @@ from rmpdata.converters.argoverse_writers import write_av2_scenarios
 from rmpdata.dataset import open_dataset
 from rmpdata.errors import InputError
 from rmpdata.stage import PartTask
+from rmpdata.validate import validate
 
 SCENARIO_ID = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 
@@ -233,6 +234,7 @@ def test_plan_and_convert_a_split_folder(tmp_path: Path, scenario_dir: Path) -> 
     assert len(tasks[0].inputs) == 2 and tasks[0].size_bytes > 0
     summary = convert("av2", [str(split)], str(tmp_path / "out"), progress=False)
     assert summary.ok
+    assert validate(tmp_path / "out") == []
     dataset = open_dataset(tmp_path / "out")
     scenarios = dataset.scenarios.collect()
     assert scenarios["split"].to_list() == ["val"] and scenarios["num_agents"].to_list() == [58]

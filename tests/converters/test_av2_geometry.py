@@ -73,3 +73,15 @@ def test_finite_differences_and_held_heading() -> None:
     np.testing.assert_allclose(heading[:3], 0.0)
     # The parked rows take the heading of the first fast row of their run (north).
     np.testing.assert_allclose(heading[6:], np.pi / 2, atol=1e-12)
+
+
+def test_fill_undefined_heading_uses_net_motion_or_zero() -> None:
+    heading = np.array([np.nan, np.nan, np.nan, 1.0, np.nan, np.nan])
+    x = np.array([0.0, 0.0, 0.0, 5.0, 2.0, 2.0])
+    y = np.array([0.0, 0.1, 0.2, 5.0, 3.0, 3.0])
+    valid = np.array([True, True, True, True, False, True])
+    start = np.array([True, False, False, False, False, False])
+    out = geometry.fill_undefined_heading(heading, x, y, valid, start)
+    # Rows 0..3 are one run: row 3 keeps its heading, the others take the run's net direction.
+    np.testing.assert_allclose(out[:3], np.arctan2(5.0, 5.0))
+    assert out[3] == 1.0 and np.isnan(out[4]) and out[5] == 0.0  # a lone observation gets 0
