@@ -32,6 +32,8 @@ from rmpdata.masking.generators import observed_span, selected_tracks
 from rmpdata.schema import OBJECT_TYPES
 
 MIN_TRACKS = 20
+#: Samples a (type, span) cell needs before its own histogram is used.
+MIN_CELL = 10
 _READ_COLUMNS = (
     "scenario_id",
     "track_id",
@@ -49,26 +51,36 @@ _READ_COLUMNS = (
 class ObservationProfile:
     """Histograms of a reference population, per object type code.
 
-    Attributes:
+    Attributes (K = len(OBJECT_TYPES) + 1 type codes, S = H - 1 interior spans 0 .. H - 2):
         history_steps: H of the reference.
-        tracks: (K,) int64 agents per type (K = len(OBJECT_TYPES) + 1).
+        tracks: (K,) int64 agents per type.
         lengths: (K, H + 1) int64 counts of ``H - first observed step``.
-        gap_counts: (K, H) int64 counts of interior gaps per agent.
-        gap_lengths: (K, H) int64 counts of interior gap lengths.
+        span_tracks: (K, S) int64 agents per interior span (steps strictly between first and last observed).
+        span_gap_counts: (K, S, H) int64 counts of the number of interior gaps, per span.
+        span_gap_lengths: (K, S, H) int64 counts of interior gap lengths, per span.
     """
 
     history_steps: int
     tracks: np.ndarray
     lengths: np.ndarray
-    gap_counts: np.ndarray
-    gap_lengths: np.ndarray
+    span_tracks: np.ndarray
+    span_gap_counts: np.ndarray
+    span_gap_lengths: np.ndarray
 
     @classmethod
     def empty(cls, history_steps: int) -> ObservationProfile:
         k = len(OBJECT_TYPES) + 1
         h = history_steps
+        s = max(h - 1, 1)
         z = np.zeros
-        return cls(h, z(k, np.int64), z((k, h + 1), np.int64), z((k, h), np.int64), z((k, h), np.int64))
+        return cls(
+            h,
+            z(k, np.int64),
+            z((k, h + 1), np.int64),
+            z((k, s), np.int64),
+            z((k, s, h), np.int64),
+            z((k, s, h), np.int64),
+        )
 
 
 def selected_keep_current(config: GeneratorConfig) -> bool:
@@ -121,12 +133,14 @@ def _add_to_profile(profile: ObservationProfile, batch: TrackBatch, config: Gene
         population &= batch.valid[:, -1]
     valid = batch.valid[population]
     codes = batch.type_code[population].astype(np.int64)
-    first, _, _ = observed_span(valid)
+    first, last, _ = observed_span(valid)
+    span = np.clip(last - first - 1, 0, profile.span_tracks.shape[1] - 1)
     profile.tracks += np.bincount(codes, minlength=profile.tracks.size)
     np.add.at(profile.lengths, (codes, h - first), 1)
+    np.add.at(profile.span_tracks, (codes, span), 1)
     count, gap_rows, gap_len = interior_gaps(valid)
-    np.add.at(profile.gap_counts, (codes, count), 1)
-    np.add.at(profile.gap_lengths, (codes[gap_rows], gap_len), 1)
+    np.add.at(profile.span_gap_counts, (codes, span, count), 1)
+    np.add.at(profile.span_gap_lengths, (codes[gap_rows], span[gap_rows], gap_len), 1)
 
 
 def _categorical(counts: np.ndarray, field: str) -> IntDistribution:
@@ -134,17 +148,44 @@ def _categorical(counts: np.ndarray, field: str) -> IntDistribution:
     return IntDistribution.categorical(values, counts[values].astype(np.float64), field=field)
 
 
+def _span_distributions(
+    own: np.ndarray, pooled: np.ndarray, field: str, fallback: IntDistribution
+) -> tuple[IntDistribution, ...]:
+    """One distribution per span from (S, H) histograms: the type's own where it has ``MIN_CELL``
+    samples, else all types', else the type's histogram over all spans, else ``fallback``."""
+    marginal = own.sum(axis=0)
+    out = []
+    for w in range(own.shape[0]):
+        if own[w].sum() >= MIN_CELL:
+            out.append(_categorical(own[w], f"{field}[{w}]"))
+        elif pooled[w].sum() >= MIN_CELL:
+            out.append(_categorical(pooled[w], f"{field}[{w}]"))
+        elif marginal.sum() > 0:
+            out.append(_categorical(marginal, field))
+        else:
+            out.append(fallback)
+    return tuple(out)
+
+
 def _fitted(
-    config: GeneratorConfig, counts: dict[str, np.ndarray], types: tuple[str, ...]
+    config: GeneratorConfig, profile: ObservationProfile, codes: list[int], types: tuple[str, ...]
 ) -> GeneratorConfig:
+    """``config`` fitted to the reference agents of type ``codes`` (pooled when several)."""
     changes: dict[str, Any] = {"types": types, "calibrate": False}
     if isinstance(config, Truncate):
-        changes["length"] = _categorical(counts["lengths"], "length")
+        changes["length"] = _categorical(profile.lengths[codes].sum(axis=0), "length")
     elif isinstance(config, Occlusion):
-        changes["gap_count"] = _categorical(counts["gap_counts"], "gap_count")
-        gap_lengths = counts["gap_lengths"]
+        counts = profile.span_gap_counts[codes].sum(axis=0)
+        lengths = profile.span_gap_lengths[codes].sum(axis=0)
+        changes["gap_count"] = _categorical(counts.sum(axis=0), "gap_count")
         changes["gap_length"] = (
-            _categorical(gap_lengths, "gap_length") if gap_lengths.any() else config.gap_length
+            _categorical(lengths.sum(axis=0), "gap_length") if lengths.any() else config.gap_length
+        )
+        changes["gap_count_by_span"] = _span_distributions(
+            counts, profile.span_gap_counts.sum(axis=0), "gap_count_by_span", changes["gap_count"]
+        )
+        changes["gap_length_by_span"] = _span_distributions(
+            lengths, profile.span_gap_lengths.sum(axis=0), "gap_length_by_span", changes["gap_length"]
         )
     return dataclasses.replace(config, **changes)
 
@@ -159,21 +200,11 @@ def calibrate_generator(
     info: dict[str, Any] = {}
     for type_name in fitted_types:
         code = OBJECT_TYPES.index(type_name)
-        counts = {
-            "lengths": profile.lengths[code],
-            "gap_counts": profile.gap_counts[code],
-            "gap_lengths": profile.gap_lengths[code],
-        }
-        out.append(_fitted(config, counts, (type_name,)))
+        out.append(_fitted(config, profile, [code], (type_name,)))
         info[type_name] = int(profile.tracks[code])
     rest = tuple(t for t in wanted if t not in fitted_types)
     if rest:
-        pooled = {
-            "lengths": profile.lengths.sum(0),
-            "gap_counts": profile.gap_counts.sum(0),
-            "gap_lengths": profile.gap_lengths.sum(0),
-        }
-        out.append(_fitted(config, pooled, rest))
+        out.append(_fitted(config, profile, list(range(profile.tracks.size)), rest))
         info["pooled(" + ",".join(rest) + ")"] = int(profile.tracks.sum())
     return out, info
 

@@ -86,7 +86,10 @@ class GeneratorConfig:
             if isinstance(value, IntDistribution):
                 value = value.to_json()
             elif isinstance(value, tuple):
-                value = [list(v) if isinstance(v, tuple) else v for v in value]
+                value = [
+                    v.to_json() if isinstance(v, IntDistribution) else list(v) if isinstance(v, tuple) else v
+                    for v in value
+                ]
             out[f.name] = value
         return out
 
@@ -144,27 +147,47 @@ class Occlusion(GeneratorConfig):
     ``gap_count`` gaps per track (integer or distribution, >= 0) of ``gap_length`` steps each (>= 1),
     placed without overlap and at least one observed step apart; gaps that do not fit are left out
     (the realised figures count what was placed). ``calibrate`` as for :class:`Truncate`.
+
+    ``gap_count_by_span`` / ``gap_length_by_span`` (optional lists of distributions) condition the
+    draws on the track's interior span ``W`` (observed steps strictly between its first and last
+    observed step, 0 .. history - 2): entry ``min(W, len - 1)`` is used instead of ``gap_count`` /
+    ``gap_length``. Calibration fills them, because longer observed stretches hold more gaps.
     """
 
     name: ClassVar[str] = "occlusion"
     gap_count: IntDistribution = field(default_factory=lambda: IntDistribution.fixed(1))
     gap_length: IntDistribution = field(default_factory=lambda: IntDistribution.fixed(2))
+    gap_count_by_span: tuple[IntDistribution, ...] = ()
+    gap_length_by_span: tuple[IntDistribution, ...] = ()
     calibrate: bool = False
+
+    def count_distributions(self) -> tuple[IntDistribution, ...]:
+        return self.gap_count_by_span or (self.gap_count,)
+
+    def length_distributions(self) -> tuple[IntDistribution, ...]:
+        return self.gap_length_by_span or (self.gap_length,)
+
+    @property
+    def max_gaps(self) -> int:
+        return max(d.max for d in self.count_distributions())
 
     def check(self, where: str) -> None:
         super().check(where)
-        if self.gap_count.min < 0:
-            raise ConfigError(f"{where}: gap_count must be >= 0, got {self.gap_count.min}")
-        if self.gap_count.max > 64:
-            raise ConfigError(f"{where}: gap_count must be <= 64, got {self.gap_count.max}")
-        if self.gap_length.min < 1:
-            raise ConfigError(f"{where}: gap_length must be >= 1, got {self.gap_length.min}")
+        for d in self.count_distributions():
+            if d.min < 0:
+                raise ConfigError(f"{where}: gap_count must be >= 0, got {d.min}")
+            if d.max > 64:
+                raise ConfigError(f"{where}: gap_count must be <= 64, got {d.max}")
+        for d in self.length_distributions():
+            if d.min < 1:
+                raise ConfigError(f"{where}: gap_length must be >= 1, got {d.min}")
 
     def check_history(self, history_steps: int, where: str) -> None:
         # An interior gap leaves an observed step on each side.
-        if self.gap_length.max > history_steps - 2:
+        longest = max(d.max for d in self.length_distributions())
+        if longest > history_steps - 2:
             raise ConfigError(
-                f"{where}: gap_length {self.gap_length.max} is longer than the history allows "
+                f"{where}: gap_length {longest} is longer than the history allows "
                 f"({history_steps} steps: an interior gap is at most {history_steps - 2})"
             )
 
@@ -277,6 +300,10 @@ def generator_from_dict(spec: dict[str, Any], where: str) -> GeneratorConfig:
         try:
             if isinstance(default, IntDistribution):
                 value = IntDistribution.parse(value, field=key)
+            elif key.endswith("_by_span"):
+                if not isinstance(value, list):
+                    raise ConfigError(f"{where}: {key} must be a list of distributions")
+                value = tuple(IntDistribution.parse(v, field=f"{key}[{i}]") for i, v in enumerate(value))
             elif key == "types":
                 if isinstance(value, str):
                     value = [value]

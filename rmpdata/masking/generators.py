@@ -109,21 +109,33 @@ def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return first.astype(np.int64), last.astype(np.int64), any_obs
 
 
+def _sample_by_span(distributions: tuple, span: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Sample ``u`` (n, k) with distribution ``distributions[min(span, len - 1)]`` per row."""
+    if len(distributions) == 1:
+        return distributions[0].sample(u)
+    which = np.minimum(span, len(distributions) - 1)
+    out = np.zeros(u.shape, dtype=np.int64)
+    for w in np.unique(which):  # loop over span values (<= history), vectorised over tracks
+        rows = which == w
+        out[rows] = distributions[w].sample(u[rows])
+    return out
+
+
 def occlusion(batch: TrackBatch, config: Occlusion, stream: np.uint64) -> None:
     """Place ``gap_count`` non-overlapping gaps of ``gap_length`` steps strictly between the first and
     last observed history step of each selected track (at least one observed step between gaps)."""
     selected = selected_tracks(batch, config)
-    max_gaps = config.gap_count.max
+    max_gaps = config.max_gaps
     if max_gaps == 0 or not selected.any():
         return
     idx = np.flatnonzero(selected)
     keys = batch.keys[idx]
     draws = hashing.uniform(keys, stream, hashing.track_counters(1 + 2 * max_gaps))
-    count = config.gap_count.sample(draws[:, 0])
-    lengths = config.gap_length.sample(draws[:, 1 : 1 + max_gaps])  # (n, G)
     valid = batch.valid[idx]
     first, last, _ = observed_span(valid)
     interior = np.maximum(last - first - 1, 0)
+    count = _sample_by_span(config.count_distributions(), interior, draws[:, :1])[:, 0]
+    lengths = _sample_by_span(config.length_distributions(), interior, draws[:, 1 : 1 + max_gaps])  # (n, G)
     # Steps needed by the first j+1 gaps: their lengths plus one observed step between neighbours.
     need = np.cumsum(lengths, axis=1) + np.arange(max_gaps)[None, :]
     fits = (need <= interior[:, None]) & (np.arange(max_gaps)[None, :] < count[:, None])
