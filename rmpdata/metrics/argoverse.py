@@ -10,7 +10,8 @@ A1-A3.
 AV2 multi-agent ("worlds"): every scored actor (SCORED + FOCAL) has K modes that share one probability
 per scenario and mode; the best world has the lowest mean FDE over the scenario's scored actors;
 avgMinFDE/avgMinADE are that world's mean FDE/ADE averaged over scenarios, actorMR the fraction of all
-scored actors whose FDE in their scenario's best world exceeds 2.0 m, avgBrierMinFDE adds (1 - p_world)^2.
+scored actors whose FDE in their scenario's best world exceeds 2.0 m, actorCR the fraction that come
+within 1 m of another scored actor in that world, avgBrierMinFDE adds (1 - p_world)^2.
 
 Arrays: ``A`` agents, ``M`` submitted modes, ``K`` kept modes, ``T`` future steps (60 for AV2 at 10 Hz,
 30 for AV1), metres.
@@ -190,7 +191,9 @@ class WorldScores:
     """Per-scenario and per-actor values of the multi-agent evaluation for one K.
 
     Attributes: best_world (S,) index into the submitted modes; avg_min_fde, avg_min_ade,
-    brier_avg_min_fde, world_probability (S,); actor_miss (n,) 0/1 in the best world.
+    brier_avg_min_fde, world_probability (S,); actor_miss (n,) 0/1 in the best world; actor_collision
+    (n,) 0/1: the actor comes strictly within 1 m of another scored actor of its scenario at the same
+    step in the best world (``compute_world_collisions``).
     """
 
     k: int
@@ -200,6 +203,38 @@ class WorldScores:
     world_probability: np.ndarray
     brier_avg_min_fde: np.ndarray
     actor_miss: np.ndarray
+    actor_collision: np.ndarray
+
+
+COLLISION_THRESHOLD_M = 1.0
+
+
+def actor_collisions(
+    trajectories: np.ndarray, actor_scenario: np.ndarray, threshold_m: float = 1.0
+) -> np.ndarray:
+    """Whether each actor comes strictly within ``threshold_m`` of another actor of its scenario.
+
+    Args:
+        trajectories: (n, T, 2) one trajectory per actor (its scenario's chosen world).
+        actor_scenario: (n,) scenario index, non-decreasing.
+    Returns:
+        (n,) bool.
+    """
+    n = actor_scenario.size
+    out = np.zeros(n, dtype=bool)
+    if n < 2:
+        return out
+    first = np.searchsorted(actor_scenario, actor_scenario, side="left")
+    count = np.searchsorted(actor_scenario, actor_scenario, side="right") - first
+    # Every ordered pair (i, j) of actors of one scenario.
+    i = np.repeat(np.arange(n), count)
+    j = np.repeat(first, count) + (np.arange(i.size) - np.repeat(np.cumsum(count) - count, count))
+    other = i != j
+    i, j = i[other], j[other]
+    d = trajectories[i] - trajectories[j]
+    close = (np.hypot(d[..., 0], d[..., 1]) < threshold_m).any(axis=1)
+    out[i[close]] = True
+    return out
 
 
 def world_scores(
@@ -239,9 +274,10 @@ def world_scores(
     best = np.argmin(np.where(kept, mean_fde, np.inf), axis=1)
     rows = np.arange(num_scenarios)
     p = renormalised[rows, best] if renormalised is not None else np.full(num_scenarios, np.nan)
-    actor_miss = (fde[np.arange(fde.shape[0]), best[actor_scenario]] > config.miss_threshold_m).astype(
-        np.float64
-    )
+    actors = np.arange(fde.shape[0])
+    actor_miss = (fde[actors, best[actor_scenario]] > config.miss_threshold_m).astype(np.float64)
+    best_paths = chosen[actors, best[actor_scenario]]
+    collision = actor_collisions(best_paths, actor_scenario, COLLISION_THRESHOLD_M).astype(np.float64)
     return WorldScores(
         k=k,
         best_world=index[rows, best],
@@ -250,6 +286,7 @@ def world_scores(
         world_probability=p,
         brier_avg_min_fde=mean_fde[rows, best] + (1.0 - p) ** 2,
         actor_miss=actor_miss,
+        actor_collision=collision,
     )
 
 
@@ -287,6 +324,7 @@ class ArgoverseAccumulator:
         self._add(f"avgMinADE_{scores.k}", scores.avg_min_ade)
         self._add(f"avgBrierMinFDE_{scores.k}", scores.brier_avg_min_fde)
         self._add(f"actorMR_{scores.k}", scores.actor_miss)
+        self._add(f"actorCR_{scores.k}", scores.actor_collision)
 
     def result(self) -> dict[str, object]:
         """``{"metric": ..., "values": {name: mean}, "counts": {name: n}}``; names like ``brier-minFDE_6``."""

@@ -57,6 +57,7 @@ def test_world_metrics_match_av2(av2_module):
     actors_per_scenario = [3, 1, 5, 2]
     n = sum(actors_per_scenario)
     pred, gt, _ = random_case(rng, n)
+    pred[1, :, 20] = pred[0, :, 20] + 0.5  # actors 0 and 1 come within 1 m in every world
     world_p = rng.dirichlet(np.ones(6), len(actors_per_scenario))
     actor_scenario = np.repeat(np.arange(len(actors_per_scenario)), actors_per_scenario)
     s = world_scores(pred, gt, actor_scenario, 4, world_p, np.ones((4, 6), bool), 6)

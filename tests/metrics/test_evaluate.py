@@ -355,7 +355,9 @@ def test_evaluate_av2_multi_agent_worlds(av2_case):
     owner = np.repeat(first, np.diff(np.concatenate((first, [len(sid)]))))
     world_prob = prob[owner]
     result = evaluate(predictions_table(sid, tid, xy, world_prob), root / "ds", "av2-multi")
-    assert {"avgMinFDE_6", "actorMR_6", "avgBrierMinFDE_6", "avgMinFDE_1"} <= set(result["values"])
+    assert {"avgMinFDE_6", "actorMR_6", "actorCR_6", "avgBrierMinFDE_6", "avgMinFDE_1"} <= set(
+        result["values"]
+    )
     assert result["values"]["avgMinFDE_6"] <= result["values"]["avgMinFDE_1"]
     with pytest.raises(InputError, match="same world probabilities"):
         evaluate(predictions_table(sid, tid, xy, prob), root / "ds", "av2-multi")

@@ -47,8 +47,14 @@ def test_ground_truth_as_prediction_on_real_womd(womd_dataset):
     vehicle, pedestrian = result["breakdowns"]["TYPE_VEHICLE_15"], result["breakdowns"]["TYPE_PEDESTRIAN_15"]
     assert vehicle["num_samples"] == 2 and pedestrian["num_samples"] == 1
     for row in (vehicle, pedestrian):
-        assert row["min_ade"] == pytest.approx(0.0, abs=1e-4) and row["min_fde"] == pytest.approx(0.0, abs=1e-4)
-        assert row["miss_rate"] == 0.0 and row["map"] == pytest.approx(1.0) and row["soft_map"] == pytest.approx(1.0)
+        assert row["min_ade"] == pytest.approx(0.0, abs=1e-4) and row["min_fde"] == pytest.approx(
+            0.0, abs=1e-4
+        )
+        assert (
+            row["miss_rate"] == 0.0
+            and row["map"] == pytest.approx(1.0)
+            and row["soft_map"] == pytest.approx(1.0)
+        )
     assert result["breakdowns"]["TYPE_CYCLIST_5"]["num_samples"] == 0
 
 
