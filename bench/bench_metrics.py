@@ -127,18 +127,22 @@ def main() -> None:
     averages = result["averages"]
     print("  averages: " + ", ".join(f"{k} {v:.4f}" for k, v in averages.items()))
 
-    loop_s, vec_s, diff = run_loop_subset(loop_n, config)
+    loop_s, loop_cpu, vec_s, diff = run_loop_subset(loop_n, config)
     per_scenario_loop = loop_s / loop_n
-    per_scenario_vec = scoring / full
     print(
-        f"loop baseline: {loop_n} scenarios in {loop_s:.2f} s ({per_scenario_loop * 1e3:.1f} ms/scenario) -> "
-        f"{per_scenario_loop * WOMD_VALIDATION_SCENARIOS / 60:.1f} min for {WOMD_VALIDATION_SCENARIOS} scenarios"
+        f"loop baseline: {loop_n} scenarios in {loop_s:.2f} s wall, {loop_cpu:.2f} s CPU "
+        f"({per_scenario_loop * 1e3:.1f} ms/scenario) -> {per_scenario_loop * WOMD_VALIDATION_SCENARIOS / 60:.1f} min "
+        f"for {WOMD_VALIDATION_SCENARIOS} scenarios"
     )
     print(f"  same subset vectorised: {vec_s:.3f} s; largest difference of any metric: {diff:.2e}")
-    print(f"speed-up vs loop (per scenario): {per_scenario_loop / per_scenario_vec:,.0f}x (goal >= 50x)")
-    whole = per_scenario_vec * WOMD_VALIDATION_SCENARIOS
     print(
-        f"whole validation-sized set: {whole:.1f} s (goal < 30 s){'' if full == WOMD_VALIDATION_SCENARIOS else ' (scaled)'}"
+        f"speed-up vs loop (per scenario): {per_scenario_loop / (scoring / full):,.0f}x wall, "
+        f"{(loop_cpu / loop_n) / (cpu / full):,.0f}x CPU (goal >= 50x)"
+    )
+    scaled = "" if full == WOMD_VALIDATION_SCENARIOS else " (scaled)"
+    print(
+        f"whole validation-sized set: {scoring / full * WOMD_VALIDATION_SCENARIOS:.1f} s wall, "
+        f"{cpu / full * WOMD_VALIDATION_SCENARIOS:.1f} s CPU (goal < 30 s){scaled}"
     )
 
     files_s = run_from_files(files_n)
