@@ -69,7 +69,7 @@ class SceneConfig:
     #: Spacing of drivable-area polygon vertices (AV2 areas are coarse).
     drivable_area_spacing_m: float = 2.0
     #: Length of each junction arm beyond its stop line (m).
-    arm_length_m: tuple[float, float] = (70.0, 130.0)
+    arm_length_m: tuple[float, float] = (50.0, 100.0)
     four_way_prob: float = 0.75
     curve_prob: float = 0.4
     bike_lane_prob: float = 0.3
@@ -100,6 +100,10 @@ class SceneConfig:
             raise ValueError(f"SceneConfig: num_agents must satisfy 2 <= low <= high, got {self.num_agents}")
         if self.max_targets < 1:
             raise ValueError(f"SceneConfig: max_targets must be >= 1, got {self.max_targets}")
+        if not 20.0 <= self.arm_length_m[0] <= self.arm_length_m[1]:
+            raise ValueError(
+                f"SceneConfig: arm_length_m must satisfy 20 <= low <= high, got {self.arm_length_m}"
+            )
         if not self.map_spacing_m > 0 or not self.drivable_area_spacing_m > 0:
             raise ValueError("SceneConfig: map spacings must be > 0")
         if self.source not in schema.SOURCES:
@@ -148,16 +152,50 @@ def _arc_length(points: np.ndarray) -> np.ndarray:
 def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
     """Resample a polyline (N, D) to points evenly spaced in x-y (M, D), M >= 2, spacing <= ``spacing``;
     the other columns (height offset, speed, ...) are interpolated linearly."""
-    s = _arc_length(points)
-    if np.any(s[1:] <= s[:-1]):
-        keep = np.concatenate(([True], s[1:] > s[:-1]))
-        points, s = points[keep], s[keep]
-    count = max(int(math.ceil(s[-1] / spacing)), 1) + 1
-    t = np.linspace(0.0, s[-1], count)
-    out = np.empty((count, points.shape[1]))
-    for d in range(points.shape[1]):
-        out[:, d] = np.interp(t, s, points[:, d])
-    return out
+    flat, _ = _resample_batch(points, np.array([len(points)]), spacing)
+    return flat
+
+
+def _resample_batch(flat: np.ndarray, counts: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Resample K polylines stored end to end in ``flat`` (sum(counts), D), like :func:`_resample` each.
+
+    The polylines are laid out on one long arc-length axis with gaps between them, so one ``np.interp``
+    per column resamples all of them. Returns the resampled polylines end to end (M, D) and their point
+    counts (K,).
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    first = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    last = first + counts - 1
+    owner = np.repeat(np.arange(len(counts)), counts)
+    d = np.diff(flat[:, :2], axis=0)
+    seg = np.hypot(d[:, 0], d[:, 1])
+    seg[last[:-1]] = 0.0
+    s = np.empty(len(flat))
+    s[0] = 0.0
+    np.cumsum(seg, out=s[1:])
+    start = s[first]
+    length = s[last] - start
+    new_counts = np.maximum(np.ceil(length / spacing).astype(np.int64), 1) + 1
+    step = length / (new_counts - 1)
+    base = np.concatenate(([0.0], np.cumsum(length + 1.0)[:-1]))
+    axis = s - start[owner] + base[owner]
+    keep = np.ones(len(flat), dtype=bool)
+    keep[1:] = np.diff(axis) > 0.0  # drop repeated points (np.interp needs an increasing axis)
+    if not keep.all():
+        axis, flat = axis[keep], flat[keep]
+    new_first = np.concatenate(([0], np.cumsum(new_counts)[:-1]))
+    new_owner = np.repeat(np.arange(len(counts)), new_counts)
+    grid = (np.arange(int(new_counts.sum())) - new_first[new_owner]) * step[new_owner] + base[new_owner]
+    grid[new_first + new_counts - 1] = base + length  # exact end points
+    out = np.empty((len(grid), flat.shape[1]))
+    for c in range(flat.shape[1]):
+        out[:, c] = np.interp(grid, axis, flat[:, c])
+    return out, new_counts
+
+
+def _split(flat: np.ndarray, counts: np.ndarray) -> list[np.ndarray]:
+    """The K polylines (counts[k], D) stored end to end in ``flat``."""
+    return np.split(flat, np.cumsum(counts)[:-1])
 
 
 def _tangents(points: np.ndarray) -> np.ndarray:
@@ -364,7 +402,7 @@ def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road
     side_arm = int(rng.integers(len(angles)))
     for k, (angle, spec) in enumerate(zip(angles, specs)):
         length = float(rng.uniform(*cfg.arm_length_m))
-        straight = float(rng.uniform(25.0, 50.0))
+        straight = float(rng.uniform(0.3, 0.6)) * length
         curvature = 0.0
         if k != side_arm and rng.random() < cfg.curve_prob:
             curvature = float(rng.choice([-1.0, 1.0]) * rng.uniform(1 / 150, 1 / 60))
@@ -372,6 +410,7 @@ def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road
         if k == side_arm:
             # The side street's T junction splits this arm into two roads.
             junction_at = float(rng.uniform(40.0, 55.0))
+            length = max(length, junction_at + 25.0)  # room for the road beyond the side street
             minor_box = max(spec["n_fwd"], spec["n_bwd"]) * spec["lane_width"] + spec["median"] / 2 + 2.5
             minor_box = max(minor_box, 6.0)
             centre = (stop_radius + junction_at) * _unit(angle)
@@ -436,23 +475,19 @@ def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road
 
 
 def _road_lanes(net: _Network, road_index: int, spacing: float) -> dict[tuple[str, int], int]:
-    """Emit the lanes, road lines, road edges and lane boundaries of one road.
+    """Emit the lanes, road lines and road edges of one road (all offsets of its reference line).
 
     Returns {("fwd"|"bwd"|"bike_fwd"|"bike_bwd", i): lane index}; i = 0 is the lane nearest the centre.
     """
     road = net.roads[road_index]
-    ref = road.ref
-    out: dict[tuple[str, int], int] = {}
     w = road.lane_width
+    # (lateral offset, what) for every line of the road; resampled together below.
+    specs: list[tuple[float, tuple]] = []
     for direction, count, sign, pocket, end_node in (
         ("fwd", road.n_fwd, -1.0, road.pocket_at_end, road.end_node),
         ("bwd", road.n_bwd, 1.0, road.pocket_at_start, road.start_node),
     ):
         for i in range(count):
-            offset = sign * (road.median / 2 + (i + 0.5) * w)
-            points = _resample(_offset(ref, offset), spacing)
-            if direction == "bwd":
-                points = points[::-1].copy()
             if i == 0:
                 left = "none" if road.median > 0 else _MARK_FOR_LINE[road.centre_line]
             else:
@@ -461,60 +496,55 @@ def _road_lanes(net: _Network, road_index: int, spacing: float) -> dict[tuple[st
                 right = "solid_white" if road.bike else "none"
             else:
                 right = "solid_white" if (i == 0 and pocket) else "dashed_white"
-            lane = _Lane(
-                points=points,
-                width=w,
-                lane_type=road.lane_type,
-                speed_mph=road.speed_mph,
-                is_intersection=False,
-                left_mark=left,
-                right_mark=right,
-                z_offset=road.z_offset,
-                end_node=end_node,
+            lane = dict(
+                width=w, lane_type=road.lane_type, speed_mph=road.speed_mph, left_mark=left, right_mark=right
             )
-            out[(direction, i)] = len(net.lanes)
-            net.lanes.append(lane)
+            specs.append((sign * (road.median / 2 + (i + 0.5) * w), ("lane", (direction, i), end_node, lane)))
         if road.bike:
-            offset = sign * (road.median / 2 + count * w + road.bike_width / 2)
-            points = _resample(_offset(ref, offset), spacing)
-            if direction == "bwd":
-                points = points[::-1].copy()
-            out[("bike_" + direction, 0)] = len(net.lanes)
-            net.lanes.append(
-                _Lane(
-                    points=points,
-                    width=road.bike_width,
-                    lane_type="bike_lane",
-                    speed_mph=15.0,
-                    is_intersection=False,
-                    left_mark="solid_white",
-                    right_mark="none",
-                    z_offset=road.z_offset,
-                    is_bike=True,
-                    end_node=end_node,
-                )
+            lane = dict(
+                width=road.bike_width,
+                lane_type="bike_lane",
+                speed_mph=15.0,
+                left_mark="solid_white",
+                right_mark="none",
+                is_bike=True,
             )
-
-    def line(offset: float, kind: str, subtype: str) -> None:
-        pts = _resample(_offset(ref, offset), spacing)
-        net.polylines.append(_Polyline(points=_with_z(pts, road.z_offset), kind=kind, subtype=subtype))
-
+            offset = sign * (road.median / 2 + count * w + road.bike_width / 2)
+            specs.append((offset, ("lane", ("bike_" + direction, 0), end_node, lane)))
     if road.median > 0:
-        line(road.median / 2, "road_edge", "road_edge_median")
-        line(-road.median / 2, "road_edge", "road_edge_median")
+        specs.append((road.median / 2, ("line", "road_edge", "road_edge_median")))
+        specs.append((-road.median / 2, ("line", "road_edge", "road_edge_median")))
     else:
-        line(0.0, "road_line", road.centre_line)
+        specs.append((0.0, ("line", "road_line", road.centre_line)))
     for count, sign, pocket in (
         (road.n_fwd, -1.0, road.pocket_at_end),
         (road.n_bwd, 1.0, road.pocket_at_start),
     ):
         for i in range(1, count):
             subtype = "solid_single_white" if (i == 1 and pocket) else "broken_single_white"
-            line(sign * (road.median / 2 + i * w), "road_line", subtype)
+            specs.append((sign * (road.median / 2 + i * w), ("line", "road_line", subtype)))
         if road.bike:
-            line(sign * (road.median / 2 + count * w), "road_line", "solid_single_white")
-    line(road.half_width(1), "road_edge", "road_edge_boundary")
-    line(-road.half_width(-1), "road_edge", "road_edge_boundary")
+            specs.append((sign * (road.median / 2 + count * w), ("line", "road_line", "solid_single_white")))
+    specs.append((road.half_width(1), ("line", "road_edge", "road_edge_boundary")))
+    specs.append((-road.half_width(-1), ("line", "road_edge", "road_edge_boundary")))
+
+    offsets = np.array([offset for offset, _ in specs])
+    normals = _normals(road.ref)
+    flat = (road.ref[None, :, :] + offsets[:, None, None] * normals[None, :, :]).reshape(-1, 2)
+    resampled, counts = _resample_batch(flat, np.full(len(specs), len(road.ref)), spacing)
+    out: dict[tuple[str, int], int] = {}
+    for points, (_, what) in zip(_split(resampled, counts), specs):
+        if what[0] == "lane":
+            _, key, end_node, lane = what
+            if key[0].endswith("bwd"):
+                points = points[::-1].copy()
+            out[key] = len(net.lanes)
+            net.lanes.append(
+                _Lane(points=points, is_intersection=False, z_offset=road.z_offset, end_node=end_node, **lane)
+            )
+        else:
+            _, kind, subtype = what
+            net.polylines.append(_Polyline(points=_with_z(points, road.z_offset), kind=kind, subtype=subtype))
     return out
 
 
@@ -579,6 +609,15 @@ def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
         arms.sort(key=lambda a: a["angle"])
         _connect_junction(net, node, centre, arms, rng, spacing)
         _junction_features(net, node, centre, arms, rng, spacing)
+    connectors = [lane for lane in net.lanes if lane.is_intersection]
+    if connectors:
+        flat, counts = _resample_batch(
+            np.concatenate([c.points for c in connectors]),
+            np.array([len(c.points) for c in connectors]),
+            spacing,
+        )
+        for lane, points in zip(connectors, _split(flat, counts)):
+            lane.points = points
 
     _side_features(net, rng, spacing)
     return net
@@ -677,7 +716,7 @@ def _connector(src: _Lane, dst: _Lane, movement: str, spacing: float) -> _Lane:
     d1 = d1 / np.linalg.norm(d1)
     curve = _hermite(p0, d0, p1, d1, 1.0 if movement == "through" else 1.17)
     return _Lane(
-        points=_resample(curve, spacing),
+        points=curve,  # resampled with all connectors in _build_network
         width=src.width,
         lane_type=src.lane_type,
         speed_mph=src.speed_mph,
@@ -836,7 +875,23 @@ def _side_features(net: _Network, rng: np.random.Generator, spacing: float) -> N
 
 
 def _emit_lanes(net: _Network, spacing: float) -> None:
-    """Lane centres and their AV2-style left/right boundaries, appended as polylines."""
+    """Lane centres and their AV2-style left/right boundaries (offset by half the lane width), appended as
+    polylines."""
+    counts = np.array([len(lane.points) for lane in net.lanes])
+    flat = np.concatenate([lane.points for lane in net.lanes])
+    first = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    last = first + counts - 1
+    tangent = np.empty_like(flat)
+    tangent[1:-1] = flat[2:] - flat[:-2]
+    tangent[first] = flat[first + 1] - flat[first]
+    tangent[last] = flat[last] - flat[last - 1]
+    tangent /= np.hypot(tangent[:, 0], tangent[:, 1])[:, None]
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    half = np.repeat([lane.width / 2 for lane in net.lanes], counts)[:, None]
+    sides = np.concatenate([flat + half * normal, flat - half * normal])
+    boundaries, boundary_counts = _resample_batch(sides, np.concatenate([counts, counts]), spacing)
+    boundaries = _split(boundaries, boundary_counts)
+    num_lanes = len(net.lanes)
     for index, lane in enumerate(net.lanes):
         lane.polyline = len(net.polylines)
         net.polylines.append(
@@ -848,14 +903,13 @@ def _emit_lanes(net: _Network, spacing: float) -> None:
                 is_intersection=lane.is_intersection,
             )
         )
-        for side, mark in ((1, lane.left_mark), (-1, lane.right_mark)):
-            boundary = _resample(_offset(lane.points, side * lane.width / 2), spacing)
+        for points, mark in (
+            (boundaries[index], lane.left_mark),
+            (boundaries[num_lanes + index], lane.right_mark),
+        ):
             net.polylines.append(
                 _Polyline(
-                    points=_with_z(boundary, lane.z_offset),
-                    kind="lane_boundary",
-                    subtype=mark,
-                    related=[index],
+                    points=_with_z(points, lane.z_offset), kind="lane_boundary", subtype=mark, related=[index]
                 )
             )
 
@@ -1322,7 +1376,7 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
             outer = [i for i in road_lanes if net.lanes[i].right_mark == "none"] or road_lanes
             ok = place_on_lane("cyclist", outer, None)
         leftovers += not ok
-    walkways = net.walkways
+    walkways = [walk for walk in net.walkways if len(walk) > 10]  # at least ~5 m to walk on
     for _ in range(counts["pedestrian"]):
         length, width, height = _sizes(rng, "pedestrian")
         kin = kinematics("pedestrian")
@@ -1465,6 +1519,7 @@ class _Scene:
     map_points: np.ndarray  # (N, 3) float64
     map_polyline: np.ndarray  # (N,) polyline index of each point
     map_point_index: np.ndarray  # (N,)
+    map_counts: np.ndarray  # (P,) points per polyline
     polyline_id: list[str]
     polyline_type: list[str]
     polyline_subtype: list[str | None]
@@ -1618,18 +1673,13 @@ def _scene(seed: int, index: int, cfg: SceneConfig) -> _Scene:
         int(ids_rng.integers(1, 500)) + np.cumsum(ids_rng.integers(1, 4, len(polyline_order)))
     ).astype(str)
     lane_id = [str(polyline_ids[new_index[lane.polyline]]) for lane in net.lanes]
-    points, polyline_of, point_index = [], [], []
-    subtype, speed_limit, intersection, related = [], [], [], []
-    for new, old in enumerate(polyline_order):
-        line = net.polylines[old]
-        points.append(line.points)
-        polyline_of.append(np.full(len(line.points), new, dtype=np.int64))
-        point_index.append(np.arange(len(line.points), dtype=np.int64))
-        subtype.append(line.subtype)
-        speed_limit.append(line.speed_mph)
-        intersection.append(line.is_intersection)
-        related.append([lane_id[i] for i in line.related] if line.related is not None else None)
-    local = np.concatenate(points)
+    lines = [net.polylines[i] for i in polyline_order]
+    point_counts = np.array([len(line.points) for line in lines])
+    map_polyline = np.repeat(np.arange(len(lines), dtype=np.int32), point_counts)
+    first_point = np.concatenate(([0], np.cumsum(point_counts)[:-1])).astype(np.int32)
+    map_point_index = np.arange(len(map_polyline), dtype=np.int32) - np.repeat(first_point, point_counts)
+    related = [[lane_id[i] for i in line.related] if line.related is not None else None for line in lines]
+    local = np.concatenate([line.points for line in lines])
     mx, my, mz = world(local[:, 0], local[:, 1], local[:, 2])
 
     stops = np.array([net.lanes[i].points[0] for i in net.signal_lanes]).reshape(-1, 2)
@@ -1655,13 +1705,14 @@ def _scene(seed: int, index: int, cfg: SceneConfig) -> _Scene:
         is_interest=is_interest[order],
         difficulty=difficulty[order].astype(np.int8),
         map_points=np.stack([mx, my, mz], axis=1),
-        map_polyline=np.concatenate(polyline_of),
-        map_point_index=np.concatenate(point_index),
+        map_polyline=map_polyline,
+        map_point_index=map_point_index,
+        map_counts=point_counts,
         polyline_id=list(polyline_ids),
-        polyline_type=[net.polylines[i].kind for i in polyline_order],
-        polyline_subtype=subtype,
-        polyline_speed=speed_limit,
-        polyline_intersection=intersection,
+        polyline_type=[line.kind for line in lines],
+        polyline_subtype=[line.subtype for line in lines],
+        polyline_speed=[line.speed_mph for line in lines],
+        polyline_intersection=[line.is_intersection for line in lines],
         polyline_related=related,
         signal_states=states,
         signal_lane_id=[lane_id[i] for i in net.signal_lanes],
@@ -1754,7 +1805,7 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
     )
 
     # Map: one row per point; per-polyline values are repeated over the polyline's points.
-    points_per_polyline = np.concatenate([np.bincount(sc.map_polyline) for sc in scenes])
+    points_per_polyline = np.concatenate([sc.map_counts for sc in scenes])
     points_per_scene = np.array([len(sc.map_points) for sc in scenes])
     points = np.concatenate([sc.map_points for sc in scenes])
 
@@ -1767,8 +1818,8 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
         {
             "scenario_id": _repeat(scenario_ids, points_per_scene),
             "polyline_id": polyline_values("polyline_id", pa.string()),
-            "polyline_index": pa.array(np.concatenate([sc.map_polyline for sc in scenes]).astype(np.int32)),
-            "point_index": pa.array(np.concatenate([sc.map_point_index for sc in scenes]).astype(np.int32)),
+            "polyline_index": pa.array(np.concatenate([sc.map_polyline for sc in scenes])),
+            "point_index": pa.array(np.concatenate([sc.map_point_index for sc in scenes])),
             "x": pa.array(points[:, 0]),
             "y": pa.array(points[:, 1]),
             "z": pa.array(points[:, 2]),
