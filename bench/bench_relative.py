@@ -66,118 +66,130 @@ def force_targets(tables: dict[str, pa.Table], num_targets: int) -> dict[str, pa
     return {**tables, "agents": schema.conform(flagged.to_arrow(), "agents")}
 
 
-def womd_baseline():
-    """(write_native, label) when the WOMD writer and converter exist, else None."""
+def womd_writer():
+    """``write_womd(tables, path)`` when the WOMD writer and converter are installed, else None."""
     try:
-        womd = importlib.import_module("rmpdata.converters.womd")
-    except ImportError:
+        importlib.import_module("rmpdata.converters.womd")
+        return importlib.import_module("rmpdata.converters.womd_writer").write_womd
+    except (ImportError, AttributeError):
         return None
-    for name in ("write_tfrecord", "write_scenarios", "write_womd", "write"):
-        writer = getattr(womd, name, None)
-        if callable(writer):
-            return writer
-    return None
+
+
+class Clock:
+    """Wall and CPU seconds of a block; ``best`` keeps the minimum over repeats (the least disturbed run)."""
+
+    def __init__(self) -> None:
+        self.wall = float("inf")
+        self.cpu = float("inf")
+
+    def __enter__(self) -> Clock:
+        self._wall, self._cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall = min(self.wall, time.perf_counter() - self._wall)
+        self.cpu = min(self.cpu, time.process_time() - self._cpu)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a small run (< 30 s)")
-    parser.add_argument("--scenes", type=int, default=None, help="scenes (default 96; --quick 16)")
+    parser.add_argument("--scenes", type=int, default=None, help="scenes (default 64; --quick 16)")
     parser.add_argument("--scenes-per-part", type=int, default=8)
+    parser.add_argument("--repeat", type=int, default=None, help="repeats, best kept (default 3; --quick 2)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    num_scenes = args.scenes or (16 if args.quick else 96)
-    per_part = args.scenes_per_part
-    num_parts = -(-num_scenes // per_part)
+    num_scenes = args.scenes or (16 if args.quick else 64)
+    repeat = args.repeat or (2 if args.quick else 3)
     work = Path(tempfile.mkdtemp(prefix="bench-relative-"))
     try:
-        run(work, num_scenes, per_part, num_parts, args.seed)
+        run(work, num_scenes, args.scenes_per_part, repeat, args.seed)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def run(work: Path, num_scenes: int, per_part: int, num_parts: int, seed: int) -> None:
+def run(work: Path, num_scenes: int, per_part: int, repeat: int, seed: int) -> None:
+    num_parts = -(-num_scenes // per_part)
     config = SceneConfig.womd()
-    # Baseline A: generate the scenes and write them as a dataset.
-    started = time.perf_counter()
-    parts = []
-    for p in range(num_parts):
-        count = min(per_part, num_scenes - p * per_part)
-        parts.append(generate_scenes(count, seed=seed, config=config, start_index=p * per_part))
-    generate_s = time.perf_counter() - started
+    generate = Clock()
+    with generate:
+        parts = [
+            generate_scenes(
+                min(per_part, num_scenes - p * per_part), seed=seed, config=config, start_index=p * per_part
+            )
+            for p in range(num_parts)
+        ]
     parts = [force_targets(t, TARGETS) for t in parts]
-    dataset = work / "dataset"
-    started = time.perf_counter()
-    writer = DatasetWriter(dataset, source="synthetic", stage="bench", config={"seed": seed})
-    for p, tables in enumerate(parts):
-        writer.write_part(part_name(p), tables)
-    writer.finalize()
-    write_s = time.perf_counter() - started
 
-    # Baseline B (preferred): convert the same scenes from native WOMD files.
-    convert_s = None
-    write_native = womd_baseline()
+    write_native = womd_writer()
+    baseline = Clock()
     if write_native is not None:
+        # Baseline: convert the same scenes from native WOMD TFRecords (one file per part, one core).
         from rmpdata.converters import convert
 
         native = work / "native"
         native.mkdir()
-        files = []
-        for p, tables in enumerate(parts):
-            files.append(str(native / f"part-{p:05d}.tfrecord"))
-            write_native(tables, files[-1])
-        started = time.perf_counter()
-        convert("womd", files, str(work / "converted"), workers=1, progress=False)
-        convert_s = time.perf_counter() - started
-
-    rel_config = RelativeMotionConfig(k=K, agents="targets")
-    started = time.perf_counter()
-    rows_mem = 0
-    for tables in parts:
-        table, _ = relative_motion_tables(tables, rel_config)
-        rows_mem += table.num_rows
-    memory_s = time.perf_counter() - started
-
-    summary = compute_relative_motion(dataset, k=K, agents="targets", workers=1, progress=False)
-    stage_s = summary.seconds
-
-    segments = np.concatenate([np.diff(segment_map(t["map"]).scenario_offsets) for t in parts])
-    targets = sum(
-        int(pl.from_arrow(t["agents"]).filter(pl.col("is_target") & (pl.col("step") == 0)).height)
-        for t in parts
-    )
-    rows_per_scene = summary.rows / num_scenes
-    print(
-        f"machine: {platform.machine()} {os.cpu_count()}-core CPU, Python {platform.python_version()}, 1 thread"
-    )
-    print(
-        f"scenes: {num_scenes} WOMD-sized synthetic ({num_parts} parts), {targets / num_scenes:.1f} targets/scene, "
-        f"segments/scene {segments.min()}..{segments.max()} (mean {segments.mean():.0f}), K={K}, 11 history steps"
-    )
-    print(
-        f"relative_motion rows: {summary.rows:,} ({rows_per_scene:,.0f}/scene); in-memory check {rows_mem:,}"
-    )
-    print(
-        f"relative (in memory): {memory_s:6.2f} s  {1e3 * memory_s / num_scenes:7.1f} ms/scene  "
-        f"{rows_mem / memory_s:12,.0f} rows/s/core"
-    )
-    print(
-        f"relative (stage):     {stage_s:6.2f} s  {1e3 * stage_s / num_scenes:7.1f} ms/scene  "
-        f"{summary.rows / stage_s:12,.0f} rows/s/core  (read + compute + write + manifest)"
-    )
-    baseline_s = generate_s + write_s
-    print(
-        f"baseline synthetic generate + write: {baseline_s:6.2f} s  {1e3 * baseline_s / num_scenes:7.1f} ms/scene  "
-        f"(generate {generate_s:.2f} s, write {write_s:.2f} s)"
-    )
-    print(f"ratio stage / (generate + write): {stage_s / baseline_s:.1%}  (goal < 10%)")
-    if convert_s is not None:
-        print(f"baseline WOMD convert: {convert_s:6.2f} s  {1e3 * convert_s / num_scenes:7.1f} ms/scene")
-        print(f"ratio stage / WOMD convert: {stage_s / convert_s:.1%}  (goal < 10%)")
+        files = [str(native / f"scenes.tfrecord-{p:05d}") for p in range(num_parts)]
+        for tables, file in zip(parts, files):
+            write_native(tables, file)
+        dataset = work / "converted"
+        for _ in range(repeat):
+            with baseline:
+                convert("womd", files, str(dataset), workers=1, progress=False, overwrite=True)
+        baseline_name = "WOMD convert (TFRecord -> dataset)"
     else:
-        print(
-            "WOMD writer/converter not installed: the ratio is against synthetic generation + write instead"
-        )
+        dataset = work / "dataset"
+        for _ in range(repeat):
+            with baseline:
+                writer = DatasetWriter(dataset, source="synthetic", stage="bench", config={}, overwrite=True)
+                for p, tables in enumerate(parts):
+                    writer.write_part(part_name(p), tables)
+                writer.finalize()
+        baseline.wall += generate.wall
+        baseline.cpu += generate.cpu
+        baseline_name = "synthetic generate + dataset write (WOMD writer/converter not installed)"
+
+    opened = open_dataset(dataset)
+    part_tables = [opened.read_part(p, ("scenarios", "agents", "map")) for p in opened.parts]
+    rel_config = RelativeMotionConfig(k=K, agents="targets")
+    memory = Clock()
+    for _ in range(repeat):
+        with memory:
+            rows_mem = sum(relative_motion_tables(t, rel_config)[0].num_rows for t in part_tables)
+    stage = Clock()
+    for _ in range(repeat):
+        with stage:
+            summary = compute_relative_motion(
+                dataset, k=K, agents="targets", workers=1, progress=False, force=True
+            )
+
+    segments = np.concatenate([np.diff(segment_map(t["map"]).scenario_offsets) for t in part_tables])
+    agents = opened.agents.filter(pl.col("step") == 0).select("scenario_id", "is_target").collect()
+    targets = int(agents["is_target"].sum())
+    print(
+        f"machine: {platform.machine()} {os.cpu_count()}-core CPU sandbox, Python {platform.python_version()}, 1 thread; best of {repeat}"
+    )
+    print(
+        f"scenes: {num_scenes} WOMD-sized synthetic ({num_parts} parts), {agents.height / num_scenes:.0f} agents and "
+        f"{targets / num_scenes:.1f} targets/scene, segments/scene {segments.min()}..{segments.max()} "
+        f"(mean {segments.mean():.0f}), K={K}, 11 history steps"
+    )
+    print(f"relative_motion rows: {summary.rows:,} ({summary.rows / num_scenes:,.0f}/scene)")
+    assert rows_mem == summary.rows
+    lines = [
+        ("relative, in memory (segment + features + table)", memory),
+        ("relative stage (read + compute + write + manifest)", stage),
+        (f"baseline: {baseline_name}", baseline),
+    ]
+    print(f"{'':52s} {'wall s':>7s} {'CPU s':>7s} {'CPU ms/scene':>13s} {'rows/s/core':>12s}")
+    for label, clock in lines:
+        rate = f"{summary.rows / clock.cpu:12,.0f}" if clock is not baseline else f"{'':12s}"
+        print(f"{label:52s} {clock.wall:7.2f} {clock.cpu:7.2f} {1e3 * clock.cpu / num_scenes:13.1f} {rate}")
+    print(f"scene generation (not in the ratio): {generate.cpu:.2f} s CPU")
+    print(
+        f"ratio relative stage / baseline: {stage.cpu / baseline.cpu:.1%} CPU, {stage.wall / baseline.wall:.1%} wall "
+        "(goal < 10%)"
+    )
     check = open_dataset(dataset).relative_motion.select(pl.len()).collect().item()
     assert check == summary.rows
 

@@ -51,7 +51,6 @@ from rmpdata.dataset import (
     sha256_file,
 )
 from rmpdata.errors import InputError, RmpdataError
-from rmpdata.geometry import wrap_angle
 from rmpdata.grid import AgentGrid, agent_grid
 from rmpdata.segments import MapSegments, SegmentConfig, scenario_codes, segment_config_for, segment_map
 from rmpdata.stage import show_progress
@@ -200,9 +199,11 @@ class RelativeMotion:
 
 
 def _to_float32_wrapped(angle: np.ndarray) -> np.ndarray:
-    # float32(pi) is above pi, so a value just below pi in float64 can round up to it; keep [-pi, pi).
-    out = angle.astype(np.float32)
-    return np.where(out >= np.float32(np.pi), -np.float32(np.pi), out)
+    # Rounding can land on float32(pi) (or, in float32 arithmetic, just above -pi's bound); keep [-pi, pi).
+    out = angle.astype(np.float32, copy=False)
+    return np.where(
+        out >= np.float32(np.pi), out - np.float32(2 * np.pi), np.maximum(out, -np.float32(np.pi))
+    )
 
 
 def nearest_segments(squared_distance: np.ndarray, k: int) -> np.ndarray:
@@ -272,25 +273,31 @@ def relative_features(
     pieces: dict[str, list[np.ndarray]] = {name: [] for name in (*names, "segment")}
     if kk and num_agents:
         chunk = max(1, MAX_CHUNK_ELEMENTS // max(1, kk * num_steps, num_segments))
-        safe_positions = np.where(step_valid[..., None], positions, 0.0)
-        safe_headings = np.where(step_valid, headings, 0.0)
-        cos_h, sin_h = np.cos(safe_headings), np.sin(safe_headings)
-        nan32 = np.float32(np.nan)
+        # Work in float32 around each agent's reference position: centring in float64 first keeps
+        # city-scale coordinates exact, and the outputs are float32 anyway.
+        local = np.where(step_valid[..., None], positions - reference[:, None, :], 0.0).astype(np.float32)
+        heading32 = np.where(step_valid, headings, 0.0).astype(np.float32)
+        cos_h, sin_h = np.cos(heading32), np.sin(heading32)
+        direction32 = directions.astype(np.float32)
+        pi32, two_pi32, nan32 = np.float32(np.pi), np.float32(2 * np.pi), np.float32(np.nan)
         for a0 in range(0, num_agents, chunk):  # loop over agent chunks only (bounded memory)
             a1 = min(num_agents, a0 + chunk)
             offset = centres[None, :, :] - reference[a0:a1, None, :]
             nearest = nearest_segments(np.einsum("asd,asd->as", offset, offset), kk)
-            rel = centres[nearest][:, :, None, :] - safe_positions[a0:a1, None, :, :]  # (a, K, T, 2)
+            centre = offset[np.arange(a1 - a0)[:, None], nearest].astype(np.float32)  # (a, K, 2)
+            rel_x = centre[:, :, None, 0] - local[a0:a1, None, :, 0]  # (a, K, T)
+            rel_y = centre[:, :, None, 1] - local[a0:a1, None, :, 1]
             c, s = cos_h[a0:a1, None, :], sin_h[a0:a1, None, :]
-            dx = c * rel[..., 0] + s * rel[..., 1]
-            dy = -s * rel[..., 0] + c * rel[..., 1]
+            dx = c * rel_x + s * rel_y
+            dy = c * rel_y - s * rel_x
+            orientation = (
+                np.mod(direction32[nearest][:, :, None] - heading32[a0:a1, None, :] + pi32, two_pi32) - pi32
+            )
             values = {
-                "dx": dx.astype(np.float32),
-                "dy": dy.astype(np.float32),
-                "distance": np.hypot(dx, dy).astype(np.float32),
-                "rel_orientation": _to_float32_wrapped(
-                    wrap_angle(directions[nearest][:, :, None] - safe_headings[a0:a1, None, :])
-                ),
+                "dx": dx,
+                "dy": dy,
+                "distance": np.sqrt(rel_x * rel_x + rel_y * rel_y),
+                "rel_orientation": _to_float32_wrapped(orientation),
             }
             invalid = ~step_valid[a0:a1, None, :]
             for name in names:

@@ -25,7 +25,10 @@ Decisions (documented here because both consumers depend on them):
   ``densify_m`` set, every edge longer than it first gets evenly spaced interpolated points (so no edge
   exceeds ``densify_m``), then the cut above runs on the denser points. Original points keep their
   exact coordinates and each is in exactly one segment; ``point_is_original`` tells them apart.
-  :func:`segment_config_for` picks 0.5 m (WOMD's own sampling) for ``av1``/``av2`` and none otherwise.
+  ``densify_types`` limits it to some polyline types. :func:`segment_config_for` densifies at 0.5 m
+  (WOMD's own sampling) every Argoverse polyline, and the polygons of WOMD and synthetic maps
+  (crosswalks, speed bumps, driveways are stored as bare corners there, so the gap rule would leave
+  them as four direction-less points); WOMD's lines are already sampled every 0.5 m.
 - Direction = angle of the mean of the unit vectors of the segment's edges, in [-pi, pi). It is
   undefined for a single-point segment (stop signs, isolated points), for a segment whose points all
   coincide, and where the edge directions cancel out; there ``direction`` is 0 and ``has_direction``
@@ -42,7 +45,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata.errors import InputError
-from rmpdata.schema import POLYLINE_TYPES
+from rmpdata.schema import POLYGON_TYPES, POLYLINE_TYPES
 
 #: Below this edge length (m) two consecutive points count as the same point (the edge has no direction).
 MIN_EDGE_LENGTH_M = 1e-6
@@ -61,12 +64,14 @@ class SegmentConfig:
             greedily into ``P, P, ..., rest`` (False).
         densify_m: when set, first interpolate points so that no edge of a polyline is longer than this
             (metres); ``None`` uses the map's points as they are.
+        densify_types: the polyline types densified (``None``: every type).
     """
 
     max_points: int = 20
     max_gap_m: float = 1.0
     balance_chunks: bool = True
     densify_m: float | None = None
+    densify_types: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         if int(self.max_points) != self.max_points or self.max_points < 1:
@@ -75,6 +80,11 @@ class SegmentConfig:
             raise ValueError(f"max_gap_m must be a positive number of metres, got {self.max_gap_m!r}")
         if self.densify_m is not None and not (np.isfinite(self.densify_m) and self.densify_m > 0):
             raise ValueError(f"densify_m must be a positive number of metres or None, got {self.densify_m!r}")
+        if self.densify_types is not None:
+            unknown = sorted(set(self.densify_types) - set(POLYLINE_TYPES))
+            if unknown:
+                raise ValueError(f"densify_types: unknown polyline type(s) {', '.join(unknown)}")
+            object.__setattr__(self, "densify_types", tuple(sorted(set(self.densify_types))))
 
     def as_dict(self) -> dict[str, object]:
         """JSON-able form (for manifests)."""
@@ -83,6 +93,7 @@ class SegmentConfig:
             "max_gap_m": float(self.max_gap_m),
             "balance_chunks": bool(self.balance_chunks),
             "densify_m": None if self.densify_m is None else float(self.densify_m),
+            "densify_types": None if self.densify_types is None else list(self.densify_types),
         }
 
 
@@ -95,11 +106,11 @@ DEFAULT_DENSIFY_M = 0.5
 def segment_config_for(source: str, **overrides: object) -> SegmentConfig:
     """The default segmentation for a dataset ``source`` (``womd``, ``av1``, ``av2``, ``synthetic``).
 
-    P = 20 points and G = 1 m everywhere; Argoverse maps are first densified to 0.5 m. ``overrides``
-    replace any field.
+    P = 20 points and G = 1 m everywhere; Argoverse maps are first densified to 0.5 m, and so are the
+    polygons (stored as bare corners) of the other sources. ``overrides`` replace any field.
     """
-    densify = DEFAULT_DENSIFY_M if source in SPARSE_POLYLINE_SOURCES else None
-    fields: dict[str, object] = {"densify_m": densify, **overrides}
+    types = None if source in SPARSE_POLYLINE_SOURCES else tuple(sorted(POLYGON_TYPES))
+    fields: dict[str, object] = {"densify_m": DEFAULT_DENSIFY_M, "densify_types": types, **overrides}
     return SegmentConfig(**fields)  # type: ignore[arg-type]
 
 
@@ -264,6 +275,12 @@ def scenario_codes(
     return tuple(encoded.dictionary.take(pa.array(heads)).to_pylist()), codes
 
 
+def _all_strings(column: pa.ChunkedArray) -> pa.Array:
+    """A string column as one array; dictionary-encoded columns are decoded."""
+    column = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
+    return column.cast(pa.string()) if pa.types.is_dictionary(column.type) else column
+
+
 def _take_strings(column: pa.ChunkedArray, rows: np.ndarray) -> pa.Array:
     """``column[rows]`` as plain strings (dictionary-encoded columns decoded for these rows only)."""
     taken = pc.take(column, pa.array(rows)).combine_chunks()
@@ -317,7 +334,8 @@ def _densify(
 
     Args:
         x, y, z: (M,) float64 points (z may be NaN).
-        same_polyline: (M - 1,) bool edge i (row i -> i + 1) lies inside one polyline.
+        same_polyline: (M - 1,) bool edge i (row i -> i + 1) lies inside one polyline and is to be
+            densified.
         spacing: the longest edge allowed, metres.
 
     Returns:
@@ -420,8 +438,13 @@ def segment_map(
 
     z = np.asarray(table.column("z").to_numpy(), dtype=np.float64) if "z" in table.column_names else None
     if config.densify_m is not None:
+        densified = same_polyline
+        if config.densify_types is not None:
+            wanted = np.isin(np.asarray(POLYLINE_TYPES), config.densify_types)
+            row_types = _type_codes(_all_strings(table.column("polyline_type")), own_ids, codes)
+            densified = same_polyline & wanted[row_types[:-1]]
         x, y, z_dense, row_of = _densify(
-            x, y, np.full(num_rows, np.nan) if z is None else z, same_polyline, config.densify_m
+            x, y, np.full(num_rows, np.nan) if z is None else z, densified, config.densify_m
         )
         z = None if z is None else z_dense
         num_points_total = x.shape[0]

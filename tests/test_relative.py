@@ -21,6 +21,7 @@ from rmpdata.geometry import wrap_angle
 from rmpdata.relative import (
     RelativeMotionConfig,
     compute_relative_motion,
+    nearest_segments,
     relative_motion_tables,
     scene_relative_motion,
 )
@@ -346,7 +347,10 @@ def test_dataset_stage_writes_a_valid_table_and_records_drops(tmp_path):
     assert rows.filter(~pl.col("valid")).select("track_id", "step").rows() == [("101", 0)]
 
     again = compute_relative_motion(path, k=4, agents="all", progress=False)
-    assert again.up_to_date
+    assert again.up_to_date and "up to date" in again.describe()
+    before = ds.files("relative_motion")[0].read_bytes()
+    forced = compute_relative_motion(path, k=4, agents="all", progress=False, force=True)
+    assert not forced.up_to_date and ds.files("relative_motion")[0].read_bytes() == before  # deterministic
     targets = compute_relative_motion(path, k="all", agents="targets", progress=False)
     assert targets.rows == 4 * 1 * 1 * 3 and validate(path) == []
 
@@ -399,3 +403,18 @@ def test_real_samples_end_to_end(converted):
     )
     assert joined.height == table.height and (joined["valid"] == joined["observed"]).all()
     assert table.filter(pl.col("valid"))["distance"].null_count() == 0
+
+
+def test_nearest_segments_matches_a_stable_sort_even_with_ties():
+    rng = np.random.default_rng(2)
+    for trial in range(200):
+        agents, segments = int(rng.integers(1, 5)), int(rng.integers(1, 200))
+        k = int(rng.integers(1, segments + 1))
+        # Integer distances make ties at the k-th place common.
+        squared = (
+            rng.integers(0, 15, (agents, segments)).astype(float)
+            if trial % 2
+            else rng.random((agents, segments))
+        )
+        expected = np.argsort(squared, axis=1, kind="stable")[:, :k]
+        assert np.array_equal(nearest_segments(squared, k), expected)

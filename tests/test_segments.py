@@ -8,7 +8,7 @@ import pytest
 
 import rmpdata
 from rmpdata.errors import InputError
-from rmpdata.schema import conform
+from rmpdata.schema import POLYGON_TYPES, conform
 from rmpdata.segments import SegmentConfig, segment_config_for, segment_map
 
 
@@ -75,11 +75,26 @@ def test_densify_interpolates_long_edges_and_keeps_the_original_points():
 
 
 def test_segment_config_for_sources():
-    assert segment_config_for("womd") == SegmentConfig()
-    assert (
-        segment_config_for("av2").densify_m == 0.5
-        and segment_config_for("av1", max_points=10).max_points == 10
-    )
+    womd = segment_config_for("womd")
+    assert womd.densify_m == 0.5 and set(womd.densify_types) == set(POLYGON_TYPES)
+    assert segment_config_for("av2").densify_m == 0.5 and segment_config_for("av2").densify_types is None
+    assert segment_config_for("av1", max_points=10).max_points == 10
+    with pytest.raises(ValueError, match="unknown polyline type"):
+        SegmentConfig(densify_m=1.0, densify_types=("lane",))
+
+
+def test_densify_types_limit_densification_to_polygons():
+    crosswalk = [(0, 0), (3, 0), (3, 10), (0, 10)]  # bare corners, as WOMD stores them
+    lane = [(20, 0), (22, 0)]
+    table = map_table([("C", crosswalk, "crosswalk"), ("L", lane, "lane_center")])
+    seg = check_invariants(table, segment_config_for("womd"))
+    crosswalk_segments = seg.polyline_type == "crosswalk"
+    # 3 + 10 + 3 m of outline at 0.5 m: 33 points in 2 segments, all with a direction.
+    assert seg.num_points[crosswalk_segments].sum() == 33 and seg.has_direction[crosswalk_segments].all()
+    # The lane is not densified: its 2 m edge is a gap, so two single points.
+    assert seg.num_points[~crosswalk_segments].tolist() == [1, 1]
+    plain = check_invariants(table, SegmentConfig())
+    assert not plain.has_direction.any()  # every corner alone
 
 
 def test_long_lane_is_cut_into_balanced_segments():
