@@ -607,16 +607,23 @@ def _find_overlaps(
     # Broad phase on whole trajectories: axis-aligned bounds over all points, padded by the
     # largest half diagonal, must intersect for any step to overlap.
     pred_reach = np.hypot(length, width) / 2.0  # (A, P), 0 for empty boxes
-    pred_lo = path.min(axis=1) - pred_reach.max(axis=1)[:, None]
-    pred_hi = path.max(axis=1) + pred_reach.max(axis=1)[:, None]
+    pred_pad = pred_reach.max(axis=1)
+    px, py = path[..., 0], path[..., 1]
+    pred_x_lo, pred_x_hi = px.min(axis=1) - pred_pad, px.max(axis=1) + pred_pad
+    pred_y_lo, pred_y_hi = py.min(axis=1) - pred_pad, py.max(axis=1) + pred_pad
     o_valid = gt.valid[obstacle, 1:]
     o_xy = gt.xy[obstacle, 1:]
-    o_len = np.where(o_valid, np.nan_to_num(gt.length[obstacle, 1:]), 0.0)
-    o_wid = np.where(o_valid, np.nan_to_num(gt.width[obstacle, 1:]), 0.0)
+    o_len = gt.length[obstacle, 1:]  # 0 where invalid (a WaymoGroundTruth invariant)
+    o_wid = gt.width[obstacle, 1:]
     obs_reach = np.hypot(o_len, o_wid) / 2.0
+    obs_pad = obs_reach.max(axis=1)
     # Obstacles never valid in the future get empty bounds (lo = +inf, hi = -inf).
-    obs_lo = np.where(o_valid[..., None], o_xy, np.inf).min(axis=1) - obs_reach.max(axis=1)[:, None]
-    obs_hi = np.where(o_valid[..., None], o_xy, -np.inf).max(axis=1) + obs_reach.max(axis=1)[:, None]
+    ox = np.ascontiguousarray(o_xy[..., 0])
+    oy = np.ascontiguousarray(o_xy[..., 1])
+    obs_x_lo = np.where(o_valid, ox, np.inf).min(axis=1) - obs_pad
+    obs_x_hi = np.where(o_valid, ox, -np.inf).max(axis=1) + obs_pad
+    obs_y_lo = np.where(o_valid, oy, np.inf).min(axis=1) - obs_pad
+    obs_y_hi = np.where(o_valid, oy, -np.inf).max(axis=1) + obs_pad
     has_area = (length > 0).any(axis=1)
     pred_live = (length > 0) & (width > 0)
 
@@ -638,8 +645,10 @@ def _find_overlaps(
         offsets = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
         pair_obs = np.repeat(first[sel], counts) + offsets  # index into ``obstacle``
         keep = (obstacle[pair_obs] != rows[pair_sample]) & has_area[pair_sample]
-        keep &= np.all(pred_lo[pair_sample] < obs_hi[pair_obs], axis=1)
-        keep &= np.all(obs_lo[pair_obs] < pred_hi[pair_sample], axis=1)
+        keep &= pred_x_lo[pair_sample] < obs_x_hi[pair_obs]
+        keep &= obs_x_lo[pair_obs] < pred_x_hi[pair_sample]
+        keep &= pred_y_lo[pair_sample] < obs_y_hi[pair_obs]
+        keep &= obs_y_lo[pair_obs] < pred_y_hi[pair_sample]
         pair_sample, pair_obs = pair_sample[keep], pair_obs[keep]
         if pair_sample.size == 0:
             continue
