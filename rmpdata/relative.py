@@ -378,11 +378,13 @@ _GRID_COLUMNS = ("track_index", "valid", "x", "y", "heading", "is_target", "is_s
 
 def _grid(table: pa.Table, num_steps: int | None, scenario_id: str | None) -> AgentGrid:
     """The (tracks, steps) arrays relative motion reads; only observed columns, never ``gt_*``."""
-    if pa.types.is_dictionary(table.schema.field("scenario_id").type):
-        index = table.schema.get_field_index("scenario_id")
-        table = table.set_column(index, "scenario_id", table.column(index).cast(pa.string()))
+    # The grid only needs to know where scenarios change: integer codes, not the id strings.
+    _, codes = scenario_codes(table.column("scenario_id"), table="agents")
+    table = pa.table(
+        {"scenario_id": codes, **{name: table.column(name) for name in ("step", *_GRID_COLUMNS)}}
+    )
     try:
-        return agent_grid(table.select(["scenario_id", "step", *_GRID_COLUMNS]), _GRID_COLUMNS, num_steps)
+        return agent_grid(table, _GRID_COLUMNS, num_steps)
     except RmpdataError as exc:
         raise InputError(str(exc), table="agents", scenario_id=scenario_id) from exc
 

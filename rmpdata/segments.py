@@ -275,10 +275,23 @@ def scenario_codes(
     return tuple(encoded.dictionary.take(pa.array(heads)).to_pylist()), codes
 
 
-def _all_strings(column: pa.ChunkedArray) -> pa.Array:
-    """A string column as one array; dictionary-encoded columns are decoded."""
-    column = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
-    return column.cast(pa.string()) if pa.types.is_dictionary(column.type) else column
+def _row_type_codes(column: pa.ChunkedArray, scenario_ids: tuple[str, ...], codes: np.ndarray) -> np.ndarray:
+    """(M,) int8 polyline type code of every row; a dictionary column maps its few values, not its rows."""
+    if pa.types.is_dictionary(column.type):
+        combined = column.unify_dictionaries().combine_chunks()
+        indices = combined.indices.to_numpy(zero_copy_only=False)
+        known = pc.index_in(combined.dictionary.cast(pa.string()), value_set=pa.array(list(POLYLINE_TYPES)))
+        if known.null_count:  # name the first row that uses an unknown value
+            unknown_value = known.is_null().to_numpy(zero_copy_only=False)
+            if unknown_value[indices].any():
+                row = int(np.flatnonzero(unknown_value[indices])[0])
+                _type_codes(
+                    combined.dictionary.take(pa.array([indices[row]])).cast(pa.string()),
+                    scenario_ids,
+                    codes[row : row + 1],
+                )
+        return known.fill_null(0).to_numpy(zero_copy_only=False).astype(np.int8)[indices]
+    return _type_codes(column.combine_chunks(), scenario_ids, codes)
 
 
 def _take_strings(column: pa.ChunkedArray, rows: np.ndarray) -> pa.Array:
@@ -341,20 +354,24 @@ def _densify(
     Returns:
         ``(x, y, z, row)`` for the M' >= M points; ``row`` (M',) int64 is the map row each point is or follows.
     """
-    length = np.hypot(np.diff(x), np.diff(y))
-    inserted = np.zeros(x.shape[0], dtype=np.int64)
-    long_edge = same_polyline & (length > spacing)
-    inserted[:-1][long_edge] = np.ceil(length[long_edge] / spacing).astype(np.int64) - 1
-    pieces = inserted + 1
+    step_x, step_y = np.diff(x), np.diff(y)
+    long_edge = same_polyline & (step_x * step_x + step_y * step_y > spacing * spacing)
+    if not long_edge.any():
+        return x, y, z, np.arange(x.shape[0], dtype=np.int64)
+    pieces = np.ones(x.shape[0], dtype=np.int64)
+    pieces[:-1][long_edge] = np.ceil(np.hypot(step_x[long_edge], step_y[long_edge]) / spacing).astype(
+        np.int64
+    )
     row = np.repeat(np.arange(x.shape[0], dtype=np.int64), pieces)
     starts = np.cumsum(pieces) - pieces
-    fraction = (np.arange(row.shape[0]) - starts[row]) / pieces[row]  # 0 for original points: exact
-    after = np.minimum(row + 1, x.shape[0] - 1)
+    # Position k of the pieces after a row, as a fraction: 0 for the original point itself.
+    fraction = (np.arange(row.shape[0]) - np.repeat(starts, pieces)) / np.repeat(pieces, pieces)
+    moved = np.flatnonzero(fraction > 0)
+    start, end = row[moved], row[moved] + 1
 
     def lerp(values: np.ndarray) -> np.ndarray:
-        out = values[row].copy()
-        moved = fraction > 0
-        out[moved] += fraction[moved] * (values[after[moved]] - values[row[moved]])
+        out = values[row]  # original points keep their exact values (and a missing z stays NaN)
+        out[moved] += fraction[moved] * (values[end] - values[start])
         return out
 
     return lerp(x), lerp(y), lerp(z), row
@@ -441,8 +458,9 @@ def segment_map(
         densified = same_polyline
         if config.densify_types is not None:
             wanted = np.isin(np.asarray(POLYLINE_TYPES), config.densify_types)
-            row_types = _type_codes(_all_strings(table.column("polyline_type")), own_ids, codes)
-            densified = same_polyline & wanted[row_types[:-1]]
+            densified = (
+                same_polyline & wanted[_row_type_codes(table.column("polyline_type"), own_ids, codes)[:-1]]
+            )
         x, y, z_dense, row_of = _densify(
             x, y, np.full(num_rows, np.nan) if z is None else z, densified, config.densify_m
         )

@@ -241,3 +241,13 @@ def test_real_sample_maps_segment_within_the_limits(converted):
     # With the source's default (Argoverse densified, WOMD as sampled) nearly every line segment has a direction.
     lines = seg.polyline_type != "stop_sign"
     assert seg.has_direction[lines].mean() > 0.95
+
+
+def test_densify_interpolates_z_where_both_ends_have_one():
+    table = map_table([("L", [(0, 0), (1.0, 0), (2.0, 0)], "lane_center")])
+    table = table.set_column(table.schema.get_field_index("z"), "z", pa.array([0.0, 2.0, None]))
+    seg = segment_map(table, SegmentConfig(densify_m=0.5, max_gap_m=10))
+    assert np.allclose(seg.point_x, [0, 0.5, 1.0, 1.5, 2.0])
+    assert seg.num_points.tolist() == [5]
+    # z: 0, 1 (interpolated), 2, NaN (one end unknown), NaN (unknown): the mean of the known three.
+    assert seg.centre_z[0] == pytest.approx(1.0)
