@@ -32,8 +32,10 @@ Histories up to 64 steps are supported (WOMD 11, Argoverse 1 20, Argoverse 2 50)
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import polars as pl
+import pyarrow.parquet as pq
 
 from rmpdata.dataset import Dataset
 from rmpdata.errors import InputError
@@ -124,12 +126,105 @@ def _run_starts(mask: pl.Expr) -> pl.Expr:
     return (mask & ~(mask * pl.lit(2, _U64))).bitwise_count_ones().cast(pl.Int32)
 
 
+def _step_bit(num_steps: int = MAX_HISTORY_STEPS) -> pl.Expr:
+    """2**step where the row is valid and step < 64, else 0 (UInt64): bit ``step`` of the track's mask."""
+    powers = pl.Series([1 << s if s < MAX_HISTORY_STEPS else 0 for s in range(num_steps)], dtype=_U64)
+    return (
+        pl.when(pl.col("valid") & pl.col("step").is_between(0, num_steps - 1))
+        .then(pl.lit(powers).gather(pl.col("step").clip(0, num_steps - 1)))
+        .otherwise(pl.lit(0, _U64))
+    )
+
+
+_TRACK_ATTRIBUTES = (
+    "scenario_id",
+    "track_index",
+    "track_id",
+    "object_type",
+    "is_sdc",
+    "is_target",
+    "is_scored",
+)
+
+
+def _fold_grid(agents: pl.LazyFrame, num_steps: int) -> pl.LazyFrame:
+    """One row per track of rows in contract order where every track has ``num_steps`` rows.
+
+    Tracks are consecutive blocks of ``num_steps`` rows, so the fold is a reshape to ``(tracks,
+    num_steps)`` and a sum along each row (no hashing, no sort); the track's attributes come from its
+    step-0 row.
+    """
+    n = num_steps
+    blocks = agents.select(
+        # Distinct powers of two: the sum is the bitwise OR.
+        step_mask=_step_bit(n).reshape((-1, n)).arr.sum(),
+        valid_steps=pl.col("valid").reshape((-1, n)).arr.sum().cast(pl.Int32),
+        _first_step=pl.col("step").reshape((-1, n)).arr.first(),
+        _last_step=pl.col("step").reshape((-1, n)).arr.last(),
+        _step_sum=pl.col("step").cast(pl.Int64).reshape((-1, n)).arr.sum(),
+        _index_min=pl.col("track_index").reshape((-1, n)).arr.min(),
+        _index_max=pl.col("track_index").reshape((-1, n)).arr.max(),
+    )
+    attributes = agents.filter(pl.col("step") == 0).select(_TRACK_ATTRIBUTES)
+    joined = pl.concat([attributes, blocks], how="horizontal")
+    consistent = (
+        (pl.col("_first_step") == 0)
+        & (pl.col("_last_step") == n - 1)
+        & (pl.col("_step_sum") == n * (n - 1) // 2)
+        & (pl.col("_index_min") == pl.col("_index_max"))
+        & (pl.col("_index_min") == pl.col("track_index"))
+    )
+    return joined.select(
+        *_TRACK_ATTRIBUTES,
+        "step_mask",
+        "valid_steps",
+        _rows=pl.lit(n, pl.UInt32),
+        _consistent=consistent.fill_null(False),
+    )
+
+
+def _fold_rows(agents: pl.LazyFrame, *, ordered: bool) -> pl.LazyFrame:
+    """One row per track by grouping rows: by position when ``ordered`` (contract order), else by key."""
+    rows = agents.with_columns(_bit=_step_bit())
+    if ordered:
+        # Every track is a contiguous run starting at step 0, so a running count of step-0 rows numbers
+        # the tracks; grouping by a sorted integer key takes a slice per group.
+        rows = rows.with_columns(_track=(pl.col("step") == 0).cum_sum().set_sorted())
+        return rows.group_by("_track", maintain_order=True).agg(
+            scenario_id=pl.col("scenario_id").first(),
+            track_index=pl.col("track_index").first(),
+            track_id=pl.col("track_id").first(),
+            object_type=pl.col("object_type").first(),
+            is_sdc=pl.col("is_sdc").first(),
+            is_target=pl.col("is_target").first(),
+            is_scored=pl.col("is_scored").first(),
+            # OR, not sum: a duplicated row can then never carry into a neighbouring step's bit.
+            step_mask=pl.col("_bit").bitwise_or(),
+            valid_steps=pl.col("valid").sum().cast(pl.Int32),
+            _rows=pl.len(),
+            _consistent=(pl.col("track_index").first() == pl.col("track_index").last())
+            & (pl.col("scenario_id").first() == pl.col("scenario_id").last()),
+        )
+    return rows.group_by("scenario_id", "track_index").agg(
+        track_id=pl.col("track_id").first(),
+        object_type=pl.col("object_type").first(),
+        is_sdc=pl.col("is_sdc").any(),
+        is_target=pl.col("is_target").any(),
+        is_scored=pl.col("is_scored").any(),
+        step_mask=pl.col("_bit").bitwise_or(),
+        valid_steps=pl.col("valid").sum().cast(pl.Int32),
+        _rows=pl.len(),
+        _consistent=pl.lit(True),
+    )
+
+
 def agent_completeness(
     agents: pl.LazyFrame,
     scenarios: pl.LazyFrame,
     *,
     dataset: str = "",
     max_history_steps: int = MAX_HISTORY_STEPS,
+    ordered: bool = False,
 ) -> pl.LazyFrame:
     """Per-agent completeness of the agents rows in ``agents`` (a lazy query; nothing is read yet).
 
@@ -140,28 +235,39 @@ def agent_completeness(
         max_history_steps: the longest ``current_step + 1`` among these scenarios (<= 64); it bounds the
             gap-length columns, so a smaller value is faster. Histories longer than it give wrong gap
             figures: callers pass the true maximum (:func:`max_history_steps` computes it).
+        ordered: the rows follow the row-order contract (each track's ``num_steps`` rows contiguous, from
+            step 0, as in one part file); folds tracks by position, which is several times faster, and
+            keeps the rows' order. Without it any row order works (a hash group-by; output unordered).
 
     Returns:
-        LazyFrame with the columns of :data:`AGENT_COMPLETENESS_SCHEMA`, one row per track, in no
-        particular order (sort by scenario and ``track_index`` when order matters).
+        LazyFrame with the columns of :data:`AGENT_COMPLETENESS_SCHEMA`, one row per track (in row order
+        when ``ordered``, else in no particular order).
     """
+    return _agent_completeness(
+        agents, scenarios, dataset=dataset, max_history_steps=max_history_steps, ordered=ordered
+    )
+
+
+def _agent_completeness(
+    agents: pl.LazyFrame,
+    scenarios: pl.LazyFrame,
+    *,
+    dataset: str,
+    max_history_steps: int,
+    ordered: bool,
+    grid_steps: int | None = None,
+    with_checks: bool = False,
+) -> pl.LazyFrame:
+    """:func:`agent_completeness`. ``grid_steps``: every scenario of these ordered rows has this
+    ``num_steps`` (one part file usually does), so tracks are fixed-size blocks of rows. ``with_checks``
+    adds ``_rows`` (rows per track) and ``_consistent`` (the block is one track, steps 0..N-1) for the
+    caller to verify the grid."""
     if not 1 <= max_history_steps <= MAX_HISTORY_STEPS:
         raise ValueError(f"max_history_steps must be in 1..{MAX_HISTORY_STEPS}, got {max_history_steps}")
-    step_bit = (
-        pl.when(pl.col("valid") & (pl.col("step") < MAX_HISTORY_STEPS))
-        .then(pl.lit(2.0).pow(pl.col("step").clip(0, MAX_HISTORY_STEPS - 1)).cast(_U64))
-        .otherwise(pl.lit(0, _U64))
-    )
-    tracks = agents.group_by("scenario_id", "track_index").agg(
-        # OR, not sum: a duplicated row can then never carry into a neighbouring step's bit.
-        step_mask=step_bit.bitwise_or(),
-        valid_steps=pl.col("valid").sum().cast(pl.Int32),
-        track_id=pl.col("track_id").first(),
-        object_type=pl.col("object_type").first(),
-        is_sdc=pl.col("is_sdc").any(),
-        is_target=pl.col("is_target").any(),
-        is_scored=pl.col("is_scored").any(),
-    )
+    if grid_steps is not None:
+        tracks = _fold_grid(agents, grid_steps)
+    else:
+        tracks = _fold_rows(agents, ordered=ordered)
     scene_info = scenarios.select(
         pl.col("scenario_id"),
         pl.col("source").cast(pl.String),
@@ -170,7 +276,7 @@ def agent_completeness(
         pl.col("current_step").cast(pl.Int32),
     )
     # Left join: a track whose scenario is missing keeps null scenario figures, which callers report.
-    frame = tracks.join(scene_info, on="scenario_id", how="left")
+    frame = tracks.join(scene_info, on="scenario_id", how="left", maintain_order="left")
 
     history_steps = (pl.col("current_step") + 1).cast(pl.Int32)
     frame = frame.with_columns(history_steps=history_steps).with_columns(
@@ -232,6 +338,7 @@ def agent_completeness(
     )
     future_steps = (pl.col("num_steps") - pl.col("history_steps")).cast(pl.Int32)
     future_observed = (pl.col("valid_steps") - pl.col("history_observed")).cast(pl.Int32)
+    checks = [pl.col("_rows"), pl.col("_consistent")] if with_checks else []
     return frame.select(
         pl.lit(dataset, pl.String).alias("dataset"),
         pl.col("scenario_id"),
@@ -266,6 +373,7 @@ def agent_completeness(
         .then(future_observed / future_steps)
         .cast(pl.Float64)
         .alias("future_observed_fraction"),
+        *checks,
     )
 
 
@@ -364,6 +472,29 @@ def check_columns(dataset: Dataset) -> None:
             raise InputError(f"missing column(s) {', '.join(missing)}", file=str(dataset.path), table=table)
 
 
+def _check_grid(per_agent: pl.DataFrame, agent_file: Path) -> None:
+    """``InputError`` naming the file and scenario when the rows break the dense, ordered grid contract."""
+    orphans = per_agent.filter(pl.col("current_step").is_null())
+    if orphans.height:
+        raise InputError(
+            f"{orphans.height} track(s) belong to no scenario of the part's scenarios table",
+            file=str(agent_file),
+            table="agents",
+            scenario_id=orphans["scenario_id"][0],
+        )
+    broken = per_agent.filter(~pl.col("_consistent") | (pl.col("_rows") != pl.col("num_steps")))
+    if broken.height:
+        first = broken.row(0, named=True)
+        raise InputError(
+            f"rows are not a dense grid in step order (track_index {first['track_index']} has "
+            f"{first['_rows']} consecutive rows from step 0, the scenario has num_steps {first['num_steps']}); "
+            "run `rmpdata validate` on the dataset",
+            file=str(agent_file),
+            table="agents",
+            scenario_id=first["scenario_id"],
+        )
+
+
 def iter_dataset_completeness(
     dataset: Dataset, *, label: str = ""
 ) -> Iterator[tuple[str, pl.DataFrame, pl.DataFrame]]:
@@ -385,21 +516,19 @@ def iter_dataset_completeness(
     for part, agent_file, scenario_file in zip(dataset.parts, agent_files, scenario_files):
         scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
         agents = pl.scan_parquet(agent_file).select(AGENT_INPUT_COLUMNS)
-        order = scenarios.select("scenario_id").with_row_index("_scenario_order")
-        per_agent = (
-            agent_completeness(agents, scenarios, dataset=label, max_history_steps=history)
-            .join(order, on="scenario_id", how="left")
-            .sort("_scenario_order", "track_index", nulls_last=True)
-            .drop("_scenario_order")
-            .collect(engine="streaming")
-        )
-        orphans = per_agent.filter(pl.col("current_step").is_null())
-        if orphans.height:
-            raise InputError(
-                f"{orphans.height} track(s) belong to no scenario of the part's scenarios table",
-                file=str(agent_file),
-                table="agents",
-                scenario_id=orphans["scenario_id"][0],
-            )
+        steps = scenarios.select(pl.col("num_steps").unique()).collect()["num_steps"].to_list()
+        rows = pq.ParquetFile(agent_file).metadata.num_rows
+        grid = steps[0] if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0 else None
+        per_agent = _agent_completeness(
+            agents,
+            scenarios,
+            dataset=label,
+            max_history_steps=history,
+            ordered=True,
+            grid_steps=grid,
+            with_checks=True,
+        ).collect(engine="streaming")
+        _check_grid(per_agent, agent_file)
+        per_agent = per_agent.drop("_rows", "_consistent")
         per_scenario = scenario_completeness(per_agent, scenarios, dataset=label).collect()
         yield part, per_agent, per_scenario
