@@ -409,7 +409,7 @@ def _scene_features(
     num_tracks = columns["valid"].shape[0]
     if not np.array_equal(columns["track_index"][:, 0], np.arange(num_tracks)):
         raise InputError("track_index is not 0..N-1 in row order", table="agents", scenario_id=scenario_id)
-    chosen = _select_tracks(columns["is_target"][:, 0], columns["is_scored"][:, 0], config.agents)
+    chosen = _select_tracks(columns["is_target"].any(axis=1), columns["is_scored"].any(axis=1), config.agents)
     rows = first_row + chosen.astype(np.int64) * num_steps
     taken = pc.take(track_ids, pa.array(rows)).combine_chunks()
     if pa.types.is_dictionary(taken.type):
