@@ -404,13 +404,17 @@ class WaymoGroundTruth:
 
 @dataclass(frozen=True)
 class WaymoPredictionBatch:
-    """Predictions for the predicted objects of a batch (one sample per object).
+    """Predictions of a batch: one sample (``MultimodalPrediction``) per predicted object or group.
+
+    Single-object samples (the motion-prediction challenge) use ``track`` (A,) and ``xy``
+    (A, K, P, 2). Joint samples (the interaction challenge: each mode is one joint prediction of J
+    objects with one confidence) use ``track`` (A, J), -1 for padding, and ``xy`` (A, K, J, P, 2).
 
     Attributes:
-        track: (A,) int64 row of each predicted object in :class:`WaymoGroundTruth`.
-        xy: (A, K, P, 2) predicted points (m) at the prediction rate, modes in submission order.
+        track: row(s) of the predicted object(s) in :class:`WaymoGroundTruth`.
+        xy: predicted points (m) at the prediction rate, modes in submission order.
         confidence: (A, K) raw confidences (not normalised).
-        mode_valid: (A, K) bool, False for padding of objects with fewer than K modes (each object has
+        mode_valid: (A, K) bool, False for padding of samples with fewer than K modes (each sample has
             at least one mode; valid modes come first).
     """
 
@@ -422,6 +426,19 @@ class WaymoPredictionBatch:
     @property
     def num_samples(self) -> int:
         return int(self.track.shape[0])
+
+    def joint(self) -> tuple[np.ndarray, np.ndarray]:
+        """``track`` as (A, J) and ``xy`` as (A, K, J, P, 2) (J = 1 for single-object samples)."""
+        track = np.asarray(self.track, dtype=np.int64)
+        if track.ndim == 1:
+            return track[:, None], np.asarray(self.xy)[:, :, None]
+        return track, np.asarray(self.xy)
+
+
+#: ``GetObjectTypePriority``: the type of a joint sample is its highest-priority object's.
+OBJECT_TYPE_PRIORITY = np.array([0, 2, 3, 4, 1], dtype=np.int8)  # by enum: UNSET, VEHICLE, PED, CYC, OTHER
+#: ``GetTrajectoryTypePriority``, indexed by TrajectoryType value.
+TRAJECTORY_TYPE_PRIORITY = np.array([0, 1, 3, 2, 6, 5, 7, 4], dtype=np.int8)
 
 
 # --- per-sample scores -------------------------------------------------------------------------------
@@ -466,51 +483,59 @@ def score_samples(
     *,
     overlap_chunk_pairs: int = 1 << 18,
 ) -> WaymoSampleScores:
-    """All per-sample Waymo measurements of a batch, vectorised over objects, modes and steps.
+    """All per-sample Waymo measurements of a batch, vectorised over samples, modes, objects and steps.
 
-    Only the first ``config.max_predictions`` modes are used (submission order).
+    Only the first ``config.max_predictions`` modes are used (submission order). For joint samples a
+    mode's ADE/FDE is the mean over its objects (only if every object has a value) and it matches only
+    if every object matches (W3-W5).
     """
     config = config or WaymoMetricsConfig()
-    k_max = min(config.max_predictions, predictions.xy.shape[1])
-    pred_xy = _rounded(predictions.xy[:, :k_max], config)
+    track, joint_xy = predictions.joint()
+    k_max = min(config.max_predictions, joint_xy.shape[1])
+    pred_xy = _rounded(joint_xy[:, :k_max], config)  # (A, K, J, P, 2)
     confidence = _rounded(predictions.confidence[:, :k_max], config)
     mode_valid = np.asarray(predictions.mode_valid[:, :k_max], dtype=bool)
-    rows = np.asarray(predictions.track, dtype=np.int64)
-    num_samples, _, num_points, _ = pred_xy.shape
+    num_points = pred_xy.shape[3]
     if num_points != config.num_prediction_points:
         raise ValueError(
             f"predictions have {num_points} points, the config expects {config.num_prediction_points}"
         )
     steps = np.array([s.measurement_step for s in config.step_configurations], dtype=np.int64)
+    present = track >= 0  # (A, J)
+    rows = np.where(present, track, 0)
+    num_objects = present.sum(axis=1)  # (A,)
 
-    gt_valid = gt.valid[rows, 1:]  # (A, P)
-    gt_xy = gt.xy[rows, 1:]  # (A, P, 2)
+    gt_valid = gt.valid[rows, 1:] & present[..., None]  # (A, J, P)
+    gt_xy = gt.xy[rows, 1:]  # (A, J, P, 2)
     gt_heading = gt.heading[rows, 1:].astype(np.float32).astype(np.float64)
-    err = pred_xy - gt_xy[:, None]  # (A, K, P, 2)
+    err = pred_xy - gt_xy[:, None]  # (A, K, J, P, 2)
     dist = np.hypot(err[..., 0], err[..., 1])
     dist = np.where(gt_valid[:, None], dist, 0.0)
 
-    # minADE / minFDE (W3, W4).
-    cum_err = np.cumsum(dist, axis=-1)[..., steps]  # (A, K, M)
-    cum_cnt = np.cumsum(gt_valid, axis=-1)[:, steps]  # (A, M)
+    # minADE / minFDE (W3, W4): per object, then the mean over the joint prediction's objects.
+    cum_err = np.cumsum(dist, axis=-1)[..., steps]  # (A, K, J, M)
+    cum_cnt = np.cumsum(gt_valid, axis=-1)[..., steps]  # (A, J, M)
     with np.errstate(invalid="ignore", divide="ignore"):
-        ade = cum_err / cum_cnt[:, None, :]
-    ade_ok = mode_valid[:, :, None] & (cum_cnt[:, None, :] > 0)
+        ade = np.where(present[:, None, :, None], cum_err / cum_cnt[:, None], 0.0)
+    absent = ~present[:, :, None]
+    ade_ok = mode_valid[:, :, None] & ((cum_cnt > 0) | absent).all(axis=1)[:, None, :]
     fde = dist[..., steps]
-    fde_ok = mode_valid[:, :, None] & gt_valid[:, None, steps]
-    min_ade = _masked_min(ade, ade_ok)
-    min_fde = _masked_min(fde, fde_ok)
+    gv_steps = gt_valid[..., steps]  # (A, J, M)
+    fde_ok = mode_valid[:, :, None] & (gv_steps | absent).all(axis=1)[:, None, :]
+    min_ade = _masked_min(ade.sum(axis=2) / num_objects[:, None, None], ade_ok)
+    min_fde = _masked_min(fde.sum(axis=2) / num_objects[:, None, None], fde_ok)
 
     # Match test (W5): error in the GT frame at the measurement step, scaled by the current speed.
-    cos, sin = np.cos(gt_heading[:, steps]), np.sin(gt_heading[:, steps])  # (A, M)
-    ex, ey = err[..., steps, 0], err[..., steps, 1]  # (A, K, M)
+    cos, sin = np.cos(gt_heading[..., steps]), np.sin(gt_heading[..., steps])  # (A, J, M)
+    ex, ey = err[..., steps, 0], err[..., steps, 1]  # (A, K, J, M)
     longitudinal = ex * cos[:, None] + ey * sin[:, None]
     lateral = -ex * sin[:, None] + ey * cos[:, None]
-    scale = speed_scale(gt.speed[rows], config)[:, None, None]
+    scale = speed_scale(gt.speed[rows], config)[:, None, :, None]  # (A, 1, J, 1)
     lat_thr = np.array([config._value(s.lateral_miss_threshold) for s in config.step_configurations])
     lon_thr = np.array([config._value(s.longitudinal_miss_threshold) for s in config.step_configurations])
     hit = (np.abs(lateral) / scale <= lat_thr) & (np.abs(longitudinal) / scale <= lon_thr)
-    measurable = mode_valid[:, :, None] & gt_valid[:, None, steps]  # (A, K, M)
+    hit = (hit | absent[:, None]).all(axis=2)  # (A, K, M)
+    measurable = mode_valid[:, :, None] & (gv_steps | absent).all(axis=1)[:, None, :]  # (A, K, M)
     match = hit & measurable
     any_measurable = measurable.any(axis=1)
     miss = np.where(any_measurable, np.where(match.any(axis=1), 0.0, 1.0), np.nan)
@@ -518,23 +543,27 @@ def score_samples(
     # mAP / Soft mAP samples (W8): modes sorted by raw confidence, descending; stable for ties.
     order = np.argsort(np.where(mode_valid, -confidence, np.inf), axis=1, kind="stable")
     sorted_match = np.take_along_axis(match, order[:, :, None], axis=1)
-    sorted_meas = np.take_along_axis(measurable, order[:, :, None], axis=1)
     first_match = sorted_match & (np.cumsum(sorted_match, axis=1) == 1)
-    inverse = np.argsort(order, axis=1)
-    first_match = np.take_along_axis(first_match, inverse[:, :, None], axis=1)
-    del sorted_meas
+    first_match = np.take_along_axis(first_match, np.argsort(order, axis=1)[:, :, None], axis=1)
     pr_included = measurable.transpose(0, 2, 1)  # (A, M, K)
     pr_tp = first_match.transpose(0, 2, 1)
     soft_included = pr_included & ~(match.transpose(0, 2, 1) & ~pr_tp)
-    soft_tp = pr_tp
 
     overlap = _overlap_rate_samples(
-        gt, rows, pred_xy, confidence, mode_valid, steps, config, overlap_chunk_pairs
+        gt, track, pred_xy, confidence, mode_valid, steps, config, overlap_chunk_pairs
     )
 
-    bucket = map_bucket(gt.trajectory_type[rows])
+    # Type of a sample: the highest-priority object type; bucket: highest-priority classifiable
+    # trajectory type (-1 if none), right U-turns binned with right turns.
+    type_priority = np.where(present, OBJECT_TYPE_PRIORITY[gt.object_type[rows]], -1)
+    object_type = gt.object_type[rows][np.arange(rows.shape[0]), np.argmax(type_priority, axis=1)]
+    trajectory_type = gt.trajectory_type[rows]
+    classified = present & (trajectory_type >= 0)
+    traj_priority = np.where(classified, TRAJECTORY_TYPE_PRIORITY[np.maximum(trajectory_type, 0)], -1)
+    best = trajectory_type[np.arange(rows.shape[0]), np.argmax(traj_priority, axis=1)]
+    bucket = map_bucket(np.where(classified.any(axis=1), best, UNCLASSIFIED))
     return WaymoSampleScores(
-        object_type=np.asarray(gt.object_type[rows], dtype=np.int8),
+        object_type=np.asarray(object_type, dtype=np.int8),
         bucket=bucket,
         min_ade=min_ade,
         min_fde=min_fde,
@@ -544,7 +573,7 @@ def score_samples(
         pr_included=pr_included,
         pr_true_positive=pr_tp,
         soft_included=soft_included,
-        soft_true_positive=soft_tp,
+        soft_true_positive=pr_tp,
         measured=any_measurable,
     )
 
@@ -557,7 +586,7 @@ def _masked_min(values: np.ndarray, ok: np.ndarray) -> np.ndarray:
 
 def _overlap_rate_samples(
     gt: WaymoGroundTruth,
-    rows: np.ndarray,
+    track: np.ndarray,
     pred_xy: np.ndarray,
     confidence: np.ndarray,
     mode_valid: np.ndarray,
@@ -565,8 +594,11 @@ def _overlap_rate_samples(
     config: WaymoMetricsConfig,
     chunk_pairs: int,
 ) -> np.ndarray:
-    """Overlap measurement (0/1) of each sample at each measurement step (W6). Returns (A, M)."""
-    num_samples, _, num_points, _ = pred_xy.shape
+    """Overlap measurement (0/1) of each sample at each measurement step (W6). Returns (A, M).
+
+    Args: track (A, J) rows (-1 padding); pred_xy (A, K, J, P, 2).
+    """
+    num_samples, _, _, num_points, _ = pred_xy.shape
     overlap_at_point = np.zeros((num_samples, num_points), dtype=bool)
     if num_samples:
         # Highest normalised confidence among the first K (uniform when they sum to 0; ties -> first).
@@ -575,11 +607,15 @@ def _overlap_rate_samples(
         with np.errstate(invalid="ignore", divide="ignore"):
             normalized = np.where(total == 0.0, uniform, confidence / total)
         chosen = np.argmax(np.where(mode_valid, normalized, -np.inf), axis=1)
-        path = pred_xy[np.arange(num_samples), chosen]  # (A, P, 2)
+        sample, obj = np.nonzero(track >= 0)  # every object of every sample, flattened
+        rows = track[sample, obj]
+        path = pred_xy[sample, chosen[sample], obj]  # (n, P, 2)
         heading = predicted_headings(path, config.overlap_heading)
         length = np.nan_to_num(gt.length[rows, 1:]) * gt.valid[rows, 1:]
         width = np.nan_to_num(gt.width[rows, 1:]) * gt.valid[rows, 1:]
-        _find_overlaps(gt, rows, path, heading, length, width, overlap_at_point, chunk_pairs)
+        per_object = np.zeros((rows.size, num_points), dtype=bool)
+        _find_overlaps(gt, rows, path, heading, length, width, per_object, chunk_pairs)
+        np.logical_or.at(overlap_at_point, sample, per_object)
     # An overlap at any point up to the measurement step counts once.
     cumulative = np.logical_or.accumulate(overlap_at_point, axis=1)
     return cumulative[:, steps].astype(np.float64)
