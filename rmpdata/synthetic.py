@@ -311,6 +311,8 @@ class _Lane:
     #: For connectors: (node, signal group, movement) where movement is "left_pocket", "left", "through".
     signal: tuple[int, int, str] | None = None
     stop_sign: bool = False  # a stop sign controls the end of this lane
+    #: A main-road movement through the stop-controlled junction: side-street traffic yields to it.
+    priority: bool = False
     polyline: int = -1  # index into the scene's polylines, set when the map is emitted
 
     @functools.cached_property
@@ -358,19 +360,16 @@ def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road
     """The roads of one scene and the centre of each junction node (0: signalised, 1: stop-controlled)."""
     four_way = rng.random() < cfg.four_way_prob
     angles = np.array([0.0, 0.5, 1.0, 1.5]) * np.pi + rng.uniform(-0.17, 0.17, 4)
-    if not four_way:
-        angles = np.delete(angles, int(rng.integers(4)))
+    # Opposite arms are one road through the junction: arm k + 2 mirrors arm k's lanes, so every lane
+    # going straight across has a lane to go to.
     specs = []
-    for _ in angles:
-        n_fwd = int(rng.choice([1, 2, 2, 3]))
-        n_bwd = int(rng.choice([1, 2, 2, 3]))
-        median = float(rng.uniform(1.5, 4.0)) if rng.random() < cfg.median_prob else 0.0
+    for _ in range(2):
         specs.append(
             dict(
-                n_fwd=n_fwd,
-                n_bwd=n_bwd,
+                n_fwd=int(rng.choice([1, 2, 2, 3])),
+                n_bwd=int(rng.choice([1, 2, 2, 3])),
                 lane_width=float(rng.uniform(3.3, 3.8)),
-                median=median,
+                median=float(rng.uniform(1.5, 4.0)) if rng.random() < cfg.median_prob else 0.0,
                 bike=bool(rng.random() < cfg.bike_lane_prob),
                 speed_mph=float(rng.choice([25.0, 30.0, 35.0, 40.0, 45.0])),
                 centre_line=str(
@@ -385,8 +384,19 @@ def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road
                 ),
             )
         )
-    # The left-turn lane is an extra lane arriving at the junction, so widths are known before the box.
-    pockets = [bool(s["n_bwd"] >= 1 and rng.random() < cfg.left_turn_lane_prob) for s in specs]
+    specs += [dict(specs[k], n_fwd=specs[k]["n_bwd"], n_bwd=specs[k]["n_fwd"]) for k in range(2)]
+    if not four_way:
+        dropped = int(rng.integers(4))
+        angles = np.delete(angles, dropped)
+        del specs[dropped]
+
+    # The left-turn lane is an extra lane arriving at the junction (so widths are known before the box),
+    # only on arms that have a left turn.
+    def has_left(k: int) -> bool:
+        deltas = [float(_wrap(angles[j] - angles[k] - np.pi)) for j in range(len(angles)) if j != k]
+        return any(np.pi / 4 <= d <= 0.85 * np.pi for d in deltas)
+
+    pockets = [bool(has_left(k) and rng.random() < cfg.left_turn_lane_prob) for k in range(len(specs))]
     for spec, pocket in zip(specs, pockets):
         spec["n_bwd"] += int(pocket)
     probe = [
@@ -639,15 +649,10 @@ def _connect_junction(
 ) -> None:
     """Connector lanes through a junction (and, at node 0, their signal groups)."""
     if node == 0:
-        if len(arms) == 4:
-            groups = [[0, 2], [1, 3]]
-        else:
-            # The two most opposite arms form the main road; the stem is its own group.
-            pairs = [(a, b) for a in range(3) for b in range(a + 1, 3)]
-            a, b = max(pairs, key=lambda p: abs(float(_wrap(arms[p[0]]["angle"] - arms[p[1]]["angle"]))))
-            groups = [[a, b], [3 - a - b]]
+        # Split phasing: each arm has its own green, so movements through the box never cross.
+        groups = [[k] for k in range(len(arms))]
         net.signal_groups[node] = groups
-        group_of = {arm: g for g, members in enumerate(groups) for arm in members}
+        group_of = {k: k for k in range(len(arms))}
     # At node 1 the side street (the arm that is neither of the two collinear main-road arms) stops.
     minor_arm = None
     if node == 1:
@@ -665,6 +670,8 @@ def _connect_junction(
         for j, movement in turns.items():
             if movement is None:
                 continue
+            if node == 1 and j == minor_arm and movement == "left":
+                continue  # no left turns into the side street (nobody would yield to oncoming traffic)
             leaving = arms[j]["leaving"]
             if not leaving:
                 continue
@@ -687,6 +694,8 @@ def _connect_junction(
                     connector.signal = (node, group_of[k], kind)
                 if node == 1 and k == minor_arm:
                     src.stop_sign = True
+                if node == 1 and k != minor_arm:
+                    connector.priority = True
                 src.successors.append(len(net.lanes))
                 connector.successors.append(leaving[o])
                 net.lanes.append(connector)
@@ -921,28 +930,20 @@ def _emit_lanes(net: _Network, spacing: float) -> None:
 def _signal_states(net: _Network, rng: np.random.Generator, cfg: SceneConfig) -> np.ndarray:
     """Signal state codes (L, T) of the signalised lanes ``net.signal_lanes`` at every step.
 
-    Each group of arms gets, in turn: protected left arrows (when it has left-turn lanes), their yellow,
-    through green, yellow, all-red. The cycle starts at a random offset.
+    Split phasing: each arm in turn gets green (arrow_go on its left-turn lane), 3 s yellow, then 2-3 s
+    all-red; the cycle starts at a random offset. Movements of different arms never run together.
     """
     groups = net.signal_groups.get(0, [])
     lanes = [net.lanes[i] for i in net.signal_lanes]
     if not lanes:
         return np.zeros((0, cfg.num_steps), dtype=np.int8)
-    has_pocket = [
-        any(lane.signal[1] == g and lane.signal[2] == "left_pocket" for lane in lanes)
-        for g in range(len(groups))
-    ]
-    # Phase columns: 0 protected left, 1 left yellow, 2 green, 3 yellow, 4 all red.
+    # Phase kinds: 0 green, 1 yellow, 2 all red.
     durations, phase_group, phase_kind = [], [], []
     for g in range(len(groups)):
-        left = float(rng.uniform(5.0, 9.0)) if has_pocket[g] else 0.0
-        for kind, length in enumerate(
-            (left, 3.0 if left else 0.0, float(rng.uniform(12.0, 25.0)), 3.0, float(rng.uniform(1.0, 2.0)))
-        ):
-            if length > 0:
-                durations.append(length)
-                phase_group.append(g)
-                phase_kind.append(kind)
+        for kind, length in enumerate((float(rng.uniform(8.0, 16.0)), 3.0, float(rng.uniform(2.0, 3.0)))):
+            durations.append(length)
+            phase_group.append(g)
+            phase_kind.append(kind)
     ends = np.cumsum(durations)
     cycle = float(ends[-1])
     times = (np.arange(cfg.num_steps) * cfg.dt + rng.uniform(0.0, cycle)) % cycle
@@ -951,16 +952,13 @@ def _signal_states(net: _Network, rng: np.random.Generator, cfg: SceneConfig) ->
     active_kind = np.asarray(phase_kind)[phase]
     c = _STATE_CODE
     # table[movement][phase kind] -> state while the lane's group is active.
-    table = {
-        "left_pocket": [c["arrow_go"], c["arrow_caution"], c["arrow_stop"], c["arrow_stop"], c["arrow_stop"]],
-        "left": [c["stop"], c["stop"], c["go"], c["caution"], c["stop"]],
-        "through": [c["stop"], c["stop"], c["go"], c["caution"], c["stop"]],
-    }
+    arrows = np.array([c["arrow_go"], c["arrow_caution"], c["arrow_stop"]])
+    balls = np.array([c["go"], c["caution"], c["stop"]])
     states = np.empty((len(lanes), cfg.num_steps), dtype=np.int8)
     for row, lane in enumerate(lanes):
         _, group, movement = lane.signal
-        red = c["arrow_stop"] if movement == "left_pocket" else c["stop"]
-        states[row] = np.where(active_group == group, np.asarray(table[movement])[active_kind], red)
+        table = arrows if movement == "left_pocket" else balls
+        states[row] = np.where(active_group == group, table[active_kind], table[2])
     return states
 
 
@@ -1070,6 +1068,10 @@ class _Mover:
     height: float
     standing: bool = False
     pause: tuple[int, int] = (-1, -1)
+    #: Route interval (s_in, s_out) through the stop-controlled junction on the main road (side-street
+    #: traffic waits while a mover is in or near it).
+    priority_zone: tuple[float, float] = (math.inf, -math.inf)
+    start_length: float = math.inf  # length of the start lane (group leaders count while on it)
 
 
 def _lane_chain(net: _Network, start: int, rng: np.random.Generator, needed: float) -> list[int]:
@@ -1085,10 +1087,11 @@ def _lane_chain(net: _Network, start: int, rng: np.random.Generator, needed: flo
 
 def _chain_geometry(
     net: _Network, chain: list[int], signal_row: dict[int, int], speed_factor: float, speed_max: float
-) -> tuple[list[np.ndarray], list[tuple[float, int, int]]]:
-    """Route pieces (N, 4: x, y, height offset, desired speed m/s) along ``chain`` and its stop lines
-    (s along the route, kind 1 signal / 2 stop sign, signal row)."""
+) -> tuple[list[np.ndarray], list[tuple[float, int, int]], tuple[float, float]]:
+    """Route pieces (N, 4: x, y, height offset, desired speed m/s) along ``chain``, its stop lines
+    (s along the route, kind 1 signal / 2 stop sign, signal row) and its priority zone (s_in, s_out)."""
     pieces, stops, s = [], [], 0.0
+    zone = (math.inf, -math.inf)
     for position, index in enumerate(chain):
         lane = net.lanes[index]
         speed = min(speed_factor * lane.speed_mph * _MPH, speed_max)
@@ -1098,10 +1101,12 @@ def _chain_geometry(
         if lane.signal is not None and index in signal_row:
             stops.append((s, 1, signal_row[index]))
         pieces.append(pts if position == 0 else pts[1:])
+        if lane.priority and zone[0] == math.inf:
+            zone = (s, s + lane.length)
         s += lane.length
         if lane.stop_sign and position + 1 < len(chain):
             stops.append((s, 2, 0))
-    return pieces, stops
+    return pieces, stops, zone
 
 
 @dataclass
@@ -1192,62 +1197,114 @@ def _simulate(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Distance along the route (T, M) and speed (T, M) of every mover, with an intelligent-driver model.
 
-    Each mover accelerates toward its speed cap, keeps a time headway to the mover ahead in its start lane,
-    brakes for red (and, when it comfortably can, yellow) lights at stop lines, stops for a second at stop
-    signs, and brakes to a standstill while paused.
+    Each vehicle or cyclist accelerates toward its speed cap (desired speed, slower in curves), keeps a
+    time headway to whatever is in its path (the nearest mover ahead within its lateral band, refreshed
+    every few steps, or the mover ahead in its start lane), brakes for red (and, when it comfortably can,
+    yellow) lights at stop lines, stops at stop signs and then waits until the main road is clear, and
+    brakes to a standstill while paused. Pedestrians keep their pace and have right of way.
     """
     num_steps, dt = cfg.num_steps, cfg.dt
     movers = len(p["s0"])
     s, v = p["s0"].copy(), p["v0"].copy()
     along = np.empty((num_steps, movers))
     speed = np.empty((num_steps, movers))
-    leader = p["leader"]
-    has_leader = leader >= 0
-    lead = np.where(has_leader, leader, 0)
-    half_lengths = 0.5 * (p["length"] + p["length"][lead])
-    sqrt_ab = 2.0 * np.sqrt(p["a_max"] * p["b_comf"])
+    a_max, b_comf, b_max = p["a_max"], p["b_comf"], p["b_max"]
+    headway, standstill = p["headway"], p["gap"]
+    inv_sqrt_ab = 1.0 / (2.0 * np.sqrt(a_max * b_comf))
+    half_length = 0.5 * p["length"]
+    reacts = ~p["is_pedestrian"]
+    # Start-lane leader (robust on curves, where the straight "in my path" test looks past the lane).
+    group_leader = p["leader"]
+    has_group_leader = group_leader >= 0
+    group_lead = np.where(has_group_leader, group_leader, 0)
+    group_gap_offset = half_length + half_length[group_lead]
+    group_until = p["start_length"][group_lead] + 20.0
+    # Pairwise "in my path" test: lateral band and bumper-to-bumper offsets.
+    band = 0.5 * (p["width"][:, None] + p["width"][None, :]) + 0.4
+    pair_offset = half_length[:, None] + half_length[None, :]
+    no_self = ~np.eye(movers, dtype=bool)
+    path_leader = np.zeros(movers, dtype=np.int64)
+    has_path_leader = np.zeros(movers, dtype=bool)
+    refresh = 3  # steps between searches for the mover in each path
+    # Stop lines.
     stop_s, kind = p["stop_s"], p["stop_kind"]
     if len(states):
-        light = states[p["stop_row"]]  # (M, K, T)
+        light = np.moveaxis(states[p["stop_row"]], 2, 0)  # (T, M, K)
     else:
-        light = np.zeros((movers, _MAX_STOPS, num_steps), dtype=np.int8)
-    red_all = np.isin(light, _RED) & (kind == 1)[:, :, None]
-    caution_all = np.isin(light, _CAUTION) & (kind == 1)[:, :, None]
+        light = np.zeros((num_steps, movers, _MAX_STOPS), dtype=np.int8)
+    red_all = np.isin(light, _RED) & (kind == 1)[None]
+    caution_all = np.isin(light, _CAUTION) & (kind == 1)[None]
     sign = kind == 2
-    served = np.zeros(stop_s.shape, dtype=bool)
+    released = np.zeros(stop_s.shape, dtype=bool)
     waited = np.zeros(stop_s.shape, dtype=np.int32)
     wait_steps = max(1, int(round(1.0 / dt)))
+    zone_in, zone_out = p["zone_in"], p["zone_out"]
+    red_limit = 1.5 * b_max[:, None]
+    caution_limit = b_comf[:, None]
     steps = np.arange(num_steps)
     paused_all = p["standing"][:, None] | (
         (steps[None, :] >= p["pause_start"][:, None]) & (steps[None, :] < p["pause_end"][:, None])
     )
-    last = routes.first + routes.count - 1
-    b_max, b_comf, a_max = p["b_max"], p["b_comf"], p["a_max"]
+    first, last_segment = routes.first, routes.count - 2
+    inv_step = 1.0 / routes.step
+    px, py, ph = routes.points[:, 0], routes.points[:, 1], routes.heading
+    cap = np.maximum(routes.speed_cap, 0.1)
     for t in range(num_steps):
         along[t], speed[t] = s, v
-        idx = np.minimum(routes.first + (s / routes.step).astype(np.int64), last)
-        v_lim = np.maximum(routes.speed_cap[idx], 0.1)
-        free = 1.0 - (v / v_lim) ** 4
-        gap = s[lead] - s - half_lengths
-        wanted = p["gap"] + v * p["headway"] + v * (v - v[lead]) / sqrt_ab
-        follow = np.where(has_leader, (np.maximum(wanted, 0.0) / np.maximum(gap, 0.1)) ** 2, 0.0)
-        to_line = stop_s - (s + 0.5 * p["length"])[:, None]
-        brake_needed = (v**2)[:, None] / (2.0 * np.maximum(to_line, 0.05))
-        active = (
-            (red_all[:, :, t] & (to_line > -0.5) & (brake_needed < 1.5 * b_max[:, None]))
-            | (caution_all[:, :, t] & (to_line > 0.0) & (brake_needed < b_comf[:, None]))
-            | (sign & ~served & (to_line > -0.5))
+        f = s * inv_step
+        i0 = np.minimum(f.astype(np.int64), last_segment)
+        w = np.minimum(f - i0, 1.0)
+        g = first + i0
+        x = px[g] + w * (px[g + 1] - px[g])
+        y = py[g] + w * (py[g + 1] - py[g])
+        h = ph[g] + w * (ph[g + 1] - ph[g])
+        cos_h, sin_h = np.cos(h), np.sin(h)
+        if t % refresh == 0:
+            dx = x[None, :] - x[:, None]
+            dy = y[None, :] - y[:, None]
+            lon = dx * cos_h[:, None] + dy * sin_h[:, None]
+            lat = dy * cos_h[:, None] - dx * sin_h[:, None]
+            in_path = (lon > 0.0) & (lon < 60.0) & (np.abs(lat) < band) & no_self
+            has_path_leader = in_path.any(axis=1)
+            path_leader = np.where(in_path, lon, np.inf).argmin(axis=1)
+        # Follow the mover in my path and the start-lane leader; the tighter one wins.
+        j = path_leader
+        lon_j = (x[j] - x) * cos_h + (y[j] - y) * sin_h
+        v_j = v[j] * (cos_h[j] * cos_h + sin_h[j] * sin_h)
+        wanted = standstill + v * headway + v * (v - v_j) * inv_sqrt_ab
+        follow = np.where(
+            has_path_leader,
+            (np.maximum(wanted, 0.0) / np.maximum(lon_j - pair_offset[np.arange(movers), j], 0.1)) ** 2,
+            0.0,
         )
-        wanted_line = 1.0 + v * p["headway"] + v * v / sqrt_ab
+        group_gap = s[group_lead] - s - group_gap_offset
+        wanted = standstill + v * headway + v * (v - v[group_lead]) * inv_sqrt_ab
+        use_group = has_group_leader & (s[group_lead] < group_until)
+        follow = np.maximum(
+            follow, np.where(use_group, (np.maximum(wanted, 0.0) / np.maximum(group_gap, 0.1)) ** 2, 0.0)
+        )
+        follow = np.where(reacts, follow, 0.0)
+        # Stop lines ahead that apply now.
+        to_line = stop_s - (s + half_length)[:, None]
+        ahead = to_line > -0.5
+        brake_needed = (v * v)[:, None] / (2.0 * np.maximum(to_line, 0.05))
+        active = ahead & (
+            (red_all[t] & (brake_needed < red_limit))
+            | (caution_all[t] & (to_line > 0.0) & (brake_needed < caution_limit))
+            | (sign & ~released)
+        )
+        wanted_line = 1.0 + v * headway + v * v * inv_sqrt_ab
         line = np.where(active, (wanted_line[:, None] / np.maximum(to_line, 0.1)) ** 2, 0.0).max(axis=1)
-        acc = a_max * (free - np.maximum(follow, line))
+        acc = a_max * (1.0 - (v / cap[g]) ** 4 - np.maximum(follow, line))
         acc = np.where(paused_all[:, t], -np.minimum(b_comf, v / dt), acc)
         acc = np.clip(acc, -b_max, a_max)
+        # Stop signs: stand a second at the line, then go once nobody is in or near the junction.
+        near = np.maximum(15.0, 4.0 * v)
+        main_road_busy = ((s + half_length > zone_in - near) & (s - half_length < zone_out)).any()
         waited += sign & (np.abs(to_line) < 3.0) & (v[:, None] < 0.3)
-        served |= waited >= wait_steps
+        released |= (waited >= wait_steps) & (not main_road_busy)
         v_next = v + acc * dt
-        stopping = v_next < 0.0
-        moved = np.where(stopping, v * v / (2.0 * np.maximum(-acc, 1e-9)), 0.5 * (v + v_next) * dt)
+        moved = np.where(v_next < 0.0, v * v / (2.0 * np.maximum(-acc, 1e-9)), 0.5 * (v + v_next) * dt)
         s = s + moved
         v = np.maximum(v_next, 0.0)
     return along, speed
@@ -1335,7 +1392,8 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
             lane_length = net.lanes[lane].length
             factor, cap = (1.0, kin["speed"]) if absolute else (kin["speed"], 40.0)
             v_des = min(factor * net.lanes[lane].speed_mph * _MPH, cap)
-            v0 = 0.0 if (not sdc and rng.random() < 0.2) else float(rng.uniform(0.4, 1.0)) * v_des
+            stopped = not sdc and net.lanes[lane].lane_type != "freeway" and rng.random() < 0.2
+            v0 = 0.0 if stopped else float(rng.uniform(0.4, 1.0)) * v_des
             s0 = (
                 float(rng.uniform(0.2, 0.8) * lane_length)
                 if sdc
@@ -1347,7 +1405,7 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
                 continue
             occupied.setdefault(lane, []).append((lo, hi))
             chain = _lane_chain(net, lane, rng, s0 + 1.3 * v_des * horizon + 30.0)
-            pieces, stops = _chain_geometry(net, chain, signal_row, factor, cap)
+            pieces, stops, zone = _chain_geometry(net, chain, signal_row, factor, cap)
             pause = (-1, -1)
             if not sdc and rng.random() < (0.1 if object_type == "cyclist" else 0.03):
                 start = int(rng.integers(0, num_steps))
@@ -1413,6 +1471,11 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
     p["s0"] = np.array([mv.s0 for mv in movers])
     p["v0"] = np.array([mv.v0 for mv in movers])
     p["length"] = np.array([mv.length for mv in movers])
+    p["width"] = np.array([mv.width for mv in movers])
+    p["is_pedestrian"] = np.array([mv.object_type == "pedestrian" for mv in movers])
+    p["zone_in"] = np.array([mv.priority_zone[0] for mv in movers])
+    p["zone_out"] = np.array([mv.priority_zone[1] for mv in movers])
+    p["start_length"] = np.array([mv.start_length for mv in movers])
     p["standing"] = np.array([mv.standing for mv in movers])
     p["pause_start"] = np.array([mv.pause[0] for mv in movers])
     p["pause_end"] = np.array([mv.pause[1] for mv in movers])
@@ -1439,6 +1502,13 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
     must_stop = (to_line > 0) & (((p["stop_kind"] == 1) & red_now) | (p["stop_kind"] == 2))
     safe = np.sqrt(2.0 * p["b_comf"][:, None] * np.maximum(to_line - 1.5, 0.0))
     p["v0"] = np.minimum(p["v0"], np.where(must_stop, safe, np.inf).min(axis=1))
+    # ... and slow enough to stop comfortably behind the mover ahead in the start lane (front to back).
+    has_leader = leader >= 0
+    lead = np.where(has_leader, leader, 0)
+    gap = p["s0"][lead] - p["s0"] - 0.5 * (p["length"] + p["length"][lead]) - p["gap"]
+    for _ in range(4):
+        safe = np.sqrt(p["v0"][lead] ** 2 + 2.0 * p["b_comf"] * np.maximum(gap, 0.0))
+        p["v0"] = np.where(has_leader, np.minimum(p["v0"], safe), p["v0"])
     routes = _build_routes(movers, p["a_lat"], p["b_comf"], horizon)
     along, speed = _simulate(routes, p, states, cfg)
     x, y, z_off, heading = _route_states(routes, along)
