@@ -268,27 +268,65 @@ def split_layout(batch: TrackBatch) -> SplitLayout:
     return SplitLayout(kept, tracks, fragment_all[tracks])
 
 
-def _values_and_nulls(column: pa.ChunkedArray) -> tuple[np.ndarray, np.ndarray | None, pa.Array]:
-    array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
-    nulls = None
-    if array.null_count:
-        nulls = ~array.is_valid().to_numpy(zero_copy_only=False)
-    values = array.to_numpy(zero_copy_only=False)
-    return values, nulls, array
+def _numpy_dtype(kind: pa.DataType) -> np.dtype:
+    return np.dtype(kind.to_pandas_dtype())
 
 
-def _apply_noise(
-    values: np.ndarray, q: np.ndarray, column: str, num_tracks: int, num_steps: int
-) -> np.ndarray:
-    """``values`` (flat, N*T) with ``q * quantum`` added on the history block; heading is wrapped."""
-    out = values.copy()
-    grid = out.reshape(num_tracks, num_steps)
+def _without_validity(column: pa.ChunkedArray) -> pa.ChunkedArray:
+    """The column's value buffers with every slot valid (values under nulls are whatever was there)."""
+    chunks = [
+        pa.Array.from_buffers(c.type, len(c), [None, c.buffers()[1]], null_count=0, offset=c.offset)
+        for c in column.chunks
+    ]
+    return pa.chunked_array(chunks, type=column.type)
+
+
+def _with_nulls(column: pa.ChunkedArray, keep: np.ndarray) -> pa.ChunkedArray:
+    """``column`` with the rows where ``keep`` (flat bool) is False made null; value buffers are shared."""
+    chunks = []
+    start = 0
+    for chunk in column.chunks:
+        length = len(chunk)
+        rows = keep[start : start + length]
+        start += length
+        if rows.all():
+            chunks.append(chunk)
+            continue
+        offset = chunk.offset
+        bits = np.packbits(
+            np.concatenate([np.zeros(offset, bool), rows]) if offset else rows, bitorder="little"
+        )
+        validity, values = chunk.buffers()[:2]
+        if validity is not None:
+            bits &= np.frombuffer(validity, dtype=np.uint8, count=bits.size)
+        chunks.append(
+            pa.Array.from_buffers(
+                chunk.type, length, [pa.py_buffer(bits), values], null_count=-1, offset=offset
+            )
+        )
+    return pa.chunked_array(chunks, type=column.type)
+
+
+def _with_noise(
+    column: pa.ChunkedArray, q: np.ndarray, name: str, keep: np.ndarray, num_tracks: int, num_steps: int
+) -> pa.Array:
+    """``column`` plus ``q * quantum`` on the history block (heading wrapped), rows not in ``keep`` null."""
+    dtype = _numpy_dtype(column.type)
+    parts = [
+        np.frombuffer(c.buffers()[1], dtype=dtype, count=c.offset + len(c))[c.offset :] for c in column.chunks
+    ]
+    values = np.concatenate(parts) if len(parts) != 1 else parts[0].copy()
+    grid = values.reshape(num_tracks, num_steps)
     history = q.shape[1]
-    noisy = grid[:, :history].astype(np.float64) + q * NOISE_QUANTUM[column]
-    if column == "heading":
+    noisy = grid[:, :history].astype(np.float64) + q * NOISE_QUANTUM[name]
+    if name == "heading":
         noisy = np.mod(noisy + np.pi, 2.0 * np.pi) - np.pi
-    grid[:, :history] = noisy.astype(out.dtype)
-    return out
+    grid[:, :history] = noisy.astype(dtype)
+    valid = keep if column.null_count == 0 else keep & column.is_valid().to_numpy(zero_copy_only=False)
+    bits = np.packbits(valid, bitorder="little")
+    return pa.Array.from_buffers(
+        column.type, values.size, [pa.py_buffer(bits), pa.py_buffer(values)], null_count=-1
+    )
 
 
 def split_agents(agents: pa.Table, batch: TrackBatch) -> tuple[pa.Table, SplitLayout]:
@@ -305,29 +343,19 @@ def split_agents(agents: pa.Table, batch: TrackBatch) -> tuple[pa.Table, SplitLa
     layout = split_layout(batch)
     parent_is_split = "gt_valid" in agents.column_names
     valid_full = _bool_numpy(agents.column("valid")).reshape(n, t).copy()
-    masked = np.zeros((n, t), dtype=bool)
-    masked[:, :h] = batch.base_valid & ~layout.kept_valid
+    keep = np.ones((n, t), dtype=bool)
+    keep[:, :h] = ~(batch.base_valid & ~layout.kept_valid)
     valid_full[:, :h] = layout.kept_valid
-    any_masked = bool(masked.any())
-    masked_flat = masked.ravel()
-    fragments = layout.fragment_tracks.size > 0
+    any_masked = not bool(keep.all())
+    keep_flat = keep.ravel()
     schema = SPLIT_AGENTS_SCHEMA
     columns: dict[str, pa.Array | pa.ChunkedArray] = {}
-    fragment_state: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
     for name in STATE_COLUMNS:
         column = agents.column(name)
-        noisy = name in batch.noise and bool(batch.noise[name].any())
-        if not (any_masked or noisy or fragments):
-            columns[name] = column
-            continue
-        values, nulls, _ = _values_and_nulls(column)
-        if noisy:
-            values = _apply_noise(values, batch.noise[name], name, n, t)
-        if fragments:
-            fragment_state[name] = (values, nulls)
-        if any_masked or noisy:
-            mask = masked_flat if nulls is None else (masked_flat | nulls)
-            columns[name] = pa.array(values, type=schema.field(name).type, mask=mask if mask.any() else None)
+        if name in batch.noise and bool(batch.noise[name].any()):
+            columns[name] = _with_noise(column, batch.noise[name], name, keep_flat, n, t)
+        elif any_masked:
+            columns[name] = _with_nulls(column, keep_flat)
         else:
             columns[name] = column
     columns["valid"] = pa.array(valid_full.ravel(), type=pa.bool_())
@@ -337,19 +365,13 @@ def split_agents(agents: pa.Table, batch: TrackBatch) -> tuple[pa.Table, SplitLa
         if f.name not in columns:
             columns[f.name] = agents.column(f.name)
     table = pa.Table.from_arrays([columns[f.name] for f in schema], schema=schema)
-    if fragments:
-        table = _with_fragments(table, agents, batch, layout, fragment_state)
+    if layout.fragment_tracks.size:
+        table = _with_fragments(table, agents, batch, layout)
     return table, layout
 
 
-def _with_fragments(
-    table: pa.Table,
-    agents: pa.Table,
-    batch: TrackBatch,
-    layout: SplitLayout,
-    state: dict[str, tuple[np.ndarray, np.ndarray | None]],
-) -> pa.Table:
-    """Append the id-switch fragments as new tracks and restore contract order."""
+def _with_fragments(table: pa.Table, agents: pa.Table, batch: TrackBatch, layout: SplitLayout) -> pa.Table:
+    """Append the id-switch fragments as new tracks, each after its scenario's tracks."""
     t, h = batch.num_steps, batch.history_steps
     tracks = layout.fragment_tracks
     count = tracks.size
@@ -362,13 +384,14 @@ def _with_fragments(
     covered = (np.arange(t)[None, :] < switch[:, None]).ravel()  # steps the fragment stands for
     schema = SPLIT_AGENTS_SCHEMA
     cols: dict[str, pa.Array] = {}
-    for name, (values, nulls) in state.items():
-        mask = ~frag_valid_flat if nulls is None else (~frag_valid_flat | nulls[rows])
-        cols[name] = pa.array(values[rows], type=schema.field(name).type, mask=mask)
+    for name in STATE_COLUMNS:
+        # The observed (noisy) values sit in the split column's buffers, also where it is now null.
+        values = _without_validity(table.column(name)).take(row_index).to_numpy()
+        parent_valid = agents.column(name).take(row_index).is_valid().to_numpy(zero_copy_only=False)
+        cols[name] = pa.array(values, type=schema.field(name).type, mask=~(frag_valid_flat & parent_valid))
     cols["valid"] = pa.array(frag_valid_flat, type=pa.bool_())
     # New ids: "<observed id>~<switch step>", vectorised.
-    first_rows = pa.array(tracks * t)
-    source_ids = table.column("track_id").take(first_rows).combine_chunks()
+    source_ids = table.column("track_id").take(pa.array(tracks * t)).combine_chunks()
     new_ids = pc.binary_join_element_wise(
         source_ids, pc.cast(pa.array(switch), pa.string()), FRAGMENT_SEPARATOR
     )
@@ -385,23 +408,33 @@ def _with_fragments(
     truth_valid = _bool_numpy(table.column("gt_valid").take(row_index)) & covered
     cols["gt_valid"] = pa.array(truth_valid, type=pa.bool_())
     for name in ("gt_x", "gt_y", "gt_heading", "gt_vx", "gt_vy"):
-        values, nulls, _ = _values_and_nulls(table.column(name).take(row_index))
-        mask = ~covered if nulls is None else (~covered | nulls)
-        cols[name] = pa.array(values, type=schema.field(name).type, mask=mask)
+        truth = table.column(name).take(row_index)
+        values = _without_validity(truth).to_numpy()
+        cols[name] = pa.array(
+            values,
+            type=schema.field(name).type,
+            mask=~(covered & truth.is_valid().to_numpy(zero_copy_only=False)),
+        )
     for f in schema:
         if f.name not in cols:
             cols[f.name] = table.column(f.name).take(row_index).combine_chunks()
     fragment_table = pa.Table.from_arrays([cols[f.name] for f in schema], schema=schema)
-    # Contract order: by scenario, then track_index (fragments come after their scenario's tracks).
-    order = np.lexsort(
-        (
-            np.concatenate([batch.track_index.astype(np.int64), new_index.astype(np.int64)]),
-            np.concatenate([batch.track_scenario, frag_scenario]),
+    # Contract order: each scenario's fragments right after its own tracks (zero-copy slices).
+    track_end = np.cumsum(per_scenario) * t
+    frag_start = np.searchsorted(frag_scenario, np.arange(len(batch.scenario_ids) + 1), side="left") * t
+    pieces = []
+    position = 0
+    for scenario in np.unique(frag_scenario):  # scenarios with fragments (at most a part's scenarios)
+        end = int(track_end[scenario])
+        pieces.append(table.slice(position, end - position))
+        pieces.append(
+            fragment_table.slice(
+                int(frag_start[scenario]), int(frag_start[scenario + 1] - frag_start[scenario])
+            )
         )
-    )
-    combined = pa.concat_tables([table, fragment_table])
-    take = (order[:, None] * t + np.arange(t)[None, :]).ravel()
-    return combined.take(pa.array(take))
+        position = end
+    pieces.append(table.slice(position))
+    return pa.concat_tables(pieces)
 
 
 def fragment_counts(batch: TrackBatch, layout: SplitLayout) -> np.ndarray:

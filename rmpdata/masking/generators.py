@@ -61,22 +61,35 @@ def kept_current(batch: TrackBatch, config: GeneratorConfig, selected: np.ndarra
 
 def eligible_steps(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:
     """(N, H) bool: observed history steps of selected tracks that the generator may drop."""
+    idx, eligible = eligible_subset(batch, config)
+    out = np.zeros_like(batch.valid)
+    out[idx] = eligible
+    return out
+
+
+def eligible_subset(batch: TrackBatch, config: GeneratorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The selected tracks and their droppable steps: ((n,) int64 track indices, (n, H) bool).
+
+    Generators work on this subset only, so a generator restricted to one type costs what that type has.
+    """
     selected = selected_tracks(batch, config)
-    eligible = batch.valid & selected[:, None]
-    keep = kept_current(batch, config, selected)
+    idx = np.flatnonzero(selected)
+    eligible = batch.valid[idx]
+    keep = kept_current(batch, config, selected)[idx]
     eligible[:, batch.current_step] &= ~keep
-    return eligible
+    return idx, eligible
 
 
-def _track_uniforms(batch: TrackBatch, stream: np.uint64, count: int) -> np.ndarray:
-    return hashing.uniform(batch.keys, stream, hashing.track_counters(count))
+def _drop(batch: TrackBatch, idx: np.ndarray, drop: np.ndarray) -> None:
+    if idx.size:
+        batch.valid[idx] &= ~drop
 
 
 def random_steps(batch: TrackBatch, config: RandomSteps, stream: np.uint64) -> None:
     """Drop each eligible step with probability ``ratio``, or exactly ``floor(ratio * n + 0.5)`` of a
     track's ``n`` eligible steps (``exact``)."""
-    eligible = eligible_steps(batch, config)
-    u = hashing.uniform(batch.keys, stream, hashing.step_counters(batch.history_steps, 0))
+    idx, eligible = eligible_subset(batch, config)
+    u = hashing.uniform(batch.keys[idx], stream, hashing.step_counters(batch.history_steps, 0))
     if config.exact:
         count = np.floor(config.ratio * eligible.sum(axis=1) + 0.5).astype(np.int64)
         score = np.where(eligible, u, 2.0)  # ineligible steps sort last
@@ -84,16 +97,16 @@ def random_steps(batch: TrackBatch, config: RandomSteps, stream: np.uint64) -> N
         drop = eligible & (rank < count[:, None])
     else:
         drop = eligible & (u < config.ratio)
-    batch.valid &= ~drop
+    _drop(batch, idx, drop)
 
 
 def truncate(batch: TrackBatch, config: Truncate, stream: np.uint64) -> None:
     """Late detection: steps before ``current_step - length + 1`` are dropped (``length`` drawn per track)."""
-    eligible = eligible_steps(batch, config)
-    length = config.length.sample(_track_uniforms(batch, stream, 1)[:, 0])
-    first_kept = batch.history_steps - length
+    idx, eligible = eligible_subset(batch, config)
+    u = hashing.uniform(batch.keys[idx], stream, hashing.track_counters(1))[:, 0]
+    first_kept = batch.history_steps - config.length.sample(u)
     drop = eligible & (np.arange(batch.history_steps)[None, :] < first_kept[:, None])
-    batch.valid &= ~drop
+    _drop(batch, idx, drop)
 
 
 def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -162,40 +175,39 @@ def occlusion(batch: TrackBatch, config: Occlusion, stream: np.uint64) -> None:
 
 def id_switch(batch: TrackBatch, config: IdSwitch, stream: np.uint64) -> None:
     """Pick, with ``probability``, a switch step among a track's observed history steps after its first."""
-    selected = selected_tracks(batch, config) & (batch.switch_step < 0)
-    draws = _track_uniforms(batch, stream, 2)
-    observed = batch.valid.sum(axis=1)
-    candidates = selected & (draws[:, 0] < config.probability) & (observed >= 2)
-    if not candidates.any():
+    idx = np.flatnonzero(selected_tracks(batch, config) & (batch.switch_step < 0))
+    draws = hashing.uniform(batch.keys[idx], stream, hashing.track_counters(2))
+    observed = batch.valid[idx].sum(axis=1)
+    chosen = (draws[:, 0] < config.probability) & (observed >= 2)
+    if not chosen.any():
         return
-    idx = np.flatnonzero(candidates)
-    choices = observed[idx] - 1
-    rank = np.minimum(np.floor(draws[idx, 1] * choices).astype(np.int64), choices - 1) + 2
+    idx, draws, observed = idx[chosen], draws[chosen], observed[chosen]
+    choices = observed - 1
+    rank = np.minimum(np.floor(draws[:, 1] * choices).astype(np.int64), choices - 1) + 2
     cumulative = np.cumsum(batch.valid[idx], axis=1)
     batch.switch_step[idx] = np.argmax(cumulative >= rank[:, None], axis=1).astype(np.int32)
 
 
 def drop_agent(batch: TrackBatch, config: DropAgent, stream: np.uint64) -> None:
     """Miss a selected agent for its whole history with ``probability`` (its current step kept if kept)."""
-    eligible = eligible_steps(batch, config)
-    dropped = _track_uniforms(batch, stream, 1)[:, 0] < config.probability
-    batch.valid &= ~(eligible & dropped[:, None])
+    idx, eligible = eligible_subset(batch, config)
+    dropped = hashing.uniform(batch.keys[idx], stream, hashing.track_counters(1))[:, 0] < config.probability
+    _drop(batch, idx, eligible & dropped[:, None])
 
 
 def downsample(batch: TrackBatch, config: Downsample, stream: np.uint64) -> None:
     """Keep every ``every``-th history step counted back from the current step."""
-    eligible = eligible_steps(batch, config)
+    idx, eligible = eligible_subset(batch, config)
     off_beat = (batch.current_step - np.arange(batch.history_steps)) % config.every != 0
-    batch.valid &= ~(eligible & off_beat[None, :])
+    _drop(batch, idx, eligible & off_beat[None, :])
 
 
-#: (column, standard-deviation field, first per-step draw number)
-_NOISE_FIELDS: tuple[tuple[str, str, int], ...] = (
-    ("x", "position_std", 0),
-    ("y", "position_std", 2),
-    ("heading", "heading_std", 4),
-    ("vx", "velocity_std", 6),
-    ("vy", "velocity_std", 8),
+#: Pairs of columns that share one Box-Muller draw (per-step draw numbers ``draw``, ``draw + 1``), with
+#: the config field of each column's standard deviation.
+_NOISE_PAIRS: tuple[tuple[tuple[str, str], tuple[str, str] | None, int], ...] = (
+    (("x", "position_std"), ("y", "position_std"), 0),
+    (("heading", "heading_std"), ("vx", "velocity_std"), 2),
+    (("vy", "velocity_std"), None, 4),
 )
 
 
@@ -212,23 +224,28 @@ def noise(batch: TrackBatch, config: Noise, stream: np.uint64) -> None:
     observed = batch.valid[idx]
     h = batch.history_steps
     rho = config.correlation
-    for column, std_field, draw in _NOISE_FIELDS:
-        std = float(getattr(config, std_field))
-        if std == 0.0:
+    keys = batch.keys[idx]
+    for first, second, draw in _NOISE_PAIRS:
+        columns = (first, second) if second is not None else (first,)
+        stds = [float(getattr(config, std_field)) for _, std_field in columns]
+        if not any(stds):
             continue
-        z = hashing.standard_normal(batch.keys[idx], stream, h, draw)
-        if config.kind == "random_walk":
-            # AR(1) over the history; rho = 1 is a pure random walk (per-step increment std).
-            innovation = 1.0 if rho >= 1.0 else np.sqrt(1.0 - rho * rho)
-            error = np.empty_like(z)
-            error[:, 0] = z[:, 0]
-            for step in range(1, h):  # loop over steps, vectorised over tracks
-                error[:, step] = rho * error[:, step - 1] + innovation * z[:, step]
-        else:
-            error = z
-        quanta = np.rint(error * (std / NOISE_QUANTUM[column]) * scale).astype(np.int64)
-        target = batch.noise_array(column)
-        target[idx] += np.where(observed, quanta, 0)
+        pair = hashing.standard_normal_pair(keys, stream, h, draw)
+        for (column, _), std, z in zip(columns, stds, pair):
+            if std == 0.0:
+                continue
+            if config.kind == "random_walk":
+                # AR(1) over the history; rho = 1 is a pure random walk (per-step increment std).
+                innovation = 1.0 if rho >= 1.0 else np.sqrt(1.0 - rho * rho)
+                error = np.empty_like(z)
+                error[:, 0] = z[:, 0]
+                for step in range(1, h):  # loop over steps, vectorised over tracks
+                    error[:, step] = rho * error[:, step - 1] + innovation * z[:, step]
+            else:
+                error = z
+            quanta = np.rint(error * (std / NOISE_QUANTUM[column]) * scale).astype(np.int64)
+            target = batch.noise_array(column)
+            target[idx] += np.where(observed, quanta, 0)
 
 
 GENERATOR_FUNCTIONS: dict[str, Callable[[TrackBatch, GeneratorConfig, np.uint64], None]] = {

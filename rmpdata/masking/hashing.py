@@ -145,9 +145,20 @@ def track_counters(num_draws: int, first: int = 0) -> np.ndarray:
     return np.arange(first, first + num_draws, dtype=np.uint64) + np.uint64(TRACK_COUNTER_BASE)
 
 
-def standard_normal(keys: np.ndarray, stream: np.uint64, num_steps: int, draw: int) -> np.ndarray:
-    """(N, num_steps) standard normal draws (Box-Muller on two per-step uniform draws ``draw``, ``draw+1``)."""
+def standard_normal_pair(
+    keys: np.ndarray, stream: np.uint64, num_steps: int, draw: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Two independent (N, num_steps) standard normal arrays (Box-Muller on the per-step uniform
+    draws ``draw`` and ``draw + 1``)."""
     u1 = uniform(keys, stream, step_counters(num_steps, draw))
     u2 = uniform(keys, stream, step_counters(num_steps, draw + 1))
     radius = np.sqrt(-2.0 * np.log1p(-u1))  # 1 - u1 is in (0, 1], so the log is finite
-    return radius * np.cos(2.0 * np.pi * u2)
+    angle = 2.0 * np.pi * u2
+    return radius * np.cos(angle), radius * np.sin(angle)
+
+
+def standard_normal(keys: np.ndarray, stream: np.uint64, num_steps: int, draw: int) -> np.ndarray:
+    """(N, num_steps) standard normal draws (the first of :func:`standard_normal_pair`)."""
+    u1 = uniform(keys, stream, step_counters(num_steps, draw))
+    u2 = uniform(keys, stream, step_counters(num_steps, draw + 1))
+    return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
