@@ -1,6 +1,6 @@
 """``rmpdata eval`` (score predictions on a dataset) and ``rmpdata export-submission``.
 
-``rmpdata eval --predictions P --dataset D --metric waymo|av2|av2-multi|av1 [-o JSON]`` prints a table
+``rmpdata eval --predictions P --dataset D --metric waymo|waymo-interactive|av2|av2-multi|av1 [-o JSON]`` prints a table
 and writes the full result as JSON.
 ``rmpdata export-submission --predictions P --format waymo|av2 -o OUT [--account-name ...]`` writes the
 official submission file.
@@ -59,6 +59,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     e.add_argument("--description", default="")
     e.add_argument("--method-link", default="")
     e.add_argument("--num-model-parameters", default="", help='Waymo: e.g. "200K"')
+    e.add_argument(
+        "--interactive", action="store_true", help="Waymo: an interaction-prediction (joint) submission"
+    )
     e.set_defaults(func=_export)
 
 
@@ -71,7 +74,7 @@ def _fmt(value: Any) -> str:
 def format_result(result: dict[str, Any]) -> str:
     """A plain-text table of an :func:`evaluate` result."""
     lines = []
-    if result.get("metric") == "waymo":
+    if result.get("metric") in ("waymo", "waymo-interactive"):
         cols = ("num_samples", "min_ade", "min_fde", "miss_rate", "overlap_rate", "map", "soft_map")
         lines.append(f"{'breakdown':<22}" + "".join(f"{c:>13}" for c in cols))
         for name, row in result["breakdowns"].items():
@@ -121,6 +124,7 @@ def _export(args: argparse.Namespace) -> int:
             description=args.description,
             method_link=args.method_link,
             num_model_parameters=args.num_model_parameters,
+            interactive=args.interactive,
         )
         print(f"wrote {args.output} ({size} bytes, MotionChallengeSubmission)")
     else:

@@ -1,6 +1,8 @@
 """Score a predictions table against a dataset: ``evaluate(predictions, dataset, metric)``.
 
-Metrics: ``waymo`` (challenge metrics on ``is_target`` = tracks_to_predict), ``av2`` (single agent,
+Metrics: ``waymo`` (challenge metrics on ``is_target`` = tracks_to_predict), ``waymo-interactive``
+(the interaction challenge: a scenario's targets form one joint sample, mode m of every target is one
+joint prediction with one confidence), ``av2`` (single agent,
 ``is_target`` = focal track), ``av2-multi`` (multi-agent worlds over ``is_scored`` = scored + focal),
 ``av1`` (``is_target`` = AGENT).
 
@@ -51,8 +53,14 @@ from rmpdata.metrics.waymo import (
     subsample_10hz,
 )
 
-METRICS = ("waymo", "av2", "av2-multi", "av1")
-TARGET_COLUMN = {"waymo": "is_target", "av2": "is_target", "av2-multi": "is_scored", "av1": "is_target"}
+METRICS = ("waymo", "waymo-interactive", "av2", "av2-multi", "av1")
+TARGET_COLUMN = {
+    "waymo": "is_target",
+    "waymo-interactive": "is_target",
+    "av2": "is_target",
+    "av2-multi": "is_scored",
+    "av1": "is_target",
+}
 
 
 @dataclass(frozen=True)
@@ -87,7 +95,9 @@ def check_predictions(
 ) -> None:
     """Metric-specific checks of points, probabilities and modes (see the module docstring)."""
     num_points = preds.num_points
-    if metric == "waymo":
+    if metric in ("waymo", "waymo-interactive"):
+        if metric == "waymo-interactive":
+            _check_world_probabilities(preds, "interactive predictions need the same confidence")
         allowed = (waymo.num_prediction_points, waymo.track_future_samples)
         if num_points not in allowed:
             raise InputError(
@@ -123,15 +133,15 @@ def check_predictions(
             row = int(np.flatnonzero(bad)[0])
             raise _error_at(f"probabilities sum to {sums[row]:.6g}, not 1", preds, row)
         if metric == "av2-multi":
-            _check_world_probabilities(preds)
+            _check_world_probabilities(preds, "multi-agent predictions need the same world probabilities")
     elif metric == "av1" and preds.has_probability:
         negative = (p < 0).any(axis=1)
         if negative.any():
             raise _error_at("negative probability", preds, int(np.flatnonzero(negative)[0]))
 
 
-def _check_world_probabilities(preds: PredictionSet) -> None:
-    """Every scored track of a scenario must carry the same modes and probabilities (worlds)."""
+def _check_world_probabilities(preds: PredictionSet, what: str) -> None:
+    """Every track of a scenario must carry the same modes and probabilities (worlds / joint modes)."""
     sid = preds.scenario_id
     first = np.flatnonzero(np.concatenate(([True], sid[1:] != sid[:-1])))
     owner = np.repeat(first, np.diff(np.concatenate((first, [sid.size]))))
@@ -142,7 +152,7 @@ def _check_world_probabilities(preds: PredictionSet) -> None:
     bad = ~(same_modes & same_p)
     if bad.any():
         raise _error_at(
-            "multi-agent predictions need the same world probabilities for every scored track of a scenario",
+            f"{what} for every predicted track of a scenario (mode m of all tracks is one joint prediction)",
             preds,
             int(np.flatnonzero(bad)[0]),
         )
@@ -243,11 +253,11 @@ def evaluate(
     check_predictions(preds, metric, waymo=waymo_config, argoverse=argoverse_config)
     scored = check_coverage(preds, ds, target_column, allow_missing_scenarios=options.allow_missing_scenarios)
     schema_names = pq_schema_names(ds)
-    columns = agents_columns(schema_names, target_column, waymo=metric == "waymo")
+    columns = agents_columns(schema_names, target_column, waymo=metric.startswith("waymo"))
 
     num_tracks = 0
     scored_ids = set(scored["scenario_id"].to_list())
-    if metric == "waymo":
+    if metric.startswith("waymo"):
         accumulator = WaymoAccumulator(waymo_config)
         for batch in _iter_batches(ds, columns, options.batch_scenarios):
             gt, target_keys = waymo_ground_truth(
@@ -262,15 +272,17 @@ def evaluate(
                 xy = subsample_10hz(xy, waymo_config)
             confidence = np.nan_to_num(preds.probability[pred_row]) if preds.has_probability else None
             mode_valid = preds.mode_valid[pred_row]
+            if confidence is None:
+                confidence = np.zeros(mode_valid.shape)
             batch_preds = WaymoPredictionBatch(
-                track=rows["gt_row"].to_numpy(),
-                xy=np.nan_to_num(xy),
-                confidence=np.zeros(mode_valid.shape) if confidence is None else confidence,
-                mode_valid=mode_valid,
+                rows["gt_row"].to_numpy(), np.nan_to_num(xy), confidence, mode_valid
             )
+            if metric == "waymo-interactive":
+                batch_preds = _joint_by_scenario(batch_preds, rows["scenario_index"].to_numpy())
             accumulator.add(score_samples(gt, batch_preds, waymo_config))
             num_tracks += rows.height
         out: dict[str, Any] = accumulator.result().to_dict()
+        out["metric"] = metric
     else:
         multi = metric == "av2-multi"
         acc = ArgoverseAccumulator(argoverse_config, multi_agent=multi)
@@ -335,6 +347,20 @@ def evaluate(
     out["predictions"] = preds.source
     out["dataset"] = str(ds.path)
     return out
+
+
+def _joint_by_scenario(single: WaymoPredictionBatch, scenario_index: np.ndarray) -> WaymoPredictionBatch:
+    """One joint sample per scenario: mode m of the scenario's targets is one joint prediction."""
+    uniq, sample = np.unique(scenario_index, return_inverse=True)
+    first = np.searchsorted(sample, np.arange(uniq.size))
+    slot = np.arange(sample.size) - first[sample]
+    num_objects = int(slot.max()) + 1
+    track = np.full((uniq.size, num_objects), -1, dtype=np.int64)
+    track[sample, slot] = single.track
+    k, p = single.xy.shape[1], single.xy.shape[2]
+    xy = np.zeros((uniq.size, k, num_objects, p, 2))
+    xy[sample, :, slot] = single.xy
+    return WaymoPredictionBatch(track, xy, single.confidence[first], single.mode_valid[first])
 
 
 def _check_top_k_sums(

@@ -171,10 +171,15 @@ def waymo_submission(
     uses_public_model_pretraining: bool = False,
     public_model_names: Sequence[str] = (),
     num_model_parameters: str = "",
+    interactive: bool = False,
     config: WaymoMetricsConfig | None = None,
 ):  # -> MotionChallengeSubmission message
-    """A ``MotionChallengeSubmission`` (motion-prediction type) holding every predicted object.
+    """A ``MotionChallengeSubmission`` holding every predicted object.
 
+    Motion prediction (default): one ``SingleObjectPrediction`` per track. ``interactive=True``: an
+    interaction-prediction submission, one ``JointPrediction`` per scenario whose joint trajectory m
+    holds mode m of every predicted track of the scenario, with the first track's confidence (the
+    tracks of a scenario must have the same modes and confidences).
     Points must be 16 (2 Hz) or 80 (10 Hz, subsampled to the 16 challenge points); only the first K
     (6) modes in submission order are written (the server discards the rest anyway); a missing
     confidence is written as 0.
@@ -195,7 +200,7 @@ def waymo_submission(
         np.nan_to_num(preds.probability) if preds.has_probability else np.zeros(preds.mode_valid.shape)
     )
     message = MotionChallengeSubmission(
-        submission_type=SUBMISSION_TYPES["MOTION_PREDICTION"],
+        submission_type=SUBMISSION_TYPES["INTERACTION_PREDICTION" if interactive else "MOTION_PREDICTION"],
         account_name=account_name,
         unique_method_name=unique_method_name,
         authors=list(authors),
@@ -216,6 +221,25 @@ def waymo_submission(
     starts = np.flatnonzero(np.concatenate(([True], sid[1:] != sid[:-1]))).tolist() + [preds.num_tracks]
     for s0, s1 in zip(starts[:-1], starts[1:]):
         scenario = message.scenario_predictions.add(scenario_id=str(sid[s0]))
+        if interactive:
+            same = all(
+                num_modes[a] == num_modes[s0] and conf[a][: num_modes[a]] == conf[s0][: num_modes[a]]
+                for a in range(s0, s1)
+            )
+            if not same:
+                raise InputError(
+                    "interactive submissions need the same modes and confidences for every track of a scenario",
+                    file=preds.source,
+                    scenario_id=str(sid[s0]),
+                )
+            joint_prediction = scenario.joint_prediction
+            for k in range(num_modes[s0]):
+                scored_joint = joint_prediction.joint_trajectories.add(confidence=conf[s0][k])
+                for a in range(s0, s1):
+                    obj = scored_joint.trajectories.add(object_id=int(object_ids[a]))
+                    obj.trajectory.center_x.extend(xs[a][k])
+                    obj.trajectory.center_y.extend(ys[a][k])
+            continue
         prediction_set = scenario.single_predictions
         for a in range(s0, s1):
             obj = prediction_set.predictions.add(object_id=int(object_ids[a]))
@@ -240,7 +264,11 @@ def write_waymo_submission(
 
 
 def read_waymo_submission(path: Path | str) -> pa.Table:
-    """A serialized ``MotionChallengeSubmission`` (single predictions) as a predictions table."""
+    """A serialized ``MotionChallengeSubmission`` as a predictions table.
+
+    Joint predictions (interaction challenge) become one row per (track, mode) carrying the joint
+    prediction's confidence, which is what ``evaluate(..., "waymo-interactive")`` expects.
+    """
     message = MotionChallengeSubmission()
     try:
         message.ParseFromString(Path(path).read_bytes())
@@ -248,12 +276,19 @@ def read_waymo_submission(path: Path | str) -> pa.Table:
         raise InputError(f"not a MotionChallengeSubmission ({exc})", file=str(path)) from exc
     sids, tids, modes, conf, xs, ys = [], [], [], [], [], []
     for scenario in message.scenario_predictions:
-        if scenario.WhichOneof("prediction_set") != "single_predictions":
-            raise InputError(
-                "only motion-prediction (single_predictions) submissions can be read",
-                file=str(path),
-                scenario_id=scenario.scenario_id,
-            )
+        kind = scenario.WhichOneof("prediction_set")
+        if kind == "joint_prediction":
+            for k, scored_joint in enumerate(scenario.joint_prediction.joint_trajectories):
+                for obj in scored_joint.trajectories:
+                    sids.append(scenario.scenario_id)
+                    tids.append(str(obj.object_id))
+                    modes.append(k)
+                    conf.append(scored_joint.confidence)
+                    xs.append(list(obj.trajectory.center_x))
+                    ys.append(list(obj.trajectory.center_y))
+            continue
+        if kind != "single_predictions":
+            raise InputError("scenario has no predictions", file=str(path), scenario_id=scenario.scenario_id)
         for obj in scenario.single_predictions.predictions:
             for k, scored in enumerate(obj.trajectories):
                 sids.append(scenario.scenario_id)

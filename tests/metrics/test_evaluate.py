@@ -403,3 +403,52 @@ def test_evaluate_av1_with_and_without_probabilities(tmp_path):
     cut = evaluate(predictions_table(sid, tid, longer, prob), tmp_path / "ds", "av1")
     assert cut["values"] == pytest.approx(with_p["values"])
     assert av1_config().horizon == 30
+
+
+def test_waymo_interactive_joint_samples_and_submission(tmp_path):
+    scenes = synthetic_scenes(12, 21, max_targets=2, tracks_per_scenario=(4, 12))
+    write_dataset(tmp_path / "ds", scenes)
+    xy, conf = synthetic_predictions(scenes, 22)
+    sid, tid = scene_track_keys(scenes)
+    first = np.flatnonzero(np.concatenate(([True], sid[1:] != sid[:-1])))
+    owner = np.repeat(first, np.diff(np.concatenate((first, [len(sid)]))))
+    joint_conf = conf[owner]
+    table = predictions_table(sid, tid, xy, joint_conf)
+    result = evaluate(table, tmp_path / "ds", "waymo-interactive")
+    assert result["metric"] == "waymo-interactive"
+    # the same joint samples built by hand
+    config = WaymoMetricsConfig()
+    gt = waymo_ground_truth_from_scenes(scenes, config)
+    rows = scenes.target_rows
+    scen = scenes.scenario_index[rows]
+    uniq, sample = np.unique(scen, return_inverse=True)
+    slot = np.arange(rows.size) - np.searchsorted(sample, sample)
+    track = np.full((uniq.size, 2), -1)
+    track[sample, slot] = rows
+    jxy = np.zeros((uniq.size, 6, 2, 16, 2))
+    jxy[sample, :, slot] = xy
+    acc = WaymoAccumulator(config)
+    acc.add(
+        score_samples(
+            gt, WaymoPredictionBatch(track, jxy, conf[first], np.ones((uniq.size, 6), bool)), config
+        )
+    )
+    expected = acc.result().to_dict()["breakdowns"]
+    for key, row in expected.items():
+        for name, value in row.items():
+            assert result["breakdowns"][key][name] == pytest.approx(value, abs=1e-6), (key, name)
+    # joint samples differ from single-object ones
+    assert result["breakdowns"] != evaluate(table, tmp_path / "ds", "waymo")["breakdowns"]
+    # interaction submission round trip
+    write_waymo_submission(
+        table, tmp_path / "joint.bin", account_name="a", unique_method_name="b", interactive=True
+    )
+    message = MotionChallengeSubmission()
+    message.ParseFromString((tmp_path / "joint.bin").read_bytes())
+    assert message.submission_type == 2
+    assert message.scenario_predictions[0].WhichOneof("prediction_set") == "joint_prediction"
+    back = evaluate(read_waymo_submission(tmp_path / "joint.bin"), tmp_path / "ds", "waymo-interactive")
+    assert back["averages"] == pytest.approx(result["averages"], abs=1e-9)
+    # different confidences within a scenario are an error
+    with pytest.raises(InputError, match="same confidence"):
+        evaluate(predictions_table(sid, tid, xy, conf), tmp_path / "ds", "waymo-interactive")
