@@ -418,3 +418,46 @@ def test_nearest_segments_matches_a_stable_sort_even_with_ties():
         )
         expected = np.argsort(squared, axis=1, kind="stable")[:, :k]
         assert np.array_equal(nearest_segments(squared, k), expected)
+
+
+def test_chunked_agents_give_the_same_features(monkeypatch):
+    rng = np.random.default_rng(8)
+    x, y, heading, valid, polylines = random_scene(rng, num_tracks=6, num_steps=5)
+    agents, lanes = agents_table(x, y, heading, valid), map_table(polylines)
+    config = RelativeMotionConfig(k=None, agents="all")
+    whole = scene_relative_motion(agents, lanes, current_step=4, config=config)
+    import rmpdata.relative as relative
+
+    monkeypatch.setattr(relative, "MAX_CHUNK_ELEMENTS", 1)  # one agent per chunk
+    chunked = scene_relative_motion(agents, lanes, current_step=4, config=config)
+    assert chunked.to_table().equals(whole.to_table())
+
+
+def test_scenes_without_map_or_targets_give_no_rows():
+    agents = agents_table(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3)), np.ones((2, 3), bool))
+    empty_map = map_table([np.array([[0.0, 0.0]])]).slice(0, 0)
+    result = scene_relative_motion(agents, empty_map, current_step=2)
+    assert result.k == 0 and result.to_table().num_rows == 0
+    assert result.to_table().schema.equals(RELATIVE_MOTION_SCHEMA, check_metadata=False)
+    nobody = agents_table(
+        np.zeros((2, 3)),
+        np.zeros((2, 3)),
+        np.zeros((2, 3)),
+        np.ones((2, 3), bool),
+        is_target=np.zeros(2, bool),
+    )
+    lane = map_table([np.array([[0.0, 1.0], [1.0, 1.0]])])
+    assert scene_relative_motion(nobody, lane, current_step=2).to_table().num_rows == 0
+
+
+def test_a_corrupt_part_names_its_file_and_commits_nothing(tmp_path):
+    path = write_dataset(tmp_path / "ds", parts=1)
+    tables = rmpdata.open(path).read_part("part-00000")
+    bad_map = tables["map"].take([1, 0, *range(2, tables["map"].num_rows)])  # points out of order
+    writer = DatasetWriter(tmp_path / "bad", source="synthetic", stage="test", config={})
+    writer.write_part(part_name(0), {**tables, "map": bad_map})
+    writer.finalize()
+    manifest_before = (tmp_path / "bad" / "manifest.json").read_bytes()
+    with pytest.raises(InputError, match=r"map/part-00000.parquet.*scenario scene0000.*point_index"):
+        compute_relative_motion(tmp_path / "bad", progress=False)
+    assert (tmp_path / "bad" / "manifest.json").read_bytes() == manifest_before
