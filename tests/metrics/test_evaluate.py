@@ -452,3 +452,32 @@ def test_waymo_interactive_joint_samples_and_submission(tmp_path):
     # different confidences within a scenario are an error
     with pytest.raises(InputError, match="same confidence"):
         evaluate(predictions_table(sid, tid, xy, conf), tmp_path / "ds", "waymo-interactive")
+
+
+def test_split_datasets_are_scored_on_the_source_truth(tmp_path):
+    from rmpdata import schema
+
+    scenes = synthetic_scenes(8, 31, tracks_per_scenario=(4, 10))
+    tables = scenes_to_tables(scenes)
+    agents = tables["agents"]
+    truth = {f"gt_{c}": agents.column(c) for c in ("valid", "x", "y", "heading", "vx", "vy")}
+    rng = np.random.default_rng(0)
+    # corrupt the observation: drop a third of the states, add 5 m of noise to x
+    valid = np.asarray(agents.column("valid").to_pylist()) & (rng.random(agents.num_rows) > 0.33)
+    x = np.asarray(agents.column("x").to_pylist(), dtype=float) + rng.normal(0, 5.0, agents.num_rows)
+    observed = agents.set_column(agents.schema.get_field_index("valid"), "valid", pa.array(valid))
+    observed = observed.set_column(observed.schema.get_field_index("x"), "x", pa.array(x))
+    for name, column in truth.items():
+        observed = observed.append_column(name, column)
+    observed = observed.append_column("gt_track_id", agents.column("track_id"))
+    split_tables = dict(tables, agents=schema.conform(observed, "agents", split=True))
+    writer = DatasetWriter(tmp_path / "split", source="synthetic", stage="test", config={})
+    writer.write_part("part-00000", split_tables)
+    writer.finalize()
+    write_dataset(tmp_path / "plain", scenes)
+    xy, conf = synthetic_predictions(scenes, 32)
+    sid, tid = scene_track_keys(scenes)
+    table = predictions_table(sid, tid, xy, conf)
+    on_split = evaluate(table, tmp_path / "split", "waymo")
+    on_plain = evaluate(table, tmp_path / "plain", "waymo")
+    assert on_split["breakdowns"] == on_plain["breakdowns"]
