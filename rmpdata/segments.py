@@ -255,11 +255,11 @@ def scenario_codes(
         column = column.unify_dictionaries() if pa.types.is_dictionary(column.type) else column
         column = column.combine_chunks()
     encoded = column if pa.types.is_dictionary(column.type) else pc.dictionary_encode(column)
-    indices = encoded.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+    indices = encoded.indices.to_numpy(zero_copy_only=False)
     if indices.size == 0:
         return (), np.zeros(0, dtype=np.int32)
     change = indices[1:] != indices[:-1]
-    starts = np.flatnonzero(np.concatenate([[True], change]))
+    starts = np.concatenate([[0], np.flatnonzero(change) + 1])
     heads = indices[starts]
     order = np.argsort(heads, kind="stable")
     repeated = order[1:][heads[order][1:] == heads[order][:-1]]  # runs of a scenario seen before
@@ -271,7 +271,8 @@ def scenario_codes(
             row=int(starts[bad]),
             scenario_id=encoded.dictionary[int(heads[bad])].as_py(),
         )
-    codes = np.cumsum(np.concatenate([[0], change])).astype(np.int32)
+    codes = np.zeros(indices.size, dtype=np.int32)
+    np.cumsum(change, out=codes[1:])
     return tuple(encoded.dictionary.take(pa.array(heads)).to_pylist()), codes
 
 
@@ -483,19 +484,21 @@ def segment_map(
     run_start[1:] = ~same_polyline | (step_length > config.max_gap_m)
     run_first = np.flatnonzero(run_start)
     run_length = np.diff(np.append(run_first, num_points_total))
-    run_of = np.cumsum(run_start) - 1
-    position_in_run = np.arange(num_points_total) - run_first[run_of]
+    # Cut each run into chunks, working on the (few) chunk starts, not on every point: chunk j of a
+    # run of n points in c chunks starts at ceil(j n / c) (balanced) or j P (greedy).
+    chunks = -(-run_length // config.max_points)  # ceil(n / P) >= 1
+    run_of_chunk = np.repeat(np.arange(run_first.size), chunks)
+    j = np.arange(run_of_chunk.size) - np.repeat(np.cumsum(chunks) - chunks, chunks)
     if config.balance_chunks:
-        chunks = -(-run_length // config.max_points)  # ceil
-        chunk = position_in_run * chunks[run_of] // run_length[run_of]
+        n, c = run_length[run_of_chunk], chunks[run_of_chunk]
+        first_point = run_first[run_of_chunk] + (j * n + c - 1) // c
     else:
-        chunk = position_in_run // config.max_points
-    segment_start = run_start.copy()
-    segment_start[1:] |= chunk[1:] != chunk[:-1]
-    first_point = np.flatnonzero(segment_start)
+        first_point = run_first[run_of_chunk] + j * config.max_points
     num_segments = first_point.size
     num_points = np.diff(np.append(first_point, num_points_total))
-    point_segment = np.cumsum(segment_start) - 1
+    segment_start = np.zeros(num_points_total, dtype=np.int64)
+    segment_start[first_point[1:]] = 1
+    point_segment = np.cumsum(segment_start)
     first_row = row_of[first_point]
 
     centre = (
@@ -522,7 +525,7 @@ def segment_map(
     np.divide(step_y, step_length, out=unit_y[:-1], where=inner_edge[:-1])
     sum_x = np.add.reduceat(unit_x, first_point)
     sum_y = np.add.reduceat(unit_y, first_point)
-    num_edges = np.add.reduceat(inner_edge.astype(np.int64), first_point)
+    num_edges = np.add.reduceat(inner_edge, first_point, dtype=np.int64)
     resultant = np.hypot(sum_x, sum_y)
     # Edges that cancel out (a segment doubling back on itself) have no meaningful mean direction.
     has_direction = (num_edges > 0) & (resultant > 1e-6 * np.maximum(num_edges, 1))
