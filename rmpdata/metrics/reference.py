@@ -162,69 +162,147 @@ def reference_average_precision(samples: list[tuple[float, bool]], num_gt: int) 
     return area + highest[1] * highest[0]
 
 
+_OBJECT_PRIORITY = {0: 0, 4: 1, 1: 2, 2: 3, 3: 4}
+_TRAJECTORY_PRIORITY = {0: 0, 1: 1, 3: 2, 2: 3, 7: 4, 5: 5, 4: 6, 6: 7}
+
+
+def _object_ade(gt: WaymoGroundTruth, row: int, path: list, m: int, final: bool) -> float | None:
+    """ADE up to (or FDE at) prediction index m of one object; None without valid ground truth."""
+    if final:
+        if not gt.valid[row, 1 + m]:
+            return None
+        return math.hypot(path[m][0] - gt.xy[row, 1 + m, 0], path[m][1] - gt.xy[row, 1 + m, 1])
+    total, count = 0.0, 0
+    for p in range(m + 1):
+        if gt.valid[row, 1 + p]:
+            total += math.hypot(path[p][0] - gt.xy[row, 1 + p, 0], path[p][1] - gt.xy[row, 1 + p, 1])
+            count += 1
+    return total / count if count else None
+
+
+def _path_heading(path: list, p: int, mode: str) -> float:
+    if p == 0:
+        return math.atan2(path[1][1] - path[0][1], path[1][0] - path[0][0])
+    if p == len(path) - 1:
+        return math.atan2(path[p][1] - path[p - 1][1], path[p][0] - path[p - 1][0])
+    a1 = math.atan2(path[p + 1][1] - path[p][1], path[p + 1][0] - path[p][0])
+    a2 = math.atan2(path[p][1] - path[p - 1][1], path[p][0] - path[p - 1][0])
+    if mode == "circular":
+        return math.atan2(math.sin(a1) + math.sin(a2), math.cos(a1) + math.cos(a2))
+    return (a1 + a2) / 2
+
+
+def _overlaps(gt: WaymoGroundTruth, row: int, path: list, m: int, tracks: list[int], mode: str) -> bool:
+    """``ComputeOverlapRate`` for one object's path up to prediction index m."""
+    for p in range(m + 1):
+        box = (
+            path[p][0],
+            path[p][1],
+            _path_heading(path, p, mode),
+            float(gt.length[row, 1 + p]),
+            float(gt.width[row, 1 + p]),
+        )
+        for o in tracks:
+            if o == row or not gt.valid[o, 0] or not gt.valid[o, 1 + p]:
+                continue
+            other = (
+                float(gt.xy[o, 1 + p, 0]),
+                float(gt.xy[o, 1 + p, 1]),
+                _f32(gt.heading[o, 1 + p]),
+                float(gt.length[o, 1 + p]),
+                float(gt.width[o, 1 + p]),
+            )
+            # Cheap reject first, like the op's MaybeHasIntersectionWith.
+            reach = math.hypot(box[3], box[4]) / 2 + math.hypot(other[3], other[4]) / 2
+            if math.hypot(box[0] - other[0], box[1] - other[1]) >= reach:
+                continue
+            if box_intersection_area(box, other) > 0:
+                return True
+    return False
+
+
+def _joint_match(
+    gt: WaymoGroundTruth,
+    objects: list[tuple[int, int]],
+    traj: dict,
+    k: int,
+    m_i: int,
+    scale: dict[int, float],
+    config: WaymoMetricsConfig,
+) -> bool | None:
+    """``IsTruePositive`` of joint prediction k: None if any object is unmeasurable, else all match."""
+    m = config.step_configurations[m_i].measurement_step
+    results = []
+    for j, row in objects:
+        r = _is_match(gt, row, traj[(k, j)][m], m_i, scale[row], config)
+        if r is None:
+            return None
+        results.append(r)
+    return all(results)
+
+
 def reference_waymo_metrics(
     gt: WaymoGroundTruth, preds: WaymoPredictionBatch, config: WaymoMetricsConfig | None = None
 ) -> dict[str, dict[str, float]]:
-    """Waymo metrics of one batch with a Python loop per object, mode, step and obstacle.
+    """Waymo metrics of one batch with a Python loop per sample, mode, object, step and obstacle.
 
-    Returns ``{"TYPE_VEHICLE_5": {"min_ade": ..., ..., "soft_map": ...}, ...}`` for the reported
-    types that have samples.
+    Single-object and joint samples (see :class:`WaymoPredictionBatch`). Returns
+    ``{"TYPE_VEHICLE_5": {"min_ade": ..., ..., "soft_map": ...}, ...}`` for the reported types that
+    have samples.
     """
     config = config or WaymoMetricsConfig()
-    k_max = config.max_predictions
+    track, joint_xy = preds.joint()
     per_step = [s.measurement_step for s in config.step_configurations]
     stats: dict[tuple[int, int], dict] = {}
     # Tracks of each scenario (the op loops over the scenario's own tracks).
     scenario_tracks: dict[int, list[int]] = {}
     for o in range(gt.valid.shape[0]):
         scenario_tracks.setdefault(int(gt.scenario_index[o]), []).append(o)
-    for a in range(preds.track.shape[0]):
-        row = int(preds.track[a])
-        otype = int(gt.object_type[row])
-        modes = [k for k in range(preds.xy.shape[1]) if preds.mode_valid[a, k]][:k_max]
+    for a in range(track.shape[0]):
+        objects = [(j, int(track[a, j])) for j in range(track.shape[1]) if track[a, j] >= 0]
+        modes = [k for k in range(joint_xy.shape[1]) if preds.mode_valid[a, k]][: config.max_predictions]
         traj = {
-            k: [
-                (_r(preds.xy[a, k, p, 0], config), _r(preds.xy[a, k, p, 1], config))
-                for p in range(preds.xy.shape[2])
+            (k, j): [
+                (_r(joint_xy[a, k, j, p, 0], config), _r(joint_xy[a, k, j, p, 1], config))
+                for p in range(joint_xy.shape[3])
             ]
             for k in modes
+            for j, _ in objects
         }
         conf = {k: _r(preds.confidence[a, k], config) for k in modes}
-        scale = _speed_scale(float(gt.speed[row]), config)
-        ttype = int(gt.trajectory_type[row])
-        bucket = TrajectoryType.RIGHT_TURN if ttype == TrajectoryType.RIGHT_U_TURN else ttype
+        otype = 0
+        for _, row in objects:
+            if _OBJECT_PRIORITY[int(gt.object_type[row])] > _OBJECT_PRIORITY[otype]:
+                otype = int(gt.object_type[row])
+        bucket, found_type = int(TrajectoryType.STATIONARY), False
+        for _, row in objects:
+            t = int(gt.trajectory_type[row])
+            if t >= 0:
+                found_type = True
+                if _TRAJECTORY_PRIORITY[t] > _TRAJECTORY_PRIORITY[bucket]:
+                    bucket = t
+        if not found_type:
+            bucket = -1
+        elif bucket == TrajectoryType.RIGHT_U_TURN:
+            bucket = int(TrajectoryType.RIGHT_TURN)
+        scale = {row: _speed_scale(float(gt.speed[row]), config) for _, row in objects}
+
         for m_i, m in enumerate(per_step):
             st = stats.setdefault(
                 (otype, m), {"ade": [], "fde": [], "miss": [], "overlap": [], "pr": {}, "soft": {}, "ngt": {}}
             )
-            # minADE / minFDE
-            best_ade, best_fde = math.inf, math.inf
-            for k in modes:
-                total, count = 0.0, 0
-                for p in range(m + 1):
-                    if gt.valid[row, 1 + p]:
-                        total += math.hypot(
-                            traj[k][p][0] - gt.xy[row, 1 + p, 0], traj[k][p][1] - gt.xy[row, 1 + p, 1]
-                        )
-                        count += 1
-                if count:
-                    best_ade = min(best_ade, total / count)
-                if gt.valid[row, 1 + m]:
-                    best_fde = min(
-                        best_fde,
-                        math.hypot(
-                            traj[k][m][0] - gt.xy[row, 1 + m, 0], traj[k][m][1] - gt.xy[row, 1 + m, 1]
-                        ),
-                    )
-            if best_ade < math.inf:
-                st["ade"].append(best_ade)
-            if best_fde < math.inf:
-                st["fde"].append(best_fde)
+            for key, final in (("ade", False), ("fde", True)):
+                best = math.inf
+                for k in modes:
+                    values = [_object_ade(gt, row, traj[(k, j)], m, final) for j, row in objects]
+                    if all(v is not None for v in values):
+                        best = min(best, sum(values) / len(values))
+                if best < math.inf:
+                    st[key].append(best)
 
-            measured = False
-            found = False
+            measured = found = False
             for k in modes:
-                tp = _is_match(gt, row, traj[k][m], m_i, scale, config)
+                tp = _joint_match(gt, objects, traj, k, m_i, scale, config)
                 if tp is None:
                     continue
                 if tp:
@@ -236,56 +314,22 @@ def reference_waymo_metrics(
             elif measured:
                 st["miss"].append(1.0)
 
-            # Overlap with the most confident mode.
+            # Overlap of the most confident joint prediction's objects.
             total_conf = sum(conf.values())
             norm = {k: (1.0 / len(modes) if total_conf == 0 else conf[k] / total_conf) for k in modes}
             chosen = max(modes, key=lambda k: (norm[k], -k))
-            path = traj[chosen]
-            overlap = 0.0
-            for p in range(m + 1):
-                if overlap:
-                    break
-                if p == 0:
-                    h = math.atan2(path[1][1] - path[0][1], path[1][0] - path[0][0])
-                elif p == len(path) - 1:
-                    h = math.atan2(path[p][1] - path[p - 1][1], path[p][0] - path[p - 1][0])
-                else:
-                    a1 = math.atan2(path[p + 1][1] - path[p][1], path[p + 1][0] - path[p][0])
-                    a2 = math.atan2(path[p][1] - path[p - 1][1], path[p][0] - path[p - 1][0])
-                    if config.overlap_heading == "circular":
-                        h = math.atan2(math.sin(a1) + math.sin(a2), math.cos(a1) + math.cos(a2))
-                    else:
-                        h = (a1 + a2) / 2
-                box = (path[p][0], path[p][1], h, float(gt.length[row, 1 + p]), float(gt.width[row, 1 + p]))
-                for o in scenario_tracks[int(gt.scenario_index[row])]:
-                    if o == row or not gt.valid[o, 0]:
-                        continue
-                    if not gt.valid[o, 1 + p]:
-                        continue
-                    other = (
-                        float(gt.xy[o, 1 + p, 0]),
-                        float(gt.xy[o, 1 + p, 1]),
-                        _f32(gt.heading[o, 1 + p]),
-                        float(gt.length[o, 1 + p]),
-                        float(gt.width[o, 1 + p]),
-                    )
-                    # Cheap reject first, like the op's MaybeHasIntersectionWith.
-                    reach = math.hypot(box[3], box[4]) / 2 + math.hypot(other[3], other[4]) / 2
-                    if math.hypot(box[0] - other[0], box[1] - other[1]) >= reach:
-                        continue
-                    if box_intersection_area(box, other) > 0:
-                        overlap = 1.0
-                        break
-            st["overlap"].append(overlap)
+            tracks = scenario_tracks[int(gt.scenario_index[objects[0][1]])]
+            hit = any(
+                _overlaps(gt, row, traj[(chosen, j)], m, tracks, config.overlap_heading) for j, row in objects
+            )
+            st["overlap"].append(1.0 if hit else 0.0)
 
             # mAP / Soft mAP samples.
             if bucket < 0:
                 continue
-            order = sorted(modes, key=lambda k: -conf[k])
-            taken = False
-            already = False
-            for k in order:
-                tp = _is_match(gt, row, traj[k][m], m_i, scale, config)
+            taken = already = False
+            for k in sorted(modes, key=lambda k: -conf[k]):
+                tp = _joint_match(gt, objects, traj, k, m_i, scale, config)
                 if tp is None:
                     continue
                 st["pr"].setdefault(bucket, []).append((conf[k], tp and not already))

@@ -350,3 +350,26 @@ def test_vectorised_equals_per_trajectory_reference(variant):
 
 def test_vehicle_type_constant():
     assert TYPE_VEHICLE == 1
+
+
+def test_joint_samples_vectorised_equals_reference():
+    config = WaymoMetricsConfig()
+    gt, preds = synthetic_waymo_batch(30, 13, config, max_targets=3, tracks_per_scenario=(6, 20))
+    # group the targets of each scenario into one joint sample (up to 3 objects, -1 padding)
+    scen = gt.scenario_index[preds.track]
+    uniq, sample = np.unique(scen, return_inverse=True)
+    slot = np.arange(sample.size) - np.searchsorted(sample, sample)
+    track = np.full((uniq.size, 3), -1)
+    track[sample, slot] = preds.track
+    xy = np.zeros((uniq.size, 6, 3, P, 2))
+    xy[sample, :, slot] = preds.xy
+    first = np.searchsorted(sample, np.arange(uniq.size))
+    joint = type(preds)(track, xy, np.round(preds.confidence[first], 1), preds.mode_valid[first])
+    acc = WaymoAccumulator(config)
+    acc.add(score_samples(gt, joint, config))
+    result = acc.result().to_dict()["breakdowns"]
+    expected = reference_waymo_metrics(gt, joint, config)
+    assert expected
+    for key, values in expected.items():
+        for name, value in values.items():
+            assert result[key][name] == pytest.approx(value, abs=1e-9), (key, name)
