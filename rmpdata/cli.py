@@ -21,6 +21,7 @@ COMMAND_MODULES: list[str] = [
     "rmpdata.relative_cli",
     "rmpdata.metrics.cli",
     "rmpdata.masking.cli",
+    "rmpdata.synthetic",
 ]
 
 EXIT_OK = 0

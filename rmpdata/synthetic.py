@@ -24,11 +24,16 @@ world pose, as real datasets use city coordinates.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import functools
 import hashlib
 import math
+import sys
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -36,7 +41,18 @@ import pyarrow.compute as pc
 
 from rmpdata import schema
 
-__all__ = ["SceneConfig", "generate_scene", "generate_scenes", "scenario_id_for"]
+if TYPE_CHECKING:
+    from rmpdata.stage import PartOutput, PartTask, StageSummary
+
+__all__ = [
+    "PRESETS",
+    "SceneConfig",
+    "generate_scene",
+    "generate_scenes",
+    "iter_scene_batches",
+    "scenario_id_for",
+    "write_synthetic_dataset",
+]
 
 _MPH = 0.44704  # metres per second per mile per hour
 _STATE_CODE = {name: code for code, name in enumerate(schema.SIGNAL_STATES)}
@@ -1247,18 +1263,21 @@ def _simulate(
     )
     first, last_segment = routes.first, routes.count - 2
     inv_step = 1.0 / routes.step
-    px, py, ph = routes.points[:, 0], routes.points[:, 1], routes.heading
-    cap = np.maximum(routes.speed_cap, 0.1)
+    # Per route point: position, heading direction and their increments to the next point.
+    px, py = routes.points[:, 0], routes.points[:, 1]
+    pc, ps = np.cos(routes.heading), np.sin(routes.heading)
+    dpx, dpy, dpc, dps = (np.append(np.diff(a), 0.0) for a in (px, py, pc, ps))
+    inv_cap4 = 1.0 / np.maximum(routes.speed_cap, 0.1) ** 4
     for t in range(num_steps):
         along[t], speed[t] = s, v
         f = s * inv_step
         i0 = np.minimum(f.astype(np.int64), last_segment)
         w = np.minimum(f - i0, 1.0)
         g = first + i0
-        x = px[g] + w * (px[g + 1] - px[g])
-        y = py[g] + w * (py[g + 1] - py[g])
-        h = ph[g] + w * (ph[g + 1] - ph[g])
-        cos_h, sin_h = np.cos(h), np.sin(h)
+        x = px[g] + w * dpx[g]
+        y = py[g] + w * dpy[g]
+        cos_h = pc[g] + w * dpc[g]  # (nearly unit: the heading turns little between route points)
+        sin_h = ps[g] + w * dps[g]
         if t % refresh == 0:
             dx = x[None, :] - x[:, None]
             dy = y[None, :] - y[:, None]
@@ -1295,7 +1314,8 @@ def _simulate(
         )
         wanted_line = 1.0 + v * headway + v * v * inv_sqrt_ab
         line = np.where(active, (wanted_line[:, None] / np.maximum(to_line, 0.1)) ** 2, 0.0).max(axis=1)
-        acc = a_max * (1.0 - (v / cap[g]) ** 4 - np.maximum(follow, line))
+        v2 = v * v
+        acc = a_max * (1.0 - v2 * v2 * inv_cap4[g] - np.maximum(follow, line))
         acc = np.where(paused_all[:, t], -np.minimum(b_comf, v / dt), acc)
         acc = np.clip(acc, -b_max, a_max)
         # Stop signs: stand a second at the line, then go once nobody is in or near the junction.
@@ -1979,3 +1999,154 @@ def generate_scenes(
 def generate_scene(index: int, *, seed: int = 0, config: SceneConfig | None = None) -> dict[str, pa.Table]:
     """Scene ``index`` alone: the same tables ``generate_scenes`` gives for that index."""
     return generate_scenes(1, seed=seed, config=config, start_index=index)
+
+
+def iter_scene_batches(
+    num_scenes: int,
+    *,
+    seed: int = 0,
+    config: SceneConfig | None = None,
+    batch_size: int = 16,
+    start_index: int = 0,
+) -> Iterator[dict[str, pa.Table]]:
+    """Scenes ``start_index ..`` in batches of ``batch_size`` (bounded memory); the concatenation of the
+    batches equals ``generate_scenes(num_scenes, ...)``."""
+    if batch_size < 1:
+        raise ValueError(f"iter_scene_batches: batch_size must be >= 1, got {batch_size}")
+    for first in range(start_index, start_index + num_scenes, batch_size):
+        count = min(batch_size, start_index + num_scenes - first)
+        yield generate_scenes(count, seed=seed, config=config, start_index=first)
+
+
+# --------------------------------------------------------------------------------------------------
+# Writing a synthetic dataset (library function and the ``rmpdata synthetic`` command)
+
+PRESETS: dict[str, Callable[..., SceneConfig]] = {
+    "womd": SceneConfig.womd,
+    "av1": SceneConfig.av1,
+    "av2": SceneConfig.av2,
+}
+
+
+def _config_options(config: SceneConfig) -> dict[str, Any]:
+    """``config`` as JSON-able options (tuples become lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
+
+
+def _config_from_options(options: dict[str, Any]) -> SceneConfig:
+    fields = {f.name: f for f in dataclasses.fields(SceneConfig)}
+    return SceneConfig(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in options.items() if k in fields}
+    )
+
+
+def build_synthetic_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
+    """Stage worker: generate the scenes of one part (options: seed, start, count, config)."""
+    from rmpdata.stage import PartOutput
+
+    del skip_corrupt  # generated scenes cannot be corrupt
+    options = task.options
+    tables = generate_scenes(
+        int(options["count"]),
+        seed=int(options["seed"]),
+        config=_config_from_options(dict(options["config"])),
+        start_index=int(options["start"]),
+    )
+    return PartOutput(tables=tables)
+
+
+def write_synthetic_dataset(
+    out: Path | str,
+    num_scenes: int,
+    *,
+    seed: int = 0,
+    config: SceneConfig | None = None,
+    scenes_per_part: int = 16,
+    workers: int = 1,
+    progress: bool | None = None,
+    overwrite: bool = False,
+) -> StageSummary:
+    """Generate ``num_scenes`` scenes into a dataset directory at ``out`` (``scenes_per_part`` per part).
+
+    Parts are generated in worker processes and written atomically; a re-run resumes. The files do not
+    depend on ``workers``.
+    """
+    from rmpdata.dataset import part_name
+    from rmpdata.stage import PartTask, run_stage
+
+    if num_scenes < 1 or scenes_per_part < 1:
+        raise ValueError("write_synthetic_dataset: num_scenes and scenes_per_part must be >= 1")
+    cfg = config if config is not None else SceneConfig.womd()
+    options = _config_options(cfg)
+    tasks = [
+        PartTask(
+            part=part_name(k),
+            inputs=(f"synthetic:seed={seed}:scenes={start}..{min(start + scenes_per_part, num_scenes) - 1}",),
+            size_bytes=min(scenes_per_part, num_scenes - start),
+            options={
+                "seed": seed,
+                "start": start,
+                "count": min(scenes_per_part, num_scenes - start),
+                "config": options,
+            },
+        )
+        for k, start in enumerate(range(0, num_scenes, scenes_per_part))
+    ]
+    return run_stage(
+        tasks,
+        build_synthetic_part,
+        out,
+        source=cfg.source,
+        stage="synthetic",
+        config={"num_scenes": num_scenes, "seed": seed, "scenes_per_part": scenes_per_part, "scene": options},
+        workers=workers,
+        progress=progress,
+        overwrite=overwrite,
+        unit="part",
+    )
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """The ``rmpdata synthetic`` command."""
+    parser = subparsers.add_parser(
+        "synthetic", help="generate procedural scenes (road network, agents, signals) as a dataset"
+    )
+    parser.add_argument("-o", "--out", required=True, help="output dataset directory")
+    parser.add_argument("--scenes", type=int, default=64, help="number of scenes (default 64)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--preset", choices=sorted(PRESETS), default="womd", help="time layout (default womd)"
+    )
+    parser.add_argument("--scenes-per-part", type=int, default=16)
+    parser.add_argument(
+        "--source", default=None, help="source name written into the tables (default synthetic)"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=1, help="worker processes (output is the same for any count)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="delete an existing output instead of resuming"
+    )
+    parser.set_defaults(func=_synthetic_command)
+
+
+def _synthetic_command(args: argparse.Namespace) -> int:
+    overrides = {"source": args.source} if args.source else {}
+    try:
+        config = PRESETS[args.preset](**overrides)
+    except ValueError as exc:
+        print(f"rmpdata synthetic: {exc}", file=sys.stderr)
+        return 2
+    summary = write_synthetic_dataset(
+        args.out,
+        args.scenes,
+        seed=args.seed,
+        config=config,
+        scenes_per_part=args.scenes_per_part,
+        workers=args.workers,
+        progress=False if args.quiet else None,
+        overwrite=args.overwrite,
+    )
+    print(summary.describe())
+    return 0 if summary.ok else 1

@@ -321,3 +321,35 @@ def test_written_dataset_validates(tmp_path: Path, scenes: dict[str, pa.Table]) 
     back = dataset.read_part("part-00000")
     for name, table in scenes.items():
         assert back[name].equals(table), name  # float32 columns round-trip exactly
+
+
+def test_iter_scene_batches_equal_one_call(scenes: dict[str, pa.Table]) -> None:
+    from rmpdata.synthetic import iter_scene_batches
+
+    batches = list(iter_scene_batches(NUM_SCENES, seed=SEED, batch_size=4))
+    assert len(batches) == 2
+    for name in scenes:
+        assert pa.concat_tables([b[name] for b in batches]).equals(scenes[name]), name
+
+
+def test_synthetic_command_writes_a_valid_dataset_independent_of_workers(tmp_path: Path) -> None:
+    import json
+
+    from rmpdata.cli import main
+    from rmpdata.validate import validate
+
+    outputs = []
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        code = main(
+            ["synthetic", "-o", str(out), "--scenes", "5", "--scenes-per-part", "2", "--preset", "av1"]
+            + ["--seed", "3", "--workers", str(workers), "--quiet"]
+        )
+        assert code == 0
+        assert validate(out) == []
+        outputs.append(out)
+    parts = [json.loads((out / "manifest.json").read_text())["parts"] for out in outputs]
+    hashes = [[{k: v for k, v in p.items() if "sha" in k or k == "files"} for p in ps] for ps in parts]
+    assert hashes[0] == hashes[1]
+    steps = pl.read_parquet(outputs[0] / "scenarios" / "part-00000.parquet")["num_steps"].to_list()
+    assert steps == [50, 50]
