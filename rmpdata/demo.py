@@ -1,7 +1,9 @@
 """``rmpdata demo``: the whole pipeline on synthetic scenes, with no downloads.
 
-Steps (each prints one line): generate synthetic WOMD-like scenes and write them as a dataset, validate
-it, and print its summary. Later stages add their step here.
+Steps (each prints one line): generate synthetic WOMD-sized scenes and write them as WOMD TFRecord files,
+convert those with the WOMD converter, validate the dataset, compute relative motion, make an rmp70
+split and print its realised observed fraction, write a completeness report of the dataset beside the
+split, and score a constant-turn-rate baseline on the split with the official Waymo metrics.
 """
 
 from __future__ import annotations
@@ -11,11 +13,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rmpdata.dataset import DatasetWriter, part_name
+from rmpdata.dataset import open_dataset
 from rmpdata.info import dataset_info, format_info
 from rmpdata.validate import validate
 
-SCENES_PER_PART = 16
+SCENES_PER_FILE = 16
 
 
 @dataclass
@@ -32,34 +34,15 @@ def _step(message: str) -> None:
     print(f"[demo] {message}", flush=True)
 
 
-def write_synthetic_dataset(
-    out: Path, *, num_scenes: int, seed: int, scenes_per_part: int = SCENES_PER_PART, overwrite: bool = False
+def write_womd_files(
+    out: Path, *, num_scenes: int, seed: int, scenes_per_file: int = SCENES_PER_FILE
 ) -> Path:
-    """Generate ``num_scenes`` WOMD-sized synthetic scenes and write them as a dataset at ``out``."""
+    """Generate ``num_scenes`` WOMD-sized synthetic scenes and write them as WOMD TFRecord shards in ``out``."""
+    from rmpdata.converters.womd_writer import write_womd_shards
     from rmpdata.synthetic import SceneConfig, generate_scenes
 
-    config = SceneConfig.womd()
-    writer = DatasetWriter(
-        out,
-        source="synthetic",
-        stage="synthetic",
-        config={
-            "num_scenes": num_scenes,
-            "seed": seed,
-            "scenes_per_part": scenes_per_part,
-            "scene": repr(config),
-        },
-        overwrite=overwrite,
-    )
-    for k, start in enumerate(range(0, num_scenes, scenes_per_part)):
-        part = part_name(k)
-        if writer.part_done(part):
-            continue
-        tables = generate_scenes(
-            min(scenes_per_part, num_scenes - start), seed=seed, config=config, start_index=start
-        )
-        writer.write_part(part, tables, inputs=[f"synthetic:seed={seed}:scenes={start}.."])
-    writer.finalize()
+    tables = generate_scenes(num_scenes, seed=seed, config=SceneConfig.womd())
+    write_womd_shards(tables, out, num_shards=max(1, -(-num_scenes // scenes_per_file)), split="training")
     return out
 
 
@@ -80,14 +63,65 @@ def run_demo(
     result = DemoResult(out=out)
     started = time.perf_counter()
 
+    native_dir = out / "womd"
+    if not any(native_dir.glob("*.tfrecord-*")):
+        write_womd_files(native_dir, num_scenes=num_scenes, seed=seed)
+    result.products["womd"] = native_dir
+    _step(f"wrote {num_scenes} synthetic WOMD-sized scenes as WOMD TFRecord files -> {native_dir}")
+
+    from rmpdata.converters import convert
+
     dataset_dir = out / "dataset"
-    write_synthetic_dataset(dataset_dir, num_scenes=num_scenes, seed=seed, overwrite=overwrite)
+    summary = convert("womd", [str(native_dir)], str(dataset_dir), workers=workers, progress=progress)
     result.products["dataset"] = dataset_dir
-    _step(f"generated {num_scenes} synthetic WOMD-sized scenes -> {dataset_dir}")
+    result.ok &= summary.ok
+    _step(f"converted with the WOMD converter -> {dataset_dir} ({summary.seconds:.1f} s)")
 
     validate(dataset_dir)
     _step(f"validated {dataset_dir}: ok")
     print(format_info(dataset_info(dataset_dir)))
+
+    from rmpdata.relative import compute_relative_motion
+
+    compute_relative_motion(dataset_dir, k=64, agents="targets", workers=workers, progress=progress)
+    rows = open_dataset(dataset_dir).manifest["counts"]["rows"]["relative_motion"]
+    _step(f"relative motion of every target to its 64 nearest map segments: {rows:,} rows in {dataset_dir}")
+
+    from rmpdata.masking import mask_dataset
+
+    split_dir = out / "split-rmp70"
+    split = mask_dataset(
+        dataset_dir, split_dir, preset="rmp70", seed=seed, workers=workers, progress=progress
+    )
+    result.ok &= split.ok
+    result.products["split"] = split_dir
+    fractions = split.realised["observed_fraction"]
+    result.figures["split_observed_fraction"] = fractions.get("all") or 0.0
+    _step(
+        f"rmp70 split -> {split_dir}: observed fraction of history "
+        + ", ".join(f"{group} {value:.3f}" for group, value in fractions.items() if value is not None)
+    )
+
+    from rmpdata.stats import make_report
+
+    report = make_report([dataset_dir, split_dir], out / "report", labels=["dataset", "split-rmp70"])
+    result.products["report"] = report.report_html
+    _step(f"completeness report -> {report.report_html} (and {report.report_md.name}, tables, plots)")
+
+    from rmpdata.baselines import predict_dataset
+    from rmpdata.metrics.evaluate import evaluate
+    from rmpdata.metrics.predictions import write_predictions
+
+    predictions_path = out / "predictions-baseline.parquet"
+    write_predictions(predict_dataset(split_dir), predictions_path)
+    scores = evaluate(predictions_path, dataset_dir, "waymo")
+    averages = scores["averages"]
+    result.figures.update({f"waymo_{k}": v for k, v in averages.items() if isinstance(v, float)})
+    _step(
+        f"constant-turn-rate baseline on the split, official Waymo metrics: minADE {averages['min_ade']:.2f} m, "
+        f"minFDE {averages['min_fde']:.2f} m, miss rate {averages['miss_rate']:.3f}, mAP {averages['map']:.3f}, "
+        f"Soft mAP {averages['soft_map']:.3f} ({predictions_path})"
+    )
 
     result.figures["seconds"] = time.perf_counter() - started
     _step(f"done in {result.figures['seconds']:.1f} s; everything is under {out.resolve()}")
