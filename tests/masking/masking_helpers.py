@@ -146,3 +146,11 @@ def imperfect_validity(
     valid[np.arange(num_tracks), first] = True
     valid[:, current_step] = True
     return valid
+
+
+def ks_statistic(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sample Kolmogorov-Smirnov statistic: the largest gap between the empirical CDFs."""
+    grid = np.union1d(a, b)
+    cdf_a = np.searchsorted(np.sort(a), grid, side="right") / a.size
+    cdf_b = np.searchsorted(np.sort(b), grid, side="right") / b.size
+    return float(np.max(np.abs(cdf_a - cdf_b)))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 import pytest
-from masking_helpers import imperfect_validity, make_tables, write_dataset
+from masking_helpers import imperfect_validity, ks_statistic, make_tables, write_dataset
 
 from rmpdata.dataset import open_dataset
 from rmpdata.masking import load_preset, mask_dataset
@@ -14,14 +14,6 @@ from rmpdata.masking.config import ConfigError, Truncate
 
 STEPS, CURRENT = 20, 10
 H = CURRENT + 1
-
-
-def ks_statistic(a: np.ndarray, b: np.ndarray) -> float:
-    """Two-sample Kolmogorov-Smirnov statistic: the largest gap between the empirical CDFs."""
-    grid = np.union1d(a, b)
-    cdf_a = np.searchsorted(np.sort(a), grid, side="right") / a.size
-    cdf_b = np.searchsorted(np.sort(b), grid, side="right") / b.size
-    return float(np.max(np.abs(cdf_a - cdf_b)))
 
 
 def completeness(path, *, scored: bool) -> np.ndarray:

@@ -1,0 +1,72 @@
+"""Masking the real samples: WOMD targets keep their current step, mask files round-trip, and the
+calibrated ``realistic`` preset makes Argoverse 1's AGENT tracks as complete as its OTHERS."""
+
+from __future__ import annotations
+
+import polars as pl
+import pytest
+from conftest import sample_path
+from masking_helpers import ks_statistic
+
+from rmpdata.converters import convert
+from rmpdata.dataset import open_dataset
+from rmpdata.masking import apply_mask, export_mask, mask_dataset
+from rmpdata.validate import validate
+
+
+def rows(path) -> pl.DataFrame:
+    return pl.concat([pl.read_parquet(f) for f in open_dataset(path).files("agents")])
+
+
+@pytest.fixture(scope="module")
+def womd(shared_data, tmp_path_factory):
+    record = sample_path(shared_data, "womd/motion_data_one_scenario.tfrecord")
+    out = tmp_path_factory.mktemp("womd") / "womd"
+    assert convert("womd", [str(record)], str(out), progress=False).ok
+    return out
+
+
+def test_womd_rmp70_keeps_targets_at_the_current_step_and_round_trips(womd, tmp_path):
+    summary = mask_dataset(womd, tmp_path / "rmp70", preset="rmp70", seed=0, progress=False)
+    validate(summary.path)
+    split = rows(summary.path)
+    now = split.filter(pl.col("is_target") & (pl.col("step") == 10))
+    assert sorted(now["track_index"].to_list()) == [42, 43, 72]
+    assert now["valid"].all()
+    parent = rows(womd)
+    future = split.filter(pl.col("step") > 10).select(parent.columns)
+    assert future.equals(parent.filter(pl.col("step") > 10))
+    assert 0.25 < summary.observed_fraction < 0.4
+    mask_file = tmp_path / "rmp70.mask.parquet"
+    export_mask(summary.path, mask_file)
+    rebuilt = apply_mask(mask_file, womd, tmp_path / "rebuilt", progress=False)
+    assert rows(rebuilt.path).equals(split)
+
+
+def test_av1_realistic_calibrated_matches_the_others_completeness(shared_data, tmp_path):
+    folder = sample_path(shared_data, "av1")
+    parent = tmp_path / "av1"
+    assert convert("av1", [str(folder)], str(parent), progress=False).ok
+    summary = mask_dataset(
+        parent, tmp_path / "real", preset="realistic", calibrate_from=parent, seed=0, progress=False
+    )
+
+    def completeness(frame: pl.DataFrame, scored: bool):
+        if "gt_track_id" in frame.columns:
+            frame = frame.filter(pl.col("track_id") == pl.col("gt_track_id"))
+        hist = frame.filter((pl.col("step") <= 19) & ~pl.col("is_sdc") & (pl.col("is_scored") == scored))
+        per_track = hist.group_by("scenario_id", "track_index").agg(
+            pl.col("valid").sum().alias("observed"),
+            pl.col("valid").filter(pl.col("step") == 19).first().alias("now"),
+        )
+        if not scored:
+            per_track = per_track.filter(pl.col("now"))
+        return (per_track["observed"] / 20).to_numpy()
+
+    others = completeness(rows(parent), scored=False)
+    before = completeness(rows(parent), scored=True)
+    after = completeness(rows(summary.path), scored=True)
+    assert before.size == after.size == 393
+    ks_before, ks_after = ks_statistic(before, others), ks_statistic(after, others)
+    assert ks_before > 0.25, "AV1's AGENT tracks are complete, its OTHERS are not"
+    assert ks_after < 0.08, f"two-sample KS statistic {ks_after:.3f} (before: {ks_before:.3f})"
