@@ -284,8 +284,21 @@ def _names(lookup: dict[int, str], codes: np.ndarray) -> pa.Array:
     return table.take(pa.array(position.astype(np.int64)))
 
 
+_NUMPY_OF = {pa.float64(): np.float64, pa.float32(): np.float32, pa.int8(): np.int8}
+
+
 def _masked(values: np.ndarray, valid: np.ndarray, dtype: pa.DataType) -> pa.Array:
-    return pa.array(values, type=dtype, mask=~valid)
+    """An Arrow array of ``values`` (cast to ``dtype``) with nulls where ``valid`` is False (no copy)."""
+    values = np.ascontiguousarray(values, dtype=_NUMPY_OF[dtype])
+    if valid.all():
+        return pa.Array.from_buffers(dtype, values.size, [None, pa.py_buffer(values)])
+    bitmap = np.packbits(valid, bitorder="little")
+    return pa.Array.from_buffers(
+        dtype,
+        values.size,
+        [pa.py_buffer(bitmap), pa.py_buffer(values)],
+        null_count=int(values.size - valid.sum()),
+    )
 
 
 def scenario_tables(

@@ -68,6 +68,11 @@ OBJECT_STATE = (
     FixedField("valid", 11, "varint"),
 )
 MAP_POINT = (FixedField("x", 1, "double"), FixedField("y", 2, "double"), FixedField("z", 3, "double"))
+LANE_STATE = (
+    FixedField("lane", 1, "varint"),
+    FixedField("state", 2, "varint"),
+    FixedField("stop_point", 3, "message"),
+)
 
 _V, _F64, _L, _F32 = (WIRE_VARINT,), (WIRE_FIXED64,), (WIRE_LEN,), (WIRE_FIXED32,)
 _SCENARIO_WIRES = {
@@ -413,22 +418,19 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
     problems.add_bad(dynamic.bad, dms_scen, "DynamicMapState")
     lane_state_dms, g_start, g_end, signal_scen = _children(dynamic, 1, dms_scen)
     signal_state_offsets = _offsets(lane_state_dms, d_start.size)
-    signals = walk(buf, g_start, g_end)
-    signals.check_wire(_SIGNAL_WIRES)
-    problems.add_bad(signals.bad, signal_scen, "TrafficSignalLaneState")
-    signal_lane, _ = scalar(signals, 1, g_start.size, 0)
-    signal_state, _ = scalar(signals, 2, g_start.size, 0)
+    lane_states, lane_states_present, lane_state_bad = decode_fixed(buf, g_start, g_end, LANE_STATE)
+    problems.add_bad(lane_state_bad, signal_scen, "TrafficSignalLaneState")
+    signal_lane = _int64(lane_states["lane"])
+    signal_state = _int64(lane_states["state"])
     problems.add(
         ~np.isin(signal_state, list(SIGNAL_STATE_NAMES)),
         signal_scen,
         lambda g: f"traffic signal state {signal_state[g]} is not a TrafficSignalLaneState.State",
     )
-    stop_at = signals.last(3, WIRE_LEN, g_start.size)
-    has_stop = np.flatnonzero(stop_at >= 0)
-    sp_start = signals.last_start(stop_at[has_stop])
-    stop_values, stop_present_sub, stop_bad = decode_fixed(
-        buf, sp_start, sp_start + signals.length[stop_at[has_stop]], MAP_POINT
-    )
+    has_stop = np.flatnonzero(lane_states_present["stop_point"])
+    sp_start = lane_states["stop_point"][has_stop]
+    sp_end = sp_start + lane_states["stop_point.length"][has_stop]
+    stop_values, stop_present_sub, stop_bad = decode_fixed(buf, sp_start, sp_end, MAP_POINT)
     problems.add_bad(stop_bad, signal_scen[has_stop], "stop_point")
     signal_stop = {k: np.zeros(g_start.size, dtype=np.float64) for k in ("x", "y", "z")}
     signal_stop_present = {k: np.zeros(g_start.size, dtype=bool) for k in ("x", "y", "z")}

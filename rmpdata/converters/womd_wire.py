@@ -174,32 +174,50 @@ def walk(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> Fields:
     pos = starts.copy()
     active = np.flatnonzero(pos < ends)
     pieces: list[tuple[np.ndarray, ...]] = []
+    pairs = np.ndarray(shape=(buf.size - 1,), dtype="<u2", buffer=buf, strides=(1,))
     while active.size:
         p = pos[active]
         e = ends[active]
-        tag, tag_len = read_varints(buf, p)
-        wire = (tag & np.uint64(7)).astype(np.int64)
-        num = (tag >> np.uint64(3)).astype(np.int64)
+        # Most tags and lengths are one byte: read both with one gather, fall back to full varints.
+        pair = pairs[p].astype(np.int64)
+        tag = pair & 0xFF
+        if (tag < 0x80).all():
+            tag_len = np.ones(p.size, dtype=np.int64)
+            wire = tag & 7
+            num = tag >> 3
+            varint = pair >> 8
+            varint_len = tag_len
+            needs_varint = (wire == WIRE_VARINT) | (wire == WIRE_LEN)
+            if (needs_varint & (varint >= 0x80)).any():
+                varint, varint_len = read_varints(buf, p + 1)
+                varint = varint.astype(np.int64)
+        else:
+            tag, tag_len = read_varints(buf, p)
+            tag = tag.astype(np.int64)
+            wire = tag & 7
+            num = tag >> 3
+            varint, varint_len = read_varints(buf, p + tag_len)
+            varint = varint.astype(np.int64)
         vstart = p + tag_len
-        # The varint after the tag: the value (type 0) or the length (type 2); harmless for the others.
-        varint, varint_len = read_varints(buf, vstart)
         is_var = wire == WIRE_VARINT
         is_len = wire == WIRE_LEN
         vlen = np.where(is_var, varint_len, _FIXED_SIZE[wire])
-        vlen = np.where(is_len, np.minimum(varint, np.uint64(1 << 40)).astype(np.int64), vlen)
+        vlen = np.where(is_len, np.where(varint < 0, 1 << 40, np.minimum(varint, 1 << 40)), vlen)
         vstart += np.where(is_len, varint_len, 0)
         field_end = vstart + vlen
-        broken = ~_WIRE_OK[wire] | (num == 0) | (tag_len == 0) | (field_end > e)
+        broken = ~_WIRE_OK[wire] | (num <= 0) | (tag_len == 0) | (field_end > e)
         broken |= (is_var | is_len) & (varint_len == 0)
         stride = field_end - p
         count = np.ones(p.size, dtype=np.int64)
         # Runs: the next field starts with the same header bytes -> same field, same size.
-        cand = np.flatnonzero(~broken & ~is_var & (field_end + stride <= e))
+        cand = np.flatnonzero(~broken & ~is_var & (field_end + stride <= e) & (vstart - p <= 8))
         if cand.size:
-            cand = cand[buf[field_end[cand]] == buf[p[cand]]]
+            # Cheap pre-filter: the next field's first two header bytes (one if the header is one byte).
+            two = np.where(vstart[cand] - p[cand] >= 2, 0xFFFF, 0xFF)
+            cand = cand[(pairs[np.minimum(field_end[cand], pairs.size - 1)] & two) == (pairs[p[cand]] & two)]
         if cand.size:
             _extend_runs(buf, p[cand], stride[cand], vstart[cand] - p[cand], e[cand], count, cand)
-        value = np.where(is_var, varint, np.uint64(0))
+        value = np.where(is_var, varint, 0).view(np.uint64)
         seq = emitted[active]
         if broken.any():
             ok = ~broken
@@ -256,26 +274,39 @@ def _extend_runs(
     """
     max_run = (end - p) // stride
     run = np.ones(p.size, dtype=np.int64)
+    # Headers (tag + length prefix, at most 8 bytes here) compared as one masked little-endian word.
+    words = np.ndarray(shape=(buf.size - 7,), dtype="<u8", buffer=buf, strides=(1,))
+    byte_masks = np.array([0] + [(1 << (8 * n)) - 1 for n in range(1, 9)], dtype=np.uint64)
+    header_mask = byte_masks[header]
+    want = words[p] & header_mask
     going = np.arange(p.size)
-    width = 8
+    width = 16
+    last = words.size - 1
     while going.size:
-        max_header = int(header[going].max())
-        k_hi = int(min(width, max_run[going].max() - run[going].min()))
-        if k_hi <= 0:
+        # Ragged: each run checks at most `width` more elements, never past its message's end.
+        budget = np.minimum(max_run[going] - run[going], width)
+        total = int(budget.sum())
+        if total == 0:
             break
-        k = np.arange(k_hi, dtype=np.int64)
-        base = run[going][:, None] + k[None, :]  # candidate element index within the run
-        offsets = p[going][:, None] + stride[going][:, None] * base
-        match = base < max_run[going][:, None]
-        np.minimum(offsets, buf.size - max_header, out=offsets)
-        first_bytes = p[going]
-        for j in range(max_header):
-            same = buf[offsets + j] == buf[first_bytes + j][:, None]
-            match &= same | (j >= header[going])[:, None]
-        extra = np.logical_and.accumulate(match, axis=1).sum(axis=1)
+        first_of_row = np.cumsum(budget) - budget
+        # Positions by a cumulative sum of steps: +stride within a row, a jump at each row's start.
+        step = np.repeat(stride[going], budget)
+        base = p[going] + stride[going] * run[going]
+        rows = np.flatnonzero(budget)
+        jump = base[rows].copy()
+        jump[1:] -= base[rows[:-1]] + stride[going][rows[:-1]] * (budget[rows[:-1]] - 1)
+        step[first_of_row[rows]] = jump
+        at = np.minimum(np.cumsum(step), last)
+        match = (words[at] & np.repeat(header_mask[going], budget)) == np.repeat(want[going], budget)
+        extra = budget.copy()
+        miss = np.flatnonzero(~match)
+        if miss.size:
+            row_of_miss = np.searchsorted(first_of_row, miss, side="right") - 1
+            first_miss = np.r_[True, row_of_miss[1:] != row_of_miss[:-1]]
+            extra[row_of_miss[first_miss]] = miss[first_miss] - first_of_row[row_of_miss[first_miss]]
         run[going] += extra
-        going = going[(extra == k_hi) & (run[going] < max_run[going])]
-        width *= 4
+        going = going[(extra == budget) & (run[going] < max_run[going])]
+        width *= 2
     count[where] = run
 
 
@@ -301,63 +332,77 @@ def walk_sequential(data: bytes, starts: np.ndarray, ends: np.ndarray) -> Fields
 
     For the few large messages at the top of a batch (one ``Scenario`` has ~600 fields), where a
     lock-step iteration would cost more than it saves. ``data`` is the batch's bytes (no padding needed).
+    Runs of identical headers (unpacked timestamps, equal-sized dynamic map states) become one entry.
     """
-    msg_l, num_l, wire_l, start_l, length_l, value_l = [], [], [], [], [], []
+    entries: list[int] = []  # flat: message, number, wire type, start, length, count per field
+    values: list[int] = []  # kept apart: varint values may exceed int64
+    add = entries.extend
+    add_value = values.append
     bad = np.zeros(len(starts), dtype=np.int8)
     for m, (pos, end) in enumerate(zip(starts.tolist(), ends.tolist())):
         try:
             while pos < end:
+                field_start = pos
                 byte = data[pos]
-                pos += 1
                 if byte < 0x80:
                     tag = byte
+                    pos += 1
                 else:
-                    tag, pos = _varint_py(data, pos - 1, end)
+                    tag, pos = _varint_py(data, pos, end)
                 wire = tag & 7
+                value = 0
                 if wire == WIRE_LEN:
                     byte = data[pos] if pos < end else 0x80
                     if byte < 0x80:
                         length = byte
                         pos += 1
+                    elif pos + 1 < end and data[pos + 1] < 0x80:
+                        length = (byte & 0x7F) | (data[pos + 1] << 7)
+                        pos += 2
                     else:
                         length, pos = _varint_py(data, pos, end)
-                    value = 0
                 elif wire == WIRE_FIXED64:
-                    length, value = 8, 0
+                    length = 8
                 elif wire == WIRE_VARINT:
-                    begin = pos
-                    value, pos = _varint_py(data, pos, end)
-                    length = pos - begin
-                    pos = begin
+                    value, after = _varint_py(data, pos, end)
+                    length = after - pos
                 elif wire == WIRE_FIXED32:
-                    length, value = 4, 0
+                    length = 4
                 else:
                     raise _Broken(_R_WIRETYPE)
                 if tag >> 3 == 0:
                     raise _Broken(_R_FIELD0)
                 if pos + length > end:
                     raise _Broken(_R_OVERRUN)
-                msg_l.append(m)
-                num_l.append(tag >> 3)
-                wire_l.append(wire)
-                start_l.append(pos)
-                length_l.append(length)
-                value_l.append(value)
-                pos += length
+                count = 1
+                after = pos + length
+                if wire != WIRE_VARINT:
+                    # A run: the same header again means the same field with the same size.
+                    header = data[field_start:pos]
+                    stride = after - field_start
+                    size = pos - field_start
+                    while after + stride <= end and data[after : after + size] == header:
+                        after += stride
+                        count += 1
+                add((m, tag >> 3, wire, pos, length, count))
+                add_value(value)
+                pos = after
         except _Broken as broken:
             bad[m] = broken.reason
-    count = len(msg_l)
-    return Fields(
-        np.array(msg_l, dtype=np.int64),
-        np.array(num_l, dtype=np.int64),
-        np.array(wire_l, dtype=np.int64),
-        np.array(start_l, dtype=np.int64),
-        np.array(length_l, dtype=np.int64),
-        np.array(value_l, dtype=np.uint64),
-        np.ones(count, dtype=np.int64),
-        np.zeros(count, dtype=np.int64),
-        bad,
-    )
+    table = np.array(entries, dtype=np.int64).reshape(-1, 6)
+    msg, num, wire, start, length, count = (np.ascontiguousarray(table[:, j]) for j in range(6))
+    # The stride of a run: its header (tag, length prefix) plus its value.
+    header_size = _varint_size(num << 3) + np.where(wire == WIRE_LEN, _varint_size(length), 0)
+    stride = np.where(count > 1, header_size + np.where(wire == WIRE_VARINT, 0, length), 0)
+    return Fields(msg, num, wire, start, length, np.array(values, dtype=np.uint64), count, stride, bad)
+
+
+def _varint_size(values: np.ndarray) -> np.ndarray:
+    """Bytes of the (minimal) varint encoding of non-negative ``values``."""
+    size = np.ones(values.shape, dtype=np.int64)
+    for shift in range(7, 64, 7):
+        size += values >= (1 << shift)
+    return size
 
 
 class _Broken(Exception):
@@ -443,11 +488,13 @@ class FixedField:
 
     name: str
     number: int
-    kind: str  # "double", "float" or "varint" (bool/int/enum)
+    kind: str  # "double", "float", "varint" (bool/int/enum) or "message" (a sub-message: its byte range)
 
     @property
     def wire(self) -> int:
-        return {"double": WIRE_FIXED64, "float": WIRE_FIXED32, "varint": WIRE_VARINT}[self.kind]
+        return {"double": WIRE_FIXED64, "float": WIRE_FIXED32, "varint": WIRE_VARINT, "message": WIRE_LEN}[
+            self.kind
+        ]
 
 
 def _layout(message: bytes) -> list[tuple[int, int, int, bytes, int, int]] | None:
@@ -511,22 +558,22 @@ def _layout_mask(layout: list[tuple[int, int, int, bytes, int, int]], size: int)
     return mask
 
 
-def _matches(buf: np.ndarray, base: np.ndarray, template: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(M,) True where ``buf[base[i]:base[i]+size] & mask == template & mask``, 8 bytes at a time."""
-    size = mask.size
-    words = -(-size // 8)
-    padded_mask = np.zeros(words * 8, dtype=np.uint8)
-    padded_mask[:size] = mask
-    padded_template = np.zeros(words * 8, dtype=np.uint8)
-    padded_template[:size] = template & mask
-    mask64 = padded_mask.view("<u8")
-    want64 = padded_template.view("<u8")
-    view = np.ndarray(shape=(buf.size - 7,), dtype="<u8", buffer=buf, offset=0, strides=(1,))
-    ok = np.ones(base.size, dtype=bool)
-    for w in range(words):
-        if mask64[w]:
-            ok &= (view[base + 8 * w] & mask64[w]) == want64[w]
-    return ok
+def gather_blocks(buf: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
+    """The ``size`` bytes at each of ``starts`` (M,) as a contiguous (M, size) uint8 matrix.
+
+    One gather of ``size``-byte records (numpy copies each as a unit), several times cheaper than one
+    gather per field.
+    """
+    records = np.ndarray(
+        shape=(buf.size - size + 1,), dtype=np.dtype((np.void, size)), buffer=buf, strides=(1,)
+    )
+    return records[starts].view(np.uint8).reshape(starts.size, size)
+
+
+def _column(block: np.ndarray, offset: int, dtype: str) -> np.ndarray:
+    """The little-endian ``dtype`` values at byte ``offset`` of every row of ``block`` (M, size)."""
+    rows, size = block.shape
+    return np.ndarray(shape=(rows,), dtype=dtype, buffer=block, offset=offset, strides=(size,))
 
 
 def decode_fixed(
@@ -535,15 +582,17 @@ def decode_fixed(
     ends: np.ndarray,
     spec: tuple[FixedField, ...],
     *,
-    max_layouts: int = 16,
-    min_group: int = 8,
-    max_size: int = 1024,
+    max_layouts: int = 8,
+    min_share: float = 0.02,
+    max_size: int = 96,
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
     """Decode many small messages of scalar fields into columns.
 
-    Messages are grouped by byte size; for the most common sizes the layout of the first message is the
-    template, every message of that size whose layout bytes match it is decoded with one gather per field,
-    and the rest goes through the exact lock-step :func:`walk`.
+    The common message sizes (each at least ``min_share`` of the messages) get a layout template from
+    their first message. All messages are gathered once as rows of a byte matrix as wide as the largest
+    template; a message whose layout bytes (tags, length prefixes, varint continuation bits) equal its
+    size's template is decoded by reading columns of that matrix. The rest goes through the exact
+    lock-step :func:`walk`.
 
     Returns ``(values, present, bad)``: per field name a (M,) array (float64 / float32 / uint64, 0 where
     absent) and a (M,) presence mask; ``bad`` (M,) reason codes. Unknown fields are skipped; for a field
@@ -552,40 +601,62 @@ def decode_fixed(
     starts = np.asarray(starts, dtype=np.int64)
     ends = np.asarray(ends, dtype=np.int64)
     count = starts.size
-    dtypes = {"double": np.float64, "float": np.float32, "varint": np.uint64}
+    dtypes = {"double": np.float64, "float": np.float32, "varint": np.uint64, "message": np.int64}
     values = {f.name: np.zeros(count, dtype=dtypes[f.kind]) for f in spec}
+    # A sub-message field's value is its payload's start in ``buf``; its length goes to "<name>.length".
+    values.update({f"{f.name}.length": np.zeros(count, dtype=np.int64) for f in spec if f.kind == "message"})
     present = {f.name: np.zeros(count, dtype=bool) for f in spec}
     bad = np.zeros(count, dtype=np.int8)
     by_num = {f.number: f for f in spec}
     sizes = ends - starts
     leftover = np.ones(count, dtype=bool)
+    templates = []
     if count:
         histogram = np.bincount(np.minimum(sizes, max_size + 1))
         histogram[max_size + 1 :] = 0
         for size in np.argsort(-histogram, kind="stable")[:max_layouts]:
             size = int(size)
-            if histogram[size] < min_group:
+            if histogram[size] < max(1, min_share * count):
                 break
-            rows = np.flatnonzero(sizes == size)
-            first = int(starts[rows[0]])
-            example = buf[first : first + size]
+            first = int(starts[np.argmax(sizes == size)])
+            example = buf[first : first + size].copy()
             layout = _layout(example.tobytes())
             if layout is None or any(n in by_num and w != by_num[n].wire for n, w, *_ in layout):
                 continue  # malformed or wrong wire types: the exact path marks these bad
-            base = starts[rows]
-            match = _matches(buf, base, example, _layout_mask(layout, size))
-            rows, base = rows[match], base[match]
-            for num, _wire, _hoff, _hbytes, voff, _vsize in layout:
-                if num not in by_num:
-                    continue
-                field = by_num[num]
-                if field.kind == "varint":
-                    got, _ = read_varints(buf, base + voff)
-                else:
-                    got = gather_fixed(buf, base + voff, "<f8" if field.kind == "double" else "<f4")
-                values[field.name][rows] = got
-                present[field.name][rows] = True
-            leftover[rows] = False
+            templates.append((size, example, layout))
+    if templates:
+        width = max(size for size, _, _ in templates)
+        checks = []
+        for size, example, layout in templates:
+            mask = _layout_mask(layout, size)
+            offsets = np.flatnonzero(mask)
+            fields = [(by_num[num], voff, vsize) for num, _w, _h, _hb, voff, vsize in layout if num in by_num]
+            checks.append((size, offsets, mask[offsets], example[offsets] & mask[offsets], fields))
+        # Row chunks keep the byte matrix in cache while its columns are read (~1 MB per chunk).
+        chunk = max(1024, (1 << 20) // width)
+        for a in range(0, count, chunk):
+            b = min(count, a + chunk)
+            in_range = starts[a:b] + width <= buf.size
+            block = gather_blocks(buf, np.where(in_range, starts[a:b], 0), width)
+            for size, offsets, bits, want, fields in checks:
+                match = (sizes[a:b] == size) & in_range
+                match &= ((block[:, offsets] & bits) == want).all(axis=1)
+                for field, voff, vsize in fields:
+                    if field.kind == "varint":
+                        got = _column(block, voff, "u1").astype(np.uint64)
+                        if vsize > 1:
+                            got &= np.uint64(0x7F)
+                            for j in range(1, vsize):
+                                byte = _column(block, voff + j, "u1").astype(np.uint64) & np.uint64(0x7F)
+                                got |= byte << np.uint64(7 * j)
+                    elif field.kind == "message":
+                        got = starts[a:b] + voff
+                        values[f"{field.name}.length"][a:b][match] = vsize
+                    else:
+                        got = _column(block, voff, "<f8" if field.kind == "double" else "<f4")
+                    np.copyto(values[field.name][a:b], got, where=match)
+                    present[field.name][a:b] |= match
+                leftover[a:b] &= ~match
     rest = np.flatnonzero(leftover)
     if rest.size:
         fields = walk(buf, starts[rest], ends[rest])
@@ -596,6 +667,9 @@ def decode_fixed(
             has = index >= 0
             if field.kind == "varint":
                 got = fields.value[index[has]]
+            elif field.kind == "message":
+                got = fields.last_start(index[has])
+                values[f"{field.name}.length"][rest[has]] = fields.length[index[has]]
             else:
                 got = gather_fixed(
                     buf, fields.last_start(index[has]), "<f8" if field.kind == "double" else "<f4"

@@ -1,0 +1,223 @@
+"""WOMD conversion speed, memory and size against the bare protobuf parse of the same records, in one run.
+
+Two corpora:
+
+- ``synthetic``: WOMD-sized synthetic scenes (``rmpdata.synthetic``, WOMD config: 91 steps, ~70 tracks,
+  ~40k map points) written as WOMD shards with the project's writer;
+- ``real``: the real sample scenario (``../shared/data/womd``) repeated in one file.
+
+For each it times, best of several runs:
+
+- ``parse`` (the baseline): ``Scenario.ParseFromString`` of every record with protobuf's C parser (upb),
+  records already in memory, nothing else;
+- ``read``: TFRecord framing + both CRC-32C checks;
+- ``convert``: ``womd.convert_file``: read + CRCs + decode + the four tables in the common schema (Arrow);
+- ``stage``: ``rmpdata.converters.convert`` with one worker: the above plus the dataset writer (Parquet
+  zstd, sha256, fsync, manifest).
+
+Times are CPU seconds of the one process (best of several runs). Goal: convert <= 3x parse. It also reports scenes/s and MB/s per core (one process), bytes on disk
+against input bytes (goal <= 50%), and peak memory (RSS of a fresh process) as the input grows: more
+files of the same size (one part per file: stays flat) and one larger file (holds that part's tables).
+
+Usage: python bench/bench_womd.py [--quick] [--scenes 300] [--repeat 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data"
+SAMPLE = SHARED / "womd" / "motion_data_one_scenario.tfrecord"
+sys.path.insert(0, str(REPO))
+
+from rmpdata.converters import convert, tfrecord, womd, womd_writer  # noqa: E402
+from rmpdata.converters.womd_proto import Scenario  # noqa: E402
+from rmpdata.synthetic import generate_scenes  # noqa: E402
+
+
+def best_of(repeats: int, fn: Callable[[], object]) -> float:
+    """The least CPU time (s) of this process over ``repeats`` runs.
+
+    CPU time of the one process doing the work is what "per core" means, and it is far less disturbed
+    than wall time when other processes share the machine.
+    """
+    times = []
+    for _ in range(repeats):
+        start = time.process_time()
+        fn()
+        times.append(time.process_time() - start)
+    return min(times)
+
+
+def make_synthetic(out_dir: Path, num_scenes: int, num_shards: int) -> list[Path]:
+    """Write ``num_scenes`` synthetic WOMD-config scenes as ``num_shards`` WOMD files."""
+    files = []
+    per_shard = -(-num_scenes // num_shards)
+    for k in range(num_shards):
+        count = min(per_shard, num_scenes - k * per_shard)
+        if count <= 0:
+            break
+        tables = generate_scenes(count, seed=0, start_index=k * per_shard)
+        path = out_dir / f"training.tfrecord-{k:05d}-of-{num_shards:05d}"
+        womd_writer.write_womd(tables, path)
+        files.append(path)
+    return files
+
+
+def make_real(out_dir: Path, repeat: int) -> list[Path]:
+    (record,) = tfrecord.read_records(SAMPLE)
+    path = out_dir / "validation.tfrecord-00000-of-00001"
+    tfrecord.write_records(path, [record.data] * repeat)
+    return [path]
+
+
+def dir_bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*.parquet"))
+
+
+def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
+    records = [r.data for f in files for r in tfrecord.read_records(f)]
+    num = len(records)
+    input_bytes = sum(f.stat().st_size for f in files)
+
+    def parse() -> None:
+        for data in records:
+            Scenario().ParseFromString(data)
+
+    def read() -> None:
+        for f in files:
+            for _ in tfrecord.read_records(f):
+                pass
+
+    def convert_files() -> None:
+        for f in files:
+            womd.convert_file(f)
+
+    out = work / f"out-{name}"
+
+    def stage() -> None:
+        summary = convert("womd", [str(f) for f in files], str(out), progress=False, overwrite=True)
+        assert summary.ok, summary.describe()
+
+    t_parse = best_of(repeats, parse)
+    t_read = best_of(repeats, read)
+    t_convert = best_of(repeats, convert_files)
+    t_stage = best_of(max(1, repeats - 1), stage)
+    on_disk = dir_bytes(out)
+    if name == "real":
+        # Repeats of one scene compress unrealistically well: measure the size on the single scene.
+        single = work / "single"
+        summary = convert("womd", [str(SAMPLE)], str(single), progress=False, overwrite=True)
+        assert summary.ok
+        on_disk, input_bytes_for_size = dir_bytes(single), SAMPLE.stat().st_size
+    else:
+        input_bytes_for_size = input_bytes
+    mb = input_bytes / 1e6
+    result = {
+        "corpus": name,
+        "scenes": num,
+        "input_MB": round(mb, 1),
+        "parse_ms_per_scene": round(1e3 * t_parse / num, 3),
+        "read_crc_ms_per_scene": round(1e3 * t_read / num, 3),
+        "convert_ms_per_scene": round(1e3 * t_convert / num, 3),
+        "stage_ms_per_scene": round(1e3 * t_stage / num, 3),
+        "convert_over_parse": round(t_convert / t_parse, 2),
+        "stage_over_parse": round(t_stage / t_parse, 2),
+        "convert_scenes_per_s": round(num / t_convert, 1),
+        "convert_MB_per_s": round(mb / t_convert, 1),
+        "stage_scenes_per_s": round(num / t_stage, 1),
+        "stage_MB_per_s": round(mb / t_stage, 1),
+        "disk_over_input": round(on_disk / input_bytes_for_size, 3),
+    }
+    print(
+        f"{name:9s} {num:4d} scenes {mb:7.1f} MB | parse {result['parse_ms_per_scene']:.2f} ms/scene | "
+        f"read+CRC {result['read_crc_ms_per_scene']:.2f} | convert {result['convert_ms_per_scene']:.2f} "
+        f"({result['convert_over_parse']:.2f}x parse; goal <= 3x; {result['convert_scenes_per_s']:.0f} scenes/s, "
+        f"{result['convert_MB_per_s']:.0f} MB/s per core) | stage incl. Parquet write {result['stage_ms_per_scene']:.2f} "
+        f"({result['stage_over_parse']:.2f}x; {result['stage_MB_per_s']:.0f} MB/s) | disk/input "
+        f"{100 * result['disk_over_input']:.0f}% (goal <= 50%)",
+        flush=True,
+    )
+    return result
+
+
+_PEAK_SCRIPT = """
+import resource, sys, tempfile
+from rmpdata.converters import convert
+out = tempfile.mkdtemp()
+summary = convert("womd", sys.argv[1:], out, progress=False)
+assert summary.ok
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
+def peak_rss_mb(files: list[Path]) -> float:
+    """Peak RSS (MB) of a fresh process converting ``files`` with one worker."""
+    done = subprocess.run(
+        [sys.executable, "-c", _PEAK_SCRIPT, *map(str, files)],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
+    return int(done.stdout.strip().splitlines()[-1]) / 1024
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--quick", action="store_true", help="small corpora (< 30 s)")
+    parser.add_argument("--scenes", type=int, default=300, help="synthetic scenes (default 300)")
+    parser.add_argument("--repeat", type=int, default=100, help="copies of the real sample (default 100)")
+    parser.add_argument("--json", type=Path, help="also write the figures here")
+    args = parser.parse_args()
+    scenes, repeat, repeats, shards = (args.scenes, args.repeat, 3, 4)
+    if args.quick:
+        scenes, repeat, repeats, shards = (16, 16, 2, 2)
+    print(f"load average {os.getloadavg()[0]:.2f}; cpus {os.cpu_count()}", flush=True)
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        (work / "syn").mkdir()
+        (work / "real").mkdir()
+        start = time.perf_counter()
+        synthetic = make_synthetic(work / "syn", scenes, shards)
+        print(f"wrote {scenes} synthetic scenes in {time.perf_counter() - start:.1f} s", flush=True)
+        results["synthetic"] = measure("synthetic", synthetic, work, repeats)
+        if SAMPLE.exists():
+            real = make_real(work / "real", repeat)
+            results["real"] = measure("real", real, work, repeats)
+            # Memory: more files of one size (flat), then one file k times larger.
+            copies = []
+            for k in range(4):
+                copy = work / "real" / f"copy-{k}.tfrecord"
+                copy.write_bytes(real[0].read_bytes())
+                copies.append(copy)
+            flat = {n: round(peak_rss_mb(copies[:n]), 0) for n in (1, 2, 4)}
+            big = work / "real" / "big.tfrecord"
+            big.write_bytes(real[0].read_bytes() * 4)
+            grown = round(peak_rss_mb([big]), 0)
+            results["peak_rss_MB"] = {"files_of_one_size": flat, "one_file_4x": grown}
+            print(
+                f"peak RSS: {flat[1]:.0f} / {flat[2]:.0f} / {flat[4]:.0f} MB for 1 / 2 / 4 files of "
+                f"{repeat} scenes; {grown:.0f} MB for one file of {4 * repeat} scenes",
+                flush=True,
+            )
+        else:
+            print(f"real sample not found at {SAMPLE}; skipped")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
