@@ -7,24 +7,12 @@ with ``RMPDATA_REQUIRE_SAMPLES=1`` (set by .ci/run) a missing sample or referenc
 from __future__ import annotations
 
 import importlib
-import os
 from pathlib import Path
 
 import pytest
+from sample_data import SHARED_DATA, missing, sample_path, samples_required  # noqa: F401  (re-exported)
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = Path(os.environ.get("RMPDATA_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
-
-
-def samples_required() -> bool:
-    """True when missing samples must fail the run instead of skipping (CI)."""
-    return os.environ.get("RMPDATA_REQUIRE_SAMPLES", "") not in ("", "0")
-
-
-def _missing(reason: str) -> None:
-    if samples_required():
-        pytest.fail(f"{reason} (RMPDATA_REQUIRE_SAMPLES=1, so this fails instead of skipping)")
-    pytest.skip(reason)
+_missing = missing
 
 
 @pytest.fixture(scope="session")
@@ -33,14 +21,6 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         _missing(f"real sample data not found at {SHARED_DATA}")
     return SHARED_DATA
-
-
-def sample_path(shared: Path, relative: str) -> Path:
-    """One sample file or folder under ../shared/data, or skip/fail naming it."""
-    path = shared / relative
-    if not path.exists():
-        _missing(f"sample {relative} not found under {shared}")
-    return path
 
 
 @pytest.fixture(scope="session")

@@ -216,7 +216,7 @@ REAL_SAMPLES = {
 @pytest.fixture(scope="module", params=sorted(REAL_SAMPLES))
 def converted(request, shared_data, tmp_path_factory):
     """``(source, dataset)`` of a real sample converted with the project's converter."""
-    from conftest import sample_path
+    from sample_data import sample_path
 
     source = request.param
     sample = sample_path(shared_data, REAL_SAMPLES[source])

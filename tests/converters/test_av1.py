@@ -9,7 +9,7 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 import pytest
-from conftest import sample_path
+from sample_data import sample_path
 
 from rmpdata.converters import av1, convert
 from rmpdata.converters.argoverse_writers import write_av1_city_maps, write_av1_sequences

@@ -11,7 +11,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from conftest import sample_path
+from sample_data import sample_path
 
 from rmpdata import geometry
 from rmpdata.converters import av2, convert

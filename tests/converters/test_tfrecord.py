@@ -5,7 +5,7 @@ from __future__ import annotations
 import struct
 
 import pytest
-from conftest import sample_path
+from sample_data import sample_path
 
 from rmpdata.converters import tfrecord
 from rmpdata.errors import InputError

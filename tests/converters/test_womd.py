@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 import womd_oracle as oracle
-from conftest import sample_path
+from sample_data import sample_path
 
 from rmpdata import schema
 from rmpdata.converters import convert, tfrecord, womd, womd_writer

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import polars as pl
 import pytest
-from conftest import sample_path
 from masking_helpers import ks_statistic
+from sample_data import sample_path
 
 from rmpdata.converters import convert
 from rmpdata.dataset import open_dataset

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 import pytest
-from conftest import sample_path
+from sample_data import sample_path
 
 import rmpdata
 from rmpdata.errors import InputError

@@ -9,7 +9,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from conftest import _missing
+from sample_data import missing as _missing
 from stats_scenes import HandScene, Track, random_patterns, write_hand_dataset
 
 from rmpdata.stats import ReportConfig, make_report

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import polars as pl
 import pytest
-from conftest import sample_path
+from sample_data import sample_path
 from stats_scenes import reference
 
 import rmpdata
