@@ -121,6 +121,10 @@ def slice_scenes(tables: dict[str, pa.Table], start: int, stop: int) -> dict[str
 def write_dataset(path: Path, tables: dict[str, pa.Table], *, parts: int = 1) -> Path:
     """Write ``tables`` as a dataset of ``parts`` parts (scenes split evenly)."""
     writer = DatasetWriter(path, source="synthetic", stage="synthetic", config={"test": True})
+    if parts == 1:  # any tables, also scenes of different sizes
+        writer.write_part(part_name(0), tables)
+        writer.finalize()
+        return path
     count = tables["scenarios"].num_rows
     bounds = np.linspace(0, count, parts + 1).astype(int)
     for k in range(parts):

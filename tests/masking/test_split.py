@@ -221,3 +221,26 @@ def test_synthetic_scenes_mask_end_to_end(tmp_path):
     targets_now = rows.filter(pl.col("is_target") & (pl.col("step") == current))
     assert targets_now["valid"].all()
     assert np.isfinite(summary.observed_fraction)
+
+
+def test_parts_mixing_step_counts_and_sliced_chunks(tmp_path):
+    import pyarrow as pa
+
+    from rmpdata.masking import apply_mask, export_mask
+
+    long = make_tables(7, tracks=5, num_steps=STEPS, current_step=CURRENT, seed=1, prefix="a")
+    short = make_tables(5, tracks=4, num_steps=12, current_step=5, seed=2, prefix="b")
+    again = make_tables(3, tracks=5, num_steps=STEPS, current_step=CURRENT, seed=3, prefix="c")
+    # Three runs of scenarios in one part: long, short, long again.
+    mixed = {name: pa.concat_tables([long[name], short[name], again[name]]) for name in long}
+    path = write_dataset(tmp_path / "mixed", mixed, parts=1)
+    config = {
+        "generators": [{"name": "id_switch", "probability": 0.5}, {"name": "random_steps", "ratio": 0.3}]
+    }
+    summary = mask_dataset(path, tmp_path / "split", config=config, seed=2, progress=False)
+    validate(summary.path)
+    assert summary.realised["switches"] > 0
+    mask_file = tmp_path / "m.parquet"
+    export_mask(summary.path, mask_file)
+    rebuilt = apply_mask(mask_file, path, tmp_path / "rebuilt", progress=False)
+    assert read(rebuilt.path).equals(read(summary.path))
