@@ -23,6 +23,7 @@ from rmpdata.stage import PartTask
 KNOWN_SPLITS: tuple[str, ...] = ("train", "val", "test", "test_obs", "forecasting_sample", "sample")
 
 T = TypeVar("T")
+R = TypeVar("R")
 
 
 def infer_split(path: Path) -> str | None:
@@ -53,13 +54,13 @@ def chunk_tasks(
 
 
 def convert_each(
-    items: Sequence[T], convert: Callable[[T], dict[str, pa.Table]], skip_corrupt: bool
-) -> tuple[list[dict[str, pa.Table]], list[dict[str, Any]]]:
+    items: Sequence[T], convert: Callable[[T], R], skip_corrupt: bool
+) -> tuple[list[R], list[dict[str, Any]]]:
     """Convert every item; an :class:`InputError` fails the call, or with ``skip_corrupt`` is recorded.
 
-    Returns the converted scenarios' tables and the error records (``InputError.as_record()``).
+    Returns the converted items and the error records (``InputError.as_record()``).
     """
-    converted: list[dict[str, pa.Table]] = []
+    converted: list[R] = []
     errors: list[dict[str, Any]] = []
     for item in items:
         try:
@@ -172,7 +173,7 @@ def agents_table(
 
 def map_table(
     *,
-    scenario_id: str,
+    scenario_ids: Sequence[str],
     polyline_ids: Sequence[str],
     points: np.ndarray,
     offsets: np.ndarray,
@@ -181,10 +182,11 @@ def map_table(
     is_intersection: Sequence[bool | None] | None = None,
     related_ids: Sequence[list[str] | None] | None = None,
 ) -> pa.Table:
-    """A map table of one scenario from flat polyline points.
+    """A map table (one or more scenarios) from flat polyline points.
 
     Args:
-        polyline_ids, polyline_type, subtype, is_intersection, related_ids: one entry per polyline.
+        scenario_ids, polyline_ids, polyline_type, subtype, is_intersection, related_ids: one entry per
+            polyline, polylines grouped by scenario; ``polyline_index`` restarts at 0 in each scenario.
         points: (M, 3) float64 x, y, z (NaN z becomes null).
         offsets: (P + 1,) int64 polyline boundaries into ``points``.
     """
@@ -194,15 +196,23 @@ def map_table(
     polyline_of_point = np.repeat(np.arange(num_polylines), counts)
     point_index = np.arange(points.shape[0]) - offsets[:-1][polyline_of_point]
     indices = pa.array(polyline_of_point, pa.int32())
+    scenario_array = pa.array(list(scenario_ids), pa.string())
+    scenario_start = np.ones(num_polylines, dtype=bool)
+    if num_polylines > 1:
+        scenario_start[1:] = pa.compute.not_equal(scenario_array[1:], scenario_array[:-1]).to_numpy(
+            zero_copy_only=False
+        )
+    first_polyline = np.flatnonzero(scenario_start)
+    polyline_index = np.arange(num_polylines) - first_polyline[np.cumsum(scenario_start) - 1]
 
     def per_point(values: Sequence[Any], kind: pa.DataType) -> pa.Array:
         return pa.array(list(values), kind).take(indices)
 
     z = points[:, 2] if points.shape[0] else np.zeros(0)
     columns = {
-        "scenario_id": pa.array(np.full(points.shape[0], scenario_id, dtype=object), pa.string()),
+        "scenario_id": scenario_array.take(indices),
         "polyline_id": per_point(polyline_ids, pa.string()),
-        "polyline_index": indices,
+        "polyline_index": pa.array(polyline_index[polyline_of_point].astype(np.int32)),
         "point_index": pa.array(point_index.astype(np.int32)),
         "x": pa.array(points[:, 0]),
         "y": pa.array(points[:, 1]),
@@ -216,6 +226,21 @@ def map_table(
         # take() on a list array repeats each polyline's list for its points.
         columns["related_ids"] = pa.array(list(related_ids), pa.list_(pa.string())).take(indices)
     return _table(columns, schema.MAP_SCHEMA, points.shape[0])
+
+
+def concat_columns(parts: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Concatenate per-scenario column pieces (numpy arrays or lists, the same keys in every piece).
+
+    Lets a part build each table once from all its scenarios instead of one small table per scenario.
+    """
+    out: dict[str, Any] = {}
+    for key in parts[0]:
+        values = [part[key] for part in parts]
+        if isinstance(values[0], np.ndarray):
+            out[key] = np.concatenate(values)
+        else:
+            out[key] = [item for value in values for item in value]
+    return out
 
 
 def _table(columns: Mapping[str, pa.Array], target: pa.Schema, rows: int) -> pa.Table:

@@ -46,6 +46,7 @@ from rmpdata.converters import av1_map
 from rmpdata.converters.argoverse_common import (
     agents_table,
     chunk_tasks,
+    concat_columns,
     infer_split,
     map_table,
     scenarios_table,
@@ -517,7 +518,7 @@ def _convert(
         is_scored=is_target,
     )
 
-    map_tables, num_polylines = _maps(
+    map_all, num_polylines = _maps(
         frame, files, codes, file_of_row, step, scenario_ids, cities, opts, skip_corrupt, errors
     )
     failed = {e.get("scenario_id") for e in errors} & set(scenario_ids.tolist())
@@ -548,7 +549,6 @@ def _convert(
         agents = agents.filter(
             pa.compute.invert(pa.compute.is_in(agents.column("scenario_id"), pa.array(sorted(failed))))
         )
-    map_all = pa.concat_tables(map_tables) if map_tables else empty_table("map")
     return {"scenarios": scenarios_table(rows), "agents": agents, "map": map_all}
 
 
@@ -563,22 +563,28 @@ def _maps(
     opts: Av1Options,
     skip_corrupt: bool,
     errors: list[dict[str, Any]],
-) -> tuple[list[pa.Table], np.ndarray]:
+) -> tuple[pa.Table, np.ndarray]:
     """Cropped lane centerlines per scenario (none without a map folder); a missing city map is an error."""
     num_files = codes.size
     num_polylines = np.zeros(num_files, dtype=np.int64)
     if opts.map_dir is None:
-        return [], num_polylines
+        return empty_table("map"), num_polylines
     observed = step <= CURRENT_STEP
     xy = np.stack([frame["X"].to_numpy(), frame["Y"].to_numpy()], axis=1)[observed]
     observed_file = file_of_row[observed]
     bounds = np.searchsorted(observed_file, np.arange(num_files + 1))
-    tables = []
+    city_maps: dict[str, av1_map.VectorMap | InputError] = {}
+    pieces: list[dict[str, Any]] = []
     for f in range(num_files):
-        try:
-            vector_map = av1_map.read_vector_map(av1_map.find_city_map(opts.map_dir, str(cities[f])))
-        except InputError as exc:
-            error = InputError(exc.reason, file=exc.file, scenario_id=str(scenario_ids[f]))
+        city = str(cities[f])
+        if city not in city_maps:
+            try:
+                city_maps[city] = av1_map.read_vector_map(av1_map.find_city_map(opts.map_dir, city))
+            except InputError as exc:
+                city_maps[city] = exc
+        vector_map = city_maps[city]
+        if isinstance(vector_map, InputError):
+            error = InputError(vector_map.reason, file=vector_map.file, scenario_id=str(scenario_ids[f]))
             if not skip_corrupt:
                 raise error from None
             errors.append({**error.as_record(), "sequence": str(files[codes[f]])})
@@ -586,15 +592,26 @@ def _maps(
         lanes = av1_map.crop_lanes(vector_map, xy[bounds[f] : bounds[f + 1]], opts.map_radius)
         points, offsets = geometry.select_polylines(vector_map.points, vector_map.offsets, lanes)
         num_polylines[f] = lanes.size
-        tables.append(
-            map_table(
-                scenario_id=str(scenario_ids[f]),
-                polyline_ids=[str(i) for i in vector_map.lane_ids[lanes].tolist()],
-                points=points,
-                offsets=offsets,
-                polyline_type=["lane_center"] * lanes.size,
-                subtype=[None] * lanes.size,
-                is_intersection=vector_map.is_intersection[lanes].tolist(),
-            )
+        pieces.append(
+            {
+                "scenario_ids": [str(scenario_ids[f])] * lanes.size,
+                "polyline_ids": vector_map.lane_ids[lanes].astype(str).astype(object),
+                "points": points,
+                "counts": np.diff(offsets),
+                "is_intersection": vector_map.is_intersection[lanes],
+            }
         )
-    return tables, num_polylines
+    if not pieces:
+        return empty_table("map"), num_polylines
+    columns = concat_columns(pieces)
+    total = len(columns["scenario_ids"])
+    table = map_table(
+        scenario_ids=columns["scenario_ids"],
+        polyline_ids=columns["polyline_ids"],
+        points=columns["points"],
+        offsets=np.concatenate([[0], np.cumsum(columns["counts"])]).astype(np.int64),
+        polyline_type=["lane_center"] * total,
+        subtype=[None] * total,
+        is_intersection=columns["is_intersection"],
+    )
+    return table, num_polylines

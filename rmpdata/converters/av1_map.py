@@ -299,21 +299,23 @@ def write_vector_map(vector_map: VectorMap, path: Path | str) -> Path:
 
 
 def crop_lanes(
-    vector_map: VectorMap, positions: np.ndarray, radius: float, *, chunk: int = 4096
+    vector_map: VectorMap, positions: np.ndarray, radius: float, *, chunk: int = 2048
 ) -> np.ndarray:
     """Indices (ascending, i.e. file order) of the lanes with a centerline vertex within ``radius`` of a position.
 
-    Exact (Euclidean, in the ground plane) but cheap: positions are first summarised by the centres of
-    the occupied cells of a grid; a vertex whose distance to the nearest centre decides the question
-    with the cell's half-diagonal as margin is settled there, and only the few vertices near the
-    boundary are compared with every position.
+    Euclidean, in the ground plane, and cheap: lanes whose bounding box is beyond reach are dropped
+    first; a lane whose bounding circle lies entirely within ``radius`` of a position (or entirely out
+    of reach of all) is settled from its centre; only the vertices of the remaining lanes are compared
+    with every position (around a local origin). The nearest position is found in float32, so where
+    two positions are within about a millimetre of equally near the decision may use either.
 
     Args:
         vector_map: the city map.
         positions: (N, 2) float64 agent positions (m, city frame).
         radius: metres.
+        chunk: vertices compared per block (bounds memory at ``chunk * N`` floats).
     """
-    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    positions = np.unique(np.asarray(positions, dtype=np.float64).reshape(-1, 2), axis=0)
     if positions.shape[0] == 0 or vector_map.num_lanes == 0:
         return np.zeros(0, dtype=np.int64)
     bbox = vector_map.bboxes
@@ -324,22 +326,39 @@ def crop_lanes(
     )
     if candidates.size == 0:
         return candidates.astype(np.int64)
-    vertices, offsets = select_polylines(vector_map.points[:, :2], vector_map.offsets, candidates)
-
-    cell = max(radius / 16.0, 0.25)
-    margin = cell * np.sqrt(0.5)
-    centres = (np.unique(np.floor(positions / cell), axis=0) + 0.5) * cell
-    inside = np.zeros(vertices.shape[0], dtype=bool)
-    for start in range(0, vertices.shape[0], chunk):
-        block = vertices[start : start + chunk]
-        nearest = np.sqrt(((block[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2).min(axis=1))
-        settled_in = nearest + margin <= radius
-        unsure = np.flatnonzero(~settled_in & (nearest - margin <= radius))
-        inside[start : start + chunk] = settled_in
-        if unsure.size:
-            exact = np.sqrt(
-                ((block[unsure][:, None, :] - positions[None, :, :]) ** 2).sum(axis=2).min(axis=1)
-            )
-            inside[start + unsure] = exact <= radius
-    keep = np.add.reduceat(inside.astype(np.int64), offsets[:-1]) > 0
+    origin = positions.mean(axis=0)
+    local = positions - origin
+    box = bbox[candidates]
+    centre = (box[:, :2] + box[:, 2:]) / 2.0 - origin
+    reach = (
+        np.hypot(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]) / 2.0
+    )  # every vertex is this close to the centre
+    nearest = np.sqrt(_min_squared_distance(centre, local, chunk))
+    settled_in = nearest + reach <= radius
+    unsure = ~settled_in & (nearest - reach <= radius)
+    keep = settled_in
+    if unsure.any():
+        lanes = candidates[unsure]
+        vertices, offsets = select_polylines(vector_map.points[:, :2], vector_map.offsets, lanes)
+        inside = _min_squared_distance(vertices - origin, local, chunk) <= radius * radius
+        keep = keep.copy()
+        keep[np.flatnonzero(unsure)] = np.logical_or.reduceat(inside, offsets[:-1])
     return candidates[keep].astype(np.int64)
+
+
+def _min_squared_distance(points: np.ndarray, targets: np.ndarray, chunk: int) -> np.ndarray:
+    """(P,) squared distance (m^2) from each of ``points`` (P, 2) to its nearest of ``targets`` (T, 2).
+
+    Both are in a local frame (metres from an origin near them), so float32 differences keep
+    sub-millimetre precision; the minimum is recomputed in float64 for the nearest target.
+    """
+    points32 = points.astype(np.float32)
+    targets32 = targets.astype(np.float32)
+    nearest = np.empty(points.shape[0], dtype=np.int64)
+    for start in range(0, points.shape[0], chunk):
+        block = points32[start : start + chunk]
+        dx = block[:, 0:1] - targets32[None, :, 0]
+        dy = block[:, 1:2] - targets32[None, :, 1]
+        nearest[start : start + chunk] = np.argmin(dx * dx + dy * dy, axis=1)
+    difference = points - targets[nearest]
+    return (difference * difference).sum(axis=1)

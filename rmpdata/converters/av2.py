@@ -40,11 +40,11 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from rmpdata import geometry
+from rmpdata import geometry, schema
 from rmpdata.converters.argoverse_common import (
     agents_table,
     chunk_tasks,
-    concat_scenes,
+    concat_columns,
     convert_each,
     first_bad_row,
     infer_split,
@@ -249,15 +249,33 @@ def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> lis
 
 
 def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
-    """Convert the scenarios of one task (runs in a worker process)."""
+    """Convert the scenarios of one task (runs in a worker process); each table is built once per part."""
     opts = Av2Options.from_options(task.options)
     scenario_files = [Path(p) for p in task.inputs if p.endswith(".parquet")]
-    convert = partial(read_scenario, split=opts.split, centerline_points=opts.centerline_points)
-    scenes, errors = convert_each(scenario_files, convert, skip_corrupt)
-    return PartOutput(tables=concat_scenes(scenes, ("scenarios", "agents", "map")), errors=errors)
+    convert = partial(scenario_columns, split=opts.split, centerline_points=opts.centerline_points)
+    pieces, errors = convert_each(scenario_files, convert, skip_corrupt)
+    return PartOutput(tables=_tables(pieces), errors=errors)
 
 
 # ------------------------------------------------------------------------------------------ scenario
+
+#: One converted scenario before table assembly: (scenarios row, agents columns, map columns).
+ScenarioColumns = tuple[dict[str, Any], dict[str, Any], dict[str, Any]]
+
+
+def _tables(pieces: Sequence[ScenarioColumns]) -> dict[str, pa.Table]:
+    """The part's ``scenarios``, ``agents`` and ``map`` tables from converted scenarios, in order."""
+    if not pieces:
+        return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map")}
+    agents = concat_columns([p[1] for p in pieces])
+    map_columns = concat_columns([p[2] for p in pieces])
+    counts = map_columns.pop("counts")
+    map_columns["offsets"] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return {
+        "scenarios": scenarios_table([p[0] for p in pieces]),
+        "agents": agents_table(**agents),
+        "map": map_table(**map_columns),
+    }
 
 
 def read_scenario(
@@ -278,6 +296,17 @@ def read_scenario(
     Raises:
         InputError naming the file, row/column or map element, and the reason.
     """
+    return _tables([scenario_columns(path, map_path, split=split, centerline_points=centerline_points)])
+
+
+def scenario_columns(
+    path: Path | str,
+    map_path: Path | str | None = None,
+    *,
+    split: str | None = None,
+    centerline_points: int = geometry.DEFAULT_CENTERLINE_POINTS,
+) -> ScenarioColumns:
+    """One scenario converted to columns (see :func:`read_scenario`), before table assembly."""
     path = Path(path)
     if map_path is None:
         map_path = map_path_for(path)
@@ -286,19 +315,19 @@ def read_scenario(
                 f"the scenario's map file {MAP_PREFIX}{scenario_id_from_name(path)}.json is missing from {path.parent}",
                 file=str(path),
             )
-    info, agents = read_scenario_agents(path)
-    map_rows = read_map(map_path, info["scenario_id"], centerline_points=centerline_points)
+    info, agents = _agent_columns(path)
+    map_columns = _map_columns(Path(map_path), info["scenario_id"], centerline_points)
     info["split"] = split if split is not None else infer_split(path)
-    info["num_polylines"] = (
-        int(map_rows.column("polyline_index").to_numpy()[-1]) + 1 if map_rows.num_rows else 0
-    )
-    return {"scenarios": scenarios_table([info]), "agents": agents, "map": map_rows}
+    info["num_polylines"] = len(map_columns["polyline_ids"])
+    return info, agents, map_columns
 
 
 def _read_parquet(path: Path) -> pa.Table:
     """The required columns of a scenario file; errors name a missing column, wrong type or null."""
     try:
-        parquet = pq.ParquetFile(path)
+        # One read of the whole (small) file, then decode from memory: faster than file-backed reads.
+        with open(path, "rb") as handle:
+            parquet = pq.ParquetFile(pa.BufferReader(handle.read()))
         file_schema = parquet.schema_arrow
     except (OSError, pa.ArrowException) as exc:
         raise InputError(f"cannot read the scenario Parquet file: {exc}", file=str(path)) from None
@@ -335,7 +364,11 @@ def read_scenario_agents(path: Path | str) -> tuple[dict[str, Any], pa.Table]:
 
     Tracks come in ``track_id`` order; rows are the dense ``(num_tracks, num_timestamps)`` grid.
     """
-    path = Path(path)
+    info, columns = _agent_columns(Path(path))
+    return info, agents_table(**columns)
+
+
+def _agent_columns(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     table = _read_parquet(path)
     if table.num_rows == 0:
         raise InputError("the scenario file has no rows", file=str(path))
@@ -381,6 +414,7 @@ def read_scenario_agents(path: Path | str) -> tuple[dict[str, Any], pa.Table]:
         if bad.any():
             row = first_bad_row(bad)
             raise InputError(f"non-finite {name} ({values[row]})", file=str(path), row=row, column=name)
+    states["heading"] = geometry.wrap_angle(states["heading"])
     category_value = _numpy(table, "object_category").astype(np.int64)
     bad = (category_value < 0) | (category_value >= len(TRACK_CATEGORIES))
     if bad.any():
@@ -421,7 +455,6 @@ def read_scenario_agents(path: Path | str) -> tuple[dict[str, Any], pa.Table]:
         grid = np.full(num_tracks * num_steps, np.nan)
         grid[flat] = values
         dense[name] = grid
-    dense["heading"] = geometry.wrap_angle(dense["heading"])
 
     source_type = np.asarray(
         table.column("object_type").take(pa.array(first_row_sorted)).to_pylist(), dtype=object
@@ -434,7 +467,7 @@ def read_scenario_agents(path: Path | str) -> tuple[dict[str, Any], pa.Table]:
     if not is_target.any():
         raise InputError(f"the focal track {focal_id!r} has no rows", file=str(path), column="focal_track_id")
     is_sdc = track_ids == SDC_TRACK_ID
-    agents = agents_table(
+    agents = dict(
         scenario_ids=np.full(num_tracks, scenario_id, dtype=object),
         track_ids=track_ids,
         num_steps=np.full(num_tracks, num_steps),
@@ -562,6 +595,12 @@ def read_map(
         InputError naming the file and the element (e.g. ``lane_segments['123'].left_lane_boundary``).
     """
     path = Path(path)
+    columns = _map_columns(path, scenario_id, centerline_points)
+    counts = columns.pop("counts")
+    return map_table(**columns, offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64))
+
+
+def _map_columns(path: Path, scenario_id: str, centerline_points: int) -> dict[str, Any]:
     data = _load_json(path)
     lanes = _elements(data, "lane_segments", path, required=True)
     crossings = _elements(data, "pedestrian_crossings", path, required=False)  # the API tolerates its absence
@@ -626,15 +665,15 @@ def read_map(
     ]
     points = np.concatenate([p for p, _ in pieces]).reshape(-1, 3)
     counts = np.concatenate([np.diff(o) for _, o in pieces])
-    offsets = np.concatenate([[0], np.cumsum(counts)])
     boundary_ids = [f"{lane}_{side}" for lane in lane_ids for side in ("left", "right")]
     marks = [m for pair in zip(left_marks, right_marks) for m in pair]
     num_crossings, num_areas = len(crossings), len(areas)
-    return map_table(
-        scenario_id=scenario_id,
-        polyline_ids=lane_ids + boundary_ids + crossing_ids + area_ids,
+    polyline_ids = lane_ids + boundary_ids + crossing_ids + area_ids
+    return dict(
+        scenario_ids=[scenario_id] * len(polyline_ids),
+        polyline_ids=polyline_ids,
         points=points,
-        offsets=offsets,
+        counts=counts,
         polyline_type=["lane_center"] * num_lanes
         + ["lane_boundary"] * (2 * num_lanes)
         + ["crosswalk"] * num_crossings
@@ -659,4 +698,5 @@ __all__ = [
     "read_map",
     "read_scenario",
     "read_scenario_agents",
+    "scenario_columns",
 ]
