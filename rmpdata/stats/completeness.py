@@ -474,7 +474,11 @@ def check_columns(dataset: Dataset) -> None:
 
 def _check_grid(per_agent: pl.DataFrame, agent_file: Path) -> None:
     """``InputError`` naming the file and scenario when the rows break the dense, ordered grid contract."""
-    orphans = per_agent.filter(pl.col("current_step").is_null())
+    orphan = pl.col("current_step").is_null()
+    broken = ~pl.col("_consistent") | (pl.col("_rows") != pl.col("num_steps"))
+    if not per_agent.select((orphan | broken.fill_null(True)).any()).item():
+        return
+    orphans = per_agent.filter(orphan)
     if orphans.height:
         raise InputError(
             f"{orphans.height} track(s) belong to no scenario of the part's scenarios table",
@@ -482,27 +486,47 @@ def _check_grid(per_agent: pl.DataFrame, agent_file: Path) -> None:
             table="agents",
             scenario_id=orphans["scenario_id"][0],
         )
-    broken = per_agent.filter(~pl.col("_consistent") | (pl.col("_rows") != pl.col("num_steps")))
-    if broken.height:
-        first = broken.row(0, named=True)
-        raise InputError(
-            f"rows are not a dense grid in step order (track_index {first['track_index']} has "
-            f"{first['_rows']} consecutive rows from step 0, the scenario has num_steps {first['num_steps']}); "
-            "run `rmpdata validate` on the dataset",
-            file=str(agent_file),
-            table="agents",
-            scenario_id=first["scenario_id"],
-        )
+    first = per_agent.filter(broken).row(0, named=True)
+    raise InputError(
+        f"rows are not a dense grid in step order (track_index {first['track_index']} has "
+        f"{first['_rows']} consecutive rows from step 0, the scenario has num_steps {first['num_steps']}); "
+        "run `rmpdata validate` on the dataset",
+        file=str(agent_file),
+        table="agents",
+        scenario_id=first["scenario_id"],
+    )
+
+
+#: Parts computed at once by :func:`iter_dataset_completeness` (their queries run side by side).
+PARTS_IN_FLIGHT = 2
+
+
+def _part_query(agent_file: Path, scenario_file: Path, *, label: str, history: int) -> pl.LazyFrame:
+    scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
+    agents = pl.scan_parquet(agent_file).select(AGENT_INPUT_COLUMNS)
+    steps = scenarios.select(pl.col("num_steps").unique()).collect()["num_steps"].to_list()
+    rows = pq.ParquetFile(agent_file).metadata.num_rows
+    grid = steps[0] if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0 else None
+    return _agent_completeness(
+        agents,
+        scenarios,
+        dataset=label,
+        max_history_steps=history,
+        ordered=True,
+        grid_steps=grid,
+        with_checks=True,
+    )
 
 
 def iter_dataset_completeness(
-    dataset: Dataset, *, label: str = ""
+    dataset: Dataset, *, label: str = "", parts_in_flight: int = PARTS_IN_FLIGHT
 ) -> Iterator[tuple[str, pl.DataFrame, pl.DataFrame]]:
-    """Per-agent and per-scenario completeness of a dataset (or split), one part at a time.
+    """Per-agent and per-scenario completeness of a dataset (or split), part by part.
 
-    Each part is one streaming polars query, so memory is bounded by the largest part however many parts
-    there are; rows come out in the dataset's order (scenarios-table order, then ``track_index``), so the
-    output does not depend on threads or scheduling.
+    Each part is one polars query; ``parts_in_flight`` of them run at once (so both cores stay busy
+    through each query's serial stretches), so memory is bounded by that many parts however many parts
+    there are. Rows come out in the dataset's order (scenarios-table order, then ``track_index``), and a
+    part's figures depend only on that part, so the output does not depend on threads or scheduling.
 
     Yields:
         ``(part, agents, scenarios)``: the part name, its :data:`AGENT_COMPLETENESS_SCHEMA` frame and its
@@ -511,24 +535,15 @@ def iter_dataset_completeness(
     check_columns(dataset)
     history = max_history_steps(dataset.lazy("scenarios"), where=str(dataset.path))
     label = label or dataset.path.name
-    agent_files = dataset.files("agents")
-    scenario_files = dataset.files("scenarios")
-    for part, agent_file, scenario_file in zip(dataset.parts, agent_files, scenario_files):
-        scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
-        agents = pl.scan_parquet(agent_file).select(AGENT_INPUT_COLUMNS)
-        steps = scenarios.select(pl.col("num_steps").unique()).collect()["num_steps"].to_list()
-        rows = pq.ParquetFile(agent_file).metadata.num_rows
-        grid = steps[0] if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0 else None
-        per_agent = _agent_completeness(
-            agents,
-            scenarios,
-            dataset=label,
-            max_history_steps=history,
-            ordered=True,
-            grid_steps=grid,
-            with_checks=True,
-        ).collect(engine="streaming")
-        _check_grid(per_agent, agent_file)
-        per_agent = per_agent.drop("_rows", "_consistent")
-        per_scenario = scenario_completeness(per_agent, scenarios, dataset=label).collect()
-        yield part, per_agent, per_scenario
+    work = list(zip(dataset.parts, dataset.files("agents"), dataset.files("scenarios")))
+    step = max(1, parts_in_flight)
+    for start in range(0, len(work), step):
+        chunk = work[start : start + step]
+        queries = [_part_query(a, s, label=label, history=history) for _, a, s in chunk]
+        results = pl.collect_all(queries, engine="streaming")
+        for (part, agent_file, scenario_file), per_agent in zip(chunk, results):
+            _check_grid(per_agent, agent_file)
+            per_agent = per_agent.drop("_rows", "_consistent")
+            scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
+            per_scenario = scenario_completeness(per_agent, scenarios, dataset=label).collect()
+            yield part, per_agent, per_scenario

@@ -53,6 +53,12 @@ def _save(figure: Any, path: Path) -> Path:
     return path
 
 
+def _integer_ticks(axis: Any) -> None:
+    from matplotlib.ticker import MaxNLocator
+
+    axis.xaxis.set_major_locator(MaxNLocator(integer=True))
+
+
 def _bars(axis: Any, positions: Sequence[float], series: Sequence[tuple[str, str, Sequence[float]]]) -> None:
     """Grouped bars: ``series`` is ``(label, colour, heights)``; heights align with ``positions``."""
     width = 0.8 / max(1, len(series))
@@ -126,6 +132,7 @@ def plot_gap_lengths_by_selection(
         series = _selection_series(rows, "gap_length", lengths, "gap_share", "gaps")
         series = [(name.replace("n=", "gaps="), colour, heights) for name, colour, heights in series]
         _bars(axis, lengths, series)
+        _integer_ticks(axis)
         axis.legend(fontsize=8)
         axis.grid(axis="y", alpha=0.3)
     return _save(figure, path)
@@ -206,6 +213,7 @@ def plot_split_against_parent(
     if pair_gaps.height:
         lengths = list(range(1, int(pair_gaps["gap_length"].max()) + 1))
         _bars(axes[1], lengths, series(pair_gaps, "gap_length", lengths, "gap_share"))
+        _integer_ticks(axes[1])
     else:
         axes[1].text(0.5, 0.5, "no gaps", ha="center", va="center", transform=axes[1].transAxes)
 

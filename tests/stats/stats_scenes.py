@@ -141,3 +141,15 @@ def reference(pattern: str, current_step: int) -> dict:
         "future_observed": sum(future),
         "future_observed_fraction": (sum(future) / len(future)) if future else None,
     }
+
+
+def write_synthetic(path: Path, *, num_scenes: int, seed: int, scenes_per_part: int) -> Path:
+    """Synthetic WOMD-sized scenes (:func:`rmpdata.synthetic.generate_scenes`) as a dataset at ``path``."""
+    from rmpdata.synthetic import generate_scenes
+
+    writer = DatasetWriter(path, source="synthetic", stage="synthetic", config={"seed": seed})
+    for k, start in enumerate(range(0, num_scenes, scenes_per_part)):
+        count = min(scenes_per_part, num_scenes - start)
+        writer.write_part(f"part-{k:05d}", generate_scenes(count, seed=seed, start_index=start))
+    writer.finalize()
+    return path

@@ -152,3 +152,52 @@ def test_scenario_without_agents_is_kept(tmp_path: Path) -> None:
     assert scenarios["scenario_id"].to_list() == ["a", "empty", "b"]
     assert scenarios["agents"].to_list() == [1, 0, 1]
     assert scenarios["complete_agents"].to_list() == [1, 0, 0]
+
+
+def test_fold_paths_agree(tmp_path: Path) -> None:
+    from rmpdata.stats import agent_completeness
+
+    rng = np.random.default_rng(5)
+    scenes = [
+        HandScene(
+            f"f{i}", 7, [Track(p, is_target=j == 0) for j, p in enumerate(random_patterns(rng, 9, 20, 0.6))]
+        )
+        for i in range(5)
+    ]
+    path = write_hand_dataset(tmp_path / "d", [scenes])
+    dataset = rmpdata.open(path)
+    by_grid, _ = completeness(path)
+    by_position = agent_completeness(dataset.agents, dataset.scenarios, dataset="d", ordered=True).collect()
+    by_key = (
+        agent_completeness(dataset.agents, dataset.scenarios, dataset="d", max_history_steps=8)
+        .collect(engine="streaming")
+        .sort("scenario_id", "track_index")
+    )
+    assert by_position.equals(by_grid)
+    assert by_key.equals(by_grid.sort("scenario_id", "track_index"))
+
+
+def test_part_with_mixed_num_steps(tmp_path: Path) -> None:
+    scenes = [
+        HandScene("short", 3, [Track("101101"), Track("011111")]),
+        HandScene("long", 3, [Track("1001" + "1" * 8)]),
+    ]
+    agents, _ = completeness(write_hand_dataset(tmp_path / "d", [scenes]))
+    patterns = [(t.pattern, s.current_step) for s in scenes for t in s.tracks]
+    for row, (pattern, current) in zip(agents.to_dicts(), patterns):
+        expected = reference(pattern, current)
+        assert {k: row[k] for k in expected} == expected
+
+
+def test_rows_out_of_order_are_a_clear_error(tmp_path: Path) -> None:
+    from rmpdata.dataset import DatasetWriter
+
+    tables = scene_tables([HandScene("bad", 2, [Track("1011"), Track("1111")])])
+    agents = tables["agents"]
+    tables["agents"] = agents.take([0, 1, 2, 3, 5, 4, 6, 7])  # two steps of track 1 swapped
+    writer = DatasetWriter(tmp_path / "bad", source="synthetic", stage="handmade", config={})
+    writer.write_part("part-00000", tables)
+    writer.finalize()
+    with pytest.raises(InputError, match="dense grid") as info:
+        completeness(tmp_path / "bad")
+    assert "agents/part-00000.parquet" in str(info.value) and "scenario bad" in str(info.value)

@@ -121,7 +121,10 @@ def test_plots_are_real_images(report) -> None:
         assert path.stat().st_size > 10_000, name
         pixels = imread(path)
         assert pixels.shape[0] >= 300 and pixels.shape[1] >= 400, name
-        assert np.unique(pixels.reshape(-1, pixels.shape[-1]), axis=0).shape[0] > 50, name
+        rgb = (pixels[..., :3] * 255).astype(np.uint32)
+        colours = np.unique((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2])
+        assert colours.size > 50, name  # bars, text and antialiasing, not a blank canvas
+        assert pixels[..., :3].std() > 0.05, name
 
 
 def test_markdown_has_every_table_and_plot(report) -> None:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import polars as pl
 import pytest
+from stats_scenes import write_synthetic
 
 import rmpdata
 from rmpdata.stats import ReportConfig, iter_dataset_completeness, make_report
@@ -17,11 +18,10 @@ def _agents(path: Path) -> pl.DataFrame:
 
 @pytest.fixture(scope="module")
 def parent_and_split(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    from rmpdata.demo import write_synthetic_dataset
     from rmpdata.masking.split import mask_dataset
 
     root = tmp_path_factory.mktemp("split_manifest")
-    parent = write_synthetic_dataset(root / "synthetic", num_scenes=8, seed=3, scenes_per_part=4)
+    parent = write_synthetic(root / "synthetic", num_scenes=8, seed=3, scenes_per_part=4)
     mask_dataset(parent, root / "split", preset="realistic", seed=11, progress=False)
     return parent, root / "split"
 
