@@ -82,6 +82,8 @@ class SceneConfig:
     interest_prob: float = 0.5
     #: Spacing of map polyline points (WOMD: about 0.5 m).
     map_spacing_m: float = 0.5
+    #: Lanes longer than this are emitted as consecutive lane pieces (WOMD-like lane segments).
+    max_lane_length_m: float = 40.0
     #: Spacing of drivable-area polygon vertices (AV2 areas are coarse).
     drivable_area_spacing_m: float = 2.0
     #: Length of each junction arm beyond its stop line (m).
@@ -120,6 +122,8 @@ class SceneConfig:
             raise ValueError(
                 f"SceneConfig: arm_length_m must satisfy 20 <= low <= high, got {self.arm_length_m}"
             )
+        if not self.max_lane_length_m > 0:
+            raise ValueError(f"SceneConfig: max_lane_length_m must be > 0, got {self.max_lane_length_m}")
         if not self.map_spacing_m > 0 or not self.drivable_area_spacing_m > 0:
             raise ValueError("SceneConfig: map spacings must be > 0")
         if self.source not in schema.SOURCES:
@@ -345,6 +349,7 @@ class _Polyline:
     speed_mph: float | None = None
     is_intersection: bool | None = None
     related: list[int] | None = None  # polyline indices, turned into ids at the end
+    related_lanes: list[int] | None = None  # lane indices (the lanes' last pieces), turned into ids
 
 
 _MARK_FOR_LINE = {
@@ -634,7 +639,7 @@ def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
                 )
         arms.sort(key=lambda a: a["angle"])
         _connect_junction(net, node, centre, arms, rng, spacing)
-        _junction_features(net, node, centre, arms, rng, spacing)
+        _junction_features(net, node, arms, rng, spacing, cfg.drivable_area_spacing_m)
     connectors = [lane for lane in net.lanes if lane.is_intersection]
     if connectors:
         flat, counts = _resample_batch(
@@ -645,7 +650,7 @@ def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
         for lane, points in zip(connectors, _split(flat, counts)):
             lane.points = points
 
-    _side_features(net, rng, spacing)
+    _side_features(net, rng, cfg.drivable_area_spacing_m)
     return net
 
 
@@ -754,7 +759,7 @@ def _connector(src: _Lane, dst: _Lane, movement: str, spacing: float) -> _Lane:
 
 
 def _junction_features(
-    net: _Network, node: int, centre: np.ndarray, arms: list[dict], rng: np.random.Generator, spacing: float
+    net: _Network, node: int, arms: list[dict], rng: np.random.Generator, spacing: float, area_spacing: float
 ) -> None:
     """Curb corners, crosswalks, the junction's drivable area and (node 1) the stop sign."""
     corners = []
@@ -792,7 +797,9 @@ def _junction_features(
                     _walkway_across(net, road, at_start, cw_centre, n_u, left + 0.5, right + 0.5, spacing)
                 )
     area = np.array(corners)
-    net.polylines.append(_Polyline(points=_with_z(_resample_polygon(area, 2.0), 0.0), kind="drivable_area"))
+    net.polylines.append(
+        _Polyline(points=_with_z(_resample_polygon(area, area_spacing), 0.0), kind="drivable_area")
+    )
 
 
 def _walkway_across(
@@ -836,14 +843,14 @@ def _resample_polygon(vertices: np.ndarray, spacing: float) -> np.ndarray:
     return dense[:-1]
 
 
-def _side_features(net: _Network, rng: np.random.Generator, spacing: float) -> None:
+def _side_features(net: _Network, rng: np.random.Generator, area_spacing: float) -> None:
     """Per road: drivable area, sidewalks, parking, driveways, speed bumps; and the stop sign."""
     driveways = 0
     for road in net.roads:
         left_edge = _offset(road.ref, road.half_width(1))
         right_edge = _offset(road.ref, -road.half_width(-1))
         outline = np.concatenate([right_edge, left_edge[::-1]])
-        polygon = _resample_polygon(outline[::8] if len(outline) > 16 else outline, 2.0)
+        polygon = _resample_polygon(outline[::8] if len(outline) > 16 else outline, area_spacing)
         net.polylines.append(_Polyline(points=_with_z(polygon, road.z_offset), kind="drivable_area"))
         length = float(_arc_length(road.ref)[-1])
         s_ref = _arc_length(road.ref)
@@ -895,15 +902,22 @@ def _side_features(net: _Network, rng: np.random.Generator, spacing: float) -> N
         normal = _normals(lane.points)[-1]
         position = lane.points[-1] - (lane.width / 2 + 1.5) * normal
         net.polylines.append(
-            _Polyline(points=_with_z(position[None, :], 0.0), kind="stop_sign", related=controlled)
+            _Polyline(points=_with_z(position[None, :], 0.0), kind="stop_sign", related_lanes=controlled)
         )
 
 
-def _emit_lanes(net: _Network, spacing: float) -> None:
+def _emit_lanes(net: _Network, spacing: float, max_length: float) -> None:
     """Lane centres and their AV2-style left/right boundaries (offset by half the lane width), appended as
-    polylines."""
-    counts = np.array([len(lane.points) for lane in net.lanes])
-    flat = np.concatenate([lane.points for lane in net.lanes])
+    polylines. Lanes longer than ``max_length`` are emitted as consecutive pieces (like WOMD lane
+    segments); a lane's ``polyline`` is its last piece, where stop lines and signals are."""
+    pieces: list[tuple[int, np.ndarray]] = []
+    for index, lane in enumerate(net.lanes):
+        parts = 1 if lane.is_intersection else max(1, int(math.ceil(lane.length / max_length)))
+        parts = min(parts, len(lane.points) - 1)
+        cuts = np.linspace(0, len(lane.points) - 1, parts + 1).round().astype(np.int64)
+        pieces.extend((index, lane.points[a : b + 1]) for a, b in zip(cuts[:-1], cuts[1:]))
+    counts = np.array([len(points) for _, points in pieces])
+    flat = np.concatenate([points for _, points in pieces])
     first = np.concatenate(([0], np.cumsum(counts)[:-1]))
     last = first + counts - 1
     tangent = np.empty_like(flat)
@@ -912,29 +926,33 @@ def _emit_lanes(net: _Network, spacing: float) -> None:
     tangent[last] = flat[last] - flat[last - 1]
     tangent /= np.hypot(tangent[:, 0], tangent[:, 1])[:, None]
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
-    half = np.repeat([lane.width / 2 for lane in net.lanes], counts)[:, None]
+    half = np.repeat([net.lanes[index].width / 2 for index, _ in pieces], counts)[:, None]
     sides = np.concatenate([flat + half * normal, flat - half * normal])
     boundaries, boundary_counts = _resample_batch(sides, np.concatenate([counts, counts]), spacing)
     boundaries = _split(boundaries, boundary_counts)
-    num_lanes = len(net.lanes)
-    for index, lane in enumerate(net.lanes):
-        lane.polyline = len(net.polylines)
+    for k, (index, points) in enumerate(pieces):
+        lane = net.lanes[index]
+        centre = len(net.polylines)
+        lane.polyline = centre
         net.polylines.append(
             _Polyline(
-                points=_with_z(lane.points, lane.z_offset),
+                points=_with_z(points, lane.z_offset),
                 kind="lane_center",
                 subtype=lane.lane_type,
                 speed_mph=lane.speed_mph,
                 is_intersection=lane.is_intersection,
             )
         )
-        for points, mark in (
-            (boundaries[index], lane.left_mark),
-            (boundaries[num_lanes + index], lane.right_mark),
+        for boundary, mark in (
+            (boundaries[k], lane.left_mark),
+            (boundaries[len(pieces) + k], lane.right_mark),
         ):
             net.polylines.append(
                 _Polyline(
-                    points=_with_z(points, lane.z_offset), kind="lane_boundary", subtype=mark, related=[index]
+                    points=_with_z(boundary, lane.z_offset),
+                    kind="lane_boundary",
+                    subtype=mark,
+                    related=[centre],
                 )
             )
 
@@ -1657,7 +1675,7 @@ def _imperfections(
 
 def _scene(seed: int, index: int, cfg: SceneConfig) -> _Scene:
     net = _build_network(_rng(seed, index, "map"), cfg)
-    _emit_lanes(net, cfg.map_spacing_m)
+    _emit_lanes(net, cfg.map_spacing_m, cfg.max_lane_length_m)
     net.signal_lanes = [i for i, lane in enumerate(net.lanes) if lane.signal is not None]
     states = _signal_states(net, _rng(seed, index, "signals"), cfg)
     agents = _make_agents(net, _rng(seed, index, "agents"), cfg, states)
@@ -1768,7 +1786,14 @@ def _scene(seed: int, index: int, cfg: SceneConfig) -> _Scene:
     map_polyline = np.repeat(np.arange(len(lines), dtype=np.int32), point_counts)
     first_point = np.concatenate(([0], np.cumsum(point_counts)[:-1])).astype(np.int32)
     map_point_index = np.arange(len(map_polyline), dtype=np.int32) - np.repeat(first_point, point_counts)
-    related = [[lane_id[i] for i in line.related] if line.related is not None else None for line in lines]
+    related = []
+    for line in lines:
+        if line.related is not None:
+            related.append([str(polyline_ids[new_index[i]]) for i in line.related])
+        elif line.related_lanes is not None:
+            related.append([lane_id[i] for i in line.related_lanes])
+        else:
+            related.append(None)
     local = np.concatenate([line.points for line in lines])
     mx, my, mz = world(local[:, 0], local[:, 1], local[:, 2])
 
