@@ -481,3 +481,55 @@ def test_split_datasets_are_scored_on_the_source_truth(tmp_path):
     on_split = evaluate(table, tmp_path / "split", "waymo")
     on_plain = evaluate(table, tmp_path / "plain", "waymo")
     assert on_split["breakdowns"] == on_plain["breakdowns"]
+
+
+def test_cli_export_submission(waymo_case, av2_case, tmp_path, capsys):
+    root = waymo_case[0]
+    out = tmp_path / "waymo.bin"
+    code = main(
+        [
+            "export-submission",
+            "--predictions",
+            str(root / "pred.parquet"),
+            "--format",
+            "waymo",
+            "-o",
+            str(out),
+            "--account-name",
+            "me@example.com",
+            "--method-name",
+            "m",
+            "--author",
+            "A",
+            "--num-model-parameters",
+            "3M",
+        ]
+    )
+    assert code == 0 and "MotionChallengeSubmission" in capsys.readouterr().out
+    message = MotionChallengeSubmission()
+    message.ParseFromString(out.read_bytes())
+    assert message.unique_method_name == "m" and message.num_model_parameters == "3M"
+    _, _, xy, prob, sid, tid, _ = av2_case
+    write_predictions(predictions_table(sid, tid, xy, prob), tmp_path / "av2_pred.parquet")
+    out2 = tmp_path / "av2.parquet"
+    assert (
+        main(
+            [
+                "export-submission",
+                "--predictions",
+                str(tmp_path / "av2_pred.parquet"),
+                "--format",
+                "av2",
+                "-o",
+                str(out2),
+            ]
+        )
+        == 0
+    )
+    assert pq.read_schema(out2).names == [
+        "scenario_id",
+        "track_id",
+        "probability",
+        "predicted_trajectory_x",
+        "predicted_trajectory_y",
+    ]
