@@ -221,9 +221,9 @@ def _iter_batches(
             }
 
 
-def _join_rows(target_keys: pl.DataFrame, preds: PredictionSet) -> pl.DataFrame:
+def _join_rows(target_keys: pl.DataFrame, pred_keys: pl.DataFrame) -> pl.DataFrame:
     """Targets of a batch that have predictions, with their ``pred_row``."""
-    return target_keys.join(preds.keys(), on=["scenario_id", "track_id"], how="inner", maintain_order="left")
+    return target_keys.join(pred_keys, on=["scenario_id", "track_id"], how="inner", maintain_order="left")
 
 
 def evaluate(
@@ -255,6 +255,7 @@ def evaluate(
     schema_names = pq_schema_names(ds)
     columns = agents_columns(schema_names, target_column, waymo=metric.startswith("waymo"))
 
+    pred_keys = preds.keys()
     num_tracks = 0
     scored_ids = set(scored["scenario_id"].to_list())
     if metric.startswith("waymo"):
@@ -263,7 +264,7 @@ def evaluate(
             gt, target_keys = waymo_ground_truth(
                 batch["scenarios"], batch["agents"], waymo_config, target_column=target_column
             )
-            rows = _join_rows(target_keys.frame, preds)
+            rows = _join_rows(target_keys.frame, pred_keys)
             if rows.height == 0:
                 continue
             pred_row = rows["pred_row"].to_numpy()
@@ -291,7 +292,7 @@ def evaluate(
             fut = future_ground_truth(
                 batch["scenarios"], batch["agents"], horizon, target_column=target_column, metric=metric
             )
-            rows = _join_rows(fut.keys.frame, preds)
+            rows = _join_rows(fut.keys.frame, pred_keys)
             if rows.height == 0:
                 continue
             gt_row = rows["gt_row"].to_numpy()
