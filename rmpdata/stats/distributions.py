@@ -138,29 +138,75 @@ def completeness_summary(
         fractions in [0, 1].
     """
     by = _check_by(by)
-    frame = agents.lazy()
+    partial, value_counts = _summary_partials(agents.lazy(), by)
+    return _summary_from_partials(partial, value_counts, by, quantiles)
+
+
+def completeness_summaries(
+    agents: pl.LazyFrame | pl.DataFrame,
+    groupings: Sequence[Sequence[str]],
+    *,
+    quantiles: Sequence[float] = DEFAULT_QUANTILES,
+) -> list[pl.DataFrame]:
+    """:func:`completeness_summary` for several groupings from one pass over ``agents``.
+
+    The integer partial sums are taken once at the union of all keys and re-added per grouping, so the
+    figures equal those of separate calls exactly.
+    """
+    checked = [_check_by(by) for by in groupings]
+    keys = [c for c in GROUP_COLUMNS if any(c in by for by in checked)]
+    partial, value_counts = _summary_partials(agents.lazy(), keys)
+    return [_summary_from_partials(partial, value_counts, by, quantiles) for by in checked]
+
+
+_PARTIAL_SUMS = (
+    "agents",
+    "complete",
+    "at_current",
+    "never",
+    "observed_sum",
+    "with_gap",
+    "gaps_sum",
+    "gap_steps_sum",
+    "first_sum",
+    "first_count",
+    "future_sum",
+)
+
+
+def _summary_partials(frame: pl.LazyFrame, keys: Sequence[str]) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """Integer sums per ``keys`` x history length x future length, and counts per observed fraction."""
     has_future = pl.col("future_steps") > 0
     partial = _collect(
-        frame.group_by([*by, "history_steps", "future_steps"]).agg(
-            agents=pl.len(),
-            complete=pl.col("complete_history").sum(),
-            at_current=pl.col("observed_at_current").sum(),
-            never=(pl.col("history_observed") == 0).sum(),
+        frame.group_by([*keys, "history_steps", "future_steps"]).agg(
+            agents=pl.len().cast(pl.Int64),
+            complete=pl.col("complete_history").sum().cast(pl.Int64),
+            at_current=pl.col("observed_at_current").sum().cast(pl.Int64),
+            never=(pl.col("history_observed") == 0).sum().cast(pl.Int64),
             observed_sum=pl.col("history_observed").cast(pl.Int64).sum(),
-            with_gap=(pl.col("num_gaps") > 0).sum(),
+            with_gap=(pl.col("num_gaps") > 0).sum().cast(pl.Int64),
             gaps_sum=pl.col("num_gaps").cast(pl.Int64).sum(),
             gap_steps_sum=pl.col("gap_steps").cast(pl.Int64).sum(),
             longest_gap_max=pl.col("longest_gap").max(),
             first_sum=pl.col("first_observed_step").cast(pl.Int64).sum(),
-            first_count=pl.col("first_observed_step").count(),
+            first_count=pl.col("first_observed_step").count().cast(pl.Int64),
             future_sum=pl.col("future_observed").cast(pl.Int64).filter(has_future).sum(),
         )
     )
-    value_counts = _collect(
-        frame.group_by([*by, "observed_fraction"]).agg(count=pl.len())
-        if by
-        else frame.group_by("observed_fraction").agg(count=pl.len())
+    value_counts = _collect(frame.group_by([*keys, "observed_fraction"]).agg(count=pl.len().cast(pl.Int64)))
+    return partial, value_counts
+
+
+def _summary_from_partials(
+    partial: pl.DataFrame, value_counts: pl.DataFrame, by: Sequence[str], quantiles: Sequence[float]
+) -> pl.DataFrame:
+    # Integer re-aggregation to the requested keys: exact, so any key set gives the same figures.
+    partial = (
+        partial.group_by([*by, "history_steps", "future_steps"])
+        .agg([pl.col(c).sum() for c in _PARTIAL_SUMS] + [pl.col("longest_gap_max").max()])
+        .sort([*by, "history_steps", "future_steps"], nulls_last=True)
     )
+    value_counts = value_counts.group_by([*by, "observed_fraction"]).agg(pl.col("count").sum())
     quantile_names = [f"observed_fraction_q{round(q * 100):02d}" for q in quantiles]
     counts_by_key: dict[tuple, pl.DataFrame] = {}
     value_counts = value_counts.sort([*by, "observed_fraction"], nulls_last=True)

@@ -340,14 +340,22 @@ def _build(
     scenario_frame.sink_csv(tables_dir / "scenario_completeness.csv", engine="streaming")
 
     # 2. Distributions (small tables).
-    summary_by_dataset = dist.completeness_summary(agents, ["dataset"])
-    by_selection = dist.completeness_summary(agents, ["dataset", "is_selected"])
+    summaries = dist.completeness_summaries(
+        agents,
+        [
+            ["dataset"],
+            ["dataset", "is_selected"],
+            ["dataset", "agent_group"],
+            ["dataset", "object_type"],
+            ["dataset", "source", "split"],
+        ],
+    )
     tables = {
-        "summary_by_dataset": summary_by_dataset,
-        "summary_by_selection": by_selection,
-        "summary_by_group": dist.completeness_summary(agents, ["dataset", "agent_group"]),
-        "summary_by_object_type": dist.completeness_summary(agents, ["dataset", "object_type"]),
-        "summary_by_source_split": dist.completeness_summary(agents, ["dataset", "source", "split"]),
+        "summary_by_dataset": summaries[0],
+        "summary_by_selection": summaries[1],
+        "summary_by_group": summaries[2],
+        "summary_by_object_type": summaries[3],
+        "summary_by_source_split": summaries[4],
         "observed_fraction_histogram": dist.observed_fraction_histogram(agents, ["dataset", "is_selected"]),
         "first_observed_step": dist.first_observed_step_distribution(agents, ["dataset", "is_selected"]),
         "gap_lengths": dist.gap_length_distribution(agents, ["dataset", "is_selected"]),

@@ -138,3 +138,12 @@ def test_written_dataset_round_trip(tmp_path: Path) -> None:
     ((_, agent_rows, _),) = iter_dataset_completeness(rmpdata.open(path))
     assert agent_rows["dataset"].to_list() == ["d"]
     assert agent_rows["gap_lengths"].to_list() == [[1]]
+
+
+def test_one_pass_summaries_equal_separate_calls(agents: pl.DataFrame) -> None:
+    from rmpdata.stats import completeness_summaries
+
+    groupings = [["dataset"], ["dataset", "is_selected"], ["object_type"], ["source", "split"], []]
+    together = completeness_summaries(agents, groupings)
+    for by, summary in zip(groupings, together):
+        assert summary.equals(completeness_summary(agents, by)), by
