@@ -72,20 +72,6 @@ def convert_each(
     return converted, errors
 
 
-def concat_scenes(scenes: Sequence[Mapping[str, pa.Table]], names: Sequence[str]) -> dict[str, pa.Table]:
-    """Concatenate per-scenario tables into the part's tables (empty tables when nothing converted)."""
-    out = {}
-    for name in names:
-        target = schema.schema_for(name)
-        parts = [
-            s[name] if s[name].schema.equals(target) else schema.conform(s[name], name)
-            for s in scenes
-            if name in s
-        ]
-        out[name] = pa.concat_tables(parts) if parts else schema.empty_table(name)
-    return out
-
-
 def _nullable(values: np.ndarray, mask: np.ndarray, kind: pa.DataType) -> pa.Array:
     """A float column with nulls where ``mask`` is False or the value is NaN."""
     values = np.asarray(values, dtype=np.float64)

@@ -13,6 +13,7 @@ the lanes near its agents with :func:`crop_lanes`.
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
@@ -120,9 +121,82 @@ def read_vector_map(path: Path | str) -> VectorMap:
     return _read_vector_map(str(path.resolve()), stat.st_size, stat.st_mtime_ns)
 
 
-@lru_cache(maxsize=8)
-def _read_vector_map(path_text: str, size: int, mtime_ns: int) -> VectorMap:
-    path = Path(path_text)
+@dataclass
+class _RawMap:
+    """Elements of a vector-map XML as parsed, before validation and array building."""
+
+    node_ids: np.ndarray  # (N,) int64
+    node_xyz: np.ndarray  # (N, 3) float64, NaN z without height
+    lane_ids: list[int]
+    refs: list[list[int]]
+    tags: list[dict[str, str]]
+    predecessors: list[tuple[int, ...]]
+    successors: list[tuple[int, ...]]
+
+
+_NODE = re.compile(rb'<node\s+id="(-?\d+)"\s+x="([^"]*)"\s+y="([^"]*)"(?:\s+height="([^"]*)")?\s*/>')
+_WAY = re.compile(rb'<way\s+lane_id="(-?\d+)"\s*>(.*?)</way>', re.S)
+_TAG = re.compile(rb'<tag\s+k="([^"]*)"\s+v="([^"]*)"\s*/>')
+_ND = re.compile(rb'<nd\s+ref="(-?\d+)"\s*/>')
+
+
+def _parse_fast(data: bytes) -> _RawMap | None:
+    """Parse the regular layout the Argoverse files (and :func:`write_vector_map`) use with regular
+    expressions over the bytes, about an order of magnitude faster than ElementTree. Returns ``None``
+    at the first thing outside that layout (other attribute orders, comments, entities, odd closing),
+    so the caller parses with ElementTree instead, which also gives the precise error."""
+    if b"<!--" in data or b"&" in data or b"<![CDATA[" in data or not data.rstrip().endswith(b">"):
+        return None
+    nodes = _NODE.findall(data)
+    if len(nodes) != data.count(b"<node"):
+        return None
+    ways = _WAY.findall(data)
+    if len(ways) != data.count(b"<way") or len(ways) != data.count(b"</way>"):
+        return None
+    if data.count(b"<tag") + data.count(b"<nd") != sum(
+        body.count(b"<tag") + body.count(b"<nd") for _, body in ways
+    ):
+        return None  # tags or nodes outside a way
+    try:
+        ids = np.array([n[0] for n in nodes], dtype=np.int64)
+        xs = np.array([n[1] for n in nodes]).astype(np.float64) if nodes else np.zeros(0)
+        ys = np.array([n[2] for n in nodes]).astype(np.float64) if nodes else np.zeros(0)
+        zs = np.array([n[3] or b"nan" for n in nodes]).astype(np.float64) if nodes else np.zeros(0)
+    except ValueError:
+        return None
+    lane_ids, refs, tags, predecessors, successors = [], [], [], [], []
+    for lane, body in ways:
+        way_tags: dict[str, str] = {}
+        pred: list[int] = []
+        succ: list[int] = []
+        found = _TAG.findall(body)
+        if len(found) != body.count(b"<tag"):
+            return None
+        for key, value in found:
+            text = value.decode()
+            if key == b"predecessor":
+                pred.append(_id_or_raise(text))
+            elif key == b"successor":
+                succ.append(_id_or_raise(text))
+            else:
+                way_tags[key.decode()] = text
+        nd = _ND.findall(body)
+        if len(nd) != body.count(b"<nd"):
+            return None
+        lane_ids.append(int(lane))
+        refs.append([int(r) for r in nd])
+        tags.append(way_tags)
+        predecessors.append(tuple(pred))
+        successors.append(tuple(succ))
+    return _RawMap(ids, np.stack([xs, ys, zs], axis=1), lane_ids, refs, tags, predecessors, successors)
+
+
+def _id_or_raise(text: str) -> int:
+    return -1 if text == "None" else int(text)
+
+
+def _parse_etree(path: Path) -> _RawMap:
+    """Parse with ElementTree (any valid XML); errors name the element or the XML line and column."""
     node_ids: list[int] = []
     node_xyz: list[tuple[float, float, float]] = []
     lane_ids: list[int] = []
@@ -130,7 +204,6 @@ def _read_vector_map(path_text: str, size: int, mtime_ns: int) -> VectorMap:
     tags: list[dict[str, str]] = []
     predecessors: list[tuple[int, ...]] = []
     successors: list[tuple[int, ...]] = []
-    city = path.name.split("_")[2] if path.name.startswith("pruned_argoverse_") else path.stem
     try:
         for _, element in ET.iterparse(path, events=("end",)):
             if element.tag == "node":
@@ -189,8 +262,43 @@ def _read_vector_map(path_text: str, size: int, mtime_ns: int) -> VectorMap:
     except OSError as exc:
         raise InputError(f"cannot read the vector map: {exc}", file=str(path)) from None
 
-    ids = np.asarray(node_ids, dtype=np.int64)
-    xyz = np.asarray(node_xyz, dtype=np.float64).reshape(-1, 3)
+    return _RawMap(
+        np.asarray(node_ids, dtype=np.int64),
+        np.asarray(node_xyz, dtype=np.float64).reshape(-1, 3),
+        lane_ids,
+        refs,
+        tags,
+        predecessors,
+        successors,
+    )
+
+
+@lru_cache(maxsize=8)
+def _read_vector_map(path_text: str, size: int, mtime_ns: int) -> VectorMap:
+    path = Path(path_text)
+    city = path.name.split("_")[2] if path.name.startswith("pruned_argoverse_") else path.stem
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read the vector map: {exc}", file=str(path)) from None
+    try:
+        raw = _parse_fast(data)
+    except ValueError:
+        raw = None  # a malformed id: let ElementTree find and name it
+    if raw is None:
+        raw = _parse_etree(path)
+    return _build(raw, city, path)
+
+
+def _build(raw: _RawMap, city: str, path: Path) -> VectorMap:
+    """Validate the parsed elements and build the flat arrays."""
+    node_ids, lane_ids, refs, tags = raw.node_ids, raw.lane_ids, raw.refs, raw.tags
+    predecessors, successors = raw.predecessors, raw.successors
+    for lane, r in zip(lane_ids, refs):
+        if not r:
+            raise InputError(f"lane {lane} has no nodes (empty centerline)", file=str(path))
+    ids = node_ids
+    xyz = raw.node_xyz
     order = np.argsort(ids, kind="stable")
     sorted_ids = ids[order]
     if sorted_ids.size > 1 and np.any(sorted_ids[1:] == sorted_ids[:-1]):

@@ -166,3 +166,21 @@ def test_crop_equals_brute_force() -> None:
         expected = np.flatnonzero(np.maximum.reduceat(distance <= radius, offsets[:-1]))
         np.testing.assert_array_equal(av1_map.crop_lanes(vector_map, positions, radius, chunk=97), expected)
     assert av1_map.crop_lanes(vector_map, np.zeros((0, 2)), 10.0).size == 0
+
+
+def test_fast_parser_equals_elementtree(tmp_path: Path) -> None:
+    path = _write(tmp_path, DOCUMENTED_XML)
+    fast = av1_map._parse_fast(path.read_bytes())
+    slow = av1_map._parse_etree(path)
+    assert fast is not None
+    np.testing.assert_array_equal(fast.node_ids, slow.node_ids)
+    np.testing.assert_array_equal(fast.node_xyz, slow.node_xyz)
+    assert (fast.lane_ids, fast.refs, fast.tags) == (slow.lane_ids, slow.refs, slow.tags)
+    assert (fast.predecessors, fast.successors) == (slow.predecessors, slow.successors)
+    # Another attribute order, or a comment, is valid XML the fast path leaves to ElementTree.
+    reordered = DOCUMENTED_XML.replace('<node id="7" x="-5.0" y="0.25"/>', '<node x="-5.0" id="7" y="0.25"/>')
+    assert av1_map._parse_fast(reordered.encode()) is None
+    path = _write(
+        tmp_path, reordered.replace("<ArgoverseVectorMap>", "<ArgoverseVectorMap><!-- map -->"), "b.xml"
+    )
+    assert av1_map.read_vector_map(path).points[4, 0] == -5.0
