@@ -276,6 +276,24 @@ def _convert_batch(
     return scenario_tables(columns, split=split)
 
 
+_SUBTYPE_SPAN = 16  # enum values per feature kind in the subtype table (the largest enum has 9)
+_KIND_NAMES = pa.array([FEATURE_KINDS.get(k, "none") for k in range(max(FEATURE_KINDS) + 1)], type=pa.string())
+
+
+def _subtype_table() -> tuple[np.ndarray, pa.Array]:
+    """Names of (feature kind, enum value) at ``base[kind] + value``; null for kinds without a type."""
+    enums = {LANE: LANE_TYPE_NAMES, ROAD_LINE: ROAD_LINE_TYPE_NAMES, ROAD_EDGE: ROAD_EDGE_TYPE_NAMES}
+    base = np.arange(max(FEATURE_KINDS) + 1, dtype=np.int64) * _SUBTYPE_SPAN
+    names: list[str | None] = []
+    for kind in range(max(FEATURE_KINDS) + 1):
+        lookup = enums.get(kind, {})
+        names.extend(subtype_name(lookup[v]) if v in lookup else None for v in range(_SUBTYPE_SPAN))
+    return base, pa.array(names, type=pa.string())
+
+
+_SUBTYPE_CODE_BASE, _SUBTYPE_NAMES = _subtype_table()
+
+
 def _names(lookup: dict[int, str], codes: np.ndarray) -> pa.Array:
     """Strings of enum ``codes`` (every code is in ``lookup``)."""
     keys = sorted(lookup)
@@ -387,25 +405,21 @@ def scenario_tables(
     row_feature = np.repeat(np.arange(num_features), points_per)
     point_index = np.arange(row_feature.size) - c.point_offsets[:-1][row_feature]
     row_feature_pa = pa.array(row_feature.astype(np.int64))
-    kind_names = {k: v for k, v in FEATURE_KINDS.items()}
-    kind_names[0] = "none"
-    subtype_names: list[str | None] = []
-    for kind, code in zip(c.feature_kind.tolist(), c.feature_subtype.tolist()):
-        if kind == LANE:
-            subtype_names.append(subtype_name(LANE_TYPE_NAMES[code]))
-        elif kind == ROAD_LINE:
-            subtype_names.append(subtype_name(ROAD_LINE_TYPE_NAMES[code]))
-        elif kind == ROAD_EDGE:
-            subtype_names.append(subtype_name(ROAD_EDGE_TYPE_NAMES[code]))
-        else:
-            subtype_names.append(None)
+    # polyline_type and subtype per row: one take from a small table of (kind, enum value) names.
+    row_kind = c.feature_kind[row_feature]
+    row_code = _SUBTYPE_CODE_BASE[row_kind] + np.minimum(c.feature_subtype[row_feature], _SUBTYPE_SPAN - 1)
+    row_code_pa = pa.array(row_code.astype(np.int64))
+    # related_ids: the controlled lanes of each stop sign (one point per stop sign), null elsewhere.
     stop_counts = (
-        np.bincount(c.stop_lane_feature, minlength=num_features) if num_features else np.zeros(0, int)
+        np.bincount(c.stop_lane_feature, minlength=num_features) if num_features else np.zeros(0, np.int64)
     )
+    is_stop_row = row_kind == STOP_SIGN
+    row_lists = np.where(is_stop_row & (point_index == 0), stop_counts[row_feature], 0)
+    stop_has_points = np.repeat(has_points, stop_counts)
     related = pa.ListArray.from_arrays(
-        pa.array(np.r_[0, np.cumsum(stop_counts)].astype(np.int32)),
-        pa.array(c.stop_lane_id).cast(pa.string()),
-        mask=pa.array(c.feature_kind != STOP_SIGN),
+        pa.array(np.r_[0, np.cumsum(row_lists)].astype(np.int32)),
+        pa.array(c.stop_lane_id[stop_has_points]).cast(pa.string()),
+        mask=pa.array(~is_stop_row),
     )
     pts, pp = c.points, c.points_present
     map_columns = {
@@ -416,14 +430,14 @@ def scenario_tables(
         "x": pa.array(pts["x"]),
         "y": pa.array(pts["y"]),
         "z": _masked(pts["z"], pp["z"], pa.float64()),
-        "polyline_type": _names(kind_names, c.feature_kind).take(row_feature_pa),
-        "subtype": pa.array(subtype_names, type=pa.string()).take(row_feature_pa),
+        "polyline_type": _KIND_NAMES.take(pa.array(row_kind)),
+        "subtype": _SUBTYPE_NAMES.take(row_code_pa),
         "speed_limit_mph": _masked(
             c.speed_limit_mph[row_feature].astype(np.float32),
             c.speed_limit_present[row_feature],
             pa.float32(),
         ),
-        "related_ids": related.take(row_feature_pa),
+        "related_ids": related,
     }
     # x and y are required; an absent coordinate reads as 0.0 (protobuf's default), as in the official API.
 

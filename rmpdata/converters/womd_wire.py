@@ -216,7 +216,11 @@ def walk(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> Fields:
             two = np.where(vstart[cand] - p[cand] >= 2, 0xFFFF, 0xFF)
             cand = cand[(pairs[np.minimum(field_end[cand], pairs.size - 1)] & two) == (pairs[p[cand]] & two)]
         if cand.size:
-            _extend_runs(buf, p[cand], stride[cand], vstart[cand] - p[cand], e[cand], count, cand)
+            header = vstart[cand] - p[cand]
+            for group in (header == 2, header == 1, (header != 1) & (header != 2)):
+                if group.any():
+                    c = cand[group]
+                    _extend_runs(buf, p[c], stride[c], header[group], e[c], count, c)
         value = np.where(is_var, varint, 0).view(np.uint64)
         seq = emitted[active]
         if broken.any():
@@ -276,9 +280,16 @@ def _extend_runs(
     run = np.ones(p.size, dtype=np.int64)
     # Headers (tag + length prefix, at most 8 bytes here) compared as one masked little-endian word.
     words = np.ndarray(shape=(buf.size - 7,), dtype="<u8", buffer=buf, strides=(1,))
-    byte_masks = np.array([0] + [(1 << (8 * n)) - 1 for n in range(1, 9)], dtype=np.uint64)
-    header_mask = byte_masks[header]
-    want = words[p] & header_mask
+    if (header == 2).all():  # the common case (tag + 1-byte length): compare 16-bit words, no mask
+        words = np.ndarray(shape=(buf.size - 1,), dtype="<u2", buffer=buf, strides=(1,))
+        header_mask = None
+    elif (header == 1).all():  # fixed-size fields: the tag byte alone
+        words = buf
+        header_mask = None
+    else:
+        byte_masks = np.array([0] + [(1 << (8 * n)) - 1 for n in range(1, 9)], dtype=np.uint64)
+        header_mask = byte_masks[header]
+    want = words[p] if header_mask is None else words[p] & header_mask
     going = np.arange(p.size)
     width = 16
     last = words.size - 1
@@ -297,7 +308,8 @@ def _extend_runs(
         jump[1:] -= base[rows[:-1]] + stride[going][rows[:-1]] * (budget[rows[:-1]] - 1)
         step[first_of_row[rows]] = jump
         at = np.minimum(np.cumsum(step), last)
-        match = (words[at] & np.repeat(header_mask[going], budget)) == np.repeat(want[going], budget)
+        got = words[at] if header_mask is None else words[at] & np.repeat(header_mask[going], budget)
+        match = got == np.repeat(want[going], budget)
         extra = budget.copy()
         miss = np.flatnonzero(~match)
         if miss.size:
