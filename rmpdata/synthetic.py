@@ -130,17 +130,17 @@ class SceneConfig:
             raise ValueError(f"SceneConfig: source must be one of {schema.SOURCES}, got {self.source!r}")
 
     @classmethod
-    def womd(cls, **overrides) -> SceneConfig:
+    def womd(cls, **overrides: Any) -> SceneConfig:
         """Waymo Open Motion Dataset layout: 91 steps at 10 Hz, current step 10 (1.1 s history, 8 s future)."""
         return cls(**{"num_steps": 91, "current_step": 10, "dt": 0.1, "split": "training", **overrides})
 
     @classmethod
-    def av1(cls, **overrides) -> SceneConfig:
+    def av1(cls, **overrides: Any) -> SceneConfig:
         """Argoverse 1 layout: 50 steps at 10 Hz, current step 19 (2 s history, 3 s future)."""
         return cls(**{"num_steps": 50, "current_step": 19, "dt": 0.1, "split": "train", **overrides})
 
     @classmethod
-    def av2(cls, **overrides) -> SceneConfig:
+    def av2(cls, **overrides: Any) -> SceneConfig:
         """Argoverse 2 layout: 110 steps at 10 Hz, current step 49 (5 s history, 6 s future)."""
         return cls(**{"num_steps": 110, "current_step": 49, "dt": 0.1, "split": "train", **overrides})
 
@@ -256,17 +256,21 @@ def _reference_line(
     return xy
 
 
+def _hermite_basis(count: int) -> np.ndarray:
+    """Cubic Hermite basis (count, 4): weights of p0, m0, p1, m1 at ``count`` even parameters in [0, 1]."""
+    t = np.linspace(0.0, 1.0, count)
+    return np.stack([2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2], axis=1)
+
+
+_HERMITE_BASIS = _hermite_basis(64)
+
+
 def _hermite(p0: np.ndarray, d0: np.ndarray, p1: np.ndarray, d1: np.ndarray, scale: float) -> np.ndarray:
     """A cubic Hermite curve (64, 2) from ``p0`` heading ``d0`` to ``p1`` heading ``d1`` (unit vectors);
     tangent magnitudes are ``scale`` times the chord (1.17 approximates a circular quarter turn)."""
-    chord = float(np.linalg.norm(p1 - p0))
-    t = np.linspace(0.0, 1.0, 64)[:, None]
-    h00 = 2 * t**3 - 3 * t**2 + 1
-    h10 = t**3 - 2 * t**2 + t
-    h01 = -2 * t**3 + 3 * t**2
-    h11 = t**3 - t**2
-    m = scale * chord
-    return h00 * p0 + h10 * (m * d0) + h01 * p1 + h11 * (m * d1)
+    m = scale * math.hypot(p1[0] - p0[0], p1[1] - p0[1])
+    b = _HERMITE_BASIS  # elementwise, not BLAS: bit-identical on every machine
+    return b[:, 0:1] * p0 + b[:, 1:2] * (m * d0) + b[:, 2:3] * p1 + b[:, 3:4] * (m * d1)
 
 
 def _unit(angle: float) -> np.ndarray:
@@ -581,7 +585,10 @@ def _road_lanes(net: _Network, road_index: int, spacing: float) -> dict[tuple[st
 
 def _with_z(points: np.ndarray, z: float) -> np.ndarray:
     """(N, 2) -> (N, 3) with a constant height offset (the ground slope is added at the end)."""
-    return np.concatenate([points, np.full((len(points), 1), z)], axis=1)
+    out = np.empty((len(points), 3))
+    out[:, :2] = points
+    out[:, 2] = z
+    return out
 
 
 def _rectangle(
@@ -1129,9 +1136,10 @@ def _chain_geometry(
     for position, index in enumerate(chain):
         lane = net.lanes[index]
         speed = min(speed_factor * lane.speed_mph * _MPH, speed_max)
-        pts = np.concatenate(
-            [_with_z(lane.points, lane.z_offset), np.full((len(lane.points), 1), speed)], axis=1
-        )
+        pts = np.empty((len(lane.points), 4))
+        pts[:, :2] = lane.points
+        pts[:, 2] = lane.z_offset
+        pts[:, 3] = speed
         if lane.signal is not None and index in signal_row:
             stops.append((s, 1, signal_row[index]))
         pieces.append(pts if position == 0 else pts[1:])
