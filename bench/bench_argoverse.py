@@ -78,11 +78,7 @@ def bench_av2_files(label: str, scenario_files: list[Path], repeats: int) -> dic
     def ours() -> None:
         av2.build_part(task, skip_corrupt=False)
 
-    results = {
-        "scenarios": n,
-        "plain_ms": best_of(repeats, plain) / n * 1e3,
-        "rmpdata_ms": best_of(repeats, ours) / n * 1e3,
-    }
+    runs: dict[str, Callable[[], object]] = {"plain_ms": plain, "rmpdata_ms": ours}
     api = av2_api()
     if api is not None:
         load_scenario, load_map = api
@@ -92,7 +88,13 @@ def bench_av2_files(label: str, scenario_files: list[Path], repeats: int) -> dic
                 load_scenario(scenario)
                 load_map(map_path)
 
-        results["api_ms"] = best_of(repeats, official) / n * 1e3
+        runs["api_ms"] = official
+    # Interleaved repeats, best of each: all three see the same machine load.
+    best = {name: float("inf") for name in runs}
+    for _ in range(repeats):
+        for name, fn in runs.items():
+            best[name] = min(best[name], best_of(1, fn))
+    results: dict[str, float] = {"scenarios": n, **{k: v / n * 1e3 for k, v in best.items()}}
     print(f"AV2 {label}: {n} scenario(s), ms per scenario (best of {repeats})")
     print(f"  plain pyarrow + json read   {results['plain_ms']:8.2f}")
     print(
@@ -202,7 +204,7 @@ def main() -> None:
     parser.add_argument("--scenarios", type=int, default=200, help="synthetic AV2 scenarios (default 200)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     args = parser.parse_args()
-    repeats = 2 if args.quick else 3
+    repeats = 3 if args.quick else 7
     num_synthetic = 20 if args.quick else args.scenarios
     figures: dict[str, object] = {"machine": "see docs/argoverse.md"}
     with tempfile.TemporaryDirectory() as tmp_name:

@@ -404,30 +404,39 @@ def _validated(
                 lambda row, name=name, values=values: (f"non-finite {name} ({values[row]})", name),
             )
         )
+    # Files are contiguous runs of rows, so per-file values come from each file's first row.
+    file_start = np.flatnonzero(np.concatenate([[True], file_of_row[1:] != file_of_row[:-1]]))
+    run_of_row = np.cumsum(np.concatenate([[False], file_of_row[1:] != file_of_row[:-1]]))
     city = frame["CITY_NAME"]
-    first_city = frame.select(pl.col("CITY_NAME").first().over("_file"))["CITY_NAME"]
+    city_codes = city.cast(pl.Categorical).to_physical().fill_null(-1).to_numpy().astype(np.int64)
+    first_code = city_codes[file_start][run_of_row]
     checks.append(
         (
-            (city != first_city).fill_null(False).to_numpy(),
+            (city_codes != first_code) & (city_codes >= 0),
             lambda row: (
-                f"CITY_NAME {city[row]!r} differs from the sequence's first row ({first_city[row]!r})",
+                f"CITY_NAME {city[row]!r} differs from the sequence's first row ({city[int(file_start[run_of_row[row]])]!r})",
                 "CITY_NAME",
             ),
         )
     )
     # Second and later rows of a (file, track, step): the same track twice at one timestamp.
-    duplicate = frame.select(pl.int_range(pl.len()).over("_file", "_track", "_step") > 0).to_series()
+    step = frame["_step"].to_numpy().astype(np.int64)
+    track = frame["_track"].to_numpy().astype(np.int64)
+    key = (file_of_row.astype(np.int64) * (int(track.max()) + 1) + track) * (int(step.max()) + 1) + step
+    order = np.argsort(key, kind="stable")
+    duplicate = np.zeros(key.size, dtype=bool)
+    duplicate[order[1:][key[order[1:]] == key[order[:-1]]]] = True
     track_id, timestamp = frame["TRACK_ID"], frame["TIMESTAMP"]
     checks.append(
         (
-            duplicate.to_numpy(),
+            duplicate,
             lambda row: (
                 f"duplicate row: track {track_id[row]} already has a row at TIMESTAMP {timestamp[row]!r}",
                 "TRACK_ID",
             ),
         )
     )
-    num_steps = frame.select(pl.col("_step").max().over("_file") + 1)["_step"].to_numpy()
+    num_steps = (np.maximum.reduceat(step, file_start) + 1)[run_of_row]
     short = (num_steps < OBSERVED_STEPS) & (row_in_file == 0)
     checks.append(
         (
@@ -493,12 +502,12 @@ def _convert(
     heading = geometry.fill_undefined_heading(heading, x, y, valid, track_start)
 
     _, first_row_of_track = np.unique(global_track, return_index=True)
-    track_ids = frame["TRACK_ID"].to_numpy()[first_row_of_track].astype(object)
-    source_type = frame["OBJECT_TYPE"].to_numpy()[first_row_of_track].astype(object)
+    track_ids = frame["TRACK_ID"].gather(first_row_of_track).to_numpy().astype(object)
+    source_type = frame["OBJECT_TYPE"].gather(first_row_of_track).to_numpy().astype(object)
     object_type = np.array([OBJECT_TYPES[s] for s in source_type], dtype=object)
     scenario_ids = np.array([files[c].stem for c in codes], dtype=object)
     first_row_of_file = np.searchsorted(file_of_row, np.arange(num_files))
-    cities = frame["CITY_NAME"].to_numpy()[first_row_of_file]
+    cities = frame["CITY_NAME"].gather(first_row_of_file).to_numpy()
     is_sdc = source_type == "AV"
     is_target = source_type == "AGENT"
     agents = agents_table(
