@@ -363,6 +363,7 @@ def test_evaluate_av2_multi_agent_worlds(av2_case):
         evaluate(predictions_table(sid, tid, xy, prob), root / "ds", "av2-multi")
 
 
+@pytest.mark.filterwarnings("ignore:The inplace keyword")  # inside av2's from_parquet, not ours
 def test_av2_submission_parquet_reads_with_av2(av2_case, av2_module, tmp_path):
     from av2.datasets.motion_forecasting.eval.submission import ChallengeSubmission
 
