@@ -315,7 +315,10 @@ def reference_waymo_metrics(
                 st["miss"].append(1.0)
 
             # Overlap of the most confident joint prediction's objects.
-            total_conf = sum(conf.values())
+            # normalised over every submitted mode, as GetNormalizedConfidences does
+            total_conf = sum(
+                _r(preds.confidence[a, k], config) for k in range(joint_xy.shape[1]) if preds.mode_valid[a, k]
+            )
             norm = {k: (1.0 / len(modes) if total_conf == 0 else conf[k] / total_conf) for k in modes}
             chosen = max(modes, key=lambda k: (norm[k], -k))
             tracks = scenario_tracks[int(gt.scenario_index[objects[0][1]])]

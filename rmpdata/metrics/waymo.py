@@ -495,6 +495,9 @@ def score_samples(
     pred_xy = _rounded(joint_xy[:, :k_max], config)  # (A, K, J, P, 2)
     confidence = _rounded(predictions.confidence[:, :k_max], config)
     mode_valid = np.asarray(predictions.mode_valid[:, :k_max], dtype=bool)
+    # The op normalises the confidences over *all* submitted modes before keeping the first K.
+    all_valid = np.asarray(predictions.mode_valid, dtype=bool)
+    total_confidence = np.where(all_valid, _rounded(predictions.confidence, config), 0.0).sum(axis=1)
     num_points = pred_xy.shape[3]
     if num_points != config.num_prediction_points:
         raise ValueError(
@@ -550,7 +553,7 @@ def score_samples(
     soft_included = pr_included & ~(match.transpose(0, 2, 1) & ~pr_tp)
 
     overlap = _overlap_rate_samples(
-        gt, track, pred_xy, confidence, mode_valid, steps, config, overlap_chunk_pairs
+        gt, track, pred_xy, confidence, mode_valid, total_confidence, steps, config, overlap_chunk_pairs
     )
 
     # Type of a sample: the highest-priority object type; bucket: highest-priority classifiable
@@ -590,19 +593,21 @@ def _overlap_rate_samples(
     pred_xy: np.ndarray,
     confidence: np.ndarray,
     mode_valid: np.ndarray,
+    total_confidence: np.ndarray,
     steps: np.ndarray,
     config: WaymoMetricsConfig,
     chunk_pairs: int,
 ) -> np.ndarray:
     """Overlap measurement (0/1) of each sample at each measurement step (W6). Returns (A, M).
 
-    Args: track (A, J) rows (-1 padding); pred_xy (A, K, J, P, 2).
+    Args: track (A, J) rows (-1 padding); pred_xy (A, K, J, P, 2); total_confidence (A,) sum over
+    all submitted modes (the normaliser).
     """
     num_samples, _, _, num_points, _ = pred_xy.shape
     overlap_at_point = np.zeros((num_samples, num_points), dtype=bool)
     if num_samples:
         # Highest normalised confidence among the first K (uniform when they sum to 0; ties -> first).
-        total = np.where(mode_valid, confidence, 0.0).sum(axis=1, keepdims=True)
+        total = total_confidence[:, None]
         uniform = np.broadcast_to(1.0 / mode_valid.sum(axis=1, keepdims=True), confidence.shape)
         with np.errstate(invalid="ignore", divide="ignore"):
             normalized = np.where(total == 0.0, uniform, confidence / total)

@@ -295,6 +295,21 @@ def test_overlap_uses_most_confident_mode_and_valid_obstacles_only():
     assert (score(gt3, make_preds([0], [[into_other]])).overlap[0] == 0).all()
 
 
+def test_overlap_normalises_confidences_over_all_submitted_modes():
+    # Six negative confidences and a large positive 7th: the op divides by the sum of all seven
+    # (positive), so the highest raw confidence among the first six is chosen (mode 0, no overlap);
+    # dividing by the first six's (negative) sum would pick mode 2, which overlaps.
+    ego = straight_track(speed=10.0)
+    other = straight_track(speed=10.0, start=(0.0, 10.0))
+    gt = make_gt([ego, other])
+    truth = ego["xy"][1:]
+    modes = [truth, truth, truth + np.array([0.0, 10.0]), truth, truth, truth, truth]
+    conf = [[-1.0, -2.0, -3.0, -1.0, -1.0, -1.0, 20.0]]
+    preds = make_preds([0], [modes], conf)
+    assert (score(gt, preds).overlap[0] == 0).all()
+    assert reference_waymo_metrics(gt, preds, exact_config())["TYPE_VEHICLE_15"]["overlap_rate"] == 0.0
+
+
 def test_overlap_counts_up_to_the_measurement_step():
     ego = straight_track(speed=10.0)
     other = straight_track(speed=0.0, start=(100.0, 0.0))  # parked 100 m ahead
