@@ -88,8 +88,8 @@ def run_loop_subset(num_scenarios: int, config: WaymoMetricsConfig) -> tuple[flo
     return loop_s, loop_cpu, vec_s, diff
 
 
-def run_from_files(num_scenarios: int) -> float:
-    """``evaluate()`` from files on a small set; returns seconds (reading + validation + scoring)."""
+def run_from_files(num_scenarios: int) -> tuple[float, float]:
+    """``evaluate()`` from files on a small set: (wall s, CPU s) of reading + validation + scoring."""
     scenes = synthetic_scenes(num_scenarios, 99)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
@@ -99,9 +99,9 @@ def run_from_files(num_scenarios: int) -> float:
         xy, conf = synthetic_predictions(scenes, 100)
         sid, tid = scene_track_keys(scenes)
         write_predictions(predictions_table(sid, tid, xy, conf), root / "pred.parquet")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         evaluate(root / "pred.parquet", root / "ds", "waymo")
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
 
 
 def main() -> None:
@@ -145,11 +145,11 @@ def main() -> None:
         f"{cpu / full * WOMD_VALIDATION_SCENARIOS:.1f} s CPU (goal < 30 s){scaled}"
     )
 
-    files_s = run_from_files(files_n)
+    files_s, files_cpu = run_from_files(files_n)
     print(
         f"from files (evaluate(): Parquet predictions + dataset directory, all 91 steps): {files_n} scenarios in "
-        f"{files_s:.2f} s -> {files_s / files_n * WOMD_VALIDATION_SCENARIOS:.0f} s for "
-        f"{WOMD_VALIDATION_SCENARIOS} scenarios (scaled)"
+        f"{files_s:.2f} s wall, {files_cpu:.2f} s CPU -> {files_s / files_n * WOMD_VALIDATION_SCENARIOS:.0f} s wall, "
+        f"{files_cpu / files_n * WOMD_VALIDATION_SCENARIOS:.0f} s CPU for {WOMD_VALIDATION_SCENARIOS} scenarios (scaled)"
     )
 
 
