@@ -97,6 +97,11 @@ def _report(path: Path, out: Path) -> float:
     return time.perf_counter() - start
 
 
+def _cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _peak_rss_mib() -> float:
     """This process's peak resident memory (MiB). VmHWM, not ru_maxrss: Linux carries ru_maxrss over
     from the parent across fork + exec, so a child would report the parent's peak."""
@@ -184,29 +189,43 @@ def main() -> None:
 
         path, rows = datasets[sizes[-1]]
         print()
-        print(f"throughput on {rows:,} agent-rows ({sizes[-1]} parts), best of {repeats}:")
-        timings: dict[str, float] = {
-            "baseline": float("inf"),
-            "completeness": float("inf"),
-            "report": float("inf"),
+        load = os.getloadavg()[0]
+        print(
+            f"throughput on {rows:,} agent-rows ({sizes[-1]} parts), best of {repeats}, load average {load:.1f}:"
+        )
+        # Wall time is what a user waits; CPU time (all threads) is what the work costs, which on a machine
+        # shared with other jobs is the steadier figure (wall time there also counts other processes).
+        runs = {
+            "baseline": _baseline,
+            "completeness": _completeness,
+            "report": lambda p: _report(p, root / "report"),
         }
+        wall = {name: float("inf") for name in runs}
+        cpu = {name: float("inf") for name in runs}
         for _ in range(repeats):  # interleaved, so drifting machine load hits every variant alike
-            timings["baseline"] = min(timings["baseline"], _baseline(path))
-            timings["completeness"] = min(timings["completeness"], _completeness(path))
-            timings["report"] = min(timings["report"], _report(path, root / "report"))
+            for name, run in runs.items():
+                before = _cpu_seconds()
+                wall[name] = min(wall[name], run(path))
+                cpu[name] = min(cpu[name], _cpu_seconds() - before)
+        cores = os.cpu_count() or 1
+        print(
+            f"  {'':<40} {'wall':>8} {'M rows/s':>9} {'ratio':>6}   {'CPU':>7} {'M rows/CPU-s':>12} {'ratio':>6}"
+        )
         for name, label in (
             ("baseline", "plain polars group-by (baseline)"),
             ("completeness", "per-agent + per-scenario completeness"),
             ("report", "report tables (everything but plots)"),
         ):
-            seconds = timings[name]
-            ratio = timings["baseline"] / seconds
             print(
-                f"  {label:<40} {seconds:7.2f} s {rows / seconds / 1e6:7.1f} M agent-rows/s  x{ratio:.2f} of baseline"
+                f"  {label:<40} {wall[name]:7.2f}s {rows / wall[name] / 1e6:9.1f} {wall['baseline'] / wall[name]:6.2f}"
+                f"   {cpu[name]:6.2f}s {rows / cpu[name] / 1e6:12.1f} {cpu['baseline'] / cpu[name]:6.2f}"
             )
-        goal = rows / timings["report"] / 1e6
+        goal = rows / wall["report"] / 1e6
+        bound = rows / (cpu["report"] / cores) / 1e6
         print(
-            f"goal >= 20 M agent-rows/s for the full statistics: {'met' if goal >= 20 else 'NOT met'} ({goal:.1f})"
+            f"goal >= 20 M agent-rows/s for the full statistics on {cores} cores: wall {goal:.1f} M/s "
+            f"({'met' if goal >= 20 else 'not met'}); from CPU time, with all {cores} cores to itself: "
+            f"{bound:.1f} M/s ({'met' if bound >= 20 else 'not met'})"
         )
     finally:
         shutil.rmtree(root, ignore_errors=True)
