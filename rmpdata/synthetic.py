@@ -869,13 +869,12 @@ def _side_features(net: _Network, rng: np.random.Generator, area_spacing: float)
         if road.parking:
             normals = _normals(road.ref)
             tangents = np.stack([normals[:, 1], -normals[:, 0]], axis=1)
+            i = np.minimum(np.searchsorted(s_ref, np.arange(8.0, length - 4.0, 6.5)), len(s_ref) - 1)
+            along = np.arctan2(tangents[i, 1], tangents[i, 0])
             for side in (1, -1):
-                offset = side * (road.half_width(side) + 1.2)
-                for s in np.arange(8.0, length - 4.0, 6.5):
-                    i = int(np.searchsorted(s_ref, s))
-                    point = road.ref[i] + offset * normals[i]
-                    heading = math.atan2(tangents[i, 1], tangents[i, 0]) + (np.pi if side > 0 else 0.0)
-                    net.parking.append((point, heading))
+                points = road.ref[i] + side * (road.half_width(side) + 1.2) * normals[i]
+                # Cars park facing the traffic of their side of the road.
+                net.parking.extend(zip(points, (along + (np.pi if side > 0 else 0.0)).tolist()))
         if road.lane_type != "freeway" and (driveways == 0 or rng.random() < 0.5):
             driveways += 1
             side = int(rng.choice([-1, 1]))
@@ -1235,7 +1234,7 @@ def _build_routes(movers: list[_Mover], a_lat: np.ndarray, b_comf: np.ndarray, h
 
 
 def _simulate(
-    routes: _Routes, p: dict[str, np.ndarray], states: np.ndarray, cfg: SceneConfig
+    routes: _Routes, p: dict[str, np.ndarray], states: np.ndarray, cfg: SceneConfig, scene_sizes: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Distance along the route (T, M) and speed (T, M) of every mover, with an intelligent-driver model.
 
@@ -1261,10 +1260,11 @@ def _simulate(
     group_lead = np.where(has_group_leader, group_leader, 0)
     group_gap_offset = half_length + half_length[group_lead]
     group_until = p["start_length"][group_lead] + 20.0
-    # Pairwise "in my path" test: lateral band and bumper-to-bumper offsets.
-    band = 0.5 * (p["width"][:, None] + p["width"][None, :]) + 0.4
-    pair_offset = half_length[:, None] + half_length[None, :]
-    no_self = ~np.eye(movers, dtype=bool)
+    # Pairwise "in my path" test within each scene (block a:b): lateral band.
+    scene_start = np.concatenate(([0], np.cumsum(scene_sizes)[:-1]))
+    blocks = [(a, a + n) for a, n in zip(scene_start.tolist(), scene_sizes.tolist())]
+    bands = [0.5 * (p["width"][a:b, None] + p["width"][None, a:b]) + 0.4 for a, b in blocks]
+    not_self = [~np.eye(b - a, dtype=bool) for a, b in blocks]
     path_leader = np.zeros(movers, dtype=np.int64)
     has_path_leader = np.zeros(movers, dtype=bool)
     refresh = 3  # steps between searches for the mover in each path
@@ -1305,13 +1305,14 @@ def _simulate(
         cos_h = pc[g] + w * dpc[g]  # (nearly unit: the heading turns little between route points)
         sin_h = ps[g] + w * dps[g]
         if t % refresh == 0:
-            dx = x[None, :] - x[:, None]
-            dy = y[None, :] - y[:, None]
-            lon = dx * cos_h[:, None] + dy * sin_h[:, None]
-            lat = dy * cos_h[:, None] - dx * sin_h[:, None]
-            in_path = (lon > 0.0) & (lon < 60.0) & (np.abs(lat) < band) & no_self
-            has_path_leader = in_path.any(axis=1)
-            path_leader = np.where(in_path, lon, np.inf).argmin(axis=1)
+            for (a, b), band, other in zip(blocks, bands, not_self):
+                dx = x[None, a:b] - x[a:b, None]
+                dy = y[None, a:b] - y[a:b, None]
+                lon = dx * cos_h[a:b, None] + dy * sin_h[a:b, None]
+                lat = dy * cos_h[a:b, None] - dx * sin_h[a:b, None]
+                in_path = (lon > 0.0) & (lon < 60.0) & (np.abs(lat) < band) & other
+                has_path_leader[a:b] = in_path.any(axis=1)
+                path_leader[a:b] = a + np.where(in_path, lon, np.inf).argmin(axis=1)
         # Follow the mover in my path and the start-lane leader; the tighter one wins.
         j = path_leader
         lon_j = (x[j] - x) * cos_h + (y[j] - y) * sin_h
@@ -1319,7 +1320,7 @@ def _simulate(
         wanted = standstill + v * headway + v * (v - v_j) * inv_sqrt_ab
         follow = np.where(
             has_path_leader,
-            (np.maximum(wanted, 0.0) / np.maximum(lon_j - pair_offset[np.arange(movers), j], 0.1)) ** 2,
+            (np.maximum(wanted, 0.0) / np.maximum(lon_j - half_length - half_length[j], 0.1)) ** 2,
             0.0,
         )
         group_gap = s[group_lead] - s - group_gap_offset
@@ -1346,9 +1347,10 @@ def _simulate(
         acc = np.clip(acc, -b_max, a_max)
         # Stop signs: stand a second at the line, then go once nobody is in or near the junction.
         near = np.maximum(15.0, 4.0 * v)
-        main_road_busy = ((s + half_length > zone_in - near) & (s - half_length < zone_out)).any()
+        busy = (s + half_length > zone_in - near) & (s - half_length < zone_out)
+        busy_scene = np.repeat(np.logical_or.reduceat(busy, scene_start), scene_sizes)
         waited += sign & (np.abs(to_line) < 3.0) & (v[:, None] < 0.3)
-        released |= (waited >= wait_steps) & (not main_road_busy)
+        released |= (waited >= wait_steps) & ~busy_scene[:, None]
         v_next = v + acc * dt
         moved = np.where(v_next < 0.0, v * v / (2.0 * np.maximum(-acc, 1e-9)), 0.5 * (v + v_next) * dt)
         s = s + moved
@@ -1388,8 +1390,24 @@ class _Agents:
     sdc: int
 
 
-def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, states: np.ndarray) -> _Agents:
-    """Place and simulate the agents of one scene."""
+@dataclass
+class _Placed:
+    """One scene's agents before simulation: movers (routes, model parameters ``p``), statics."""
+
+    routes: _Routes
+    p: dict[str, np.ndarray]
+    states: np.ndarray  # (L, T) signal codes
+    mover_type: list[str]
+    mover_width: np.ndarray
+    mover_height: np.ndarray
+    static_type: list[str]
+    static_xy: np.ndarray  # (S, 2)
+    static_heading: np.ndarray  # (S,)
+    static_sizes: np.ndarray  # (S, 3)
+
+
+def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, states: np.ndarray) -> _Placed:
+    """Place the agents of one scene: movers on lanes and walkways (with routes), parked cars, objects."""
     num_steps, dt = cfg.num_steps, cfg.dt
     total = int(rng.integers(cfg.num_agents[0], cfg.num_agents[1] + 1))
     counts = {
@@ -1556,10 +1574,6 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
         safe = np.sqrt(p["v0"][lead] ** 2 + 2.0 * p["b_comf"] * np.maximum(gap, 0.0))
         p["v0"] = np.where(has_leader, np.minimum(p["v0"], safe), p["v0"])
     routes = _build_routes(movers, p["a_lat"], p["b_comf"], horizon)
-    along, speed = _simulate(routes, p, states, cfg)
-    x, y, z_off, heading = _route_states(routes, along)
-    on_map = along <= routes.on_map[None, :]
-    on_map[:, 0] = True  # the sdc is always observed, on the map or not
 
     # Parked cars and static objects.
     statics_type, statics_pose = [], []
@@ -1581,27 +1595,79 @@ def _make_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, stat
         statics_type.append(object_type)
         statics_pose.append((point + rng.uniform(-1.0, 1.0, 2), float(rng.uniform(-np.pi, np.pi))))
     n_static = len(statics_type)
-    sizes = [_sizes(rng, t) for t in statics_type]
+    return _Placed(
+        routes=routes,
+        p=p,
+        states=states,
+        mover_type=[mv.object_type for mv in movers],
+        mover_width=np.array([mv.width for mv in movers]),
+        mover_height=np.array([mv.height for mv in movers]),
+        static_type=statics_type,
+        static_xy=np.array([pose[0] for pose in statics_pose]).reshape(n_static, 2),
+        static_heading=np.array([pose[1] for pose in statics_pose], dtype=float),
+        static_sizes=np.array([_sizes(rng, t) for t in statics_type]).reshape(n_static, 3),
+    )
+
+
+def _finish_agents(placed: _Placed, along: np.ndarray, speed: np.ndarray, num_steps: int) -> _Agents:
+    """Agent arrays of one scene from its placement and the simulated distance/speed (T, M)."""
+    routes, p = placed.routes, placed.p
+    x, y, z_off, heading = _route_states(routes, along)
+    on_map = along <= routes.on_map[None, :]
+    on_map[:, 0] = True  # the sdc is always observed, on the map or not
+    n_static = len(placed.static_type)
 
     def stack(moving_part: np.ndarray, static_values: np.ndarray) -> np.ndarray:
         return np.concatenate([moving_part.T, np.repeat(static_values[:, None], num_steps, axis=1)], axis=0)
 
-    static_xy = np.array([pose[0] for pose in statics_pose]).reshape(n_static, 2)
-    static_heading = np.array([pose[1] for pose in statics_pose], dtype=float)
     return _Agents(
-        object_type=[mv.object_type for mv in movers] + statics_type,
-        length=np.concatenate([p["length"], [s[0] for s in sizes]]),
-        width=np.array([mv.width for mv in movers] + [s[1] for s in sizes]),
-        height=np.array([mv.height for mv in movers] + [s[2] for s in sizes]),
-        x=stack(x, static_xy[:, 0]),
-        y=stack(y, static_xy[:, 1]),
+        object_type=placed.mover_type + placed.static_type,
+        length=np.concatenate([p["length"], placed.static_sizes[:, 0]]),
+        width=np.concatenate([placed.mover_width, placed.static_sizes[:, 1]]),
+        height=np.concatenate([placed.mover_height, placed.static_sizes[:, 2]]),
+        x=stack(x, placed.static_xy[:, 0]),
+        y=stack(y, placed.static_xy[:, 1]),
         z_offset=stack(z_off, np.zeros(n_static)),
-        heading=stack(heading, static_heading),
+        heading=stack(heading, placed.static_heading),
         speed=stack(speed, np.zeros(n_static)),
         valid=np.concatenate([on_map.T, np.ones((n_static, num_steps), dtype=bool)], axis=0),
         moving=np.concatenate([~p["standing"], np.zeros(n_static, dtype=bool)]),
         sdc=0,
     )
+
+
+def _simulate_scenes(placed: list[_Placed], cfg: SceneConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Simulate the movers of several scenes in one driver-model loop; (along, speed) (T, M) per scene.
+
+    Scenes only share the loop, not interactions: every operation is elementwise or confined to one
+    scene's block, so a scene's result does not depend on which scenes it is simulated with.
+    """
+    sizes = np.array([len(pl.p["s0"]) for pl in placed])
+    mover_offset = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+    point_offset = np.concatenate(([0], np.cumsum([len(pl.routes.heading) for pl in placed])[:-1]))
+    row_offset = np.concatenate(([0], np.cumsum([len(pl.states) for pl in placed])[:-1]))
+    routes = _Routes(
+        points=np.concatenate([pl.routes.points for pl in placed]),
+        heading=np.concatenate([pl.routes.heading for pl in placed]),
+        speed_cap=np.concatenate([pl.routes.speed_cap for pl in placed]),
+        first=np.concatenate([pl.routes.first + off for pl, off in zip(placed, point_offset)]),
+        count=np.concatenate([pl.routes.count for pl in placed]),
+        step=np.concatenate([pl.routes.step for pl in placed]),
+        on_map=np.concatenate([pl.routes.on_map for pl in placed]),
+    )
+    p = {key: np.concatenate([pl.p[key] for pl in placed]) for key in placed[0].p}
+    p["leader"] = np.concatenate(
+        [np.where(pl.p["leader"] >= 0, pl.p["leader"] + off, -1) for pl, off in zip(placed, mover_offset)]
+    )
+    p["stop_row"] = np.concatenate([pl.p["stop_row"] + off for pl, off in zip(placed, row_offset)])
+    states = (
+        np.concatenate([pl.states for pl in placed])
+        if row_offset[-1] + len(placed[-1].states)
+        else placed[0].states
+    )
+    p["stop_row"] = np.minimum(p["stop_row"], max(len(states) - 1, 0))  # rows of movers without lights
+    along, speed = _simulate(routes, p, states, cfg, sizes)
+    return [(along[:, a : a + n], speed[:, a : a + n]) for a, n in zip(mover_offset, sizes)]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1681,12 +1747,34 @@ def _imperfections(
     return out
 
 
-def _scene(seed: int, index: int, cfg: SceneConfig) -> _Scene:
+def _scene_start(seed: int, index: int, cfg: SceneConfig) -> tuple[_Network, _Placed]:
+    """Road network, signals and agent placement of scene ``index``."""
     net = _build_network(_rng(seed, index, "map"), cfg)
     _emit_lanes(net, cfg.map_spacing_m, cfg.max_lane_length_m)
     net.signal_lanes = [i for i, lane in enumerate(net.lanes) if lane.signal is not None]
     states = _signal_states(net, _rng(seed, index, "signals"), cfg)
-    agents = _make_agents(net, _rng(seed, index, "agents"), cfg, states)
+    return net, _place_agents(net, _rng(seed, index, "agents"), cfg, states)
+
+
+def _scene(seed: int, index: int, cfg: SceneConfig) -> _Scene:
+    """Scene ``index`` alone (``generate_scenes`` simulates several scenes together, same result)."""
+    net, placed = _scene_start(seed, index, cfg)
+    ((along, speed),) = _simulate_scenes([placed], cfg)
+    return _scene_finish(seed, index, cfg, net, placed, along, speed)
+
+
+def _scene_finish(
+    seed: int,
+    index: int,
+    cfg: SceneConfig,
+    net: _Network,
+    placed: _Placed,
+    along: np.ndarray,
+    speed: np.ndarray,
+) -> _Scene:
+    """Labels, imperfections, world pose and map assembly of a simulated scene."""
+    agents = _finish_agents(placed, along, speed, cfg.num_steps)
+    states = placed.states
     rng = _rng(seed, index, "labels")
     num_tracks, num_steps = agents.valid.shape
     types = np.array(agents.object_type)
@@ -2023,7 +2111,13 @@ def generate_scenes(
     }
     if overrides:
         cfg = dataclasses.replace(cfg, **overrides)
-    scenes = [_scene(seed, index, cfg) for index in range(start_index, start_index + num_scenes)]
+    indices = range(start_index, start_index + num_scenes)
+    started = [_scene_start(seed, index, cfg) for index in indices]
+    motions = _simulate_scenes([placed for _, placed in started], cfg)
+    scenes = [
+        _scene_finish(seed, index, cfg, net, placed, along, speed)
+        for index, (net, placed), (along, speed) in zip(indices, started, motions)
+    ]
     if not scenes:
         return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map", "signals")}
     return _tables(scenes, cfg)
