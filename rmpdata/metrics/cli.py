@@ -44,6 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--batch-scenarios", type=int, default=1024, help="scenarios scored at once (memory bound)"
     )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_eval)
 
     e = subparsers.add_parser(
@@ -98,7 +99,11 @@ def _eval(args: argparse.Namespace) -> int:
         args.dataset,
         args.metric,
         waymo_config=config,
-        options=EvaluationOptions(batch_scenarios=args.batch_scenarios, allow_missing_scenarios=args.subset),
+        options=EvaluationOptions(
+            batch_scenarios=args.batch_scenarios,
+            allow_missing_scenarios=args.subset,
+            progress=False if args.quiet else None,
+        ),
     )
     print(format_result(result))
     if args.output:

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 import pyarrow as pa
+from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, open_dataset, scenario_row_slices
 from rmpdata.errors import InputError
@@ -52,6 +53,7 @@ from rmpdata.metrics.waymo import (
     score_samples,
     subsample_10hz,
 )
+from rmpdata.stage import show_progress
 
 METRICS = ("waymo", "waymo-interactive", "av2", "av2-multi", "av1")
 TARGET_COLUMN = {
@@ -70,10 +72,12 @@ class EvaluationOptions:
     Attributes:
         batch_scenarios: scenarios scored at once (memory bound).
         allow_missing_scenarios: score only the scenarios that have predictions.
+        progress: tqdm bar over scenarios (``None``: only on a terminal).
     """
 
     batch_scenarios: int = 1024
     allow_missing_scenarios: bool = False
+    progress: bool | None = None
 
 
 def _as_predictions(predictions: PredictionSet | Path | str | pa.Table | pl.DataFrame) -> PredictionSet:
@@ -206,19 +210,22 @@ def check_coverage(
 
 
 def _iter_batches(
-    dataset: Dataset, columns: list[str], batch_scenarios: int
+    dataset: Dataset, columns: list[str], batch_scenarios: int, progress: bool | None = None
 ) -> Iterator[dict[str, pa.Table]]:
     """Batches of ``scenarios`` + ``agents`` (only ``columns``), one part at a time."""
-    for part in dataset.parts:
-        tables = dataset.read_part(part, ["scenarios", "agents"], columns={"agents": columns})
-        ids = tables["scenarios"].column("scenario_id").to_pylist()
-        offsets = scenario_row_slices(tables["agents"], ids)
-        for start in range(0, len(ids), batch_scenarios):
-            stop = min(start + batch_scenarios, len(ids))
-            yield {
-                "scenarios": tables["scenarios"].slice(start, stop - start),
-                "agents": tables["agents"].slice(offsets[start], offsets[stop] - offsets[start]),
-            }
+    bar = tqdm(total=dataset.num_scenarios, unit="scenario", desc="eval", disable=not show_progress(progress))
+    with bar:
+        for part in dataset.parts:
+            tables = dataset.read_part(part, ["scenarios", "agents"], columns={"agents": columns})
+            ids = tables["scenarios"].column("scenario_id").to_pylist()
+            offsets = scenario_row_slices(tables["agents"], ids)
+            for start in range(0, len(ids), batch_scenarios):
+                stop = min(start + batch_scenarios, len(ids))
+                yield {
+                    "scenarios": tables["scenarios"].slice(start, stop - start),
+                    "agents": tables["agents"].slice(offsets[start], offsets[stop] - offsets[start]),
+                }
+                bar.update(stop - start)
 
 
 def _join_rows(target_keys: pl.DataFrame, pred_keys: pl.DataFrame) -> pl.DataFrame:
@@ -260,7 +267,7 @@ def evaluate(
     scored_ids = set(scored["scenario_id"].to_list())
     if metric.startswith("waymo"):
         accumulator = WaymoAccumulator(waymo_config)
-        for batch in _iter_batches(ds, columns, options.batch_scenarios):
+        for batch in _iter_batches(ds, columns, options.batch_scenarios, options.progress):
             gt, target_keys = waymo_ground_truth(
                 batch["scenarios"], batch["agents"], waymo_config, target_column=target_column
             )
@@ -288,7 +295,7 @@ def evaluate(
         multi = metric == "av2-multi"
         acc = ArgoverseAccumulator(argoverse_config, multi_agent=multi)
         horizon = argoverse_config.horizon
-        for batch in _iter_batches(ds, columns, options.batch_scenarios):
+        for batch in _iter_batches(ds, columns, options.batch_scenarios, options.progress):
             fut = future_ground_truth(
                 batch["scenarios"], batch["agents"], horizon, target_column=target_column, metric=metric
             )
