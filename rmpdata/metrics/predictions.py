@@ -149,14 +149,15 @@ def write_predictions(table: pa.Table | PredictionSet, path: Path | str) -> None
 
 
 def _first_row_error(reason: str, source: str, frame: pl.DataFrame, mask: np.ndarray) -> InputError:
-    row = int(np.flatnonzero(mask)[0])
+    """An error naming the first offending row (its index in the input table), scenario and track."""
+    i = int(np.flatnonzero(mask)[0])
     count = int(mask.sum())
     more = f" ({count} rows in all)" if count > 1 else ""
     return InputError(
-        f"track {frame['track_id'][row]!r}: {reason}{more}",
+        f"track {frame['track_id'][i]!r}: {reason}{more}",
         file=source,
-        scenario_id=str(frame["scenario_id"][row]),
-        row=row,
+        scenario_id=str(frame["scenario_id"][i]),
+        row=int(frame["row"][i]),
     )
 
 

@@ -534,3 +534,15 @@ def test_cli_export_submission(waymo_case, av2_case, tmp_path, capsys):
         "predicted_trajectory_x",
         "predicted_trajectory_y",
     ]
+
+
+def test_errors_name_the_row_of_the_input_table():
+    table = base_table(3)  # rows: s0 modes 0-2, s1 modes 0-2, s2 modes 0-2
+    modes = table.column("mode").to_pylist()
+    modes[7] = modes[6]  # s2: mode 0 twice (rows 6 and 7)
+    reordered = table.set_column(2, "mode", pa.array(modes, pa.int32())).take(
+        pa.array([8, 7, 6, 0, 1, 2, 3, 4, 5])
+    )
+    with pytest.raises(InputError, match="same mode appears twice") as info:
+        read_predictions(reordered)
+    assert info.value.scenario_id == "s2" and info.value.row in (1, 2)
