@@ -532,6 +532,8 @@ def iter_dataset_completeness(
         ``(part, agents, scenarios)``: the part name, its :data:`AGENT_COMPLETENESS_SCHEMA` frame and its
         :data:`SCENARIO_COMPLETENESS_SCHEMA` frame.
     """
+    if not dataset.parts:  # an empty dataset (e.g. converted from inputs without scenarios) has no agents
+        return
     check_columns(dataset)
     history = max_history_steps(dataset.lazy("scenarios"), where=str(dataset.path))
     label = label or dataset.path.name

@@ -53,6 +53,17 @@ def _save(figure: Any, path: Path) -> Path:
     return path
 
 
+def _nothing(axis: Any, rows: pl.DataFrame, count: str, title: str) -> bool:
+    """Label an empty panel "no agents" (a dataset without agents) and say so."""
+    if rows.height and int(rows[count].sum()) > 0:
+        return False
+    axis.set_title(title, fontsize=10)
+    axis.text(0.5, 0.5, "no agents", ha="center", va="center", transform=axis.transAxes)
+    axis.set_xticks([])
+    axis.set_yticks([])
+    return True
+
+
 def _integer_ticks(axis: Any) -> None:
     from matplotlib.ticker import MaxNLocator
 
@@ -98,6 +109,8 @@ def plot_observed_fraction_by_selection(
     figure, axes = _figure(len(datasets))
     for axis, label in zip(axes, datasets):
         rows = histogram.filter(pl.col("dataset") == label)
+        if _nothing(axis, rows, "agents", (titles or {}).get(label, label)):
+            continue
         bins = rows.select("bin", "bin_label").unique().sort("bin")
         series = _selection_series(rows, "bin", bins["bin"].to_list(), "share", "agents")
         _bars(axis, list(range(bins.height)), series)
@@ -160,6 +173,8 @@ def plot_first_observed_by_selection(
     figure, axes = _figure(len(datasets))
     for axis, label in zip(axes, datasets):
         rows = first.filter(pl.col("dataset") == label)
+        if _nothing(axis, rows, "agents", (titles or {}).get(label, label)):
+            continue
         keys, tick_labels = _first_step_keys(rows)
         series = _selection_series(rows, "first_observed_step", keys, "share", "agents")
         positions = list(range(len(keys)))

@@ -193,3 +193,18 @@ def test_cli(inputs: dict[str, Path], tmp_path: Path, capsys) -> None:
     code = main(["stats", str(tmp_path / "missing"), "-o", str(tmp_path / "x"), "--quiet"])
     assert code != 0
     assert "not a dataset directory" in capsys.readouterr().err
+
+
+def test_empty_dataset_and_no_selected_agents(tmp_path: Path) -> None:
+    empty = tmp_path / "empty"
+    DatasetWriter(empty, source="synthetic", stage="handmade", config={}).finalize()
+    unselected = write_hand_dataset(
+        tmp_path / "unselected", [[HandScene("u", 2, [Track("1101"), Track("0000")])]]
+    )
+    summary = make_report([empty, unselected], tmp_path / "r", config=ReportConfig(progress=False))
+    figures = {d.label: d for d in summary.datasets}
+    assert (figures["empty"].scenarios, figures["empty"].agents) == (0, 0)
+    assert figures["unselected"].selected_complete_share is None
+    assert figures["unselected"].other_complete_share == 0.0
+    assert set(summary.plots) == {"observed_fraction", "gap_lengths", "first_observed_step"}
+    assert "empty: 0 scenarios, 0 agents" in summary.describe()
