@@ -4,7 +4,7 @@ A scene is a small road network and the agents that use it:
 
 - a signalised main junction (four arms, or three for a T) whose arms run straight and then curve, with
   one to three lanes per direction, optional medians, bike lanes and dedicated left-turn lanes, crosswalks
-  on every arm and traffic lights with protected-left / through / yellow / all-red phases;
+  on every arm and split-phase traffic lights (green / arrow, yellow, all-red per arm in turn);
 - a stop-controlled side street joining one arm at a T junction (stop sign, speed bump);
 - sometimes an elevated freeway passing over the scene;
 - every map kind of :data:`rmpdata.schema.POLYLINE_TYPES`: lane centres (WOMD lane types, speed limits,
@@ -378,7 +378,7 @@ class _Network:
     #: Signalised node: list of groups, each a list of arm indices; and the per-lane signal plans.
     signal_groups: dict[int, list[list[int]]] = field(default_factory=dict)
     signal_lanes: list[int] = field(default_factory=list)
-    pockets: dict[int, bool] = field(default_factory=dict)
+    sidewalks: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
 
 
 def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road], dict[int, np.ndarray]]:
@@ -614,7 +614,7 @@ def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
     road_lanes = [_road_lanes(net, r, spacing) for r in range(len(roads))]
 
     # Junction arms: (road, at_start) with the outward direction and the lanes arriving / leaving.
-    for node, centre in centres.items():
+    for node in centres:
         arms = []
         for r, road in enumerate(roads):
             for at_start, node_here in ((True, road.start_node), (False, road.end_node)):
@@ -645,7 +645,7 @@ def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
                     )
                 )
         arms.sort(key=lambda a: a["angle"])
-        _connect_junction(net, node, centre, arms, rng, spacing)
+        _connect_junction(net, node, arms, spacing)
         _junction_features(net, node, arms, rng, spacing, cfg.drivable_area_spacing_m)
     connectors = [lane for lane in net.lanes if lane.is_intersection]
     if connectors:
@@ -672,9 +672,7 @@ def _turn(arm_in: dict, arm_out: dict) -> str | None:
     return "left" if delta > 0 else "right"
 
 
-def _connect_junction(
-    net: _Network, node: int, centre: np.ndarray, arms: list[dict], rng: np.random.Generator, spacing: float
-) -> None:
+def _connect_junction(net: _Network, node: int, arms: list[dict], spacing: float) -> None:
     """Connector lanes through a junction (and, at node 0, their signal groups)."""
     if node == 0:
         # Split phasing: each arm has its own green, so movements through the box never cross.
@@ -820,8 +818,8 @@ def _walkway_across(
     spacing: float,
 ) -> np.ndarray:
     """A pedestrian path: along one sidewalk toward the junction, across the crosswalk, away on the other."""
-    walk_left = _sidewalk(road, 1)
-    walk_right = _sidewalk(road, -1)
+    walk_left = _sidewalk(net, road, 1)
+    walk_right = _sidewalk(net, road, -1)
     if not at_start:
         walk_left, walk_right = walk_right[::-1], walk_left[::-1]
     # Sidewalks run away from the junction here; "left" is the counter-clockwise side (+n_u).
@@ -838,9 +836,13 @@ def _walkway_across(
     return _resample(smooth, spacing)
 
 
-def _sidewalk(road: _Road, side: int) -> np.ndarray:
-    """The sidewalk centre line (N, 2) along ``road`` on its left (+1) or right (-1), 3.5 m past the edge."""
-    return _resample(_offset(road.ref, side * (road.half_width(side) + 3.5)), 0.5)
+def _sidewalk(net: _Network, road: _Road, side: int) -> np.ndarray:
+    """The sidewalk centre line (N, 2) along ``road`` on its left (+1) or right (-1), 3.5 m past the edge
+    (computed once per road and side)."""
+    key = (id(road), side)
+    if key not in net.sidewalks:
+        net.sidewalks[key] = _resample(_offset(road.ref, side * (road.half_width(side) + 3.5)), 0.5)
+    return net.sidewalks[key]
 
 
 def _resample_polygon(vertices: np.ndarray, spacing: float) -> np.ndarray:
@@ -863,7 +865,7 @@ def _side_features(net: _Network, rng: np.random.Generator, area_spacing: float)
         s_ref = _arc_length(road.ref)
         if road.sidewalks:
             for side in (1, -1):
-                walk = _sidewalk(road, side)
+                walk = _sidewalk(net, road, side)
                 net.walkways.append(walk)
                 net.walkways.append(walk[::-1].copy())
         if road.parking:
