@@ -330,7 +330,7 @@ class _Lane:
     z_offset: float = 0.0
     is_bike: bool = False
     successors: list[int] = field(default_factory=list)
-    #: Node this lane arrives at (None for lanes that leave the map), and the lane's arm index there.
+    #: Junction node this lane arrives at (None for lanes that leave the map or cross a junction).
     end_node: int | None = None
     #: For connectors: (node, signal group, movement) where movement is "left_pocket", "left", "through".
     signal: tuple[int, int, str] | None = None
@@ -656,6 +656,7 @@ def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
         )
         for lane, points in zip(connectors, _split(flat, counts)):
             lane.points = points
+            lane.__dict__.pop("length", None)  # drop a cached length of the raw curve
 
     _side_features(net, rng, cfg.drivable_area_spacing_m)
     return net

@@ -171,6 +171,14 @@ def test_kinematics_plausible(grid: dict[str, np.ndarray]) -> None:
     vehicles = types == "vehicle"
     assert (speed[vehicles][valid[vehicles]] > 5).mean() > 0.2
     assert (accel[vehicles][both[vehicles]] < -1.0).any() and (accel[vehicles][both[vehicles]] > 1.0).any()
+    # Vehicles do not drive into each other (pairs at the same height, e.g. not under the overpass).
+    for sid in np.unique(grid["scenario_id"]):
+        rows = np.flatnonzero((grid["scenario_id"] == sid) & np.isin(types, ["vehicle", "bus"]))
+        x, y, z = grid["x"][rows], grid["y"][rows], grid["z"][rows]
+        close = np.hypot(x[:, None] - x[None], y[:, None] - y[None]) < 1.5
+        close &= np.abs(z[:, None] - z[None]) < 3.0
+        close[np.arange(len(rows)), np.arange(len(rows))] = False
+        assert not close.any(), sid
     # Realistic sizes.
     length = np.nanmax(grid["length"], axis=1)
     assert ((length[vehicles] > 3.5) & (length[vehicles] < 6.5)).all()
