@@ -92,7 +92,6 @@ _LANE_WIRES = {1: _F64, 2: _V, 3: _V, 8: _L, 9: (0, 2), 10: (0, 2), 11: _L, 12: 
 _LINE_WIRES = {1: _V, 2: _L}
 _STOP_WIRES = {1: (WIRE_VARINT, WIRE_LEN), 2: _L}
 _POLYGON_WIRES = {1: _L}
-_SIGNAL_WIRES = {1: _V, 2: _V, 3: _L}
 _REQUIRED_WIRES = {1: _V, 2: _V}
 
 

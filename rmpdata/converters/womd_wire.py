@@ -132,10 +132,16 @@ class Fields:
         count = self.count[index]
         if index.size == 0 or (count == 1).all():
             return self.msg[index], self.start[index], self.length[index]
-        owner = np.repeat(index, count)
+        keep = count > 0
+        index, count = index[keep], count[keep]
+        # Starts by a cumulative sum: +stride inside a run, a jump to the next run's first start.
         first = np.cumsum(count) - count
-        step = np.arange(owner.size, dtype=np.int64) - np.repeat(first, count)
-        return self.msg[owner], self.start[owner] + step * self.stride[owner], self.length[owner]
+        steps = np.repeat(self.stride[index], count)
+        run_start = self.start[index]
+        jump = run_start.copy()
+        jump[1:] -= run_start[:-1] + (count[:-1] - 1) * self.stride[index[:-1]]
+        steps[first] = jump
+        return np.repeat(self.msg[index], count), np.cumsum(steps), np.repeat(self.length[index], count)
 
     def check_wire(self, expected: dict[int, tuple[int, ...]]) -> None:
         """Mark messages bad where a known field number carries an unexpected wire type."""
@@ -702,7 +708,6 @@ def encode_repeated(
     Returns ``(bytes, offsets (M+1,))``: entry i is ``bytes[offsets[i]:offsets[i+1]]`` (tag, length,
     payload), so the entries of consecutive messages can be merged into their parent in one call.
     """
-    count = fields[0][2].size if fields else 0
     sizes = {"double": 9, "float": 5, "bool": 2}
     present = (
         np.stack([np.asarray(p, dtype=bool) for _, _, _, p in fields], axis=1)
@@ -733,5 +738,4 @@ def encode_repeated(
             out[at] = (number << 3) | WIRE_VARINT
             raw = np.asarray(values, dtype=bool)[rows].astype(np.uint8).reshape(-1, 1)
         out[(at + 1)[:, None] + np.arange(raw.shape[1])] = raw
-    del count
     return out.tobytes(), offsets
