@@ -95,6 +95,28 @@ _POLYGON_WIRES = {1: _L}
 _REQUIRED_WIRES = {1: _V, 2: _V}
 
 
+def _body_wire_table() -> np.ndarray:
+    """allowed[kind, field number, wire type] for the bodies of map features (unknown numbers: any)."""
+    allowed = np.ones((max(FEATURE_KINDS) + 1, 16, 8), dtype=bool)
+    for kind, wires in (
+        (LANE, _LANE_WIRES),
+        (ROAD_LINE, _LINE_WIRES),
+        (ROAD_EDGE, _LINE_WIRES),
+        (STOP_SIGN, _STOP_WIRES),
+        (CROSSWALK, _POLYGON_WIRES),
+        (SPEED_BUMP, _POLYGON_WIRES),
+        (DRIVEWAY, _POLYGON_WIRES),
+    ):
+        for number, ok in wires.items():
+            allowed[kind, number] = False
+            allowed[kind, number, list(ok)] = True
+    allowed[:, 15] = True  # numbers >= 15 are clipped to 15: none is known
+    return allowed
+
+
+_BODY_WIRES = _body_wire_table()
+
+
 def _int64(values: np.ndarray) -> np.ndarray:
     return values.view(np.int64)
 
@@ -333,18 +355,11 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
     body_kind = feature_kind[body_feature]
     bodies = walk(buf, b_start, b_end)
     body_scen = feat_scen[body_feature]
-    for kind, wires in (
-        (LANE, _LANE_WIRES),
-        (ROAD_LINE, _LINE_WIRES),
-        (ROAD_EDGE, _LINE_WIRES),
-        (STOP_SIGN, _STOP_WIRES),
-        (CROSSWALK, _POLYGON_WIRES),
-        (SPEED_BUMP, _POLYGON_WIRES),
-        (DRIVEWAY, _POLYGON_WIRES),
-    ):
-        of_kind = body_kind[bodies.msg] == kind
-        for n, allowed in wires.items():
-            wrong = of_kind & (bodies.num == n) & ~np.isin(bodies.wire, allowed)
+    # Wire types allowed per (feature kind, field number): one lookup for all body fields.
+    if bodies.num.size:
+        entry_kind = body_kind[bodies.msg]
+        wrong = ~_BODY_WIRES[entry_kind, np.minimum(bodies.num, _BODY_WIRES.shape[1] - 1), bodies.wire]
+        if wrong.any():
             bodies.mark(bodies.msg[wrong], 5)
     stop_bodies = np.flatnonzero(body_kind == STOP_SIGN)
     stop_fields = _subset(bodies, stop_bodies)

@@ -550,3 +550,13 @@ def test_empty_file_gives_zero_scenarios_and_a_warning(tmp_path, caplog):
     assert "no records" in caplog.text and result.extra["warnings"]
     for name, table in result.tables.items():
         assert table.schema.equals(schema.schema_for(name), check_metadata=False)
+
+
+def test_known_field_with_wrong_wire_type_is_an_error(tmp_path):
+    base = _tiny_scenario().SerializeToString()
+    lane_body = _field(8, 0, b"\x01")  # LaneCenter.polyline must be a message, not a varint
+    feature = _field(1, 0, _varint(555)) + _field(3, 2, _varint(len(lane_body)) + lane_body)
+    data = base + _field(8, 2, _varint(len(feature)) + feature)
+    with pytest.raises(InputError, match="wrong wire type") as info:
+        _convert_bytes(tmp_path, [data])
+    assert info.value.record == 0 and info.value.scenario_id == "00000000000000ab"
