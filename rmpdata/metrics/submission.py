@@ -253,14 +253,68 @@ def waymo_submission(
 def write_waymo_submission(
     predictions: PredictionSet | Path | str | pa.Table, path: Path | str, **fields: object
 ) -> int:
-    """Serialize :func:`waymo_submission` to ``path`` (atomically); returns the number of bytes."""
-    data = waymo_submission(predictions, **fields).SerializeToString()  # type: ignore[arg-type]
+    """Serialize :func:`waymo_submission` to ``path`` (atomically); returns the number of bytes.
+
+    Motion-prediction submissions are encoded with :func:`encode_motion_predictions` (vectorised,
+    byte-identical to the message classes' serialization); interaction ones via the message classes.
+    """
+    if fields.get("interactive"):
+        data = waymo_submission(predictions, **fields).SerializeToString()  # type: ignore[arg-type]
+    else:
+        data = _fast_motion_submission(_load(predictions), fields)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_bytes(data)
     tmp.replace(path)
     return len(data)
+
+
+def _fast_motion_submission(preds: PredictionSet, fields: dict[str, object]) -> bytes:
+    fields = dict(fields)
+    config = fields.pop("config", None) or WaymoMetricsConfig()
+    assert isinstance(config, WaymoMetricsConfig)
+    fields.pop("interactive", None)
+    # The header fields (2..13) through the message class; scenarios (field 1) encoded in bulk.
+    for name in ("authors", "public_model_names"):
+        if name in fields:
+            fields[name] = list(fields[name])  # type: ignore[call-overload]
+    # waymo_submission sets every header field explicitly (proto2 presence), so the same defaults here.
+    values: dict[str, object] = {
+        "affiliation": "",
+        "description": "",
+        "method_link": "",
+        "uses_lidar_data": False,
+        "uses_camera_data": False,
+        "uses_public_model_pretraining": False,
+        "num_model_parameters": "",
+        **fields,
+    }
+    header = MotionChallengeSubmission(
+        submission_type=SUBMISSION_TYPES["MOTION_PREDICTION"], **values
+    ).SerializeToString()
+    xy = preds.xy
+    if xy.shape[2] == config.track_future_samples:
+        xy = subsample_10hz(xy, config)
+    elif xy.shape[2] != config.num_prediction_points:
+        raise InputError(
+            f"Waymo submissions need {config.num_prediction_points} points (or {config.track_future_samples} "
+            f"at 10 Hz), got {xy.shape[2]}",
+            file=preds.source,
+        )
+    k = min(config.max_predictions, xy.shape[1])
+    confidence = (
+        np.nan_to_num(preds.probability) if preds.has_probability else np.zeros(preds.mode_valid.shape)
+    )
+    body = encode_motion_predictions(
+        preds.scenario_id,
+        _object_ids(preds),
+        np.nan_to_num(xy[:, :k, :, 0]).astype(np.float32),
+        np.nan_to_num(xy[:, :k, :, 1]).astype(np.float32),
+        confidence[:, :k].astype(np.float32),
+        np.minimum(preds.num_modes, k),
+    )
+    return body + header
 
 
 def read_waymo_submission(path: Path | str) -> pa.Table:
@@ -372,3 +426,138 @@ __all__ = [
     "write_av2_submission",
     "write_waymo_submission",
 ]
+
+
+# --- vectorised wire encoding of motion-prediction submissions ---------------------------------------
+
+
+def _varint_matrix(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Protobuf varints of ``values`` (int64; negative int32 as 10-byte two's complement).
+
+    Returns:
+        (N, 10) uint8 bytes (left-aligned) and (N,) lengths.
+    """
+    v = np.asarray(values, dtype=np.int64).astype(np.uint64)  # two's complement for negatives
+    out = np.zeros((v.size, 10), dtype=np.uint8)
+    length = np.ones(v.size, dtype=np.int64)
+    rest = v.copy()
+    for i in range(10):  # one pass per byte position (10 at most), not per value
+        byte = (rest & np.uint64(0x7F)).astype(np.uint8)
+        rest = rest >> np.uint64(7)
+        more = rest > 0
+        out[:, i] = byte | (more.astype(np.uint8) << 7)
+        length += more
+    return out, length
+
+
+def _ragged(pieces: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenate, record by record, byte pieces given as ((N, W) uint8, (N,) lengths).
+
+    Returns the flat bytes of all records in order and the (N,) record lengths.
+    """
+    matrix = np.concatenate([p[0] for p in pieces], axis=1)
+    widths = [p[0].shape[1] for p in pieces]
+    mask = np.concatenate([np.arange(w)[None, :] < p[1][:, None] for w, p in zip(widths, pieces)], axis=1)
+    return matrix[mask], mask.sum(axis=1)
+
+
+def _const(byte_values: list[int], n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.tile(np.array(byte_values, dtype=np.uint8), (n, 1)), np.full(n, len(byte_values))
+
+
+def encode_motion_predictions(
+    scenario_id: np.ndarray,
+    object_id: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    confidence: np.ndarray,
+    num_modes: np.ndarray,
+) -> bytes:
+    """The repeated ``scenario_predictions`` field (single predictions) of a submission, encoded at once.
+
+    Byte-identical to what the message classes serialize, without a Python loop per trajectory.
+
+    Args:
+        scenario_id: (A,) str, grouped (tracks of one scenario consecutive); object_id: (A,) int32;
+        xs, ys: (A, K, P) float32 points; confidence: (A, K) float32; num_modes: (A,) modes written
+        (the first ``num_modes[a]`` of each track).
+    """
+    num_tracks, k, p = xs.shape
+    # ScoredTrajectory {1: Trajectory {2: packed x, 3: packed y}, 2: confidence}, fixed size per mode.
+    packed_len = 4 * p
+    vl_packed, vl_packed_len = _varint_matrix(np.array([packed_len]))
+    packed_head = vl_packed[0, : vl_packed_len[0]].tolist()
+    trajectory_len = 2 * (1 + len(packed_head) + packed_len)
+    vl_traj, vl_traj_len = _varint_matrix(np.array([trajectory_len]))
+    scored_len = 1 + int(vl_traj_len[0]) + trajectory_len + 5
+    vl_scored, vl_scored_len = _varint_matrix(np.array([scored_len]))
+    entry_head = (
+        [0x12] + vl_scored[0, : vl_scored_len[0]].tolist() + [0x0A] + vl_traj[0, : vl_traj_len[0]].tolist()
+    )
+    n = num_tracks * k
+    x_bytes = np.ascontiguousarray(xs.astype("<f4")).view(np.uint8).reshape(n, packed_len)
+    y_bytes = np.ascontiguousarray(ys.astype("<f4")).view(np.uint8).reshape(n, packed_len)
+    c_bytes = np.ascontiguousarray(confidence.astype("<f4")).view(np.uint8).reshape(n, 4)
+    mode_block = np.concatenate(
+        [
+            _const(entry_head + [0x12] + packed_head, n)[0],
+            x_bytes,
+            _const([0x1A] + packed_head, n)[0],
+            y_bytes,
+            _const([0x15], n)[0],
+            c_bytes,
+        ],
+        axis=1,
+    ).reshape(num_tracks, -1)  # (A, K * E)
+    entry_len = mode_block.shape[1] // k
+    # SingleObjectPrediction {1: object_id, 2: trajectories...} as a PredictionSet entry (field 1).
+    vid, vid_len = _varint_matrix(object_id)
+    body_len = 1 + vid_len + num_modes * entry_len
+    vbody, vbody_len = _varint_matrix(body_len)
+    objects, object_len = _ragged(
+        [
+            _const([0x0A], num_tracks),
+            (vbody, vbody_len),
+            _const([0x08], num_tracks),
+            (vid, vid_len),
+            (mode_block, num_modes * entry_len),
+        ]
+    )
+    # ChallengeScenarioPredictions {1: scenario_id, 2: PredictionSet}, as submission entries (field 1).
+    first = np.flatnonzero(np.concatenate(([True], scenario_id[1:] != scenario_id[:-1])))
+    num_scen = first.size
+    set_len = np.add.reduceat(object_len, first)
+    names = [str(s).encode() for s in scenario_id[first]]  # one per scenario
+    name_len = np.array([len(b) for b in names], dtype=np.int64)
+    name_matrix = np.zeros((num_scen, max(1, int(name_len.max()))), dtype=np.uint8)
+    flat_names = np.frombuffer(b"".join(names), dtype=np.uint8)
+    name_mask = np.arange(name_matrix.shape[1])[None, :] < name_len[:, None]
+    name_matrix[name_mask] = flat_names
+    vname, vname_len = _varint_matrix(name_len)
+    vset, vset_len = _varint_matrix(set_len)
+    scen_body_len = 1 + vname_len + name_len + 1 + vset_len + set_len
+    vscen, vscen_len = _varint_matrix(scen_body_len)
+    headers, header_len = _ragged(
+        [
+            _const([0x0A], num_scen),
+            (vscen, vscen_len),
+            _const([0x0A], num_scen),
+            (vname, vname_len),
+            (name_matrix, name_len),
+            _const([0x12], num_scen),
+            (vset, vset_len),
+        ]
+    )
+    # Interleave: scenario header, then its objects' bytes.
+    total = int(header_len.sum() + object_len.sum())
+    out = np.empty(total, dtype=np.uint8)
+    scen_size = header_len + set_len
+    scen_start = np.concatenate(([0], np.cumsum(scen_size)[:-1]))
+    header_dest = np.repeat(scen_start, header_len) + (
+        np.arange(header_len.sum()) - np.repeat(np.cumsum(header_len) - header_len, header_len)
+    )
+    out[header_dest] = headers
+    object_mask = np.ones(total, dtype=bool)
+    object_mask[header_dest] = False
+    out[object_mask] = objects
+    return out.tobytes()

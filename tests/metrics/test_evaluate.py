@@ -546,3 +546,33 @@ def test_errors_name_the_row_of_the_input_table():
     with pytest.raises(InputError, match="same mode appears twice") as info:
         read_predictions(reordered)
     assert info.value.scenario_id == "s2" and info.value.row in (1, 2)
+
+
+def test_bulk_encoded_submission_is_byte_identical_to_the_message_classes(waymo_case, tmp_path):
+    root = waymo_case[0]
+    fields = dict(
+        account_name="me@example.com",
+        unique_method_name="m",
+        authors=["A"],
+        affiliation="X",
+        num_model_parameters="1M",
+        uses_lidar_data=False,
+    )
+    write_waymo_submission(root / "pred.parquet", tmp_path / "fast.bin", **fields)
+    from rmpdata.metrics.submission import waymo_submission
+
+    assert (tmp_path / "fast.bin").read_bytes() == waymo_submission(
+        root / "pred.parquet", **fields
+    ).SerializeToString()
+    # negative and large object ids, fewer modes for some tracks, 10 Hz input
+    xy = np.random.default_rng(0).normal(size=(4, 7, 80, 2))
+    table = predictions_table(
+        ["a", "a", "bb", "c"], ["-5", "2147483647", "300", "0"], xy, np.ones((4, 7)) / 7
+    )
+    keep = np.ones(28, dtype=bool)
+    keep[7 * 2 + 3 :] = False  # track 2 keeps 3 modes, track 3 one
+    keep[7 * 3] = True
+    table = table.filter(pa.array(keep))
+    write_waymo_submission(table, tmp_path / "fast2.bin", account_name="a", unique_method_name="b")
+    expected = waymo_submission(table, account_name="a", unique_method_name="b").SerializeToString()
+    assert (tmp_path / "fast2.bin").read_bytes() == expected
