@@ -1349,8 +1349,10 @@ def _simulate(
         acc = np.where(paused_all[:, t], -np.minimum(b_comf, v / dt), acc)
         acc = np.clip(acc, -b_max, a_max)
         # Stop signs: stand a second at the line, then go once nobody is in or near the junction.
-        near = np.maximum(15.0, 4.0 * v)
-        busy = (s + half_length > zone_in - near) & (s - half_length < zone_out)
+        # Busy: a main-road mover inside the junction, or arriving within ~3 s (queued ones do not count).
+        front = s + half_length
+        arriving = (front < zone_in) & (zone_in - front < 3.0 * v + 2.0) & (v > 0.5)
+        busy = arriving | ((front >= zone_in) & (s - half_length < zone_out))
         busy_scene = np.repeat(np.logical_or.reduceat(busy, scene_start), scene_sizes)
         waited += sign & (np.abs(to_line) < 3.0) & (v[:, None] < 0.3)
         released |= (waited >= wait_steps) & ~busy_scene[:, None]
@@ -1478,7 +1480,20 @@ def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, sta
                 start = int(rng.integers(0, num_steps))
                 pause = (start, start + int(rng.integers(10, 40)))
             movers.append(
-                _Mover(object_type, pieces, stops, lane, s0, v0, length, width, height, pause=pause)
+                _Mover(
+                    object_type,
+                    pieces,
+                    stops,
+                    lane,
+                    s0,
+                    v0,
+                    length,
+                    width,
+                    height,
+                    pause=pause,
+                    priority_zone=zone,
+                    start_length=lane_length,
+                )
             )
             for key in params:
                 params[key].append(kin[key])
