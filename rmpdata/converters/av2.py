@@ -252,9 +252,9 @@ def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     """Convert the scenarios of one task (runs in a worker process); each table is built once per part."""
     opts = Av2Options.from_options(task.options)
     scenario_files = [Path(p) for p in task.inputs if p.endswith(".parquet")]
-    convert = partial(scenario_columns, split=opts.split, centerline_points=opts.centerline_points)
+    convert = partial(scenario_columns, split=opts.split)
     pieces, errors = convert_each(scenario_files, convert, skip_corrupt)
-    return PartOutput(tables=_tables(pieces), errors=errors)
+    return PartOutput(tables=_tables(pieces, opts.centerline_points), errors=errors)
 
 
 # ------------------------------------------------------------------------------------------ scenario
@@ -263,18 +263,16 @@ def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
 ScenarioColumns = tuple[dict[str, Any], dict[str, Any], dict[str, Any]]
 
 
-def _tables(pieces: Sequence[ScenarioColumns]) -> dict[str, pa.Table]:
+def _tables(pieces: Sequence[ScenarioColumns], centerline_points: int) -> dict[str, pa.Table]:
     """The part's ``scenarios``, ``agents`` and ``map`` tables from converted scenarios, in order."""
     if not pieces:
         return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map")}
     agents = concat_columns([p[1] for p in pieces])
     map_columns = concat_columns([p[2] for p in pieces])
-    counts = map_columns.pop("counts")
-    map_columns["offsets"] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     return {
         "scenarios": scenarios_table([p[0] for p in pieces]),
         "agents": agents_table(**agents),
-        "map": map_table(**map_columns),
+        "map": _assemble_map(map_columns, centerline_points),
     }
 
 
@@ -296,7 +294,7 @@ def read_scenario(
     Raises:
         InputError naming the file, row/column or map element, and the reason.
     """
-    return _tables([scenario_columns(path, map_path, split=split, centerline_points=centerline_points)])
+    return _tables([scenario_columns(path, map_path, split=split)], centerline_points)
 
 
 def scenario_columns(
@@ -304,9 +302,11 @@ def scenario_columns(
     map_path: Path | str | None = None,
     *,
     split: str | None = None,
-    centerline_points: int = geometry.DEFAULT_CENTERLINE_POINTS,
 ) -> ScenarioColumns:
-    """One scenario converted to columns (see :func:`read_scenario`), before table assembly."""
+    """One scenario converted to columns (see :func:`read_scenario`), before table assembly.
+
+    Lane centerlines are computed at assembly, for all scenarios of a part in one batch.
+    """
     path = Path(path)
     if map_path is None:
         map_path = map_path_for(path)
@@ -316,7 +316,7 @@ def scenario_columns(
                 file=str(path),
             )
     info, agents = _agent_columns(path)
-    map_columns = _map_columns(Path(map_path), info["scenario_id"], centerline_points)
+    map_columns = _map_columns(Path(map_path), info["scenario_id"])
     info["split"] = split if split is not None else infer_split(path)
     info["num_polylines"] = len(map_columns["polyline_ids"])
     return info, agents, map_columns
@@ -594,13 +594,53 @@ def read_map(
     Raises:
         InputError naming the file and the element (e.g. ``lane_segments['123'].left_lane_boundary``).
     """
-    path = Path(path)
-    columns = _map_columns(path, scenario_id, centerline_points)
-    counts = columns.pop("counts")
-    return map_table(**columns, offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64))
+    return _assemble_map(_map_columns(Path(path), scenario_id), centerline_points)
 
 
-def _map_columns(path: Path, scenario_id: str, centerline_points: int) -> dict[str, Any]:
+def _offsets(counts: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
+def _assemble_map(columns: dict[str, Any], centerline_points: int) -> pa.Table:
+    """The map table of one or more scenarios' map columns (concatenated in scenario order).
+
+    Computes every lane centerline of all of them in one batch and puts each scenario's centerlines
+    before its other polylines (the order the per-polyline lists already have).
+    """
+    center_pts, center_off = geometry.lane_centerlines(
+        columns["left_points"],
+        _offsets(columns["left_counts"]),
+        columns["right_points"],
+        _offsets(columns["right_counts"]),
+        centerline_points,
+    )
+    num_lanes = columns["num_lanes"]
+    rest_counts = columns["counts"]
+    scenarios = np.arange(num_lanes.size)
+    # Polylines per scenario: its lanes' centerlines, then everything else (lists are in that order).
+    rest_per_scenario = columns["num_polylines"] - num_lanes
+    lane_scenario = np.repeat(scenarios, num_lanes)
+    rest_scenario = np.repeat(scenarios, rest_per_scenario)
+    kind = np.concatenate([np.zeros(lane_scenario.size, np.int64), np.ones(rest_scenario.size, np.int64)])
+    order = np.lexsort((np.arange(kind.size), kind, np.concatenate([lane_scenario, rest_scenario])))
+    combined = np.concatenate([center_pts, columns["points"]])
+    starts = np.concatenate([center_off[:-1], _offsets(rest_counts)[:-1] + center_pts.shape[0]])
+    counts = np.concatenate([np.diff(center_off), rest_counts])
+    points = combined[geometry.ragged_rows(starts[order], counts[order])]
+    return map_table(
+        scenario_ids=columns["scenario_ids"],
+        polyline_ids=columns["polyline_ids"],
+        points=points,
+        offsets=_offsets(counts[order]),
+        polyline_type=columns["polyline_type"],
+        subtype=columns["subtype"],
+        is_intersection=columns["is_intersection"],
+        related_ids=columns["related_ids"],
+    )
+
+
+def _map_columns(path: Path, scenario_id: str) -> dict[str, Any]:
+    """One map's polylines as columns; lane centerlines are left to :func:`_assemble_map`."""
     data = _load_json(path)
     lanes = _elements(data, "lane_segments", path, required=True)
     crossings = _elements(data, "pedestrian_crossings", path, required=False)  # the API tolerates its absence
@@ -623,10 +663,6 @@ def _map_columns(path: Path, scenario_id: str, centerline_points: int) -> dict[s
         raise
     left_pts, left_off = _flatten(lefts, [f"{n}.left_lane_boundary" for n in lane_names], path)
     right_pts, right_off = _flatten(rights, [f"{n}.right_lane_boundary" for n in lane_names], path)
-    center_pts, center_off = geometry.lane_centerlines(
-        left_pts, left_off, right_pts, right_off, centerline_points
-    )
-
     # Boundaries interleaved per lane: left of lane 0, right of lane 0, left of lane 1, ...
     num_lanes = len(lanes)
     both_pts = np.concatenate([left_pts, right_pts])
@@ -657,12 +693,8 @@ def _map_columns(path: Path, scenario_id: str, centerline_points: int) -> dict[s
     )
     area_ids = [str(_field(a, "id", n, path)) for (_, a), n in zip(areas, area_names)]
 
-    pieces = [
-        (center_pts, center_off),
-        (boundary_pts, boundary_off),
-        (crossing_pts, crossing_off),
-        (area_pts, area_off),
-    ]
+    # Centerlines are computed for a whole part at once (see _assemble_map); these are the other polylines.
+    pieces = [(boundary_pts, boundary_off), (crossing_pts, crossing_off), (area_pts, area_off)]
     points = np.concatenate([p for p, _ in pieces]).reshape(-1, 3)
     counts = np.concatenate([np.diff(o) for _, o in pieces])
     boundary_ids = [f"{lane}_{side}" for lane in lane_ids for side in ("left", "right")]
@@ -674,6 +706,12 @@ def _map_columns(path: Path, scenario_id: str, centerline_points: int) -> dict[s
         polyline_ids=polyline_ids,
         points=points,
         counts=counts,
+        left_points=left_pts,
+        left_counts=np.diff(left_off),
+        right_points=right_pts,
+        right_counts=np.diff(right_off),
+        num_lanes=np.array([num_lanes]),
+        num_polylines=np.array([len(polyline_ids)]),
         polyline_type=["lane_center"] * num_lanes
         + ["lane_boundary"] * (2 * num_lanes)
         + ["crosswalk"] * num_crossings
