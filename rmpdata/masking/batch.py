@@ -169,9 +169,27 @@ def _bool_numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
     return column.to_numpy(zero_copy_only=False)
 
 
+def take_sorted(column: pa.ChunkedArray | pa.Array, rows: np.ndarray) -> pa.Array:
+    """``column`` at ascending ``rows``, taken chunk by chunk (``ChunkedArray.take`` first concatenates
+    every chunk, which for a string column costs more than the take)."""
+    if isinstance(column, pa.Array):
+        return column.take(pa.array(rows))
+    pieces = []
+    start = 0
+    for chunk in column.chunks:
+        stop = start + len(chunk)
+        lo, hi = np.searchsorted(rows, [start, stop])
+        if hi > lo:
+            pieces.append(chunk.take(pa.array(rows[lo:hi] - start)))
+        start = stop
+    if not pieces:
+        return pa.array([], type=column.type)
+    return pieces[0] if len(pieces) == 1 else pa.concat_arrays(pieces)
+
+
 def _first_rows(column: pa.ChunkedArray, num_tracks: int, num_steps: int) -> pa.Array:
     """The column's value on each track's first row."""
-    return column.take(pa.array(np.arange(num_tracks, dtype=np.int64) * num_steps)).combine_chunks()
+    return take_sorted(column, np.arange(num_tracks, dtype=np.int64) * num_steps)
 
 
 def track_batch(
@@ -272,15 +290,6 @@ def _numpy_dtype(kind: pa.DataType) -> np.dtype:
     return np.dtype(kind.to_pandas_dtype())
 
 
-def _without_validity(column: pa.ChunkedArray) -> pa.ChunkedArray:
-    """The column's value buffers with every slot valid (values under nulls are whatever was there)."""
-    chunks = [
-        pa.Array.from_buffers(c.type, len(c), [None, c.buffers()[1]], null_count=0, offset=c.offset)
-        for c in column.chunks
-    ]
-    return pa.chunked_array(chunks, type=column.type)
-
-
 def _with_nulls(column: pa.ChunkedArray, keep: np.ndarray) -> pa.ChunkedArray:
     """``column`` with the rows where ``keep`` (flat bool) is False made null; value buffers are shared."""
     chunks = []
@@ -307,26 +316,76 @@ def _with_nulls(column: pa.ChunkedArray, keep: np.ndarray) -> pa.ChunkedArray:
     return pa.chunked_array(chunks, type=column.type)
 
 
-def _with_noise(
-    column: pa.ChunkedArray, q: np.ndarray, name: str, keep: np.ndarray, num_tracks: int, num_steps: int
-) -> pa.Array:
-    """``column`` plus ``q * quantum`` on the history block (heading wrapped), rows not in ``keep`` null."""
-    dtype = _numpy_dtype(column.type)
-    parts = [
-        np.frombuffer(c.buffers()[1], dtype=dtype, count=c.offset + len(c))[c.offset :] for c in column.chunks
+def _chunk_values(chunk: pa.Array) -> np.ndarray:
+    """Read-only numpy view of a fixed-width chunk's values (nulls included, as stored)."""
+    return np.frombuffer(chunk.buffers()[1], dtype=_numpy_dtype(chunk.type), count=chunk.offset + len(chunk))[
+        chunk.offset :
     ]
-    values = np.concatenate(parts) if len(parts) != 1 else parts[0].copy()
-    grid = values.reshape(num_tracks, num_steps)
+
+
+def _chunk_validity(chunk: pa.Array) -> np.ndarray:
+    """(len,) bool validity of a chunk."""
+    validity = chunk.buffers()[0]
+    if validity is None or chunk.null_count == 0:
+        return np.ones(len(chunk), dtype=bool)
+    bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
+    return bits[chunk.offset : chunk.offset + len(chunk)].astype(bool)
+
+
+def gather(column: pa.ChunkedArray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Values (as stored, also under nulls) and validity of a fixed-width column at ascending ``rows``."""
+    values = np.empty(rows.size, dtype=_numpy_dtype(column.type))
+    valid = np.empty(rows.size, dtype=bool)
+    start = 0
+    for chunk in column.chunks:
+        stop = start + len(chunk)
+        lo, hi = np.searchsorted(rows, [start, stop])
+        if hi > lo:
+            local = rows[lo:hi] - start
+            values[lo:hi] = _chunk_values(chunk)[local]
+            valid[lo:hi] = _chunk_validity(chunk)[local]
+        start = stop
+    return values, valid
+
+
+def _with_noise(
+    column: pa.ChunkedArray, q: np.ndarray, name: str, keep: np.ndarray, num_steps: int
+) -> pa.ChunkedArray:
+    """``column`` plus ``q * quantum`` on the history block (heading wrapped), rows not in ``keep`` null.
+
+    Works chunk by chunk so the parent's validity bitmaps are combined bitwise, never unpacked.
+    """
     history = q.shape[1]
-    noisy = grid[:, :history].astype(np.float64) + q * NOISE_QUANTUM[name]
-    if name == "heading":
-        noisy = np.mod(noisy + np.pi, 2.0 * np.pi) - np.pi
-    grid[:, :history] = noisy.astype(dtype)
-    valid = keep if column.null_count == 0 else keep & column.is_valid().to_numpy(zero_copy_only=False)
-    bits = np.packbits(valid, bitorder="little")
-    return pa.Array.from_buffers(
-        column.type, values.size, [pa.py_buffer(bits), pa.py_buffer(values)], null_count=-1
-    )
+    rows = (np.arange(q.shape[0], dtype=np.int64)[:, None] * num_steps + np.arange(history)[None, :]).ravel()
+    offsets = q.ravel() * NOISE_QUANTUM[name]
+    chunks = []
+    start = 0
+    for chunk in column.chunks:
+        length = len(chunk)
+        stop = start + length
+        values = _chunk_values(chunk).copy()
+        lo, hi = np.searchsorted(rows, [start, stop])
+        local = rows[lo:hi] - start
+        noisy = values[local].astype(np.float64) + offsets[lo:hi]
+        if name == "heading":
+            noisy = np.mod(noisy + np.pi, 2.0 * np.pi) - np.pi
+        values[local] = noisy.astype(values.dtype)
+        bits = np.packbits(keep[start:stop], bitorder="little")
+        validity = chunk.buffers()[0]
+        if validity is not None and chunk.null_count:
+            if chunk.offset % 8:
+                bits &= np.packbits(_chunk_validity(chunk), bitorder="little")
+            else:
+                bits &= np.frombuffer(validity, dtype=np.uint8, count=chunk.offset // 8 + bits.size)[
+                    chunk.offset // 8 :
+                ]
+        chunks.append(
+            pa.Array.from_buffers(
+                chunk.type, length, [pa.py_buffer(bits), pa.py_buffer(values)], null_count=-1
+            )
+        )
+        start = stop
+    return pa.chunked_array(chunks, type=column.type)
 
 
 def split_agents(agents: pa.Table, batch: TrackBatch) -> tuple[pa.Table, SplitLayout]:
@@ -353,7 +412,7 @@ def split_agents(agents: pa.Table, batch: TrackBatch) -> tuple[pa.Table, SplitLa
     for name in STATE_COLUMNS:
         column = agents.column(name)
         if name in batch.noise and bool(batch.noise[name].any()):
-            columns[name] = _with_noise(column, batch.noise[name], name, keep_flat, n, t)
+            columns[name] = _with_noise(column, batch.noise[name], name, keep_flat, t)
         elif any_masked:
             columns[name] = _with_nulls(column, keep_flat)
         else:
@@ -376,7 +435,6 @@ def _with_fragments(table: pa.Table, agents: pa.Table, batch: TrackBatch, layout
     tracks = layout.fragment_tracks
     count = tracks.size
     rows = (tracks[:, None] * t + np.arange(t)[None, :]).ravel()
-    row_index = pa.array(rows)
     frag_valid = np.zeros((count, t), dtype=bool)
     frag_valid[:, :h] = layout.fragment_valid
     frag_valid_flat = frag_valid.ravel()
@@ -386,12 +444,12 @@ def _with_fragments(table: pa.Table, agents: pa.Table, batch: TrackBatch, layout
     cols: dict[str, pa.Array] = {}
     for name in STATE_COLUMNS:
         # The observed (noisy) values sit in the split column's buffers, also where it is now null.
-        values = _without_validity(table.column(name)).take(row_index).to_numpy()
-        parent_valid = agents.column(name).take(row_index).is_valid().to_numpy(zero_copy_only=False)
+        values, _ = gather(table.column(name), rows)
+        _, parent_valid = gather(agents.column(name), rows)
         cols[name] = pa.array(values, type=schema.field(name).type, mask=~(frag_valid_flat & parent_valid))
     cols["valid"] = pa.array(frag_valid_flat, type=pa.bool_())
     # New ids: "<observed id>~<switch step>", vectorised.
-    source_ids = table.column("track_id").take(pa.array(tracks * t)).combine_chunks()
+    source_ids = take_sorted(table.column("track_id"), tracks * t)
     new_ids = pc.binary_join_element_wise(
         source_ids, pc.cast(pa.array(switch), pa.string()), FRAGMENT_SEPARATOR
     )
@@ -405,19 +463,18 @@ def _with_fragments(table: pa.Table, agents: pa.Table, batch: TrackBatch, layout
         cols[name] = pa.array(np.zeros(count * t, dtype=bool))
     for name in ("difficulty", "category"):
         cols[name] = pa.nulls(count * t, type=schema.field(name).type)
-    truth_valid = _bool_numpy(table.column("gt_valid").take(row_index)) & covered
+    truth_valid = _bool_numpy(take_sorted(table.column("gt_valid"), rows)) & covered
     cols["gt_valid"] = pa.array(truth_valid, type=pa.bool_())
     for name in ("gt_x", "gt_y", "gt_heading", "gt_vx", "gt_vy"):
-        truth = table.column(name).take(row_index)
-        values = _without_validity(truth).to_numpy()
+        values, truth_valid_column = gather(table.column(name), rows)
         cols[name] = pa.array(
             values,
             type=schema.field(name).type,
-            mask=~(covered & truth.is_valid().to_numpy(zero_copy_only=False)),
+            mask=~(covered & truth_valid_column),
         )
     for f in schema:
         if f.name not in cols:
-            cols[f.name] = table.column(f.name).take(row_index).combine_chunks()
+            cols[f.name] = take_sorted(table.column(f.name), rows)
     fragment_table = pa.Table.from_arrays([cols[f.name] for f in schema], schema=schema)
     # Contract order: each scenario's fragments right after its own tracks (zero-copy slices).
     track_end = np.cumsum(per_scenario) * t

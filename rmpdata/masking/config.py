@@ -424,9 +424,3 @@ def load_preset(name: str) -> Pipeline:
     resource = resources.files("rmpdata.masking") / "presets" / f"{name}.toml"
     spec = tomllib.loads(resource.read_text())
     return Pipeline.from_dict(spec, source=f"preset {name}")
-
-
-def single_generator_pipeline(config: GeneratorConfig, name: str = "") -> Pipeline:
-    """A pipeline of one generator (what a benchmark suite level is)."""
-    config.check(f"{name or config.name}: generator 1 ({config.name})")
-    return Pipeline(generators=(config,), name=name or config.name)

@@ -85,7 +85,8 @@ def part_figures(batch: TrackBatch, layout: SplitLayout) -> dict[str, Any]:
     for column, q in batch.noise.items():
         on = observed & (q != 0)
         error = q[on] * NOISE_QUANTUM[column]
-        noise[column] = {"rows": int(on.sum()), "sum_sq": float(np.dot(error, error))}
+        # np.sum (pairwise, no BLAS): the same sum on every machine and thread count.
+        noise[column] = {"rows": int(on.sum()), "sum_sq": float(np.sum(error * error))}
     return {
         "groups": groups,
         "types": by_type,

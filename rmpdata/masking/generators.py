@@ -45,8 +45,9 @@ def selected_tracks(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:
     if not config.include_sdc:
         chosen &= ~batch.is_sdc
     if config.types:
-        codes = np.array([OBJECT_TYPES.index(t) for t in config.types], dtype=np.int16)
-        chosen &= np.isin(batch.type_code, codes)
+        wanted = np.zeros(UNKNOWN_TYPE_CODE + 1, dtype=bool)
+        wanted[[OBJECT_TYPES.index(t) for t in config.types]] = True
+        chosen &= wanted[batch.type_code]
     return chosen
 
 

@@ -148,12 +148,17 @@ def track_counters(num_draws: int, first: int = 0) -> np.ndarray:
 def standard_normal_pair(
     keys: np.ndarray, stream: np.uint64, num_steps: int, draw: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Two independent (N, num_steps) standard normal arrays (Box-Muller on the per-step uniform
-    draws ``draw`` and ``draw + 1``)."""
-    u1 = uniform(keys, stream, step_counters(num_steps, draw))
-    u2 = uniform(keys, stream, step_counters(num_steps, draw + 1))
-    radius = np.sqrt(-2.0 * np.log1p(-u1))  # 1 - u1 is in (0, 1], so the log is finite
-    angle = 2.0 * np.pi * u2
+    """Two independent (N, num_steps) standard normal arrays by Box-Muller.
+
+    Both uniforms come from one 64-bit draw per step (per-step draw number ``draw``): its high and low
+    32 bits. 32 bits are plenty here (the largest radius is 6.7 sigma) and it halves the hashing.
+    """
+    bits = random_u64(keys, stream, step_counters(num_steps, draw))
+    scale = 1.0 / 4294967296.0
+    high = (bits >> np.uint64(32)).astype(np.float64)
+    low = (bits & np.uint64(0xFFFFFFFF)).astype(np.float64)
+    radius = np.sqrt(-2.0 * np.log((high + 1.0) * scale))  # (high + 1) / 2**32 is in (0, 1]
+    angle = (2.0 * np.pi * scale) * low
     return radius * np.cos(angle), radius * np.sin(angle)
 
 
