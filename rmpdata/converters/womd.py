@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rmpdata import schema
 from rmpdata.converters.tfrecord import Record, expand_inputs, read_records
@@ -277,7 +278,9 @@ def _convert_batch(
 
 
 _SUBTYPE_SPAN = 16  # enum values per feature kind in the subtype table (the largest enum has 9)
-_KIND_NAMES = pa.array([FEATURE_KINDS.get(k, "none") for k in range(max(FEATURE_KINDS) + 1)], type=pa.string())
+_KIND_NAMES = pa.array(
+    [FEATURE_KINDS.get(k, "none") for k in range(max(FEATURE_KINDS) + 1)], type=pa.string()
+)
 
 
 def _subtype_table() -> tuple[np.ndarray, pa.Array]:
@@ -300,6 +303,18 @@ def _names(lookup: dict[int, str], codes: np.ndarray) -> pa.Array:
     table = pa.array([lookup[k] for k in keys], type=pa.string())
     position = np.searchsorted(np.array(keys), codes)
     return table.take(pa.array(position.astype(np.int64)))
+
+
+def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
+    """``values[i]`` repeated ``counts[i]`` times, in order (rows grouped in runs: a run-end decode)."""
+    keep = counts > 0
+    if not keep.all():
+        values = values.filter(pa.array(keep))
+        counts = counts[keep]
+    if counts.size == 0:
+        return pa.array([], type=values.type)
+    ends = pa.array(np.cumsum(counts).astype(np.int32))
+    return pc.run_end_decode(pa.RunEndEncodedArray.from_arrays(ends, values))
 
 
 _NUMPY_OF = {pa.float64(): np.float64, pa.float32(): np.float32, pa.int8(): np.int8}
@@ -353,12 +368,11 @@ def scenario_tables(
     difficulty[target_rows] = c.predict_difficulty
     interest_key = c.interest_scenario.astype(np.int64) * (1 << 33) + c.interest_id + (1 << 31)
     is_interest = np.isin(track_scen.astype(np.int64) * (1 << 33) + c.track_id + (1 << 31), interest_key)
-    row_track_pa = pa.array(row_track.astype(np.int64))
     track_object_type = pa.array([OBJECT_TYPE_MAP[int(t)] for t in c.track_type], type=pa.string())
     track_source_type = pa.array([OBJECT_TYPE_NAMES[int(t)] for t in c.track_type], type=pa.string())
     agents = {
-        "scenario_id": scenario_ids.take(pa.array(track_scen[row_track].astype(np.int64))),
-        "track_id": track_ids.take(row_track_pa),
+        "scenario_id": _repeat(scenario_ids, tracks_per * num_steps),
+        "track_id": _repeat(track_ids, steps_per_track),
         "track_index": pa.array(track_index[row_track].astype(np.int32)),
         "step": pa.array(step.astype(np.int32)),
         "valid": pa.array(valid),
@@ -375,8 +389,8 @@ def scenario_tables(
         ("height", "height", pa.float32()),
     ):
         agents[out] = _masked(st[name], valid & sp[name], dtype)
-    agents["object_type"] = track_object_type.take(row_track_pa)
-    agents["source_type"] = track_source_type.take(row_track_pa)
+    agents["object_type"] = _repeat(track_object_type, steps_per_track)
+    agents["source_type"] = _repeat(track_source_type, steps_per_track)
     agents["is_sdc"] = pa.array(is_sdc[row_track])
     agents["is_target"] = pa.array(is_target[row_track])
     agents["is_scored"] = pa.array(is_target[row_track])
@@ -404,11 +418,9 @@ def scenario_tables(
     num_polylines = np.bincount(feat_scen[has_points], minlength=num) if num_features else np.zeros(num, int)
     row_feature = np.repeat(np.arange(num_features), points_per)
     point_index = np.arange(row_feature.size) - c.point_offsets[:-1][row_feature]
-    row_feature_pa = pa.array(row_feature.astype(np.int64))
-    # polyline_type and subtype per row: one take from a small table of (kind, enum value) names.
+    # polyline_type and subtype: per feature one take from a small table of (kind, enum value) names.
     row_kind = c.feature_kind[row_feature]
-    row_code = _SUBTYPE_CODE_BASE[row_kind] + np.minimum(c.feature_subtype[row_feature], _SUBTYPE_SPAN - 1)
-    row_code_pa = pa.array(row_code.astype(np.int64))
+    feature_code = _SUBTYPE_CODE_BASE[c.feature_kind] + np.minimum(c.feature_subtype, _SUBTYPE_SPAN - 1)
     # related_ids: the controlled lanes of each stop sign (one point per stop sign), null elsewhere.
     stop_counts = (
         np.bincount(c.stop_lane_feature, minlength=num_features) if num_features else np.zeros(0, np.int64)
@@ -423,15 +435,17 @@ def scenario_tables(
     )
     pts, pp = c.points, c.points_present
     map_columns = {
-        "scenario_id": scenario_ids.take(pa.array(feat_scen[row_feature].astype(np.int64))),
-        "polyline_id": pa.array(c.feature_id).cast(pa.string()).take(row_feature_pa),
+        "scenario_id": _repeat(
+            scenario_ids, np.bincount(feat_scen, weights=points_per, minlength=num).astype(np.int64)
+        ),
+        "polyline_id": _repeat(pa.array(c.feature_id).cast(pa.string()), points_per),
         "polyline_index": pa.array(polyline_index[row_feature].astype(np.int32)),
         "point_index": pa.array(point_index.astype(np.int32)),
         "x": pa.array(pts["x"]),
         "y": pa.array(pts["y"]),
         "z": _masked(pts["z"], pp["z"], pa.float64()),
-        "polyline_type": _KIND_NAMES.take(pa.array(row_kind)),
-        "subtype": _SUBTYPE_NAMES.take(row_code_pa),
+        "polyline_type": _repeat(_KIND_NAMES.take(pa.array(c.feature_kind)), points_per),
+        "subtype": _repeat(_SUBTYPE_NAMES.take(pa.array(feature_code)), points_per),
         "speed_limit_mph": _masked(
             c.speed_limit_mph[row_feature].astype(np.float32),
             c.speed_limit_present[row_feature],
@@ -447,7 +461,7 @@ def scenario_tables(
     dms_step = np.arange(dms_scen.size) - c.signal_step_offsets[:-1][dms_scen]
     state_dms = np.repeat(np.arange(dms_scen.size), np.diff(c.signal_state_offsets))
     signals = {
-        "scenario_id": scenario_ids.take(pa.array(dms_scen[state_dms].astype(np.int64))),
+        "scenario_id": _repeat(scenario_ids, np.diff(c.signal_state_offsets[c.signal_step_offsets])),
         "step": pa.array(dms_step[state_dms].astype(np.int32)),
         "lane_id": pa.array(c.signal_lane).cast(pa.string()),
         "state": _names(dict(enumerate(schema.SIGNAL_STATES)), c.signal_state),

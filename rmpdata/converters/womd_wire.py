@@ -630,13 +630,16 @@ def decode_fixed(
     leftover = np.ones(count, dtype=bool)
     templates = []
     if count:
-        histogram = np.bincount(np.minimum(sizes, max_size + 1))
+        # Templates from a sample: the common sizes show in any few thousand messages.
+        step = max(1, count // 4096)
+        sample = sizes[::step]
+        histogram = np.bincount(np.minimum(sample, max_size + 1))
         histogram[max_size + 1 :] = 0
         for size in np.argsort(-histogram, kind="stable")[:max_layouts]:
             size = int(size)
-            if histogram[size] < max(1, min_share * count):
+            if histogram[size] < max(1, min_share * sample.size):
                 break
-            first = int(starts[np.argmax(sizes == size)])
+            first = int(starts[::step][np.argmax(sample == size)])
             example = buf[first : first + size].copy()
             layout = _layout(example.tobytes())
             if layout is None or any(n in by_num and w != by_num[n].wire for n, w, *_ in layout):
@@ -654,11 +657,18 @@ def decode_fixed(
         chunk = max(1024, (1 << 20) // width)
         for a in range(0, count, chunk):
             b = min(count, a + chunk)
-            in_range = starts[a:b] + width <= buf.size
-            block = gather_blocks(buf, np.where(in_range, starts[a:b], 0), width)
+            if starts[b - 1] + width <= buf.size:  # starts ascend: only the last chunk can reach the end
+                in_range = None
+                block = gather_blocks(buf, starts[a:b], width)
+            else:
+                in_range = starts[a:b] + width <= buf.size
+                block = gather_blocks(buf, np.where(in_range, starts[a:b], 0), width)
             for size, offsets, bits, want, fields in checks:
-                match = (sizes[a:b] == size) & in_range
+                match = sizes[a:b] == size
+                if in_range is not None:
+                    match &= in_range
                 match &= ((block[:, offsets] & bits) == want).all(axis=1)
+                everything = bool(match.all())
                 for field, voff, vsize in fields:
                     if field.kind == "varint":
                         got = _column(block, voff, "u1").astype(np.uint64)
@@ -672,9 +682,15 @@ def decode_fixed(
                         values[f"{field.name}.length"][a:b][match] = vsize
                     else:
                         got = _column(block, voff, "<f8" if field.kind == "double" else "<f4")
-                    np.copyto(values[field.name][a:b], got, where=match)
-                    present[field.name][a:b] |= match
+                    if everything:
+                        values[field.name][a:b] = got
+                        present[field.name][a:b] = True
+                    else:
+                        np.copyto(values[field.name][a:b], got, where=match)
+                        present[field.name][a:b] |= match
                 leftover[a:b] &= ~match
+                if everything:
+                    break
     rest = np.flatnonzero(leftover)
     if rest.size:
         fields = walk(buf, starts[rest], ends[rest])
