@@ -35,7 +35,14 @@ from rmpdata.stats.completeness import (
     SCENARIO_COMPLETENESS_SCHEMA,
     iter_dataset_completeness,
 )
-from rmpdata.stats.render import ImageBlock, Section, TableBlock, render_html, render_markdown
+from rmpdata.stats.render import (
+    ImageBlock,
+    Section,
+    TableBlock,
+    format_value,
+    render_html,
+    render_markdown,
+)
 
 REPORT_MARKER = "report.json"
 REPORT_FORMAT = "rmpdata-stats-report"
@@ -496,6 +503,37 @@ def _histogram_view(histogram: pl.DataFrame) -> pl.DataFrame:
     return wide.select("dataset", "is_selected", *labels)
 
 
+def _comparison_view(comparison: pl.DataFrame) -> pl.DataFrame:
+    """Values formatted by what each metric is (shares in %, their change in percentage points)."""
+    rows = []
+    for row in comparison.iter_rows(named=True):
+        metric = row["metric"]
+        integral = metric in ("agents", "longest_gap_max")
+        parent, split, change = row["parent_value"], row["split_value"], row["change"]
+        if integral:
+            parent, split = (None if v is None else int(v) for v in (parent, split))
+        if change is None:
+            change_text = "–"
+        elif metric.endswith("_share") or metric.startswith("observed_fraction") or "fraction" in metric:
+            change_text = f"{100 * change:+.1f} pp"
+        else:
+            change_text = f"{change:+.3f}" if not integral else f"{int(change):+d}"
+        rows.append(
+            {
+                "parent": row["parent"],
+                "split": row["split"],
+                "metric": metric,
+                "parent_value": format_value(metric, parent),
+                "split_value": format_value(metric, split),
+                "change": change_text,
+            }
+        )
+    return pl.DataFrame(
+        rows,
+        schema={c: pl.String for c in ("parent", "split", "metric", "parent_value", "split_value", "change")},
+    )
+
+
 def _head(name: str, caption: str, frame: pl.DataFrame, limit: int) -> TableBlock:
     return TableBlock(
         name, caption, frame.head(limit), total_rows=frame.height if frame.height > limit else None
@@ -608,7 +646,11 @@ def _sections(
         for i, (parent, split) in enumerate(pairs):
             blocks += image(f"split_{i}", f"{split} (split) beside {parent} (parent)")
         blocks.append(
-            TableBlock("split_comparison", "Splits against their parents", tables["split_comparison"])
+            TableBlock(
+                "split_comparison",
+                "Splits against their parents",
+                _comparison_view(tables["split_comparison"]),
+            )
         )
         sections.append(
             Section(
