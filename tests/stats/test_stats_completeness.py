@@ -201,3 +201,19 @@ def test_rows_out_of_order_are_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="dense grid") as info:
         completeness(tmp_path / "bad")
     assert "agents/part-00000.parquet" in str(info.value) and "scenario bad" in str(info.value)
+
+
+def test_parts_in_flight_do_not_change_output(tmp_path: Path) -> None:
+    rng = np.random.default_rng(9)
+    parts = [
+        [HandScene(f"p{k}-{i}", 5, [Track(p) for p in random_patterns(rng, 6, 12, 0.7)]) for i in range(3)]
+        for k in range(5)
+    ]
+    dataset = rmpdata.open(write_hand_dataset(tmp_path / "d", parts))
+    outputs = []
+    for in_flight in (1, 2, 4):
+        results = list(iter_dataset_completeness(dataset, parts_in_flight=in_flight))
+        assert [part for part, _, _ in results] == dataset.parts
+        outputs.append((pl.concat([a for _, a, _ in results]), pl.concat([s for _, _, s in results])))
+    for agents, scenarios in outputs[1:]:
+        assert agents.equals(outputs[0][0]) and scenarios.equals(outputs[0][1])
