@@ -645,7 +645,7 @@ def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
                     )
                 )
         arms.sort(key=lambda a: a["angle"])
-        _connect_junction(net, node, arms, spacing)
+        _connect_junction(net, node, arms)
         _junction_features(net, node, arms, rng, spacing, cfg.drivable_area_spacing_m)
     connectors = [lane for lane in net.lanes if lane.is_intersection]
     if connectors:
@@ -673,7 +673,7 @@ def _turn(arm_in: dict, arm_out: dict) -> str | None:
     return "left" if delta > 0 else "right"
 
 
-def _connect_junction(net: _Network, node: int, arms: list[dict], spacing: float) -> None:
+def _connect_junction(net: _Network, node: int, arms: list[dict]) -> None:
     """Connector lanes through a junction (and, at node 0, their signal groups)."""
     if node == 0:
         # Split phasing: each arm has its own green, so movements through the box never cross.
@@ -716,7 +716,7 @@ def _connect_junction(net: _Network, node: int, arms: list[dict], spacing: float
                 else:
                     kind = "left" if movement == "left" else "through"
                 src, dst = net.lanes[arriving[i]], net.lanes[leaving[o]]
-                connector = _connector(src, dst, movement, spacing)
+                connector = _connector(src, dst, movement)
                 if node == 0:
                     connector.signal = (node, group_of[k], kind)
                 if node == 1 and k == minor_arm:
@@ -733,7 +733,7 @@ def _connect_junction(net: _Network, node: int, arms: list[dict], spacing: float
                 if target is None:
                     target = leaving[-1]
                 src, dst = net.lanes[bike_in], net.lanes[target]
-                connector = _connector(src, dst, movement, spacing)
+                connector = _connector(src, dst, movement)
                 connector.lane_type = "bike_lane"
                 connector.is_bike = True
                 connector.width = src.width
@@ -744,7 +744,8 @@ def _connect_junction(net: _Network, node: int, arms: list[dict], spacing: float
                 net.lanes.append(connector)
 
 
-def _connector(src: _Lane, dst: _Lane, movement: str, spacing: float) -> _Lane:
+def _connector(src: _Lane, dst: _Lane, movement: str) -> _Lane:
+    """A lane from the end of ``src`` to the start of ``dst`` (raw Hermite curve, resampled later)."""
     p0, p1 = src.points[-1], dst.points[0]
     d0 = src.points[-1] - src.points[-2]
     d1 = dst.points[1] - dst.points[0]
@@ -767,7 +768,8 @@ def _connector(src: _Lane, dst: _Lane, movement: str, spacing: float) -> _Lane:
 def _junction_features(
     net: _Network, node: int, arms: list[dict], rng: np.random.Generator, spacing: float, area_spacing: float
 ) -> None:
-    """Curb corners, crosswalks, the junction's drivable area and (node 1) the stop sign."""
+    """Curb corners, crosswalks (all arms at node 0, some at node 1), crossing walkways and the junction's
+    drivable area."""
     corners = []
     for k, arm in enumerate(arms):
         road = net.roads[arm["road"]]
