@@ -501,12 +501,16 @@ def _check_grid(per_agent: pl.DataFrame, agent_file: Path) -> None:
 PARTS_IN_FLIGHT = 2
 
 
-def _part_query(agent_file: Path, scenario_file: Path, *, label: str, history: int) -> pl.LazyFrame:
+def _part_query(
+    agent_file: Path, scenario_file: Path, *, label: str, history: int, by_blocks: bool = True
+) -> pl.LazyFrame:
     scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
     agents = pl.scan_parquet(agent_file).select(AGENT_INPUT_COLUMNS)
-    steps = scenarios.select(pl.col("num_steps").unique()).collect()["num_steps"].to_list()
-    rows = pq.ParquetFile(agent_file).metadata.num_rows
-    grid = steps[0] if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0 else None
+    grid = None
+    if by_blocks:
+        steps = scenarios.select(pl.col("num_steps").unique()).collect()["num_steps"].to_list()
+        rows = pq.ParquetFile(agent_file).metadata.num_rows
+        grid = steps[0] if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0 else None
     return _agent_completeness(
         agents,
         scenarios,
@@ -542,7 +546,13 @@ def iter_dataset_completeness(
     for start in range(0, len(work), step):
         chunk = work[start : start + step]
         queries = [_part_query(a, s, label=label, history=history) for _, a, s in chunk]
-        results = pl.collect_all(queries, engine="streaming")
+        try:
+            results = pl.collect_all(queries, engine="streaming")
+        except pl.exceptions.ShapeError:
+            # Step-0 rows and row blocks disagree: the grid is broken. Fold run by run instead, which
+            # works on any contiguous layout and lets _check_grid name the offending track.
+            queries = [_part_query(a, s, label=label, history=history, by_blocks=False) for _, a, s in chunk]
+            results = pl.collect_all(queries, engine="streaming")
         for (part, agent_file, scenario_file), per_agent in zip(chunk, results):
             _check_grid(per_agent, agent_file)
             per_agent = per_agent.drop("_rows", "_consistent")

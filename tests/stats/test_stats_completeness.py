@@ -189,12 +189,22 @@ def test_part_with_mixed_num_steps(tmp_path: Path) -> None:
         assert {k: row[k] for k in expected} == expected
 
 
-def test_rows_out_of_order_are_a_clear_error(tmp_path: Path) -> None:
+@pytest.mark.parametrize("breakage", ["swapped steps", "repeated step 0"])
+def test_rows_out_of_order_are_a_clear_error(tmp_path: Path, breakage: str) -> None:
+    import pyarrow as pa
+
     from rmpdata.dataset import DatasetWriter
 
     tables = scene_tables([HandScene("bad", 2, [Track("1011"), Track("1111")])])
     agents = tables["agents"]
-    tables["agents"] = agents.take([0, 1, 2, 3, 5, 4, 6, 7])  # two steps of track 1 swapped
+    if breakage == "swapped steps":
+        tables["agents"] = agents.take([0, 1, 2, 3, 5, 4, 6, 7])  # two steps of track 1 swapped
+    else:
+        steps = agents["step"].to_pylist()
+        steps[1] = 0  # track 0 has steps 0, 0, 2, 3
+        tables["agents"] = agents.set_column(
+            agents.schema.get_field_index("step"), "step", pa.array(steps, pa.int32())
+        )
     writer = DatasetWriter(tmp_path / "bad", source="synthetic", stage="handmade", config={})
     writer.write_part("part-00000", tables)
     writer.finalize()
