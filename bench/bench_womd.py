@@ -11,7 +11,10 @@ For each it times, best of several runs:
 - ``parse`` (the baseline): ``Scenario.ParseFromString`` of every record with protobuf's C parser (upb),
   records already in memory, nothing else;
 - ``read``: TFRecord framing + both CRC-32C checks;
-- ``convert``: ``womd.convert_file``: read + CRCs + decode + the four tables in the common schema (Arrow);
+- ``convert``: ``womd.build_part`` (the stage's worker function): read + CRCs + decode + the four tables in
+  the common schema (Arrow);
+- ``objects`` (reference): parse, then read every state, map point and signal through the Python message
+  objects (no tables) -- the usual TensorFlow-free route, on up to 16 of the records;
 - ``stage``: ``rmpdata.converters.convert`` with one worker: the above plus the dataset writer (Parquet
   zstd, sha256, fsync, manifest).
 
@@ -41,6 +44,7 @@ sys.path.insert(0, str(REPO))
 
 from rmpdata.converters import convert, tfrecord, womd, womd_writer  # noqa: E402
 from rmpdata.converters.womd_proto import Scenario  # noqa: E402
+from rmpdata.stage import PartTask  # noqa: E402
 from rmpdata.synthetic import generate_scenes  # noqa: E402
 
 
@@ -84,6 +88,42 @@ def dir_bytes(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*.parquet"))
 
 
+def read_through_objects(records: list[bytes]) -> None:
+    """The usual TF-free route: parse, then read every state, map point and signal via message objects."""
+    for data in records:
+        scenario = Scenario()
+        scenario.ParseFromString(data)
+        states = [
+            (
+                s.center_x,
+                s.center_y,
+                s.center_z,
+                s.length,
+                s.width,
+                s.height,
+                s.heading,
+                s.velocity_x,
+                s.velocity_y,
+                s.valid,
+            )
+            for track in scenario.tracks
+            for s in track.states
+        ]
+        points = []
+        for feature in scenario.map_features:
+            kind = feature.WhichOneof("feature_data")
+            if kind is None:
+                continue
+            body = getattr(feature, kind)
+            if kind == "stop_sign":
+                points.append((body.position.x, body.position.y, body.position.z))
+            else:
+                line = body.polygon if kind in ("crosswalk", "speed_bump", "driveway") else body.polyline
+                points.extend((p.x, p.y, p.z) for p in line)
+        signals = [(ls.lane, ls.state) for dms in scenario.dynamic_map_states for ls in dms.lane_states]
+        del states, points, signals
+
+
 def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
     records = [r.data for f in files for r in tfrecord.read_records(f)]
     num = len(records)
@@ -99,8 +139,8 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
                 pass
 
     def convert_files() -> None:
-        for f in files:
-            womd.convert_file(f)
+        for k, f in enumerate(files):  # the stage's worker function: read, decode, tables
+            womd.build_part(PartTask(f"part-{k:05d}", (str(f),), options={}), False)
 
     out = work / f"out-{name}"
 
@@ -112,6 +152,8 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
     t_read = best_of(repeats, read)
     t_convert = best_of(repeats, convert_files)
     t_stage = best_of(max(1, repeats - 1), stage)
+    subset = records[: max(1, min(len(records), 16))]
+    t_objects = best_of(1, lambda: read_through_objects(subset)) * len(records) / len(subset)
     on_disk = dir_bytes(out)
     if name == "real":
         # Repeats of one scene compress unrealistically well: measure the size on the single scene.
@@ -130,6 +172,8 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         "read_crc_ms_per_scene": round(1e3 * t_read / num, 3),
         "convert_ms_per_scene": round(1e3 * t_convert / num, 3),
         "stage_ms_per_scene": round(1e3 * t_stage / num, 3),
+        "objects_ms_per_scene": round(1e3 * t_objects / num, 3),
+        "objects_over_parse": round(t_objects / t_parse, 2),
         "convert_over_parse": round(t_convert / t_parse, 2),
         "stage_over_parse": round(t_stage / t_parse, 2),
         "convert_scenes_per_s": round(num / t_convert, 1),
@@ -142,7 +186,8 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         f"{name:9s} {num:4d} scenes {mb:7.1f} MB | parse {result['parse_ms_per_scene']:.2f} ms/scene | "
         f"read+CRC {result['read_crc_ms_per_scene']:.2f} | convert {result['convert_ms_per_scene']:.2f} "
         f"({result['convert_over_parse']:.2f}x parse; goal <= 3x; {result['convert_scenes_per_s']:.0f} scenes/s, "
-        f"{result['convert_MB_per_s']:.0f} MB/s per core) | stage incl. Parquet write {result['stage_ms_per_scene']:.2f} "
+        f"{result['convert_MB_per_s']:.0f} MB/s per core) | via message objects {result['objects_ms_per_scene']:.2f} "
+        f"({result['objects_over_parse']:.1f}x) | stage incl. Parquet write {result['stage_ms_per_scene']:.2f} "
         f"({result['stage_over_parse']:.2f}x; {result['stage_MB_per_s']:.0f} MB/s) | disk/input "
         f"{100 * result['disk_over_input']:.0f}% (goal <= 50%)",
         flush=True,
