@@ -203,7 +203,7 @@ def _children(
 def decode_scenarios(records: list[bytes]) -> ScenarioColumns:
     """Decode serialized ``Scenario`` messages (one per element of ``records``) into columns."""
     sizes = np.fromiter((len(r) for r in records), dtype=np.int64, count=len(records))
-    data = b"".join(records) + bytes(PAD)
+    data = b"".join([*records, bytes(PAD)])  # one copy, padded for look-ahead reads
     buf = np.frombuffer(data, dtype=np.uint8)
     scen_start = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64) if len(records) else np.empty(0, np.int64)
     return _decode(data, buf, scen_start, scen_start + sizes)
