@@ -227,3 +227,34 @@ def test_parts_in_flight_do_not_change_output(tmp_path: Path) -> None:
         outputs.append((pl.concat([a for _, a, _ in results]), pl.concat([s for _, _, s in results])))
     for agents, scenarios in outputs[1:]:
         assert agents.equals(outputs[0][0]) and scenarios.equals(outputs[0][1])
+
+
+def test_scenario_ids_from_num_agents_and_when_num_agents_is_wrong(tmp_path: Path) -> None:
+    import pyarrow as pa
+
+    from rmpdata.dataset import DatasetWriter
+
+    scenes = [
+        HandScene("a", 2, [Track("1101"), Track("0111")]),
+        HandScene("empty", 2, []),
+        HandScene("b", 2, [Track("1011")]),
+    ]
+    tables = scene_tables(scenes)
+    scenarios = tables["scenarios"]
+    index = scenarios.schema.get_field_index("num_steps")
+    tables["scenarios"] = scenarios.set_column(index, "num_steps", pa.array([4, 4, 4], pa.int32()))
+    writer = DatasetWriter(tmp_path / "good", source="synthetic", stage="handmade", config={})
+    writer.write_part("part-00000", tables)
+    writer.finalize()
+    good, per_scenario = completeness(tmp_path / "good")
+    assert good["scenario_id"].to_list() == ["a", "a", "b"]
+    assert per_scenario["agents"].to_list() == [2, 0, 1]
+
+    # Same total, wrong split between scenarios: the fast path notices and reads the rows' own ids.
+    index = scenarios.schema.get_field_index("num_agents")
+    wrong = tables["scenarios"].set_column(index, "num_agents", pa.array([1, 0, 2], pa.int32()))
+    writer = DatasetWriter(tmp_path / "wrong", source="synthetic", stage="handmade", config={})
+    writer.write_part("part-00000", {**tables, "scenarios": wrong})
+    writer.finalize()
+    again, _ = completeness(tmp_path / "wrong")
+    assert again.equals(good.with_columns(dataset=pl.lit("wrong")))
