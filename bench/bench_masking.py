@@ -12,6 +12,8 @@ process (one core), parts of ``--scenes-per-part`` scenes. It times, best of ``-
   ``DataFrame.write_parquet`` (zstd level 3, as the dataset writer) of the same tables;
 - ``rmp70`` / ``realistic``: the whole mask stage (``run_mask_stage``: read the parent part, corrupt,
   write the split with its 7 ground-truth columns atomically, hash the files, manifest), validation off;
+- ``agents only``: the same without the map and signals tables: polars read + rewrite of scenarios
+  and agents, against reading them, corrupting and writing the split agents (same Parquet settings);
 - ``core``: the corruption alone in memory (``corrupt_part`` on tables already read: batch, generators,
   split rows), i.e. what masking adds to a read + write.
 
@@ -36,7 +38,7 @@ import pyarrow.compute as pc
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rmpdata.dataset import DatasetWriter, open_dataset, part_name  # noqa: E402
+from rmpdata.dataset import DatasetWriter, open_dataset, part_name, write_parquet_atomic  # noqa: E402
 from rmpdata.masking.calibrate import calibrate_pipeline  # noqa: E402
 from rmpdata.masking.config import load_preset  # noqa: E402
 from rmpdata.masking.split import corrupt_part, run_mask_stage  # noqa: E402
@@ -84,13 +86,25 @@ def build_dataset(path: Path, scenes: int, per_part: int, unique: int) -> Path:
     return path
 
 
-def plain_pass(dataset: Path, out: Path) -> None:
+def plain_pass(
+    dataset: Path, out: Path, tables: tuple[str, ...] = ("scenarios", "agents", "map", "signals")
+) -> None:
     ds = open_dataset(dataset)
     out.mkdir(parents=True, exist_ok=True)
     for part in ds.parts:
-        for table in ("scenarios", "agents", "map", "signals"):
+        for table in tables:
             frame = pl.read_parquet(ds.path / table / f"{part}.parquet")
             frame.write_parquet(out / f"{table}-{part}.parquet", compression="zstd", compression_level=3)
+
+
+def agents_only_mask(dataset: Path, out: Path, pipeline) -> None:
+    """Read scenarios + agents of every part, corrupt, write the split agents (no map, no manifest)."""
+    ds = open_dataset(dataset)
+    out.mkdir(parents=True, exist_ok=True)
+    for part in ds.parts:
+        tables = ds.read_part(part, ["scenarios", "agents"])
+        split, _ = corrupt_part(tables, pipeline, 0)
+        write_parquet_atomic(split["agents"], out / f"agents-{part}.parquet")
 
 
 def main() -> None:
@@ -140,23 +154,52 @@ def main() -> None:
         results = {"plain pass (read + rewrite)": best_of(args.repeats, plain)}
         for name, pipeline in (("rmp70", rmp70), ("realistic (calibrated)", realistic)):
             results[f"{name}: mask stage"] = best_of(args.repeats, stage(pipeline))
+
+        def plain_agents() -> None:
+            out = root / f"plain-agents-{next(counter)}"
+            plain_pass(dataset, out, ("scenarios", "agents"))
+            shutil.rmtree(out)
+
+        def agents_mask(pipeline) -> Callable[[], object]:
+            def run() -> None:
+                out = root / f"agents-{next(counter)}"
+                agents_only_mask(dataset, out, pipeline)
+                shutil.rmtree(out)
+
+            return run
+
+        agents_results = {"plain pass, scenarios+agents only": best_of(args.repeats, plain_agents)}
+        for name, pipeline in (("rmp70", rmp70), ("realistic (calibrated)", realistic)):
+            agents_results[f"{name}: read+corrupt+write agents"] = best_of(
+                args.repeats, agents_mask(pipeline)
+            )
         repeats = max(args.repeats, 5)
         core_times = {
             name: best_of(repeats, core(p)) for name, p in (("rmp70", rmp70), ("realistic", realistic))
         }
         plain_cpu = results["plain pass (read + rewrite)"][1]
-        print(f"{'what':40s} {'wall s':>8s} {'CPU s':>8s} {'agent-rows/s/core':>18s} {'vs plain':>9s}")
+        print(f"{'what':50s} {'wall s':>8s} {'CPU s':>8s} {'agent-rows/s/core':>18s} {'vs plain':>9s}")
         for name, (wall, cpu) in results.items():
-            print(f"{name:40s} {wall:8.3f} {cpu:8.3f} {rows / cpu / 1e6:16.1f} M {cpu / plain_cpu:8.2f}x")
+            print(f"{name:50s} {wall:8.3f} {cpu:8.3f} {rows / cpu / 1e6:16.1f} M {cpu / plain_cpu:8.2f}x")
+        agents_plain_cpu = agents_results["plain pass, scenarios+agents only"][1]
+        for name, (wall, cpu) in agents_results.items():
+            print(
+                f"{name:50s} {wall:8.3f} {cpu:8.3f} {rows / cpu / 1e6:16.1f} M {cpu / agents_plain_cpu:8.2f}x"
+            )
         for name, (wall, cpu) in core_times.items():
             label = f"{name}: corruption only, 1 part"
-            print(f"{label:40s} {wall:8.3f} {cpu:8.3f} {part_rows / cpu / 1e6:16.1f} M")
+            print(f"{label:50s} {wall:8.3f} {cpu:8.3f} {part_rows / cpu / 1e6:16.1f} M")
         goal_rate = min(part_rows / cpu for _, cpu in core_times.values()) / 1e6
         goal_ratio = max(cpu for k, (_, cpu) in results.items() if "mask stage" in k) / plain_cpu
+        agents_ratio = max(
+            cpu for k, (_, cpu) in agents_results.items() if "agents" in k and "plain" not in k
+        )
+        agents_ratio /= agents_plain_cpu
         print(
             f"goal: >= 10 M agent-rows/s/core (corruption): {goal_rate:.1f} M "
             f"({'met' if goal_rate >= 10 else 'NOT met'}); mask stage < 2x the plain pass (CPU): "
-            f"{goal_ratio:.2f}x ({'met' if goal_ratio < 2 else 'NOT met'})"
+            f"{goal_ratio:.2f}x ({'met' if goal_ratio < 2 else 'NOT met'}); agents-only path vs its plain pass: "
+            f"{agents_ratio:.2f}x"
         )
     finally:
         shutil.rmtree(root, ignore_errors=True)
