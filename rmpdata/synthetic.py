@@ -1844,7 +1844,14 @@ def _scene_finish(
         if len(pool) < 2:
             pool = np.flatnonzero(is_target | is_sdc)
         if len(pool) >= 2:
-            is_interest[rng.choice(pool, size=2, replace=False)] = True
+            # The interacting pair: the two closest of the pool at the current step (like WOMD's
+            # objects_of_interest, which mark agents that interact).
+            now = cfg.current_step
+            px, py = agents.x[pool, now], agents.y[pool, now]
+            distance = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
+            distance[np.arange(len(pool)), np.arange(len(pool))] = np.inf
+            a, b = np.unravel_index(int(np.argmin(distance)), distance.shape)
+            is_interest[pool[[a, b]]] = True
     focal = chosen[0] if len(chosen) else -1
     category = []
     complete = valid.all(axis=1)
