@@ -18,7 +18,8 @@ For each it times, best of several runs:
 - ``stage``: ``rmpdata.converters.convert`` with one worker: the above plus the dataset writer (Parquet
   zstd, sha256, fsync, manifest).
 
-Times are CPU seconds of the one process (best of several runs). Goal: convert <= 3x parse. It also reports scenes/s and MB/s per core (one process), bytes on disk
+Times are CPU seconds of the one process, the least of interleaved rounds (baseline and conversion
+alternate, so both see the same load). Goal: convert <= 3x parse. It also reports scenes/s and MB/s per core (one process), bytes on disk
 against input bytes (goal <= 50%), and peak memory (RSS of a fresh process) as the input grows: more
 files of the same size (one part per file: stays flat) and one larger file (holds that part's tables).
 
@@ -148,10 +149,10 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         summary = convert("womd", [str(f) for f in files], str(out), progress=False, overwrite=True)
         assert summary.ok, summary.describe()
 
-    t_parse = best_of(repeats, parse)
-    t_read = best_of(repeats, read)
-    t_convert = best_of(repeats, convert_files)
-    t_stage = best_of(max(1, repeats - 1), stage)
+    # Interleaved rounds, the least of each: baseline and conversion see the same machine load.
+    rounds = [(best_of(1, parse), best_of(1, read), best_of(1, convert_files)) for _ in range(repeats)]
+    t_parse, t_read, t_convert = (min(r[i] for r in rounds) for i in range(3))
+    t_stage = best_of(max(1, repeats - 2), stage)
     subset = records[: max(1, min(len(records), 16))]
     t_objects = best_of(1, lambda: read_through_objects(subset)) * len(records) / len(subset)
     on_disk = dir_bytes(out)
@@ -226,7 +227,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=100, help="copies of the real sample (default 100)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args()
-    scenes, repeat, repeats, shards = (args.scenes, args.repeat, 3, 4)
+    scenes, repeat, repeats, shards = (args.scenes, args.repeat, 5, 4)
     if args.quick:
         scenes, repeat, repeats, shards = (16, 16, 2, 2)
     print(f"load average {os.getloadavg()[0]:.2f}; cpus {os.cpu_count()}", flush=True)
