@@ -147,16 +147,12 @@ _TRACK_ATTRIBUTES = (
 )
 
 
-def _fold_grid(
-    agents: pl.LazyFrame, num_steps: int, track_scenarios: pl.DataFrame | None = None
-) -> pl.LazyFrame:
+def _fold_grid(agents: pl.LazyFrame, num_steps: int) -> pl.LazyFrame:
     """One row per track of rows in contract order where every track has ``num_steps`` rows.
 
     Tracks are consecutive blocks of ``num_steps`` rows, so the fold is a reshape to ``(tracks,
     num_steps)`` and a sum along each row (no hashing, no sort); the track's attributes come from its
-    step-0 row. ``track_scenarios`` (``scenario_id``, ``_expected_index`` per track, from the scenarios
-    table's ``num_agents``) saves decoding ``scenario_id`` on every row; a block whose ``track_index``
-    is not the expected one then marks the track inconsistent.
+    step-0 row.
     """
     n = num_steps
     blocks = agents.select(
@@ -169,6 +165,8 @@ def _fold_grid(
         _index_min=pl.col("track_index").reshape((-1, n)).arr.min(),
         _index_max=pl.col("track_index").reshape((-1, n)).arr.max(),
     )
+    attributes = agents.filter(pl.col("step") == 0).select(_TRACK_ATTRIBUTES)
+    joined = pl.concat([attributes, blocks], how="horizontal")
     consistent = (
         (pl.col("_first_step") == 0)
         & (pl.col("_last_step") == n - 1)
@@ -176,17 +174,6 @@ def _fold_grid(
         & (pl.col("_index_min") == pl.col("_index_max"))
         & (pl.col("_index_min") == pl.col("track_index"))
     )
-    step_zero = agents.filter(pl.col("step") == 0)
-    if track_scenarios is None:
-        pieces = [step_zero.select(_TRACK_ATTRIBUTES), blocks]
-    else:
-        pieces = [
-            track_scenarios.lazy(),
-            step_zero.select([c for c in _TRACK_ATTRIBUTES if c != "scenario_id"]),
-            blocks,
-        ]
-        consistent = consistent & (pl.col("_expected_index") == pl.col("track_index"))
-    joined = pl.concat(pieces, how="horizontal")
     return joined.select(
         *_TRACK_ATTRIBUTES,
         "step_mask",
@@ -269,7 +256,6 @@ def _agent_completeness(
     max_history_steps: int,
     ordered: bool,
     grid_steps: int | None = None,
-    track_scenarios: pl.DataFrame | None = None,
     with_checks: bool = False,
 ) -> pl.LazyFrame:
     """:func:`agent_completeness`. ``grid_steps``: every scenario of these ordered rows has this
@@ -279,7 +265,7 @@ def _agent_completeness(
     if not 1 <= max_history_steps <= MAX_HISTORY_STEPS:
         raise ValueError(f"max_history_steps must be in 1..{MAX_HISTORY_STEPS}, got {max_history_steps}")
     if grid_steps is not None:
-        tracks = _fold_grid(agents, grid_steps, track_scenarios)
+        tracks = _fold_grid(agents, grid_steps)
     else:
         tracks = _fold_rows(agents, ordered=ordered)
     scene_info = scenarios.select(
@@ -486,20 +472,12 @@ def check_columns(dataset: Dataset) -> None:
             raise InputError(f"missing column(s) {', '.join(missing)}", file=str(dataset.path), table=table)
 
 
-_ORPHAN = pl.col("current_step").is_null()
-_BROKEN = ~pl.col("_consistent") | (pl.col("_rows") != pl.col("num_steps"))
-
-
-def _grid_ok(per_agent: pl.DataFrame) -> bool:
-    """True when every track has a scenario and is one dense, ordered block of its scenario's steps."""
-    return not per_agent.select((_ORPHAN | _BROKEN.fill_null(True)).any()).item()
-
-
 def _check_grid(per_agent: pl.DataFrame, agent_file: Path) -> None:
     """``InputError`` naming the file and scenario when the rows break the dense, ordered grid contract."""
-    if _grid_ok(per_agent):
+    orphan = pl.col("current_step").is_null()
+    broken = ~pl.col("_consistent") | (pl.col("_rows") != pl.col("num_steps"))
+    if not per_agent.select((orphan | broken.fill_null(True)).any()).item():
         return
-    orphan, broken = _ORPHAN, _BROKEN
     orphans = per_agent.filter(orphan)
     if orphans.height:
         raise InputError(
@@ -525,35 +503,23 @@ PARTS_IN_FLIGHT = 2
 
 def _part_query(
     agent_file: Path, scenario_file: Path, *, label: str, history: int, by_blocks: bool = True
-) -> tuple[pl.LazyFrame, bool]:
-    """The part's per-agent query, and whether it takes scenario ids from the scenarios table."""
+) -> pl.LazyFrame:
     scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
     agents = pl.scan_parquet(agent_file).select(AGENT_INPUT_COLUMNS)
-    grid = track_scenarios = None
+    grid = None
     if by_blocks:
-        info = pl.read_parquet(scenario_file, columns=["scenario_id", "num_steps", "num_agents"])
+        steps = scenarios.select(pl.col("num_steps").unique()).collect()["num_steps"].to_list()
         rows = pq.ParquetFile(agent_file).metadata.num_rows
-        steps = info["num_steps"].unique().to_list()
-        if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0:
-            grid = steps[0]
-            if int(info["num_agents"].sum()) * grid == rows:
-                # Track k of the part belongs to the scenario whose num_agents block covers k.
-                counts = pl.col("num_agents").cast(pl.Int64)
-                track_scenarios = info.select(
-                    scenario_id=pl.col("scenario_id").repeat_by(counts).explode(),
-                    _expected_index=pl.int_ranges(0, counts, dtype=pl.Int32).explode(),
-                ).drop_nulls()  # a scenario without agents explodes to one null row in both columns
-    query = _agent_completeness(
+        grid = steps[0] if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0 else None
+    return _agent_completeness(
         agents,
         scenarios,
         dataset=label,
         max_history_steps=history,
         ordered=True,
         grid_steps=grid,
-        track_scenarios=track_scenarios,
         with_checks=True,
     )
-    return query, track_scenarios is not None
 
 
 def iter_dataset_completeness(
@@ -579,25 +545,15 @@ def iter_dataset_completeness(
     step = max(1, parts_in_flight)
     for start in range(0, len(work), step):
         chunk = work[start : start + step]
-        planned = [_part_query(a, s, label=label, history=history) for _, a, s in chunk]
+        queries = [_part_query(a, s, label=label, history=history) for _, a, s in chunk]
         try:
-            results = pl.collect_all([q for q, _ in planned], engine="streaming")
+            results = pl.collect_all(queries, engine="streaming")
         except pl.exceptions.ShapeError:
             # Step-0 rows and row blocks disagree: the grid is broken. Fold run by run instead, which
             # works on any contiguous layout and lets _check_grid name the offending track.
-            planned = [
-                (_part_query(a, s, label=label, history=history, by_blocks=False)[0], False)
-                for _, a, s in chunk
-            ]
-            results = pl.collect_all([q for q, _ in planned], engine="streaming")
-        for (part, agent_file, scenario_file), (_, from_scenarios), per_agent in zip(chunk, planned, results):
-            if from_scenarios and not _grid_ok(per_agent):
-                # The scenarios' num_agents may disagree with the rows: redo the part reading the rows'
-                # own scenario ids, so an error names the real problem.
-                query, _ = _part_query(
-                    agent_file, scenario_file, label=label, history=history, by_blocks=False
-                )
-                per_agent = query.collect(engine="streaming")
+            queries = [_part_query(a, s, label=label, history=history, by_blocks=False) for _, a, s in chunk]
+            results = pl.collect_all(queries, engine="streaming")
+        for (part, agent_file, scenario_file), per_agent in zip(chunk, results):
             _check_grid(per_agent, agent_file)
             per_agent = per_agent.drop("_rows", "_consistent")
             scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
