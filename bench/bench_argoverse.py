@@ -152,7 +152,9 @@ def grid_city_map(
     )
 
 
-def bench_av1(files: list[Path], repeats: int, tmp: Path, map_spacing: float) -> dict[str, float]:
+def bench_av1(
+    files: list[Path], repeats: int, tmp: Path, map_spacing: float, map_repeats: int
+) -> dict[str, float]:
     import pandas as pd
     import polars as pl
 
@@ -179,7 +181,7 @@ def bench_av1(files: list[Path], repeats: int, tmp: Path, map_spacing: float) ->
     output = av1.build_part(map_task, skip_corrupt=False)  # first run parses the XMLs (cached afterwards)
     results["rmpdata_with_map_cold_s"] = time.perf_counter() - start
     results["rmpdata_with_map_warm_s"] = best_of(
-        repeats, lambda: av1.build_part(map_task, skip_corrupt=False)
+        map_repeats, lambda: av1.build_part(map_task, skip_corrupt=False)
     )
     polylines = output.tables["scenarios"].column("num_polylines").to_numpy()
     print(f"AV1: {n} real sequences, seconds for all (best of {repeats})")
@@ -205,14 +207,17 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     args = parser.parse_args()
     repeats = 3 if args.quick else 7
-    num_synthetic = 20 if args.quick else args.scenarios
+    num_synthetic = 10 if args.quick else args.scenarios
+    copies = 10 if args.quick else 20
     figures: dict[str, object] = {"machine": "see docs/argoverse.md"}
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         real_av2 = SHARED / "av2" / "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
         if real_av2.is_dir():
             scenario = next(real_av2.glob("scenario_*.parquet"))
-            figures["av2_real"] = bench_av2_files("real sample (repeated 20x)", [scenario] * 20, repeats)
+            figures["av2_real"] = bench_av2_files(
+                f"real sample (repeated {copies}x)", [scenario] * copies, repeats
+            )
         else:
             print(f"AV2 real sample not found at {real_av2}; skipped")
         files = synthetic_av2(tmp / "av2", num_synthetic)
@@ -220,7 +225,11 @@ def main() -> None:
         av1_dir = SHARED / "av1"
         if av1_dir.is_dir():
             figures["av1"] = bench_av1(
-                av1.find_sequences([av1_dir]), repeats, tmp, map_spacing=16.0 if args.quick else 4.0
+                av1.find_sequences([av1_dir]),
+                repeats,
+                tmp,
+                map_spacing=32.0 if args.quick else 4.0,
+                map_repeats=1 if args.quick else 3,
             )
         else:
             print(f"AV1 samples not found at {av1_dir}; skipped")

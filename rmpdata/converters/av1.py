@@ -355,10 +355,15 @@ def read_sequences(
     files = [Path(f) for f in files]
     frame, files, read_errors = _read_frames(files, skip_corrupt)
     errors = [e.as_record() for e in read_errors]
-    if frame.height == 0:
+    if frame.height == 0 and not files:
         return _empty_tables(), errors
 
     frame, files, bad = _validated(frame, files)
+    # A file with a header and no rows would otherwise vanish from the output without a trace.
+    present = set(np.unique(frame["_file"].to_numpy()).tolist()) if frame.height else set()
+    for code in range(len(files)):
+        if code not in present:
+            bad[code] = InputError("the sequence file has no rows", file=str(files[code]))
     if bad:
         if not skip_corrupt:
             raise bad[min(bad)]
@@ -382,6 +387,8 @@ def _validated(
         (pl.col("TIMESTAMP").rank("dense").over("_file") - 1).cast(pl.Int64).alias("_step"),
         (pl.col("TRACK_ID").rank("dense").over("_file") - 1).cast(pl.Int64).alias("_track"),
     )
+    if frame.height == 0:
+        return frame, files, {}
     file_of_row = frame["_file"].to_numpy()
     row_in_file = frame["_row"].to_numpy()
     checks: list[tuple[np.ndarray, Any]] = []

@@ -261,6 +261,9 @@ def test_wrong_header_short_sequence_and_missing_city_map(tmp_path: Path) -> Non
     path.write_text("TIME,TRACK,TYPE,X,Y,CITY\n")
     with pytest.raises(InputError, match="header is"):
         av1.read_sequences([path])
+    path.write_text(HEADER)
+    with pytest.raises(InputError, match="the sequence file has no rows"):
+        av1.read_sequences([path])
     _write_csv(path, _sequence_rows(num_steps=12))
     with pytest.raises(InputError, match="the sequence has 12 timestamps"):
         av1.read_sequences([path])
