@@ -20,7 +20,7 @@ from rmpdata.errors import InputError
 from rmpdata.stage import PartTask
 
 #: Folder names that say which split a file belongs to (AV2 ``train/val/test``, AV1 ``.../<split>/data``).
-KNOWN_SPLITS: tuple[str, ...] = ("train", "val", "test", "test_obs", "forecasting_sample", "sample")
+KNOWN_SPLITS: tuple[str, ...] = ("train", "val", "test", "test_obs", "forecasting_sample")
 
 T = TypeVar("T")
 R = TypeVar("R")

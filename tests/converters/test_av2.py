@@ -436,3 +436,27 @@ def test_skip_corrupt_records_and_goes_on(tmp_path: Path, scenario_dir: Path) ->
     assert len(summary.manifest["errors"]) == 1
     failed = convert("av2", [str(tmp_path / "split")], str(tmp_path / "out2"), progress=False)
     assert not failed.ok
+
+
+def test_many_scenarios_per_part_and_several_parts_validate(tmp_path: Path) -> None:
+    scenes = _synthetic(3)
+    write_av2_scenarios(scenes, tmp_path / "train")
+    for per_part, parts in ((2, 2), (10, 1)):
+        out = tmp_path / f"out{per_part}"
+        summary = convert(
+            "av2",
+            [str(tmp_path / "train")],
+            str(out),
+            options={"scenarios_per_part": per_part},
+            progress=False,
+        )
+        assert summary.ok and len(open_dataset(out).parts) == parts
+        assert validate(out) == []
+        scenarios = open_dataset(out).scenarios.collect()
+        assert scenarios["split"].to_list() == ["train"] * 3
+        map_rows = open_dataset(out).map.collect()
+        first_index = map_rows.group_by("scenario_id").agg(pl.col("polyline_index").min())["polyline_index"]
+        assert first_index.to_list() == [0, 0, 0]  # polyline_index restarts in every scenario
+    one = open_dataset(tmp_path / "out2").agents.collect()
+    other = open_dataset(tmp_path / "out10").agents.collect()
+    assert one.equals(other)  # the partition does not change the rows
