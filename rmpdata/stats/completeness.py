@@ -256,18 +256,19 @@ def _agent_completeness(
     max_history_steps: int,
     ordered: bool,
     grid_steps: int | None = None,
+    tracks: pl.LazyFrame | None = None,
     with_checks: bool = False,
 ) -> pl.LazyFrame:
     """:func:`agent_completeness`. ``grid_steps``: every scenario of these ordered rows has this
     ``num_steps`` (one part file usually does), so tracks are fixed-size blocks of rows. ``with_checks``
     adds ``_rows`` (rows per track) and ``_consistent`` (the block is one track, steps 0..N-1) for the
-    caller to verify the grid."""
+    caller to verify the grid. ``tracks``: the tracks already folded (then ``agents`` is not read)."""
     if not 1 <= max_history_steps <= MAX_HISTORY_STEPS:
         raise ValueError(f"max_history_steps must be in 1..{MAX_HISTORY_STEPS}, got {max_history_steps}")
-    if grid_steps is not None:
-        tracks = _fold_grid(agents, grid_steps)
-    else:
-        tracks = _fold_rows(agents, ordered=ordered)
+    if tracks is None:
+        tracks = (
+            _fold_grid(agents, grid_steps) if grid_steps is not None else _fold_rows(agents, ordered=ordered)
+        )
     scene_info = scenarios.select(
         pl.col("scenario_id"),
         pl.col("source").cast(pl.String),
@@ -501,25 +502,24 @@ def _check_grid(per_agent: pl.DataFrame, agent_file: Path) -> None:
 PARTS_IN_FLIGHT = 2
 
 
-def _part_query(
-    agent_file: Path, scenario_file: Path, *, label: str, history: int, by_blocks: bool = True
-) -> pl.LazyFrame:
-    scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
+def _part_fold(agent_file: Path, scenario_file: Path, *, by_blocks: bool = True) -> pl.LazyFrame:
+    """The query folding one part's agents rows to one row per track."""
     agents = pl.scan_parquet(agent_file).select(AGENT_INPUT_COLUMNS)
-    grid = None
     if by_blocks:
-        steps = scenarios.select(pl.col("num_steps").unique()).collect()["num_steps"].to_list()
+        steps = pl.read_parquet(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
         rows = pq.ParquetFile(agent_file).metadata.num_rows
-        grid = steps[0] if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0 else None
-    return _agent_completeness(
-        agents,
-        scenarios,
-        dataset=label,
-        max_history_steps=history,
-        ordered=True,
-        grid_steps=grid,
-        with_checks=True,
-    )
+        if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0:
+            return _fold_grid(agents, steps[0])
+    return _fold_rows(agents, ordered=True)
+
+
+def _collect_folds(chunk: list[tuple[str, Path, Path]]) -> list[pl.DataFrame]:
+    try:
+        return pl.collect_all([_part_fold(a, s) for _, a, s in chunk], engine="streaming")
+    except pl.exceptions.ShapeError:
+        # Step-0 rows and row blocks disagree: the grid is broken. Fold run by run instead, which works on
+        # any contiguous layout and lets _check_grid name the offending track.
+        return pl.collect_all([_part_fold(a, s, by_blocks=False) for _, a, s in chunk], engine="streaming")
 
 
 def iter_dataset_completeness(
@@ -545,14 +545,22 @@ def iter_dataset_completeness(
     step = max(1, parts_in_flight)
     for start in range(0, len(work), step):
         chunk = work[start : start + step]
-        queries = [_part_query(a, s, label=label, history=history) for _, a, s in chunk]
-        try:
-            results = pl.collect_all(queries, engine="streaming")
-        except pl.exceptions.ShapeError:
-            # Step-0 rows and row blocks disagree: the grid is broken. Fold run by run instead, which
-            # works on any contiguous layout and lets _check_grid name the offending track.
-            queries = [_part_query(a, s, label=label, history=history, by_blocks=False) for _, a, s in chunk]
-            results = pl.collect_all(queries, engine="streaming")
+        # Two steps, not one query: measured cheaper, as the per-track stage then runs on a small
+        # in-memory frame instead of being planned into the scan.
+        folds = _collect_folds(chunk)
+        queries = [
+            _agent_completeness(
+                pl.LazyFrame(),
+                pl.scan_parquet(s).select(SCENARIO_INPUT_COLUMNS),
+                dataset=label,
+                max_history_steps=history,
+                ordered=True,
+                tracks=fold.lazy(),
+                with_checks=True,
+            )
+            for (_, _, s), fold in zip(chunk, folds)
+        ]
+        results = pl.collect_all(queries)
         for (part, agent_file, scenario_file), per_agent in zip(chunk, results):
             _check_grid(per_agent, agent_file)
             per_agent = per_agent.drop("_rows", "_consistent")
