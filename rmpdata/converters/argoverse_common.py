@@ -34,6 +34,20 @@ def infer_split(path: Path) -> str | None:
     return None
 
 
+def check_unique_ids(paths: Sequence[Path], scenario_id: Callable[[Path], str]) -> None:
+    """Raise an InputError when two input files would give the same scenario id (e.g. two splits)."""
+    seen: dict[str, Path] = {}
+    for path in paths:
+        key = scenario_id(path)
+        if key in seen:
+            raise InputError(
+                f"scenario id {key!r} also comes from {seen[key]}; convert each split into its own dataset",
+                file=str(path),
+                scenario_id=key,
+            )
+        seen[key] = path
+
+
 def chunk_tasks(
     groups: Sequence[Sequence[Path]], per_part: int, options: Mapping[str, Any]
 ) -> list[PartTask]:

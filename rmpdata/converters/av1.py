@@ -45,6 +45,7 @@ from rmpdata import geometry
 from rmpdata.converters import av1_map
 from rmpdata.converters.argoverse_common import (
     agents_table,
+    check_unique_ids,
     chunk_tasks,
     concat_columns,
     infer_split,
@@ -197,7 +198,9 @@ def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> lis
     opts = Av1Options.from_options(options)
     if opts.map_dir is not None and not Path(opts.map_dir).is_dir():
         raise InputError("the --map-dir folder does not exist", file=opts.map_dir)
-    return chunk_tasks([[p] for p in find_sequences(inputs)], opts.files_per_part, asdict(opts))
+    files = find_sequences(inputs)
+    check_unique_ids(files, lambda path: path.stem)
+    return chunk_tasks([[p] for p in files], opts.files_per_part, asdict(opts))
 
 
 def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:

@@ -43,6 +43,7 @@ import pyarrow.parquet as pq
 from rmpdata import geometry, schema
 from rmpdata.converters.argoverse_common import (
     agents_table,
+    check_unique_ids,
     chunk_tasks,
     concat_columns,
     convert_each,
@@ -242,7 +243,9 @@ def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> lis
     """One task per ``scenarios_per_part`` scenarios, in sorted path order (each lists parquet + map)."""
     opts = Av2Options.from_options(options)
     groups = []
-    for path in find_scenarios(inputs):
+    files = find_scenarios(inputs)
+    check_unique_ids(files, scenario_id_from_name)
+    for path in files:
         map_path = map_path_for(path)
         groups.append([path] if map_path is None else [path, map_path])
     return chunk_tasks(groups, opts.scenarios_per_part, asdict(opts))
@@ -369,6 +372,7 @@ def read_scenario_agents(path: Path | str) -> tuple[dict[str, Any], pa.Table]:
 
 
 def _agent_columns(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Validate one scenario file and lay its rows out on the dense grid (``agents_table`` keywords)."""
     table = _read_parquet(path)
     if table.num_rows == 0:
         raise InputError("the scenario file has no rows", file=str(path))
@@ -441,7 +445,7 @@ def _agent_columns(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
         repeat = by_cell[1:][flat[by_cell[1:]] == flat[by_cell[:-1]]]
         row = int(repeat.min())
         raise InputError(
-            f"duplicate state: track {codes_name(track_names, codes, row)!r} has more than one row at timestep {timestep[row]}",
+            f"duplicate state: track {str(track_names[codes[row]])!r} has more than one row at timestep {timestep[row]}",
             file=str(path),
             row=row,
         )
@@ -496,11 +500,6 @@ def _agent_columns(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
         "num_agents": num_tracks,
     }
     return info, agents
-
-
-def codes_name(names: np.ndarray, codes: np.ndarray, row: int) -> str:
-    """The track id of a row, from the dictionary encoding."""
-    return str(names[codes[row]])
 
 
 # ----------------------------------------------------------------------------------------------- map

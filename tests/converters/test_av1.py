@@ -292,3 +292,12 @@ def test_skip_corrupt_records_every_bad_file_and_goes_on(tmp_path: Path, shared_
     assert set(output.tables["agents"]["scenario_id"].to_pylist()) == {"1", "2", "3"}
     summary = convert("av1", [str(folder)], str(tmp_path / "out"), skip_corrupt=True, progress=False)
     assert summary.ok and summary.num_scenarios == 3 and len(summary.manifest["errors"]) == 2
+
+
+def test_the_same_sequence_id_in_two_folders_is_refused(tmp_path: Path) -> None:
+    for split in ("train", "val"):
+        (tmp_path / split).mkdir()
+        _write_csv(tmp_path / split / "1.csv", _sequence_rows())
+    with pytest.raises(InputError, match="scenario id '1' also comes from"):
+        av1.plan([str(tmp_path / "train"), str(tmp_path / "val")], {})
+    assert len(av1.plan([str(tmp_path / "train")], {})) == 1
