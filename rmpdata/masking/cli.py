@@ -52,6 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export.add_argument("split", help="the split directory")
     export.add_argument("-o", "--out", required=True, help="the mask file to write (.parquet)")
     export.add_argument("--parent", help="the split's parent dataset (default: the path in its manifest)")
+    export.add_argument("--quiet", action="store_true", help="no progress bar")
     export.set_defaults(func=_export)
 
     apply = actions.add_parser("apply", help="rebuild a split from a mask file and your copy of its parent")
@@ -107,7 +108,7 @@ def _mask(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from rmpdata.masking.maskfile import export_mask
 
-    summary = export_mask(args.split, args.out, parent=args.parent)
+    summary = export_mask(args.split, args.out, parent=args.parent, progress=_progress(args))
     print(f"wrote {summary.path}: {summary.tracks:,} changed tracks, {summary.bytes:,} bytes")
     return EXIT_OK
 

@@ -26,6 +26,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +38,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset, sha256_file, write_parquet_atomic
 from rmpdata.errors import InputError, RmpdataError
@@ -54,7 +58,7 @@ from rmpdata.masking.split import (
     MaskSummary,
     build_split_part,
 )
-from rmpdata.stage import PartOutput, PartTask, run_stage
+from rmpdata.stage import PartOutput, PartTask, run_stage, show_progress
 
 MASK_FORMAT = "rmpdata-mask"
 MASK_VERSION = 1
@@ -119,11 +123,35 @@ def content_digest(table: pa.Table) -> str:
     return h.hexdigest()
 
 
-def dataset_part_digests(dataset: Dataset, part: str) -> dict[str, str]:
+def dataset_part_digests(dataset: Dataset | Path | str, part: str) -> dict[str, str]:
     """Content digests of the pinned tables of one part of ``dataset``."""
+    dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
     names = [t for t in PINNED_TABLES if dataset.has_table(t)]
     tables = dataset.read_part(part, names)
     return {name: content_digest(tables[name]) for name in names}
+
+
+def _all_part_digests(
+    dataset: Dataset, workers: int, progress: bool | None
+) -> Iterator[tuple[str, dict[str, str]]]:
+    """``(part, digests)`` for every part, in part order, over ``workers`` processes."""
+    bar = tqdm(
+        total=len(dataset.parts), unit="part", desc="check parent", disable=not show_progress(progress)
+    )
+    try:
+        if workers <= 1 or len(dataset.parts) <= 1:
+            for part in dataset.parts:
+                yield part, dataset_part_digests(dataset, part)
+                bar.update(1)
+            return
+        context = multiprocessing.get_context("spawn")  # as rmpdata.stage: no fork under thread pools
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            futures = [pool.submit(dataset_part_digests, str(dataset.path), part) for part in dataset.parts]
+            for part, future in zip(dataset.parts, futures):
+                yield part, future.result()
+                bar.update(1)
+    finally:
+        bar.close()
 
 
 # ----------------------------------------------------------------------------------------- export
@@ -281,7 +309,11 @@ def _run_rows(
 
 
 def export_mask(
-    split: Dataset | Path | str, out: Path | str, *, parent: Dataset | Path | str | None = None
+    split: Dataset | Path | str,
+    out: Path | str,
+    *,
+    parent: Dataset | Path | str | None = None,
+    progress: bool | None = None,
 ) -> ExportSummary:
     """Write the mask file of ``split`` to ``out`` (``rmpdata splits export``).
 
@@ -318,7 +350,7 @@ def export_mask(
     pieces: list[pa.Table] = []
     parent_digests: dict[str, dict[str, str]] = {}
     split_digests: dict[str, str] = {}
-    for part in split.parts:
+    for part in tqdm(split.parts, unit="part", desc="export", disable=not show_progress(progress)):
         split_tables = split.read_part(part, ["scenarios", "agents"])
         names = [t for t in PINNED_TABLES if parent_ds.has_table(t)]
         parent_tables = parent_ds.read_part(part, names)
@@ -488,8 +520,7 @@ def apply_mask(
             f"({len(dataset.parts)}), the mask file expects {len(metadata['parts'])}; refusing to apply"
         )
     expected = metadata["parent"]["content_sha256"]
-    for part in dataset.parts:
-        got = dataset_part_digests(dataset, part)
+    for part, got in _all_part_digests(dataset, workers, progress):
         for table, digest in expected[part].items():
             if got.get(table) != digest:
                 raise RmpdataError(

@@ -55,7 +55,7 @@ def test_export_then_apply_reproduces_the_split_exactly(made, tmp_path):
     # The recipient has their own copy of the parent, somewhere else.
     copy = tmp_path / "their-copy"
     shutil.copytree(parent, copy)
-    rebuilt = apply_mask(mask_file, copy, tmp_path / "rebuilt", progress=False)
+    rebuilt = apply_mask(mask_file, copy, tmp_path / "rebuilt", workers=2, progress=False)
     assert rebuilt.ok
     original, again = open_dataset(split), open_dataset(rebuilt.path)
     for part in original.parts:
