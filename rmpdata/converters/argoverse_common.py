@@ -7,6 +7,7 @@ with every other converter; this module only holds the Argoverse-specific glue a
 
 from __future__ import annotations
 
+import glob
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -32,6 +33,33 @@ def infer_split(path: Path) -> str | None:
         if parent.name in KNOWN_SPLITS:
             return parent.name
     return None
+
+
+def expand_inputs(inputs: Sequence[str | Path], pattern: str, what: str) -> list[Path]:
+    """The files named by ``inputs``: files as given, folders searched recursively for ``pattern``, globs.
+
+    A folder matched by a glob may hold no such files (it is skipped), but every input must give at
+    least one file, else an InputError names it.
+    """
+    found: set[Path] = set()
+    for item in inputs:
+        text = str(item)
+        is_glob = glob.has_magic(text)
+        matches = [Path(p) for p in sorted(glob.glob(text))] if is_glob else [Path(text)]
+        if not matches:
+            raise InputError("no file or folder matches this pattern", file=text)
+        files: set[Path] = set()
+        for path in matches:
+            if path.is_dir():
+                files.update(path.rglob(pattern))
+            elif path.is_file():
+                files.add(path)
+            elif not is_glob:
+                raise InputError("no such file or folder", file=text)
+        if not files:
+            raise InputError(f"no {what} ({pattern}) in this {'pattern' if is_glob else 'folder'}", file=text)
+        found.update(files)
+    return sorted(found)
 
 
 def check_unique_ids(paths: Sequence[Path], scenario_id: Callable[[Path], str]) -> None:

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import glob
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -48,6 +47,7 @@ from rmpdata.converters.argoverse_common import (
     check_unique_ids,
     chunk_tasks,
     concat_columns,
+    expand_inputs,
     infer_split,
     map_table,
     scenarios_table,
@@ -174,23 +174,7 @@ def _sequence_key(path: Path) -> tuple[str, int, str]:
 
 def find_sequences(inputs: Sequence[str | Path]) -> list[Path]:
     """The sequence CSVs named by ``inputs`` (files, folders searched recursively, globs), in order."""
-    found: set[Path] = set()
-    for item in inputs:
-        text = str(item)
-        matches = [Path(p) for p in sorted(glob.glob(text))] if glob.has_magic(text) else [Path(text)]
-        if not matches:
-            raise InputError("no file or folder matches this pattern", file=text)
-        for path in matches:
-            if path.is_dir():
-                files = sorted(path.rglob("*.csv"))
-                if not files:
-                    raise InputError("no Argoverse 1 sequence CSVs in this folder", file=str(path))
-                found.update(files)
-            elif path.is_file():
-                found.add(path)
-            else:
-                raise InputError("no such file or folder", file=str(path))
-    return sorted(found, key=_sequence_key)
+    return sorted(expand_inputs(inputs, "*.csv", "Argoverse 1 sequence CSVs"), key=_sequence_key)
 
 
 def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> list[PartTask]:

@@ -25,7 +25,6 @@ polygons. Lane subtype = ``lane_type`` (VEHICLE/BIKE/BUS), ``is_intersection`` k
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -47,6 +46,7 @@ from rmpdata.converters.argoverse_common import (
     chunk_tasks,
     concat_columns,
     convert_each,
+    expand_inputs,
     first_bad_row,
     infer_split,
     map_table,
@@ -202,26 +202,7 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
 
 def find_scenarios(inputs: Sequence[str | Path]) -> list[Path]:
     """The scenario Parquet files named by ``inputs`` (files, folders searched recursively, globs), sorted."""
-    found: set[Path] = set()
-    for item in inputs:
-        text = str(item)
-        matches = [Path(p) for p in sorted(glob.glob(text))] if glob.has_magic(text) else [Path(text)]
-        if not matches:
-            raise InputError("no file or folder matches this pattern", file=text)
-        for path in matches:
-            if path.is_dir():
-                files = sorted(path.rglob(f"{SCENARIO_PREFIX}*.parquet"))
-                if not files:
-                    raise InputError(
-                        f"no AV2 scenario files ({SCENARIO_PREFIX}<id>.parquet) in this folder",
-                        file=str(path),
-                    )
-                found.update(files)
-            elif path.is_file():
-                found.add(path)
-            else:
-                raise InputError("no such file or folder", file=str(path))
-    return sorted(found, key=str)
+    return sorted(expand_inputs(inputs, f"{SCENARIO_PREFIX}*.parquet", "AV2 scenario files"), key=str)
 
 
 def scenario_id_from_name(path: Path) -> str:

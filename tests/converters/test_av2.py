@@ -460,3 +460,16 @@ def test_many_scenarios_per_part_and_several_parts_validate(tmp_path: Path) -> N
     one = open_dataset(tmp_path / "out2").agents.collect()
     other = open_dataset(tmp_path / "out10").agents.collect()
     assert one.equals(other)  # the partition does not change the rows
+
+
+def test_inputs_as_files_globs_and_missing_paths(tmp_path: Path, scenario_dir: Path) -> None:
+    parquet = scenario_dir / f"scenario_{SCENARIO_ID}.parquet"
+    assert av2.find_scenarios([str(parquet)]) == [parquet]
+    assert av2.find_scenarios([str(scenario_dir.parent / "*")]) == [parquet]
+    with pytest.raises(InputError, match="no such file or folder"):
+        av2.find_scenarios([str(tmp_path / "nope")])
+    with pytest.raises(InputError, match="no file or folder matches this pattern"):
+        av2.find_scenarios([str(tmp_path / "nope*")])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no AV2 scenario files"):
+        av2.plan([str(tmp_path / "empty")], {})
