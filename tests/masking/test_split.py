@@ -141,6 +141,12 @@ def test_split_of_a_split_keeps_the_original_truth(split, tmp_path):
         first.filter(pl.col("track_id") == pl.col("gt_track_id")).select("gt_valid", "gt_x")
     )
     assert second["valid"].sum() < first.filter(pl.col("track_id") == pl.col("gt_track_id"))["valid"].sum()
+    # A split of a split travels as a mask file too (its parent is the first split).
+    from rmpdata.masking import apply_mask, export_mask
+
+    export_mask(out, tmp_path / "m.parquet")
+    rebuilt = apply_mask(tmp_path / "m.parquet", split, tmp_path / "rebuilt", progress=False)
+    assert read(rebuilt.path).equals(read(out))
 
 
 def test_config_errors_come_before_any_work(parent, tmp_path):
