@@ -27,7 +27,7 @@ from rmpdata.masking.config import (
 )
 from rmpdata.masking.distributions import IntDistribution
 from rmpdata.masking.maskfile import apply_mask, export_mask
-from rmpdata.masking.split import MaskSummary, make_split, mask_dataset
+from rmpdata.masking.split import MaskSummary, corrupt_part, make_split, mask_dataset
 from rmpdata.masking.suite import make_suite
 
 __all__ = [
@@ -44,6 +44,7 @@ __all__ = [
     "RandomSteps",
     "Truncate",
     "apply_mask",
+    "corrupt_part",
     "export_mask",
     "load_pipeline",
     "load_preset",
