@@ -353,9 +353,8 @@ def scenario_tables(
 
     # --- agents --------------------------------------------------------------------------------------
     steps_per_track = num_steps[track_scen]
-    row_track = np.repeat(np.arange(num_tracks), steps_per_track)
     row_start = np.cumsum(steps_per_track) - steps_per_track
-    step = np.arange(row_track.size) - row_start[row_track]
+    step = np.arange(int(steps_per_track.sum())) - np.repeat(row_start, steps_per_track)
     st, sp = c.states, c.states_present
     valid = sp["valid"] & (st["valid"] != 0)
     is_sdc = np.zeros(num_tracks, dtype=bool)
@@ -373,7 +372,7 @@ def scenario_tables(
     agents = {
         "scenario_id": _repeat(scenario_ids, tracks_per * num_steps),
         "track_id": _repeat(track_ids, steps_per_track),
-        "track_index": pa.array(track_index[row_track].astype(np.int32)),
+        "track_index": pa.array(np.repeat(track_index.astype(np.int32), steps_per_track)),
         "step": pa.array(step.astype(np.int32)),
         "valid": pa.array(valid),
     }
@@ -391,11 +390,12 @@ def scenario_tables(
         agents[out] = _masked(st[name], valid & sp[name], dtype)
     agents["object_type"] = _repeat(track_object_type, steps_per_track)
     agents["source_type"] = _repeat(track_source_type, steps_per_track)
-    agents["is_sdc"] = pa.array(is_sdc[row_track])
-    agents["is_target"] = pa.array(is_target[row_track])
-    agents["is_scored"] = pa.array(is_target[row_track])
-    agents["is_interest"] = pa.array(is_interest[row_track])
-    agents["difficulty"] = _masked(difficulty[row_track], is_target[row_track], pa.int8())
+    target_rows = np.repeat(is_target, steps_per_track)
+    agents["is_sdc"] = pa.array(np.repeat(is_sdc, steps_per_track))
+    agents["is_target"] = pa.array(target_rows)
+    agents["is_scored"] = pa.array(target_rows)
+    agents["is_interest"] = pa.array(np.repeat(is_interest, steps_per_track))
+    agents["difficulty"] = _masked(np.repeat(difficulty, steps_per_track), target_rows, pa.int8())
 
     # --- map -----------------------------------------------------------------------------------------
     num_features = c.feature_id.size
@@ -416,17 +416,18 @@ def scenario_tables(
     scen_first = np.r_[0, np.cumsum(has_points)][c.feature_offsets[:-1]]
     polyline_index = polyline_rank - scen_first[feat_scen] if num_features else polyline_rank
     num_polylines = np.bincount(feat_scen[has_points], minlength=num) if num_features else np.zeros(num, int)
-    row_feature = np.repeat(np.arange(num_features), points_per)
-    point_index = np.arange(row_feature.size) - c.point_offsets[:-1][row_feature]
+    num_rows = int(points_per.sum())
+    # Per-row values of a feature by np.repeat (rows are grouped by feature): cheaper than a gather.
+    point_index = np.arange(num_rows) - np.repeat(c.point_offsets[:-1], points_per)
     # polyline_type and subtype: per feature one take from a small table of (kind, enum value) names.
-    row_kind = c.feature_kind[row_feature]
+    row_kind = np.repeat(c.feature_kind, points_per)
     feature_code = _SUBTYPE_CODE_BASE[c.feature_kind] + np.minimum(c.feature_subtype, _SUBTYPE_SPAN - 1)
     # related_ids: the controlled lanes of each stop sign (one point per stop sign), null elsewhere.
     stop_counts = (
         np.bincount(c.stop_lane_feature, minlength=num_features) if num_features else np.zeros(0, np.int64)
     )
     is_stop_row = row_kind == STOP_SIGN
-    row_lists = np.where(is_stop_row & (point_index == 0), stop_counts[row_feature], 0)
+    row_lists = np.where(is_stop_row & (point_index == 0), np.repeat(stop_counts, points_per), 0)
     stop_has_points = np.repeat(has_points, stop_counts)
     related = pa.ListArray.from_arrays(
         pa.array(np.r_[0, np.cumsum(row_lists)].astype(np.int32)),
@@ -439,7 +440,7 @@ def scenario_tables(
             scenario_ids, np.bincount(feat_scen, weights=points_per, minlength=num).astype(np.int64)
         ),
         "polyline_id": _repeat(pa.array(c.feature_id).cast(pa.string()), points_per),
-        "polyline_index": pa.array(polyline_index[row_feature].astype(np.int32)),
+        "polyline_index": pa.array(np.repeat(polyline_index.astype(np.int32), points_per)),
         "point_index": pa.array(point_index.astype(np.int32)),
         "x": pa.array(pts["x"]),
         "y": pa.array(pts["y"]),
@@ -447,8 +448,8 @@ def scenario_tables(
         "polyline_type": _repeat(_KIND_NAMES.take(pa.array(c.feature_kind)), points_per),
         "subtype": _repeat(_SUBTYPE_NAMES.take(pa.array(feature_code)), points_per),
         "speed_limit_mph": _masked(
-            c.speed_limit_mph[row_feature].astype(np.float32),
-            c.speed_limit_present[row_feature],
+            np.repeat(c.speed_limit_mph.astype(np.float32), points_per),
+            np.repeat(c.speed_limit_present, points_per),
             pa.float32(),
         ),
         "related_ids": related,
