@@ -157,11 +157,31 @@ def write_table_file(dataset_dir: Path | str, name: str, part: str, table: pa.Ta
     }
 
 
+def copy_table_file(dataset_dir: Path | str, name: str, part: str, source: Path | str) -> dict[str, Any]:
+    """Copy an rmpdata Parquet file unchanged (a parent's ``map`` into a split) atomically; its file info.
+
+    The source must already be a file of table ``name`` in the common schema (a part of another dataset):
+    copying its bytes skips decoding and re-encoding tables that a stage does not change.
+    """
+    dataset_dir = Path(dataset_dir)
+    source = Path(source)
+    data = source.read_bytes()
+    path = dataset_dir / name / f"{part}.parquet"
+    atomic_write_bytes(path, data)
+    return {
+        "path": f"{name}/{part}.parquet",
+        "rows": pq.read_metadata(source).num_rows,
+        "bytes": len(data),
+        "sha256": hashlib.sha256(data).hexdigest(),
+    }
+
+
 def write_part_files(
     dataset_dir: Path | str,
     part: str,
     tables: Mapping[str, pa.Table],
     *,
+    copies: Mapping[str, Path | str] | None = None,
     inputs: Sequence[str] = (),
     drops: Sequence[Mapping[str, Any]] = (),
     errors: Sequence[Mapping[str, Any]] = (),
@@ -170,11 +190,18 @@ def write_part_files(
 ) -> dict[str, Any]:
     """Write every table of one part atomically, then its part record; return the record.
 
-    ``tables`` maps table name -> table in the common schema (cast with :func:`rmpdata.schema.conform`).
-    Safe to call from worker processes: it touches only this part's files.
+    ``tables`` maps table name -> table in the common schema (cast with :func:`rmpdata.schema.conform`);
+    ``copies`` maps table name -> an existing file of that table to copy unchanged (see
+    :func:`copy_table_file`). Safe to call from worker processes: it touches only this part's files.
     """
     dataset_dir = Path(dataset_dir)
+    copies = dict(copies or {})
+    both = sorted(set(copies) & set(tables))
+    if both:
+        raise ValueError(f"tables given both as a table and as a file to copy: {', '.join(both)}")
     files = {name: write_table_file(dataset_dir, name, part, tables[name]) for name in sorted(tables)}
+    files.update({name: copy_table_file(dataset_dir, name, part, copies[name]) for name in sorted(copies)})
+    files = dict(sorted(files.items()))
     scenario_table = tables.get("scenarios")
     record = {
         "part": part,
@@ -464,6 +491,13 @@ class Dataset:
 
     def has_table(self, table: str) -> bool:
         return table in self.tables
+
+    def part_file(self, part: str, table: str) -> Path:
+        """The Parquet file of ``table`` in ``part``."""
+        record = self._records[part]
+        if table not in record["files"]:
+            raise KeyError(f"{self.path}: dataset has no {table!r} table (it has {', '.join(self.tables)})")
+        return self.path / record["files"][table]["path"]
 
     def files(self, table: str) -> list[Path]:
         """The Parquet files of ``table``, one per part, in part order."""

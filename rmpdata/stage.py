@@ -43,9 +43,14 @@ class PartTask:
 
 @dataclass
 class PartOutput:
-    """What ``build_part`` returns: the part's tables and the scenarios it dropped or could not read."""
+    """What ``build_part`` returns: the part's tables and the scenarios it dropped or could not read.
+
+    ``copies`` names tables to take unchanged from an existing file (table name -> path of a part file
+    of another dataset in the common schema), e.g. a split's map: copied as bytes, never re-encoded.
+    """
 
     tables: dict[str, pa.Table]
+    copies: dict[str, str] = field(default_factory=dict)
     drops: list[dict[str, Any]] = field(default_factory=list)
     errors: list[dict[str, Any]] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)
@@ -105,6 +110,7 @@ def _execute(
         out,
         task.part,
         output.tables,
+        copies=output.copies,
         inputs=task.inputs,
         drops=output.drops,
         errors=output.errors,

@@ -57,6 +57,7 @@ from rmpdata.masking.split import (
     MASK_STAGE,
     MaskSummary,
     build_split_part,
+    copied_files,
 )
 from rmpdata.stage import PartOutput, PartTask, run_stage, show_progress
 
@@ -469,8 +470,7 @@ def _build_applied_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     parent = open_dataset(options["parent"])
     mask_file = options["mask_file"]
     where = f"{mask_file} ({task.part})"
-    names = [t for t in parent.tables if t in PINNED_TABLES]
-    tables = parent.read_part(task.part, names)
+    tables = parent.read_part(task.part, ["scenarios", "agents"])
     rows = pl.from_arrow(pq.read_table(mask_file, filters=[("part", "=", task.part)]))
     used = [0]
 
@@ -490,7 +490,7 @@ def _build_applied_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
             f"expected {options['agents_content_sha256'][:16]}...)",
             file=where,
         )
-    return PartOutput(tables=out, extra={"masking": figures})
+    return PartOutput(tables=out, copies=copied_files(parent, task.part), extra={"masking": figures})
 
 
 def apply_mask(

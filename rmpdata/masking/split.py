@@ -144,11 +144,15 @@ def _build_mask_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     """Worker: read part ``task.part`` of the parent, corrupt it, return the split's tables."""
     options = task.options
     parent = open_dataset(options["parent"])
-    names = [t for t in parent.tables if t in ("scenarios", "agents", *COPIED_TABLES)]
-    tables = parent.read_part(task.part, names)
+    tables = parent.read_part(task.part, ["scenarios", "agents"])
     pipeline = Pipeline.from_dict(options["pipeline"], source="pipeline")
     out, figures = corrupt_part(tables, pipeline, int(options["seed"]), where=f"{parent.path}/{task.part}")
-    return PartOutput(tables=out, extra={"masking": figures})
+    return PartOutput(tables=out, copies=copied_files(parent, task.part), extra={"masking": figures})
+
+
+def copied_files(parent: Dataset, part: str) -> dict[str, str]:
+    """The parent's files of the tables a split keeps unchanged (map, signals), to copy as bytes."""
+    return {name: str(parent.part_file(part, name)) for name in COPIED_TABLES if parent.has_table(name)}
 
 
 def resolve_pipeline(
