@@ -1857,13 +1857,13 @@ def _scene_finish(
     complete = valid.all(axis=1)
     for a in range(num_tracks):
         if a == focal:
-            category.append("focal_track")
+            category.append("FOCAL_TRACK")
         elif is_target[a]:
-            category.append("scored_track")
+            category.append("SCORED_TRACK")
         elif is_sdc[a] or complete[a]:
-            category.append("unscored_track")
+            category.append("UNSCORED_TRACK")
         else:
-            category.append("track_fragment")
+            category.append("TRACK_FRAGMENT")
 
     # Track order: shuffled (the sdc lands anywhere), ids unique integers.
     order = rng.permutation(num_tracks)

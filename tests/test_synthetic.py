@@ -283,7 +283,7 @@ def test_labels_and_observation(grid: dict[str, np.ndarray]) -> None:
         assert all(d in (1, 2) for d in difficulty[target]) and all(d is None for d in difficulty[~target])
         assert grid["is_interest"][rows, 0].sum() in (0, 2)
         categories = grid["category"][rows]
-        assert list(categories).count("focal_track") == 1
+        assert list(categories).count("FOCAL_TRACK") == 1
     # Imperfections on ordinary tracks: late starts, early ends and gaps all occur.
     ordinary = ~grid["is_target"][:, 0] & ~grid["is_sdc"][:, 0]
     valid = grid["valid"][ordinary]
