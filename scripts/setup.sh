@@ -14,7 +14,7 @@ if [ "${1:-}" = "--test" ]; then
     # The Argoverse reference implementation, test-only: --no-deps so it can never pull a second torch;
     # its small pure-Python imports are listed in requirements-test.txt.
     "${PIP[@]}" -r requirements-test.txt
-    "${PIP[@]}" --no-deps av2
+    "${PIP[@]}" --no-deps av2==0.3.6
     if ! command -v chromium >/dev/null 2>&1; then
         if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
             (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
