@@ -22,9 +22,10 @@ One row per agent (a ``(scenario_id, track_index)`` track of the ``agents`` tabl
 A split (masking output) has the same ``agents`` columns plus ``gt_*``; the statistics read ``valid``, i.e.
 what was observed after corruption, so the same code measures a raw dataset and a split.
 
-How it is computed: one streaming group-by over the agents rows folds each track's validity into a 64-bit
-mask (bit ``s`` = valid at step ``s``) plus its count of valid steps; everything else is bit arithmetic on
-that one integer per track (popcount, trailing/leading zeros; gap runs of length >= L are counted by
+How it is computed: each track's validity is folded into a 64-bit mask (bit ``s`` = valid at step ``s``)
+plus its count of valid steps, by reshaping a part's rows to the dense ``(tracks, num_steps)`` grid of the
+row-order contract (or, for arbitrary rows, by a polars group-by); everything else is bit arithmetic on
+that one integer per track, in polars (popcount, trailing/leading zeros; gap runs of length >= L are counted by
 eroding the mask of interior unobserved steps L - 1 times). No per-agent Python, one pass over the rows.
 Histories up to 64 steps are supported (WOMD 11, Argoverse 1 20, Argoverse 2 50).
 """
@@ -34,8 +35,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import polars as pl
-import pyarrow.parquet as pq
 
 from rmpdata.dataset import Dataset
 from rmpdata.errors import InputError
@@ -147,39 +148,36 @@ _TRACK_ATTRIBUTES = (
 )
 
 
-def _fold_grid(agents: pl.LazyFrame, num_steps: int) -> pl.LazyFrame:
-    """One row per track of rows in contract order where every track has ``num_steps`` rows.
+def _fold_blocks(rows: pl.DataFrame, num_steps: int) -> pl.DataFrame:
+    """One row per track of agents rows in contract order where every track has ``num_steps`` rows.
 
-    Tracks are consecutive blocks of ``num_steps`` rows, so the fold is a reshape to ``(tracks,
-    num_steps)`` and a sum along each row (no hashing, no sort); the track's attributes come from its
-    step-0 row.
+    Tracks are then consecutive blocks of ``num_steps`` rows, so the columns reshape to
+    ``(tracks, num_steps)`` grids (numpy views, no copy, no hashing, no sort): the validity of the
+    first 64 steps packs into each track's 64-bit mask, and the track's attributes are its step-0 row.
+    Every block is checked to hold steps ``0..num_steps-1`` in order and one ``track_index``.
+
+    Args:
+        rows: (T * num_steps) rows with at least :data:`AGENT_INPUT_COLUMNS`.
+
+    Returns:
+        (T,) rows: the track attributes, ``step_mask`` (UInt64), ``valid_steps``, ``_rows``, ``_consistent``.
     """
     n = num_steps
-    blocks = agents.select(
-        # Distinct powers of two: the sum is the bitwise OR.
-        step_mask=_step_bit(n).reshape((-1, n)).arr.sum(),
-        valid_steps=pl.col("valid").reshape((-1, n)).arr.sum().cast(pl.Int32),
-        _first_step=pl.col("step").reshape((-1, n)).arr.first(),
-        _last_step=pl.col("step").reshape((-1, n)).arr.last(),
-        _step_sum=pl.col("step").cast(pl.Int64).reshape((-1, n)).arr.sum(),
-        _index_min=pl.col("track_index").reshape((-1, n)).arr.min(),
-        _index_max=pl.col("track_index").reshape((-1, n)).arr.max(),
-    )
-    attributes = agents.filter(pl.col("step") == 0).select(_TRACK_ATTRIBUTES)
-    joined = pl.concat([attributes, blocks], how="horizontal")
-    consistent = (
-        (pl.col("_first_step") == 0)
-        & (pl.col("_last_step") == n - 1)
-        & (pl.col("_step_sum") == n * (n - 1) // 2)
-        & (pl.col("_index_min") == pl.col("_index_max"))
-        & (pl.col("_index_min") == pl.col("track_index"))
-    )
-    return joined.select(
-        *_TRACK_ATTRIBUTES,
-        "step_mask",
-        "valid_steps",
+    tracks = rows.height // n
+    valid = rows["valid"].to_numpy().reshape(tracks, n)
+    steps = rows["step"].to_numpy().reshape(tracks, n)
+    index = rows["track_index"].to_numpy().reshape(tracks, n)
+    first = valid[:, :MAX_HISTORY_STEPS]
+    if first.shape[1] < MAX_HISTORY_STEPS:
+        first = np.pad(first, ((0, 0), (0, MAX_HISTORY_STEPS - first.shape[1])))
+    # Little-endian bit order: bit s of the uint64 is step s.
+    mask = np.packbits(first, axis=1, bitorder="little").view("<u8").reshape(tracks)
+    consistent = (steps == np.arange(n, dtype=steps.dtype)).all(axis=1) & (index == index[:, :1]).all(axis=1)
+    return rows.select(_TRACK_ATTRIBUTES)[np.arange(0, tracks * n, n)].with_columns(
+        step_mask=pl.Series(mask, dtype=_U64),
+        valid_steps=pl.Series(np.count_nonzero(valid, axis=1).astype(np.int32)),
         _rows=pl.lit(n, pl.UInt32),
-        _consistent=consistent.fill_null(False),
+        _consistent=pl.Series(consistent),
     )
 
 
@@ -255,20 +253,16 @@ def _agent_completeness(
     dataset: str,
     max_history_steps: int,
     ordered: bool,
-    grid_steps: int | None = None,
     tracks: pl.LazyFrame | None = None,
     with_checks: bool = False,
 ) -> pl.LazyFrame:
-    """:func:`agent_completeness`. ``grid_steps``: every scenario of these ordered rows has this
-    ``num_steps`` (one part file usually does), so tracks are fixed-size blocks of rows. ``with_checks``
-    adds ``_rows`` (rows per track) and ``_consistent`` (the block is one track, steps 0..N-1) for the
-    caller to verify the grid. ``tracks``: the tracks already folded (then ``agents`` is not read)."""
+    """:func:`agent_completeness`. ``tracks``: the tracks already folded (then ``agents`` is not read).
+    ``with_checks`` adds ``_rows`` (rows per track) and ``_consistent`` (the track's rows are one track,
+    steps in order) for the caller to verify the grid."""
     if not 1 <= max_history_steps <= MAX_HISTORY_STEPS:
         raise ValueError(f"max_history_steps must be in 1..{MAX_HISTORY_STEPS}, got {max_history_steps}")
     if tracks is None:
-        tracks = (
-            _fold_grid(agents, grid_steps) if grid_steps is not None else _fold_rows(agents, ordered=ordered)
-        )
+        tracks = _fold_rows(agents, ordered=ordered)
     scene_info = scenarios.select(
         pl.col("scenario_id"),
         pl.col("source").cast(pl.String),
@@ -502,24 +496,15 @@ def _check_grid(per_agent: pl.DataFrame, agent_file: Path) -> None:
 PARTS_IN_FLIGHT = 2
 
 
-def _part_fold(agent_file: Path, scenario_file: Path, *, by_blocks: bool = True) -> pl.LazyFrame:
-    """The query folding one part's agents rows to one row per track."""
-    agents = pl.scan_parquet(agent_file).select(AGENT_INPUT_COLUMNS)
-    if by_blocks:
-        steps = pl.read_parquet(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
-        rows = pq.ParquetFile(agent_file).metadata.num_rows
-        if len(steps) == 1 and steps[0] > 0 and rows % steps[0] == 0:
-            return _fold_grid(agents, steps[0])
-    return _fold_rows(agents, ordered=True)
-
-
-def _collect_folds(chunk: list[tuple[str, Path, Path]]) -> list[pl.DataFrame]:
-    try:
-        return pl.collect_all([_part_fold(a, s) for _, a, s in chunk], engine="streaming")
-    except pl.exceptions.ShapeError:
-        # Step-0 rows and row blocks disagree: the grid is broken. Fold run by run instead, which works on
-        # any contiguous layout and lets _check_grid name the offending track.
-        return pl.collect_all([_part_fold(a, s, by_blocks=False) for _, a, s in chunk], engine="streaming")
+def _fold_part(rows: pl.DataFrame, scenario_file: Path) -> pl.DataFrame:
+    """One part's tracks: by blocks when all its scenarios share ``num_steps`` (the usual case), else by
+    runs starting at step 0 (a sorted-key group-by that works on any contiguous layout)."""
+    steps = pl.read_parquet(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
+    if len(steps) == 1 and steps[0] > 0 and rows.height % steps[0] == 0:
+        tracks = _fold_blocks(rows, steps[0])
+        if tracks["_consistent"].all():
+            return tracks
+    return _fold_rows(rows.lazy(), ordered=True).collect()
 
 
 def iter_dataset_completeness(
@@ -527,9 +512,8 @@ def iter_dataset_completeness(
 ) -> Iterator[tuple[str, pl.DataFrame, pl.DataFrame]]:
     """Per-agent and per-scenario completeness of a dataset (or split), part by part.
 
-    Each part is one polars query; ``parts_in_flight`` of them run at once (so both cores stay busy
-    through each query's serial stretches), so memory is bounded by that many parts however many parts
-    there are. Rows come out in the dataset's order (scenarios-table order, then ``track_index``), and a
+    ``parts_in_flight`` parts are read and computed at a time (their polars queries run side by side),
+    so memory is bounded by that many parts however many parts there are. Rows come out in the dataset's order (scenarios-table order, then ``track_index``), and a
     part's figures depend only on that part, so the output does not depend on threads or scheduling.
 
     Yields:
@@ -545,9 +529,13 @@ def iter_dataset_completeness(
     step = max(1, parts_in_flight)
     for start in range(0, len(work), step):
         chunk = work[start : start + step]
-        # Two steps, not one query: measured cheaper, as the per-track stage then runs on a small
-        # in-memory frame instead of being planned into the scan.
-        folds = _collect_folds(chunk)
+        # Read the chunk's parts side by side (polars decodes them in parallel), fold each part's
+        # tracks, then the per-track figures of all of them in one more parallel collect.
+        frames = pl.collect_all(
+            [pl.scan_parquet(a).select(AGENT_INPUT_COLUMNS) for _, a, _ in chunk], engine="streaming"
+        )
+        folds = [_fold_part(rows, s) for rows, (_, _, s) in zip(frames, chunk)]
+        del frames
         queries = [
             _agent_completeness(
                 pl.LazyFrame(),
