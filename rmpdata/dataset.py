@@ -600,26 +600,33 @@ def add_table(
     """Add (or replace) a derived table, e.g. ``relative_motion``, to an existing dataset.
 
     ``part_tables`` yields ``(part, table)`` for every part of the dataset (it may be a generator, so only
-    one part's table is in memory at a time). Each file is written atomically; the manifest is rewritten
-    atomically only after all parts are written, so an interrupted run leaves the dataset as it was (a
-    stale new file is harmless: the manifest does not name it). ``config`` is recorded under
+    one part's table is in memory at a time). Each file is written atomically under a name the current
+    manifest does not use (``part-00000.parquet``, or ``part-00000.1.parquet`` when that one is current),
+    and the manifest is rewritten atomically only after every part is written: an interrupted run leaves
+    the dataset exactly as it was, and the next run removes its stray files. ``config`` is recorded under
     ``manifest["derived"][name]``. Returns the new manifest.
     """
     path = dataset.path if isinstance(dataset, Dataset) else Path(dataset)
     manifest = read_manifest(path)
-    parts = [r["part"] for r in manifest["parts"]]
+    records = {r["part"]: r for r in manifest["parts"]}
     infos: dict[str, dict[str, Any]] = {}
     for part, table in part_tables:
-        if part not in parts:
+        if part not in records:
             raise RmpdataError(f"{path}: dataset has no part {part!r}")
-        infos[part] = write_table_file(path, name, part, table)
-    missing = [p for p in parts if p not in infos]
+        current = records[part]["files"].get(name, {}).get("path")
+        file_stem = f"{part}.1" if current == f"{name}/{part}.parquet" else part
+        infos[part] = write_table_file(path, name, file_stem, table)
+    missing = [p for p in records if p not in infos]
     if missing:
         raise RmpdataError(f"{path}: table {name!r} was not given parts {', '.join(missing[:5])}")
-    for record in manifest["parts"]:
-        record["files"][name] = infos[record["part"]]
+    for part, record in records.items():
+        record["files"][name] = infos[part]
     manifest["tables"] = sorted(set(manifest["tables"]) | {name})
     manifest["counts"]["rows"][name] = sum(info["rows"] for info in infos.values())
     manifest.setdefault("derived", {})[name] = dict(config or {})
     atomic_write_json(path / MANIFEST_NAME, manifest)
+    referenced = {path / info["path"] for info in infos.values()}
+    for stray in (path / name).glob("*.parquet"):
+        if stray not in referenced:
+            stray.unlink(missing_ok=True)
     return manifest

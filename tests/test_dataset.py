@@ -179,3 +179,39 @@ def test_killed_writer_leaves_no_visible_half_part_and_rerun_is_identical(tmp_pa
     assert dataset_bytes(out) == dataset_bytes(clean)
     assert validate(out) == []
     assert not any(name.startswith(".") for name in os.listdir(out / "agents"))
+
+
+def test_replacing_a_derived_table_is_atomic(tmp_path):
+    path = write_tiny(tmp_path / "ds")
+    parts = rmpdata.open(path).parts
+
+    def signals(state: str, fail_at: int | None = None):
+        for k, part in enumerate(parts):
+            if k == fail_at:
+                raise RuntimeError("interrupted")
+            yield (
+                part,
+                pa.table(
+                    {"scenario_id": [f"scene{2 * k:04d}"], "step": [0], "lane_id": ["7"], "state": [state]}
+                ),
+            )
+
+    add_table(path, "signals", signals("go"))
+    before = (path / "manifest.json").read_bytes()
+    with pytest.raises(RuntimeError):
+        add_table(path, "signals", signals("stop", fail_at=1))
+    assert (path / "manifest.json").read_bytes() == before  # the old table is still whole and valid
+    assert validate(path) == []
+    assert rmpdata.open(path).signals.collect()["state"].to_list() == ["go", "go"]
+    add_table(path, "signals", signals("stop"))
+    assert rmpdata.open(path).signals.collect()["state"].to_list() == ["stop", "stop"]
+    assert sorted(p.name for p in (path / "signals").iterdir()) == [
+        "part-00000.1.parquet",
+        "part-00001.1.parquet",
+    ]
+    add_table(path, "signals", signals("caution"))
+    assert sorted(p.name for p in (path / "signals").iterdir()) == [
+        "part-00000.parquet",
+        "part-00001.parquet",
+    ]
+    assert validate(path) == []

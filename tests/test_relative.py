@@ -350,7 +350,8 @@ def test_dataset_stage_writes_a_valid_table_and_records_drops(tmp_path):
     assert again.up_to_date and "up to date" in again.describe()
     before = ds.files("relative_motion")[0].read_bytes()
     forced = compute_relative_motion(path, k=4, agents="all", progress=False, force=True)
-    assert not forced.up_to_date and ds.files("relative_motion")[0].read_bytes() == before  # deterministic
+    recomputed = rmpdata.open(path).files("relative_motion")[0]
+    assert not forced.up_to_date and recomputed.read_bytes() == before  # deterministic
     targets = compute_relative_motion(path, k="all", agents="targets", progress=False)
     assert targets.rows == 4 * 1 * 1 * 3 and validate(path) == []
 
