@@ -293,14 +293,19 @@ class DatasetWriter:
     def _load_existing_records(self) -> None:
         existing: list[dict[str, Any]] = []
         manifest_path = self.path / MANIFEST_NAME
+        self._previous_manifest: dict[str, Any] | None = None
         if manifest_path.is_file():
             manifest = read_manifest(self.path)
+            self._previous_manifest = manifest
             if manifest.get("stage_hash") != self.stage_hash:
                 raise RmpdataError(
                     f"{self.path} already holds a dataset written with another source, stage, config or "
                     "parent; choose another output directory or pass overwrite (--overwrite)"
                 )
-            existing.extend(manifest.get("parts", []))
+            derived = set(manifest.get("derived", {}))
+            for record in manifest.get("parts", []):
+                base = {k: v for k, v in record["files"].items() if k not in derived}
+                existing.append({**record, "files": base})
         records_dir = self.path / PART_RECORDS_DIR
         if records_dir.is_dir():
             for record_path in sorted(records_dir.glob("part-*.json")):
@@ -383,6 +388,12 @@ class DatasetWriter:
                         self.path, name, record["part"], schema.empty_table(name)
                     )
             atomic_write_json(_part_record_path(self.path, record["part"]), record)
+        derived = self._carried_derived_tables(records)
+        for name in derived:
+            previous = {r["part"]: r["files"][name] for r in self._previous_manifest["parts"]}
+            for record in records:
+                record["files"][name] = previous[record["part"]]
+        tables = sorted(set(tables) | set(derived))
         counts = {name: sum(r["files"][name]["rows"] for r in records) for name in tables}
         is_split = False
         if records and "agents" in records[0]["files"]:
@@ -405,11 +416,30 @@ class DatasetWriter:
             "errors": [e for r in records for e in r.get("errors", [])] + [dict(f) for f in failures],
             "complete": not failures,
         }
+        if derived:
+            manifest["derived"] = derived
         if extra:
             manifest.update(dict(extra))
         atomic_write_json(self.path / MANIFEST_NAME, manifest)
         shutil.rmtree(self.path / PART_RECORDS_DIR, ignore_errors=True)
         return manifest
+
+    def _carried_derived_tables(self, records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+        """Derived tables (``add_table``) of the previous manifest that still describe these parts.
+
+        A re-run that kept every part unchanged keeps them; any other change drops them (they were
+        computed from the old parts).
+        """
+        previous = self._previous_manifest
+        if not previous or not previous.get("derived"):
+            return {}
+        derived = previous["derived"]
+        old = {
+            r["part"]: {k: v["sha256"] for k, v in r["files"].items() if k not in derived}
+            for r in previous["parts"]
+        }
+        new = {r["part"]: {k: v["sha256"] for k, v in r["files"].items()} for r in records}
+        return dict(derived) if old == new else {}
 
 
 def _package_version() -> str:

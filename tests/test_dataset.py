@@ -215,3 +215,19 @@ def test_replacing_a_derived_table_is_atomic(tmp_path):
         "part-00001.parquet",
     ]
     assert validate(path) == []
+
+
+def test_rerunning_a_stage_keeps_derived_tables_while_its_parts_are_unchanged(tmp_path):
+    path = write_tiny(tmp_path / "ds")
+    parts = rmpdata.open(path).parts
+    one_signal = pa.table({"scenario_id": ["scene0000"], "step": [0], "lane_id": ["7"], "state": ["go"]})
+    empty = one_signal.slice(0, 0)
+    add_table(path, "signals", [(parts[0], one_signal), (parts[1], empty)], config={"k": 1})
+    before = (path / "manifest.json").read_bytes()
+    write_tiny(path)  # the same stage again: every part is kept, so the derived table still holds
+    assert (path / "manifest.json").read_bytes() == before
+    writer = DatasetWriter(path, source="synthetic", stage="test", config={"parts": 2})
+    writer.write_part(parts[1], tiny_scenes(3, offset=2))  # a part changed: the derived table is stale
+    manifest = writer.finalize()
+    assert "signals" not in manifest["tables"] and "derived" not in manifest
+    assert validate(path) == []
