@@ -220,6 +220,8 @@ def main() -> None:
                 f"  {label:<40} {wall[name]:7.2f}s {rows / wall[name] / 1e6:9.1f} {wall['baseline'] / wall[name]:6.2f}"
                 f"   {cpu[name]:6.2f}s {rows / cpu[name] / 1e6:12.1f} {cpu['baseline'] / cpu[name]:6.2f}"
             )
+        if args.quick:
+            print("(--quick: too few rows for the goal figure, fixed costs dominate; run without --quick)")
         goal = rows / wall["report"] / 1e6
         bound = rows / (cpu["report"] / cores) / 1e6
         print(
