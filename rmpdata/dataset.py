@@ -201,12 +201,93 @@ def write_part_files(
         raise ValueError(f"tables given both as a table and as a file to copy: {', '.join(both)}")
     files = {name: write_table_file(dataset_dir, name, part, tables[name]) for name in sorted(tables)}
     files.update({name: copy_table_file(dataset_dir, name, part, copies[name]) for name in sorted(copies)})
-    files = dict(sorted(files.items()))
-    scenario_table = tables.get("scenarios")
+    return write_part_record(
+        dataset_dir,
+        part,
+        files,
+        inputs=inputs,
+        drops=drops,
+        errors=errors,
+        stage_hash=stage_hash,
+        extra=extra,
+    )
+
+
+def write_table_stream(
+    dataset_dir: Path | str, part: str, batches: Iterable[Mapping[str, pa.Table]]
+) -> dict[str, dict[str, Any]]:
+    """Write one part from a stream of table batches, one Parquet row group per batch; its file infos.
+
+    Memory holds one batch, not the whole part: each table gets a ``ParquetWriter`` on a hidden
+    temporary file, fed batch by batch; only when the stream is exhausted are the files fsynced, hashed
+    and renamed. If the stream raises, every temporary file is removed and nothing becomes visible.
+    Every batch must hold the same tables (common-schema tables; cast with ``schema.conform``).
+    """
+    dataset_dir = Path(dataset_dir)
+    writers: dict[str, pq.ParquetWriter] = {}
+    temporaries: dict[str, Path] = {}
+    rows: dict[str, int] = {}
+    try:
+        for batch in batches:
+            if writers and set(batch) != set(writers):
+                raise ValueError(
+                    f"part {part}: batches hold different tables ({sorted(batch)} vs {sorted(writers)})"
+                )
+            for name in sorted(batch):
+                table = schema.conform(batch[name], name)
+                if name not in writers:
+                    final = dataset_dir / name / f"{part}.parquet"
+                    final.parent.mkdir(parents=True, exist_ok=True)
+                    temporaries[name] = _temporary_path(final)
+                    options = parquet_write_options(table.schema)
+                    options.pop("row_group_size")
+                    writers[name] = pq.ParquetWriter(temporaries[name], table.schema, **options)
+                    rows[name] = 0
+                writers[name].write_table(table, row_group_size=max(table.num_rows, 1))
+                rows[name] += table.num_rows
+        for writer in writers.values():
+            writer.close()
+    except BaseException:
+        for writer in writers.values():
+            writer.close()
+        for tmp in temporaries.values():
+            tmp.unlink(missing_ok=True)
+        raise
+    files: dict[str, dict[str, Any]] = {}
+    for name, tmp in temporaries.items():
+        with open(tmp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        final = dataset_dir / name / f"{part}.parquet"
+        digest = sha256_file(tmp)
+        os.replace(tmp, final)
+        _fsync_dir(final.parent)
+        files[name] = {
+            "path": f"{name}/{part}.parquet",
+            "rows": rows[name],
+            "bytes": final.stat().st_size,
+            "sha256": digest,
+        }
+    return files
+
+
+def write_part_record(
+    dataset_dir: Path | str,
+    part: str,
+    files: Mapping[str, Mapping[str, Any]],
+    *,
+    inputs: Sequence[str] = (),
+    drops: Sequence[Mapping[str, Any]] = (),
+    errors: Sequence[Mapping[str, Any]] = (),
+    stage_hash: str = "",
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Write the part record (the commit marker of a part whose files are written); return it."""
+    dataset_dir = Path(dataset_dir)
+    files = {name: dict(files[name]) for name in sorted(files)}
     record = {
         "part": part,
         "inputs": list(inputs),
-        "num_scenarios": 0 if scenario_table is None else scenario_table.num_rows,
+        "num_scenarios": files["scenarios"]["rows"] if "scenarios" in files else 0,
         "files": files,
         "drops": [dict(d) for d in drops],
         "errors": [dict(e) for e in errors],

@@ -13,7 +13,7 @@ import logging
 import multiprocessing
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +22,7 @@ from typing import Any
 import pyarrow as pa
 from tqdm.auto import tqdm
 
-from rmpdata.dataset import Dataset, DatasetWriter, write_part_files
+from rmpdata.dataset import Dataset, DatasetWriter, write_part_files, write_part_record, write_table_stream
 from rmpdata.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -51,6 +51,9 @@ class PartOutput:
 
     tables: dict[str, pa.Table]
     copies: dict[str, str] = field(default_factory=dict)
+    #: Instead of ``tables``: an iterator of table batches, written as they come (bounded memory). The
+    #: producer may append to ``drops``/``errors``/``extra`` while it runs; they are read after it ends.
+    batches: Iterable[Mapping[str, pa.Table]] | None = None
     drops: list[dict[str, Any]] = field(default_factory=list)
     errors: list[dict[str, Any]] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)
@@ -106,11 +109,30 @@ def _execute(
     except InputError as exc:
         failure = {"part": task.part, **exc.as_record(), "message": str(exc)}
         return task.part, None, failure
-    record = write_part_files(
+    if output.batches is None:
+        record = write_part_files(
+            out,
+            task.part,
+            output.tables,
+            copies=output.copies,
+            inputs=task.inputs,
+            drops=output.drops,
+            errors=output.errors,
+            stage_hash=stage_hash,
+            extra=output.extra or None,
+        )
+        return task.part, record, None
+    if output.tables or output.copies:
+        raise ValueError("a PartOutput gives either tables/copies or batches, not both")
+    try:
+        files = write_table_stream(out, task.part, output.batches)
+    except InputError as exc:
+        failure = {"part": task.part, **exc.as_record(), "message": str(exc)}
+        return task.part, None, failure
+    record = write_part_record(
         out,
         task.part,
-        output.tables,
-        copies=output.copies,
+        files,
         inputs=task.inputs,
         drops=output.drops,
         errors=output.errors,

@@ -85,3 +85,21 @@ def build_tiny_part(task, skip_corrupt: bool):
     if task.options.get("corrupt"):
         raise InputError("bytes are not a scenario", file=task.inputs[0], record=3, offset=1234)
     return PartOutput(tables=tiny_scenes(task.options["num_scenes"], offset=task.options["offset"]))
+
+
+def build_streamed_part(task, skip_corrupt: bool):
+    """A streaming ``build_part``: ``options`` give ``batches`` of 1 scene; ``fail_after`` raises mid-stream."""
+    from rmpdata.errors import InputError
+    from rmpdata.stage import PartOutput
+
+    output = PartOutput(tables={})
+
+    def batches():
+        for k in range(task.options["batches"]):
+            if k == task.options.get("fail_after"):
+                raise InputError("truncated record", file=task.inputs[0], record=k, offset=100 * k)
+            output.drops.append({"scenario_id": f"scene{k:04d}", "reason": "a test drop"})
+            yield tiny_scenes(1, offset=k)
+
+    output.batches = batches()
+    return output

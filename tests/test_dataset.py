@@ -231,3 +231,22 @@ def test_rerunning_a_stage_keeps_derived_tables_while_its_parts_are_unchanged(tm
     manifest = writer.finalize()
     assert "signals" not in manifest["tables"] and "derived" not in manifest
     assert validate(path) == []
+
+
+def test_streamed_parts_write_one_row_group_per_batch_and_fail_cleanly(tmp_path):
+    from factories import build_streamed_part
+
+    tasks = [
+        PartTask("part-00000", ("a",), options={"batches": 3}),
+        PartTask("part-00001", ("b",), options={"batches": 3, "fail_after": 2}),
+    ]
+    summary = run_stage(tasks, build_streamed_part, tmp_path / "ds", source="synthetic", stage="t")
+    assert not summary.ok and summary.failures[0]["record"] == 2
+    out = tmp_path / "ds"
+    assert pq.ParquetFile(out / "agents" / "part-00000.parquet").num_row_groups == 3
+    assert rmpdata.open(out).agents.collect().height == 3 * 15
+    assert [d["scenario_id"] for d in summary.manifest["drops"]] == ["scene0000", "scene0001", "scene0002"]
+    assert not list(out.rglob("part-00001*")) and not list(out.rglob(".*tmp*"))
+    streamed = rmpdata.open(out).read_part("part-00000")
+    whole = tiny_scenes(3)
+    assert streamed["agents"].equals(whole["agents"]) and streamed["map"].equals(whole["map"])

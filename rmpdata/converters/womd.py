@@ -37,7 +37,7 @@ import argparse
 import logging
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -161,14 +161,27 @@ def infer_split(path: str | os.PathLike[str]) -> str | None:
 
 
 def build_part(task, skip_corrupt: bool):
-    """Convert one WOMD file into the part's tables (runs in a worker process)."""
+    """Convert one WOMD file into the part's tables (runs in a worker process).
+
+    The tables are streamed batch by batch (a Parquet row group per batch of scenarios), so a worker's
+    memory holds one batch, whatever the size of the file.
+    """
     from rmpdata.stage import PartOutput
 
     opts = WomdOptions.from_mapping(task.options)
     path = task.inputs[0]
     split = opts.split if opts.split is not None else infer_split(path)
-    result = convert_file(path, split=split, verify_crc=opts.verify_crc, skip_corrupt=skip_corrupt)
-    return PartOutput(tables=result.tables, drops=result.drops, errors=result.errors, extra=result.extra)
+    output = PartOutput(tables={})
+    output.batches = iter_file_tables(
+        path,
+        split=split,
+        verify_crc=opts.verify_crc,
+        skip_corrupt=skip_corrupt,
+        drops=output.drops,
+        errors=output.errors,
+        extra=output.extra,
+    )
+    return output
 
 
 @dataclass
@@ -181,6 +194,55 @@ class FileResult:
     extra: dict[str, Any]
 
 
+def iter_file_tables(
+    path: str | os.PathLike[str],
+    *,
+    split: str | None = None,
+    verify_crc: bool = True,
+    skip_corrupt: bool = False,
+    drops: list[dict[str, Any]],
+    errors: list[dict[str, Any]],
+    extra: dict[str, Any],
+) -> Iterator[dict[str, pa.Table]]:
+    """Convert one WOMD scenario TFRecord file, yielding the tables of one batch of scenarios at a time.
+
+    Streams records in batches of :data:`BATCH_SCENARIOS` (or :data:`BATCH_BYTES` of records); yields at
+    least one (possibly empty) batch. Without ``skip_corrupt`` the first bad record or scenario raises
+    ``InputError``; with it, bad scenarios are left out and appended to ``errors`` (sorted by offset when
+    the file is done). Dropped map features go to ``drops``; an empty file adds a warning to ``extra``.
+    """
+    name = str(path)
+    frame_errors: list[InputError] | None = [] if skip_corrupt else None
+    decode_errors: list[InputError] = []
+    batch: list[Record] = []
+    batch_bytes = 0
+    num_records = 0
+    yielded = False
+    for record in read_records(path, verify_crc=verify_crc, errors=frame_errors):
+        num_records += 1
+        batch.append(record)
+        batch_bytes += len(record.data)
+        if len(batch) >= BATCH_SCENARIOS or batch_bytes >= BATCH_BYTES:
+            tables, batch_drops = _convert_batch(batch, name, split, skip_corrupt, decode_errors)
+            drops.extend(batch_drops)
+            batch, batch_bytes = [], 0
+            yielded = True
+            yield tables
+    if batch or not yielded:
+        if batch:
+            tables, batch_drops = _convert_batch(batch, name, split, skip_corrupt, decode_errors)
+            drops.extend(batch_drops)
+        else:
+            tables = _concat([])
+        yield tables
+    all_errors = sorted((frame_errors or []) + decode_errors, key=lambda e: (e.offset or 0, e.record or 0))
+    errors.extend(e.as_record() for e in all_errors)
+    if num_records == 0 and not all_errors:
+        message = f"{name}: file holds no records (0 scenarios)"
+        log.warning(message)
+        extra["warnings"] = [message]
+
+
 def convert_file(
     path: str | os.PathLike[str],
     *,
@@ -188,44 +250,25 @@ def convert_file(
     verify_crc: bool = True,
     skip_corrupt: bool = False,
 ) -> FileResult:
-    """Convert one WOMD scenario TFRecord file into tables in the common schema.
+    """Convert one WOMD scenario TFRecord file into tables in the common schema, in memory.
 
-    Streams records in batches of :data:`BATCH_SCENARIOS` (memory holds one batch of raw records plus
-    the part's output tables). Without ``skip_corrupt`` the first bad record or scenario raises
-    ``InputError``; with it, bad scenarios are left out and listed in ``errors``.
+    See :func:`iter_file_tables` (which the converter stage uses to stream instead).
     """
-    name = str(path)
-    frame_errors: list[InputError] | None = [] if skip_corrupt else None
-    decode_errors: list[InputError] = []
     drops: list[dict[str, Any]] = []
-    pieces: list[dict[str, pa.Table]] = []
-    batch: list[Record] = []
-    batch_bytes = 0
-
-    def flush() -> None:
-        nonlocal batch, batch_bytes
-        if batch:
-            tables, batch_drops = _convert_batch(batch, name, split, skip_corrupt, decode_errors)
-            pieces.append(tables)
-            drops.extend(batch_drops)
-        batch, batch_bytes = [], 0
-
-    num_records = 0
-    for record in read_records(path, verify_crc=verify_crc, errors=frame_errors):
-        num_records += 1
-        batch.append(record)
-        batch_bytes += len(record.data)
-        if len(batch) >= BATCH_SCENARIOS or batch_bytes >= BATCH_BYTES:
-            flush()
-    flush()
-    all_errors = sorted((frame_errors or []) + decode_errors, key=lambda e: (e.offset or 0, e.record or 0))
+    errors: list[dict[str, Any]] = []
     extra: dict[str, Any] = {}
-    if num_records == 0 and not all_errors:
-        message = f"{name}: file holds no records (0 scenarios)"
-        log.warning(message)
-        extra["warnings"] = [message]
-    tables = _concat(pieces)
-    return FileResult(tables=tables, drops=drops, errors=[e.as_record() for e in all_errors], extra=extra)
+    pieces = list(
+        iter_file_tables(
+            path,
+            split=split,
+            verify_crc=verify_crc,
+            skip_corrupt=skip_corrupt,
+            drops=drops,
+            errors=errors,
+            extra=extra,
+        )
+    )
+    return FileResult(tables=_concat(pieces), drops=drops, errors=errors, extra=extra)
 
 
 def read_womd(
