@@ -44,7 +44,8 @@ def expand_inputs(inputs: Sequence[str | Path], pattern: str, what: str) -> list
     found: set[Path] = set()
     for item in inputs:
         text = str(item)
-        is_glob = glob.has_magic(text)
+        # A path that exists is taken literally, even when its name has glob characters ("data [v1]").
+        is_glob = glob.has_magic(text) and not Path(text).exists()
         matches = [Path(p) for p in sorted(glob.glob(text))] if is_glob else [Path(text)]
         if not matches:
             raise InputError("no file or folder matches this pattern", file=text)

@@ -209,8 +209,9 @@ def _check_header(path: Path) -> None:
 
 def _scan(files: Sequence[Path]) -> pl.DataFrame:
     """All rows of ``files`` with ``_file`` (index into ``files``) and ``_row`` (data row within the file)."""
+    # glob=False: a real path may contain glob characters ("data [v1]/1.csv") and must not be expanded.
     frame = pl.scan_csv(
-        [str(f) for f in files], schema=CSV_SCHEMA, include_file_paths="_path", has_header=True
+        [str(f) for f in files], schema=CSV_SCHEMA, include_file_paths="_path", has_header=True, glob=False
     ).collect()
     index = {str(f): i for i, f in enumerate(files)}
     return (

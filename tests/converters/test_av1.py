@@ -301,3 +301,18 @@ def test_the_same_sequence_id_in_two_folders_is_refused(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="scenario id '1' also comes from"):
         av1.plan([str(tmp_path / "train"), str(tmp_path / "val")], {})
     assert len(av1.plan([str(tmp_path / "train")], {})) == 1
+
+
+def test_paths_with_glob_characters_and_unicode_are_taken_literally(
+    tmp_path: Path, shared_data: Path
+) -> None:
+    folder = tmp_path / "dätä [v1]" / "val"
+    folder.mkdir(parents=True)
+    shutil.copy(sample_path(shared_data, "av1/1.csv"), folder / "1.csv")
+    (tmp_path / "dätä v").mkdir()  # what the pattern "[v1]" would match instead
+    files = av1.find_sequences([str(tmp_path / "dätä [v1]")])
+    assert files == [folder / "1.csv"]
+    tables, errors = av1.read_sequences(files)
+    rows = sum(1 for _ in open(folder / "1.csv")) - 1
+    assert errors == [] and tables["agents"]["valid"].to_numpy(zero_copy_only=False).sum() == rows
+    assert tables["scenarios"]["split"].to_pylist() == ["val"]
