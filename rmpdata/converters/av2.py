@@ -212,10 +212,18 @@ def scenario_id_from_name(path: Path) -> str:
 
 
 def map_path_for(scenario_path: Path) -> Path | None:
-    """The map JSON of a scenario: ``log_map_archive_<id>.json`` beside it, else the folder's only map."""
+    """The map JSON of a scenario: ``log_map_archive_<id>.json`` beside it, else the folder's only map.
+
+    The fallback (a map under another name, as ``from_map_dir`` of the av2 API accepts) applies only
+    where the scenario is the folder's only scenario file: in a folder of several scenarios the one
+    map there belongs to another scenario, and using it would silently give this one a wrong map.
+    """
     exact = scenario_path.parent / f"{MAP_PREFIX}{scenario_id_from_name(scenario_path)}.json"
     if exact.is_file():
         return exact
+    scenarios = list(scenario_path.parent.glob(f"{SCENARIO_PREFIX}*.parquet"))
+    if len(scenarios) > 1:
+        return None
     candidates = sorted(scenario_path.parent.glob(f"{MAP_PREFIX}*.json"))
     return candidates[0] if len(candidates) == 1 else None
 

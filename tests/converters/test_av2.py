@@ -473,3 +473,24 @@ def test_inputs_as_files_globs_and_missing_paths(tmp_path: Path, scenario_dir: P
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="no AV2 scenario files"):
         av2.plan([str(tmp_path / "empty")], {})
+
+
+def test_a_folder_of_several_scenarios_never_lends_one_scenarios_map_to_another(tmp_path: Path) -> None:
+    folders = write_av2_scenarios(_synthetic(2), tmp_path / "nested")
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    for folder in folders:
+        for path in folder.iterdir():
+            path.rename(flat / path.name)
+    first, second = (folder.name for folder in folders)
+    (flat / f"log_map_archive_{first}.json").unlink()
+    assert av2.map_path_for(flat / f"scenario_{second}.parquet") == flat / f"log_map_archive_{second}.json"
+    assert av2.map_path_for(flat / f"scenario_{first}.parquet") is None  # the other map is not its map
+    with pytest.raises(InputError, match="map file log_map_archive_.*json is missing"):
+        av2.read_scenario(flat / f"scenario_{first}.parquet")
+    # A lone scenario may still use a map under another name (the API's from_map_dir accepts any one).
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    (flat / f"scenario_{second}.parquet").rename(alone / f"scenario_{second}.parquet")
+    (flat / f"log_map_archive_{second}.json").rename(alone / "log_map_archive_renamed.json")
+    assert av2.map_path_for(alone / f"scenario_{second}.parquet") == alone / "log_map_archive_renamed.json"
