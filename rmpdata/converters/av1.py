@@ -431,6 +431,23 @@ def _validated(
             ),
         )
     )
+    # A track's OBJECT_TYPE decides is_target/is_sdc for all its rows, so it must not change along it.
+    track_key = file_of_row.astype(np.int64) * (int(track.max()) + 1) + track
+    _, first_of_key, key_of_row = np.unique(track_key, return_index=True, return_inverse=True)
+    type_code = object_type.replace_strict(
+        {name: code for code, name in enumerate(OBJECT_TYPES)}, default=-1, return_dtype=pl.Int64
+    ).to_numpy()
+    first_type_row = first_of_key[key_of_row.ravel()]
+    checks.append(
+        (
+            (type_code != type_code[first_type_row]) & (type_code >= 0) & (type_code[first_type_row] >= 0),
+            lambda row: (
+                f"track {track_id[row]} is {object_type[row]} here but "
+                f"{object_type[int(first_type_row[row])]} on its first row (line {int(row_in_file[first_type_row[row]]) + 2})",
+                "OBJECT_TYPE",
+            ),
+        )
+    )
     num_steps = (np.maximum.reduceat(step, file_start) + 1)[run_of_row]
     short = (num_steps < OBSERVED_STEPS) & (row_in_file == 0)
     checks.append(

@@ -316,3 +316,14 @@ def test_paths_with_glob_characters_and_unicode_are_taken_literally(
     rows = sum(1 for _ in open(folder / "1.csv")) - 1
     assert errors == [] and tables["agents"]["valid"].to_numpy(zero_copy_only=False).sum() == rows
     assert tables["scenarios"]["split"].to_pylist() == ["val"]
+
+
+def test_a_track_whose_object_type_changes_is_an_error(tmp_path: Path) -> None:
+    rows = _sequence_rows()
+    # Row 7 is the AGENT at step 2; calling it OTHERS there would make is_target depend on the row.
+    assert ",AGENT," in rows[7]
+    rows[7] = rows[7].replace(",AGENT,", ",OTHERS,")
+    path = _write_csv(tmp_path / "8.csv", rows)
+    with pytest.raises(InputError, match=r"is OTHERS here but AGENT on its first row \(line 3\)") as info:
+        av1.read_sequences([path])
+    assert info.value.row == 7 and info.value.column == "OBJECT_TYPE" and "line 9" in str(info.value)
