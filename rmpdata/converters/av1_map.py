@@ -297,6 +297,12 @@ def _build(raw: _RawMap, city: str, path: Path) -> VectorMap:
     for lane, r in zip(lane_ids, refs):
         if not r:
             raise InputError(f"lane {lane} has no nodes (empty centerline)", file=str(path))
+    lane_array = np.asarray(lane_ids, dtype=np.int64)
+    sorted_lanes = np.sort(lane_array)
+    repeated = sorted_lanes[1:][sorted_lanes[1:] == sorted_lanes[:-1]]
+    if repeated.size:
+        # The argoverse-api keys lanes by id, so a second way would silently replace the first.
+        raise InputError(f"lane id {repeated[0]} is defined by more than one way", file=str(path))
     ids = node_ids
     xyz = raw.node_xyz
     order = np.argsort(ids, kind="stable")

@@ -184,3 +184,12 @@ def test_fast_parser_equals_elementtree(tmp_path: Path) -> None:
         tmp_path, reordered.replace("<ArgoverseVectorMap>", "<ArgoverseVectorMap><!-- map -->"), "b.xml"
     )
     assert av1_map.read_vector_map(path).points[4, 0] == -5.0
+
+
+def test_a_lane_id_defined_twice_is_an_error(tmp_path: Path) -> None:
+    text = DOCUMENTED_XML.replace('<way lane_id="9604855">', '<way lane_id="9604854">')
+    for variant in (text, text.replace("<ArgoverseVectorMap>", "<ArgoverseVectorMap><!-- slow path -->")):
+        path = _write(tmp_path, variant)
+        with pytest.raises(InputError, match="lane id 9604854 is defined by more than one way") as info:
+            av1_map.read_vector_map(path)
+        assert info.value.file == str(path)
