@@ -10,7 +10,9 @@ They let the demo, the tests and the benchmarks make Argoverse data of any size:
 
 What a format cannot carry is left out: AV2 keeps lanes (with their two boundaries), pedestrian
 crossings and drivable areas, AV1 keeps lane centerlines only; neither keeps sizes, z of agents or
-signals. AV2 marks the sdc by the track id ``AV``, so the sdc's track is written under that id; AV1 has
+signals. Every file is written atomically (temporary name, fsync, rename), an AV2 scenario's map
+before its Parquet file, so an interrupted writer never leaves a half-written file or a scenario
+without its map. AV2 marks the sdc by the track id ``AV``, so the sdc's track is written under that id; AV1 has
 exactly one ``AGENT``, the focal track (category ``FOCAL_TRACK``) or else the first target. Numbers are
 written at full precision, so reading the files back gives the same values.
 """
@@ -28,7 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rmpdata.converters import av1_map, av2
-from rmpdata.dataset import scenario_row_slices
+from rmpdata.dataset import atomic_write_bytes, scenario_row_slices
 
 #: AV2 ``start_timestamp`` of written scenarios (ns; any value works, this one is in the dataset's range).
 DEFAULT_AV2_START_NS = 315_986_559_400_000_000
@@ -286,13 +288,15 @@ def write_av2_scenarios(
                 f"{av2.OBSERVED_STEPS} observed steps (use SceneConfig.av2())"
             )
         folder = out_dir / str(info["scenario_id"])
-        folder.mkdir(parents=True, exist_ok=True)
         table = _av2_scenario_table(info, agents, start_timestamp_ns)
-        pq.write_table(table, folder / f"{av2.SCENARIO_PREFIX}{info['scenario_id']}.parquet")
         map_json = av2_map_json(map_rows, include_centerline=include_centerline)
-        (folder / f"{av2.MAP_PREFIX}{info['scenario_id']}.json").write_text(
-            json.dumps(map_json), encoding="utf-8"
+        # The map first: a scenario file that exists always has its map beside it.
+        atomic_write_bytes(
+            folder / f"{av2.MAP_PREFIX}{info['scenario_id']}.json", json.dumps(map_json).encode("utf-8")
         )
+        buffer = pa.BufferOutputStream()
+        pq.write_table(table, buffer)
+        atomic_write_bytes(folder / f"{av2.SCENARIO_PREFIX}{info['scenario_id']}.parquet", buffer.getvalue())
         written.append(folder)
     return written
 
@@ -342,7 +346,7 @@ def write_av1_sequences(
             "TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME"
         )
         path = out_dir / f"{info['scenario_id']}.csv"
-        frame.write_csv(path)
+        atomic_write_bytes(path, frame.write_csv().encode("utf-8"))
         written.append(path)
     return written
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rmpdata.dataset import atomic_write_bytes
 from rmpdata.errors import InputError
 from rmpdata.geometry import select_polylines
 
@@ -407,8 +408,7 @@ def write_vector_map(vector_map: VectorMap, path: Path | str) -> Path:
         lines.extend(f'    <tag k="successor" v="{s}"/>' for s in vector_map.successors[lane])
         lines.append("  </way>")
     lines.append("</ArgoverseVectorMap>")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode("utf-8"))  # never a half-written map
     return path
 
 

@@ -494,3 +494,21 @@ def test_a_folder_of_several_scenarios_never_lends_one_scenarios_map_to_another(
     (flat / f"scenario_{second}.parquet").rename(alone / f"scenario_{second}.parquet")
     (flat / f"log_map_archive_{second}.json").rename(alone / "log_map_archive_renamed.json")
     assert av2.map_path_for(alone / f"scenario_{second}.parquet") == alone / "log_map_archive_renamed.json"
+
+
+def test_writer_leaves_no_half_written_scenario(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from rmpdata.converters import argoverse_writers
+
+    def fail_midway(table: pa.Table, where, **kwargs) -> None:
+        sink = where if hasattr(where, "write") else open(where, "wb")
+        sink.write(b"PAR1 half a file")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(argoverse_writers.pq, "write_table", fail_midway)
+    with pytest.raises(OSError, match="disk full"):
+        write_av2_scenarios(_synthetic(1), tmp_path)
+    assert list(tmp_path.rglob("*.parquet")) == [] and list(tmp_path.rglob(".*tmp*")) == []
+    monkeypatch.undo()
+    folder = write_av2_scenarios(_synthetic(1), tmp_path)[0]
+    assert sorted(p.name.split("_")[0] for p in folder.iterdir()) == ["log", "scenario"]
+    assert av2.read_scenario(next(folder.glob("scenario_*.parquet")))["scenarios"].num_rows == 1
