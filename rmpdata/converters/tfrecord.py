@@ -100,67 +100,82 @@ def read_records(
     record indices after such a resync count the records actually found).
     """
     name = str(path)
-    with open(path, "rb", buffering=1 << 20) as stream:
-        index = 0
-        offset = 0
-        while True:
-            stream.seek(offset)
-            header = _read_exact(stream, _HEADER.size)
-            if not header:
-                return
-            problem = None
-            resync = False
-            data = b""
-            length = 0
-            if len(header) < _HEADER.size:
-                problem = f"truncated record header ({len(header)} of {_HEADER.size} bytes; file cut short?)"
-            else:
-                length, length_crc = _HEADER.unpack(header)
-                computed = masked_crc32c(header[:8])
-                if verify_crc and computed != length_crc:
+    try:
+        stream = open(path, "rb", buffering=1 << 20)
+    except OSError as exc:
+        # Not a damaged record but an unreadable file: raised even with an ``errors`` list.
+        raise InputError(f"cannot open the file: {exc.strerror or exc}", file=name) from None
+    with stream:
+        try:
+            yield from _read_stream(stream, name, verify_crc, errors)
+        except OSError as exc:
+            raise InputError(f"cannot read the file: {exc.strerror or exc}", file=name) from None
+
+
+def _read_stream(
+    stream: BinaryIO, name: str, verify_crc: bool, errors: list[InputError] | None
+) -> Iterator[Record]:
+    """The records of an open file (see :func:`read_records`)."""
+    index = 0
+    offset = 0
+    while True:
+        stream.seek(offset)
+        header = _read_exact(stream, _HEADER.size)
+        if not header:
+            return
+        problem = None
+        resync = False
+        data = b""
+        length = 0
+        if len(header) < _HEADER.size:
+            problem = f"truncated record header ({len(header)} of {_HEADER.size} bytes; file cut short?)"
+        else:
+            length, length_crc = _HEADER.unpack(header)
+            computed = masked_crc32c(header[:8])
+            if verify_crc and computed != length_crc:
+                problem = (
+                    f"length CRC mismatch (stored {length_crc:#010x}, computed {computed:#010x}); "
+                    "the length field is corrupt"
+                )
+                resync = True
+            elif length > MAX_RECORD_BYTES:
+                problem = f"record length {length} is implausible"
+                resync = True
+        if problem is None:
+            data = _read_exact(stream, length)
+            footer = _read_exact(stream, _FOOTER.size)
+            if len(data) < length or len(footer) < _FOOTER.size:
+                found = len(data) + len(footer)
+                problem = (
+                    f"truncated record: expected {length + _FOOTER.size} bytes after the header, "
+                    f"found {found} (file cut short?)"
+                )
+            elif verify_crc:
+                (data_crc,) = _FOOTER.unpack(footer)
+                computed = masked_crc32c(data)
+                if computed != data_crc:
                     problem = (
-                        f"length CRC mismatch (stored {length_crc:#010x}, computed {computed:#010x}); "
-                        "the length field is corrupt"
+                        f"data CRC mismatch (stored {data_crc:#010x}, computed {computed:#010x}); "
+                        "the record's payload is corrupt"
                     )
-                    resync = True
-                elif length > MAX_RECORD_BYTES:
-                    problem = f"record length {length} is implausible"
-                    resync = True
-            if problem is None:
-                data = _read_exact(stream, length)
-                footer = _read_exact(stream, _FOOTER.size)
-                if len(data) < length or len(footer) < _FOOTER.size:
-                    found = len(data) + len(footer)
-                    problem = (
-                        f"truncated record: expected {length + _FOOTER.size} bytes after the header, "
-                        f"found {found} (file cut short?)"
-                    )
-                elif verify_crc:
-                    (data_crc,) = _FOOTER.unpack(footer)
-                    computed = masked_crc32c(data)
-                    if computed != data_crc:
-                        problem = (
-                            f"data CRC mismatch (stored {data_crc:#010x}, computed {computed:#010x}); "
-                            "the record's payload is corrupt"
-                        )
-            if problem is None:
-                yield Record(data, index, offset)
-            else:
-                error = InputError(problem, file=name, record=index, offset=offset)
-                if errors is None:
-                    raise error
-                errors.append(error)
-                if resync:
-                    next_offset = _find_next_header(stream, offset + 1)
-                    if next_offset is None:
-                        return
-                    offset = next_offset
-                    index += 1
-                    continue
-                if len(header) < _HEADER.size or len(data) < length:
+        if problem is None:
+            yield Record(data, index, offset)
+        else:
+            error = InputError(problem, file=name, record=index, offset=offset)
+            if errors is None:
+                raise error
+            errors.append(error)
+            if resync:
+                next_offset = _find_next_header(stream, offset + 1)
+                if next_offset is None:
                     return
-            index += 1
-            offset += _HEADER.size + length + _FOOTER.size
+                offset = next_offset
+                index += 1
+                continue
+            if len(header) < _HEADER.size or len(data) < length:
+                return
+        index += 1
+        offset += _HEADER.size + length + _FOOTER.size
 
 
 def encode_record(data: bytes) -> bytes:

@@ -135,3 +135,11 @@ def test_writer_is_atomic(tmp_path):
     with pytest.raises(RuntimeError):
         tfrecord.write_records(path, records())
     assert not path.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_unreadable_file_is_an_input_error_naming_it(tmp_path):
+    for path in (tmp_path / "missing.tfrecord", tmp_path):  # absent, and a directory
+        for errors in (None, []):
+            with pytest.raises(InputError, match="cannot open the file") as info:
+                list(tfrecord.read_records(path, errors=errors))
+            assert info.value.file == str(path) and str(path) in str(info.value)
