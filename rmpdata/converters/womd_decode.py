@@ -9,10 +9,24 @@ The result (:class:`ScenarioColumns`) keeps protobuf's meaning of presence (``*_
 its ordering (tracks, states, features, points in file order). Scenarios that are malformed or
 contradict themselves are listed in ``ScenarioColumns.problems`` (index -> reason); the caller decides
 to raise or skip, and decodes the batch again without them.
+
+Two implementations give the same columns:
+
+- ``rmpdata-c``: the compiled extension ``rmpdata.converters._womd_fast`` (built by the package's install
+  when a C compiler is present) decodes the wire bytes of the batch straight into preallocated numpy
+  arrays, in two passes (count, then fill). It handles well-formed, self-consistent batches only: when a
+  record is malformed, or the columns fail one of the consistency checks, the batch goes to the numpy
+  path, which finds and names the precise problem.
+- ``rmpdata-numpy``: the vectorised numpy decoder below (always available).
+
+:data:`DECODER` is the one in use: ``rmpdata-c`` when the extension imports, unless the environment
+variable ``RMPDATA_WOMD_DECODER=numpy`` asks for the numpy path.
 """
 
 from __future__ import annotations
 
+import logging
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +53,30 @@ from rmpdata.converters.womd_wire import (
     repeated_varint,
     walk,
     walk_sequential,
+)
+
+try:  # the optional compiled fast path (see setup.py)
+    from rmpdata.converters import _womd_fast
+except ImportError:  # not built here: the numpy path gives the same results
+    _womd_fast = None
+
+log = logging.getLogger(__name__)
+
+DECODER_C, DECODER_NUMPY = "rmpdata-c", "rmpdata-numpy"
+
+
+def _choose_decoder() -> str:
+    wanted = os.environ.get("RMPDATA_WOMD_DECODER", "").strip().lower()
+    if wanted in ("numpy", DECODER_NUMPY):
+        return DECODER_NUMPY
+    return DECODER_C if _womd_fast is not None else DECODER_NUMPY
+
+
+#: The decoder :func:`decode_scenarios` uses: "rmpdata-c" (compiled extension) or "rmpdata-numpy".
+#: Fixed per installation and environment, so a stage config that records it is deterministic there.
+DECODER: str = _choose_decoder()
+log.debug(
+    "WOMD decoder: %s (compiled extension %s)", DECODER, "importable" if _womd_fast else "not importable"
 )
 
 # MapFeature.feature_data field numbers.
@@ -200,8 +238,25 @@ def _children(
     return parent, start, start + length, parent_scenario[parent]
 
 
-def decode_scenarios(records: list[bytes]) -> ScenarioColumns:
-    """Decode serialized ``Scenario`` messages (one per element of ``records``) into columns."""
+def decode_scenarios(records: list[bytes], *, decoder: str | None = None) -> ScenarioColumns:
+    """Decode serialized ``Scenario`` messages (one per element of ``records``) into columns.
+
+    ``decoder`` ("rmpdata-c" or "rmpdata-numpy", default :data:`DECODER`) picks the implementation; both
+    give the same columns and problems. The C path hands a batch it does not accept (malformed or
+    inconsistent records) to the numpy path.
+    """
+    decoder = DECODER if decoder is None else decoder
+    if decoder not in (DECODER_C, DECODER_NUMPY):
+        raise ValueError(f"unknown WOMD decoder {decoder!r} (use {DECODER_C!r} or {DECODER_NUMPY!r})")
+    if decoder == DECODER_C and _womd_fast is not None:
+        columns = _decode_fast(records)
+        if columns is not None:
+            return columns
+        log.debug("WOMD C decoder: batch of %d records not accepted; decoding it with numpy", len(records))
+    return _decode_numpy(records)
+
+
+def _decode_numpy(records: list[bytes]) -> ScenarioColumns:
     sizes = np.fromiter((len(r) for r in records), dtype=np.int64, count=len(records))
     data = b"".join([*records, bytes(PAD)])  # one copy, padded for look-ahead reads
     buf = np.frombuffer(data, dtype=np.uint8)
@@ -515,3 +570,190 @@ def _merge_bad(fields: Fields, messages: np.ndarray, subset: Fields) -> None:
     """Copy reason codes found on a subset back to the parent's messages (first reason wins)."""
     newly = (fields.bad[messages] == 0) & (subset.bad != 0)
     fields.bad[messages[newly]] = subset.bad[newly]
+
+
+# --- the compiled fast path --------------------------------------------------------------------------
+
+# Columns of the extension's per-scenario, per-track and per-feature outputs (see _womd_fast.c).
+_SC_ID_OFF, _SC_ID_LEN, _SC_ID_HAS, _SC_CURRENT, _SC_SDC, _SC_SDC_HAS = range(6)
+_SC_N_TS, _SC_N_TRACKS, _SC_N_PREDICT, _SC_N_INTEREST, _SC_N_FEATURES, _SC_N_DMS = range(6, 12)
+_FE_ID, _FE_KIND, _FE_SUBTYPE, _FE_N_POINTS, _FE_N_STOP_LANES = range(5)
+_STATE_FIELDS = ("x", "y", "z", "length", "width", "height", "heading", "vx", "vy", "valid")
+_OBJECT_TYPE_CODES = np.array(sorted(OBJECT_TYPE_NAMES), dtype=np.int64)
+_SIGNAL_STATE_CODES = np.array(sorted(SIGNAL_STATE_NAMES), dtype=np.int64)
+_SUBTYPE_CODES = {
+    LANE: np.array(sorted(LANE_TYPE_NAMES), dtype=np.int64),
+    ROAD_LINE: np.array(sorted(ROAD_LINE_TYPE_NAMES), dtype=np.int64),
+    ROAD_EDGE: np.array(sorted(ROAD_EDGE_TYPE_NAMES), dtype=np.int64),
+}
+
+
+def _counts_to_offsets(counts: np.ndarray) -> np.ndarray:
+    return np.r_[0, np.cumsum(counts)].astype(np.int64)
+
+
+def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
+    """The batch through the compiled extension; None when it is malformed or fails a consistency check.
+
+    Every check of the numpy path that can produce a problem is repeated here on the finished columns, so
+    a batch is accepted exactly when the numpy path would find no problem in it.
+    """
+    if not isinstance(records, (list, tuple)):
+        records = list(records)
+    counts = _womd_fast.count(records)
+    if counts is None:
+        return None
+    num_ts, num_tracks, num_states, num_q, num_i, num_features, num_points, num_l, num_d, num_g = counts
+    num = len(records)
+    f8, f4, u8 = np.float64, np.float32, np.uint64
+    scen = np.empty((num, 12), dtype=np.int64)
+    timestamps = np.empty(num_ts, dtype=f8)
+    track = np.empty((num_tracks, 3), dtype=u8)
+    state_cols = [np.empty(num_states, dtype=f8) for _ in range(3)]
+    state_cols += [np.empty(num_states, dtype=f4) for _ in range(6)]
+    state_cols.append(np.empty(num_states, dtype=u8))
+    state_present = np.empty((10, num_states), dtype=bool)
+    pred = np.empty((num_q, 2), dtype=u8)
+    interest = np.empty(num_i, dtype=u8)
+    feat = np.empty((num_features, 5), dtype=u8)
+    speed = np.empty(num_features, dtype=f8)
+    speed_has = np.empty(num_features, dtype=bool)
+    point_cols = [np.empty(num_points, dtype=f8) for _ in range(3)]
+    point_present = np.empty((3, num_points), dtype=bool)
+    stop_lane = np.empty(num_l, dtype=u8)
+    dms = np.empty(num_d, dtype=np.int64)
+    g_lane = np.empty(num_g, dtype=u8)
+    g_state = np.empty(num_g, dtype=u8)
+    stop_cols = [np.empty(num_g, dtype=f8) for _ in range(3)]
+    stop_present = np.empty((3, num_g), dtype=bool)
+    outputs = (
+        scen,
+        timestamps,
+        track,
+        *state_cols,
+        state_present,
+        pred,
+        interest,
+        feat,
+        speed,
+        speed_has,
+        *point_cols,
+        point_present,
+        stop_lane,
+        dms,
+        g_lane,
+        g_state,
+        *stop_cols,
+        stop_present,
+    )
+    if _womd_fast.fill(records, counts, outputs) != 0:
+        return None
+
+    scenario_id = []
+    for i, record in enumerate(records):
+        if not scen[i, _SC_ID_HAS]:
+            return None  # "no scenario_id"
+        begin = int(scen[i, _SC_ID_OFF])
+        try:
+            text = bytes(record[begin : begin + int(scen[i, _SC_ID_LEN])]).decode("utf-8")
+        except UnicodeDecodeError:
+            return None
+        if text == "":
+            return None
+        scenario_id.append(text)
+
+    scen_index = np.arange(num)
+    ts_offsets = _counts_to_offsets(scen[:, _SC_N_TS])
+    num_steps = np.diff(ts_offsets)
+    current = _int32(scen[:, _SC_CURRENT].view(np.uint64))
+    sdc_has = scen[:, _SC_SDC_HAS] != 0
+    sdc = np.where(sdc_has, _int32(scen[:, _SC_SDC].view(np.uint64)), -1).astype(np.int32)
+    track_offsets = _counts_to_offsets(scen[:, _SC_N_TRACKS])
+    per_scen_tracks = np.diff(track_offsets)
+    track_scen = np.repeat(scen_index, per_scen_tracks)
+    track_id = _int32(track[:, 0]).astype(np.int64)
+    track_type = _int64(np.ascontiguousarray(track[:, 1]))
+    state_counts = track[:, 2].astype(np.int64)
+    predict_scen = np.repeat(scen_index, scen[:, _SC_N_PREDICT])
+    predict_index = _int32(pred[:, 0])
+    difficulty = _int64(np.ascontiguousarray(pred[:, 1]))
+    interest_scenario = np.repeat(scen_index, scen[:, _SC_N_INTEREST])
+    interest_id = _int32(interest).astype(np.int64)
+    feature_offsets = _counts_to_offsets(scen[:, _SC_N_FEATURES])
+    feature_id = _int64(np.ascontiguousarray(feat[:, _FE_ID]))
+    feature_kind = feat[:, _FE_KIND].astype(np.int64)
+    subtype = _int64(np.ascontiguousarray(feat[:, _FE_SUBTYPE]))
+    point_offsets = _counts_to_offsets(feat[:, _FE_N_POINTS].astype(np.int64))
+    stop_lane_feature = np.repeat(np.arange(num_features), feat[:, _FE_N_STOP_LANES].astype(np.int64))
+    signal_step_offsets = _counts_to_offsets(scen[:, _SC_N_DMS])
+    signal_state_offsets = _counts_to_offsets(dms)
+    signal_state = _int64(g_state)
+
+    # The consistency checks of the numpy path (same conditions); any failure -> the numpy path.
+    if (num_steps == 0).any() or ((current < 0) | (current >= np.maximum(num_steps, 1))).any():
+        return None
+    if num_tracks and (state_counts != num_steps[track_scen]).any():
+        return None
+    if not np.isin(track_type, _OBJECT_TYPE_CODES).all():
+        return None
+    if ((sdc >= per_scen_tracks) | (sdc_has & (sdc < 0))).any():
+        return None
+    if num_tracks:
+        key = np.sort(track_scen * (1 << 33) + (track_id + (1 << 31)))
+        if (key[1:] == key[:-1]).any():
+            return None
+    if num_q and ((predict_index < 0) | (predict_index >= per_scen_tracks[predict_scen])).any():
+        return None
+    if not np.isin(difficulty, [0, 1, 2]).all():
+        return None
+    if (
+        interest_id.size
+        and not np.isin(
+            interest_scenario * (1 << 33) + interest_id + (1 << 31),
+            track_scen * (1 << 33) + track_id + (1 << 31),
+        ).all()
+    ):
+        return None
+    for kind, codes in _SUBTYPE_CODES.items():
+        if not np.isin(subtype[feature_kind == kind], codes).all():
+            return None
+    if (np.diff(signal_step_offsets) > num_steps).any():
+        return None
+    if not np.isin(signal_state, _SIGNAL_STATE_CODES).all():
+        return None
+
+    return ScenarioColumns(
+        num_scenarios=num,
+        scenario_id=scenario_id,
+        timestamps=timestamps,
+        timestamp_offsets=ts_offsets,
+        current_time_index=current,
+        sdc_track_index=sdc,
+        track_offsets=track_offsets,
+        track_id=track_id,
+        track_type=track_type,
+        states=dict(zip(_STATE_FIELDS, state_cols)),
+        states_present=dict(zip(_STATE_FIELDS, state_present)),
+        predict_scenario=predict_scen,
+        predict_track_index=predict_index,
+        predict_difficulty=difficulty.astype(np.int32),
+        interest_scenario=interest_scenario,
+        interest_id=interest_id,
+        feature_offsets=feature_offsets,
+        feature_id=feature_id,
+        feature_kind=feature_kind,
+        feature_subtype=subtype,
+        speed_limit_mph=speed,
+        speed_limit_present=speed_has,
+        point_offsets=point_offsets,
+        points=dict(zip(("x", "y", "z"), point_cols)),
+        points_present=dict(zip(("x", "y", "z"), point_present)),
+        stop_lane_feature=stop_lane_feature,
+        stop_lane_id=_int64(stop_lane),
+        signal_step_offsets=signal_step_offsets,
+        signal_state_offsets=signal_state_offsets,
+        signal_lane=_int64(g_lane),
+        signal_state=signal_state,
+        signal_stop=dict(zip(("x", "y", "z"), stop_cols)),
+        signal_stop_present=dict(zip(("x", "y", "z"), stop_present)),
+    )

@@ -1,0 +1,827 @@
+/*
+ * Compiled fast path of the WOMD Scenario decoder (rmpdata.converters.womd_decode).
+ *
+ * Two passes over a batch of serialized Scenario records (a list of bytes-like objects):
+ *   count(records) -> tuple of element counts (timestamps, tracks, states, ...), or None if malformed;
+ *   fill(records, outputs) -> 0, or a negative code if malformed,
+ * where `outputs` are writable buffers (numpy arrays) that Python allocated from the counts. Both passes
+ * walk the records in the same order, so the counts of the first pass are the sizes the second fills.
+ *
+ * Field numbers and wire types follow shared/spec/womd-format.md. Meaning matches the numpy decoder:
+ * unknown fields are skipped, repeated scalars are packed or unpacked, field order is free, for a
+ * singular field the last occurrence wins, presence is recorded per ObjectState / MapPoint field.
+ *
+ * Safety: every read is bounds-checked against the end of its message; nothing past a buffer is read.
+ * Anything malformed (or merely unusual: tags above 2^32, 10-byte varints that overflow 64 bits) makes
+ * the pass fail with a code; the caller then decodes the batch with the numpy path, which names the
+ * precise problem. No Python exception is raised for bad input.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <string.h>
+
+#if !defined(__BYTE_ORDER__) || __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
+#error "the WOMD fast path reads little-endian doubles directly; the numpy path serves other hosts"
+#endif
+
+#define BAD (-1)
+
+/* Wire types. */
+#define W_VARINT 0
+#define W_F64 1
+#define W_LEN 2
+#define W_F32 5
+
+/* MapFeature body field numbers. */
+#define K_LANE 3
+#define K_LINE 4
+#define K_EDGE 5
+#define K_STOP 7
+#define K_CROSSWALK 8
+#define K_BUMP 9
+#define K_DRIVEWAY 10
+
+/* Columns of the per-scenario output (int64, S x NSCEN). */
+enum {
+    SC_ID_OFF, SC_ID_LEN, SC_ID_HAS, SC_CURRENT, SC_SDC, SC_SDC_HAS,
+    SC_N_TS, SC_N_TRACKS, SC_N_PREDICT, SC_N_INTEREST, SC_N_FEATURES, SC_N_DMS, NSCEN
+};
+/* Per track (uint64, K x 3): id, type, number of states. */
+enum { TR_ID, TR_TYPE, TR_N_STATES, NTRACK };
+/* Per map feature (uint64, P x 5): id, kind, subtype, points, stop-sign lanes. */
+enum { FE_ID, FE_KIND, FE_SUBTYPE, FE_N_POINTS, FE_N_STOP_LANES, NFEAT };
+
+/* The output buffers, in the order `fill` takes them. */
+enum {
+    O_SCEN, O_TS, O_TRACK,
+    O_SX, O_SY, O_SZ, O_SLEN, O_SWID, O_SHEI, O_SHEAD, O_SVX, O_SVY, O_SVALID, O_SPRESENT,
+    O_PRED, O_INTEREST,
+    O_FEAT, O_SPEED, O_SPEED_HAS,
+    O_PX, O_PY, O_PZ, O_PPRESENT,
+    O_STOP_LANE, O_DMS,
+    O_GLANE, O_GSTATE, O_GX, O_GY, O_GZ, O_GPRESENT,
+    NOUT
+};
+
+typedef struct {
+    int fill;
+    /* Running counts (first pass) / write positions (second pass). */
+    Py_ssize_t T, K, R, Q, I, P, N, L, D, G;
+    /* Capacities of the outputs (second pass): every write is checked against them. */
+    Py_ssize_t capT, capK, capR, capQ, capI, capP, capN, capL, capD, capG;
+    /* Outputs (second pass only). */
+    int64_t *scen;
+    double *ts;
+    uint64_t *track;
+    double *sx, *sy, *sz;
+    float *slen, *swid, *shei, *shead, *svx, *svy;
+    uint64_t *svalid;
+    uint8_t *spresent; /* 10 x R: presence of x y z length width height heading vx vy valid */
+    uint64_t *pred;    /* Q x 2: track_index, difficulty (raw varints) */
+    uint64_t *interest;
+    uint64_t *feat;
+    double *speed;
+    uint8_t *speed_has;
+    double *px, *py, *pz;
+    uint8_t *ppresent; /* 3 x N: presence of x y z */
+    uint64_t *stop_lane;
+    int64_t *dms;
+    uint64_t *glane, *gstate;
+    double *gx, *gy, *gz;
+    uint8_t *gpresent; /* 3 x G */
+} Ctx;
+
+/* In the second pass: is there room for `k` more elements at position `at` of capacity `cap`? */
+#define NO_ROOM(c, at, cap, k) ((c)->fill && (at) + (Py_ssize_t)(k) > (cap))
+
+static inline double ld_f64(const uint8_t *p) { double v; memcpy(&v, p, 8); return v; }
+static inline float ld_f32(const uint8_t *p) { float v; memcpy(&v, p, 4); return v; }
+
+/* A varint at *pp that must end before `end`. 0 on success. */
+static inline int rd_varint(const uint8_t **pp, const uint8_t *end, uint64_t *out)
+{
+    const uint8_t *p = *pp;
+    if (p < end && *p < 0x80) {
+        *out = *p;
+        *pp = p + 1;
+        return 0;
+    }
+    uint64_t v = 0;
+    for (int i = 0; i < 10; i++) {
+        if (p >= end) return BAD;
+        uint8_t b = *p++;
+        if (i == 9 && b > 1) return BAD; /* more than 64 bits */
+        v |= (uint64_t)(b & 0x7F) << (7 * i);
+        if (b < 0x80) {
+            *out = v;
+            *pp = p;
+            return 0;
+        }
+    }
+    return BAD;
+}
+
+typedef struct {
+    uint32_t num;
+    int wire;
+    uint64_t v;          /* the value of a varint field */
+    const uint8_t *data; /* the value of a fixed field, or the payload of a length-delimited one */
+    size_t len;
+} Field;
+
+/* The next field at *pp (before `end`). 0 on success. */
+static inline int next_field(const uint8_t **pp, const uint8_t *end, Field *f)
+{
+    uint64_t tag, n;
+    f->v = 0;
+    f->data = NULL;
+    f->len = 0;
+    if (rd_varint(pp, end, &tag)) return BAD;
+    if (tag > 0xFFFFFFFFu || (tag >> 3) == 0) return BAD;
+    f->num = (uint32_t)(tag >> 3);
+    f->wire = (int)(tag & 7);
+    switch (f->wire) {
+    case W_VARINT:
+        return rd_varint(pp, end, &f->v);
+    case W_F64:
+        if (end - *pp < 8) return BAD;
+        f->data = *pp;
+        f->len = 8;
+        *pp += 8;
+        return 0;
+    case W_F32:
+        if (end - *pp < 4) return BAD;
+        f->data = *pp;
+        f->len = 4;
+        *pp += 4;
+        return 0;
+    case W_LEN:
+        if (rd_varint(pp, end, &n)) return BAD;
+        if (n > (uint64_t)(end - *pp)) return BAD;
+        f->data = *pp;
+        f->len = (size_t)n;
+        *pp += n;
+        return 0;
+    default:
+        return BAD; /* groups (3, 4) and 6, 7 */
+    }
+}
+
+/* Packed varints in a payload: count them, and store them (second pass) at out[*at...]. */
+static int packed_varints(Ctx *c, const uint8_t *p, const uint8_t *end, uint64_t *out, Py_ssize_t *at,
+                          Py_ssize_t cap)
+{
+    while (p < end) {
+        uint64_t v;
+        if (rd_varint(&p, end, &v)) return BAD;
+        if (NO_ROOM(c, *at, cap, 1)) return BAD;
+        if (c->fill) out[*at] = v;
+        (*at)++;
+    }
+    return 0;
+}
+
+/* MapPoint: 1 x, 2 y, 3 z (doubles); presence flags at present[0], present[stride], present[2 * stride]. */
+static int parse_point(const uint8_t *p, const uint8_t *end, double *x, double *y, double *z, uint8_t *present,
+                       Py_ssize_t stride)
+{
+    double v[3] = {0.0, 0.0, 0.0};
+    uint8_t has[3] = {0, 0, 0};
+    while (p < end) {
+        /* The common case: a one-byte tag of a known field. */
+        uint8_t t = *p;
+        if ((t == 0x09 || t == 0x11 || t == 0x19) && end - p >= 9) {
+            int k = (t >> 3) - 1;
+            v[k] = ld_f64(p + 1);
+            has[k] = 1;
+            p += 9;
+            continue;
+        }
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        if (f.num >= 1 && f.num <= 3) {
+            if (f.wire != W_F64) return BAD;
+            v[f.num - 1] = ld_f64(f.data);
+            has[f.num - 1] = 1;
+        }
+    }
+    *x = v[0];
+    *y = v[1];
+    *z = v[2];
+    present[0] = has[0];
+    present[stride] = has[1];
+    present[2 * stride] = has[2];
+    return 0;
+}
+
+/* ObjectState: 2-4 center (double), 5-10 length width height heading vx vy (float), 11 valid (bool). */
+static int parse_state(Ctx *c, const uint8_t *p, const uint8_t *end)
+{
+    double d[3] = {0.0, 0.0, 0.0};
+    float f32[6] = {0, 0, 0, 0, 0, 0};
+    uint64_t valid = 0;
+    uint8_t has[10] = {0};
+    while (p < end) {
+        uint8_t t = *p;
+        if ((t == 0x11 || t == 0x19 || t == 0x21) && end - p >= 9) {
+            int k = (t >> 3) - 2;
+            d[k] = ld_f64(p + 1);
+            has[k] = 1;
+            p += 9;
+            continue;
+        }
+        if ((t & 7) == W_F32 && t >= 0x2D && t <= 0x55 && end - p >= 5) {
+            int k = (t >> 3) - 5;
+            f32[k] = ld_f32(p + 1);
+            has[3 + k] = 1;
+            p += 5;
+            continue;
+        }
+        if (t == 0x58 && end - p >= 2 && p[1] < 0x80) {
+            valid = p[1];
+            has[9] = 1;
+            p += 2;
+            continue;
+        }
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        if (f.num >= 2 && f.num <= 4) {
+            if (f.wire != W_F64) return BAD;
+            d[f.num - 2] = ld_f64(f.data);
+            has[f.num - 2] = 1;
+        } else if (f.num >= 5 && f.num <= 10) {
+            if (f.wire != W_F32) return BAD;
+            f32[f.num - 5] = ld_f32(f.data);
+            has[3 + f.num - 5] = 1;
+        } else if (f.num == 11) {
+            if (f.wire != W_VARINT) return BAD;
+            valid = f.v;
+            has[9] = 1;
+        }
+    }
+    Py_ssize_t r = c->R;
+    c->sx[r] = d[0];
+    c->sy[r] = d[1];
+    c->sz[r] = d[2];
+    c->slen[r] = f32[0];
+    c->swid[r] = f32[1];
+    c->shei[r] = f32[2];
+    c->shead[r] = f32[3];
+    c->svx[r] = f32[4];
+    c->svy[r] = f32[5];
+    c->svalid[r] = valid;
+    for (int k = 0; k < 10; k++) c->spresent[k * c->capR + r] = has[k];
+    return 0;
+}
+
+/* Track: 1 id, 2 object_type, 3 states. */
+static int parse_track(Ctx *c, const uint8_t *p, const uint8_t *end)
+{
+    uint64_t id = 0, type = 0, states = 0;
+    while (p < end) {
+        /* Runs of states: tag 0x1A and a one-byte length. */
+        if (*p == 0x1A && end - p >= 2 && p[1] < 0x80) {
+            const uint8_t *body = p + 2, *body_end = body + p[1];
+            if (body_end > end) return BAD;
+            if (NO_ROOM(c, c->R, c->capR, 1)) return BAD;
+            if (c->fill && parse_state(c, body, body_end)) return BAD;
+            c->R++;
+            states++;
+            p = body_end;
+            continue;
+        }
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        switch (f.num) {
+        case 1:
+            if (f.wire != W_VARINT) return BAD;
+            id = f.v;
+            break;
+        case 2:
+            if (f.wire != W_VARINT) return BAD;
+            type = f.v;
+            break;
+        case 3:
+            if (f.wire != W_LEN) return BAD;
+            if (NO_ROOM(c, c->R, c->capR, 1)) return BAD;
+            if (c->fill && parse_state(c, f.data, f.data + f.len)) return BAD;
+            c->R++;
+            states++;
+            break;
+        default:
+            break;
+        }
+    }
+    if (NO_ROOM(c, c->K, c->capK, 1)) return BAD;
+    if (c->fill) {
+        uint64_t *row = c->track + NTRACK * c->K;
+        row[TR_ID] = id;
+        row[TR_TYPE] = type;
+        row[TR_N_STATES] = states;
+    }
+    c->K++;
+    return 0;
+}
+
+/* One point of a map feature (second pass: decoded into the point columns). */
+static inline int add_point(Ctx *c, const uint8_t *p, const uint8_t *end)
+{
+    if (NO_ROOM(c, c->N, c->capN, 1)) return BAD;
+    if (c->fill) {
+        Py_ssize_t n = c->N;
+        if (parse_point(p, end, c->px + n, c->py + n, c->pz + n, c->ppresent + n, c->capN)) return BAD;
+    }
+    c->N++;
+    return 0;
+}
+
+/* The body of a map feature of `kind`; fills points, subtype, speed limit and stop-sign lanes. */
+static int parse_body(Ctx *c, int kind, const uint8_t *p, const uint8_t *end, uint64_t *subtype,
+                      double *speed, uint8_t *speed_has, uint64_t *points, uint64_t *stop_lanes)
+{
+    const uint8_t *position = NULL, *position_end = NULL;
+    int points_field = kind == K_LANE ? 8 : (kind == K_LINE || kind == K_EDGE || kind == K_STOP) ? 2 : 1;
+    uint8_t point_tag = (uint8_t)((points_field << 3) | W_LEN);
+    while (p < end) {
+        /* Runs of points: their tag and a one-byte length (not for stop signs: one position). */
+        if (*p == point_tag && kind != K_STOP && end - p >= 2 && p[1] < 0x80) {
+            const uint8_t *body = p + 2, *body_end = body + p[1];
+            if (body_end > end) return BAD;
+            if (add_point(c, body, body_end)) return BAD;
+            (*points)++;
+            p = body_end;
+            continue;
+        }
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        if (f.num == (uint32_t)points_field) {
+            if (f.wire != W_LEN) return BAD;
+            if (kind == K_STOP) { /* one optional position: the last one wins */
+                position = f.data;
+                position_end = f.data + f.len;
+            } else {
+                if (add_point(c, f.data, f.data + f.len)) return BAD;
+                (*points)++;
+            }
+            continue;
+        }
+        switch (kind) {
+        case K_LANE:
+            switch (f.num) {
+            case 1:
+                if (f.wire != W_F64) return BAD;
+                *speed = ld_f64(f.data);
+                *speed_has = 1;
+                break;
+            case 2:
+                if (f.wire != W_VARINT) return BAD;
+                *subtype = f.v;
+                break;
+            case 3:
+                if (f.wire != W_VARINT) return BAD;
+                break;
+            case 9: case 10:
+                if (f.wire != W_VARINT && f.wire != W_LEN) return BAD;
+                break;
+            case 11: case 12: case 13: case 14:
+                if (f.wire != W_LEN) return BAD;
+                break;
+            default:
+                break;
+            }
+            break;
+        case K_LINE: case K_EDGE:
+            if (f.num == 1) {
+                if (f.wire != W_VARINT) return BAD;
+                *subtype = f.v;
+            }
+            break;
+        case K_STOP:
+            if (f.num == 1) {
+                if (f.wire == W_VARINT) {
+                    if (NO_ROOM(c, c->L, c->capL, 1)) return BAD;
+                    if (c->fill) c->stop_lane[c->L] = f.v;
+                    c->L++;
+                    (*stop_lanes)++;
+                } else if (f.wire == W_LEN) {
+                    Py_ssize_t before = c->L;
+                    if (packed_varints(c, f.data, f.data + f.len, c->stop_lane, &c->L, c->capL)) return BAD;
+                    *stop_lanes += (uint64_t)(c->L - before);
+                } else {
+                    return BAD;
+                }
+            }
+            break;
+        default:
+            break; /* polygons: only the points field is known */
+        }
+    }
+    if (position != NULL) {
+        if (add_point(c, position, position_end)) return BAD;
+        (*points)++;
+    }
+    return 0;
+}
+
+/* MapFeature: 1 id, then one of the bodies (the last one set wins, as the numpy path reads it). */
+static int parse_feature(Ctx *c, const uint8_t *p, const uint8_t *end)
+{
+    uint64_t id = 0, subtype = 0, points = 0, stop_lanes = 0;
+    int kind = 0;
+    const uint8_t *body = NULL, *body_end = NULL;
+    double speed = 0.0;
+    uint8_t speed_has = 0;
+    while (p < end) {
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        switch (f.num) {
+        case 1:
+            if (f.wire != W_VARINT) return BAD;
+            id = f.v;
+            break;
+        case K_LANE: case K_LINE: case K_EDGE: case K_STOP: case K_CROSSWALK: case K_BUMP: case K_DRIVEWAY:
+            if (f.wire != W_LEN) return BAD;
+            kind = (int)f.num;
+            body = f.data;
+            body_end = f.data + f.len;
+            break;
+        default:
+            break;
+        }
+    }
+    if (body != NULL &&
+        parse_body(c, kind, body, body_end, &subtype, &speed, &speed_has, &points, &stop_lanes))
+        return BAD;
+    if (NO_ROOM(c, c->P, c->capP, 1)) return BAD;
+    if (c->fill) {
+        uint64_t *row = c->feat + NFEAT * c->P;
+        row[FE_ID] = id;
+        row[FE_KIND] = (uint64_t)kind;
+        row[FE_SUBTYPE] = subtype;
+        row[FE_N_POINTS] = points;
+        row[FE_N_STOP_LANES] = stop_lanes;
+        c->speed[c->P] = speed;
+        c->speed_has[c->P] = speed_has;
+    }
+    c->P++;
+    return 0;
+}
+
+/* TrafficSignalLaneState: 1 lane, 2 state, 3 stop_point (a MapPoint; the last one wins). */
+static int parse_lane_state(Ctx *c, const uint8_t *p, const uint8_t *end)
+{
+    uint64_t lane = 0, state = 0;
+    const uint8_t *stop = NULL, *stop_end = NULL;
+    while (p < end) {
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        switch (f.num) {
+        case 1:
+            if (f.wire != W_VARINT) return BAD;
+            lane = f.v;
+            break;
+        case 2:
+            if (f.wire != W_VARINT) return BAD;
+            state = f.v;
+            break;
+        case 3:
+            if (f.wire != W_LEN) return BAD;
+            stop = f.data;
+            stop_end = f.data + f.len;
+            break;
+        default:
+            break;
+        }
+    }
+    if (NO_ROOM(c, c->G, c->capG, 1)) return BAD;
+    if (c->fill) {
+        Py_ssize_t g = c->G;
+        c->glane[g] = lane;
+        c->gstate[g] = state;
+        if (stop != NULL) {
+            if (parse_point(stop, stop_end, c->gx + g, c->gy + g, c->gz + g, c->gpresent + g, c->capG)) return BAD;
+        } else {
+            c->gx[g] = c->gy[g] = c->gz[g] = 0.0;
+            c->gpresent[g] = c->gpresent[c->capG + g] = c->gpresent[2 * c->capG + g] = 0;
+        }
+    }
+    c->G++;
+    return 0;
+}
+
+/* DynamicMapState: 1 lane_states. */
+static int parse_dms(Ctx *c, const uint8_t *p, const uint8_t *end)
+{
+    int64_t states = 0;
+    while (p < end) {
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        if (f.num == 1) {
+            if (f.wire != W_LEN) return BAD;
+            if (parse_lane_state(c, f.data, f.data + f.len)) return BAD;
+            states++;
+        }
+    }
+    if (NO_ROOM(c, c->D, c->capD, 1)) return BAD;
+    if (c->fill) c->dms[c->D] = states;
+    c->D++;
+    return 0;
+}
+
+/* RequiredPrediction: 1 track_index, 2 difficulty. */
+static int parse_required(Ctx *c, const uint8_t *p, const uint8_t *end)
+{
+    uint64_t index = 0, difficulty = 0;
+    while (p < end) {
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        if (f.num == 1 || f.num == 2) {
+            if (f.wire != W_VARINT) return BAD;
+            if (f.num == 1) index = f.v;
+            else difficulty = f.v;
+        }
+    }
+    if (NO_ROOM(c, c->Q, c->capQ, 1)) return BAD;
+    if (c->fill) {
+        c->pred[2 * c->Q] = index;
+        c->pred[2 * c->Q + 1] = difficulty;
+    }
+    c->Q++;
+    return 0;
+}
+
+/* Scenario. */
+static int parse_scenario(Ctx *c, Py_ssize_t s, const uint8_t *p, const uint8_t *end)
+{
+    const uint8_t *base = p;
+    int64_t id_off = 0, id_len = 0, id_has = 0, sdc_has = 0;
+    uint64_t current = 0, sdc = 0;
+    Py_ssize_t T0 = c->T, K0 = c->K, Q0 = c->Q, I0 = c->I, P0 = c->P, D0 = c->D;
+    while (p < end) {
+        /* Runs of unpacked timestamps: tag 0x09 and 8 bytes. */
+        if (*p == 0x09 && end - p >= 9) {
+            if (NO_ROOM(c, c->T, c->capT, 1)) return BAD;
+            if (c->fill) c->ts[c->T] = ld_f64(p + 1);
+            c->T++;
+            p += 9;
+            continue;
+        }
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        switch (f.num) {
+        case 1:
+            if (f.wire == W_F64) {
+                if (NO_ROOM(c, c->T, c->capT, 1)) return BAD;
+                if (c->fill) c->ts[c->T] = ld_f64(f.data);
+                c->T++;
+            } else if (f.wire == W_LEN) {
+                if (f.len % 8) return BAD;
+                if (NO_ROOM(c, c->T, c->capT, f.len / 8)) return BAD;
+                if (c->fill) memcpy(c->ts + c->T, f.data, f.len);
+                c->T += (Py_ssize_t)(f.len / 8);
+            } else {
+                return BAD;
+            }
+            break;
+        case 2:
+            if (f.wire != W_LEN) return BAD;
+            if (parse_track(c, f.data, f.data + f.len)) return BAD;
+            break;
+        case 4:
+            if (f.wire == W_VARINT) {
+                if (NO_ROOM(c, c->I, c->capI, 1)) return BAD;
+                if (c->fill) c->interest[c->I] = f.v;
+                c->I++;
+            } else if (f.wire == W_LEN) {
+                if (packed_varints(c, f.data, f.data + f.len, c->interest, &c->I, c->capI)) return BAD;
+            } else {
+                return BAD;
+            }
+            break;
+        case 5:
+            if (f.wire != W_LEN) return BAD;
+            id_off = f.data - base;
+            id_len = (int64_t)f.len;
+            id_has = 1;
+            break;
+        case 6:
+            if (f.wire != W_VARINT) return BAD;
+            sdc = f.v;
+            sdc_has = 1;
+            break;
+        case 7:
+            if (f.wire != W_LEN) return BAD;
+            if (parse_dms(c, f.data, f.data + f.len)) return BAD;
+            break;
+        case 8:
+            if (f.wire != W_LEN) return BAD;
+            if (parse_feature(c, f.data, f.data + f.len)) return BAD;
+            break;
+        case 10:
+            if (f.wire != W_VARINT) return BAD;
+            current = f.v;
+            break;
+        case 11:
+            if (f.wire != W_LEN) return BAD;
+            if (parse_required(c, f.data, f.data + f.len)) return BAD;
+            break;
+        default:
+            break;
+        }
+    }
+    if (c->fill) {
+        int64_t *row = c->scen + NSCEN * s;
+        row[SC_ID_OFF] = id_off;
+        row[SC_ID_LEN] = id_len;
+        row[SC_ID_HAS] = id_has;
+        row[SC_CURRENT] = (int64_t)current;
+        row[SC_SDC] = (int64_t)sdc;
+        row[SC_SDC_HAS] = sdc_has;
+        row[SC_N_TS] = c->T - T0;
+        row[SC_N_TRACKS] = c->K - K0;
+        row[SC_N_PREDICT] = c->Q - Q0;
+        row[SC_N_INTEREST] = c->I - I0;
+        row[SC_N_FEATURES] = c->P - P0;
+        row[SC_N_DMS] = c->D - D0;
+    }
+    return 0;
+}
+
+/* Buffers of the records of a batch, held while a pass runs. */
+typedef struct {
+    Py_ssize_t n;
+    Py_buffer *views;
+} Records;
+
+static void release_records(Records *r)
+{
+    for (Py_ssize_t i = 0; i < r->n; i++) PyBuffer_Release(&r->views[i]);
+    PyMem_Free(r->views);
+    r->views = NULL;
+    r->n = 0;
+}
+
+static int acquire_records(PyObject *seq, Records *r)
+{
+    PyObject *fast = PySequence_Fast(seq, "records must be a sequence of bytes-like objects");
+    if (fast == NULL) return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(fast);
+    r->views = PyMem_Calloc(n > 0 ? (size_t)n : 1, sizeof(Py_buffer));
+    r->n = 0;
+    if (r->views == NULL) {
+        Py_DECREF(fast);
+        PyErr_NoMemory();
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (PyObject_GetBuffer(PySequence_Fast_GET_ITEM(fast, i), &r->views[i], PyBUF_SIMPLE) < 0) {
+            Py_DECREF(fast);
+            release_records(r);
+            return -1;
+        }
+        r->n = i + 1;
+    }
+    Py_DECREF(fast);
+    return 0;
+}
+
+static int run_pass(Ctx *c, Records *r)
+{
+    int status = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t s = 0; s < r->n; s++) {
+        const uint8_t *p = (const uint8_t *)r->views[s].buf;
+        if (parse_scenario(c, s, p, p + r->views[s].len)) {
+            status = BAD;
+            break;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    return status;
+}
+
+static PyObject *womd_count(PyObject *self, PyObject *args)
+{
+    PyObject *seq;
+    if (!PyArg_ParseTuple(args, "O:count", &seq)) return NULL;
+    Records r;
+    if (acquire_records(seq, &r) < 0) return NULL;
+    Ctx c;
+    memset(&c, 0, sizeof c);
+    int status = run_pass(&c, &r);
+    release_records(&r);
+    if (status) Py_RETURN_NONE;
+    return Py_BuildValue("(nnnnnnnnnn)", c.T, c.K, c.R, c.Q, c.I, c.P, c.N, c.L, c.D, c.G);
+}
+
+static PyObject *womd_fill(PyObject *self, PyObject *args)
+{
+    PyObject *seq, *outs;
+    PyObject *counts_obj;
+    if (!PyArg_ParseTuple(args, "OOO!:fill", &seq, &counts_obj, &PyTuple_Type, &outs)) return NULL;
+    Py_ssize_t n[10];
+    if (!PyArg_ParseTuple(counts_obj, "nnnnnnnnnn", &n[0], &n[1], &n[2], &n[3], &n[4], &n[5], &n[6], &n[7],
+                          &n[8], &n[9]))
+        return NULL;
+    if (PyTuple_GET_SIZE(outs) != NOUT) {
+        PyErr_Format(PyExc_ValueError, "fill: expected %d output buffers", NOUT);
+        return NULL;
+    }
+    Records r;
+    if (acquire_records(seq, &r) < 0) return NULL;
+    Py_ssize_t S = r.n, T = n[0], K = n[1], R = n[2], Q = n[3], I = n[4], P = n[5], N = n[6], L = n[7],
+               D = n[8], G = n[9];
+    /* Required size in bytes of every output. */
+    Py_ssize_t need[NOUT] = {
+        [O_SCEN] = S * NSCEN * 8, [O_TS] = T * 8, [O_TRACK] = K * NTRACK * 8,
+        [O_SX] = R * 8, [O_SY] = R * 8, [O_SZ] = R * 8, [O_SLEN] = R * 4, [O_SWID] = R * 4,
+        [O_SHEI] = R * 4, [O_SHEAD] = R * 4, [O_SVX] = R * 4, [O_SVY] = R * 4, [O_SVALID] = R * 8,
+        [O_SPRESENT] = R * 10, [O_PRED] = Q * 16, [O_INTEREST] = I * 8,
+        [O_FEAT] = P * NFEAT * 8, [O_SPEED] = P * 8, [O_SPEED_HAS] = P,
+        [O_PX] = N * 8, [O_PY] = N * 8, [O_PZ] = N * 8, [O_PPRESENT] = N * 3,
+        [O_STOP_LANE] = L * 8, [O_DMS] = D * 8,
+        [O_GLANE] = G * 8, [O_GSTATE] = G * 8, [O_GX] = G * 8, [O_GY] = G * 8, [O_GZ] = G * 8,
+        [O_GPRESENT] = G * 3,
+    };
+    Py_buffer views[NOUT];
+    void *ptr[NOUT];
+    int got = 0;
+    PyObject *result = NULL;
+    for (; got < NOUT; got++) {
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(outs, got), &views[got], PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0)
+            goto done;
+        if (views[got].len != need[got]) {
+            PyErr_Format(PyExc_ValueError, "fill: output %d has %zd bytes, needs %zd", got, views[got].len,
+                         need[got]);
+            got++;
+            goto done;
+        }
+        ptr[got] = views[got].buf;
+    }
+    Ctx c;
+    memset(&c, 0, sizeof c);
+    c.fill = 1;
+    c.scen = ptr[O_SCEN];
+    c.ts = ptr[O_TS];
+    c.track = ptr[O_TRACK];
+    c.sx = ptr[O_SX];
+    c.sy = ptr[O_SY];
+    c.sz = ptr[O_SZ];
+    c.slen = ptr[O_SLEN];
+    c.swid = ptr[O_SWID];
+    c.shei = ptr[O_SHEI];
+    c.shead = ptr[O_SHEAD];
+    c.svx = ptr[O_SVX];
+    c.svy = ptr[O_SVY];
+    c.svalid = ptr[O_SVALID];
+    c.spresent = ptr[O_SPRESENT];
+    c.pred = ptr[O_PRED];
+    c.interest = ptr[O_INTEREST];
+    c.feat = ptr[O_FEAT];
+    c.speed = ptr[O_SPEED];
+    c.speed_has = ptr[O_SPEED_HAS];
+    c.px = ptr[O_PX];
+    c.py = ptr[O_PY];
+    c.pz = ptr[O_PZ];
+    c.ppresent = ptr[O_PPRESENT];
+    c.stop_lane = ptr[O_STOP_LANE];
+    c.dms = ptr[O_DMS];
+    c.glane = ptr[O_GLANE];
+    c.gstate = ptr[O_GSTATE];
+    c.gx = ptr[O_GX];
+    c.gy = ptr[O_GY];
+    c.gz = ptr[O_GZ];
+    c.gpresent = ptr[O_GPRESENT];
+    c.capT = T; c.capK = K; c.capR = R; c.capQ = Q; c.capI = I;
+    c.capP = P; c.capN = N; c.capL = L; c.capD = D; c.capG = G;
+    {
+        /* Every write is checked against the capacities, so counts that do not belong to these records
+           (or a buffer changed since the first pass) give a failure code, never an overrun. */
+        int status = run_pass(&c, &r);
+        if (!status && (c.T != T || c.K != K || c.R != R || c.Q != Q || c.I != I || c.P != P || c.N != N ||
+                        c.L != L || c.D != D || c.G != G))
+            status = -2;
+        result = PyLong_FromLong(status);
+    }
+done:
+    for (int i = 0; i < got; i++) PyBuffer_Release(&views[i]);
+    release_records(&r);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"count", womd_count, METH_VARARGS,
+     "count(records) -> (timestamps, tracks, states, predictions, interest, features, points, stop_lanes, "
+     "dynamic_states, lane_states), or None if a record is malformed."},
+    {"fill", womd_fill, METH_VARARGS,
+     "fill(records, counts, outputs) -> 0 on success, a negative code if a record is malformed."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_womd_fast",
+    "Compiled fast path of the WOMD Scenario decoder (see rmpdata.converters.womd_decode).", -1, methods,
+};
+
+PyMODINIT_FUNC PyInit__womd_fast(void) { return PyModule_Create(&module); }
