@@ -571,6 +571,20 @@ def _field(element: dict[str, Any], key: str, name: str, path: Path) -> Any:
     return element[key]
 
 
+def _check_distinct_ids(ids: list[str], names: list[str], path: Path) -> None:
+    """Raise an InputError naming two elements of one kind that share an ``id``.
+
+    The av2 API keys each kind by ``id``, so the second would silently replace the first.
+    """
+    if len(set(ids)) == len(ids):
+        return
+    first: dict[str, str] = {}
+    for element_id, name in zip(ids, names):
+        if element_id in first:
+            raise InputError(f"{name} has id {element_id}, as {first[element_id]} has", file=str(path))
+        first[element_id] = name
+
+
 def read_map(
     path: Path | str, scenario_id: str, *, centerline_points: int = geometry.DEFAULT_CENTERLINE_POINTS
 ) -> pa.Table:
@@ -680,6 +694,8 @@ def _map_columns(path: Path, scenario_id: str) -> dict[str, Any]:
         path,
     )
     area_ids = [str(_field(a, "id", n, path)) for (_, a), n in zip(areas, area_names)]
+    for ids, names in ((lane_ids, lane_names), (crossing_ids, crossing_names), (area_ids, area_names)):
+        _check_distinct_ids(ids, names, path)
 
     # Centerlines are computed for a whole part at once (see _assemble_map); these are the other polylines.
     pieces = [(boundary_pts, boundary_off), (crossing_pts, crossing_off), (area_pts, area_off)]

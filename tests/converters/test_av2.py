@@ -512,3 +512,15 @@ def test_writer_leaves_no_half_written_scenario(tmp_path: Path, monkeypatch: pyt
     folder = write_av2_scenarios(_synthetic(1), tmp_path)[0]
     assert sorted(p.name.split("_")[0] for p in folder.iterdir()) == ["log", "scenario"]
     assert av2.read_scenario(next(folder.glob("scenario_*.parquet")))["scenarios"].num_rows == 1
+
+
+def test_two_lanes_with_one_id(scenario_copy: Path) -> None:
+    data = json.loads(_map(scenario_copy).read_text())
+    keys = list(data["lane_segments"])
+    data["lane_segments"][keys[1]]["id"] = data["lane_segments"][keys[0]]["id"]
+    _map(scenario_copy).write_text(json.dumps(data))
+    with pytest.raises(
+        InputError, match=rf"lane_segments\['{keys[1]}'\] has id {keys[0]}, as lane_segments"
+    ) as info:
+        av2.read_scenario(_parquet(scenario_copy))
+    assert info.value.file == str(_map(scenario_copy))
