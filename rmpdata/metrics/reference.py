@@ -117,14 +117,14 @@ def classify_track(
     dyw = xy[last][1] - xy[start][1]
     displacement = math.hypot(dxw, dyw)
     h0 = _f32(heading[start])
-    diff = _f32(heading[last]) - h0
+    diff = _f32(_f32(heading[last]) - h0)  # float - float
     if version == "current":
-        diff = math.fmod(diff + math.pi, 2 * math.pi)
-        diff = diff + math.pi if diff < 0 else diff - math.pi
-    diff = _f32(diff)
+        diff = _wrap_angle_float32(diff)
     c, s = math.cos(-h0), math.sin(-h0)
-    dx = _f32(c * dxw - s * dyw)
-    dy = _f32(s * dxw + c * dyw)
+    dx_double = c * dxw - s * dyw
+    dy_double = s * dxw + c * dyw
+    dx = _f32(dx_double)
+    dy = _f32(dy_double)
     speed = max(
         math.hypot(_f32(velocity[start][0]), _f32(velocity[start][1])),
         math.hypot(_f32(velocity[last][0]), _f32(velocity[last][1])),
@@ -135,12 +135,30 @@ def classify_track(
     if speed < 2.0 and displacement < stationary_d:
         return TrajectoryType.STATIONARY
     if abs(diff) < straight_h:
-        if abs(dy) < straight_lat:
+        if abs(dy_double) < straight_lat:  # the C++ code reads normalized_delta.y() (double) here
             return TrajectoryType.STRAIGHT
         return TrajectoryType.STRAIGHT_RIGHT if dy < 0 else TrajectoryType.STRAIGHT_LEFT
-    if (dy < 0) if version == "current" else (diff < -straight_h and dy < 0):
-        return TrajectoryType.RIGHT_U_TURN if dx < u_turn else TrajectoryType.RIGHT_TURN
+    if version == "current":
+        if dy < 0:
+            return TrajectoryType.RIGHT_U_TURN if dx < u_turn else TrajectoryType.RIGHT_TURN
+    elif diff < -straight_h and dy < 0:
+        # legacy: normalized_delta.x() (double) for the right U-turn
+        return TrajectoryType.RIGHT_U_TURN if dx_double < u_turn else TrajectoryType.RIGHT_TURN
     return TrajectoryType.LEFT_U_TURN if dx < u_turn else TrajectoryType.LEFT_TURN
+
+
+def _wrap_angle_float32(angle: float) -> float:
+    """``NormalizeAngle<float>`` one float32 operation at a time: PositiveModulo(x + pi, 2 pi) - pi."""
+    f = np.float32
+    low, high = f(-math.pi), f(math.pi)
+    span = f(high - low)
+    x = f(f(angle) - low)
+    quotient = f(np.trunc(f(x * f(f(1.0) / span))))
+    modulo = f(x - f(quotient * span))
+    if modulo < 0:
+        shifted = f(span + modulo)
+        modulo = f(0.0) if shifted >= span else shifted
+    return float(f(modulo + low))
 
 
 def reference_average_precision(samples: list[tuple[float, bool]], num_gt: int) -> float:

@@ -175,6 +175,31 @@ def normalize_angle(angle: np.ndarray) -> np.ndarray:
     return np.mod(np.asarray(angle, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
 
 
+def normalize_angle_float32(angle: np.ndarray) -> np.ndarray:
+    """Wrap float32 angles (rad) to [-pi, pi) with the single-precision steps of the C++ code.
+
+    ``ClassifyTrack`` wraps a ``float`` heading difference with ``NormalizeAngle<float>``
+    (``WrapToRange(-pi, pi, x)`` = ``PositiveModulo(x + pi, 2 pi) - pi``, every operation in float32),
+    which shifts values by up to an ulp of ``x + pi``: e.g. a difference one ulp below pi/6 comes out
+    at pi/6 or above. Replaying the same float32 operations keeps the STRAIGHT boundary exact.
+
+    Args:
+        angle: (...) rad, rounded to float32.
+    Returns:
+        (...) float32 rad in [-pi, pi).
+    """
+    f32 = np.float32
+    x = np.asarray(angle, dtype=f32)
+    low, high = f32(-np.pi), f32(np.pi)
+    span = f32(high - low)
+    shifted = x - low  # float32 - float32 stays float32
+    quotient = np.trunc(shifted * (f32(1.0) / span))
+    modulo = shifted - quotient * span
+    wrapped = modulo + span
+    positive = np.where(modulo >= 0, modulo, np.where(wrapped >= span, f32(0.0), wrapped)).astype(f32)
+    return (positive + low).astype(f32)
+
+
 def subsample_10hz(xy: np.ndarray, config: WaymoMetricsConfig | None = None) -> np.ndarray:
     """Keep the challenge points of a 10 Hz prediction: indices ratio-1, 2*ratio-1, ... (4, 9, ..., 79).
 
@@ -219,8 +244,10 @@ def classify_trajectories(
     """Trajectory type of each ground-truth track (``ClassifyTrack``), vectorised.
 
     The end state is the last valid one after ``start_step`` (whole future, independent of the
-    measurement step). Comparisons use float32 like the C++ code (dx, dy, heading_diff and speeds are
-    ``float`` there, the displacement ``double``).
+    measurement step). Precision follows the C++ code: dx, dy, heading_diff and speeds are ``float``
+    there (the heading difference wrapped in float32, see :func:`normalize_angle_float32`), while the
+    displacement and the two tests that read the rotated vector directly (``|dy| < 2.5`` for
+    STRAIGHT and, in the legacy rules, ``dx < -5`` for RIGHT_U_TURN) use ``double``.
 
     Args:
         valid: (N, T) bool.
@@ -250,13 +277,14 @@ def classify_trajectories(
     end_xy = xy[rows, end].astype(np.float64)
     delta = end_xy - start_xy
     displacement = np.hypot(delta[:, 0], delta[:, 1])
-    h0 = heading[rows, start_step].astype(np.float32).astype(np.float64)
-    h1 = heading[rows, end].astype(np.float32).astype(np.float64)
-    raw_diff = h1 - h0
-    heading_diff = (normalize_angle(raw_diff) if version == "current" else raw_diff).astype(np.float32)
+    h0_f32 = heading[rows, start_step].astype(np.float32)
+    raw_diff = heading[rows, end].astype(np.float32) - h0_f32  # float - float: a float32 difference
+    heading_diff = normalize_angle_float32(raw_diff) if version == "current" else raw_diff
+    h0 = h0_f32.astype(np.float64)
     cos, sin = np.cos(-h0), np.sin(-h0)
-    dx = (cos * delta[:, 0] - sin * delta[:, 1]).astype(np.float32)
-    dy = (sin * delta[:, 0] + cos * delta[:, 1]).astype(np.float32)
+    dx_double = cos * delta[:, 0] - sin * delta[:, 1]
+    dy_double = sin * delta[:, 0] + cos * delta[:, 1]
+    dx, dy = dx_double.astype(np.float32), dy_double.astype(np.float32)
     v0 = velocity[rows, start_step].astype(np.float32)
     v1 = velocity[rows, end].astype(np.float32)
     max_speed = np.maximum(np.hypot(v0[:, 0], v0[:, 1]), np.hypot(v1[:, 0], v1[:, 1]))
@@ -280,17 +308,20 @@ def classify_trajectories(
         (max_speed < f32(2.0)) & (displacement < float(stationary_displacement)), TrajectoryType.STATIONARY
     )
     straight = np.abs(heading_diff) < straight_heading
-    assign(straight & (np.abs(dy) < straight_lateral), TrajectoryType.STRAIGHT)
+    # The C++ code tests |normalized_delta.y()| (double) here, not the float dy.
+    assign(straight & (np.abs(dy_double) < float(straight_lateral)), TrajectoryType.STRAIGHT)
     assign(
         straight,
         np.where(dy < 0, TrajectoryType.STRAIGHT_RIGHT, TrajectoryType.STRAIGHT_LEFT).astype(np.int8),
     )
     right = dy < 0 if version == "current" else (heading_diff < -straight_heading) & (dy < 0)
+    # Legacy rules compared normalized_delta.x() (double) for the right U-turn, the float dx elsewhere.
+    right_dx = dx if version == "current" else dx_double
     assign(
         right,
-        np.where(dx < u_turn_longitudinal, TrajectoryType.RIGHT_U_TURN, TrajectoryType.RIGHT_TURN).astype(
-            np.int8
-        ),
+        np.where(
+            right_dx < u_turn_longitudinal, TrajectoryType.RIGHT_U_TURN, TrajectoryType.RIGHT_TURN
+        ).astype(np.int8),
     )
     assign(
         np.ones(rows.size, dtype=bool),

@@ -9,7 +9,7 @@ import pytest
 
 from rmpdata.metrics.reference import classify_track
 from rmpdata.metrics.waymo import TrajectoryType as T
-from rmpdata.metrics.waymo import classify_trajectories, map_bucket, normalize_angle
+from rmpdata.metrics.waymo import classify_trajectories, map_bucket, normalize_angle, normalize_angle_float32
 
 
 def track(end_xy, end_heading, *, start_heading=0.0, speed=5.0, end_speed=None, valid_end=80, t_steps=81):
@@ -130,3 +130,204 @@ def test_normalize_angle_range():
     a = normalize_angle(np.array([math.pi, -math.pi, 3 * math.pi, 0.5]))
     assert np.all(a >= -math.pi) and np.all(a < math.pi)
     assert a[3] == pytest.approx(0.5)
+
+
+# --- precision of the C++ classifier -----------------------------------------------------------------
+
+
+def test_heading_difference_is_wrapped_in_float32_like_the_cpp_code():
+    # NormalizeAngle<float> rounds every step to float32: the raw difference 5.759587 (float32) wraps
+    # to a value with |diff| >= pi/6, so the track is a turn; wrapping in float64 and rounding once
+    # gives |diff| just under pi/6 and STRAIGHT_LEFT.
+    raw = np.float32(5.759587)
+    assert not abs(float(np.float32(normalize_angle_float32(np.array([raw]))[0]))) < np.float32(math.pi / 6)
+    assert classify([track((40.0, 10.0), float(raw))]) == [T.LEFT_TURN]
+
+
+def test_straight_lateral_test_reads_the_double_offset():
+    # |dy| = 2.4999999 m (double) is under 2.5: STRAIGHT, although float32(dy) rounds to 2.5
+    assert np.float32(2.4999999) == np.float32(2.5)
+    assert classify([track((40.0, 2.4999999), 0.0)]) == [T.STRAIGHT]
+    assert classify([track((40.0, 4.9999999), 0.0)], version="legacy") == [T.STRAIGHT]
+
+
+def test_legacy_right_u_turn_reads_the_double_dx_left_u_turn_the_float_dx():
+    # dx = -5.0000001 m: float32(dx) is -5.0 (not < -5), the double is; the legacy C++ code used the
+    # double for the right U-turn and the float for the left one.
+    assert np.float32(-5.0000001) == np.float32(-5.0)
+    assert classify([track((-5.0000001, -10.0), -2.5)], version="legacy") == [T.RIGHT_U_TURN]
+    assert classify([track((-5.0000001, 10.0), 2.5)], version="legacy") == [T.LEFT_TURN]
+
+
+def _official_track(points, angle=0.0):
+    """The official unit tests' track: start index 1, headings and 10 Hz velocities from the point
+    deltas (the last state repeats the previous one), optionally rotated about the first point with the
+    heading offset added unwrapped."""
+    pts = np.asarray(points, dtype=np.float64)
+    delta = np.diff(pts, axis=0)
+    delta = np.concatenate([delta, delta[-1:]])
+    heading = np.arctan2(delta[:, 1], delta[:, 0]).astype(np.float32).astype(np.float64)
+    velocity = (delta * 10).astype(np.float32).astype(np.float64)
+    c, s = math.cos(angle), math.sin(angle)
+    rot = np.array([[c, -s], [s, c]])
+    pts = (pts - pts[0]) @ rot.T + pts[0]
+    velocity = velocity @ rot.T
+    return np.ones(len(pts), dtype=bool), pts, heading + angle, velocity
+
+
+OFFICIAL_CLASSIFY_CASES = {
+    "stationary": ([(0, 0), (0, 0.1), (0, 0.2), (0, 0.3), (0, 0.4)], T.STATIONARY),
+    "straight": ([(0, 0), (0, 1), (0, 2), (0, 3), (0, 4)], T.STRAIGHT),
+    "semi_straight_across_pi": ([(0, 0), (-1, 0.05), (-2, 0), (-3, -0.5), (-4, -0.5)], T.STRAIGHT),
+    "straight_left": (
+        [
+            (0, 0),
+            (0, 2),
+            (0, 4),
+            (-0.5, 6),
+            (-1.5, 8),
+            (-2, 10),
+            (-2.5, 12),
+            (-3, 14),
+            (-4, 16),
+            (-5, 18),
+            (-5.5, 20),
+        ],
+        T.STRAIGHT_LEFT,
+    ),
+    "straight_right": (
+        [
+            (0, 0),
+            (0, 2),
+            (0, 4),
+            (0.5, 6),
+            (1.5, 8),
+            (2, 10),
+            (2.5, 12),
+            (3, 14),
+            (4, 16),
+            (5, 18),
+            (5.5, 20),
+        ],
+        T.STRAIGHT_RIGHT,
+    ),
+    "right": (
+        [(0, 0), (0, 2), (0, 4), (0.5, 6), (2, 8), (4, 10), (6, 12), (8, 14), (10, 16), (12, 18), (14, 20)],
+        T.RIGHT_TURN,
+    ),
+    "left": (
+        [
+            (0, 0),
+            (0, 2),
+            (0, 4),
+            (-0.5, 6),
+            (-2, 8),
+            (-4, 10),
+            (-6, 12),
+            (-8, 14),
+            (-10, 16),
+            (-12, 18),
+            (-14, 20),
+        ],
+        T.LEFT_TURN,
+    ),
+    "left_u_turn": (
+        [
+            (0, 0),
+            (-2, 2),
+            (-2, 4),
+            (-4, 4),
+            (-6, 2),
+            (-7, 0),
+            (-8, -2),
+            (-9, -4),
+            (-10, -6),
+            (-12, -8),
+            (-14, -10),
+        ],
+        T.LEFT_U_TURN,
+    ),
+    "left_u_turn_180": (
+        [
+            (0, 0),
+            (-2, 0),
+            (-4, 0),
+            (-6, -2),
+            (-6, -4),
+            (-4, -6),
+            (-2, -8),
+            (0, -10),
+            (2, -10),
+            (4, -10),
+            (6, -10),
+        ],
+        T.LEFT_U_TURN,
+    ),
+    "left_u_turn_gt_180": (
+        [
+            (0, 0),
+            (-2, 0),
+            (-4, 0),
+            (-6, -2),
+            (-6, -4),
+            (-4, -6),
+            (-2, -8),
+            (0, -10),
+            (2, -10),
+            (4, -9),
+            (6, -8),
+        ],
+        T.LEFT_U_TURN,
+    ),
+    "left_u_turn_lt_180": (
+        [
+            (0, 0),
+            (-2, 0),
+            (-4, 0),
+            (-6, -2),
+            (-6, -4),
+            (-4, -6),
+            (-2, -8),
+            (0, -10),
+            (2, -10),
+            (4, -10),
+            (6, -11),
+        ],
+        T.LEFT_U_TURN,
+    ),
+    "right_u_turn_180": (
+        [(0, 0), (-2, 0), (-4, 0), (-6, 2), (-6, 4), (-4, 6), (-2, 8), (0, 10), (2, 10), (4, 10), (6, 10)],
+        T.RIGHT_U_TURN,
+    ),
+    "right_u_turn_gt_180": (
+        [(0, 0), (-2, 0), (-4, 0), (-6, 2), (-6, 4), (-4, 6), (-2, 8), (0, 10), (2, 10), (4, 9), (6, 8)],
+        T.RIGHT_U_TURN,
+    ),
+    "right_u_turn_lt_180": (
+        [(0, 0), (-2, 0), (-4, 0), (-6, 2), (-6, 4), (-4, 6), (-2, 8), (0, 10), (2, 10), (4, 11), (6, 12)],
+        T.RIGHT_U_TURN,
+    ),
+    "right_u_turn": (
+        [(0, 0), (2, 2), (2, 4), (4, 4), (6, 2), (7, 0), (8, -2), (9, -4), (10, -6), (12, -8), (14, -10)],
+        T.RIGHT_U_TURN,
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(OFFICIAL_CLASSIFY_CASES))
+def test_official_classifier_cases_under_rotation(name):
+    """The official ClassifyTrack unit cases (start index 1): the track as given, rotated by 0.52 and
+    -1.0 rad with unwrapped headings, and its points rotated through -pi..pi in pi/32 steps."""
+    points, expected = OFFICIAL_CLASSIFY_CASES[name]
+    tracks = [_official_track(points), _official_track(points, 0.52), _official_track(points, -1.0)]
+    for i in range(65):
+        c, s = math.cos(-math.pi + i * math.pi / 32), math.sin(-math.pi + i * math.pi / 32)
+        tracks.append(_official_track([(c * x - s * y, s * x + c * y) for x, y in points]))
+    valid, xy, heading, vel = (np.stack(a) for a in zip(*tracks))
+    out = classify_trajectories(valid, xy, heading, vel, start_step=1, version="current")
+    assert out.tolist() == [expected] * len(tracks)
+    for i in range(len(tracks)):
+        ref = classify_track(
+            valid[i].tolist(), [tuple(p) for p in xy[i]], heading[i].tolist(), [tuple(v) for v in vel[i]], 1
+        )
+        assert ref == expected
