@@ -80,6 +80,25 @@ def test_all_real_sequences(shared_data: Path, real: dict[str, pl.DataFrame]) ->
     assert scenarios["timestamps_s"][0][1] == pytest.approx(0.1027994, abs=1e-6)  # 1.csv, real jitter kept
 
 
+def test_real_timestamps_are_the_csvs_own(shared_data: Path, real: dict[str, pl.DataFrame]) -> None:
+    folder = sample_path(shared_data, "av1")
+    csv = pl.read_csv(folder / "*.csv", include_file_paths="path", schema_overrides={"TIMESTAMP": pl.Float64})
+    expected = (
+        csv.select(pl.col("path").str.extract(r"(\d+)\.csv$").alias("scenario_id"), "TIMESTAMP")
+        .unique()
+        .sort("scenario_id", "TIMESTAMP")
+        .group_by("scenario_id", maintain_order=True)
+        .agg((pl.col("TIMESTAMP") - pl.col("TIMESTAMP").first()).alias("expected"))
+    )
+    joined = real["scenarios"].join(expected, on="scenario_id", how="full")
+    assert joined.height == 393 and joined["timestamps_s"].null_count() == 0
+    assert (joined["timestamps_s"] == joined["expected"]).all()  # exact: every real time stamp kept
+    steps = np.diff(np.array(joined["timestamps_s"].to_list()), axis=1)
+    # Not the 0.09-0.13 s the samples' README says: some sequences have gaps of up to half a second.
+    assert 0.02 < steps.min() < 0.03 and 0.5 < steps.max() < 0.52
+    assert 0.098 < np.median(steps) < 0.104
+
+
 def test_real_values_and_derived_kinematics(shared_data: Path, real: dict[str, pl.DataFrame]) -> None:
     csv = pl.read_csv(sample_path(shared_data, "av1/1.csv"))
     agent = csv.filter(pl.col("OBJECT_TYPE") == "AGENT").sort("TIMESTAMP")
