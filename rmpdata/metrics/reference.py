@@ -303,7 +303,8 @@ def reference_waymo_metrics(
             bucket = -1
         elif bucket == TrajectoryType.RIGHT_U_TURN:
             bucket = int(TrajectoryType.RIGHT_TURN)
-        scale = {row: _speed_scale(float(gt.speed[row]), config) for _, row in objects}
+        # std::hypot of float velocity components is a float speed
+        scale = {row: _speed_scale(_r(float(gt.speed[row]), config), config) for _, row in objects}
 
         for m_i, m in enumerate(per_step):
             st = stats.setdefault(
@@ -334,10 +335,14 @@ def reference_waymo_metrics(
 
             # Overlap of the most confident joint prediction's objects.
             # normalised over every submitted mode, as GetNormalizedConfidences does
-            total_conf = sum(
-                _r(preds.confidence[a, k], config) for k in range(joint_xy.shape[1]) if preds.mode_valid[a, k]
-            )
-            norm = {k: (1.0 / len(modes) if total_conf == 0 else conf[k] / total_conf) for k in modes}
+            # (a float accumulator and a float division in the op)
+            total_conf = 0.0
+            for k in range(joint_xy.shape[1]):
+                if preds.mode_valid[a, k]:
+                    total_conf = _r(total_conf + _r(preds.confidence[a, k], config), config)
+            norm = {
+                k: (1.0 / len(modes) if total_conf == 0 else _r(conf[k] / total_conf, config)) for k in modes
+            }
             chosen = max(modes, key=lambda k: (norm[k], -k))
             tracks = scenario_tracks[int(gt.scenario_index[objects[0][1]])]
             hit = any(

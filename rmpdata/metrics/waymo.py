@@ -528,7 +528,13 @@ def score_samples(
     mode_valid = np.asarray(predictions.mode_valid[:, :k_max], dtype=bool)
     # The op normalises the confidences over *all* submitted modes before keeping the first K.
     all_valid = np.asarray(predictions.mode_valid, dtype=bool)
-    total_confidence = np.where(all_valid, _rounded(predictions.confidence, config), 0.0).sum(axis=1)
+    submitted = np.where(all_valid, _rounded(predictions.confidence, config), 0.0)
+    if config.float32_like_official:
+        # GetNormalizedConfidences adds the float confidences one by one in a float (cumsum is
+        # sequential, unlike sum) and divides in float.
+        total_confidence = np.cumsum(submitted.astype(np.float32), axis=1, dtype=np.float32)[:, -1]
+    else:
+        total_confidence = submitted.sum(axis=1)
     num_points = pred_xy.shape[3]
     if num_points != config.num_prediction_points:
         raise ValueError(
@@ -564,7 +570,8 @@ def score_samples(
     ex, ey = err[..., steps, 0], err[..., steps, 1]  # (A, K, J, M)
     longitudinal = ex * cos[:, None] + ey * sin[:, None]
     lateral = -ex * sin[:, None] + ey * cos[:, None]
-    scale = speed_scale(gt.speed[rows], config)[:, None, :, None]  # (A, 1, J, 1)
+    # SpeedScaleFactor takes std::hypot of the float velocity components: a float32 speed.
+    scale = speed_scale(_rounded(gt.speed[rows], config), config)[:, None, :, None]  # (A, 1, J, 1)
     lat_thr = np.array([config._value(s.lateral_miss_threshold) for s in config.step_configurations])
     lon_thr = np.array([config._value(s.longitudinal_miss_threshold) for s in config.step_configurations])
     hit = (np.abs(lateral) / scale <= lat_thr) & (np.abs(longitudinal) / scale <= lon_thr)
@@ -632,7 +639,8 @@ def _overlap_rate_samples(
     """Overlap measurement (0/1) of each sample at each measurement step (W6). Returns (A, M).
 
     Args: track (A, J) rows (-1 padding); pred_xy (A, K, J, P, 2); total_confidence (A,) sum over
-    all submitted modes (the normaliser).
+    all submitted modes (the normaliser; float32 when the op's float arithmetic is replayed, and then
+    the division is float32 too).
     """
     num_samples, _, _, num_points, _ = pred_xy.shape
     overlap_at_point = np.zeros((num_samples, num_points), dtype=bool)
@@ -641,7 +649,7 @@ def _overlap_rate_samples(
         total = total_confidence[:, None]
         uniform = np.broadcast_to(1.0 / mode_valid.sum(axis=1, keepdims=True), confidence.shape)
         with np.errstate(invalid="ignore", divide="ignore"):
-            normalized = np.where(total == 0.0, uniform, confidence / total)
+            normalized = np.where(total == 0.0, uniform, confidence.astype(total.dtype) / total)
         chosen = np.argmax(np.where(mode_valid, normalized, -np.inf), axis=1)
         sample, obj = np.nonzero(track >= 0)  # every object of every sample, flattened
         rows = track[sample, obj]

@@ -388,3 +388,46 @@ def test_joint_samples_vectorised_equals_reference():
     for key, values in expected.items():
         for name, value in values.items():
             assert result[key][name] == pytest.approx(value, abs=1e-9), (key, name)
+
+
+# --- float arithmetic of the op ----------------------------------------------------------------------
+
+
+def test_speed_scale_reads_a_float32_speed():
+    # SpeedScaleFactor's speed is std::hypot of the float velocity components, a float: sqrt(32) m/s
+    # rounds down to 5.65685415 and its scale is 5e-9 smaller than the double speed's. A lateral
+    # error halfway between the two scaled thresholds misses with the float speed (the op) only.
+    config = WaymoMetricsConfig()
+    speed = math.hypot(4.0, 4.0)
+    s32 = speed_scale(np.array([float(np.float32(speed))]), config)[0]
+    s64 = speed_scale(np.array([speed]), config)[0]
+    assert s32 < s64
+    lateral = (s32 + s64) / 2.0  # the 3 s lateral threshold is 1.0 m
+    track = straight_track(speed=speed)
+    track["xy"][:] = np.array([0.0, -lateral])  # truth below the predicted origin (double centres)
+    gt = make_gt([track])
+    preds = make_preds([0], [[np.zeros((P, 2))]])
+    assert score_samples(gt, preds, config).miss[0, 0] == 1.0
+    assert reference_waymo_metrics(gt, preds, config)["TYPE_VEHICLE_5"]["miss_rate"] == 1.0
+    assert score_samples(gt, preds, exact_config()).miss[0, 0] == 0.0
+
+
+def test_overlap_confidences_are_normalised_in_float32():
+    # GetNormalizedConfidences sums and divides in float: 0.4 and the next float up, with a 7th mode
+    # (outside the first K) of 2.2, sum to 3.0 and both divide to the same float, so the tie goes to
+    # the first mode - which drives on the other car. In double the second mode would win.
+    f32 = np.float32
+    c1 = f32(0.4)
+    c2 = np.nextafter(c1, f32(1.0))
+    assert c1 / f32(3.0) == c2 / f32(3.0) and float(c1) < float(c2)
+    ego = straight_track(speed=10.0)
+    other = straight_track(speed=10.0, start=(0.0, 10.0))
+    gt = make_gt([ego, other])
+    truth = ego["xy"][1:]
+    modes = [truth + np.array([0.0, 10.0]), truth, truth, truth, truth, truth, truth]
+    conf = [[float(c1), float(c2), 0.0, 0.0, 0.0, 0.0, 2.2]]
+    preds = make_preds([0], [modes], conf)
+    config = WaymoMetricsConfig()
+    assert (score_samples(gt, preds, config).overlap[0] == 1).all()
+    assert reference_waymo_metrics(gt, preds, config)["TYPE_VEHICLE_15"]["overlap_rate"] == 1.0
+    assert (score_samples(gt, preds, exact_config()).overlap[0] == 0).all()
