@@ -45,6 +45,12 @@ NOISE_QUANTUM: dict[str, float] = {
     "vy": 2.0**-12,
 }
 NOISE_COLUMNS: tuple[str, ...] = tuple(NOISE_QUANTUM)
+#: Heading noise is kept within +-HEADING_NOISE_HALF_PERIOD quanta (just under pi): a larger total would
+#: wrap the noisy heading, and ``observed - base`` (wrapped) could then no longer give the noise back
+#: exactly, so a mask file could not rebuild the split. The period is ``floor(2 pi / quantum)`` quanta,
+#: odd, so the range is symmetric and ``HALF_PERIOD * quantum < pi``.
+HEADING_NOISE_PERIOD = int(np.floor(2.0 * np.pi / NOISE_QUANTUM["heading"])) | 1
+HEADING_NOISE_HALF_PERIOD = HEADING_NOISE_PERIOD // 2
 #: Truth column -> the parent column it copies (when the parent is not itself a split).
 TRUTH_OF: dict[str, str] = {
     "gt_valid": "valid",
@@ -286,6 +292,17 @@ def split_layout(batch: TrackBatch) -> SplitLayout:
     return SplitLayout(kept, tracks, fragment_all[tracks])
 
 
+def wrap_heading_quanta(quanta: np.ndarray) -> np.ndarray:
+    """Heading noise (int64 quanta, any shape) reduced to ``-HALF_PERIOD .. HALF_PERIOD`` quanta.
+
+    The reduced noise differs from the drawn one by whole periods (``HEADING_NOISE_PERIOD`` quanta,
+    2 pi less 2.3e-4 rad), so a noisy heading differs from the drawn one by under 2.3e-4 rad per period,
+    and only where the total heading noise exceeds pi.
+    """
+    half = np.int64(HEADING_NOISE_HALF_PERIOD)
+    return np.mod(quanta + half, np.int64(HEADING_NOISE_PERIOD)) - half
+
+
 def _numpy_dtype(kind: pa.DataType) -> np.dtype:
     return np.dtype(kind.to_pandas_dtype())
 
@@ -351,13 +368,17 @@ def gather(column: pa.ChunkedArray, rows: np.ndarray) -> tuple[np.ndarray, np.nd
 def _with_noise(
     column: pa.ChunkedArray, q: np.ndarray, name: str, keep: np.ndarray, num_steps: int
 ) -> pa.ChunkedArray:
-    """``column`` plus ``q * quantum`` on the history block (heading wrapped), rows not in ``keep`` null.
+    """``column`` plus ``q * quantum`` where ``q`` is not 0 (heading wrapped), rows not in ``keep`` null.
 
+    Rows without noise keep their exact bytes (a heading stored as float32(pi), just above pi, is not
+    re-wrapped), so a mask file, which records only non-zero noise, rebuilds them the same.
     Works chunk by chunk so the parent's validity bitmaps are combined bitwise, never unpacked.
     """
     history = q.shape[1]
     rows = (np.arange(q.shape[0], dtype=np.int64)[:, None] * num_steps + np.arange(history)[None, :]).ravel()
-    offsets = q.ravel() * NOISE_QUANTUM[name]
+    noisy_rows = q.ravel() != 0
+    rows = rows[noisy_rows]
+    offsets = q.ravel()[noisy_rows] * NOISE_QUANTUM[name]
     chunks = []
     start = 0
     for chunk in column.chunks:

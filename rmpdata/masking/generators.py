@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from rmpdata.masking import hashing
-from rmpdata.masking.batch import NOISE_QUANTUM, UNKNOWN_TYPE_CODE, TrackBatch
+from rmpdata.masking.batch import NOISE_QUANTUM, UNKNOWN_TYPE_CODE, TrackBatch, wrap_heading_quanta
 from rmpdata.masking.config import (
     Downsample,
     DropAgent,
@@ -247,6 +247,8 @@ def noise(batch: TrackBatch, config: Noise, stream: np.uint64) -> None:
             quanta = np.rint(error * (std / NOISE_QUANTUM[column]) * scale).astype(np.int64)
             target = batch.noise_array(column)
             target[idx] += np.where(observed, quanta, 0)
+            if column == "heading":  # keep the total within (-pi, pi) so that it can be recovered
+                target[idx] = wrap_heading_quanta(target[idx])
 
 
 GENERATOR_FUNCTIONS: dict[str, Callable[[TrackBatch, GeneratorConfig, np.uint64], None]] = {

@@ -11,8 +11,8 @@ Parquet file (zstd; no pickle) with a row for every track the split changed:
 ``source_track_id`` the parent's track it comes from (itself, or the track a fragment split off)
 ``switch_step``    for a fragment: the step its source's identity switched at; null otherwise
 ``observed``       bitmask (little-endian bit order) of the history steps observed in the split
-``noise_<col>``    for x, y, heading, vx, vy: the noise at each observed step, as integers in units
-                   of ``NOISE_QUANTUM`` (null when the track has none); heading noise is wrapped
+``noise_<col>``    for x, y, heading, vx, vy: the noise at each observed step, as int64 integers in
+                   units of ``NOISE_QUANTUM`` (null when the track has none); heading noise is wrapped
 =================  =============================================================================
 
 The file's Parquet metadata key ``rmpdata.mask`` holds JSON: the split's stage config (pipeline, seed,
@@ -76,7 +76,8 @@ MASK_SCHEMA = pa.schema(
         pa.field("source_track_id", pa.string(), nullable=False),
         pa.field("switch_step", pa.int16()),
         pa.field("observed", pa.binary(), nullable=False),
-        *[pa.field(f"noise_{c}", pa.list_(pa.int32())) for c in NOISE_COLUMNS],
+        # int64: a position noise of 2**31 quanta is only 2 km (readers accept int32 lists too).
+        *[pa.field(f"noise_{c}", pa.list_(pa.int64())) for c in NOISE_COLUMNS],
     ]
 )
 
@@ -195,6 +196,40 @@ def _noise_quanta(observed: np.ndarray, base: np.ndarray, column: str) -> np.nda
     return np.where(np.isfinite(quanta), quanta, 0).astype(np.int64)
 
 
+def _check_noise_recorded(
+    part: str,
+    column: str,
+    quanta: np.ndarray,
+    observed: np.ndarray,
+    base: np.ndarray,
+    split_valid: np.ndarray,
+    split_rows: pa.Table,
+    scenario_ids: pa.Array,
+    track_ids: pa.Array,
+) -> None:
+    """``RmpdataError`` unless ``base + quanta`` rebuilds the split's ``column`` exactly where observed.
+
+    ``apply`` adds the recorded quanta to the recipient's values the way the mask stage did; if the
+    recovered integers do not give the split's values back (noise too large for the column's float
+    precision, or not a whole number of quanta), the mask file could not rebuild the split, so export
+    refuses instead of writing it.
+    """
+    dtype = np.dtype(split_rows.schema.field(column).type.to_pandas_dtype())
+    rebuilt = base + quanta * NOISE_QUANTUM[column]
+    if column == "heading":  # the mask stage wraps the headings it adds noise to, and only those
+        rebuilt = np.where(quanta != 0, np.mod(rebuilt + np.pi, 2.0 * np.pi) - np.pi, base)
+    with np.errstate(invalid="ignore"):
+        wrong = split_valid & (rebuilt.astype(dtype) != observed.astype(dtype))
+    if wrong.any():
+        track, step = (int(v) for v in np.argwhere(wrong)[0])
+        raise RmpdataError(
+            f"part {part}, scenario {scenario_ids[track].as_py()}, track {track_ids[track].as_py()}, step "
+            f"{step}: the {column} noise ({observed[track, step] - base[track, step]:.6g}) is not a whole "
+            f"number of {NOISE_QUANTUM[column]:g} quanta within the column's float precision, so a mask "
+            f"file could not rebuild the split exactly ({int(wrong.sum())} value(s)); refusing to export"
+        )
+
+
 def _binary_rows(bits: np.ndarray) -> pa.Array:
     """(M, H) bool -> M binary values of ``ceil(H / 8)`` bytes (little-endian bit order)."""
     packed = np.packbits(bits, axis=1, bitorder="little")
@@ -230,8 +265,8 @@ def _noise_lists(quanta: np.ndarray, observed: np.ndarray) -> pa.Array:
     has = np.any((quanta != 0) & observed, axis=1)
     counts = np.where(has, observed.sum(axis=1), 0)
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-    values = quanta[observed & has[:, None]].astype(np.int32)
-    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(values, type=pa.int32()), mask=pa.array(~has))
+    values = quanta[observed & has[:, None]].astype(np.int64)
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(values, type=pa.int64()), mask=pa.array(~has))
 
 
 def _run_rows(
@@ -286,6 +321,9 @@ def _run_rows(
         observed_values = _float_grid(split_rows, column, n_split, t, h)
         base_values = _float_grid(parent_rows, column, n_parent, t, h)[source]
         q = np.where(split_valid, _noise_quanta(observed_values, base_values, column), 0)
+        _check_noise_recorded(
+            part, column, q, observed_values, base_values, split_valid, split_rows, split_scen_ids, split_ids
+        )
         quanta[column] = q
         changed |= np.any(q != 0, axis=1)
     rows = np.flatnonzero(changed)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -115,3 +116,89 @@ def test_export_refuses_a_plain_dataset_and_a_changed_parent(made, tmp_path):
         export_mask(split, tmp_path / "m.parquet", parent=fake_parent)
     with pytest.raises(RmpdataError, match="not an rmpdata mask file|cannot read"):
         apply_mask(parent / "agents" / "part-00000.parquet", parent, tmp_path / "x", progress=False)
+
+
+def test_large_position_and_heading_noise_round_trip(tmp_path):
+    # Position noise beyond 2**31 quanta (2 km) and heading noise beyond pi used to give a mask file
+    # that could not rebuild its split (int32 overflow; heading wrapped past +-pi).
+    parent = write_dataset(
+        tmp_path / "parent", make_tables(12, tracks=6, num_steps=STEPS, current_step=CURRENT, seed=2)
+    )
+    pipeline = {
+        "generators": [
+            {
+                "name": "noise",
+                "kind": "random_walk",
+                "correlation": 1.0,
+                "position_std": 900.0,
+                "heading_std": 3.0,
+                "velocity_std": 0.0,
+            }
+        ]
+    }
+    split = mask_dataset(parent, tmp_path / "split", config=pipeline, seed=3, progress=False)
+    assert split.realised["noise_rms"]["x"] > 2048.0, "the noise should exceed what int32 quanta hold"
+    agents = open_dataset(split.path).read_part("part-00000")["agents"]
+    heading = agents.column("heading").to_numpy(zero_copy_only=False)
+    gt_heading = agents.column("gt_heading").to_numpy(zero_copy_only=False)
+    assert np.nanmax(np.abs(np.mod(heading - gt_heading + np.pi, 2 * np.pi) - np.pi)) > 2.0
+    mask_file = tmp_path / "m.parquet"
+    export_mask(split.path, mask_file)
+    assert pq.read_schema(mask_file).field("noise_x").type == pa.list_(pa.int64())
+    rebuilt = apply_mask(mask_file, parent, tmp_path / "rebuilt", progress=False)
+    assert rebuilt.ok
+    assert open_dataset(rebuilt.path).read_part("part-00000")["agents"].equals(agents)
+
+
+def test_export_refuses_noise_it_cannot_record(made, tmp_path):
+    _, split, _, _ = made
+    tampered = tmp_path / "tampered"
+    shutil.copytree(split, tampered)
+    agents_file = tampered / "agents" / "part-00000.parquet"
+    table = pq.read_table(agents_file)
+    valid = table.column("valid").to_numpy(zero_copy_only=False)
+    steps = table.column("step").to_numpy()
+    row = int(np.flatnonzero(valid & (steps <= CURRENT))[0])
+    x = table.column("x").to_numpy(zero_copy_only=False).copy()
+    x[row] += 0.3e-6  # less than one 2**-20 m quantum: not a noise the mask stage could have added
+    table = table.set_column(table.schema.get_field_index("x"), "x", pa.array(x, pa.float64(), mask=~valid))
+    pq.write_table(table, agents_file)
+    out = tmp_path / "m.parquet"
+    with pytest.raises(RmpdataError, match=r"part part-00000, scenario .* x noise .* refusing to export"):
+        export_mask(tampered, out, parent=open_dataset(split).manifest["parent"]["path"])
+    assert not out.exists()
+
+
+def test_rows_without_noise_keep_their_bytes_and_round_trip(tmp_path):
+    # Headings stored as float32(pi) (just above pi, as converted data has them) on rows that get no
+    # noise must stay as they are; before, every history heading of a noised batch was re-wrapped to
+    # -pi, and when every noised step was then masked the mask file could not rebuild the split.
+    tables = make_tables(6, tracks=6, num_steps=STEPS, current_step=CURRENT, seed=5)
+    agents = tables["agents"]
+    heading = np.full(agents.num_rows, np.float32(np.pi), dtype=np.float32)
+    agents = agents.set_column(
+        agents.schema.get_field_index("heading"), agents.schema.field("heading"), pa.array(heading)
+    )
+    parent = write_dataset(tmp_path / "parent", {**tables, "agents": agents})
+    pipeline = {
+        "generators": [
+            {
+                "name": "noise",
+                "agents": "targets",
+                "heading_std": 0.1,
+                "position_std": 0.0,
+                "velocity_std": 0.0,
+            },
+            {"name": "random_steps", "agents": "targets", "ratio": 1.0, "keep_current": False},
+        ]
+    }
+    split = mask_dataset(parent, tmp_path / "split", config=pipeline, seed=1, progress=False)
+    observed = open_dataset(split.path).read_part("part-00000")["agents"]
+    valid = observed.column("valid").to_numpy(zero_copy_only=False)
+    got = observed.column("heading").to_numpy(zero_copy_only=False)[valid]
+    assert valid.any() and np.all(got == np.float32(np.pi))
+    mask_file = tmp_path / "m.parquet"
+    export_mask(split.path, mask_file)
+    rebuilt = apply_mask(mask_file, parent, tmp_path / "rebuilt", progress=False)
+    assert rebuilt.ok
+    assert open_dataset(rebuilt.path).read_part("part-00000")["agents"].equals(observed)
