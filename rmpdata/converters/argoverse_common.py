@@ -122,6 +122,21 @@ def _nullable(values: np.ndarray, mask: np.ndarray, kind: pa.DataType) -> pa.Arr
     return pa.array(np.where(keep, values, 0.0), type=pa.float64(), mask=~keep).cast(kind)
 
 
+_PI32 = np.float32(np.pi)
+
+
+def _heading_column(heading: np.ndarray, mask: np.ndarray) -> pa.Array:
+    """float32 heading with nulls like :func:`_nullable`, kept in ``[-pi, pi)`` after the cast.
+
+    An angle just below pi rounds to float32(pi), so the cast alone could leave the half-open range.
+    """
+    heading = np.asarray(heading, dtype=np.float64)
+    keep = mask & np.isfinite(heading)
+    narrow = np.where(keep, heading, 0.0).astype(np.float32)
+    narrow[narrow >= _PI32] = -_PI32
+    return pa.array(narrow, type=pa.float32(), mask=~keep)
+
+
 def agents_table(
     *,
     scenario_ids: np.ndarray,
@@ -185,7 +200,7 @@ def agents_table(
         "valid": pa.array(valid),
         "x": _nullable(x, valid, pa.float64()),
         "y": _nullable(y, valid, pa.float64()),
-        "heading": _nullable(heading, valid, pa.float32()),
+        "heading": _heading_column(heading, valid),
         "vx": _nullable(vx, valid, pa.float32()),
         "vy": _nullable(vy, valid, pa.float32()),
         "object_type": per_row(object_type, pa.string()),
