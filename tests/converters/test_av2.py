@@ -529,7 +529,7 @@ def test_two_lanes_with_one_id(scenario_copy: Path) -> None:
 def test_heading_just_below_pi_stays_below_pi_in_float32(scenario_copy: Path) -> None:
     def near_pi(t: pa.Table) -> pa.Table:
         values = t.column("heading").to_numpy().copy()
-        values[:3] = [np.nextafter(np.pi, 0.0), -np.pi, 3 * np.pi]
+        values[:3] = [np.pi - 1e-8, -np.pi, 3 * np.pi]
         return t.set_column(t.schema.get_field_index("heading"), "heading", pa.array(values))
 
     _rewrite(scenario_copy, near_pi)
@@ -537,4 +537,4 @@ def test_heading_just_below_pi_stays_below_pi_in_float32(scenario_copy: Path) ->
     heading = pl.from_arrow(agents).filter(pl.col("valid"))["heading"].to_numpy()
     assert heading.dtype == np.float32 and heading.max() < np.float32(np.pi)
     assert heading.min() >= -np.float32(np.pi)
-    assert (heading == -np.float32(np.pi)).sum() >= 3  # pi - 1 ulp, -pi and 3 pi all wrap to -pi
+    assert (heading == -np.float32(np.pi)).sum() >= 3  # pi - 1e-8 (float32: pi), -pi and 3 pi
