@@ -85,3 +85,27 @@ def test_fill_undefined_heading_uses_net_motion_or_zero() -> None:
     # Rows 0..3 are one run: row 3 keeps its heading, the others take the run's net direction.
     np.testing.assert_allclose(out[:3], np.arctan2(5.0, 5.0))
     assert out[3] == 1.0 and np.isnan(out[4]) and out[5] == 0.0  # a lone observation gets 0
+
+
+def test_centerlines_agree_with_the_av2_api_on_random_lanes(av2_module) -> None:
+    from av2.geometry.interpolate import compute_midpoint_line
+
+    rng = np.random.default_rng(7)
+    left_counts = rng.integers(1, 14, 400)
+    right_counts = rng.integers(1, 14, 400)
+    left_counts[:20] = 1  # cul-de-sacs on either side (the API's mid pivot arc), and both
+    right_counts[10:30] = 1
+    left = np.round(rng.normal(size=(int(left_counts.sum()), 3)) * 20, 2)  # 1 cm, as the maps
+    right = np.round(rng.normal(size=(int(right_counts.sum()), 3)) * 20, 2)
+    left_off = np.concatenate([[0], np.cumsum(left_counts)])
+    right_off = np.concatenate([[0], np.cumsum(right_counts)])
+    inner = np.flatnonzero(left_counts >= 4)
+    left[left_off[inner] + 2] = left[left_off[inner] + 1]  # a repeated interior vertex
+    points, offsets = geometry.lane_centerlines(left, left_off, right, right_off, 10)
+    for lane in range(400):
+        api, _ = compute_midpoint_line(
+            left[left_off[lane] : left_off[lane + 1]], right[right_off[lane] : right_off[lane + 1]], 10
+        )
+        ours = points[offsets[lane] : offsets[lane + 1]]
+        # The pivot case returns 2-D points in the API; we keep z, x and y must agree.
+        np.testing.assert_allclose(ours[:, : api.shape[1]], api, atol=1e-9, err_msg=f"lane {lane}")
