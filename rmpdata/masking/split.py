@@ -170,23 +170,43 @@ def resolve_pipeline(
     return load_pipeline(config)
 
 
+def _config_source(config: Pipeline | str | Path | Mapping[str, Any] | None) -> str | None:
+    """The config's file name for messages (``None`` for an in-memory pipeline)."""
+    return str(config) if isinstance(config, (str, Path)) else None
+
+
 def history_lengths(dataset: Dataset) -> list[int]:
     """The distinct history lengths (current_step + 1) of a dataset's scenarios."""
     frame = dataset.scenarios.select("current_step").unique().collect()
     return sorted(int(c) + 1 for c in frame["current_step"].to_list())
 
 
-def check_pipeline_fits(pipeline: Pipeline, dataset: Dataset) -> None:
-    """Raise :class:`ConfigError` when a generator does not fit the dataset's history length(s)."""
+def check_pipeline_fits(
+    pipeline: Pipeline, dataset: Dataset, *, source: str | None = None, skip_calibrated: bool = False
+) -> None:
+    """Raise :class:`ConfigError` when a generator does not fit the dataset's history length(s).
+
+    ``source`` names the config (file or preset) in the message; ``skip_calibrated`` leaves out the
+    generators that calibration will replace (their parameters are placeholders until then).
+    """
+    source = source or pipeline.name or "pipeline"
     for history in history_lengths(dataset):
-        pipeline.check_history(history, source=pipeline.name or "pipeline")
+        for position, generator in enumerate(pipeline.generators):
+            if skip_calibrated and getattr(generator, "calibrate", False):
+                continue
+            generator.check_history(history, f"{source}: generator {position + 1} ({generator.name})")
 
 
-def check_parent(dataset: Dataset, out: Path, validate_parent: bool) -> None:
+def check_output_path(dataset: Dataset, out: Path) -> None:
+    """Raise :class:`RmpdataError` when ``out`` is the parent dataset or inside it."""
     if out.resolve() == dataset.path.resolve():
         raise RmpdataError(f"{out}: refusing to write a split over its parent dataset")
     if dataset.path.resolve() in out.resolve().parents:
         raise RmpdataError(f"{out}: refusing to write a split inside its parent dataset {dataset.path}")
+
+
+def check_parent(dataset: Dataset, out: Path, validate_parent: bool) -> None:
+    check_output_path(dataset, out)
     if not dataset.manifest.get("complete", True):
         raise RmpdataError(f"{dataset.path}: the dataset is incomplete (a part failed); fix it first")
     if validate_parent:
@@ -289,6 +309,12 @@ def mask_dataset(
     dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
     out = Path(out)
     pipeline = resolve_pipeline(config, preset)
+    source = f"preset {preset}" if preset is not None else _config_source(config)
+    # Cheap checks first: a bad output path or a generator that cannot fit the history must not wait
+    # for the parent's validation or a reference's calibration pass.
+    check_output_path(dataset, out)
+    check_pipeline_fits(pipeline, dataset, source=source, skip_calibrated=calibrate_from is not None)
+    check_parent(dataset, out, validate_parent)
     calibration: dict[str, Any] | None = None
     if calibrate_from is not None:
         from rmpdata.masking.calibrate import calibrate_pipeline
@@ -301,8 +327,7 @@ def mask_dataset(
                 f"{reference.path} has a history of {calibration['history_steps']} steps but {dataset.path} has "
                 f"{', '.join(map(str, histories))}; calibrate from a reference of the same source"
             )
-    check_parent(dataset, out, validate_parent)
-    check_pipeline_fits(pipeline, dataset)
+    check_pipeline_fits(pipeline, dataset, source=source)
     return run_mask_stage(
         dataset,
         out,

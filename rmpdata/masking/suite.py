@@ -34,7 +34,13 @@ from rmpdata.masking.config import (
     Truncate,
 )
 from rmpdata.masking.distributions import IntDistribution
-from rmpdata.masking.split import MaskSummary, check_parent, check_pipeline_fits, run_mask_stage
+from rmpdata.masking.split import (
+    MaskSummary,
+    check_output_path,
+    check_parent,
+    check_pipeline_fits,
+    run_mask_stage,
+)
 
 SUITE_FORMAT = "rmpdata-suite"
 SUITE_MANIFEST = "suite.json"
@@ -160,9 +166,10 @@ def make_suite(
         Pipeline(generators=(level_generator(family, v, agents=agents),), name=level_name(family, v))
         for v in level_values
     ]
+    check_output_path(dataset, out)
+    for pipeline in pipelines:  # every level fits before the parent's validation pass
+        check_pipeline_fits(pipeline, dataset, source=f"suite {family}")
     check_parent(dataset, out, validate_parent)
-    for pipeline in pipelines:
-        check_pipeline_fits(pipeline, dataset)
     if (out / "manifest.json").is_file():
         raise RmpdataError(f"{out} is a dataset; a suite needs a directory of its own")
     splits: list[MaskSummary] = []

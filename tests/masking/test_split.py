@@ -250,3 +250,24 @@ def test_parts_mixing_step_counts_and_sliced_chunks(tmp_path):
     export_mask(summary.path, mask_file)
     rebuilt = apply_mask(mask_file, path, tmp_path / "rebuilt", progress=False)
     assert read(rebuilt.path).equals(read(summary.path))
+
+
+def test_cheap_checks_come_before_validation_and_calibration(parent, tmp_path, monkeypatch):
+    import rmpdata.masking.calibrate as calibrate
+    import rmpdata.validate as validate
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("an expensive pass ran before a cheap check failed")
+
+    monkeypatch.setattr(calibrate, "calibrate_pipeline", must_not_run)
+    monkeypatch.setattr(validate, "validate", must_not_run)
+    with pytest.raises(RmpdataError, match="refusing to write a split over its parent"):
+        mask_dataset(parent, parent, preset="realistic", calibrate_from=parent, progress=False)
+    config = tmp_path / "calibrated.toml"
+    config.write_text(
+        '[[generators]]\nname = "truncate"\nagents = "scored"\ncalibrate = true\n'
+        '[[generators]]\nname = "downsample"\nevery = 50\n'
+    )
+    with pytest.raises(ConfigError, match=r"calibrated\.toml: generator 2 \(downsample\): every 50"):
+        mask_dataset(parent, tmp_path / "never", config=config, calibrate_from=parent, progress=False)
+    assert not (tmp_path / "never").exists()
