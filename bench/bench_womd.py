@@ -11,8 +11,12 @@ For each it times, best of several runs:
 - ``parse`` (the baseline): ``Scenario.ParseFromString`` of every record with protobuf's C parser (upb),
   records already in memory, nothing else;
 - ``read``: TFRecord framing + both CRC-32C checks;
-- ``convert``: ``womd.build_part`` (the stage's worker function): read + CRCs + decode + the four tables in
-  the common schema (Arrow);
+- ``convert``: ``womd.build_part`` (the stage's worker function, its table batches consumed): read + CRCs +
+  decode + the four tables in the common schema (Arrow);
+- the parts of ``convert``, records in memory, batches of ``womd.BATCH_SCENARIOS``: ``decode`` with the
+  decoder in use (``womd_decode.DECODER``: the compiled ``rmpdata-c`` when built, else ``rmpdata-numpy``),
+  ``decode (numpy)`` with the numpy decoder for comparison, and ``tables`` (``womd.scenario_tables`` on
+  decoded columns);
 - ``objects`` (reference): parse, then read every state, map point and signal through the Python message
   objects (no tables) -- the usual TensorFlow-free route, on up to 16 of the records;
 - ``stage``: ``rmpdata.converters.convert`` with one worker: the above plus the dataset writer (Parquet
@@ -43,7 +47,7 @@ SHARED = REPO.parent / "shared" / "data"
 SAMPLE = SHARED / "womd" / "motion_data_one_scenario.tfrecord"
 sys.path.insert(0, str(REPO))
 
-from rmpdata.converters import convert, tfrecord, womd, womd_writer  # noqa: E402
+from rmpdata.converters import convert, tfrecord, womd, womd_decode, womd_writer  # noqa: E402
 from rmpdata.converters.womd_proto import Scenario  # noqa: E402
 from rmpdata.stage import PartTask  # noqa: E402
 from rmpdata.synthetic import generate_scenes  # noqa: E402
@@ -141,7 +145,25 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
 
     def convert_files() -> None:
         for k, f in enumerate(files):  # the stage's worker function: read, decode, tables
-            womd.build_part(PartTask(f"part-{k:05d}", (str(f),), options={}), False)
+            output = womd.build_part(PartTask(f"part-{k:05d}", (str(f),), options={}), False)
+            for _ in output.batches if output.batches is not None else ():
+                pass  # the tables of one batch (a streamed part)
+
+    size = womd.BATCH_SCENARIOS
+    batches = [records[a : a + size] for a in range(0, num, size)]
+
+    def decode(decoder: str) -> Callable[[], None]:
+        def run() -> None:
+            for batch in batches:
+                womd_decode.decode_scenarios(batch, decoder=decoder)
+
+        return run
+
+    decoded = [womd_decode.decode_scenarios(batch) for batch in batches]
+
+    def tables() -> None:
+        for columns in decoded:
+            womd.scenario_tables(columns)
 
     out = work / f"out-{name}"
 
@@ -150,8 +172,19 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         assert summary.ok, summary.describe()
 
     # Interleaved rounds, the least of each: baseline and conversion see the same machine load.
-    rounds = [(best_of(1, parse), best_of(1, read), best_of(1, convert_files)) for _ in range(repeats)]
-    t_parse, t_read, t_convert = (min(r[i] for r in rounds) for i in range(3))
+    steps = (
+        parse,
+        read,
+        convert_files,
+        decode(womd_decode.DECODER),
+        decode(womd_decode.DECODER_NUMPY),
+        tables,
+    )
+    rounds = [[best_of(1, step) for step in steps] for _ in range(repeats)]
+    t_parse, t_read, t_convert, t_decode, t_decode_numpy, t_tables = (
+        min(r[i] for r in rounds) for i in range(len(steps))
+    )
+    decoded.clear()  # free the decoded columns before the stage runs
     t_stage = best_of(max(1, repeats - 2), stage)
     subset = records[: max(1, min(len(records), 16))]
     t_objects = best_of(1, lambda: read_through_objects(subset)) * len(records) / len(subset)
@@ -172,6 +205,10 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         "parse_ms_per_scene": round(1e3 * t_parse / num, 3),
         "read_crc_ms_per_scene": round(1e3 * t_read / num, 3),
         "convert_ms_per_scene": round(1e3 * t_convert / num, 3),
+        "decoder": womd_decode.DECODER,
+        "decode_ms_per_scene": round(1e3 * t_decode / num, 3),
+        "decode_numpy_ms_per_scene": round(1e3 * t_decode_numpy / num, 3),
+        "tables_ms_per_scene": round(1e3 * t_tables / num, 3),
         "stage_ms_per_scene": round(1e3 * t_stage / num, 3),
         "objects_ms_per_scene": round(1e3 * t_objects / num, 3),
         "objects_over_parse": round(t_objects / t_parse, 2),
@@ -187,7 +224,9 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         f"{name:9s} {num:4d} scenes {mb:7.1f} MB | parse {result['parse_ms_per_scene']:.2f} ms/scene | "
         f"read+CRC {result['read_crc_ms_per_scene']:.2f} | convert {result['convert_ms_per_scene']:.2f} "
         f"({result['convert_over_parse']:.2f}x parse; goal <= 3x; {result['convert_scenes_per_s']:.0f} scenes/s, "
-        f"{result['convert_MB_per_s']:.0f} MB/s per core) | via message objects {result['objects_ms_per_scene']:.2f} "
+        f"{result['convert_MB_per_s']:.0f} MB/s per core) | of which decode ({womd_decode.DECODER}) "
+        f"{result['decode_ms_per_scene']:.2f} [numpy decoder {result['decode_numpy_ms_per_scene']:.2f}], "
+        f"tables {result['tables_ms_per_scene']:.2f} | via message objects {result['objects_ms_per_scene']:.2f} "
         f"({result['objects_over_parse']:.1f}x) | stage incl. Parquet write {result['stage_ms_per_scene']:.2f} "
         f"({result['stage_over_parse']:.2f}x; {result['stage_MB_per_s']:.0f} MB/s) | disk/input "
         f"{100 * result['disk_over_input']:.0f}% (goal <= 50%)",

@@ -592,19 +592,9 @@ def _counts_to_offsets(counts: np.ndarray) -> np.ndarray:
     return np.r_[0, np.cumsum(counts)].astype(np.int64)
 
 
-def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
-    """The batch through the compiled extension; None when it is malformed or fails a consistency check.
-
-    Every check of the numpy path that can produce a problem is repeated here on the finished columns, so
-    a batch is accepted exactly when the numpy path would find no problem in it.
-    """
-    if not isinstance(records, (list, tuple)):
-        records = list(records)
-    counts = _womd_fast.count(records)
-    if counts is None:
-        return None
+def _fast_outputs(num: int, counts: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+    """The extension's output arrays for ``num`` records with element ``counts`` (see ``_womd_fast.c``)."""
     num_ts, num_tracks, num_states, num_q, num_i, num_features, num_points, num_l, num_d, num_g = counts
-    num = len(records)
     f8, f4, u8 = np.float64, np.float32, np.uint64
     scen = np.empty((num, 12), dtype=np.int64)
     timestamps = np.empty(num_ts, dtype=f8)
@@ -626,7 +616,7 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
     g_state = np.empty(num_g, dtype=u8)
     stop_cols = [np.empty(num_g, dtype=f8) for _ in range(3)]
     stop_present = np.empty((3, num_g), dtype=bool)
-    outputs = (
+    return (
         scen,
         timestamps,
         track,
@@ -646,6 +636,26 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
         *stop_cols,
         stop_present,
     )
+
+
+def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
+    """The batch through the compiled extension; None when it is malformed or fails a consistency check.
+
+    Every check of the numpy path that can produce a problem is repeated here on the finished columns, so
+    a batch is accepted exactly when the numpy path would find no problem in it.
+    """
+    if not isinstance(records, (list, tuple)):
+        records = list(records)
+    counts = _womd_fast.count(records)
+    if counts is None:
+        return None
+    num = len(records)
+    num_tracks, num_q, num_features = counts[1], counts[3], counts[5]
+    outputs = _fast_outputs(num, counts)
+    (scen, timestamps, track, *rest) = outputs
+    state_cols, state_present, pred, interest, feat, speed, speed_has = rest[:10], *rest[10:16]
+    point_cols, point_present, stop_lane, dms, g_lane, g_state = rest[16:19], *rest[19:24]
+    stop_cols, stop_present = rest[24:27], rest[27]
     if _womd_fast.fill(records, counts, outputs) != 0:
         return None
 

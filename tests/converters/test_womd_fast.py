@@ -1,0 +1,426 @@
+"""The compiled WOMD decoder (rmpdata-c) gives exactly the columns and problems of the numpy decoder.
+
+Both paths run on the same records: the real sample, synthetic scenes of every map feature kind, crafted
+encodings (packed/unpacked, reordered, unknown and repeated fields, non-minimal varints) and corrupted
+bytes (random flips and cuts), and every column of ``ScenarioColumns`` is compared bit for bit, dtype
+included. The C-only tests skip when the extension is not built (set ``RMPDATA_REQUIRE_C=1`` to make
+that a failure, as where a C compiler is known to be present).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from sample_data import sample_path
+
+from rmpdata.converters import tfrecord, womd, womd_writer
+from rmpdata.converters import womd_decode as wd
+from rmpdata.converters import womd_proto as wp
+from rmpdata.synthetic import generate_scenes
+
+SAMPLE = "womd/motion_data_one_scenario.tfrecord"
+C, NUMPY = wd.DECODER_C, wd.DECODER_NUMPY
+
+if wd._womd_fast is None:
+    if os.environ.get("RMPDATA_REQUIRE_C") == "1":
+        pytest.fail("RMPDATA_REQUIRE_C=1 but rmpdata.converters._womd_fast is not built", pytrace=False)
+    pytest.skip(
+        "rmpdata.converters._womd_fast is not built (pip install the package with a C compiler)",
+        allow_module_level=True,
+    )
+fast = wd._womd_fast
+
+
+def _same(a, b, where: str) -> None:
+    if isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape, where
+        if a.dtype.kind == "f":  # bit for bit: NaN payloads and -0.0 included
+            a, b = a.view(f"u{a.itemsize}"), b.view(f"u{b.itemsize}")
+        assert np.array_equal(a, b), where
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for key in a:
+            _same(a[key], b[key], f"{where}[{key!r}]")
+    else:
+        assert a == b, where
+
+
+def assert_same_columns(records: list, *, accepted: bool | None = True) -> wd.ScenarioColumns:
+    """Decode ``records`` with both decoders and require identical columns and problems.
+
+    ``accepted``: whether the C path itself must take the batch (True), hand it to numpy (False), or
+    either (None).
+    """
+    if accepted is not None:
+        assert (wd._decode_fast(records) is not None) == accepted
+    got = wd.decode_scenarios(records, decoder=C)
+    want = wd.decode_scenarios(records, decoder=NUMPY)
+    for f in dataclasses.fields(wd.ScenarioColumns):
+        _same(getattr(got, f.name), getattr(want, f.name), f.name)
+    return got
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    value &= (1 << 64) - 1
+    while True:
+        byte = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
+
+
+def _field(number: int, wire: int, payload: bytes) -> bytes:
+    return _varint((number << 3) | wire) + payload
+
+
+def _len(number: int, payload: bytes) -> bytes:
+    return _field(number, 2, _varint(len(payload)) + payload)
+
+
+def _tiny(scenario_id: str = "00000000000000ab", num_steps: int = 3):
+    """A small scenario with every map feature kind, signals, targets and interest."""
+    s = wp.Scenario(scenario_id=scenario_id, current_time_index=1, sdc_track_index=1)
+    s.timestamps_seconds.extend([0.1 * i for i in range(num_steps)])
+    for track_id, kind in ((5, 1), (-3 & 0x7FFFFFFF, 2), (9, 0)):
+        track = s.tracks.add(id=track_id, object_type=kind)
+        for i in range(num_steps):
+            if i == 1 and kind == 2:
+                track.states.add(center_z=1.5, valid=False)
+            else:
+                track.states.add(
+                    center_x=i + 0.5,
+                    center_y=-i,
+                    center_z=2.0,
+                    length=4.0,
+                    width=2.0,
+                    height=1.5,
+                    heading=0.25 * i,
+                    velocity_x=1.0,
+                    velocity_y=-1.0,
+                    valid=True,
+                )
+    s.tracks_to_predict.add(track_index=0, difficulty=2)
+    s.tracks_to_predict.add(track_index=2)
+    s.objects_of_interest.extend([5, 9])
+    lane = s.map_features.add(id=100).lane
+    lane.speed_limit_mph = 25.0
+    lane.type = 2
+    lane.interpolating = True
+    lane.entry_lanes.extend([1, 2, 300])
+    lane.left_neighbors.add(feature_id=7, self_start_index=1).boundaries.add(boundary_feature_id=3)
+    lane.right_boundaries.add(lane_start_index=0, boundary_type=2)
+    for i in range(4):
+        lane.polyline.add(x=i, y=2 * i, z=0.5)
+    s.map_features.add(id=101).stop_sign.lane.extend([100, 7, 2**40])
+    s.map_features[-1].stop_sign.position.x = 3.0
+    s.map_features[-1].stop_sign.position.y = 4.0
+    s.map_features.add(id=102).crosswalk.polygon.add(x=1.0, y=1.0)
+    line = s.map_features.add(id=103).road_line
+    line.type = 7
+    line.polyline.add(x=1.0, y=2.0, z=3.0)
+    line.polyline.add(x=2.0, y=2.0)
+    edge = s.map_features.add(id=104).road_edge
+    edge.type = 2
+    edge.polyline.add(x=5.0, y=6.0, z=-1.0)
+    s.map_features.add(id=105).speed_bump.polygon.add(x=7.0, y=8.0, z=0.0)
+    s.map_features.add(id=106).driveway.polygon.add(y=9.0)
+    s.map_features.add(id=107)  # no feature data
+    s.map_features.add(id=2**40).stop_sign.lane.append(5)  # a stop sign without a position
+    for step in range(num_steps - 2):
+        dynamic = s.dynamic_map_states.add()
+        dynamic.lane_states.add(lane=100, state=step + 4).stop_point.x = 1.0
+        dynamic.lane_states.add(lane=2**35, state=8)
+    s.dynamic_map_states.add()  # a step without lane states
+    return s
+
+
+# --- real and synthetic data -------------------------------------------------------------------------
+
+
+def test_real_sample_both_decoders_identical(shared_data):
+    (record,) = tfrecord.read_records(sample_path(shared_data, SAMPLE))
+    columns = assert_same_columns([record.data])
+    assert not columns.problems and columns.track_id.size == 83  # README: 83 tracks
+    assert columns.points["x"].size > 19000
+    assert_same_columns([record.data, bytearray(record.data), memoryview(record.data)])
+
+
+def test_synthetic_scenes_every_feature_kind(tmp_path):
+    tables = generate_scenes(4, seed=11)
+    path = tmp_path / "s.tfrecord"
+    womd_writer.write_womd(tables, path)
+    records = [r.data for r in tfrecord.read_records(path)]
+    columns = assert_same_columns(records)
+    assert not columns.problems
+    assert set(np.unique(columns.feature_kind)) >= {3, 4, 5, 7, 8, 9, 10}
+
+
+def test_converted_tables_identical(tmp_path, monkeypatch):
+    """The whole conversion (tables in the common schema) is the same with either decoder."""
+    path = tmp_path / "t.tfrecord"
+    womd_writer.write_womd(generate_scenes(2, seed=3), path)
+    results = {}
+    for decoder in (C, NUMPY):
+        monkeypatch.setattr(wd, "DECODER", decoder)
+        results[decoder] = womd.convert_file(path)
+    for name, table in results[C].tables.items():
+        assert table.equals(results[NUMPY].tables[name]), name
+    assert results[C].drops == results[NUMPY].drops
+
+
+# --- crafted encodings -------------------------------------------------------------------------------
+
+
+def test_tiny_scenarios_and_empty_batch():
+    assert_same_columns([])
+    assert wd.decode_scenarios([]).num_scenarios == 0
+    columns = assert_same_columns([_tiny(f"{i:016x}").SerializeToString() for i in range(3)])
+    assert not columns.problems and columns.stop_lane_id.tolist() == [100, 7, 2**40, 5] * 3
+
+
+def _reencode(scenario) -> list[bytes]:
+    """The scenario's top-level fields one by one (each a valid encoding of just that field)."""
+    pieces = []
+    for descriptor, _ in scenario.ListFields():
+        one = wp.Scenario()
+        one.CopyFrom(scenario)
+        for other, _ in scenario.ListFields():
+            if other.name != descriptor.name:
+                one.ClearField(other.name)
+        pieces.append(one.SerializeToString())
+    return pieces
+
+
+def test_packed_unpacked_reordered_unknown_and_repeated_fields():
+    s = _tiny()
+    stripped = wp.Scenario()
+    stripped.CopyFrom(s)
+    stripped.ClearField("timestamps_seconds")
+    stripped.ClearField("objects_of_interest")
+    unknown = (
+        _len(99, b"")
+        + _field(98, 0, _varint(12345))
+        + _field(97, 5, b"abcd")
+        + _field(96, 1, bytes(8))
+        + _field(3, 0, b"\x01")  # numbers the spec leaves unused
+        + _len(9, b"zz")
+        + _len(12, b"laser")
+    )
+    packed_ts = _len(1, struct.pack("<2d", 0.0, 0.1))
+    packed_interest = _len(4, _varint(5)) + _field(4, 0, _varint(9))
+    variants = [
+        unknown + b"".join(reversed(_reencode(stripped))) + packed_ts + _field(1, 1, struct.pack("<d", 0.2)),
+        b"".join(_reencode(stripped))
+        + _field(1, 1, struct.pack("<d", 0.0))
+        + _len(1, struct.pack("<2d", 0.1, 0.2)),
+        s.SerializeToString() + _field(10, 0, _varint(2)) + _len(5, b"ffffffffffffffff"),  # last wins
+        stripped.SerializeToString() + packed_interest + packed_ts + _field(1, 1, bytes(8)),
+    ]
+    columns = assert_same_columns(variants)
+    assert not columns.problems
+
+
+def _state(*fields: bytes) -> bytes:
+    return _len(3, b"".join(fields))
+
+
+def test_states_points_and_signals_in_unusual_layouts():
+    d = lambda n, v: _field(n, 1, struct.pack("<d", v))  # noqa: E731
+    f = lambda n, v: _field(n, 5, struct.pack("<f", v))  # noqa: E731
+    states = [
+        _state(_field(11, 0, b"\x01"), d(3, 9.0), _len(50, b"zz"), d(2, -1.0), f(8, 0.5), d(2, 42.0)),
+        _state(),  # an empty state: everything absent
+        _state(d(4, 1.0), _field(1, 0, b"\x07")),
+        # a non-minimal tag (field 11, wire 0 as three bytes) and a multi-byte bool value
+        _state(bytes([0xD8, 0x80, 0x00]), b"\x81\x00", f(10, -2.0), f(5, 1.0), f(9, 3.0)),
+    ]
+    track = _field(1, 0, _varint(77)) + _field(2, 0, _varint(3)) + b"".join(states[:3])
+    # Map points: reordered, missing, unknown and repeated coordinates; a polyline split in two fields.
+    points = [
+        _len(2, d(3, 1.0) + d(1, 2.0) + _field(7, 0, b"\x01") + d(2, 3.0)),
+        _len(2, b""),
+        _len(2, d(1, 4.0) + d(1, 5.0)),
+    ]
+    line_body = (
+        _field(1, 0, b"\x02")
+        + points[0]
+        + _field(15, 2, b"\x00")
+        + points[1]
+        + _field(1, 0, b"\x03")
+        + points[2]
+    )
+    line = _len(8, _field(1, 0, _varint(502)) + _len(4, line_body))
+    two_bodies = _len(8, _field(1, 0, _varint(500)) + _len(8, _len(1, d(1, 1.0))) + _len(4, points[0]))
+    stop = _len(
+        8,
+        _field(1, 0, _varint(501))
+        + _len(
+            7,
+            _len(2, d(1, 1.0))
+            + _len(1, _varint(1) + _varint(300))
+            + _field(1, 0, b"\x05")
+            + _len(2, d(2, 6.0)),
+        ),
+    )
+    signal = _len(
+        7,
+        _len(
+            1, _len(3, d(1, 1.0)) + _field(2, 0, b"\x06") + _len(3, d(3, 2.0)) + _field(1, 0, _varint(2**62))
+        ),
+    )
+    base = _tiny(num_steps=3)
+    base.ClearField("tracks_to_predict")
+    base.ClearField("objects_of_interest")
+    base.sdc_track_index = 0
+    records = [
+        base.SerializeToString() + _len(2, track) + line + two_bodies + stop + signal,
+        base.SerializeToString() + _len(2, _field(1, 0, _varint(78)) + states[3] * 3),
+    ]
+    columns = assert_same_columns(records)
+    assert not columns.problems
+
+
+def test_lengths_and_varints_at_their_limits():
+    s = _tiny()
+    s.tracks[0].id = -1  # int32 -1: ten-byte varint on the wire
+    s.objects_of_interest[0] = -1
+    s.tracks[0].object_type = 4
+    s.map_features[0].id = -(2**63)
+    s.dynamic_map_states[0].lane_states[0].lane = 2**63 - 1
+    data = s.SerializeToString()
+    big = wp.Scenario()
+    big.CopyFrom(s)
+    lane = big.map_features.add(id=900).lane
+    for i in range(300):  # a polyline longer than 127 bytes per field stays one-byte lengths; 2-byte totals
+        lane.polyline.add(x=float(i), y=1.0, z=2.0)
+    columns = assert_same_columns([data, big.SerializeToString()])
+    assert not columns.problems and columns.track_id[0] == -1
+
+
+# --- bad input: the C path declines, the numpy path names the problem ----------------------------------
+
+
+_THREE_STATES = _len(3, _field(11, 0, b"\x01")) * 3
+_POINT = _len(8, _field(1, 1, bytes(8)))
+
+
+@pytest.mark.parametrize(
+    "mutate",
+    [
+        lambda s: s.tracks[0].states.add(valid=True),
+        lambda s: setattr(s, "sdc_track_index", 9),
+        lambda s: setattr(s, "sdc_track_index", -1),
+        lambda s: s.tracks_to_predict.add(track_index=5),
+        lambda s: s.tracks_to_predict.add(track_index=-1),
+        lambda s: s.objects_of_interest.append(999),
+        lambda s: s.ClearField("scenario_id"),
+        lambda s: setattr(s, "scenario_id", ""),
+        lambda s: setattr(s, "current_time_index", 3),
+        lambda s: setattr(s, "current_time_index", -1),
+        lambda s: s.ClearField("timestamps_seconds"),
+        lambda s: s.tracks.add(id=5, object_type=1).states.extend(s.tracks[0].states),
+        lambda s: [s.dynamic_map_states.add() for _ in range(2)],
+        # enum values outside the spec (protobuf's classes refuse them: raw bytes)
+        lambda s: (
+            s.SerializeToString() + _len(2, _field(1, 0, b"\x32") + _field(2, 0, b"\x07") + _THREE_STATES)
+        ),
+        lambda s: s.SerializeToString() + _len(11, _field(1, 0, b"\x00") + _field(2, 0, b"\x03")),
+        lambda s: (
+            s.SerializeToString() + _len(8, _field(1, 0, b"\x33") + _len(3, _field(2, 0, b"\x09") + _POINT))
+        ),
+        lambda s: s.SerializeToString() + _len(8, _field(1, 0, b"\x34") + _len(4, _field(1, 0, b"\x63"))),
+        lambda s: s.SerializeToString() + _len(8, _field(1, 0, b"\x35") + _len(5, _field(1, 0, b"\x03"))),
+        lambda s: s.SerializeToString() + _len(7, _len(1, _field(1, 0, b"\x01") + _field(2, 0, b"\x09"))),
+    ],
+)
+def test_inconsistent_scenarios_same_problems(mutate):
+    bad = _tiny("badbadbadbadbad0")
+    data = mutate(bad)
+    data = data if isinstance(data, bytes) else bad.SerializeToString()
+    records = [_tiny().SerializeToString(), data, _tiny("00000000000000cd").SerializeToString()]
+    assert fast.count(records) is not None  # well-formed bytes: the consistency checks must catch it
+    columns = assert_same_columns(records, accepted=False)
+    assert list(columns.problems) == [1]
+
+
+@pytest.mark.parametrize(
+    "tail",
+    [
+        _len(2, _len(3, _field(2, 5, b"abcd"))),  # a known field with the wrong wire type
+        _len(8, _len(3, _len(8, _len(1, b"\x09\x00")))),  # a point running past its message
+        _field(1, 2, _varint(7) + bytes(7)),  # packed doubles of a wrong size
+        _len(4, b"\x80"),  # truncated packed varint
+        b"\x0b\x00",  # a group
+        b"\x00\x01",  # field number 0
+        _field(6, 0, b"\xff" * 11),  # an over-long varint
+        _field(5, 2, b"\x05ab"),  # a length past the end of the record
+        _len(5, b"\xff\xfe"),  # scenario_id is not UTF-8
+    ],
+)
+def test_malformed_records_same_problems(tail):
+    records = [_tiny().SerializeToString(), _tiny("badbadbadbadbad0").SerializeToString() + tail]
+    columns = assert_same_columns(records, accepted=False)
+    assert list(columns.problems) == [1]
+
+
+def test_random_corruption_never_crashes_and_matches_numpy():
+    """Flipped bytes and cuts anywhere: the C path reads only inside its buffers and agrees with numpy."""
+    rng = np.random.default_rng(5)
+    clean = _tiny().SerializeToString()
+    records = []
+    for _ in range(400):
+        data = bytearray(clean)
+        for _ in range(int(rng.integers(1, 4))):
+            data[int(rng.integers(len(data)))] = int(rng.integers(256))
+        if rng.random() < 0.2:
+            data = data[: int(rng.integers(len(data)))]
+        records.append(bytes(data))
+    for k in range(0, len(records), 8):
+        assert_same_columns(records[k : k + 8], accepted=None)
+    accepted = 0
+    for record in records:  # one at a time: each accepted or declined alone
+        accepted += wd._decode_fast([record]) is not None
+        assert_same_columns([record], accepted=None)
+    assert 0 < accepted < len(records)  # both paths were exercised
+
+
+# --- the extension's own contract ----------------------------------------------------------------------
+
+
+def test_extension_refuses_wrong_counts_and_buffers():
+    records = [_tiny().SerializeToString()]
+    counts = fast.count(records)
+    assert fast.count([b"\x0b"]) is None and fast.count([b""]) == (0,) * 10
+    with pytest.raises(ValueError, match="output buffers"):
+        fast.fill(records, counts, ())
+    with pytest.raises(TypeError):
+        fast.count([object()])
+    with pytest.raises(ValueError, match="bytes, needs"):
+        fast.fill(records, counts, tuple(np.empty(1) for _ in range(31)))
+    assert fast.fill(records, counts, wd._fast_outputs(1, counts)) == 0
+    # Counts that do not belong to the records: a failure code, never a write past the buffers.
+    for k in range(len(counts)):
+        for delta in (-1, 1):
+            wrong = tuple(max(0, c + delta) if j == k else c for j, c in enumerate(counts))
+            if wrong != counts:
+                assert fast.fill(records, wrong, wd._fast_outputs(1, wrong)) != 0
+
+
+def test_decoder_choice_and_override():
+    assert wd.DECODER == C  # the extension is built here
+    with pytest.raises(ValueError, match="unknown WOMD decoder"):
+        wd.decode_scenarios([], decoder="tf")
+    code = "from rmpdata.converters import womd_decode as wd; print(wd.DECODER)"
+    env = {**os.environ, "RMPDATA_WOMD_DECODER": "numpy"}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert done.stdout.strip() == NUMPY
