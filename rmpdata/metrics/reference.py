@@ -161,23 +161,27 @@ def _wrap_angle_float32(angle: float) -> float:
     return float(f(modulo + low))
 
 
-def reference_average_precision(samples: list[tuple[float, bool]], num_gt: int) -> float:
-    """The official backward walk over the PR curve, literally."""
+def reference_average_precision(
+    samples: list[tuple[float, bool]], num_gt: int, float32: bool = True
+) -> float:
+    """The official backward walk over the PR curve, literally (float precision/recall and products
+    when ``float32``, as ``PrSample`` and ``ComputeMeanAveragePrecision``; a double total)."""
     if not samples:
         return 0.0
+    f = _f32 if float32 else float
     samples = sorted(samples, key=lambda s: (-s[0], s[1]))
     curve = []
     tp = 0
     for i, (_, is_tp) in enumerate(samples):
         tp += int(is_tp)
-        curve.append((tp / (i + 1), tp / num_gt if num_gt else 0.0))
+        curve.append((f(tp / (i + 1)), f(tp / num_gt) if num_gt else 0.0))
     highest = curve[-1]
     area = 0.0
     for i in range(len(curve) - 1, -1, -1):
         if curve[i][0] > highest[0]:
-            area += highest[0] * (highest[1] - curve[i][1])
+            area += f(highest[0] * f(highest[1] - curve[i][1]))
             highest = curve[i]
-    return area + highest[1] * highest[0]
+    return area + f(highest[1] * highest[0])
 
 
 _OBJECT_PRIORITY = {0: 0, 4: 1, 1: 2, 2: 3, 3: 4}
@@ -375,7 +379,7 @@ def reference_waymo_metrics(
 
         def m_ap(samples: dict, ngt: dict = st["ngt"]) -> float:
             aps = [
-                reference_average_precision(samples[b], ngt.get(b, 0))
+                reference_average_precision(samples[b], ngt.get(b, 0), config.float32_like_official)
                 for b in range(NUM_TRAJECTORY_TYPES)
                 if samples.get(b)
             ]

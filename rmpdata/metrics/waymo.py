@@ -763,14 +763,24 @@ def _find_overlaps(
 # --- AP ----------------------------------------------------------------------------------------------
 
 
-def average_precision(confidence: np.ndarray, true_positive: np.ndarray, num_ground_truth: int) -> float:
+def average_precision(
+    confidence: np.ndarray,
+    true_positive: np.ndarray,
+    num_ground_truth: int,
+    *,
+    float32_like_official: bool = True,
+) -> float:
     """Interpolated average precision of pooled PR samples (``ComputeMeanAveragePrecision``).
 
     Samples are sorted by confidence (descending; false positives first among equal confidences); the
-    area is that under the monotone precision envelope up to the largest recall reached.
+    area is that under the monotone precision envelope up to the largest recall reached, summed the
+    op's way: walking back from the last point, each point whose precision is strictly higher than
+    every later one closes a rectangle.
 
     Args:
         confidence: (S,) sample confidences; true_positive: (S,) bool; num_ground_truth: bucket's count.
+        float32_like_official: precision and recall are ``float`` in the op's ``PrSample`` and each
+            rectangle is a float product (added to a double total); ``False`` computes in float64.
     Returns:
         AP in [0, 1]; 0 for no samples.
     """
@@ -778,13 +788,20 @@ def average_precision(confidence: np.ndarray, true_positive: np.ndarray, num_gro
     tp = np.asarray(true_positive, dtype=bool)
     if confidence.size == 0:
         return 0.0
+    dtype = np.float32 if float32_like_official else np.float64
     order = np.lexsort((tp, -confidence))
-    cum_tp = np.cumsum(tp[order]).astype(np.float64)
-    precision = cum_tp / np.arange(1, cum_tp.size + 1)
-    recall = cum_tp / num_ground_truth if num_ground_truth else np.zeros_like(cum_tp)
-    envelope = np.maximum.accumulate(precision[::-1])[::-1]
-    previous_recall = np.concatenate(([0.0], recall[:-1]))
-    return float(np.sum((recall - previous_recall) * envelope))
+    positives = np.cumsum(tp[order]).astype(dtype)
+    precision = positives / np.arange(1, positives.size + 1).astype(dtype)
+    recall = positives / dtype(num_ground_truth) if num_ground_truth else np.zeros_like(positives)
+    # Records: points whose precision beats every later point's (the last point starts the walk).
+    later_best = np.concatenate((np.maximum.accumulate(precision[::-1])[::-1][1:], [-np.inf]))
+    record = np.flatnonzero(precision > later_best)  # ascending; always ends with the last point
+    p_rec, r_rec = precision[record], recall[record]
+    # Walking back: each record closes best.precision * (best.recall - record.recall), then the
+    # leftmost record adds its whole recall; the double total adds the terms in that order.
+    widths = (r_rec[1:] - r_rec[:-1]).astype(dtype)
+    terms = np.concatenate(((p_rec[1:] * widths)[::-1], [r_rec[0] * p_rec[0]])).astype(np.float64)
+    return float(np.cumsum(terms)[-1])
 
 
 # --- accumulation across batches ---------------------------------------------------------------------
@@ -921,6 +938,7 @@ class WaymoAccumulator:
     def result(self, object_types: Sequence[int] = REPORTED_OBJECT_TYPES) -> WaymoResult:
         """Metrics per (object type, measurement step), in the op's order (type-major)."""
         breakdowns = []
+        f32 = self.config.float32_like_official
         for object_type in object_types:
             for m, step in enumerate(self.config.step_configurations):
                 pool = self._pools[m]
@@ -933,8 +951,8 @@ class WaymoAccumulator:
                         "min_fde": _mean(pool.fde_sum[object_type], pool.fde_n[object_type]),
                         "miss": _mean(pool.miss_sum[object_type], pool.miss_n[object_type]),
                         "overlap": _mean(pool.overlap_sum[object_type], pool.overlap_n[object_type]),
-                        "map": _mean_ap(pool.pr, pool.num_gt, object_type),
-                        "soft": _mean_ap(pool.soft, pool.num_gt, object_type),
+                        "map": _mean_ap(pool.pr, pool.num_gt, object_type, f32),
+                        "soft": _mean_ap(pool.soft, pool.num_gt, object_type, f32),
                     }
                 breakdowns.append(
                     WaymoBreakdown(
@@ -959,7 +977,10 @@ def _mean(total: float, count: float) -> float:
 
 
 def _mean_ap(
-    chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], num_gt: np.ndarray, object_type: int
+    chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    num_gt: np.ndarray,
+    object_type: int,
+    float32_like_official: bool,
 ) -> float:
     """Mean AP over the buckets of one type that have at least one PR sample (0 if none)."""
     if not chunks:
@@ -973,7 +994,14 @@ def _mean_ap(
     for bucket in range(NUM_TRAJECTORY_TYPES):
         sel = mine & (buckets == bucket)
         if sel.any():
-            aps.append(average_precision(conf[sel], tp[sel], int(num_gt[object_type, bucket])))
+            aps.append(
+                average_precision(
+                    conf[sel],
+                    tp[sel],
+                    int(num_gt[object_type, bucket]),
+                    float32_like_official=float32_like_official,
+                )
+            )
     return float(np.mean(aps)) if aps else 0.0
 
 

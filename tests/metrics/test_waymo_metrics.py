@@ -54,8 +54,19 @@ def test_ap_empty_and_vectorised_equals_backward_walk():
         conf = np.round(rng.random(n), 1)  # many ties
         tp = rng.random(n) < 0.4
         num_gt = int(tp.sum() + rng.integers(0, 4))
-        expected = reference_average_precision(list(zip(conf.tolist(), tp.tolist())), num_gt)
-        assert average_precision(conf, tp, num_gt) == pytest.approx(expected, abs=1e-12)
+        for float32 in (True, False):
+            expected = reference_average_precision(list(zip(conf.tolist(), tp.tolist())), num_gt, float32)
+            assert average_precision(conf, tp, num_gt, float32_like_official=float32) == expected
+
+
+def test_ap_uses_the_ops_float_precision_recall_and_products():
+    # PrSample holds float precision/recall and each rectangle is a float product added to a double:
+    # the 0.65 example is 0.5 * 1 + float(0.6) * 0.25 = 0.65000000596 (float64 arithmetic: 0.65).
+    conf = np.array([0.3, 0.7, 0.4, 0.8, 0.5, 0.2])
+    tp = np.array([True, True, False, True, False, False])
+    assert average_precision(conf, tp, 4) == 0.0 + float(np.float32(0.6)) * 0.25 + 0.0 + 0.5
+    assert average_precision(conf, tp, 4, float32_like_official=False) == pytest.approx(0.65, abs=1e-15)
+    assert average_precision(conf, tp, 4) != average_precision(conf, tp, 4, float32_like_official=False)
 
 
 # --- minADE / minFDE per-step definitions ------------------------------------------------------------
