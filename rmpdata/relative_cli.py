@@ -16,6 +16,26 @@ def _k(value: str) -> int | None:
         raise argparse.ArgumentTypeError(f"expected a positive integer or 'all', got {value!r}") from exc
 
 
+def _positive_int(value: str) -> int:
+    try:
+        number = int(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}") from exc
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}")
+    return number
+
+
+def _positive_metres(value: str) -> float:
+    try:
+        metres = float(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected metres, got {value!r}") from exc
+    if not (metres > 0 and metres < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number of metres, got {value!r}")
+    return metres
+
+
 def _densify(value: str) -> float | str | None:
     if value in ("auto", "none"):
         return None if value == "none" else value
@@ -45,13 +65,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--agents", choices=AGENT_SETS, default="targets", help="agent set (default targets)")
     parser.add_argument(
-        "--workers", type=int, default=1, help="worker processes (output is the same for any count)"
+        "--workers", type=_positive_int, default=1, help="worker processes (output is the same for any count)"
     )
     parser.add_argument(
-        "--max-points", type=int, default=20, help="points per map segment at most (default 20)"
+        "--max-points", type=_positive_int, default=20, help="points per map segment at most (default 20)"
     )
     parser.add_argument(
-        "--max-gap", type=float, default=1.0, help="break segments at gaps over this, m (default 1)"
+        "--max-gap",
+        type=_positive_metres,
+        default=1.0,
+        help="break segments at gaps over this, m (default 1)",
     )
     parser.add_argument(
         "--densify",

@@ -382,6 +382,19 @@ def test_cli_relative(tmp_path, capsys):
     assert rmpdata.open(path).manifest["derived"]["relative_motion"]["config"]["agents"] == "scored"
 
 
+@pytest.mark.parametrize(
+    "option", [["--max-points", "0"], ["--max-gap", "-1"], ["--max-gap", "nan"], ["--workers", "0"]]
+)
+def test_cli_relative_rejects_bad_segmentation_options(tmp_path, capsys, option):
+    # These used to end in a ValueError traceback from SegmentConfig instead of a usage error.
+    path = write_dataset(tmp_path / "ds", parts=1)
+    with pytest.raises(SystemExit) as info:
+        cli_main(["relative", str(path), "--quiet", *option])
+    assert info.value.code == 2
+    assert option[0] in capsys.readouterr().err
+    assert not rmpdata.open(path).has_table("relative_motion")
+
+
 def test_real_samples_end_to_end(converted):
     """The stage on the converted WOMD / AV2 samples: a valid table with K x history rows per target."""
     source, dataset = converted
