@@ -513,15 +513,18 @@ def _assemble_table(blocks: Sequence[Mapping[str, Any]]) -> pa.Table:
     return pa.Table.from_pydict(columns, schema=schema.RELATIVE_MOTION_SCHEMA)
 
 
-def _no_reference_drop(result: RelativeMotion) -> list[dict[str, Any]]:
+def _drops(result: RelativeMotion) -> list[dict[str, Any]]:
+    """One record per selected agent that gets no rows: never observed at or before the current step
+    (no reference position), or in a scenario without map segments (nothing to relate it to)."""
+    reasons = np.where(
+        ~result.has_reference,
+        f"agent never observed at or before current_step {result.current_step}: no reference position",
+        "the scenario has no map segments: no rows",
+    )
+    dropped = ~result.has_reference if result.k else np.ones(result.num_agents, dtype=bool)
     return [
-        {
-            "scenario_id": result.scenario_id,
-            "track_id": str(tid),
-            "table": TABLE,
-            "reason": f"agent never observed at or before current_step {result.current_step}: no reference position",
-        }
-        for tid in result.track_id[~result.has_reference]
+        {"scenario_id": result.scenario_id, "track_id": str(tid), "table": TABLE, "reason": str(reason)}
+        for tid, reason in zip(result.track_id[dropped], reasons[dropped])
     ]
 
 
@@ -536,7 +539,7 @@ def relative_motion_tables(
 
     Returns:
         ``(table, drops)``: the rows in schema and row order, and one drop record (scenario_id, track_id,
-        reason) per selected agent without a reference position.
+        reason) per selected agent without rows: no reference position, or no map segments in its scenario.
     """
     config = config or RelativeMotionConfig()
     scenarios = tables["scenarios"]
@@ -587,7 +590,7 @@ def relative_motion_tables(
             config,
         )
         blocks.append(_row_block(result))
-        drops.extend(_no_reference_drop(result))
+        drops.extend(_drops(result))
     return _assemble_table(blocks), drops
 
 
@@ -618,8 +621,8 @@ class RelativeMotionSummary:
         ]
         if self.dropped_agents:
             lines.append(
-                f"{self.dropped_agents} agent(s) never observed at or before the current step have no rows "
-                "(listed in manifest.json derived.relative_motion.drops)"
+                f"{self.dropped_agents} selected agent(s) have no rows: never observed at or before the current "
+                "step, or no map segments in their scenario (listed in manifest.json derived.relative_motion.drops)"
             )
         return "\n".join(lines)
 
@@ -704,7 +707,7 @@ def compute_relative_motion(
     One ``relative_motion`` part per existing part, written atomically through
     :func:`rmpdata.dataset.add_table`; ``manifest.json`` is rewritten once all parts are written and
     records ``derived.relative_motion`` = ``{"config": ..., "drops": [...]}`` (the selected agents that got
-    no rows because they were never observed at or before the current step). Re-running with the same
+    no rows: never observed at or before the current step, or no map segments in their scenario). Re-running with the same
     config on an unchanged table does nothing; another config replaces the table. The files do not depend
     on ``workers``.
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 import test_segments
@@ -417,6 +418,36 @@ def test_real_samples_end_to_end(converted):
     )
     assert joined.height == table.height and (joined["valid"] == joined["observed"]).all()
     assert table.filter(pl.col("valid"))["distance"].null_count() == 0
+
+
+def test_agents_of_a_scenario_without_map_are_recorded_as_drops(tmp_path):
+    # They get no rows (K = 0 segments); before, the dataset stage dropped them without a record.
+    tables = tiny_scenes(2, current_step=2)
+    keep = pc.equal(tables["map"].column("scenario_id"), "scene0000")
+    scenarios = tables["scenarios"]
+    polylines = pc.if_else(
+        pc.equal(scenarios.column("scenario_id"), "scene0001"), 0, scenarios["num_polylines"]
+    )
+    scenarios = scenarios.set_column(
+        scenarios.schema.get_field_index("num_polylines"),
+        scenarios.schema.field("num_polylines"),
+        polylines.cast(scenarios.schema.field("num_polylines").type),
+    )
+    writer = DatasetWriter(tmp_path / "no-map", source="synthetic", stage="test", config={})
+    writer.write_part(part_name(0), {**tables, "scenarios": scenarios, "map": tables["map"].filter(keep)})
+    writer.finalize()
+    summary = compute_relative_motion(tmp_path / "no-map", agents="all", progress=False)
+    drops = rmpdata.open(tmp_path / "no-map").manifest["derived"]["relative_motion"]["drops"]
+    no_map = [d for d in drops if d["scenario_id"] == "scene0001"]
+    assert len(no_map) == 3 and all("no map segments" in d["reason"] for d in no_map)
+    assert summary.dropped_agents == len(drops) and "no map segments" in summary.describe()
+    assert (
+        rmpdata.open(tmp_path / "no-map")
+        .relative_motion.filter(pl.col("scenario_id") == "scene0001")
+        .collect()
+        .height
+        == 0
+    )
 
 
 def test_nearest_segments_matches_a_stable_sort_even_with_ties():
