@@ -592,49 +592,51 @@ def _counts_to_offsets(counts: np.ndarray) -> np.ndarray:
     return np.r_[0, np.cumsum(counts)].astype(np.int64)
 
 
-def _fast_outputs(num: int, counts: tuple[int, ...]) -> tuple[np.ndarray, ...]:
-    """The extension's output arrays for ``num`` records with element ``counts`` (see ``_womd_fast.c``)."""
+def _output_layout(num: int, counts: tuple[int, ...]) -> list[tuple[tuple[int, ...], type]]:
+    """Shapes and dtypes of the extension's outputs, in the order ``_womd_fast.fill`` takes them."""
     num_ts, num_tracks, num_states, num_q, num_i, num_features, num_points, num_l, num_d, num_g = counts
-    f8, f4, u8 = np.float64, np.float32, np.uint64
-    scen = np.empty((num, 12), dtype=np.int64)
-    timestamps = np.empty(num_ts, dtype=f8)
-    track = np.empty((num_tracks, 3), dtype=u8)
-    state_cols = [np.empty(num_states, dtype=f8) for _ in range(3)]
-    state_cols += [np.empty(num_states, dtype=f4) for _ in range(6)]
-    state_cols.append(np.empty(num_states, dtype=u8))
-    state_present = np.empty((10, num_states), dtype=bool)
-    pred = np.empty((num_q, 2), dtype=u8)
-    interest = np.empty(num_i, dtype=u8)
-    feat = np.empty((num_features, 5), dtype=u8)
-    speed = np.empty(num_features, dtype=f8)
-    speed_has = np.empty(num_features, dtype=bool)
-    point_cols = [np.empty(num_points, dtype=f8) for _ in range(3)]
-    point_present = np.empty((3, num_points), dtype=bool)
-    stop_lane = np.empty(num_l, dtype=u8)
-    dms = np.empty(num_d, dtype=np.int64)
-    g_lane = np.empty(num_g, dtype=u8)
-    g_state = np.empty(num_g, dtype=u8)
-    stop_cols = [np.empty(num_g, dtype=f8) for _ in range(3)]
-    stop_present = np.empty((3, num_g), dtype=bool)
-    return (
-        scen,
-        timestamps,
-        track,
-        *state_cols,
-        state_present,
-        pred,
-        interest,
-        feat,
-        speed,
-        speed_has,
-        *point_cols,
-        point_present,
-        stop_lane,
-        dms,
-        g_lane,
-        g_state,
-        *stop_cols,
-        stop_present,
+    f8, f4, u8, i8 = np.float64, np.float32, np.uint64, np.int64
+    return [
+        ((num, 12), i8),  # per scenario: see _SC_*
+        ((num_ts,), f8),
+        ((num_tracks, 3), u8),  # id, type, number of states
+        *[((num_states,), f8)] * 3,  # x y z
+        *[((num_states,), f4)] * 6,  # length width height heading vx vy
+        ((num_states,), u8),  # valid
+        ((10, num_states), np.bool_),  # presence of the ten ObjectState fields
+        ((num_q, 2), u8),  # track_index, difficulty
+        ((num_i,), u8),
+        ((num_features, 5), u8),  # see _FE_*
+        ((num_features,), f8),  # speed limit
+        ((num_features,), np.bool_),
+        *[((num_points,), f8)] * 3,
+        ((3, num_points), np.bool_),
+        ((num_l,), u8),
+        ((num_d,), i8),  # lane states per dynamic map state
+        ((num_g,), u8),  # lane
+        ((num_g,), u8),  # state
+        *[((num_g,), f8)] * 3,  # stop point
+        ((3, num_g), np.bool_),
+    ]
+
+
+_ALIGN = 64
+
+
+def _fast_outputs(num: int, counts: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+    """The extension's output arrays for ``num`` records with element ``counts`` (see ``_womd_fast.c``).
+
+    Uninitialised (the extension writes every element); all of them views of one allocation, which
+    numpy backs with huge pages where the system allows: a batch's ~30 MB of outputs then costs a few
+    hundred page faults instead of several thousand (each costs ~1 us here).
+    """
+    layout = _output_layout(num, counts)
+    sizes = [int(np.prod(shape)) * np.dtype(dtype).itemsize for shape, dtype in layout]
+    padded = [-(-n // _ALIGN) * _ALIGN for n in sizes]
+    arena = np.empty(max(_ALIGN, sum(padded)), dtype=np.uint8)
+    starts = np.cumsum([0, *padded[:-1]]).tolist()
+    return tuple(
+        arena[o : o + n].view(dtype).reshape(shape) for o, n, (shape, dtype) in zip(starts, sizes, layout)
     )
 
 
