@@ -186,6 +186,13 @@ static int packed_varints(Ctx *c, const uint8_t *p, const uint8_t *end, uint64_t
 static int parse_point(const uint8_t *p, const uint8_t *end, double *x, double *y, double *z, uint8_t *present,
                        Py_ssize_t stride)
 {
+    if (end - p == 27 && p[0] == 0x09 && p[9] == 0x11 && p[18] == 0x19) { /* x, y, z in field order */
+        *x = ld_f64(p + 1);
+        *y = ld_f64(p + 10);
+        *z = ld_f64(p + 19);
+        present[0] = present[stride] = present[2 * stride] = 1;
+        return 0;
+    }
     double v[3] = {0.0, 0.0, 0.0};
     uint8_t has[3] = {0, 0, 0};
     while (p < end) {
@@ -218,6 +225,32 @@ static int parse_point(const uint8_t *p, const uint8_t *end, double *x, double *
 /* ObjectState: 2-4 center (double), 5-10 length width height heading vx vy (float), 11 valid (bool). */
 static int parse_state(Ctx *c, const uint8_t *p, const uint8_t *end)
 {
+    Py_ssize_t r = c->R, cap = c->capR;
+    /* The two layouts of (nearly) every state in the files, in field order: all ten fields (59 bytes),
+       or an invalid state with center_z and valid only (11 bytes). Read at fixed offsets. */
+    if (end - p == 59 && p[0] == 0x11 && p[9] == 0x19 && p[18] == 0x21 && p[27] == 0x2D && p[32] == 0x35 &&
+        p[37] == 0x3D && p[42] == 0x45 && p[47] == 0x4D && p[52] == 0x55 && p[57] == 0x58 && p[58] < 0x80) {
+        c->sx[r] = ld_f64(p + 1);
+        c->sy[r] = ld_f64(p + 10);
+        c->sz[r] = ld_f64(p + 19);
+        c->slen[r] = ld_f32(p + 28);
+        c->swid[r] = ld_f32(p + 33);
+        c->shei[r] = ld_f32(p + 38);
+        c->shead[r] = ld_f32(p + 43);
+        c->svx[r] = ld_f32(p + 48);
+        c->svy[r] = ld_f32(p + 53);
+        c->svalid[r] = p[58];
+        for (int k = 0; k < 10; k++) c->spresent[k * cap + r] = 1;
+        return 0;
+    }
+    if (end - p == 11 && p[0] == 0x21 && p[9] == 0x58 && p[10] < 0x80) {
+        c->sx[r] = c->sy[r] = 0.0;
+        c->sz[r] = ld_f64(p + 1);
+        c->slen[r] = c->swid[r] = c->shei[r] = c->shead[r] = c->svx[r] = c->svy[r] = 0.0f;
+        c->svalid[r] = p[10];
+        for (int k = 0; k < 10; k++) c->spresent[k * cap + r] = (k == 2 || k == 9);
+        return 0;
+    }
     double d[3] = {0.0, 0.0, 0.0};
     float f32[6] = {0, 0, 0, 0, 0, 0};
     uint64_t valid = 0;
@@ -260,7 +293,6 @@ static int parse_state(Ctx *c, const uint8_t *p, const uint8_t *end)
             has[9] = 1;
         }
     }
-    Py_ssize_t r = c->R;
     c->sx[r] = d[0];
     c->sy[r] = d[1];
     c->sz[r] = d[2];
@@ -271,7 +303,7 @@ static int parse_state(Ctx *c, const uint8_t *p, const uint8_t *end)
     c->svx[r] = f32[4];
     c->svy[r] = f32[5];
     c->svalid[r] = valid;
-    for (int k = 0; k < 10; k++) c->spresent[k * c->capR + r] = has[k];
+    for (int k = 0; k < 10; k++) c->spresent[k * cap + r] = has[k];
     return 0;
 }
 
