@@ -939,6 +939,8 @@ class WaymoAccumulator:
         """Metrics per (object type, measurement step), in the op's order (type-major)."""
         breakdowns = []
         f32 = self.config.float32_like_official
+        maps = [_mean_aps(pool.pr, pool.num_gt, f32) for pool in self._pools]
+        soft_maps = [_mean_aps(pool.soft, pool.num_gt, f32) for pool in self._pools]
         for object_type in object_types:
             for m, step in enumerate(self.config.step_configurations):
                 pool = self._pools[m]
@@ -951,8 +953,8 @@ class WaymoAccumulator:
                         "min_fde": _mean(pool.fde_sum[object_type], pool.fde_n[object_type]),
                         "miss": _mean(pool.miss_sum[object_type], pool.miss_n[object_type]),
                         "overlap": _mean(pool.overlap_sum[object_type], pool.overlap_n[object_type]),
-                        "map": _mean_ap(pool.pr, pool.num_gt, object_type, f32),
-                        "soft": _mean_ap(pool.soft, pool.num_gt, object_type, f32),
+                        "map": float(maps[m][object_type]),
+                        "soft": float(soft_maps[m][object_type]),
                     }
                 breakdowns.append(
                     WaymoBreakdown(
@@ -976,33 +978,42 @@ def _mean(total: float, count: float) -> float:
     return float(total / count) if count else 0.0
 
 
-def _mean_ap(
+def _mean_aps(
     chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     num_gt: np.ndarray,
-    object_type: int,
     float32_like_official: bool,
-) -> float:
-    """Mean AP over the buckets of one type that have at least one PR sample (0 if none)."""
+) -> np.ndarray:
+    """(types,) mean AP over each type's buckets that have at least one PR sample (0 if none).
+
+    The pooled samples are concatenated and grouped by (type, bucket) once for all types.
+    """
+    n_types = num_gt.shape[0]
+    out = np.zeros(n_types, dtype=np.float64)
     if not chunks:
-        return 0.0
-    types = np.concatenate([c[0] for c in chunks])
-    buckets = np.concatenate([c[1] for c in chunks])
+        return out
+    key = np.concatenate([c[0].astype(np.int64) * NUM_TRAJECTORY_TYPES + c[1] for c in chunks])
     conf = np.concatenate([c[2] for c in chunks])
     tp = np.concatenate([c[3] for c in chunks])
-    mine = types == object_type
-    aps = []
-    for bucket in range(NUM_TRAJECTORY_TYPES):
-        sel = mine & (buckets == bucket)
-        if sel.any():
-            aps.append(
-                average_precision(
-                    conf[sel],
-                    tp[sel],
-                    int(num_gt[object_type, bucket]),
-                    float32_like_official=float32_like_official,
-                )
-            )
-    return float(np.mean(aps)) if aps else 0.0
+    order = np.argsort(key, kind="stable")
+    key, conf, tp = key[order], conf[order], tp[order]
+    groups = np.flatnonzero(np.concatenate(([True], key[1:] != key[:-1]))) if key.size else np.array([], int)
+    bounds = np.append(groups, key.size)
+    totals = [0.0] * n_types
+    counts = [0] * n_types
+    for g0, g1 in zip(bounds[:-1].tolist(), bounds[1:].tolist()):  # one per non-empty (type, bucket)
+        object_type, bucket = divmod(int(key[g0]), NUM_TRAJECTORY_TYPES)
+        ap = average_precision(
+            conf[g0:g1],
+            tp[g0:g1],
+            int(num_gt[object_type, bucket]),
+            float32_like_official=float32_like_official,
+        )
+        totals[object_type] += ap  # the op adds the buckets' APs one by one in a double
+        counts[object_type] += 1
+    for object_type in range(n_types):
+        if counts[object_type]:
+            out[object_type] = totals[object_type] / counts[object_type]
+    return out
 
 
 def compute_waymo_metrics(
