@@ -40,7 +40,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
-from rmpdata.dataset import Dataset, manifest_sha256, open_dataset, sha256_file, write_parquet_atomic
+from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.masking.batch import (
     FRAGMENT_SEPARATOR,
@@ -53,11 +53,13 @@ from rmpdata.masking.batch import (
 from rmpdata.masking.config import Pipeline
 from rmpdata.masking.figures import add_figures, summarise
 from rmpdata.masking.split import (
-    COPIED_TABLES,
     MASK_STAGE,
+    PARENT_TABLES,
     MaskSummary,
     build_split_part,
     copied_files,
+    made_from,
+    parent_file_hashes,
 )
 from rmpdata.stage import PartOutput, PartTask, run_stage, show_progress
 
@@ -65,7 +67,7 @@ MASK_FORMAT = "rmpdata-mask"
 MASK_VERSION = 1
 METADATA_KEY = b"rmpdata.mask"
 #: Parent tables whose content a mask file pins (the split copies or rebuilds them).
-PINNED_TABLES: tuple[str, ...] = ("scenarios", "agents", *COPIED_TABLES)
+PINNED_TABLES: tuple[str, ...] = PARENT_TABLES
 
 MASK_SCHEMA = pa.schema(
     [
@@ -380,9 +382,10 @@ def export_mask(
     if not (parent_path / "manifest.json").is_file():
         raise RmpdataError(f"{parent_path}: the split's parent dataset is not there; pass it with --parent")
     parent_ds = open_dataset(parent_path)
-    if manifest_sha256(parent_ds.path) != recorded.get("manifest_sha256"):
+    if not made_from(manifest, parent_ds):
         raise RmpdataError(
-            f"{parent_ds.path}: this is not the dataset {split.path} was made from (manifest sha256 differs)"
+            f"{parent_ds.path}: this is not the dataset {split.path} was made from (its manifest sha256 "
+            f"differs, and so do its {'/'.join(PINNED_TABLES)} files or the split does not record them)"
         )
     if parent_ds.parts != split.parts:
         raise RmpdataError(f"{split.path}: its parts differ from its parent's {parent_ds.path}")
@@ -417,7 +420,10 @@ def export_mask(
         "format": MASK_FORMAT,
         "version": MASK_VERSION,
         "config": manifest["config"],
-        "masking": {k: v for k, v in manifest["masking"].items() if k != "realised"},
+        # The parent's file hashes describe the exporter's copy, not the recipient's: apply records its own.
+        "masking": {
+            k: v for k, v in manifest["masking"].items() if k not in ("realised", "parent_files_sha256")
+        },
         "realised": manifest["masking"].get("realised"),
         "source": manifest.get("source"),
         "parts": split.parts,
@@ -582,11 +588,13 @@ def apply_mask(
             PartTask(part=part, inputs=(f"{dataset.path}:{part}",), size_bytes=size, options=options)
         )
     mask_sha = sha256_file(mask_file)
+    recipient_files = parent_file_hashes(dataset)
 
     def finalize_extra(part_records: list[dict[str, Any]]) -> dict[str, Any]:
         total = add_figures(r.get("masking", {}) for r in part_records)
         masking = dict(metadata["masking"])
         masking["parent_manifest_sha256"] = metadata["parent"]["manifest_sha256"]
+        masking["parent_files_sha256"] = recipient_files
         masking["realised"] = summarise(total)
         return {"masking": masking, "mask_file": {"path": str(mask_file), "sha256": mask_sha}}
 

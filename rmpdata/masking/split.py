@@ -39,6 +39,33 @@ from rmpdata.stage import PartOutput, PartTask, StageSummary, run_stage
 MASK_STAGE = "mask"
 #: Tables a split copies from its parent unchanged.
 COPIED_TABLES: tuple[str, ...] = ("map", "signals")
+#: Parent tables a split is made from (it rebuilds or copies them); derived tables such as
+#: ``relative_motion`` are not among them, so adding one to the parent does not orphan its splits.
+PARENT_TABLES: tuple[str, ...] = ("scenarios", "agents", *COPIED_TABLES)
+
+
+def parent_file_hashes(dataset: Dataset) -> dict[str, dict[str, str]]:
+    """``{part: {table: sha256}}`` of the dataset's :data:`PARENT_TABLES` files, from its manifest."""
+    return {
+        record["part"]: {
+            table: record["files"][table]["sha256"] for table in PARENT_TABLES if table in record["files"]
+        }
+        for record in dataset.manifest.get("parts", [])
+    }
+
+
+def made_from(split_manifest: Mapping[str, Any], dataset: Dataset) -> bool:
+    """Whether ``dataset`` is the dataset a split (its ``split_manifest``) was made from.
+
+    True when its manifest hash is the one the split recorded, or, when only the manifest changed
+    (e.g. ``rmpdata relative`` added a derived table), when every file of :data:`PARENT_TABLES` is
+    still the one the split recorded.
+    """
+    recorded = (split_manifest.get("parent") or {}).get("manifest_sha256")
+    if recorded is not None and manifest_sha256(dataset.path) == recorded:
+        return True
+    files = (split_manifest.get("masking") or {}).get("parent_files_sha256")
+    return files is not None and files == parent_file_hashes(dataset)
 
 
 @dataclass(frozen=True)
@@ -231,6 +258,7 @@ def run_mask_stage(
     pipeline_json = pipeline.to_json()
     config = {"pipeline": pipeline_json, "seed": int(seed), **dict(config_extra or {})}
     parent_hash = manifest_sha256(dataset.path)
+    parent_files = parent_file_hashes(dataset)
     records = {r["part"]: r for r in dataset.manifest.get("parts", [])}
     tasks = []
     for part in parts if parts is not None else dataset.parts:
@@ -248,6 +276,7 @@ def run_mask_stage(
                 "pipeline": pipeline_json,
                 "seed": int(seed),
                 "parent_manifest_sha256": parent_hash,
+                "parent_files_sha256": parent_files,
                 **dict(config_extra or {}),
                 "realised": summarise(total),
             }

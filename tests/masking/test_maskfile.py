@@ -202,3 +202,37 @@ def test_rows_without_noise_keep_their_bytes_and_round_trip(tmp_path):
     rebuilt = apply_mask(mask_file, parent, tmp_path / "rebuilt", progress=False)
     assert rebuilt.ok
     assert open_dataset(rebuilt.path).read_part("part-00000")["agents"].equals(observed)
+
+
+def test_export_after_a_derived_table_is_added_to_the_parent(tmp_path):
+    # `rmpdata relative PARENT` rewrites the parent's manifest (new table) but none of the tables a
+    # split is made from; export used to refuse that parent as "not the dataset the split was made from".
+    from rmpdata.relative import compute_relative_motion
+
+    parent = write_dataset(
+        tmp_path / "parent", make_tables(8, tracks=6, num_steps=STEPS, current_step=CURRENT, seed=6), parts=2
+    )
+    split = mask_dataset(parent, tmp_path / "split", config=PIPELINE, seed=2, progress=False)
+    compute_relative_motion(parent, k=4, progress=False)
+    assert open_dataset(parent).has_table("relative_motion")
+    mask_file = tmp_path / "m.parquet"
+    export_mask(split.path, mask_file)
+    rebuilt = apply_mask(mask_file, parent, tmp_path / "rebuilt", progress=False)
+    assert rebuilt.ok
+    for part in open_dataset(split.path).parts:
+        assert (
+            open_dataset(rebuilt.path)
+            .read_part(part)["agents"]
+            .equals(open_dataset(split.path).read_part(part)["agents"])
+        )
+    # The rebuilt split records its own parent's files, so it can be exported from there in turn.
+    export_mask(rebuilt.path, tmp_path / "again.parquet")
+    # A parent whose agents changed is still refused.
+    agents_file = parent / "agents" / "part-00000.parquet"
+    table = pq.read_table(agents_file)
+    pq.write_table(table.slice(0, table.num_rows), agents_file, compression="snappy")
+    manifest = json.loads((parent / "manifest.json").read_text())
+    manifest["parts"][0]["files"]["agents"]["sha256"] = "0" * 64
+    (parent / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(RmpdataError, match="not the dataset"):
+        export_mask(split.path, tmp_path / "never.parquet")
