@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import glob
 import os
+import stat
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -116,6 +117,9 @@ def _read_stream(
     stream: BinaryIO, name: str, verify_crc: bool, errors: list[InputError] | None
 ) -> Iterator[Record]:
     """The records of an open file (see :func:`read_records`)."""
+    info = os.fstat(stream.fileno())
+    # A regular file's size bounds every read, so a corrupt length never allocates more than is there.
+    file_size = info.st_size if stat.S_ISREG(info.st_mode) else None
     index = 0
     offset = 0
     while True:
@@ -125,10 +129,12 @@ def _read_stream(
             return
         problem = None
         resync = False
+        truncated = False  # the file ends inside this record: nothing follows it
         data = b""
         length = 0
         if len(header) < _HEADER.size:
             problem = f"truncated record header ({len(header)} of {_HEADER.size} bytes; file cut short?)"
+            truncated = True
         else:
             length, length_crc = _HEADER.unpack(header)
             computed = masked_crc32c(header[:8])
@@ -141,11 +147,19 @@ def _read_stream(
             elif length > MAX_RECORD_BYTES:
                 problem = f"record length {length} is implausible"
                 resync = True
-        if problem is None:
+        available = None if file_size is None else max(file_size - offset - _HEADER.size, 0)
+        if problem is None and available is not None and length + _FOOTER.size > available:
+            problem = (
+                f"truncated record: expected {length + _FOOTER.size} bytes after the header, "
+                f"found {available} (file cut short?)"
+            )
+            truncated = True
+        elif problem is None:
             data = _read_exact(stream, length)
             footer = _read_exact(stream, _FOOTER.size)
             if len(data) < length or len(footer) < _FOOTER.size:
                 found = len(data) + len(footer)
+                truncated = True
                 problem = (
                     f"truncated record: expected {length + _FOOTER.size} bytes after the header, "
                     f"found {found} (file cut short?)"
@@ -172,7 +186,7 @@ def _read_stream(
                 offset = next_offset
                 index += 1
                 continue
-            if len(header) < _HEADER.size or len(data) < length:
+            if truncated:
                 return
         index += 1
         offset += _HEADER.size + length + _FOOTER.size

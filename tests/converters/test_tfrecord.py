@@ -143,3 +143,23 @@ def test_unreadable_file_is_an_input_error_naming_it(tmp_path):
             with pytest.raises(InputError, match="cannot open the file") as info:
                 list(tfrecord.read_records(path, errors=errors))
             assert info.value.file == str(path) and str(path) in str(info.value)
+
+
+def test_a_corrupt_length_never_reads_past_the_end_of_the_file(tmp_path):
+    import tracemalloc
+
+    path = _write(tmp_path, [b"a" * 10, b"b" * 20])
+    data = bytearray(path.read_bytes())
+    data[26:34] = struct.pack("<Q", 1 << 30)  # record 1 claims 1 GiB (length CRC not checked below)
+    path.write_bytes(bytes(data))
+    tracemalloc.start()
+    try:
+        errors: list[InputError] = []
+        got = list(tfrecord.read_records(path, verify_crc=False, errors=errors))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert [r.data for r in got] == [b"a" * 10]
+    assert len(errors) == 1 and errors[0].record == 1 and errors[0].offset == 26
+    assert "truncated record" in errors[0].reason and f"found {20 + 4}" in errors[0].reason
+    assert peak < 16 << 20  # the claimed gigabyte was never allocated (1 MiB is the read buffer)
