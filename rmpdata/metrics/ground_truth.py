@@ -100,6 +100,32 @@ def _check_timing(scen: pl.DataFrame, num_steps: int | None, current_step: int |
         )
 
 
+def _target_flag_problem(
+    fut: pl.DataFrame,
+    targets_now: pl.DataFrame,
+    future_width: int,
+    target_column: str,
+    config: WaymoMetricsConfig,
+) -> InputError | None:
+    """The first target track whose flag is not set on every step from the current one (None if none)."""
+    counts = fut.group_by(["scenario_id", "track_id"], maintain_order=True).len()
+    last = config.num_track_steps - 1
+    short = counts.filter(pl.col("len") != future_width)
+    late = counts.join(targets_now, on=["scenario_id", "track_id"], how="anti")
+    for bad, reason in (
+        (short, f"{target_column} is set on only some of steps {config.current_step}..{last}"),
+        (late, f"{target_column} is set on later steps but not at the current step {config.current_step}"),
+    ):
+        if bad.height:
+            return InputError(
+                f"track {bad['track_id'][0]!r}: {reason} (a target flag holds for the whole track)",
+                table="agents",
+                scenario_id=str(bad["scenario_id"][0]),
+                column=target_column,
+            )
+    return None
+
+
 @dataclass(frozen=True)
 class TargetKeys:
     """Which ground-truth rows are targets: ``scenario_id, track_id, gt_row, scenario_index`` per target."""
@@ -164,9 +190,15 @@ def waymo_ground_truth(
     if target_rows.size:
         fut = frame.filter(pl.col(target_column) & (pl.col("step") >= config.current_step))
         future_width = config.num_track_steps - config.current_step
-        m = _reshape_checked(fut, future_width, "target futures", None)
+        targets_now = first.filter(pl.Series(is_target)).select("scenario_id", "track_id")
+        try:
+            m = _reshape_checked(fut, future_width, "target futures", None)
+        except InputError as exc:
+            raise _target_flag_problem(fut, targets_now, future_width, target_column, config) or exc from None
         if m != target_rows.size:
-            raise InputError("target tracks do not have every future step", table="agents")
+            raise _target_flag_problem(fut, targets_now, future_width, target_column, config) or InputError(
+                "target tracks do not have every future step", table="agents"
+            )
 
         def fgrid(name: str) -> np.ndarray:
             return np.nan_to_num(fut[name].to_numpy().astype(np.float64)).reshape(m, future_width)
