@@ -7,6 +7,16 @@ import argparse
 from rmpdata.cli import EXIT_OK
 
 
+def _positive_int(value: str) -> int:
+    try:
+        number = int(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}") from exc
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}")
+    return number
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``stats`` subcommand."""
     parser = subparsers.add_parser(
@@ -30,7 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--no-plots", action="store_true", help="tables and report only, no PNG plots")
     parser.add_argument("--no-agent-csv", action="store_true", help="per-agent table as Parquet only")
-    parser.add_argument("--max-report-rows", type=int, default=40, help="rows of long tables in the report")
+    parser.add_argument(
+        "--max-report-rows", type=_positive_int, default=40, help="rows of long tables in the report"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     parser.set_defaults(func=_stats)
 

@@ -93,6 +93,12 @@ class ReportConfig:
     max_report_rows: int = 40
     progress: bool | None = None
 
+    def __post_init__(self) -> None:
+        if isinstance(self.max_report_rows, bool) or not isinstance(self.max_report_rows, int):
+            raise RmpdataError(f"max_report_rows must be an integer, got {self.max_report_rows!r}")
+        if self.max_report_rows < 1:
+            raise RmpdataError(f"max_report_rows must be at least 1, got {self.max_report_rows}")
+
 
 @dataclass(frozen=True)
 class DatasetFigures:

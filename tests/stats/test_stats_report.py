@@ -195,6 +195,16 @@ def test_cli(inputs: dict[str, Path], tmp_path: Path, capsys) -> None:
     assert "not a dataset directory" in capsys.readouterr().err
 
 
+def test_bad_max_report_rows_is_a_clear_error(inputs: dict[str, Path], tmp_path: Path, capsys) -> None:
+    # A negative value used to end in a polars ValueError traceback after every dataset was measured.
+    with pytest.raises(SystemExit) as info:
+        main(["stats", str(inputs["womd"]), "-o", str(tmp_path / "r"), "--max-report-rows", "-3"])
+    assert info.value.code == 2 and "--max-report-rows" in capsys.readouterr().err
+    with pytest.raises(RmpdataError, match="max_report_rows must be at least 1"):
+        ReportConfig(max_report_rows=0)
+    assert not (tmp_path / "r").exists()
+
+
 def test_empty_dataset_and_no_selected_agents(tmp_path: Path) -> None:
     empty = tmp_path / "empty"
     DatasetWriter(empty, source="synthetic", stage="handmade", config={}).finalize()
