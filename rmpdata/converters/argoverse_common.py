@@ -38,6 +38,8 @@ def infer_split(path: Path) -> str | None:
 def expand_inputs(inputs: Sequence[str | Path], pattern: str, what: str) -> list[Path]:
     """The files named by ``inputs``: files as given, folders searched recursively for ``pattern``, globs.
 
+    A folder search skips hidden files (names starting with ``.``); a file named explicitly is kept.
+
     A folder matched by a glob may hold no such files (it is skipped), but every input must give at
     least one file, else an InputError names it.
     """
@@ -52,7 +54,8 @@ def expand_inputs(inputs: Sequence[str | Path], pattern: str, what: str) -> list
         files: set[Path] = set()
         for path in matches:
             if path.is_dir():
-                files.update(path.rglob(pattern))
+                # Hidden files (macOS "._1.csv" forks, editors' and writers' temporaries) are never data.
+                files.update(p for p in path.rglob(pattern) if not p.name.startswith(".") and p.is_file())
             elif path.is_file():
                 files.add(path)
             elif not is_glob:

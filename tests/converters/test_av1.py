@@ -346,3 +346,13 @@ def test_a_track_whose_object_type_changes_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"is OTHERS here but AGENT on its first row \(line 3\)") as info:
         av1.read_sequences([path])
     assert info.value.row == 7 and info.value.column == "OBJECT_TYPE" and "line 9" in str(info.value)
+
+
+def test_folder_search_skips_hidden_files(tmp_path: Path) -> None:
+    _write_csv(tmp_path / "1.csv", _sequence_rows())
+    (tmp_path / "._1.csv").write_bytes(b"\x00\x05\x16\x07 macOS resource fork")
+    (tmp_path / "sub").mkdir()
+    _write_csv(tmp_path / "sub" / "2.csv", _sequence_rows())
+    assert av1.find_sequences([tmp_path]) == [tmp_path / "1.csv", tmp_path / "sub" / "2.csv"]
+    tables, errors = av1.read_sequences(av1.find_sequences([tmp_path]))
+    assert errors == [] and tables["scenarios"]["scenario_id"].to_pylist() == ["1", "2"]
