@@ -100,30 +100,19 @@ def _check_timing(scen: pl.DataFrame, num_steps: int | None, current_step: int |
         )
 
 
-def _target_flag_problem(
-    fut: pl.DataFrame,
-    targets_now: pl.DataFrame,
-    future_width: int,
-    target_column: str,
-    config: WaymoMetricsConfig,
-) -> InputError | None:
-    """The first target track whose flag is not set on every step from the current one (None if none)."""
-    counts = fut.group_by(["scenario_id", "track_id"], maintain_order=True).len()
-    last = config.num_track_steps - 1
-    short = counts.filter(pl.col("len") != future_width)
-    late = counts.join(targets_now, on=["scenario_id", "track_id"], how="anti")
-    for bad, reason in (
-        (short, f"{target_column} is set on only some of steps {config.current_step}..{last}"),
-        (late, f"{target_column} is set on later steps but not at the current step {config.current_step}"),
-    ):
-        if bad.height:
-            return InputError(
-                f"track {bad['track_id'][0]!r}: {reason} (a target flag holds for the whole track)",
-                table="agents",
-                scenario_id=str(bad["scenario_id"][0]),
-                column=target_column,
-            )
-    return None
+def _target_flag_problem(sub: pl.DataFrame, width: int, target_column: str, steps: str) -> InputError | None:
+    """The first target track of ``sub`` without its flag on all ``width`` scored steps (None if none)."""
+    counts = sub.group_by(["scenario_id", "track_id"], maintain_order=True).len()
+    short = counts.filter(pl.col("len") != width)
+    if short.height == 0:
+        return None
+    return InputError(
+        f"track {short['track_id'][0]!r}: {target_column} is set on only some of {steps} "
+        "(a target flag holds for the whole track)",
+        table="agents",
+        scenario_id=str(short["scenario_id"][0]),
+        column=target_column,
+    )
 
 
 @dataclass(frozen=True)
@@ -190,13 +179,13 @@ def waymo_ground_truth(
     if target_rows.size:
         fut = frame.filter(pl.col(target_column) & (pl.col("step") >= config.current_step))
         future_width = config.num_track_steps - config.current_step
-        targets_now = first.filter(pl.Series(is_target)).select("scenario_id", "track_id")
+        scored_steps = f"steps {config.current_step}..{config.num_track_steps - 1}"
         try:
             m = _reshape_checked(fut, future_width, "target futures", None)
         except InputError as exc:
-            raise _target_flag_problem(fut, targets_now, future_width, target_column, config) or exc from None
+            raise _target_flag_problem(fut, future_width, target_column, scored_steps) or exc from None
         if m != target_rows.size:
-            raise _target_flag_problem(fut, targets_now, future_width, target_column, config) or InputError(
+            raise _target_flag_problem(fut, future_width, target_column, scored_steps) or InputError(
                 "target tracks do not have every future step", table="agents"
             )
 
@@ -278,7 +267,11 @@ def future_ground_truth(
     )
     rel = pl.col("step") - pl.col("current_step")
     sub = frame.filter((rel >= 1) & (rel <= horizon))
-    n = _reshape_checked(sub, horizon, "target futures", None)
+    try:
+        n = _reshape_checked(sub, horizon, "target futures", None)
+    except InputError as exc:
+        problem = _target_flag_problem(sub, horizon, target_column, f"the {horizon} scored future steps")
+        raise problem or exc from None
     valid = sub["valid"].fill_null(False).to_numpy().reshape(n, horizon)
     xy = np.stack(
         [

@@ -578,22 +578,26 @@ def test_bulk_encoded_submission_is_byte_identical_to_the_message_classes(waymo_
     assert (tmp_path / "fast2.bin").read_bytes() == expected
 
 
-@pytest.mark.parametrize("steps", [[30, 31], [10]])
-def test_target_flag_set_on_only_some_steps_names_scenario_and_track(steps):
-    from rmpdata.metrics.ground_truth import waymo_ground_truth
+@pytest.mark.parametrize("metric, steps", [("waymo", [30, 31]), ("waymo", [10]), ("av2", [70])])
+def test_target_flag_set_on_only_some_steps_names_scenario_and_track(metric, steps):
+    from rmpdata.metrics.ground_truth import future_ground_truth, waymo_ground_truth
 
-    scenes = synthetic_scenes(3, 11, tracks_per_scenario=(4, 6))
-    tables = scenes_to_tables(scenes)
+    timing = {} if metric == "waymo" else {"num_steps": 110, "current_step": 49}
+    scenes = synthetic_scenes(3, 11, tracks_per_scenario=(4, 6), **timing)
+    tables = scenes_to_tables(scenes, source="womd" if metric == "waymo" else "av2")
     agents = tables["agents"]
     is_target = np.asarray(agents.column("is_target").to_pylist())
     sid = np.asarray(agents.column("scenario_id").to_pylist())
     tid = np.asarray(agents.column("track_id").to_pylist())
     step = np.asarray(agents.column("step").to_pylist())
-    # one target of the second scenario loses its flag on some steps (at the current step: 10)
+    # one target of the last scenario loses its flag on some scored steps (Waymo: 10 is the current step)
     victim = np.flatnonzero(is_target & (sid == sid[is_target][-1]))[0]
     rows = (sid == sid[victim]) & (tid == tid[victim]) & np.isin(step, steps)
     flags = is_target & ~rows
     agents = agents.set_column(agents.schema.get_field_index("is_target"), "is_target", pa.array(flags))
-    with pytest.raises(InputError, match="is_target is set on") as info:
-        waymo_ground_truth(tables["scenarios"], agents, WaymoMetricsConfig())
+    with pytest.raises(InputError, match="is_target is set on only some of") as info:
+        if metric == "waymo":
+            waymo_ground_truth(tables["scenarios"], agents, WaymoMetricsConfig())
+        else:
+            future_ground_truth(tables["scenarios"], agents, 60)
     assert info.value.scenario_id == sid[victim] and repr(str(tid[victim])) in str(info.value)
