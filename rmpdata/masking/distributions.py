@@ -23,6 +23,13 @@ class DistributionError(ValueError):
     """A distribution spec that cannot be parsed; the message names the field."""
 
 
+def _integer(value: Any, field: str, what: str) -> int:
+    """``value`` as an int if it is a whole number (not a bool), else :class:`DistributionError`."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not float(value).is_integer():
+        raise DistributionError(f"{field}: {what}: expected a whole number, got {value!r}")
+    return int(value)
+
+
 @dataclass(frozen=True)
 class IntDistribution:
     """A distribution over integers, kept as (sorted values, probabilities).
@@ -73,17 +80,23 @@ class IntDistribution:
             bounds = spec["uniform"]
             if not (isinstance(bounds, (list, tuple)) and len(bounds) == 2):
                 raise DistributionError(f"{field}: uniform needs [lo, hi]")
-            lo, hi = (int(b) for b in bounds)
+            lo, hi = (_integer(b, field, "uniform bounds") for b in bounds)
             if hi < lo:
                 raise DistributionError(f"{field}: uniform [lo, hi] needs lo <= hi, got [{lo}, {hi}]")
             return cls(tuple(range(lo, hi + 1)), tuple([1.0 / (hi - lo + 1)] * (hi - lo + 1)))
         if keys == {"values", "weights"}:
             return cls.categorical(spec["values"], spec["weights"], field=field)
         if keys in ({"poisson"}, {"poisson", "max"}):
-            lam = float(spec["poisson"])
+            rate = spec["poisson"]
+            if isinstance(rate, bool) or not isinstance(rate, (int, float)):
+                raise DistributionError(f"{field}: poisson rate must be a finite number >= 0, got {rate!r}")
+            lam = float(rate)
             if not lam >= 0 or not math.isfinite(lam):
                 raise DistributionError(f"{field}: poisson rate must be a finite number >= 0")
-            top = int(spec.get("max", max(10, math.ceil(lam + 10 * math.sqrt(lam + 1)))))
+            default_top = max(10, math.ceil(lam + 10 * math.sqrt(lam + 1)))
+            top = _integer(spec.get("max", default_top), field, "poisson max")
+            if top < 0:
+                raise DistributionError(f"{field}: poisson max must be >= 0, got {top}")
             ks = np.arange(top + 1)
             log_pmf = (
                 ks * math.log(lam) - lam - np.array([math.lgamma(k + 1) for k in ks]) if lam > 0 else None

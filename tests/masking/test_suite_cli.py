@@ -126,6 +126,23 @@ def test_int_distributions_parse_and_sample():
             IntDistribution.parse(bad, field="f")
 
 
+def test_malformed_distributions_are_config_errors():
+    # These used to escape as IndexError / ValueError tracebacks, or (1.5) be silently truncated.
+    cases = [
+        ({"poisson": 1.0, "max": -1}, "poisson max must be >= 0"),
+        ({"poisson": 1.0, "max": 2.5}, "poisson max: expected a whole number"),
+        ({"poisson": "x"}, "poisson rate must be a finite number"),
+        ({"uniform": [1.5, 3]}, "uniform bounds: expected a whole number"),
+        ({"uniform": ["a", 3]}, "uniform bounds: expected a whole number"),
+        ({"uniform": [True, 3]}, "uniform bounds: expected a whole number"),
+    ]
+    for spec, message in cases:
+        pipeline = {"generators": [{"name": "occlusion", "gap_length": spec}]}
+        with pytest.raises(ConfigError, match=r"generator 1 \(occlusion\): gap_length: " + message):
+            Pipeline.from_dict(pipeline)
+    assert IntDistribution.parse({"uniform": [1, 3.0]}, field="f").values == (1, 2, 3)
+
+
 def test_hash_is_stable_and_uniform():
     # Pinned values: a change here changes every split ever made, so it must be deliberate.
     keys = hashing.hash_strings(pa.array(["", "a", "637f20cafde22ff8"]))
