@@ -18,7 +18,9 @@ Conventions (arrays, units):
 The official protos store thresholds, speed bounds, predicted points and confidences as 32-bit floats;
 the C++ code compares double errors with those float values. This module does the same (see
 :attr:`WaymoMetricsConfig.float32_like_official`), so e.g. an error of exactly 1.8 m is above the
-float32 threshold 1.79999995 m and counts as a miss, as it does on the leaderboard.
+float32 threshold 1.79999995 m and counts as a miss, as it does on the leaderboard; where the C++ code
+computes in ``float`` (speed, confidence normalisation, AP, the trajectory-type heading difference)
+this module does too.
 """
 
 from __future__ import annotations
@@ -100,7 +102,10 @@ class WaymoMetricsConfig:
         overlap_heading: ``"circular"`` (since 2025-03) or ``"legacy"`` ((a + b) / 2) mean of the
             incoming and outgoing segment directions for the predicted boxes.
         float32_like_official: round predicted points, confidences, thresholds and speed bounds to
-            float32 as the protos do.
+            float32 as the protos do, and replay the op's float arithmetic: the current speed
+            (``std::hypot`` of floats), the overlap's confidence normalisation (float sum and
+            division) and the AP's precision, recall and rectangles (floats). The trajectory-type
+            classifier always follows the C++ precision.
     """
 
     track_steps_per_second: int = 10
