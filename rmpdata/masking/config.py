@@ -307,10 +307,15 @@ def generator_from_dict(spec: dict[str, Any], where: str) -> GeneratorConfig:
             elif key == "types":
                 if isinstance(value, str):
                     value = [value]
-                value = tuple(str(v) for v in value)
+                if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+                    raise ConfigError(f"{where}: types must be a list of object type names, got {value!r}")
+                value = tuple(value)
             elif key == "type_scale":
                 if not isinstance(value, dict):
                     raise ConfigError(f"{where}: type_scale must be a table type -> scale")
+                for type_name, scale in value.items():
+                    if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+                        raise ConfigError(f"{where}: type_scale.{type_name} must be a number, got {scale!r}")
                 value = tuple(sorted((str(k), float(v)) for k, v in value.items()))
             elif key == "keep_current":
                 if value is not None and not isinstance(value, bool):

@@ -161,6 +161,11 @@ def test_config_errors_come_before_any_work(parent, tmp_path):
         ({"generators": [{"name": "random_steps", "agents": "pedestrians"}]}, "agents must be one of"),
         ({"generators": [{"name": "random_steps", "types": ["tank"]}]}, "unknown object type"),
         ({"generators": []}, "non-empty list"),
+        ({"generators": [{"name": "random_steps", "types": 5}]}, "types must be a list"),
+        (
+            {"generators": [{"name": "noise", "type_scale": {"vehicle": "x"}}]},
+            "type_scale.vehicle must be a number",
+        ),
     ]
     for config, message in cases:
         with pytest.raises(ConfigError) as info:
