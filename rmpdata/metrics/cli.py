@@ -42,7 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--subset", action="store_true", help="score only the scenarios that have predictions")
     p.add_argument(
-        "--batch-scenarios", type=int, default=1024, help="scenarios scored at once (memory bound)"
+        "--batch-scenarios", type=_positive_int, default=1024, help="scenarios scored at once (memory bound)"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_eval)
@@ -64,6 +64,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--interactive", action="store_true", help="Waymo: an interaction-prediction (joint) submission"
     )
     e.set_defaults(func=_export)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def _fmt(value: Any) -> str:

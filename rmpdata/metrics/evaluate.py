@@ -79,6 +79,10 @@ class EvaluationOptions:
     allow_missing_scenarios: bool = False
     progress: bool | None = None
 
+    def __post_init__(self) -> None:
+        if self.batch_scenarios < 1:
+            raise ValueError(f"batch_scenarios must be at least 1, got {self.batch_scenarios}")
+
 
 def _as_predictions(predictions: PredictionSet | Path | str | pa.Table | pl.DataFrame) -> PredictionSet:
     return predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)

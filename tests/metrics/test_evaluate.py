@@ -146,6 +146,16 @@ def test_cli_reports_bad_input_without_traceback(waymo_case, capsys):
     assert f"scenario {sid[0]}" in err and "no predictions" in err
 
 
+def test_batch_size_must_be_positive(waymo_case, capsys):
+    root = waymo_case[0]
+    with pytest.raises(ValueError, match="batch_scenarios must be at least 1"):
+        EvaluationOptions(batch_scenarios=0)
+    args = ["eval", "--predictions", str(root / "pred.parquet"), "--dataset", str(root / "ds")]
+    with pytest.raises(SystemExit) as info:
+        main([*args, "--metric", "waymo", "--batch-scenarios", "0"])
+    assert info.value.code == 2 and "must be at least 1" in capsys.readouterr().err
+
+
 def test_waymo_submission_round_trip(waymo_case):
     root = waymo_case[0]
     size = write_waymo_submission(
