@@ -51,6 +51,8 @@ class ArgoverseConfig:
             raise ValueError("version must be 'av2' or 'av1'")
         if not self.ks or min(self.ks) < 1:
             raise ValueError("ks must hold positive K values")
+        if self.horizon < 1:
+            raise ValueError("horizon must be at least 1 step")
 
     @property
     def max_modes(self) -> int:

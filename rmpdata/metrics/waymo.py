@@ -132,6 +132,8 @@ class WaymoMetricsConfig:
         for step in self.step_configurations:
             if not 0 <= step.measurement_step < self.num_prediction_points:
                 raise ValueError(f"measurement step {step.measurement_step} is outside the prediction")
+        if self.max_predictions < 1:
+            raise ValueError("max_predictions (K) must be at least 1")
         if self.speed_lower_bound >= self.speed_upper_bound:
             raise ValueError("speed_upper_bound must be greater than speed_lower_bound")
         if self.trajectory_types not in ("current", "legacy"):

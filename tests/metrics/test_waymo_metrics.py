@@ -442,3 +442,8 @@ def test_overlap_confidences_are_normalised_in_float32():
     assert (score_samples(gt, preds, config).overlap[0] == 1).all()
     assert reference_waymo_metrics(gt, preds, config)["TYPE_VEHICLE_15"]["overlap_rate"] == 1.0
     assert (score_samples(gt, preds, exact_config()).overlap[0] == 0).all()
+
+
+def test_config_rejects_k_below_one():
+    with pytest.raises(ValueError, match="max_predictions"):
+        WaymoMetricsConfig(max_predictions=0)
