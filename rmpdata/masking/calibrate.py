@@ -246,4 +246,5 @@ def calibrate_pipeline(
             {"position": position + 1, "name": config.name, "reference_tracks_per_type": info}
         )
     record["history_steps"] = next(iter(profiles.values())).history_steps
-    return pipeline.replace(generators=tuple(generators)), record
+    # Every calibrated generator now holds fitted parameters: the built-in defaults' history is moot.
+    return pipeline.replace(generators=tuple(generators), defaults_history_steps=None), record

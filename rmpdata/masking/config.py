@@ -353,36 +353,51 @@ class Pipeline:
         generators: the generator configs in order.
         name: a short name (presets: ``rmp70``, ``late-detection``, ``occlusion``, ``noisy``, ``realistic``).
         description: one line for humans.
+        defaults_history_steps: the history length (``current_step + 1``) that the built-in parameters
+            of its ``calibrate = true`` generators were fitted to (``realistic``: 11, WOMD). Used without
+            calibration on a dataset of another history length they would be meaningless (11-step
+            truncations of a 50-step history), so that is refused; ``None``: not checked.
     """
 
     generators: tuple[GeneratorConfig, ...]
     name: str = ""
     description: str = ""
+    defaults_history_steps: int | None = None
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able form; ``Pipeline.from_dict(p.to_json()) == p``."""
-        return {
+        out: dict[str, Any] = {
             "name": self.name,
             "description": self.description,
             "generators": [_type_scale_dict(g) for g in self.generators],
         }
+        if self.defaults_history_steps is not None:
+            out["defaults_history_steps"] = self.defaults_history_steps
+        return out
 
     @classmethod
     def from_dict(cls, spec: dict[str, Any], *, source: str = "pipeline") -> Pipeline:
         """Build and check a pipeline from a dict (``source`` names the file in errors)."""
         if not isinstance(spec, dict):
             raise ConfigError(f"{source}: a pipeline must be a table with a 'generators' list")
-        unknown = set(spec) - {"name", "description", "generators"}
+        unknown = set(spec) - {"name", "description", "generators", "defaults_history_steps"}
         if unknown:
             raise ConfigError(
-                f"{source}: unknown field(s) {', '.join(sorted(unknown))}; a pipeline has name, description, generators"
+                f"{source}: unknown field(s) {', '.join(sorted(unknown))}; a pipeline has name, description, "
+                "generators, defaults_history_steps"
             )
+        fitted = spec.get("defaults_history_steps")
+        if fitted is not None and (isinstance(fitted, bool) or not isinstance(fitted, int) or fitted < 1):
+            raise ConfigError(f"{source}: defaults_history_steps must be a positive integer, got {fitted!r}")
         gens = spec.get("generators")
         if not isinstance(gens, list) or not gens:
             raise ConfigError(f"{source}: 'generators' must be a non-empty list of generator tables")
         configs = tuple(generator_from_dict(g, f"{source}: generator {i + 1}") for i, g in enumerate(gens))
         return cls(
-            generators=configs, name=str(spec.get("name", "")), description=str(spec.get("description", ""))
+            generators=configs,
+            name=str(spec.get("name", "")),
+            description=str(spec.get("description", "")),
+            defaults_history_steps=fitted,
         )
 
     def check_history(self, history_steps: int, *, source: str = "pipeline") -> None:

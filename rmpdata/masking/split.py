@@ -224,6 +224,21 @@ def check_pipeline_fits(
             generator.check_history(history, f"{source}: generator {position + 1} ({generator.name})")
 
 
+def check_uncalibrated_defaults(pipeline: Pipeline, dataset: Dataset, *, source: str | None = None) -> None:
+    """Raise :class:`ConfigError` when ``pipeline`` runs its ``calibrate = true`` generators on their
+    built-in parameters (no ``--calibrate-from``) over a history length they were not fitted to."""
+    fitted = pipeline.defaults_history_steps
+    if fitted is None or not pipeline.needs_calibration:
+        return
+    other = [h for h in history_lengths(dataset) if h != fitted]
+    if other:
+        raise ConfigError(
+            f"{source or pipeline.name or 'pipeline'}: its calibrated generators' built-in parameters were "
+            f"fitted to {fitted}-step histories, but {dataset.path} has {', '.join(map(str, other))}-step "
+            "histories; calibrate them from a reference of this source with --calibrate-from REF"
+        )
+
+
 def check_output_path(dataset: Dataset, out: Path) -> None:
     """Raise :class:`RmpdataError` when ``out`` is the parent dataset or inside it."""
     if out.resolve() == dataset.path.resolve():
@@ -342,6 +357,8 @@ def mask_dataset(
     # Cheap checks first: a bad output path or a generator that cannot fit the history must not wait
     # for the parent's validation or a reference's calibration pass.
     check_output_path(dataset, out)
+    if calibrate_from is None:
+        check_uncalibrated_defaults(pipeline, dataset, source=source)
     check_pipeline_fits(pipeline, dataset, source=source, skip_calibrated=calibrate_from is not None)
     check_parent(dataset, out, validate_parent)
     calibration: dict[str, Any] | None = None

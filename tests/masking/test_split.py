@@ -15,7 +15,7 @@ from masking_helpers import imperfect_validity, make_tables, write_dataset
 from rmpdata.dataset import manifest_sha256, open_dataset
 from rmpdata.errors import RmpdataError, ValidationError
 from rmpdata.masking import make_split, mask_dataset
-from rmpdata.masking.config import ConfigError
+from rmpdata.masking.config import ConfigError, load_preset
 from rmpdata.validate import validate
 
 STEPS, CURRENT = 20, 10
@@ -276,3 +276,16 @@ def test_cheap_checks_come_before_validation_and_calibration(parent, tmp_path, m
     with pytest.raises(ConfigError, match=r"calibrated\.toml: generator 2 \(downsample\): every 50"):
         mask_dataset(parent, tmp_path / "never", config=config, calibrate_from=parent, progress=False)
     assert not (tmp_path / "never").exists()
+
+
+def test_uncalibrated_realistic_is_refused_on_another_history_length(tmp_path):
+    # Its built-in parameters are an 11-step (WOMD) fit: on a 20-step history they used to truncate
+    # 90% of the scored agents to at most 11 steps without a word.
+    path = write_dataset(tmp_path / "av1-like", make_tables(4, tracks=6, num_steps=50, current_step=19))
+    with pytest.raises(ConfigError, match=r"preset realistic: .* fitted to 11-step histories.*20-step"):
+        mask_dataset(path, tmp_path / "never", preset="realistic", progress=False)
+    assert not (tmp_path / "never").exists()
+    calibrated = mask_dataset(path, tmp_path / "ok", preset="realistic", calibrate_from=path, progress=False)
+    assert calibrated.ok and calibrated.pipeline.defaults_history_steps is None
+    assert load_preset("realistic").defaults_history_steps == 11
+    assert mask_dataset(path, tmp_path / "rmp70", preset="rmp70", progress=False).ok
