@@ -23,7 +23,7 @@ import numpy as np
 
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.errors import InputError
-from rmpdata.geometry import select_polylines
+from rmpdata.geometry import ragged_rows, select_polylines
 
 #: Argoverse 1 city codes and the ids in their map file names (argoverse-api ``map_api``).
 CITY_IDS: dict[str, int] = {"PIT": 10314, "MIA": 10316}
@@ -415,19 +415,21 @@ def write_vector_map(vector_map: VectorMap, path: Path | str) -> Path:
 def crop_lanes(
     vector_map: VectorMap, positions: np.ndarray, radius: float, *, chunk: int = 2048
 ) -> np.ndarray:
-    """Indices (ascending, i.e. file order) of the lanes with a centerline vertex within ``radius`` of a position.
+    """Indices (ascending, i.e. file order) of the lanes whose centerline passes within ``radius`` of a position.
 
-    Euclidean, in the ground plane, and cheap: lanes whose bounding box is beyond reach are dropped
-    first; a lane whose bounding circle lies entirely within ``radius`` of a position (or entirely out
-    of reach of all) is settled from its centre; only the vertices of the remaining lanes are compared
-    with every position (around a local origin). The nearest position is found in float32, so where
-    two positions are within about a millimetre of equally near the decision may use either.
+    The distance is to the centerline polyline (its segments, not only its vertices: a long straight
+    lane with vertices far apart still counts where an agent drives along its middle). Euclidean, in
+    the ground plane, and cheap: lanes whose bounding box is beyond reach are dropped first; a lane
+    whose bounding circle lies entirely within ``radius`` of a position (or entirely out of reach of
+    all) is settled from its centre; only the segments of the remaining lanes are compared with every
+    position (around a local origin). The nearest position is found in float32, so where two
+    positions are within about a millimetre of equally near the decision may use either.
 
     Args:
         vector_map: the city map.
         positions: (N, 2) float64 agent positions (m, city frame).
         radius: metres.
-        chunk: vertices compared per block (bounds memory at ``chunk * N`` floats).
+        chunk: vertices or segments compared per block (bounds memory at ``chunk * N`` floats).
     """
     positions = np.unique(np.asarray(positions, dtype=np.float64).reshape(-1, 2), axis=0)
     if positions.shape[0] == 0 or vector_map.num_lanes == 0:
@@ -446,7 +448,7 @@ def crop_lanes(
     centre = (box[:, :2] + box[:, 2:]) / 2.0 - origin
     reach = (
         np.hypot(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]) / 2.0
-    )  # every vertex is this close to the centre
+    )  # every vertex, so every point of the polyline, is this close to the centre
     nearest = np.sqrt(_min_squared_distance(centre, local, chunk))
     settled_in = nearest + reach <= radius
     unsure = ~settled_in & (nearest - reach <= radius)
@@ -454,10 +456,51 @@ def crop_lanes(
     if unsure.any():
         lanes = candidates[unsure]
         vertices, offsets = select_polylines(vector_map.points[:, :2], vector_map.offsets, lanes)
-        inside = _min_squared_distance(vertices - origin, local, chunk) <= radius * radius
+        vertices = vertices - origin
+        # Segment k of a lane joins its vertices k and k + 1; a one-vertex lane is one point-like segment.
+        segments = np.maximum(np.diff(offsets), 1)
+        first = ragged_rows(offsets[:-1], segments)
+        second = np.minimum(first + 1, np.repeat(offsets[1:] - 1, segments))
+        squared = _segment_min_squared_distance(vertices[first], vertices[second], local, chunk)
+        segment_offsets = np.concatenate([[0], np.cumsum(segments)[:-1]])
         keep = keep.copy()
-        keep[np.flatnonzero(unsure)] = np.logical_or.reduceat(inside, offsets[:-1])
+        keep[np.flatnonzero(unsure)] = np.logical_or.reduceat(squared <= radius * radius, segment_offsets)
     return candidates[keep].astype(np.int64)
+
+
+def _closest_point(start: np.ndarray, end: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The point of segment ``start..end`` closest to ``target`` (arrays broadcast, last axis x, y)."""
+    direction = end - start
+    length2 = (direction * direction).sum(axis=-1, keepdims=True)
+    along = ((target - start) * direction).sum(axis=-1, keepdims=True)
+    fraction = np.clip(along / np.where(length2 > 0, length2, 1), 0, 1)  # 0 for a point-like segment
+    return start + fraction * direction
+
+
+def _segment_min_squared_distance(
+    start: np.ndarray, end: np.ndarray, targets: np.ndarray, chunk: int
+) -> np.ndarray:
+    """(S,) squared distance (m^2) from each segment (``start``/``end`` (S, 2)) to its nearest target (T, 2).
+
+    As :func:`_min_squared_distance`: the nearest target in float32 (local frame), its distance in float64.
+    """
+    start32 = start.astype(np.float32)
+    direction32 = (end - start).astype(np.float32)
+    length2 = (direction32 * direction32).sum(axis=1)
+    inverse = np.where(length2 > 0, 1.0 / np.where(length2 > 0, length2, 1), 0).astype(np.float32)
+    tx, ty = targets[:, 0].astype(np.float32)[None, :], targets[:, 1].astype(np.float32)[None, :]
+    nearest = np.empty(start.shape[0], dtype=np.int64)
+    for s in range(0, start.shape[0], chunk):
+        block = slice(s, s + chunk)
+        # x and y as separate (block, T) arrays: faster than a trailing axis of 2.
+        dx, dy = direction32[block, 0:1], direction32[block, 1:2]
+        rx, ry = tx - start32[block, 0:1], ty - start32[block, 1:2]
+        along = np.clip((rx * dx + ry * dy) * inverse[block, None], 0, 1)
+        rx -= along * dx
+        ry -= along * dy
+        nearest[block] = np.argmin(rx * rx + ry * ry, axis=1)
+    difference = targets[nearest] - _closest_point(start, end, targets[nearest])
+    return (difference * difference).sum(axis=1)
 
 
 def _min_squared_distance(points: np.ndarray, targets: np.ndarray, chunk: int) -> np.ndarray:

@@ -10,6 +10,7 @@ import polars as pl
 import pyarrow as pa
 import pytest
 from sample_data import sample_path
+from test_av1_map import polyline_distance
 
 from rmpdata.converters import av1, convert
 from rmpdata.converters.argoverse_writers import write_av1_city_maps, write_av1_sequences
@@ -227,9 +228,7 @@ def test_map_crop_keeps_only_nearby_lanes(tmp_path: Path) -> None:
     positions = agents.select("x", "y").to_numpy()
     near = []
     for lane_id, group in pl.concat([lanes_here, far]).group_by("polyline_id", maintain_order=True):
-        points = group.select("x", "y").to_numpy()
-        distance = np.sqrt(((points[:, None, :] - positions[None, :, :]) ** 2).sum(axis=2)).min()
-        if distance <= radius:
+        if polyline_distance(group.select("x", "y").to_numpy(), positions) <= radius:
             near.append(lane_id[0])
     kept = lanes["polyline_id"].unique(maintain_order=True).to_list()
     assert kept == near and 0 < len(kept) <= lanes_here["polyline_id"].n_unique()

@@ -161,11 +161,46 @@ def test_crop_equals_brute_force() -> None:
         successors=((),) * 400,
     )
     positions = np.cumsum(rng.normal(0, 2, (300, 2)), axis=0)
+    distance = np.array(
+        [polyline_distance(points[offsets[i] : offsets[i + 1]], positions) for i in range(400)]
+    )
     for radius in (5.0, 37.5, 100.0, 250.0):
-        distance = np.sqrt(((points[:, None, :] - positions[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
-        expected = np.flatnonzero(np.maximum.reduceat(distance <= radius, offsets[:-1]))
+        expected = np.flatnonzero(distance <= radius)
         np.testing.assert_array_equal(av1_map.crop_lanes(vector_map, positions, radius, chunk=97), expected)
     assert av1_map.crop_lanes(vector_map, np.zeros((0, 2)), 10.0).size == 0
+
+
+def polyline_distance(polyline: np.ndarray, positions: np.ndarray) -> float:
+    """Smallest distance from any position to the polyline (its segments), one segment at a time."""
+    if polyline.shape[0] == 1:
+        return float(np.hypot(*(positions - polyline[0]).T).min())
+    best = np.inf
+    for a, b in zip(polyline[:-1], polyline[1:]):
+        d = b - a
+        t = np.clip(((positions - a) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
+        best = min(best, float(np.hypot(*(positions - (a + t[:, None] * d)).T).min()))
+    return best
+
+
+def test_crop_counts_a_lane_passing_by_between_far_vertices() -> None:
+    # One straight 200 m lane with only its two end vertices, and an agent beside its middle.
+    vector_map = av1_map.VectorMap(
+        city="PIT",
+        lane_ids=np.array([1, 2]),
+        points=np.array([[-100.0, 3.0, np.nan], [100.0, 3.0, np.nan], [0.0, 50.0, np.nan]]),
+        offsets=np.array([0, 2, 3]),
+        has_traffic_control=np.zeros(2, bool),
+        is_intersection=np.zeros(2, bool),
+        turn_direction=np.full(2, "NONE", object),
+        left_neighbor=np.full(2, -1),
+        right_neighbor=np.full(2, -1),
+        predecessors=((), ()),
+        successors=((), ()),
+    )
+    agent = np.array([[0.0, 0.0], [1.0, 0.0]])
+    assert av1_map.crop_lanes(vector_map, agent, 5.0).tolist() == [0]  # both vertices are 100 m away
+    assert av1_map.crop_lanes(vector_map, agent, 2.9).tolist() == []
+    assert av1_map.crop_lanes(vector_map, agent, 50.0).tolist() == [0, 1]  # a one-vertex lane: a point
 
 
 def test_fast_parser_equals_elementtree(tmp_path: Path) -> None:
