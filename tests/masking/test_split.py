@@ -289,3 +289,17 @@ def test_uncalibrated_realistic_is_refused_on_another_history_length(tmp_path):
     assert calibrated.ok and calibrated.pipeline.defaults_history_steps is None
     assert load_preset("realistic").defaults_history_steps == 11
     assert mask_dataset(path, tmp_path / "rmp70", preset="rmp70", progress=False).ok
+
+
+def test_misordered_agents_rows_name_the_scenario_and_row():
+    from rmpdata.errors import InputError
+    from rmpdata.masking.batch import track_batch
+
+    tables = make_tables(3, tracks=2, num_steps=5, current_step=2)
+    ids = tables["scenarios"].column("scenario_id").to_pylist()
+    with pytest.raises(
+        InputError, match=rf"file p\.parquet, table agents, scenario {ids[2]}, row 20: .*not in"
+    ):
+        track_batch(tables["agents"], ids[:2], 5, 2, 0, where="p.parquet")
+    with pytest.raises(InputError, match=rf"scenario {ids[1]}, row 10: agents rows are not grouped"):
+        track_batch(tables["agents"], [ids[1], ids[0], ids[2]], 5, 2, 0, where="p.parquet")
