@@ -20,8 +20,8 @@ observation), because the schema requires a finite heading on valid rows. The ma
 so.
 
 Map: with ``map_dir`` (the folder of ``pruned_argoverse_<CITY>_<id>_vector_map.xml``) every scenario
-gets the ``lane_center`` polylines of its city with a vertex within ``map_radius`` metres of an agent
-position observed in the history (steps 0..19; the future is not used, so the crop leaks nothing about
+gets the ``lane_center`` polylines of its city that pass within ``map_radius`` metres (distance to the
+polyline, not only to its vertices) of an agent position observed in the history (steps 0..19; the future is not used, so the crop leaks nothing about
 it). Without it the map table is empty and the manifest records ``map: none``.
 """
 
@@ -122,7 +122,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--map-radius",
         type=float,
         default=DEFAULT_MAP_RADIUS_M,
-        help="keep lanes with a vertex within this many metres of an observed agent position (default 100)",
+        help="keep lanes passing within this many metres of an observed agent position (default 100)",
     )
     parser.add_argument(
         "--heading-min-speed",
@@ -150,7 +150,7 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
         map_config = {
             "dir": opts.map_dir,
             "radius_m": opts.map_radius,
-            "crop": "lane centerlines with a vertex within radius_m of an agent position at steps 0..19",
+            "crop": "lane centerlines passing within radius_m (distance to the polyline) of an agent position at steps 0..19",
         }
         map_note = f"map: city vector maps from {opts.map_dir}, lanes within {opts.map_radius:g} m of observed agents"
     return {
