@@ -166,6 +166,10 @@ def make_suite(
         Pipeline(generators=(level_generator(family, v, agents=agents),), name=level_name(family, v))
         for v in level_values
     ]
+    names = [p.name for p in pipelines]
+    if len(set(names)) != len(names):
+        clash = sorted({n for n in names if names.count(n) > 1})
+        raise ConfigError(f"suite {family}: levels {levels!r} give the same split name(s) {', '.join(clash)}")
     check_output_path(dataset, out)
     for pipeline in pipelines:  # every level fits before the parent's validation pass
         check_pipeline_fits(pipeline, dataset, source=f"suite {family}")

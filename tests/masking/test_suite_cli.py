@@ -53,6 +53,12 @@ def test_make_suite_writes_one_split_per_level_and_a_manifest(parent, tmp_path):
     with pytest.raises(ConfigError, match="longer than the history"):
         make_suite(parent, tmp_path / "gaps", family="occlusion", levels="1,...,10", progress=False)
     assert not (tmp_path / "gaps").exists()
+    # Levels whose directory names coincide would write two splits into one directory.
+    with pytest.raises(ConfigError, match="same split name"):
+        make_suite(
+            parent, tmp_path / "close", family="random_steps", levels="0.3333333,0.3333334", progress=False
+        )
+    assert not (tmp_path / "close").exists()
 
 
 def test_cli_mask_export_apply_and_make(parent, tmp_path, capsys):
