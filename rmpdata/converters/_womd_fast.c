@@ -27,6 +27,9 @@
 
 #define BAD (-1)
 
+/* Bumped whenever the outputs of `fill` change: the Python side refuses a stale build (see womd_decode). */
+#define LAYOUT_VERSION 1
+
 /* Wire types. */
 #define W_VARINT 0
 #define W_F64 1
@@ -856,4 +859,12 @@ static struct PyModuleDef module = {
     "Compiled fast path of the WOMD Scenario decoder (see rmpdata.converters.womd_decode).", -1, methods,
 };
 
-PyMODINIT_FUNC PyInit__womd_fast(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__womd_fast(void)
+{
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddIntConstant(m, "LAYOUT_VERSION", LAYOUT_VERSION) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

@@ -55,12 +55,21 @@ from rmpdata.converters.womd_wire import (
     walk_sequential,
 )
 
+log = logging.getLogger(__name__)
+
+#: The output layout this module expects of the compiled extension (``LAYOUT_VERSION`` in _womd_fast.c).
+_FAST_LAYOUT = 1
+
 try:  # the optional compiled fast path (see setup.py)
     from rmpdata.converters import _womd_fast
 except ImportError:  # not built here: the numpy path gives the same results
     _womd_fast = None
-
-log = logging.getLogger(__name__)
+if _womd_fast is not None and getattr(_womd_fast, "LAYOUT_VERSION", None) != _FAST_LAYOUT:
+    log.debug(
+        "WOMD C decoder: stale build (layout %s), rebuild with pip install",
+        getattr(_womd_fast, "LAYOUT_VERSION", None),
+    )
+    _womd_fast = None
 
 DECODER_C, DECODER_NUMPY = "rmpdata-c", "rmpdata-numpy"
 
