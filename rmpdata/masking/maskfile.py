@@ -220,8 +220,10 @@ def _check_noise_recorded(
     rebuilt = base + quanta * NOISE_QUANTUM[column]
     if column == "heading":  # the mask stage wraps the headings it adds noise to, and only those
         rebuilt = np.where(quanta != 0, np.mod(rebuilt + np.pi, 2.0 * np.pi) - np.pi, base)
+    rebuilt, observed = rebuilt.astype(dtype), observed.astype(dtype)
+    # A state the source lacks is null on a valid row (e.g. a derived velocity): null stays null.
     with np.errstate(invalid="ignore"):
-        wrong = split_valid & (rebuilt.astype(dtype) != observed.astype(dtype))
+        wrong = split_valid & (rebuilt != observed) & ~(np.isnan(rebuilt) & np.isnan(observed))
     if wrong.any():
         track, step = (int(v) for v in np.argwhere(wrong)[0])
         raise RmpdataError(

@@ -236,3 +236,30 @@ def test_export_after_a_derived_table_is_added_to_the_parent(tmp_path):
     (parent / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(RmpdataError, match="not the dataset"):
         export_mask(split.path, tmp_path / "never.parquet")
+
+
+def test_null_states_on_valid_rows_export_and_round_trip(tmp_path):
+    # A source may lack a state on a valid row (a velocity it cannot derive): it stays null, and the
+    # export check must not take null == null for a noise it cannot record.
+    tables = make_tables(4, tracks=6, num_steps=STEPS, current_step=CURRENT, seed=8)
+    agents = tables["agents"]
+    vx = agents.column("vx").to_numpy(zero_copy_only=False).copy()
+    steps = agents.column("step").to_numpy()
+    missing = steps == 0
+    vx[missing] = np.nan
+    agents = agents.set_column(
+        agents.schema.get_field_index("vx"),
+        agents.schema.field("vx"),
+        pa.array(vx, pa.float32(), mask=missing),
+    )
+    parent = write_dataset(tmp_path / "parent", {**tables, "agents": agents})
+    pipeline = {"generators": [{"name": "noise", "velocity_std": 0.5, "position_std": 0.1}]}
+    split = mask_dataset(
+        parent, tmp_path / "split", config=pipeline, seed=4, progress=False, validate_parent=False
+    )
+    observed = open_dataset(split.path).read_part("part-00000")["agents"]
+    assert observed.column("vx").null_count == int(missing.sum())
+    mask_file = tmp_path / "m.parquet"
+    export_mask(split.path, mask_file)
+    rebuilt = apply_mask(mask_file, parent, tmp_path / "rebuilt", progress=False)
+    assert rebuilt.ok and open_dataset(rebuilt.path).read_part("part-00000")["agents"].equals(observed)
