@@ -303,3 +303,40 @@ def test_misordered_agents_rows_name_the_scenario_and_row():
         track_batch(tables["agents"], ids[:2], 5, 2, 0, where="p.parquet")
     with pytest.raises(InputError, match=rf"scenario {ids[1]}, row 10: agents rows are not grouped"):
         track_batch(tables["agents"], [ids[1], ids[0], ids[2]], 5, 2, 0, where="p.parquet")
+
+
+def test_per_track_results_do_not_depend_on_sharding_or_scenario_order(tmp_path):
+    import pyarrow as pa
+    from masking_helpers import slice_scenes
+
+    from rmpdata.dataset import DatasetWriter, part_name
+
+    tables = make_tables(12, tracks=6, num_steps=20, current_step=10, seed=7)
+    pipeline = {
+        "generators": [
+            {"name": "truncate", "agents": "non_targets", "length": {"uniform": [2, 11]}},
+            {"name": "occlusion", "gap_count": {"uniform": [0, 2]}, "gap_length": {"uniform": [1, 3]}},
+            {"name": "id_switch", "probability": 0.4},
+            {"name": "random_steps", "ratio": 0.3, "agents": "targets"},
+            {"name": "drop_agent", "probability": 0.2},
+            {"name": "noise", "kind": "random_walk", "position_std": 0.3, "heading_std": 0.1},
+        ]
+    }
+
+    def write(path, partition):
+        writer = DatasetWriter(path, source="synthetic", stage="synthetic", config={})
+        for k, scenes in enumerate(partition):
+            pieces = [slice_scenes(tables, i, i + 1) for i in scenes]
+            writer.write_part(part_name(k), {n: pa.concat_tables([p[n] for p in pieces]) for n in pieces[0]})
+        writer.finalize()
+        return path
+
+    a = write(tmp_path / "a", [range(0, 4), range(4, 8), range(8, 12)])
+    b = write(tmp_path / "b", [[7, 2, 11, 0, 5, 9], [1, 3, 4, 6, 8, 10]])
+    key = ["scenario_id", "track_id", "step"]
+    split_a = read(mask_dataset(a, tmp_path / "sa", config=pipeline, seed=5, progress=False).path).sort(key)
+    split_b = read(
+        mask_dataset(b, tmp_path / "sb", config=pipeline, seed=5, workers=2, progress=False).path
+    ).sort(key)
+    assert split_a.filter(pl.col("track_id").str.contains("~")).height > 0, "some ids should switch"
+    assert split_a.equals(split_b)
