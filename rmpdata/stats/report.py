@@ -166,8 +166,11 @@ def _find_pairs(
     datasets: Sequence[Dataset], labels: Sequence[str]
 ) -> tuple[list[tuple[str, str]], list[str]]:
     """(parent label, split label) for every input whose manifest names another input as its parent."""
+    from rmpdata.masking.split import made_from
+
     hashes = {label: manifest_sha256(d.path) for d, label in zip(datasets, labels)}
     paths = {label: d.path.resolve() for d, label in zip(datasets, labels)}
+    by_label = dict(zip(labels, datasets))
     pairs, notes = [], []
     for dataset, label in zip(datasets, labels):
         parent = dataset.manifest.get("parent")
@@ -176,6 +179,8 @@ def _find_pairs(
         match = [
             other for other, h in hashes.items() if other != label and h == parent.get("manifest_sha256")
         ]
+        if not match:  # the parent's manifest changed, but maybe only by a derived table (relative_motion)
+            match = [o for o in labels if o != label and made_from(dataset.manifest, by_label[o])]
         if not match and parent.get("path"):
             match = [o for o, p in paths.items() if o != label and p == Path(parent["path"]).resolve()]
             if match:

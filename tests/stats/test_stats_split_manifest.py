@@ -81,3 +81,24 @@ def test_report_pairs_split_with_parent(parent_and_split: tuple[Path, Path], tmp
     comparison = pl.read_parquet(summary.tables["split_comparison"])
     complete = comparison.filter(pl.col("metric") == "complete_share").row(0, named=True)
     assert complete["split_value"] < complete["parent_value"]
+
+
+def test_split_pairs_with_a_moved_parent_that_gained_a_derived_table(
+    parent_and_split: tuple[Path, Path], tmp_path: Path
+) -> None:
+    # A copy of the parent elsewhere, with relative_motion added (its manifest changes, its tables
+    # do not): still the split's parent, found by its files rather than by path, and without a note
+    # claiming that it changed.
+    import shutil
+
+    from rmpdata.relative import compute_relative_motion
+
+    parent_path, split_path = parent_and_split
+    moved = tmp_path / "moved-parent"
+    shutil.copytree(parent_path, moved)
+    compute_relative_motion(moved, k=4, progress=False)
+    summary = make_report(
+        [moved, split_path], tmp_path / "r", config=ReportConfig(progress=False, plots=False)
+    )
+    assert summary.pairs == (("moved-parent", "split"),)
+    assert not any("changed" in note for note in summary.notes)
