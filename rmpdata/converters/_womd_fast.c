@@ -759,6 +759,12 @@ static PyObject *womd_fill(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(counts_obj, "nnnnnnnnnn", &n[0], &n[1], &n[2], &n[3], &n[4], &n[5], &n[6], &n[7],
                           &n[8], &n[9]))
         return NULL;
+    for (int i = 0; i < 10; i++) {
+        if (n[i] < 0 || n[i] > PY_SSIZE_T_MAX / 64) {
+            PyErr_SetString(PyExc_ValueError, "fill: counts out of range");
+            return NULL;
+        }
+    }
     if (PyTuple_GET_SIZE(outs) != NOUT) {
         PyErr_Format(PyExc_ValueError, "fill: expected %d output buffers", NOUT);
         return NULL;

@@ -405,6 +405,8 @@ def test_extension_refuses_wrong_counts_and_buffers():
         fast.fill(records, counts, ())
     with pytest.raises(TypeError):
         fast.count([object()])
+    with pytest.raises(ValueError, match="counts out of range"):
+        fast.fill(records, (-1,) + counts[1:], wd._fast_outputs(1, counts))
     with pytest.raises(ValueError, match="bytes, needs"):
         fast.fill(records, counts, tuple(np.empty(1) for _ in range(31)))
     assert fast.fill(records, counts, wd._fast_outputs(1, counts)) == 0
