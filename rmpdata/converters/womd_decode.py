@@ -257,6 +257,8 @@ def decode_scenarios(records: list[bytes], *, decoder: str | None = None) -> Sce
     decoder = DECODER if decoder is None else decoder
     if decoder not in (DECODER_C, DECODER_NUMPY):
         raise ValueError(f"unknown WOMD decoder {decoder!r} (use {DECODER_C!r} or {DECODER_NUMPY!r})")
+    if not isinstance(records, (list, tuple)):
+        records = list(records)  # both paths may read it
     if decoder == DECODER_C and _womd_fast is not None:
         columns = _decode_fast(records)
         if columns is not None:
@@ -655,8 +657,6 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
     Every check of the numpy path that can produce a problem is repeated here on the finished columns, so
     a batch is accepted exactly when the numpy path would find no problem in it.
     """
-    if not isinstance(records, (list, tuple)):
-        records = list(records)
     counts = _womd_fast.count(records)
     if counts is None:
         return None

@@ -184,6 +184,8 @@ def test_converted_tables_identical(tmp_path, monkeypatch):
 def test_tiny_scenarios_and_empty_batch():
     assert_same_columns([])
     assert wd.decode_scenarios([]).num_scenarios == 0
+    declined = [_tiny().SerializeToString() + b"\x0b"]  # a generator, and a batch the C path declines
+    assert list(wd.decode_scenarios(iter(declined)).problems) == [0]
     columns = assert_same_columns([_tiny(f"{i:016x}").SerializeToString() for i in range(3)])
     assert not columns.problems and columns.stop_lane_id.tolist() == [100, 7, 2**40, 5] * 3
 
