@@ -3,9 +3,12 @@
  *
  * Two passes over a batch of serialized Scenario records (a list of bytes-like objects):
  *   count(records) -> tuple of element counts (timestamps, tracks, states, ...), or None if malformed;
- *   fill(records, outputs) -> 0, or a negative code if malformed,
- * where `outputs` are writable buffers (numpy arrays) that Python allocated from the counts. Both passes
- * walk the records in the same order, so the counts of the first pass are the sizes the second fills.
+ *   fill(records, counts, outputs) -> 0, or a negative code if malformed or the counts do not match,
+ * where `outputs` are the writable buffers (numpy arrays, see womd_decode._output_layout) that Python
+ * allocated from the counts. Both passes walk the records in the same order, so the counts of the first
+ * pass are the sizes the second fills; every write of the second is checked against them as well.
+ * Compilers that do not define __BYTE_ORDER__ (MSVC) or big-endian hosts do not build it: the optional
+ * build then leaves the numpy path in use.
  *
  * Field numbers and wire types follow shared/spec/womd-format.md. Meaning matches the numpy decoder:
  * unknown fields are skipped, repeated scalars are packed or unpacked, field order is free, for a
