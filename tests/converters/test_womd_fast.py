@@ -421,7 +421,8 @@ def test_extension_refuses_wrong_counts_and_buffers():
 
 
 def test_decoder_choice_and_override():
-    assert wd.DECODER == C  # the extension is built here
+    forced = os.environ.get("RMPDATA_WOMD_DECODER", "").strip().lower() in ("numpy", NUMPY)
+    assert wd.DECODER == (NUMPY if forced else C)  # the extension is built here
     with pytest.raises(ValueError, match="unknown WOMD decoder"):
         wd.decode_scenarios([], decoder="tf")
     code = "from rmpdata.converters import womd_decode as wd; print(wd.DECODER)"
