@@ -47,6 +47,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata import schema
+from rmpdata.converters import womd_decode
 from rmpdata.converters.tfrecord import Record, expand_inputs, read_records
 from rmpdata.converters.womd_decode import (
     FEATURE_KINDS,
@@ -131,7 +132,6 @@ def config(options: Mapping[str, Any] | argparse.Namespace | None) -> dict[str, 
         "converter": "womd",
         "verify_crc": opts.verify_crc,
         "split": opts.split,
-        "decoder": "rmpdata-numpy",
     }
 
 
@@ -171,7 +171,9 @@ def build_part(task, skip_corrupt: bool):
     opts = WomdOptions.from_mapping(task.options)
     path = task.inputs[0]
     split = opts.split if opts.split is not None else infer_split(path)
-    output = PartOutput(tables={})
+    # The decoder (compiled or numpy) gives identical files, so it is recorded beside the part, not in the
+    # hashed config: a dataset resumes on a machine without the compiled extension.
+    output = PartOutput(tables={}, extra={"decoder": womd_decode.DECODER})
     output.batches = iter_file_tables(
         path,
         split=split,

@@ -121,8 +121,8 @@ def test_convert_through_stage(shared_data, tmp_path):
         "converter": "womd",
         "verify_crc": True,
         "split": None,
-        "decoder": "rmpdata-numpy",
     }
+    assert manifest["parts"][0]["decoder"] in ("rmpdata-c", "rmpdata-numpy")
 
 
 def test_infer_split(tmp_path):
