@@ -100,6 +100,11 @@ class StageSummary:
         return "\n".join(lines)
 
 
+def _failure(task: PartTask, exc: InputError) -> dict[str, Any]:
+    """The manifest entry of a part that could not be written: where, why, and the whole message."""
+    return {"part": task.part, **exc.as_record(), "message": str(exc)}
+
+
 def _execute(
     build_part: BuildPart, task: PartTask, out: str, skip_corrupt: bool, stage_hash: str
 ) -> tuple[str, dict[str, Any] | None, dict[str, Any] | None]:
@@ -107,8 +112,7 @@ def _execute(
     try:
         output = build_part(task, skip_corrupt)
     except InputError as exc:
-        failure = {"part": task.part, **exc.as_record(), "message": str(exc)}
-        return task.part, None, failure
+        return task.part, None, _failure(task, exc)
     if output.batches is None:
         record = write_part_files(
             out,
@@ -127,8 +131,7 @@ def _execute(
     try:
         files = write_table_stream(out, task.part, output.batches)
     except InputError as exc:
-        failure = {"part": task.part, **exc.as_record(), "message": str(exc)}
-        return task.part, None, failure
+        return task.part, None, _failure(task, exc)
     record = write_part_record(
         out,
         task.part,
