@@ -365,6 +365,14 @@ class DatasetWriter:
             {"source": source, "stage": stage, "config": self.config, "parent": self.parent_info}
         )
         if overwrite and self.path.exists():
+            looks_like_dataset = (self.path / MANIFEST_NAME).is_file() or (
+                self.path / PART_RECORDS_DIR
+            ).is_dir()
+            if self.path.is_dir() and any(self.path.iterdir()) and not looks_like_dataset:
+                raise RmpdataError(
+                    f"{self.path}: refusing to overwrite a directory that is not an rmpdata dataset "
+                    "(it has no manifest.json); choose an empty or new output directory"
+                )
             shutil.rmtree(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
         remove_temporaries(self.path)

@@ -250,3 +250,14 @@ def test_streamed_parts_write_one_row_group_per_batch_and_fail_cleanly(tmp_path)
     streamed = rmpdata.open(out).read_part("part-00000")
     whole = tiny_scenes(3)
     assert streamed["agents"].equals(whole["agents"]) and streamed["map"].equals(whole["map"])
+
+
+def test_overwrite_never_deletes_a_directory_that_is_not_a_dataset(tmp_path):
+    (tmp_path / "photos").mkdir()
+    (tmp_path / "photos" / "holiday.jpg").write_bytes(b"precious")
+    with pytest.raises(RmpdataError, match="not an rmpdata dataset"):
+        DatasetWriter(tmp_path / "photos", source="synthetic", stage="test", overwrite=True)
+    assert (tmp_path / "photos" / "holiday.jpg").read_bytes() == b"precious"
+    path = write_tiny(tmp_path / "ds")
+    DatasetWriter(path, source="synthetic", stage="test", config={"other": 1}, overwrite=True).finalize()
+    assert not (path / "agents").exists()
