@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rmpdata.dataset import atomic_write_bytes
 from rmpdata.metrics.evaluate import METRICS, EvaluationOptions, evaluate
 from rmpdata.metrics.waymo import WaymoMetricsConfig
 
@@ -114,10 +115,7 @@ def _eval(args: argparse.Namespace) -> int:
     )
     print(format_result(result))
     if args.output:
-        args.output.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.output.with_name(f".{args.output.name}.tmp")
-        tmp.write_text(json.dumps(result, indent=2, allow_nan=True) + "\n")
-        tmp.replace(args.output)
+        atomic_write_bytes(args.output, (json.dumps(result, indent=2, allow_nan=True) + "\n").encode())
         print(f"wrote {args.output}", file=sys.stderr)
     return 0
 

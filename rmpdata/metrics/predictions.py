@@ -32,6 +32,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from rmpdata.dataset import atomic_write_bytes
 from rmpdata.errors import InputError
 
 PREDICTIONS_SCHEMA = pa.schema(
@@ -141,11 +142,9 @@ def write_predictions(table: pa.Table | PredictionSet, path: Path | str) -> None
     """Write a predictions table to Parquet (zstd), atomically."""
     if isinstance(table, PredictionSet):
         table = table.to_table()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp, compression="zstd")
-    tmp.replace(path)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd")
+    atomic_write_bytes(Path(path), sink.getvalue())
 
 
 def _first_row_error(reason: str, source: str, frame: pl.DataFrame, mask: np.ndarray) -> InputError:

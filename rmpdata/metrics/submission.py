@@ -20,6 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
+from rmpdata.dataset import atomic_write_bytes
 from rmpdata.errors import InputError
 from rmpdata.metrics.predictions import PREDICTIONS_SCHEMA, PredictionSet, read_predictions
 from rmpdata.metrics.waymo import WaymoMetricsConfig, subsample_10hz
@@ -262,11 +263,7 @@ def write_waymo_submission(
         data = waymo_submission(predictions, **fields).SerializeToString()  # type: ignore[arg-type]
     else:
         data = _fast_motion_submission(_load(predictions), fields)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
+    atomic_write_bytes(Path(path), data)
     return len(data)
 
 
@@ -409,11 +406,9 @@ def av2_submission_table(
 def write_av2_submission(predictions: PredictionSet | Path | str | pa.Table, path: Path | str) -> int:
     """Write :func:`av2_submission_table` to ``path`` (atomically); returns the number of rows."""
     table = av2_submission_table(predictions)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp)
-    tmp.replace(path)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    atomic_write_bytes(Path(path), sink.getvalue())
     return table.num_rows
 
 
