@@ -14,10 +14,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rmpdata.dataset import open_dataset
+from rmpdata.errors import RmpdataError
 from rmpdata.info import dataset_info, format_info
 from rmpdata.validate import validate
 
 SCENES_PER_FILE = 16
+#: What the demo writes under its output folder (``--overwrite`` deletes nothing else).
+DEMO_PRODUCTS = frozenset({"womd", "dataset", "split-rmp70", "report", "predictions-baseline.parquet"})
 
 
 @dataclass
@@ -58,6 +61,15 @@ def run_demo(
     """Run every stage on synthetic scenes under ``out``; returns where each product is."""
     out = Path(out)
     if overwrite and out.exists():
+        foreign = (
+            sorted(p.name for p in out.iterdir() if p.name not in DEMO_PRODUCTS)
+            if out.is_dir()
+            else [out.name]
+        )
+        if foreign:
+            raise RmpdataError(
+                f"{out}: refusing to overwrite, it holds things the demo did not write ({', '.join(foreign[:5])})"
+            )
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     result = DemoResult(out=out)
