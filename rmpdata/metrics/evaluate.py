@@ -45,7 +45,7 @@ from rmpdata.metrics.argoverse import (
     world_scores,
 )
 from rmpdata.metrics.ground_truth import agents_columns, future_ground_truth, waymo_ground_truth
-from rmpdata.metrics.predictions import PredictionSet, read_predictions
+from rmpdata.metrics.predictions import PredictionSet, as_prediction_set
 from rmpdata.metrics.waymo import (
     WaymoAccumulator,
     WaymoMetricsConfig,
@@ -82,10 +82,6 @@ class EvaluationOptions:
     def __post_init__(self) -> None:
         if self.batch_scenarios < 1:
             raise ValueError(f"batch_scenarios must be at least 1, got {self.batch_scenarios}")
-
-
-def _as_predictions(predictions: PredictionSet | Path | str | pa.Table | pl.DataFrame) -> PredictionSet:
-    return predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
 
 
 def _as_dataset(dataset: Dataset | Path | str) -> Dataset:
@@ -258,7 +254,7 @@ def evaluate(
     waymo_config = waymo_config or WaymoMetricsConfig()
     if argoverse_config is None:
         argoverse_config = av1_config() if metric == "av1" else av2_config()
-    preds = _as_predictions(predictions)
+    preds = as_prediction_set(predictions)
     ds = _as_dataset(dataset)
     target_column = TARGET_COLUMN[metric]
     check_predictions(preds, metric, waymo=waymo_config, argoverse=argoverse_config)

@@ -147,6 +147,11 @@ def write_predictions(table: pa.Table | PredictionSet, path: Path | str) -> None
     atomic_write_bytes(Path(path), sink.getvalue())
 
 
+def as_prediction_set(predictions: PredictionSet | Path | str | pa.Table | pl.DataFrame) -> PredictionSet:
+    """``predictions`` itself when already a :class:`PredictionSet`, else :func:`read_predictions` of it."""
+    return predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
+
+
 def _first_row_error(reason: str, source: str, frame: pl.DataFrame, mask: np.ndarray) -> InputError:
     """An error naming the first offending row (its index in the input table), scenario and track."""
     i = int(np.flatnonzero(mask)[0])

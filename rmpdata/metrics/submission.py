@@ -22,7 +22,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.errors import InputError
-from rmpdata.metrics.predictions import PREDICTIONS_SCHEMA, PredictionSet, read_predictions
+from rmpdata.metrics.predictions import PREDICTIONS_SCHEMA, PredictionSet, as_prediction_set
 from rmpdata.metrics.waymo import WaymoMetricsConfig, subsample_10hz
 
 _PACKAGE = "waymo.open_dataset"
@@ -132,10 +132,6 @@ MESSAGES = _build_message_classes()
 MotionChallengeSubmission = MESSAGES["MotionChallengeSubmission"]
 
 
-def _load(predictions: PredictionSet | Path | str | pa.Table) -> PredictionSet:
-    return predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
-
-
 def _object_ids(preds: PredictionSet) -> np.ndarray:
     """WOMD object ids (int32) from the string track ids; InputError for one that is not an int32."""
     try:
@@ -186,7 +182,7 @@ def waymo_submission(
     confidence is written as 0.
     """
     config = config or WaymoMetricsConfig()
-    preds = _load(predictions)
+    preds = as_prediction_set(predictions)
     xy = preds.xy
     if xy.shape[2] == config.track_future_samples:
         xy = subsample_10hz(xy, config)
@@ -262,7 +258,7 @@ def write_waymo_submission(
     if fields.get("interactive"):
         data = waymo_submission(predictions, **fields).SerializeToString()  # type: ignore[arg-type]
     else:
-        data = _fast_motion_submission(_load(predictions), fields)
+        data = _fast_motion_submission(as_prediction_set(predictions), fields)
     atomic_write_bytes(Path(path), data)
     return len(data)
 
@@ -374,7 +370,7 @@ def av2_submission_table(
         InputError unless every track has ``num_points`` points and probabilities in [0, 1] that sum
         to 1 (what ``ChallengeSubmission`` checks).
     """
-    preds = _load(predictions)
+    preds = as_prediction_set(predictions)
     if preds.num_points != num_points:
         raise InputError(
             f"AV2 submissions need {num_points} points, got {preds.num_points}", file=preds.source
