@@ -278,10 +278,11 @@ def evaluate(
             xy = preds.xy[pred_row]
             if xy.shape[2] == waymo_config.track_future_samples:
                 xy = subsample_10hz(xy, waymo_config)
-            confidence = np.nan_to_num(preds.probability[pred_row]) if preds.has_probability else None
             mode_valid = preds.mode_valid[pred_row]
-            if confidence is None:
-                confidence = np.zeros(mode_valid.shape)
+            if preds.has_probability:
+                confidence = np.nan_to_num(preds.probability[pred_row])
+            else:
+                confidence = np.zeros(mode_valid.shape)  # absent confidences are 0, as in the op
             batch_preds = WaymoPredictionBatch(
                 rows["gt_row"].to_numpy(), np.nan_to_num(xy), confidence, mode_valid
             )
