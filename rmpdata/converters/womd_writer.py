@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+from rmpdata import schema
 from rmpdata.converters import womd_proto as wp
 from rmpdata.converters.tfrecord import write_records
 from rmpdata.converters.womd_proto import subtype_name
@@ -69,22 +70,8 @@ def _subtype_numbers(names: dict[int, str]) -> dict[str, int]:
 LANE_SUBTYPES = _subtype_numbers(wp.LANE_TYPE_NAMES)
 ROAD_LINE_SUBTYPES = _subtype_numbers(wp.ROAD_LINE_TYPE_NAMES)
 ROAD_EDGE_SUBTYPES = _subtype_numbers(wp.ROAD_EDGE_TYPE_NAMES)
-SIGNAL_STATE_NUMBERS = {
-    name: number
-    for number, name in enumerate(
-        (
-            "unknown",
-            "arrow_stop",
-            "arrow_caution",
-            "arrow_go",
-            "stop",
-            "caution",
-            "go",
-            "flashing_stop",
-            "flashing_caution",
-        )
-    )
-}
+#: Common-schema signal state -> TrafficSignalLaneState.State value (the converter's mapping reversed).
+SIGNAL_STATE_NUMBERS = {name: number for number, name in enumerate(schema.SIGNAL_STATES)}
 
 
 def womd_object_type(object_type: str, source_type: str | None) -> int:
