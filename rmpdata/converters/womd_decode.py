@@ -216,10 +216,15 @@ class ScenarioColumns:
     problems: dict[int, str] = field(default_factory=dict)
 
 
+def _counts_to_offsets(counts: np.ndarray) -> np.ndarray:
+    """Offsets from a count per owner: (num_owners + 1,)."""
+    return np.r_[0, np.cumsum(counts)].astype(np.int64)
+
+
 def _offsets(owner: np.ndarray, num_owners: int) -> np.ndarray:
     """Offsets from a sorted owner index per item: (num_owners + 1,)."""
     counts = np.bincount(owner, minlength=num_owners) if owner.size else np.zeros(num_owners, dtype=np.int64)
-    return np.r_[0, np.cumsum(counts)].astype(np.int64)
+    return _counts_to_offsets(counts)
 
 
 class _Problems:
@@ -597,10 +602,6 @@ _SUBTYPE_CODES = {
     ROAD_LINE: np.array(sorted(ROAD_LINE_TYPE_NAMES), dtype=np.int64),
     ROAD_EDGE: np.array(sorted(ROAD_EDGE_TYPE_NAMES), dtype=np.int64),
 }
-
-
-def _counts_to_offsets(counts: np.ndarray) -> np.ndarray:
-    return np.r_[0, np.cumsum(counts)].astype(np.int64)
 
 
 def _output_layout(num: int, counts: tuple[int, ...]) -> list[tuple[tuple[int, ...], type]]:
