@@ -6,18 +6,8 @@ import argparse
 import json
 import sys
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-
-
-def _run_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--workers", type=int, default=1, help="worker processes (the output is the same for any count)"
-    )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument(
-        "--overwrite", action="store_true", help="delete an existing output instead of resuming"
-    )
+from rmpdata.cli import EXIT_FAILED, EXIT_OK
+from rmpdata.commands import _add_common_run_options
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     mask.add_argument("--no-validate", action="store_true", help="skip validating the parent first")
     mask.add_argument("--json", action="store_true", help="print the realised figures as JSON")
-    _run_options(mask)
+    _add_common_run_options(mask)
     mask.set_defaults(func=_mask)
 
     splits = subparsers.add_parser("splits", help="share splits as mask files; make benchmark suites")
@@ -59,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     apply.add_argument("mask_file", metavar="FILE", help="a mask file from 'rmpdata splits export'")
     apply.add_argument("dataset", help="your copy of the split's parent dataset")
     apply.add_argument("-o", "--out", required=True, help="the split directory to write")
-    _run_options(apply)
+    _add_common_run_options(apply)
     apply.set_defaults(func=_apply)
 
     make = actions.add_parser("make", help="a benchmark suite: one split per corruption level")
@@ -78,7 +68,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     make.add_argument("--agents", default="all", choices=("targets", "scored", "non_targets", "all"))
     make.add_argument("--seed", type=int, default=0)
     make.add_argument("--no-validate", action="store_true", help="skip validating the parent first")
-    _run_options(make)
+    _add_common_run_options(make)
     make.set_defaults(func=_make)
 
 
