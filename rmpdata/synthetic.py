@@ -2262,6 +2262,8 @@ def write_synthetic_dataset(
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """The ``rmpdata synthetic`` command."""
+    from rmpdata.commands import _add_common_run_options
+
     parser = subparsers.add_parser(
         "synthetic", help="generate procedural scenes (road network, agents, signals) as a dataset"
     )
@@ -2275,13 +2277,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--source", default=None, help="source name written into the tables (default synthetic)"
     )
-    parser.add_argument(
-        "--workers", type=int, default=1, help="worker processes (output is the same for any count)"
-    )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument(
-        "--overwrite", action="store_true", help="delete an existing output instead of resuming"
-    )
+    _add_common_run_options(parser)
     parser.set_defaults(func=_synthetic_command)
 
 
