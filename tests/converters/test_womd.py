@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import protobuf_bytes as pb
 import pyarrow as pa
 import pytest
 import womd_oracle as oracle
@@ -313,23 +314,6 @@ def _assert_matches_oracle(result, scenario):
             assert got.column(column).to_pylist() == values, f"{table}.{column}"
 
 
-def _field(number, wire, payload):
-    return _varint((number << 3) | wire) + payload
-
-
-def _varint(value):
-    out = bytearray()
-    value &= (1 << 64) - 1
-    while True:
-        byte = value & 0x7F
-        value >>= 7
-        if value:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
-
-
 def test_tiny_scenario_matches_oracle(tmp_path):
     scenario = _tiny_scenario()
     result = _convert_bytes(tmp_path, [scenario.SerializeToString()])
@@ -343,12 +327,12 @@ def test_unknown_fields_packed_timestamps_and_any_field_order(tmp_path):
     # Re-encode: timestamps packed (field 1, wire type 2), unknown fields at top level, fields reversed.
     import struct
 
-    packed = _field(1, 2, _varint(24) + struct.pack("<3d", 0.0, 0.1, 0.2))
+    packed = pb.field(1, 2, pb.varint(24) + struct.pack("<3d", 0.0, 0.1, 0.2))
     unknown = (
-        _field(99, 2, _varint(0))
-        + _field(98, 0, _varint(12345))
-        + _field(97, 5, b"abcd")
-        + _field(96, 1, bytes(8))
+        pb.field(99, 2, pb.varint(0))
+        + pb.field(98, 0, pb.varint(12345))
+        + pb.field(97, 5, b"abcd")
+        + pb.field(96, 1, bytes(8))
     )
     stripped = wp.Scenario()
     stripped.CopyFrom(scenario)
@@ -379,15 +363,15 @@ def test_states_in_unusual_layouts(tmp_path):
     odd = []
     for i in range(3):
         body = (
-            _field(11, 0, b"\x01")
-            + _field(3, 1, struct.pack("<d", 9.0 + i))
-            + _field(50, 2, _varint(2) + b"zz")
+            pb.field(11, 0, b"\x01")
+            + pb.field(3, 1, struct.pack("<d", 9.0 + i))
+            + pb.field(50, 2, pb.varint(2) + b"zz")
         )
-        body += _field(2, 1, struct.pack("<d", -1.0 - i)) + _field(8, 5, struct.pack("<f", 0.5))
-        body += _field(2, 1, struct.pack("<d", 42.0 + i))  # repeated scalar: the last one wins
-        odd.append(_field(3, 2, _varint(len(body)) + body))
+        body += pb.field(2, 1, struct.pack("<d", -1.0 - i)) + pb.field(8, 5, struct.pack("<f", 0.5))
+        body += pb.field(2, 1, struct.pack("<d", 42.0 + i))  # repeated scalar: the last one wins
+        odd.append(pb.field(3, 2, pb.varint(len(body)) + body))
     extra_track = track.SerializeToString() + b"".join(odd)
-    data = base + _field(2, 2, _varint(len(extra_track)) + extra_track)
+    data = base + pb.field(2, 2, pb.varint(len(extra_track)) + extra_track)
     expected = oracle.parse(data)
     result = _convert_bytes(tmp_path, [data])
     _assert_matches_oracle(result, expected)
@@ -554,9 +538,9 @@ def test_empty_file_gives_zero_scenarios_and_a_warning(tmp_path, caplog):
 
 def test_known_field_with_wrong_wire_type_is_an_error(tmp_path):
     base = _tiny_scenario().SerializeToString()
-    lane_body = _field(8, 0, b"\x01")  # LaneCenter.polyline must be a message, not a varint
-    feature = _field(1, 0, _varint(555)) + _field(3, 2, _varint(len(lane_body)) + lane_body)
-    data = base + _field(8, 2, _varint(len(feature)) + feature)
+    lane_body = pb.field(8, 0, b"\x01")  # LaneCenter.polyline must be a message, not a varint
+    feature = pb.field(1, 0, pb.varint(555)) + pb.field(3, 2, pb.varint(len(lane_body)) + lane_body)
+    data = base + pb.field(8, 2, pb.varint(len(feature)) + feature)
     with pytest.raises(InputError, match="wrong wire type") as info:
         _convert_bytes(tmp_path, [data])
     assert info.value.record == 0 and info.value.scenario_id == "00000000000000ab"

@@ -16,6 +16,7 @@ import subprocess
 import sys
 
 import numpy as np
+import protobuf_bytes as pb
 import pytest
 from sample_data import sample_path
 
@@ -64,27 +65,6 @@ def assert_same_columns(records: list, *, accepted: bool | None = True) -> wd.Sc
     for f in dataclasses.fields(wd.ScenarioColumns):
         _same(getattr(got, f.name), getattr(want, f.name), f.name)
     return got
-
-
-def _varint(value: int) -> bytes:
-    out = bytearray()
-    value &= (1 << 64) - 1
-    while True:
-        byte = value & 0x7F
-        value >>= 7
-        if value:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
-
-
-def _field(number: int, wire: int, payload: bytes) -> bytes:
-    return _varint((number << 3) | wire) + payload
-
-
-def _len(number: int, payload: bytes) -> bytes:
-    return _field(number, 2, _varint(len(payload)) + payload)
 
 
 def _tiny(scenario_id: str = "00000000000000ab", num_steps: int = 3):
@@ -210,74 +190,90 @@ def test_packed_unpacked_reordered_unknown_and_repeated_fields():
     stripped.ClearField("timestamps_seconds")
     stripped.ClearField("objects_of_interest")
     unknown = (
-        _len(99, b"")
-        + _field(98, 0, _varint(12345))
-        + _field(97, 5, b"abcd")
-        + _field(96, 1, bytes(8))
-        + _field(3, 0, b"\x01")  # numbers the spec leaves unused
-        + _len(9, b"zz")
-        + _len(12, b"laser")
+        pb.len_field(99, b"")
+        + pb.field(98, 0, pb.varint(12345))
+        + pb.field(97, 5, b"abcd")
+        + pb.field(96, 1, bytes(8))
+        + pb.field(3, 0, b"\x01")  # numbers the spec leaves unused
+        + pb.len_field(9, b"zz")
+        + pb.len_field(12, b"laser")
     )
-    packed_ts = _len(1, struct.pack("<2d", 0.0, 0.1))
-    packed_interest = _len(4, _varint(5)) + _field(4, 0, _varint(9))
+    packed_ts = pb.len_field(1, struct.pack("<2d", 0.0, 0.1))
+    packed_interest = pb.len_field(4, pb.varint(5)) + pb.field(4, 0, pb.varint(9))
     variants = [
-        unknown + b"".join(reversed(_reencode(stripped))) + packed_ts + _field(1, 1, struct.pack("<d", 0.2)),
+        unknown
+        + b"".join(reversed(_reencode(stripped)))
+        + packed_ts
+        + pb.field(1, 1, struct.pack("<d", 0.2)),
         b"".join(_reencode(stripped))
-        + _field(1, 1, struct.pack("<d", 0.0))
-        + _len(1, struct.pack("<2d", 0.1, 0.2)),
-        s.SerializeToString() + _field(10, 0, _varint(2)) + _len(5, b"ffffffffffffffff"),  # last wins
-        stripped.SerializeToString() + packed_interest + packed_ts + _field(1, 1, bytes(8)),
+        + pb.field(1, 1, struct.pack("<d", 0.0))
+        + pb.len_field(1, struct.pack("<2d", 0.1, 0.2)),
+        s.SerializeToString()
+        + pb.field(10, 0, pb.varint(2))
+        + pb.len_field(5, b"ffffffffffffffff"),  # last wins
+        stripped.SerializeToString() + packed_interest + packed_ts + pb.field(1, 1, bytes(8)),
     ]
     columns = assert_same_columns(variants)
     assert not columns.problems
 
 
 def _state(*fields: bytes) -> bytes:
-    return _len(3, b"".join(fields))
+    return pb.len_field(3, b"".join(fields))
 
 
 def test_states_points_and_signals_in_unusual_layouts():
-    d = lambda n, v: _field(n, 1, struct.pack("<d", v))  # noqa: E731
-    f = lambda n, v: _field(n, 5, struct.pack("<f", v))  # noqa: E731
+    d = lambda n, v: pb.field(n, 1, struct.pack("<d", v))  # noqa: E731
+    f = lambda n, v: pb.field(n, 5, struct.pack("<f", v))  # noqa: E731
     states = [
-        _state(_field(11, 0, b"\x01"), d(3, 9.0), _len(50, b"zz"), d(2, -1.0), f(8, 0.5), d(2, 42.0)),
+        _state(
+            pb.field(11, 0, b"\x01"), d(3, 9.0), pb.len_field(50, b"zz"), d(2, -1.0), f(8, 0.5), d(2, 42.0)
+        ),
         _state(),  # an empty state: everything absent
-        _state(d(4, 1.0), _field(1, 0, b"\x07")),
+        _state(d(4, 1.0), pb.field(1, 0, b"\x07")),
         # a non-minimal tag (field 11, wire 0 as three bytes) and a multi-byte bool value
         _state(bytes([0xD8, 0x80, 0x00]), b"\x81\x00", f(10, -2.0), f(5, 1.0), f(9, 3.0)),
     ]
-    track = _field(1, 0, _varint(77)) + _field(2, 0, _varint(3)) + b"".join(states[:3])
+    track = pb.field(1, 0, pb.varint(77)) + pb.field(2, 0, pb.varint(3)) + b"".join(states[:3])
     # Map points: reordered, missing, unknown and repeated coordinates; a polyline split in two fields.
     points = [
-        _len(2, d(3, 1.0) + d(1, 2.0) + _field(7, 0, b"\x01") + d(2, 3.0)),
-        _len(2, b""),
-        _len(2, d(1, 4.0) + d(1, 5.0)),
+        pb.len_field(2, d(3, 1.0) + d(1, 2.0) + pb.field(7, 0, b"\x01") + d(2, 3.0)),
+        pb.len_field(2, b""),
+        pb.len_field(2, d(1, 4.0) + d(1, 5.0)),
     ]
     line_body = (
-        _field(1, 0, b"\x02")
+        pb.field(1, 0, b"\x02")
         + points[0]
-        + _field(15, 2, b"\x00")
+        + pb.field(15, 2, b"\x00")
         + points[1]
-        + _field(1, 0, b"\x03")
+        + pb.field(1, 0, b"\x03")
         + points[2]
     )
-    line = _len(8, _field(1, 0, _varint(502)) + _len(4, line_body))
-    two_bodies = _len(8, _field(1, 0, _varint(500)) + _len(8, _len(1, d(1, 1.0))) + _len(4, points[0]))
-    stop = _len(
+    line = pb.len_field(8, pb.field(1, 0, pb.varint(502)) + pb.len_field(4, line_body))
+    two_bodies = pb.len_field(
         8,
-        _field(1, 0, _varint(501))
-        + _len(
+        pb.field(1, 0, pb.varint(500))
+        + pb.len_field(8, pb.len_field(1, d(1, 1.0)))
+        + pb.len_field(4, points[0]),
+    )
+    stop = pb.len_field(
+        8,
+        pb.field(1, 0, pb.varint(501))
+        + pb.len_field(
             7,
-            _len(2, d(1, 1.0))
-            + _len(1, _varint(1) + _varint(300))
-            + _field(1, 0, b"\x05")
-            + _len(2, d(2, 6.0)),
+            pb.len_field(2, d(1, 1.0))
+            + pb.len_field(1, pb.varint(1) + pb.varint(300))
+            + pb.field(1, 0, b"\x05")
+            + pb.len_field(2, d(2, 6.0)),
         ),
     )
-    signal = _len(
+    signal = pb.len_field(
         7,
-        _len(
-            1, _len(3, d(1, 1.0)) + _field(2, 0, b"\x06") + _len(3, d(3, 2.0)) + _field(1, 0, _varint(2**62))
+        pb.len_field(
+            1,
+            pb.len_field(3, d(1, 1.0))
+            + pb.field(2, 0, b"\x06")
+            + pb.len_field(3, d(3, 2.0))
+            + pb.field(1, 0, pb.varint(2**62)),
         ),
     )
     base = _tiny(num_steps=3)
@@ -285,8 +281,8 @@ def test_states_points_and_signals_in_unusual_layouts():
     base.ClearField("objects_of_interest")
     base.sdc_track_index = 0
     records = [
-        base.SerializeToString() + _len(2, track) + line + two_bodies + stop + signal,
-        base.SerializeToString() + _len(2, _field(1, 0, _varint(78)) + states[3] * 3),
+        base.SerializeToString() + pb.len_field(2, track) + line + two_bodies + stop + signal,
+        base.SerializeToString() + pb.len_field(2, pb.field(1, 0, pb.varint(78)) + states[3] * 3),
     ]
     columns = assert_same_columns(records)
     assert not columns.problems
@@ -312,8 +308,8 @@ def test_lengths_and_varints_at_their_limits():
 # --- bad input: the C path declines, the numpy path names the problem ----------------------------------
 
 
-_THREE_STATES = _len(3, _field(11, 0, b"\x01")) * 3
-_POINT = _len(8, _field(1, 1, bytes(8)))
+_THREE_STATES = pb.len_field(3, pb.field(11, 0, b"\x01")) * 3
+_POINT = pb.len_field(8, pb.field(1, 1, bytes(8)))
 
 
 @pytest.mark.parametrize(
@@ -334,15 +330,26 @@ _POINT = _len(8, _field(1, 1, bytes(8)))
         lambda s: [s.dynamic_map_states.add() for _ in range(2)],
         # enum values outside the spec (protobuf's classes refuse them: raw bytes)
         lambda s: (
-            s.SerializeToString() + _len(2, _field(1, 0, b"\x32") + _field(2, 0, b"\x07") + _THREE_STATES)
+            s.SerializeToString()
+            + pb.len_field(2, pb.field(1, 0, b"\x32") + pb.field(2, 0, b"\x07") + _THREE_STATES)
         ),
-        lambda s: s.SerializeToString() + _len(11, _field(1, 0, b"\x00") + _field(2, 0, b"\x03")),
+        lambda s: s.SerializeToString() + pb.len_field(11, pb.field(1, 0, b"\x00") + pb.field(2, 0, b"\x03")),
         lambda s: (
-            s.SerializeToString() + _len(8, _field(1, 0, b"\x33") + _len(3, _field(2, 0, b"\x09") + _POINT))
+            s.SerializeToString()
+            + pb.len_field(8, pb.field(1, 0, b"\x33") + pb.len_field(3, pb.field(2, 0, b"\x09") + _POINT))
         ),
-        lambda s: s.SerializeToString() + _len(8, _field(1, 0, b"\x34") + _len(4, _field(1, 0, b"\x63"))),
-        lambda s: s.SerializeToString() + _len(8, _field(1, 0, b"\x35") + _len(5, _field(1, 0, b"\x03"))),
-        lambda s: s.SerializeToString() + _len(7, _len(1, _field(1, 0, b"\x01") + _field(2, 0, b"\x09"))),
+        lambda s: (
+            s.SerializeToString()
+            + pb.len_field(8, pb.field(1, 0, b"\x34") + pb.len_field(4, pb.field(1, 0, b"\x63")))
+        ),
+        lambda s: (
+            s.SerializeToString()
+            + pb.len_field(8, pb.field(1, 0, b"\x35") + pb.len_field(5, pb.field(1, 0, b"\x03")))
+        ),
+        lambda s: (
+            s.SerializeToString()
+            + pb.len_field(7, pb.len_field(1, pb.field(1, 0, b"\x01") + pb.field(2, 0, b"\x09")))
+        ),
     ],
 )
 def test_inconsistent_scenarios_same_problems(mutate):
@@ -358,15 +365,17 @@ def test_inconsistent_scenarios_same_problems(mutate):
 @pytest.mark.parametrize(
     "tail",
     [
-        _len(2, _len(3, _field(2, 5, b"abcd"))),  # a known field with the wrong wire type
-        _len(8, _len(3, _len(8, _len(1, b"\x09\x00")))),  # a point running past its message
-        _field(1, 2, _varint(7) + bytes(7)),  # packed doubles of a wrong size
-        _len(4, b"\x80"),  # truncated packed varint
+        pb.len_field(2, pb.len_field(3, pb.field(2, 5, b"abcd"))),  # a known field with the wrong wire type
+        pb.len_field(
+            8, pb.len_field(3, pb.len_field(8, pb.len_field(1, b"\x09\x00")))
+        ),  # a point running past its message
+        pb.field(1, 2, pb.varint(7) + bytes(7)),  # packed doubles of a wrong size
+        pb.len_field(4, b"\x80"),  # truncated packed varint
         b"\x0b\x00",  # a group
         b"\x00\x01",  # field number 0
-        _field(6, 0, b"\xff" * 11),  # an over-long varint
-        _field(5, 2, b"\x05ab"),  # a length past the end of the record
-        _len(5, b"\xff\xfe"),  # scenario_id is not UTF-8
+        pb.field(6, 0, b"\xff" * 11),  # an over-long varint
+        pb.field(5, 2, b"\x05ab"),  # a length past the end of the record
+        pb.len_field(5, b"\xff\xfe"),  # scenario_id is not UTF-8
     ],
 )
 def test_malformed_records_same_problems(tail):

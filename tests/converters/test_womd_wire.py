@@ -5,27 +5,11 @@ from __future__ import annotations
 import struct
 
 import numpy as np
+import protobuf_bytes as pb
 import pytest
 
 from rmpdata.converters import womd_proto as wp
 from rmpdata.converters import womd_wire as ww
-
-
-def _varint(value: int) -> bytes:
-    out = bytearray()
-    value &= (1 << 64) - 1
-    while True:
-        byte = value & 0x7F
-        value >>= 7
-        if value:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
-
-
-def _field(number: int, wire: int, payload: bytes) -> bytes:
-    return _varint((number << 3) | wire) + payload
 
 
 def _batch(messages: list[bytes]):
@@ -37,24 +21,24 @@ def _batch(messages: list[bytes]):
 
 def test_read_varints_multi_byte_and_too_long():
     values = [0, 1, 127, 128, 300, 2**31 - 1, 2**35 + 7, 2**64 - 1, (-5) & (2**64 - 1)]
-    data = b"".join(_varint(v) for v in values) + b"\xff" * 11 + bytes(ww.PAD)
+    data = b"".join(pb.varint(v) for v in values) + b"\xff" * 11 + bytes(ww.PAD)
     buf = np.frombuffer(data, dtype=np.uint8)
-    pos = np.r_[0, np.cumsum([len(_varint(v)) for v in values])].astype(np.int64)
+    pos = np.r_[0, np.cumsum([len(pb.varint(v)) for v in values])].astype(np.int64)
     got, lengths = ww.read_varints(buf, pos)
     assert got[:-1].tolist() == values
-    assert lengths[:-1].tolist() == [len(_varint(v)) for v in values]
+    assert lengths[:-1].tolist() == [len(pb.varint(v)) for v in values]
     assert lengths[-1] == 0  # eleven continuation bytes: malformed
 
 
 @pytest.mark.parametrize("walker", ["lockstep", "sequential"])
 def test_walkers_agree_with_layout_and_runs(walker):
     messages = [
-        _field(1, 1, struct.pack("<d", 1.5)) * 5
-        + _field(2, 0, _varint(300))
-        + _field(200, 2, _varint(3) + b"abc"),
-        _field(3, 5, b"\x00\x00\x80\x3f") + _field(1, 1, bytes(8)),
+        pb.field(1, 1, struct.pack("<d", 1.5)) * 5
+        + pb.field(2, 0, pb.varint(300))
+        + pb.field(200, 2, pb.varint(3) + b"abc"),
+        pb.field(3, 5, b"\x00\x00\x80\x3f") + pb.field(1, 1, bytes(8)),
         b"",
-        _field(16, 2, _varint(2) + b"xy") * 3 + _field(2, 0, _varint(2**63)),
+        pb.field(16, 2, pb.varint(2) + b"xy") * 3 + pb.field(2, 0, pb.varint(2**63)),
     ]
     data, buf, starts, ends = _batch(messages)
     if walker == "lockstep":
@@ -73,14 +57,14 @@ def test_walkers_agree_with_layout_and_runs(walker):
 @pytest.mark.parametrize(
     ("message", "reason"),
     [
-        (_field(1, 2, _varint(50) + b"short"), "past the end"),
+        (pb.field(1, 2, pb.varint(50) + b"short"), "past the end"),
         (b"\x0b\x00", "wire type"),  # group start
         (b"\x00\x01", "field number 0"),
         (b"\x08" + b"\xff" * 12, "varint"),
     ],
 )
 def test_malformed_messages_are_marked(message, reason):
-    data, buf, starts, ends = _batch([_field(1, 0, b"\x01"), message])
+    data, buf, starts, ends = _batch([pb.field(1, 0, b"\x01"), message])
     for fields in (ww.walk(buf, starts, ends), ww.walk_sequential(data, starts, ends)):
         assert fields.bad[0] == 0
         assert reason in ww.REASONS[int(fields.bad[1])]
@@ -88,12 +72,12 @@ def test_malformed_messages_are_marked(message, reason):
 
 def test_repeated_scalars_packed_and_unpacked():
     doubles = [0.0, 0.1, 0.2, 0.3]
-    unpacked = b"".join(_field(1, 1, struct.pack("<d", d)) for d in doubles)
-    packed = _field(1, 2, _varint(32) + struct.pack("<4d", *doubles))
+    unpacked = b"".join(pb.field(1, 1, struct.pack("<d", d)) for d in doubles)
+    packed = pb.field(1, 2, pb.varint(32) + struct.pack("<4d", *doubles))
     ints = [3, 300, 70000]
-    ints_unpacked = b"".join(_field(4, 0, _varint(v)) for v in ints)
-    ints_packed = _field(
-        4, 2, _varint(sum(len(_varint(v)) for v in ints)) + b"".join(_varint(v) for v in ints)
+    ints_unpacked = b"".join(pb.field(4, 0, pb.varint(v)) for v in ints)
+    ints_packed = pb.field(
+        4, 2, pb.varint(sum(len(pb.varint(v)) for v in ints)) + b"".join(pb.varint(v) for v in ints)
     )
     data, buf, starts, ends = _batch(
         [unpacked + ints_packed, packed + ints_unpacked, ints_unpacked + ints_packed]
@@ -103,7 +87,7 @@ def test_repeated_scalars_packed_and_unpacked():
     assert msg.tolist() == [0] * 4 + [1] * 4 and values.tolist() == doubles * 2
     msg, values = ww.repeated_varint(buf, fields, 4)
     assert msg.tolist() == [0] * 3 + [1] * 3 + [2] * 6 and values.tolist() == ints * 4
-    bad_packed = _field(1, 2, _varint(7) + bytes(7))
+    bad_packed = pb.field(1, 2, pb.varint(7) + bytes(7))
     data, buf, starts, ends = _batch([bad_packed])
     fields = ww.walk(buf, starts, ends)
     ww.repeated_fixed(buf, fields, 1, "<f8")
@@ -123,10 +107,10 @@ def test_decode_fixed_bulk_and_exact_paths_agree_with_protobuf():
         raw = state.SerializeToString()
         if i % 50 == 0:  # unusual layouts: a field repeated (last wins), an unknown field, reordered
             raw = (
-                _field(11, 0, b"\x01")
+                pb.field(11, 0, b"\x01")
                 + raw
-                + _field(99, 2, _varint(1) + b"z")
-                + _field(2, 1, struct.pack("<d", 7.0))
+                + pb.field(99, 2, pb.varint(1) + b"z")
+                + pb.field(2, 1, struct.pack("<d", 7.0))
             )
         messages.append(raw)
         parsed = wp.ObjectState()
@@ -155,7 +139,7 @@ def test_decode_fixed_bulk_and_exact_paths_agree_with_protobuf():
 
 def test_decode_fixed_wrong_wire_type_is_bad():
     good = wp.MapPoint(x=1.0, y=2.0, z=3.0).SerializeToString()
-    wrong = _field(1, 0, _varint(5)) + _field(2, 1, bytes(8))
+    wrong = pb.field(1, 0, pb.varint(5)) + pb.field(2, 1, bytes(8))
     data, buf, starts, ends = _batch([good] * 20 + [wrong])
     spec = (ww.FixedField("x", 1, "double"), ww.FixedField("y", 2, "double"))
     values, present, bad = ww.decode_fixed(buf, starts, ends, spec)
