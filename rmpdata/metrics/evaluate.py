@@ -146,9 +146,8 @@ def check_predictions(
 
 def _check_world_probabilities(preds: PredictionSet, what: str) -> None:
     """Every track of a scenario must carry the same modes and probabilities (worlds / joint modes)."""
-    sid = preds.scenario_id
-    first = np.flatnonzero(np.concatenate(([True], sid[1:] != sid[:-1])))
-    owner = np.repeat(first, np.diff(np.concatenate((first, [sid.size]))))
+    first = preds.scenario_starts()
+    owner = np.repeat(first, np.diff(np.concatenate((first, [preds.num_tracks]))))
     same_modes = (preds.mode_valid == preds.mode_valid[owner]).all(axis=1)
     same_p = np.isclose(
         np.nan_to_num(preds.probability), np.nan_to_num(preds.probability[owner]), rtol=0, atol=1e-12

@@ -85,6 +85,11 @@ class PredictionSet:
         """(A,) number of submitted modes per track."""
         return self.mode_valid.sum(axis=1)
 
+    def scenario_starts(self) -> np.ndarray:
+        """(S,) int64 index of the first track of each scenario (tracks are grouped by scenario)."""
+        sid = self.scenario_id
+        return np.flatnonzero(np.concatenate(([True], sid[1:] != sid[:-1])))
+
     def keys(self) -> pl.DataFrame:
         """``scenario_id, track_id, pred_row`` for joins with ground truth."""
         return pl.DataFrame(

@@ -215,7 +215,7 @@ def waymo_submission(
     conf = confidence.astype(np.float32).tolist()
     num_modes = np.minimum(preds.num_modes, config.max_predictions).tolist()
     sid = preds.scenario_id
-    starts = np.flatnonzero(np.concatenate(([True], sid[1:] != sid[:-1]))).tolist() + [preds.num_tracks]
+    starts = preds.scenario_starts().tolist() + [preds.num_tracks]
     for s0, s1 in zip(starts[:-1], starts[1:]):
         scenario = message.scenario_predictions.add(scenario_id=str(sid[s0]))
         if interactive:
