@@ -317,15 +317,13 @@ def evaluate(
             mode_valid = preds.mode_valid[pred_row]
             prob = preds.probability[pred_row] if preds.has_probability else None
             if multi:
-                scen_idx = rows["scenario_index"].to_numpy()[final_ok]
-                uniq, actor_scenario = np.unique(scen_idx, return_inverse=True)
-                first = np.searchsorted(actor_scenario, np.arange(uniq.size))
+                actor_scenario, first = _scenario_groups(rows["scenario_index"].to_numpy()[final_ok])
                 for k in argoverse_config.ks:
                     scores = world_scores(
                         xy,
                         gt_xy,
                         actor_scenario,
-                        uniq.size,
+                        first.size,
                         np.nan_to_num(prob[first]) if prob is not None else np.ones(mode_valid[first].shape),
                         mode_valid[first],
                         k,
@@ -357,16 +355,21 @@ def evaluate(
     return out
 
 
+def _scenario_groups(scenario_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows grouped by their (sorted) scenario: ``(group of each row (n,), first row of each group (G,))``."""
+    uniq, group = np.unique(scenario_index, return_inverse=True)
+    return group, np.searchsorted(group, np.arange(uniq.size))
+
+
 def _joint_by_scenario(single: WaymoPredictionBatch, scenario_index: np.ndarray) -> WaymoPredictionBatch:
     """One joint sample per scenario: mode m of the scenario's targets is one joint prediction."""
-    uniq, sample = np.unique(scenario_index, return_inverse=True)
-    first = np.searchsorted(sample, np.arange(uniq.size))
+    sample, first = _scenario_groups(scenario_index)
     slot = np.arange(sample.size) - first[sample]
     num_objects = int(slot.max()) + 1
-    track = np.full((uniq.size, num_objects), -1, dtype=np.int64)
+    track = np.full((first.size, num_objects), -1, dtype=np.int64)
     track[sample, slot] = single.track
     k, p = single.xy.shape[1], single.xy.shape[2]
-    xy = np.zeros((uniq.size, k, num_objects, p, 2))
+    xy = np.zeros((first.size, k, num_objects, p, 2))
     xy[sample, :, slot] = single.xy
     return WaymoPredictionBatch(track, xy, single.confidence[first], single.mode_valid[first])
 
