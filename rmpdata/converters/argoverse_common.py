@@ -302,6 +302,11 @@ def scenarios_table(rows: Sequence[Mapping[str, Any]]) -> pa.Table:
     return pa.table(columns, schema=schema.SCENARIOS_SCHEMA)
 
 
+def empty_tables() -> dict[str, pa.Table]:
+    """The ``scenarios``, ``agents`` and ``map`` tables of a part with no converted scenario (0 rows each)."""
+    return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map")}
+
+
 def first_bad_row(bad: np.ndarray) -> int:
     """Index of the first True in a boolean mask (the caller knows there is one)."""
     return int(np.flatnonzero(bad)[0])

@@ -47,6 +47,7 @@ from rmpdata.converters.argoverse_common import (
     check_unique_ids,
     chunk_tasks,
     concat_columns,
+    empty_tables,
     expand_inputs,
     infer_split,
     map_table,
@@ -344,7 +345,7 @@ def read_sequences(
     frame, files, read_errors = _read_frames(files, skip_corrupt)
     errors = [e.as_record() for e in read_errors]
     if frame.height == 0 and not files:
-        return _empty_tables(), errors
+        return empty_tables(), errors
 
     frame, files, bad = _validated(frame, files)
     # A file with a header and no rows would otherwise vanish from the output without a trace.
@@ -358,13 +359,9 @@ def read_sequences(
         errors.extend(bad[code].as_record() for code in sorted(bad))
         frame = frame.filter(~pl.col("_file").is_in(list(bad)))
     if frame.height == 0:
-        return _empty_tables(), errors
+        return empty_tables(), errors
     tables = _convert(frame, files, opts, skip_corrupt, errors)
     return tables, errors
-
-
-def _empty_tables() -> dict[str, pa.Table]:
-    return {name: empty_table(name) for name in ("scenarios", "agents", "map")}
 
 
 def _validated(

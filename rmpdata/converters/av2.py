@@ -39,13 +39,14 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from rmpdata import geometry, schema
+from rmpdata import geometry
 from rmpdata.converters.argoverse_common import (
     agents_table,
     check_unique_ids,
     chunk_tasks,
     concat_columns,
     convert_each,
+    empty_tables,
     expand_inputs,
     first_bad_row,
     infer_split,
@@ -258,7 +259,7 @@ ScenarioColumns = tuple[dict[str, Any], dict[str, Any], dict[str, Any]]
 def _tables(pieces: Sequence[ScenarioColumns], centerline_points: int) -> dict[str, pa.Table]:
     """The part's ``scenarios``, ``agents`` and ``map`` tables from converted scenarios, in order."""
     if not pieces:
-        return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map")}
+        return empty_tables()
     agents = concat_columns([p[1] for p in pieces])
     map_columns = concat_columns([p[2] for p in pieces])
     return {
