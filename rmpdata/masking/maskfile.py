@@ -57,9 +57,11 @@ from rmpdata.masking.split import (
     PARENT_TABLES,
     MaskSummary,
     build_split_part,
+    check_output_path,
     copied_files,
     made_from,
     parent_file_hashes,
+    parent_part_tasks,
 )
 from rmpdata.stage import PartOutput, PartTask, run_stage, show_progress
 
@@ -558,8 +560,7 @@ def apply_mask(
     metadata = read_mask_metadata(mask_file)
     dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
     out = Path(out)
-    if out.resolve() == dataset.path.resolve() or dataset.path.resolve() in out.resolve().parents:
-        raise RmpdataError(f"{out}: refusing to write a split over (or inside) its parent dataset")
+    check_output_path(dataset, out)
     if dataset.parts != metadata["parts"]:
         raise RmpdataError(
             f"{dataset.path} is not the split's parent: it has parts {dataset.parts[:3]}... "
@@ -576,19 +577,17 @@ def apply_mask(
     config = metadata["config"]
     pipeline = Pipeline.from_dict(config["pipeline"], source=str(mask_file))
     seed = int(config["seed"])
-    tasks = []
-    records = {r["part"]: r for r in dataset.manifest.get("parts", [])}
-    for part in dataset.parts:
-        options = {
+    agents_digests = metadata["split"]["agents_content_sha256"]
+    tasks = parent_part_tasks(
+        dataset,
+        dataset.parts,
+        lambda part: {
             "parent": str(dataset.path),
             "mask_file": str(mask_file),
             "seed": seed,
-            "agents_content_sha256": metadata["split"]["agents_content_sha256"][part],
-        }
-        size = int(records[part]["files"].get("agents", {}).get("bytes", 0))
-        tasks.append(
-            PartTask(part=part, inputs=(f"{dataset.path}:{part}",), size_bytes=size, options=options)
-        )
+            "agents_content_sha256": agents_digests[part],
+        },
+    )
     mask_sha = sha256_file(mask_file)
     recipient_files = parent_file_hashes(dataset)
 

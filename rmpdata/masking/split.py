@@ -257,6 +257,20 @@ def check_parent(dataset: Dataset, out: Path, validate_parent: bool) -> None:
         validate(dataset.path)
 
 
+def parent_part_tasks(
+    dataset: Dataset, parts: Sequence[str], options: Callable[[str], dict[str, Any]]
+) -> list[PartTask]:
+    """One stage task per part of the parent ``dataset`` (sized by its agents file), with ``options(part)``."""
+    records = {r["part"]: r for r in dataset.manifest.get("parts", [])}
+    tasks = []
+    for part in parts:
+        size = int(records[part]["files"].get("agents", {}).get("bytes", 0))
+        tasks.append(
+            PartTask(part=part, inputs=(f"{dataset.path}:{part}",), size_bytes=size, options=options(part))
+        )
+    return tasks
+
+
 def run_mask_stage(
     dataset: Dataset,
     out: Path,
@@ -274,15 +288,10 @@ def run_mask_stage(
     config = {"pipeline": pipeline_json, "seed": int(seed), **dict(config_extra or {})}
     parent_hash = manifest_sha256(dataset.path)
     parent_files = parent_file_hashes(dataset)
-    records = {r["part"]: r for r in dataset.manifest.get("parts", [])}
-    tasks = []
-    for part in parts if parts is not None else dataset.parts:
-        record = records[part]
-        size = int(record["files"].get("agents", {}).get("bytes", 0))
-        options = {"parent": str(dataset.path), "pipeline": pipeline_json, "seed": int(seed)}
-        tasks.append(
-            PartTask(part=part, inputs=(f"{dataset.path}:{part}",), size_bytes=size, options=options)
-        )
+    options = {"parent": str(dataset.path), "pipeline": pipeline_json, "seed": int(seed)}
+    tasks = parent_part_tasks(
+        dataset, parts if parts is not None else dataset.parts, lambda part: dict(options)
+    )
 
     def finalize_extra(records: list[dict[str, Any]]) -> dict[str, Any]:
         total = add_figures(r.get("masking", {}) for r in records)
