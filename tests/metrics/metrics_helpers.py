@@ -1,8 +1,11 @@
-"""Small hand-built Waymo ground truth and predictions for the metric tests."""
+"""Small hand-built Waymo ground truth and predictions for the metric tests, and converted samples."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+from sample_data import sample_path
 
 from rmpdata.metrics.waymo import TYPE_VEHICLE, WaymoGroundTruth, WaymoMetricsConfig, WaymoPredictionBatch
 
@@ -70,3 +73,12 @@ def make_preds(
 def exact_config(**overrides: object) -> WaymoMetricsConfig:
     """Challenge config without the float32 rounding, for exact arithmetic in boundary tests."""
     return WaymoMetricsConfig(float32_like_official=False, **overrides)  # type: ignore[arg-type]
+
+
+def convert_sample(shared_data: Path, out: Path, source: str, relative_path: str) -> Path:
+    """Convert one file or directory of the shared sample data (``source`` converter) into ``out / "ds"``."""
+    from rmpdata.converters import convert
+
+    dataset = out / "ds"
+    convert(source, [str(sample_path(shared_data, relative_path))], str(dataset), progress=False)
+    return dataset

@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 import polars as pl
 import pytest
+from metrics_helpers import convert_sample
 from sample_data import sample_path
 
 import rmpdata
@@ -18,12 +19,7 @@ AV2_SCENARIO = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 
 @pytest.fixture(scope="module")
 def av2_dataset(shared_data, tmp_path_factory):
-    from rmpdata.converters import convert
-
-    source = sample_path(shared_data, f"av2/{AV2_SCENARIO}")
-    out = tmp_path_factory.mktemp("av2") / "ds"
-    convert("av2", [str(source)], str(out), progress=False)
-    return out
+    return convert_sample(shared_data, tmp_path_factory.mktemp("av2"), "av2", f"av2/{AV2_SCENARIO}")
 
 
 def av2_truth(dataset_path, column):

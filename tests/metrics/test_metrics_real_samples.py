@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 import pytest
-from sample_data import sample_path
+from metrics_helpers import convert_sample
 
 import rmpdata
 from rmpdata.errors import InputError
@@ -17,12 +17,9 @@ SCENARIO = "637f20cafde22ff8"
 
 @pytest.fixture(scope="module")
 def womd_dataset(shared_data, tmp_path_factory):
-    from rmpdata.converters import convert
-
-    source = sample_path(shared_data, "womd/motion_data_one_scenario.tfrecord")
-    out = tmp_path_factory.mktemp("womd") / "ds"
-    convert("womd", [str(source)], str(out), progress=False)
-    return out
+    return convert_sample(
+        shared_data, tmp_path_factory.mktemp("womd"), "womd", "womd/motion_data_one_scenario.tfrecord"
+    )
 
 
 def truth_predictions(dataset_path, num_modes=1, offsets=None):
