@@ -57,6 +57,7 @@ from rmpdata.converters.womd_decode import (
     STOP_SIGN,
     ScenarioColumns,
     decode_scenarios,
+    track_keys,
 )
 from rmpdata.converters.womd_proto import (
     LANE_TYPE_NAMES,
@@ -410,8 +411,7 @@ def scenario_tables(
     target_rows = c.track_offsets[c.predict_scenario] + c.predict_track_index
     is_target[target_rows] = True
     difficulty[target_rows] = c.predict_difficulty
-    interest_key = c.interest_scenario.astype(np.int64) * (1 << 33) + c.interest_id + (1 << 31)
-    is_interest = np.isin(track_scen.astype(np.int64) * (1 << 33) + c.track_id + (1 << 31), interest_key)
+    is_interest = np.isin(track_keys(track_scen, c.track_id), track_keys(c.interest_scenario, c.interest_id))
     track_object_type = pa.array([OBJECT_TYPE_MAP[int(t)] for t in c.track_type], type=pa.string())
     track_source_type = pa.array([OBJECT_TYPE_NAMES[int(t)] for t in c.track_type], type=pa.string())
     agents = {

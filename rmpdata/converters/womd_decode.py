@@ -216,6 +216,19 @@ class ScenarioColumns:
     problems: dict[int, str] = field(default_factory=dict)
 
 
+def track_keys(scenario: np.ndarray, object_id: np.ndarray) -> np.ndarray:
+    """One int64 per (scenario, object id) pair, equal exactly where both are: for id membership tests.
+
+    Args:
+        scenario: (N,) scenario index of each id (non-negative).
+        object_id: (N,) object ids in the int32 range (``Track.id``, ``objects_of_interest``).
+
+    Returns:
+        (N,) int64 ``scenario * 2**33 + (object_id + 2**31)`` (the id part is non-negative and < 2**32).
+    """
+    return np.asarray(scenario, dtype=np.int64) * (1 << 33) + (object_id + (1 << 31))
+
+
 def _counts_to_offsets(counts: np.ndarray) -> np.ndarray:
     """Offsets from a count per owner: (num_owners + 1,)."""
     return np.r_[0, np.cumsum(counts)].astype(np.int64)
@@ -367,7 +380,7 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
     )
     if num_tracks:
         # Duplicate object ids would make track_id ambiguous.
-        key = track_scen * (1 << 33) + (track_id + (1 << 31))
+        key = track_keys(track_scen, track_id)
         order = np.argsort(key, kind="stable")
         dup = np.zeros(num_tracks, dtype=bool)
         dup[order[1:][key[order][1:] == key[order][:-1]]] = True
@@ -397,8 +410,8 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
     interest_id = _int32(interest_raw).astype(np.int64)
     if interest_id.size:
         known = np.isin(
-            interest_scenario * (1 << 33) + interest_id + (1 << 31),
-            track_scen * (1 << 33) + track_id + (1 << 31),
+            track_keys(interest_scenario, interest_id),
+            track_keys(track_scen, track_id),
         )
         problems.add(
             ~known, interest_scenario, lambda j: f"objects_of_interest id {interest_id[j]} is not a track id"
@@ -721,7 +734,7 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
     if ((sdc >= per_scen_tracks) | (sdc_has & (sdc < 0))).any():
         return None
     if num_tracks:
-        key = np.sort(track_scen * (1 << 33) + (track_id + (1 << 31)))
+        key = np.sort(track_keys(track_scen, track_id))
         if (key[1:] == key[:-1]).any():
             return None
     if num_q and ((predict_index < 0) | (predict_index >= per_scen_tracks[predict_scen])).any():
@@ -731,8 +744,8 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
     if (
         interest_id.size
         and not np.isin(
-            interest_scenario * (1 << 33) + interest_id + (1 << 31),
-            track_scen * (1 << 33) + track_id + (1 << 31),
+            track_keys(interest_scenario, interest_id),
+            track_keys(track_scen, track_id),
         ).all()
     ):
         return None
