@@ -212,7 +212,7 @@ COLLISION_THRESHOLD_M = 1.0
 
 
 def actor_collisions(
-    trajectories: np.ndarray, actor_scenario: np.ndarray, threshold_m: float = 1.0
+    trajectories: np.ndarray, actor_scenario: np.ndarray, threshold_m: float = COLLISION_THRESHOLD_M
 ) -> np.ndarray:
     """Whether each actor comes strictly within ``threshold_m`` of another actor of its scenario.
 
