@@ -40,6 +40,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata import schema
+from rmpdata.geometry import wrap_angle
 
 if TYPE_CHECKING:
     from rmpdata.stage import PartOutput, PartTask, StageSummary
@@ -277,11 +278,6 @@ def _unit(angle: float) -> np.ndarray:
     return np.array([math.cos(angle), math.sin(angle)])
 
 
-def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
-
-
 # --------------------------------------------------------------------------------------------------
 # Road network
 
@@ -418,7 +414,7 @@ def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road
     # The left-turn lane is an extra lane arriving at the junction (so widths are known before the box),
     # only on arms that have a left turn.
     def has_left(k: int) -> bool:
-        deltas = [float(_wrap(angles[j] - angles[k] - np.pi)) for j in range(len(angles)) if j != k]
+        deltas = [float(wrap_angle(angles[j] - angles[k] - np.pi)) for j in range(len(angles)) if j != k]
         return any(np.pi / 4 <= d <= 0.85 * np.pi for d in deltas)
 
     pockets = [bool(has_left(k) and rng.random() < cfg.left_turn_lane_prob) for k in range(len(specs))]
@@ -665,7 +661,7 @@ def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
 def _turn(arm_in: dict, arm_out: dict) -> str | None:
     """Movement from ``arm_in`` to ``arm_out``: "left", "right", "through" or None (a U-turn)."""
     travel = arm_in["angle"] + np.pi
-    delta = float(_wrap(arm_out["angle"] - travel))
+    delta = float(wrap_angle(arm_out["angle"] - travel))
     if abs(delta) < np.pi / 4:
         return "through"
     if abs(delta) > 0.85 * np.pi:
@@ -684,7 +680,7 @@ def _connect_junction(net: _Network, node: int, arms: list[dict]) -> None:
     minor_arm = None
     if node == 1:
         pairs = [(a, b) for a in range(3) for b in range(a + 1, 3)]
-        a, b = max(pairs, key=lambda p: abs(float(_wrap(arms[p[0]]["angle"] - arms[p[1]]["angle"]))))
+        a, b = max(pairs, key=lambda p: abs(float(wrap_angle(arms[p[0]]["angle"] - arms[p[1]]["angle"]))))
         minor_arm = 3 - a - b
 
     for k, arm in enumerate(arms):
@@ -1888,7 +1884,7 @@ def _scene_finish(
     ax, ay, az = world(agents.x[order], agents.y[order], agents.z_offset[order])
     height = agents.height[order].astype(np.float32)
     az = az + 0.5 * height.astype(np.float64)[:, None]
-    heading = _wrap(agents.heading[order] + phi)
+    heading = wrap_angle(agents.heading[order] + phi)
     speed = agents.speed[order]
     vx = (speed * np.cos(heading)).astype(np.float32)
     vy = (speed * np.sin(heading)).astype(np.float32)
