@@ -154,6 +154,27 @@ def _object_ids(preds: PredictionSet) -> np.ndarray:
     return ids.astype(np.int32)
 
 
+def _submission_points(preds: PredictionSet, config: WaymoMetricsConfig) -> np.ndarray:
+    """(A, M, P, 2) points at the challenge's rate: 16 as given, 80 (10 Hz) subsampled; else InputError."""
+    xy = preds.xy
+    if xy.shape[2] == config.track_future_samples:
+        return subsample_10hz(xy, config)
+    if xy.shape[2] != config.num_prediction_points:
+        raise InputError(
+            f"Waymo submissions need {config.num_prediction_points} points (or {config.track_future_samples} "
+            f"at 10 Hz), got {xy.shape[2]}",
+            file=preds.source,
+        )
+    return xy
+
+
+def _submission_confidence(preds: PredictionSet) -> np.ndarray:
+    """(A, M) confidences as written: padding and a missing confidence are 0."""
+    if preds.has_probability:
+        return np.nan_to_num(preds.probability)
+    return np.zeros(preds.mode_valid.shape)
+
+
 def waymo_submission(
     predictions: PredictionSet | Path | str | pa.Table,
     *,
@@ -183,19 +204,9 @@ def waymo_submission(
     """
     config = config or WaymoMetricsConfig()
     preds = as_prediction_set(predictions)
-    xy = preds.xy
-    if xy.shape[2] == config.track_future_samples:
-        xy = subsample_10hz(xy, config)
-    elif xy.shape[2] != config.num_prediction_points:
-        raise InputError(
-            f"Waymo submissions need {config.num_prediction_points} points (or {config.track_future_samples} "
-            f"at 10 Hz), got {xy.shape[2]}",
-            file=preds.source,
-        )
+    xy = _submission_points(preds, config)
     object_ids = _object_ids(preds)
-    confidence = (
-        np.nan_to_num(preds.probability) if preds.has_probability else np.zeros(preds.mode_valid.shape)
-    )
+    confidence = _submission_confidence(preds)
     message = MotionChallengeSubmission(
         submission_type=SUBMISSION_TYPES["INTERACTION_PREDICTION" if interactive else "MOTION_PREDICTION"],
         account_name=account_name,
@@ -286,19 +297,9 @@ def _fast_motion_submission(preds: PredictionSet, fields: dict[str, object]) -> 
     header = MotionChallengeSubmission(
         submission_type=SUBMISSION_TYPES["MOTION_PREDICTION"], **values
     ).SerializeToString()
-    xy = preds.xy
-    if xy.shape[2] == config.track_future_samples:
-        xy = subsample_10hz(xy, config)
-    elif xy.shape[2] != config.num_prediction_points:
-        raise InputError(
-            f"Waymo submissions need {config.num_prediction_points} points (or {config.track_future_samples} "
-            f"at 10 Hz), got {xy.shape[2]}",
-            file=preds.source,
-        )
+    xy = _submission_points(preds, config)
     k = min(config.max_predictions, xy.shape[1])
-    confidence = (
-        np.nan_to_num(preds.probability) if preds.has_probability else np.zeros(preds.mode_valid.shape)
-    )
+    confidence = _submission_confidence(preds)
     body = encode_motion_predictions(
         preds.scenario_id,
         _object_ids(preds),
