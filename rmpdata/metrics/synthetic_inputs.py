@@ -266,9 +266,8 @@ def scenes_to_tables(
     steps = np.arange(scenes.num_steps)
     s = scenes.states(steps)
     n, t = s["valid"].shape
-    ids = np.array([f"{prefix}{i:06d}" for i in range(scenes.num_scenarios)], dtype=object)
-    counts = np.bincount(scenes.scenario_index, minlength=scenes.num_scenarios)
-    local = np.arange(n) - np.repeat(np.cumsum(counts) - counts, counts)
+    ids = _scenario_ids(scenes, prefix)
+    counts, local, track_ids = _track_numbering(scenes)
     valid = s["valid"].reshape(-1)
 
     def col(name: str) -> np.ndarray:
@@ -278,7 +277,6 @@ def scenes_to_tables(
     def nullable(values: np.ndarray, dtype: pa.DataType) -> pa.Array:
         return pa.array(values, type=dtype, mask=~valid)
 
-    track_ids = (1000 + local).astype(str).astype(object)
     types = np.array([_TYPE_NAMES[int(x)] for x in scenes.object_type], dtype=object)
     agents = pa.table(
         {
@@ -324,11 +322,19 @@ def scenes_to_tables(
     }
 
 
-def scene_track_keys(scenes: SyntheticScenes, *, prefix: str = "s") -> tuple[np.ndarray, np.ndarray]:
-    """(scenario_id, track_id) of every target, matching :func:`scenes_to_tables`."""
+def _scenario_ids(scenes: SyntheticScenes, prefix: str) -> np.ndarray:
+    """(S,) object array of str: ``{prefix}000000``, ``{prefix}000001``, ..."""
+    return np.array([f"{prefix}{i:06d}" for i in range(scenes.num_scenarios)], dtype=object)
+
+
+def _track_numbering(scenes: SyntheticScenes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tracks per scenario (S,), each track's index in its scenario (N,) and its id ``1000 + index`` (N,)."""
     counts = np.bincount(scenes.scenario_index, minlength=scenes.num_scenarios)
     local = np.arange(scenes.num_tracks) - np.repeat(np.cumsum(counts) - counts, counts)
+    return counts, local, (1000 + local).astype(str).astype(object)
+
+
+def scene_track_keys(scenes: SyntheticScenes, *, prefix: str = "s") -> tuple[np.ndarray, np.ndarray]:
+    """(scenario_id, track_id) of every target, matching :func:`scenes_to_tables`."""
     rows = scenes.target_rows
-    sid = np.array([f"{prefix}{i:06d}" for i in scenes.scenario_index[rows]], dtype=object)
-    tid = (1000 + local[rows]).astype(str).astype(object)
-    return sid, tid
+    return _scenario_ids(scenes, prefix)[scenes.scenario_index[rows]], _track_numbering(scenes)[2][rows]
