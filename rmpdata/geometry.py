@@ -28,6 +28,11 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     return np.where(finite, wrapped, np.nan)
 
 
+def offsets_from_counts(counts: np.ndarray) -> np.ndarray:
+    """Flat-batch offsets of items with ``counts`` (P,) elements each: (P + 1,) int64, starting at 0."""
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
 def _dedupe_consecutive(points: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Drop vertices equal to their predecessor in the same polyline. Returns ``(points, offsets)``."""
     num_points = points.shape[0]
@@ -135,7 +140,7 @@ def lane_centerlines(
     regular = ~(pivot_left | pivot_right)
 
     counts = np.where(regular, num_points, np.where(pivot_left, right_counts, left_counts))
-    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    offsets = offsets_from_counts(counts)
     out = np.empty((int(offsets[-1]), dim))
 
     if regular.any():
@@ -164,7 +169,7 @@ def select_polylines(
     """The polylines ``index`` of a flat batch, as a new flat batch ``(points, offsets)``."""
     counts = offsets[index + 1] - offsets[index]
     rows = ragged_rows(offsets[index], counts)
-    return points[rows], np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return points[rows], offsets_from_counts(counts)
 
 
 def ragged_rows(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:

@@ -627,7 +627,7 @@ def _maps(
         scenario_ids=columns["scenario_ids"],
         polyline_ids=columns["polyline_ids"],
         points=columns["points"],
-        offsets=np.concatenate([[0], np.cumsum(columns["counts"])]).astype(np.int64),
+        offsets=geometry.offsets_from_counts(columns["counts"]),
         polyline_type=["lane_center"] * total,
         subtype=[None] * total,
         is_intersection=columns["is_intersection"],

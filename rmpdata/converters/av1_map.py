@@ -23,7 +23,7 @@ import numpy as np
 
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.errors import InputError
-from rmpdata.geometry import ragged_rows, select_polylines
+from rmpdata.geometry import offsets_from_counts, ragged_rows, select_polylines
 
 #: Argoverse 1 city codes and the ids in their map file names (argoverse-api ``map_api``).
 CITY_IDS: dict[str, int] = {"PIT": 10314, "MIA": 10316}
@@ -343,7 +343,7 @@ def _build(raw: _RawMap, city: str, path: Path) -> VectorMap:
         city=city,
         lane_ids=np.asarray(lane_ids, dtype=np.int64),
         points=xyz[order][position] if flat_refs.size else np.zeros((0, 3)),
-        offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        offsets=offsets_from_counts(counts),
         has_traffic_control=np.array(
             [
                 _bool_tag(v, f"lane {lane} has_traffic_control", path)

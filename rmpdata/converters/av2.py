@@ -600,10 +600,6 @@ def read_map(
     return _assemble_map(_map_columns(Path(path), scenario_id), centerline_points)
 
 
-def _offsets(counts: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-
-
 def _assemble_map(columns: dict[str, Any], centerline_points: int) -> pa.Table:
     """The map table of one or more scenarios' map columns (concatenated in scenario order).
 
@@ -612,9 +608,9 @@ def _assemble_map(columns: dict[str, Any], centerline_points: int) -> pa.Table:
     """
     center_pts, center_off = geometry.lane_centerlines(
         columns["left_points"],
-        _offsets(columns["left_counts"]),
+        geometry.offsets_from_counts(columns["left_counts"]),
         columns["right_points"],
-        _offsets(columns["right_counts"]),
+        geometry.offsets_from_counts(columns["right_counts"]),
         centerline_points,
     )
     num_lanes = columns["num_lanes"]
@@ -627,14 +623,16 @@ def _assemble_map(columns: dict[str, Any], centerline_points: int) -> pa.Table:
     kind = np.concatenate([np.zeros(lane_scenario.size, np.int64), np.ones(rest_scenario.size, np.int64)])
     order = np.lexsort((np.arange(kind.size), kind, np.concatenate([lane_scenario, rest_scenario])))
     combined = np.concatenate([center_pts, columns["points"]])
-    starts = np.concatenate([center_off[:-1], _offsets(rest_counts)[:-1] + center_pts.shape[0]])
+    starts = np.concatenate(
+        [center_off[:-1], geometry.offsets_from_counts(rest_counts)[:-1] + center_pts.shape[0]]
+    )
     counts = np.concatenate([np.diff(center_off), rest_counts])
     points = combined[geometry.ragged_rows(starts[order], counts[order])]
     return map_table(
         scenario_ids=columns["scenario_ids"],
         polyline_ids=columns["polyline_ids"],
         points=points,
-        offsets=_offsets(counts[order]),
+        offsets=geometry.offsets_from_counts(counts[order]),
         polyline_type=columns["polyline_type"],
         subtype=columns["subtype"],
         is_intersection=columns["is_intersection"],

@@ -54,6 +54,7 @@ from rmpdata.converters.womd_wire import (
     walk,
     walk_sequential,
 )
+from rmpdata.geometry import offsets_from_counts
 
 log = logging.getLogger(__name__)
 
@@ -229,15 +230,10 @@ def track_keys(scenario: np.ndarray, object_id: np.ndarray) -> np.ndarray:
     return np.asarray(scenario, dtype=np.int64) * (1 << 33) + (object_id + (1 << 31))
 
 
-def _counts_to_offsets(counts: np.ndarray) -> np.ndarray:
-    """Offsets from a count per owner: (num_owners + 1,)."""
-    return np.r_[0, np.cumsum(counts)].astype(np.int64)
-
-
 def _offsets(owner: np.ndarray, num_owners: int) -> np.ndarray:
     """Offsets from a sorted owner index per item: (num_owners + 1,)."""
     counts = np.bincount(owner, minlength=num_owners) if owner.size else np.zeros(num_owners, dtype=np.int64)
-    return _counts_to_offsets(counts)
+    return offsets_from_counts(counts)
 
 
 class _Problems:
@@ -698,12 +694,12 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
         scenario_id.append(text)
 
     scen_index = np.arange(num)
-    ts_offsets = _counts_to_offsets(scen[:, _SC_N_TS])
+    ts_offsets = offsets_from_counts(scen[:, _SC_N_TS])
     num_steps = np.diff(ts_offsets)
     current = _int32(scen[:, _SC_CURRENT].view(np.uint64))
     sdc_has = scen[:, _SC_SDC_HAS] != 0
     sdc = np.where(sdc_has, _int32(scen[:, _SC_SDC].view(np.uint64)), -1).astype(np.int32)
-    track_offsets = _counts_to_offsets(scen[:, _SC_N_TRACKS])
+    track_offsets = offsets_from_counts(scen[:, _SC_N_TRACKS])
     per_scen_tracks = np.diff(track_offsets)
     track_scen = np.repeat(scen_index, per_scen_tracks)
     track_id = _int32(track[:, 0]).astype(np.int64)
@@ -714,14 +710,14 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
     difficulty = _int64(np.ascontiguousarray(pred[:, 1]))
     interest_scenario = np.repeat(scen_index, scen[:, _SC_N_INTEREST])
     interest_id = _int32(interest).astype(np.int64)
-    feature_offsets = _counts_to_offsets(scen[:, _SC_N_FEATURES])
+    feature_offsets = offsets_from_counts(scen[:, _SC_N_FEATURES])
     feature_id = _int64(np.ascontiguousarray(feat[:, _FE_ID]))
     feature_kind = feat[:, _FE_KIND].astype(np.int64)
     subtype = _int64(np.ascontiguousarray(feat[:, _FE_SUBTYPE]))
-    point_offsets = _counts_to_offsets(feat[:, _FE_N_POINTS].astype(np.int64))
+    point_offsets = offsets_from_counts(feat[:, _FE_N_POINTS].astype(np.int64))
     stop_lane_feature = np.repeat(np.arange(num_features), feat[:, _FE_N_STOP_LANES].astype(np.int64))
-    signal_step_offsets = _counts_to_offsets(scen[:, _SC_N_DMS])
-    signal_state_offsets = _counts_to_offsets(dms)
+    signal_step_offsets = offsets_from_counts(scen[:, _SC_N_DMS])
+    signal_state_offsets = offsets_from_counts(dms)
     signal_state = _int64(g_state)
 
     # The consistency checks of the numpy path (same conditions); any failure -> the numpy path.

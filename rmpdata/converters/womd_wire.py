@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rmpdata.geometry import offsets_from_counts
+
 #: Bytes of zero padding the walker needs after the last message (varint reads look ahead 10 bytes).
 PAD = 16
 
@@ -737,7 +739,7 @@ def encode_repeated(
     if (payload >= 128).any():
         raise ValueError("encode_repeated: messages of 128 bytes or more are not supported")
     entry = payload + 2
-    offsets = np.r_[0, np.cumsum(entry)].astype(np.int64)
+    offsets = offsets_from_counts(entry)
     out = np.zeros(int(offsets[-1]), dtype=np.uint8)
     out[offsets[:-1]] = (container_field << 3) | WIRE_LEN
     out[offsets[:-1] + 1] = payload.astype(np.uint8)
