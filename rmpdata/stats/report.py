@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +27,7 @@ import pyarrow.parquet as pq
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
 from rmpdata.errors import RmpdataError
+from rmpdata.stage import show_progress
 from rmpdata.stats import distributions as dist
 from rmpdata.stats import plots
 from rmpdata.stats.completeness import (
@@ -253,8 +253,7 @@ def _share_or_none(frame: pl.DataFrame, label: str, selected: bool) -> float | N
 def _progress(total: int, enabled: bool | None):
     from tqdm import tqdm
 
-    disable = (not sys.stderr.isatty()) if enabled is None else not enabled
-    return tqdm(total=total, unit="part", desc="stats", disable=disable)
+    return tqdm(total=total, unit="part", desc="stats", disable=not show_progress(enabled))
 
 
 def _replace_directory(tmp: Path, out: Path) -> None:
