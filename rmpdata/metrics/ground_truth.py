@@ -84,6 +84,16 @@ def _reshape_checked(sub: pl.DataFrame, width: int, what: str, expected_steps: n
     return n
 
 
+def _column_grid(sub: pl.DataFrame, name: str, shape: tuple[int, int]) -> np.ndarray:
+    """A column of a grid checked by :func:`_reshape_checked` as float64 (tracks, steps); nulls are NaN."""
+    return sub[name].to_numpy().astype(np.float64).reshape(shape)
+
+
+def _valid_grid(sub: pl.DataFrame, shape: tuple[int, int]) -> np.ndarray:
+    """The ``valid`` column of such a grid as bool (tracks, steps); a null is not valid."""
+    return sub["valid"].fill_null(False).to_numpy().reshape(shape)
+
+
 def _check_timing(scen: pl.DataFrame, num_steps: int | None, current_step: int | None, metric: str) -> None:
     bad = np.zeros(scen.height, dtype=bool)
     if num_steps is not None:
@@ -145,10 +155,10 @@ def waymo_ground_truth(
     sub = frame.filter(pl.col("step").is_in(steps.tolist()))
     n = _reshape_checked(sub, width, "Waymo steps", steps)
 
-    def grid(name: str, dtype: type = np.float64) -> np.ndarray:
-        return sub[name].to_numpy().astype(dtype).reshape(n, width)
+    def grid(name: str) -> np.ndarray:
+        return _column_grid(sub, name, (n, width))
 
-    valid = sub["valid"].fill_null(False).to_numpy().reshape(n, width)
+    valid = _valid_grid(sub, (n, width))
     xy = np.stack([grid("x"), grid("y")], axis=-1)
     length = np.where(valid, np.nan_to_num(grid("length")), 0.0)
     width_m = np.where(valid, np.nan_to_num(grid("width")), 0.0)
@@ -190,9 +200,9 @@ def waymo_ground_truth(
             )
 
         def fgrid(name: str) -> np.ndarray:
-            return np.nan_to_num(fut[name].to_numpy().astype(np.float64)).reshape(m, future_width)
+            return np.nan_to_num(_column_grid(fut, name, (m, future_width)))
 
-        f_valid = fut["valid"].fill_null(False).to_numpy().reshape(m, future_width)
+        f_valid = _valid_grid(fut, (m, future_width))
         trajectory_type[target_rows] = classify_trajectories(
             f_valid,
             np.stack([fgrid("x"), fgrid("y")], axis=-1),
@@ -272,14 +282,8 @@ def future_ground_truth(
     except InputError as exc:
         problem = _target_flag_problem(sub, horizon, target_column, f"the {horizon} scored future steps")
         raise problem or exc from None
-    valid = sub["valid"].fill_null(False).to_numpy().reshape(n, horizon)
-    xy = np.stack(
-        [
-            sub["x"].to_numpy().astype(np.float64).reshape(n, horizon),
-            sub["y"].to_numpy().astype(np.float64).reshape(n, horizon),
-        ],
-        axis=-1,
-    )
+    valid = _valid_grid(sub, (n, horizon))
+    xy = np.stack([_column_grid(sub, "x", (n, horizon)), _column_grid(sub, "y", (n, horizon))], axis=-1)
     xy = np.where(valid[..., None], xy, np.nan)
     first = sub.gather_every(horizon)
     keys = first.select("scenario_id", "track_id", "scenario_index").with_columns(
