@@ -583,7 +583,7 @@ def score_samples(
     lon_thr = np.array([config._value(s.longitudinal_miss_threshold) for s in config.step_configurations])
     hit = (np.abs(lateral) / scale <= lat_thr) & (np.abs(longitudinal) / scale <= lon_thr)
     hit = (hit | absent[:, None]).all(axis=2)  # (A, K, M)
-    measurable = mode_valid[:, :, None] & (gv_steps | absent).all(axis=1)[:, None, :]  # (A, K, M)
+    measurable = fde_ok  # (A, K, M): a match needs what the FDE needs, every object's GT at the step
     match = hit & measurable
     any_measurable = measurable.any(axis=1)
     miss = np.where(any_measurable, np.where(match.any(axis=1), 0.0, 1.0), np.nan)
