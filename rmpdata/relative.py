@@ -48,7 +48,7 @@ from rmpdata.dataset import (
     Dataset,
     add_table,
     open_dataset,
-    sha256_file,
+    verify_part_record,
 )
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.grid import AgentGrid, agent_grid
@@ -635,11 +635,10 @@ def compute_part(
     Reads only the columns it needs (never the ``gt_*`` columns of a split).
     """
     dataset = open_dataset(dataset_path)
-    index = dataset.parts.index(part)
     wanted = {"scenarios": _SCENARIO_COLUMNS, "agents": _AGENT_COLUMNS, "map": _MAP_COLUMNS}
     tables = {}
     for name, columns in wanted.items():
-        path = dataset.files(name)[index]
+        path = dataset.part_file(part, name)
         file_schema = pq.read_schema(path)
         present = [c for c in columns if c in file_schema.names]
         # Strings stay dictionary-encoded: decoding every map point's ids costs more than the features.
@@ -652,9 +651,7 @@ def compute_part(
     except InputError as exc:
         where = {k: getattr(exc, k) for k in ("record", "offset", "scenario_id", "row", "column", "table")}
         table = exc.table if exc.table in ("scenarios", "agents", "map") else "agents"
-        raise InputError(
-            exc.reason, file=str(dataset.files(table)[dataset.parts.index(part)]), **where
-        ) from exc
+        raise InputError(exc.reason, file=str(dataset.part_file(part, table)), **where) from exc
 
 
 def _up_to_date(dataset: Dataset, config: RelativeMotionConfig) -> bool:
@@ -663,10 +660,7 @@ def _up_to_date(dataset: Dataset, config: RelativeMotionConfig) -> bool:
         return False
     for record in dataset.manifest["parts"]:
         info = record["files"].get(TABLE)
-        if info is None:
-            return False
-        path = dataset.path / info["path"]
-        if not path.is_file() or path.stat().st_size != info["bytes"] or sha256_file(path) != info["sha256"]:
+        if info is None or not verify_part_record(dataset.path, {"files": {TABLE: info}}):
             return False
     return True
 
