@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rmpdata.cli import EXIT_OK
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.metrics.evaluate import METRICS, EvaluationOptions, evaluate
 from rmpdata.metrics.waymo import WaymoMetricsConfig
@@ -117,7 +118,7 @@ def _eval(args: argparse.Namespace) -> int:
     if args.output:
         atomic_write_bytes(args.output, (json.dumps(result, indent=2, allow_nan=True) + "\n").encode())
         print(f"wrote {args.output}", file=sys.stderr)
-    return 0
+    return EXIT_OK
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -140,4 +141,4 @@ def _export(args: argparse.Namespace) -> int:
     else:
         rows = write_av2_submission(args.predictions, args.output)
         print(f"wrote {args.output} ({rows} rows, AV2 submission parquet)")
-    return 0
+    return EXIT_OK
