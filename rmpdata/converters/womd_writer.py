@@ -35,6 +35,7 @@ from rmpdata.converters import womd_proto as wp
 from rmpdata.converters.tfrecord import write_records
 from rmpdata.converters.womd_proto import subtype_name
 from rmpdata.converters.womd_wire import encode_repeated
+from rmpdata.dataset import scenario_row_slices
 
 #: Common-schema object type -> WOMD Track.ObjectType value.
 OBJECT_TYPE_TO_WOMD: dict[str, int] = {
@@ -90,14 +91,9 @@ class WriteReport:
     mapped: Counter = field(default_factory=Counter)
 
 
-def _slices(column: pa.ChunkedArray | pa.Array) -> tuple[list[str], np.ndarray]:
-    """Scenario ids in order of first appearance and row offsets (rows grouped by scenario)."""
-    values = np.asarray(column.to_numpy(zero_copy_only=False), dtype=object)
-    if values.size == 0:
-        return [], np.zeros(1, dtype=np.int64)
-    change = np.flatnonzero(values[1:] != values[:-1]) + 1
-    starts = np.r_[0, change]
-    return [str(values[i]) for i in starts], np.r_[starts, values.size].astype(np.int64)
+def _rows_at(table: pa.Table, offsets: np.ndarray, index: int) -> pa.Table:
+    """The rows of scenario ``index`` in a table grouped by scenario (``offsets`` from scenario_row_slices)."""
+    return table.slice(offsets[index], offsets[index + 1] - offsets[index])
 
 
 def _numbers(table: pa.Table, name: str, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
@@ -109,29 +105,25 @@ def _numbers(table: pa.Table, name: str, dtype=np.float64) -> tuple[np.ndarray, 
 
 
 def scenario_messages(tables: dict[str, pa.Table], report: WriteReport | None = None) -> Iterator[bytes]:
-    """Serialized ``Scenario`` messages, one per row of ``tables["scenarios"]``, in order."""
+    """Serialized ``Scenario`` messages, one per row of ``tables["scenarios"]``, in order.
+
+    Raises:
+        RmpdataError when agents, map or signals rows are not grouped by scenario in that order.
+    """
     report = report if report is not None else WriteReport()
     scenarios = tables["scenarios"]
     agents, map_table = tables["agents"], tables["map"]
     signals = tables.get("signals")
-    agent_ids, agent_off = _slices(agents.column("scenario_id"))
-    map_ids, map_off = _slices(map_table.column("scenario_id"))
-    agent_at = dict(zip(agent_ids, zip(agent_off[:-1], agent_off[1:])))
-    map_at = dict(zip(map_ids, zip(map_off[:-1], map_off[1:])))
-    signal_at: dict[str, tuple[int, int]] = {}
-    if signals is not None and signals.num_rows:
-        signal_ids, signal_off = _slices(signals.column("scenario_id"))
-        signal_at = dict(zip(signal_ids, zip(signal_off[:-1], signal_off[1:])))
-    for row in scenarios.to_pylist():
-        sid = row["scenario_id"]
-        a0, a1 = agent_at.get(sid, (0, 0))
-        m0, m1 = map_at.get(sid, (0, 0))
-        s0, s1 = signal_at.get(sid, (0, 0))
+    ids = scenarios.column("scenario_id").to_pylist()
+    agent_off = scenario_row_slices(agents, ids)
+    map_off = scenario_row_slices(map_table, ids)
+    signal_off = None if signals is None else scenario_row_slices(signals, ids)
+    for index, row in enumerate(scenarios.to_pylist()):
         yield _scenario(
             row,
-            agents.slice(a0, a1 - a0),
-            map_table.slice(m0, m1 - m0),
-            None if signals is None else signals.slice(s0, s1 - s0),
+            _rows_at(agents, agent_off, index),
+            _rows_at(map_table, map_off, index),
+            None if signals is None else _rows_at(signals, signal_off, index),
             report,
         ).SerializeToString()
         report.num_scenarios += 1
