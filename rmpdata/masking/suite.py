@@ -173,7 +173,7 @@ def make_suite(
     check_output_path(dataset, out)
     for pipeline in pipelines:  # every level fits before the parent's validation pass
         check_pipeline_fits(pipeline, dataset, source=f"suite {family}")
-    check_parent(dataset, out, validate_parent)
+    check_parent(dataset, validate_parent)
     if (out / "manifest.json").is_file():
         raise RmpdataError(f"{out} is a dataset; a suite needs a directory of its own")
     splits: list[MaskSummary] = []
