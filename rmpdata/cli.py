@@ -29,6 +29,22 @@ EXIT_FAILED = 1
 EXIT_USAGE = 2
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (a usage error otherwise, not a traceback later)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def progress_option(args: argparse.Namespace) -> bool | None:
+    """The ``progress`` argument of a stage from ``--quiet``: off when quiet, else on for a terminal."""
+    return False if getattr(args, "quiet", False) else None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every registered subcommand."""
     from rmpdata import __version__

@@ -6,12 +6,12 @@ import argparse
 import json
 import sys
 
-from rmpdata.cli import EXIT_FAILED, EXIT_OK
+from rmpdata.cli import EXIT_FAILED, EXIT_OK, progress_option
 
 
 def _add_common_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--workers", type=int, default=1, help="worker processes (output is the same for any count)"
+        "--workers", type=positive_int, default=1, help="worker processes (output is the same for any count)"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
@@ -69,7 +69,7 @@ def _convert(args: argparse.Namespace) -> int:
         workers=args.workers,
         skip_corrupt=args.skip_corrupt,
         overwrite=args.overwrite,
-        progress=False if args.quiet else None,
+        progress=progress_option(args),
     )
     print(summary.describe())
     return EXIT_OK if summary.ok else EXIT_FAILED
@@ -104,7 +104,7 @@ def _demo(args: argparse.Namespace) -> int:
         num_scenes=args.scenes,
         seed=args.seed,
         workers=args.workers,
-        progress=False if args.quiet else None,
+        progress=progress_option(args),
         overwrite=args.overwrite,
     )
     return EXIT_OK if result.ok else EXIT_FAILED

@@ -704,9 +704,9 @@ class Dataset:
             yield Scene(scenario_id=info["scenario_id"], info=info, tables=batch)
 
 
-def open_dataset(path: Path | str) -> Dataset:
-    """Open a dataset directory for reading (``rmpdata.open``)."""
-    return Dataset(path)
+def open_dataset(path: Dataset | Path | str) -> Dataset:
+    """Open a dataset directory for reading (``rmpdata.open``); a :class:`Dataset` is returned as it is."""
+    return path if isinstance(path, Dataset) else Dataset(path)
 
 
 def add_table(

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rmpdata.cli import EXIT_OK
+from rmpdata.cli import EXIT_OK, positive_int, progress_option
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.metrics.evaluate import METRICS, EvaluationOptions, evaluate
 from rmpdata.metrics.waymo import WaymoMetricsConfig
@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--subset", action="store_true", help="score only the scenarios that have predictions")
     p.add_argument(
-        "--batch-scenarios", type=_positive_int, default=1024, help="scenarios scored at once (memory bound)"
+        "--batch-scenarios", type=positive_int, default=1024, help="scenarios scored at once (memory bound)"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_eval)
@@ -66,13 +66,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--interactive", action="store_true", help="Waymo: an interaction-prediction (joint) submission"
     )
     e.set_defaults(func=_export)
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
 
 
 def _fmt(value: Any) -> str:
@@ -111,7 +104,7 @@ def _eval(args: argparse.Namespace) -> int:
         options=EvaluationOptions(
             batch_scenarios=args.batch_scenarios,
             allow_missing_scenarios=args.subset,
-            progress=False if args.quiet else None,
+            progress=progress_option(args),
         ),
     )
     print(format_result(result))
