@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from rmpdata.cli import EXIT_FAILED, EXIT_OK, progress_option
+from rmpdata.cli import EXIT_FAILED, EXIT_OK, positive_int, progress_option
 
 
 def _add_common_run_options(parser: argparse.ArgumentParser) -> None:
