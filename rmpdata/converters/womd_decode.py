@@ -236,6 +236,49 @@ def _offsets(owner: np.ndarray, num_owners: int) -> np.ndarray:
     return offsets_from_counts(counts)
 
 
+# --- consistency rules both decoders apply (the numpy path names the scenario, the fast path falls back)
+
+
+def _bad_current_index(current: np.ndarray, num_steps: np.ndarray) -> np.ndarray:
+    """(S,) bool: ``current_time_index`` is not one of the scenario's ``num_steps`` timestamps."""
+    return (current < 0) | (current >= np.maximum(num_steps, 1))
+
+
+def _bad_sdc_index(sdc: np.ndarray, sdc_has: np.ndarray, tracks_per_scenario: np.ndarray) -> np.ndarray:
+    """(S,) bool: ``sdc_track_index`` is set and not a track index (``sdc`` is -1 where unset)."""
+    return (sdc >= tracks_per_scenario) | (sdc_has & (sdc < 0))
+
+
+def _duplicate_track_ids(track_scen: np.ndarray, track_id: np.ndarray) -> np.ndarray:
+    """(K,) bool: the track's id was already used by an earlier track of its scenario."""
+    key = track_keys(track_scen, track_id)
+    order = np.argsort(key, kind="stable")
+    dup = np.zeros(key.size, dtype=bool)
+    dup[order[1:][key[order][1:] == key[order][:-1]]] = True
+    return dup
+
+
+def _bad_predict_index(
+    predict_index: np.ndarray, predict_scen: np.ndarray, tracks_per_scenario: np.ndarray
+) -> np.ndarray:
+    """(Q,) bool: a ``tracks_to_predict`` entry's ``track_index`` is not a track of its scenario."""
+    if predict_scen.size == 0:
+        return np.zeros(0, dtype=bool)
+    return (predict_index < 0) | (predict_index >= tracks_per_scenario[predict_scen])
+
+
+def _bad_difficulty(difficulty: np.ndarray) -> np.ndarray:
+    """(Q,) bool: not a ``DifficultyLevel`` (0 none, 1 level 1, 2 level 2)."""
+    return ~np.isin(difficulty, [0, 1, 2])
+
+
+def _unknown_interest(
+    interest_scenario: np.ndarray, interest_id: np.ndarray, track_scen: np.ndarray, track_id: np.ndarray
+) -> np.ndarray:
+    """(I,) bool: an ``objects_of_interest`` id is not the id of a track of its scenario."""
+    return ~np.isin(track_keys(interest_scenario, interest_id), track_keys(track_scen, track_id))
+
+
 class _Problems:
     """Per-scenario reasons; the first problem found for a scenario is kept."""
 
@@ -331,7 +374,7 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
     num_steps = np.diff(ts_offsets)
     problems.add(num_steps == 0, scen_index, lambda i: "no timestamps_seconds")
     problems.add(
-        (current < 0) | (current >= np.maximum(num_steps, 1)),
+        _bad_current_index(current, num_steps),
         scen_index,
         lambda i: f"current_time_index {current[i]} is outside the {num_steps[i]} timestamps",
     )
@@ -370,16 +413,13 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
 
     per_scen_tracks = np.diff(track_offsets)
     problems.add(
-        (sdc >= per_scen_tracks) | (sdc_has & (sdc < 0)),
+        _bad_sdc_index(sdc, sdc_has, per_scen_tracks),
         scen_index,
         lambda i: f"sdc_track_index {sdc[i]} is not one of the {per_scen_tracks[i]} tracks",
     )
     if num_tracks:
         # Duplicate object ids would make track_id ambiguous.
-        key = track_keys(track_scen, track_id)
-        order = np.argsort(key, kind="stable")
-        dup = np.zeros(num_tracks, dtype=bool)
-        dup[order[1:][key[order][1:] == key[order][:-1]]] = True
+        dup = _duplicate_track_ids(track_scen, track_id)
         problems.add(dup, track_scen, lambda k: f"track id {track_id[k]} appears twice")
 
     # --- tracks_to_predict and objects_of_interest --------------------------------------------------
@@ -390,27 +430,22 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
     predict_index, _ = scalar(required, 1, r_start.size, 0)
     predict_index = _int32(predict_index.view(np.uint64))
     difficulty, _ = scalar(required, 2, r_start.size, 0)
-    out_of_range = (predict_index < 0) | (
-        predict_index >= per_scen_tracks[predict_scen] if predict_scen.size else False
-    )
     problems.add(
-        np.asarray(out_of_range, dtype=bool),
+        _bad_predict_index(predict_index, predict_scen, per_scen_tracks),
         predict_scen,
         lambda q: f"tracks_to_predict index {predict_index[q]} is not a track index",
     )
     problems.add(
-        ~np.isin(difficulty, [0, 1, 2]),
+        _bad_difficulty(difficulty),
         predict_scen,
         lambda q: f"tracks_to_predict difficulty {difficulty[q]} is not a DifficultyLevel",
     )
     interest_id = _int32(interest_raw).astype(np.int64)
     if interest_id.size:
-        known = np.isin(
-            track_keys(interest_scenario, interest_id),
-            track_keys(track_scen, track_id),
-        )
         problems.add(
-            ~known, interest_scenario, lambda j: f"objects_of_interest id {interest_id[j]} is not a track id"
+            _unknown_interest(interest_scenario, interest_id, track_scen, track_id),
+            interest_scenario,
+            lambda j: f"objects_of_interest id {interest_id[j]} is not a track id",
         )
 
     # --- Map features ------------------------------------------------------------------------------
@@ -671,7 +706,7 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
     if counts is None:
         return None
     num = len(records)
-    num_tracks, num_q, num_features = counts[1], counts[3], counts[5]
+    num_tracks, num_features = counts[1], counts[5]
     outputs = _fast_outputs(num, counts)
     (scen, timestamps, track, *rest) = outputs
     state_cols, state_present, pred, interest, feat, speed, speed_has = rest[:10], *rest[10:16]
@@ -721,29 +756,21 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
     signal_state = _int64(g_state)
 
     # The consistency checks of the numpy path (same conditions); any failure -> the numpy path.
-    if (num_steps == 0).any() or ((current < 0) | (current >= np.maximum(num_steps, 1))).any():
+    if (num_steps == 0).any() or _bad_current_index(current, num_steps).any():
         return None
     if num_tracks and (state_counts != num_steps[track_scen]).any():
         return None
     if not np.isin(track_type, _OBJECT_TYPE_CODES).all():
         return None
-    if ((sdc >= per_scen_tracks) | (sdc_has & (sdc < 0))).any():
+    if _bad_sdc_index(sdc, sdc_has, per_scen_tracks).any():
         return None
-    if num_tracks:
-        key = np.sort(track_keys(track_scen, track_id))
-        if (key[1:] == key[:-1]).any():
-            return None
-    if num_q and ((predict_index < 0) | (predict_index >= per_scen_tracks[predict_scen])).any():
+    if num_tracks and _duplicate_track_ids(track_scen, track_id).any():
         return None
-    if not np.isin(difficulty, [0, 1, 2]).all():
+    if _bad_predict_index(predict_index, predict_scen, per_scen_tracks).any():
         return None
-    if (
-        interest_id.size
-        and not np.isin(
-            track_keys(interest_scenario, interest_id),
-            track_keys(track_scen, track_id),
-        ).all()
-    ):
+    if _bad_difficulty(difficulty).any():
+        return None
+    if interest_id.size and _unknown_interest(interest_scenario, interest_id, track_scen, track_id).any():
         return None
     for kind, codes in _SUBTYPE_CODES.items():
         if not np.isin(subtype[feature_kind == kind], codes).all():
