@@ -94,3 +94,29 @@ def test_calibration_needs_a_calibrated_generator_and_a_matching_history(dataset
     )
     with pytest.raises(ConfigError, match="history"):
         mask_dataset(other, tmp_path / "y", preset="realistic", calibrate_from=ref, progress=False)
+
+
+def test_calibration_measures_gaps_as_the_stats_tables_do():
+    """Calibration (numpy grids) and ``rmpdata stats`` (polars bit masks) share one definition of the
+    first/last observed history step and of interior gaps; both implementations must agree."""
+    from rmpdata.masking.figures import interior_gaps
+    from rmpdata.masking.generators import observed_span
+    from rmpdata.stats import agent_completeness
+
+    rng = np.random.default_rng(11)
+    valid = rng.random((40 * 10, STEPS)) < 0.6
+    valid[:5, :H] = False  # never observed in the history
+    valid[5:10, :H] = True  # complete
+    tables = make_tables(40, valid=valid)
+    stats = agent_completeness(
+        pl.from_arrow(tables["agents"]).lazy(), pl.from_arrow(tables["scenarios"]).lazy(), ordered=True
+    ).collect()
+    first, last, seen = observed_span(valid[:, :H])
+    count, gap_rows, gap_lengths = interior_gaps(valid[:, :H])
+    assert stats["first_observed_step"].to_list() == [int(f) if s else None for f, s in zip(first, seen)]
+    assert stats["last_observed_step"].to_list() == [int(v) if s else None for v, s in zip(last, seen)]
+    assert stats["num_gaps"].to_list() == count.tolist()
+    assert stats["gap_lengths"].to_list() == [
+        sorted(gap_lengths[gap_rows == row].tolist()) for row in range(valid.shape[0])
+    ]
+    assert count.sum() > 100 and (count == 0).sum() > 10  # the patterns exercise both cases
