@@ -238,6 +238,15 @@ def _offsets(owner: np.ndarray, num_owners: int) -> np.ndarray:
 
 # --- consistency rules both decoders apply (the numpy path names the scenario, the fast path falls back)
 
+#: The values each enum defines (a value outside them makes the scenario invalid).
+_OBJECT_TYPE_CODES = np.array(sorted(OBJECT_TYPE_NAMES), dtype=np.int64)
+_SIGNAL_STATE_CODES = np.array(sorted(SIGNAL_STATE_NAMES), dtype=np.int64)
+_SUBTYPE_CODES = {
+    LANE: np.array(sorted(LANE_TYPE_NAMES), dtype=np.int64),
+    ROAD_LINE: np.array(sorted(ROAD_LINE_TYPE_NAMES), dtype=np.int64),
+    ROAD_EDGE: np.array(sorted(ROAD_EDGE_TYPE_NAMES), dtype=np.int64),
+}
+
 
 def _bad_current_index(current: np.ndarray, num_steps: np.ndarray) -> np.ndarray:
     """(S,) bool: ``current_time_index`` is not one of the scenario's ``num_steps`` timestamps."""
@@ -404,7 +413,7 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
         ),
     )
     problems.add(
-        ~np.isin(track_type, list(OBJECT_TYPE_NAMES)),
+        ~np.isin(track_type, _OBJECT_TYPE_CODES),
         track_scen,
         lambda k: f"track {track_id[k]} has object_type {track_type[k]}, not a Track.ObjectType",
     )
@@ -512,18 +521,14 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
     speed_limit[body_feature[lane_bodies[has]]] = gather_fixed(buf, lane_fields.last_start(at[has]), "<f8")
     speed_present[body_feature[lane_bodies[has]]] = True
     subtype = np.zeros(num_features, dtype=np.int64)
-    for kind, names, type_field in (
-        (LANE, LANE_TYPE_NAMES, 2),
-        (ROAD_LINE, ROAD_LINE_TYPE_NAMES, 1),
-        (ROAD_EDGE, ROAD_EDGE_TYPE_NAMES, 1),
-    ):
+    for kind, type_field in ((LANE, 2), (ROAD_LINE, 1), (ROAD_EDGE, 1)):
         which = np.flatnonzero(body_kind == kind)
         sub = _subset(bodies, which)
         at = sub.last(type_field, WIRE_VARINT, which.size)
         has = at >= 0
         subtype[body_feature[which[has]]] = _int64(sub.value[at[has]])
         bad_enum = np.zeros(num_features, dtype=bool)
-        bad_enum[body_feature[which]] = ~np.isin(subtype[body_feature[which]], list(names))
+        bad_enum[body_feature[which]] = ~np.isin(subtype[body_feature[which]], _SUBTYPE_CODES[kind])
         problems.add(
             bad_enum,
             feat_scen,
@@ -552,7 +557,7 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
     signal_lane = _int64(lane_states["lane"])
     signal_state = _int64(lane_states["state"])
     problems.add(
-        ~np.isin(signal_state, list(SIGNAL_STATE_NAMES)),
+        ~np.isin(signal_state, _SIGNAL_STATE_CODES),
         signal_scen,
         lambda g: f"traffic signal state {signal_state[g]} is not a TrafficSignalLaneState.State",
     )
@@ -639,13 +644,6 @@ _SC_ID_OFF, _SC_ID_LEN, _SC_ID_HAS, _SC_CURRENT, _SC_SDC, _SC_SDC_HAS = range(6)
 _SC_N_TS, _SC_N_TRACKS, _SC_N_PREDICT, _SC_N_INTEREST, _SC_N_FEATURES, _SC_N_DMS = range(6, 12)
 _FE_ID, _FE_KIND, _FE_SUBTYPE, _FE_N_POINTS, _FE_N_STOP_LANES = range(5)
 _STATE_FIELDS = ("x", "y", "z", "length", "width", "height", "heading", "vx", "vy", "valid")
-_OBJECT_TYPE_CODES = np.array(sorted(OBJECT_TYPE_NAMES), dtype=np.int64)
-_SIGNAL_STATE_CODES = np.array(sorted(SIGNAL_STATE_NAMES), dtype=np.int64)
-_SUBTYPE_CODES = {
-    LANE: np.array(sorted(LANE_TYPE_NAMES), dtype=np.int64),
-    ROAD_LINE: np.array(sorted(ROAD_LINE_TYPE_NAMES), dtype=np.int64),
-    ROAD_EDGE: np.array(sorted(ROAD_EDGE_TYPE_NAMES), dtype=np.int64),
-}
 
 
 def _output_layout(num: int, counts: tuple[int, ...]) -> list[tuple[tuple[int, ...], type]]:
