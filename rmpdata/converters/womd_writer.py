@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rmpdata import schema
 from rmpdata.converters import womd_proto as wp
@@ -319,8 +320,6 @@ def write_womd_shards(
 
 
 def _rows_of(table: pa.Table, scenario_ids: set[str]) -> pa.Table:
-    import pyarrow.compute as pc
-
     return table.filter(
         pc.is_in(table.column("scenario_id"), value_set=pa.array(sorted(scenario_ids), pa.string()))
     )
