@@ -137,18 +137,11 @@ def grid_city_map(
     along = np.linspace(0.0, lane_length * 0.95, 10)
     points = np.repeat(starts, 10, axis=0)
     points[:, 0] += np.tile(along, num)
-    return av1_map.VectorMap(
-        city=city,
-        lane_ids=np.arange(1, num + 1, dtype=np.int64),
-        points=np.column_stack([points, np.full(points.shape[0], np.nan)]),
-        offsets=np.arange(0, 10 * num + 1, 10, dtype=np.int64),
-        has_traffic_control=np.zeros(num, bool),
-        is_intersection=np.zeros(num, bool),
-        turn_direction=np.full(num, "NONE", dtype=object),
-        left_neighbor=np.full(num, -1, np.int64),
-        right_neighbor=np.full(num, -1, np.int64),
-        predecessors=((),) * num,
-        successors=((),) * num,
+    return av1_map.VectorMap.unconnected_lanes(
+        city,
+        np.arange(1, num + 1, dtype=np.int64),
+        np.column_stack([points, np.full(points.shape[0], np.nan)]),
+        np.arange(0, 10 * num + 1, 10, dtype=np.int64),
     )
 
 

@@ -359,18 +359,8 @@ def vector_map_from_tables(tables: Mapping[str, pa.Table], city: str) -> av1_map
     map_rows = pl.from_arrow(tables["map"]) if tables["map"].num_rows else pl.DataFrame()
     lanes = map_rows.filter(pl.col("polyline_type") == "lane_center") if map_rows.height else map_rows
     if lanes.height == 0:
-        return av1_map.VectorMap(
-            city=city,
-            lane_ids=np.zeros(0, np.int64),
-            points=np.zeros((0, 3)),
-            offsets=np.zeros(1, np.int64),
-            has_traffic_control=np.zeros(0, bool),
-            is_intersection=np.zeros(0, bool),
-            turn_direction=np.zeros(0, object),
-            left_neighbor=np.zeros(0, np.int64),
-            right_neighbor=np.zeros(0, np.int64),
-            predecessors=(),
-            successors=(),
+        return av1_map.VectorMap.unconnected_lanes(
+            city, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(1, np.int64)
         )
     # Rows are grouped by scenario then polyline_index, so a change of either starts a new lane.
     key = lanes.select(pl.struct("scenario_id", "polyline_index").rle_id())["scenario_id"].to_numpy()
@@ -378,19 +368,12 @@ def vector_map_from_tables(tables: Mapping[str, pa.Table], city: str) -> av1_map
     offsets = np.concatenate([starts, [lanes.height]]).astype(np.int64)
     ids = _integer_ids(lanes["polyline_id"].to_numpy()[starts].astype(str).tolist())
     z = lanes["z"].to_numpy().astype(np.float64)
-    num = starts.size
-    return av1_map.VectorMap(
-        city=city,
-        lane_ids=np.asarray(ids, dtype=np.int64),
-        points=np.stack([lanes["x"].to_numpy(), lanes["y"].to_numpy(), z], axis=1),
-        offsets=offsets,
-        has_traffic_control=np.zeros(num, bool),
+    return av1_map.VectorMap.unconnected_lanes(
+        city,
+        np.asarray(ids, dtype=np.int64),
+        np.stack([lanes["x"].to_numpy(), lanes["y"].to_numpy(), z], axis=1),
+        offsets,
         is_intersection=lanes["is_intersection"].fill_null(False).to_numpy()[starts].astype(bool),
-        turn_direction=np.full(num, "NONE", dtype=object),
-        left_neighbor=np.full(num, -1, np.int64),
-        right_neighbor=np.full(num, -1, np.int64),
-        predecessors=((),) * num,
-        successors=((),) * num,
     )
 
 

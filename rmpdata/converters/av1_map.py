@@ -57,6 +57,36 @@ class VectorMap:
     predecessors: tuple[tuple[int, ...], ...]
     successors: tuple[tuple[int, ...], ...]
 
+    @classmethod
+    def unconnected_lanes(
+        cls,
+        city: str,
+        lane_ids: np.ndarray,
+        points: np.ndarray,
+        offsets: np.ndarray,
+        is_intersection: np.ndarray | None = None,
+    ) -> VectorMap:
+        """Lanes with no traffic control, turn direction, neighbours, predecessors or successors.
+
+        Args:
+            lane_ids, points, offsets: as the attributes of the same names.
+            is_intersection: (L,) bool; all False when omitted.
+        """
+        num = int(np.asarray(lane_ids).shape[0])
+        return cls(
+            city=city,
+            lane_ids=np.asarray(lane_ids, dtype=np.int64),
+            points=points,
+            offsets=offsets,
+            has_traffic_control=np.zeros(num, bool),
+            is_intersection=np.zeros(num, bool) if is_intersection is None else is_intersection,
+            turn_direction=np.full(num, "NONE", dtype=object),
+            left_neighbor=np.full(num, -1, np.int64),
+            right_neighbor=np.full(num, -1, np.int64),
+            predecessors=((),) * num,
+            successors=((),) * num,
+        )
+
     @property
     def num_lanes(self) -> int:
         return int(self.lane_ids.shape[0])
