@@ -147,18 +147,8 @@ def test_crop_equals_brute_force() -> None:
         + np.cumsum(steps, axis=0)
         - np.repeat(np.cumsum(steps, axis=0)[offsets[:-1]], counts, axis=0)
     )
-    vector_map = av1_map.VectorMap(
-        city="PIT",
-        lane_ids=np.arange(400),
-        points=np.column_stack([points, np.full(points.shape[0], np.nan)]),
-        offsets=offsets,
-        has_traffic_control=np.zeros(400, bool),
-        is_intersection=np.zeros(400, bool),
-        turn_direction=np.full(400, "NONE", object),
-        left_neighbor=np.full(400, -1),
-        right_neighbor=np.full(400, -1),
-        predecessors=((),) * 400,
-        successors=((),) * 400,
+    vector_map = av1_map.VectorMap.unconnected_lanes(
+        "PIT", np.arange(400), np.column_stack([points, np.full(points.shape[0], np.nan)]), offsets
     )
     positions = np.cumsum(rng.normal(0, 2, (300, 2)), axis=0)
     distance = np.array(
@@ -184,18 +174,11 @@ def polyline_distance(polyline: np.ndarray, positions: np.ndarray) -> float:
 
 def test_crop_counts_a_lane_passing_by_between_far_vertices() -> None:
     # One straight 200 m lane with only its two end vertices, and an agent beside its middle.
-    vector_map = av1_map.VectorMap(
-        city="PIT",
-        lane_ids=np.array([1, 2]),
-        points=np.array([[-100.0, 3.0, np.nan], [100.0, 3.0, np.nan], [0.0, 50.0, np.nan]]),
-        offsets=np.array([0, 2, 3]),
-        has_traffic_control=np.zeros(2, bool),
-        is_intersection=np.zeros(2, bool),
-        turn_direction=np.full(2, "NONE", object),
-        left_neighbor=np.full(2, -1),
-        right_neighbor=np.full(2, -1),
-        predecessors=((), ()),
-        successors=((), ()),
+    vector_map = av1_map.VectorMap.unconnected_lanes(
+        "PIT",
+        np.array([1, 2]),
+        np.array([[-100.0, 3.0, np.nan], [100.0, 3.0, np.nan], [0.0, 50.0, np.nan]]),
+        np.array([0, 2, 3]),
     )
     agent = np.array([[0.0, 0.0], [1.0, 0.0]])
     assert av1_map.crop_lanes(vector_map, agent, 5.0).tolist() == [0]  # both vertices are 100 m away
