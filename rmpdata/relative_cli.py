@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from rmpdata.cli import EXIT_OK, positive_int, progress_option
 from rmpdata.dataset import open_dataset
 from rmpdata.relative import AGENT_SETS, compute_relative_motion, parse_k
 from rmpdata.segments import SegmentConfig, segment_config_for
@@ -14,16 +15,6 @@ def _k(value: str) -> int | None:
         return parse_k(value)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected a positive integer or 'all', got {value!r}") from exc
-
-
-def _positive_int(value: str) -> int:
-    try:
-        number = int(value)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}") from exc
-    if number < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}")
-    return number
 
 
 def _positive_metres(value: str) -> float:
@@ -65,10 +56,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--agents", choices=AGENT_SETS, default="targets", help="agent set (default targets)")
     parser.add_argument(
-        "--workers", type=_positive_int, default=1, help="worker processes (output is the same for any count)"
+        "--workers", type=positive_int, default=1, help="worker processes (output is the same for any count)"
     )
     parser.add_argument(
-        "--max-points", type=_positive_int, default=20, help="points per map segment at most (default 20)"
+        "--max-points", type=positive_int, default=20, help="points per map segment at most (default 20)"
     )
     parser.add_argument(
         "--max-gap",
@@ -100,8 +91,8 @@ def _run(args: argparse.Namespace) -> int:
         agents=args.agents,
         workers=args.workers,
         segments=segments,
-        progress=False if args.quiet else None,
+        progress=progress_option(args),
         force=args.force,
     )
     print(summary.describe())
-    return 0
+    return EXIT_OK

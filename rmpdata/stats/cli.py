@@ -4,17 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rmpdata.cli import EXIT_OK
-
-
-def _positive_int(value: str) -> int:
-    try:
-        number = int(value)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}") from exc
-    if number < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}")
-    return number
+from rmpdata.cli import EXIT_OK, positive_int, progress_option
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -41,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-plots", action="store_true", help="tables and report only, no PNG plots")
     parser.add_argument("--no-agent-csv", action="store_true", help="per-agent table as Parquet only")
     parser.add_argument(
-        "--max-report-rows", type=_positive_int, default=40, help="rows of long tables in the report"
+        "--max-report-rows", type=positive_int, default=40, help="rows of long tables in the report"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     parser.set_defaults(func=_stats)
@@ -54,7 +44,7 @@ def _stats(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
         agent_csv=not args.no_agent_csv,
         max_report_rows=args.max_report_rows,
-        progress=False if args.quiet else None,
+        progress=progress_option(args),
     )
     summary = make_report(args.datasets, args.out, config=config, labels=args.labels)
     if not args.quiet:
