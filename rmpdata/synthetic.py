@@ -2278,12 +2278,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _synthetic_command(args: argparse.Namespace) -> int:
+    from rmpdata.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, progress_option
+
     overrides = {"source": args.source} if args.source else {}
     try:
         config = PRESETS[args.preset](**overrides)
     except ValueError as exc:
         print(f"rmpdata synthetic: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     summary = write_synthetic_dataset(
         args.out,
         args.scenes,
@@ -2291,8 +2293,8 @@ def _synthetic_command(args: argparse.Namespace) -> int:
         config=config,
         scenes_per_part=args.scenes_per_part,
         workers=args.workers,
-        progress=False if args.quiet else None,
+        progress=progress_option(args),
         overwrite=args.overwrite,
     )
     print(summary.describe())
-    return 0 if summary.ok else 1
+    return EXIT_OK if summary.ok else EXIT_FAILED

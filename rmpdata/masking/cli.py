@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from rmpdata.cli import EXIT_FAILED, EXIT_OK
+from rmpdata.cli import EXIT_FAILED, EXIT_OK, progress_option
 from rmpdata.commands import _add_common_run_options
 
 
@@ -72,10 +72,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     make.set_defaults(func=_make)
 
 
-def _progress(args: argparse.Namespace) -> bool | None:
-    return False if args.quiet else None
-
-
 def _mask(args: argparse.Namespace) -> int:
     from rmpdata.masking.split import mask_dataset
 
@@ -87,7 +83,7 @@ def _mask(args: argparse.Namespace) -> int:
         seed=args.seed,
         workers=args.workers,
         calibrate_from=args.calibrate_from,
-        progress=_progress(args),
+        progress=progress_option(args),
         overwrite=args.overwrite,
         validate_parent=not args.no_validate,
     )
@@ -98,7 +94,7 @@ def _mask(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from rmpdata.masking.maskfile import export_mask
 
-    summary = export_mask(args.split, args.out, parent=args.parent, progress=_progress(args))
+    summary = export_mask(args.split, args.out, parent=args.parent, progress=progress_option(args))
     print(f"wrote {summary.path}: {summary.tracks:,} changed tracks, {summary.bytes:,} bytes")
     return EXIT_OK
 
@@ -111,7 +107,7 @@ def _apply(args: argparse.Namespace) -> int:
         args.dataset,
         args.out,
         workers=args.workers,
-        progress=_progress(args),
+        progress=progress_option(args),
         overwrite=args.overwrite,
     )
     print(summary.describe())
@@ -133,7 +129,7 @@ def _make(args: argparse.Namespace) -> int:
         seed=args.seed,
         agents=args.agents,
         workers=args.workers,
-        progress=_progress(args),
+        progress=progress_option(args),
         overwrite=args.overwrite,
         validate_parent=not args.no_validate,
     )
