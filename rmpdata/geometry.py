@@ -172,14 +172,18 @@ def select_polylines(
     return points[rows], offsets_from_counts(counts)
 
 
+def index_within_groups(counts: np.ndarray) -> np.ndarray:
+    """Concatenated ``arange(count)`` for every count: (sum(counts),) int64, each item's index in its group."""
+    counts = np.asarray(counts)
+    group_start = np.cumsum(counts) - counts
+    return np.arange(int(counts.sum())) - np.repeat(group_start, counts)
+
+
 def ragged_rows(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Concatenated ``arange(start, start + count)`` for every pair, without a Python loop."""
-    total = int(counts.sum())
-    if total == 0:
+    if int(counts.sum()) == 0:
         return np.zeros(0, dtype=np.int64)
-    group_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    within = np.arange(total) - np.repeat(group_start, counts)
-    return np.repeat(starts, counts) + within
+    return np.repeat(starts, counts) + index_within_groups(counts)
 
 
 def finite_difference_velocity(

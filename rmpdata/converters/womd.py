@@ -67,6 +67,7 @@ from rmpdata.converters.womd_proto import (
     subtype_name,
 )
 from rmpdata.errors import InputError
+from rmpdata.geometry import index_within_groups
 
 log = logging.getLogger(__name__)
 
@@ -399,8 +400,7 @@ def scenario_tables(
 
     # --- agents --------------------------------------------------------------------------------------
     steps_per_track = num_steps[track_scen]
-    row_start = np.cumsum(steps_per_track) - steps_per_track
-    step = np.arange(int(steps_per_track.sum())) - np.repeat(row_start, steps_per_track)
+    step = index_within_groups(steps_per_track)
     st, sp = c.states, c.states_present
     valid = sp["valid"] & (st["valid"] != 0)
     is_sdc = np.zeros(num_tracks, dtype=bool)
@@ -461,9 +461,8 @@ def scenario_tables(
     scen_first = np.r_[0, np.cumsum(has_points)][c.feature_offsets[:-1]]
     polyline_index = polyline_rank - scen_first[feat_scen] if num_features else polyline_rank
     num_polylines = np.bincount(feat_scen[has_points], minlength=num) if num_features else np.zeros(num, int)
-    num_rows = int(points_per.sum())
     # Per-row values of a feature by np.repeat (rows are grouped by feature): cheaper than a gather.
-    point_index = np.arange(num_rows) - np.repeat(c.point_offsets[:-1], points_per)
+    point_index = index_within_groups(points_per)
     # polyline_type and subtype: per feature one take from a small table of (kind, enum value) names.
     row_kind = np.repeat(c.feature_kind, points_per)
     feature_code = _SUBTYPE_CODE_BASE[c.feature_kind] + np.minimum(c.feature_subtype, _SUBTYPE_SPAN - 1)
