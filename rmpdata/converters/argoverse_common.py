@@ -18,6 +18,7 @@ import pyarrow as pa
 from rmpdata import schema
 from rmpdata.dataset import part_name
 from rmpdata.errors import InputError
+from rmpdata.geometry import index_within_groups
 from rmpdata.stage import PartTask
 
 #: Folder names that say which split a file belongs to (AV2 ``train/val/test``, AV1 ``.../<split>/data``).
@@ -183,8 +184,7 @@ def agents_table(
     scenario_group = np.cumsum(scenario_start) - 1
     first_track = np.flatnonzero(scenario_start)
     track_index = np.arange(num_tracks) - first_track[scenario_group]
-    row_start = np.concatenate([[0], np.cumsum(num_steps)[:-1]])
-    step = np.arange(rows) - row_start[track_of_row]
+    step = index_within_groups(num_steps)
     valid = np.asarray(valid, dtype=bool)
 
     track_rows = pa.array(track_of_row.astype(np.int32))
