@@ -50,6 +50,18 @@ def test_lane_centerlines_average_and_pivot() -> None:
     np.testing.assert_allclose(points[5:], [[2.5, 2.0, 2.0], [3.5, 2.0, 2.0]])
 
 
+def test_flat_batch_index_helpers_match_a_loop() -> None:
+    counts = np.array([3, 0, 1, 4, 0])
+    starts = np.array([10, 99, 5, 20, 7])
+    assert geometry.offsets_from_counts(counts).tolist() == [0, 3, 3, 4, 8, 8]
+    assert geometry.offsets_from_counts(np.zeros(0, np.int64)).tolist() == [0]
+    assert geometry.index_within_groups(counts).tolist() == [i for c in counts for i in range(c)]
+    assert geometry.index_within_groups(np.zeros(0, np.int64)).size == 0
+    assert geometry.ragged_rows(starts, counts).tolist() == [
+        s + i for s, c in zip(starts, counts) for i in range(c)
+    ]
+
+
 def test_wrap_angle() -> None:
     wrapped = geometry.wrap_angle(np.array([np.pi, -np.pi, 3 * np.pi / 2, np.nan, 0.25]))
     np.testing.assert_allclose(wrapped[[0, 1, 2, 4]], [-np.pi, -np.pi, -np.pi / 2, 0.25])
