@@ -543,7 +543,7 @@ def _flatten(polylines: list[Any], names: list[str], path: Path) -> tuple[np.nda
     empty = counts == 0
     if empty.any():
         raise InputError(f"{names[first_bad_row(empty)]} is empty", file=str(path))
-    offsets = np.concatenate([[0], np.cumsum(counts)])
+    offsets = geometry.offsets_from_counts(counts)
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         row = first_bad_row(bad)
