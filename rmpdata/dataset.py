@@ -98,20 +98,49 @@ def atomic_write_json(path: Path, value: Any) -> None:
     atomic_write_bytes(path, (json.dumps(value, indent=2, sort_keys=True, default=str) + "\n").encode())
 
 
+#: Columns whose Parquet min/max statistics are written: the keys queries filter on. Statistics of the
+#: coordinate and state columns cost ~15% of the write time and serve no common query.
+STATISTICS_COLUMNS: frozenset[str] = frozenset(
+    {
+        "scenario_id",
+        "source",
+        "split",
+        "track_id",
+        "track_index",
+        "step",
+        "valid",
+        "object_type",
+        "is_sdc",
+        "is_target",
+        "is_scored",
+        "polyline_id",
+        "polyline_index",
+        "polyline_type",
+        "lane_id",
+        "rank",
+        "gt_valid",
+        "gt_track_id",
+    }
+)
+
+
 def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
     """The ``pyarrow.parquet.write_table`` options of every rmpdata file.
 
     Float columns use the standard BYTE_STREAM_SPLIT encoding (about half the bytes of dictionary/plain
-    encoding for coordinates under zstd, and faster to read); every other column is dictionary encoded.
-    Both are plain Parquet that pyarrow, polars, pandas and DuckDB read.
+    encoding for coordinates under zstd, and faster to read); string columns are dictionary encoded (integer
+    and boolean columns are not: hashing them costs more than it saves); min/max statistics are written for
+    the key columns (:data:`STATISTICS_COLUMNS`). All of it is plain Parquet that pyarrow, polars, pandas
+    and DuckDB read.
     """
     floats = [f.name for f in table_schema if pa.types.is_floating(f.type)]
-    others = [f.name for f in table_schema if not pa.types.is_floating(f.type)]
+    strings = [f.name for f in table_schema if pa.types.is_string(f.type) or pa.types.is_list(f.type)]
     return {
         "compression": PARQUET_COMPRESSION,
         "compression_level": PARQUET_COMPRESSION_LEVEL,
-        "use_dictionary": others,
+        "use_dictionary": strings,
         "use_byte_stream_split": floats or False,
+        "write_statistics": [f.name for f in table_schema if f.name in STATISTICS_COLUMNS],
         "row_group_size": 1 << 20,
     }
 
