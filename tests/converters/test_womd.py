@@ -262,23 +262,7 @@ def _tiny_scenario(num_steps=3):
     scenario = wp.Scenario(scenario_id="00000000000000ab", current_time_index=1, sdc_track_index=1)
     scenario.timestamps_seconds.extend([0.0, 0.1, 0.2][:num_steps])
     for track_id, kind in ((5, 1), (-3 & 0x7FFFFFFF, 2)):
-        track = scenario.tracks.add(id=track_id, object_type=kind)
-        for i in range(num_steps):
-            if i == 1 and kind == 2:
-                track.states.add(center_z=1.5, valid=False)
-            else:
-                track.states.add(
-                    center_x=i + 0.5,
-                    center_y=-i,
-                    center_z=2.0,
-                    length=4.0,
-                    width=2.0,
-                    height=1.5,
-                    heading=0.25 * i,
-                    velocity_x=1.0,
-                    velocity_y=-1.0,
-                    valid=True,
-                )
+        pb.add_test_track(scenario, track_id, kind, num_steps)
     scenario.tracks_to_predict.add(track_index=0, difficulty=2)
     scenario.objects_of_interest.append(5)
     lane = scenario.map_features.add(id=100).lane

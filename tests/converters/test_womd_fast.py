@@ -72,23 +72,7 @@ def _tiny(scenario_id: str = "00000000000000ab", num_steps: int = 3):
     s = wp.Scenario(scenario_id=scenario_id, current_time_index=1, sdc_track_index=1)
     s.timestamps_seconds.extend([0.1 * i for i in range(num_steps)])
     for track_id, kind in ((5, 1), (-3 & 0x7FFFFFFF, 2), (9, 0)):
-        track = s.tracks.add(id=track_id, object_type=kind)
-        for i in range(num_steps):
-            if i == 1 and kind == 2:
-                track.states.add(center_z=1.5, valid=False)
-            else:
-                track.states.add(
-                    center_x=i + 0.5,
-                    center_y=-i,
-                    center_z=2.0,
-                    length=4.0,
-                    width=2.0,
-                    height=1.5,
-                    heading=0.25 * i,
-                    velocity_x=1.0,
-                    velocity_y=-1.0,
-                    valid=True,
-                )
+        pb.add_test_track(s, track_id, kind, num_steps)
     s.tracks_to_predict.add(track_index=0, difficulty=2)
     s.tracks_to_predict.add(track_index=2)
     s.objects_of_interest.extend([5, 9])
