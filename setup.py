@@ -1,18 +1,33 @@
-"""Build hook for the optional compiled part of rmpdata; all metadata lives in pyproject.toml.
+"""Build hook for the optional compiled parts of rmpdata; all metadata lives in pyproject.toml.
 
-``rmpdata.converters._womd_fast`` is the C fast path of the WOMD decoder. It is optional: if it cannot
-be compiled (no C compiler, an unusual platform) the install still succeeds and the numpy decoder, which
-gives the same results, is used instead.
+Two small C extensions, both optional: if they cannot be compiled (no C compiler, an unusual platform)
+the install still succeeds and the numpy paths, which give the same results bit for bit, are used:
+
+- ``rmpdata.converters._womd_fast``: the fast path of the WOMD decoder;
+- ``rmpdata._kernels``: the fast path of map segmentation (``rmpdata.segments``).
 """
 
 from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
+
+
+class BuildExt(build_ext):
+    """Compile without floating-point contraction (a*b + c fused into one FMA rounds differently from
+    numpy's separate multiply and add; MSVC does not contract unless asked)."""
+
+    def build_extensions(self) -> None:
+        if self.compiler.compiler_type == "unix":
+            for extension in self.extensions:
+                extension.extra_compile_args.append("-ffp-contract=off")
+        super().build_extensions()
+
 
 setup(
+    cmdclass={"build_ext": BuildExt},
     ext_modules=[
         Extension(
-            "rmpdata.converters._womd_fast",
-            sources=["rmpdata/converters/_womd_fast.c"],
-            optional=True,
-        )
-    ]
+            "rmpdata.converters._womd_fast", sources=["rmpdata/converters/_womd_fast.c"], optional=True
+        ),
+        Extension("rmpdata._kernels", sources=["rmpdata/_kernels.c"], optional=True),
+    ],
 )

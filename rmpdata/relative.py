@@ -43,7 +43,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
-from rmpdata import schema
+from rmpdata import kernels, schema
 from rmpdata.dataset import (
     Dataset,
     add_table,
@@ -195,7 +195,19 @@ class RelativeMotion:
 
         Agents without a reference position have no rows.
         """
-        return _assemble_table([_row_block(self)])
+        keep = np.flatnonzero(self.has_reference) if self.k else np.zeros(0, dtype=np.int64)
+        scenario = np.zeros(keep.size, dtype=np.int64)
+        keep = keep[_table_order(self.track_id[keep], self.track_index[keep], scenario)]
+        return _rows_table(
+            [self.scenario_id],
+            scenario,
+            self.track_id[keep],
+            self.segment_index[keep],
+            self.polyline_index[keep],
+            np.ones((keep.size, self.k), dtype=bool),
+            self.step_valid[keep],
+            [getattr(self, name)[keep] for name in ("dx", "dy", "distance", "rel_orientation")],
+        )
 
 
 def _to_float32_wrapped(angle: np.ndarray) -> np.ndarray:
@@ -206,11 +218,17 @@ def _to_float32_wrapped(angle: np.ndarray) -> np.ndarray:
     )
 
 
+def _wrap_to_pi(angle: np.ndarray) -> np.ndarray:
+    """float64 radians (any finite value) wrapped to [-pi, pi)."""
+    wrapped = np.mod(angle + np.pi, 2 * np.pi) - np.pi
+    return np.where(wrapped >= np.pi, wrapped - 2 * np.pi, wrapped)
+
+
 def nearest_segments(squared_distance: np.ndarray, k: int) -> np.ndarray:
     """The ``k`` nearest segments per agent, nearest first; equal distances keep segment order.
 
     Args:
-        squared_distance: (A, S) float64.
+        squared_distance: (A, S) float64 (``inf`` for a segment an agent may not pick).
         k: 1..S.
 
     Returns:
@@ -220,16 +238,49 @@ def nearest_segments(squared_distance: np.ndarray, k: int) -> np.ndarray:
     num_agents, num_segments = squared_distance.shape
     if k >= num_segments:
         return np.argsort(squared_distance, axis=1, kind="stable")
-    kth = np.partition(squared_distance, k - 1, axis=1)[:, k - 1 : k]
-    # A tie at the k-th distance could be broken either way by the partition: sort those rows fully.
-    straddles = (squared_distance <= kth).sum(axis=1) != k
-    chosen = np.argpartition(squared_distance, k - 1, axis=1)[:, :k]
     rows = np.arange(num_agents)[:, None]
-    order = np.lexsort((chosen, squared_distance[rows, chosen]), axis=1)
-    nearest = chosen[rows, order]
+    chosen = np.argpartition(squared_distance, k - 1, axis=1)[:, :k]
+    chosen.sort(axis=1)  # segment order, so that the stable sort below breaks distance ties by index
+    chosen_distance = squared_distance[rows, chosen]
+    nearest = chosen[rows, np.argsort(chosen_distance, axis=1, kind="stable")]
+    # A tie at the k-th distance could have been broken either way by the partition: sort those rows fully.
+    kth = chosen_distance.max(axis=1, keepdims=True)
+    straddles = (squared_distance <= kth).sum(axis=1) != k
     if straddles.any():
         nearest[straddles] = np.argsort(squared_distance[straddles], axis=1, kind="stable")[:, :k]
     return nearest
+
+
+def _element_features_numpy(
+    centre_x: np.ndarray,
+    centre_y: np.ndarray,
+    direction: np.ndarray,
+    flags: np.ndarray,
+    local_x: np.ndarray,
+    local_y: np.ndarray,
+    cos_h: np.ndarray,
+    sin_h: np.ndarray,
+    heading: np.ndarray,
+    step_valid: np.ndarray,
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    """The (agent, rank, step) block of :func:`relative_features` (see ``features`` in _kernels.c)."""
+    dx, dy, distance, rel_orientation = out
+    rel_x = centre_x[:, :, None] - local_x[:, None, :]
+    rel_y = centre_y[:, :, None] - local_y[:, None, :]
+    c, s = cos_h[:, None, :], sin_h[:, None, :]
+    np.add(c * rel_x, s * rel_y, out=dx)
+    np.subtract(c * rel_y, s * rel_x, out=dy)
+    np.sqrt(rel_x * rel_x + rel_y * rel_y, out=distance)
+    # Both angles are in [-pi, pi): one turn at most brings the difference back into it.
+    diff = direction[:, :, None] - heading[:, None, :]
+    diff = np.where(diff >= np.pi, diff - 2 * np.pi, np.where(diff < -np.pi, diff + 2 * np.pi, diff))
+    rel_orientation[...] = _to_float32_wrapped(diff)
+    nan32 = np.float32(np.nan)
+    invalid = ~(((flags & 1) != 0)[:, :, None] & (step_valid != 0)[:, None, :])
+    for values in out:
+        np.copyto(values, nan32, where=invalid)
+    np.copyto(rel_orientation, nan32, where=((flags & 2) == 0)[:, :, None])
 
 
 def relative_features(
@@ -240,6 +291,7 @@ def relative_features(
     directions: np.ndarray,
     has_direction: np.ndarray,
     k: int | None,
+    segment_ranges: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """The numeric core: nearest segments and their relative motion, vectorised over agents, segments, steps.
 
@@ -249,18 +301,29 @@ def relative_features(
         headings: (A, T) float64 radians.
         observed: (A, T) bool the state at the step is observed (only those steps are used).
         centres: (S, 2) float64 segment centres, world frame.
-        directions: (S,) float64 segment directions, radians.
+        directions: (S,) float64 segment directions, radians in [-pi, pi).
         has_direction: (S,) bool.
-        k: number of nearest segments (``None``: all ``S``); ``min(k, S)`` are returned.
+        k: number of nearest segments (``None``: all of an agent's candidates).
+        segment_ranges: (A, 2) int ``[start, stop)`` of the segments each agent picks from (agents of a
+            batch of scenarios share one ``centres`` array); default: all ``S`` for every agent.
 
     Returns:
         dict with ``has_reference`` (A,) bool, ``reference_step`` (A,) int32, ``segment`` (A, K) int64
-        (position in ``centres``, nearest first), ``step_valid`` (A, T) bool and ``dx``, ``dy``,
-        ``distance``, ``rel_orientation`` (A, K, T) float32 (NaN where not valid).
+        (position in ``centres``, nearest first; -1 past the agent's candidates), ``exists`` (A, K) bool
+        (the rank exists: ``K = min(k, most candidates)`` and an agent with fewer candidates has fewer
+        ranks), ``step_valid`` (A, T) bool and ``dx``, ``dy``, ``distance``, ``rel_orientation`` (A, K, T)
+        float32 (NaN where not valid or the rank does not exist).
     """
     num_agents, num_steps = observed.shape
     num_segments = centres.shape[0]
-    kk = num_segments if k is None else min(int(k), num_segments)
+    if segment_ranges is None:
+        first = np.zeros(num_agents, dtype=np.int64)
+        count = np.full(num_agents, num_segments, dtype=np.int64)
+    else:
+        ranges = np.asarray(segment_ranges, dtype=np.int64).reshape(num_agents, 2)
+        first, count = ranges[:, 0], ranges[:, 1] - ranges[:, 0]
+    widest = int(count.max()) if num_agents else 0
+    kk = widest if k is None else min(int(k), widest)
     finite_position = np.isfinite(positions).all(axis=-1)
     has_position = observed & finite_position
     step_valid = has_position & np.isfinite(headings)
@@ -269,50 +332,64 @@ def relative_features(
     reference = positions[np.arange(num_agents), reference_step]
     reference = np.where(has_reference[:, None], reference, 0.0)
 
-    names = ("dx", "dy", "distance", "rel_orientation")
-    pieces: dict[str, list[np.ndarray]] = {name: [] for name in (*names, "segment")}
+    shape = (num_agents, kk, num_steps)
+    out = tuple(np.full(shape, np.nan, dtype=np.float32) for _ in range(4))
+    segment = np.full((num_agents, kk), -1, dtype=np.int64)
+    exists = np.zeros((num_agents, kk), dtype=bool)
     if kk and num_agents:
-        chunk = max(1, MAX_CHUNK_ELEMENTS // max(1, kk * num_steps, num_segments))
+        chunk = max(1, MAX_CHUNK_ELEMENTS // max(1, kk * num_steps, widest))
         # Work in float32 around each agent's reference position: centring in float64 first keeps
         # city-scale coordinates exact, and the outputs are float32 anyway.
         local = np.where(step_valid[..., None], positions - reference[:, None, :], 0.0).astype(np.float32)
-        heading32 = np.where(step_valid, headings, 0.0).astype(np.float32)
+        local_x, local_y = np.ascontiguousarray(local[..., 0]), np.ascontiguousarray(local[..., 1])
+        heading = np.where(step_valid, headings, 0.0)
+        heading32 = heading.astype(np.float32)
         cos_h, sin_h = np.cos(heading32), np.sin(heading32)
-        direction32 = directions.astype(np.float32)
-        pi32, two_pi32, nan32 = np.float32(np.pi), np.float32(2 * np.pi), np.float32(np.nan)
+        heading_wrapped = _wrap_to_pi(heading)
+        valid_u8 = step_valid.view(np.uint8)
+        columns = np.arange(widest)
         for a0 in range(0, num_agents, chunk):  # loop over agent chunks only (bounded memory)
             a1 = min(num_agents, a0 + chunk)
-            offset = centres[None, :, :] - reference[a0:a1, None, :]
-            nearest = nearest_segments(np.einsum("asd,asd->as", offset, offset), kk)
-            centre = offset[np.arange(a1 - a0)[:, None], nearest].astype(np.float32)  # (a, K, 2)
-            rel_x = centre[:, :, None, 0] - local[a0:a1, None, :, 0]  # (a, K, T)
-            rel_y = centre[:, :, None, 1] - local[a0:a1, None, :, 1]
-            c, s = cos_h[a0:a1, None, :], sin_h[a0:a1, None, :]
-            dx = c * rel_x + s * rel_y
-            dy = c * rel_y - s * rel_x
-            orientation = (
-                np.mod(direction32[nearest][:, :, None] - heading32[a0:a1, None, :] + pi32, two_pi32) - pi32
+            rows = np.arange(a1 - a0)[:, None]
+            candidate_ok = columns[None, :] < count[a0:a1, None]
+            candidate = np.where(candidate_ok, first[a0:a1, None] + columns[None, :], 0)
+            offset_x = centres[candidate, 0] - reference[a0:a1, 0, None]
+            offset_y = centres[candidate, 1] - reference[a0:a1, 1, None]
+            squared = np.where(candidate_ok, offset_x * offset_x + offset_y * offset_y, np.inf)
+            nearest = nearest_segments(squared, kk)
+            ok = nearest < count[a0:a1, None]
+            chosen = np.where(ok, candidate[rows, nearest], 0)
+            segment[a0:a1] = np.where(ok, chosen, -1)
+            exists[a0:a1] = ok
+            flags = ok.view(np.uint8) | ((has_direction[chosen] & ok).view(np.uint8) << 1)
+            args = (
+                offset_x[rows, nearest].astype(np.float32),
+                offset_y[rows, nearest].astype(np.float32),
+                np.ascontiguousarray(directions[chosen], dtype=np.float64),
+                flags,
+                local_x[a0:a1],
+                local_y[a0:a1],
+                cos_h[a0:a1],
+                sin_h[a0:a1],
+                heading_wrapped[a0:a1],
+                valid_u8[a0:a1],
             )
-            values = {
-                "dx": dx,
-                "dy": dy,
-                "distance": np.sqrt(rel_x * rel_x + rel_y * rel_y),
-                "rel_orientation": _to_float32_wrapped(orientation),
-            }
-            invalid = ~step_valid[a0:a1, None, :]
-            for name in names:
-                np.copyto(values[name], nan32, where=invalid)
-                pieces[name].append(values[name])
-            np.copyto(values["rel_orientation"], nan32, where=~has_direction[nearest][:, :, None])
-            pieces["segment"].append(nearest)
-        out = {name: np.concatenate(parts) if len(parts) > 1 else parts[0] for name, parts in pieces.items()}
-    else:
-        out = {name: np.full((num_agents, kk, num_steps), np.nan, dtype=np.float32) for name in names}
-        out["segment"] = np.zeros((num_agents, kk), dtype=np.int64)
-    out["step_valid"] = step_valid
-    out["has_reference"] = has_reference
-    out["reference_step"] = reference_step.astype(np.int32)
-    return out
+            block = tuple(values[a0:a1] for values in out)
+            if kernels.fast is not None:
+                kernels.fast.features(a1 - a0, kk, num_steps, *args, *block)
+            else:
+                _element_features_numpy(*args, block)
+    return {
+        "dx": out[0],
+        "dy": out[1],
+        "distance": out[2],
+        "rel_orientation": out[3],
+        "segment": segment,
+        "exists": exists,
+        "step_valid": step_valid,
+        "has_reference": has_reference,
+        "reference_step": reference_step.astype(np.int32),
+    }
 
 
 def _select_tracks(is_target: np.ndarray, is_scored: np.ndarray, agents: str) -> np.ndarray:
@@ -368,8 +445,33 @@ def scene_relative_motion(
     else:
         segments = segment_map(map_segments, config.segments, scenario_ids=(scenario_id,))
     grid = _grid(table, num_steps, scenario_id)
-    return _scene_features(
-        grid.columns, table.column("track_id"), 0, grid.num_steps, segments, scenario_id, current_step, config
+    chosen = _chosen_tracks(grid.columns, grid.num_steps, scenario_id, current_step, config)
+    steps = slice(0, current_step + 1)
+    positions = np.stack([grid.columns["x"][chosen, steps], grid.columns["y"][chosen, steps]], axis=-1)
+    raw = relative_features(
+        positions.astype(np.float64),
+        grid.columns["heading"][chosen, steps].astype(np.float64),
+        grid.columns["valid"][chosen, steps].astype(bool),
+        segments.centre,
+        segments.direction,
+        segments.has_direction,
+        config.k,
+    )
+    segment = np.maximum(raw["segment"], 0)
+    return RelativeMotion(
+        scenario_id=scenario_id,
+        current_step=int(current_step),
+        track_index=chosen.astype(np.int32),
+        track_id=_take_track_ids(table.column("track_id"), chosen.astype(np.int64) * grid.num_steps),
+        has_reference=raw["has_reference"],
+        reference_step=raw["reference_step"],
+        segment_index=segments.segment_index[segment].astype(np.int32),
+        polyline_index=segments.polyline_index[segment].astype(np.int32),
+        step_valid=raw["step_valid"],
+        dx=raw["dx"],
+        dy=raw["dy"],
+        distance=raw["distance"],
+        rel_orientation=raw["rel_orientation"],
     )
 
 
@@ -389,17 +491,22 @@ def _grid(table: pa.Table, num_steps: int | None, scenario_id: str | None) -> Ag
         raise InputError(str(exc), table="agents", scenario_id=scenario_id) from exc
 
 
-def _scene_features(
+def _take_track_ids(track_ids: pa.ChunkedArray, rows: np.ndarray) -> np.ndarray:
+    """(A,) object (str) ``track_id`` of the given agents rows."""
+    taken = pc.take(track_ids, pa.array(rows)).combine_chunks()
+    if pa.types.is_dictionary(taken.type):
+        taken = taken.cast(pa.string())
+    return np.asarray(taken.to_numpy(zero_copy_only=False), dtype=object)
+
+
+def _chosen_tracks(
     columns: Mapping[str, np.ndarray],
-    track_ids: pa.ChunkedArray,
-    first_row: int,
     num_steps: int,
-    segments: MapSegments,
     scenario_id: str,
     current_step: int,
     config: RelativeMotionConfig,
-) -> RelativeMotion:
-    """Features of one scenario from its (N, num_steps) grid columns; its rows start at ``first_row``."""
+) -> np.ndarray:
+    """Track positions (rows of the (N, num_steps) grid) of the selected agents of one scenario."""
     if not 0 <= current_step < num_steps:
         raise InputError(
             f"current_step {current_step} is not in 0..{num_steps - 1}",
@@ -409,129 +516,137 @@ def _scene_features(
     num_tracks = columns["valid"].shape[0]
     if not np.array_equal(columns["track_index"][:, 0], np.arange(num_tracks)):
         raise InputError("track_index is not 0..N-1 in row order", table="agents", scenario_id=scenario_id)
-    chosen = _select_tracks(columns["is_target"].any(axis=1), columns["is_scored"].any(axis=1), config.agents)
-    rows = first_row + chosen.astype(np.int64) * num_steps
-    taken = pc.take(track_ids, pa.array(rows)).combine_chunks()
-    if pa.types.is_dictionary(taken.type):
-        taken = taken.cast(pa.string())
-    steps = slice(0, current_step + 1)
-    positions = np.stack([columns["x"][chosen, steps], columns["y"][chosen, steps]], axis=-1).astype(
-        np.float64
+    return _select_tracks(columns["is_target"].any(axis=1), columns["is_scored"].any(axis=1), config.agents)
+
+
+def _float_column(values: np.ndarray, validity: pa.Array | None) -> pa.Array:
+    """A float32 column over ``values`` (no copy); null where ``validity`` is False (or, without it, NaN)."""
+    if validity is None:
+        return pa.array(values, type=pa.float32(), mask=np.isnan(values))
+    # A boolean array's bits are exactly a validity bitmap.
+    return pa.Array.from_buffers(pa.float32(), values.size, [validity.buffers()[1], pa.py_buffer(values)])
+
+
+def _repeated_strings(values: Sequence[str], counts: np.ndarray) -> pa.Array:
+    """A string column holding ``values[i]`` ``counts[i]`` times in a row, in order.
+
+    Built from its buffers: the id columns of the table are long runs of few values, which this writes
+    with one bytes repeat per run instead of one gather per row.
+    """
+    encoded = [value.encode() for value in values]
+    counts = np.asarray(counts, dtype=np.int64)
+    row_length = np.repeat(np.array([len(e) for e in encoded], dtype=np.int64), counts)
+    offsets = np.zeros(row_length.size + 1, dtype=np.int64)
+    np.cumsum(row_length, out=offsets[1:])
+    data = b"".join(e * int(c) for e, c in zip(encoded, counts))
+    array = pa.Array.from_buffers(
+        pa.large_string(), row_length.size, [None, pa.py_buffer(offsets), pa.py_buffer(data)]
     )
-    raw = relative_features(
-        positions,
-        columns["heading"][chosen, steps].astype(np.float64),
-        columns["valid"][chosen, steps].astype(bool),
-        segments.centre,
-        segments.direction,
-        segments.has_direction,
-        config.k,
-    )
-    segment = raw["segment"]
-    return RelativeMotion(
-        scenario_id=scenario_id,
-        current_step=int(current_step),
-        track_index=chosen.astype(np.int32),
-        track_id=np.asarray(taken.to_numpy(zero_copy_only=False), dtype=object),
-        has_reference=raw["has_reference"],
-        reference_step=raw["reference_step"],
-        segment_index=segments.segment_index[segment].astype(np.int32),
-        polyline_index=segments.polyline_index[segment].astype(np.int32),
-        step_valid=raw["step_valid"],
-        dx=raw["dx"],
-        dy=raw["dy"],
-        distance=raw["distance"],
-        rel_orientation=raw["rel_orientation"],
-    )
+    return array.cast(pa.string()) if offsets[-1] < 2**31 else array
 
 
-def _row_block(result: RelativeMotion) -> dict[str, Any]:
-    """Flat row arrays of one scenario's result in table order (agents with a reference, by track_id)."""
-    keep = np.flatnonzero(result.has_reference)
-    # Table order is by track_id (schema.ORDER_KEYS); ties (never expected) by track_index.
-    keep = (
-        keep[np.lexsort((result.track_index[keep], result.track_id[keep].astype(str)))] if keep.size else keep
-    )
-    num_k, num_t = result.k, result.current_step + 1
-    num_agents = keep.size
-    per_agent = num_k * num_t
-    valid = np.broadcast_to(result.step_valid[keep][:, None, :], (num_agents, num_k, num_t))
-    return {
-        "scenario_id": result.scenario_id,
-        "track_ids": result.track_id[keep],
-        "agent_of_row": np.repeat(np.arange(num_agents, dtype=np.int32), per_agent),
-        "rank": np.tile(np.repeat(np.arange(num_k, dtype=np.int32), num_t), num_agents),
-        "segment_index": np.repeat(result.segment_index[keep].reshape(-1), num_t),
-        "polyline_index": np.repeat(result.polyline_index[keep].reshape(-1), num_t),
-        "step": np.tile(np.arange(num_t, dtype=np.int32), num_agents * num_k),
-        "valid": valid.reshape(-1),
-        "dx": result.dx[keep].reshape(-1),
-        "dy": result.dy[keep].reshape(-1),
-        "distance": result.distance[keep].reshape(-1),
-        "rel_orientation": result.rel_orientation[keep].reshape(-1),
-    }
+def _rows_table(
+    scenario_ids: Sequence[str],
+    agent_scenario: np.ndarray,
+    track_ids: np.ndarray,
+    segment_index: np.ndarray,
+    polyline_index: np.ndarray,
+    exists: np.ndarray,
+    step_valid: np.ndarray,
+    values: Sequence[np.ndarray],
+) -> pa.Table:
+    """The ``relative_motion`` rows of ``N`` agents already in table order.
 
-
-def _float_column(values: np.ndarray) -> pa.Array:
-    return pa.array(values, type=pa.float32(), mask=np.isnan(values))
-
-
-def _assemble_table(blocks: Sequence[Mapping[str, Any]]) -> pa.Table:
-    """One ``relative_motion`` table from row blocks (scenario order = block order)."""
-    if not blocks:
+    Args:
+        scenario_ids: the batch's scenario ids.
+        agent_scenario: (N,) int position of each agent's scenario in ``scenario_ids``.
+        track_ids: (N,) object (str).
+        segment_index, polyline_index: (N, K) int32.
+        exists: (N, K) bool the rank exists (a prefix of each row).
+        step_valid: (N, T) bool.
+        values: dx, dy, distance, rel_orientation, each (N, K, T) float32.
+    """
+    num_agents, num_k = exists.shape
+    num_t = step_valid.shape[1]
+    if exists.all():  # the usual case: every agent has K ranks, the rows are the arrays as they lie
+        pairs_agent = np.repeat(np.arange(num_agents, dtype=np.int32), num_k)
+        pairs_rank = np.tile(np.arange(num_k, dtype=np.int32), num_agents)
+        flat = [np.ascontiguousarray(v).reshape(-1) for v in values]
+        pair_segment, pair_polyline = segment_index.reshape(-1), polyline_index.reshape(-1)
+    else:
+        pairs_agent, pairs_rank = (a.astype(np.int32) for a in np.nonzero(exists))
+        flat = [v[exists].reshape(-1) for v in values]
+        pair_segment, pair_polyline = segment_index[exists], polyline_index[exists]
+    num_rows = pairs_agent.size * num_t
+    if num_rows == 0:
         return schema.empty_table(TABLE)
-    rows_per_block = np.array([b["agent_of_row"].size for b in blocks], dtype=np.int64)
-    if rows_per_block.sum() == 0:
-        return schema.empty_table(TABLE)
-    scenario_dictionary = pa.array([b["scenario_id"] for b in blocks], type=pa.string())
-    scenario_codes = np.repeat(np.arange(len(blocks), dtype=np.int32), rows_per_block)
-    track_ids = np.concatenate([np.asarray(b["track_ids"], dtype=object) for b in blocks])
-    agent_offsets = np.cumsum([0] + [len(b["track_ids"]) for b in blocks[:-1]]).astype(np.int32)
-    track_codes = np.concatenate([b["agent_of_row"] + off for b, off in zip(blocks, agent_offsets)])
-
-    def cat(name: str) -> np.ndarray:
-        return np.concatenate([b[name] for b in blocks])
-
-    # Dictionary arrays decoded by a cast: the string columns cost one gather, not a Python object per row.
+    valid = pa.array(step_valid[pairs_agent].reshape(-1), type=pa.bool_())
+    rows_per_agent = np.bincount(pairs_agent, minlength=num_agents) * num_t
+    scenario_runs = np.bincount(agent_scenario, weights=rows_per_agent, minlength=len(scenario_ids)).astype(
+        np.int64
+    )
+    scenario_column = _repeated_strings(list(scenario_ids), scenario_runs)
+    track_column = _repeated_strings([str(t) for t in track_ids], rows_per_agent)
     columns = {
-        "scenario_id": pa.DictionaryArray.from_arrays(pa.array(scenario_codes), scenario_dictionary).cast(
-            pa.string()
-        ),
-        "track_id": pa.DictionaryArray.from_arrays(
-            pa.array(track_codes), pa.array(list(track_ids), type=pa.string())
-        ).cast(pa.string()),
-        "rank": pa.array(cat("rank"), type=pa.int32()),
-        "segment_index": pa.array(cat("segment_index"), type=pa.int32()),
-        "polyline_index": pa.array(cat("polyline_index"), type=pa.int32()),
-        "step": pa.array(cat("step"), type=pa.int32()),
-        "valid": pa.array(cat("valid"), type=pa.bool_()),
-        "dx": _float_column(cat("dx")),
-        "dy": _float_column(cat("dy")),
-        "distance": _float_column(cat("distance")),
-        "rel_orientation": _float_column(cat("rel_orientation")),
+        "scenario_id": scenario_column,
+        "track_id": track_column,
+        "rank": pa.array(np.repeat(pairs_rank, num_t), type=pa.int32()),
+        "segment_index": pa.array(np.repeat(pair_segment.astype(np.int32), num_t), type=pa.int32()),
+        "polyline_index": pa.array(np.repeat(pair_polyline.astype(np.int32), num_t), type=pa.int32()),
+        "step": pa.array(np.tile(np.arange(num_t, dtype=np.int32), pairs_agent.size), type=pa.int32()),
+        "valid": valid,
+        "dx": _float_column(flat[0], valid),
+        "dy": _float_column(flat[1], valid),
+        "distance": _float_column(flat[2], valid),
+        "rel_orientation": _float_column(flat[3], None),
     }
     return pa.Table.from_pydict(columns, schema=schema.RELATIVE_MOTION_SCHEMA)
 
 
-def _drops(result: RelativeMotion) -> list[dict[str, Any]]:
+def _table_order(track_ids: np.ndarray, track_index: np.ndarray, agent_scenario: np.ndarray) -> np.ndarray:
+    """Positions of agents in table order: by scenario, then ``track_id``, ties (never expected) by index."""
+    return np.lexsort((track_index, track_ids.astype(str), agent_scenario))
+
+
+def _drop_records(
+    scenario_ids: Sequence[str],
+    agent_scenario: np.ndarray,
+    track_ids: np.ndarray,
+    has_reference: np.ndarray,
+    num_segments: np.ndarray,
+    current_steps: np.ndarray,
+) -> list[dict[str, Any]]:
     """One record per selected agent that gets no rows: never observed at or before the current step
     (no reference position), or in a scenario without map segments (nothing to relate it to)."""
-    reasons = np.where(
-        ~result.has_reference,
-        f"agent never observed at or before current_step {result.current_step}: no reference position",
-        "the scenario has no map segments: no rows",
-    )
-    dropped = ~result.has_reference if result.k else np.ones(result.num_agents, dtype=bool)
-    return [
-        {"scenario_id": result.scenario_id, "track_id": str(tid), "table": TABLE, "reason": str(reason)}
-        for tid, reason in zip(result.track_id[dropped], reasons[dropped])
-    ]
+    dropped = np.flatnonzero(~has_reference | (num_segments == 0))
+    records = []
+    for a in dropped:
+        scenario = int(agent_scenario[a])
+        if not has_reference[a]:
+            reason = (
+                f"agent never observed at or before current_step {int(current_steps[scenario])}: "
+                "no reference position"
+            )
+        else:
+            reason = "the scenario has no map segments: no rows"
+        records.append(
+            {
+                "scenario_id": scenario_ids[scenario],
+                "track_id": str(track_ids[a]),
+                "table": TABLE,
+                "reason": reason,
+            }
+        )
+    return records
 
 
 def relative_motion_tables(
     tables: Mapping[str, pa.Table], config: RelativeMotionConfig | None = None
 ) -> tuple[pa.Table, list[dict[str, Any]]]:
     """The ``relative_motion`` table of a batch of scenarios (a part, or a batch from ``Dataset.iter_batches``).
+
+    The features of all the batch's agents are computed together (one call per distinct number of
+    history steps), so the cost per scenario is a few array operations, not a Python loop over agents.
 
     Args:
         tables: ``scenarios``, ``agents`` and ``map`` tables covering the same scenarios in the same order.
@@ -544,8 +659,8 @@ def relative_motion_tables(
     config = config or RelativeMotionConfig()
     scenarios = tables["scenarios"]
     scenario_ids = scenarios.column("scenario_id").to_pylist()
-    current_steps = scenarios.column("current_step").to_numpy(zero_copy_only=False)
-    num_steps = scenarios.column("num_steps").to_numpy(zero_copy_only=False)
+    current_steps = scenarios.column("current_step").to_numpy(zero_copy_only=False).astype(np.int64)
+    num_steps = scenarios.column("num_steps").to_numpy(zero_copy_only=False).astype(np.int64)
     agents = tables["agents"]
     agent_ids, agent_codes = scenario_codes(agents.column("scenario_id"), table="agents")
     position = {sid: i for i, sid in enumerate(scenario_ids)}
@@ -563,9 +678,16 @@ def relative_motion_tables(
     uniform = num_steps.size > 0 and np.all(num_steps == num_steps[0])
     # One grid for the whole batch when every scenario has the same number of steps (the usual case).
     grid = _grid(agents, int(num_steps[0]), None) if uniform and agents.num_rows else None
-    blocks: list[dict[str, Any]] = []
-    drops: list[dict[str, Any]] = []
-    for index, scenario_id in enumerate(scenario_ids):  # per scenario; the work inside is vectorised
+
+    # Per scenario only the cheap part: check its grid and pick its agents. Then one feature call per
+    # number of history steps, over the agents of every scenario that has it.
+    # groups[T]: (first agent number, grid columns, chosen tracks) of each scenario with T history steps.
+    groups: dict[int, list[tuple[int, Mapping[str, np.ndarray], np.ndarray]]] = {}
+    picked_rows: list[np.ndarray] = []
+    picked_scenario: list[np.ndarray] = []
+    picked_index: list[np.ndarray] = []
+    num_picked = 0
+    for index, scenario_id in enumerate(scenario_ids):
         start, stop = int(row_offsets[index]), int(row_offsets[index + 1])
         if stop == start:
             continue
@@ -579,19 +701,78 @@ def relative_motion_tables(
             columns = {name: values[t0:t1] for name, values in grid.columns.items()}
         else:
             columns = _grid(agents.slice(start, stop - start), steps, scenario_id).columns
-        result = _scene_features(
-            columns,
-            agents.column("track_id"),
-            start,
-            steps,
-            segments.scenario(index),
-            scenario_id,
-            int(current_steps[index]),
-            config,
+        current = int(current_steps[index])
+        chosen = _chosen_tracks(columns, steps, scenario_id, current, config)
+        groups.setdefault(current + 1, []).append((num_picked, columns, chosen))
+        num_picked += chosen.size
+        picked_rows.append(start + chosen.astype(np.int64) * steps)
+        picked_scenario.append(np.full(chosen.size, index, dtype=np.int64))
+        picked_index.append(chosen.astype(np.int32))
+    if not picked_rows:
+        return schema.empty_table(TABLE), []
+    agent_scenario_all = np.concatenate(picked_scenario)
+    track_ids_all = _take_track_ids(agents.column("track_id"), np.concatenate(picked_rows))
+    track_index_all = np.concatenate(picked_index)
+    pieces: list[pa.Table] = []
+    has_reference_all = np.zeros(track_ids_all.size, dtype=bool)
+    num_segments_all = np.zeros(track_ids_all.size, dtype=np.int64)
+    offsets = segments.scenario_offsets
+    for num_history, members in groups.items():
+        steps_slice = slice(0, num_history)
+        # Agents are numbered in scenario order (the loop above) across all groups.
+        agent_numbers = np.concatenate([first + np.arange(chosen.size) for first, _, chosen in members])
+        x = np.concatenate([columns["x"][chosen, steps_slice] for (_, columns, chosen) in members])
+        y = np.concatenate([columns["y"][chosen, steps_slice] for (_, columns, chosen) in members])
+        heading = np.concatenate(
+            [columns["heading"][chosen, steps_slice] for (_, columns, chosen) in members]
         )
-        blocks.append(_row_block(result))
-        drops.extend(_drops(result))
-    return _assemble_table(blocks), drops
+        observed = np.concatenate([columns["valid"][chosen, steps_slice] for (_, columns, chosen) in members])
+        agent_scenario = agent_scenario_all[agent_numbers]
+        ranges = np.stack([offsets[agent_scenario], offsets[agent_scenario + 1]], axis=1)
+        raw = relative_features(
+            np.stack([x, y], axis=-1).astype(np.float64),
+            heading.astype(np.float64),
+            observed.astype(bool),
+            segments.centre,
+            segments.direction,
+            segments.has_direction,
+            config.k,
+            ranges,
+        )
+        has_reference_all[agent_numbers] = raw["has_reference"]
+        num_segments_all[agent_numbers] = ranges[:, 1] - ranges[:, 0]
+        keep = np.flatnonzero(raw["has_reference"] & (ranges[:, 1] > ranges[:, 0]))
+        keep = keep[
+            _table_order(
+                track_ids_all[agent_numbers[keep]], track_index_all[agent_numbers[keep]], agent_scenario[keep]
+            )
+        ]
+        segment = np.maximum(raw["segment"][keep], 0)
+        pieces.append(
+            _rows_table(
+                scenario_ids,
+                agent_scenario[keep],
+                track_ids_all[agent_numbers[keep]],
+                segments.segment_index[segment],
+                segments.polyline_index[segment],
+                raw["exists"][keep],
+                raw["step_valid"][keep],
+                [raw[name][keep] for name in ("dx", "dy", "distance", "rel_orientation")],
+            )
+        )
+    table = pieces[0] if len(pieces) == 1 else _in_scenario_order(pieces, scenario_ids)
+    drops = _drop_records(
+        scenario_ids, agent_scenario_all, track_ids_all, has_reference_all, num_segments_all, current_steps
+    )
+    return table, drops
+
+
+def _in_scenario_order(pieces: Sequence[pa.Table], scenario_ids: Sequence[str]) -> pa.Table:
+    """Tables of different history lengths merged into scenario order (each keeps its own row order)."""
+    table = pa.concat_tables(pieces)
+    rank = pc.index_in(table.column("scenario_id"), value_set=pa.array(list(scenario_ids), type=pa.string()))
+    order = np.argsort(rank.to_numpy(zero_copy_only=False), kind="stable")
+    return table.take(pa.array(order)).combine_chunks()
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -37,6 +37,7 @@ Decisions (documented here because both consumers depend on them):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +45,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata import kernels
 from rmpdata.errors import InputError
 from rmpdata.schema import POLYGON_TYPES, POLYLINE_TYPES
 
@@ -129,9 +131,7 @@ class MapSegments:
         segment_index: (S,) int32 index of the segment within its scenario (0..).
         scenario_code: (S,) int32 position of the segment's scenario in ``scenario_ids``.
         polyline_index: (S,) int32 the source polyline's ``polyline_index``.
-        polyline_id: (S,) object (str) the source polyline's id.
         type_code: (S,) int8 index of the polyline type in :data:`rmpdata.schema.POLYLINE_TYPES`.
-        subtype: (S,) object (str or None) the source polyline's subtype.
         first_point: (S,) int64 position of the segment's first point in ``points``; its points are
             ``points[first_point[s] : first_point[s] + num_points[s]]``.
         first_point_index: (S,) int32 ``point_index`` of the map row of that point (for an
@@ -145,6 +145,9 @@ class MapSegments:
         point_segment: (M,) int64 segment (position 0..S-1 in this structure) of every point.
         point_row: (M,) int64 map-table row of every point (for an interpolated point: the row it follows).
         point_is_original: (M,) bool True for points that are map rows, False for interpolated ones.
+
+    ``polyline_id`` ((S,) object, str) and ``subtype`` ((S,) object, str or None) of the source polylines
+    are read from the map table's columns on first use (the numeric consumers never decode them).
     """
 
     config: SegmentConfig
@@ -153,9 +156,7 @@ class MapSegments:
     segment_index: np.ndarray
     scenario_code: np.ndarray
     polyline_index: np.ndarray
-    polyline_id: np.ndarray
     type_code: np.ndarray
-    subtype: np.ndarray
     first_point: np.ndarray
     first_point_index: np.ndarray
     num_points: np.ndarray
@@ -168,6 +169,12 @@ class MapSegments:
     point_segment: np.ndarray = field(repr=False)
     point_row: np.ndarray = field(repr=False)
     point_is_original: np.ndarray = field(repr=False)
+    #: The map rows' polyline_id (and subtype when present) columns, rows as ``point_row`` counts them.
+    labels: pa.Table = field(
+        repr=False,
+        compare=False,
+        default_factory=lambda: pa.table({"polyline_id": pa.array([], pa.string())}),
+    )
 
     def __len__(self) -> int:
         return int(self.segment_index.shape[0])
@@ -176,6 +183,22 @@ class MapSegments:
     def points(self) -> np.ndarray:
         """(M, 2) float64 (x, y) of every point, metres, world frame."""
         return np.stack([self.point_x, self.point_y], axis=1)
+
+    @functools.cached_property
+    def polyline_id(self) -> np.ndarray:
+        """(S,) object (str) the source polyline's id."""
+        return self._label("polyline_id")
+
+    @functools.cached_property
+    def subtype(self) -> np.ndarray:
+        """(S,) object (str or None) the source polyline's subtype (None where the map has no subtype)."""
+        if "subtype" not in self.labels.column_names:
+            return np.full(len(self), None, dtype=object)
+        return self._label("subtype")
+
+    def _label(self, name: str) -> np.ndarray:
+        rows = self.point_row[self.first_point] if len(self) else np.zeros(0, dtype=np.int64)
+        return _take_strings(self.labels.column(name), rows).to_numpy(zero_copy_only=False).astype(object)
 
     @property
     def polyline_type(self) -> np.ndarray:
@@ -196,9 +219,7 @@ class MapSegments:
             segment_index=self.segment_index[start:stop],
             scenario_code=np.zeros(stop - start, dtype=np.int32),
             polyline_index=self.polyline_index[start:stop],
-            polyline_id=self.polyline_id[start:stop],
             type_code=self.type_code[start:stop],
-            subtype=self.subtype[start:stop],
             first_point=self.first_point[start:stop] - p0,
             first_point_index=self.first_point_index[start:stop],
             num_points=self.num_points[start:stop],
@@ -211,6 +232,7 @@ class MapSegments:
             point_segment=self.point_segment[p0:p1] - start,
             point_row=self.point_row[p0:p1] - row0,
             point_is_original=self.point_is_original[p0:p1],
+            labels=self.labels.slice(row0, int(self.point_row[p1 - 1]) + 1 - row0 if p1 > p0 else 0),
         )
 
     def padded_point_indices(self) -> tuple[np.ndarray, np.ndarray]:
@@ -247,20 +269,26 @@ def scenario_codes(
 ) -> tuple[tuple[str, ...], np.ndarray]:
     """Scenario ids in order of appearance and the (M,) int32 position of every row's scenario in them.
 
-    Works on plain or dictionary-encoded string columns (read with ``read_dictionary``: no string is
-    decoded per row). Rows must be grouped by scenario; otherwise ``InputError`` names the first row
-    that breaks the grouping.
+    Works on plain or dictionary-encoded string columns (read with ``read_dictionary``): either way it
+    only finds where consecutive rows differ (a run-end encoding) and hashes one id per run, never one
+    per row. Rows must be grouped by scenario; otherwise ``InputError`` names the first row that breaks
+    the grouping.
     """
     if isinstance(column, pa.ChunkedArray):
         column = column.unify_dictionaries() if pa.types.is_dictionary(column.type) else column
         column = column.combine_chunks()
-    encoded = column if pa.types.is_dictionary(column.type) else pc.dictionary_encode(column)
-    indices = encoded.indices.to_numpy(zero_copy_only=False)
-    if indices.size == 0:
+    if len(column) == 0:
         return (), np.zeros(0, dtype=np.int32)
-    change = indices[1:] != indices[:-1]
-    starts = np.concatenate([[0], np.flatnonzero(change) + 1])
-    heads = indices[starts]
+    if pa.types.is_dictionary(column.type):
+        indices = column.indices.to_numpy(zero_copy_only=False)
+        starts = np.concatenate([[0], np.flatnonzero(indices[1:] != indices[:-1]) + 1])
+        run_values = column.dictionary.take(pa.array(indices[starts]))
+    else:
+        runs = pc.run_end_encode(column, run_end_type=pa.int64())
+        starts = np.concatenate([[0], runs.run_ends.to_numpy()[:-1]])
+        run_values = runs.values
+    encoded = pc.dictionary_encode(run_values)
+    heads = encoded.indices.to_numpy(zero_copy_only=False)
     order = np.argsort(heads, kind="stable")
     repeated = order[1:][heads[order][1:] == heads[order][:-1]]  # runs of a scenario seen before
     if repeated.size:
@@ -269,11 +297,11 @@ def scenario_codes(
             "rows are not grouped by scenario",
             table=table,
             row=int(starts[bad]),
-            scenario_id=encoded.dictionary[int(heads[bad])].as_py(),
+            scenario_id=run_values[bad].as_py(),
         )
-    codes = np.zeros(indices.size, dtype=np.int32)
-    np.cumsum(change, out=codes[1:])
-    return tuple(encoded.dictionary.take(pa.array(heads)).to_pylist()), codes
+    lengths = np.diff(np.append(starts, len(column)))
+    codes = np.repeat(np.arange(starts.size, dtype=np.int32), lengths)
+    return tuple(run_values.to_pylist()), codes
 
 
 def _row_type_codes(column: pa.ChunkedArray, scenario_ids: tuple[str, ...], codes: np.ndarray) -> np.ndarray:
@@ -292,7 +320,12 @@ def _row_type_codes(column: pa.ChunkedArray, scenario_ids: tuple[str, ...], code
                     codes[row : row + 1],
                 )
         return known.fill_null(0).to_numpy(zero_copy_only=False).astype(np.int8)[indices]
-    return _type_codes(column.combine_chunks(), scenario_ids, codes)
+    # Types are constant along a polyline: look up one value per run of equal rows, not per row.
+    runs = pc.run_end_encode(column.combine_chunks(), run_end_type=pa.int64())
+    run_ends = runs.run_ends.to_numpy()
+    starts = np.concatenate([[0], run_ends[:-1]])
+    run_codes = _type_codes(runs.values, scenario_ids, codes[starts])
+    return np.repeat(run_codes, np.diff(np.concatenate([[0], run_ends])))
 
 
 def _take_strings(column: pa.ChunkedArray, rows: np.ndarray) -> pa.Array:
@@ -323,9 +356,7 @@ def _empty_segments(config: SegmentConfig, scenario_ids: tuple[str, ...]) -> Map
         segment_index=empty_int,
         scenario_code=empty_int,
         polyline_index=empty_int,
-        polyline_id=np.zeros(0, dtype=object),
         type_code=np.zeros(0, dtype=np.int8),
-        subtype=np.zeros(0, dtype=object),
         first_point=np.zeros(0, dtype=np.int64),
         first_point_index=empty_int,
         num_points=empty_int,
@@ -378,6 +409,194 @@ def _densify(
     return lerp(x), lerp(y), lerp(z), row
 
 
+@dataclass(frozen=True)
+class _PointSums:
+    """The points after densification and the per-segment sums, as both segmentation paths produce them.
+
+    ``M'`` points, ``S`` segments; every sum is accumulated point by point from 0.0 (the order of
+    ``numpy.bincount``), so the compiled and the numpy path agree bit for bit.
+    """
+
+    polyline: np.ndarray  # (M,) int polyline_index of every map row
+    point: np.ndarray  # (M,) int point_index of every map row
+    x: np.ndarray  # (M',) float64
+    y: np.ndarray  # (M',) float64
+    row_of: np.ndarray  # (M',) int64 map row each point is or follows
+    is_original: np.ndarray  # (M',) bool
+    point_segment: np.ndarray  # (M',) int64
+    first_point: np.ndarray  # (S,) int64
+    sum_x: np.ndarray  # (S,) float64 sums of the points' x, y
+    sum_y: np.ndarray
+    sum_z: np.ndarray  # (S,) float64 sum of the finite z, and their count
+    count_z: np.ndarray
+    unit_x: np.ndarray  # (S,) float64 sums of the unit vectors of the segment's edges
+    unit_y: np.ndarray
+    num_edges: np.ndarray  # (S,) int64 edges longer than MIN_EDGE_LENGTH_M
+
+
+def _point_sums_numpy(
+    table: pa.Table,
+    codes: np.ndarray,
+    own_ids: tuple[str, ...],
+    densify_rows: np.ndarray | None,
+    config: SegmentConfig,
+) -> _PointSums:
+    """Validate the rows, densify, cut and sum with numpy (the reference path; raises on bad rows)."""
+    num_rows = table.num_rows
+    x = _column_numpy(table, "x", np.float64)
+    y = _column_numpy(table, "y", np.float64)
+    bad = ~(np.isfinite(x) & np.isfinite(y))
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise InputError("non-finite map coordinate", table="map", row=row, scenario_id=own_ids[codes[row]])
+    polyline = _column_numpy(table, "polyline_index", np.int64)
+    point = _column_numpy(table, "point_index", np.int64)
+
+    same_scenario = codes[1:] == codes[:-1]
+    same_polyline = same_scenario & (polyline[1:] == polyline[:-1])
+    out_of_order = (same_scenario & (polyline[1:] < polyline[:-1])) | (
+        same_polyline & (point[1:] <= point[:-1])
+    )
+    if out_of_order.any():
+        row = int(np.flatnonzero(out_of_order)[0]) + 1
+        raise InputError(
+            "map rows are not ordered by polyline_index, then increasing point_index",
+            table="map",
+            row=row,
+            scenario_id=own_ids[codes[row]],
+        )
+
+    z = np.asarray(table.column("z").to_numpy(), dtype=np.float64) if "z" in table.column_names else None
+    if config.densify_m is not None:
+        densified = same_polyline if densify_rows is None else same_polyline & densify_rows[:-1]
+        x, y, z_dense, row_of = _densify(
+            x, y, np.full(num_rows, np.nan) if z is None else z, densified, config.densify_m
+        )
+        z = None if z is None else z_dense
+        num_points_total = x.shape[0]
+        same_polyline = (codes[row_of[1:]] == codes[row_of[:-1]]) & (
+            polyline[row_of[1:]] == polyline[row_of[:-1]]
+        )
+        is_original = np.ones(num_points_total, dtype=bool)
+        is_original[1:] = row_of[1:] != row_of[:-1]
+    else:
+        num_points_total = num_rows
+        row_of = np.arange(num_rows, dtype=np.int64)
+        is_original = np.ones(num_rows, dtype=bool)
+
+    # A "run" is a maximal stretch of a polyline without a gap over max_gap_m.
+    step_x, step_y = np.diff(x), np.diff(y)
+    step_length = np.sqrt(step_x * step_x + step_y * step_y)
+    run_start = np.ones(num_points_total, dtype=bool)
+    run_start[1:] = ~same_polyline | (step_length > config.max_gap_m)
+    run_first = np.flatnonzero(run_start)
+    run_length = np.diff(np.append(run_first, num_points_total))
+    # Cut each run into chunks, working on the (few) chunk starts, not on every point: chunk j of a
+    # run of n points in c chunks starts at ceil(j n / c) (balanced) or j P (greedy).
+    chunks = -(-run_length // config.max_points)  # ceil(n / P) >= 1
+    run_of_chunk = np.repeat(np.arange(run_first.size), chunks)
+    j = np.arange(run_of_chunk.size) - np.repeat(np.cumsum(chunks) - chunks, chunks)
+    if config.balance_chunks:
+        n, c = run_length[run_of_chunk], chunks[run_of_chunk]
+        first_point = run_first[run_of_chunk] + (j * n + c - 1) // c
+    else:
+        first_point = run_first[run_of_chunk] + j * config.max_points
+    num_segments = first_point.size
+    segment_start = np.zeros(num_points_total, dtype=np.int64)
+    segment_start[first_point[1:]] = 1
+    point_segment = np.cumsum(segment_start)
+
+    def per_segment(weights: np.ndarray) -> np.ndarray:
+        return np.bincount(point_segment, weights=weights, minlength=num_segments)
+
+    if z is not None:  # nulls are NaN: the mean of the points that have a z
+        has_z = np.isfinite(z)
+        sum_z, count_z = per_segment(np.where(has_z, z, 0.0)), per_segment(has_z)
+    else:
+        sum_z = count_z = np.zeros(num_segments)
+    # Unit edge vectors; edge i joins points i and i + 1 and belongs to a segment when both its ends do
+    # (the edge joining two segments weighs 0).
+    inner_edge = np.zeros(num_points_total, dtype=bool)
+    inner_edge[:-1] = (point_segment[1:] == point_segment[:-1]) & (step_length > MIN_EDGE_LENGTH_M)
+    unit_x = np.zeros(num_points_total)
+    unit_y = np.zeros(num_points_total)
+    np.divide(step_x, step_length, out=unit_x[:-1], where=inner_edge[:-1])
+    np.divide(step_y, step_length, out=unit_y[:-1], where=inner_edge[:-1])
+    return _PointSums(
+        polyline=polyline,
+        point=point,
+        x=x,
+        y=y,
+        row_of=row_of,
+        is_original=is_original,
+        point_segment=point_segment,
+        first_point=first_point.astype(np.int64),
+        sum_x=per_segment(x),
+        sum_y=per_segment(y),
+        sum_z=sum_z,
+        count_z=count_z,
+        unit_x=per_segment(unit_x),
+        unit_y=per_segment(unit_y),
+        num_edges=np.bincount(point_segment, weights=inner_edge, minlength=num_segments).astype(np.int64),
+    )
+
+
+def _point_sums_c(
+    table: pa.Table, codes: np.ndarray, densify_rows: np.ndarray | None, config: SegmentConfig
+) -> _PointSums | None:
+    """The same as :func:`_point_sums_numpy` in one compiled pass; ``None`` when the rows need the numpy
+    path (a column of another type, nulls, or a bad row, which the numpy path then names)."""
+    columns = {}
+    for name, dtype in (
+        ("x", pa.float64()),
+        ("y", pa.float64()),
+        ("polyline_index", pa.int32()),
+        ("point_index", pa.int32()),
+    ):
+        column = table.column(name)
+        if column.type != dtype or column.null_count:
+            return None
+        columns[name] = np.ascontiguousarray(column.to_numpy())
+    z = None
+    if "z" in table.column_names:
+        z = np.ascontiguousarray(table.column("z").to_numpy(zero_copy_only=False), dtype=np.float64)
+    out = kernels.fast.segment(
+        columns["x"],
+        columns["y"],
+        z,
+        np.ascontiguousarray(codes, dtype=np.int32),
+        columns["polyline_index"],
+        columns["point_index"],
+        None if densify_rows is None else np.ascontiguousarray(densify_rows, dtype=np.uint8),
+        -1.0 if config.densify_m is None else float(config.densify_m),
+        int(config.max_points),
+        float(config.max_gap_m),
+        bool(config.balance_chunks),
+        MIN_EDGE_LENGTH_M,
+    )
+    if isinstance(out, int):
+        return None
+    x, y, _z, row_of, point_segment, original, first, sx, sy, sz, cz, ux, uy, edges = out
+    f64, i64 = np.float64, np.int64
+    return _PointSums(
+        polyline=columns["polyline_index"],
+        point=columns["point_index"],
+        x=np.frombuffer(x, dtype=f64),
+        y=np.frombuffer(y, dtype=f64),
+        row_of=np.frombuffer(row_of, dtype=i64),
+        is_original=np.frombuffer(original, dtype=np.bool_),
+        point_segment=np.frombuffer(point_segment, dtype=i64),
+        first_point=np.frombuffer(first, dtype=i64),
+        sum_x=np.frombuffer(sx, dtype=f64),
+        sum_y=np.frombuffer(sy, dtype=f64),
+        sum_z=np.frombuffer(sz, dtype=f64),
+        count_z=np.frombuffer(cz, dtype=f64),
+        unit_x=np.frombuffer(ux, dtype=f64),
+        unit_y=np.frombuffer(uy, dtype=f64),
+        num_edges=np.frombuffer(edges, dtype=i64),
+    )
+
+
 def segment_map(
     map_table: pa.Table | pl.DataFrame,
     config: SegmentConfig | None = None,
@@ -427,110 +646,38 @@ def segment_map(
                 scenario_id=wanted[codes[row]],
             )
         own_ids = wanted
-    num_rows = table.num_rows
-    if num_rows == 0:
+    if table.num_rows == 0:
         return _empty_segments(config, own_ids)
 
-    x = _column_numpy(table, "x", np.float64)
-    y = _column_numpy(table, "y", np.float64)
-    bad = ~(np.isfinite(x) & np.isfinite(y))
-    if bad.any():
-        row = int(np.flatnonzero(bad)[0])
-        raise InputError("non-finite map coordinate", table="map", row=row, scenario_id=own_ids[codes[row]])
-    polyline = _column_numpy(table, "polyline_index", np.int64)
-    point = _column_numpy(table, "point_index", np.int64)
-
-    same_scenario = codes[1:] == codes[:-1]
-    same_polyline = same_scenario & (polyline[1:] == polyline[:-1])
-    out_of_order = (same_scenario & (polyline[1:] < polyline[:-1])) | (
-        same_polyline & (point[1:] <= point[:-1])
-    )
-    if out_of_order.any():
-        row = int(np.flatnonzero(out_of_order)[0]) + 1
-        raise InputError(
-            "map rows are not ordered by polyline_index, then increasing point_index",
-            table="map",
-            row=row,
-            scenario_id=own_ids[codes[row]],
-        )
-
-    z = np.asarray(table.column("z").to_numpy(), dtype=np.float64) if "z" in table.column_names else None
-    if config.densify_m is not None:
-        densified = same_polyline
-        if config.densify_types is not None:
-            wanted = np.isin(np.asarray(POLYLINE_TYPES), config.densify_types)
-            densified = (
-                same_polyline & wanted[_row_type_codes(table.column("polyline_type"), own_ids, codes)[:-1]]
-            )
-        x, y, z_dense, row_of = _densify(
-            x, y, np.full(num_rows, np.nan) if z is None else z, densified, config.densify_m
-        )
-        z = None if z is None else z_dense
-        num_points_total = x.shape[0]
-        same_polyline = (codes[row_of[1:]] == codes[row_of[:-1]]) & (
-            polyline[row_of[1:]] == polyline[row_of[:-1]]
-        )
-        is_original = np.ones(num_points_total, dtype=bool)
-        is_original[1:] = row_of[1:] != row_of[:-1]
-    else:
-        num_points_total = num_rows
-        row_of = np.arange(num_rows, dtype=np.int64)
-        is_original = np.ones(num_rows, dtype=bool)
-
-    # A "run" is a maximal stretch of a polyline without a gap over max_gap_m.
-    step_x, step_y = np.diff(x), np.diff(y)
-    step_length = np.sqrt(step_x * step_x + step_y * step_y)
-    run_start = np.ones(num_points_total, dtype=bool)
-    run_start[1:] = ~same_polyline | (step_length > config.max_gap_m)
-    run_first = np.flatnonzero(run_start)
-    run_length = np.diff(np.append(run_first, num_points_total))
-    # Cut each run into chunks, working on the (few) chunk starts, not on every point: chunk j of a
-    # run of n points in c chunks starts at ceil(j n / c) (balanced) or j P (greedy).
-    chunks = -(-run_length // config.max_points)  # ceil(n / P) >= 1
-    run_of_chunk = np.repeat(np.arange(run_first.size), chunks)
-    j = np.arange(run_of_chunk.size) - np.repeat(np.cumsum(chunks) - chunks, chunks)
-    if config.balance_chunks:
-        n, c = run_length[run_of_chunk], chunks[run_of_chunk]
-        first_point = run_first[run_of_chunk] + (j * n + c - 1) // c
-    else:
-        first_point = run_first[run_of_chunk] + j * config.max_points
+    densify_rows = None
+    if config.densify_m is not None and config.densify_types is not None:
+        wanted_types = np.isin(np.asarray(POLYLINE_TYPES), config.densify_types)
+        densify_rows = wanted_types[_row_type_codes(table.column("polyline_type"), own_ids, codes)]
+    sums = _point_sums_c(table, codes, densify_rows, config) if kernels.fast is not None else None
+    if sums is None:  # the numpy path (also names the problem when the compiled one found bad rows)
+        sums = _point_sums_numpy(table, codes, own_ids, densify_rows, config)
+    polyline = sums.polyline
+    point = sums.point
+    first_point = sums.first_point
     num_segments = first_point.size
-    num_points = np.diff(np.append(first_point, num_points_total))
-    segment_start = np.zeros(num_points_total, dtype=np.int64)
-    segment_start[first_point[1:]] = 1
-    point_segment = np.cumsum(segment_start)
-    first_row = row_of[first_point]
-
-    centre = (
-        np.stack([np.add.reduceat(x, first_point), np.add.reduceat(y, first_point)], axis=1)
-        / num_points[:, None]
-    )
-    if z is not None:  # nulls are NaN: the mean of the points that have a z
-        has_z = np.isfinite(z)
-        z_sum = np.bincount(point_segment, weights=np.where(has_z, z, 0.0), minlength=num_segments)
-        z_count = np.bincount(point_segment, weights=has_z, minlength=num_segments)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            centre_z = np.where(z_count > 0, z_sum / np.maximum(z_count, 1), np.nan)
-    else:
-        centre_z = np.full(num_segments, np.nan)
-
-    # Mean of unit edge vectors; an edge belongs to a segment when both its ends do. Edge i joins
-    # points i and i + 1, so segment s owns edges first_point[s] .. first_point[s] + num_points[s] - 2:
-    # a reduceat over first_point sums them once the joining edges weigh 0 (padded to M entries).
-    inner_edge = np.zeros(num_points_total, dtype=bool)
-    inner_edge[:-1] = (point_segment[1:] == point_segment[:-1]) & (step_length > MIN_EDGE_LENGTH_M)
-    unit_x = np.zeros(num_points_total)
-    unit_y = np.zeros(num_points_total)
-    np.divide(step_x, step_length, out=unit_x[:-1], where=inner_edge[:-1])
-    np.divide(step_y, step_length, out=unit_y[:-1], where=inner_edge[:-1])
-    sum_x = np.add.reduceat(unit_x, first_point)
-    sum_y = np.add.reduceat(unit_y, first_point)
-    num_edges = np.add.reduceat(inner_edge, first_point, dtype=np.int64)
-    resultant = np.hypot(sum_x, sum_y)
+    num_points = np.diff(np.append(first_point, sums.x.shape[0]))
+    first_row = sums.row_of[first_point]
+    centre = np.stack([sums.sum_x, sums.sum_y], axis=1) / num_points[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        centre_z = np.where(sums.count_z > 0, sums.sum_z / np.maximum(sums.count_z, 1), np.nan)
+    resultant = np.hypot(sums.unit_x, sums.unit_y)
+    num_edges = sums.num_edges
     # Edges that cancel out (a segment doubling back on itself) have no meaningful mean direction.
     has_direction = (num_edges > 0) & (resultant > 1e-6 * np.maximum(num_edges, 1))
-    direction = np.where(has_direction, np.arctan2(sum_y, sum_x), 0.0)
+    direction = np.where(has_direction, np.arctan2(sums.unit_y, sums.unit_x), 0.0)
     direction = np.where(direction >= np.pi, direction - 2 * np.pi, direction)  # atan2 gives (-pi, pi]
+    x, y, row_of, is_original, point_segment = (
+        sums.x,
+        sums.y,
+        sums.row_of,
+        sums.is_original,
+        sums.point_segment,
+    )
 
     segment_scenario = codes[first_row]
     scenario_offsets = np.searchsorted(segment_scenario, np.arange(len(own_ids) + 1), side="left").astype(
@@ -541,15 +688,7 @@ def segment_map(
     type_code = _type_codes(
         _take_strings(table.column("polyline_type"), first_row), own_ids, segment_scenario
     )
-    if "subtype" in table.column_names:
-        subtype = (
-            _take_strings(table.column("subtype"), first_row).to_numpy(zero_copy_only=False).astype(object)
-        )
-    else:
-        subtype = np.full(num_segments, None, dtype=object)
-    polyline_id = (
-        _take_strings(table.column("polyline_id"), first_row).to_numpy(zero_copy_only=False).astype(object)
-    )
+    labels = table.select([c for c in ("polyline_id", "subtype") if c in table.column_names])
 
     return MapSegments(
         config=config,
@@ -558,9 +697,7 @@ def segment_map(
         segment_index=segment_index,
         scenario_code=segment_scenario.astype(np.int32),
         polyline_index=polyline[first_row].astype(np.int32),
-        polyline_id=polyline_id,
         type_code=type_code,
-        subtype=subtype,
         first_point=first_point.astype(np.int64),
         first_point_index=point[first_row].astype(np.int32),
         num_points=num_points.astype(np.int32),
@@ -573,4 +710,5 @@ def segment_map(
         point_segment=point_segment.astype(np.int64),
         point_row=row_of,
         point_is_original=is_original,
+        labels=labels,
     )

@@ -1,0 +1,47 @@
+"""The optional compiled kernels of map segmentation and relative motion (``rmpdata._kernels``).
+
+``rmpdata/_kernels.c`` is built by the package's install when a C compiler is present (see setup.py). It
+computes exactly what the numpy paths of :mod:`rmpdata.segments` and :mod:`rmpdata.relative` compute, bit
+for bit (tests/test_kernels.py checks both on the same inputs), only in one pass instead of many.
+
+:data:`IMPLEMENTATION` is the path in use: ``rmpdata-c`` when the extension imports and matches this
+module's layout, unless the environment variable ``RMPDATA_KERNELS=numpy`` asks for numpy; otherwise
+``rmpdata-numpy``. :data:`fast` is the extension module, or None.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from types import ModuleType
+
+log = logging.getLogger(__name__)
+
+#: The layout this module expects of the compiled extension (``LAYOUT_VERSION`` in _kernels.c).
+LAYOUT_VERSION = 1
+C, NUMPY = "rmpdata-c", "rmpdata-numpy"
+
+
+def _load() -> ModuleType | None:
+    try:
+        from rmpdata import _kernels
+    except ImportError:  # not built here: the numpy paths give the same results
+        return None
+    if getattr(_kernels, "LAYOUT_VERSION", None) != LAYOUT_VERSION:
+        log.debug(
+            "rmpdata._kernels: stale build (layout %s), rebuild with pip install", _kernels.LAYOUT_VERSION
+        )
+        return None
+    return _kernels
+
+
+#: The compiled extension, or None when it is not built (or stale).
+built: ModuleType | None = _load()
+#: The implementation in use ("rmpdata-c" or "rmpdata-numpy"); fixed per installation and environment.
+IMPLEMENTATION: str = (
+    C
+    if built is not None and os.environ.get("RMPDATA_KERNELS", "").strip().lower() not in ("numpy", NUMPY)
+    else NUMPY
+)
+#: The extension module when it is in use, else None.
+fast: ModuleType | None = built if IMPLEMENTATION == C else None
