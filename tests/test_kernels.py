@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -30,9 +28,6 @@ if kernels.built is None:
     pytest.skip(
         "rmpdata._kernels is not built (pip install the package with a C compiler)", allow_module_level=True
     )
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from bench_relative import force_targets  # noqa: E402
 
 CONFIGS = {
     "default": segments.SegmentConfig(),
@@ -166,7 +161,7 @@ def test_bad_rows_fall_back_to_the_numpy_error(use, column, row, value, message)
 
 
 def test_features_are_identical_with_masked_steps_and_small_maps(use):
-    tables = force_targets(generate_scenes(4, seed=5, config=SceneConfig.womd()), 6)
+    tables = generate_scenes(4, seed=5, config=SceneConfig.womd())  # about 5 targets per scene
     agents = tables["agents"]
     # Mask a third of the history steps (a split as a perception stack would deliver it).
     rng = np.random.default_rng(0)
