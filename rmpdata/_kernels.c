@@ -2,20 +2,22 @@
  * Compiled fast paths of map segmentation (rmpdata.segments) and relative motion (rmpdata.relative).
  * Optional: without a C compiler the numpy paths, which give identical results bit for bit, are used.
  *
- * 1. segment(x, y, z, codes, polyline, point, densify, spacing, max_points, max_gap, balanced, min_edge)
+ * 1. segment(x, y, z, codes, polyline, point, densify, spacing, max_points, max_gap, balanced, min_edge,
+ *            with_points)
  *
- * takes the map columns as buffers (x, y, z float64; codes = scenario position, polyline_index and
- * point_index int32; densify uint8 per row = "this row's polyline type is densified"; z and densify may
- * be None) and does, in one call, what the numpy path of segments.py does in many passes: check the row
- * order and finiteness, interpolate points on long edges, cut runs into chunks, and accumulate the
- * per-segment sums. It returns
+ *    takes the map columns as buffers (x, y, z float64; codes = scenario position, polyline_index and
+ *    point_index int32; densify uint8 per row = "this row's polyline type is densified"; z and densify
+ *    may be None) and does in one pass what the numpy path of segments.py does in many: check the row
+ *    order and finiteness, interpolate points on long edges (spacing <= 0: none), cut runs into chunks
+ *    and accumulate the per-segment sums. It works polyline by polyline in a small scratch buffer, so
+ *    without `with_points` it writes nothing per point. It returns
  *
- *   - an int, the first offending row, when a row is out of order or non-finite (the caller then runs the
- *     numpy path, which names the precise problem), or
- *   - a tuple of bytearrays (wrapped by numpy.frombuffer on the Python side):
- *     per point (M'): x, y, z (float64), row (int64), segment (int64), original (uint8);
- *     per segment (S): first_point (int64), sum_x, sum_y, sum_z, count_z, unit_x, unit_y (float64),
- *     num_edges (int64).
+ *    - an int, the first offending row, when a row is out of order or non-finite (the caller then runs
+ *      the numpy path, which names the precise problem), or
+ *    - (num_points, points, segments): num_points = M' after densification; points = None or a tuple of
+ *      bytearrays x, y (float64), row (int64), segment (int64), original (uint8), each M' long;
+ *      segments = a tuple of bytearrays first_point, first_row (int64), sum_x, sum_y, sum_z, count_z,
+ *      unit_x, unit_y (float64), num_edges (int64), each S long.
  *
  * 2. features(A, K, T, centre_x, centre_y, direction, flags, local_x, local_y, cos_h, sin_h, heading,
  *             step_valid, dx, dy, distance, rel_orientation)
@@ -28,11 +30,19 @@
  *    step_valid uint8. Outputs: four writable (A, K, T) float32 buffers, NaN where the step is not
  *    valid or the rank does not exist (and rel_orientation also where there is no direction).
  *
- * Bit-for-bit equal to the numpy paths: every value is made by the same IEEE operations in the same order
- * (interpolation x0 + (k / n) * (x1 - x0); edge length sqrt(dx*dx + dy*dy); sums accumulated point by
- * point from 0.0, like numpy.bincount; float32 products and sums as numpy's elementwise float32 ufuncs). Build flags disable FMA contraction (see setup.py), which would
- * otherwise change the rounding of a*b + c. Transcendental functions (atan2, hypot of the sums) stay on
- * the Python side so both paths share them.
+ * 3. string_runs(offsets, data, large) -> bytearray of int64 run starts: the rows where a string column
+ *    (Arrow offsets int32, or int64 when `large`, and its data buffer) differs from the row before, and
+ *    row 0. Long runs of few values (scenario ids, polyline types) are found without hashing a row.
+ *
+ * 4. squared_distances(A, S, W, centres, reference, first, count, out): out (A, W) float64 writable;
+ *    out[a, j] = (cx - rx)^2 + (cy - ry)^2 for the candidate segment first[a] + j (j < count[a]) of
+ *    centres (S, 2) float64 and the agent's reference (A, 2) float64, infinity for j >= count[a].
+ *
+ * Bit-for-bit equal to the numpy paths: every value is made by the same IEEE operations in the same
+ * order (interpolation x0 + (k / n) * (x1 - x0); edge length sqrt(dx*dx + dy*dy); sums accumulated point
+ * by point from 0.0, like numpy.bincount; float32 products and sums as numpy's float32 ufuncs). setup.py
+ * disables FMA contraction, which would change the rounding of a*b + c. Transcendental functions (atan2,
+ * hypot of the sums, heading sines) stay on the Python side so both paths share them.
  */
 #define PY_SSIZE_T_CLEAN
 #define _USE_MATH_DEFINES /* M_PI on MSVC */
@@ -41,12 +51,8 @@
 #include <stdint.h>
 #include <string.h>
 
-/* Bumped whenever the inputs or outputs of `segment` or `features` change: the Python side refuses a stale build. */
-#define LAYOUT_VERSION 1
-
-enum { P_X, P_Y, P_Z, P_ROW, P_SEGMENT, P_ORIGINAL, NPOINT };
-enum { S_FIRST, S_SUM_X, S_SUM_Y, S_SUM_Z, S_COUNT_Z, S_UNIT_X, S_UNIT_Y, S_EDGES, NSEGMENT };
-static const size_t POINT_SIZE[NPOINT] = {8, 8, 8, 8, 8, 1};
+/* Bumped whenever an input or output of a function changes: the Python side refuses a stale build. */
+#define LAYOUT_VERSION 2
 
 typedef struct {
     Py_buffer view;
@@ -74,8 +80,8 @@ static void release_input(Input *in)
 
 /* Pieces edge i (row i -> i + 1) is cut into: 1 unless it lies in one polyline, is densified and longer
  * than the spacing (then ceil(length / spacing), as numpy.ceil(numpy.hypot(dx, dy) / spacing)). */
-static int64_t edge_pieces(const double *x, const double *y, const uint8_t *same, const uint8_t *densify,
-                           Py_ssize_t i, double spacing)
+static inline int64_t edge_pieces(const double *x, const double *y, const uint8_t *same, const uint8_t *densify,
+                                  Py_ssize_t i, double spacing)
 {
     if (spacing <= 0.0 || !same[i] || (densify != NULL && !densify[i])) return 1;
     double dx = x[i + 1] - x[i], dy = y[i + 1] - y[i];
@@ -83,14 +89,37 @@ static int64_t edge_pieces(const double *x, const double *y, const uint8_t *same
     return (int64_t)ceil(hypot(dx, dy) / spacing);
 }
 
+/* A growable array of 8-byte values (raw memory: usable without the GIL). */
+typedef struct {
+    char *data;
+    Py_ssize_t size, capacity;
+} Grow;
+
+static int grow_to(Grow *g, Py_ssize_t size)
+{
+    if (size <= g->capacity) return 0;
+    Py_ssize_t capacity = g->capacity ? g->capacity : 1024;
+    while (capacity < size) capacity *= 2;
+    char *data = PyMem_RawRealloc(g->data, (size_t)capacity * 8);
+    if (data == NULL) return -1;
+    g->data = data, g->capacity = capacity;
+    return 0;
+}
+
+enum { P_X, P_Y, P_ROW, P_SEGMENT, P_ORIGINAL, NPOINT };
+static const Py_ssize_t POINT_SIZE[NPOINT] = {8, 8, 8, 8, 1};
+enum { S_FIRST, S_ROW, S_SUM_X, S_SUM_Y, S_SUM_Z, S_COUNT_Z, S_UNIT_X, S_UNIT_Y, S_EDGES, NSEGMENT };
+/* Scratch of the polyline in work: its points after densification and its edge lengths. */
+enum { W_X, W_Y, W_Z, W_ROW, W_LENGTH, NWORK };
+
 static PyObject *segment(PyObject *self, PyObject *args)
 {
     PyObject *ox, *oy, *oz, *ocodes, *opoly, *opoint, *odensify;
     double spacing, max_gap, min_edge;
     Py_ssize_t max_points;
-    int balanced;
-    if (!PyArg_ParseTuple(args, "OOOOOOOdndpd:segment", &ox, &oy, &oz, &ocodes, &opoly, &opoint, &odensify,
-                          &spacing, &max_points, &max_gap, &balanced, &min_edge))
+    int balanced, with_points;
+    if (!PyArg_ParseTuple(args, "OOOOOOOdndpdp:segment", &ox, &oy, &oz, &ocodes, &opoly, &opoint, &odensify,
+                          &spacing, &max_points, &max_gap, &balanced, &min_edge, &with_points))
         return NULL;
     if (max_points < 1) {
         PyErr_SetString(PyExc_ValueError, "max_points must be >= 1");
@@ -101,7 +130,10 @@ static PyObject *segment(PyObject *self, PyObject *args)
     for (int k = 0; k < 7; k++) inputs[k]->held = 0;
     PyObject *result = NULL, *points[NPOINT] = {0}, *segments[NSEGMENT] = {0};
     uint8_t *same = NULL;
-    double *length = NULL;
+    int32_t *pieces = NULL;
+    Grow work[NWORK], seg[NSEGMENT];
+    memset(work, 0, sizeof work);
+    memset(seg, 0, sizeof seg);
 
     if (PyObject_GetBuffer(ox, &ix.view, PyBUF_C_CONTIGUOUS) < 0) goto done;
     ix.held = 1;
@@ -125,7 +157,6 @@ static PyObject *segment(PyObject *self, PyObject *args)
         goto done;
     }
     Py_ssize_t bad = -1, total = 0;
-    Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t i = 0; i < m; i++) {
         if (!isfinite(x[i]) || !isfinite(y[i])) {
             bad = i;
@@ -142,116 +173,278 @@ static PyObject *segment(PyObject *self, PyObject *args)
             same[i - 1] = (uint8_t)same_polyline;
         }
     }
-    if (bad < 0)
-        for (Py_ssize_t i = 0; i < m; i++) total += (Py_ssize_t)edge_pieces(x, y, same, densify, i, spacing);
-    Py_END_ALLOW_THREADS
     if (bad >= 0) {
         result = PyLong_FromSsize_t(bad);
         goto done;
     }
-
-    for (int k = 0; k < NPOINT; k++) {
-        points[k] = PyByteArray_FromStringAndSize(NULL, (Py_ssize_t)POINT_SIZE[k] * total);
-        if (points[k] == NULL) goto done;
-    }
-    double *px = (double *)PyByteArray_AS_STRING(points[P_X]), *py = (double *)PyByteArray_AS_STRING(points[P_Y]);
-    double *pz = (double *)PyByteArray_AS_STRING(points[P_Z]);
-    int64_t *prow = (int64_t *)PyByteArray_AS_STRING(points[P_ROW]);
-    int64_t *pseg = (int64_t *)PyByteArray_AS_STRING(points[P_SEGMENT]);
-    uint8_t *porig = (uint8_t *)PyByteArray_AS_STRING(points[P_ORIGINAL]);
-    /* length[p]: edge p -> p + 1 in metres, or -1 where the two points are in different polylines. */
-    length = PyMem_Malloc(total > 0 ? (size_t)total * sizeof(double) : 1);
-    if (length == NULL) {
+    pieces = PyMem_Malloc(m > 0 ? (size_t)m * sizeof(int32_t) : 1);
+    if (pieces == NULL) {
         PyErr_NoMemory();
         goto done;
     }
-    Py_ssize_t num_segments = 0;
-
-    Py_BEGIN_ALLOW_THREADS
-    /* Densify: every row, then the interpolated points of its edge. */
-    Py_ssize_t j = 0;
     for (Py_ssize_t i = 0; i < m; i++) {
-        int64_t pieces = edge_pieces(x, y, same, densify, i, spacing);
-        double zi = z ? z[i] : NAN;
-        px[j] = x[i], py[j] = y[i], pz[j] = zi, prow[j] = i, porig[j] = 1, j++;
-        for (int64_t k = 1; k < pieces; k++, j++) {
-            double f = (double)k / (double)pieces;
-            px[j] = x[i] + f * (x[i + 1] - x[i]);
-            py[j] = y[i] + f * (y[i + 1] - y[i]);
-            pz[j] = zi + f * ((z ? z[i + 1] : NAN) - zi);
-            prow[j] = i, porig[j] = 0;
+        int64_t n = edge_pieces(x, y, same, densify, i, spacing);
+        if (n > INT32_MAX) { /* an edge of more than 2^31 interpolated points: leave it to numpy */
+            result = PyLong_FromSsize_t(i);
+            goto done;
         }
+        pieces[i] = (int32_t)n, total += (Py_ssize_t)n;
     }
-    /* Edges: within one polyline when their source row's edge is (interpolated points lie inside one
-     * edge). Then count the segments: runs are maximal stretches of one polyline without an edge longer
-     * than max_gap; a run of n points is cut into ceil(n / P) chunks. */
-    Py_ssize_t run_points = 0;
-    for (Py_ssize_t p = 0; p < total; p++) {
-        int joined = p + 1 < total && (prow[p + 1] == prow[p] || same[prow[p]]);
-        double dx = joined ? px[p + 1] - px[p] : 0.0, dy = joined ? py[p + 1] - py[p] : 0.0;
-        length[p] = joined ? sqrt(dx * dx + dy * dy) : -1.0;
-        run_points++;
-        if (!(length[p] >= 0.0 && length[p] <= max_gap)) {
-            num_segments += (run_points + max_points - 1) / max_points;
-            run_points = 0;
+
+    double *px = NULL, *py = NULL;
+    int64_t *prow = NULL, *pseg = NULL;
+    uint8_t *porig = NULL;
+    if (with_points) {
+        for (int k = 0; k < NPOINT; k++) {
+            points[k] = PyByteArray_FromStringAndSize(NULL, POINT_SIZE[k] * total);
+            if (points[k] == NULL) goto done;
         }
+        px = (double *)PyByteArray_AS_STRING(points[P_X]), py = (double *)PyByteArray_AS_STRING(points[P_Y]);
+        prow = (int64_t *)PyByteArray_AS_STRING(points[P_ROW]);
+        pseg = (int64_t *)PyByteArray_AS_STRING(points[P_SEGMENT]);
+        porig = (uint8_t *)PyByteArray_AS_STRING(points[P_ORIGINAL]);
+    }
+
+    int failed = 0;
+    Py_ssize_t base = 0, num_segments = 0; /* points and segments of the polylines done */
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i0 = 0; i0 < m && !failed;) {
+        /* The polyline: rows i0 .. i1 - 1. */
+        Py_ssize_t i1 = i0 + 1;
+        while (i1 < m && same[i1 - 1]) i1++;
+        Py_ssize_t n_dense = 0;
+        for (Py_ssize_t i = i0; i < i1; i++) n_dense += pieces[i];
+        for (int k = 0; k < NWORK; k++)
+            if (grow_to(&work[k], n_dense)) failed = 1;
+        if (failed) break;
+        double *wx = (double *)work[W_X].data, *wy = (double *)work[W_Y].data, *wz = (double *)work[W_Z].data;
+        double *wlen = (double *)work[W_LENGTH].data;
+        int64_t *wrow = (int64_t *)work[W_ROW].data;
+        /* Densify: every row, then the interpolated points of its edge. */
+        Py_ssize_t j = 0;
+        for (Py_ssize_t i = i0; i < i1; i++) {
+            const int32_t n_pieces = pieces[i];
+            double zi = z ? z[i] : NAN;
+            wx[j] = x[i], wy[j] = y[i], wz[j] = zi, wrow[j] = i, j++;
+            for (int32_t k = 1; k < n_pieces; k++, j++) {
+                double f = (double)k / (double)n_pieces;
+                wx[j] = x[i] + f * (x[i + 1] - x[i]);
+                wy[j] = y[i] + f * (y[i + 1] - y[i]);
+                wz[j] = zi + f * ((z ? z[i + 1] : NAN) - zi);
+                wrow[j] = i;
+            }
+        }
+        for (Py_ssize_t q = 0; q + 1 < n_dense; q++) {
+            double dx = wx[q + 1] - wx[q], dy = wy[q + 1] - wy[q];
+            wlen[q] = sqrt(dx * dx + dy * dy);
+        }
+        /* Runs: stretches without an edge longer than max_gap; a run of n points is cut into C =
+         * ceil(n / P) chunks, chunk c starting at ceil(c n / C) (balanced) or c P (greedy). */
+        for (Py_ssize_t run = 0; run < n_dense && !failed;) {
+            Py_ssize_t end = run + 1;
+            while (end < n_dense && wlen[end - 1] <= max_gap) end++;
+            Py_ssize_t n = end - run, chunks = (n + max_points - 1) / max_points;
+            for (int k = 0; k < NSEGMENT; k++)
+                if (grow_to(&seg[k], num_segments + chunks)) failed = 1;
+            if (failed) break;
+            for (Py_ssize_t c = 0; c < chunks; c++) {
+                Py_ssize_t f = run + (balanced ? (c * n + chunks - 1) / chunks : c * max_points);
+                Py_ssize_t e = c + 1 < chunks
+                                   ? run + (balanced ? ((c + 1) * n + chunks - 1) / chunks : (c + 1) * max_points)
+                                   : end;
+                double sx = 0.0, sy = 0.0, sz = 0.0, cz = 0.0, ux = 0.0, uy = 0.0;
+                int64_t edges = 0;
+                for (Py_ssize_t q = f; q < e; q++) {
+                    sx += wx[q];
+                    sy += wy[q];
+                    if (isfinite(wz[q])) sz += wz[q], cz += 1.0;
+                    if (q + 1 < e && wlen[q] > min_edge) {
+                        ux += (wx[q + 1] - wx[q]) / wlen[q];
+                        uy += (wy[q + 1] - wy[q]) / wlen[q];
+                        edges++;
+                    }
+                    if (pseg) pseg[base + q] = num_segments;
+                }
+                Py_ssize_t s = num_segments++;
+                ((int64_t *)seg[S_FIRST].data)[s] = base + f;
+                ((int64_t *)seg[S_ROW].data)[s] = wrow[f];
+                ((double *)seg[S_SUM_X].data)[s] = sx;
+                ((double *)seg[S_SUM_Y].data)[s] = sy;
+                ((double *)seg[S_SUM_Z].data)[s] = sz;
+                ((double *)seg[S_COUNT_Z].data)[s] = cz;
+                ((double *)seg[S_UNIT_X].data)[s] = ux;
+                ((double *)seg[S_UNIT_Y].data)[s] = uy;
+                ((int64_t *)seg[S_EDGES].data)[s] = edges;
+            }
+            run = end;
+        }
+        if (px) {
+            memcpy(px + base, wx, (size_t)n_dense * 8);
+            memcpy(py + base, wy, (size_t)n_dense * 8);
+            memcpy(prow + base, wrow, (size_t)n_dense * 8);
+            for (Py_ssize_t q = 0; q < n_dense; q++) porig[base + q] = q == 0 || wrow[q] != wrow[q - 1];
+        }
+        base += n_dense;
+        i0 = i1;
     }
     Py_END_ALLOW_THREADS
-
+    if (failed) {
+        PyErr_NoMemory();
+        goto done;
+    }
     for (int k = 0; k < NSEGMENT; k++) {
-        segments[k] = PyByteArray_FromStringAndSize(NULL, 8 * num_segments);
+        segments[k] = PyByteArray_FromStringAndSize(seg[k].data, 8 * num_segments);
         if (segments[k] == NULL) goto done;
     }
-    int64_t *sfirst = (int64_t *)PyByteArray_AS_STRING(segments[S_FIRST]);
-    int64_t *sedges = (int64_t *)PyByteArray_AS_STRING(segments[S_EDGES]);
-    double *ssum[NSEGMENT];
-    for (int k = S_SUM_X; k <= S_UNIT_Y; k++) ssum[k] = (double *)PyByteArray_AS_STRING(segments[k]);
-
-    Py_BEGIN_ALLOW_THREADS
-    /* Chunk c of a run of n points in C chunks starts at ceil(c n / C) (balanced) or c P (greedy); sums
-     * are accumulated point by point from 0.0. */
-    Py_ssize_t run = 0, s = 0;
-    while (run < total) {
-        Py_ssize_t end = run;
-        while (length[end] >= 0.0 && length[end] <= max_gap) end++;
-        end++; /* one past the run's last point */
-        Py_ssize_t n = end - run, chunks = (n + max_points - 1) / max_points;
-        for (Py_ssize_t c = 0; c < chunks; c++, s++) {
-            Py_ssize_t f = run + (balanced ? (c * n + chunks - 1) / chunks : c * max_points);
-            Py_ssize_t e = c + 1 < chunks ? run + (balanced ? ((c + 1) * n + chunks - 1) / chunks : (c + 1) * max_points)
-                                          : end;
-            double sx = 0.0, sy = 0.0, sz = 0.0, cz = 0.0, ux = 0.0, uy = 0.0;
-            int64_t edges = 0;
-            for (Py_ssize_t p = f; p < e; p++) {
-                pseg[p] = s;
-                sx += px[p];
-                sy += py[p];
-                if (isfinite(pz[p])) sz += pz[p], cz += 1.0;
-                if (p + 1 < e && length[p] > min_edge) {
-                    ux += (px[p + 1] - px[p]) / length[p];
-                    uy += (py[p + 1] - py[p]) / length[p];
-                    edges++;
-                }
-            }
-            sfirst[s] = f, sedges[s] = edges;
-            ssum[S_SUM_X][s] = sx, ssum[S_SUM_Y][s] = sy, ssum[S_SUM_Z][s] = sz, ssum[S_COUNT_Z][s] = cz;
-            ssum[S_UNIT_X][s] = ux, ssum[S_UNIT_Y][s] = uy;
+    PyObject *point_tuple = Py_None, *segment_tuple = PyTuple_New(NSEGMENT);
+    if (segment_tuple == NULL) goto done;
+    for (int k = 0; k < NSEGMENT; k++) PyTuple_SET_ITEM(segment_tuple, k, segments[k]), segments[k] = NULL;
+    if (with_points) {
+        point_tuple = PyTuple_New(NPOINT);
+        if (point_tuple == NULL) {
+            Py_DECREF(segment_tuple);
+            goto done;
         }
-        run = end;
+        for (int k = 0; k < NPOINT; k++) PyTuple_SET_ITEM(point_tuple, k, points[k]), points[k] = NULL;
+    } else {
+        Py_INCREF(point_tuple);
     }
-    Py_END_ALLOW_THREADS
-
-    result = PyTuple_New(NPOINT + NSEGMENT);
-    if (result == NULL) goto done;
-    for (int k = 0; k < NPOINT; k++) PyTuple_SET_ITEM(result, k, points[k]), points[k] = NULL;
-    for (int k = 0; k < NSEGMENT; k++) PyTuple_SET_ITEM(result, NPOINT + k, segments[k]), segments[k] = NULL;
+    result = Py_BuildValue("(nNN)", total, point_tuple, segment_tuple);
 
 done:
     for (int k = 0; k < NPOINT; k++) Py_XDECREF(points[k]);
     for (int k = 0; k < NSEGMENT; k++) Py_XDECREF(segments[k]);
+    for (int k = 0; k < NWORK; k++) PyMem_RawFree(work[k].data);
+    for (int k = 0; k < NSEGMENT; k++) PyMem_RawFree(seg[k].data);
     PyMem_Free(same);
-    PyMem_Free(length);
+    PyMem_Free(pieces);
     for (int k = 0; k < 7; k++) release_input(inputs[k]);
+    return result;
+}
+
+/* Whether the n bytes at a and b are equal (inline: the ids compared are short). */
+static inline int same_bytes(const char *a, const char *b, int64_t n)
+{
+    for (; n >= 8; n -= 8, a += 8, b += 8) {
+        uint64_t u, v;
+        memcpy(&u, a, 8), memcpy(&v, b, 8);
+        if (u != v) return 0;
+    }
+    for (; n > 0; n--, a++, b++)
+        if (*a != *b) return 0;
+    return 1;
+}
+
+/* Row starts of the runs of equal values of an Arrow string column; see the header comment (3.). */
+static PyObject *string_runs(PyObject *self, PyObject *args)
+{
+    PyObject *ooffsets, *odata;
+    int large;
+    if (!PyArg_ParseTuple(args, "OOp:string_runs", &ooffsets, &odata, &large)) return NULL;
+    Py_buffer offsets, data;
+    if (PyObject_GetBuffer(ooffsets, &offsets, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    if (PyObject_GetBuffer(odata, &data, PyBUF_C_CONTIGUOUS) < 0) {
+        PyBuffer_Release(&offsets);
+        return NULL;
+    }
+    const Py_ssize_t width = large ? 8 : 4, rows = offsets.len / width - 1;
+    PyObject *result = NULL;
+    int64_t *off = NULL;
+    Grow starts = {0};
+    if (rows < 0 || offsets.len % width) {
+        PyErr_SetString(PyExc_ValueError, "string_runs: offsets must hold rows + 1 integers");
+        goto done;
+    }
+    /* Widen the offsets once (int32 columns are the usual case) and check them. */
+    off = PyMem_RawMalloc((size_t)(rows + 1) * 8);
+    if (off == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i <= rows; i++) off[i] = large ? ((const int64_t *)offsets.buf)[i] : ((const int32_t *)offsets.buf)[i];
+    for (Py_ssize_t i = 0; i < rows; i++)
+        if (off[i] > off[i + 1]) {
+            PyErr_SetString(PyExc_ValueError, "string_runs: offsets decrease");
+            goto done;
+        }
+    if (rows > 0 && (off[0] < 0 || off[rows] > data.len)) {
+        PyErr_SetString(PyExc_ValueError, "string_runs: offsets point outside the data");
+        goto done;
+    }
+    const char *bytes = data.buf;
+    if (rows > 0) {
+        if (grow_to(&starts, 1)) goto nomemory;
+        ((int64_t *)starts.data)[starts.size++] = 0;
+    }
+    /* Compare each row with the first row of the current run. */
+    Py_ssize_t head = 0;
+    for (Py_ssize_t i = 1; i < rows; i++) {
+        const int64_t length = off[i + 1] - off[i];
+        if (length == off[head + 1] - off[head] && same_bytes(bytes + off[i], bytes + off[head], length)) continue;
+        if (grow_to(&starts, starts.size + 1)) goto nomemory;
+        ((int64_t *)starts.data)[starts.size++] = i;
+        head = i;
+    }
+    result = PyByteArray_FromStringAndSize(starts.data ? starts.data : "", 8 * starts.size);
+    goto done;
+nomemory:
+    PyErr_NoMemory();
+done:
+    PyMem_RawFree(off);
+    PyMem_RawFree(starts.data);
+    PyBuffer_Release(&offsets);
+    PyBuffer_Release(&data);
+    return result;
+}
+
+/* Squared distances of agents to their candidate segments; see the header comment (4.). */
+static PyObject *squared_distances(PyObject *self, PyObject *args)
+{
+    PyObject *ocentres, *oreference, *ofirst, *ocount, *oout;
+    Py_ssize_t A, S, W;
+    if (!PyArg_ParseTuple(args, "nnnOOOOO:squared_distances", &A, &S, &W, &ocentres, &oreference, &ofirst, &ocount,
+                          &oout))
+        return NULL;
+    Py_buffer views[5];
+    PyObject *objs[5] = {ocentres, oreference, ofirst, ocount, oout};
+    const Py_ssize_t sizes[5] = {16 * S, 16 * A, 8 * A, 8 * A, 8 * A * W};
+    int got = 0;
+    PyObject *result = NULL;
+    for (; got < 5; got++) {
+        int flags = got == 4 ? PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS : PyBUF_C_CONTIGUOUS;
+        if (PyObject_GetBuffer(objs[got], &views[got], flags) < 0) goto done;
+        if (views[got].len != sizes[got]) {
+            PyErr_Format(PyExc_ValueError, "squared_distances: buffer %d has %zd bytes, expected %zd", got,
+                         views[got].len, sizes[got]);
+            PyBuffer_Release(&views[got]);
+            goto done;
+        }
+    }
+    const double *centres = views[0].buf, *reference = views[1].buf;
+    const int64_t *first = views[2].buf, *count = views[3].buf;
+    double *out = views[4].buf;
+    for (Py_ssize_t a = 0; a < A; a++)
+        if (first[a] < 0 || count[a] < 0 || count[a] > W || first[a] + count[a] > S) {
+            PyErr_SetString(PyExc_ValueError, "squared_distances: a candidate range is outside the segments");
+            goto done;
+        }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t a = 0; a < A; a++) {
+        const double rx = reference[2 * a], ry = reference[2 * a + 1];
+        const double *c = centres + 2 * first[a];
+        double *row = out + a * W;
+        Py_ssize_t j = 0;
+        for (; j < count[a]; j++) {
+            const double dx = c[2 * j] - rx, dy = c[2 * j + 1] - ry;
+            row[j] = dx * dx + dy * dy;
+        }
+        for (; j < W; j++) row[j] = INFINITY;
+    }
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    for (int i = 0; i < got; i++) PyBuffer_Release(&views[i]);
     return result;
 }
 
@@ -330,6 +523,8 @@ done:
 static PyMethodDef methods[] = {
     {"segment", segment, METH_VARARGS, "Validate, densify and segment map points (see rmpdata/_kernels.c)."},
     {"features", features, METH_VARARGS, "Relative-motion features of (agent, rank, step) (see rmpdata/_kernels.c)."},
+    {"string_runs", string_runs, METH_VARARGS, "Run starts of an Arrow string column (see rmpdata/_kernels.c)."},
+    {"squared_distances", squared_distances, METH_VARARGS, "Agent-to-candidate squared distances (see rmpdata/_kernels.c)."},
     {NULL, NULL, 0, NULL},
 };
 

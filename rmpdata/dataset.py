@@ -157,6 +157,19 @@ def write_parquet_atomic(table: pa.Table, path: Path) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def read_parquet(
+    path: Path | str, columns: Sequence[str] | None = None, read_dictionary: Sequence[str] | None = None
+) -> pa.Table:
+    """One Parquet file as an Arrow table, one chunk per row group.
+
+    ``pq.ParquetFile.read`` rather than ``pq.read_table``: for a single file it gives the same table in
+    fewer chunks (so columns convert to numpy without a copy) and in about two thirds of the time.
+    ``read_dictionary`` names string columns to keep dictionary-encoded.
+    """
+    with pq.ParquetFile(path, read_dictionary=read_dictionary) as parquet_file:
+        return parquet_file.read(columns=columns)
+
+
 def remove_temporaries(root: Path) -> None:
     """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>`` files)."""
     if not root.is_dir():
@@ -694,7 +707,7 @@ class Dataset:
             if name not in record["files"]:
                 raise KeyError(f"{self.path}: dataset has no {name!r} table")
             cols = None if columns is None else columns.get(name)
-            out[name] = pq.read_table(self.path / record["files"][name]["path"], columns=cols)
+            out[name] = read_parquet(self.path / record["files"][name]["path"], columns=cols)
         return out
 
     def iter_parts(self, tables: Iterable[str] | None = None) -> Iterator[tuple[str, dict[str, pa.Table]]]:

@@ -18,7 +18,7 @@ from types import ModuleType
 log = logging.getLogger(__name__)
 
 #: The layout this module expects of the compiled extension (``LAYOUT_VERSION`` in _kernels.c).
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
 C, NUMPY = "rmpdata-c", "rmpdata-numpy"
 
 

@@ -48,6 +48,7 @@ from rmpdata.dataset import (
     Dataset,
     add_table,
     open_dataset,
+    read_parquet,
     verify_part_record,
 )
 from rmpdata.errors import InputError, RmpdataError
@@ -251,6 +252,33 @@ def nearest_segments(squared_distance: np.ndarray, k: int) -> np.ndarray:
     return nearest
 
 
+def _squared_distances(
+    centres: np.ndarray, reference: np.ndarray, first: np.ndarray, count: np.ndarray, width: int
+) -> np.ndarray:
+    """(A, width) float64 squared distances from each agent's reference (A, 2) to its candidate segments
+    ``first[a] .. first[a] + count[a] - 1`` of ``centres`` (S, 2), metres^2; ``inf`` past ``count[a]``."""
+    out = np.empty((reference.shape[0], width))
+    if kernels.fast is not None:
+        kernels.fast.squared_distances(
+            reference.shape[0],
+            centres.shape[0],
+            width,
+            np.ascontiguousarray(centres, dtype=np.float64),
+            np.ascontiguousarray(reference, dtype=np.float64),
+            np.ascontiguousarray(first, dtype=np.int64),
+            np.ascontiguousarray(count, dtype=np.int64),
+            out,
+        )
+        return out
+    columns = np.arange(width)
+    candidate_ok = columns[None, :] < count[:, None]
+    candidate = np.where(candidate_ok, first[:, None] + columns[None, :], 0)
+    offset_x = centres[candidate, 0] - reference[:, 0, None]
+    offset_y = centres[candidate, 1] - reference[:, 1, None]
+    np.copyto(out, np.where(candidate_ok, offset_x * offset_x + offset_y * offset_y, np.inf))
+    return out
+
+
 def _element_features_numpy(
     centre_x: np.ndarray,
     centre_y: np.ndarray,
@@ -347,24 +375,18 @@ def relative_features(
         cos_h, sin_h = np.cos(heading32), np.sin(heading32)
         heading_wrapped = _wrap_to_pi(heading)
         valid_u8 = step_valid.view(np.uint8)
-        columns = np.arange(widest)
         for a0 in range(0, num_agents, chunk):  # loop over agent chunks only (bounded memory)
             a1 = min(num_agents, a0 + chunk)
-            rows = np.arange(a1 - a0)[:, None]
-            candidate_ok = columns[None, :] < count[a0:a1, None]
-            candidate = np.where(candidate_ok, first[a0:a1, None] + columns[None, :], 0)
-            offset_x = centres[candidate, 0] - reference[a0:a1, 0, None]
-            offset_y = centres[candidate, 1] - reference[a0:a1, 1, None]
-            squared = np.where(candidate_ok, offset_x * offset_x + offset_y * offset_y, np.inf)
+            squared = _squared_distances(centres, reference[a0:a1], first[a0:a1], count[a0:a1], widest)
             nearest = nearest_segments(squared, kk)
             ok = nearest < count[a0:a1, None]
-            chosen = np.where(ok, candidate[rows, nearest], 0)
+            chosen = np.where(ok, first[a0:a1, None] + nearest, 0)
             segment[a0:a1] = np.where(ok, chosen, -1)
             exists[a0:a1] = ok
             flags = ok.view(np.uint8) | ((has_direction[chosen] & ok).view(np.uint8) << 1)
             args = (
-                offset_x[rows, nearest].astype(np.float32),
-                offset_y[rows, nearest].astype(np.float32),
+                (centres[chosen, 0] - reference[a0:a1, 0, None]).astype(np.float32),
+                (centres[chosen, 1] - reference[a0:a1, 1, None]).astype(np.float32),
                 np.ascontiguousarray(directions[chosen], dtype=np.float64),
                 flags,
                 local_x[a0:a1],
@@ -527,24 +549,6 @@ def _float_column(values: np.ndarray, validity: pa.Array | None) -> pa.Array:
     return pa.Array.from_buffers(pa.float32(), values.size, [validity.buffers()[1], pa.py_buffer(values)])
 
 
-def _repeated_strings(values: Sequence[str], counts: np.ndarray) -> pa.Array:
-    """A string column holding ``values[i]`` ``counts[i]`` times in a row, in order.
-
-    Built from its buffers: the id columns of the table are long runs of few values, which this writes
-    with one bytes repeat per run instead of one gather per row.
-    """
-    encoded = [value.encode() for value in values]
-    counts = np.asarray(counts, dtype=np.int64)
-    row_length = np.repeat(np.array([len(e) for e in encoded], dtype=np.int64), counts)
-    offsets = np.zeros(row_length.size + 1, dtype=np.int64)
-    np.cumsum(row_length, out=offsets[1:])
-    data = b"".join(e * int(c) for e, c in zip(encoded, counts))
-    array = pa.Array.from_buffers(
-        pa.large_string(), row_length.size, [None, pa.py_buffer(offsets), pa.py_buffer(data)]
-    )
-    return array.cast(pa.string()) if offsets[-1] < 2**31 else array
-
-
 def _rows_table(
     scenario_ids: Sequence[str],
     agent_scenario: np.ndarray,
@@ -581,12 +585,13 @@ def _rows_table(
     if num_rows == 0:
         return schema.empty_table(TABLE)
     valid = pa.array(step_valid[pairs_agent].reshape(-1), type=pa.bool_())
-    rows_per_agent = np.bincount(pairs_agent, minlength=num_agents) * num_t
-    scenario_runs = np.bincount(agent_scenario, weights=rows_per_agent, minlength=len(scenario_ids)).astype(
-        np.int64
+    agent_of_row = np.repeat(pairs_agent, num_t)
+    # One gather of few distinct strings per column (not a Python object per row).
+    scenario_column = pc.take(
+        pa.array(list(scenario_ids), type=pa.string()),
+        pa.array(agent_scenario.astype(np.int32)[agent_of_row]),
     )
-    scenario_column = _repeated_strings(list(scenario_ids), scenario_runs)
-    track_column = _repeated_strings([str(t) for t in track_ids], rows_per_agent)
+    track_column = pc.take(pa.array([str(t) for t in track_ids], type=pa.string()), pa.array(agent_of_row))
     columns = {
         "scenario_id": scenario_column,
         "track_id": track_column,
@@ -824,7 +829,7 @@ def compute_part(
         present = [c for c in columns if c in file_schema.names]
         # Strings stay dictionary-encoded: decoding every map point's ids costs more than the features.
         strings = [c for c in present if pa.types.is_string(file_schema.field(c).type)]
-        tables[name] = pq.read_table(
+        tables[name] = read_parquet(
             path, columns=present, read_dictionary=strings if name != "scenarios" else None
         )
     try:

@@ -38,6 +38,7 @@ Decisions (documented here because both consumers depend on them):
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,10 +142,14 @@ class MapSegments:
         centre_z: (S,) float64 mean z of the points that have one (NaN where none has).
         direction: (S,) float64 mean edge direction, radians in [-pi, pi); 0 where undefined.
         has_direction: (S,) bool False for single-point or degenerate segments (direction undefined).
-        point_x, point_y: (M,) float64 x and y of every point, metres, world frame (``points`` stacks them).
-        point_segment: (M,) int64 segment (position 0..S-1 in this structure) of every point.
-        point_row: (M,) int64 map-table row of every point (for an interpolated point: the row it follows).
-        point_is_original: (M,) bool True for points that are map rows, False for interpolated ones.
+        first_row: (S,) int64 map-table row of the segment's first point (of the row it follows when
+            interpolated).
+
+    Per point (``M`` points, made on first use: relative motion needs only the per-segment values):
+    ``point_x``, ``point_y`` (M,) float64 metres, world frame (``points`` stacks them); ``point_segment``
+    (M,) int64 segment (position 0..S-1 in this structure); ``point_row`` (M,) int64 map-table row (for
+    an interpolated point: the row it follows); ``point_is_original`` (M,) bool True for map rows, False
+    for interpolated points.
 
     ``polyline_id`` ((S,) object, str) and ``subtype`` ((S,) object, str or None) of the source polylines
     are read from the map table's columns on first use (the numeric consumers never decode them).
@@ -164,11 +169,9 @@ class MapSegments:
     centre_z: np.ndarray
     direction: np.ndarray
     has_direction: np.ndarray
-    point_x: np.ndarray = field(repr=False)
-    point_y: np.ndarray = field(repr=False)
-    point_segment: np.ndarray = field(repr=False)
-    point_row: np.ndarray = field(repr=False)
-    point_is_original: np.ndarray = field(repr=False)
+    first_row: np.ndarray
+    #: The per-point arrays, or a function that makes them (called once, on first use).
+    points_source: PointArrays | Callable[[], PointArrays] = field(repr=False, compare=False)
     #: The map rows' polyline_id (and subtype when present) columns, rows as ``point_row`` counts them.
     labels: pa.Table = field(
         repr=False,
@@ -184,6 +187,34 @@ class MapSegments:
         """(M, 2) float64 (x, y) of every point, metres, world frame."""
         return np.stack([self.point_x, self.point_y], axis=1)
 
+    def point_arrays(self) -> PointArrays:
+        """The per-point arrays (made on the first call)."""
+        source = self.points_source
+        if callable(source):
+            source = source()
+            object.__setattr__(self, "points_source", source)  # frozen dataclass: cache once, by hand
+        return source
+
+    @property
+    def point_x(self) -> np.ndarray:
+        return self.point_arrays().x
+
+    @property
+    def point_y(self) -> np.ndarray:
+        return self.point_arrays().y
+
+    @property
+    def point_segment(self) -> np.ndarray:
+        return self.point_arrays().segment
+
+    @property
+    def point_row(self) -> np.ndarray:
+        return self.point_arrays().row
+
+    @property
+    def point_is_original(self) -> np.ndarray:
+        return self.point_arrays().original
+
     @functools.cached_property
     def polyline_id(self) -> np.ndarray:
         """(S,) object (str) the source polyline's id."""
@@ -197,8 +228,11 @@ class MapSegments:
         return self._label("subtype")
 
     def _label(self, name: str) -> np.ndarray:
-        rows = self.point_row[self.first_point] if len(self) else np.zeros(0, dtype=np.int64)
-        return _take_strings(self.labels.column(name), rows).to_numpy(zero_copy_only=False).astype(object)
+        return (
+            _take_strings(self.labels.column(name), self.first_row)
+            .to_numpy(zero_copy_only=False)
+            .astype(object)
+        )
 
     @property
     def polyline_type(self) -> np.ndarray:
@@ -211,7 +245,21 @@ class MapSegments:
         # Points are grouped by scenario, so the scenario's points are one contiguous range.
         p0 = int(self.first_point[start]) if stop > start else 0
         p1 = int(self.first_point[stop - 1] + self.num_points[stop - 1]) if stop > start else 0
-        row0 = int(self.point_row[p0]) if stop > start else 0
+        row0 = int(self.first_row[start]) if stop > start else 0
+        # Rows run from this scenario's first segment to the next scenario's (points are conserved).
+        end_row = int(self.first_row[stop]) if stop < len(self) else self.labels.num_rows
+        parent = self
+
+        def points() -> PointArrays:
+            arrays = parent.point_arrays()
+            return PointArrays(
+                x=arrays.x[p0:p1],
+                y=arrays.y[p0:p1],
+                segment=arrays.segment[p0:p1] - start,
+                row=arrays.row[p0:p1] - row0,
+                original=arrays.original[p0:p1],
+            )
+
         return MapSegments(
             config=self.config,
             scenario_ids=(self.scenario_ids[index],),
@@ -227,12 +275,9 @@ class MapSegments:
             centre_z=self.centre_z[start:stop],
             direction=self.direction[start:stop],
             has_direction=self.has_direction[start:stop],
-            point_x=self.point_x[p0:p1],
-            point_y=self.point_y[p0:p1],
-            point_segment=self.point_segment[p0:p1] - start,
-            point_row=self.point_row[p0:p1] - row0,
-            point_is_original=self.point_is_original[p0:p1],
-            labels=self.labels.slice(row0, int(self.point_row[p1 - 1]) + 1 - row0 if p1 > p0 else 0),
+            first_row=self.first_row[start:stop] - row0,
+            points_source=points if callable(self.points_source) else points(),
+            labels=self.labels.slice(row0, max(0, end_row - row0)),
         )
 
     def padded_point_indices(self) -> tuple[np.ndarray, np.ndarray]:
@@ -264,6 +309,44 @@ def _column_numpy(table: pa.Table, name: str, dtype: type) -> np.ndarray:
     return np.asarray(column.to_numpy(), dtype=dtype)
 
 
+def string_runs(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, pa.Array]:
+    """Runs of equal consecutive values of a (non-dictionary) string column.
+
+    Returns:
+        ``(starts, values)``: (R,) int64 first row of every run and the (R,) run values. Consecutive runs
+        always differ. Found by comparing neighbouring rows (compiled when the kernels are built, else
+        Arrow's run-end encoding), chunk by chunk, without copying or hashing the column.
+    """
+    chunks = column.chunks if isinstance(column, pa.ChunkedArray) else [column]
+    pieces, offset = [], 0
+    for chunk in chunks:
+        if len(chunk) == 0:
+            continue
+        width = {pa.string(): 4, pa.large_string(): 8}.get(chunk.type)
+        if kernels.fast is not None and width is not None and chunk.null_count == 0:
+            _, offsets, data = chunk.buffers()
+            offsets = np.frombuffer(offsets, dtype=np.int32 if width == 4 else np.int64)
+            offsets = offsets[chunk.offset : chunk.offset + len(chunk) + 1]
+            starts = np.frombuffer(kernels.fast.string_runs(offsets, data or b"", width == 8), dtype=np.int64)
+        else:
+            run_ends = pc.run_end_encode(chunk, run_end_type=pa.int64()).run_ends.to_numpy()
+            starts = np.concatenate([[0], run_ends[:-1]])
+        pieces.append(starts + offset)
+        offset += len(chunk)
+    if not pieces:
+        return np.zeros(0, dtype=np.int64), pa.array([], type=column.type)
+    starts = np.concatenate(pieces)
+    values = pc.take(column, pa.array(starts))
+    if isinstance(values, pa.ChunkedArray):
+        values = values.combine_chunks()
+    if len(pieces) > 1:  # a run may continue across a chunk boundary
+        repeated = pc.fill_null(pc.equal(values[1:], values[:-1]), False).to_numpy(zero_copy_only=False)
+        if repeated.any():
+            keep = np.concatenate([[True], ~repeated])
+            starts, values = starts[keep], values.filter(pa.array(keep))
+    return starts, values
+
+
 def scenario_codes(
     column: pa.ChunkedArray | pa.Array, table: str = "map"
 ) -> tuple[tuple[str, ...], np.ndarray]:
@@ -274,19 +357,16 @@ def scenario_codes(
     per row. Rows must be grouped by scenario; otherwise ``InputError`` names the first row that breaks
     the grouping.
     """
-    if isinstance(column, pa.ChunkedArray):
-        column = column.unify_dictionaries() if pa.types.is_dictionary(column.type) else column
-        column = column.combine_chunks()
     if len(column) == 0:
         return (), np.zeros(0, dtype=np.int32)
     if pa.types.is_dictionary(column.type):
+        if isinstance(column, pa.ChunkedArray):
+            column = column.unify_dictionaries().combine_chunks()
         indices = column.indices.to_numpy(zero_copy_only=False)
         starts = np.concatenate([[0], np.flatnonzero(indices[1:] != indices[:-1]) + 1])
         run_values = column.dictionary.take(pa.array(indices[starts]))
     else:
-        runs = pc.run_end_encode(column, run_end_type=pa.int64())
-        starts = np.concatenate([[0], runs.run_ends.to_numpy()[:-1]])
-        run_values = runs.values
+        starts, run_values = string_runs(column)
     encoded = pc.dictionary_encode(run_values)
     heads = encoded.indices.to_numpy(zero_copy_only=False)
     order = np.argsort(heads, kind="stable")
@@ -321,11 +401,9 @@ def _row_type_codes(column: pa.ChunkedArray, scenario_ids: tuple[str, ...], code
                 )
         return known.fill_null(0).to_numpy(zero_copy_only=False).astype(np.int8)[indices]
     # Types are constant along a polyline: look up one value per run of equal rows, not per row.
-    runs = pc.run_end_encode(column.combine_chunks(), run_end_type=pa.int64())
-    run_ends = runs.run_ends.to_numpy()
-    starts = np.concatenate([[0], run_ends[:-1]])
-    run_codes = _type_codes(runs.values, scenario_ids, codes[starts])
-    return np.repeat(run_codes, np.diff(np.concatenate([[0], run_ends])))
+    starts, values = string_runs(column)
+    run_codes = _type_codes(values, scenario_ids, codes[starts])
+    return np.repeat(run_codes, np.diff(np.append(starts, len(column))))
 
 
 def _take_strings(column: pa.ChunkedArray, rows: np.ndarray) -> pa.Array:
@@ -364,11 +442,14 @@ def _empty_segments(config: SegmentConfig, scenario_ids: tuple[str, ...]) -> Map
         centre_z=np.zeros(0),
         direction=np.zeros(0),
         has_direction=np.zeros(0, dtype=bool),
-        point_x=np.zeros(0),
-        point_y=np.zeros(0),
-        point_segment=np.zeros(0, dtype=np.int64),
-        point_row=np.zeros(0, dtype=np.int64),
-        point_is_original=np.zeros(0, dtype=bool),
+        first_row=np.zeros(0, dtype=np.int64),
+        points_source=PointArrays(
+            x=np.zeros(0),
+            y=np.zeros(0),
+            segment=np.zeros(0, dtype=np.int64),
+            row=np.zeros(0, dtype=np.int64),
+            original=np.zeros(0, dtype=bool),
+        ),
     )
 
 
@@ -410,21 +491,30 @@ def _densify(
 
 
 @dataclass(frozen=True)
-class _PointSums:
-    """The points after densification and the per-segment sums, as both segmentation paths produce them.
+class PointArrays:
+    """The ``M`` points of a segmentation (map rows plus interpolated points), in segment order."""
 
-    ``M'`` points, ``S`` segments; every sum is accumulated point by point from 0.0 (the order of
-    ``numpy.bincount``), so the compiled and the numpy path agree bit for bit.
+    x: np.ndarray  # (M,) float64 metres, world frame
+    y: np.ndarray  # (M,) float64
+    segment: np.ndarray  # (M,) int64 segment of the point
+    row: np.ndarray  # (M,) int64 map row the point is (or follows, when interpolated)
+    original: np.ndarray  # (M,) bool the point is a map row
+
+
+@dataclass(frozen=True)
+class _Sums:
+    """What both segmentation paths produce: per-segment sums, and the points (or how to make them).
+
+    Every sum is accumulated point by point from 0.0 (the order of ``numpy.bincount``), so the compiled
+    and the numpy path agree bit for bit.
     """
 
-    polyline: np.ndarray  # (M,) int polyline_index of every map row
-    point: np.ndarray  # (M,) int point_index of every map row
-    x: np.ndarray  # (M',) float64
-    y: np.ndarray  # (M',) float64
-    row_of: np.ndarray  # (M',) int64 map row each point is or follows
-    is_original: np.ndarray  # (M',) bool
-    point_segment: np.ndarray  # (M',) int64
+    polyline: np.ndarray  # (M_rows,) int polyline_index of every map row
+    point: np.ndarray  # (M_rows,) int point_index of every map row
+    num_points_total: int  # M, after densification
+    points: PointArrays | Callable[[], PointArrays]
     first_point: np.ndarray  # (S,) int64
+    first_row: np.ndarray  # (S,) int64
     sum_x: np.ndarray  # (S,) float64 sums of the points' x, y
     sum_y: np.ndarray
     sum_z: np.ndarray  # (S,) float64 sum of the finite z, and their count
@@ -440,7 +530,7 @@ def _point_sums_numpy(
     own_ids: tuple[str, ...],
     densify_rows: np.ndarray | None,
     config: SegmentConfig,
-) -> _PointSums:
+) -> _Sums:
     """Validate the rows, densify, cut and sum with numpy (the reference path; raises on bad rows)."""
     num_rows = table.num_rows
     x = _column_numpy(table, "x", np.float64)
@@ -522,15 +612,14 @@ def _point_sums_numpy(
     unit_y = np.zeros(num_points_total)
     np.divide(step_x, step_length, out=unit_x[:-1], where=inner_edge[:-1])
     np.divide(step_y, step_length, out=unit_y[:-1], where=inner_edge[:-1])
-    return _PointSums(
+    first_point = first_point.astype(np.int64)
+    return _Sums(
         polyline=polyline,
         point=point,
-        x=x,
-        y=y,
-        row_of=row_of,
-        is_original=is_original,
-        point_segment=point_segment,
-        first_point=first_point.astype(np.int64),
+        num_points_total=int(num_points_total),
+        points=PointArrays(x=x, y=y, segment=point_segment, row=row_of, original=is_original),
+        first_point=first_point,
+        first_row=row_of[first_point],
         sum_x=per_segment(x),
         sum_y=per_segment(y),
         sum_z=sum_z,
@@ -543,9 +632,10 @@ def _point_sums_numpy(
 
 def _point_sums_c(
     table: pa.Table, codes: np.ndarray, densify_rows: np.ndarray | None, config: SegmentConfig
-) -> _PointSums | None:
+) -> _Sums | None:
     """The same as :func:`_point_sums_numpy` in one compiled pass; ``None`` when the rows need the numpy
-    path (a column of another type, nulls, or a bad row, which the numpy path then names)."""
+    path (a column of another type, nulls, or a bad row, which the numpy path then names). The per-point
+    arrays are made by a second call, only if they are used."""
     columns = {}
     for name, dtype in (
         ("x", pa.float64()),
@@ -556,11 +646,11 @@ def _point_sums_c(
         column = table.column(name)
         if column.type != dtype or column.null_count:
             return None
-        columns[name] = np.ascontiguousarray(column.to_numpy())
+        columns[name] = _contiguous(column)
     z = None
     if "z" in table.column_names:
-        z = np.ascontiguousarray(table.column("z").to_numpy(zero_copy_only=False), dtype=np.float64)
-    out = kernels.fast.segment(
+        z = np.ascontiguousarray(_contiguous(table.column("z"), nulls=np.nan), dtype=np.float64)
+    arguments = (
         columns["x"],
         columns["y"],
         z,
@@ -574,19 +664,29 @@ def _point_sums_c(
         bool(config.balance_chunks),
         MIN_EDGE_LENGTH_M,
     )
+    out = kernels.fast.segment(*arguments, False)
     if isinstance(out, int):
         return None
-    x, y, _z, row_of, point_segment, original, first, sx, sy, sz, cz, ux, uy, edges = out
+    total, _, (first, first_row, sx, sy, sz, cz, ux, uy, edges) = out
+
+    def points() -> PointArrays:
+        _, (x, y, row, segment, original), _ = kernels.built.segment(*arguments, True)
+        return PointArrays(
+            x=np.frombuffer(x, dtype=np.float64),
+            y=np.frombuffer(y, dtype=np.float64),
+            segment=np.frombuffer(segment, dtype=np.int64),
+            row=np.frombuffer(row, dtype=np.int64),
+            original=np.frombuffer(original, dtype=np.bool_),
+        )
+
     f64, i64 = np.float64, np.int64
-    return _PointSums(
+    return _Sums(
         polyline=columns["polyline_index"],
         point=columns["point_index"],
-        x=np.frombuffer(x, dtype=f64),
-        y=np.frombuffer(y, dtype=f64),
-        row_of=np.frombuffer(row_of, dtype=i64),
-        is_original=np.frombuffer(original, dtype=np.bool_),
-        point_segment=np.frombuffer(point_segment, dtype=i64),
+        num_points_total=int(total),
+        points=points,
         first_point=np.frombuffer(first, dtype=i64),
+        first_row=np.frombuffer(first_row, dtype=i64),
         sum_x=np.frombuffer(sx, dtype=f64),
         sum_y=np.frombuffer(sy, dtype=f64),
         sum_z=np.frombuffer(sz, dtype=f64),
@@ -595,6 +695,15 @@ def _point_sums_c(
         unit_y=np.frombuffer(uy, dtype=f64),
         num_edges=np.frombuffer(edges, dtype=i64),
     )
+
+
+def _contiguous(column: pa.ChunkedArray, nulls: float | None = None) -> np.ndarray:
+    """A column as one numpy array, without a copy when it is one chunk without nulls."""
+    if column.num_chunks == 1 and not column.null_count:
+        return column.chunk(0).to_numpy()
+    if nulls is not None and column.null_count:
+        column = pc.fill_null(column, nulls)
+    return column.to_numpy()
 
 
 def segment_map(
@@ -660,8 +769,8 @@ def segment_map(
     point = sums.point
     first_point = sums.first_point
     num_segments = first_point.size
-    num_points = np.diff(np.append(first_point, sums.x.shape[0]))
-    first_row = sums.row_of[first_point]
+    num_points = np.diff(np.append(first_point, sums.num_points_total))
+    first_row = sums.first_row
     centre = np.stack([sums.sum_x, sums.sum_y], axis=1) / num_points[:, None]
     with np.errstate(invalid="ignore", divide="ignore"):
         centre_z = np.where(sums.count_z > 0, sums.sum_z / np.maximum(sums.count_z, 1), np.nan)
@@ -671,13 +780,6 @@ def segment_map(
     has_direction = (num_edges > 0) & (resultant > 1e-6 * np.maximum(num_edges, 1))
     direction = np.where(has_direction, np.arctan2(sums.unit_y, sums.unit_x), 0.0)
     direction = np.where(direction >= np.pi, direction - 2 * np.pi, direction)  # atan2 gives (-pi, pi]
-    x, y, row_of, is_original, point_segment = (
-        sums.x,
-        sums.y,
-        sums.row_of,
-        sums.is_original,
-        sums.point_segment,
-    )
 
     segment_scenario = codes[first_row]
     scenario_offsets = np.searchsorted(segment_scenario, np.arange(len(own_ids) + 1), side="left").astype(
@@ -705,10 +807,7 @@ def segment_map(
         centre_z=centre_z,
         direction=direction,
         has_direction=has_direction,
-        point_x=x,
-        point_y=y,
-        point_segment=point_segment.astype(np.int64),
-        point_row=row_of,
-        point_is_original=is_original,
+        first_row=first_row,
+        points_source=sums.points,
         labels=labels,
     )

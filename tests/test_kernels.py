@@ -64,8 +64,11 @@ def both_segmentations(use, table: pa.Table, config: segments.SegmentConfig):
         got, want = getattr(fast, f.name), getattr(reference, f.name)
         if isinstance(got, np.ndarray):
             assert_same_arrays(np.ascontiguousarray(got), np.ascontiguousarray(want), f.name)
-        elif f.name != "labels":
+        elif f.name not in ("labels", "points_source"):
             assert got == want, f.name
+    # The per-point arrays (made on first use by the compiled path) and the labels.
+    for name in ("point_x", "point_y", "point_segment", "point_row", "point_is_original"):
+        assert_same_arrays(getattr(fast, name), getattr(reference, name), name)
     assert fast.polyline_id.tolist() == reference.polyline_id.tolist()
     assert fast.subtype.tolist() == reference.subtype.tolist()
     return fast
@@ -218,4 +221,4 @@ def test_the_extension_checks_its_buffers():
     with pytest.raises(ValueError, match="y: expected"):
         x = np.zeros(3)
         i32 = np.zeros(3, np.int32)
-        fast.segment(x, x[:2], None, i32, i32, i32, None, -1.0, 20, 1.0, True, 1e-6)
+        fast.segment(x, x[:2], None, i32, i32, i32, None, -1.0, 20, 1.0, True, 1e-6, False)
