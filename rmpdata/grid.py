@@ -86,11 +86,20 @@ def agent_grid(
         steps.reshape(num_tracks, num_steps), np.broadcast_to(np.arange(num_steps), (num_tracks, num_steps))
     ):
         raise RmpdataError("agents rows are not a dense grid ordered by track then step")
-    scenario_codes = pa.compute.dictionary_encode(table.column("scenario_id")).combine_chunks()
-    codes = scenario_codes.indices.to_numpy(zero_copy_only=False).reshape(num_tracks, num_steps)[:, 0]
-    if np.any(np.diff(codes) < 0):
-        raise RmpdataError("agents rows are not grouped by scenario")
-    scenario_ids = np.asarray(scenario_codes.dictionary.to_pylist(), dtype=object)
+    scenario_column = table.column("scenario_id")
+    if pa.types.is_integer(scenario_column.type):  # integer scenario codes: no string to encode
+        track_values = _column_numpy(scenario_column).reshape(num_tracks, num_steps)[:, 0]
+        if np.any(np.diff(track_values) < 0):
+            raise RmpdataError("agents rows are not grouped by scenario")
+        unique_values = np.unique(track_values)
+        codes = np.searchsorted(unique_values, track_values)
+        scenario_ids = unique_values.astype(object)
+    else:
+        scenario_codes = pa.compute.dictionary_encode(scenario_column).combine_chunks()
+        codes = scenario_codes.indices.to_numpy(zero_copy_only=False).reshape(num_tracks, num_steps)[:, 0]
+        if np.any(np.diff(codes) < 0):
+            raise RmpdataError("agents rows are not grouped by scenario")
+        scenario_ids = np.asarray(scenario_codes.dictionary.to_pylist(), dtype=object)
     offsets = np.searchsorted(codes, np.arange(len(scenario_ids) + 1), side="left").astype(np.int64)
     out = {name: _column_numpy(table.column(name)).reshape(num_tracks, num_steps) for name in columns}
     return AgentGrid(

@@ -361,7 +361,7 @@ def relative_features(
     reference = np.where(has_reference[:, None], reference, 0.0)
 
     shape = (num_agents, kk, num_steps)
-    out = tuple(np.full(shape, np.nan, dtype=np.float32) for _ in range(4))
+    out = tuple(np.empty(shape, dtype=np.float32) for _ in range(4))  # every element is written below
     segment = np.full((num_agents, kk), -1, dtype=np.int64)
     exists = np.zeros((num_agents, kk), dtype=bool)
     if kk and num_agents:
@@ -549,6 +549,16 @@ def _float_column(values: np.ndarray, validity: pa.Array | None) -> pa.Array:
     return pa.Array.from_buffers(pa.float32(), values.size, [validity.buffers()[1], pa.py_buffer(values)])
 
 
+def _string_runs_column(values: Sequence[str], counts: np.ndarray) -> pa.Array:
+    """A string column holding ``values[i]`` ``counts[i]`` times in a row, in order."""
+    keep = counts > 0
+    ends = np.cumsum(counts[keep])
+    runs = pa.RunEndEncodedArray.from_arrays(
+        pa.array(ends, type=pa.int64()), pa.array([v for v, k in zip(values, keep) if k], type=pa.string())
+    )
+    return pc.run_end_decode(runs)
+
+
 def _rows_table(
     scenario_ids: Sequence[str],
     agent_scenario: np.ndarray,
@@ -585,13 +595,11 @@ def _rows_table(
     if num_rows == 0:
         return schema.empty_table(TABLE)
     valid = pa.array(step_valid[pairs_agent].reshape(-1), type=pa.bool_())
-    agent_of_row = np.repeat(pairs_agent, num_t)
-    # One gather of few distinct strings per column (not a Python object per row).
-    scenario_column = pc.take(
-        pa.array(list(scenario_ids), type=pa.string()),
-        pa.array(agent_scenario.astype(np.int32)[agent_of_row]),
-    )
-    track_column = pc.take(pa.array([str(t) for t in track_ids], type=pa.string()), pa.array(agent_of_row))
+    # The id columns are long runs of few values: decoded from run-end encodings (a memcpy per run).
+    rows_per_agent = np.bincount(pairs_agent, minlength=num_agents) * num_t
+    rows_per_scenario = np.bincount(agent_scenario, weights=rows_per_agent, minlength=len(scenario_ids))
+    scenario_column = _string_runs_column(list(scenario_ids), rows_per_scenario.astype(np.int64))
+    track_column = _string_runs_column([str(t) for t in track_ids], rows_per_agent)
     columns = {
         "scenario_id": scenario_column,
         "track_id": track_column,

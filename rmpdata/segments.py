@@ -745,7 +745,8 @@ def segment_map(
                 "map rows name a scenario that is not listed", table="map", scenario_id=unknown[0]
             )
         remap = np.array([position[sid] for sid in own_ids], dtype=np.int32)
-        codes = remap[codes] if codes.size else codes
+        if codes.size and not np.array_equal(remap, np.arange(remap.size)):  # identity: the usual case
+            codes = remap[codes]
         if codes.size and np.any(np.diff(codes) < 0):
             row = int(np.flatnonzero(np.diff(codes) < 0)[0]) + 1
             raise InputError(
@@ -758,10 +759,11 @@ def segment_map(
     if table.num_rows == 0:
         return _empty_segments(config, own_ids)
 
-    densify_rows = None
+    densify_rows = row_types = None
     if config.densify_m is not None and config.densify_types is not None:
         wanted_types = np.isin(np.asarray(POLYLINE_TYPES), config.densify_types)
-        densify_rows = wanted_types[_row_type_codes(table.column("polyline_type"), own_ids, codes)]
+        row_types = _row_type_codes(table.column("polyline_type"), own_ids, codes)
+        densify_rows = wanted_types[row_types]
     sums = _point_sums_c(table, codes, densify_rows, config) if kernels.fast is not None else None
     if sums is None:  # the numpy path (also names the problem when the compiled one found bad rows)
         sums = _point_sums_numpy(table, codes, own_ids, densify_rows, config)
@@ -787,9 +789,12 @@ def segment_map(
     )
     segment_index = (np.arange(num_segments) - scenario_offsets[segment_scenario]).astype(np.int32)
 
-    type_code = _type_codes(
-        _take_strings(table.column("polyline_type"), first_row), own_ids, segment_scenario
-    )
+    if row_types is not None:  # already checked and coded per row for densification
+        type_code = row_types[first_row]
+    else:
+        type_code = _type_codes(
+            _take_strings(table.column("polyline_type"), first_row), own_ids, segment_scenario
+        )
     labels = table.select([c for c in ("polyline_id", "subtype") if c in table.column_names])
 
     return MapSegments(
