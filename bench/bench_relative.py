@@ -4,17 +4,20 @@ Scenes: synthetic WOMD layout (91 steps, current step 10 -> 11 history steps, ~7
 segments), with exactly 8 targets per scene (the 8 lowest track indices observed at the current step),
 K = 256 nearest segments: 8 x 256 x 11 = 22,528 rows per scene.
 
-Measured, on one core (thread pools of numpy, polars and pyarrow limited to 1):
+Measured, on one core (thread pools of numpy, polars and pyarrow limited to 1), best of the repeats:
 
-- ``relative (in memory)``: :func:`rmpdata.relative.relative_motion_tables` on the part tables
-  (segmentation + features + Arrow table);
-- ``relative (stage)``: :func:`rmpdata.relative.compute_relative_motion` on the dataset directory
-  (read the parts, compute, write Parquet atomically, update the manifest);
+- ``relative compute``: :func:`rmpdata.relative.relative_motion_tables` on each part's input columns as
+  the stage reads them (:func:`rmpdata.relative.read_part_inputs`): segmentation + nearest segments +
+  features + the Arrow table, i.e. what the trainer pays on the fly; with the compiled kernels
+  (``rmpdata._kernels``, when built) and with the numpy paths they replace; and the segmentation alone;
+- ``relative stage``: :func:`rmpdata.relative.compute_relative_motion` on the dataset directory (read the
+  parts, compute, write Parquet atomically, update the manifest), and its reading alone;
 - the baseline, in the same run: converting the same scenes from native WOMD TFRecords
   (``rmpdata.converters.convert("womd", ...)``) when the WOMD writer and converter are installed,
   otherwise generating the scenes (``rmpdata.synthetic``) and writing the dataset (reported as such).
 
-Goal: the stage takes under 10% of the baseline time. Run ``python bench/bench_relative.py [--quick]``.
+Goal (issue 5): relative motion under 10% of the baseline. Both ratios are printed: the computation, and
+the whole stage with its Parquet reading and writing. Run ``python bench/bench_relative.py [--quick]``.
 """
 
 from __future__ import annotations
@@ -39,10 +42,15 @@ import pyarrow as pa  # noqa: E402
 pa.set_cpu_count(1)
 pa.set_io_thread_count(1)
 
-from rmpdata import schema  # noqa: E402
+from rmpdata import kernels, schema  # noqa: E402
 from rmpdata.dataset import DatasetWriter, open_dataset, part_name  # noqa: E402
-from rmpdata.relative import RelativeMotionConfig, compute_relative_motion, relative_motion_tables  # noqa: E402
-from rmpdata.segments import segment_map  # noqa: E402
+from rmpdata.relative import (  # noqa: E402
+    RelativeMotionConfig,
+    compute_relative_motion,
+    read_part_inputs,
+    relative_motion_tables,
+)
+from rmpdata.segments import segment_config_for, segment_map  # noqa: E402
 from rmpdata.synthetic import SceneConfig, generate_scenes  # noqa: E402
 
 TARGETS = 8
@@ -150,12 +158,26 @@ def run(work: Path, num_scenes: int, per_part: int, repeat: int, seed: int) -> N
         baseline_name = "synthetic generate + dataset write (WOMD writer/converter not installed)"
 
     opened = open_dataset(dataset)
-    part_tables = [opened.read_part(p, ("scenarios", "agents", "map")) for p in opened.parts]
-    rel_config = RelativeMotionConfig(k=K, agents="targets")
-    memory = Clock()
+    read = Clock()
     for _ in range(repeat):
-        with memory:
+        with read:
+            part_tables = [read_part_inputs(opened, p) for p in opened.parts]
+    rel_config = RelativeMotionConfig(k=K, agents="targets", segments=segment_config_for(opened.source))
+    compute, compute_numpy, segmentation = Clock(), Clock(), Clock()
+    for _ in range(repeat):
+        with compute:
             rows_mem = sum(relative_motion_tables(t, rel_config)[0].num_rows for t in part_tables)
+        with segmentation:
+            for t in part_tables:
+                segment_map(t["map"], rel_config.segments)
+    compiled = kernels.fast
+    kernels.fast = None  # the numpy paths, for comparison
+    try:
+        for _ in range(repeat):
+            with compute_numpy:
+                rows_numpy = sum(relative_motion_tables(t, rel_config)[0].num_rows for t in part_tables)
+    finally:
+        kernels.fast = compiled
     stage = Clock()
     for _ in range(repeat):
         with stage:
@@ -167,7 +189,8 @@ def run(work: Path, num_scenes: int, per_part: int, repeat: int, seed: int) -> N
     agents = opened.agents.filter(pl.col("step") == 0).select("scenario_id", "is_target").collect()
     targets = int(agents["is_target"].sum())
     print(
-        f"machine: {platform.machine()} {os.cpu_count()}-core CPU sandbox, Python {platform.python_version()}, 1 thread; best of {repeat}"
+        f"machine: {platform.machine()} {os.cpu_count()}-core CPU sandbox, Python {platform.python_version()}, "
+        f"1 thread; best of {repeat}; kernels: {kernels.IMPLEMENTATION if compiled else 'numpy (not built)'}"
     )
     print(
         f"scenes: {num_scenes} WOMD-sized synthetic ({num_parts} parts), {agents.height / num_scenes:.0f} agents and "
@@ -175,20 +198,29 @@ def run(work: Path, num_scenes: int, per_part: int, repeat: int, seed: int) -> N
         f"(mean {segments.mean():.0f}), K={K}, 11 history steps"
     )
     print(f"relative_motion rows: {summary.rows:,} ({summary.rows / num_scenes:,.0f}/scene)")
-    assert rows_mem == summary.rows
+    assert rows_mem == rows_numpy == summary.rows
     lines = [
-        ("relative, in memory (segment + features + table)", memory),
+        ("relative compute (segment + features + table)", compute),
+        ("  of which segmentation", segmentation),
+        ("relative compute, numpy paths (no kernels)", compute_numpy),
         ("relative stage (read + compute + write + manifest)", stage),
+        ("  of which reading the input columns", read),
         (f"baseline: {baseline_name}", baseline),
     ]
     print(f"{'':52s} {'wall s':>7s} {'CPU s':>7s} {'CPU ms/scene':>13s} {'rows/s/core':>12s}")
     for label, clock in lines:
-        rate = f"{summary.rows / clock.cpu:12,.0f}" if clock is not baseline else f"{'':12s}"
-        print(f"{label:52s} {clock.wall:7.2f} {clock.cpu:7.2f} {1e3 * clock.cpu / num_scenes:13.1f} {rate}")
-    print(f"scene generation (not in the ratio): {generate.cpu:.2f} s CPU")
+        rate = (
+            f"{summary.rows / clock.cpu:12,.0f}" if clock in (compute, compute_numpy, stage) else f"{'':12s}"
+        )
+        print(f"{label:52s} {clock.wall:7.2f} {clock.cpu:7.2f} {1e3 * clock.cpu / num_scenes:13.2f} {rate}")
+    print(f"scene generation (not in the ratios): {generate.cpu:.2f} s CPU")
+    print(
+        f"ratio relative compute / baseline: {compute.cpu / baseline.cpu:.1%} CPU (goal < 10%); "
+        f"numpy paths {compute_numpy.cpu / baseline.cpu:.1%}"
+    )
     print(
         f"ratio relative stage / baseline: {stage.cpu / baseline.cpu:.1%} CPU, {stage.wall / baseline.wall:.1%} wall "
-        "(goal < 10%)"
+        f"(reading its inputs alone: {read.cpu / baseline.cpu:.1%})"
     )
     check = open_dataset(dataset).relative_motion.select(pl.len()).collect().item()
     assert check == summary.rows

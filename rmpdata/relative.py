@@ -821,25 +821,31 @@ class RelativeMotionSummary:
         return "\n".join(lines)
 
 
-def compute_part(
-    dataset_path: str, part: str, config_dict: Mapping[str, Any]
-) -> tuple[pa.Table, list[dict[str, Any]]]:
-    """The ``relative_motion`` table and drops of one part of a dataset (top level: runs in worker processes).
+def read_part_inputs(dataset: Dataset, part: str) -> dict[str, pa.Table]:
+    """The ``scenarios``, ``agents`` and ``map`` columns relative motion reads of one part.
 
-    Reads only the columns it needs (never the ``gt_*`` columns of a split).
+    Only those columns (never the ``gt_*`` columns of a split); strings stay dictionary-encoded, as
+    decoding every map point's ids would cost more than the features.
     """
-    dataset = open_dataset(dataset_path)
     wanted = {"scenarios": _SCENARIO_COLUMNS, "agents": _AGENT_COLUMNS, "map": _MAP_COLUMNS}
     tables = {}
     for name, columns in wanted.items():
         path = dataset.part_file(part, name)
         file_schema = pq.read_schema(path)
         present = [c for c in columns if c in file_schema.names]
-        # Strings stay dictionary-encoded: decoding every map point's ids costs more than the features.
         strings = [c for c in present if pa.types.is_string(file_schema.field(c).type)]
         tables[name] = read_parquet(
             path, columns=present, read_dictionary=strings if name != "scenarios" else None
         )
+    return tables
+
+
+def compute_part(
+    dataset_path: str, part: str, config_dict: Mapping[str, Any]
+) -> tuple[pa.Table, list[dict[str, Any]]]:
+    """The ``relative_motion`` table and drops of one part of a dataset (top level: runs in worker processes)."""
+    dataset = open_dataset(dataset_path)
+    tables = read_part_inputs(dataset, part)
     try:
         return relative_motion_tables(tables, RelativeMotionConfig.from_dict(config_dict))
     except InputError as exc:

@@ -247,7 +247,10 @@ class MapSegments:
         p1 = int(self.first_point[stop - 1] + self.num_points[stop - 1]) if stop > start else 0
         row0 = int(self.first_row[start]) if stop > start else 0
         # Rows run from this scenario's first segment to the next scenario's (points are conserved).
-        end_row = int(self.first_row[stop]) if stop < len(self) else self.labels.num_rows
+        if stop == start:
+            end_row = row0
+        else:
+            end_row = int(self.first_row[stop]) if stop < len(self) else self.labels.num_rows
         parent = self
 
         def points() -> PointArrays:
