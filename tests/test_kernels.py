@@ -222,3 +222,16 @@ def test_the_extension_checks_its_buffers():
         x = np.zeros(3)
         i32 = np.zeros(3, np.int32)
         fast.segment(x, x[:2], None, i32, i32, i32, None, -1.0, 20, 1.0, True, 1e-6, False)
+
+
+def test_the_environment_can_ask_for_the_numpy_paths():
+    import subprocess
+    import sys
+
+    code = "from rmpdata import kernels; print(kernels.IMPLEMENTATION, kernels.fast is None, kernels.built is None)"
+    for wanted, expected in (("numpy", "rmpdata-numpy True False"), ("", "rmpdata-c False False")):
+        env = {**os.environ, "RMPDATA_KERNELS": wanted}
+        out = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        )
+        assert out.stdout.split() == expected.split()

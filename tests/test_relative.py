@@ -506,3 +506,39 @@ def test_a_corrupt_part_names_its_file_and_commits_nothing(tmp_path):
     with pytest.raises(InputError, match=r"map/part-00000.parquet.*scenario scene0000.*point_index"):
         compute_relative_motion(tmp_path / "bad", progress=False)
     assert (tmp_path / "bad" / "manifest.json").read_bytes() == manifest_before
+
+
+def test_a_batch_gives_the_rows_of_its_scenarios_one_by_one():
+    # relative_motion_tables computes all scenarios of a part together (grouped by history length);
+    # it must give exactly the rows of each scenario computed alone, in scenario order, including
+    # scenarios with fewer segments than k and different current steps.
+    from rmpdata.segments import segment_config_for
+    from rmpdata.synthetic import SceneConfig, generate_scenes
+
+    tables = generate_scenes(4, seed=21, config=SceneConfig.womd())
+    scenarios = tables["scenarios"]
+    current = pa.array([10, 4, 10, 0], scenarios.schema.field("current_step").type)
+    tables = {
+        **tables,
+        "scenarios": scenarios.set_column(
+            scenarios.schema.get_field_index("current_step"), "current_step", current
+        ),
+    }
+    segments_config = segment_config_for("womd")
+    counts = np.diff(segment_map(tables["map"], segments_config).scenario_offsets)
+    k = int(np.sort(counts)[1])  # at least one scenario has fewer segments than k
+    assert counts.min() < k
+    for agent_set in ("targets", "all"):
+        config = RelativeMotionConfig(k=k, agents=agent_set, segments=segments_config)
+        batch, drops = relative_motion_tables(tables, config)
+        one_by_one = []
+        for index, scenario_id in enumerate(scenarios.column("scenario_id").to_pylist()):
+            agents = tables["agents"].filter(pc.equal(tables["agents"]["scenario_id"], scenario_id))
+            lanes = tables["map"].filter(pc.equal(tables["map"]["scenario_id"], scenario_id))
+            alone = scene_relative_motion(agents, lanes, current_step=current[index].as_py(), config=config)
+            one_by_one.append(alone.to_table())
+        assert batch.equals(pa.concat_tables(one_by_one).combine_chunks())
+        assert sorted(set(batch.column("scenario_id").to_pylist())) == sorted(
+            scenarios.column("scenario_id").to_pylist()
+        )
+        assert all(d["table"] == "relative_motion" for d in drops)
