@@ -6,8 +6,9 @@ a polyline are more than ``max_gap_m`` metres apart. Each segment keeps its sour
 type, subtype) and gets a centre (mean of its points) and a direction (mean direction of its edges).
 
 This is the one segmentation used everywhere: relative-motion features (:mod:`rmpdata.relative`) and
-the trainer's map tokens. It runs vectorised over all points of a map table (one scene or a whole
-part), with no Python loop per point or per polyline.
+the trainer's map tokens. It works on all points of a map table at once (one scene or a whole part):
+in one compiled pass when ``rmpdata._kernels`` is built (:mod:`rmpdata.kernels`), otherwise vectorised
+with numpy, with no Python loop per point or per polyline; both give the same segments bit for bit.
 
 Decisions (documented here because both consumers depend on them):
 
