@@ -20,9 +20,12 @@ so under masking the features reflect only what a perception stack would have de
 observed at or before ``current_step`` has no reference: it gets no rows, and the dataset-level function
 records it in the manifest.
 
-Two entry points: :func:`scene_relative_motion` computes one scenario in memory (the trainer uses it on
-the fly); :func:`compute_relative_motion` writes the ``relative_motion`` table into a dataset directory
-(same parts, atomically, manifest updated), also as ``rmpdata relative DATASET``.
+Entry points: :func:`scene_relative_motion` computes one scenario in memory (the trainer uses it on the
+fly); :func:`relative_motion_tables` computes a whole part or batch at once (all its agents together);
+:func:`compute_relative_motion` writes the ``relative_motion`` table into a dataset directory (same parts,
+atomically, manifest updated), also as ``rmpdata relative DATASET``. The per-element arithmetic runs in
+the compiled kernels when they are built (:mod:`rmpdata.kernels`), with identical results to the numpy
+path.
 """
 
 from __future__ import annotations
