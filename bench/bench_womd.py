@@ -47,8 +47,12 @@ SHARED = REPO.parent / "shared" / "data"
 SAMPLE = SHARED / "womd" / "motion_data_one_scenario.tfrecord"
 sys.path.insert(0, str(REPO))
 
+import pyarrow as pa  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+
 from rmpdata.converters import convert, tfrecord, womd, womd_decode, womd_writer  # noqa: E402
 from rmpdata.converters.womd_proto import Scenario  # noqa: E402
+from rmpdata.dataset import parquet_write_options  # noqa: E402
 from rmpdata.stage import PartTask  # noqa: E402
 from rmpdata.synthetic import generate_scenes  # noqa: E402
 
@@ -186,6 +190,24 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
     )
     decoded.clear()  # free the decoded columns before the stage runs
     t_stage = best_of(max(1, repeats - 2), stage)
+
+    # What the storage alone costs: Parquet-encoding the tables the stage wrote, in memory, with the
+    # project's options (zstd) and with no compression at all.
+    written = [pq.read_table(path) for path in sorted(out.glob("*/*.parquet"))]
+
+    def encode(compressed: bool) -> Callable[[], None]:
+        def run() -> None:
+            for table in written:
+                options = parquet_write_options(table.schema)
+                if not compressed:
+                    options = {**options, "compression": "none"}
+                    options.pop("compression_level")
+                pq.write_table(table, pa.BufferOutputStream(), **options)
+
+        return run
+
+    t_encode, t_encode_plain = best_of(repeats, encode(True)), best_of(repeats, encode(False))
+    written.clear()
     subset = records[: max(1, min(len(records), 16))]
     t_objects = best_of(1, lambda: read_through_objects(subset)) * len(records) / len(subset)
     on_disk = dir_bytes(out)
@@ -214,6 +236,9 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         "objects_over_parse": round(t_objects / t_parse, 2),
         "convert_over_parse": round(t_convert / t_parse, 2),
         "stage_over_parse": round(t_stage / t_parse, 2),
+        "parquet_encode_ms_per_scene": round(1e3 * t_encode / num, 3),
+        "parquet_encode_over_parse": round(t_encode / t_parse, 2),
+        "parquet_encode_uncompressed_over_parse": round(t_encode_plain / t_parse, 2),
         "convert_scenes_per_s": round(num / t_convert, 1),
         "convert_MB_per_s": round(mb / t_convert, 1),
         "stage_scenes_per_s": round(num / t_stage, 1),
@@ -228,7 +253,9 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         f"{result['decode_ms_per_scene']:.2f} [numpy decoder {result['decode_numpy_ms_per_scene']:.2f}], "
         f"tables {result['tables_ms_per_scene']:.2f} | via message objects {result['objects_ms_per_scene']:.2f} "
         f"({result['objects_over_parse']:.1f}x) | stage incl. Parquet write {result['stage_ms_per_scene']:.2f} "
-        f"({result['stage_over_parse']:.2f}x; {result['stage_MB_per_s']:.0f} MB/s) | disk/input "
+        f"({result['stage_over_parse']:.2f}x; {result['stage_MB_per_s']:.0f} MB/s), of which Parquet encoding "
+        f"alone {result['parquet_encode_ms_per_scene']:.2f} ({result['parquet_encode_over_parse']:.2f}x parse; "
+        f"uncompressed {result['parquet_encode_uncompressed_over_parse']:.2f}x) | disk/input "
         f"{100 * result['disk_over_input']:.0f}% (goal <= 50%)",
         flush=True,
     )
@@ -241,12 +268,16 @@ from rmpdata.converters import convert
 out = tempfile.mkdtemp()
 summary = convert("womd", sys.argv[1:], out, progress=False)
 assert summary.ok
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+try:  # this process's own high-water mark (ru_maxrss would include the parent's, inherited through fork)
+    with open("/proc/self/status") as status:
+        print(next(int(line.split()[1]) for line in status if line.startswith("VmHWM:")))
+except (OSError, StopIteration):
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 """
 
 
 def peak_rss_mb(files: list[Path]) -> float:
-    """Peak RSS (MB) of a fresh process converting ``files`` with one worker."""
+    """Peak RSS (MB) of a fresh process converting ``files`` with one worker (its VmHWM on Linux)."""
     done = subprocess.run(
         [sys.executable, "-c", _PEAK_SCRIPT, *map(str, files)],
         capture_output=True,
