@@ -27,9 +27,10 @@ def _load() -> ModuleType | None:
         from rmpdata import _kernels
     except ImportError:  # not built here: the numpy paths give the same results
         return None
-    if getattr(_kernels, "LAYOUT_VERSION", None) != LAYOUT_VERSION:
-        log.debug(
-            "rmpdata._kernels: stale build (layout %s), rebuild with pip install", _kernels.LAYOUT_VERSION
+    found = getattr(_kernels, "LAYOUT_VERSION", None)
+    if found != LAYOUT_VERSION:  # a build from another version of this file: its buffers would not match
+        log.warning(
+            "rmpdata._kernels is a stale build (layout %s, expected %s): using numpy", found, LAYOUT_VERSION
         )
         return None
     return _kernels

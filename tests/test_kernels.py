@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 
 import numpy as np
 import pyarrow as pa
@@ -235,3 +236,19 @@ def test_the_environment_can_ask_for_the_numpy_paths():
             [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
         )
         assert out.stdout.split() == expected.split()
+
+
+def test_a_stale_build_is_not_used(monkeypatch, caplog):
+    import types
+
+    import rmpdata as package
+
+    for layout in (kernels.LAYOUT_VERSION - 1, None):
+        stale = types.ModuleType("rmpdata._kernels")
+        if layout is not None:
+            stale.LAYOUT_VERSION = layout
+        monkeypatch.setitem(sys.modules, "rmpdata._kernels", stale)
+        monkeypatch.setattr(package, "_kernels", stale, raising=False)
+        with caplog.at_level("WARNING", logger="rmpdata.kernels"):
+            assert kernels._load() is None
+        assert "stale build" in caplog.text
