@@ -397,6 +397,24 @@ done:
     return result;
 }
 
+/* Acquire n C-contiguous buffers of exactly bytes[i] bytes each, those from first_writable on writable.
+ * Returns how many are held (n on success; fewer, with a Python error set, on failure). */
+static int acquire_buffers(PyObject **objs, const Py_ssize_t *bytes, int n, int first_writable, const char *name,
+                           Py_buffer *views)
+{
+    for (int i = 0; i < n; i++) {
+        int flags = i >= first_writable ? PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS : PyBUF_C_CONTIGUOUS;
+        if (PyObject_GetBuffer(objs[i], &views[i], flags) < 0) return i;
+        if (views[i].len != bytes[i]) {
+            PyErr_Format(PyExc_ValueError, "%s: buffer %d has %zd bytes, expected %zd", name, i, views[i].len,
+                         bytes[i]);
+            PyBuffer_Release(&views[i]);
+            return i;
+        }
+    }
+    return n;
+}
+
 /* Squared distances of agents to their candidate segments; see the header comment (4.). */
 static PyObject *squared_distances(PyObject *self, PyObject *args)
 {
@@ -408,18 +426,9 @@ static PyObject *squared_distances(PyObject *self, PyObject *args)
     Py_buffer views[5];
     PyObject *objs[5] = {ocentres, oreference, ofirst, ocount, oout};
     const Py_ssize_t sizes[5] = {16 * S, 16 * A, 8 * A, 8 * A, 8 * A * W};
-    int got = 0;
     PyObject *result = NULL;
-    for (; got < 5; got++) {
-        int flags = got == 4 ? PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS : PyBUF_C_CONTIGUOUS;
-        if (PyObject_GetBuffer(objs[got], &views[got], flags) < 0) goto done;
-        if (views[got].len != sizes[got]) {
-            PyErr_Format(PyExc_ValueError, "squared_distances: buffer %d has %zd bytes, expected %zd", got,
-                         views[got].len, sizes[got]);
-            PyBuffer_Release(&views[got]);
-            goto done;
-        }
-    }
+    const int got = acquire_buffers(objs, sizes, 5, 4, "squared_distances", views);
+    if (got < 5) goto done;
     const double *centres = views[0].buf, *reference = views[1].buf;
     const int64_t *first = views[2].buf, *count = views[3].buf;
     double *out = views[4].buf;
@@ -462,22 +471,13 @@ static PyObject *features(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "features: negative shape");
         return NULL;
     }
-    const Py_ssize_t itemsize[NBUF] = {4, 4, 8, 1, 4, 4, 4, 4, 8, 1, 4, 4, 4, 4};
-    const Py_ssize_t rows[NBUF] = {A * K, A * K, A * K, A * K, A * T, A * T, A * T, A * T, A * T, A * T,
-                                   A * K * T, A * K * T, A * K * T, A * K * T};
+    const Py_ssize_t AK = A * K, AT = A * T, AKT = A * K * T;
+    const Py_ssize_t bytes[NBUF] = {4 * AK, 4 * AK, 8 * AK, AK, 4 * AT, 4 * AT, 4 * AT, 4 * AT, 8 * AT, AT,
+                                    4 * AKT, 4 * AKT, 4 * AKT, 4 * AKT};
     Py_buffer views[NBUF];
-    int got = 0;
     PyObject *result = NULL;
-    for (; got < NBUF; got++) {
-        int flags = got >= DX ? PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS : PyBUF_C_CONTIGUOUS;
-        if (PyObject_GetBuffer(objs[got], &views[got], flags) < 0) goto done;
-        if (views[got].len != itemsize[got] * rows[got]) {
-            PyErr_Format(PyExc_ValueError, "features: buffer %d has %zd bytes, expected %zd", got, views[got].len,
-                         itemsize[got] * rows[got]);
-            PyBuffer_Release(&views[got]);
-            goto done;
-        }
-    }
+    const int got = acquire_buffers(objs, bytes, NBUF, DX, "features", views);
+    if (got < NBUF) goto done;
     const float *cx = views[CX].buf, *cy = views[CY].buf, *lx = views[LX].buf, *ly = views[LY].buf;
     const float *cs = views[COS].buf, *sn = views[SIN].buf;
     const double *dir = views[DIR].buf, *head = views[HEAD].buf;
