@@ -503,10 +503,16 @@ def scene_relative_motion(
 _GRID_COLUMNS = ("track_index", "valid", "x", "y", "heading", "is_target", "is_scored")
 
 
-def _grid(table: pa.Table, num_steps: int | None, scenario_id: str | None) -> AgentGrid:
-    """The (tracks, steps) arrays relative motion reads; only observed columns, never ``gt_*``."""
+def _grid(
+    table: pa.Table, num_steps: int | None, scenario_id: str | None, codes: np.ndarray | None = None
+) -> AgentGrid:
+    """The (tracks, steps) arrays relative motion reads; only observed columns, never ``gt_*``.
+
+    ``codes``: the rows' (M,) scenario codes when the caller has them (:func:`scenario_codes`).
+    """
     # The grid only needs to know where scenarios change: integer codes, not the id strings.
-    _, codes = scenario_codes(table.column("scenario_id"), table="agents")
+    if codes is None:
+        _, codes = scenario_codes(table.column("scenario_id"), table="agents")
     table = pa.table(
         {"scenario_id": codes, **{name: table.column(name) for name in ("step", *_GRID_COLUMNS)}}
     )
@@ -693,7 +699,7 @@ def relative_motion_tables(
     segments = segment_map(tables["map"], config.segments, scenario_ids=scenario_ids)
     uniform = num_steps.size > 0 and np.all(num_steps == num_steps[0])
     # One grid for the whole batch when every scenario has the same number of steps (the usual case).
-    grid = _grid(agents, int(num_steps[0]), None) if uniform and agents.num_rows else None
+    grid = _grid(agents, int(num_steps[0]), None, agent_codes) if uniform and agents.num_rows else None
 
     # Per scenario only the cheap part: check its grid and pick its agents. Then one feature call per
     # number of history steps, over the agents of every scenario that has it.
