@@ -185,7 +185,9 @@ def run(work: Path, num_scenes: int, per_part: int, repeat: int, seed: int) -> N
                 dataset, k=K, agents="targets", workers=1, progress=False, force=True
             )
 
-    segments = np.concatenate([np.diff(segment_map(t["map"]).scenario_offsets) for t in part_tables])
+    segments = np.concatenate(
+        [np.diff(segment_map(t["map"], rel_config.segments).scenario_offsets) for t in part_tables]
+    )
     agents = opened.agents.filter(pl.col("step") == 0).select("scenario_id", "is_target").collect()
     targets = int(agents["is_target"].sum())
     print(
