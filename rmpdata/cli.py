@@ -21,6 +21,7 @@ COMMAND_MODULES: list[str] = [
     "rmpdata.relative_cli",
     "rmpdata.metrics.cli",
     "rmpdata.masking.cli",
+    "rmpdata.robustness.cli",
     "rmpdata.synthetic",
 ]
 

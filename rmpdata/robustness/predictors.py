@@ -1,0 +1,274 @@
+"""What ``rmpdata robustness`` scores: a predictor turns one level's split into a predictions table.
+
+Three kinds, behind one small contract (:class:`Predictor`):
+
+- :class:`ConstantTurnRate` (``--baseline ctrv``): the physics baseline of :mod:`rmpdata.baselines`;
+- :class:`TrainedRun` (``--model RUN``): a run directory of ``rmpdata train``, predicted with
+  ``rmpdata.train.predict.predict_dataset`` (imported only when such a model is asked for, so the
+  rest works without torch);
+- :class:`ExternalPredictions` (``--predictions-dir DIR``): another team's predictions, one file per
+  level named ``DIR/<level name>.parquet`` (``random_steps-0.3.parquet``, ``truncate-05.parquet``: the
+  split directory names of the suite), scored exactly as ``rmpdata eval`` scores them.
+
+Every predictor has a ``fingerprint``: what its predictions depend on (configuration, checkpoint bytes,
+file bytes). A level is recomputed only when the fingerprint or the level's split changed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import pyarrow as pa
+
+from rmpdata.dataset import config_hash, sha256_file
+from rmpdata.errors import RmpdataError
+
+#: Model labels become directory names under ``OUT/levels/``.
+_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+BASELINES = ("ctrv",)
+#: Files of a run directory that do not change its predictions (logs written while it trains).
+_RUN_IGNORED_SUFFIXES = (".jsonl", ".log", ".txt", ".md", ".png")
+
+
+class Predictor(Protocol):
+    """One model of a robustness run."""
+
+    label: str
+    kind: str
+
+    @property
+    def produces_files(self) -> bool:
+        """True when the predictor computes predictions (they are kept under ``OUT/levels``)."""
+        ...
+
+    def fingerprint(self) -> dict[str, Any]:
+        """A JSON-able value that changes whenever the predictions could change."""
+        ...
+
+    def describe(self) -> str:
+        """One line for the report: what the model is and where it came from."""
+        ...
+
+    def predict(self, split: Path, level_name: str, *, stride: int) -> pa.Table | Path:
+        """Predictions for the targets of ``split`` (a predictions table, or the path of a file)."""
+        ...
+
+
+def check_label(label: str, what: str) -> str:
+    """A model label usable as a directory name, or an :class:`RmpdataError` saying why not."""
+    if not _LABEL.match(label):
+        raise RmpdataError(
+            f"{what}: model label {label!r} must be 1-64 letters, digits, '.', '_' or '-' "
+            "(it names a directory); give one as LABEL=PATH"
+        )
+    return label
+
+
+def split_label(spec: str) -> tuple[str | None, str]:
+    """``LABEL=PATH`` -> ``(LABEL, PATH)``; a plain ``PATH`` -> ``(None, PATH)``."""
+    if "=" in spec:
+        label, _, path = spec.partition("=")
+        if label and path and "/" not in label:
+            return label, path
+    return None, spec
+
+
+@dataclass(frozen=True)
+class ConstantTurnRate:
+    """The constant-turn-rate baseline (:func:`rmpdata.baselines.predict_dataset`) on the observed history."""
+
+    label: str = "ctrv"
+    kind: str = "baseline"
+
+    @property
+    def produces_files(self) -> bool:
+        return True
+
+    def fingerprint(self) -> dict[str, Any]:
+        from rmpdata.baselines import ConstantTurnRateModes
+
+        modes = ConstantTurnRateModes()
+        return {
+            "kind": self.kind,
+            "name": "ctrv",
+            "modes": [list(m) for m in modes.modes],
+            "min_speed_for_direction": modes.min_speed_for_direction,
+        }
+
+    def describe(self) -> str:
+        return "constant speed and turn rate from the last observed state, 6 modes (rmpdata.baselines)"
+
+    def predict(self, split: Path, level_name: str, *, stride: int) -> pa.Table:
+        from rmpdata.baselines import predict_dataset
+
+        return predict_dataset(split, stride=stride)
+
+
+@dataclass(frozen=True)
+class TrainedRun:
+    """A run directory of ``rmpdata train``, predicted with its ``checkpoint`` on ``device``."""
+
+    label: str
+    run_dir: Path
+    checkpoint: str = "best"
+    device: str = "cpu"
+    batch_size: int = 64
+    kind: str = "model"
+
+    @property
+    def produces_files(self) -> bool:
+        return True
+
+    def fingerprint(self) -> dict[str, Any]:
+        """The checkpoint and configuration bytes of the run (its logs excluded), the checkpoint choice
+        and the device (CPU and CUDA kernels may differ in the last bits)."""
+        files = _run_files(self.run_dir)
+        digest = hashlib.sha256()
+        for path in files:
+            digest.update(str(path.relative_to(self.run_dir)).encode() + b"\0")
+            digest.update(sha256_file(path).encode() + b"\0")
+        return {
+            "kind": self.kind,
+            "run_sha256": digest.hexdigest(),
+            "checkpoint": self.checkpoint,
+            "device": self.device,
+        }
+
+    def describe(self) -> str:
+        return f"trained run {self.run_dir} (checkpoint {self.checkpoint}, {self.device})"
+
+    def predict(self, split: Path, level_name: str, *, stride: int) -> pa.Table:
+        predict_dataset = _trainer_predict()
+        return predict_dataset(
+            self.run_dir, split, checkpoint=self.checkpoint, device=self.device, batch_size=self.batch_size
+        )
+
+
+def _run_files(run_dir: Path) -> list[Path]:
+    if not run_dir.is_dir():
+        raise RmpdataError(f"--model {run_dir}: not a directory (give a run directory of 'rmpdata train')")
+    files = sorted(
+        p
+        for p in run_dir.rglob("*")
+        if p.is_file() and not p.name.startswith(".") and not p.name.endswith(_RUN_IGNORED_SUFFIXES)
+    )
+    if not files:
+        raise RmpdataError(f"--model {run_dir}: the run directory holds no checkpoint or config")
+    return files
+
+
+def _trainer_predict() -> Any:
+    try:
+        from rmpdata.train.predict import predict_dataset
+    except ImportError as exc:
+        raise RmpdataError(
+            f"--model needs the trainer (rmpdata.train, extra 'train': pip install 'rmpdata[train]'): {exc}"
+        ) from None
+    return predict_dataset
+
+
+@dataclass(frozen=True)
+class ExternalPredictions:
+    """Predictions files of another team, ``directory/<level name>.parquet`` for every level."""
+
+    label: str
+    directory: Path
+    #: sha256 of each level's file, filled by :meth:`with_files` (level name -> digest).
+    file_hashes: tuple[tuple[str, str], ...] = ()
+    kind: str = "external"
+
+    @property
+    def produces_files(self) -> bool:
+        return False
+
+    def file_for(self, level_name: str) -> Path:
+        return self.directory / f"{level_name}.parquet"
+
+    def with_files(self, level_names: list[str]) -> ExternalPredictions:
+        """The same predictor with the hash of every level's file; an error naming every missing file."""
+        if not self.directory.is_dir():
+            raise RmpdataError(f"--predictions-dir {self.directory}: not a directory")
+        missing = [name for name in level_names if not self.file_for(name).is_file()]
+        if missing:
+            shown = ", ".join(f"{name}.parquet" for name in missing[:6]) + (
+                " ..." if len(missing) > 6 else ""
+            )
+            raise RmpdataError(
+                f"--predictions-dir {self.directory}: no predictions for {len(missing)} level(s): {shown} "
+                "(one file per level, named after the suite's split directories)"
+            )
+        hashes = tuple((name, sha256_file(self.file_for(name))) for name in level_names)
+        return ExternalPredictions(self.label, self.directory, hashes, self.kind)
+
+    def fingerprint(self) -> dict[str, Any]:
+        return {"kind": self.kind, "files": config_hash(dict(self.file_hashes))}
+
+    def level_fingerprint(self, level_name: str) -> dict[str, Any]:
+        """Only the file of that level matters to that level's scores."""
+        digest = dict(self.file_hashes).get(level_name)
+        return {"kind": self.kind, "file_sha256": digest}
+
+    def describe(self) -> str:
+        return f"predictions files in {self.directory} (one per level)"
+
+    def predict(self, split: Path, level_name: str, *, stride: int) -> Path:
+        return self.file_for(level_name)
+
+
+def unique_labels(predictors: list[Any]) -> None:
+    """Refuse two models with one label (their results would share a directory)."""
+    seen: dict[str, str] = {}
+    for predictor in predictors:
+        if predictor.label in seen:
+            raise RmpdataError(
+                f"two models are labelled {predictor.label!r} ({seen[predictor.label]} and "
+                f"{predictor.describe()}); name them with LABEL=PATH"
+            )
+        seen[predictor.label] = predictor.describe()
+
+
+def make_predictors(
+    *,
+    models: Sequence[str] = (),
+    baselines: Sequence[str] = (),
+    predictions_dirs: Sequence[str] = (),
+    checkpoint: str = "best",
+    device: str = "cpu",
+    batch_size: int = 64,
+) -> list[Any]:
+    """Predictors from command-line specs (``PATH`` or ``LABEL=PATH``): trained runs, then baselines, then
+    external predictions, each in the order given."""
+    out: list[Any] = []
+    for spec in models:
+        label, path = split_label(spec)
+        run = Path(path)
+        out.append(
+            TrainedRun(
+                check_label(label or run.resolve().name, f"--model {spec}"),
+                run,
+                checkpoint=checkpoint,
+                device=device,
+                batch_size=batch_size,
+            )
+        )
+    for name in baselines:
+        if name not in BASELINES:
+            raise RmpdataError(f"--baseline {name!r}: unknown; baselines are {', '.join(BASELINES)}")
+        out.append(ConstantTurnRate(label=name))
+    for spec in predictions_dirs:
+        label, path = split_label(spec)
+        directory = Path(path)
+        out.append(
+            ExternalPredictions(
+                check_label(label or directory.resolve().name, f"--predictions-dir {spec}"), directory
+            )
+        )
+    if not out:
+        raise RmpdataError("nothing to score: give --model RUN, --baseline ctrv or --predictions-dir DIR")
+    unique_labels(out)
+    return out
