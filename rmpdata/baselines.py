@@ -89,7 +89,9 @@ def predict_dataset(
     dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
     select = {"targets": "is_target", "scored": "is_scored"}[agents]
     tables = []
-    for _, part in dataset.iter_parts(["scenarios", "agents"]):
+    columns = ["scenario_id", "track_id", "step", "valid", "x", "y", "vx", "vy", "heading", select]
+    for part_name in dataset.parts:
+        part = dataset.read_part(part_name, ["scenarios", "agents"], columns={"agents": columns})
         scenarios = part["scenarios"]
         for num_steps in sorted(set(scenarios.column("num_steps").to_pylist())):
             tables.extend(_predict_part(scenarios, part["agents"], num_steps, stride, select, config))
@@ -109,9 +111,12 @@ def _predict_part(
     config: ConstantTurnRateModes,
 ) -> list[pa.Table]:
     keep = pa.compute.equal(scenarios.column("num_steps"), num_steps)
-    scenarios = scenarios.filter(keep)
-    ids = scenarios.column("scenario_id")
-    agents = agents.filter(pa.compute.is_in(agents.column("scenario_id"), value_set=ids))
+    if not pa.compute.all(keep).as_py():  # a part mixing time layouts (rare): its rows of this layout
+        scenarios = scenarios.filter(keep)
+        ids = scenarios.column("scenario_id")
+        agents = agents.filter(pa.compute.is_in(agents.column("scenario_id"), value_set=ids))
+    # Only the selected tracks are predicted: reshaping the rest (most rows on AV1) is wasted work.
+    agents = agents.filter(pa.compute.fill_null(agents.column(select), False))
     if agents.num_rows == 0:
         return []
     grid = agent_grid(agents, ["valid", "x", "y", "vx", "vy", "heading", select, "track_id"], num_steps)

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from rmpdata import __version__
-from rmpdata.dataset import atomic_write_json
+from rmpdata.dataset import atomic_write_bytes, atomic_write_json
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.metrics.evaluate import EvaluationOptions, evaluate
 from rmpdata.metrics.predictions import write_predictions
@@ -119,7 +119,9 @@ def run_job(job: Job) -> JobResult:
         return JobResult(family, name, model, None, predicted=predicted, scored=False, failure=failure)
     result = {k: v for k, v in result.items() if k not in ("predictions", "dataset")}  # paths vary by machine
     job.directory.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(job.directory / "scores.json", {"key": job.score_key(), "result": result})
+    # Keys in the metric's own order (not sorted), so that a cached result reads back exactly as it was.
+    text = json.dumps({"key": job.score_key(), "result": result}, indent=1, allow_nan=True) + "\n"
+    atomic_write_bytes(job.directory / "scores.json", text.encode())
     return JobResult(family, name, model, result, predicted=predicted, scored=True)
 
 

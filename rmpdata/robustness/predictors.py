@@ -19,7 +19,7 @@ from __future__ import annotations
 import hashlib
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -44,6 +44,11 @@ class Predictor(Protocol):
     @property
     def produces_files(self) -> bool:
         """True when the predictor computes predictions (they are kept under ``OUT/levels``)."""
+        ...
+
+    def prepare(self, level_names: list[str]) -> Predictor:
+        """The predictor ready to run ``level_names``: inputs checked (an :class:`RmpdataError` before any
+        work starts) and the fingerprint computed once."""
         ...
 
     def fingerprint(self) -> dict[str, Any]:
@@ -89,6 +94,9 @@ class ConstantTurnRate:
     def produces_files(self) -> bool:
         return True
 
+    def prepare(self, level_names: list[str]) -> ConstantTurnRate:
+        return self
+
     def fingerprint(self) -> dict[str, Any]:
         from rmpdata.baselines import ConstantTurnRateModes
 
@@ -118,23 +126,24 @@ class TrainedRun:
     checkpoint: str = "best"
     device: str = "cpu"
     batch_size: int = 64
+    #: sha256 over the run's files, computed once by :meth:`prepare`.
+    run_sha256: str | None = None
     kind: str = "model"
 
     @property
     def produces_files(self) -> bool:
         return True
 
+    def prepare(self, level_names: list[str]) -> TrainedRun:
+        _trainer_predict()  # the trainer is installed, or a clear error now
+        return replace(self, run_sha256=_run_digest(self.run_dir))
+
     def fingerprint(self) -> dict[str, Any]:
         """The checkpoint and configuration bytes of the run (its logs excluded), the checkpoint choice
         and the device (CPU and CUDA kernels may differ in the last bits)."""
-        files = _run_files(self.run_dir)
-        digest = hashlib.sha256()
-        for path in files:
-            digest.update(str(path.relative_to(self.run_dir)).encode() + b"\0")
-            digest.update(sha256_file(path).encode() + b"\0")
         return {
             "kind": self.kind,
-            "run_sha256": digest.hexdigest(),
+            "run_sha256": self.run_sha256 or _run_digest(self.run_dir),
             "checkpoint": self.checkpoint,
             "device": self.device,
         }
@@ -147,6 +156,14 @@ class TrainedRun:
         return predict_dataset(
             self.run_dir, split, checkpoint=self.checkpoint, device=self.device, batch_size=self.batch_size
         )
+
+
+def _run_digest(run_dir: Path) -> str:
+    digest = hashlib.sha256()
+    for path in _run_files(run_dir):
+        digest.update(str(path.relative_to(run_dir)).encode() + b"\0")
+        digest.update(sha256_file(path).encode() + b"\0")
+    return digest.hexdigest()
 
 
 def _run_files(run_dir: Path) -> list[Path]:
@@ -178,7 +195,7 @@ class ExternalPredictions:
 
     label: str
     directory: Path
-    #: sha256 of each level's file, filled by :meth:`with_files` (level name -> digest).
+    #: sha256 of each level's file, filled by :meth:`prepare` (level name -> digest).
     file_hashes: tuple[tuple[str, str], ...] = ()
     kind: str = "external"
 
@@ -189,7 +206,7 @@ class ExternalPredictions:
     def file_for(self, level_name: str) -> Path:
         return self.directory / f"{level_name}.parquet"
 
-    def with_files(self, level_names: list[str]) -> ExternalPredictions:
+    def prepare(self, level_names: list[str]) -> ExternalPredictions:
         """The same predictor with the hash of every level's file; an error naming every missing file."""
         if not self.directory.is_dir():
             raise RmpdataError(f"--predictions-dir {self.directory}: not a directory")

@@ -128,10 +128,8 @@ def run_robustness(
     out = Path(out)
     loaded = load_suites(list(suites), metric=metric)
     _check_out(out)
-    predictors = [
-        p.with_files([lv.name for s in loaded for lv in s.levels]) if hasattr(p, "with_files") else p
-        for p in predictors
-    ]
+    level_names = [lv.name for s in loaded for lv in s.levels]
+    predictors = [p.prepare(level_names) for p in predictors]  # bad input is refused before any work
     models = [p.label for p in predictors]
     jobs = [
         Job(level, predictor, suite.metric, out / "levels" / predictor.label / level.name)

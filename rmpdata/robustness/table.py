@@ -122,8 +122,8 @@ def with_degradation(table: pl.DataFrame, suites: Sequence[Suite]) -> pl.DataFra
         reference, left_on=["family", "level_name"], right_on=["family", "reference_name"]
     ).select("family", "model", "metric", pl.col("value").alias("reference_value"))
     out = (
-        table.join(reference.drop("reference_name"), on="family", how="left")
-        .join(ref_values, on=["family", "model", "metric"], how="left")
+        table.join(reference.drop("reference_name"), on="family", how="left", maintain_order="left")
+        .join(ref_values, on=["family", "model", "metric"], how="left", maintain_order="left")
         .with_columns(
             pl.when(pl.col("reference_value").is_not_null() & (pl.col("reference_value") != 0))
             .then(pl.col("value") / pl.col("reference_value"))
