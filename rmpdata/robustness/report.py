@@ -26,7 +26,7 @@ from typing import Any
 import polars as pl
 from tqdm.auto import tqdm
 
-from rmpdata.dataset import atomic_write_bytes, atomic_write_json
+from rmpdata.dataset import atomic_write_bytes, atomic_write_json, config_hash
 from rmpdata.errors import RmpdataError
 from rmpdata.robustness.jobs import Job, JobResult, run_jobs
 from rmpdata.robustness.levels import LEVEL_MEANING, Suite, load_suites
@@ -198,16 +198,26 @@ def _write_outputs(
         tables[f"{suite.family}_degradation"] = _write_table(degradation, out, f"{suite.family}_degradation")
     notes = []
     plot_paths: dict[str, Path] = {}
+    plot_keys: dict[str, str] = {}
     if draw and not matplotlib_available():
         notes.append("curves skipped: matplotlib is not installed (pip install 'rmpdata[plot]')")
     elif draw:
         from rmpdata.robustness.plots import plot_family_curves
 
+        drawn = _previous_marker(out).get("plot_keys", {})
         for suite in suites:
             path = out / suite.family / "curves.png"
-            tmp = path.with_name(".curves.png.tmp")
-            plot_family_curves(table, suite.family, models, HEADLINE_METRICS[suite.metric], tmp)
-            tmp.replace(path)
+            metrics = HEADLINE_METRICS[suite.metric]
+            rows = table.filter(pl.col("family") == suite.family).select(
+                "level", "level_order", "model", "metric", "value"
+            )
+            plot_keys[suite.family] = config_hash(
+                {"rows": rows.write_csv(), "models": models, "metrics": list(metrics)}
+            )
+            if not (path.is_file() and drawn.get(suite.family) == plot_keys[suite.family]):  # drawing is slow
+                tmp = path.with_name(".curves.png.tmp")
+                plot_family_curves(table, suite.family, models, metrics, tmp)
+                tmp.replace(path)
             plot_paths[suite.family] = path
     sections = _sections(out, suites, predictors, views, plot_paths, failures, notes)
     for block in (b for section in sections for b in section.blocks):
@@ -232,6 +242,7 @@ def _write_outputs(
         "models": [{"label": p.label, "kind": p.kind, "description": p.describe()} for p in predictors],
         "tables": tables,
         "plots": {k: str(v.relative_to(out)) for k, v in plot_paths.items()},
+        "plot_keys": plot_keys,
         "jobs": [
             {"family": r.family, "level": r.level_name, "model": r.model, "ok": r.failure is None}
             for r in results
@@ -335,6 +346,13 @@ def _sections(
             )
         )
     return sections
+
+
+def _previous_marker(out: Path) -> dict[str, Any]:
+    try:
+        return json.loads((out / MARKER).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return {}
 
 
 def read_marker(out: Path | str) -> dict[str, Any]:
