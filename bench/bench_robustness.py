@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-AV1 = ROOT.parent / "shared" / "data" / "av1"
+AV1 = Path(os.environ.get("RMPDATA_SHARED_DATA", ROOT.parent / "shared" / "data")) / "av1"
 RANDOM_STEPS = "0,0.3,0.5,0.7,0.9"
 TRUNCATE = "20,10,5,2,1"
 

@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data"
+SHARED = Path(os.environ.get("RMPDATA_SHARED_DATA", ROOT.parent / "shared" / "data"))
 TARBALL = SHARED / "av1-train" / "sequences-401-3000.tar.xz"
 VALIDATION = SHARED / "av1"
 RANDOM_STEPS = "0,0.3,0.5,0.7,0.9"

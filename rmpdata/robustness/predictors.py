@@ -136,7 +136,13 @@ class TrainedRun:
 
     def prepare(self, level_names: list[str]) -> TrainedRun:
         _trainer_predict()  # the trainer is installed, or a clear error now
-        return replace(self, run_sha256=_run_digest(self.run_dir))
+        digest = _run_digest(self.run_dir)
+        if self.checkpoint not in ("best", "last"):  # a checkpoint file, perhaps outside the run
+            path = Path(self.checkpoint)
+            if not path.is_file():
+                raise RmpdataError(f"--checkpoint {self.checkpoint}: no such file (or give best or last)")
+            digest = config_hash({"run": digest, "checkpoint": sha256_file(path)})
+        return replace(self, run_sha256=digest)
 
     def fingerprint(self) -> dict[str, Any]:
         """The checkpoint and configuration bytes of the run (its logs excluded), the checkpoint choice
