@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 import numpy as np
 import pyarrow as pa
 
-from rmpdata import schema
+from rmpdata import kinematics, schema
 from rmpdata.dataset import part_name
 from rmpdata.errors import InputError
 from rmpdata.geometry import index_within_groups
@@ -121,12 +121,8 @@ def convert_each(
 
 def _nullable(values: np.ndarray, mask: np.ndarray, kind: pa.DataType) -> pa.Array:
     """A float column with nulls where ``mask`` is False or the value is NaN."""
-    values = np.asarray(values, dtype=np.float64)
-    keep = mask & np.isfinite(values)
-    return pa.array(np.where(keep, values, 0.0), type=pa.float64(), mask=~keep).cast(kind)
-
-
-_PI32 = np.float32(np.pi)
+    out, valid = kinematics.float_values(values, mask, kind)
+    return pa.array(out, type=kind, mask=~valid)
 
 
 def _heading_column(heading: np.ndarray, mask: np.ndarray) -> pa.Array:
@@ -134,11 +130,8 @@ def _heading_column(heading: np.ndarray, mask: np.ndarray) -> pa.Array:
 
     An angle just below pi rounds to float32(pi), so the cast alone could leave the half-open range.
     """
-    heading = np.asarray(heading, dtype=np.float64)
-    keep = mask & np.isfinite(heading)
-    narrow = np.where(keep, heading, 0.0).astype(np.float32)
-    narrow[narrow >= _PI32] = -_PI32
-    return pa.array(narrow, type=pa.float32(), mask=~keep)
+    out, valid = kinematics.heading_values(heading, mask)
+    return pa.array(out, type=pa.float32(), mask=~valid)
 
 
 def agents_table(

@@ -11,13 +11,16 @@ id comes first). ``OBJECT_TYPE`` goes to ``source_type``; ``AV`` -> ``is_sdc``; 
 ``is_target`` and ``is_scored``; ``object_type`` is ``vehicle`` for AV and AGENT (both are cars) and
 ``unknown`` for OTHERS (the format has no classes). No sizes and no z.
 
-Velocity and heading are *derived* (the format has neither): finite differences over the real time
-stamps (central inside a run of consecutive observed steps, one-sided at its ends, undefined for a
-lone observation), heading = direction of the velocity where the speed is at least
-``heading_min_speed`` and held from the nearest faster step of the run below it; a run that is never
-that fast takes the direction of its net displacement (0 when there is none, e.g. a lone
-observation), because the schema requires a finite heading on valid rows. The manifest's config says
-so.
+Velocity and heading are *derived* (the format has neither) by :mod:`rmpdata.kinematics`: finite
+differences over the real time stamps that never cross the current step. A history step (0..19) uses
+only history steps: central ``(p[i+1] - p[i-1]) / (t[i+1] - t[i-1])`` inside a run of consecutive
+observed steps, one-sided at its ends, so backward ``(p[19] - p[18]) / (t[19] - t[18])`` at the
+current step; a future step uses only future steps (step 20 takes the forward difference to 21). A lone
+observation has no velocity (null). Heading = direction of the velocity where the speed is at least
+``heading_min_speed``, held from the nearest faster step of the run below it; a run that is never that
+fast takes the direction of its net displacement (0 when there is none, e.g. a lone observation),
+because the schema requires a finite heading on valid rows. The manifest's config says so
+(``derived_columns``, and ``kinematics.rule`` = :data:`rmpdata.kinematics.RULE`).
 
 Map: with ``map_dir`` (the folder of ``pruned_argoverse_<CITY>_<id>_vector_map.xml``) every scenario
 gets the ``lane_center`` polylines of its city that pass within ``map_radius`` metres (distance to the
@@ -40,7 +43,7 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 
-from rmpdata import geometry
+from rmpdata import geometry, kinematics
 from rmpdata.converters import av1_map
 from rmpdata.converters.argoverse_common import (
     agents_table,
@@ -140,9 +143,11 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
     """The stage config recorded in the manifest (says which columns are derived and whether a map is)."""
     opts = Av1Options.from_options(options)
     derived = (
-        "heading, vx, vy derived by finite differences over the real timestamps (central within a run of "
-        "consecutive observed steps, one-sided at its ends; heading = velocity direction, held below "
-        f"{opts.heading_min_speed} m/s; a run never that fast takes its net-displacement direction, or 0)"
+        "heading, vx, vy derived by finite differences over the real timestamps, never across the current "
+        "step (history steps use steps <= 19, future steps only steps >= 20; central within a run of "
+        "consecutive observed steps, one-sided at its ends, so backward at step 19; a lone observation has "
+        f"none; heading = velocity direction, held below {opts.heading_min_speed} m/s; a run never that fast "
+        "takes its net-displacement direction, or 0)"
     )
     if opts.map_dir is None:
         map_config: Any = "none"
@@ -158,6 +163,12 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
         **asdict(opts),
         "map": map_config,
         "derived_columns": {"heading": derived, "vx": derived, "vy": derived},
+        "kinematics": {
+            "rule": kinematics.RULE,
+            "text": kinematics.RULE_TEXT,
+            "current_step": CURRENT_STEP,
+            "heading_min_speed": opts.heading_min_speed,
+        },
         "track_order": "TRACK_ID, lexicographic",
         "object_types": dict(OBJECT_TYPES),
         "sizes": "none (the format has no object sizes)",
@@ -504,11 +515,9 @@ def _convert(
     track_of_row = np.repeat(np.arange(num_tracks), steps_of_track)
     step_of_row = np.arange(num_rows) - track_row_start[track_of_row]
     t = times[step_start[file_of_track][track_of_row] + step_of_row]
-    track_start = np.zeros(num_rows, dtype=bool)
-    track_start[track_row_start] = True
-    vx, vy = geometry.finite_difference_velocity(x, y, t, valid, track_start)
-    heading = geometry.heading_from_velocity(vx, vy, valid, track_start, opts.heading_min_speed)
-    heading = geometry.fill_undefined_heading(heading, x, y, valid, track_start)
+    # History and future are separate segments: no difference crosses the current step.
+    segment_start = kinematics.segment_starts(step_of_row, CURRENT_STEP)
+    vx, vy, heading = kinematics.derive_kinematics(x, y, t, valid, segment_start, opts.heading_min_speed)
 
     _, first_row_of_track = np.unique(global_track, return_index=True)
     track_ids = frame["TRACK_ID"].gather(first_row_of_track).to_numpy().astype(object)
