@@ -7,6 +7,7 @@ from typing import Any
 
 import polars as pl
 
+from rmpdata import kinematics
 from rmpdata.dataset import Dataset, open_dataset
 
 
@@ -16,7 +17,8 @@ def dataset_info(path: Path | str) -> dict[str, Any]:
     Returns a JSON-able dict: ``tables`` (rows per table), ``sources``, ``num_steps``/``current_step``
     values with their scenario counts, ``agent_types`` (tracks per object type), ``valid_fraction``
     (share of valid agent rows), ``history_valid_fraction`` (share of valid rows at steps <= current
-    step), plus the manifest's stage, source, parent and derived-table notes.
+    step), plus the manifest's stage, source, parent and derived-table notes, and ``kinematics``: how
+    derived kinematic columns were made (``None`` when they all come from the source).
     """
     dataset = path if isinstance(path, Dataset) else open_dataset(path)
     manifest = dataset.manifest
@@ -57,6 +59,7 @@ def dataset_info(path: Path | str) -> dict[str, Any]:
         "errors": len(manifest.get("errors", [])),
         "drops": len(manifest.get("drops", [])),
         "notes": manifest.get("config", {}).get("notes", []),
+        "kinematics": kinematics.describe(manifest.get("config") or {}),
         "derived": sorted(manifest.get("derived", {})),
     }
 
@@ -82,6 +85,8 @@ def format_info(info: dict[str, Any]) -> str:
         )
     if info["derived"]:
         lines.append("derived    " + ", ".join(info["derived"]))
+    if info.get("kinematics"):
+        lines.append(f"kinematics {info['kinematics']}")
     if info["errors"] or info["drops"]:
         lines.append(f"manifest   {info['errors']} error(s), {info['drops']} drop(s) recorded")
     for note in info["notes"]:

@@ -28,7 +28,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata import kinematics
 from rmpdata.errors import InputError
+from rmpdata.kinematics import Rederive
 from rmpdata.masking import hashing
 from rmpdata.schema import OBJECT_TYPES, SPLIT_AGENTS_SCHEMA
 
@@ -421,12 +423,22 @@ def _with_noise(
     return pa.chunked_array(chunks, type=column.type)
 
 
-def split_agents(agents: pa.Table, batch: TrackBatch) -> tuple[pa.Table, SplitLayout]:
+def split_agents(
+    agents: pa.Table,
+    batch: TrackBatch,
+    rederive: Rederive | None = None,
+    times: np.ndarray | None = None,
+) -> tuple[pa.Table, SplitLayout]:
     """The split's agents rows for a corrupted batch (see the module docstring for fragments).
 
     Args:
         agents: the parent's agents rows of the batch (``AGENTS_SCHEMA`` or ``SPLIT_AGENTS_SCHEMA``).
         batch: the corrupted batch read from them.
+        rederive: the columns re-derived from the split's observed (noisy) positions by
+            :func:`rmpdata.kinematics.derive_kinematics` (history only; each track's kept observation and
+            each id-switch fragment on its own), so no dropped or future state reaches an observed one.
+            The future rows and ``gt_*`` keep the parent's values.
+        times: (S, num_steps) float64 seconds of each batch scenario's steps (needed with ``rederive``).
 
     Returns:
         (rows in ``SPLIT_AGENTS_SCHEMA`` and contract order, the layout of kept/fragment observations).
@@ -457,13 +469,65 @@ def split_agents(agents: pa.Table, batch: TrackBatch) -> tuple[pa.Table, SplitLa
         if f.name not in columns:
             columns[f.name] = agents.column(f.name)
     table = pa.Table.from_arrays([columns[f.name] for f in schema], schema=schema)
+    if rederive:
+        if times is None:
+            raise ValueError("re-deriving kinematics needs the scenarios' times")
+        table = _with_rederived(table, batch, layout, rederive, times)
     if layout.fragment_tracks.size:
-        table = _with_fragments(table, agents, batch, layout)
+        table = _with_fragments(table, agents, batch, layout, rederive, times)
     return table, layout
 
 
-def _with_fragments(table: pa.Table, agents: pa.Table, batch: TrackBatch, layout: SplitLayout) -> pa.Table:
-    """Append the id-switch fragments as new tracks, each after its scenario's tracks."""
+def _history_positions(
+    table: pa.Table, rows: np.ndarray, count: int, num_steps: int, history: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(count, H) x, y (values as stored, also under nulls) and whether both are present, at ``rows``."""
+    x, x_valid = gather(table.column("x"), rows)
+    y, y_valid = gather(table.column("y"), rows)
+
+    def grid(values: np.ndarray) -> np.ndarray:
+        return values.reshape(count, num_steps)[:, :history]
+
+    return grid(x).astype(np.float64), grid(y).astype(np.float64), grid(x_valid & y_valid)
+
+
+def _with_rederived(
+    table: pa.Table, batch: TrackBatch, layout: SplitLayout, rederive: Rederive, times: np.ndarray
+) -> pa.Table:
+    """``table`` with the history of ``rederive.columns`` derived from the kept observed positions."""
+    n, t, h = batch.num_tracks, batch.num_steps, batch.history_steps
+    rows = np.arange(n * t, dtype=np.int64)
+    x, y, present = _history_positions(table, rows, n, t, h)
+    observed = layout.kept_valid & present
+    derived = kinematics.derive_history_grid(
+        x, y, times[batch.track_scenario][:, :h], observed, rederive.heading_min_speed
+    )
+    for name in rederive.columns:
+        kind = table.schema.field(name).type
+        values, valid = gather(table.column(name), rows)  # the future keeps the parent's values
+        values = values.reshape(n, t).copy()
+        valid = valid.reshape(n, t).copy()
+        if name == "heading":
+            values[:, :h], valid[:, :h] = kinematics.heading_values(derived[name], observed)
+        else:
+            values[:, :h], valid[:, :h] = kinematics.float_values(derived[name], observed, kind)
+        index = table.schema.get_field_index(name)
+        table = table.set_column(index, name, pa.array(values.ravel(), type=kind, mask=~valid.ravel()))
+    return table
+
+
+def _with_fragments(
+    table: pa.Table,
+    agents: pa.Table,
+    batch: TrackBatch,
+    layout: SplitLayout,
+    rederive: Rederive | None = None,
+    times: np.ndarray | None = None,
+) -> pa.Table:
+    """Append the id-switch fragments as new tracks, each after its scenario's tracks.
+
+    With ``rederive``, a fragment's re-derived columns come from its own observed positions only.
+    """
     t, h = batch.num_steps, batch.history_steps
     tracks = layout.fragment_tracks
     count = tracks.size
@@ -480,6 +544,18 @@ def _with_fragments(table: pa.Table, agents: pa.Table, batch: TrackBatch, layout
         values, _ = gather(table.column(name), rows)
         _, parent_valid = gather(agents.column(name), rows)
         cols[name] = pa.array(values, type=schema.field(name).type, mask=~(frag_valid_flat & parent_valid))
+    if rederive and times is not None:
+        x, y, present = _history_positions(table, rows, count, t, h)
+        observed = layout.fragment_valid & present
+        derived = kinematics.derive_history_grid(
+            x, y, times[batch.track_scenario[tracks]][:, :h], observed, rederive.heading_min_speed
+        )
+        for name in rederive.columns:
+            full = np.full((count, t), np.nan)
+            full[:, :h] = derived[name]
+            keep = np.zeros((count, t), dtype=bool)
+            keep[:, :h] = observed
+            cols[name] = kinematics.column_array(name, full.ravel(), keep.ravel(), schema.field(name).type)
     cols["valid"] = pa.array(frag_valid_flat, type=pa.bool_())
     # New ids: "<observed id>~<switch step>", vectorised.
     source_ids = take_sorted(table.column("track_id"), tracks * t)

@@ -4,6 +4,7 @@ A pipeline file is an ordered list of generators::
 
     name = "rmp70"
     description = "RMP-YOLO training corruption: drop 70% of history steps at random"
+    kinematics = "keep"     # or "rederive": heading and velocity from observed positions, any source
 
     [[generators]]
     name = "random_steps"
@@ -38,6 +39,9 @@ from rmpdata.masking.distributions import DistributionError, IntDistribution
 from rmpdata.schema import OBJECT_TYPES
 
 AGENT_GROUPS: tuple[str, ...] = ("targets", "scored", "non_targets", "all")
+#: A pipeline's ``kinematics``: ``keep`` re-derives only what the parent flags as derived (AV1),
+#: ``rederive`` re-derives heading and velocity from the observed positions for every source.
+KINEMATICS_MODES: tuple[str, ...] = ("keep", "rederive")
 NOISE_KINDS: tuple[str, ...] = ("gaussian", "random_walk")
 
 
@@ -357,12 +361,17 @@ class Pipeline:
             of its ``calibrate = true`` generators were fitted to (``realistic``: 11, WOMD). Used without
             calibration on a dataset of another history length they would be meaningless (11-step
             truncations of a 50-step history), so that is refused; ``None``: not checked.
+        kinematics: ``keep`` (default): the split re-derives the columns its parent's manifest flags as
+            derived (``derived_columns``: AV1's heading, vx, vy) and keeps source kinematics (WOMD, AV2)
+            as observed; ``rederive``: heading, vx and vy are re-derived from the observed positions for
+            every source (strictly position-only splits). See docs/masking.md.
     """
 
     generators: tuple[GeneratorConfig, ...]
     name: str = ""
     description: str = ""
     defaults_history_steps: int | None = None
+    kinematics: str = "keep"
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able form; ``Pipeline.from_dict(p.to_json()) == p``."""
@@ -373,6 +382,8 @@ class Pipeline:
         }
         if self.defaults_history_steps is not None:
             out["defaults_history_steps"] = self.defaults_history_steps
+        if self.kinematics != "keep":  # absent by default, so existing splits' records are unchanged
+            out["kinematics"] = self.kinematics
         return out
 
     @classmethod
@@ -380,11 +391,16 @@ class Pipeline:
         """Build and check a pipeline from a dict (``source`` names the file in errors)."""
         if not isinstance(spec, dict):
             raise ConfigError(f"{source}: a pipeline must be a table with a 'generators' list")
-        unknown = set(spec) - {"name", "description", "generators", "defaults_history_steps"}
+        unknown = set(spec) - {"name", "description", "generators", "defaults_history_steps", "kinematics"}
         if unknown:
             raise ConfigError(
                 f"{source}: unknown field(s) {', '.join(sorted(unknown))}; a pipeline has name, description, "
-                "generators, defaults_history_steps"
+                "generators, defaults_history_steps, kinematics"
+            )
+        kinematics = spec.get("kinematics", "keep")
+        if kinematics not in KINEMATICS_MODES:
+            raise ConfigError(
+                f"{source}: kinematics must be one of {', '.join(KINEMATICS_MODES)}, got {kinematics!r}"
             )
         fitted = spec.get("defaults_history_steps")
         if fitted is not None and (isinstance(fitted, bool) or not isinstance(fitted, int) or fitted < 1):
@@ -398,6 +414,7 @@ class Pipeline:
             name=str(spec.get("name", "")),
             description=str(spec.get("description", "")),
             defaults_history_steps=fitted,
+            kinematics=str(kinematics),
         )
 
     def check_history(self, history_steps: int, *, source: str = "pipeline") -> None:

@@ -42,6 +42,7 @@ from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
 from rmpdata.errors import InputError, RmpdataError
+from rmpdata.kinematics import Rederive
 from rmpdata.masking.batch import (
     FRAGMENT_SEPARATOR,
     NOISE_COLUMNS,
@@ -276,9 +277,17 @@ def _noise_lists(quanta: np.ndarray, observed: np.ndarray) -> pa.Array:
 
 
 def _run_rows(
-    part: str, run_split: ScenarioRun, split_rows: pa.Table, run_parent: ScenarioRun, parent_rows: pa.Table
+    part: str,
+    run_split: ScenarioRun,
+    split_rows: pa.Table,
+    run_parent: ScenarioRun,
+    parent_rows: pa.Table,
+    rederived: tuple[str, ...] = (),
 ) -> pa.Table | None:
-    """Mask rows of one run of scenarios: the changed tracks and every fragment."""
+    """Mask rows of one run of scenarios: the changed tracks and every fragment.
+
+    ``rederived`` columns carry no noise (apply derives them again from the observed positions).
+    """
     t, h = run_parent.num_steps, run_parent.current_step + 1
     n_parent = parent_rows.num_rows // t
     n_split = split_rows.num_rows // t
@@ -324,6 +333,9 @@ def _run_rows(
     changed = ~original | np.any(split_valid != base_valid, axis=1)
     quanta: dict[str, np.ndarray] = {}
     for column in NOISE_COLUMNS:
+        if column in rederived:
+            quanta[column] = np.zeros((n_split, h), dtype=np.int64)
+            continue
         observed_values = _float_grid(split_rows, column, n_split, t, h)
         base_values = _float_grid(parent_rows, column, n_parent, t, h)[source]
         q = np.where(split_valid, _noise_quanta(observed_values, base_values, column), 0)
@@ -393,6 +405,7 @@ def export_mask(
         )
     if parent_ds.parts != split.parts:
         raise RmpdataError(f"{split.path}: its parts differ from its parent's {parent_ds.path}")
+    rederived = Rederive.from_json(manifest["config"].get("kinematics")).columns
     pieces: list[pa.Table] = []
     parent_digests: dict[str, dict[str, str]] = {}
     split_digests: dict[str, str] = {}
@@ -416,6 +429,7 @@ def export_mask(
                 split_tables["agents"].slice(rs.row_start, rs.row_stop - rs.row_start),
                 rp,
                 parent_tables["agents"].slice(rp.row_start, rp.row_stop - rp.row_start),
+                rederived,
             )
             if table is not None:
                 pieces.append(table)
@@ -526,7 +540,13 @@ def _build_applied_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
         run_rows = rows.filter(pl.col("scenario_id").is_in(run.scenario_ids))
         used[0] += _set_observation(batch, run, run_rows, where)
 
-    out, figures = build_split_part(tables, int(options["seed"]), corrupt, where=where)
+    out, figures = build_split_part(
+        tables,
+        int(options["seed"]),
+        corrupt,
+        where=where,
+        rederive=Rederive.from_json(options.get("kinematics")),
+    )
     if used[0] != rows.height:
         raise InputError(
             f"{rows.height - used[0]} mask rows name scenarios the dataset part does not have", file=where
@@ -585,6 +605,8 @@ def apply_mask(
             "parent": str(dataset.path),
             "mask_file": str(mask_file),
             "seed": seed,
+            # A mask file of a split made before the kinematics rule has none: nothing is re-derived.
+            "kinematics": config.get("kinematics"),
             "agents_content_sha256": agents_digests[part],
         },
     )

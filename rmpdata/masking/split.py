@@ -20,8 +20,10 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from rmpdata import kinematics
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
-from rmpdata.errors import RmpdataError
+from rmpdata.errors import InputError, RmpdataError
+from rmpdata.kinematics import Rederive
 from rmpdata.masking.batch import (
     ScenarioRun,
     TrackBatch,
@@ -115,6 +117,7 @@ def build_split_part(
     corrupt: Callable[[TrackBatch, ScenarioRun], None],
     *,
     where: str = "",
+    rederive: Rederive | None = None,
 ) -> tuple[dict[str, pa.Table], dict[str, Any]]:
     """Build one split part: read each run of scenarios into a batch, ``corrupt`` it, write it out.
 
@@ -123,6 +126,9 @@ def build_split_part(
         seed: the split's seed (it keys the batch's random streams).
         corrupt: changes a batch in place (a pipeline, or a mask file's recorded observation).
         where: the part's name for errors.
+        rederive: observed columns re-derived from the split's observed (noisy) positions
+            (:func:`rmpdata.masking.batch.split_agents`); noise drawn for them is discarded, since the
+            derivation from noisy positions replaces it.
 
     Returns:
         (the split part's tables, the part's figures (``figures.part_figures`` summed over runs)).
@@ -137,7 +143,18 @@ def build_split_part(
         rows = agents.slice(run.row_start, run.row_stop - run.row_start)
         batch = track_batch(rows, run.scenario_ids, run.num_steps, run.current_step, seed, where=where)
         corrupt(batch, run)
-        table, layout = split_agents(rows, batch)
+        times = None
+        if rederive:
+            for name in rederive.columns:
+                batch.noise.pop(name, None)
+            stamps = scenarios.column("timestamps_s").slice(run.first, run.end - run.first)
+            try:
+                times = kinematics.history_times(stamps, run.num_steps)
+            except ValueError as exc:
+                raise InputError(
+                    f"cannot re-derive kinematics: {exc}", file=where, table="scenarios"
+                ) from None
+        table, layout = split_agents(rows, batch, rederive, times)
         pieces.append(table)
         figures.append(part_figures(batch, layout))
         added[run.first : run.end] = fragment_counts(batch, layout)
@@ -161,10 +178,22 @@ def build_split_part(
 
 
 def corrupt_part(
-    tables: Mapping[str, pa.Table], pipeline: Pipeline, seed: int, *, where: str = ""
+    tables: Mapping[str, pa.Table],
+    pipeline: Pipeline,
+    seed: int,
+    *,
+    where: str = "",
+    rederive: Rederive | None = None,
 ) -> tuple[dict[str, pa.Table], dict[str, Any]]:
     """Corrupt one part's tables with ``pipeline`` (see :func:`build_split_part`)."""
-    return build_split_part(tables, seed, lambda batch, run: apply_pipeline(batch, pipeline), where=where)
+    return build_split_part(
+        tables, seed, lambda batch, run: apply_pipeline(batch, pipeline), where=where, rederive=rederive
+    )
+
+
+def split_rederive(dataset: Dataset, pipeline: Pipeline) -> Rederive:
+    """What a split of ``dataset`` made with ``pipeline`` re-derives (:func:`rmpdata.kinematics.plan_rederive`)."""
+    return kinematics.plan_rederive(dataset.manifest.get("config") or {}, pipeline.kinematics)
 
 
 def _build_mask_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
@@ -173,7 +202,13 @@ def _build_mask_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     parent = open_dataset(options["parent"])
     tables = parent.read_part(task.part, ["scenarios", "agents"])
     pipeline = Pipeline.from_dict(options["pipeline"], source="pipeline")
-    out, figures = corrupt_part(tables, pipeline, int(options["seed"]), where=f"{parent.path}/{task.part}")
+    out, figures = corrupt_part(
+        tables,
+        pipeline,
+        int(options["seed"]),
+        where=f"{parent.path}/{task.part}",
+        rederive=Rederive.from_json(options.get("kinematics")),
+    )
     return PartOutput(tables=out, copies=copied_files(parent, task.part), extra={"masking": figures})
 
 
@@ -285,10 +320,23 @@ def run_mask_stage(
 ) -> MaskSummary:
     """Run the mask stage (checks already done): one task per parent part."""
     pipeline_json = pipeline.to_json()
-    config = {"pipeline": pipeline_json, "seed": int(seed), **dict(config_extra or {})}
+    rederive = split_rederive(dataset, pipeline)
+    config = {
+        "pipeline": pipeline_json,
+        "seed": int(seed),
+        # How the observed kinematics were made; a split of this split re-derives the same columns.
+        "kinematics": rederive.to_json(),
+        "derived_columns": {name: kinematics.RULE_TEXT for name in rederive.columns},
+        **dict(config_extra or {}),
+    }
     parent_hash = manifest_sha256(dataset.path)
     parent_files = parent_file_hashes(dataset)
-    options = {"parent": str(dataset.path), "pipeline": pipeline_json, "seed": int(seed)}
+    options = {
+        "parent": str(dataset.path),
+        "pipeline": pipeline_json,
+        "seed": int(seed),
+        "kinematics": rederive.to_json(),
+    }
     tasks = parent_part_tasks(
         dataset, parts if parts is not None else dataset.parts, lambda part: dict(options)
     )
