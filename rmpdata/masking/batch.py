@@ -545,7 +545,10 @@ def _with_fragments(
         _, parent_valid = gather(agents.column(name), rows)
         cols[name] = pa.array(values, type=schema.field(name).type, mask=~(frag_valid_flat & parent_valid))
     if rederive and times is not None:
-        x, y, present = _history_positions(table, rows, count, t, h)
+        # The fragment's (noisy) positions sit in the split's buffers under its nulls; the parent
+        # says whether they exist.
+        x, y, _ = _history_positions(table, rows, count, t, h)
+        _, _, present = _history_positions(agents, rows, count, t, h)
         observed = layout.fragment_valid & present
         derived = kinematics.derive_history_grid(
             x, y, times[batch.track_scenario[tracks]][:, :h], observed, rederive.heading_min_speed
