@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from rmpdata.converters import av1, convert
 from rmpdata.converters.argoverse_writers import write_av1_city_maps, write_av1_sequences
 from rmpdata.dataset import open_dataset
 from rmpdata.errors import InputError
-from rmpdata.info import dataset_info
+from rmpdata.info import dataset_info, format_info
 from rmpdata.validate import validate
 
 HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME\n"
@@ -110,9 +111,49 @@ def test_real_values_and_derived_kinematics(shared_data: Path, real: dict[str, p
     np.testing.assert_allclose(ours["vx"][10], (x[11] - x[9]) / (t[11] - t[9]), rtol=1e-6)  # central
     np.testing.assert_allclose(ours["vx"][0], (x[1] - x[0]) / (t[1] - t[0]), rtol=1e-6)  # one-sided
     np.testing.assert_allclose(ours["vx"][49], (x[49] - x[48]) / (t[49] - t[48]), rtol=1e-6)
+    np.testing.assert_allclose(ours["vx"][19], (x[19] - x[18]) / (t[19] - t[18]), rtol=1e-6)  # backward
+    np.testing.assert_allclose(ours["vx"][20], (x[21] - x[20]) / (t[21] - t[20]), rtol=1e-6)  # forward
     valid = real["agents"].filter(pl.col("valid"))
     assert valid["heading"].min() >= -np.pi and valid["heading"].max() < np.pi
     assert valid["vx"].null_count() < 0.01 * valid.height  # only lone observations lack a velocity
+
+
+def test_target_velocity_at_the_current_step_is_the_backward_difference(
+    shared_data: Path, real: dict[str, pl.DataFrame]
+) -> None:
+    """On all 393 sequences: vx, vy at step 19 use steps 18 and 19 only, over the real time stamps."""
+    folder = sample_path(shared_data, "av1")
+    csv = pl.read_csv(folder / "*.csv", include_file_paths="path", schema_overrides={"TIMESTAMP": pl.Float64})
+    agent = (
+        csv.filter(pl.col("OBJECT_TYPE") == "AGENT")
+        .with_columns(pl.col("path").str.extract(r"(\d+)\.csv$").alias("scenario_id"))
+        .sort("scenario_id", "TIMESTAMP")
+        .group_by("scenario_id", maintain_order=True)
+        .agg(pl.col("TIMESTAMP"), pl.col("X"), pl.col("Y"))
+    )
+    assert agent.height == 393
+    t0 = np.array([ts[0] for ts in agent["TIMESTAMP"].to_list()])
+    t = np.array(agent["TIMESTAMP"].to_list()) - t0[:, None]  # seconds from the first time stamp
+    x, y = np.array(agent["X"].to_list()), np.array(agent["Y"].to_list())
+    assert x.shape == (393, 50)  # the AGENT is present at all 50 time stamps
+    backward_vx = ((x[:, 19] - x[:, 18]) / (t[:, 19] - t[:, 18])).astype(np.float32)
+    backward_vy = ((y[:, 19] - y[:, 18]) / (t[:, 19] - t[:, 18])).astype(np.float32)
+    central_vx = ((x[:, 20] - x[:, 18]) / (t[:, 20] - t[:, 18])).astype(np.float32)
+    ours = (
+        real["agents"]
+        .filter(pl.col("is_target") & (pl.col("step") == 19))
+        .join(agent.select("scenario_id"), on="scenario_id", how="right")
+    )
+    np.testing.assert_array_equal(ours["vx"].to_numpy(), backward_vx)
+    np.testing.assert_array_equal(ours["vy"].to_numpy(), backward_vy)
+    assert np.mean(ours["vx"].to_numpy() != central_vx) > 0.9  # the old, leaking value is gone
+    first = ours.filter(pl.col("scenario_id") == "1").row(0, named=True)
+    assert first["vx"] == pytest.approx(12.11301, abs=1e-5)  # the issue's figure (central: 11.95178)
+    # The first future step starts the future's own run: the forward difference to step 21.
+    step20 = real["agents"].filter(pl.col("is_target") & (pl.col("step") == 20))
+    step20 = step20.join(agent.select("scenario_id"), on="scenario_id", how="right")
+    forward_vx = ((x[:, 21] - x[:, 20]) / (t[:, 21] - t[:, 20])).astype(np.float32)
+    np.testing.assert_array_equal(step20["vx"].to_numpy(), forward_vx)
 
 
 def _write_csv(path: Path, rows: list[str]) -> Path:
@@ -162,8 +203,22 @@ def test_config_and_info_say_there_is_no_map(tmp_path: Path) -> None:
     manifest = open_dataset(tmp_path / "out").manifest
     assert manifest["config"]["map"] == "none"
     assert set(manifest["config"]["derived_columns"]) == {"heading", "vx", "vy"}
-    notes = dataset_info(tmp_path / "out")["notes"]
-    assert any(note.startswith("map: none") for note in notes)
+    assert manifest["config"]["kinematics"]["rule"] == "no-crossing-current-step"
+    info = dataset_info(tmp_path / "out")
+    assert any(note.startswith("map: none") for note in info["notes"])
+    assert "kinematics derived without crossing the current step" in info["kinematics"]
+    assert "kinematics derived without crossing the current step" in format_info(info)
+
+
+def test_info_recognises_a_dataset_made_before_the_rule(tmp_path: Path) -> None:
+    (tmp_path / "in").mkdir()
+    _write_csv(tmp_path / "in" / "1.csv", _sequence_rows())
+    assert convert("av1", [str(tmp_path / "in")], str(tmp_path / "out"), progress=False).ok
+    manifest_path = tmp_path / "out" / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    del manifest["config"]["kinematics"]  # what a dataset converted before the rule records
+    manifest_path.write_text(json.dumps(manifest))
+    assert "older rule that crosses the current step" in dataset_info(tmp_path / "out")["kinematics"]
 
 
 # ------------------------------------------------------------------------------------------- round trip

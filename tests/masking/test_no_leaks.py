@@ -74,7 +74,9 @@ def assert_bit_identical(a: pa.Table, b: pa.Table, what: str) -> None:
         if pa.types.is_floating(a.schema.field(name).type):
             (va, na), (vb, nb) = _float_bits(a.column(name)), _float_bits(b.column(name))
             bad = (va != vb) | (na != nb)
-            assert not bad.any(), f"{what}: column {name} differs at {int(bad.sum())} row(s), first {np.argmax(bad)}"
+            assert not bad.any(), (
+                f"{what}: column {name} differs at {int(bad.sum())} row(s), first {np.argmax(bad)}"
+            )
         else:
             assert a.column(name).equals(b.column(name)), f"{what}: column {name} differs"
 
@@ -91,9 +93,11 @@ def history_validity(scenarios: pa.Table, agents: pa.Table) -> pa.Table:
     """Which history cells are observed, for every track of the split (the mask itself)."""
     current = pl.from_arrow(scenarios.select(["scenario_id", "current_step"]))
     frame = pl.from_arrow(agents).join(current, on="scenario_id", how="left", maintain_order="left")
-    return frame.filter(pl.col("step") <= pl.col("current_step")).select(
-        "scenario_id", "track_id", "step", "valid"
-    ).to_arrow()
+    return (
+        frame.filter(pl.col("step") <= pl.col("current_step"))
+        .select("scenario_id", "track_id", "step", "valid")
+        .to_arrow()
+    )
 
 
 def assert_no_leak(
@@ -107,7 +111,9 @@ def assert_no_leak(
     )
     cells_a = observed_cells(split_a["scenarios"], split_a["agents"])
     assert cells_a.num_rows > 0, f"{what}: nothing observed"
-    assert_bit_identical(cells_a, observed_cells(split_b["scenarios"], split_b["agents"]), f"{what}: observed")
+    assert_bit_identical(
+        cells_a, observed_cells(split_b["scenarios"], split_b["agents"]), f"{what}: observed"
+    )
     config = RelativeMotionConfig(k=16)
     rel_a, _ = relative_motion_tables({**split_a, "map": map_table}, config)
     rel_b, _ = relative_motion_tables({**split_b, "map": map_table}, config)
@@ -285,7 +291,9 @@ def test_av2_split_observes_nothing_it_hides(shared_data: Path, tmp_path: Path, 
 
 @pytest.mark.parametrize("mode", ["keep", "rederive"])
 @pytest.mark.parametrize("name", PIPELINES)
-def test_womd_split_observes_nothing_it_hides(shared_data: Path, tmp_path: Path, name: str, mode: str) -> None:
+def test_womd_split_observes_nothing_it_hides(
+    shared_data: Path, tmp_path: Path, name: str, mode: str
+) -> None:
     record = sample_path(shared_data, "womd/motion_data_one_scenario.tfrecord")
 
     def write(tables: Mapping[str, pa.Table], folder: Path) -> None:
