@@ -2,7 +2,8 @@
 
 The property: change every *unobserved* state of a parent (every future step, and every history step
 the split drops) and run convert and mask again with the same seed; every observed cell of the split
-(``valid`` history rows, all state columns) and every relative-motion row is bit-identical. On the real
+(``valid`` history rows, all state columns), its completeness statistics and every relative-motion row
+are bit-identical. On the real
 AV1, AV2 and WOMD samples (through the project's native writers and converters) and on synthetic
 scenes, for rmp70, late detection, occlusion, id switches and noise.
 """
@@ -28,6 +29,7 @@ from rmpdata.masking import load_preset, mask_dataset
 from rmpdata.masking.config import Pipeline
 from rmpdata.masking.split import corrupt_part
 from rmpdata.relative import RelativeMotionConfig, relative_motion_tables
+from rmpdata.stats.completeness import agent_completeness
 from rmpdata.synthetic import SceneConfig, generate_scenes
 from tests.sample_data import sample_path
 
@@ -103,7 +105,8 @@ def history_validity(scenarios: pa.Table, agents: pa.Table) -> pa.Table:
 def assert_no_leak(
     split_a: Mapping[str, pa.Table], split_b: Mapping[str, pa.Table], map_table: pa.Table, what: str
 ) -> None:
-    """The observed cells, the mask and the relative-motion rows of two splits are bit-identical."""
+    """The observed cells, the mask, completeness stats and relative-motion rows of two splits are
+    bit-identical."""
     assert_bit_identical(
         history_validity(split_a["scenarios"], split_a["agents"]),
         history_validity(split_b["scenarios"], split_b["agents"]),
@@ -114,9 +117,23 @@ def assert_no_leak(
     assert_bit_identical(
         cells_a, observed_cells(split_b["scenarios"], split_b["agents"]), f"{what}: observed"
     )
+    completeness = [
+        agent_completeness(
+            pl.from_arrow(split["agents"]).lazy(),
+            pl.from_arrow(split["scenarios"]).lazy(),
+            max_history_steps=max(split["scenarios"].column("current_step").to_pylist()) + 1,
+            ordered=True,
+        )
+        .collect()
+        .to_arrow()
+        for split in (split_a, split_b)
+    ]
+    assert_bit_identical(*completeness, f"{what}: completeness stats")
     config = RelativeMotionConfig(k=16)
     rel_a, _ = relative_motion_tables({**split_a, "map": map_table}, config)
     rel_b, _ = relative_motion_tables({**split_b, "map": map_table}, config)
+    if map_table.num_rows:
+        assert rel_a.num_rows > 0, f"{what}: no relative-motion rows to compare"
     assert_bit_identical(rel_a, rel_b, f"{what}: relative motion")
 
 
