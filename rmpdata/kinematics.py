@@ -22,7 +22,7 @@ were derived this way (``config.kinematics``), so a dataset made before it is re
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -214,7 +214,7 @@ def describe(config: Mapping[str, Any]) -> str | None:
     )
 
 
-def history_times(timestamps: Sequence[Any] | pa.Array | pa.ChunkedArray, num_steps: int) -> np.ndarray:
+def history_times(timestamps: pa.Array | pa.ChunkedArray, num_steps: int) -> np.ndarray:
     """(S, num_steps) float64 seconds from a scenarios table's ``timestamps_s`` lists.
 
     Raises:
@@ -222,15 +222,10 @@ def history_times(timestamps: Sequence[Any] | pa.Array | pa.ChunkedArray, num_st
     """
     if isinstance(timestamps, pa.ChunkedArray):
         timestamps = timestamps.combine_chunks()
-    if isinstance(timestamps, pa.Array):
-        if timestamps.null_count:
-            raise ValueError("a scenario has no timestamps_s")
-        lengths = pc.list_value_length(timestamps).to_numpy(zero_copy_only=False)
-        if np.any(lengths != num_steps):
-            raise ValueError(f"a scenario's timestamps_s is not {num_steps} long")
-        flat = timestamps.flatten().to_numpy(zero_copy_only=False).astype(np.float64)
-        return flat.reshape(len(timestamps), num_steps)
-    rows = [list(t) if t is not None else None for t in timestamps]
-    if any(r is None or len(r) != num_steps for r in rows):
-        raise ValueError(f"a scenario's timestamps_s is missing or not {num_steps} long")
-    return np.asarray(rows, dtype=np.float64).reshape(len(rows), num_steps)
+    if timestamps.null_count:
+        raise ValueError("a scenario has no timestamps_s")
+    lengths = pc.list_value_length(timestamps).to_numpy(zero_copy_only=False)
+    if np.any(lengths != num_steps):
+        raise ValueError(f"a scenario's timestamps_s is not {num_steps} long")
+    flat = timestamps.flatten().to_numpy(zero_copy_only=False).astype(np.float64)
+    return flat.reshape(len(timestamps), num_steps)

@@ -24,6 +24,7 @@ from rmpdata.converters import convert
 from rmpdata.converters.argoverse_writers import write_av1_sequences, write_av2_scenarios
 from rmpdata.converters.womd_writer import write_womd
 from rmpdata.dataset import open_dataset
+from rmpdata.errors import InputError
 from rmpdata.kinematics import Rederive
 from rmpdata.masking import load_preset, mask_dataset
 from rmpdata.masking.config import Pipeline
@@ -335,3 +336,17 @@ def test_av1_history_of_the_dataset_ignores_the_future(shared_data: Path, tmp_pa
         observed_cells(parent_b["scenarios"], parent_b["agents"]),
         "av1 history",
     )
+
+
+def test_rederive_without_timestamps_is_a_clear_error() -> None:
+    tables = generate_scenes(1, seed=2, config=SceneConfig.av1())
+    scenarios = tables["scenarios"]
+    index = scenarios.schema.get_field_index("timestamps_s")
+    no_times = scenarios.set_column(
+        index, scenarios.schema.field(index), pa.nulls(scenarios.num_rows, scenarios.schema.field(index).type)
+    )
+    rederive = Rederive(kinematics.DERIVED_COLUMNS, mode="rederive")
+    with pytest.raises(InputError, match="cannot re-derive kinematics: a scenario has no timestamps_s"):
+        corrupt_part(
+            {**tables, "scenarios": no_times}, pipeline("rmp70"), 1, where="part-x", rederive=rederive
+        )
