@@ -192,7 +192,8 @@ def finite_difference_velocity(
     """Velocity from positions by finite differences over the real time stamps.
 
     Rows are flat: tracks are contiguous runs of rows in step order, and ``track_start`` marks the
-    first row of each track. Inside a run of consecutive valid rows the velocity is the central
+    first row of each track (or of each segment: :mod:`rmpdata.kinematics` cuts every track at the
+    current step, so that no difference crosses it). Inside a run of consecutive valid rows the velocity is the central
     difference ``(p[i+1] - p[i-1]) / (t[i+1] - t[i-1])``; at a run's first and last row it is the
     one-sided difference to its only neighbour. A run of one row has no velocity (NaN); so do
     invalid rows.

@@ -5,7 +5,9 @@ Generators only ever touch the *history* (steps ``0..current_step``), so a :clas
 corrupted, the integer noise added so far, and the id-switch step per track. :func:`split_agents`
 writes the result as rows of ``SPLIT_AGENTS_SCHEMA``: observed ``valid`` and state columns (masked rows
 get ``valid = False`` and null states), the truth beside them in ``gt_*``, future rows exactly as in
-the parent, and a new short track for every id switch.
+the parent, and a new short track for every id switch. Columns the split re-derives (``Rederive``:
+AV1's derived kinematics, or every source's with ``kinematics = "rederive"``) are computed again from
+the observed (noisy) positions of each kept track and each fragment, by :mod:`rmpdata.kinematics`.
 
 Id-switch fragments (the part of a track before its switch step ``s``) become their own tracks:
 

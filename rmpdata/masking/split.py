@@ -7,7 +7,9 @@ fragments, ``map`` and ``signals`` copied. ``relative_motion`` is not copied (it
 truth); recompute it on the split with ``rmpdata relative``.
 
 The manifest's ``masking`` entry holds the pipeline, the seed, the parent's manifest hash, the
-calibration (if any) and the realised figures (``rmpdata.masking.figures``).
+calibration (if any) and the realised figures (``rmpdata.masking.figures``); its ``config.kinematics``
+says which observed columns were re-derived from the observed positions, under which rule
+(:func:`split_rederive`), and ``config.derived_columns`` flags them for splits of the split.
 """
 
 from __future__ import annotations
