@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow as pa
 
 from rmpdata.dataset import Dataset, open_dataset
-from rmpdata.grid import agent_grid
+from rmpdata.grid import AgentGrid, agent_grid
 from rmpdata.metrics.predictions import predictions_table
 
 
@@ -135,7 +135,7 @@ def _predict_part(
     future = np.arange(currents[0] + stride, num_steps, stride)
     horizon = stamps[rows][:, future] - stamps[rows, last][:, None]
     pick = (rows, last)
-    velocity = np.stack([np.nan_to_num(grid["vx"][pick]), np.nan_to_num(grid["vy"][pick])], axis=1)
+    velocity = _last_velocity(grid, observed[rows], rows, last, stamps[rows])
     xy = constant_turn_rate_rollout(
         np.stack([grid["x"][pick], grid["y"][pick]], axis=1),
         velocity,
@@ -146,3 +146,38 @@ def _predict_part(
     probability = np.broadcast_to(np.asarray([p for _, _, p in config.modes]), xy.shape[:2])
     track_ids = grid["track_id"][rows, 0]
     return [predictions_table(grid.scenario_ids[grid.track_scenario[rows]], track_ids, xy, probability)]
+
+
+def _last_velocity(
+    grid: AgentGrid, observed: np.ndarray, rows: np.ndarray, last: np.ndarray, stamps: np.ndarray
+) -> np.ndarray:
+    """Velocity at each chosen agent's last observed state, m/s, shape (A, 2).
+
+    The observed velocity where the state has one; where it is null (a lone observation on a split whose
+    kinematics were re-derived from the observed positions, docs/masking.md), the difference between the
+    last two observed positions over their real time stamps, which is what the observed history says;
+    zero where the agent was observed only once.
+
+    Args:
+        grid: the agent grid (``x``, ``y``, ``vx``, ``vy`` of shape (N, T)).
+        observed: (A, T) bool, observed at or before the current step, for the chosen agents.
+        rows: (A,) the chosen agents' rows in the grid.
+        last: (A,) each chosen agent's last observed step.
+        stamps: (A, T) s, each chosen agent's scenario time stamps.
+    """
+    pick = (rows, last)
+    # The grid's own precision (float32), so that observed velocities give the same rollout as before.
+    velocity = np.stack([grid["vx"][pick], grid["vy"][pick]], axis=1)
+    missing = ~np.isfinite(velocity).all(axis=1)
+    if missing.any():
+        steps = np.arange(observed.shape[1])
+        earlier = observed & (steps[None, :] < last[:, None])
+        has_earlier = earlier.any(axis=1)
+        previous = observed.shape[1] - 1 - np.argmax(earlier[:, ::-1], axis=1)
+        fill = np.flatnonzero(missing & has_earlier)
+        if fill.size:
+            a, b = (rows[fill], previous[fill]), (rows[fill], last[fill])
+            span = stamps[fill, last[fill]] - stamps[fill, previous[fill]]
+            velocity[fill, 0] = (grid["x"][b] - grid["x"][a]) / span
+            velocity[fill, 1] = (grid["y"][b] - grid["y"][a]) / span
+    return np.nan_to_num(velocity)
