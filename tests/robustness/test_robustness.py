@@ -96,8 +96,8 @@ def test_baseline_rises_under_noise_and_is_flat_when_only_history_is_dropped(bas
     assert values[0] < values[1] < values[2]
     assert noise["relative_degradation"].to_list()[0] == 1.0
     assert noise["first_10pct_loss_level"].unique().to_list() == [0.5]
-    # The baseline reads only the last observed state, and every level keeps the targets' current step:
-    # dropping history steps cannot change its forecasts.
+    # The baseline reads only the last observed state, every level keeps the targets' current step, and
+    # synthetic scenes carry measured velocities (not re-derived): dropping history cannot change it.
     dropped = table.filter((pl.col("family") == "random_steps") & (pl.col("model") == "ctrv"))
     assert dropped.group_by("metric").agg(pl.col("value").n_unique())["value"].max() == 1
     assert dropped["first_10pct_loss_level"].is_null().all()
