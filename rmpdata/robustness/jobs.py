@@ -17,8 +17,9 @@ import json
 import logging
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -125,11 +126,25 @@ def run_job(job: Job) -> JobResult:
     return JobResult(family, name, model, result, predicted=predicted, scored=True)
 
 
-def _limit_threads(workers: int) -> None:
-    """Each worker gets its share of the cores for torch/BLAS (set before torch is first imported)."""
+@contextmanager
+def _thread_share(workers: int) -> Iterator[None]:
+    """Worker processes started inside get their share of the cores for torch/BLAS (the variables are
+    read when torch is first imported there); the caller's environment is restored afterwards."""
     share = str(max(1, (os.cpu_count() or 1) // workers))
-    for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    saved = {v: os.environ.get(v) for v in _THREAD_VARIABLES}
+    for variable in _THREAD_VARIABLES:
         os.environ.setdefault(variable, share)
+    try:
+        yield
+    finally:
+        for variable, value in saved.items():
+            if value is None:
+                os.environ.pop(variable, None)
+            else:
+                os.environ[variable] = value
+
+
+_THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def run_jobs(
@@ -154,9 +169,7 @@ def run_jobs(
     else:
         # spawn, not fork: polars, pyarrow and torch run thread pools that a fork can leave deadlocked.
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(
-            max_workers=workers, mp_context=context, initializer=_limit_threads, initargs=(workers,)
-        ) as pool:
+        with _thread_share(workers), ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             queue = list(reversed(pending))
             running: dict[Future, int] = {}
             while queue or running:
