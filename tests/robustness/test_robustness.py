@@ -313,3 +313,48 @@ def test_report_renders_in_chromium(baseline_run, tmp_path):
     assert np.isfinite(
         pl.read_parquet(baseline_run / "tables" / "summary.parquet")["reference_value"].to_numpy()
     ).all()
+
+
+def test_degradation_figures_by_hand():
+    """mAP loses when it falls, errors when they rise; a zero reference has no ratio; truncation's
+    first loss level is its least corrupted one (the largest k), not the smallest value."""
+    from rmpdata.robustness.levels import Level, Suite
+    from rmpdata.robustness.table import with_degradation
+
+    levels = tuple(
+        Level("truncate", k, f"truncate-{int(k):02d}", Path("."), "", None, order)
+        for order, k in enumerate([20.0, 10.0, 5.0, 1.0])
+    )
+    suite = Suite(Path("."), "truncate", {}, "waymo", levels)
+    rows = []
+    for level, (soft_map, ade, rate) in zip(
+        levels, [(0.5, 1.0, 0.0), (0.46, 1.05, 0.1), (0.44, 1.2, 0.2), (0.2, 3.0, 0.3)]
+    ):
+        for metric, value in (("soft_map", soft_map), ("min_ade", ade), ("overlap_rate", rate)):
+            rows.append(
+                {
+                    "family": "truncate",
+                    "level": level.level,
+                    "level_name": level.name,
+                    "level_order": level.order,
+                    "observed_fraction": None,
+                    "model": "m",
+                    "metric": metric,
+                    "value": value,
+                    "num_agents": 3,
+                    "higher_is_better": metric == "soft_map",
+                }
+            )
+    table = with_degradation(pl.DataFrame(rows), [suite])
+
+    def column(metric: str, name: str) -> list:
+        return table.filter(pl.col("metric") == metric).sort("level_order")[name].to_list()
+
+    assert column("soft_map", "relative_degradation") == pytest.approx([1.0, 0.92, 0.88, 0.4])
+    assert column("soft_map", "relative_loss") == pytest.approx([0.0, 0.08, 0.12, 0.6])
+    assert column("soft_map", "first_10pct_loss_level") == [5.0] * 4
+    assert column("min_ade", "relative_loss") == pytest.approx([0.0, 0.05, 0.2, 2.0])
+    assert column("min_ade", "first_10pct_loss_level") == [5.0] * 4
+    assert column("overlap_rate", "relative_degradation") == [None] * 4
+    assert column("overlap_rate", "first_10pct_loss_level") == [None] * 4
+    assert column("min_ade", "reference_level") == [20.0] * 4
