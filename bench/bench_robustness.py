@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -135,8 +136,15 @@ def _robustness(
     for label, folder in external.items():
         command += ["--predictions-dir", f"{label}={folder}"]
     started = time.perf_counter()
+    cpu = _children_cpu()
     subprocess.run(command, check=True, capture_output=True)
-    return time.perf_counter() - started
+    return time.perf_counter() - started, _children_cpu() - cpu
+
+
+def _children_cpu() -> float:
+    """CPU seconds of finished child processes (the command and its worker processes, which it waits for)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def main() -> None:
@@ -170,20 +178,27 @@ def main() -> None:
         print(
             f"{models} models x {levels} levels x 393 AV1 sequences; {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"
         )
+        cpu = time.process_time()
         hand = _by_hand(suites, external, runs, work)
-        print(f"by hand (predict + write + evaluate, one process):  {hand:6.1f} s")
+        cpu = time.process_time() - cpu
+        print(f"by hand (predict + write + evaluate, one process):  {hand:6.1f} s  (CPU {cpu:.1f} s)")
         if args.cli:
             cli = _cli_by_hand(suites, external, work)
             print(f"by hand, one 'rmpdata eval' process per job:      {cli:6.1f} s")
-        one = _robustness(suites, external, runs, work / "out-1", 1)
-        print(f"rmpdata robustness --workers 1:                    {one:6.1f} s  ({one / hand:.2f}x by hand)")
-        two = _robustness(suites, external, runs, work / "out-2", 2)
-        print(f"rmpdata robustness --workers 2:                    {two:6.1f} s  ({two / hand:.2f}x by hand)")
-        again = _robustness(suites, external, runs, work / "out-2", 2)
-        print(f"re-run (nothing recomputed):                       {again:6.1f} s")
+        one, one_cpu = _robustness(suites, external, runs, work / "out-1", 1)
+        print(
+            f"rmpdata robustness --workers 1:                    {one:6.1f} s  ({one / hand:.2f}x by hand; CPU {one_cpu:.1f} s)"
+        )
+        two, two_cpu = _robustness(suites, external, runs, work / "out-2", 2)
+        print(
+            f"rmpdata robustness --workers 2:                    {two:6.1f} s  ({two / hand:.2f}x by hand; CPU {two_cpu:.1f} s)"
+        )
+        again, again_cpu = _robustness(suites, external, runs, work / "out-2", 2)
+        print(f"re-run (nothing recomputed):                       {again:6.1f} s  (CPU {again_cpu:.1f} s)")
         goal = min(one, two)
         print(
-            f"goal: < 120 s for the suite evaluation -> {goal:.1f} s ({'met' if goal < 120 else 'NOT met'})"
+            f"goal: < 120 s for the suite evaluation -> {goal:.1f} s wall ({'met' if goal < 120 else 'NOT met'}); "
+            f"CPU {two_cpu:.1f} s = {two_cpu / 2:.1f} s on 2 idle cores"
         )
     finally:
         if not args.keep:
