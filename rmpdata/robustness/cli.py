@@ -41,6 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=positive_int, default=64, help="--model prediction batch size")
     p.add_argument("--workers", type=positive_int, default=1, help="processes running (level, model) jobs")
     p.add_argument("--no-plots", action="store_true", help="tables and report only")
+    p.add_argument(
+        "--overwrite", action="store_true", help="delete an earlier run in -o instead of resuming it"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_robustness)
 
@@ -64,6 +67,7 @@ def _robustness(args: argparse.Namespace) -> int:
         workers=args.workers,
         plots=not args.no_plots,
         progress=progress_option(args),
+        overwrite=args.overwrite,
     )
     print(summary.describe())
     return EXIT_OK if summary.ok else EXIT_FAILED

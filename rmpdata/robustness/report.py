@@ -17,6 +17,7 @@ and the table, plots and report are rebuilt from them (cheap), so they always ma
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -109,6 +110,7 @@ def run_robustness(
     workers: int = 1,
     plots: bool = True,
     progress: bool | None = None,
+    overwrite: bool = False,
 ) -> RobustnessSummary:
     """Score every predictor on every level of ``suites`` and write the table, curves and report.
 
@@ -119,6 +121,7 @@ def run_robustness(
         metric: the official metric (default: the suites' source's, see :mod:`rmpdata.robustness.levels`).
         workers: processes running (level, model) jobs; the files do not depend on it.
         plots: draw ``curves.png`` per family (needs matplotlib).
+        overwrite: delete an earlier robustness run in ``out`` first instead of resuming it.
 
     Returns:
         :class:`RobustnessSummary`; ``ok`` is false when some job failed (named in ``failures`` and in
@@ -128,6 +131,8 @@ def run_robustness(
     out = Path(out)
     loaded = load_suites(list(suites), metric=metric)
     _check_out(out)
+    if overwrite and out.exists():
+        shutil.rmtree(out)  # _check_out made sure it is a robustness run (or empty)
     level_names = [lv.name for s in loaded for lv in s.levels]
     predictors = [p.prepare(level_names) for p in predictors]  # bad input is refused before any work
     models = [p.label for p in predictors]

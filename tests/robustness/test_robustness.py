@@ -195,6 +195,15 @@ def test_rerun_recomputes_nothing_and_workers_give_the_same_files(suites, baseli
     )
     assert (summary.scored, summary.predicted) == (1, 0)
     assert _files(out) == before
+    summary = run_robustness(
+        [suites["random_steps"], suites["noise"]],
+        out,
+        make_predictors(baselines=["ctrv"]),
+        progress=False,
+        overwrite=True,
+    )
+    assert (summary.scored, summary.predicted) == (6, 6)
+    assert _files(out) == before
     parallel = tmp_path / "parallel"
     run_robustness(
         [suites["random_steps"], suites["noise"]],
