@@ -131,10 +131,10 @@ def run_robustness(
     out = Path(out)
     loaded = load_suites(list(suites), metric=metric)
     _check_out(out)
-    if overwrite and out.exists():
-        shutil.rmtree(out)  # _check_out made sure it is a robustness run (or empty)
     level_names = [lv.name for s in loaded for lv in s.levels]
     predictors = [p.prepare(level_names) for p in predictors]  # bad input is refused before any work
+    if overwrite and out.exists():
+        shutil.rmtree(out)  # _check_out made sure it is a robustness run (or empty)
     models = [p.label for p in predictors]
     jobs = [
         Job(level, predictor, suite.metric, out / "levels" / predictor.label / level.name)
