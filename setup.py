@@ -3,8 +3,8 @@
 Two small C extensions, both optional: if they cannot be compiled (no C compiler, an unusual platform)
 the install still succeeds and the numpy paths, which give the same results bit for bit, are used:
 
-- ``rmpdata.converters._womd_fast``: the fast path of the WOMD decoder;
-- ``rmpdata._kernels``: the fast path of map segmentation (``rmpdata.segments``).
+- ``rmpdata.converters.womd._fast``: the fast path of the WOMD decoder;
+- ``rmpdata.features._kernels``: the fast path of map segmentation (``rmpdata.features.segments``).
 """
 
 from setuptools import Extension, setup
@@ -26,8 +26,8 @@ setup(
     cmdclass={"build_ext": BuildExt},
     ext_modules=[
         Extension(
-            "rmpdata.converters._womd_fast", sources=["rmpdata/converters/_womd_fast.c"], optional=True
+            "rmpdata.converters.womd._fast", sources=["rmpdata/converters/womd/_fast.c"], optional=True
         ),
-        Extension("rmpdata._kernels", sources=["rmpdata/_kernels.c"], optional=True),
+        Extension("rmpdata.features._kernels", sources=["rmpdata/features/_kernels.c"], optional=True),
     ],
 )

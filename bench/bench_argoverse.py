@@ -34,9 +34,9 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 sys.path.insert(0, str(REPO))
 
-from rmpdata.converters import av1, av1_map, av2  # noqa: E402
-from rmpdata.converters.argoverse_writers import write_av2_scenarios  # noqa: E402
-from rmpdata.stage import PartTask  # noqa: E402
+from rmpdata.converters.argoverse import av1, av1_map, av2  # noqa: E402
+from rmpdata.converters.argoverse.writers import write_av2_scenarios  # noqa: E402
+from rmpdata.engine.stage import PartTask  # noqa: E402
 
 
 def best_of(repeats: int, fn: Callable[[], object]) -> float:

@@ -7,7 +7,7 @@ Measured, in one run, on one core (``POLARS_MAX_THREADS=1``, BLAS threads 1):
 
 1. ``vectorised``: :func:`rmpdata.metrics.waymo.score_samples` + accumulation + final metrics for the
    whole set (every metric of every (type, step), both mAP variants) - the goal is < 30 s;
-2. ``loop``: :func:`rmpdata.metrics.reference.reference_waymo_metrics`, the same definitions with a
+2. ``loop``: :func:`rmpdata.testing.metric_oracle.reference_waymo_metrics`, the same definitions with a
    Python loop per object, mode, step and obstacle, on a subset, scaled to the whole set per scenario;
    the goal is >= 50x. The subset's results of both are compared;
 3. ``from files``: ``evaluate()`` from a predictions Parquet and a dataset directory (reading,
@@ -33,15 +33,15 @@ from pathlib import Path  # noqa: E402
 from rmpdata.dataset import DatasetWriter  # noqa: E402
 from rmpdata.metrics.evaluate import evaluate  # noqa: E402
 from rmpdata.metrics.predictions import predictions_table, write_predictions  # noqa: E402
-from rmpdata.metrics.reference import reference_waymo_metrics  # noqa: E402
-from rmpdata.metrics.synthetic_inputs import (  # noqa: E402
+from rmpdata.metrics.waymo import WaymoAccumulator, WaymoMetricsConfig, score_samples  # noqa: E402
+from rmpdata.testing.metric_inputs import (  # noqa: E402
     scene_track_keys,
     scenes_to_tables,
     synthetic_predictions,
     synthetic_scenes,
     synthetic_waymo_batch,
 )
-from rmpdata.metrics.waymo import WaymoAccumulator, WaymoMetricsConfig, score_samples  # noqa: E402
+from rmpdata.testing.metric_oracle import reference_waymo_metrics  # noqa: E402
 
 WOMD_VALIDATION_SCENARIOS = 44_097
 BATCH = 1000

@@ -6,11 +6,11 @@ K = 256 nearest segments: 8 x 256 x 11 = 22,528 rows per scene.
 
 Measured, on one core (thread pools of numpy, polars and pyarrow limited to 1), best of the repeats:
 
-- ``relative compute``: :func:`rmpdata.relative.relative_motion_tables` on each part's input columns as
-  the stage reads them (:func:`rmpdata.relative.read_part_inputs`): segmentation + nearest segments +
+- ``relative compute``: :func:`rmpdata.features.relative.relative_motion_tables` on each part's input columns as
+  the stage reads them (:func:`rmpdata.features.relative.read_part_inputs`): segmentation + nearest segments +
   features + the Arrow table, i.e. what the trainer pays on the fly; with the compiled kernels
-  (``rmpdata._kernels``, when built) and with the numpy paths they replace; and the segmentation alone;
-- ``relative stage``: :func:`rmpdata.relative.compute_relative_motion` on the dataset directory (read the
+  (``rmpdata.features._kernels``, when built) and with the numpy paths they replace; and the segmentation alone;
+- ``relative stage``: :func:`rmpdata.features.relative.compute_relative_motion` on the dataset directory (read the
   parts, compute, write Parquet atomically, update the manifest), and its reading alone;
 - the baseline, in the same run: converting the same scenes from native WOMD TFRecords
   (``rmpdata.converters.convert("womd", ...)``) when the WOMD writer and converter are installed,
@@ -42,15 +42,20 @@ import pyarrow as pa  # noqa: E402
 pa.set_cpu_count(1)
 pa.set_io_thread_count(1)
 
-from rmpdata import kernels, schema  # noqa: E402
-from rmpdata.dataset import DatasetWriter, open_dataset, part_name  # noqa: E402
-from rmpdata.relative import (  # noqa: E402
+from rmpdata.dataset import (  # noqa: E402
+    DatasetWriter,
+    open_dataset,
+    part_name,
+    schema,  # noqa: E402
+)
+from rmpdata.features import kernels  # noqa: E402
+from rmpdata.features.relative import (  # noqa: E402
     RelativeMotionConfig,
     compute_relative_motion,
     read_part_inputs,
     relative_motion_tables,
 )
-from rmpdata.segments import segment_config_for, segment_map  # noqa: E402
+from rmpdata.features.segments import segment_config_for, segment_map  # noqa: E402
 from rmpdata.synthetic import SceneConfig, generate_scenes  # noqa: E402
 
 TARGETS = 8
@@ -78,7 +83,7 @@ def womd_writer():
     """``write_womd(tables, path)`` when the WOMD writer and converter are installed, else None."""
     try:
         importlib.import_module("rmpdata.converters.womd")
-        return importlib.import_module("rmpdata.converters.womd_writer").write_womd
+        return importlib.import_module("rmpdata.converters.womd.writer").write_womd
     except (ImportError, AttributeError):
         return None
 

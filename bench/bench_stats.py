@@ -38,8 +38,7 @@ import pyarrow.compute as pc
 
 def _write_dataset(path: Path, base: dict[str, pa.Table], num_parts: int) -> int:
     """Write ``num_parts`` copies of ``base`` (scenario ids suffixed per part); return the agents rows."""
-    from rmpdata import schema
-    from rmpdata.dataset import DatasetWriter
+    from rmpdata.dataset import DatasetWriter, schema
 
     writer = DatasetWriter(
         path, source="synthetic", stage="bench", config={"parts": num_parts}, overwrite=True

@@ -50,10 +50,14 @@ sys.path.insert(0, str(REPO))
 import pyarrow as pa  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
-from rmpdata.converters import convert, tfrecord, womd, womd_decode, womd_writer  # noqa: E402
-from rmpdata.converters.womd_proto import Scenario  # noqa: E402
+from rmpdata.converters import convert  # noqa: E402
+from rmpdata.converters.womd import convert as womd  # noqa: E402
+from rmpdata.converters.womd import decode as womd_decode  # noqa: E402
+from rmpdata.converters.womd import tfrecord  # noqa: E402
+from rmpdata.converters.womd import writer as womd_writer  # noqa: E402
+from rmpdata.converters.womd.proto import Scenario  # noqa: E402
 from rmpdata.dataset import parquet_write_options  # noqa: E402
-from rmpdata.stage import PartTask  # noqa: E402
+from rmpdata.engine.stage import PartTask  # noqa: E402
 from rmpdata.synthetic import generate_scenes  # noqa: E402
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow as pa
 
 from rmpdata.dataset import Dataset, open_dataset
-from rmpdata.grid import agent_grid
+from rmpdata.dataset.grid import agent_grid
 from rmpdata.metrics.predictions import predictions_table
 
 

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rmpdata.dataset import open_dataset
+from rmpdata.dataset.info import dataset_info, format_info
+from rmpdata.dataset.validate import validate
 from rmpdata.errors import RmpdataError
-from rmpdata.info import dataset_info, format_info
-from rmpdata.validate import validate
 
 SCENES_PER_FILE = 16
 #: What the demo writes under its output folder (``--overwrite`` deletes nothing else).
@@ -41,7 +41,7 @@ def write_womd_files(
     out: Path, *, num_scenes: int, seed: int, scenes_per_file: int = SCENES_PER_FILE
 ) -> Path:
     """Generate ``num_scenes`` WOMD-sized synthetic scenes and write them as WOMD TFRecord shards in ``out``."""
-    from rmpdata.converters.womd_writer import write_womd_shards
+    from rmpdata.converters.womd.writer import write_womd_shards
     from rmpdata.synthetic import SceneConfig, generate_scenes
 
     tables = generate_scenes(num_scenes, seed=seed, config=SceneConfig.womd())
@@ -93,7 +93,7 @@ def run_demo(
     _step(f"validated {dataset_dir}: ok")
     print(format_info(dataset_info(dataset_dir)))
 
-    from rmpdata.relative import compute_relative_motion
+    from rmpdata.features.relative import compute_relative_motion
 
     compute_relative_motion(dataset_dir, k=64, agents="targets", workers=workers, progress=progress)
     rows = open_dataset(dataset_dir).manifest["counts"]["rows"]["relative_motion"]

@@ -3,10 +3,9 @@ import shutil
 import subprocess
 import sys
 
-from factories import tiny_scenes
-
 from rmpdata.cli import main
 from rmpdata.dataset import DatasetWriter, part_name
+from rmpdata.testing.factories import tiny_scenes
 
 
 def tiny_dataset(path):

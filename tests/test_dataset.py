@@ -11,14 +11,14 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from factories import build_tiny_part, tiny_scenes
 
 import rmpdata
 from rmpdata.dataset import DatasetWriter, add_table, part_name, scenario_row_slices
+from rmpdata.dataset.grid import agent_grid
+from rmpdata.dataset.validate import validate
+from rmpdata.engine.stage import PartTask, run_stage
 from rmpdata.errors import RmpdataError
-from rmpdata.grid import agent_grid
-from rmpdata.stage import PartTask, run_stage
-from rmpdata.validate import validate
+from rmpdata.testing.factories import build_tiny_part, tiny_scenes
 
 
 def write_tiny(path: Path, parts: int = 2, scenes_per_part: int = 2) -> Path:
@@ -141,8 +141,8 @@ WRITER_SCRIPT = textwrap.dedent(
     """
     import os, signal, sys
     sys.path.insert(0, {tests!r})
-    from factories import tiny_scenes
-    from rmpdata import dataset
+    from rmpdata.testing.factories import tiny_scenes
+    from rmpdata.dataset import reader as dataset
     from rmpdata.dataset import DatasetWriter, part_name
 
     crash = sys.argv[2] == "crash"
@@ -234,7 +234,7 @@ def test_rerunning_a_stage_keeps_derived_tables_while_its_parts_are_unchanged(tm
 
 
 def test_streamed_parts_write_one_row_group_per_batch_and_fail_cleanly(tmp_path):
-    from factories import build_streamed_part
+    from rmpdata.testing.factories import build_streamed_part
 
     tasks = [
         PartTask("part-00000", ("a",), options={"batches": 3}),

@@ -2,7 +2,7 @@ import numpy as np
 
 from rmpdata.baselines import constant_turn_rate_rollout
 from rmpdata.cli import main
-from rmpdata.validate import validate
+from rmpdata.dataset.validate import validate
 
 
 def test_demo_runs_the_whole_pipeline(tmp_path, capsys):

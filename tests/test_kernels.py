@@ -1,4 +1,4 @@
-"""The compiled kernels (rmpdata._kernels) give exactly what the numpy paths give, bit for bit.
+"""The compiled kernels (rmpdata.features._kernels) give exactly what the numpy paths give, bit for bit.
 
 Segmentation and relative motion run both ways on the same inputs: the real WOMD and AV2 sample
 maps, synthetic scenes of every source layout under several segmentation configs, crafted maps with
@@ -18,16 +18,17 @@ import pyarrow as pa
 import pytest
 
 import rmpdata
-from rmpdata import kernels, relative, segments
+from rmpdata.dataset.schema import conform
 from rmpdata.errors import InputError
-from rmpdata.schema import conform
+from rmpdata.features import kernels, relative, segments
 from rmpdata.synthetic import SceneConfig, generate_scenes
 
 if kernels.built is None:
     if os.environ.get("RMPDATA_REQUIRE_C") == "1":
-        pytest.fail("RMPDATA_REQUIRE_C=1 but rmpdata._kernels is not built", pytrace=False)
+        pytest.fail("RMPDATA_REQUIRE_C=1 but rmpdata.features._kernels is not built", pytrace=False)
     pytest.skip(
-        "rmpdata._kernels is not built (pip install the package with a C compiler)", allow_module_level=True
+        "rmpdata.features._kernels is not built (pip install the package with a C compiler)",
+        allow_module_level=True,
     )
 
 CONFIGS = {
@@ -229,7 +230,7 @@ def test_the_environment_can_ask_for_the_numpy_paths():
     import subprocess
     import sys
 
-    code = "from rmpdata import kernels; print(kernels.IMPLEMENTATION, kernels.fast is None, kernels.built is None)"
+    code = "from rmpdata.features import kernels; print(kernels.IMPLEMENTATION, kernels.fast is None, kernels.built is None)"
     for wanted, expected in (("numpy", "rmpdata-numpy True False"), ("", "rmpdata-c False False")):
         env = {**os.environ, "RMPDATA_KERNELS": wanted}
         out = subprocess.run(
@@ -241,14 +242,14 @@ def test_the_environment_can_ask_for_the_numpy_paths():
 def test_a_stale_build_is_not_used(monkeypatch, caplog):
     import types
 
-    import rmpdata as package
+    import rmpdata.features as package
 
     for layout in (kernels.LAYOUT_VERSION - 1, None):
-        stale = types.ModuleType("rmpdata._kernels")
+        stale = types.ModuleType("rmpdata.features._kernels")
         if layout is not None:
             stale.LAYOUT_VERSION = layout
-        monkeypatch.setitem(sys.modules, "rmpdata._kernels", stale)
+        monkeypatch.setitem(sys.modules, "rmpdata.features._kernels", stale)
         monkeypatch.setattr(package, "_kernels", stale, raising=False)
-        with caplog.at_level("WARNING", logger="rmpdata.kernels"):
+        with caplog.at_level("WARNING", logger="rmpdata.features.kernels"):
             assert kernels._load() is None
         assert "stale build" in caplog.text

@@ -12,23 +12,23 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 import test_segments
-from factories import tiny_scenes
 
 import rmpdata
 from rmpdata.cli import main as cli_main
 from rmpdata.dataset import DatasetWriter, part_name
+from rmpdata.dataset.schema import GROUND_TRUTH_FIELDS, RELATIVE_MOTION_SCHEMA, conform
+from rmpdata.dataset.validate import validate
 from rmpdata.errors import InputError
-from rmpdata.geometry import wrap_angle
-from rmpdata.relative import (
+from rmpdata.features.relative import (
     RelativeMotionConfig,
     compute_relative_motion,
     nearest_segments,
     relative_motion_tables,
     scene_relative_motion,
 )
-from rmpdata.schema import GROUND_TRUTH_FIELDS, RELATIVE_MOTION_SCHEMA, conform
-from rmpdata.segments import segment_map
-from rmpdata.validate import validate
+from rmpdata.features.segments import segment_map
+from rmpdata.geometry import wrap_angle
+from rmpdata.testing.factories import tiny_scenes
 
 #: The real-sample fixture (converted WOMD / AV2 datasets) shared with the segmentation tests.
 converted = test_segments.converted
@@ -344,7 +344,7 @@ def test_dataset_stage_writes_a_valid_table_and_records_drops(tmp_path):
     )
     assert pq.read_table(ds.files("relative_motion")[1]).equals(conform(in_memory, "relative_motion"))
     rows = ds.relative_motion.filter(pl.col("scenario_id") == "scene0000").collect()
-    # Track 1 misses step 0 (see tests/factories.py): exactly those rows are invalid.
+    # Track 1 misses step 0 (see rmpdata/testing/factories.py): exactly those rows are invalid.
     assert rows.filter(~pl.col("valid")).select("track_id", "step").rows() == [("101", 0)]
 
     again = compute_relative_motion(path, k=4, agents="all", progress=False)
@@ -471,7 +471,7 @@ def test_chunked_agents_give_the_same_features(monkeypatch):
     agents, lanes = agents_table(x, y, heading, valid), map_table(polylines)
     config = RelativeMotionConfig(k=None, agents="all")
     whole = scene_relative_motion(agents, lanes, current_step=4, config=config)
-    import rmpdata.relative as relative
+    import rmpdata.features.relative as relative
 
     monkeypatch.setattr(relative, "MAX_CHUNK_ELEMENTS", 1)  # one agent per chunk
     chunked = scene_relative_motion(agents, lanes, current_step=4, config=config)
@@ -512,7 +512,7 @@ def test_a_batch_gives_the_rows_of_its_scenarios_one_by_one():
     # relative_motion_tables computes all scenarios of a part together (grouped by history length);
     # it must give exactly the rows of each scenario computed alone, in scenario order, including
     # scenarios with fewer segments than k and different current steps.
-    from rmpdata.segments import segment_config_for
+    from rmpdata.features.segments import segment_config_for
     from rmpdata.synthetic import SceneConfig, generate_scenes
 
     tables = generate_scenes(4, seed=21, config=SceneConfig.womd())

@@ -1,7 +1,7 @@
 import pyarrow as pa
 import pytest
 
-from rmpdata import schema
+from rmpdata.dataset import schema
 
 
 def test_conform_casts_orders_and_fills_nullable_columns():

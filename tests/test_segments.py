@@ -7,9 +7,9 @@ import pyarrow as pa
 import pytest
 
 import rmpdata
+from rmpdata.dataset.schema import POLYGON_TYPES, conform
 from rmpdata.errors import InputError
-from rmpdata.schema import POLYGON_TYPES, conform
-from rmpdata.segments import SegmentConfig, segment_config_for, segment_map
+from rmpdata.features.segments import SegmentConfig, segment_config_for, segment_map
 
 
 def map_table(

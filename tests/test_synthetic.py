@@ -9,7 +9,7 @@ import polars as pl
 import pyarrow as pa
 import pytest
 
-from rmpdata import schema
+from rmpdata.dataset import schema
 from rmpdata.synthetic import SceneConfig, generate_scene, generate_scenes, scenario_id_for
 
 NUM_SCENES = 6
@@ -318,7 +318,7 @@ def test_signals_plausible(scenes: dict[str, pa.Table]) -> None:
 
 def test_written_dataset_validates(tmp_path: Path, scenes: dict[str, pa.Table]) -> None:
     from rmpdata.dataset import DatasetWriter, open_dataset
-    from rmpdata.validate import validate
+    from rmpdata.dataset.validate import validate
 
     out = tmp_path / "synthetic"
     writer = DatasetWriter(out, source="synthetic", stage="synthetic", config={"seed": SEED})
@@ -344,7 +344,7 @@ def test_synthetic_command_writes_a_valid_dataset_independent_of_workers(tmp_pat
     import json
 
     from rmpdata.cli import main
-    from rmpdata.validate import validate
+    from rmpdata.dataset.validate import validate
 
     outputs = []
     for workers in (1, 2):

@@ -7,11 +7,11 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
-from factories import tiny_scenes
 
 from rmpdata.dataset import DatasetWriter, part_name, sha256_file
+from rmpdata.dataset.validate import validate
 from rmpdata.errors import ValidationError
-from rmpdata.validate import validate
+from rmpdata.testing.factories import tiny_scenes
 
 
 @pytest.fixture()

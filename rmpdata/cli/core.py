@@ -6,17 +6,7 @@ import argparse
 import json
 import sys
 
-from rmpdata.cli import EXIT_FAILED, EXIT_OK, positive_int, progress_option
-
-
-def _add_common_run_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--workers", type=positive_int, default=1, help="worker processes (output is the same for any count)"
-    )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument(
-        "--overwrite", action="store_true", help="delete an existing output instead of resuming"
-    )
+from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, add_run_options, progress_option
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -35,7 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         sub.add_argument(
             "--skip-corrupt", action="store_true", help="skip corrupt scenarios (recorded in the manifest)"
         )
-        _add_common_run_options(sub)
+        add_run_options(sub)
         module.add_arguments(sub)
         sub.set_defaults(func=_convert)
 
@@ -53,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("-o", "--out", default="rmpdata-demo", help="output folder (default ./rmpdata-demo)")
     demo.add_argument("--scenes", type=int, default=64, help="synthetic scenes (default 64)")
     demo.add_argument("--seed", type=int, default=0)
-    _add_common_run_options(demo)
+    add_run_options(demo)
     demo.set_defaults(func=_demo)
 
 
@@ -76,7 +66,7 @@ def _convert(args: argparse.Namespace) -> int:
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from rmpdata.validate import validate
+    from rmpdata.dataset.validate import validate
 
     problems = validate(args.dataset, check_hashes=not args.no_hashes, raise_on_error=False)
     if problems:
@@ -89,7 +79,7 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from rmpdata.info import dataset_info, format_info
+    from rmpdata.dataset.info import dataset_info, format_info
 
     info = dataset_info(args.dataset)
     print(json.dumps(info, indent=2, default=str) if args.json else format_info(info))

@@ -1,7 +1,8 @@
-"""The ``rmpdata`` command: a thin layer over the library (each subcommand is a Python function).
+"""The ``rmpdata`` command: the parser, the exit codes and the error handling around every handler.
 
-Subcommands live beside the code they drive: every module in :data:`COMMAND_MODULES` defines
+Each command group is one module of this package (:data:`COMMAND_MODULES`); each defines
 ``register(subparsers)``, adding parsers whose ``func`` default is the handler ``(args) -> exit code``.
+Handlers are thin layers over library functions; options shared by the stages are in :mod:`rmpdata.cli.options`.
 """
 
 from __future__ import annotations
@@ -12,37 +13,18 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from rmpdata.errors import RmpdataError
 
 #: Modules that add subcommands (each has ``register(subparsers)``).
 COMMAND_MODULES: list[str] = [
-    "rmpdata.commands",
-    "rmpdata.stats.cli",
-    "rmpdata.relative_cli",
-    "rmpdata.metrics.cli",
-    "rmpdata.masking.cli",
-    "rmpdata.synthetic",
+    "rmpdata.cli.core",
+    "rmpdata.cli.stats",
+    "rmpdata.cli.relative",
+    "rmpdata.cli.metrics",
+    "rmpdata.cli.masking",
+    "rmpdata.cli.synthetic",
 ]
-
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-
-
-def positive_int(text: str) -> int:
-    """An argparse type: an integer >= 1 (a usage error otherwise, not a traceback later)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
-def progress_option(args: argparse.Namespace) -> bool | None:
-    """The ``progress`` argument of a stage from ``--quiet``: off when quiet, else on for a terminal."""
-    return False if getattr(args, "quiet", False) else None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,7 +64,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"rmpdata {args.command}: interrupted; re-run the same command to resume", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

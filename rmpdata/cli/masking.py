@@ -6,8 +6,7 @@ import argparse
 import json
 import sys
 
-from rmpdata.cli import EXIT_FAILED, EXIT_OK, progress_option
-from rmpdata.commands import _add_common_run_options
+from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, add_run_options, progress_option
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     mask.add_argument("--no-validate", action="store_true", help="skip validating the parent first")
     mask.add_argument("--json", action="store_true", help="print the realised figures as JSON")
-    _add_common_run_options(mask)
+    add_run_options(mask)
     mask.set_defaults(func=_mask)
 
     splits = subparsers.add_parser("splits", help="share splits as mask files; make benchmark suites")
@@ -49,7 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     apply.add_argument("mask_file", metavar="FILE", help="a mask file from 'rmpdata splits export'")
     apply.add_argument("dataset", help="your copy of the split's parent dataset")
     apply.add_argument("-o", "--out", required=True, help="the split directory to write")
-    _add_common_run_options(apply)
+    add_run_options(apply)
     apply.set_defaults(func=_apply)
 
     make = actions.add_parser("make", help="a benchmark suite: one split per corruption level")
@@ -68,7 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     make.add_argument("--agents", default="all", choices=("targets", "scored", "non_targets", "all"))
     make.add_argument("--seed", type=int, default=0)
     make.add_argument("--no-validate", action="store_true", help="skip validating the parent first")
-    _add_common_run_options(make)
+    add_run_options(make)
     make.set_defaults(func=_make)
 
 

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rmpdata.cli import EXIT_OK, positive_int, progress_option
+from rmpdata.cli.options import EXIT_OK, positive_int, progress_option
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.metrics.evaluate import METRICS, EvaluationOptions, evaluate
 from rmpdata.metrics.waymo import WaymoMetricsConfig

@@ -1,13 +1,13 @@
-"""``rmpdata relative DATASET``: write the relative-motion table into a dataset (see :mod:`rmpdata.relative`)."""
+"""``rmpdata relative DATASET``: write the relative-motion table into a dataset (see :mod:`rmpdata.features.relative`)."""
 
 from __future__ import annotations
 
 import argparse
 
-from rmpdata.cli import EXIT_OK, positive_int, progress_option
+from rmpdata.cli.options import EXIT_OK, positive_int, progress_option
 from rmpdata.dataset import open_dataset
-from rmpdata.relative import AGENT_SETS, compute_relative_motion, parse_k
-from rmpdata.segments import SegmentConfig, segment_config_for
+from rmpdata.features.relative import AGENT_SETS, compute_relative_motion, parse_k
+from rmpdata.features.segments import SegmentConfig, segment_config_for
 
 
 def _k(value: str) -> int | None:

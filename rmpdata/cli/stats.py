@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rmpdata.cli import EXIT_OK, positive_int, progress_option
+from rmpdata.cli.options import EXIT_OK, positive_int, progress_option
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

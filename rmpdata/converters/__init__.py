@@ -20,9 +20,9 @@ from types import ModuleType
 
 #: Source name -> module implementing the converter contract.
 CONVERTERS: dict[str, str] = {
-    "womd": "rmpdata.converters.womd",
-    "av2": "rmpdata.converters.av2",
-    "av1": "rmpdata.converters.av1",
+    "womd": "rmpdata.converters.womd.convert",
+    "av2": "rmpdata.converters.argoverse.av2",
+    "av1": "rmpdata.converters.argoverse.av1",
 }
 
 
@@ -55,9 +55,9 @@ def convert(
         skip_corrupt: skip corrupt scenarios (recorded in the manifest) instead of failing their part.
 
     Returns:
-        The :class:`rmpdata.stage.StageSummary`.
+        The :class:`rmpdata.engine.stage.StageSummary`.
     """
-    from rmpdata.stage import run_stage
+    from rmpdata.engine.stage import run_stage
 
     module = converter_module(source)
     options = dict(options or {})

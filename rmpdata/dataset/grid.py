@@ -1,6 +1,6 @@
 """Dense ``(num_tracks, num_steps)`` arrays from an agents table, using the row-order contract.
 
-The agents table is grouped by scenario, then ``track_index``, then ``step`` (``rmpdata.schema``), so a
+The agents table is grouped by scenario, then ``track_index``, then ``step`` (``rmpdata.dataset.schema``), so a
 column reshapes into a grid without sorting. Masking, stats, relative motion and metrics all work on
 these grids.
 """

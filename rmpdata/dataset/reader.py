@@ -29,7 +29,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rmpdata import schema
+from rmpdata.dataset import schema
 from rmpdata.errors import RmpdataError
 
 MANIFEST_NAME = "manifest.json"
@@ -232,7 +232,7 @@ def write_part_files(
 ) -> dict[str, Any]:
     """Write every table of one part atomically, then its part record; return the record.
 
-    ``tables`` maps table name -> table in the common schema (cast with :func:`rmpdata.schema.conform`);
+    ``tables`` maps table name -> table in the common schema (cast with :func:`rmpdata.dataset.schema.conform`);
     ``copies`` maps table name -> an existing file of that table to copy unchanged (see
     :func:`copy_table_file`). Safe to call from worker processes: it touches only this part's files.
     """

@@ -14,7 +14,7 @@ Row order inside a part is part of the contract, because consumers reshape colum
 - ``signals``: grouped by scenario, then ``step``;
 - ``relative_motion``: grouped by scenario, then agent, then ``rank``, then ``step``.
 
-Validation of a whole dataset directory lives in :func:`rmpdata.validate.validate`.
+Validation of a whole dataset directory lives in :func:`rmpdata.dataset.validate.validate`.
 """
 
 from __future__ import annotations

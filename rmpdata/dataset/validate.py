@@ -16,8 +16,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from rmpdata import schema
-from rmpdata.dataset import MANIFEST_NAME, read_manifest, sha256_file
+from rmpdata.dataset import MANIFEST_NAME, read_manifest, schema, sha256_file
 from rmpdata.errors import RmpdataError, ValidationError
 
 MAX_PROBLEMS = 200

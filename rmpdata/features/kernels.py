@@ -1,7 +1,7 @@
-"""The optional compiled kernels of map segmentation and relative motion (``rmpdata._kernels``).
+"""The optional compiled kernels of map segmentation and relative motion (``rmpdata.features._kernels``).
 
-``rmpdata/_kernels.c`` is built by the package's install when a C compiler is present (see setup.py). It
-computes exactly what the numpy paths of :mod:`rmpdata.segments` and :mod:`rmpdata.relative` compute, bit
+``rmpdata/features/_kernels.c`` is built by the package's install when a C compiler is present (see setup.py). It
+computes exactly what the numpy paths of :mod:`rmpdata.features.segments` and :mod:`rmpdata.features.relative` compute, bit
 for bit (tests/test_kernels.py checks both on the same inputs), only in one pass instead of many.
 
 :data:`IMPLEMENTATION` is the path in use: ``rmpdata-c`` when the extension imports and matches this
@@ -24,13 +24,15 @@ C, NUMPY = "rmpdata-c", "rmpdata-numpy"
 
 def _load() -> ModuleType | None:
     try:
-        from rmpdata import _kernels
+        from rmpdata.features import _kernels
     except ImportError:  # not built here: the numpy paths give the same results
         return None
     found = getattr(_kernels, "LAYOUT_VERSION", None)
     if found != LAYOUT_VERSION:  # a build from another version of this file: its buffers would not match
         log.warning(
-            "rmpdata._kernels is a stale build (layout %s, expected %s): using numpy", found, LAYOUT_VERSION
+            "rmpdata.features._kernels is a stale build (layout %s, expected %s): using numpy",
+            found,
+            LAYOUT_VERSION,
         )
         return None
     return _kernels

@@ -3,7 +3,7 @@
 RMP-YOLO feeds its encoder, beside agents and map polylines, the relative movement between the selected
 agent and each road segment over the past steps, a tensor of shape ``(K, T, F)``. For every selected
 agent and every history step ``t = 0..current_step``, and for the ``K`` map segments
-(:mod:`rmpdata.segments`) nearest to the agent's reference position, this module computes:
+(:mod:`rmpdata.features.segments`) nearest to the agent's reference position, this module computes:
 
 - ``dx, dy``: the segment centre in the agent's frame at ``t`` (origin at the agent's position at ``t``,
   x axis along its heading at ``t``), metres;
@@ -24,7 +24,7 @@ Entry points: :func:`scene_relative_motion` computes one scenario in memory (the
 fly); :func:`relative_motion_tables` computes a whole part or batch at once (all its agents together);
 :func:`compute_relative_motion` writes the ``relative_motion`` table into a dataset directory (same parts,
 atomically, manifest updated), also as ``rmpdata relative DATASET``. The per-element arithmetic runs in
-the compiled kernels when they are built (:mod:`rmpdata.kernels`), with identical results to the numpy
+the compiled kernels when they are built (:mod:`rmpdata.features.kernels`), with identical results to the numpy
 path.
 """
 
@@ -46,18 +46,25 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
-from rmpdata import kernels, schema
 from rmpdata.dataset import (
     Dataset,
     add_table,
     open_dataset,
     read_parquet,
+    schema,
     verify_part_record,
 )
+from rmpdata.dataset.grid import AgentGrid, agent_grid
+from rmpdata.engine.stage import show_progress
 from rmpdata.errors import InputError, RmpdataError
-from rmpdata.grid import AgentGrid, agent_grid
-from rmpdata.segments import MapSegments, SegmentConfig, scenario_codes, segment_config_for, segment_map
-from rmpdata.stage import show_progress
+from rmpdata.features import kernels
+from rmpdata.features.segments import (
+    MapSegments,
+    SegmentConfig,
+    scenario_codes,
+    segment_config_for,
+    segment_map,
+)
 
 TABLE = "relative_motion"
 #: Which agents get features: the prediction targets, the scored agents, or every track.
@@ -143,7 +150,7 @@ class RelativeMotion:
     """Relative-motion features of ``A`` agents of one scenario, ``K`` segments, ``T = current_step + 1`` steps.
 
     Agents are in ``track_index`` order. Segment ``rank`` r of agent a is ``segment_index[a, r]`` (index
-    into the scenario's :class:`~rmpdata.segments.MapSegments`, nearest first).
+    into the scenario's :class:`~rmpdata.features.segments.MapSegments`, nearest first).
 
     Attributes:
         scenario_id: the scenario.
@@ -919,7 +926,7 @@ def compute_relative_motion(
         k: nearest segments per agent, or ``"all"``/``None``.
         agents: ``targets``, ``scored`` or ``all``.
         workers: processes (1: in this process).
-        segments: segmentation config (default: :func:`rmpdata.segments.segment_config_for` the
+        segments: segmentation config (default: :func:`rmpdata.features.segments.segment_config_for` the
             dataset's source: P 20, G 1 m, Argoverse maps densified to 0.5 m).
         progress: tqdm bar over parts (``None``: only on a terminal).
         force: recompute even when the table is up to date.

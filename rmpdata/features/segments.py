@@ -5,9 +5,9 @@ Long lanes make a single polyline "centre" meaningless, so (as in MTR) every pol
 a polyline are more than ``max_gap_m`` metres apart. Each segment keeps its source polyline (id, index,
 type, subtype) and gets a centre (mean of its points) and a direction (mean direction of its edges).
 
-This is the one segmentation used everywhere: relative-motion features (:mod:`rmpdata.relative`) and
+This is the one segmentation used everywhere: relative-motion features (:mod:`rmpdata.features.relative`) and
 the trainer's map tokens. It works on all points of a map table at once (one scene or a whole part):
-in one compiled pass when ``rmpdata._kernels`` is built (:mod:`rmpdata.kernels`), otherwise vectorised
+in one compiled pass when ``rmpdata.features._kernels`` is built (:mod:`rmpdata.features.kernels`), otherwise vectorised
 with numpy, with no Python loop per point or per polyline; both give the same segments bit for bit.
 
 Decisions (documented here because both consumers depend on them):
@@ -47,9 +47,9 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata import kernels
+from rmpdata.dataset.schema import POLYGON_TYPES, POLYLINE_TYPES
 from rmpdata.errors import InputError
-from rmpdata.schema import POLYGON_TYPES, POLYLINE_TYPES
+from rmpdata.features import kernels
 
 #: Below this edge length (m) two consecutive points count as the same point (the edge has no direction).
 MIN_EDGE_LENGTH_M = 1e-6
@@ -133,7 +133,7 @@ class MapSegments:
         segment_index: (S,) int32 index of the segment within its scenario (0..).
         scenario_code: (S,) int32 position of the segment's scenario in ``scenario_ids``.
         polyline_index: (S,) int32 the source polyline's ``polyline_index``.
-        type_code: (S,) int8 index of the polyline type in :data:`rmpdata.schema.POLYLINE_TYPES`.
+        type_code: (S,) int8 index of the polyline type in :data:`rmpdata.dataset.schema.POLYLINE_TYPES`.
         first_point: (S,) int64 position of the segment's first point in ``points``; its points are
             ``points[first_point[s] : first_point[s] + num_points[s]]``.
         first_point_index: (S,) int32 ``point_index`` of the map row of that point (for an

@@ -28,9 +28,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.dataset.schema import OBJECT_TYPES, SPLIT_AGENTS_SCHEMA
 from rmpdata.errors import InputError
 from rmpdata.masking import hashing
-from rmpdata.schema import OBJECT_TYPES, SPLIT_AGENTS_SCHEMA
 
 #: Columns that are nulled on masked rows.
 STATE_COLUMNS: tuple[str, ...] = ("x", "y", "z", "heading", "vx", "vy", "length", "width", "height")

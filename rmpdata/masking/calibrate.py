@@ -24,12 +24,12 @@ from typing import Any
 import numpy as np
 
 from rmpdata.dataset import Dataset, manifest_sha256
+from rmpdata.dataset.schema import OBJECT_TYPES
 from rmpdata.masking.batch import TrackBatch, scenario_runs, track_batch
 from rmpdata.masking.config import ConfigError, GeneratorConfig, Occlusion, Pipeline, Truncate
 from rmpdata.masking.distributions import IntDistribution
 from rmpdata.masking.figures import interior_gaps
 from rmpdata.masking.generators import observed_span, selected_tracks
-from rmpdata.schema import OBJECT_TYPES
 
 MIN_TRACKS = 20
 #: Samples a (type, span) cell needs before its own histogram is used.

@@ -33,9 +33,9 @@ try:
 except ModuleNotFoundError:  # Python 3.10: the tomli backport has the same API
     import tomli as tomllib  # type: ignore[no-redef]
 
+from rmpdata.dataset.schema import OBJECT_TYPES
 from rmpdata.errors import RmpdataError
 from rmpdata.masking.distributions import DistributionError, IntDistribution
-from rmpdata.schema import OBJECT_TYPES
 
 AGENT_GROUPS: tuple[str, ...] = ("targets", "scored", "non_targets", "all")
 NOISE_KINDS: tuple[str, ...] = ("gaussian", "random_walk")
@@ -51,7 +51,7 @@ class GeneratorConfig:
 
     Attributes:
         agents: ``targets`` (is_target), ``scored`` (is_scored), ``non_targets`` (not is_target) or ``all``.
-        types: object types to act on (``rmpdata.schema.OBJECT_TYPES``); empty means every type.
+        types: object types to act on (``rmpdata.dataset.schema.OBJECT_TYPES``); empty means every type.
         include_sdc: act on the self-driving car too (off by default: the ego pose is known exactly).
         keep_current: ``None`` keeps the current step of predicted agents (is_target or is_scored),
             ``True`` of every selected agent, ``False`` of none.

@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from rmpdata.dataset.schema import OBJECT_TYPES
 from rmpdata.masking.batch import NOISE_QUANTUM, SplitLayout, TrackBatch
-from rmpdata.schema import OBJECT_TYPES
 
 GROUPS: tuple[str, ...] = ("all", "targets", "scored", "non_targets")
 _COUNTS: tuple[str, ...] = (

@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from rmpdata.dataset.schema import OBJECT_TYPES
 from rmpdata.masking import hashing
 from rmpdata.masking.batch import NOISE_QUANTUM, UNKNOWN_TYPE_CODE, TrackBatch, wrap_heading_quanta
 from rmpdata.masking.config import (
@@ -26,7 +27,6 @@ from rmpdata.masking.config import (
     RandomSteps,
     Truncate,
 )
-from rmpdata.schema import OBJECT_TYPES
 
 
 def selected_tracks(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:

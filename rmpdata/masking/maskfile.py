@@ -41,6 +41,7 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
+from rmpdata.engine.stage import PartOutput, PartTask, run_stage, show_progress
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.masking.batch import (
     FRAGMENT_SEPARATOR,
@@ -63,7 +64,6 @@ from rmpdata.masking.split import (
     parent_file_hashes,
     parent_part_tasks,
 )
-from rmpdata.stage import PartOutput, PartTask, run_stage, show_progress
 
 MASK_FORMAT = "rmpdata-mask"
 MASK_VERSION = 1
@@ -150,7 +150,7 @@ def _all_part_digests(
                 yield part, dataset_part_digests(dataset, part)
                 bar.update(1)
             return
-        context = multiprocessing.get_context("spawn")  # as rmpdata.stage: no fork under thread pools
+        context = multiprocessing.get_context("spawn")  # as rmpdata.engine.stage: no fork under thread pools
         with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             futures = [pool.submit(dataset_part_digests, str(dataset.path), part) for part in dataset.parts]
             for part, future in zip(dataset.parts, futures):

@@ -1,6 +1,6 @@
 """Make a split: run a pipeline over every part of a dataset and write the result beside its truth.
 
-Part k of the split comes from part k of the parent (through ``rmpdata.stage.run_stage``, so it is
+Part k of the split comes from part k of the parent (through ``rmpdata.engine.stage.run_stage``, so it is
 resumable and the same for any worker count). The split keeps the parent's tables: ``agents`` in
 ``SPLIT_AGENTS_SCHEMA`` (observed + ``gt_*``), ``scenarios`` with ``num_agents`` counting id-switch
 fragments, ``map`` and ``signals`` copied. ``relative_motion`` is not copied (it would describe the
@@ -21,6 +21,8 @@ import numpy as np
 import pyarrow as pa
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
+from rmpdata.dataset.schema import empty_table
+from rmpdata.engine.stage import PartOutput, PartTask, StageSummary, run_stage
 from rmpdata.errors import RmpdataError
 from rmpdata.masking.batch import (
     ScenarioRun,
@@ -33,8 +35,6 @@ from rmpdata.masking.batch import (
 from rmpdata.masking.config import ConfigError, Pipeline, load_pipeline, load_preset
 from rmpdata.masking.figures import add_figures, part_figures, summarise
 from rmpdata.masking.generators import apply_pipeline
-from rmpdata.schema import empty_table
-from rmpdata.stage import PartOutput, PartTask, StageSummary, run_stage
 
 MASK_STAGE = "mask"
 #: Tables a split copies from its parent unchanged.
@@ -252,7 +252,7 @@ def check_parent(dataset: Dataset, validate_parent: bool) -> None:
     if not dataset.manifest.get("complete", True):
         raise RmpdataError(f"{dataset.path}: the dataset is incomplete (a part failed); fix it first")
     if validate_parent:
-        from rmpdata.validate import validate
+        from rmpdata.dataset.validate import validate
 
         validate(dataset.path)
 

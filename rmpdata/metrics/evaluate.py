@@ -35,6 +35,7 @@ import pyarrow as pa
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, open_dataset, scenario_row_slices
+from rmpdata.engine.stage import show_progress
 from rmpdata.errors import InputError
 from rmpdata.metrics.argoverse import (
     ArgoverseAccumulator,
@@ -53,7 +54,6 @@ from rmpdata.metrics.waymo import (
     score_samples,
     subsample_10hz,
 )
-from rmpdata.stage import show_progress
 
 METRICS = ("waymo", "waymo-interactive", "av2", "av2-multi", "av1")
 TARGET_COLUMN = {

@@ -7,7 +7,7 @@ A scene is a small road network and the agents that use it:
   on every arm and split-phase traffic lights (green / arrow, yellow, all-red per arm in turn);
 - a stop-controlled side street joining one arm at a T junction (stop sign, speed bump);
 - sometimes an elevated freeway passing over the scene;
-- every map kind of :data:`rmpdata.schema.POLYLINE_TYPES`: lane centres (WOMD lane types, speed limits,
+- every map kind of :data:`rmpdata.dataset.schema.POLYLINE_TYPES`: lane centres (WOMD lane types, speed limits,
   intersection flags), AV2-style lane boundaries with mark types, WOMD road lines and road edges, stop
   signs, crosswalks, speed bumps, driveways and drivable areas, densely sampled (0.5 m by default);
 - vehicles, buses, motorcyclists and cyclists driving lane routes with an intelligent-driver model
@@ -24,12 +24,10 @@ world pose, as real datasets use city coordinates.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import hashlib
 import math
-import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,11 +37,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata import schema
+from rmpdata.dataset import schema
 from rmpdata.geometry import wrap_angle
 
 if TYPE_CHECKING:
-    from rmpdata.stage import PartOutput, PartTask, StageSummary
+    from rmpdata.engine.stage import PartOutput, PartTask, StageSummary
 
 __all__ = [
     "PRESETS",
@@ -1962,7 +1960,7 @@ def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
 
 
 def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
-    """The four tables of ``scenes``, conforming to :mod:`rmpdata.schema`, rows in contract order."""
+    """The four tables of ``scenes``, conforming to :mod:`rmpdata.dataset.schema`, rows in contract order."""
     num_steps = cfg.num_steps
     scenario_ids = pa.array([sc.scenario_id for sc in scenes], type=pa.string())
     tracks = np.array([len(sc.track_id) for sc in scenes])
@@ -2118,7 +2116,7 @@ def generate_scenes(
 ) -> dict[str, pa.Table]:
     """Generate scenes ``start_index .. start_index + num_scenes - 1`` as tables in the common schema.
 
-    Returns {"scenarios", "agents", "map", "signals"} conforming to :mod:`rmpdata.schema`, rows in the
+    Returns {"scenarios", "agents", "map", "signals"} conforming to :mod:`rmpdata.dataset.schema`, rows in the
     schema's order (agents: scenario, track_index, step; map: scenario, polyline_index, point_index;
     signals: scenario, step). Scene ``i`` depends only on ``(seed, i)`` and ``config``, so any chunking of
     the index range gives the same scenes. ``num_steps`` / ``current_step`` / ``dt`` override ``config``
@@ -2192,7 +2190,7 @@ def _config_from_options(options: dict[str, Any]) -> SceneConfig:
 
 def build_synthetic_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     """Stage worker: generate the scenes of one part (options: seed, start, count, config)."""
-    from rmpdata.stage import PartOutput
+    from rmpdata.engine.stage import PartOutput
 
     del skip_corrupt  # generated scenes cannot be corrupt
     options = task.options
@@ -2222,7 +2220,7 @@ def write_synthetic_dataset(
     depend on ``workers``.
     """
     from rmpdata.dataset import part_name
-    from rmpdata.stage import PartTask, run_stage
+    from rmpdata.engine.stage import PartTask, run_stage
 
     if num_scenes < 1 or scenes_per_part < 1:
         raise ValueError("write_synthetic_dataset: num_scenes and scenes_per_part must be >= 1")
@@ -2254,47 +2252,3 @@ def write_synthetic_dataset(
         overwrite=overwrite,
         unit="part",
     )
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """The ``rmpdata synthetic`` command."""
-    from rmpdata.commands import _add_common_run_options
-
-    parser = subparsers.add_parser(
-        "synthetic", help="generate procedural scenes (road network, agents, signals) as a dataset"
-    )
-    parser.add_argument("-o", "--out", required=True, help="output dataset directory")
-    parser.add_argument("--scenes", type=int, default=64, help="number of scenes (default 64)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--preset", choices=sorted(PRESETS), default="womd", help="time layout (default womd)"
-    )
-    parser.add_argument("--scenes-per-part", type=int, default=16)
-    parser.add_argument(
-        "--source", default=None, help="source name written into the tables (default synthetic)"
-    )
-    _add_common_run_options(parser)
-    parser.set_defaults(func=_synthetic_command)
-
-
-def _synthetic_command(args: argparse.Namespace) -> int:
-    from rmpdata.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, progress_option
-
-    overrides = {"source": args.source} if args.source else {}
-    try:
-        config = PRESETS[args.preset](**overrides)
-    except ValueError as exc:
-        print(f"rmpdata synthetic: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    summary = write_synthetic_dataset(
-        args.out,
-        args.scenes,
-        seed=args.seed,
-        config=config,
-        scenes_per_part=args.scenes_per_part,
-        workers=args.workers,
-        progress=progress_option(args),
-        overwrite=args.overwrite,
-    )
-    print(summary.describe())
-    return EXIT_OK if summary.ok else EXIT_FAILED

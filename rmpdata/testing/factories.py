@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
-from rmpdata import schema
+from rmpdata.dataset import schema
 
 
 def tiny_scenes(
@@ -79,8 +79,8 @@ def tiny_scenes(
 
 def build_tiny_part(task, skip_corrupt: bool):
     """A ``build_part`` for stage tests: ``options`` give ``offset`` and ``num_scenes``; ``corrupt`` fails."""
+    from rmpdata.engine.stage import PartOutput
     from rmpdata.errors import InputError
-    from rmpdata.stage import PartOutput
 
     if task.options.get("corrupt"):
         raise InputError("bytes are not a scenario", file=task.inputs[0], record=3, offset=1234)
@@ -89,8 +89,8 @@ def build_tiny_part(task, skip_corrupt: bool):
 
 def build_streamed_part(task, skip_corrupt: bool):
     """A streaming ``build_part``: ``options`` give ``batches`` of 1 scene; ``fail_after`` raises mid-stream."""
+    from rmpdata.engine.stage import PartOutput
     from rmpdata.errors import InputError
-    from rmpdata.stage import PartOutput
 
     output = PartOutput(tables={})
 

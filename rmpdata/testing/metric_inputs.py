@@ -261,7 +261,7 @@ def scenes_to_tables(
     scenes: SyntheticScenes, *, source: str = "womd", prefix: str = "s"
 ) -> dict[str, pa.Table]:
     """``scenarios`` and ``agents`` tables (common schema, all 91 steps) of synthetic scenes."""
-    from rmpdata import schema
+    from rmpdata.dataset import schema
 
     steps = np.arange(scenes.num_steps)
     s = scenes.states(steps)

@@ -12,12 +12,13 @@ import pytest
 from sample_data import sample_path
 from test_av1_map import polyline_distance
 
-from rmpdata.converters import av1, convert
-from rmpdata.converters.argoverse_writers import write_av1_city_maps, write_av1_sequences
+from rmpdata.converters import convert
+from rmpdata.converters.argoverse import av1
+from rmpdata.converters.argoverse.writers import write_av1_city_maps, write_av1_sequences
 from rmpdata.dataset import open_dataset
+from rmpdata.dataset.info import dataset_info
+from rmpdata.dataset.validate import validate
 from rmpdata.errors import InputError
-from rmpdata.info import dataset_info
-from rmpdata.validate import validate
 
 HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME\n"
 AV_ID = "00000000-0000-0000-0000-000000000000"

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rmpdata.converters import av1_map
+from rmpdata.converters.argoverse import av1_map
 from rmpdata.errors import InputError
 
 #: A hand-written map in the layout of argoverse-api's vector_map_loader docstring.

@@ -14,12 +14,13 @@ import pytest
 from sample_data import sample_path
 
 from rmpdata import geometry
-from rmpdata.converters import av2, convert
-from rmpdata.converters.argoverse_writers import write_av2_scenarios
+from rmpdata.converters import convert
+from rmpdata.converters.argoverse import av2
+from rmpdata.converters.argoverse.writers import write_av2_scenarios
 from rmpdata.dataset import open_dataset
+from rmpdata.dataset.validate import validate
+from rmpdata.engine.stage import PartTask
 from rmpdata.errors import InputError
-from rmpdata.stage import PartTask
-from rmpdata.validate import validate
 
 SCENARIO_ID = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 
@@ -497,7 +498,7 @@ def test_a_folder_of_several_scenarios_never_lends_one_scenarios_map_to_another(
 
 
 def test_writer_leaves_no_half_written_scenario(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from rmpdata.converters import argoverse_writers
+    from rmpdata.converters.argoverse import writers as argoverse_writers
 
     def fail_midway(table: pa.Table, where, **kwargs) -> None:
         sink = where if hasattr(where, "write") else open(where, "wb")

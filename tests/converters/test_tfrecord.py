@@ -7,7 +7,7 @@ import struct
 import pytest
 from sample_data import sample_path
 
-from rmpdata.converters import tfrecord
+from rmpdata.converters.womd import tfrecord
 from rmpdata.errors import InputError
 
 RECORDS = [b"first record", b"", b"x" * 1000, bytes(range(256))]

@@ -12,9 +12,12 @@ import pytest
 import womd_oracle as oracle
 from sample_data import sample_path
 
-from rmpdata import schema
-from rmpdata.converters import convert, tfrecord, womd, womd_writer
-from rmpdata.converters import womd_proto as wp
+from rmpdata.converters import convert
+from rmpdata.converters.womd import convert as womd
+from rmpdata.converters.womd import proto as wp
+from rmpdata.converters.womd import tfrecord
+from rmpdata.converters.womd import writer as womd_writer
+from rmpdata.dataset import schema
 from rmpdata.errors import InputError
 from rmpdata.synthetic import generate_scenes
 

@@ -20,9 +20,11 @@ import protobuf_bytes as pb
 import pytest
 from sample_data import sample_path
 
-from rmpdata.converters import tfrecord, womd, womd_writer
-from rmpdata.converters import womd_decode as wd
-from rmpdata.converters import womd_proto as wp
+from rmpdata.converters.womd import convert as womd
+from rmpdata.converters.womd import decode as wd
+from rmpdata.converters.womd import proto as wp
+from rmpdata.converters.womd import tfrecord
+from rmpdata.converters.womd import writer as womd_writer
 from rmpdata.synthetic import generate_scenes
 
 SAMPLE = "womd/motion_data_one_scenario.tfrecord"
@@ -30,9 +32,9 @@ C, NUMPY = wd.DECODER_C, wd.DECODER_NUMPY
 
 if wd._womd_fast is None:
     if os.environ.get("RMPDATA_REQUIRE_C") == "1":
-        pytest.fail("RMPDATA_REQUIRE_C=1 but rmpdata.converters._womd_fast is not built", pytrace=False)
+        pytest.fail("RMPDATA_REQUIRE_C=1 but rmpdata.converters.womd._fast is not built", pytrace=False)
     pytest.skip(
-        "rmpdata.converters._womd_fast is not built (pip install the package with a C compiler)",
+        "rmpdata.converters.womd._fast is not built (pip install the package with a C compiler)",
         allow_module_level=True,
     )
 fast = wd._womd_fast
@@ -418,7 +420,7 @@ def test_decoder_choice_and_override():
     assert wd.DECODER == (NUMPY if forced else C)  # the extension is built here
     with pytest.raises(ValueError, match="unknown WOMD decoder"):
         wd.decode_scenarios([], decoder="tf")
-    code = "from rmpdata.converters import womd_decode as wd; print(wd.DECODER)"
+    code = "from rmpdata.converters.womd import decode as wd; print(wd.DECODER)"
     env = {**os.environ, "RMPDATA_WOMD_DECODER": "numpy"}
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     assert done.stdout.strip() == NUMPY

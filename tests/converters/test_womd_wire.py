@@ -8,8 +8,8 @@ import numpy as np
 import protobuf_bytes as pb
 import pytest
 
-from rmpdata.converters import womd_proto as wp
-from rmpdata.converters import womd_wire as ww
+from rmpdata.converters.womd import proto as wp
+from rmpdata.converters.womd import wire as ww
 
 
 def _batch(messages: list[bytes]):

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rmpdata import schema
-from rmpdata.converters import womd_proto as wp
+from rmpdata.converters.womd import proto as wp
+from rmpdata.dataset import schema
 
 OBJECT_TYPES = {0: "unknown", 1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "other"}
 KINDS = {

@@ -8,7 +8,7 @@ import numpy as np
 import pyarrow as pa
 
 from rmpdata.dataset import DatasetWriter, part_name
-from rmpdata.schema import conform
+from rmpdata.dataset.schema import conform
 
 TYPES = ("vehicle", "pedestrian", "cyclist")
 

@@ -207,7 +207,7 @@ def test_rows_without_noise_keep_their_bytes_and_round_trip(tmp_path):
 def test_export_after_a_derived_table_is_added_to_the_parent(tmp_path):
     # `rmpdata relative PARENT` rewrites the parent's manifest (new table) but none of the tables a
     # split is made from; export used to refuse that parent as "not the dataset the split was made from".
-    from rmpdata.relative import compute_relative_motion
+    from rmpdata.features.relative import compute_relative_motion
 
     parent = write_dataset(
         tmp_path / "parent", make_tables(8, tracks=6, num_steps=STEPS, current_step=CURRENT, seed=6), parts=2

@@ -10,8 +10,8 @@ from sample_data import sample_path
 
 from rmpdata.converters import convert
 from rmpdata.dataset import open_dataset
+from rmpdata.dataset.validate import validate
 from rmpdata.masking import apply_mask, export_mask, mask_dataset
-from rmpdata.validate import validate
 
 
 def rows(path) -> pl.DataFrame:

@@ -13,10 +13,10 @@ import pytest
 from masking_helpers import imperfect_validity, make_tables, write_dataset
 
 from rmpdata.dataset import manifest_sha256, open_dataset
+from rmpdata.dataset.validate import validate
 from rmpdata.errors import RmpdataError, ValidationError
 from rmpdata.masking import make_split, mask_dataset
 from rmpdata.masking.config import ConfigError, load_preset
-from rmpdata.validate import validate
 
 STEPS, CURRENT = 20, 10
 REALISTIC_LIKE = {
@@ -258,8 +258,8 @@ def test_parts_mixing_step_counts_and_sliced_chunks(tmp_path):
 
 
 def test_cheap_checks_come_before_validation_and_calibration(parent, tmp_path, monkeypatch):
+    import rmpdata.dataset.validate as validate
     import rmpdata.masking.calibrate as calibrate
-    import rmpdata.validate as validate
 
     def must_not_run(*args, **kwargs):
         raise AssertionError("an expensive pass ran before a cheap check failed")

@@ -16,7 +16,7 @@ from rmpdata.metrics.argoverse import (
     top_k_modes,
     world_scores,
 )
-from rmpdata.metrics.reference import reference_argoverse_single
+from rmpdata.testing.metric_oracle import reference_argoverse_single
 
 
 def random_case(rng, num_agents=50, num_modes=6, steps=60):

@@ -22,14 +22,14 @@ from rmpdata.metrics.submission import (
     write_av2_submission,
     write_waymo_submission,
 )
-from rmpdata.metrics.synthetic_inputs import (
+from rmpdata.metrics.waymo import WaymoAccumulator, WaymoMetricsConfig, WaymoPredictionBatch, score_samples
+from rmpdata.testing.metric_inputs import (
     scene_track_keys,
     scenes_to_tables,
     synthetic_predictions,
     synthetic_scenes,
     waymo_ground_truth_from_scenes,
 )
-from rmpdata.metrics.waymo import WaymoAccumulator, WaymoMetricsConfig, WaymoPredictionBatch, score_samples
 
 
 def write_dataset(path, scenes, parts=1, source="womd"):
@@ -466,7 +466,7 @@ def test_waymo_interactive_joint_samples_and_submission(tmp_path):
 
 
 def test_split_datasets_are_scored_on_the_source_truth(tmp_path):
-    from rmpdata import schema
+    from rmpdata.dataset import schema
 
     scenes = synthetic_scenes(8, 31, tracks_per_scenario=(4, 10))
     tables = scenes_to_tables(scenes)

@@ -12,7 +12,7 @@ from sample_data import sample_path
 import rmpdata
 from rmpdata.metrics.evaluate import evaluate
 from rmpdata.metrics.predictions import predictions_table
-from rmpdata.metrics.reference import reference_argoverse_single
+from rmpdata.testing.metric_oracle import reference_argoverse_single
 
 AV2_SCENARIO = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from rmpdata.metrics.reference import classify_track
 from rmpdata.metrics.waymo import TrajectoryType as T
 from rmpdata.metrics.waymo import classify_trajectories, map_bucket, normalize_angle, normalize_angle_float32
+from rmpdata.testing.metric_oracle import classify_track
 
 
 def track(end_xy, end_heading, *, start_heading=0.0, speed=5.0, end_speed=None, valid_end=80, t_steps=81):

@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 from metrics_helpers import P, exact_config, make_gt, make_preds, straight_track
 
-from rmpdata.metrics.reference import reference_average_precision, reference_waymo_metrics
-from rmpdata.metrics.synthetic_inputs import synthetic_waymo_batch
 from rmpdata.metrics.waymo import (
     TYPE_PEDESTRIAN,
     TYPE_VEHICLE,
@@ -22,6 +20,8 @@ from rmpdata.metrics.waymo import (
     speed_scale,
     subsample_10hz,
 )
+from rmpdata.testing.metric_inputs import synthetic_waymo_batch
+from rmpdata.testing.metric_oracle import reference_average_precision, reference_waymo_metrics
 
 
 def score(gt, preds, config=None):

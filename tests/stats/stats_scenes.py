@@ -86,7 +86,7 @@ def scene_tables(scenes: Sequence[HandScene]) -> dict[str, pa.Table]:
                 cols["is_target"].append(track.is_target)
                 cols["is_scored"].append(track.is_scored)
                 cols["is_interest"].append(False)
-    from rmpdata import schema
+    from rmpdata.dataset import schema
 
     scenarios = schema.conform(pa.Table.from_pylist(scen_rows), "scenarios")
     agents = schema.conform(pa.table(cols), "agents")

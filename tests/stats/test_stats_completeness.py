@@ -110,8 +110,7 @@ def test_random_patterns_match_reference(tmp_path: Path, current_step: int) -> N
 def test_split_uses_observed_valid_not_ground_truth(tmp_path: Path) -> None:
     import pyarrow as pa
 
-    from rmpdata import schema
-    from rmpdata.dataset import DatasetWriter
+    from rmpdata.dataset import DatasetWriter, schema
 
     scene = HandScene("m", 4, [Track("111111", is_target=True), Track("111111")])
     parent = write_hand_dataset(tmp_path / "parent", [[scene]])

@@ -11,9 +11,8 @@ import pyarrow as pa
 import pytest
 from stats_scenes import HandScene, Track, random_patterns, scene_tables, write_hand_dataset
 
-from rmpdata import schema
 from rmpdata.cli import main
-from rmpdata.dataset import DatasetWriter
+from rmpdata.dataset import DatasetWriter, schema
 from rmpdata.errors import RmpdataError
 from rmpdata.stats import ReportConfig, make_report
 from rmpdata.stats import plots as stats_plots

@@ -91,7 +91,7 @@ def test_split_pairs_with_a_moved_parent_that_gained_a_derived_table(
     # claiming that it changed.
     import shutil
 
-    from rmpdata.relative import compute_relative_motion
+    from rmpdata.features.relative import compute_relative_motion
 
     parent_path, split_path = parent_and_split
     moved = tmp_path / "moved-parent"

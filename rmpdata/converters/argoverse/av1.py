@@ -41,8 +41,8 @@ import polars as pl
 import pyarrow as pa
 
 from rmpdata import geometry
-from rmpdata.converters import av1_map
-from rmpdata.converters.argoverse_common import (
+from rmpdata.converters.argoverse import av1_map
+from rmpdata.converters.argoverse.common import (
     agents_table,
     check_unique_ids,
     chunk_tasks,
@@ -53,9 +53,9 @@ from rmpdata.converters.argoverse_common import (
     map_table,
     scenarios_table,
 )
+from rmpdata.dataset.schema import empty_table
+from rmpdata.engine.stage import PartOutput, PartTask
 from rmpdata.errors import InputError
-from rmpdata.schema import empty_table
-from rmpdata.stage import PartOutput, PartTask
 
 SOURCE = "av1"
 

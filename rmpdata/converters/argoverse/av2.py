@@ -40,7 +40,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rmpdata import geometry
-from rmpdata.converters.argoverse_common import (
+from rmpdata.converters.argoverse.common import (
     agents_table,
     check_unique_ids,
     chunk_tasks,
@@ -53,8 +53,8 @@ from rmpdata.converters.argoverse_common import (
     map_table,
     scenarios_table,
 )
+from rmpdata.engine.stage import PartOutput, PartTask
 from rmpdata.errors import InputError
-from rmpdata.stage import PartOutput, PartTask
 
 SOURCE = "av2"
 

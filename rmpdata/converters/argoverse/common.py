@@ -1,7 +1,7 @@
 """What the Argoverse 1 and Argoverse 2 converters share: part planning, per-scenario error handling,
 split names, and assembling dense agents tables from flat numpy arrays.
 
-The stage machinery itself (workers, resumability, progress, manifest) is :mod:`rmpdata.stage`, shared
+The stage machinery itself (workers, resumability, progress, manifest) is :mod:`rmpdata.engine.stage`, shared
 with every other converter; this module only holds the Argoverse-specific glue around it.
 """
 
@@ -15,11 +15,10 @@ from typing import Any, TypeVar
 import numpy as np
 import pyarrow as pa
 
-from rmpdata import schema
-from rmpdata.dataset import part_name
+from rmpdata.dataset import part_name, schema
+from rmpdata.engine.stage import PartTask
 from rmpdata.errors import InputError
 from rmpdata.geometry import index_within_groups
-from rmpdata.stage import PartTask
 
 #: Folder names that say which split a file belongs to (AV2 ``train/val/test``, AV1 ``.../<split>/data``).
 KNOWN_SPLITS: tuple[str, ...] = ("train", "val", "test", "test_obs", "forecasting_sample")
@@ -172,7 +171,7 @@ def agents_table(
         category: (N,) object array of category names (or ``None``: all null).
 
     Returns:
-        A table in :data:`rmpdata.schema.AGENTS_SCHEMA` (z, sizes, difficulty null; is_interest false).
+        A table in :data:`rmpdata.dataset.schema.AGENTS_SCHEMA` (z, sizes, difficulty null; is_interest false).
     """
     num_steps = np.asarray(num_steps, dtype=np.int64)
     rows = int(num_steps.sum())

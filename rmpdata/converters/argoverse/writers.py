@@ -29,7 +29,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rmpdata.converters import av1_map, av2
+from rmpdata.converters.argoverse import av1_map, av2
 from rmpdata.dataset import atomic_write_bytes, scenario_row_slices
 
 #: AV2 ``start_timestamp`` of written scenarios (ns; any value works, this one is in the dataset's range).

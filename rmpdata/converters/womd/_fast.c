@@ -864,11 +864,11 @@ static PyMethodDef methods[] = {
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_womd_fast",
+    PyModuleDef_HEAD_INIT, "_fast",
     "Compiled fast path of the WOMD Scenario decoder (see rmpdata.converters.womd_decode).", -1, methods,
 };
 
-PyMODINIT_FUNC PyInit__womd_fast(void)
+PyMODINIT_FUNC PyInit__fast(void)
 {
     PyObject *m = PyModule_Create(&module);
     if (m != NULL && PyModule_AddIntConstant(m, "LAYOUT_VERSION", LAYOUT_VERSION) < 0) {

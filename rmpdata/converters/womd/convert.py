@@ -1,8 +1,8 @@
 """Waymo Open Motion Dataset (scenario format) -> the common schema, without TensorFlow.
 
 Reads WOMD scenario shards (TFRecord files of serialized ``Scenario`` protos, e.g.
-``training.tfrecord-00000-of-01000``) with :mod:`rmpdata.converters.tfrecord` (both CRCs verified) and the
-columnar decoder :mod:`rmpdata.converters.womd_decode`, and maps them to the ``scenarios``, ``agents``,
+``training.tfrecord-00000-of-01000``) with :mod:`rmpdata.converters.womd.tfrecord` (both CRCs verified) and the
+columnar decoder :mod:`rmpdata.converters.womd.decode`, and maps them to the ``scenarios``, ``agents``,
 ``map`` and ``signals`` tables (DESIGN.md). One output part per input file.
 
 Mapping decisions (also in docs/womd.md):
@@ -18,12 +18,12 @@ Mapping decisions (also in docs/womd.md):
 - map: one polyline per map feature, ``polyline_id`` = str(feature id), ``subtype`` = the WOMD enum name in
   lower case without ``TYPE_`` (lane type ``surface_street``, road line type ``solid_single_white``, road
   edge type ``road_edge_boundary``; absent -> the enum's 0 value, as protobuf reads it); lanes carry ``speed_limit_mph``; crosswalks, speed bumps and
-  driveways are polygons (implicitly closed, :data:`rmpdata.schema.POLYGON_TYPES`); a stop sign is one
+  driveways are polygons (implicitly closed, :data:`rmpdata.dataset.schema.POLYGON_TYPES`); a stop sign is one
   point with ``related_ids`` = the lanes it controls. Lane topology (entry/exit lanes, neighbours,
   boundaries) has no column in the common schema and is not kept. A feature without any point (no
   geometry) is recorded in the part's drops.
 - signals: one row per lane state per step: ``lane_id`` = str(lane), ``state`` from
-  :data:`rmpdata.schema.SIGNAL_STATES`, the stop point.
+  :data:`rmpdata.dataset.schema.SIGNAL_STATES`, the stop point.
 
 Bad input raises :class:`rmpdata.errors.InputError` naming file, record index, byte offset and reason
 (CRC mismatch, truncated record, malformed protobuf, a track whose states disagree with the timestamps,
@@ -46,10 +46,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata import schema
-from rmpdata.converters import womd_decode
-from rmpdata.converters.tfrecord import Record, expand_inputs, read_records
-from rmpdata.converters.womd_decode import (
+from rmpdata.converters.womd import decode as womd_decode
+from rmpdata.converters.womd.decode import (
     FEATURE_KINDS,
     LANE,
     ROAD_EDGE,
@@ -59,13 +57,15 @@ from rmpdata.converters.womd_decode import (
     decode_scenarios,
     track_keys,
 )
-from rmpdata.converters.womd_proto import (
+from rmpdata.converters.womd.proto import (
     LANE_TYPE_NAMES,
     OBJECT_TYPE_NAMES,
     ROAD_EDGE_TYPE_NAMES,
     ROAD_LINE_TYPE_NAMES,
     subtype_name,
 )
+from rmpdata.converters.womd.tfrecord import Record, expand_inputs, read_records
+from rmpdata.dataset import schema
 from rmpdata.errors import InputError
 from rmpdata.geometry import index_within_groups
 
@@ -139,7 +139,7 @@ def config(options: Mapping[str, Any] | argparse.Namespace | None) -> dict[str, 
 
 def plan(inputs: list[str], options: Mapping[str, Any] | argparse.Namespace | None) -> list:
     """One task per input file (files, globs, directories searched for ``*.tfrecord*``), sorted by path."""
-    from rmpdata.stage import PartTask
+    from rmpdata.engine.stage import PartTask
 
     opts = WomdOptions.from_mapping(options)
     task_options = {"verify_crc": opts.verify_crc, "split": opts.split}
@@ -168,7 +168,7 @@ def build_part(task, skip_corrupt: bool):
     The tables are streamed batch by batch (a Parquet row group per batch of scenarios), so a worker's
     memory holds one batch, whatever the size of the file.
     """
-    from rmpdata.stage import PartOutput
+    from rmpdata.engine.stage import PartOutput
 
     opts = WomdOptions.from_mapping(task.options)
     path = task.inputs[0]

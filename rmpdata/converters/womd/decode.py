@@ -1,6 +1,6 @@
 """Decode a batch of serialized WOMD ``Scenario`` messages straight into numpy columns.
 
-Built on the lock-step walker of :mod:`rmpdata.converters.womd_wire`: one walk per message level
+Built on the lock-step walker of :mod:`rmpdata.converters.womd.wire`: one walk per message level
 (Scenario, Track, MapFeature, feature body, DynamicMapState, TrafficSignalLaneState, RequiredPrediction)
 for the whole batch, and layout-template decoding for the ~7.5k ``ObjectState`` and ~20k ``MapPoint``
 messages of each scenario. Field numbers are those of the spec (``shared/spec/womd-format.md``).
@@ -12,7 +12,7 @@ to raise or skip, and decodes the batch again without them.
 
 Two implementations give the same columns:
 
-- ``rmpdata-c``: the compiled extension ``rmpdata.converters._womd_fast`` (built by the package's install
+- ``rmpdata-c``: the compiled extension ``rmpdata.converters.womd._fast`` (built by the package's install
   when a C compiler is present) decodes the wire bytes of the batch straight into preallocated numpy
   arrays, in two passes (count, then fill). It handles well-formed, self-consistent batches only: when a
   record is malformed, or the columns fail one of the consistency checks, the batch goes to the numpy
@@ -31,14 +31,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rmpdata.converters.womd_proto import (
+from rmpdata.converters.womd.proto import (
     LANE_TYPE_NAMES,
     OBJECT_TYPE_NAMES,
     ROAD_EDGE_TYPE_NAMES,
     ROAD_LINE_TYPE_NAMES,
     SIGNAL_STATE_NAMES,
 )
-from rmpdata.converters.womd_wire import (
+from rmpdata.converters.womd.wire import (
     PAD,
     REASONS,
     WIRE_FIXED32,
@@ -58,11 +58,11 @@ from rmpdata.geometry import offsets_from_counts
 
 log = logging.getLogger(__name__)
 
-#: The output layout this module expects of the compiled extension (``LAYOUT_VERSION`` in _womd_fast.c).
+#: The output layout this module expects of the compiled extension (``LAYOUT_VERSION`` in womd/_fast.c).
 _FAST_LAYOUT = 1
 
 try:  # the optional compiled fast path (see setup.py)
-    from rmpdata.converters import _womd_fast
+    from rmpdata.converters.womd import _fast as _womd_fast
 except ImportError:  # not built here: the numpy path gives the same results
     _womd_fast = None
 if _womd_fast is not None and getattr(_womd_fast, "LAYOUT_VERSION", None) != _FAST_LAYOUT:
@@ -639,7 +639,7 @@ def _merge_bad(fields: Fields, messages: np.ndarray, subset: Fields) -> None:
 
 # --- the compiled fast path --------------------------------------------------------------------------
 
-# Columns of the extension's per-scenario, per-track and per-feature outputs (see _womd_fast.c).
+# Columns of the extension's per-scenario, per-track and per-feature outputs (see womd/_fast.c).
 _SC_ID_OFF, _SC_ID_LEN, _SC_ID_HAS, _SC_CURRENT, _SC_SDC, _SC_SDC_HAS = range(6)
 _SC_N_TS, _SC_N_TRACKS, _SC_N_PREDICT, _SC_N_INTEREST, _SC_N_FEATURES, _SC_N_DMS = range(6, 12)
 _FE_ID, _FE_KIND, _FE_SUBTYPE, _FE_N_POINTS, _FE_N_STOP_LANES = range(5)
@@ -678,7 +678,7 @@ _ALIGN = 64
 
 
 def _fast_outputs(num: int, counts: tuple[int, ...]) -> tuple[np.ndarray, ...]:
-    """The extension's output arrays for ``num`` records with element ``counts`` (see ``_womd_fast.c``).
+    """The extension's output arrays for ``num`` records with element ``counts`` (see ``womd/_fast.c``).
 
     Uninitialised (the extension writes every element); all of them views of one allocation, which
     numpy backs with huge pages where the system allows: a batch's ~30 MB of outputs then costs a few

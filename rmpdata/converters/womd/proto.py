@@ -5,7 +5,7 @@ values are wire-format facts); no ``.proto`` file or generated code is used. The
 descriptor pool, so they never clash with an installed ``waymo_open_dataset`` package.
 
 They serve two purposes: the WOMD *writer* (synthetic scenes -> TFRecord files) and the test *oracle* of the
-fast columnar decoder in :mod:`rmpdata.converters.womd_decode`. The converter itself does not go through
+fast columnar decoder in :mod:`rmpdata.converters.womd.decode`. The converter itself does not go through
 them, because reading every state through Python message objects is ~20x slower than parsing.
 
 Fields 12/13 of ``Scenario`` (compressed lidar / camera tokens) are not modelled: they are kept as unknown

@@ -2,7 +2,7 @@
 
 Used to make WOMD files of any size from :mod:`rmpdata.synthetic` for the demo, tests and benchmarks,
 and to round-trip: write native -> convert -> the same values. Messages are the project's own protobuf
-classes (:mod:`rmpdata.converters.womd_proto`); the ~7.5k object states and ~20k map points of a scene
+classes (:mod:`rmpdata.converters.womd.proto`); the ~7.5k object states and ~20k map points of a scene
 are encoded in bulk with numpy and merged into their track / feature in one protobuf call each.
 
 WOMD cannot represent everything the common schema can; the writer maps, and reports in
@@ -31,12 +31,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata import schema
-from rmpdata.converters import womd_proto as wp
-from rmpdata.converters.tfrecord import write_records
-from rmpdata.converters.womd_proto import subtype_name
-from rmpdata.converters.womd_wire import encode_repeated
-from rmpdata.dataset import scenario_row_slices
+from rmpdata.converters.womd import proto as wp
+from rmpdata.converters.womd.proto import subtype_name
+from rmpdata.converters.womd.tfrecord import write_records
+from rmpdata.converters.womd.wire import encode_repeated
+from rmpdata.dataset import scenario_row_slices, schema
 
 #: Common-schema object type -> WOMD Track.ObjectType value.
 OBJECT_TYPE_TO_WOMD: dict[str, int] = {

@@ -1,0 +1,71 @@
+"""The dataset format: schema, reader, writer, the dense agent grid, validation and summaries.
+
+A dataset is a directory of Parquet parts and a manifest (see ``docs/architecture.md``). This package is
+the only place that knows how that directory is laid out:
+
+- :mod:`rmpdata.dataset.schema`: tables, columns, types, vocabularies;
+- :mod:`rmpdata.dataset.reader`: :func:`open_dataset`, :class:`Dataset`, manifests and lineage;
+- :mod:`rmpdata.dataset.writer`: atomic part files and :class:`DatasetWriter`;
+- :mod:`rmpdata.dataset.grid`: the one dense-grid reader and check (observed span, gaps);
+- :mod:`rmpdata.dataset.validate` and :mod:`rmpdata.dataset.info`.
+
+The names below are re-exported so that ``from rmpdata.dataset import open_dataset`` keeps working.
+"""
+
+from rmpdata.dataset.reader import (
+    MANIFEST_NAME,
+    PART_RECORDS_DIR,
+    Dataset,
+    DatasetWriter,
+    Scene,
+    add_table,
+    atomic_write_bytes,
+    atomic_write_json,
+    canonical_json,
+    config_hash,
+    copy_table_file,
+    manifest_sha256,
+    open_dataset,
+    parquet_write_options,
+    part_name,
+    read_manifest,
+    read_parquet,
+    remove_temporaries,
+    scenario_row_slices,
+    sha256_file,
+    verify_part_record,
+    write_parquet_atomic,
+    write_part_files,
+    write_part_record,
+    write_table_file,
+    write_table_stream,
+)
+
+__all__ = [
+    "MANIFEST_NAME",
+    "PART_RECORDS_DIR",
+    "Dataset",
+    "DatasetWriter",
+    "Scene",
+    "add_table",
+    "atomic_write_bytes",
+    "atomic_write_json",
+    "canonical_json",
+    "config_hash",
+    "copy_table_file",
+    "manifest_sha256",
+    "open_dataset",
+    "parquet_write_options",
+    "part_name",
+    "read_manifest",
+    "read_parquet",
+    "remove_temporaries",
+    "scenario_row_slices",
+    "sha256_file",
+    "verify_part_record",
+    "write_parquet_atomic",
+    "write_part_files",
+    "write_part_record",
+    "write_table_file",
+    "write_table_stream",
+]
