@@ -4,9 +4,8 @@ Converters (WOMD, Argoverse 1, Argoverse 2) into one Parquet schema, partial-obs
 observation-completeness statistics and the official metrics.
 """
 
-__version__ = "0.1.0"
-
-from rmpdata.dataset import Dataset, open_dataset  # noqa: E402
+from rmpdata.dataset import Dataset, open_dataset
+from rmpdata.version import __version__
 
 open = open_dataset  # noqa: A001  (rmpdata.open(path) mirrors the built-in on purpose)
 

@@ -29,7 +29,7 @@ COMMAND_MODULES: list[str] = [
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every registered subcommand."""
-    from rmpdata import __version__
+    from rmpdata.version import __version__
 
     parser = argparse.ArgumentParser(
         prog="rmpdata",

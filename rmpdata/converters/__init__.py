@@ -3,7 +3,8 @@
 Each source is one module behind one small contract (so a new dataset is one new file):
 
 - ``SOURCE``: the source name written into ``scenarios.source`` and the manifest (``womd``, ``av1``, ``av2``);
-- ``add_arguments(parser)``: source-specific options of ``rmpdata convert <source>``;
+- ``add_arguments(parser)``: source-specific options of ``rmpdata convert <source>`` (``parser`` is an
+  :class:`OptionParser`);
 - ``plan(inputs, options) -> list[PartTask]``: expand files/globs/directories into one task per output part,
   in a deterministic order (sorted paths);
 - ``build_part(task, skip_corrupt) -> PartOutput``: convert one task's inputs into tables (runs in a worker);
@@ -17,6 +18,17 @@ from __future__ import annotations
 
 import importlib
 from types import ModuleType
+from typing import Any, Protocol
+
+
+class OptionParser(Protocol):
+    """What ``add_arguments`` is given: anything with argparse's ``add_argument`` (the CLI passes its
+    subparser; converters do not import argparse, which belongs to :mod:`rmpdata.cli`)."""
+
+    def add_argument(self, *names: str, **kwargs: Any) -> Any:
+        """Declare one option, as :meth:`argparse.ArgumentParser.add_argument`."""
+        ...
+
 
 #: Source name -> module implementing the converter contract.
 CONVERTERS: dict[str, str] = {

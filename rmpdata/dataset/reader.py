@@ -574,7 +574,7 @@ class DatasetWriter:
 
 
 def _package_version() -> str:
-    from rmpdata import __version__
+    from rmpdata.version import __version__
 
     return __version__
 

@@ -18,6 +18,7 @@ import pyarrow.parquet as pq
 
 from rmpdata.dataset import MANIFEST_NAME, read_manifest, schema, sha256_file
 from rmpdata.errors import RmpdataError, ValidationError
+from rmpdata.geometry import index_within_groups
 
 MAX_PROBLEMS = 200
 
@@ -226,7 +227,7 @@ def _check_agents(
             f"{rel}: table agents, scenario {ids[block_scenario[b]]}, column step: track_index "
             f"{track_index[starts[b]]} has {lengths[b]} rows, expected {expected_len[b]} (missing or duplicate step)"
         )
-    position = np.arange(len(codes)) - np.repeat(starts, lengths)
+    position = index_within_groups(lengths)
     bad_step = np.flatnonzero(step != position)
     if bad_step.size:
         r = bad_step[0]

@@ -1,20 +1,18 @@
-"""The machinery every stage shares: tasks -> parts, a process pool, resumability, progress, summary.
+"""The machinery every stage shares: tasks -> parts, resumability, progress, summary.
 
 A stage (a converter, masking, ...) is a list of :class:`PartTask` and a top-level ``build_part``
 function that turns one task into tables. :func:`run_stage` skips parts already written and verified,
-runs the rest in worker processes (each worker writes its own part atomically, so no table crosses a
-process boundary), records failures, and writes the manifest. The output does not depend on the
+runs the rest on an executor (:mod:`rmpdata.engine.executor`; each worker writes its own part
+atomically, so no table crosses a process boundary), records failures, and writes the manifest. The output does not depend on the
 worker count: a part's files depend only on its task.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
-import multiprocessing
-import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,8 @@ import pyarrow as pa
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, DatasetWriter, write_part_files, write_part_record, write_table_stream
+from rmpdata.engine.executor import executor_for
+from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -106,7 +106,7 @@ def _failure(task: PartTask, exc: InputError) -> dict[str, Any]:
 
 
 def _execute(
-    build_part: BuildPart, task: PartTask, out: str, skip_corrupt: bool, stage_hash: str
+    build_part: BuildPart, task: PartTask, *, out: str, skip_corrupt: bool, stage_hash: str
 ) -> tuple[str, dict[str, Any] | None, dict[str, Any] | None]:
     """Build and write one part (in a worker). Returns ``(part, record, failure)``."""
     try:
@@ -143,13 +143,6 @@ def _execute(
         extra=output.extra or None,
     )
     return task.part, record, None
-
-
-def show_progress(progress: bool | None) -> bool:
-    """Progress bars are on for a terminal unless turned off (``--quiet``)."""
-    if progress is None:
-        return sys.stderr.isatty()
-    return progress
 
 
 def run_stage(
@@ -214,26 +207,12 @@ def run_stage(
             writer.add_record(record)
         bar.update(weight(task))
 
+    execute = functools.partial(
+        _execute, build_part, out=str(writer.path), skip_corrupt=skip_corrupt, stage_hash=writer.stage_hash
+    )
     try:
-        if workers <= 1 or len(pending) <= 1:
-            for task in pending:
-                collect(_execute(build_part, task, str(writer.path), skip_corrupt, writer.stage_hash), task)
-        else:
-            # spawn, not fork: polars and pyarrow run thread pools that a fork can leave deadlocked.
-            context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-                queue = list(reversed(pending))
-                running: dict[Future, PartTask] = {}
-                while queue or running:
-                    while queue and len(running) < 2 * workers:  # bounded: never all parts in flight
-                        task = queue.pop()
-                        fut = pool.submit(
-                            _execute, build_part, task, str(writer.path), skip_corrupt, writer.stage_hash
-                        )
-                        running[fut] = task
-                    done, _ = wait(running, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        collect(fut.result(), running.pop(fut))
+        for task, result in executor_for(workers, len(pending)).map_unordered(execute, pending):
+            collect(result, task)
     finally:
         bar.close()
 

@@ -30,11 +30,9 @@ path.
 
 from __future__ import annotations
 
-import multiprocessing
+import functools
 import time
-from collections import deque
 from collections.abc import Iterator, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,7 +53,8 @@ from rmpdata.dataset import (
     verify_part_record,
 )
 from rmpdata.dataset.grid import AgentGrid, agent_grid
-from rmpdata.engine.stage import show_progress
+from rmpdata.engine.executor import executor_for
+from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.features import kernels
 from rmpdata.features.segments import (
@@ -885,21 +884,8 @@ def _computed_parts(
     dataset_path: str, parts: Sequence[str], config_dict: Mapping[str, Any], workers: int
 ) -> Iterator[tuple[str, tuple[pa.Table, list[dict[str, Any]]]]]:
     """Yield ``(part, (table, drops))`` in part order, computing at most ``2 * workers`` parts ahead."""
-    if workers <= 1 or len(parts) <= 1:
-        for part in parts:
-            yield part, compute_part(dataset_path, part, config_dict)
-        return
-    # spawn, not fork: polars and pyarrow thread pools can deadlock in a forked child.
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        ahead: deque[tuple[str, Future]] = deque()
-        queue = deque(parts)
-        while queue or ahead:
-            while queue and len(ahead) < 2 * workers:  # bounded: memory holds a few parts, not all
-                part = queue.popleft()
-                ahead.append((part, pool.submit(compute_part, dataset_path, part, dict(config_dict))))
-            part, future = ahead.popleft()
-            yield part, future.result()
+    compute = functools.partial(compute_part, dataset_path, config_dict=dict(config_dict))
+    return zip(parts, executor_for(workers, len(parts)).map_ordered(compute, parts))
 
 
 def compute_relative_motion(

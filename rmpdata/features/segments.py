@@ -50,6 +50,7 @@ import pyarrow.compute as pc
 from rmpdata.dataset.schema import POLYGON_TYPES, POLYLINE_TYPES
 from rmpdata.errors import InputError
 from rmpdata.features import kernels
+from rmpdata.geometry import index_within_groups
 
 #: Below this edge length (m) two consecutive points count as the same point (the edge has no direction).
 MIN_EDGE_LENGTH_M = 1e-6
@@ -480,9 +481,8 @@ def _densify(
         np.int64
     )
     row = np.repeat(np.arange(x.shape[0], dtype=np.int64), pieces)
-    starts = np.cumsum(pieces) - pieces
     # Position k of the pieces after a row, as a fraction: 0 for the original point itself.
-    fraction = (np.arange(row.shape[0]) - np.repeat(starts, pieces)) / np.repeat(pieces, pieces)
+    fraction = index_within_groups(pieces) / np.repeat(pieces, pieces)
     moved = np.flatnonzero(fraction > 0)
     start, end = row[moved], row[moved] + 1
 
@@ -589,7 +589,7 @@ def _point_sums_numpy(
     # run of n points in c chunks starts at ceil(j n / c) (balanced) or j P (greedy).
     chunks = -(-run_length // config.max_points)  # ceil(n / P) >= 1
     run_of_chunk = np.repeat(np.arange(run_first.size), chunks)
-    j = np.arange(run_of_chunk.size) - np.repeat(np.cumsum(chunks) - chunks, chunks)
+    j = index_within_groups(chunks)
     if config.balance_chunks:
         n, c = run_length[run_of_chunk], chunks[run_of_chunk]
         first_point = run_first[run_of_chunk] + (j * n + c - 1) // c

@@ -24,11 +24,10 @@ not depend on the Parquet writer's version.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
-import multiprocessing
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,7 +40,9 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
-from rmpdata.engine.stage import PartOutput, PartTask, run_stage, show_progress
+from rmpdata.engine.executor import executor_for
+from rmpdata.engine.progress import show_progress
+from rmpdata.engine.stage import PartOutput, PartTask, run_stage
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.masking.batch import (
     FRAGMENT_SEPARATOR,
@@ -144,18 +145,13 @@ def _all_part_digests(
     bar = tqdm(
         total=len(dataset.parts), unit="part", desc="check parent", disable=not show_progress(progress)
     )
+    digests = functools.partial(dataset_part_digests, str(dataset.path))
     try:
-        if workers <= 1 or len(dataset.parts) <= 1:
-            for part in dataset.parts:
-                yield part, dataset_part_digests(dataset, part)
-                bar.update(1)
-            return
-        context = multiprocessing.get_context("spawn")  # as rmpdata.engine.stage: no fork under thread pools
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = [pool.submit(dataset_part_digests, str(dataset.path), part) for part in dataset.parts]
-            for part, future in zip(dataset.parts, futures):
-                yield part, future.result()
-                bar.update(1)
+        for part, got in zip(
+            dataset.parts, executor_for(workers, len(dataset.parts)).map_ordered(digests, dataset.parts)
+        ):
+            yield part, got
+            bar.update(1)
     finally:
         bar.close()
 

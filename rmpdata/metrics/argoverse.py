@@ -24,6 +24,8 @@ from typing import Literal
 
 import numpy as np
 
+from rmpdata.geometry import index_within_groups
+
 LOW_PROB_THRESHOLD_FOR_METRICS = 0.05
 MISS_THRESHOLD_M = 2.0
 
@@ -230,7 +232,7 @@ def actor_collisions(
     count = np.searchsorted(actor_scenario, actor_scenario, side="right") - first
     # Every ordered pair (i, j) of actors of one scenario.
     i = np.repeat(np.arange(n), count)
-    j = np.repeat(first, count) + (np.arange(i.size) - np.repeat(np.cumsum(count) - count, count))
+    j = np.repeat(first, count) + index_within_groups(count)
     other = i != j
     i, j = i[other], j[other]
     d = trajectories[i] - trajectories[j]

@@ -35,7 +35,7 @@ import pyarrow as pa
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, open_dataset, scenario_row_slices
-from rmpdata.engine.stage import show_progress
+from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError
 from rmpdata.metrics.argoverse import (
     ArgoverseAccumulator,

@@ -22,6 +22,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.errors import InputError
+from rmpdata.geometry import index_within_groups
 from rmpdata.metrics.predictions import PREDICTIONS_SCHEMA, PredictionSet, as_prediction_set
 from rmpdata.metrics.waymo import WaymoMetricsConfig, subsample_10hz
 
@@ -545,9 +546,7 @@ def encode_motion_predictions(
     out = np.empty(total, dtype=np.uint8)
     scen_size = header_len + set_len
     scen_start = np.concatenate(([0], np.cumsum(scen_size)[:-1]))
-    header_dest = np.repeat(scen_start, header_len) + (
-        np.arange(header_len.sum()) - np.repeat(np.cumsum(header_len) - header_len, header_len)
-    )
+    header_dest = np.repeat(scen_start, header_len) + index_within_groups(header_len)
     out[header_dest] = headers
     object_mask = np.ones(total, dtype=bool)
     object_mask[header_dest] = False

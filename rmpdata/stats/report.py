@@ -26,7 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
-from rmpdata.engine.stage import show_progress
+from rmpdata.engine.progress import show_progress
 from rmpdata.errors import RmpdataError
 from rmpdata.stats import distributions as dist
 from rmpdata.stats import plots

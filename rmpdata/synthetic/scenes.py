@@ -38,7 +38,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata.dataset import schema
-from rmpdata.geometry import wrap_angle
+from rmpdata.geometry import index_within_groups, wrap_angle
 
 if TYPE_CHECKING:
     from rmpdata.engine.stage import PartOutput, PartTask, StageSummary
@@ -1901,8 +1901,7 @@ def _scene_finish(
     lines = [net.polylines[i] for i in polyline_order]
     point_counts = np.array([len(line.points) for line in lines])
     map_polyline = np.repeat(np.arange(len(lines), dtype=np.int32), point_counts)
-    first_point = np.concatenate(([0], np.cumsum(point_counts)[:-1])).astype(np.int32)
-    map_point_index = np.arange(len(map_polyline), dtype=np.int32) - np.repeat(first_point, point_counts)
+    map_point_index = index_within_groups(point_counts).astype(np.int32)
     related = []
     for line in lines:
         if line.related is not None:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from rmpdata.geometry import index_within_groups
 from rmpdata.metrics.waymo import (
     TYPE_CYCLIST,
     TYPE_OTHER,
@@ -330,7 +331,7 @@ def _scenario_ids(scenes: SyntheticScenes, prefix: str) -> np.ndarray:
 def _track_numbering(scenes: SyntheticScenes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Tracks per scenario (S,), each track's index in its scenario (N,) and its id ``1000 + index`` (N,)."""
     counts = np.bincount(scenes.scenario_index, minlength=scenes.num_scenarios)
-    local = np.arange(scenes.num_tracks) - np.repeat(np.cumsum(counts) - counts, counts)
+    local = index_within_groups(counts)
     return counts, local, (1000 + local).astype(str).astype(object)
 
 

@@ -27,7 +27,6 @@ it). Without it the map table is empty and the manifest records ``map: none``.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import re
@@ -41,6 +40,7 @@ import polars as pl
 import pyarrow as pa
 
 from rmpdata import geometry
+from rmpdata.converters import OptionParser
 from rmpdata.converters.argoverse import av1_map
 from rmpdata.converters.argoverse.common import (
     agents_table,
@@ -109,7 +109,7 @@ class Av1Options:
         return opts
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def add_arguments(parser: OptionParser) -> None:
     """Options of ``rmpdata convert av1``."""
     parser.add_argument(
         "--files-per-part", type=int, default=1000, help="sequence CSVs per output part (default 1000)"

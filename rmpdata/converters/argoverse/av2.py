@@ -24,7 +24,6 @@ polygons. Lane subtype = ``lane_type`` (VEHICLE/BIKE/BUS), ``is_intersection`` k
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -40,6 +39,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rmpdata import geometry
+from rmpdata.converters import OptionParser
 from rmpdata.converters.argoverse.common import (
     agents_table,
     check_unique_ids,
@@ -168,7 +168,7 @@ class Av2Options:
         return opts
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def add_arguments(parser: OptionParser) -> None:
     """Options of ``rmpdata convert av2``."""
     parser.add_argument(
         "--scenarios-per-part", type=int, default=1000, help="scenarios per output part (default 1000)"

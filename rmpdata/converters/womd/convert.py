@@ -33,7 +33,6 @@ recorded instead; only the damaged record is lost.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import re
@@ -46,6 +45,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.converters import OptionParser
 from rmpdata.converters.womd import decode as womd_decode
 from rmpdata.converters.womd.decode import (
     FEATURE_KINDS,
@@ -100,11 +100,11 @@ class WomdOptions:
     split: str | None = None
 
     @classmethod
-    def from_mapping(cls, options: Mapping[str, Any] | argparse.Namespace | None) -> WomdOptions:
-        """Options from a CLI namespace or dict (unknown keys are ignored)."""
+    def from_mapping(cls, options: Mapping[str, Any] | None) -> WomdOptions:
+        """Options from a dict or a CLI namespace (unknown keys are ignored)."""
         if options is None:
             return cls()
-        if isinstance(options, argparse.Namespace):
+        if not isinstance(options, Mapping):  # a CLI namespace
             options = vars(options)
         return cls(
             verify_crc=bool(options.get("verify_crc", True)),
@@ -112,7 +112,7 @@ class WomdOptions:
         )
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def add_arguments(parser: OptionParser) -> None:
     """Source-specific options of ``rmpdata convert womd``."""
     parser.add_argument(
         "--split",
@@ -127,7 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def config(options: Mapping[str, Any] | argparse.Namespace | None) -> dict[str, Any]:
+def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
     """The stage config recorded in the manifest."""
     opts = WomdOptions.from_mapping(options)
     return {
@@ -137,7 +137,7 @@ def config(options: Mapping[str, Any] | argparse.Namespace | None) -> dict[str, 
     }
 
 
-def plan(inputs: list[str], options: Mapping[str, Any] | argparse.Namespace | None) -> list:
+def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list:
     """One task per input file (files, globs, directories searched for ``*.tfrecord*``), sorted by path."""
     from rmpdata.engine.stage import PartTask
 

@@ -20,13 +20,12 @@ Two implementations give the same columns:
 - ``rmpdata-numpy``: the vectorised numpy decoder below (always available).
 
 :data:`DECODER` is the one in use: ``rmpdata-c`` when the extension imports, unless the environment
-variable ``RMPDATA_WOMD_DECODER=numpy`` asks for the numpy path.
+variable ``RMPDATA_COMPILED=numpy`` asks for the numpy path (see :mod:`rmpdata.extensions`).
 """
 
 from __future__ import annotations
 
 import logging
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +53,7 @@ from rmpdata.converters.womd.wire import (
     walk,
     walk_sequential,
 )
+from rmpdata.extensions import NUMPY, C, implementation, load_extension
 from rmpdata.geometry import offsets_from_counts
 
 log = logging.getLogger(__name__)
@@ -61,25 +61,14 @@ log = logging.getLogger(__name__)
 #: The output layout this module expects of the compiled extension (``LAYOUT_VERSION`` in womd/_fast.c).
 _FAST_LAYOUT = 1
 
-try:  # the optional compiled fast path (see setup.py)
-    from rmpdata.converters.womd import _fast as _womd_fast
-except ImportError:  # not built here: the numpy path gives the same results
-    _womd_fast = None
-if _womd_fast is not None and getattr(_womd_fast, "LAYOUT_VERSION", None) != _FAST_LAYOUT:
-    log.debug(
-        "WOMD C decoder: stale build (layout %s), rebuild with pip install",
-        getattr(_womd_fast, "LAYOUT_VERSION", None),
-    )
-    _womd_fast = None
+#: The compiled fast path (see setup.py), or None when it is not built (or stale).
+_womd_fast = load_extension("rmpdata.converters.womd._fast", _FAST_LAYOUT)
 
-DECODER_C, DECODER_NUMPY = "rmpdata-c", "rmpdata-numpy"
+DECODER_C, DECODER_NUMPY = C, NUMPY
 
 
 def _choose_decoder() -> str:
-    wanted = os.environ.get("RMPDATA_WOMD_DECODER", "").strip().lower()
-    if wanted in ("numpy", DECODER_NUMPY):
-        return DECODER_NUMPY
-    return DECODER_C if _womd_fast is not None else DECODER_NUMPY
+    return implementation(_womd_fast, "rmpdata.converters.womd._fast")
 
 
 #: The decoder :func:`decode_scenarios` uses: "rmpdata-c" (compiled extension) or "rmpdata-numpy".

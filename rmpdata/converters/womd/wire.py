@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rmpdata.geometry import offsets_from_counts
+from rmpdata.geometry import index_within_groups, offsets_from_counts
 
 #: Bytes of zero padding the walker needs after the last message (varint reads look ahead 10 bytes).
 PAD = 16
@@ -485,9 +485,7 @@ def repeated_varint(buf: np.ndarray, fields: Fields, num: int) -> tuple[np.ndarr
         raw, terminal, owner = raw[keep], terminal[keep], owner[keep]
     if raw.size:
         group_start = np.flatnonzero(np.r_[True, terminal[:-1]])
-        within = np.arange(raw.size, dtype=np.int64) - np.repeat(
-            group_start, np.diff(np.r_[group_start, raw.size])
-        )
+        within = index_within_groups(np.diff(np.r_[group_start, raw.size]))
         parts = (raw & 0x7F).astype(np.uint64) << (7 * np.minimum(within, 9)).astype(np.uint64)
         values = np.add.reduceat(parts, group_start)
         value_entry = p_entry[owner[group_start]]

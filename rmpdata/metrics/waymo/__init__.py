@@ -32,6 +32,8 @@ from typing import Literal
 
 import numpy as np
 
+from rmpdata.geometry import index_within_groups
+
 # --- enums -------------------------------------------------------------------------------------------
 
 #: Waymo ``Track.ObjectType`` values.
@@ -729,7 +731,7 @@ def _find_overlaps(
         if total == 0:
             continue
         pair_sample = np.repeat(sel, counts)
-        offsets = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+        offsets = index_within_groups(counts)
         pair_obs = np.repeat(first[sel], counts) + offsets  # index into ``obstacle``
         keep = (obstacle[pair_obs] != rows[pair_sample]) & has_area[pair_sample]
         keep &= pred_x_lo[pair_sample] < obs_x_hi[pair_obs]
