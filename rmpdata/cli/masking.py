@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, add_run_options, progress_option
+from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, add_quiet_option, add_run_options, progress_option
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -41,7 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export.add_argument("split", help="the split directory")
     export.add_argument("-o", "--out", required=True, help="the mask file to write (.parquet)")
     export.add_argument("--parent", help="the split's parent dataset (default: the path in its manifest)")
-    export.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(export)
     export.set_defaults(func=_export)
 
     apply = actions.add_parser("apply", help="rebuild a split from a mask file and your copy of its parent")

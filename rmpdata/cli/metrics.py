@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rmpdata.cli.options import EXIT_OK, positive_int, progress_option
+from rmpdata.cli.options import EXIT_OK, add_quiet_option, positive_int, progress_option
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.metrics.evaluate import METRICS, EvaluationOptions, evaluate
 from rmpdata.metrics.waymo import WaymoMetricsConfig
@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--batch-scenarios", type=positive_int, default=1024, help="scenarios scored at once (memory bound)"
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(p)
     p.set_defaults(func=_eval)
 
     e = subparsers.add_parser(

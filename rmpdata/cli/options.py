@@ -29,12 +29,17 @@ def progress_option(args: argparse.Namespace) -> bool | None:
     return False if getattr(args, "quiet", False) else None
 
 
+def add_quiet_option(parser: argparse.ArgumentParser) -> None:
+    """Add ``--quiet``: no progress bar (results and errors still print). Read it with :func:`progress_option`."""
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def add_run_options(parser: argparse.ArgumentParser) -> None:
     """Add ``--workers N``, ``--quiet`` and ``--overwrite`` (the options of every stage command)."""
     parser.add_argument(
         "--workers", type=positive_int, default=1, help="worker processes (output is the same for any count)"
     )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(parser)
     parser.add_argument(
         "--overwrite", action="store_true", help="delete an existing output instead of resuming"
     )

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from rmpdata.cli.options import EXIT_OK, positive_int, progress_option
+from rmpdata.cli.options import EXIT_OK, add_quiet_option, positive_int, progress_option
 from rmpdata.dataset import open_dataset
-from rmpdata.features.relative import AGENT_SETS, compute_relative_motion, parse_k
+from rmpdata.dataset.schema import AGENT_SETS
+from rmpdata.features.relative import compute_relative_motion, parse_k
 from rmpdata.features.segments import SegmentConfig, segment_config_for
 
 
@@ -75,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "0.5 for av1/av2 maps, whose polylines are sparse vertex lists, none otherwise)",
     )
     parser.add_argument("--force", action="store_true", help="recompute even when the table is up to date")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(parser)
     parser.set_defaults(func=_run)
 
 

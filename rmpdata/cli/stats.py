@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rmpdata.cli.options import EXIT_OK, positive_int, progress_option
+from rmpdata.cli.options import EXIT_OK, add_quiet_option, positive_int, progress_option
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--max-report-rows", type=positive_int, default=40, help="rows of long tables in the report"
     )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    add_quiet_option(parser)
     parser.set_defaults(func=_stats)
 
 
@@ -47,6 +47,5 @@ def _stats(args: argparse.Namespace) -> int:
         progress=progress_option(args),
     )
     summary = make_report(args.datasets, args.out, config=config, labels=args.labels)
-    if not args.quiet:
-        print(summary.describe())
+    print(summary.describe())
     return EXIT_OK

@@ -1,8 +1,10 @@
-"""Dense ``(num_tracks, num_steps)`` arrays from an agents table, using the row-order contract.
+"""The dense agent grid: ``(num_tracks, num_steps)`` arrays from an agents table, the check that the rows
+form one, and what a track's validity row says (observed span, interior gaps).
 
 The agents table is grouped by scenario, then ``track_index``, then ``step`` (``rmpdata.dataset.schema``), so a
 column reshapes into a grid without sorting. Masking, stats, relative motion and metrics all work on
-these grids.
+these grids; :func:`broken_tracks` is the one check that a block of rows is a whole track in step order,
+:func:`observed_span` and :func:`interior_gaps` the one reading of first/last observed step and gaps.
 """
 
 from __future__ import annotations
@@ -45,6 +47,72 @@ class AgentGrid:
         return self.columns[name]
 
 
+def broken_tracks(
+    steps: np.ndarray,
+    num_steps: int,
+    *,
+    track_index: np.ndarray | None = None,
+    expected_steps: np.ndarray | None = None,
+    consecutive: bool = False,
+) -> np.ndarray:
+    """(T,) bool: which blocks of ``num_steps`` consecutive rows are not one whole track in step order.
+
+    Args:
+        steps: (T * num_steps,) the ``step`` column (the caller checked the row count is a multiple).
+        num_steps: rows per track.
+        track_index: (T * num_steps,) the ``track_index`` column; when given, a block must hold one value.
+        expected_steps: (num_steps,) the steps a block must hold (default ``0..num_steps-1``).
+        consecutive: instead of ``expected_steps``, only require each step to follow the previous by one.
+    """
+    tracks = len(steps) // num_steps if num_steps else 0
+    grid = np.asarray(steps).reshape(tracks, num_steps)
+    if consecutive:
+        bad = (np.diff(grid, axis=1) != 1).any(axis=1)
+    else:
+        expected = np.arange(num_steps) if expected_steps is None else expected_steps
+        bad = (grid != expected[None, :]).any(axis=1)
+    if track_index is not None:
+        index = np.asarray(track_index).reshape(tracks, num_steps)
+        bad |= (index != index[:, :1]).any(axis=1)
+    return bad
+
+
+def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First and last observed step of each row of ``valid`` (N, H) and whether it has any.
+
+    Returns:
+        (first (N,) int64, last (N,) int64, any (N,) bool); first = last = -1 where nothing is observed.
+    """
+    any_obs = valid.any(axis=1)
+    h = valid.shape[1]
+    first = np.where(any_obs, np.argmax(valid, axis=1), -1)
+    last = np.where(any_obs, h - 1 - np.argmax(valid[:, ::-1], axis=1), -1)
+    return first.astype(np.int64), last.astype(np.int64), any_obs
+
+
+def interior_gaps(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gaps strictly between each row's first and last observed step.
+
+    Args:
+        valid: (N, H) bool observed steps.
+
+    Returns:
+        (gap count per row (N,) int64, row of each gap (G,) int64, length of each gap (G,) int64).
+    """
+    if valid.shape[1] < 2:
+        return np.zeros(valid.shape[0], np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    ends_gap = ~valid[:, :-1] & valid[:, 1:]  # a 0 -> 1 transition at step t + 1
+    seen = np.cumsum(valid, axis=1)[:, :-1] > 0  # an observed step at or before t
+    end_rows, end_steps = np.nonzero(ends_gap & seen)
+    # The matching start of each interior gap: the last observed step before it, plus one.
+    starts_gap = valid[:, :-1] & ~valid[:, 1:]
+    later_obs = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1][:, 1:] > 0  # an observed step after t
+    start_rows, start_steps = np.nonzero(starts_gap & later_obs)
+    lengths = (end_steps + 1) - (start_steps + 1)
+    counts = np.bincount(end_rows, minlength=valid.shape[0]).astype(np.int64)
+    return counts, end_rows.astype(np.int64), lengths.astype(np.int64)
+
+
 def _column_numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
     if isinstance(column, pa.ChunkedArray):
         column = column.combine_chunks()
@@ -82,9 +150,7 @@ def agent_grid(
             f"agents rows ({table.num_rows}) are not a whole number of {num_steps}-step tracks"
         )
     num_tracks = table.num_rows // num_steps
-    if not np.array_equal(
-        steps.reshape(num_tracks, num_steps), np.broadcast_to(np.arange(num_steps), (num_tracks, num_steps))
-    ):
+    if broken_tracks(steps, num_steps).any():
         raise RmpdataError("agents rows are not a dense grid ordered by track then step")
     scenario_column = table.column("scenario_id")
     if pa.types.is_integer(scenario_column.type):  # integer scenario codes: no string to encode

@@ -19,6 +19,9 @@ Validation of a whole dataset directory lives in :func:`rmpdata.dataset.validate
 
 from __future__ import annotations
 
+from enum import Enum
+
+import numpy as np
 import pyarrow as pa
 
 SCHEMA_VERSION = "1.0"
@@ -28,6 +31,63 @@ TABLES: tuple[str, ...] = ("scenarios", "agents", "map", "signals", "relative_mo
 REQUIRED_TABLES: tuple[str, ...] = ("scenarios", "agents", "map")
 
 SOURCES: tuple[str, ...] = ("womd", "av1", "av2", "synthetic")
+
+
+#: The columns that key an agents row: scenario, track (id and index) and step.
+AGENT_KEY_COLUMNS: tuple[str, ...] = ("scenario_id", "track_id", "track_index", "step")
+#: Per-track columns, the same on every row of a track.
+AGENT_TRACK_COLUMNS: tuple[str, ...] = ("object_type", "is_sdc", "is_target", "is_scored")
+#: The observed state columns whose source truth a split keeps beside them as ``gt_<name>``.
+TRUTH_COLUMNS: tuple[str, ...] = ("valid", "x", "y", "heading", "vx", "vy")
+
+
+class AgentSet(str, Enum):
+    """The one vocabulary of "which agents": masking generators and their figures, the statistics, relative
+    motion and the trainer select agents with it (a config or a command names it by its value).
+
+    ``targets`` are ``agents.is_target``, ``scored`` are ``agents.is_scored``, ``non_targets`` are the rest
+    (``~is_target``) and ``all`` is every agent.
+    """
+
+    ALL = "all"
+    TARGETS = "targets"
+    SCORED = "scored"
+    NON_TARGETS = "non_targets"
+
+    def __str__(self) -> str:
+        return self.value
+
+    def select(self, is_target: np.ndarray, is_scored: np.ndarray) -> np.ndarray:
+        """(N,) bool, a new array: which of N agents (flags ``is_target``, ``is_scored``, each (N,) bool) are in the set."""
+        if self is AgentSet.TARGETS:
+            return np.array(is_target, dtype=bool)
+        if self is AgentSet.SCORED:
+            return np.array(is_scored, dtype=bool)
+        if self is AgentSet.NON_TARGETS:
+            return ~np.asarray(is_target, dtype=bool)
+        return np.ones(np.shape(is_target), dtype=bool)
+
+
+#: The values of :class:`AgentSet`, in its order.
+AGENT_SETS: tuple[str, ...] = tuple(s.value for s in AgentSet)
+
+
+class AgentGroup(str, Enum):
+    """The partition of agents in the completeness statistics (column ``agent_group``): each agent is in
+    the first group that applies, in this order. Not a selection (that is :class:`AgentSet`): ``target``
+    is the targets set, ``scored`` the scored agents that are not targets, then the SDC, then the rest."""
+
+    TARGET = "target"
+    SCORED = "scored"
+    SDC = "sdc"
+    OTHER = "other"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+#: The values of :class:`AgentGroup`, in precedence order.
+AGENT_GROUPS: tuple[str, ...] = tuple(g.value for g in AgentGroup)
 
 OBJECT_TYPES: tuple[str, ...] = (
     "vehicle",

@@ -53,6 +53,7 @@ from rmpdata.dataset import (
     verify_part_record,
 )
 from rmpdata.dataset.grid import AgentGrid, agent_grid
+from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, AGENT_SETS, AgentSet
 from rmpdata.engine.executor import executor_for
 from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError, RmpdataError
@@ -67,22 +68,10 @@ from rmpdata.features.segments import (
 
 TABLE = "relative_motion"
 #: Which agents get features: the prediction targets, the scored agents, or every track.
-AGENT_SETS: tuple[str, ...] = ("targets", "scored", "all")
 #: Bound on the elements of one (agents, K, T) working array, so ``k=all`` on big scenes stays in memory.
 MAX_CHUNK_ELEMENTS = 2_000_000
 
-_AGENT_COLUMNS = (
-    "scenario_id",
-    "track_id",
-    "track_index",
-    "step",
-    "valid",
-    "x",
-    "y",
-    "heading",
-    "is_target",
-    "is_scored",
-)
+_AGENT_COLUMNS = (*AGENT_KEY_COLUMNS, "valid", "x", "y", "heading", "is_target", "is_scored")
 _MAP_COLUMNS = (
     "scenario_id",
     "polyline_id",
@@ -424,11 +413,7 @@ def relative_features(
 
 
 def _select_tracks(is_target: np.ndarray, is_scored: np.ndarray, agents: str) -> np.ndarray:
-    if agents == "targets":
-        return np.flatnonzero(is_target)
-    if agents == "scored":
-        return np.flatnonzero(is_scored)
-    return np.arange(is_target.shape[0])
+    return np.flatnonzero(AgentSet(agents).select(is_target, is_scored))
 
 
 def scene_relative_motion(

@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.dataset.grid import broken_tracks
 from rmpdata.dataset.schema import OBJECT_TYPES, SPLIT_AGENTS_SCHEMA
 from rmpdata.errors import InputError
 from rmpdata.masking import hashing
@@ -218,8 +219,7 @@ def track_batch(
             f"agents rows ({rows}) are not a whole number of {num_steps}-step tracks", file=where
         )
     num_tracks = rows // num_steps
-    steps = agents.column("step").to_numpy().reshape(num_tracks, num_steps)
-    if num_tracks and not np.array_equal(steps, np.broadcast_to(np.arange(num_steps), steps.shape)):
+    if num_tracks and broken_tracks(agents.column("step").to_numpy(), num_steps).any():
         raise InputError(
             "agents rows are not a dense grid ordered by track then step", file=where, table="agents"
         )

@@ -24,27 +24,17 @@ from typing import Any
 import numpy as np
 
 from rmpdata.dataset import Dataset, manifest_sha256
-from rmpdata.dataset.schema import OBJECT_TYPES
+from rmpdata.dataset.grid import interior_gaps, observed_span
+from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, AGENT_TRACK_COLUMNS, OBJECT_TYPES, AgentSet
 from rmpdata.masking.batch import TrackBatch, scenario_runs, track_batch
 from rmpdata.masking.config import ConfigError, GeneratorConfig, Occlusion, Pipeline, Truncate
 from rmpdata.masking.distributions import IntDistribution
-from rmpdata.masking.figures import interior_gaps
-from rmpdata.masking.generators import observed_span, selected_tracks
+from rmpdata.masking.generators import selected_tracks
 
 MIN_TRACKS = 20
 #: Samples a (type, span) cell needs before its own histogram is used.
 MIN_CELL = 10
-_READ_COLUMNS = (
-    "scenario_id",
-    "track_id",
-    "track_index",
-    "step",
-    "valid",
-    "object_type",
-    "is_target",
-    "is_scored",
-    "is_sdc",
-)
+_READ_COLUMNS = (*AGENT_KEY_COLUMNS, "valid", *AGENT_TRACK_COLUMNS)
 
 
 @dataclasses.dataclass
@@ -86,7 +76,7 @@ class ObservationProfile:
 def selected_keep_current(config: GeneratorConfig) -> bool:
     """Whether the agents ``config`` selects keep their current step (so the reference must be seen now)."""
     if config.keep_current is None:
-        return config.agents in ("targets", "scored")
+        return config.agents in (AgentSet.TARGETS, AgentSet.SCORED)
     return bool(config.keep_current)
 
 

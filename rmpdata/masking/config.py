@@ -33,11 +33,10 @@ try:
 except ModuleNotFoundError:  # Python 3.10: the tomli backport has the same API
     import tomli as tomllib  # type: ignore[no-redef]
 
-from rmpdata.dataset.schema import OBJECT_TYPES
+from rmpdata.dataset.schema import AGENT_SETS, OBJECT_TYPES
 from rmpdata.errors import RmpdataError
 from rmpdata.masking.distributions import DistributionError, IntDistribution
 
-AGENT_GROUPS: tuple[str, ...] = ("targets", "scored", "non_targets", "all")
 NOISE_KINDS: tuple[str, ...] = ("gaussian", "random_walk")
 
 
@@ -65,10 +64,8 @@ class GeneratorConfig:
 
     def check(self, where: str) -> None:
         """Raise :class:`ConfigError` for out-of-range fields (``where`` names the generator)."""
-        if self.agents not in AGENT_GROUPS:
-            raise ConfigError(
-                f"{where}: agents must be one of {', '.join(AGENT_GROUPS)}, got {self.agents!r}"
-            )
+        if self.agents not in AGENT_SETS:
+            raise ConfigError(f"{where}: agents must be one of {', '.join(AGENT_SETS)}, got {self.agents!r}")
         unknown = [t for t in self.types if t not in OBJECT_TYPES]
         if unknown:
             raise ConfigError(

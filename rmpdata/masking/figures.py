@@ -11,10 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from rmpdata.dataset.schema import OBJECT_TYPES
+from rmpdata.dataset.grid import interior_gaps, observed_span
+from rmpdata.dataset.schema import OBJECT_TYPES, AgentSet
 from rmpdata.masking.batch import NOISE_QUANTUM, SplitLayout, TrackBatch
 
-GROUPS: tuple[str, ...] = ("all", "targets", "scored", "non_targets")
 _COUNTS: tuple[str, ...] = (
     "tracks",
     "history_steps",
@@ -26,29 +26,6 @@ _COUNTS: tuple[str, ...] = (
 )
 
 
-def interior_gaps(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gaps strictly between each row's first and last observed step.
-
-    Args:
-        valid: (N, H) bool observed steps.
-
-    Returns:
-        (gap count per row (N,) int64, row of each gap (G,) int64, length of each gap (G,) int64).
-    """
-    if valid.shape[1] < 2:
-        return np.zeros(valid.shape[0], np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
-    ends_gap = ~valid[:, :-1] & valid[:, 1:]  # a 0 -> 1 transition at step t + 1
-    seen = np.cumsum(valid, axis=1)[:, :-1] > 0  # an observed step at or before t
-    end_rows, end_steps = np.nonzero(ends_gap & seen)
-    # The matching start of each interior gap: the last observed step before it, plus one.
-    starts_gap = valid[:, :-1] & ~valid[:, 1:]
-    later_obs = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1][:, 1:] > 0  # an observed step after t
-    start_rows, start_steps = np.nonzero(starts_gap & later_obs)
-    lengths = (end_steps + 1) - (start_steps + 1)
-    counts = np.bincount(end_rows, minlength=valid.shape[0]).astype(np.int64)
-    return counts, end_rows.astype(np.int64), lengths.astype(np.int64)
-
-
 def part_figures(batch: TrackBatch, layout: SplitLayout) -> dict[str, Any]:
     """Counts for one batch: per group and per object type, plus switches and noise sums."""
     truth = batch.truth_valid
@@ -58,8 +35,8 @@ def part_figures(batch: TrackBatch, layout: SplitLayout) -> dict[str, Any]:
     has_truth = truth_steps > 0
     gap_count, gap_rows, gap_lengths = interior_gaps(observed)
     gap_steps = np.bincount(gap_rows, weights=gap_lengths, minlength=batch.num_tracks).astype(np.int64)
-    truth_first = np.where(truth.any(axis=1), np.argmax(truth, axis=1), -1)
-    obs_first = np.where(observed.any(axis=1), np.argmax(observed, axis=1), -1)
+    truth_first = observed_span(truth)[0]
+    obs_first = observed_span(observed)[0]
     per_track = {
         "tracks": has_truth,
         "history_steps": truth_steps,
@@ -69,12 +46,7 @@ def part_figures(batch: TrackBatch, layout: SplitLayout) -> dict[str, Any]:
         "gaps": gap_count,
         "gap_steps": gap_steps,
     }
-    masks = {
-        "all": np.ones(batch.num_tracks, bool),
-        "targets": batch.is_target,
-        "scored": batch.is_scored,
-        "non_targets": ~batch.is_target,
-    }
+    masks = {s.value: s.select(batch.is_target, batch.is_scored) for s in AgentSet}
     groups = {g: {k: int(np.sum(v[m])) for k, v in per_track.items()} for g, m in masks.items()}
     by_type: dict[str, dict[str, int]] = {}
     for code in np.unique(batch.type_code):

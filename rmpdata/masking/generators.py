@@ -13,7 +13,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from rmpdata.dataset.schema import OBJECT_TYPES
+from rmpdata.dataset.grid import observed_span
+from rmpdata.dataset.schema import OBJECT_TYPES, AgentSet
 from rmpdata.masking import hashing
 from rmpdata.masking.batch import NOISE_QUANTUM, UNKNOWN_TYPE_CODE, TrackBatch, wrap_heading_quanta
 from rmpdata.masking.config import (
@@ -31,17 +32,9 @@ from rmpdata.masking.config import (
 
 def selected_tracks(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:
     """(N,) bool: the tracks ``config.agents`` / ``types`` / ``include_sdc`` select."""
-    group = config.agents
-    if group == "all":
-        chosen = np.ones(batch.num_tracks, dtype=bool)
-    elif group == "targets":
-        chosen = batch.is_target.copy()
-    elif group == "scored":
-        chosen = batch.is_scored.copy()
-    elif group == "non_targets":
-        chosen = ~batch.is_target
-    else:  # checked when the config was built
-        raise ValueError(f"unknown agent group {group!r}")
+    chosen = AgentSet(config.agents).select(
+        batch.is_target, batch.is_scored
+    )  # checked when the config was built
     if not config.include_sdc:
         chosen &= ~batch.is_sdc
     if config.types:
@@ -108,19 +101,6 @@ def truncate(batch: TrackBatch, config: Truncate, stream: np.uint64) -> None:
     first_kept = batch.history_steps - config.length.sample(u)
     drop = eligible & (np.arange(batch.history_steps)[None, :] < first_kept[:, None])
     _drop(batch, idx, drop)
-
-
-def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First and last observed step of each row of ``valid`` (N, H) and whether it has any.
-
-    Returns:
-        (first (N,) int64, last (N,) int64, any (N,) bool); first = last = -1 where nothing is observed.
-    """
-    any_obs = valid.any(axis=1)
-    h = valid.shape[1]
-    first = np.where(any_obs, np.argmax(valid, axis=1), -1)
-    last = np.where(any_obs, h - 1 - np.argmax(valid[:, ::-1], axis=1), -1)
-    return first.astype(np.int64), last.astype(np.int64), any_obs
 
 
 def _sample_by_span(distributions: tuple, span: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -16,6 +16,8 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 
+from rmpdata.dataset.grid import broken_tracks
+from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, TRUTH_COLUMNS
 from rmpdata.errors import InputError
 from rmpdata.metrics.waymo import (
     TYPE_OTHER,
@@ -26,12 +28,12 @@ from rmpdata.metrics.waymo import (
 )
 
 #: Columns every metric reads from the agents table (besides the target flag).
-STATE_COLUMNS = ("valid", "x", "y", "heading", "vx", "vy")
+STATE_COLUMNS = TRUTH_COLUMNS
 
 
 def agents_columns(agents_schema_names: list[str], target_column: str, *, waymo: bool) -> list[str]:
     """The agents columns a metric needs, with the ``gt_*`` truth columns when the table has them."""
-    cols = ["scenario_id", "track_id", "track_index", "step", target_column]
+    cols = [*AGENT_KEY_COLUMNS, target_column]
     split = "gt_valid" in agents_schema_names
     cols += [f"gt_{c}" if split else c for c in STATE_COLUMNS]
     if waymo:
@@ -66,13 +68,13 @@ def _reshape_checked(sub: pl.DataFrame, width: int, what: str, expected_steps: n
     n = sub.height // width
     if n == 0:
         return 0
-    track_index = sub["track_index"].to_numpy().reshape(n, width)
-    steps = sub["step"].to_numpy().reshape(n, width)
-    bad = (track_index != track_index[:, :1]).any(axis=1)
-    if expected_steps is not None:
-        bad |= (steps != expected_steps[None, :]).any(axis=1)
-    else:
-        bad |= (np.diff(steps, axis=1) != 1).any(axis=1)
+    bad = broken_tracks(
+        sub["step"].to_numpy(),
+        width,
+        track_index=sub["track_index"].to_numpy(),
+        expected_steps=expected_steps,
+        consecutive=expected_steps is None,
+    )
     if bad.any():
         row = int(np.flatnonzero(bad)[0]) * width
         raise InputError(

@@ -8,9 +8,9 @@
   report.md and report.html.
 """
 
+from rmpdata.dataset.schema import AGENT_GROUPS
 from rmpdata.stats.completeness import (
     AGENT_COMPLETENESS_SCHEMA,
-    AGENT_GROUPS,
     SCENARIO_COMPLETENESS_SCHEMA,
     agent_completeness,
     iter_dataset_completeness,

@@ -39,26 +39,15 @@ import numpy as np
 import polars as pl
 
 from rmpdata.dataset import Dataset
+from rmpdata.dataset.grid import broken_tracks
+from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, AGENT_TRACK_COLUMNS, AgentGroup
 from rmpdata.errors import InputError
 
 #: Longest history (``current_step + 1``) the 64-bit step masks hold.
 MAX_HISTORY_STEPS = 64
 
-#: Agent groups in precedence order (an agent belongs to the first that applies).
-AGENT_GROUPS: tuple[str, ...] = ("target", "scored", "sdc", "other")
-
 #: Columns the statistics read from the ``agents`` table.
-AGENT_INPUT_COLUMNS: tuple[str, ...] = (
-    "scenario_id",
-    "track_id",
-    "track_index",
-    "step",
-    "valid",
-    "object_type",
-    "is_sdc",
-    "is_target",
-    "is_scored",
-)
+AGENT_INPUT_COLUMNS: tuple[str, ...] = (*AGENT_KEY_COLUMNS, "valid", *AGENT_TRACK_COLUMNS)
 
 #: Columns the statistics read from the ``scenarios`` table.
 SCENARIO_INPUT_COLUMNS: tuple[str, ...] = ("scenario_id", "source", "split", "num_steps", "current_step")
@@ -165,14 +154,12 @@ def _fold_blocks(rows: pl.DataFrame, num_steps: int) -> pl.DataFrame:
     n = num_steps
     tracks = rows.height // n
     valid = rows["valid"].to_numpy().reshape(tracks, n)
-    steps = rows["step"].to_numpy().reshape(tracks, n)
-    index = rows["track_index"].to_numpy().reshape(tracks, n)
     first = valid[:, :MAX_HISTORY_STEPS]
     if first.shape[1] < MAX_HISTORY_STEPS:
         first = np.pad(first, ((0, 0), (0, MAX_HISTORY_STEPS - first.shape[1])))
     # Little-endian bit order: bit s of the uint64 is step s.
     mask = np.packbits(first, axis=1, bitorder="little").view("<u8").reshape(tracks)
-    consistent = (steps == np.arange(n, dtype=steps.dtype)).all(axis=1) & (index == index[:, :1]).all(axis=1)
+    consistent = ~broken_tracks(rows["step"].to_numpy(), n, track_index=rows["track_index"].to_numpy())
     return rows.select(_TRACK_ATTRIBUTES)[np.arange(0, tracks * n, n)].with_columns(
         step_mask=pl.Series(mask, dtype=_U64),
         valid_steps=pl.Series(np.count_nonzero(valid, axis=1).astype(np.int32)),
@@ -324,12 +311,12 @@ def _agent_completeness(
 
     agent_group = (
         pl.when(pl.col("is_target"))
-        .then(pl.lit("target"))
+        .then(pl.lit(AgentGroup.TARGET.value))
         .when(pl.col("is_scored"))
-        .then(pl.lit("scored"))
+        .then(pl.lit(AgentGroup.SCORED.value))
         .when(pl.col("is_sdc"))
-        .then(pl.lit("sdc"))
-        .otherwise(pl.lit("other"))
+        .then(pl.lit(AgentGroup.SDC.value))
+        .otherwise(pl.lit(AgentGroup.OTHER.value))
     )
     future_steps = (pl.col("num_steps") - pl.col("history_steps")).cast(pl.Int32)
     future_observed = (pl.col("valid_steps") - pl.col("history_observed")).cast(pl.Int32)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
-from rmpdata.stats.completeness import AGENT_GROUPS
+from rmpdata.dataset.schema import AGENT_GROUPS
 
 #: Columns the distributions may be grouped by.
 GROUP_COLUMNS: tuple[str, ...] = (

@@ -99,8 +99,7 @@ def test_calibration_needs_a_calibrated_generator_and_a_matching_history(dataset
 def test_calibration_measures_gaps_as_the_stats_tables_do():
     """Calibration (numpy grids) and ``rmpdata stats`` (polars bit masks) share one definition of the
     first/last observed history step and of interior gaps; both implementations must agree."""
-    from rmpdata.masking.figures import interior_gaps
-    from rmpdata.masking.generators import observed_span
+    from rmpdata.dataset.grid import interior_gaps, observed_span
     from rmpdata.stats import agent_completeness
 
     rng = np.random.default_rng(11)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from masking_helpers import imperfect_validity, make_tables
 
+from rmpdata.dataset.grid import interior_gaps
 from rmpdata.masking import hashing
 from rmpdata.masking.batch import split_agents, track_batch
 from rmpdata.masking.config import (
@@ -19,7 +20,6 @@ from rmpdata.masking.config import (
     Truncate,
 )
 from rmpdata.masking.distributions import IntDistribution
-from rmpdata.masking.figures import interior_gaps
 from rmpdata.masking.generators import GENERATOR_FUNCTIONS, apply_pipeline, eligible_steps, selected_tracks
 
 SCENES, TRACKS, STEPS, CURRENT = 500, 10, 20, 10
