@@ -1,0 +1,699 @@
+"""The agents of a synthetic scene: sizes, kinematics, lane routes driven with an intelligent-driver model (follow, brake for red lights and curves, stop at stop signs), pedestrians on sidewalks and crosswalks, parked and static objects.
+
+It is one concept, the agent model (placement on the network, routes, the driving model that
+simulates them); kept whole because the placement and the simulation share the private mover/route types;
+about 700 lines.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rmpdata.synthetic.config import _CAUTION, _MPH, _RED, SceneConfig
+from rmpdata.synthetic.roads import _Network, _with_z
+from rmpdata.synthetic.shapes import _arc_length
+
+# --------------------------------------------------------------------------------------------------
+# Agents
+
+#: Size distributions per type: (mean, sd, low, high) of length, width, height in metres.
+_SIZES: dict[str, tuple[tuple[float, float, float, float], ...]] = {
+    "vehicle": ((4.7, 0.45, 3.6, 6.2), (1.9, 0.12, 1.6, 2.2), (1.6, 0.15, 1.35, 2.2)),
+    "bus": ((12.0, 0.8, 10.0, 14.0), (2.55, 0.04, 2.45, 2.6), (3.2, 0.15, 2.9, 3.6)),
+    "motorcyclist": ((2.1, 0.15, 1.8, 2.5), (0.8, 0.08, 0.6, 1.0), (1.5, 0.1, 1.2, 1.8)),
+    "cyclist": ((1.8, 0.1, 1.5, 2.1), (0.7, 0.08, 0.5, 0.9), (1.7, 0.1, 1.4, 2.0)),
+    "pedestrian": ((0.7, 0.15, 0.4, 1.1), (0.7, 0.15, 0.4, 1.1), (1.7, 0.1, 1.4, 2.0)),
+    "static": ((1.0, 0.5, 0.3, 3.0), (0.8, 0.3, 0.3, 2.0), (1.0, 0.4, 0.3, 2.5)),
+    "construction": ((0.45, 0.1, 0.3, 0.8), (0.45, 0.1, 0.3, 0.8), (0.8, 0.15, 0.5, 1.2)),
+    "riderless_bicycle": ((1.75, 0.1, 1.5, 2.0), (0.6, 0.08, 0.45, 0.8), (1.05, 0.08, 0.9, 1.2)),
+    "background": ((1.0, 0.5, 0.3, 3.0), (0.8, 0.3, 0.3, 2.0), (1.0, 0.4, 0.3, 2.5)),
+    "other": ((1.2, 0.5, 0.3, 3.0), (0.8, 0.3, 0.3, 2.0), (1.0, 0.4, 0.3, 2.5)),
+    "unknown": ((1.0, 0.5, 0.3, 3.0), (0.8, 0.3, 0.3, 2.0), (1.0, 0.4, 0.3, 2.5)),
+}
+
+#: Driver / walker model ranges per moving type: desired speed factor of the limit (or absolute m/s for
+#: pedestrians and cyclists), max acceleration, comfortable and max braking (m/s^2), time headway (s),
+#: standstill gap (m), lateral acceleration limit in curves (m/s^2).
+_KINEMATICS: dict[str, dict[str, tuple[float, float] | float]] = {
+    "vehicle": dict(
+        speed=(0.8, 1.1),
+        a_max=(1.2, 2.5),
+        b_comf=(2.0, 3.0),
+        b_max=6.0,
+        headway=(1.0, 1.8),
+        gap=2.0,
+        a_lat=(2.0, 3.5),
+    ),
+    "bus": dict(
+        speed=(0.7, 0.9),
+        a_max=(0.8, 1.2),
+        b_comf=(1.5, 2.0),
+        b_max=4.5,
+        headway=(1.5, 2.0),
+        gap=3.0,
+        a_lat=(1.5, 2.0),
+    ),
+    "motorcyclist": dict(
+        speed=(0.9, 1.2),
+        a_max=(2.0, 3.5),
+        b_comf=(2.0, 3.0),
+        b_max=6.5,
+        headway=(0.8, 1.4),
+        gap=2.0,
+        a_lat=(2.5, 4.0),
+    ),
+    "cyclist": dict(
+        speed=(3.5, 7.0),
+        a_max=(0.6, 1.2),
+        b_comf=(1.0, 1.5),
+        b_max=3.5,
+        headway=(1.0, 1.5),
+        gap=1.5,
+        a_lat=(1.5, 2.5),
+    ),
+    "pedestrian": dict(
+        speed=(0.9, 1.7),
+        a_max=(0.4, 0.9),
+        b_comf=(0.8, 1.2),
+        b_max=2.5,
+        headway=(0.5, 0.8),
+        gap=0.5,
+        a_lat=(0.8, 1.2),
+    ),
+}
+
+_KINEMATIC_TABLE = {
+    name: (
+        tuple(spec),
+        np.array([v[0] if isinstance(v, tuple) else v for v in spec.values()]),
+        np.array([v[1] if isinstance(v, tuple) else v for v in spec.values()]),
+    )
+    for name, spec in _KINEMATICS.items()
+}
+
+_ROUTE_SPACING = 0.5  # m between resampled route points
+_EXTRAPOLATE_MARGIN_M = 10.0  # routes continue straight past the map edge (agents there are unobserved)
+_MAX_STOPS = 3
+
+
+_SIZE_TABLE = {name: np.array(spec).T for name, spec in _SIZES.items()}  # (4: mean sd low high, 3)
+
+
+def _sizes(rng: np.random.Generator, object_type: str) -> tuple[float, float, float]:
+    """Length, width, height (m) of one agent of ``object_type``."""
+    mean, sd, low, high = _SIZE_TABLE[object_type]
+    length, width, height = np.clip(rng.normal(mean, sd), low, high).tolist()
+    return length, width, height
+
+
+@dataclass
+class _Mover:
+    object_type: str
+    points: list[np.ndarray]  # pieces of the route, (N, 4): x, y, height offset, desired speed
+    stops: list[tuple[float, int, int]]  # (s, kind 1 signal / 2 stop sign, signal row)
+    group: int  # agents with the same group follow each other (same start lane); -1 none
+    s0: float
+    v0: float
+    length: float
+    width: float
+    height: float
+    standing: bool = False
+    pause: tuple[int, int] = (-1, -1)
+    #: Route interval (s_in, s_out) through the stop-controlled junction on the main road (side-street
+    #: traffic waits while a mover is in or near it).
+    priority_zone: tuple[float, float] = (math.inf, -math.inf)
+    start_length: float = math.inf  # length of the start lane (group leaders count while on it)
+
+
+def _lane_chain(net: _Network, start: int, rng: np.random.Generator, needed: float) -> list[int]:
+    chain = [start]
+    total = net.lanes[start].length
+    while total < needed and net.lanes[chain[-1]].successors:
+        successors = net.lanes[chain[-1]].successors
+        nxt = successors[int(rng.integers(len(successors)))]
+        chain.append(nxt)
+        total += net.lanes[nxt].length
+    return chain
+
+
+def _chain_geometry(
+    net: _Network, chain: list[int], signal_row: dict[int, int], speed_factor: float, speed_max: float
+) -> tuple[list[np.ndarray], list[tuple[float, int, int]], tuple[float, float]]:
+    """Route pieces (N, 4: x, y, height offset, desired speed m/s) along ``chain``, its stop lines
+    (s along the route, kind 1 signal / 2 stop sign, signal row) and its priority zone (s_in, s_out)."""
+    pieces, stops, s = [], [], 0.0
+    zone = (math.inf, -math.inf)
+    for position, index in enumerate(chain):
+        lane = net.lanes[index]
+        speed = min(speed_factor * lane.speed_mph * _MPH, speed_max)
+        pts = np.empty((len(lane.points), 4))
+        pts[:, :2] = lane.points
+        pts[:, 2] = lane.z_offset
+        pts[:, 3] = speed
+        if lane.signal is not None and index in signal_row:
+            stops.append((s, 1, signal_row[index]))
+        pieces.append(pts if position == 0 else pts[1:])
+        if lane.priority and zone[0] == math.inf:
+            zone = (s, s + lane.length)
+        s += lane.length
+        if lane.stop_sign and position + 1 < len(chain):
+            stops.append((s, 2, 0))
+    return pieces, stops, zone
+
+
+@dataclass
+class _Routes:
+    """Movers' routes resampled every ``_ROUTE_SPACING`` m, concatenated: points (P, 3) (x, y, height
+    offset), unwrapped heading (P,), speed cap (P,) (desired speed, curves and the braking to reach them), and per mover the first point (M,), point count (M,), point spacing (M,)
+    and on-map length (M,)."""
+
+    points: np.ndarray
+    heading: np.ndarray
+    speed_cap: np.ndarray
+    first: np.ndarray
+    count: np.ndarray
+    step: np.ndarray
+    on_map: np.ndarray
+
+
+def _build_routes(movers: list[_Mover], a_lat: np.ndarray, b_comf: np.ndarray, horizon: float) -> _Routes:
+    """Resample every mover's route at once, extended straight past its end far enough for the mover
+    to stay on it for ``horizon`` seconds (movers never exceed their route's highest desired speed).
+
+    All routes are laid end to end on one long arc-length axis with a gap between them, so one
+    ``np.interp`` per column resamples all of them without mixing neighbours.
+    """
+    raw = [np.concatenate(mover.points) for mover in movers]
+    raw_count = np.array([len(r) for r in raw])
+    route_of_raw = np.repeat(np.arange(len(movers)), raw_count)
+    pts = np.concatenate(raw)  # (R, 4): x, y, height offset, desired speed
+    last = np.cumsum(raw_count) - 1
+    tail = pts[last, :2] - pts[last - 1, :2]
+    tail /= np.maximum(np.hypot(tail[:, 0], tail[:, 1]), 1e-9)[:, None]
+    d = np.diff(pts[:, :2], axis=0)
+    seg = np.hypot(d[:, 0], d[:, 1])
+    seg[last[:-1]] = 0.0  # no length between one route's end and the next route's start
+    s_raw = np.concatenate(([0.0], np.cumsum(seg)))
+    route_start = s_raw[last - raw_count + 1]
+    on_map = s_raw[last] - route_start
+    top_speed = np.maximum.reduceat(pts[:, 3], last - raw_count + 1)
+    s0 = np.array([mover.s0 for mover in movers])
+    extension = np.maximum(s0 + top_speed * horizon - on_map, 0.0) + _EXTRAPOLATE_MARGIN_M
+    length = on_map + extension
+    count = np.ceil(length / _ROUTE_SPACING).astype(np.int64) + 1
+    step = length / (count - 1)
+    gap = 4000.0  # > any reachable speed cap^2 / (2 b), keeps the backward pass inside one route
+    base = np.concatenate(([0.0], np.cumsum(length + gap)[:-1]))
+    # Raw points on the long axis, plus each route's far extrapolated end point.
+    axis_raw = s_raw - route_start[route_of_raw] + base[route_of_raw]
+    far = np.concatenate([pts[last, :2] + extension[:, None] * tail, pts[last, 2:]], axis=1)
+    axis_far = base + length
+    insert_at = last + 1
+    axis_all = np.insert(axis_raw, insert_at, axis_far)
+    pts_all = np.insert(pts, insert_at, far, axis=0)
+    keep = np.concatenate(([True], np.diff(axis_all) > 1e-9))
+    axis_all, pts_all = axis_all[keep], pts_all[keep]
+    first = np.concatenate(([0], np.cumsum(count)[:-1]))
+    route_of = np.repeat(np.arange(len(movers)), count)
+    local = (np.arange(count.sum()) - first[route_of]) * step[route_of]
+    grid = local + base[route_of]
+    route = np.stack([np.interp(grid, axis_all, pts_all[:, c]) for c in range(4)], axis=1)
+
+    tangent = np.empty((len(route), 2))
+    tangent[1:-1] = route[2:, :2] - route[:-2, :2]
+    ends = first + count - 1
+    tangent[first] = route[first + 1, :2] - route[first, :2]
+    tangent[ends] = route[ends, :2] - route[ends - 1, :2]
+    heading = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
+    turn = np.abs(np.diff(heading, append=heading[-1]))
+    turn[ends] = 0.0
+    curvature = np.convolve(turn, np.ones(5) / 5, mode="same") / step[route_of]
+    v_curve_sq = np.minimum(a_lat[route_of] / np.maximum(curvature, 1e-6), route[:, 3] ** 2)
+    # Slow down *before* a curve: the cap at s is the best speed from which every later cap is reachable
+    # with comfortable braking: cap(s)^2 = 2 b min_{s' >= s} (v(s')^2 / 2b + s' - s).
+    two_b = 2.0 * b_comf[route_of]
+    reach = np.minimum.accumulate((v_curve_sq / two_b + grid)[::-1])[::-1] - grid
+    return _Routes(
+        points=route[:, :3],
+        heading=heading,
+        speed_cap=np.sqrt(np.maximum(reach * two_b, 0.0)),
+        first=first,
+        count=count,
+        step=step,
+        on_map=on_map,
+    )
+
+
+def _simulate(
+    routes: _Routes, p: dict[str, np.ndarray], states: np.ndarray, cfg: SceneConfig, scene_sizes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance along the route (T, M) and speed (T, M) of every mover, with an intelligent-driver model.
+
+    Each vehicle or cyclist accelerates toward its speed cap (desired speed, slower in curves), keeps a
+    time headway to whatever is in its path (the nearest mover ahead within its lateral band, refreshed
+    every few steps, or the mover ahead in its start lane), brakes for red (and, when it comfortably can,
+    yellow) lights at stop lines, stops at stop signs and then waits until the main road is clear, and
+    brakes to a standstill while paused. Pedestrians keep their pace and have right of way.
+    """
+    num_steps, dt = cfg.num_steps, cfg.dt
+    movers = len(p["s0"])
+    s, v = p["s0"].copy(), p["v0"].copy()
+    along = np.empty((num_steps, movers))
+    speed = np.empty((num_steps, movers))
+    a_max, b_comf, b_max = p["a_max"], p["b_comf"], p["b_max"]
+    headway, standstill = p["headway"], p["gap"]
+    inv_sqrt_ab = 1.0 / (2.0 * np.sqrt(a_max * b_comf))
+    half_length = 0.5 * p["length"]
+    reacts = ~p["is_pedestrian"]
+    # Start-lane leader (robust on curves, where the straight "in my path" test looks past the lane).
+    group_leader = p["leader"]
+    has_group_leader = group_leader >= 0
+    group_lead = np.where(has_group_leader, group_leader, 0)
+    group_gap_offset = half_length + half_length[group_lead]
+    group_until = p["start_length"][group_lead] + 20.0
+    # Pairwise "in my path" test within each scene (block a:b): lateral band.
+    scene_start = np.concatenate(([0], np.cumsum(scene_sizes)[:-1]))
+    blocks = [(a, a + n) for a, n in zip(scene_start.tolist(), scene_sizes.tolist())]
+    bands = [0.5 * (p["width"][a:b, None] + p["width"][None, a:b]) + 0.4 for a, b in blocks]
+    not_self = [~np.eye(b - a, dtype=bool) for a, b in blocks]
+    path_leader = np.zeros(movers, dtype=np.int64)
+    has_path_leader = np.zeros(movers, dtype=bool)
+    refresh = 3  # steps between searches for the mover in each path
+    # Stop lines.
+    stop_s, kind = p["stop_s"], p["stop_kind"]
+    if len(states):
+        light = np.moveaxis(states[p["stop_row"]], 2, 0)  # (T, M, K)
+    else:
+        light = np.zeros((num_steps, movers, _MAX_STOPS), dtype=np.int8)
+    red_all = np.isin(light, _RED) & (kind == 1)[None]
+    caution_all = np.isin(light, _CAUTION) & (kind == 1)[None]
+    sign = kind == 2
+    released = np.zeros(stop_s.shape, dtype=bool)
+    waited = np.zeros(stop_s.shape, dtype=np.int32)
+    wait_steps = max(1, int(round(1.0 / dt)))
+    zone_in, zone_out = p["zone_in"], p["zone_out"]
+    red_limit = 1.5 * b_max[:, None]
+    caution_limit = b_comf[:, None]
+    steps = np.arange(num_steps)
+    paused_all = p["standing"][:, None] | (
+        (steps[None, :] >= p["pause_start"][:, None]) & (steps[None, :] < p["pause_end"][:, None])
+    )
+    first, last_segment = routes.first, routes.count - 2
+    inv_step = 1.0 / routes.step
+    # Per route point: position, heading direction and their increments to the next point.
+    px, py = routes.points[:, 0], routes.points[:, 1]
+    pc, ps = np.cos(routes.heading), np.sin(routes.heading)
+    dpx, dpy, dpc, dps = (np.append(np.diff(a), 0.0) for a in (px, py, pc, ps))
+    inv_cap4 = 1.0 / np.maximum(routes.speed_cap, 0.1) ** 4
+    for t in range(num_steps):
+        along[t], speed[t] = s, v
+        f = s * inv_step
+        i0 = np.minimum(f.astype(np.int64), last_segment)
+        w = np.minimum(f - i0, 1.0)
+        g = first + i0
+        x = px[g] + w * dpx[g]
+        y = py[g] + w * dpy[g]
+        cos_h = pc[g] + w * dpc[g]  # (nearly unit: the heading turns little between route points)
+        sin_h = ps[g] + w * dps[g]
+        if t % refresh == 0:
+            for (a, b), band, other in zip(blocks, bands, not_self):
+                dx = x[None, a:b] - x[a:b, None]
+                dy = y[None, a:b] - y[a:b, None]
+                lon = dx * cos_h[a:b, None] + dy * sin_h[a:b, None]
+                lat = dy * cos_h[a:b, None] - dx * sin_h[a:b, None]
+                in_path = (lon > 0.0) & (lon < 60.0) & (np.abs(lat) < band) & other
+                has_path_leader[a:b] = in_path.any(axis=1)
+                path_leader[a:b] = a + np.where(in_path, lon, np.inf).argmin(axis=1)
+        # Follow the mover in my path and the start-lane leader; the tighter one wins.
+        j = path_leader
+        lon_j = (x[j] - x) * cos_h + (y[j] - y) * sin_h
+        v_j = v[j] * (cos_h[j] * cos_h + sin_h[j] * sin_h)
+        wanted = standstill + v * headway + v * (v - v_j) * inv_sqrt_ab
+        follow = np.where(
+            has_path_leader,
+            (np.maximum(wanted, 0.0) / np.maximum(lon_j - half_length - half_length[j], 0.1)) ** 2,
+            0.0,
+        )
+        group_gap = s[group_lead] - s - group_gap_offset
+        wanted = standstill + v * headway + v * (v - v[group_lead]) * inv_sqrt_ab
+        use_group = has_group_leader & (s[group_lead] < group_until)
+        follow = np.maximum(
+            follow, np.where(use_group, (np.maximum(wanted, 0.0) / np.maximum(group_gap, 0.1)) ** 2, 0.0)
+        )
+        follow = np.where(reacts, follow, 0.0)
+        # Stop lines ahead that apply now.
+        to_line = stop_s - (s + half_length)[:, None]
+        ahead = to_line > -0.5
+        brake_needed = (v * v)[:, None] / (2.0 * np.maximum(to_line, 0.05))
+        active = ahead & (
+            (red_all[t] & (brake_needed < red_limit))
+            | (caution_all[t] & (to_line > 0.0) & (brake_needed < caution_limit))
+            | (sign & ~released)
+        )
+        wanted_line = 1.0 + v * headway + v * v * inv_sqrt_ab
+        line = np.where(active, (wanted_line[:, None] / np.maximum(to_line, 0.1)) ** 2, 0.0).max(axis=1)
+        v2 = v * v
+        acc = a_max * (1.0 - v2 * v2 * inv_cap4[g] - np.maximum(follow, line))
+        acc = np.where(paused_all[:, t], -np.minimum(b_comf, v / dt), acc)
+        acc = np.clip(acc, -b_max, a_max)
+        # Stop signs: stand a second at the line, then go once nobody is in or near the junction.
+        # Busy: a main-road mover inside the junction, or arriving within ~3 s (queued ones do not count).
+        front = s + half_length
+        arriving = (front < zone_in) & (zone_in - front < 3.0 * v + 2.0) & (v > 0.5)
+        busy = arriving | ((front >= zone_in) & (s - half_length < zone_out))
+        busy_scene = np.repeat(np.logical_or.reduceat(busy, scene_start), scene_sizes)
+        waited += sign & (np.abs(to_line) < 3.0) & (v[:, None] < 0.3)
+        released |= (waited >= wait_steps) & ~busy_scene[:, None]
+        v_next = v + acc * dt
+        moved = np.where(v_next < 0.0, v * v / (2.0 * np.maximum(-acc, 1e-9)), 0.5 * (v + v_next) * dt)
+        s = s + moved
+        v = np.maximum(v_next, 0.0)
+    return along, speed
+
+
+def _route_states(
+    routes: _Routes, along: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """x, y, height offset and heading (each (T, M)) at distances ``along`` (T, M) on the routes."""
+    f = along / routes.step
+    i0 = np.clip(np.floor(f).astype(np.int64), 0, routes.count - 2)
+    w = np.clip(f - i0, 0.0, 1.0)
+    g = routes.first + i0
+    p0, p1 = routes.points[g], routes.points[g + 1]
+    xyz = p0 * (1.0 - w)[..., None] + p1 * w[..., None]
+    heading = routes.heading[g] * (1.0 - w) + routes.heading[g + 1] * w
+    return xyz[..., 0], xyz[..., 1], xyz[..., 2], heading
+
+
+@dataclass
+class _Agents:
+    """Per-agent (A,) and per-agent-step (A, T) arrays of one scene, local frame."""
+
+    object_type: list[str]
+    length: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    z_offset: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    valid: np.ndarray
+    moving: np.ndarray  # (A,) bool: a mover that is not standing
+    sdc: int
+
+
+@dataclass
+class _Placed:
+    """One scene's agents before simulation: movers (routes, model parameters ``p``), statics."""
+
+    routes: _Routes
+    p: dict[str, np.ndarray]
+    states: np.ndarray  # (L, T) signal codes
+    mover_type: list[str]
+    mover_width: np.ndarray
+    mover_height: np.ndarray
+    static_type: list[str]
+    static_xy: np.ndarray  # (S, 2)
+    static_heading: np.ndarray  # (S,)
+    static_sizes: np.ndarray  # (S, 3)
+
+
+def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, states: np.ndarray) -> _Placed:
+    """Place the agents of one scene: movers on lanes and walkways (with routes), parked cars, objects."""
+    num_steps, dt = cfg.num_steps, cfg.dt
+    total = int(rng.integers(cfg.num_agents[0], cfg.num_agents[1] + 1))
+    counts = {
+        "pedestrian": int(round(total * rng.uniform(0.1, 0.2))),
+        "cyclist": int(rng.integers(1, 4)),
+        "motorcyclist": int(rng.random() < 0.3),
+        "bus": int(rng.random() < 0.3),
+        "misc": int(rng.integers(2, 6)),
+        "parked": int(round(total * rng.uniform(0.15, 0.25))),
+    }
+    while sum(counts.values()) > total - 2 and sum(counts.values()) > 0:
+        counts[max(counts, key=counts.get)] -= 1
+    counts["parked"] = min(counts["parked"], len(net.parking))
+    num_vehicles = total - sum(counts.values())  # the sdc included
+    horizon = num_steps * dt
+
+    signal_row = {lane: row for row, lane in enumerate(net.signal_lanes)}
+    road_lanes = [
+        i
+        for i, lane in enumerate(net.lanes)
+        if not lane.is_intersection and not lane.is_bike and lane.length > 12
+    ]
+    cumulative_weights = np.cumsum([net.lanes[i].length for i in road_lanes])
+    cumulative_weights /= cumulative_weights[-1]
+    sdc_lanes = [i for i in road_lanes if net.lanes[i].end_node == 0 and net.lanes[i].length > 25]
+    bike_lanes = [i for i, lane in enumerate(net.lanes) if lane.is_bike and not lane.is_intersection]
+    occupied: dict[int, list[tuple[float, float]]] = {}
+    movers: list[_Mover] = []
+    params: dict[str, list[float]] = {k: [] for k in ("a_max", "b_comf", "b_max", "headway", "gap", "a_lat")}
+
+    def kinematics(object_type: str) -> dict[str, float]:
+        keys, low, high = _KINEMATIC_TABLE[object_type]
+        return dict(zip(keys, rng.uniform(low, high).tolist()))
+
+    def place_on_lane(
+        object_type: str, lanes: list[int], lane_weights: np.ndarray | None, sdc: bool = False
+    ) -> bool:
+        length, width, height = _sizes(rng, object_type)
+        kin = kinematics(object_type)
+        absolute = object_type == "cyclist"
+        for _ in range(12):
+            if lane_weights is None:
+                lane = lanes[int(rng.integers(len(lanes)))]
+            else:
+                lane = lanes[min(int(np.searchsorted(lane_weights, rng.random())), len(lanes) - 1)]
+            lane_length = net.lanes[lane].length
+            factor, cap = (1.0, kin["speed"]) if absolute else (kin["speed"], 40.0)
+            v_des = min(factor * net.lanes[lane].speed_mph * _MPH, cap)
+            stopped = not sdc and net.lanes[lane].lane_type != "freeway" and rng.random() < 0.2
+            v0 = 0.0 if stopped else float(rng.uniform(0.4, 1.0)) * v_des
+            s0 = (
+                float(rng.uniform(0.2, 0.8) * lane_length)
+                if sdc
+                else float(rng.uniform(0.0, lane_length - 1.0))
+            )
+            margin = kin["gap"] + 1.0 * v0
+            lo, hi = s0 - length / 2 - margin, s0 + length / 2 + margin
+            if any(lo < b and a < hi for a, b in occupied.get(lane, [])):
+                continue
+            occupied.setdefault(lane, []).append((lo, hi))
+            chain = _lane_chain(net, lane, rng, s0 + 1.3 * v_des * horizon + 30.0)
+            pieces, stops, zone = _chain_geometry(net, chain, signal_row, factor, cap)
+            pause = (-1, -1)
+            if not sdc and rng.random() < (0.1 if object_type == "cyclist" else 0.03):
+                start = int(rng.integers(0, num_steps))
+                pause = (start, start + int(rng.integers(10, 40)))
+            movers.append(
+                _Mover(
+                    object_type,
+                    pieces,
+                    stops,
+                    lane,
+                    s0,
+                    v0,
+                    length,
+                    width,
+                    height,
+                    pause=pause,
+                    priority_zone=zone,
+                    start_length=lane_length,
+                )
+            )
+            for key in params:
+                params[key].append(kin[key])
+            return True
+        return False
+
+    place_on_lane("vehicle", sdc_lanes or road_lanes, None, sdc=True)
+    leftovers = 0
+    for object_type, count in (
+        ("vehicle", num_vehicles - 1),
+        ("bus", counts["bus"]),
+        ("motorcyclist", counts["motorcyclist"]),
+    ):
+        for _ in range(count):
+            leftovers += not place_on_lane(object_type, road_lanes, cumulative_weights)
+    for _ in range(counts["cyclist"]):
+        if bike_lanes:
+            ok = place_on_lane("cyclist", bike_lanes, None)
+        else:
+            outer = [i for i in road_lanes if net.lanes[i].right_mark == "none"] or road_lanes
+            ok = place_on_lane("cyclist", outer, None)
+        leftovers += not ok
+    walkways = [walk for walk in net.walkways if len(walk) > 10]  # at least ~5 m to walk on
+    for _ in range(counts["pedestrian"]):
+        length, width, height = _sizes(rng, "pedestrian")
+        kin = kinematics("pedestrian")
+        walk = walkways[int(rng.integers(len(walkways)))]
+        walk_length = float(_arc_length(walk)[-1])
+        standing = bool(rng.random() < 0.25)
+        pause = (-1, -1)
+        if not standing and rng.random() < 0.2:
+            start = int(rng.integers(0, num_steps))
+            pause = (start, start + int(rng.integers(10, 30)))
+        piece = np.concatenate([_with_z(walk, 0.0), np.full((len(walk), 1), kin["speed"])], axis=1)
+        v0 = 0.0 if standing else float(rng.uniform(0.6, 1.0)) * kin["speed"]
+        movers.append(
+            _Mover(
+                "pedestrian",
+                [piece],
+                [],
+                -1,
+                float(rng.uniform(0.0, walk_length - 1.0)),
+                v0,
+                length,
+                width,
+                height,
+                standing,
+                pause,
+            )
+        )
+        for key in params:
+            params[key].append(kin[key])
+
+    # Movers -> arrays, leaders within each start lane (ordered by position), simulation.
+    m = len(movers)
+    p = {key: np.asarray(values) for key, values in params.items()}
+    p["s0"] = np.array([mv.s0 for mv in movers])
+    p["v0"] = np.array([mv.v0 for mv in movers])
+    p["length"] = np.array([mv.length for mv in movers])
+    p["width"] = np.array([mv.width for mv in movers])
+    p["is_pedestrian"] = np.array([mv.object_type == "pedestrian" for mv in movers])
+    p["zone_in"] = np.array([mv.priority_zone[0] for mv in movers])
+    p["zone_out"] = np.array([mv.priority_zone[1] for mv in movers])
+    p["start_length"] = np.array([mv.start_length for mv in movers])
+    p["standing"] = np.array([mv.standing for mv in movers])
+    p["pause_start"] = np.array([mv.pause[0] for mv in movers])
+    p["pause_end"] = np.array([mv.pause[1] for mv in movers])
+    leader = np.full(m, -1)
+    groups = np.array([mv.group for mv in movers])
+    for group in np.unique(groups[groups >= 0]):
+        members = np.flatnonzero(groups == group)
+        members = members[np.argsort(p["s0"][members], kind="stable")]
+        leader[members[:-1]] = members[1:]
+    p["leader"] = leader
+    p["stop_s"] = np.full((m, _MAX_STOPS), np.inf)
+    p["stop_kind"] = np.zeros((m, _MAX_STOPS), dtype=np.int8)
+    p["stop_row"] = np.zeros((m, _MAX_STOPS), dtype=np.int64)
+    for i, mv in enumerate(movers):
+        for k, (s_stop, stop_kind, row) in enumerate(mv.stops[:_MAX_STOPS]):
+            p["stop_s"][i, k], p["stop_kind"][i, k], p["stop_row"][i, k] = s_stop, stop_kind, row
+    # Start slow enough to stop comfortably for a red light or stop sign ahead (else the first steps
+    # would run it or brake beyond the driver's limits).
+    to_line = p["stop_s"] - (p["s0"] + 0.5 * p["length"])[:, None]
+    if len(states):
+        red_now = np.isin(states[p["stop_row"], 0], np.concatenate([_RED, _CAUTION]))
+    else:
+        red_now = np.zeros(to_line.shape, dtype=bool)
+    must_stop = (to_line > 0) & (((p["stop_kind"] == 1) & red_now) | (p["stop_kind"] == 2))
+    safe = np.sqrt(2.0 * p["b_comf"][:, None] * np.maximum(to_line - 1.5, 0.0))
+    p["v0"] = np.minimum(p["v0"], np.where(must_stop, safe, np.inf).min(axis=1))
+    # ... and slow enough to stop comfortably behind the mover ahead in the start lane (front to back).
+    has_leader = leader >= 0
+    lead = np.where(has_leader, leader, 0)
+    gap = p["s0"][lead] - p["s0"] - 0.5 * (p["length"] + p["length"][lead]) - p["gap"]
+    for _ in range(4):
+        safe = np.sqrt(p["v0"][lead] ** 2 + 2.0 * p["b_comf"] * np.maximum(gap, 0.0))
+        p["v0"] = np.where(has_leader, np.minimum(p["v0"], safe), p["v0"])
+    routes = _build_routes(movers, p["a_lat"], p["b_comf"], horizon)
+
+    # Parked cars and static objects.
+    statics_type, statics_pose = [], []
+    num_parked = counts["parked"] + min(leftovers, len(net.parking) - counts["parked"])
+    slots = rng.choice(len(net.parking), size=num_parked, replace=False) if num_parked else []
+    for slot in slots:
+        point, slot_heading = net.parking[int(slot)]
+        flip = np.pi if rng.random() < 0.1 else 0.0
+        statics_type.append("vehicle")
+        statics_pose.append((point + rng.normal(0.0, 0.15, 2), slot_heading + flip + rng.normal(0.0, 0.04)))
+    misc_types = ["static", "construction", "riderless_bicycle", "background", "other", "unknown"]
+    for _ in range(counts["misc"]):
+        object_type = str(rng.choice(misc_types, p=[0.3, 0.2, 0.2, 0.1, 0.1, 0.1]))
+        if object_type == "construction" and net.parking:
+            point = net.parking[int(rng.integers(len(net.parking)))][0]
+        else:
+            walk = walkways[int(rng.integers(len(walkways)))]
+            point = walk[int(rng.integers(len(walk)))]
+        statics_type.append(object_type)
+        statics_pose.append((point + rng.uniform(-1.0, 1.0, 2), float(rng.uniform(-np.pi, np.pi))))
+    n_static = len(statics_type)
+    return _Placed(
+        routes=routes,
+        p=p,
+        states=states,
+        mover_type=[mv.object_type for mv in movers],
+        mover_width=np.array([mv.width for mv in movers]),
+        mover_height=np.array([mv.height for mv in movers]),
+        static_type=statics_type,
+        static_xy=np.array([pose[0] for pose in statics_pose]).reshape(n_static, 2),
+        static_heading=np.array([pose[1] for pose in statics_pose], dtype=float),
+        static_sizes=np.array([_sizes(rng, t) for t in statics_type]).reshape(n_static, 3),
+    )
+
+
+def _finish_agents(placed: _Placed, along: np.ndarray, speed: np.ndarray, num_steps: int) -> _Agents:
+    """Agent arrays of one scene from its placement and the simulated distance/speed (T, M)."""
+    routes, p = placed.routes, placed.p
+    x, y, z_off, heading = _route_states(routes, along)
+    on_map = along <= routes.on_map[None, :]
+    on_map[:, 0] = True  # the sdc is always observed, on the map or not
+    n_static = len(placed.static_type)
+
+    def stack(moving_part: np.ndarray, static_values: np.ndarray) -> np.ndarray:
+        return np.concatenate([moving_part.T, np.repeat(static_values[:, None], num_steps, axis=1)], axis=0)
+
+    return _Agents(
+        object_type=placed.mover_type + placed.static_type,
+        length=np.concatenate([p["length"], placed.static_sizes[:, 0]]),
+        width=np.concatenate([placed.mover_width, placed.static_sizes[:, 1]]),
+        height=np.concatenate([placed.mover_height, placed.static_sizes[:, 2]]),
+        x=stack(x, placed.static_xy[:, 0]),
+        y=stack(y, placed.static_xy[:, 1]),
+        z_offset=stack(z_off, np.zeros(n_static)),
+        heading=stack(heading, placed.static_heading),
+        speed=stack(speed, np.zeros(n_static)),
+        valid=np.concatenate([on_map.T, np.ones((n_static, num_steps), dtype=bool)], axis=0),
+        moving=np.concatenate([~p["standing"], np.zeros(n_static, dtype=bool)]),
+        sdc=0,
+    )
+
+
+def _simulate_scenes(placed: list[_Placed], cfg: SceneConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Simulate the movers of several scenes in one driver-model loop; (along, speed) (T, M) per scene.
+
+    Scenes only share the loop, not interactions: every operation is elementwise or confined to one
+    scene's block, so a scene's result does not depend on which scenes it is simulated with.
+    """
+    sizes = np.array([len(pl.p["s0"]) for pl in placed])
+    mover_offset = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+    point_offset = np.concatenate(([0], np.cumsum([len(pl.routes.heading) for pl in placed])[:-1]))
+    row_offset = np.concatenate(([0], np.cumsum([len(pl.states) for pl in placed])[:-1]))
+    routes = _Routes(
+        points=np.concatenate([pl.routes.points for pl in placed]),
+        heading=np.concatenate([pl.routes.heading for pl in placed]),
+        speed_cap=np.concatenate([pl.routes.speed_cap for pl in placed]),
+        first=np.concatenate([pl.routes.first + off for pl, off in zip(placed, point_offset)]),
+        count=np.concatenate([pl.routes.count for pl in placed]),
+        step=np.concatenate([pl.routes.step for pl in placed]),
+        on_map=np.concatenate([pl.routes.on_map for pl in placed]),
+    )
+    p = {key: np.concatenate([pl.p[key] for pl in placed]) for key in placed[0].p}
+    p["leader"] = np.concatenate(
+        [np.where(pl.p["leader"] >= 0, pl.p["leader"] + off, -1) for pl, off in zip(placed, mover_offset)]
+    )
+    p["stop_row"] = np.concatenate([pl.p["stop_row"] + off for pl, off in zip(placed, row_offset)])
+    states = (
+        np.concatenate([pl.states for pl in placed])
+        if row_offset[-1] + len(placed[-1].states)
+        else placed[0].states
+    )
+    p["stop_row"] = np.minimum(p["stop_row"], max(len(states) - 1, 0))  # rows of movers without lights
+    along, speed = _simulate(routes, p, states, cfg, sizes)
+    return [(along[:, a : a + n], speed[:, a : a + n]) for a, n in zip(mover_offset, sizes)]
