@@ -1,0 +1,564 @@
+"""Dataset directories: sharded Parquet tables written atomically, a manifest, and readers.
+
+Layout (see DESIGN.md)::
+
+    <dataset>/manifest.json
+    <dataset>/<table>/part-00000.parquet     part k of every table covers the same scenarios
+
+A part is written table by table, each to a hidden temporary name, fsynced and renamed; then a small
+*part record* (``_parts/part-00000.json``: rows, bytes and sha256 of every file) is written the same way.
+The record is the commit marker: a part without one is invisible and is rewritten on resume, a part with
+one whose files still hash to the recorded values is kept. ``finalize`` folds the records into
+``manifest.json`` (atomically) and removes ``_parts``. Manifests hold no wall-clock times, so the same
+inputs, config and seed give byte-identical datasets.
+
+This module writes (atomic files, part records, :class:`DatasetWriter`, :func:`add_table`); reading is
+:mod:`rmpdata.dataset.reader`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rmpdata.dataset import schema
+from rmpdata.dataset.reader import (
+    FORMAT_NAME,
+    MANIFEST_NAME,
+    PARQUET_COMPRESSION,
+    PARQUET_COMPRESSION_LEVEL,
+    PART_RECORDS_DIR,
+    Dataset,
+    config_hash,
+    manifest_sha256,
+    read_manifest,
+    sha256_file,
+    verify_part_record,
+)
+from rmpdata.errors import RmpdataError
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _temporary_path(final: Path) -> Path:
+    # Hidden (leading dot) and pid-tagged, so globs over *.parquet never see it and two writers never collide.
+    return final.with_name(f".{final.name}.tmp-{os.getpid()}")
+
+
+def atomic_write_bytes(path: Path, data: bytes | pa.Buffer) -> None:
+    """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temporary_path(path)
+    with open(tmp, "wb") as handle:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def atomic_write_json(path: Path, value: Any) -> None:
+    """Write ``value`` as indented, key-sorted JSON atomically."""
+    atomic_write_bytes(path, (json.dumps(value, indent=2, sort_keys=True, default=str) + "\n").encode())
+
+
+#: Columns whose Parquet min/max statistics are written: the keys queries filter on. Statistics of the
+#: coordinate and state columns cost ~15% of the write time and serve no common query.
+STATISTICS_COLUMNS: frozenset[str] = frozenset(
+    {
+        "scenario_id",
+        "source",
+        "split",
+        "track_id",
+        "track_index",
+        "step",
+        "valid",
+        "object_type",
+        "is_sdc",
+        "is_target",
+        "is_scored",
+        "polyline_id",
+        "polyline_index",
+        "polyline_type",
+        "lane_id",
+        "rank",
+        "gt_valid",
+        "gt_track_id",
+    }
+)
+
+
+def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
+    """The ``pyarrow.parquet.write_table`` options of every rmpdata file.
+
+    Float columns use the standard BYTE_STREAM_SPLIT encoding (about half the bytes of dictionary/plain
+    encoding for coordinates under zstd, and faster to read); string columns are dictionary encoded (integer
+    and boolean columns are not: hashing them costs more than it saves); min/max statistics are written for
+    the key columns (:data:`STATISTICS_COLUMNS`). All of it is plain Parquet that pyarrow, polars, pandas
+    and DuckDB read.
+    """
+    floats = [f.name for f in table_schema if pa.types.is_floating(f.type)]
+    strings = [f.name for f in table_schema if pa.types.is_string(f.type) or pa.types.is_list(f.type)]
+    return {
+        "compression": PARQUET_COMPRESSION,
+        "compression_level": PARQUET_COMPRESSION_LEVEL,
+        "use_dictionary": strings,
+        "use_byte_stream_split": floats or False,
+        "write_statistics": [f.name for f in table_schema if f.name in STATISTICS_COLUMNS],
+        "row_group_size": 1 << 20,
+    }
+
+
+def write_parquet_atomic(table: pa.Table, path: Path) -> str:
+    """Write one Parquet file (see :func:`parquet_write_options`) atomically; return its sha256.
+
+    The file is encoded in memory (parts are bounded), so it is hashed without being read back.
+    """
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, **parquet_write_options(table.schema))
+    data = sink.getvalue()
+    atomic_write_bytes(path, data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def remove_temporaries(root: Path) -> None:
+    """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>`` files)."""
+    if not root.is_dir():
+        return
+    for tmp in root.rglob(".*.tmp-*"):
+        tmp.unlink(missing_ok=True)
+
+
+def _part_record_path(dataset_dir: Path, part: str) -> Path:
+    return dataset_dir / PART_RECORDS_DIR / f"{part}.json"
+
+
+def write_table_file(dataset_dir: Path | str, name: str, part: str, table: pa.Table) -> dict[str, Any]:
+    """Write table ``name`` of ``part`` atomically (cast to the schema); return its file info.
+
+    The info (``path`` relative to the dataset, ``rows``, ``bytes``, ``sha256``) is what manifests record.
+    """
+    dataset_dir = Path(dataset_dir)
+    table = schema.conform(table, name)
+    path = dataset_dir / name / f"{part}.parquet"
+    digest = write_parquet_atomic(table, path)
+    return {
+        "path": f"{name}/{part}.parquet",
+        "rows": table.num_rows,
+        "bytes": path.stat().st_size,
+        "sha256": digest,
+    }
+
+
+def copy_table_file(dataset_dir: Path | str, name: str, part: str, source: Path | str) -> dict[str, Any]:
+    """Copy an rmpdata Parquet file unchanged (a parent's ``map`` into a split) atomically; its file info.
+
+    The source must already be a file of table ``name`` in the common schema (a part of another dataset):
+    copying its bytes skips decoding and re-encoding tables that a stage does not change.
+    """
+    dataset_dir = Path(dataset_dir)
+    source = Path(source)
+    data = source.read_bytes()
+    path = dataset_dir / name / f"{part}.parquet"
+    atomic_write_bytes(path, data)
+    return {
+        "path": f"{name}/{part}.parquet",
+        "rows": pq.read_metadata(source).num_rows,
+        "bytes": len(data),
+        "sha256": hashlib.sha256(data).hexdigest(),
+    }
+
+
+def write_part_files(
+    dataset_dir: Path | str,
+    part: str,
+    tables: Mapping[str, pa.Table],
+    *,
+    copies: Mapping[str, Path | str] | None = None,
+    inputs: Sequence[str] = (),
+    drops: Sequence[Mapping[str, Any]] = (),
+    errors: Sequence[Mapping[str, Any]] = (),
+    stage_hash: str = "",
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Write every table of one part atomically, then its part record; return the record.
+
+    ``tables`` maps table name -> table in the common schema (cast with :func:`rmpdata.dataset.schema.conform`);
+    ``copies`` maps table name -> an existing file of that table to copy unchanged (see
+    :func:`copy_table_file`). Safe to call from worker processes: it touches only this part's files.
+    """
+    dataset_dir = Path(dataset_dir)
+    copies = dict(copies or {})
+    both = sorted(set(copies) & set(tables))
+    if both:
+        raise ValueError(f"tables given both as a table and as a file to copy: {', '.join(both)}")
+    files = {name: write_table_file(dataset_dir, name, part, tables[name]) for name in sorted(tables)}
+    files.update({name: copy_table_file(dataset_dir, name, part, copies[name]) for name in sorted(copies)})
+    return write_part_record(
+        dataset_dir,
+        part,
+        files,
+        inputs=inputs,
+        drops=drops,
+        errors=errors,
+        stage_hash=stage_hash,
+        extra=extra,
+    )
+
+
+def write_table_stream(
+    dataset_dir: Path | str, part: str, batches: Iterable[Mapping[str, pa.Table]]
+) -> dict[str, dict[str, Any]]:
+    """Write one part from a stream of table batches, one Parquet row group per batch; its file infos.
+
+    Memory holds one batch, not the whole part: each table gets a ``ParquetWriter`` on a hidden
+    temporary file, fed batch by batch; only when the stream is exhausted are the files fsynced, hashed
+    and renamed. If the stream raises, every temporary file is removed and nothing becomes visible.
+    Every batch must hold the same tables (common-schema tables; cast with ``schema.conform``).
+    """
+    dataset_dir = Path(dataset_dir)
+    writers: dict[str, pq.ParquetWriter] = {}
+    temporaries: dict[str, Path] = {}
+    rows: dict[str, int] = {}
+    try:
+        for batch in batches:
+            if writers and set(batch) != set(writers):
+                raise ValueError(
+                    f"part {part}: batches hold different tables ({sorted(batch)} vs {sorted(writers)})"
+                )
+            for name in sorted(batch):
+                table = schema.conform(batch[name], name)
+                if name not in writers:
+                    final = dataset_dir / name / f"{part}.parquet"
+                    final.parent.mkdir(parents=True, exist_ok=True)
+                    temporaries[name] = _temporary_path(final)
+                    options = parquet_write_options(table.schema)
+                    options.pop("row_group_size")
+                    writers[name] = pq.ParquetWriter(temporaries[name], table.schema, **options)
+                    rows[name] = 0
+                writers[name].write_table(table, row_group_size=max(table.num_rows, 1))
+                rows[name] += table.num_rows
+        for writer in writers.values():
+            writer.close()
+    except BaseException:
+        for writer in writers.values():
+            writer.close()
+        for tmp in temporaries.values():
+            tmp.unlink(missing_ok=True)
+        raise
+    files: dict[str, dict[str, Any]] = {}
+    for name, tmp in temporaries.items():
+        with open(tmp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        final = dataset_dir / name / f"{part}.parquet"
+        digest = sha256_file(tmp)
+        os.replace(tmp, final)
+        _fsync_dir(final.parent)
+        files[name] = {
+            "path": f"{name}/{part}.parquet",
+            "rows": rows[name],
+            "bytes": final.stat().st_size,
+            "sha256": digest,
+        }
+    return files
+
+
+def write_part_record(
+    dataset_dir: Path | str,
+    part: str,
+    files: Mapping[str, Mapping[str, Any]],
+    *,
+    inputs: Sequence[str] = (),
+    drops: Sequence[Mapping[str, Any]] = (),
+    errors: Sequence[Mapping[str, Any]] = (),
+    stage_hash: str = "",
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Write the part record (the commit marker of a part whose files are written); return it."""
+    dataset_dir = Path(dataset_dir)
+    files = {name: dict(files[name]) for name in sorted(files)}
+    record = {
+        "part": part,
+        "inputs": list(inputs),
+        "num_scenarios": files["scenarios"]["rows"] if "scenarios" in files else 0,
+        "files": files,
+        "drops": [dict(d) for d in drops],
+        "errors": [dict(e) for e in errors],
+        "stage_hash": stage_hash,
+        **(dict(extra) if extra else {}),
+    }
+    atomic_write_json(_part_record_path(dataset_dir, part), record)
+    return record
+
+
+class DatasetWriter:
+    """Writes a dataset directory part by part, resumably, and finalises its manifest.
+
+    Args:
+        path: the output directory (created).
+        source: ``womd``, ``av1``, ``av2`` or ``synthetic``.
+        stage: the stage that writes it (``convert``, ``synthetic``, ``mask``, ...).
+        config: JSON-able stage configuration; recorded in the manifest. A re-run with a different
+            source, stage or config refuses to resume into the same directory unless ``overwrite``.
+        parent: the dataset this one derives from (a split's parent); recorded with its manifest hash.
+        overwrite: delete an existing dataset at ``path`` first.
+    """
+
+    def __init__(
+        self,
+        path: Path | str,
+        *,
+        source: str,
+        stage: str,
+        config: Mapping[str, Any] | None = None,
+        parent: Dataset | Path | str | None = None,
+        overwrite: bool = False,
+    ) -> None:
+        self.path = Path(path)
+        self.source = source
+        self.stage = stage
+        self.config = dict(config or {})
+        self.parent_info: dict[str, Any] | None = None
+        if parent is not None:
+            parent_path = parent.path if isinstance(parent, Dataset) else Path(parent)
+            if self.path.resolve() == parent_path.resolve():
+                raise RmpdataError(f"{self.path}: refusing to write a derived dataset over its parent")
+            self.parent_info = {
+                "path": str(parent_path),
+                "manifest_sha256": manifest_sha256(parent_path),
+            }
+        self.stage_hash = config_hash(
+            {"source": source, "stage": stage, "config": self.config, "parent": self.parent_info}
+        )
+        if overwrite and self.path.exists():
+            looks_like_dataset = (self.path / MANIFEST_NAME).is_file() or (
+                self.path / PART_RECORDS_DIR
+            ).is_dir()
+            if self.path.is_dir() and any(self.path.iterdir()) and not looks_like_dataset:
+                raise RmpdataError(
+                    f"{self.path}: refusing to overwrite a directory that is not an rmpdata dataset "
+                    "(it has no manifest.json); choose an empty or new output directory"
+                )
+            shutil.rmtree(self.path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        remove_temporaries(self.path)
+        self._records: dict[str, dict[str, Any]] = {}
+        self._load_existing_records()
+
+    def _load_existing_records(self) -> None:
+        existing: list[dict[str, Any]] = []
+        manifest_path = self.path / MANIFEST_NAME
+        self._previous_manifest: dict[str, Any] | None = None
+        if manifest_path.is_file():
+            manifest = read_manifest(self.path)
+            self._previous_manifest = manifest
+            if manifest.get("stage_hash") != self.stage_hash:
+                raise RmpdataError(
+                    f"{self.path} already holds a dataset written with another source, stage, config or "
+                    "parent; choose another output directory or pass overwrite (--overwrite)"
+                )
+            derived = set(manifest.get("derived", {}))
+            for record in manifest.get("parts", []):
+                base = {k: v for k, v in record["files"].items() if k not in derived}
+                existing.append({**record, "files": base})
+        records_dir = self.path / PART_RECORDS_DIR
+        if records_dir.is_dir():
+            for record_path in sorted(records_dir.glob("part-*.json")):
+                try:
+                    existing.append(json.loads(record_path.read_text()))
+                except (OSError, json.JSONDecodeError):
+                    record_path.unlink(missing_ok=True)  # a torn record: the part is simply redone
+        for record in existing:
+            if record.get("stage_hash") != self.stage_hash:
+                raise RmpdataError(
+                    f"{self.path}: part {record.get('part')} was written with another config; "
+                    "choose another output directory or pass overwrite (--overwrite)"
+                )
+            self._records[record["part"]] = record
+
+    def part_done(self, part: str) -> bool:
+        """True when ``part`` was written earlier and its files still verify (so a re-run keeps it)."""
+        record = self._records.get(part)
+        if record is None:
+            return False
+        if verify_part_record(self.path, record):
+            return True
+        del self._records[part]
+        return False
+
+    def record(self, part: str) -> dict[str, Any] | None:
+        """The part record of a part already written (or ``None``)."""
+        return self._records.get(part)
+
+    def write_part(
+        self,
+        part: str,
+        tables: Mapping[str, pa.Table],
+        *,
+        inputs: Sequence[str] = (),
+        drops: Sequence[Mapping[str, Any]] = (),
+        errors: Sequence[Mapping[str, Any]] = (),
+        extra: Mapping[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        """Write one part in this process (see :func:`write_part_files`)."""
+        record = write_part_files(
+            self.path,
+            part,
+            tables,
+            inputs=inputs,
+            drops=drops,
+            errors=errors,
+            stage_hash=self.stage_hash,
+            extra=extra,
+        )
+        self._records[part] = record
+        return record
+
+    def add_record(self, record: Mapping[str, Any]) -> None:
+        """Register a part record written by a worker process."""
+        self._records[record["part"]] = dict(record)
+
+    def finalize(
+        self,
+        *,
+        parts: Sequence[str] | None = None,
+        failures: Sequence[Mapping[str, Any]] = (),
+        extra: Mapping[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        """Write manifest.json from the part records and return it.
+
+        Args:
+            parts: the parts the dataset consists of, in order (default: every part written, sorted).
+            failures: errors of parts that could not be written at all (each names file and reason);
+                the manifest then says ``complete: false``.
+            extra: stage-specific figures merged into the manifest (e.g. realised masking statistics).
+        """
+        part_names = sorted(self._records) if parts is None else list(parts)
+        records = [self._records[p] for p in part_names if p in self._records]
+        tables = sorted({name for r in records for name in r["files"]})
+        for record in records:  # every table has every part, even where a part has no rows for it
+            for name in tables:
+                if name not in record["files"]:
+                    record["files"][name] = write_table_file(
+                        self.path, name, record["part"], schema.empty_table(name)
+                    )
+            atomic_write_json(_part_record_path(self.path, record["part"]), record)
+        derived = self._carried_derived_tables(records)
+        for name in derived:
+            previous = {r["part"]: r["files"][name] for r in self._previous_manifest["parts"]}
+            for record in records:
+                record["files"][name] = previous[record["part"]]
+        tables = sorted(set(tables) | set(derived))
+        counts = {name: sum(r["files"][name]["rows"] for r in records) for name in tables}
+        is_split = False
+        if records and "agents" in records[0]["files"]:
+            agents_file = self.path / records[0]["files"]["agents"]["path"]
+            is_split = "gt_valid" in pq.read_schema(agents_file).names
+        manifest: dict[str, Any] = {
+            "format": FORMAT_NAME,
+            "schema_version": schema.SCHEMA_VERSION,
+            "rmpdata_version": _package_version(),
+            "source": self.source,
+            "stage": self.stage,
+            "config": self.config,
+            "stage_hash": self.stage_hash,
+            "parent": self.parent_info,
+            "is_split": is_split,
+            "tables": tables,
+            "counts": {"scenarios": counts.get("scenarios", 0), "rows": counts},
+            "parts": records,
+            "drops": [d for r in records for d in r.get("drops", [])],
+            "errors": [e for r in records for e in r.get("errors", [])] + [dict(f) for f in failures],
+            "complete": not failures,
+        }
+        if derived:
+            manifest["derived"] = derived
+        if extra:
+            manifest.update(dict(extra))
+        atomic_write_json(self.path / MANIFEST_NAME, manifest)
+        shutil.rmtree(self.path / PART_RECORDS_DIR, ignore_errors=True)
+        return manifest
+
+    def _carried_derived_tables(self, records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+        """Derived tables (``add_table``) of the previous manifest that still describe these parts.
+
+        A re-run that kept every part unchanged keeps them; any other change drops them (they were
+        computed from the old parts).
+        """
+        previous = self._previous_manifest
+        if not previous or not previous.get("derived"):
+            return {}
+        derived = previous["derived"]
+        old = {
+            r["part"]: {k: v["sha256"] for k, v in r["files"].items() if k not in derived}
+            for r in previous["parts"]
+        }
+        new = {r["part"]: {k: v["sha256"] for k, v in r["files"].items()} for r in records}
+        return dict(derived) if old == new else {}
+
+
+def _package_version() -> str:
+    from rmpdata.version import __version__
+
+    return __version__
+
+
+def add_table(
+    dataset: Dataset | Path | str,
+    name: str,
+    part_tables: Iterable[tuple[str, pa.Table]],
+    *,
+    config: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Add (or replace) a derived table, e.g. ``relative_motion``, to an existing dataset.
+
+    ``part_tables`` yields ``(part, table)`` for every part of the dataset (it may be a generator, so only
+    one part's table is in memory at a time). Each file is written atomically under a name the current
+    manifest does not use (``part-00000.parquet``, or ``part-00000.1.parquet`` when that one is current),
+    and the manifest is rewritten atomically only after every part is written: an interrupted run leaves
+    the dataset exactly as it was, and the next run removes its stray files. ``config`` is recorded under
+    ``manifest["derived"][name]``. Returns the new manifest.
+    """
+    path = dataset.path if isinstance(dataset, Dataset) else Path(dataset)
+    manifest = read_manifest(path)
+    records = {r["part"]: r for r in manifest["parts"]}
+    infos: dict[str, dict[str, Any]] = {}
+    for part, table in part_tables:
+        if part not in records:
+            raise RmpdataError(f"{path}: dataset has no part {part!r}")
+        current = records[part]["files"].get(name, {}).get("path")
+        file_stem = f"{part}.1" if current == f"{name}/{part}.parquet" else part
+        infos[part] = write_table_file(path, name, file_stem, table)
+    missing = [p for p in records if p not in infos]
+    if missing:
+        raise RmpdataError(f"{path}: table {name!r} was not given parts {', '.join(missing[:5])}")
+    for part, record in records.items():
+        record["files"][name] = infos[part]
+    manifest["tables"] = sorted(set(manifest["tables"]) | {name})
+    manifest["counts"]["rows"][name] = sum(info["rows"] for info in infos.values())
+    manifest.setdefault("derived", {})[name] = dict(config or {})
+    atomic_write_json(path / MANIFEST_NAME, manifest)
+    referenced = {path / info["path"] for info in infos.values()}
+    for stray in (path / name).glob("*.parquet"):
+        if stray not in referenced:
+            stray.unlink(missing_ok=True)
+    return manifest
