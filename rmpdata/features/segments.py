@@ -34,6 +34,9 @@ Decisions (documented here because both consumers depend on them):
   undefined for a single-point segment (stop signs, isolated points), for a segment whose points all
   coincide, and where the edge directions cancel out; there ``direction`` is 0 and ``has_direction``
   is False.
+
+About 820 lines, one concept: map segmentation (validate, densify, cut into segments), with the numpy
+path beside the compiled one it must equal bit for bit.
 """
 
 from __future__ import annotations

@@ -20,6 +20,9 @@ calibration), the parent's manifest hash, a content sha256 of every parent table
 ``apply`` checks the recipient's copy against) and of every split agents part (what the rebuilt split
 is verified against). Content digests hash column values and null masks, not Parquet bytes, so they do
 not depend on the Parquet writer's version.
+
+About 600 lines, one concept: the mask file format with its export and its apply (the two must stay
+in step, so they live together).
 """
 
 from __future__ import annotations

@@ -10,6 +10,10 @@ Output directory layout::
 
 The report is built in a hidden temporary directory beside ``REPORT`` and renamed into place at the end,
 so an interrupted run leaves no half-written report.
+
+About 700 lines: one report (what to compute, the tables written, and the markdown/HTML assembled
+from them); the figures themselves are in ``completeness``/``distributions``, plots in ``plots``, HTML
+pieces in ``render``.
 """
 
 from __future__ import annotations

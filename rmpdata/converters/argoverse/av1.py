@@ -23,6 +23,9 @@ Map: with ``map_dir`` (the folder of ``pruned_argoverse_<CITY>_<id>_vector_map.x
 gets the ``lane_center`` polylines of its city that pass within ``map_radius`` metres (distance to the
 polyline, not only to its vertices) of an agent position observed in the history (steps 0..19; the future is not used, so the crop leaks nothing about
 it). Without it the map table is empty and the manifest records ``map: none``.
+
+About 650 lines: one converter behind the converter contract (one module per source, as trajdata
+does), reading, kinematics derivation and tables of AV1 together; its city maps are in ``av1_map``.
 """
 
 from __future__ import annotations

@@ -20,6 +20,9 @@ key, which only some maps have, is not used), then its two ``lane_boundary`` pol
 (``<lane>_left``/``<lane>_right``, subtype = mark type, ``related_ids = [lane]``), the pedestrian
 crossings as ``crosswalk`` polygons (``edge1`` then ``edge2`` reversed) and the ``drivable_area``
 polygons. Lane subtype = ``lane_type`` (VEHICLE/BIKE/BUS), ``is_intersection`` kept.
+
+About 750 lines: one converter behind the converter contract (one module per source), reading the
+scenario Parquet and the map JSON into the tables together; shared Argoverse table building is in ``common``.
 """
 
 from __future__ import annotations

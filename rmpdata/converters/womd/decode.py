@@ -21,6 +21,9 @@ Two implementations give the same columns:
 
 :data:`DECODER` is the one in use: ``rmpdata-c`` when the extension imports, unless the environment
 variable ``RMPDATA_COMPILED=numpy`` asks for the numpy path (see :mod:`rmpdata.extensions`).
+
+About 800 lines: the numpy decoder and the Python side of the compiled fast path stay in one module
+because they share the field tables and the consistency checks and must agree bit for bit.
 """
 
 from __future__ import annotations

@@ -16,6 +16,9 @@ of every message at once. Two tricks keep the number of iterations small:
 Everything else (absent fields, any field order, unknown fields, packed or unpacked repeated scalars,
 multi-byte varints) goes through the general lock-step walk, which is exact. A malformed message is
 marked bad with a reason code (``REASONS``) instead of raising, so the caller can name the scenario.
+
+About 750 lines, one concept: the vectorised protobuf wire-format walker (varints, tags, length-delimited
+fields, packed arrays) and its encoder, which the decoder and the native writer share.
 """
 
 from __future__ import annotations
