@@ -220,8 +220,9 @@ def converted(request, shared_data, tmp_path_factory):
 
     source = request.param
     sample = sample_path(shared_data, REAL_SAMPLES[source])
-    pytest.importorskip(f"rmpdata.converters.{source}", reason=f"the {source} converter is not available")
-    from rmpdata.converters import convert
+    from rmpdata.converters import CONVERTERS, convert
+
+    pytest.importorskip(CONVERTERS[source], reason=f"the {source} converter is not available")
 
     path = tmp_path_factory.mktemp(source) / "ds"
     convert(source, [str(sample)], str(path), progress=False)

@@ -15,6 +15,7 @@ memory holds a few parts' results, never all of them. ``fn`` and the items must 
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -90,22 +91,14 @@ class ProcessExecutor:
         pending = iter(items)
         with self._pool() as pool:
             running: dict[Future[R], T] = {}
-            exhausted = False
-            while True:
-                while not exhausted and len(running) < self.max_in_flight:
-                    item = next(pending, _END)
-                    if item is _END:
-                        exhausted = True
-                        break
-                    running[pool.submit(fn, item)] = item  # type: ignore[arg-type]
-                if not running:
-                    return
+            for item in itertools.islice(pending, self.max_in_flight):
+                running[pool.submit(fn, item)] = item
+            while running:
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
+                    for item in itertools.islice(pending, 1):  # keep max_in_flight submitted
+                        running[pool.submit(fn, item)] = item
                     yield running.pop(future), future.result()
-
-
-_END = object()
 
 
 def executor_for(workers: int, num_items: int | None = None) -> Executor:

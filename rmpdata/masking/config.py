@@ -23,15 +23,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar
 
-try:
+if sys.version_info >= (3, 11):
     import tomllib
-except ModuleNotFoundError:  # Python 3.10: the tomli backport has the same API
-    import tomli as tomllib  # type: ignore[no-redef]
+else:  # Python 3.10: the tomli backport has the same API
+    import tomli as tomllib
 
 from rmpdata.dataset.schema import AGENT_SETS, OBJECT_TYPES
 from rmpdata.errors import RmpdataError
