@@ -19,6 +19,7 @@ LAYERS: dict[str, int] = {
     "rmpdata.version": 0,
     "rmpdata.errors": 0,
     "rmpdata.geometry": 0,
+    "rmpdata.kinematics": 0,
     "rmpdata.extensions": 0,
     "rmpdata.dataset": 1,
     "rmpdata.engine": 2,
