@@ -15,21 +15,20 @@ from __future__ import annotations
 
 import json
 import logging
-import multiprocessing
 import os
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rmpdata import __version__
 from rmpdata.dataset import atomic_write_bytes, atomic_write_json
+from rmpdata.engine.executor import executor_for
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.metrics.evaluate import EvaluationOptions, evaluate
 from rmpdata.metrics.predictions import write_predictions
 from rmpdata.robustness.levels import PREDICTION_STRIDE, Level
+from rmpdata.version import __version__
 
 log = logging.getLogger(__name__)
 
@@ -130,6 +129,9 @@ def run_job(job: Job) -> JobResult:
 def _thread_share(workers: int) -> Iterator[None]:
     """Worker processes started inside get their share of the cores for torch/BLAS (the variables are
     read when torch is first imported there); the caller's environment is restored afterwards."""
+    if workers <= 1:  # this process: leave its threads alone
+        yield
+        return
     share = str(max(1, (os.cpu_count() or 1) // workers))
     saved = {v: os.environ.get(v) for v in _THREAD_VARIABLES}
     for variable in _THREAD_VARIABLES:
@@ -147,6 +149,10 @@ def _thread_share(workers: int) -> Iterator[None]:
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+def _run_indexed(item: tuple[int, Job]) -> JobResult:
+    return run_job(item[1])
+
+
 def run_jobs(
     jobs: Sequence[Job], *, workers: int = 1, on_done: Callable[[JobResult], None] | None = None
 ) -> list[JobResult]:
@@ -161,27 +167,13 @@ def run_jobs(
         results[i] = JobResult(job.level.family, job.level.name, job.predictor.label, scores, False, False)
         if on_done:
             on_done(results[i])
-    if workers <= 1 or len(pending) <= 1:
-        for i in pending:
-            results[i] = run_job(jobs[i])
+    executor = executor_for(workers, len(pending))
+    # Each worker process gets its share of the cores (set before it starts, read when torch loads).
+    with _thread_share(executor.workers):
+        for (i, _), result in executor.map_unordered(_run_indexed, [(i, jobs[i]) for i in pending]):
+            results[i] = result
             if on_done:
-                on_done(results[i])
-    else:
-        # spawn, not fork: polars, pyarrow and torch run thread pools that a fork can leave deadlocked.
-        context = multiprocessing.get_context("spawn")
-        with _thread_share(workers), ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            queue = list(reversed(pending))
-            running: dict[Future, int] = {}
-            while queue or running:
-                while queue and len(running) < 2 * workers:
-                    i = queue.pop()
-                    running[pool.submit(run_job, jobs[i])] = i
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                for future in done:
-                    i = running.pop(future)
-                    results[i] = future.result()
-                    if on_done:
-                        on_done(results[i])
+                on_done(result)
     for result in results.values():
         if result.failure:
             log.error("%s", result.failure["message"])

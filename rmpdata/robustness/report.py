@@ -28,6 +28,7 @@ import polars as pl
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import atomic_write_bytes, atomic_write_json, config_hash
+from rmpdata.engine.progress import show_progress
 from rmpdata.errors import RmpdataError
 from rmpdata.robustness.jobs import Job, JobResult, run_jobs
 from rmpdata.robustness.levels import LEVEL_MEANING, Suite, load_suites
@@ -38,7 +39,6 @@ from rmpdata.robustness.table import (
     tidy_table,
     wide_view,
 )
-from rmpdata.stage import show_progress
 from rmpdata.stats.render import ImageBlock, Section, TableBlock, render_html, render_markdown
 
 MARKER = "robustness.json"
