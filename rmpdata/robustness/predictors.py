@@ -114,7 +114,7 @@ class ConstantTurnRate:
     def predict(self, split: Path, level_name: str, *, stride: int) -> pa.Table:
         from rmpdata.baselines import predict_dataset
 
-        return predict_dataset(split, stride=stride)
+        return predict_dataset(str(split), stride=stride)
 
 
 @dataclass(frozen=True)
