@@ -2,12 +2,28 @@
 
 Converters (WOMD, Argoverse 1, Argoverse 2) into one Parquet schema, partial-observability splits,
 observation-completeness statistics and the official metrics.
+
+``rmpdata.open``, ``rmpdata.Dataset`` and ``rmpdata.open_dataset`` load the dataset module (and with it
+polars and pyarrow) on first use, so ``import rmpdata`` and the command's start-up stay fast.
 """
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
-from rmpdata.dataset import Dataset, open_dataset  # noqa: E402
+if TYPE_CHECKING:
+    from rmpdata.dataset import Dataset, open_dataset
 
-open = open_dataset  # noqa: A001  (rmpdata.open(path) mirrors the built-in on purpose)
+    open = open_dataset  # noqa: A001
 
 __all__ = ["Dataset", "open", "open_dataset", "__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("Dataset", "open_dataset", "open"):
+        from rmpdata import dataset
+
+        return dataset.open_dataset if name in ("open", "open_dataset") else dataset.Dataset
+    raise AttributeError(f"module 'rmpdata' has no attribute {name!r}")

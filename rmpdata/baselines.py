@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rmpdata.dataset import Dataset, open_dataset
 from rmpdata.grid import agent_grid
@@ -108,10 +109,10 @@ def _predict_part(
     select: str,
     config: ConstantTurnRateModes,
 ) -> list[pa.Table]:
-    keep = pa.compute.equal(scenarios.column("num_steps"), num_steps)
+    keep = pc.equal(scenarios.column("num_steps"), num_steps)
     scenarios = scenarios.filter(keep)
     ids = scenarios.column("scenario_id")
-    agents = agents.filter(pa.compute.is_in(agents.column("scenario_id"), value_set=ids))
+    agents = agents.filter(pc.is_in(agents.column("scenario_id"), value_set=ids))
     if agents.num_rows == 0:
         return []
     grid = agent_grid(agents, ["valid", "x", "y", "vx", "vy", "heading", select, "track_id"], num_steps)

@@ -1,7 +1,13 @@
 """The ``rmpdata`` command: a thin layer over the library (each subcommand is a Python function).
 
-Subcommands live beside the code they drive: every module in :data:`COMMAND_MODULES` defines
+Subcommands live beside the code they drive: every module named in :data:`COMMANDS` defines
 ``register(subparsers)``, adding parsers whose ``func`` default is the handler ``(args) -> exit code``.
+Only the module of the command being run is imported (``rmpdata --help`` and ``--version`` import none of
+them), so the command starts at once instead of paying for polars, pyarrow and numpy first.
+
+Errors: an :class:`~rmpdata.errors.RmpdataError` or an ``OSError`` (a path that cannot be read or written)
+is one line on stderr and exit 1; anything else is a bug, reported in one line that says so, with the
+traceback under ``-v/--verbose`` (accepted before or after the subcommand).
 """
 
 from __future__ import annotations
@@ -10,19 +16,39 @@ import argparse
 import importlib
 import logging
 import sys
+import traceback
 from collections.abc import Sequence
 
-from rmpdata.errors import RmpdataError
-
-#: Modules that add subcommands (each has ``register(subparsers)``).
-COMMAND_MODULES: list[str] = [
-    "rmpdata.commands",
-    "rmpdata.stats.cli",
-    "rmpdata.relative_cli",
-    "rmpdata.metrics.cli",
-    "rmpdata.masking.cli",
-    "rmpdata.synthetic",
-]
+#: Subcommand -> (module whose ``register`` adds it, the one line ``rmpdata --help`` shows).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "convert": ("rmpdata.commands", "convert native dataset files (WOMD, AV1, AV2) into an rmpdata dataset"),
+    "synthetic": (
+        "rmpdata.synthetic",
+        "generate procedural scenes (road network, agents, signals) as a dataset",
+    ),
+    "validate": ("rmpdata.commands", "check a dataset against the schema and its manifest"),
+    "info": ("rmpdata.commands", "counts per table, sources, steps, agent types, valid fraction"),
+    "show": (
+        "rmpdata.show_cli",
+        "draw one scenario (map, tracks, split corruption, predictions) as PNG/GIF/HTML",
+    ),
+    "subset": ("rmpdata.subsets_cli", "write a dataset of selected scenarios (ids, sample, filter)"),
+    "merge": ("rmpdata.subsets_cli", "put datasets of one source together into one dataset"),
+    "shard": ("rmpdata.subsets_cli", "re-partition a dataset into N parts"),
+    "relative": ("rmpdata.relative_cli", "relative motion of agents to their nearest map segments"),
+    "mask": (
+        "rmpdata.masking.cli",
+        "make a partially observable split (missing history, gaps, id switches, noise)",
+    ),
+    "splits": ("rmpdata.masking.cli", "share splits as mask files; make benchmark suites"),
+    "stats": (
+        "rmpdata.stats.cli",
+        "observation-completeness tables, plots and report for datasets and splits",
+    ),
+    "eval": ("rmpdata.metrics.cli", "score predictions or a submission with the official metrics"),
+    "export-submission": ("rmpdata.metrics.cli", "write predictions as an official challenge submission"),
+    "demo": ("rmpdata.commands", "the whole pipeline on synthetic scenes (no downloads)"),
+}
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -45,8 +71,38 @@ def progress_option(args: argparse.Namespace) -> bool | None:
     return False if getattr(args, "quiet", False) else None
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every registered subcommand."""
+def _command_in(argv: Sequence[str]) -> str | None:
+    """The subcommand named in ``argv`` (the first argument that is not an option), if it is a known one."""
+    for token in argv:
+        if token == "--":
+            return None
+        if not token.startswith("-"):
+            return token if token in COMMANDS else None
+    return None
+
+
+def _add_verbose_everywhere(parser: argparse.ArgumentParser) -> None:
+    """Accept ``-v/--verbose`` after any subcommand too (SUPPRESS: an absent flag keeps the top-level value)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):
+                if not any("--verbose" in a.option_strings for a in sub._actions):
+                    sub.add_argument(
+                        "-v",
+                        "--verbose",
+                        action="store_true",
+                        default=argparse.SUPPRESS,
+                        help="log debug messages",
+                    )
+                _add_verbose_everywhere(sub)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser: every subcommand listed, with the full options of ``command`` only.
+
+    ``command=None`` (no known subcommand named) imports no command module: enough for ``--help``,
+    ``--version`` and a usage error that lists the commands.
+    """
     from rmpdata import __version__
 
     parser = argparse.ArgumentParser(
@@ -55,25 +111,50 @@ def build_parser() -> argparse.ArgumentParser:
             "Robust motion forecasting data: convert WOMD / Argoverse 1 / Argoverse 2 into one Parquet schema, "
             "make partially observable benchmark splits, measure observation completeness, score predictions."
         ),
+        epilog="rmpdata COMMAND --help gives every option of a command.",
     )
     parser.add_argument("--version", action="version", version=f"rmpdata {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    parser.add_argument(
+        "-v", "--verbose", action="store_true", help="log debug messages; show tracebacks of bugs"
+    )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(subparsers)
+    if command is not None:
+        importlib.import_module(COMMANDS[command][0]).register(subparsers)
+    for name, (
+        _,
+        help_text,
+    ) in COMMANDS.items():  # the rest are listed for --help (their options load on use)
+        if name not in subparsers.choices:
+            subparsers.add_parser(name, help=help_text, add_help=False)
+    _add_verbose_everywhere(parser)
     return parser
+
+
+def _report_bug(command: str | None, exc: BaseException, verbose: bool) -> None:
+    if verbose:
+        traceback.print_exception(exc)
+    print(
+        f"rmpdata {command}: internal error (a bug in rmpdata, please report it): {type(exc).__name__}: {exc}"
+        + ("" if verbose else "; re-run with --verbose to see the traceback"),
+        file=sys.stderr,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``rmpdata`` console script."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = _command_in(argv)
+    parser = build_parser(command)
     args = parser.parse_args(argv)
+    verbose = bool(getattr(args, "verbose", False))
     logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.WARNING, format="rmpdata: %(levelname)s: %(message)s"
+        level=logging.DEBUG if verbose else logging.WARNING, format="rmpdata: %(levelname)s: %(message)s"
     )
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
+    from rmpdata.errors import RmpdataError
+
     try:
         return int(args.func(args) or EXIT_OK)
     except RmpdataError as exc:
@@ -82,6 +163,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"rmpdata {args.command}: interrupted; re-run the same command to resume", file=sys.stderr)
         return 130
+    except OSError as exc:  # a path the user named that cannot be read or written
+        if verbose:
+            traceback.print_exception(exc)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"rmpdata {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except Exception as exc:  # noqa: BLE001  (a bug: say so in one line; the traceback under --verbose)
+        _report_bug(args.command, exc, verbose)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rmpdata import schema
@@ -600,7 +601,7 @@ def scenario_row_slices(table: pa.Table, scenario_ids: Sequence[str]) -> np.ndar
     num = len(scenario_ids)
     if table.num_rows == 0:
         return np.zeros(num + 1, dtype=np.int64)
-    codes = pa.compute.index_in(table.column("scenario_id"), value_set=pa.array(list(scenario_ids)))
+    codes = pc.index_in(table.column("scenario_id"), value_set=pa.array(list(scenario_ids)))
     if codes.null_count:
         raise RmpdataError("rows name a scenario that is not in this part's scenarios table")
     codes_np = codes.to_numpy(zero_copy_only=False).astype(np.int64)

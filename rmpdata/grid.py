@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rmpdata.errors import RmpdataError
 
@@ -95,7 +96,7 @@ def agent_grid(
         codes = np.searchsorted(unique_values, track_values)
         scenario_ids = unique_values.astype(object)
     else:
-        scenario_codes = pa.compute.dictionary_encode(scenario_column).combine_chunks()
+        scenario_codes = pc.dictionary_encode(scenario_column).combine_chunks()
         codes = scenario_codes.indices.to_numpy(zero_copy_only=False).reshape(num_tracks, num_steps)[:, 0]
         if np.any(np.diff(codes) < 0):
             raise RmpdataError("agents rows are not grouped by scenario")

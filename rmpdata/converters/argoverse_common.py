@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rmpdata import schema
 from rmpdata.dataset import part_name
@@ -246,7 +247,7 @@ def map_table(
     scenario_array = pa.array(list(scenario_ids), pa.string())
     scenario_start = np.ones(num_polylines, dtype=bool)
     if num_polylines > 1:
-        scenario_start[1:] = pa.compute.not_equal(scenario_array[1:], scenario_array[:-1]).to_numpy(
+        scenario_start[1:] = pc.not_equal(scenario_array[1:], scenario_array[:-1]).to_numpy(
             zero_copy_only=False
         )
     first_polyline = np.flatnonzero(scenario_start)

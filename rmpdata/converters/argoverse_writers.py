@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rmpdata.converters import av1_map, av2
@@ -396,7 +397,7 @@ def write_av1_city_maps(
         )
         selection = pa.array(ids.to_list(), pa.string())
         subset = {
-            "map": tables["map"].filter(pa.compute.is_in(tables["map"].column("scenario_id"), selection)),
+            "map": tables["map"].filter(pc.is_in(tables["map"].column("scenario_id"), selection)),
         }
         vector_map = vector_map_from_tables(subset, name)
         written.append(av1_map.write_vector_map(vector_map, map_dir / av1_map.map_file_name(name)))

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rmpdata import geometry
 from rmpdata.converters import av1_map
@@ -564,9 +565,7 @@ def _convert(
             }
         )
     if failed:
-        agents = agents.filter(
-            pa.compute.invert(pa.compute.is_in(agents.column("scenario_id"), pa.array(sorted(failed))))
-        )
+        agents = agents.filter(pc.invert(pc.is_in(agents.column("scenario_id"), pa.array(sorted(failed)))))
     return {"scenarios": scenarios_table(rows), "agents": agents, "map": map_all}
 
 
