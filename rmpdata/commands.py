@@ -40,18 +40,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         sub.set_defaults(func=_convert)
 
     validate = subparsers.add_parser("validate", help="check a dataset against the schema and its manifest")
-    validate.add_argument("dataset")
+    validate.add_argument("dataset", help="the dataset (or split) directory")
     validate.add_argument("--no-hashes", action="store_true", help="skip sha256 checks of the part files")
     validate.set_defaults(func=_validate)
 
     info = subparsers.add_parser("info", help="counts per table, sources, steps, agent types, valid fraction")
-    info.add_argument("dataset")
+    info.add_argument("dataset", help="the dataset (or split) directory")
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(func=_info)
 
     demo = subparsers.add_parser("demo", help="the whole pipeline on synthetic scenes (no downloads)")
     demo.add_argument("-o", "--out", default="rmpdata-demo", help="output folder (default ./rmpdata-demo)")
-    demo.add_argument("--scenes", type=int, default=64, help="synthetic scenes (default 64)")
+    demo.add_argument("--scenes", type=positive_int, default=64, help="synthetic scenes (default 64)")
     demo.add_argument("--seed", type=int, default=0)
     _add_common_run_options(demo)
     demo.set_defaults(func=_demo)

@@ -35,6 +35,8 @@ from rmpdata.errors import RmpdataError
 
 MANIFEST_NAME = "manifest.json"
 PART_RECORDS_DIR = "_parts"
+#: In ``_parts``: which stage is writing the directory (read when a run was interrupted before its manifest).
+RUN_RECORD_NAME = "run.json"
 FORMAT_NAME = "rmpdata-dataset"
 PARQUET_COMPRESSION = "zstd"
 PARQUET_COMPRESSION_LEVEL = 3
@@ -352,10 +354,51 @@ def verify_part_record(dataset_dir: Path, record: Mapping[str, Any]) -> bool:
     return True
 
 
+def incomplete_run(path: Path | str) -> dict[str, Any] | None:
+    """What an interrupted stage left in ``path`` (``{"stage", "source"}``) when it has no manifest yet."""
+    records_dir = Path(path) / PART_RECORDS_DIR
+    if (Path(path) / MANIFEST_NAME).is_file() or not records_dir.is_dir():
+        return None
+    try:
+        run = json.loads((records_dir / RUN_RECORD_NAME).read_text())
+    except (OSError, json.JSONDecodeError, ValueError):
+        run = {}
+    return {"stage": run.get("stage", "a stage"), "source": run.get("source", "")}
+
+
+def check_output_directory(path: Path | str, *, overwrite: bool = False) -> None:
+    """Refuse an output ``path`` that a stage must not write into (``RmpdataError`` saying why).
+
+    Allowed: a new path, an empty directory, an rmpdata dataset or an interrupted run of one (resumed, or
+    replaced with ``overwrite``). Refused: an existing file, and a non-empty directory that is not rmpdata's
+    own (a report, a user's notes): ``overwrite`` never deletes such a directory.
+    """
+    path = Path(path)
+    if not path.exists():
+        return
+    if not path.is_dir():
+        raise RmpdataError(f"{path}: the output exists and is a file, not a directory; name a new directory")
+    ours = (path / MANIFEST_NAME).is_file() or (path / PART_RECORDS_DIR).is_dir()
+    if not ours and any(path.iterdir()):
+        raise RmpdataError(
+            f"{path}: the output directory is not empty and is not an rmpdata dataset (no {MANIFEST_NAME}); "
+            "choose a new or empty directory"
+            + (" (--overwrite only replaces rmpdata's own datasets)" if overwrite else "")
+        )
+
+
 def read_manifest(path: Path | str) -> dict[str, Any]:
     """The parsed manifest.json of a dataset directory (``RmpdataError`` naming the file if unreadable)."""
     manifest_path = Path(path) / MANIFEST_NAME
     if not manifest_path.is_file():
+        run = incomplete_run(path)
+        if run is not None:
+            raise RmpdataError(
+                f"{path}: incomplete run of `{run['stage']}` (interrupted before its manifest was written): "
+                "re-run the same command to resume"
+            )
+        if not Path(path).exists():
+            raise RmpdataError(f"{path}: no such dataset directory")
         raise RmpdataError(f"{path}: not a dataset directory (no {MANIFEST_NAME})")
     try:
         return json.loads(manifest_path.read_text())
@@ -407,18 +450,19 @@ class DatasetWriter:
         self.stage_hash = config_hash(
             {"source": source, "stage": stage, "config": self.config, "parent": self.parent_info}
         )
+        check_output_directory(self.path, overwrite=overwrite)
         if overwrite and self.path.exists():
-            looks_like_dataset = (self.path / MANIFEST_NAME).is_file() or (
-                self.path / PART_RECORDS_DIR
-            ).is_dir()
-            if self.path.is_dir() and any(self.path.iterdir()) and not looks_like_dataset:
-                raise RmpdataError(
-                    f"{self.path}: refusing to overwrite a directory that is not an rmpdata dataset "
-                    "(it has no manifest.json); choose an empty or new output directory"
-                )
             shutil.rmtree(self.path)
-        self.path.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RmpdataError(f"{self.path}: cannot create the output directory: {exc.strerror}") from exc
         remove_temporaries(self.path)
+        if not (self.path / MANIFEST_NAME).is_file():
+            # Written first, so that a run interrupted before its manifest is recognised as one.
+            atomic_write_json(
+                self.path / PART_RECORDS_DIR / RUN_RECORD_NAME, {"stage": stage, "source": source}
+            )
         self._records: dict[str, dict[str, Any]] = {}
         self._load_existing_records()
 

@@ -60,18 +60,23 @@ def run_demo(
 ) -> DemoResult:
     """Run every stage on synthetic scenes under ``out``; returns where each product is."""
     out = Path(out)
-    if overwrite and out.exists():
-        foreign = (
-            sorted(p.name for p in out.iterdir() if p.name not in DEMO_PRODUCTS)
-            if out.is_dir()
-            else [out.name]
-        )
+    if num_scenes < 1:
+        raise RmpdataError(f"the demo needs at least one scene (got {num_scenes})")
+    if out.exists():
+        if not out.is_dir():
+            raise RmpdataError(f"{out}: the output exists and is a file, not a folder; name a new folder")
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in DEMO_PRODUCTS)
         if foreign:
             raise RmpdataError(
-                f"{out}: refusing to overwrite, it holds things the demo did not write ({', '.join(foreign[:5])})"
+                f"{out}: refusing to write the demo here, the folder holds things the demo did not write "
+                f"({', '.join(foreign[:5])}); choose a new or empty folder"
             )
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+        if overwrite:
+            shutil.rmtree(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RmpdataError(f"{out}: cannot create the output folder: {exc.strerror}") from exc
     result = DemoResult(out=out)
     started = time.perf_counter()
 

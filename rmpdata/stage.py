@@ -84,9 +84,9 @@ class StageSummary:
     def describe(self) -> str:
         """A few human lines for the end of a command."""
         rows = self.manifest["counts"]["rows"]
+        counts = ", ".join(f"{rows[t]:,} {t} rows" for t in sorted(rows) if t != "scenarios")
         lines = [
-            f"wrote {self.path}: {self.num_scenarios} scenarios, "
-            + ", ".join(f"{rows[t]:,} {t} rows" for t in sorted(rows)),
+            f"wrote {self.path}: {self.num_scenarios:,} scenarios" + (f", {counts}" if counts else ""),
             f"parts: {self.parts_written} written, {self.parts_kept} kept from an earlier run, "
             f"{len(self.failures)} failed; {self.seconds:.1f} s",
         ]
@@ -209,7 +209,8 @@ def run_stage(
         _, record, failure = result
         if failure is not None:
             failures.append(failure)
-            log.error("%s", failure["message"])
+            # Not an error log: the summary prints every failure once (a log line would print it twice).
+            log.info("%s", failure["message"])
         else:
             writer.add_record(record)
         bar.update(weight(task))

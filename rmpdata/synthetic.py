@@ -2258,18 +2258,21 @@ def write_synthetic_dataset(
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """The ``rmpdata synthetic`` command."""
+    from rmpdata.cli import positive_int
     from rmpdata.commands import _add_common_run_options
 
     parser = subparsers.add_parser(
         "synthetic", help="generate procedural scenes (road network, agents, signals) as a dataset"
     )
     parser.add_argument("-o", "--out", required=True, help="output dataset directory")
-    parser.add_argument("--scenes", type=int, default=64, help="number of scenes (default 64)")
+    parser.add_argument("--scenes", type=positive_int, default=64, help="number of scenes (default 64)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--preset", choices=sorted(PRESETS), default="womd", help="time layout (default womd)"
     )
-    parser.add_argument("--scenes-per-part", type=int, default=16)
+    parser.add_argument(
+        "--scenes-per-part", type=positive_int, default=16, help="scenes per output part (default 16)"
+    )
     parser.add_argument(
         "--source", default=None, help="source name written into the tables (default synthetic)"
     )

@@ -57,12 +57,15 @@ def convert(
     Returns:
         The :class:`rmpdata.stage.StageSummary`.
     """
+    from rmpdata.converters.sniff import check_inputs
+    from rmpdata.errors import RmpdataError
     from rmpdata.stage import run_stage
 
     module = converter_module(source)
     options = dict(options or {})
+    check_inputs(source, list(inputs))
     tasks = module.plan(list(inputs), options)
-    return run_stage(
+    summary = run_stage(
         tasks,
         module.build_part,
         out,
@@ -74,3 +77,10 @@ def convert(
         skip_corrupt=skip_corrupt,
         overwrite=overwrite,
     )
+    if summary.ok and summary.num_scenarios == 0 and any(t.size_bytes for t in tasks):
+        raise RmpdataError(
+            f"no scenario was converted from {len(tasks)} non-empty input part(s) "
+            f"({', '.join(tasks[0].inputs[:3])}{', ...' if len(tasks) > 1 or len(tasks[0].inputs) > 3 else ''}): "
+            f"are these {source} files? (the empty dataset written to {out} can be deleted)"
+        )
+    return summary

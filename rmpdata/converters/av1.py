@@ -184,6 +184,11 @@ def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> lis
     opts = Av1Options.from_options(options)
     if opts.map_dir is not None and not Path(opts.map_dir).is_dir():
         raise InputError("the --map-dir folder does not exist", file=opts.map_dir)
+    if opts.map_dir is not None and not any(Path(opts.map_dir).glob("*_vector_map.xml")):
+        raise InputError(
+            "the --map-dir folder holds no Argoverse 1 city vector map (pruned_argoverse_<CITY>_<id>_vector_map.xml)",
+            file=opts.map_dir,
+        )
     files = find_sequences(inputs)
     check_unique_ids(files, lambda path: path.stem)
     return chunk_tasks([[p] for p in files], opts.files_per_part, asdict(opts))

@@ -16,19 +16,35 @@ from pathlib import Path
 from typing import Any
 
 from rmpdata.cli import EXIT_OK, positive_int, progress_option
-from rmpdata.dataset import atomic_write_bytes
-from rmpdata.metrics.evaluate import METRICS, EvaluationOptions, evaluate
-from rmpdata.metrics.waymo import WaymoMetricsConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``eval`` and ``export-submission`` subcommands."""
-    p = subparsers.add_parser("eval", help="score a predictions table on a dataset with the official metrics")
-    p.add_argument(
-        "--predictions", required=True, type=Path, help="predictions Parquet (see docs/metrics.md)"
+    from rmpdata.metrics.evaluate import METRICS
+
+    p = subparsers.add_parser(
+        "eval",
+        help="score predictions or a submission with the official metrics",
+        description="Score predictions on a dataset's ground truth with the official metrics: Waymo (minADE, "
+        "minFDE, miss rate, overlap, mAP, Soft mAP per type and horizon) or Argoverse (brier-minFDE, minADE, "
+        "minFDE, miss rate at K=1 and K=6). Reads a predictions Parquet or any file export-submission writes.",
     )
-    p.add_argument("--dataset", required=True, type=Path, help="dataset directory with the ground truth")
-    p.add_argument("--metric", required=True, choices=METRICS)
+    p.add_argument(
+        "--predictions",
+        required=True,
+        type=Path,
+        help="predictions Parquet (scenario_id, track_id, mode, probability, x, y: see docs/metrics.md), a Waymo "
+        "submission (.bin or .tar.gz) or an AV2 submission Parquet",
+    )
+    p.add_argument(
+        "--dataset", required=True, type=Path, help="dataset (or split) directory with the ground truth"
+    )
+    p.add_argument(
+        "--metric",
+        choices=METRICS,
+        default=None,
+        help="default: the dataset source's own (womd: waymo, av2: av2, av1: av1); must fit the source",
+    )
     p.add_argument("-o", "--output", type=Path, help="write the full result as JSON here")
     p.add_argument(
         "--trajectory-types",
@@ -50,9 +66,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_eval)
 
     e = subparsers.add_parser(
-        "export-submission", help="write predictions as an official challenge submission"
+        "export-submission",
+        help="write predictions as an official challenge submission",
+        description="Write a predictions Parquet as an official submission: the Waymo Motion Challenge "
+        "MotionChallengeSubmission (sharded, with the .tar.gz the leaderboard takes) or the Argoverse 2 "
+        "submission Parquet. `rmpdata eval` scores either file locally.",
     )
-    e.add_argument("--predictions", required=True, type=Path)
+    e.add_argument(
+        "--predictions", required=True, type=Path, help="predictions Parquet (see docs/metrics.md)"
+    )
     e.add_argument("--format", required=True, choices=("waymo", "av2"))
     e.add_argument("-o", "--output", required=True, type=Path)
     e.add_argument("--account-name", default="", help="Waymo: registered e-mail")
@@ -95,6 +117,10 @@ def format_result(result: dict[str, Any]) -> str:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    from rmpdata.dataset import atomic_write_bytes
+    from rmpdata.metrics.evaluate import EvaluationOptions, evaluate
+    from rmpdata.metrics.waymo import WaymoMetricsConfig
+
     config = WaymoMetricsConfig(trajectory_types=args.trajectory_types, overlap_heading=args.overlap_heading)
     result = evaluate(
         args.predictions,

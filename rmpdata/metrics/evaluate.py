@@ -65,6 +65,52 @@ TARGET_COLUMN = {
 }
 
 
+#: Metric -> the source whose time layout and target flags it scores.
+METRIC_SOURCE = {"waymo": "womd", "waymo-interactive": "womd", "av2": "av2", "av2-multi": "av2", "av1": "av1"}
+#: Source -> the metric ``eval`` uses when none is named.
+DEFAULT_METRIC = {"womd": "waymo", "av2": "av2", "av1": "av1"}
+#: ``num_steps`` -> the source whose layout it is (synthetic scenes take the layout of their preset).
+LAYOUT_SOURCE = {91: "womd", 110: "av2", 50: "av1"}
+SOURCE_NAMES = {"womd": "Waymo Open Motion", "av2": "Argoverse 2", "av1": "Argoverse 1"}
+
+
+def dataset_layout(dataset: Dataset) -> str | None:
+    """The source layout of a dataset (``womd``, ``av2``, ``av1``): its source, else its scenes' step count."""
+    if dataset.source in DEFAULT_METRIC:
+        return dataset.source
+    steps = dataset.scenarios.select("num_steps").unique().collect()["num_steps"].to_list()
+    layouts = {LAYOUT_SOURCE.get(int(n)) for n in steps}
+    return layouts.pop() if len(layouts) == 1 else None
+
+
+def choose_metric(dataset: Dataset | Path | str, metric: str | None = None) -> str:
+    """``metric`` checked against the dataset's source (``None``: the source's own metric).
+
+    Raises:
+        InputError when the metric belongs to another source (``av1`` on an Argoverse 2 dataset would
+        silently cut its 60-point futures to 30), or when no metric is named and the source has none.
+    """
+    ds = _as_dataset(dataset)
+    layout = dataset_layout(ds)
+    if metric is None:
+        if layout is None:
+            raise InputError(
+                f"cannot tell which metric fits source {ds.source!r}; name one with --metric ({', '.join(METRICS)})",
+                file=str(ds.path),
+            )
+        return DEFAULT_METRIC[layout]
+    if metric not in METRICS:
+        raise InputError(f"unknown metric {metric!r}; choose from {', '.join(METRICS)}")
+    if layout is not None and METRIC_SOURCE[metric] != layout:
+        fitting = [m for m in METRICS if METRIC_SOURCE[m] == layout]
+        raise InputError(
+            f"metric {metric!r} scores {SOURCE_NAMES[METRIC_SOURCE[metric]]} predictions, but this dataset is "
+            f"{SOURCE_NAMES[layout]} (source {ds.source!r}); use --metric {' or '.join(fitting)}",
+            file=str(ds.path),
+        )
+    return metric
+
+
 @dataclass(frozen=True)
 class EvaluationOptions:
     """Options of :func:`evaluate` beyond the metric configs.
@@ -235,26 +281,35 @@ def _join_rows(target_keys: pl.DataFrame, pred_keys: pl.DataFrame) -> pl.DataFra
 def evaluate(
     predictions: PredictionSet | Path | str | pa.Table | pl.DataFrame,
     dataset: Dataset | Path | str,
-    metric: str = "waymo",
+    metric: str | None = None,
     *,
     waymo_config: WaymoMetricsConfig | None = None,
     argoverse_config: ArgoverseConfig | None = None,
     options: EvaluationOptions | None = None,
 ) -> dict[str, Any]:
-    """Score ``predictions`` (a predictions Parquet path, table or :class:`PredictionSet`) on ``dataset``.
+    """Score ``predictions`` on ``dataset`` with ``metric`` (``None``: the dataset source's metric).
+
+    ``predictions`` is a predictions Parquet path, a submission file (a Waymo ``MotionChallengeSubmission``,
+    a ``.tar.gz`` of them, an AV2 submission Parquet: see :func:`rmpdata.metrics.submission.read_any`), a
+    table or a :class:`PredictionSet`. The metric must fit the dataset's source (:func:`choose_metric`).
 
     Returns:
         a JSON-able dict: Waymo ``{"metric", "config", "breakdowns", "averages", ...}``; Argoverse
         ``{"metric", "values", "counts", ...}``; both with ``num_scenarios`` and ``num_tracks`` scored.
     """
-    if metric not in METRICS:
+    if metric is not None and metric not in METRICS:
         raise ValueError(f"unknown metric {metric!r}; choose from {', '.join(METRICS)}")
+    ds = _as_dataset(dataset)
+    metric = choose_metric(ds, metric)
     options = options or EvaluationOptions()
     waymo_config = waymo_config or WaymoMetricsConfig()
     if argoverse_config is None:
         argoverse_config = av1_config() if metric == "av1" else av2_config()
+    if isinstance(predictions, (str, Path)):
+        from rmpdata.metrics.submission import read_any
+
+        predictions = read_any(predictions)
     preds = as_prediction_set(predictions)
-    ds = _as_dataset(dataset)
     target_column = TARGET_COLUMN[metric]
     check_predictions(preds, metric, waymo=waymo_config, argoverse=argoverse_config)
     scored = check_coverage(preds, ds, target_column, allow_missing_scenarios=options.allow_missing_scenarios)

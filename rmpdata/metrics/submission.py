@@ -317,11 +317,18 @@ def read_waymo_submission(path: Path | str) -> pa.Table:
     Joint predictions (interaction challenge) become one row per (track, mode) carrying the joint
     prediction's confidence, which is what ``evaluate(..., "waymo-interactive")`` expects.
     """
+    return _submission_table(Path(path).read_bytes(), str(path))
+
+
+def _submission_table(data: bytes, name: str) -> pa.Table:
+    path = name
     message = MotionChallengeSubmission()
     try:
-        message.ParseFromString(Path(path).read_bytes())
+        message.ParseFromString(data)
     except Exception as exc:  # protobuf raises its own DecodeError
-        raise InputError(f"not a MotionChallengeSubmission ({exc})", file=str(path)) from exc
+        raise InputError(
+            f"neither a predictions Parquet nor a Waymo MotionChallengeSubmission ({exc})", file=name
+        ) from exc
     sids, tids, modes, conf, xs, ys = [], [], [], [], [], []
     for scenario in message.scenario_predictions:
         kind = scenario.WhichOneof("prediction_set")
@@ -349,6 +356,72 @@ def read_waymo_submission(path: Path | str) -> pa.Table:
         {"scenario_id": sids, "track_id": tids, "mode": modes, "probability": conf, "x": xs, "y": ys},
         schema=PREDICTIONS_SCHEMA,
     )
+
+
+def read_waymo_submission_archive(path: Path | str) -> pa.Table:
+    """Every ``MotionChallengeSubmission`` in a ``.tar.gz`` (the leaderboard upload) as one predictions table."""
+    import tarfile
+
+    tables = []
+    try:
+        with tarfile.open(path, "r:gz") as archive:
+            for member in sorted(archive.getmembers(), key=lambda m: m.name):
+                if not member.isfile():
+                    continue
+                handle = archive.extractfile(member)
+                assert handle is not None
+                tables.append(_submission_table(handle.read(), f"{path}:{member.name}"))
+    except (tarfile.TarError, OSError, EOFError) as exc:
+        raise InputError(f"not a readable .tar.gz archive ({exc})", file=str(path)) from exc
+    if not tables:
+        raise InputError("the archive holds no submission file", file=str(path))
+    return pa.concat_tables(tables)
+
+
+def read_av2_submission(path: Path | str) -> pa.Table:
+    """An AV2 submission Parquet (one row per scenario, track, mode) as a predictions table.
+
+    Modes are numbered in file order within each (scenario, track), as ``ChallengeSubmission`` keeps them.
+    """
+    import polars as pl
+
+    frame = pl.from_arrow(pq.read_table(path)).with_row_index("_row")
+    missing = [f.name for f in AV2_SUBMISSION_SCHEMA if f.name not in frame.columns]
+    if missing:
+        raise InputError(f"AV2 submission has no {missing[0]!r} column", file=str(path), column=missing[0])
+    frame = frame.with_columns(pl.int_range(pl.len()).over("scenario_id", "track_id").alias("mode")).sort(
+        "_row"
+    )
+    return pa.Table.from_pydict(
+        {
+            "scenario_id": frame["scenario_id"].to_arrow(),
+            "track_id": frame["track_id"].cast(pl.String).to_arrow(),
+            "mode": frame["mode"].cast(pl.Int32).to_arrow(),
+            "probability": frame["probability"].cast(pl.Float64).to_arrow(),
+            "x": frame["predicted_trajectory_x"].cast(pl.List(pl.Float64)).to_arrow(),
+            "y": frame["predicted_trajectory_y"].cast(pl.List(pl.Float64)).to_arrow(),
+        }
+    ).cast(PREDICTIONS_SCHEMA)
+
+
+def read_any(path: Path | str) -> Path | pa.Table:
+    """What ``rmpdata eval --predictions`` reads: a predictions Parquet, or any submission ``export-submission``
+    writes (Waymo ``MotionChallengeSubmission`` file or ``.tar.gz``; AV2 submission Parquet).
+
+    Returns the path itself for a predictions Parquet (read later, with its own checks), else the
+    submission as a predictions table.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("predictions file not found", file=str(path))
+    with open(path, "rb") as handle:
+        head = handle.read(4)
+    if head == b"PAR1":
+        names = pq.read_schema(path).names
+        return read_av2_submission(path) if "predicted_trajectory_x" in names else path
+    if head[:2] == b"\x1f\x8b":
+        return read_waymo_submission_archive(path)
+    return read_waymo_submission(path)
 
 
 AV2_SUBMISSION_SCHEMA = pa.schema(
@@ -413,7 +486,10 @@ __all__ = [
     "MESSAGES",
     "MotionChallengeSubmission",
     "av2_submission_table",
+    "read_any",
+    "read_av2_submission",
     "read_waymo_submission",
+    "read_waymo_submission_archive",
     "waymo_submission",
     "write_av2_submission",
     "write_waymo_submission",
