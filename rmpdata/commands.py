@@ -42,6 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     validate = subparsers.add_parser("validate", help="check a dataset against the schema and its manifest")
     validate.add_argument("dataset", help="the dataset (or split) directory")
     validate.add_argument("--no-hashes", action="store_true", help="skip sha256 checks of the part files")
+    validate.add_argument("--quiet", action="store_true", help="no progress bar")
     validate.set_defaults(func=_validate)
 
     info = subparsers.add_parser("info", help="counts per table, sources, steps, agent types, valid fraction")
@@ -78,7 +79,9 @@ def _convert(args: argparse.Namespace) -> int:
 def _validate(args: argparse.Namespace) -> int:
     from rmpdata.validate import validate
 
-    problems = validate(args.dataset, check_hashes=not args.no_hashes, raise_on_error=False)
+    problems = validate(
+        args.dataset, check_hashes=not args.no_hashes, raise_on_error=False, progress=progress_option(args)
+    )
     if problems:
         print(f"{args.dataset}: INVALID, {len(problems)} problem(s):", file=sys.stderr)
         for problem in problems:

@@ -398,7 +398,7 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
                 "re-run the same command to resume"
             )
         if not Path(path).exists():
-            raise RmpdataError(f"{path}: no such dataset directory")
+            raise RmpdataError(f"{path}: not a dataset directory (no such directory)")
         raise RmpdataError(f"{path}: not a dataset directory (no {MANIFEST_NAME})")
     try:
         return json.loads(manifest_path.read_text())

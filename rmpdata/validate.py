@@ -23,7 +23,9 @@ from rmpdata.errors import RmpdataError, ValidationError
 MAX_PROBLEMS = 200
 
 
-def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: bool = True) -> list[str]:
+def validate(
+    path: Path | str, *, check_hashes: bool = True, raise_on_error: bool = True, progress: bool | None = None
+) -> list[str]:
     """Validate the dataset at ``path``.
 
     Checks: manifest (schema version, parts, row counts and sha256 of every file), each file's Arrow
@@ -32,6 +34,8 @@ def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: boo
     keys that join across tables (every row's scenario is in the part's scenarios table, the same
     scenarios in part k of every table), ``current_step < num_steps``, timestamps length, unique
     scenario ids, and finite coordinates on valid rows.
+
+    ``progress``: a tqdm bar over parts (``None``: only on a terminal).
 
     Returns:
         The list of problems (empty when valid).
@@ -49,11 +53,18 @@ def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: boo
             raise ValidationError(problems) from exc
         return problems
     _check_manifest_header(manifest, problems)
+    from tqdm.auto import tqdm
+
+    from rmpdata.stage import show_progress
+
     seen_scenarios: dict[str, str] = {}
-    for record in manifest.get("parts", []):
-        if len(problems) >= MAX_PROBLEMS:
-            break
-        _check_part(path, manifest, record, problems, seen_scenarios, check_hashes)
+    parts = manifest.get("parts", [])
+    with tqdm(total=len(parts), unit="part", desc="validate", disable=not show_progress(progress)) as bar:
+        for record in parts:
+            if len(problems) >= MAX_PROBLEMS:
+                break
+            _check_part(path, manifest, record, problems, seen_scenarios, check_hashes)
+            bar.update(1)
     if problems and raise_on_error:
         raise ValidationError(problems)
     return problems

@@ -52,21 +52,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_common_run_options(apply)
     apply.set_defaults(func=_apply)
 
-    make = actions.add_parser("make", help="a benchmark suite: one split per corruption level")
+    from rmpdata.masking.suite import FAMILIES, LEVEL_MEANINGS
+
+    make = actions.add_parser(
+        "make",
+        help="a benchmark suite: one split per corruption level",
+        description="Write one split per level of one corruption family, and suite.json (the input of "
+        "robustness curves). What a level means:\n"
+        + "\n".join(f"  {family:<13} {meaning}" for family, meaning in LEVEL_MEANINGS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     make.add_argument("dataset", help="the parent dataset directory")
     make.add_argument(
         "-o", "--out", required=True, help="the suite directory (one split per level + suite.json)"
     )
-    from rmpdata.masking.suite import FAMILIES
-
-    make.add_argument("--family", required=True, choices=FAMILIES, help="the corruption to vary")
+    make.add_argument("--family", required=True, choices=FAMILIES, help="the corruption to vary (see above)")
     make.add_argument(
         "--levels",
         required=True,
         help="comma list; 'a,b,...,z' expands the progression (e.g. 0,0.1,...,0.9 or 1,...,11)",
     )
-    make.add_argument("--agents", default="all", choices=("targets", "scored", "non_targets", "all"))
-    make.add_argument("--seed", type=int, default=0)
+    make.add_argument(
+        "--agents",
+        default="all",
+        choices=("targets", "scored", "non_targets", "all"),
+        help="which agents are corrupted (default all)",
+    )
+    make.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
     make.add_argument("--no-validate", action="store_true", help="skip validating the parent first")
     _add_common_run_options(make)
     make.set_defaults(func=_make)

@@ -371,6 +371,10 @@ def export_mask(
     Raises:
         RmpdataError when ``split`` is not a split, or the parent is missing or not the split's parent.
     """
+    if Path(out).is_dir():
+        raise RmpdataError(
+            f"{out}: is a directory; -o names the mask file to write (e.g. {Path(out) / 'mask.parquet'})"
+        )
     split = split if isinstance(split, Dataset) else open_dataset(split)
     manifest = split.manifest
     if not split.is_split or manifest.get("stage") != MASK_STAGE or "masking" not in manifest:

@@ -247,14 +247,14 @@ def check_output_path(dataset: Dataset, out: Path) -> None:
         raise RmpdataError(f"{out}: refusing to write a split inside its parent dataset {dataset.path}")
 
 
-def check_parent(dataset: Dataset, validate_parent: bool) -> None:
-    """Raise when the parent is incomplete or (with ``validate_parent``) fails validation."""
+def check_parent(dataset: Dataset, validate_parent: bool, progress: bool | None = None) -> None:
+    """Raise when the parent is incomplete or (with ``validate_parent``) fails validation (progress bar)."""
     if not dataset.manifest.get("complete", True):
         raise RmpdataError(f"{dataset.path}: the dataset is incomplete (a part failed); fix it first")
     if validate_parent:
         from rmpdata.validate import validate
 
-        validate(dataset.path)
+        validate(dataset.path, progress=progress)
 
 
 def parent_part_tasks(
@@ -369,7 +369,7 @@ def mask_dataset(
     if calibrate_from is None:
         check_uncalibrated_defaults(pipeline, dataset, source=source)
     check_pipeline_fits(pipeline, dataset, source=source, skip_calibrated=calibrate_from is not None)
-    check_parent(dataset, validate_parent)
+    check_parent(dataset, validate_parent, progress)
     calibration: dict[str, Any] | None = None
     if calibrate_from is not None:
         from rmpdata.masking.calibrate import calibrate_pipeline

@@ -8,7 +8,7 @@ Families and what a level means:
 
 - ``random_steps``: the drop ratio in [0, 1];
 - ``truncate``: the number of history steps kept (1 .. history);
-- ``occlusion``: the length of one interior gap (1 .. history - 2);
+- ``occlusion``: the length of one interior gap (1 .. history - 2; 0: no gap, the uncorrupted baseline);
 - ``downsample``: keep every n-th step;
 - ``noise``: the position standard deviation in metres (heading and velocity scale along: 0.2 rad/m and
   1 (m/s)/m).
@@ -86,6 +86,23 @@ def _number(item: str, text: str) -> float:
         raise ConfigError(f"--levels {text!r}: {item!r} is not a number") from exc
 
 
+#: What a level means, per family (``rmpdata splits make --help`` shows these).
+LEVEL_MEANINGS: dict[str, str] = {
+    "random_steps": "the share of history steps dropped, 0..1 (0: none)",
+    "truncate": "the number of history steps kept, 1..history",
+    "occlusion": "the length in steps of one interior gap, 0..history-2 (0: no gap)",
+    "downsample": "keep every n-th history step, n >= 1 (1: all)",
+    "noise": "the position noise std in metres (heading 0.2 rad and velocity 1 m/s per metre)",
+}
+
+
+def level_pipeline(family: str, level: float, *, agents: str = "all") -> Pipeline:
+    """The pipeline of one suite level."""
+    return Pipeline(
+        generators=(level_generator(family, level, agents=agents),), name=level_name(family, level)
+    )
+
+
 def level_generator(family: str, level: float, *, agents: str = "all") -> GeneratorConfig:
     """The single generator of a suite level."""
     where = f"suite {family} level {level:g}"
@@ -98,8 +115,12 @@ def level_generator(family: str, level: float, *, agents: str = "all") -> Genera
     elif family == "truncate":
         config = Truncate(length=IntDistribution.fixed(int(level)), agents=agents)
     elif family == "occlusion":
+        # Level 0 (no gap, the suite's uncorrupted baseline) is zero gaps: a gap itself is >= 1 step long.
+        gaps = 1 if int(level) > 0 else 0
         config = Occlusion(
-            gap_count=IntDistribution.fixed(1), gap_length=IntDistribution.fixed(int(level)), agents=agents
+            gap_count=IntDistribution.fixed(gaps),
+            gap_length=IntDistribution.fixed(max(int(level), 1)),
+            agents=agents,
         )
     elif family == "downsample":
         config = Downsample(every=int(level), agents=agents)
@@ -162,10 +183,7 @@ def make_suite(
     dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
     out = Path(out)
     level_values = parse_levels(levels) if isinstance(levels, str) else [float(v) for v in levels]
-    pipelines = [
-        Pipeline(generators=(level_generator(family, v, agents=agents),), name=level_name(family, v))
-        for v in level_values
-    ]
+    pipelines = [level_pipeline(family, v, agents=agents) for v in level_values]
     names = [p.name for p in pipelines]
     if len(set(names)) != len(names):
         clash = sorted({n for n in names if names.count(n) > 1})
@@ -173,7 +191,7 @@ def make_suite(
     check_output_path(dataset, out)
     for pipeline in pipelines:  # every level fits before the parent's validation pass
         check_pipeline_fits(pipeline, dataset, source=f"suite {family}")
-    check_parent(dataset, validate_parent)
+    check_parent(dataset, validate_parent, progress)
     if (out / "manifest.json").is_file():
         raise RmpdataError(f"{out} is a dataset; a suite needs a directory of its own")
     splits: list[MaskSummary] = []

@@ -36,30 +36,38 @@ DEFAULT_QUANTILES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 @dataclass(frozen=True)
 class FractionBins:
-    """Fixed histogram bins for a fraction in [0, 1]: ``num_bins`` equal half-open bins ``[k/n, (k+1)/n)``
-    and, when ``separate_complete``, one more bin holding exactly 1.0 (complete), so that "complete" is
-    never mixed with "almost complete".
+    """Fixed histogram bins for a fraction in [0, 1]: ``num_bins`` equal half-open bins ``[k/n, (k+1)/n)``;
+    when ``separate_never``, a first bin holding exactly 0 (never observed), so that agents never seen are
+    not mixed with barely seen ones; when ``separate_complete``, a last bin holding exactly 1.0 (complete),
+    so that "complete" is never mixed with "almost complete".
     """
 
     num_bins: int = 10
     separate_complete: bool = True
+    separate_never: bool = True
 
     @property
     def size(self) -> int:
-        return self.num_bins + (1 if self.separate_complete else 0)
+        return self.num_bins + int(self.separate_complete) + int(self.separate_never)
 
     def labels(self) -> list[str]:
-        """Bin labels such as ``0-10%`` ... ``90-100%`` and ``100%``."""
+        """Bin labels: ``never``, ``0-10%`` (above 0 with ``never`` apart) ... ``90-100%``, ``100%``."""
         width = 100 / self.num_bins
         labels = [f"{k * width:g}-{(k + 1) * width:g}%" for k in range(self.num_bins)]
+        if self.separate_never:
+            labels[0] = f">0-{width:g}%"
+            labels.insert(0, "never")
         if self.separate_complete:
             labels.append("100%")
         return labels
 
     def edges(self) -> tuple[list[float], list[float]]:
-        """Lower and upper edge of every bin (the complete bin is [1, 1])."""
+        """Lower and upper edge of every bin (the never bin is [0, 0], the complete bin [1, 1])."""
         lower = [k / self.num_bins for k in range(self.num_bins)]
         upper = [(k + 1) / self.num_bins for k in range(self.num_bins)]
+        if self.separate_never:
+            lower.insert(0, 0.0)
+            upper.insert(0, 0.0)
         if self.separate_complete:
             lower.append(1.0)
             upper.append(1.0)
@@ -297,16 +305,21 @@ def observed_fraction_histogram(
     if column == "observed_fraction":
         raw_bin = (pl.col("history_observed") * n) // pl.col("history_steps")
         complete = pl.col("history_observed") == pl.col("history_steps")
+        never = pl.col("history_observed") == 0
     elif column == "future_observed_fraction":
         raw_bin = (pl.col("future_observed") * n) // pl.col("future_steps")
         complete = pl.col("future_observed") == pl.col("future_steps")
+        never = pl.col("future_observed") == 0
     else:
         raw_bin = (pl.col(column) * n).floor()
         complete = pl.col(column) >= 1.0
-    last = n if bins.separate_complete else n - 1
-    bin_index = (
-        pl.when(complete).then(pl.lit(last)).otherwise(raw_bin.clip(0, n - 1)).cast(pl.Int32).alias("bin")
-    )
+        never = pl.col(column) <= 0.0
+    first = int(bins.separate_never)
+    last = first + (n if bins.separate_complete else n - 1)
+    fraction_bin = raw_bin.clip(0, n - 1) + first
+    if bins.separate_never:
+        fraction_bin = pl.when(never).then(pl.lit(0)).otherwise(fraction_bin)
+    bin_index = pl.when(complete).then(pl.lit(last)).otherwise(fraction_bin).cast(pl.Int32).alias("bin")
     rows = frame.filter(pl.col(column).is_not_null())
     counts = _collect(rows.group_by([*by, bin_index]).agg(agents=pl.len()))
     lower, upper = bins.edges()

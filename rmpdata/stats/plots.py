@@ -151,9 +151,11 @@ def plot_gap_lengths_by_selection(
     return _save(figure, path)
 
 
-def _first_step_keys(table: pl.DataFrame) -> tuple[list[Any], list[str]]:
+def _first_step_keys(table: pl.DataFrame, current_step: int | None = None) -> tuple[list[Any], list[str]]:
+    """Every history step up to the current one (the axis must not stop at the last step seen), then never."""
     steps = sorted(s for s in table["first_observed_step"].unique().to_list() if s is not None)
-    keys: list[Any] = list(range(0, (steps[-1] if steps else 0) + 1))
+    last = max([*steps[-1:], *([] if current_step is None else [current_step]), 0])
+    keys: list[Any] = list(range(0, last + 1))
     labels = [str(k) for k in keys]
     if table["first_observed_step"].null_count():
         keys.append(None)
@@ -162,20 +164,26 @@ def _first_step_keys(table: pl.DataFrame) -> tuple[list[Any], list[str]]:
 
 
 def plot_first_observed_by_selection(
-    first: pl.DataFrame, datasets: Sequence[str], path: Path, *, titles: dict[str, str] | None = None
+    first: pl.DataFrame,
+    datasets: Sequence[str],
+    path: Path,
+    *,
+    titles: dict[str, str] | None = None,
+    current_steps: dict[str, int] | None = None,
 ) -> Path:
     """Share of agents first observed at each history step ("never": not in the history), per dataset.
 
     Args:
         first: :func:`~rmpdata.stats.distributions.first_observed_step_distribution` by
             ``[dataset, is_selected]``.
+        current_steps: each dataset's current step: its axis runs from step 0 to it.
     """
     figure, axes = _figure(len(datasets))
     for axis, label in zip(axes, datasets):
         rows = first.filter(pl.col("dataset") == label)
         if _nothing(axis, rows, "agents", (titles or {}).get(label, label)):
             continue
-        keys, tick_labels = _first_step_keys(rows)
+        keys, tick_labels = _first_step_keys(rows, (current_steps or {}).get(label))
         series = _selection_series(rows, "first_observed_step", keys, "share", "agents")
         positions = list(range(len(keys)))
         _bars(axis, positions, series)
@@ -196,6 +204,8 @@ def plot_split_against_parent(
     gaps: pl.DataFrame,
     first: pl.DataFrame,
     path: Path,
+    *,
+    current_step: int | None = None,
 ) -> Path:
     """A split beside the dataset it was made from: observed fraction, gap lengths, first observed step.
 
@@ -233,7 +243,7 @@ def plot_split_against_parent(
         axes[1].text(0.5, 0.5, "no gaps", ha="center", va="center", transform=axes[1].transAxes)
 
     pair_first = first.filter(pl.col("dataset").is_in([parent, split]))
-    keys, tick_labels = _first_step_keys(pair_first)
+    keys, tick_labels = _first_step_keys(pair_first, current_step)
     positions = list(range(len(keys)))
     _bars(axes[2], positions, series(pair_first, "first_observed_step", keys, "share"))
     step = max(1, len(keys) // 12)

@@ -256,6 +256,12 @@ def _progress(total: int, enabled: bool | None):
     return tqdm(total=total, unit="part", desc="stats", disable=not show_progress(enabled))
 
 
+def _plot_progress(total: int, enabled: bool | None):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="plot", desc="plots", disable=not show_progress(enabled))
+
+
 def _replace_directory(tmp: Path, out: Path) -> None:
     if out.exists():
         if not out.is_dir():
@@ -443,15 +449,31 @@ def _build(
         notes.append("plots skipped: matplotlib is not installed (pip install 'rmpdata[plot]')")
     elif config.plots:
         titles = {f.label: f"{f.label} ({f.source}{', split' if f.is_split else ''})" for f in figures}
+        current_steps = {
+            row["dataset"]: int(row["current_step"])
+            for row in agents.group_by("dataset")
+            .agg((pl.col("history_steps").max() - 1).alias("current_step"))
+            .collect()
+            .iter_rows(named=True)
+            if row["current_step"] is not None
+        }
+        bar = _plot_progress(3 + len(pairs), config.progress)
         plot_paths["observed_fraction"] = plots.plot_observed_fraction_by_selection(
             tables["observed_fraction_histogram"], labels, plots_dir / "observed_fraction.png", titles=titles
         )
+        bar.update(1)
         plot_paths["gap_lengths"] = plots.plot_gap_lengths_by_selection(
             tables["gap_lengths"], labels, plots_dir / "gap_lengths.png", titles=titles
         )
+        bar.update(1)
         plot_paths["first_observed_step"] = plots.plot_first_observed_by_selection(
-            tables["first_observed_step"], labels, plots_dir / "first_observed_step.png", titles=titles
+            tables["first_observed_step"],
+            labels,
+            plots_dir / "first_observed_step.png",
+            titles=titles,
+            current_steps=current_steps,
         )
+        bar.update(1)
         if pairs:
             histogram_all = _pooled(
                 tables["observed_fraction_histogram"], ["bin", "bin_label"], "agents", "share"
@@ -460,8 +482,16 @@ def _build(
             first_all = _pooled(tables["first_observed_step"], ["first_observed_step"], "agents", "share")
             for i, (parent, split) in enumerate(pairs):
                 plot_paths[f"split_{i}"] = plots.plot_split_against_parent(
-                    parent, split, histogram_all, gaps_all, first_all, plots_dir / f"split_{i}.png"
+                    parent,
+                    split,
+                    histogram_all,
+                    gaps_all,
+                    first_all,
+                    plots_dir / f"split_{i}.png",
+                    current_step=max(current_steps.get(parent, 0), current_steps.get(split, 0)),
                 )
+                bar.update(1)
+        bar.close()
 
     # 5. Report text.
     sections = _sections(tables, scenario_frame, figures, pairs, plot_paths, root, notes, config)

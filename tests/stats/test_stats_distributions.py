@@ -74,26 +74,40 @@ def test_histogram_bins_are_exact() -> None:
         }
     ).with_columns(observed_fraction=pl.col("history_observed") / pl.col("history_steps"))
     histogram = observed_fraction_histogram(frame, ["dataset"])
-    assert histogram.height == 11
+    assert histogram.height == 12
+    # Never observed (0/10) has a bin of its own, apart from the barely observed.
     assert histogram.filter(pl.col("agents") > 0)["bin_label"].to_list() == [
-        "0-10%",
+        "never",
         "30-40%",
         "90-100%",
         "100%",
     ]
     assert histogram["share"].sum() == pytest.approx(1.0)
-    five = observed_fraction_histogram(frame, [], bins=FractionBins(num_bins=5, separate_complete=False))
+    five = observed_fraction_histogram(
+        frame, [], bins=FractionBins(num_bins=5, separate_complete=False, separate_never=False)
+    )
     assert five["agents"].to_list() == [1, 1, 0, 0, 2]
+    barely = frame.with_columns(
+        history_observed=pl.Series([1, 20, 19, 0]), history_steps=pl.Series([20, 20, 20, 20])
+    ).with_columns(observed_fraction=pl.col("history_observed") / pl.col("history_steps"))
+    labels = observed_fraction_histogram(barely, [])
+    assert labels.filter(pl.col("agents") > 0)["bin_label"].to_list() == [
+        "never",
+        ">0-10%",
+        "90-100%",
+        "100%",
+    ]
 
 
 def test_histogram_counts(agents: pl.DataFrame) -> None:
     histogram = observed_fraction_histogram(agents, ["is_selected"])
-    assert histogram.height == 2 * 11
+    assert histogram.height == 2 * 12
     for selected in (False, True):
         rows = agents.filter(pl.col("is_selected") == selected)
         h = histogram.filter(pl.col("is_selected") == selected)
         observed, steps = rows["history_observed"].to_numpy(), rows["history_steps"].to_numpy()
-        expected = np.bincount(np.where(observed == steps, 10, observed * 10 // steps), minlength=11)
+        binned = np.where(observed == 0, 0, observed * 10 // steps + 1)
+        expected = np.bincount(np.where(observed == steps, 11, binned), minlength=12)
         assert h["agents"].to_list() == expected.tolist()
 
 
