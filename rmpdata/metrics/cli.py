@@ -76,16 +76,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--predictions", required=True, type=Path, help="predictions Parquet (see docs/metrics.md)"
     )
     e.add_argument("--format", required=True, choices=("waymo", "av2"))
-    e.add_argument("-o", "--output", required=True, type=Path)
-    e.add_argument("--account-name", default="", help="Waymo: registered e-mail")
-    e.add_argument("--method-name", default="", help="Waymo: unique method name")
-    e.add_argument("--author", action="append", default=[], help="Waymo: author (repeatable)")
-    e.add_argument("--affiliation", default="")
-    e.add_argument("--description", default="")
-    e.add_argument("--method-link", default="")
-    e.add_argument("--num-model-parameters", default="", help='Waymo: e.g. "200K"')
     e.add_argument(
-        "--interactive", action="store_true", help="Waymo: an interaction-prediction (joint) submission"
+        "-o",
+        "--output",
+        required=True,
+        type=Path,
+        help="waymo: NAME.tar.gz (the leaderboard upload; its shards go into the folder NAME beside it) or one "
+        "MotionChallengeSubmission file under any other name; av2: the submission Parquet",
+    )
+    waymo = e.add_argument_group("Waymo submission header (account and method name required)")
+    waymo.add_argument("--account-name", default="", help="the e-mail registered with waymo.com/open")
+    waymo.add_argument("--method-name", default="", help="a unique method name (shown on the leaderboard)")
+    waymo.add_argument("--author", action="append", default=[], help="an author (repeatable, in order)")
+    waymo.add_argument("--affiliation", default="", help="the authors' affiliation")
+    waymo.add_argument("--description", default="", help="a short description of the method")
+    waymo.add_argument("--method-link", default="", help="a link to the paper or code")
+    waymo.add_argument("--uses-lidar-data", action="store_true", help="the method uses lidar data")
+    waymo.add_argument("--uses-camera-data", action="store_true", help="the method uses camera data")
+    waymo.add_argument(
+        "--uses-public-model-pretraining",
+        action="store_true",
+        help="the method uses a publicly pretrained model",
+    )
+    waymo.add_argument(
+        "--public-model-name", action="append", default=[], help="a public pretrained model used (repeatable)"
+    )
+    waymo.add_argument("--num-model-parameters", default="", help='the model size, e.g. "200K" or "1.2M"')
+    waymo.add_argument(
+        "--scenarios-per-shard",
+        type=positive_int,
+        default=5000,
+        help="scenarios per shard file (default 5000)",
+    )
+    waymo.add_argument(
+        "--interactive", action="store_true", help="an interaction-prediction (joint) submission"
     )
     e.set_defaults(func=_export)
 
@@ -143,21 +167,45 @@ def _eval(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from rmpdata.metrics.submission import write_av2_submission, write_waymo_submission
 
-    if args.format == "waymo":
-        size = write_waymo_submission(
+    if args.format == "av2":
+        rows = write_av2_submission(args.predictions, args.output)
+        print(f"wrote {args.output} ({rows} rows, AV2 submission parquet)")
+        return EXIT_OK
+    from rmpdata.metrics.submission_package import check_header, write_waymo_package
+
+    check_header(args.account_name, args.method_name)
+    fields = {
+        "authors": args.author,
+        "affiliation": args.affiliation,
+        "description": args.description,
+        "method_link": args.method_link,
+        "uses_lidar_data": args.uses_lidar_data,
+        "uses_camera_data": args.uses_camera_data,
+        "uses_public_model_pretraining": args.uses_public_model_pretraining,
+        "public_model_names": args.public_model_name,
+        "num_model_parameters": args.num_model_parameters,
+        "interactive": args.interactive,
+    }
+    if args.output.name.endswith(".tar.gz"):
+        package = write_waymo_package(
             args.predictions,
             args.output,
             account_name=args.account_name,
             unique_method_name=args.method_name,
-            authors=args.author,
-            affiliation=args.affiliation,
-            description=args.description,
-            method_link=args.method_link,
-            num_model_parameters=args.num_model_parameters,
-            interactive=args.interactive,
+            scenarios_per_shard=args.scenarios_per_shard,
+            **fields,
         )
-        print(f"wrote {args.output} ({size} bytes, MotionChallengeSubmission)")
-    else:
-        rows = write_av2_submission(args.predictions, args.output)
-        print(f"wrote {args.output} ({rows} rows, AV2 submission parquet)")
+        print(
+            f"wrote {package.archive} ({package.archive_bytes} bytes: {len(package.shards)} MotionChallengeSubmission "
+            f"shard(s), {package.num_scenarios} scenarios, in {package.shards[0].parent}/); upload the .tar.gz"
+        )
+        return EXIT_OK
+    size = write_waymo_submission(
+        args.predictions,
+        args.output,
+        account_name=args.account_name,
+        unique_method_name=args.method_name,
+        **fields,
+    )
+    print(f"wrote {args.output} ({size} bytes, MotionChallengeSubmission)")
     return EXIT_OK
