@@ -564,6 +564,10 @@ class DatasetWriter:
                         self.path, name, record["part"], schema.empty_table(name)
                     )
             atomic_write_json(_part_record_path(self.path, record["part"]), record)
+        for record in records:  # the part index: which part holds which scenario (random access)
+            if "scenario_ids" not in record and "scenarios" in record["files"]:
+                ids = read_parquet(self.path / record["files"]["scenarios"]["path"], columns=["scenario_id"])
+                record["scenario_ids"] = ids.column("scenario_id").to_pylist()
         derived = self._carried_derived_tables(records)
         for name in derived:
             previous = {r["part"]: r["files"][name] for r in self._previous_manifest["parts"]}
@@ -671,6 +675,58 @@ class Dataset:
 
     def __repr__(self) -> str:
         return f"Dataset({str(self.path)!r}, source={self.source!r}, parts={len(self.parts)})"
+
+    def __len__(self) -> int:
+        """The number of scenarios."""
+        return self.num_scenarios
+
+    def _part_index(self) -> dict[str, str]:
+        """Scenario id -> part, from the manifest's part index (or, for a dataset written before it existed,
+        from the parts' small scenarios files)."""
+        index = getattr(self, "_scenario_parts", None)
+        if index is None:
+            index = {}
+            for record in self.manifest.get("parts", []):
+                ids = record.get("scenario_ids")
+                if ids is None:
+                    path = self.path / record["files"]["scenarios"]["path"]
+                    ids = read_parquet(path, columns=["scenario_id"]).column("scenario_id").to_pylist()
+                for scenario_id in ids:
+                    index[scenario_id] = record["part"]
+            self._scenario_parts = index
+        return index
+
+    @property
+    def scenario_ids(self) -> list[str]:
+        """Every scenario id, in dataset order (part by part, in each part's order)."""
+        return list(self._part_index())
+
+    def part_of(self, scenario_id: str) -> str:
+        """The part that holds ``scenario_id`` (``KeyError`` naming the dataset when it has none)."""
+        try:
+            return self._part_index()[scenario_id]
+        except KeyError:
+            raise KeyError(f"{self.path}: no scenario {scenario_id!r} in this dataset") from None
+
+    def scenario(self, scenario_id: str, tables: Iterable[str] | None = None) -> Scene:
+        """One scenario as a :class:`Scene`, read from its part only (row groups of other scenarios skipped).
+
+        Raises:
+            KeyError when the dataset has no such scenario.
+        """
+        part = self.part_of(scenario_id)
+        record = self._records[part]
+        names = self.tables if tables is None else list(tables)
+        if "scenarios" not in names:
+            names = ["scenarios", *names]
+        out: dict[str, pa.Table] = {}
+        for name in names:
+            if name not in record["files"]:
+                raise KeyError(f"{self.path}: dataset has no {name!r} table")
+            path = self.path / record["files"][name]["path"]
+            out[name] = pq.read_table(path, filters=[("scenario_id", "=", scenario_id)])
+        info = out["scenarios"].to_pylist()[0]
+        return Scene(scenario_id=scenario_id, info=info, tables=out)
 
     @property
     def parts(self) -> list[str]:
