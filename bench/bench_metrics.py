@@ -10,10 +10,13 @@ Measured, in one run, on one core (``POLARS_MAX_THREADS=1``, BLAS threads 1):
 2. ``loop``: :func:`rmpdata.metrics.reference.reference_waymo_metrics`, the same definitions with a
    Python loop per object, mode, step and obstacle, on a subset, scaled to the whole set per scenario;
    the goal is >= 50x. The subset's results of both are compared;
-3. ``from files``: ``evaluate()`` from a predictions Parquet and a dataset directory (reading,
-   validation, ground-truth extraction, scoring) on a smaller set, scaled per scenario (reported).
+3. ``from files``: the whole ``rmpdata eval`` path, ``evaluate()`` from a predictions Parquet and a dataset
+   directory of 300-scenario parts (reading, validation, ground-truth extraction, scoring, the JSON result)
+   on 3,000 scenarios, scaled per scenario to the whole set - the goal is < 30 s on one core (writing
+   44,097 WOMD-sized scenes, ~225 M agent rows, does not fit this sandbox's disk and time).
 
-Usage: ``python bench/bench_metrics.py [--quick] [--scenarios N] [--loop-scenarios N]``.
+Usage: ``python bench/bench_metrics.py [--quick] [--scenarios N] [--loop-scenarios N] [--files-scenarios N]
+[--files-only]``.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from rmpdata.dataset import DatasetWriter  # noqa: E402
 from rmpdata.metrics.evaluate import evaluate  # noqa: E402
 from rmpdata.metrics.predictions import predictions_table, write_predictions  # noqa: E402
@@ -45,6 +50,8 @@ from rmpdata.metrics.waymo import WaymoAccumulator, WaymoMetricsConfig, score_sa
 
 WOMD_VALIDATION_SCENARIOS = 44_097
 BATCH = 1000
+#: Scenarios per dataset part in the from-files run (the WOMD validation set: 150 shards, ~294 each).
+FILES_PER_PART = 300
 
 
 def run_vectorised(
@@ -88,20 +95,44 @@ def run_loop_subset(num_scenarios: int, config: WaymoMetricsConfig) -> tuple[flo
     return loop_s, loop_cpu, vec_s, diff
 
 
-def run_from_files(num_scenarios: int) -> tuple[float, float]:
-    """``evaluate()`` from files on a small set: (wall s, CPU s) of reading + validation + scoring."""
-    scenes = synthetic_scenes(num_scenarios, 99)
+def run_from_files(
+    num_scenarios: int, per_part: int = FILES_PER_PART, repeats: int = 3
+) -> tuple[float, float, int]:
+    """The whole ``rmpdata eval`` path from files: (wall s, CPU s, parts) of ``evaluate()`` + the JSON.
+
+    The dataset is written in parts of ``per_part`` scenarios (the WOMD validation shards hold ~294 each),
+    the predictions as one Parquet file; reading, validation, ground truth, scoring and the JSON result
+    are timed (imports are warm: the command's start-up is measured by bench_startup.py); the best of
+    ``repeats`` runs is reported.
+    """
+    import json
+
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         writer = DatasetWriter(root / "ds", source="synthetic", stage="bench", config={})
-        writer.write_part("part-00000", scenes_to_tables(scenes))
+        keys: list[tuple] = []
+        parts = 0
+        for k, start in enumerate(range(0, num_scenarios, per_part)):
+            scenes = synthetic_scenes(min(per_part, num_scenarios - start), 99 + k)
+            writer.write_part(f"part-{k:05d}", scenes_to_tables(scenes, prefix=f"p{k}s"))
+            xy, conf = synthetic_predictions(scenes, 100 + k)
+            sid, tid = scene_track_keys(scenes, prefix=f"p{k}s")
+            keys.append((sid, tid, xy, conf))
+            parts += 1
         writer.finalize()
-        xy, conf = synthetic_predictions(scenes, 100)
-        sid, tid = scene_track_keys(scenes)
+        sid = np.concatenate([k[0] for k in keys])
+        tid = np.concatenate([k[1] for k in keys])
+        xy = np.concatenate([k[2] for k in keys])
+        conf = np.concatenate([k[3] for k in keys])
         write_predictions(predictions_table(sid, tid, xy, conf), root / "pred.parquet")
-        t0, c0 = time.perf_counter(), time.process_time()
-        evaluate(root / "pred.parquet", root / "ds", "waymo")
-        return time.perf_counter() - t0, time.process_time() - c0
+        best_wall = best_cpu = float("inf")
+        for _ in range(repeats):  # the best of a few runs: other jobs share this machine
+            t0, c0 = time.perf_counter(), time.process_time()
+            result = evaluate(root / "pred.parquet", root / "ds", "waymo")
+            (root / "result.json").write_text(json.dumps(result, indent=2, allow_nan=True))
+            best_wall = min(best_wall, time.perf_counter() - t0)
+            best_cpu = min(best_cpu, time.process_time() - c0)
+        return best_wall, best_cpu, parts
 
 
 def main() -> None:
@@ -109,14 +140,21 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="a smaller set (runs in well under 30 s)")
     parser.add_argument("--scenarios", type=int, default=None, help="scenarios of the vectorised run")
     parser.add_argument("--loop-scenarios", type=int, default=None, help="scenarios of the loop subset")
+    parser.add_argument(
+        "--files-scenarios", type=int, default=None, help="scenarios of the from-files run (default 3000)"
+    )
+    parser.add_argument("--files-only", action="store_true", help="only the from-files run")
     args = parser.parse_args()
     full = args.scenarios or (3000 if args.quick else WOMD_VALIDATION_SCENARIOS)
     loop_n = args.loop_scenarios or (20 if args.quick else 200)
-    files_n = 100 if args.quick else 500
+    files_n = args.files_scenarios or (600 if args.quick else 3000)
     config = WaymoMetricsConfig()
     print(
         f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}, one core"
     )
+    if args.files_only:
+        report_from_files(files_n, None)
+        return
 
     scoring, cpu, generation, objects, tracks, result = run_vectorised(full, config)
     print(
@@ -145,12 +183,23 @@ def main() -> None:
         f"{cpu / full * WOMD_VALIDATION_SCENARIOS:.1f} s CPU (goal < 30 s){scaled}"
     )
 
-    files_s, files_cpu = run_from_files(files_n)
+    report_from_files(files_n, cpu / full)
+
+
+def report_from_files(files_n: int, arrays_cpu_per_scenario: float | None) -> None:
+    files_s, files_cpu, parts = run_from_files(files_n)
+    whole_wall = files_s / files_n * WOMD_VALIDATION_SCENARIOS
+    whole_cpu = files_cpu / files_n * WOMD_VALIDATION_SCENARIOS
     print(
-        f"from files (evaluate(): Parquet predictions + dataset directory, all 91 steps): {files_n} scenarios in "
-        f"{files_s:.2f} s wall, {files_cpu:.2f} s CPU -> {files_s / files_n * WOMD_VALIDATION_SCENARIOS:.0f} s wall, "
-        f"{files_cpu / files_n * WOMD_VALIDATION_SCENARIOS:.0f} s CPU for {WOMD_VALIDATION_SCENARIOS} scenarios (scaled)"
+        f"from files (the whole eval: Parquet predictions + dataset directory of {parts} parts, all 91 steps, "
+        f"to the JSON result; best of 3): {files_n} scenarios in {files_s:.2f} s wall, {files_cpu:.2f} s CPU "
+        f"({files_cpu / files_n * 1e3:.2f} ms/scenario) -> {whole_wall:.1f} s wall, {whole_cpu:.1f} s CPU for "
+        f"{WOMD_VALIDATION_SCENARIOS} scenarios (scaled; goal < 30 s)"
     )
+    if arrays_cpu_per_scenario:
+        print(
+            f"  from files / from arrays (CPU per scenario): {files_cpu / files_n / arrays_cpu_per_scenario:.1f}x"
+        )
 
 
 if __name__ == "__main__":

@@ -173,6 +173,21 @@ def read_parquet(
         return parquet_file.read(columns=columns)
 
 
+def read_scenario_rows(path: Path | str, scenario_id: str) -> pa.Table:
+    """The rows of one scenario in a part file: only the row groups whose ``scenario_id`` statistics admit it
+    are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas)."""
+    with pq.ParquetFile(path) as parquet_file:
+        metadata = parquet_file.metadata
+        column = parquet_file.schema_arrow.get_field_index("scenario_id")
+        groups = []
+        for g in range(metadata.num_row_groups):
+            stats = metadata.row_group(g).column(column).statistics
+            if stats is None or not stats.has_min_max or stats.min <= scenario_id <= stats.max:
+                groups.append(g)
+        table = parquet_file.read_row_groups(groups) if groups else parquet_file.schema_arrow.empty_table()
+    return table.filter(pc.equal(table.column("scenario_id"), scenario_id))
+
+
 def remove_temporaries(root: Path) -> None:
     """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>`` files)."""
     if not root.is_dir():
@@ -649,7 +664,19 @@ def scenario_row_slices(table: pa.Table, scenario_ids: Sequence[str]) -> np.ndar
     num = len(scenario_ids)
     if table.num_rows == 0:
         return np.zeros(num + 1, dtype=np.int64)
-    codes = pc.index_in(table.column("scenario_id"), value_set=pa.array(list(scenario_ids)))
+    value_set = pa.array(list(scenario_ids), pa.string())
+    column = table.column("scenario_id")
+    if pa.types.is_dictionary(column.type):
+        # Look up each chunk's (small) dictionary, then gather by the indices: no string is decoded per row.
+        codes = pa.chunked_array(
+            [
+                pc.take(pc.index_in(chunk.dictionary, value_set=value_set), chunk.indices)
+                for chunk in column.chunks
+            ],
+            type=pa.int32(),
+        )
+    else:
+        codes = pc.index_in(column, value_set=value_set)
     if codes.null_count:
         raise RmpdataError("rows name a scenario that is not in this part's scenarios table")
     codes_np = codes.to_numpy(zero_copy_only=False).astype(np.int64)
@@ -723,8 +750,7 @@ class Dataset:
         for name in names:
             if name not in record["files"]:
                 raise KeyError(f"{self.path}: dataset has no {name!r} table")
-            path = self.path / record["files"][name]["path"]
-            out[name] = pq.read_table(path, filters=[("scenario_id", "=", scenario_id)])
+            out[name] = read_scenario_rows(self.path / record["files"][name]["path"], scenario_id)
         info = out["scenarios"].to_pylist()[0]
         return Scene(scenario_id=scenario_id, info=info, tables=out)
 
@@ -799,8 +825,13 @@ class Dataset:
         part: str,
         tables: Iterable[str] | None = None,
         columns: Mapping[str, Sequence[str]] | None = None,
+        read_dictionary: Mapping[str, Sequence[str]] | None = None,
     ) -> dict[str, pa.Table]:
-        """Read one part's tables (all, or those named) as Arrow tables; ``columns`` limits columns per table."""
+        """Read one part's tables (all, or those named) as Arrow tables; ``columns`` limits columns per table.
+
+        ``read_dictionary`` names, per table, string columns to keep dictionary-encoded (decoding millions of
+        repeated ids is most of a read; a consumer that filters first decodes only what it keeps).
+        """
         record = self._records[part]
         names = self.tables if tables is None else list(tables)
         out = {}
@@ -808,7 +839,10 @@ class Dataset:
             if name not in record["files"]:
                 raise KeyError(f"{self.path}: dataset has no {name!r} table")
             cols = None if columns is None else columns.get(name)
-            out[name] = read_parquet(self.path / record["files"][name]["path"], columns=cols)
+            dictionary = None if read_dictionary is None else read_dictionary.get(name)
+            out[name] = read_parquet(
+                self.path / record["files"][name]["path"], columns=cols, read_dictionary=dictionary
+            )
         return out
 
     def iter_parts(self, tables: Iterable[str] | None = None) -> Iterator[tuple[str, dict[str, pa.Table]]]:

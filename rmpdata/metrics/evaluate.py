@@ -261,8 +261,18 @@ def _iter_batches(
     bar = tqdm(total=dataset.num_scenarios, unit="scenario", desc="eval", disable=not show_progress(progress))
     with bar:
         for part in dataset.parts:
-            tables = dataset.read_part(part, ["scenarios", "agents"], columns={"agents": columns})
+            strings = [c for c in ("scenario_id", "track_id", "object_type") if c in columns]
+            tables = dataset.read_part(
+                part,
+                ["scenarios", "agents"],
+                columns={"agents": columns},
+                read_dictionary={"agents": strings},
+            )
             ids = tables["scenarios"].column("scenario_id").to_pylist()
+            if len(ids) <= batch_scenarios:  # the whole part is one batch: no row offsets needed
+                yield tables
+                bar.update(len(ids))
+                continue
             offsets = scenario_row_slices(tables["agents"], ids)
             for start in range(0, len(ids), batch_scenarios):
                 stop = min(start + batch_scenarios, len(ids))

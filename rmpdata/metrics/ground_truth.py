@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rmpdata.errors import InputError
 from rmpdata.metrics.waymo import (
@@ -39,14 +40,57 @@ def agents_columns(agents_schema_names: list[str], target_column: str, *, waymo:
     return list(dict.fromkeys(cols))
 
 
-def _frame(agents: pa.Table | pl.DataFrame) -> pl.DataFrame:
-    frame = agents if isinstance(agents, pl.DataFrame) else pl.from_arrow(agents)
+def _decoded(table: pa.Table) -> pa.Table:
+    """``table`` with dictionary-encoded columns (as ``evaluate`` reads strings) cast to plain strings."""
+    for i, field in enumerate(table.schema):
+        if pa.types.is_dictionary(field.type):
+            table = table.set_column(i, field.name, table.column(i).cast(field.type.value_type))
+    return table
+
+
+def _frame(
+    agents: pa.Table | pl.DataFrame, keep: pa.ChunkedArray | pa.Array | None = None, *, decode: bool = True
+) -> pl.DataFrame:
+    """The agents rows as polars (only the rows ``keep`` selects, filtered in Arrow first: the string
+    columns of a batch then decode only for the few rows a metric reads), truth columns renamed.
+
+    ``decode=False`` leaves dictionary-encoded string columns as polars Categoricals (cheap); the caller
+    casts the few rows it keeps (see :func:`_strings`).
+    """
+    if isinstance(agents, pl.DataFrame):
+        frame = agents if keep is None else agents.filter(pl.Series(keep.to_numpy(zero_copy_only=False)))
+    else:
+        if keep is None:
+            table = agents
+        elif pa.types.is_integer(keep.type):
+            table = agents.take(keep)
+        else:
+            table = agents.filter(keep)
+        frame = pl.from_arrow(_decoded(table) if decode else table)
     assert isinstance(frame, pl.DataFrame)
     if "gt_valid" in frame.columns:
         frame = frame.drop([c for c in STATE_COLUMNS if c in frame.columns]).rename(
             {f"gt_{c}": c for c in STATE_COLUMNS}
         )
     return frame
+
+
+def frame_columns(agents: pa.Table | pl.DataFrame) -> list[str]:
+    """Column names of an Arrow table or a polars frame."""
+    return list(agents.column_names if isinstance(agents, pa.Table) else agents.columns)
+
+
+def _select(agents: pa.Table | pl.DataFrame, columns: list[str]) -> pa.Table | pl.DataFrame:
+    names = frame_columns(agents)
+    keep = list(dict.fromkeys(c for c in columns if c in names))
+    return agents.select(keep)
+
+
+def _strings(
+    frame: pl.DataFrame, names: tuple[str, ...] = ("scenario_id", "track_id", "object_type")
+) -> pl.DataFrame:
+    """``frame`` with its Categorical string columns cast back to plain strings."""
+    return frame.with_columns(pl.col(n).cast(pl.String) for n in names if n in frame.columns)
 
 
 def _scenario_frame(scenarios: pa.Table | pl.DataFrame) -> pl.DataFrame:
@@ -86,7 +130,7 @@ def _reshape_checked(sub: pl.DataFrame, width: int, what: str, expected_steps: n
 
 def _column_grid(sub: pl.DataFrame, name: str, shape: tuple[int, int]) -> np.ndarray:
     """A column of a grid checked by :func:`_reshape_checked` as float64 (tracks, steps); nulls are NaN."""
-    return sub[name].to_numpy().astype(np.float64).reshape(shape)
+    return np.asarray(sub[name].to_numpy(), dtype=np.float64).reshape(shape)  # no copy when already float64
 
 
 def _valid_grid(sub: pl.DataFrame, shape: tuple[int, int]) -> np.ndarray:
@@ -149,10 +193,29 @@ def waymo_ground_truth(
     """
     scen = _scenario_frame(scenarios)
     _check_timing(scen, config.num_track_steps, config.current_step, "the Waymo metrics")
-    frame = _frame(agents)
     steps = np.concatenate(([config.current_step], config.prediction_track_steps())).astype(np.int64)
     width = steps.size
-    sub = frame.filter(pl.col("step").is_in(steps.tolist()))
+    step_column = agents["step"] if isinstance(agents, pl.DataFrame) else agents.column("step")
+    if isinstance(agents, pl.DataFrame):
+        scored_rows = step_column.is_in(steps.tolist()).to_arrow()
+        target_future = (
+            agents[target_column].fill_null(False) & (step_column >= config.current_step)
+        ).to_arrow()
+    else:
+        target_future = pc.and_(
+            pc.fill_null(agents.column(target_column), False),
+            pc.greater_equal(step_column, config.current_step),
+        )
+        if agents.num_rows % config.num_track_steps == 0:
+            # Every scenario has num_track_steps steps (checked above), so in a dense grid the scored rows
+            # are at known offsets: take them (cheaper than a mask); _reshape_checked verifies them.
+            tracks = agents.num_rows // config.num_track_steps
+            scored_rows = pa.array(
+                (np.arange(tracks)[:, None] * config.num_track_steps + steps[None, :]).ravel()
+            )
+        else:  # not a dense grid: the mask picks what there is and _reshape_checked names the problem
+            scored_rows = pc.is_in(step_column, value_set=pa.array(steps, step_column.type))
+    sub = _frame(agents, scored_rows, decode=False)
     n = _reshape_checked(sub, width, "Waymo steps", steps)
 
     def grid(name: str) -> np.ndarray:
@@ -165,7 +228,7 @@ def waymo_ground_truth(
     vx, vy = grid("vx")[:, 0], grid("vy")[:, 0]
     # The op reads float velocities; invalid current states have none (speed 0).
     speed = np.where(valid[:, 0], np.hypot(np.nan_to_num(vx), np.nan_to_num(vy)), 0.0)
-    first = sub.gather_every(width)
+    first = _strings(sub.gather_every(width))
     object_type = (
         first["object_type"]
         .replace_strict(WAYMO_OBJECT_TYPE, default=TYPE_OTHER, return_dtype=pl.Int8)
@@ -187,7 +250,9 @@ def waymo_ground_truth(
     trajectory_type = np.full(n, -1, dtype=np.int8)
     target_rows = np.flatnonzero(is_target)
     if target_rows.size:
-        fut = frame.filter(pl.col(target_column) & (pl.col("step") >= config.current_step))
+        future_columns = ["scenario_id", "track_id", "track_index", "step", target_column]
+        future_columns += [c for c in frame_columns(agents) if c.removeprefix("gt_") in STATE_COLUMNS]
+        fut = _frame(_select(agents, future_columns), target_future)
         future_width = config.num_track_steps - config.current_step
         scored_steps = f"steps {config.current_step}..{config.num_track_steps - 1}"
         try:
@@ -268,7 +333,10 @@ def future_ground_truth(
             table="scenarios",
             scenario_id=str(scen["scenario_id"][i]),
         )
-    frame = _frame(agents).filter(pl.col(target_column).fill_null(False))
+    if isinstance(agents, pl.DataFrame):
+        frame = _frame(agents).filter(pl.col(target_column).fill_null(False))
+    else:
+        frame = _frame(agents, pc.fill_null(agents.column(target_column), False))
     frame = frame.join(
         scen.select("scenario_id", "current_step", "scenario_index"),
         on="scenario_id",

@@ -32,7 +32,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from rmpdata.dataset import atomic_write_bytes
+from rmpdata.dataset import atomic_write_bytes, read_parquet
 from rmpdata.errors import InputError
 
 PREDICTIONS_SCHEMA = pa.schema(
@@ -181,7 +181,7 @@ def read_predictions(source: Path | str | pa.Table | pl.DataFrame) -> Prediction
         if not Path(source).exists():
             raise InputError("predictions file not found", file=name)
         try:
-            table = pq.read_table(source)
+            table = read_parquet(source)
         except (OSError, pa.ArrowInvalid) as exc:
             raise InputError(f"not a readable Parquet file ({exc})", file=name) from exc
     elif isinstance(source, pl.DataFrame):

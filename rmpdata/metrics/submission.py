@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from rmpdata.dataset import atomic_write_bytes
+from rmpdata.dataset import atomic_write_bytes, read_parquet
 from rmpdata.errors import InputError
 from rmpdata.metrics.predictions import PREDICTIONS_SCHEMA, PredictionSet, as_prediction_set
 from rmpdata.metrics.waymo import WaymoMetricsConfig, subsample_10hz
@@ -385,7 +385,7 @@ def read_av2_submission(path: Path | str) -> pa.Table:
     """
     import polars as pl
 
-    frame = pl.from_arrow(pq.read_table(path)).with_row_index("_row")
+    frame = pl.from_arrow(read_parquet(path)).with_row_index("_row")
     missing = [f.name for f in AV2_SUBMISSION_SCHEMA if f.name not in frame.columns]
     if missing:
         raise InputError(f"AV2 submission has no {missing[0]!r} column", file=str(path), column=missing[0])
