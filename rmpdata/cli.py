@@ -19,9 +19,12 @@ import sys
 import traceback
 from collections.abc import Sequence
 
-#: Subcommand -> (module whose ``register`` adds it, the one line ``rmpdata --help`` shows).
+#: Subcommand -> (module whose ``register`` adds it, or ``module:function``; the line ``rmpdata --help`` shows).
 COMMANDS: dict[str, tuple[str, str]] = {
-    "convert": ("rmpdata.commands", "convert native dataset files (WOMD, AV1, AV2) into an rmpdata dataset"),
+    "convert": (
+        "rmpdata.commands:register_convert",
+        "convert native dataset files (WOMD, AV1, AV2) into an rmpdata dataset",
+    ),
     "synthetic": (
         "rmpdata.synthetic",
         "generate procedural scenes (road network, agents, signals) as a dataset",
@@ -119,7 +122,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     if command is not None:
-        importlib.import_module(COMMANDS[command][0]).register(subparsers)
+        module, _, function = COMMANDS[command][0].partition(":")
+        getattr(importlib.import_module(module), function or "register")(subparsers)
     for name, (
         _,
         help_text,

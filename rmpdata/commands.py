@@ -20,6 +20,12 @@ def _add_common_run_options(parser: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``validate``, ``info`` and ``demo`` (``convert`` is :func:`register_convert`)."""
+    _register_others(subparsers)
+
+
+def register_convert(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``convert`` (it imports every converter module, for their options: only when it is run)."""
     from rmpdata.converters import CONVERTERS, converter_module
 
     convert = subparsers.add_parser("convert", help="convert native dataset files into an rmpdata dataset")
@@ -39,6 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         module.add_arguments(sub)
         sub.set_defaults(func=_convert)
 
+
+def _register_others(subparsers: argparse._SubParsersAction) -> None:
     validate = subparsers.add_parser("validate", help="check a dataset against the schema and its manifest")
     validate.add_argument("dataset", help="the dataset (or split) directory")
     validate.add_argument("--no-hashes", action="store_true", help="skip sha256 checks of the part files")
