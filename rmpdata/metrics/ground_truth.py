@@ -194,6 +194,10 @@ def waymo_ground_truth(
     scen = _scenario_frame(scenarios)
     _check_timing(scen, config.num_track_steps, config.current_step, "the Waymo metrics")
     steps = np.concatenate(([config.current_step], config.prediction_track_steps())).astype(np.int64)
+    if isinstance(agents, pa.Table):
+        dense = _dense_waymo_ground_truth(scen, agents, config, steps, target_column)
+        if dense is not None:
+            return dense
     width = steps.size
     step_column = agents["step"] if isinstance(agents, pl.DataFrame) else agents.column("step")
     if isinstance(agents, pl.DataFrame):
@@ -281,6 +285,115 @@ def waymo_ground_truth(
         valid=valid,
         xy=xy,
         heading=np.nan_to_num(grid("heading")),
+        length=length,
+        width=width_m,
+        speed=speed,
+        object_type=object_type,
+        trajectory_type=trajectory_type,
+    )
+    keys = first.select("scenario_id", "track_id").with_columns(
+        gt_row=pl.Series(np.arange(n, dtype=np.int64)),
+        scenario_index=pl.Series(scenario_index.astype(np.int64)),
+    )
+    return gt, TargetKeys(keys.filter(pl.Series(is_target)))
+
+
+def _numpy(column: pa.ChunkedArray, dtype: type = np.float64) -> np.ndarray:
+    """A numeric Arrow column as numpy (nulls as NaN for floats)."""
+    return np.asarray(column.to_numpy(), dtype=dtype)
+
+
+def _dense_waymo_ground_truth(
+    scen: pl.DataFrame, agents: pa.Table, config: WaymoMetricsConfig, steps: np.ndarray, target_column: str
+) -> tuple[WaymoGroundTruth, TargetKeys] | None:
+    """:func:`waymo_ground_truth` on a dense grid, in numpy straight from the Arrow columns.
+
+    Every scenario has ``num_track_steps`` steps (checked by the caller), so a verified grid reshapes into
+    ``(tracks, steps)``: the scored steps and the targets' futures are slices, nothing is filtered or taken
+    row by row, and the string columns decode for one row per track. Returns ``None`` when the table is not
+    such a grid (the general path then names the problem) or a target flag is not constant over the future
+    (the general path names the track).
+    """
+    total = config.num_track_steps
+    if agents.num_rows % total:
+        return None
+    n = agents.num_rows // total
+    if n == 0:
+        return None
+    track_index = _numpy(agents.column("track_index"), np.int64).reshape(n, total)
+    step = _numpy(agents.column("step"), np.int64).reshape(n, total)
+    if (track_index != track_index[:, :1]).any() or (step != np.arange(total)[None, :]).any():
+        return None
+    truth = "gt_" if "gt_valid" in agents.column_names else ""
+
+    def grid(name: str) -> np.ndarray:
+        # The source dtype (float32 for most): only the slices a caller takes are widened to float64.
+        column = agents.column(f"{truth}{name}" if name in STATE_COLUMNS else name)
+        return np.asarray(column.to_numpy()).reshape(n, total)
+
+    valid_all = _numpy(pc.fill_null(agents.column(f"{truth}valid"), False), bool).reshape(n, total)
+    flags = _numpy(pc.fill_null(agents.column(target_column), False), bool).reshape(n, total)
+    current = config.current_step
+    is_target = flags[:, current]
+    if (flags[:, current:] != is_target[:, None]).any():
+        return None
+    valid = valid_all[:, steps]
+    x_all, y_all = grid("x"), grid("y")
+    xy = np.stack([x_all[:, steps], y_all[:, steps]], axis=-1).astype(np.float64)
+    length = np.where(valid, np.nan_to_num(grid("length")[:, steps].astype(np.float64)), 0.0)
+    width_m = np.where(valid, np.nan_to_num(grid("width")[:, steps].astype(np.float64)), 0.0)
+    vx_all, vy_all = grid("vx"), grid("vy")
+    speed = np.where(
+        valid[:, 0],
+        np.hypot(
+            np.nan_to_num(vx_all[:, current].astype(np.float64)),
+            np.nan_to_num(vy_all[:, current].astype(np.float64)),
+        ),
+        0.0,
+    )
+    heading_all = grid("heading")
+    first_rows = pa.array(np.arange(n, dtype=np.int64) * total + current)
+    first = _strings(
+        pl.from_arrow(agents.select(["scenario_id", "track_id", "object_type"]).take(first_rows))
+    )
+    object_type = (
+        first["object_type"]
+        .replace_strict(WAYMO_OBJECT_TYPE, default=TYPE_OTHER, return_dtype=pl.Int8)
+        .to_numpy()
+        .astype(np.int8)
+    )
+    scenario_index = (
+        first.select("scenario_id")
+        .join(
+            scen.select("scenario_id", "scenario_index"), on="scenario_id", how="left", maintain_order="left"
+        )["scenario_index"]
+        .to_numpy()
+    )
+    if np.any(np.diff(scenario_index.astype(np.int64)) < 0):
+        raise InputError("agents rows are not grouped in the scenarios-table order", table="agents")
+    trajectory_type = np.full(n, -1, dtype=np.int8)
+    target_rows = np.flatnonzero(is_target)
+    if target_rows.size:
+        future = slice(current, total)
+        trajectory_type[target_rows] = classify_trajectories(
+            valid_all[target_rows, future],
+            np.stack(
+                [np.nan_to_num(x_all[target_rows, future]), np.nan_to_num(y_all[target_rows, future])],
+                axis=-1,
+            ),
+            np.nan_to_num(heading_all[target_rows, future]),
+            np.stack(
+                [np.nan_to_num(vx_all[target_rows, future]), np.nan_to_num(vy_all[target_rows, future])],
+                axis=-1,
+            ),
+            start_step=0,
+            version=config.trajectory_types,
+        )
+    gt = WaymoGroundTruth(
+        scenario_index=scenario_index.astype(np.int64),
+        valid=valid,
+        xy=xy,
+        heading=np.nan_to_num(heading_all[:, steps].astype(np.float64)),
         length=length,
         width=width_m,
         speed=speed,

@@ -45,7 +45,7 @@ class Section:
 
 
 def _is_share(column: str) -> bool:
-    return column.endswith(("_share", "%")) or "fraction" in column or column == "share"
+    return column.endswith(("_share", "%")) or "fraction" in column or column in ("share", "never")
 
 
 def format_value(column: str, value: Any) -> str:
@@ -109,7 +109,7 @@ h2 { margin-top: 2.2rem; border-bottom: 1px solid #ccc; padding-bottom: .2rem; }
 table.stats { border-collapse: collapse; margin: .6rem 0 1.4rem; font-size: .85rem; }
 table.stats caption { caption-side: top; text-align: left; font-weight: 600; padding-bottom: .3rem; }
 table.stats th, table.stats td { border: 1px solid #ccc; padding: .2rem .5rem; text-align: right; }
-table.stats th { background: #f0f0f0; }
+table.stats th { background: #f0f0f0; max-width: 7.5rem; overflow-wrap: anywhere; vertical-align: bottom; }
 table.stats td.text { text-align: left; }
 table.stats tr:nth-child(even) td { background: #fafafa; }
 div.scroll { overflow-x: auto; }
@@ -162,7 +162,11 @@ def render_html(title: str, sections: Sequence[Section], report_dir: Path) -> st
                 f"<caption>{html.escape(block.caption)} "
                 f'<span class="note">(tables/{html.escape(block.name)}.csv)</span></caption>'
             )
-            out.append("<thead><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in block.frame.columns))
+            # Headers break after underscores, so a wide table fits the page instead of scrolling.
+            out.append(
+                "<thead><tr>"
+                + "".join(f"<th>{html.escape(c).replace('_', '_<wbr>')}</th>" for c in block.frame.columns)
+            )
             out.append("</tr></thead><tbody>")
             text_columns = {c for c, t in block.frame.schema.items() if t in (pl.String, pl.Boolean)}
             for row in _rows(block.frame):
