@@ -61,6 +61,7 @@ def dataset_info(path: Path | str) -> dict[str, Any]:
         "notes": manifest.get("config", {}).get("notes", []),
         "kinematics": kinematics.describe(manifest.get("config") or {}),
         "derived": sorted(manifest.get("derived", {})),
+        "lineage": manifest.get("lineage"),
     }
 
 
@@ -83,6 +84,10 @@ def format_info(info: dict[str, Any]) -> str:
         lines.append(
             f"parent     {info['parent']['path']} (manifest sha256 {info['parent']['manifest_sha256'][:12]})"
         )
+    if info.get("lineage"):
+        lineage = info["lineage"]
+        parents = ", ".join(p["path"] for p in lineage.get("parents", []))
+        lines.append(f"lineage    {lineage.get('operation')} of {parents}")
     if info["derived"]:
         lines.append("derived    " + ", ".join(info["derived"]))
     if info.get("kinematics"):

@@ -117,6 +117,7 @@ def test_shard_keeps_every_row_in_order(av1, tmp_path):
     for table in ("scenarios", "agents"):
         assert_frame_equal(frame(ds, table), frame(av1, table))
     assert json.loads((ds.path / "manifest.json").read_text())["lineage"]["operation"] == "shard"
+    assert main(["info", str(ds.path)]) == 0
     one = shard(av1, tmp_path / "one", parts=1)
     assert one.ok and len(open_dataset(tmp_path / "one").parts) == 1
 

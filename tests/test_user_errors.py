@@ -242,3 +242,13 @@ def test_occlusion_suite_level_zero(tmp_path, capsys, synthetic):
     assert code == 0 and "occlusion-00" in out
     suite = json.loads((tmp_path / "suite" / "suite.json").read_text())
     assert [entry["level"] for entry in suite["levels"]] == [0, 3]
+
+
+def test_validate_shows_a_progress_bar(tmp_path, capsys):
+    from rmpdata.validate import validate
+
+    path = tiny_dataset(tmp_path / "ds")
+    assert validate(path, progress=True) == []
+    assert "validate" in capsys.readouterr().err
+    assert validate(path, progress=False) == []
+    assert "validate" not in capsys.readouterr().err
