@@ -24,13 +24,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import polars as pl
 
 from rmpdata.dataset import Dataset, open_dataset
 from rmpdata.errors import InputError, RmpdataError
+
+if TYPE_CHECKING:
+    from matplotlib.animation import FuncAnimation
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 #: Colour of each object type (tracks that are neither targets nor the SDC).
 TYPE_COLOURS: dict[str, str] = {
@@ -64,7 +69,7 @@ _FILL_STYLES: dict[str, dict[str, Any]] = {
 }
 
 
-def _matplotlib():
+def _matplotlib() -> tuple[Any, Any]:
     try:
         import matplotlib
     except ImportError as exc:  # an optional extra
@@ -139,6 +144,13 @@ class SceneData:
         )
 
 
+def _polars(table: Any) -> pl.DataFrame:
+    """An Arrow table as a polars DataFrame."""
+    frame = pl.from_arrow(table)
+    assert isinstance(frame, pl.DataFrame)
+    return frame
+
+
 def _grid(agents: pl.DataFrame, num_steps: int, column: str, valid: str) -> np.ndarray:
     values = agents[column].cast(pl.Float64).to_numpy().astype(np.float64)
     values = np.where(agents[valid].fill_null(False).to_numpy(), values, np.nan)
@@ -171,7 +183,7 @@ def load_scene(
             raise InputError(f"no scenario {scenario_id!r} in this split", file=str(split_ds.path)) from exc
     info = base.info
     num_steps, current = int(info["num_steps"]), int(info["current_step"])
-    agents = pl.from_arrow(tracks_from.tables["agents"]).sort("track_index", "step")
+    agents = _polars(tracks_from.tables["agents"]).sort("track_index", "step")
     is_split = "gt_valid" in agents.columns
     first = agents.filter(pl.col("step") == 0)
     if is_split:
@@ -195,7 +207,7 @@ def load_scene(
     size = agents.filter(pl.col("step") == current)
     map_lines: list[tuple[str, np.ndarray]] = []
     if "map" in base.tables and base.tables["map"].num_rows:
-        map_frame = pl.from_arrow(base.tables["map"]).sort("polyline_index", "point_index")
+        map_frame = _polars(base.tables["map"]).sort("polyline_index", "point_index")
         xs, ys = map_frame["x"].to_numpy(), map_frame["y"].to_numpy()
         starts = np.flatnonzero(np.r_[True, np.diff(map_frame["polyline_index"].to_numpy()) != 0])
         ends = np.r_[starts[1:], map_frame.height]
@@ -204,7 +216,7 @@ def load_scene(
     signal_xy = np.zeros((0, 2))
     signal_state: list[str] = []
     if "signals" in base.tables and base.tables["signals"].num_rows:
-        signals = pl.from_arrow(base.tables["signals"]).filter(pl.col("step") == current)
+        signals = _polars(base.tables["signals"]).filter(pl.col("step") == current)
         signals = signals.filter(pl.col("stop_x").is_not_null() & pl.col("stop_y").is_not_null())
         signal_xy = np.column_stack([signals["stop_x"].to_numpy(), signals["stop_y"].to_numpy()])
         signal_state = [str(s) for s in signals["state"].to_list()]
@@ -249,7 +261,7 @@ def _load_predictions(
         from rmpdata.metrics.submission import read_any
 
         loaded = read_any(path)
-        lazy = pl.scan_parquet(str(loaded)) if isinstance(loaded, Path) else pl.from_arrow(loaded).lazy()
+        lazy = pl.scan_parquet(str(loaded)) if isinstance(loaded, Path) else _polars(loaded).lazy()
         frame = lazy.filter(pl.col("scenario_id") == scenario_id).collect()
     if frame.height == 0:
         raise InputError("the predictions have no rows for this scenario", scenario_id=scenario_id)
@@ -374,7 +386,7 @@ def _draw_tracks(ax: Any, data: SceneData, step: int | None = None) -> None:
         history += [(seg, colour, width) for seg in _segments(truth[: current + 1])]
         if step is None:
             future += [(seg, colour, width * 0.8) for seg in _segments(truth[current:])]
-        if is_split:
+        if data.observed_xy is not None:
             observed = data.observed_xy[i, : current + 1]
             seen = np.isfinite(observed).all(axis=1)
             dots.append((observed[seen], colour, 7.0 if important else 4.0))
@@ -382,7 +394,9 @@ def _draw_tracks(ax: Any, data: SceneData, step: int | None = None) -> None:
             dropped.append(truth[: current + 1][lost])
             if data.switched is not None:
                 switched.append(observed[data.switched[i, : current + 1] & seen])
-        here = data.observed_xy[i, current] if is_split and step is None else truth[current]
+        here = (
+            data.observed_xy[i, current] if data.observed_xy is not None and step is None else truth[current]
+        )
         if not np.isfinite(here).all():
             continue
         length, w, heading = data.length[i], data.width[i], data.heading[i, current]
@@ -527,7 +541,7 @@ def _legend(ax: Any, data: SceneData) -> None:
     ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.85)
 
 
-def _new_figure(size_in: float = 8.0):
+def _new_figure(size_in: float = 8.0) -> tuple[Figure, Axes]:
     _, plt = _matplotlib()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -545,7 +559,7 @@ def _title(data: SceneData, step: int | None = None) -> str:
     return f"{data.source} scenario {data.scenario_id}: {len(data.track_ids)} tracks, {where}{split}"
 
 
-def draw_scene(data: SceneData, *, size_in: float = 8.0):
+def draw_scene(data: SceneData, *, size_in: float = 8.0) -> Figure:
     """The picture of :class:`SceneData` (a matplotlib ``Figure``)."""
     figure, ax = _new_figure(size_in)
     limits = _limits(data)
@@ -571,7 +585,7 @@ def scene(
     max_modes: int = 6,
     size_in: float = 8.0,
     focus: str = "all",
-):
+) -> Figure:
     """One scenario as a matplotlib ``Figure``: map, tracks, (split) corruption, (predictions) modes.
 
     Args:
@@ -588,7 +602,12 @@ def scene(
     )
 
 
-def animate(data: SceneData, *, size_in: float = 7.0, max_frames: int = MAX_FRAMES):
+def frame_stride(num_steps: int, max_frames: int) -> int:
+    """Steps per animation frame: at most ``max_frames`` frames (each shown for ``stride`` x 0.1 s)."""
+    return max(1, int(np.ceil(num_steps / max_frames)))
+
+
+def animate(data: SceneData, *, size_in: float = 7.0, max_frames: int = MAX_FRAMES) -> FuncAnimation:
     """A ``FuncAnimation`` over the steps (strided to at most ``max_frames``): tracks grow, boxes move."""
     _matplotlib()
     from matplotlib.animation import FuncAnimation
@@ -596,7 +615,7 @@ def animate(data: SceneData, *, size_in: float = 7.0, max_frames: int = MAX_FRAM
     figure, ax = _new_figure(size_in)
     figure.set_dpi(80)
     limits = _limits(data)
-    stride = max(1, int(np.ceil(data.num_steps / max_frames)))
+    stride = frame_stride(data.num_steps, max_frames)
     steps: Sequence[int] = list(range(0, data.num_steps, stride))
     if steps[-1] != data.num_steps - 1:
         steps = [*steps, data.num_steps - 1]
@@ -687,7 +706,8 @@ def save_scene(
         except ImportError as exc:
             raise RmpdataError("a GIF needs Pillow (pip install pillow); .html needs nothing more") from exc
         tmp = out.with_name(f".{out.name}.tmp.gif")
-        animation.save(tmp, writer=PillowWriter(fps=max(1, round(1000 / animation._interval))))
+        fps = max(1, round(10 / frame_stride(data.num_steps, max_frames)))  # real time: 10 steps per second
+        animation.save(tmp, writer=PillowWriter(fps=fps))
         atomic_write_bytes(out, tmp.read_bytes())
         tmp.unlink()
         return out

@@ -208,7 +208,7 @@ def subset(
     ids_of_part: dict[str, list[str]] = {}
     for sid in ds.scenario_ids:
         ids_of_part.setdefault(ds.part_of(sid), []).append(sid)
-    tasks = []
+    tasks: list[PartTask] = []
     for record in ds.manifest["parts"]:
         part = record["part"]
         part_ids = ids_of_part.get(part, [])
@@ -286,7 +286,7 @@ def merge(
     missing_base = [t for t in BASE_TABLES if t not in common]
     if missing_base:
         raise RmpdataError(f"cannot merge: not every dataset has the {', '.join(missing_base)} table")
-    tasks = []
+    tasks: list[PartTask] = []
     for ds in opened:
         for record in ds.manifest["parts"]:
             options = {"dataset": str(ds.path), "part": record["part"], "tables": common}
@@ -345,7 +345,7 @@ def shard(
     bounds = np.linspace(0, total, num + 1).round().astype(int)
     sizes = {r["part"]: int(r["files"]["agents"]["bytes"]) for r in ds.manifest["parts"]}
     counts = {r["part"]: max(1, int(r["files"]["scenarios"]["rows"])) for r in ds.manifest["parts"]}
-    tasks = []
+    tasks: list[PartTask] = []
     for k in range(num):
         chunk = located[bounds[k] : bounds[k + 1]]
         ranges: list[list[Any]] = []

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from rmpdata.cli import EXIT_FAILED, EXIT_OK, positive_int, progress_option
+
+if TYPE_CHECKING:
+    from rmpdata.stage import StageSummary
 
 
 def _run_options(parser: argparse.ArgumentParser) -> None:
@@ -66,7 +70,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     shard.set_defaults(func=_shard)
 
 
-def _finish(summary) -> int:
+def _finish(summary: StageSummary) -> int:
     from rmpdata.subsets import describe_lineage
 
     print(summary.describe())

@@ -66,7 +66,9 @@ def _frame(
             table = agents.take(keep)
         else:
             table = agents.filter(keep)
-        frame = pl.from_arrow(_decoded(table) if decode else table)
+        converted = pl.from_arrow(_decoded(table) if decode else table)
+        assert isinstance(converted, pl.DataFrame)
+        frame = converted
     assert isinstance(frame, pl.DataFrame)
     if "gt_valid" in frame.columns:
         frame = frame.drop([c for c in STATE_COLUMNS if c in frame.columns]).rename(
@@ -218,7 +220,7 @@ def waymo_ground_truth(
                 (np.arange(tracks)[:, None] * config.num_track_steps + steps[None, :]).ravel()
             )
         else:  # not a dense grid: the mask picks what there is and _reshape_checked names the problem
-            scored_rows = pc.is_in(step_column, value_set=pa.array(steps, step_column.type))
+            scored_rows = pc.is_in(step_column, value_set=pa.array(steps, agents.schema.field("step").type))
     sub = _frame(agents, scored_rows, decode=False)
     n = _reshape_checked(sub, width, "Waymo steps", steps)
 
@@ -353,9 +355,9 @@ def _dense_waymo_ground_truth(
     )
     heading_all = grid("heading")
     first_rows = pa.array(np.arange(n, dtype=np.int64) * total + current)
-    first = _strings(
-        pl.from_arrow(agents.select(["scenario_id", "track_id", "object_type"]).take(first_rows))
-    )
+    first_frame = pl.from_arrow(agents.select(["scenario_id", "track_id", "object_type"]).take(first_rows))
+    assert isinstance(first_frame, pl.DataFrame)
+    first = _strings(first_frame)
     object_type = (
         first["object_type"]
         .replace_strict(WAYMO_OBJECT_TYPE, default=TYPE_OTHER, return_dtype=pl.Int8)
