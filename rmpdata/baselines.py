@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata.dataset import Dataset, open_dataset
-from rmpdata.grid import AgentGrid, agent_grid
+from rmpdata.dataset.grid import AgentGrid, agent_grid
 from rmpdata.metrics.predictions import predictions_table
 
 

@@ -23,10 +23,9 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata import schema
-from rmpdata.dataset import Dataset, manifest_sha256, open_dataset, part_name, scenario_row_slices
+from rmpdata.dataset import Dataset, manifest_sha256, open_dataset, part_name, scenario_row_slices, schema
+from rmpdata.engine.stage import PartOutput, PartTask, StageSummary, run_stage
 from rmpdata.errors import InputError, RmpdataError
-from rmpdata.stage import PartOutput, PartTask, StageSummary, run_stage
 
 #: Tables every dataset has; other (derived) tables are carried where every parent has them.
 BASE_TABLES = ("scenarios", "agents", "map")

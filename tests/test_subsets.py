@@ -12,10 +12,10 @@ from sample_data import sample_path
 from rmpdata.cli import main
 from rmpdata.converters import convert
 from rmpdata.dataset import open_dataset
+from rmpdata.dataset.validate import validate
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.masking import mask_dataset
 from rmpdata.subsets import Selection, merge, select_scenarios, shard, subset
-from rmpdata.validate import validate
 
 
 @pytest.fixture(scope="module")

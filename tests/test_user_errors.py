@@ -12,11 +12,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from factories import tiny_scenes
 from sample_data import sample_path
 
 from rmpdata.cli import main
 from rmpdata.dataset import DatasetWriter, part_name
+from rmpdata.testing.factories import tiny_scenes
 
 WOMD = "womd/motion_data_one_scenario.tfrecord"
 AV2 = "av2/0a1e6f0a-1817-4a98-b02e-db8c9327d151"
@@ -157,7 +157,7 @@ def test_interrupted_run_is_named(tmp_path, capsys):
 
 def test_failed_run_prints_its_error_once(tmp_path, capsys):
     bad = tmp_path / "bad.tfrecord"
-    from rmpdata.converters.tfrecord import masked_crc32c
+    from rmpdata.converters.womd.tfrecord import masked_crc32c
 
     length = (64).to_bytes(8, "little")
     # A valid length field, then a payload whose CRC is wrong: the part fails with one CRC message.
@@ -190,12 +190,12 @@ def test_eval_metric_must_fit_the_source(tmp_path, capsys, shared_data):
 def test_verbose_after_the_subcommand_and_bugs_in_one_line(tmp_path, capsys, monkeypatch):
     path = tiny_dataset(tmp_path / "ds")
     assert main(["info", str(path), "--verbose"]) == 0
-    import rmpdata.info
+    import rmpdata.dataset.info
 
     def broken(_):
         raise ZeroDivisionError("boom")
 
-    monkeypatch.setattr(rmpdata.info, "dataset_info", broken)
+    monkeypatch.setattr(rmpdata.dataset.info, "dataset_info", broken)
     capsys.readouterr()
     assert main(["info", str(path)]) == 1
     err = capsys.readouterr().err
@@ -245,7 +245,7 @@ def test_occlusion_suite_level_zero(tmp_path, capsys, synthetic):
 
 
 def test_validate_shows_a_progress_bar(tmp_path, capsys):
-    from rmpdata.validate import validate
+    from rmpdata.dataset.validate import validate
 
     path = tiny_dataset(tmp_path / "ds")
     assert validate(path, progress=True) == []

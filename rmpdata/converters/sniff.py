@@ -46,7 +46,7 @@ def _looks_like_tfrecord(head: bytes) -> bool:
     """A TFRecord starts with an 8-byte length whose masked CRC-32C follows it."""
     if len(head) < 12:
         return False
-    from rmpdata.converters.tfrecord import masked_crc32c
+    from rmpdata.converters.womd.tfrecord import masked_crc32c
 
     (stored,) = struct.unpack("<I", head[8:12])
     return masked_crc32c(head[:8]) == stored

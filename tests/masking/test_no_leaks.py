@@ -21,15 +21,15 @@ import pytest
 
 from rmpdata import kinematics
 from rmpdata.converters import convert
-from rmpdata.converters.argoverse_writers import write_av1_sequences, write_av2_scenarios
-from rmpdata.converters.womd_writer import write_womd
+from rmpdata.converters.argoverse.writers import write_av1_sequences, write_av2_scenarios
+from rmpdata.converters.womd.writer import write_womd
 from rmpdata.dataset import open_dataset
 from rmpdata.errors import InputError
+from rmpdata.features.relative import RelativeMotionConfig, relative_motion_tables
 from rmpdata.kinematics import Rederive
 from rmpdata.masking import load_preset, mask_dataset
 from rmpdata.masking.config import Pipeline
 from rmpdata.masking.split import corrupt_part
-from rmpdata.relative import RelativeMotionConfig, relative_motion_tables
 from rmpdata.stats.completeness import agent_completeness
 from rmpdata.synthetic import SceneConfig, generate_scenes
 from tests.sample_data import sample_path

@@ -1,0 +1,390 @@
+"""Reading dataset directories: names and hashes of part files, manifests, and :class:`Dataset` (tables, parts, scenes, lineage of splits) through :func:`open_dataset`."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from rmpdata.dataset import schema
+from rmpdata.errors import RmpdataError
+
+MANIFEST_NAME = "manifest.json"
+PART_RECORDS_DIR = "_parts"
+#: In ``_parts``: which stage is writing the directory (read when a run was interrupted before its manifest).
+RUN_RECORD_NAME = "run.json"
+FORMAT_NAME = "rmpdata-dataset"
+PARQUET_COMPRESSION = "zstd"
+PARQUET_COMPRESSION_LEVEL = 3
+
+
+def part_name(index: int) -> str:
+    """The name of part ``index``: ``part-00000``, ``part-00001``, ..."""
+    return f"part-{index:05d}"
+
+
+def sha256_file(path: Path, chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file, read in bounded chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while chunk := handle.read(chunk_bytes):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def canonical_json(value: Any) -> str:
+    """JSON with sorted keys and no whitespace variation: stable bytes for hashing configs."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def config_hash(value: Any) -> str:
+    """sha256 of :func:`canonical_json` of ``value``."""
+    return hashlib.sha256(canonical_json(value).encode()).hexdigest()
+
+
+def read_parquet(
+    path: Path | str, columns: Sequence[str] | None = None, read_dictionary: Sequence[str] | None = None
+) -> pa.Table:
+    """One Parquet file as an Arrow table, one chunk per row group.
+
+    ``pq.ParquetFile.read`` rather than ``pq.read_table``: for a single file it gives the same table in
+    fewer chunks (so columns convert to numpy without a copy) and in about two thirds of the time.
+    ``read_dictionary`` names string columns to keep dictionary-encoded.
+    """
+    with pq.ParquetFile(path, read_dictionary=read_dictionary) as parquet_file:
+        return parquet_file.read(columns=columns)
+
+
+def read_scenario_rows(path: Path | str, scenario_id: str) -> pa.Table:
+    """The rows of one scenario in a part file: only the row groups whose ``scenario_id`` statistics admit it
+    are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas)."""
+    with pq.ParquetFile(path) as parquet_file:
+        metadata = parquet_file.metadata
+        column = parquet_file.schema_arrow.get_field_index("scenario_id")
+        groups = []
+        for g in range(metadata.num_row_groups):
+            stats = metadata.row_group(g).column(column).statistics
+            if stats is None or not stats.has_min_max or stats.min <= scenario_id <= stats.max:
+                groups.append(g)
+        table = parquet_file.read_row_groups(groups) if groups else parquet_file.schema_arrow.empty_table()
+    return table.filter(pc.equal(table.column("scenario_id"), scenario_id))
+
+
+def verify_part_record(dataset_dir: Path, record: Mapping[str, Any]) -> bool:
+    """True when every file of ``record`` exists with the recorded size and sha256."""
+    for info in record.get("files", {}).values():
+        path = dataset_dir / info["path"]
+        if not path.is_file() or path.stat().st_size != info["bytes"]:
+            return False
+        if sha256_file(path) != info["sha256"]:
+            return False
+    return True
+
+
+def incomplete_run(path: Path | str) -> dict[str, Any] | None:
+    """What an interrupted stage left in ``path`` (``{"stage", "source"}``) when it has no manifest yet."""
+    records_dir = Path(path) / PART_RECORDS_DIR
+    if (Path(path) / MANIFEST_NAME).is_file() or not records_dir.is_dir():
+        return None
+    try:
+        run = json.loads((records_dir / RUN_RECORD_NAME).read_text())
+    except (OSError, json.JSONDecodeError, ValueError):
+        run = {}
+    return {"stage": run.get("stage", "a stage"), "source": run.get("source", "")}
+
+
+def check_output_directory(path: Path | str, *, overwrite: bool = False) -> None:
+    """Refuse an output ``path`` that a stage must not write into (``RmpdataError`` saying why).
+
+    Allowed: a new path, an empty directory, an rmpdata dataset or an interrupted run of one (resumed, or
+    replaced with ``overwrite``). Refused: an existing file, and a non-empty directory that is not rmpdata's
+    own (a report, a user's notes): ``overwrite`` never deletes such a directory.
+    """
+    path = Path(path)
+    if not path.exists():
+        return
+    if not path.is_dir():
+        raise RmpdataError(f"{path}: the output exists and is a file, not a directory; name a new directory")
+    ours = (path / MANIFEST_NAME).is_file() or (path / PART_RECORDS_DIR).is_dir()
+    if not ours and any(path.iterdir()):
+        raise RmpdataError(
+            f"{path}: the output directory is not empty and is not an rmpdata dataset (no {MANIFEST_NAME}); "
+            "choose a new or empty directory"
+            + (" (--overwrite only replaces rmpdata's own datasets)" if overwrite else "")
+        )
+
+
+def read_manifest(path: Path | str) -> dict[str, Any]:
+    """The parsed manifest.json of a dataset directory (``RmpdataError`` naming the file if unreadable)."""
+    manifest_path = Path(path) / MANIFEST_NAME
+    if not manifest_path.is_file():
+        run = incomplete_run(path)
+        if run is not None:
+            raise RmpdataError(
+                f"{path}: incomplete run of `{run['stage']}` (interrupted before its manifest was written): "
+                "re-run the same command to resume"
+            )
+        if not Path(path).exists():
+            raise RmpdataError(f"{path}: not a dataset directory (no such directory)")
+        raise RmpdataError(f"{path}: not a dataset directory (no {MANIFEST_NAME})")
+    try:
+        return json.loads(manifest_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RmpdataError(f"{manifest_path}: cannot read the manifest: {exc}") from exc
+
+
+def manifest_sha256(path: Path | str) -> str:
+    """sha256 of a dataset's manifest.json: the identity of a dataset (it hashes every file)."""
+    return sha256_file(Path(path) / MANIFEST_NAME)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One scenario of a dataset: its ``scenarios`` row and its rows of every other table."""
+
+    scenario_id: str
+    info: dict[str, Any]
+    tables: dict[str, pa.Table] = field(repr=False)
+
+
+def scenario_row_slices(table: pa.Table, scenario_ids: Sequence[str]) -> np.ndarray:
+    """Row offsets of each scenario in a table grouped by scenario in ``scenario_ids`` order.
+
+    Returns:
+        (S + 1,) int64 offsets: scenario ``i`` occupies rows ``offsets[i]:offsets[i + 1]``.
+
+    Raises:
+        RmpdataError when the table's rows are not grouped in that order or name another scenario.
+    """
+    num = len(scenario_ids)
+    if table.num_rows == 0:
+        return np.zeros(num + 1, dtype=np.int64)
+    value_set = pa.array(list(scenario_ids), pa.string())
+    column = table.column("scenario_id")
+    if pa.types.is_dictionary(column.type):
+        # Look up each chunk's (small) dictionary, then gather by the indices: no string is decoded per row.
+        codes = pa.chunked_array(
+            [
+                pc.take(pc.index_in(chunk.dictionary, value_set=value_set), chunk.indices)
+                for chunk in column.chunks
+            ],
+            type=pa.int32(),
+        )
+    else:
+        codes = pc.index_in(column, value_set=value_set)
+    if codes.null_count:
+        raise RmpdataError("rows name a scenario that is not in this part's scenarios table")
+    codes_np = codes.to_numpy(zero_copy_only=False).astype(np.int64)
+    if np.any(np.diff(codes_np) < 0):
+        raise RmpdataError("rows are not grouped by scenario in the scenarios-table order")
+    return np.searchsorted(codes_np, np.arange(num + 1), side="left").astype(np.int64)
+
+
+class Dataset:
+    """A dataset directory opened for reading.
+
+    ``Dataset.agents`` (and ``scenarios``, ``map``, ``signals``, ``relative_motion``) are polars
+    LazyFrames over every part, so queries stream; ``iter_scenarios``/``iter_batches`` read one part at
+    a time, so memory stays bounded by the largest part.
+    """
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.manifest = read_manifest(self.path)
+        if self.manifest.get("format") != FORMAT_NAME:
+            raise RmpdataError(f"{self.path}: manifest is not an rmpdata dataset manifest")
+        self._records = {r["part"]: r for r in self.manifest.get("parts", [])}
+
+    def __repr__(self) -> str:
+        return f"Dataset({str(self.path)!r}, source={self.source!r}, parts={len(self.parts)})"
+
+    def __len__(self) -> int:
+        """The number of scenarios."""
+        return self.num_scenarios
+
+    def _part_index(self) -> dict[str, str]:
+        """Scenario id -> part, from the manifest's part index (or, for a dataset written before it existed,
+        from the parts' small scenarios files)."""
+        index = getattr(self, "_scenario_parts", None)
+        if index is None:
+            index = {}
+            for record in self.manifest.get("parts", []):
+                ids = record.get("scenario_ids")
+                if ids is None:
+                    path = self.path / record["files"]["scenarios"]["path"]
+                    ids = read_parquet(path, columns=["scenario_id"]).column("scenario_id").to_pylist()
+                for scenario_id in ids:
+                    index[scenario_id] = record["part"]
+            self._scenario_parts = index
+        return index
+
+    @property
+    def scenario_ids(self) -> list[str]:
+        """Every scenario id, in dataset order (part by part, in each part's order)."""
+        return list(self._part_index())
+
+    def part_of(self, scenario_id: str) -> str:
+        """The part that holds ``scenario_id`` (``KeyError`` naming the dataset when it has none)."""
+        try:
+            return self._part_index()[scenario_id]
+        except KeyError:
+            raise KeyError(f"{self.path}: no scenario {scenario_id!r} in this dataset") from None
+
+    def scenario(self, scenario_id: str, tables: Iterable[str] | None = None) -> Scene:
+        """One scenario as a :class:`Scene`, read from its part only (row groups of other scenarios skipped).
+
+        Raises:
+            KeyError when the dataset has no such scenario.
+        """
+        part = self.part_of(scenario_id)
+        record = self._records[part]
+        names = self.tables if tables is None else list(tables)
+        if "scenarios" not in names:
+            names = ["scenarios", *names]
+        out: dict[str, pa.Table] = {}
+        for name in names:
+            if name not in record["files"]:
+                raise KeyError(f"{self.path}: dataset has no {name!r} table")
+            out[name] = read_scenario_rows(self.path / record["files"][name]["path"], scenario_id)
+        info = out["scenarios"].to_pylist()[0]
+        return Scene(scenario_id=scenario_id, info=info, tables=out)
+
+    @property
+    def parts(self) -> list[str]:
+        """Part names in order (``part-00000``, ...)."""
+        return [r["part"] for r in self.manifest.get("parts", [])]
+
+    @property
+    def source(self) -> str:
+        return self.manifest.get("source", "")
+
+    @property
+    def is_split(self) -> bool:
+        """True for a masking split (agents carry ``gt_*`` ground-truth columns)."""
+        return bool(self.manifest.get("is_split", False))
+
+    @property
+    def tables(self) -> list[str]:
+        """Names of the tables this dataset has."""
+        return list(self.manifest.get("tables", []))
+
+    @property
+    def num_scenarios(self) -> int:
+        return int(self.manifest.get("counts", {}).get("scenarios", 0))
+
+    def has_table(self, table: str) -> bool:
+        return table in self.tables
+
+    def part_file(self, part: str, table: str) -> Path:
+        """The Parquet file of ``table`` in ``part``."""
+        record = self._records[part]
+        if table not in record["files"]:
+            raise KeyError(f"{self.path}: dataset has no {table!r} table (it has {', '.join(self.tables)})")
+        return self.path / record["files"][table]["path"]
+
+    def files(self, table: str) -> list[Path]:
+        """The Parquet files of ``table``, one per part, in part order."""
+        if not self.has_table(table):
+            raise KeyError(f"{self.path}: dataset has no {table!r} table (it has {', '.join(self.tables)})")
+        return [self.path / r["files"][table]["path"] for r in self.manifest["parts"]]
+
+    def lazy(self, table: str) -> pl.LazyFrame:
+        """A polars LazyFrame over every part of ``table``."""
+        files = self.files(table)
+        if not files:
+            return pl.LazyFrame(schema=pl.from_arrow(schema.empty_table(table)).schema)
+        return pl.scan_parquet([str(f) for f in files])
+
+    @property
+    def scenarios(self) -> pl.LazyFrame:
+        return self.lazy("scenarios")
+
+    @property
+    def agents(self) -> pl.LazyFrame:
+        return self.lazy("agents")
+
+    @property
+    def map(self) -> pl.LazyFrame:
+        return self.lazy("map")
+
+    @property
+    def signals(self) -> pl.LazyFrame:
+        return self.lazy("signals")
+
+    @property
+    def relative_motion(self) -> pl.LazyFrame:
+        return self.lazy("relative_motion")
+
+    def read_part(
+        self,
+        part: str,
+        tables: Iterable[str] | None = None,
+        columns: Mapping[str, Sequence[str]] | None = None,
+        read_dictionary: Mapping[str, Sequence[str]] | None = None,
+    ) -> dict[str, pa.Table]:
+        """Read one part's tables (all, or those named) as Arrow tables; ``columns`` limits columns per table.
+
+        ``read_dictionary`` names, per table, string columns to keep dictionary-encoded (decoding millions of
+        repeated ids is most of a read; a consumer that filters first decodes only what it keeps).
+        """
+        record = self._records[part]
+        names = self.tables if tables is None else list(tables)
+        out = {}
+        for name in names:
+            if name not in record["files"]:
+                raise KeyError(f"{self.path}: dataset has no {name!r} table")
+            cols = None if columns is None else columns.get(name)
+            dictionary = None if read_dictionary is None else read_dictionary.get(name)
+            out[name] = read_parquet(
+                self.path / record["files"][name]["path"], columns=cols, read_dictionary=dictionary
+            )
+        return out
+
+    def iter_parts(self, tables: Iterable[str] | None = None) -> Iterator[tuple[str, dict[str, pa.Table]]]:
+        """Yield ``(part, tables)`` for every part, reading one part at a time."""
+        names = None if tables is None else list(tables)
+        for part in self.parts:
+            yield part, self.read_part(part, names)
+
+    def iter_batches(
+        self, num_scenarios: int, tables: Iterable[str] | None = None
+    ) -> Iterator[dict[str, pa.Table]]:
+        """Yield tables of at most ``num_scenarios`` consecutive scenarios (batches never span parts)."""
+        if num_scenarios < 1:
+            raise ValueError("num_scenarios must be >= 1")
+        names = self.tables if tables is None else list(tables)
+        if "scenarios" not in names:
+            names = ["scenarios", *names]
+        for _, part_tables in self.iter_parts(names):
+            scenario_ids = part_tables["scenarios"].column("scenario_id").to_pylist()
+            offsets = {
+                name: scenario_row_slices(t, scenario_ids)
+                for name, t in part_tables.items()
+                if name != "scenarios"
+            }
+            for start in range(0, len(scenario_ids), num_scenarios):
+                stop = min(start + num_scenarios, len(scenario_ids))
+                batch = {"scenarios": part_tables["scenarios"].slice(start, stop - start)}
+                for name, off in offsets.items():
+                    batch[name] = part_tables[name].slice(off[start], off[stop] - off[start])
+                yield batch
+
+    def iter_scenarios(self, tables: Iterable[str] | None = None) -> Iterator[Scene]:
+        """Yield every scenario as a :class:`Scene`, reading one part at a time."""
+        for batch in self.iter_batches(1, tables):
+            info = batch["scenarios"].to_pylist()[0]
+            yield Scene(scenario_id=info["scenario_id"], info=info, tables=batch)
+
+
+def open_dataset(path: Dataset | Path | str) -> Dataset:
+    """Open a dataset directory for reading (``rmpdata.open``); a :class:`Dataset` is returned as it is."""
+    return path if isinstance(path, Dataset) else Dataset(path)
