@@ -21,7 +21,7 @@ import sys
 import time
 
 EAGER = (
-    "import rmpdata.cli as c, importlib; "
+    "import importlib; c = importlib.import_module('rmpdata.cli.main'); "
     "[importlib.import_module(m.partition(':')[0]) for m, _ in c.COMMANDS.values()]; c.build_parser('convert')"
 )
 
