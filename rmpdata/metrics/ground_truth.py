@@ -324,9 +324,13 @@ def _dense_waymo_ground_truth(
     n = agents.num_rows // total
     if n == 0:
         return None
-    track_index = _numpy(agents.column("track_index"), np.int64).reshape(n, total)
-    step = _numpy(agents.column("step"), np.int64).reshape(n, total)
-    if (track_index != track_index[:, :1]).any() or (step != np.arange(total)[None, :]).any():
+    # One chunk per column: numeric columns without nulls then convert to numpy without a copy.
+    agents = agents.combine_chunks()
+    track_index = np.asarray(agents.column("track_index").to_numpy()).reshape(n, total)
+    step = np.asarray(agents.column("step").to_numpy()).reshape(n, total)
+    if (track_index != track_index[:, :1]).any() or (
+        step != np.arange(total, dtype=step.dtype)[None, :]
+    ).any():
         return None
     truth = "gt_" if "gt_valid" in agents.column_names else ""
 
