@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, EXIT_USAGE, add_run_options, progress_option
+from rmpdata.cli.options import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_USAGE,
+    add_run_options,
+    positive_int,
+    progress_option,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -16,12 +23,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "synthetic", help="generate procedural scenes (road network, agents, signals) as a dataset"
     )
     parser.add_argument("-o", "--out", required=True, help="output dataset directory")
-    parser.add_argument("--scenes", type=int, default=64, help="number of scenes (default 64)")
+    parser.add_argument("--scenes", type=positive_int, default=64, help="number of scenes (default 64)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--preset", choices=sorted(synthetic.PRESETS), default="womd", help="time layout (default womd)"
     )
-    parser.add_argument("--scenes-per-part", type=int, default=16)
+    parser.add_argument(
+        "--scenes-per-part", type=positive_int, default=16, help="scenes per output part (default 16)"
+    )
     parser.add_argument(
         "--source", default=None, help="source name written into the tables (default synthetic)"
     )

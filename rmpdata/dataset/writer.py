@@ -36,10 +36,13 @@ from rmpdata.dataset.reader import (
     PARQUET_COMPRESSION,
     PARQUET_COMPRESSION_LEVEL,
     PART_RECORDS_DIR,
+    RUN_RECORD_NAME,
     Dataset,
+    check_output_directory,
     config_hash,
     manifest_sha256,
     read_manifest,
+    read_parquet,
     sha256_file,
     verify_part_record,
 )
@@ -349,18 +352,19 @@ class DatasetWriter:
         self.stage_hash = config_hash(
             {"source": source, "stage": stage, "config": self.config, "parent": self.parent_info}
         )
+        check_output_directory(self.path, overwrite=overwrite)
         if overwrite and self.path.exists():
-            looks_like_dataset = (self.path / MANIFEST_NAME).is_file() or (
-                self.path / PART_RECORDS_DIR
-            ).is_dir()
-            if self.path.is_dir() and any(self.path.iterdir()) and not looks_like_dataset:
-                raise RmpdataError(
-                    f"{self.path}: refusing to overwrite a directory that is not an rmpdata dataset "
-                    "(it has no manifest.json); choose an empty or new output directory"
-                )
             shutil.rmtree(self.path)
-        self.path.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RmpdataError(f"{self.path}: cannot create the output directory: {exc.strerror}") from exc
         remove_temporaries(self.path)
+        if not (self.path / MANIFEST_NAME).is_file():
+            # Written first, so that a run interrupted before its manifest is recognised as one.
+            atomic_write_json(
+                self.path / PART_RECORDS_DIR / RUN_RECORD_NAME, {"stage": stage, "source": source}
+            )
         self._records: dict[str, dict[str, Any]] = {}
         self._load_existing_records()
 
@@ -462,6 +466,10 @@ class DatasetWriter:
                         self.path, name, record["part"], schema.empty_table(name)
                     )
             atomic_write_json(_part_record_path(self.path, record["part"]), record)
+        for record in records:  # the part index: which part holds which scenario (random access)
+            if "scenario_ids" not in record and "scenarios" in record["files"]:
+                ids = read_parquet(self.path / record["files"]["scenarios"]["path"], columns=["scenario_id"])
+                record["scenario_ids"] = ids.column("scenario_id").to_pylist()
         derived = self._carried_derived_tables(records)
         for name in derived:
             previous = {r["part"]: r["files"][name] for r in self._previous_manifest["parts"]}
