@@ -1,9 +1,9 @@
 """The levels a robustness run scores: the splits of one or more benchmark suites (``rmpdata splits make``).
 
 Each suite directory holds ``suite.json`` (family, parent, seed, and per level the split's path and its
-realised observed fraction). A level is scored with the official metrics of its source: ``womd`` ->
-``waymo``, ``av1`` -> ``av1``, ``av2`` -> ``av2``; a synthetic dataset by its time layout (91 steps with
-current step 10 is WOMD-shaped, 50/19 AV1, 110/49 AV2).
+realised observed fraction). A level is scored with the official metrics of its source, as ``rmpdata eval``
+chooses them (:func:`rmpdata.metrics.evaluate.choose_metric`: ``womd`` -> ``waymo``, ``av1`` -> ``av1``,
+``av2`` -> ``av2``, a synthetic dataset by its time layout).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 from rmpdata.dataset import manifest_sha256, open_dataset
 from rmpdata.errors import RmpdataError
 from rmpdata.masking.suite import FAMILIES, SUITE_FORMAT, SUITE_MANIFEST
-from rmpdata.metrics.evaluate import METRICS
+from rmpdata.metrics.evaluate import choose_metric
 
 #: Whether a larger level value means more corruption (truncate keeps the last k steps: fewer is worse).
 CORRUPTION_GROWS_WITH_LEVEL: dict[str, bool] = {
@@ -34,8 +34,6 @@ LEVEL_MEANING: dict[str, str] = {
     "downsample": "every n-th history step kept",
     "noise": "position noise std (m)",
 }
-_SOURCE_METRIC = {"womd": "waymo", "av1": "av1", "av2": "av2"}
-_LAYOUT_METRIC = {(91, 10): "waymo", (50, 19): "av1", (110, 49): "av2"}
 #: Steps between predicted points a metric wants (Waymo 2 Hz of a 10 Hz log; Argoverse every step).
 PREDICTION_STRIDE = {"waymo": 5, "waymo-interactive": 5, "av1": 1, "av2": 1, "av2-multi": 1}
 
@@ -75,21 +73,6 @@ class Suite:
     def reference(self) -> Level:
         """The least corrupted level: relative degradation is measured against it."""
         return self.levels[0]
-
-
-def metric_for(path: Path) -> str:
-    """The official metric of a dataset's source (see the module docstring)."""
-    dataset = open_dataset(path)
-    if dataset.source in _SOURCE_METRIC:
-        return _SOURCE_METRIC[dataset.source]
-    layouts = dataset.scenarios.select("num_steps", "current_step").unique().collect().rows()
-    metrics = {_LAYOUT_METRIC.get((int(n), int(c))) for n, c in layouts}
-    if len(metrics) == 1 and None not in metrics:
-        return metrics.pop()  # type: ignore[return-value]
-    raise RmpdataError(
-        f"{path}: cannot tell which official metric scores a {dataset.source!r} dataset with "
-        f"(num_steps, current_step) {sorted(layouts)}; give --metric ({', '.join(METRICS)})"
-    )
 
 
 def load_suite(path: Path | str, *, metric: str | None = None) -> Suite:
@@ -140,10 +123,7 @@ def load_suite(path: Path | str, *, metric: str | None = None) -> Suite:
                 order=rank,
             )
         )
-    if metric is None:
-        metric = metric_for(levels[0].path)
-    elif metric not in METRICS:
-        raise RmpdataError(f"--metric {metric!r}: choose from {', '.join(METRICS)}")
+    metric = choose_metric(levels[0].path, metric)  # the source's own, or one that fits it
     return Suite(
         path=path,
         family=family,
