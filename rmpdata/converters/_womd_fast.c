@@ -31,7 +31,7 @@
 #define BAD (-1)
 
 /* Bumped whenever the outputs of `fill` change: the Python side refuses a stale build (see womd_decode). */
-#define LAYOUT_VERSION 1
+#define LAYOUT_VERSION 2
 
 /* Wire types. */
 #define W_VARINT 0
@@ -55,8 +55,15 @@ enum {
 };
 /* Per track (uint64, K x 3): id, type, number of states. */
 enum { TR_ID, TR_TYPE, TR_N_STATES, NTRACK };
-/* Per map feature (uint64, P x 5): id, kind, subtype, points, stop-sign lanes. */
-enum { FE_ID, FE_KIND, FE_SUBTYPE, FE_N_POINTS, FE_N_STOP_LANES, NFEAT };
+/* Per map feature (uint64, P x 6): id, kind, subtype, points, stop-sign lanes, lane interpolating. */
+enum { FE_ID, FE_KIND, FE_SUBTYPE, FE_N_POINTS, FE_N_STOP_LANES, FE_INTERPOLATING, NFEAT };
+/* Lane topology, in file order (uint64 rows). Entry/exit lanes (E x 3): feature, field (9/10), lane id. */
+enum { LK_FEATURE, LK_FIELD, LK_LANE, NLINK };
+/* LaneNeighbor (B x 7): feature, field (11/12), feature_id, self start/end, neighbour start/end. */
+enum { NB_FEATURE, NB_FIELD, NB_ID, NB_SELF_START, NB_SELF_END, NB_START, NB_END, NNEIGHBOR };
+/* BoundarySegment (U x 7): feature, field (13/14, or 11/12 inside a neighbour), neighbour row (or
+   UINT64_MAX), lane start/end, boundary feature id, boundary type. */
+enum { BS_FEATURE, BS_FIELD, BS_NEIGHBOR, BS_START, BS_END, BS_ID, BS_TYPE, NBOUNDARY };
 
 /* The output buffers, in the order `fill` takes them. */
 enum {
@@ -67,15 +74,16 @@ enum {
     O_PX, O_PY, O_PZ, O_PPRESENT,
     O_STOP_LANE, O_DMS,
     O_GLANE, O_GSTATE, O_GX, O_GY, O_GZ, O_GPRESENT,
+    O_LINK, O_NEIGHBOR, O_BOUNDARY,
     NOUT
 };
 
 typedef struct {
     int fill;
     /* Running counts (first pass) / write positions (second pass). */
-    Py_ssize_t T, K, R, Q, I, P, N, L, D, G;
+    Py_ssize_t T, K, R, Q, I, P, N, L, D, G, E, B, U;
     /* Capacities of the outputs (second pass): every write is checked against them. */
-    Py_ssize_t capT, capK, capR, capQ, capI, capP, capN, capL, capD, capG;
+    Py_ssize_t capT, capK, capR, capQ, capI, capP, capN, capL, capD, capG, capE, capB, capU;
     /* Outputs (second pass only). */
     int64_t *scen;
     double *ts;
@@ -96,6 +104,7 @@ typedef struct {
     uint64_t *glane, *gstate;
     double *gx, *gy, *gz;
     uint8_t *gpresent; /* 3 x G */
+    uint64_t *link, *neighbor, *boundary; /* E x NLINK, B x NNEIGHBOR, U x NBOUNDARY */
 } Ctx;
 
 /* In the second pass: is there room for `k` more elements at position `at` of capacity `cap`? */
@@ -374,9 +383,83 @@ static inline int add_point(Ctx *c, const uint8_t *p, const uint8_t *end)
     return 0;
 }
 
+/* An entry/exit lane id (field 9 or 10) of the lane being parsed (feature c->P). */
+static int add_link(Ctx *c, uint32_t field, uint64_t lane)
+{
+    if (NO_ROOM(c, c->E, c->capE, 1)) return BAD;
+    if (c->fill) {
+        uint64_t *row = c->link + NLINK * c->E;
+        row[LK_FEATURE] = (uint64_t)c->P;
+        row[LK_FIELD] = field;
+        row[LK_LANE] = lane;
+    }
+    c->E++;
+    return 0;
+}
+
+/* BoundarySegment: 1 lane_start_index, 2 lane_end_index, 3 boundary_feature_id, 4 boundary_type. */
+static int parse_boundary(Ctx *c, uint32_t field, uint64_t neighbor, const uint8_t *p, const uint8_t *end)
+{
+    uint64_t v[4] = {0, 0, 0, 0};
+    while (p < end) {
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        if (f.num >= 1 && f.num <= 4) {
+            if (f.wire != W_VARINT) return BAD;
+            v[f.num - 1] = f.v;
+        }
+    }
+    if (NO_ROOM(c, c->U, c->capU, 1)) return BAD;
+    if (c->fill) {
+        uint64_t *row = c->boundary + NBOUNDARY * c->U;
+        row[BS_FEATURE] = (uint64_t)c->P;
+        row[BS_FIELD] = field;
+        row[BS_NEIGHBOR] = neighbor;
+        row[BS_START] = v[0];
+        row[BS_END] = v[1];
+        row[BS_ID] = v[2];
+        row[BS_TYPE] = v[3];
+    }
+    c->U++;
+    return 0;
+}
+
+/* LaneNeighbor: 1 feature_id, 2 self_start_index, 3 self_end_index, 4 neighbor_start_index,
+   5 neighbor_end_index, 6 boundaries (BoundarySegment). */
+static int parse_neighbor(Ctx *c, uint32_t field, const uint8_t *p, const uint8_t *end)
+{
+    uint64_t v[5] = {0, 0, 0, 0, 0};
+    Py_ssize_t row_index = c->B;
+    while (p < end) {
+        Field f;
+        if (next_field(&p, end, &f)) return BAD;
+        if (f.num >= 1 && f.num <= 5) {
+            if (f.wire != W_VARINT) return BAD;
+            v[f.num - 1] = f.v;
+        } else if (f.num == 6) {
+            if (f.wire != W_LEN) return BAD;
+            if (parse_boundary(c, field, (uint64_t)row_index, f.data, f.data + f.len)) return BAD;
+        }
+    }
+    if (NO_ROOM(c, c->B, c->capB, 1)) return BAD;
+    if (c->fill) {
+        uint64_t *row = c->neighbor + NNEIGHBOR * c->B;
+        row[NB_FEATURE] = (uint64_t)c->P;
+        row[NB_FIELD] = field;
+        row[NB_ID] = v[0];
+        row[NB_SELF_START] = v[1];
+        row[NB_SELF_END] = v[2];
+        row[NB_START] = v[3];
+        row[NB_END] = v[4];
+    }
+    c->B++;
+    return 0;
+}
+
 /* The body of a map feature of `kind`; fills points, subtype, speed limit and stop-sign lanes. */
 static int parse_body(Ctx *c, int kind, const uint8_t *p, const uint8_t *end, uint64_t *subtype,
-                      double *speed, uint8_t *speed_has, uint64_t *points, uint64_t *stop_lanes)
+                      double *speed, uint8_t *speed_has, uint64_t *points, uint64_t *stop_lanes,
+                      uint64_t *interpolating)
 {
     const uint8_t *position = NULL, *position_end = NULL;
     int points_field = kind == K_LANE ? 8 : (kind == K_LINE || kind == K_EDGE || kind == K_STOP) ? 2 : 1;
@@ -418,12 +501,29 @@ static int parse_body(Ctx *c, int kind, const uint8_t *p, const uint8_t *end, ui
                 break;
             case 3:
                 if (f.wire != W_VARINT) return BAD;
+                *interpolating = f.v;
                 break;
             case 9: case 10:
-                if (f.wire != W_VARINT && f.wire != W_LEN) return BAD;
+                if (f.wire == W_VARINT) {
+                    if (add_link(c, f.num, f.v)) return BAD;
+                } else if (f.wire == W_LEN) {
+                    const uint8_t *q = f.data, *q_end = f.data + f.len;
+                    while (q < q_end) {
+                        uint64_t v;
+                        if (rd_varint(&q, q_end, &v)) return BAD;
+                        if (add_link(c, f.num, v)) return BAD;
+                    }
+                } else {
+                    return BAD;
+                }
                 break;
-            case 11: case 12: case 13: case 14:
+            case 11: case 12:
                 if (f.wire != W_LEN) return BAD;
+                if (parse_neighbor(c, f.num, f.data, f.data + f.len)) return BAD;
+                break;
+            case 13: case 14:
+                if (f.wire != W_LEN) return BAD;
+                if (parse_boundary(c, f.num, UINT64_MAX, f.data, f.data + f.len)) return BAD;
                 break;
             default:
                 break;
@@ -465,7 +565,7 @@ static int parse_body(Ctx *c, int kind, const uint8_t *p, const uint8_t *end, ui
 /* MapFeature: 1 id, then one of the bodies (the last one set wins, as the numpy path reads it). */
 static int parse_feature(Ctx *c, const uint8_t *p, const uint8_t *end)
 {
-    uint64_t id = 0, subtype = 0, points = 0, stop_lanes = 0;
+    uint64_t id = 0, subtype = 0, points = 0, stop_lanes = 0, interpolating = 0;
     int kind = 0;
     const uint8_t *body = NULL, *body_end = NULL;
     double speed = 0.0;
@@ -489,7 +589,7 @@ static int parse_feature(Ctx *c, const uint8_t *p, const uint8_t *end)
         }
     }
     if (body != NULL &&
-        parse_body(c, kind, body, body_end, &subtype, &speed, &speed_has, &points, &stop_lanes))
+        parse_body(c, kind, body, body_end, &subtype, &speed, &speed_has, &points, &stop_lanes, &interpolating))
         return BAD;
     if (NO_ROOM(c, c->P, c->capP, 1)) return BAD;
     if (c->fill) {
@@ -499,6 +599,7 @@ static int parse_feature(Ctx *c, const uint8_t *p, const uint8_t *end)
         row[FE_SUBTYPE] = subtype;
         row[FE_N_POINTS] = points;
         row[FE_N_STOP_LANES] = stop_lanes;
+        row[FE_INTERPOLATING] = interpolating;
         c->speed[c->P] = speed;
         c->speed_has[c->P] = speed_has;
     }
@@ -750,7 +851,7 @@ static PyObject *womd_count(PyObject *self, PyObject *args)
     int status = run_pass(&c, &r);
     release_records(&r);
     if (status) Py_RETURN_NONE;
-    return Py_BuildValue("(nnnnnnnnnn)", c.T, c.K, c.R, c.Q, c.I, c.P, c.N, c.L, c.D, c.G);
+    return Py_BuildValue("(nnnnnnnnnnnnn)", c.T, c.K, c.R, c.Q, c.I, c.P, c.N, c.L, c.D, c.G, c.E, c.B, c.U);
 }
 
 static PyObject *womd_fill(PyObject *self, PyObject *args)
@@ -758,11 +859,11 @@ static PyObject *womd_fill(PyObject *self, PyObject *args)
     PyObject *seq, *outs;
     PyObject *counts_obj;
     if (!PyArg_ParseTuple(args, "OOO!:fill", &seq, &counts_obj, &PyTuple_Type, &outs)) return NULL;
-    Py_ssize_t n[10];
-    if (!PyArg_ParseTuple(counts_obj, "nnnnnnnnnn", &n[0], &n[1], &n[2], &n[3], &n[4], &n[5], &n[6], &n[7],
-                          &n[8], &n[9]))
+    Py_ssize_t n[13];
+    if (!PyArg_ParseTuple(counts_obj, "nnnnnnnnnnnnn", &n[0], &n[1], &n[2], &n[3], &n[4], &n[5], &n[6], &n[7],
+                          &n[8], &n[9], &n[10], &n[11], &n[12]))
         return NULL;
-    for (int i = 0; i < 10; i++) {
+    for (int i = 0; i < 13; i++) {
         if (n[i] < 0 || n[i] > PY_SSIZE_T_MAX / 64) {
             PyErr_SetString(PyExc_ValueError, "fill: counts out of range");
             return NULL;
@@ -775,7 +876,7 @@ static PyObject *womd_fill(PyObject *self, PyObject *args)
     Records r;
     if (acquire_records(seq, &r) < 0) return NULL;
     Py_ssize_t S = r.n, T = n[0], K = n[1], R = n[2], Q = n[3], I = n[4], P = n[5], N = n[6], L = n[7],
-               D = n[8], G = n[9];
+               D = n[8], G = n[9], E = n[10], B = n[11], U = n[12];
     /* Required size in bytes of every output. */
     Py_ssize_t need[NOUT] = {
         [O_SCEN] = S * NSCEN * 8, [O_TS] = T * 8, [O_TRACK] = K * NTRACK * 8,
@@ -787,6 +888,7 @@ static PyObject *womd_fill(PyObject *self, PyObject *args)
         [O_STOP_LANE] = L * 8, [O_DMS] = D * 8,
         [O_GLANE] = G * 8, [O_GSTATE] = G * 8, [O_GX] = G * 8, [O_GY] = G * 8, [O_GZ] = G * 8,
         [O_GPRESENT] = G * 3,
+        [O_LINK] = E * NLINK * 8, [O_NEIGHBOR] = B * NNEIGHBOR * 8, [O_BOUNDARY] = U * NBOUNDARY * 8,
     };
     Py_buffer views[NOUT];
     void *ptr[NOUT];
@@ -837,14 +939,18 @@ static PyObject *womd_fill(PyObject *self, PyObject *args)
     c.gy = ptr[O_GY];
     c.gz = ptr[O_GZ];
     c.gpresent = ptr[O_GPRESENT];
+    c.link = ptr[O_LINK];
+    c.neighbor = ptr[O_NEIGHBOR];
+    c.boundary = ptr[O_BOUNDARY];
     c.capT = T; c.capK = K; c.capR = R; c.capQ = Q; c.capI = I;
     c.capP = P; c.capN = N; c.capL = L; c.capD = D; c.capG = G;
+    c.capE = E; c.capB = B; c.capU = U;
     {
         /* Every write is checked against the capacities, so counts that do not belong to these records
            (or a buffer changed since the first pass) give a failure code, never an overrun. */
         int status = run_pass(&c, &r);
         if (!status && (c.T != T || c.K != K || c.R != R || c.Q != Q || c.I != I || c.P != P || c.N != N ||
-                        c.L != L || c.D != D || c.G != G))
+                        c.L != L || c.D != D || c.G != G || c.E != E || c.B != B || c.U != U))
             status = -2;
         result = PyLong_FromLong(status);
     }
@@ -857,7 +963,8 @@ done:
 static PyMethodDef methods[] = {
     {"count", womd_count, METH_VARARGS,
      "count(records) -> (timestamps, tracks, states, predictions, interest, features, points, stop_lanes, "
-     "dynamic_states, lane_states), or None if a record is malformed."},
+     "dynamic_states, lane_states, lane_links, lane_neighbors, boundary_segments), or None if a record is "
+     "malformed."},
     {"fill", womd_fill, METH_VARARGS,
      "fill(records, counts, outputs) -> 0 on success, a negative code if a record is malformed."},
     {NULL, NULL, 0, NULL},

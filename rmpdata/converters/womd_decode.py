@@ -59,7 +59,7 @@ from rmpdata.geometry import offsets_from_counts
 log = logging.getLogger(__name__)
 
 #: The output layout this module expects of the compiled extension (``LAYOUT_VERSION`` in _womd_fast.c).
-_FAST_LAYOUT = 1
+_FAST_LAYOUT = 2
 
 try:  # the optional compiled fast path (see setup.py)
     from rmpdata.converters import _womd_fast
@@ -175,6 +175,151 @@ def _int32(values: np.ndarray) -> np.ndarray:
 
 
 @dataclass
+class LaneTopology:
+    """The connectivity fields of every ``LaneCenter`` of a batch (feature indices index the batch's features).
+
+    Rows of each array group are in a canonical order both decoders give: links and boundary segments
+    sorted (stably, so file order inside) by feature then field (then neighbour row); neighbours in file
+    order per feature. ``*_field`` holds the LaneCenter field number: 9 entry_lanes, 10 exit_lanes,
+    11 left_neighbors, 12 right_neighbors, 13 left_boundaries, 14 right_boundaries (a boundary segment
+    inside a neighbour carries its neighbour's field, 11 or 12, and the neighbour's row).
+    """
+
+    interpolating: np.ndarray  # (P,) bool, per feature (false for non-lanes)
+    link_feature: np.ndarray  # (E,) int64 feature index of the lane
+    link_field: np.ndarray  # (E,) int64: 9 entry, 10 exit
+    link_lane: np.ndarray  # (E,) int64 the other lane's feature id
+    neighbor_feature: np.ndarray  # (B,) int64
+    neighbor_field: np.ndarray  # (B,) int64: 11 left, 12 right
+    neighbor_id: np.ndarray  # (B,) int64 the neighbour's feature id
+    neighbor_self_start: np.ndarray  # (B,) int32
+    neighbor_self_end: np.ndarray  # (B,) int32
+    neighbor_start: np.ndarray  # (B,) int32
+    neighbor_end: np.ndarray  # (B,) int32
+    boundary_feature: np.ndarray  # (U,) int64
+    boundary_field: np.ndarray  # (U,) int64: 13 left, 14 right, or 11/12 inside a neighbour
+    boundary_neighbor: np.ndarray  # (U,) int64 row in the neighbour arrays, -1 for lane boundaries
+    boundary_start: np.ndarray  # (U,) int32 lane_start_index
+    boundary_end: np.ndarray  # (U,) int32 lane_end_index
+    boundary_id: np.ndarray  # (U,) int64 boundary_feature_id
+    boundary_type: np.ndarray  # (U,) int64 RoadLine.RoadLineType value
+
+
+def _canonical_topology(topology: LaneTopology) -> LaneTopology:
+    """Sort links and boundary segments into the canonical order (see :class:`LaneTopology`)."""
+    t = topology
+    order = np.lexsort((t.link_field, t.link_feature))
+    for name in ("link_feature", "link_field", "link_lane"):
+        setattr(t, name, getattr(t, name)[order])
+    order = np.lexsort((t.boundary_neighbor, t.boundary_field, t.boundary_feature))
+    for name in (
+        "boundary_feature",
+        "boundary_field",
+        "boundary_neighbor",
+        "boundary_start",
+        "boundary_end",
+        "boundary_id",
+        "boundary_type",
+    ):
+        setattr(t, name, getattr(t, name)[order])
+    return t
+
+
+def _bad_boundary_type(boundary_type: np.ndarray) -> np.ndarray:
+    """(U,) bool: a boundary segment's type is not a ``RoadLine.RoadLineType``."""
+    return ~np.isin(boundary_type, _SUBTYPE_CODES[ROAD_LINE])
+
+
+_NEIGHBOR_WIRES = {1: _V, 2: _V, 3: _V, 4: _V, 5: _V, 6: _L}
+_BOUNDARY_WIRES = {1: _V, 2: _V, 3: _V, 4: _V}
+
+
+def _lane_topology(
+    buf: np.ndarray,
+    bodies: Fields,
+    lane_bodies: np.ndarray,
+    body_feature: np.ndarray,
+    body_scen: np.ndarray,
+    num_features: int,
+    problems: _Problems,
+) -> LaneTopology:
+    """The topology fields of the lane bodies ``lane_bodies`` (indices into the walked ``bodies``)."""
+    lanes = _subset(bodies, lane_bodies)
+    lane_feature = body_feature[lane_bodies]
+    lane_scen = body_scen[lane_bodies]
+    interpolating = np.zeros(num_features, dtype=bool)
+    at = lanes.last(3, WIRE_VARINT, lane_bodies.size)
+    has = at >= 0
+    interpolating[lane_feature[has]] = lanes.value[at[has]] != 0
+
+    link_parts = [repeated_varint(buf, lanes, num) for num in (9, 10)]
+    link_feature = np.concatenate([lane_feature[owner] for owner, _ in link_parts]).astype(np.int64)
+    link_field = np.concatenate([np.full(owner.size, num, np.int64) for (owner, _), num in zip(link_parts, (9, 10))])
+    link_lane = np.concatenate([_int64(values.astype(np.uint64)) for _, values in link_parts])
+
+    def sub_messages(numbers: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        index = np.flatnonzero(np.isin(lanes.num, numbers) & (lanes.wire == WIRE_LEN))
+        owner, start, length = lanes.elements(index)
+        return owner, np.repeat(lanes.num[index], lanes.count[index]), start, start + length
+
+    def varints(fields: Fields, count: int, numbers: range) -> list[np.ndarray]:
+        out = []
+        for num in numbers:
+            at = fields.last(num, WIRE_VARINT, count)
+            value = np.zeros(count, dtype=np.uint64)
+            value[at >= 0] = fields.value[at[at >= 0]]
+            out.append(value)
+        return out
+
+    nb_owner, nb_field, nb_start, nb_end = sub_messages((11, 12))
+    neighbors = walk(buf, nb_start, nb_end)
+    neighbors.check_wire(_NEIGHBOR_WIRES)
+    nb_id, nb_self_start, nb_self_end, nb_other_start, nb_other_end = varints(neighbors, nb_start.size, range(1, 6))
+    nbb_owner, nbb_start, nbb_length = neighbors.elements(neighbors.select(6, WIRE_LEN))
+    problems.add_bad(neighbors.bad, lane_scen[nb_owner], "LaneNeighbor")
+
+    lb_owner, lb_field, lb_start, lb_end = sub_messages((13, 14))
+    seg_start = np.concatenate([lb_start, nbb_start])
+    seg_end = np.concatenate([lb_end, nbb_start + nbb_length])
+    segments = walk(buf, seg_start, seg_end)
+    segments.check_wire(_BOUNDARY_WIRES)
+    seg_lane_start, seg_lane_end, seg_id, seg_type = varints(segments, seg_start.size, range(1, 5))
+    seg_owner = np.concatenate([lb_owner, nb_owner[nbb_owner]]).astype(np.int64)
+    seg_field = np.concatenate([lb_field, nb_field[nbb_owner]]).astype(np.int64)
+    seg_neighbor = np.concatenate([np.full(lb_owner.size, -1, np.int64), nbb_owner.astype(np.int64)])
+    problems.add_bad(segments.bad, lane_scen[seg_owner], "BoundarySegment")
+    seg_type = _int64(seg_type)
+    problems.add(
+        _bad_boundary_type(seg_type),
+        lane_scen[seg_owner],
+        lambda u: f"a lane boundary segment has type {seg_type[u]}, not a RoadLine.RoadLineType",
+    )
+    _merge_bad(bodies, lane_bodies, lanes)
+    return _canonical_topology(
+        LaneTopology(
+            interpolating=interpolating,
+            link_feature=link_feature,
+            link_field=link_field,
+            link_lane=link_lane,
+            neighbor_feature=lane_feature[nb_owner].astype(np.int64),
+            neighbor_field=nb_field.astype(np.int64),
+            neighbor_id=_int64(nb_id),
+            neighbor_self_start=_int32(nb_self_start),
+            neighbor_self_end=_int32(nb_self_end),
+            neighbor_start=_int32(nb_other_start),
+            neighbor_end=_int32(nb_other_end),
+            boundary_feature=lane_feature[seg_owner].astype(np.int64),
+            boundary_field=seg_field,
+            boundary_neighbor=seg_neighbor,
+            boundary_start=_int32(seg_lane_start),
+            boundary_end=_int32(seg_lane_end),
+            boundary_id=_int64(seg_id),
+            boundary_type=seg_type,
+        )
+    )
+
+
+@dataclass
 class ScenarioColumns:
     """Columns of a batch of scenarios (arrays are numpy; S scenarios, K tracks, R states, ...).
 
@@ -214,6 +359,8 @@ class ScenarioColumns:
     signal_state: np.ndarray  # (G,) int64 enum value
     signal_stop: dict[str, np.ndarray]  # (G,) x, y, z float64
     signal_stop_present: dict[str, np.ndarray]  # (G,) bool
+    #: Lane topology (:class:`LaneTopology`): entry/exit lanes, neighbours, boundary segments.
+    topology: LaneTopology
     problems: dict[int, str] = field(default_factory=dict)
 
 
@@ -492,6 +639,9 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
     stop_lane_feature = (
         body_feature[stop_bodies[stop_lane_body]] if stop_lane_body.size else np.empty(0, np.int64)
     )
+    topology = _lane_topology(
+        buf, bodies, np.flatnonzero(body_kind == LANE), body_feature, body_scen, num_features, problems
+    )
     problems.add_bad(bodies.bad, body_scen, "map feature body")
 
     entry_kind = body_kind[bodies.msg]
@@ -606,6 +756,7 @@ def _decode(data: bytes, buf: np.ndarray, scen_start: np.ndarray, scen_end: np.n
         signal_state=signal_state,
         signal_stop=signal_stop,
         signal_stop_present=signal_stop_present,
+        topology=topology,
         problems=dict(sorted(problems.reasons.items())),
     )
 
@@ -642,13 +793,14 @@ def _merge_bad(fields: Fields, messages: np.ndarray, subset: Fields) -> None:
 # Columns of the extension's per-scenario, per-track and per-feature outputs (see _womd_fast.c).
 _SC_ID_OFF, _SC_ID_LEN, _SC_ID_HAS, _SC_CURRENT, _SC_SDC, _SC_SDC_HAS = range(6)
 _SC_N_TS, _SC_N_TRACKS, _SC_N_PREDICT, _SC_N_INTEREST, _SC_N_FEATURES, _SC_N_DMS = range(6, 12)
-_FE_ID, _FE_KIND, _FE_SUBTYPE, _FE_N_POINTS, _FE_N_STOP_LANES = range(5)
+_FE_ID, _FE_KIND, _FE_SUBTYPE, _FE_N_POINTS, _FE_N_STOP_LANES, _FE_INTERPOLATING = range(6)
 _STATE_FIELDS = ("x", "y", "z", "length", "width", "height", "heading", "vx", "vy", "valid")
 
 
 def _output_layout(num: int, counts: tuple[int, ...]) -> list[tuple[tuple[int, ...], type]]:
     """Shapes and dtypes of the extension's outputs, in the order ``_womd_fast.fill`` takes them."""
-    num_ts, num_tracks, num_states, num_q, num_i, num_features, num_points, num_l, num_d, num_g = counts
+    num_ts, num_tracks, num_states, num_q, num_i, num_features, num_points, num_l, num_d, num_g = counts[:10]
+    num_links, num_neighbors, num_segments = counts[10:]
     f8, f4, u8, i8 = np.float64, np.float32, np.uint64, np.int64
     return [
         ((num, 12), i8),  # per scenario: see _SC_*
@@ -660,7 +812,7 @@ def _output_layout(num: int, counts: tuple[int, ...]) -> list[tuple[tuple[int, .
         ((10, num_states), np.bool_),  # presence of the ten ObjectState fields
         ((num_q, 2), u8),  # track_index, difficulty
         ((num_i,), u8),
-        ((num_features, 5), u8),  # see _FE_*
+        ((num_features, 6), u8),  # see _FE_*
         ((num_features,), f8),  # speed limit
         ((num_features,), np.bool_),
         *[((num_points,), f8)] * 3,
@@ -671,6 +823,9 @@ def _output_layout(num: int, counts: tuple[int, ...]) -> list[tuple[tuple[int, .
         ((num_g,), u8),  # state
         *[((num_g,), f8)] * 3,  # stop point
         ((3, num_g), np.bool_),
+        ((num_links, 3), u8),  # feature, field, lane id
+        ((num_neighbors, 7), u8),  # feature, field, id, self start/end, neighbour start/end
+        ((num_segments, 7), u8),  # feature, field, neighbour row, lane start/end, boundary id, type
     ]
 
 
@@ -710,6 +865,7 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
     state_cols, state_present, pred, interest, feat, speed, speed_has = rest[:10], *rest[10:16]
     point_cols, point_present, stop_lane, dms, g_lane, g_state = rest[16:19], *rest[19:24]
     stop_cols, stop_present = rest[24:27], rest[27]
+    links, neighbors, segments = rest[28:31]
     if _womd_fast.fill(records, counts, outputs) != 0:
         return None
 
@@ -777,6 +933,30 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
         return None
     if not np.isin(signal_state, _SIGNAL_STATE_CODES).all():
         return None
+    topology = _canonical_topology(
+        LaneTopology(
+            interpolating=feat[:, _FE_INTERPOLATING] != 0,
+            link_feature=links[:, 0].astype(np.int64),
+            link_field=links[:, 1].astype(np.int64),
+            link_lane=_int64(np.ascontiguousarray(links[:, 2])),
+            neighbor_feature=neighbors[:, 0].astype(np.int64),
+            neighbor_field=neighbors[:, 1].astype(np.int64),
+            neighbor_id=_int64(np.ascontiguousarray(neighbors[:, 2])),
+            neighbor_self_start=_int32(neighbors[:, 3]),
+            neighbor_self_end=_int32(neighbors[:, 4]),
+            neighbor_start=_int32(neighbors[:, 5]),
+            neighbor_end=_int32(neighbors[:, 6]),
+            boundary_feature=segments[:, 0].astype(np.int64),
+            boundary_field=segments[:, 1].astype(np.int64),
+            boundary_neighbor=_int64(np.ascontiguousarray(segments[:, 2])),
+            boundary_start=_int32(segments[:, 3]),
+            boundary_end=_int32(segments[:, 4]),
+            boundary_id=_int64(np.ascontiguousarray(segments[:, 5])),
+            boundary_type=_int64(np.ascontiguousarray(segments[:, 6])),
+        )
+    )
+    if _bad_boundary_type(topology.boundary_type).any():
+        return None
 
     return ScenarioColumns(
         num_scenarios=num,
@@ -812,4 +992,5 @@ def _decode_fast(records: list[bytes]) -> ScenarioColumns | None:
         signal_state=signal_state,
         signal_stop=dict(zip(("x", "y", "z"), stop_cols)),
         signal_stop_present=dict(zip(("x", "y", "z"), stop_present)),
+        topology=topology,
     )
