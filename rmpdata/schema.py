@@ -12,7 +12,17 @@ Row order inside a part is part of the contract, because consumers reshape colum
   by ``step`` (0..num_steps-1): a dense grid, every track has ``num_steps`` rows;
 - ``map``: grouped by scenario, then ``polyline_index`` (0..P-1), then ``point_index``;
 - ``signals``: grouped by scenario, then ``step``;
-- ``relative_motion``: grouped by scenario, then agent, then ``rank``, then ``step``.
+- ``relative_motion``: grouped by scenario, then agent, then ``rank``, then ``step``;
+- ``lane_graph``: grouped by scenario, then ``lane_index``, then ``relation`` in :data:`LANE_RELATIONS`
+  order (not alphabetical), then ``ordinal``.
+
+Schema versions (:data:`SCHEMA_VERSION`; every version in :data:`READABLE_SCHEMA_VERSIONS` opens):
+
+- 1.0: the first release.
+- 1.1: the optional ``lane_graph`` table (lane connectivity and boundary segments) and three nullable
+  lane-attribute columns of ``map`` (``interpolating``, ``turn_direction``, ``has_traffic_control``).
+  Migration: a 1.0 dataset opens and validates as it is (its map files simply lack the three columns,
+  which readers then see as null, and it has no ``lane_graph``); re-convert it to get the lane graph.
 
 Validation of a whole dataset directory lives in :func:`rmpdata.validate.validate`.
 """
@@ -21,9 +31,11 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "1.1"
+#: Versions this release reads and validates (older ones lack only optional tables and nullable columns).
+READABLE_SCHEMA_VERSIONS: tuple[str, ...] = ("1.0", "1.1")
 
-TABLES: tuple[str, ...] = ("scenarios", "agents", "map", "signals", "relative_motion")
+TABLES: tuple[str, ...] = ("scenarios", "agents", "map", "signals", "relative_motion", "lane_graph")
 #: Tables every dataset has; the others are optional.
 REQUIRED_TABLES: tuple[str, ...] = ("scenarios", "agents", "map")
 
@@ -57,6 +69,27 @@ POLYLINE_TYPES: tuple[str, ...] = (
 
 #: Polyline types whose points form a closed polygon (the last point connects back to the first).
 POLYGON_TYPES: frozenset[str] = frozenset({"crosswalk", "speed_bump", "driveway", "drivable_area"})
+
+#: Relations of ``lane_graph`` rows, in their row order within a lane. The first four link two lanes
+#: (``other_id`` is a lane); the boundary relations name a boundary polyline (``other_id`` a road line,
+#: road edge or lane boundary): ``*_boundary`` the lane's own boundary segments (WOMD
+#: ``left_boundaries``/``right_boundaries``, AV2 lane marks), ``*_neighbor_boundary`` the segments a WOMD
+#: ``LaneNeighbor`` lists between the lane and that neighbour (``neighbor_ordinal`` says which).
+LANE_RELATIONS: tuple[str, ...] = (
+    "successor",
+    "predecessor",
+    "left_neighbor",
+    "right_neighbor",
+    "left_boundary",
+    "right_boundary",
+    "left_neighbor_boundary",
+    "right_neighbor_boundary",
+)
+#: The relations whose ``other_id`` is a lane (the edges of the lane graph).
+LANE_EDGE_RELATIONS: tuple[str, ...] = LANE_RELATIONS[:4]
+
+#: ``map.turn_direction`` values (AV1 ``turn_direction``, lower case).
+TURN_DIRECTIONS: tuple[str, ...] = ("none", "left", "right")
 
 #: Traffic-signal states (WOMD ``TrafficSignalLaneState.State``, lower case without the prefix).
 SIGNAL_STATES: tuple[str, ...] = (
@@ -147,6 +180,11 @@ MAP_SCHEMA = pa.schema(
         pa.field("is_intersection", pa.bool_()),
         # Lanes a stop sign controls, lanes a boundary belongs to, ... (source ids, as in polyline_id).
         pa.field("related_ids", pa.list_(pa.string())),
+        # Lane attributes (schema 1.1; null where the source has none or the polyline is not a lane):
+        # WOMD LaneCenter.interpolating, AV1 turn_direction (TURN_DIRECTIONS) and has_traffic_control.
+        pa.field("interpolating", pa.bool_()),
+        pa.field("turn_direction", pa.string()),
+        pa.field("has_traffic_control", pa.bool_()),
     ],
     metadata={"rmpdata.table": "map", "rmpdata.schema_version": SCHEMA_VERSION},
 )
@@ -184,12 +222,42 @@ RELATIVE_MOTION_SCHEMA = pa.schema(
     metadata={"rmpdata.table": "relative_motion", "rmpdata.schema_version": SCHEMA_VERSION},
 )
 
+LANE_GRAPH_SCHEMA = pa.schema(
+    [
+        pa.field("scenario_id", pa.string(), nullable=False),
+        # The lane (a lane_center polyline of the same scenario): its source id and polyline_index.
+        pa.field("lane_id", pa.string(), nullable=False),
+        pa.field("lane_index", pa.int32(), nullable=False),
+        pa.field("relation", pa.string(), nullable=False),
+        # Position in the source's list for this (lane, relation): keeps the source order exactly.
+        pa.field("ordinal", pa.int32(), nullable=False),
+        # The other end: a lane (edge relations) or a boundary polyline (boundary relations), by source id,
+        # and its polyline_index in this scenario's map; null (and outside_crop true) where the source
+        # names a polyline this scenario's map does not hold (the source map is a crop of a larger one).
+        pa.field("other_id", pa.string(), nullable=False),
+        pa.field("other_index", pa.int32()),
+        pa.field("outside_crop", pa.bool_(), nullable=False),
+        # Index ranges where the source gives them (WOMD): point indices on the lane (neighbour
+        # self_start/self_end, boundary lane_start/lane_end) and on the neighbour (neighbor_start/end).
+        pa.field("self_start", pa.int32()),
+        pa.field("self_end", pa.int32()),
+        pa.field("other_start", pa.int32()),
+        pa.field("other_end", pa.int32()),
+        # Boundary relations: the boundary's type (WOMD road line type as in map.subtype, AV2 mark type).
+        pa.field("boundary_type", pa.string()),
+        # *_neighbor_boundary rows: the ordinal of the neighbour row (same lane, left/right_neighbor).
+        pa.field("neighbor_ordinal", pa.int32()),
+    ],
+    metadata={"rmpdata.table": "lane_graph", "rmpdata.schema_version": SCHEMA_VERSION},
+)
+
 SCHEMAS: dict[str, pa.Schema] = {
     "scenarios": SCENARIOS_SCHEMA,
     "agents": AGENTS_SCHEMA,
     "map": MAP_SCHEMA,
     "signals": SIGNALS_SCHEMA,
     "relative_motion": RELATIVE_MOTION_SCHEMA,
+    "lane_graph": LANE_GRAPH_SCHEMA,
 }
 
 #: Sort keys within a scenario (the scenario order itself is the order of the ``scenarios`` table).
@@ -199,6 +267,7 @@ ORDER_KEYS: dict[str, tuple[str, ...]] = {
     "map": ("polyline_index", "point_index"),
     "signals": ("step",),
     "relative_motion": ("track_id", "rank", "step"),
+    "lane_graph": ("lane_index", "relation", "ordinal"),
 }
 
 

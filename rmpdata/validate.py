@@ -60,9 +60,10 @@ def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: boo
 
 
 def _check_manifest_header(manifest: dict[str, Any], problems: list[str]) -> None:
-    if manifest.get("schema_version") != schema.SCHEMA_VERSION:
+    if manifest.get("schema_version") not in schema.READABLE_SCHEMA_VERSIONS:
         problems.append(
-            f"{MANIFEST_NAME}: schema_version {manifest.get('schema_version')!r}, expected {schema.SCHEMA_VERSION!r}"
+            f"{MANIFEST_NAME}: schema_version {manifest.get('schema_version')!r}, expected one of "
+            f"{', '.join(map(repr, schema.READABLE_SCHEMA_VERSIONS))}"
         )
     tables = manifest.get("tables", [])
     for required in schema.REQUIRED_TABLES:

@@ -19,9 +19,13 @@ Mapping decisions (also in docs/womd.md):
   lower case without ``TYPE_`` (lane type ``surface_street``, road line type ``solid_single_white``, road
   edge type ``road_edge_boundary``; absent -> the enum's 0 value, as protobuf reads it); lanes carry ``speed_limit_mph``; crosswalks, speed bumps and
   driveways are polygons (implicitly closed, :data:`rmpdata.schema.POLYGON_TYPES`); a stop sign is one
-  point with ``related_ids`` = the lanes it controls. Lane topology (entry/exit lanes, neighbours,
-  boundaries) has no column in the common schema and is not kept. A feature without any point (no
-  geometry) is recorded in the part's drops.
+  point with ``related_ids`` = the lanes it controls; lanes carry ``interpolating``. A feature without
+  any point (no geometry) is recorded in the part's drops.
+- lane_graph: every lane's ``exit_lanes`` (relation ``successor``), ``entry_lanes`` (``predecessor``),
+  ``left_neighbors``/``right_neighbors`` (with the self and neighbour start/end indices),
+  ``left_boundaries``/``right_boundaries`` (lane start/end index, boundary feature id, its road line type)
+  and the boundary segments of each neighbour (``*_neighbor_boundary``), in the source's list order
+  (``ordinal``). An id that names no polyline of the scenario's map is kept with ``outside_crop``.
 - signals: one row per lane state per step: ``lane_id`` = str(lane), ``state`` from
   :data:`rmpdata.schema.SIGNAL_STATES`, the stop point.
 
@@ -292,7 +296,7 @@ def read_womd(
 
 
 def _concat(pieces: list[dict[str, pa.Table]]) -> dict[str, pa.Table]:
-    names = ("scenarios", "agents", "map", "signals")
+    names = ("scenarios", "agents", "map", "signals", "lane_graph")
     if not pieces:
         return {n: schema.empty_table(n) for n in names}
     return {n: pa.concat_tables([p[n] for p in pieces]) for n in names}
@@ -497,6 +501,9 @@ def scenario_tables(
             pa.float32(),
         ),
         "related_ids": related,
+        "interpolating": pa.array(
+            np.repeat(c.topology.interpolating, points_per), mask=row_kind != LANE
+        ),
     }
     # x and y are required; an absent coordinate reads as 0.0 (protobuf's default), as in the official API.
 
@@ -550,5 +557,152 @@ def scenario_tables(
         "agents": schema.conform(pa.table(agents), "agents"),
         "map": schema.conform(pa.table(map_columns), "map"),
         "signals": schema.conform(pa.table(signals), "signals"),
+        "lane_graph": _lane_graph_table(c, scenario_ids, feat_scen, has_points, polyline_index),
     }
     return tables, drops
+
+
+_RELATION_NAMES = pa.array(list(schema.LANE_RELATIONS), type=pa.string())
+_CODE = {name: code for code, name in enumerate(schema.LANE_RELATIONS)}
+_BOUNDARY_TYPE_NAMES = pa.array(
+    [subtype_name(ROAD_LINE_TYPE_NAMES.get(v, "TYPE_UNKNOWN")) for v in range(_SUBTYPE_SPAN)], type=pa.string()
+)
+
+
+def _ordinal_sorted(*keys: np.ndarray) -> np.ndarray:
+    """Position of each row within its run of equal ``keys`` (rows sorted by the keys)."""
+    n = keys[0].size
+    new = np.ones(n, dtype=bool)
+    if n:
+        new[1:] = False
+        for key in keys:
+            new[1:] |= key[1:] != key[:-1]
+    starts = np.flatnonzero(new)
+    return np.arange(n) - np.repeat(starts, np.diff(np.r_[starts, n]))
+
+
+def _ordinal(feature: np.ndarray, field: np.ndarray) -> np.ndarray:
+    """Position of each row in its (feature, field) list, rows in file order within a feature."""
+    order = np.lexsort((field, feature))
+    out = np.empty(feature.size, dtype=np.int64)
+    out[order] = _ordinal_sorted(feature[order], field[order])
+    return out
+
+
+def _feature_lookup(
+    feat_scen: np.ndarray, feature_id: np.ndarray, keep: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted keys of the (scenario, feature id) pairs of the features ``keep`` and their feature index."""
+    index = np.flatnonzero(keep)
+    key = _feature_key(feat_scen[index], feature_id[index])
+    order = np.argsort(key, kind="stable")
+    return key[order], index[order]
+
+
+def _feature_key(scen: np.ndarray, feature_id: np.ndarray) -> np.ndarray:
+    # WOMD feature ids are small non-negative integers; ids beyond 2**40 would alias (checked by caller).
+    return scen.astype(np.int64) * (1 << 40) + feature_id
+
+
+def _resolve(keys: np.ndarray, index: np.ndarray, scen: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Feature index of each (scenario, id), -1 where the scenario's map has no such polyline."""
+    if keys.size == 0:
+        return np.full(ids.size, -1, dtype=np.int64)
+    wanted = _feature_key(scen, ids)
+    at = np.minimum(np.searchsorted(keys, wanted), keys.size - 1)
+    found = (keys[at] == wanted) & (ids >= 0) & (ids < (1 << 40))
+    return np.where(found, index[at], -1)
+
+
+def _lane_graph_table(
+    c: ScenarioColumns,
+    scenario_ids: pa.Array,
+    feat_scen: np.ndarray,
+    has_points: np.ndarray,
+    polyline_index: np.ndarray,
+) -> pa.Table:
+    """The ``lane_graph`` rows of the decoded lanes (those with geometry), in the documented order."""
+    t = c.topology
+    fid = c.feature_id
+    in_range = (fid >= 0) & (fid < (1 << 40))
+    keys, key_feature = _feature_lookup(feat_scen, fid, has_points & in_range)
+    nb_ordinal = _ordinal(t.neighbor_feature, t.neighbor_field)
+    lane_level = t.boundary_neighbor < 0
+    nb_row = np.maximum(t.boundary_neighbor, 0)
+    boundary_code = np.where(
+        lane_level,
+        np.where(t.boundary_field == 13, _CODE["left_boundary"], _CODE["right_boundary"]),
+        np.where(t.boundary_field == 11, _CODE["left_neighbor_boundary"], _CODE["right_neighbor_boundary"]),
+    )
+    feature = np.concatenate([t.link_feature, t.neighbor_feature, t.boundary_feature])
+    code = np.concatenate(
+        [
+            np.where(t.link_field == 10, _CODE["successor"], _CODE["predecessor"]),
+            np.where(t.neighbor_field == 11, _CODE["left_neighbor"], _CODE["right_neighbor"]),
+            boundary_code,
+        ]
+    )
+    ordinal = np.concatenate(
+        [
+            _ordinal_sorted(t.link_feature, t.link_field),
+            nb_ordinal,
+            _ordinal_sorted(t.boundary_feature, t.boundary_field),
+        ]
+    )
+    other = np.concatenate([t.link_lane, t.neighbor_id, t.boundary_id])
+    num_links, num_neighbors = t.link_feature.size, t.neighbor_feature.size
+    keep = has_points[feature] if feature.size else np.zeros(0, dtype=bool)
+    order = np.flatnonzero(keep)
+    order = order[np.lexsort((ordinal[order], code[order], feature[order]))]
+    feature, code, ordinal, other = feature[order], code[order], ordinal[order], other[order]
+    scen = feat_scen[feature]
+    other_feature = _resolve(keys, key_feature, scen, other)
+    resolved = other_feature >= 0
+    # Per-kind columns: each row's position in its own kind's arrays (links, neighbours, boundaries).
+    kind_row = order - np.where(order >= num_links, num_links, 0) - np.where(order >= num_links + num_neighbors, num_neighbors, 0)
+    is_neighbor = (order >= num_links) & (order < num_links + num_neighbors)
+    is_boundary = order >= num_links + num_neighbors
+    nb_at = np.where(is_neighbor, kind_row, 0)
+    bd_at = np.where(is_boundary, kind_row, 0)
+
+    def pick(neighbor_values: np.ndarray | None, boundary_values: np.ndarray | None) -> pa.Array:
+        values = np.zeros(order.size, dtype=np.int32)
+        present = np.zeros(order.size, dtype=bool)
+        if neighbor_values is not None and neighbor_values.size:
+            values = np.where(is_neighbor, neighbor_values[np.minimum(nb_at, neighbor_values.size - 1)], values)
+            present |= is_neighbor
+        if boundary_values is not None and boundary_values.size:
+            values = np.where(is_boundary, boundary_values[np.minimum(bd_at, boundary_values.size - 1)], values)
+            present |= is_boundary
+        return pa.array(values.astype(np.int32), mask=~present)
+
+    boundary_type = np.zeros(order.size, dtype=np.int64)
+    if t.boundary_type.size:
+        boundary_type = np.where(is_boundary, t.boundary_type[np.minimum(bd_at, t.boundary_type.size - 1)], 0)
+    neighbor_ordinal = np.zeros(order.size, dtype=np.int32)
+    has_neighbor_ordinal = is_boundary & ~lane_level[bd_at] if t.boundary_feature.size else is_boundary
+    if nb_ordinal.size:
+        neighbor_ordinal = nb_ordinal[np.minimum(nb_row[bd_at], nb_ordinal.size - 1)].astype(np.int32)
+    columns = {
+        "scenario_id": scenario_ids.take(pa.array(scen)),
+        "lane_id": pa.array(fid[feature]).cast(pa.string()),
+        "lane_index": pa.array(polyline_index[feature].astype(np.int32)),
+        "relation": _RELATION_NAMES.take(pa.array(code)),
+        "ordinal": pa.array(ordinal.astype(np.int32)),
+        "other_id": pa.array(other).cast(pa.string()),
+        "other_index": pa.array(
+            polyline_index[np.maximum(other_feature, 0)].astype(np.int32) if fid.size else other_feature.astype(np.int32),
+            mask=~resolved,
+        ),
+        "outside_crop": pa.array(~resolved),
+        "self_start": pick(t.neighbor_self_start, t.boundary_start),
+        "self_end": pick(t.neighbor_self_end, t.boundary_end),
+        "other_start": pick(t.neighbor_start, None),
+        "other_end": pick(t.neighbor_end, None),
+        "boundary_type": pa.array(
+            _BOUNDARY_TYPE_NAMES.take(pa.array(np.minimum(boundary_type, _SUBTYPE_SPAN - 1))),
+        ).filter(pa.array(np.ones(order.size, dtype=bool))),
+        "neighbor_ordinal": pa.array(neighbor_ordinal, mask=~has_neighbor_ordinal),
+    }
+    columns["boundary_type"] = pc.if_else(pa.array(is_boundary), columns["boundary_type"], pa.scalar(None, pa.string()))
+    return schema.conform(pa.table(columns), "lane_graph")

@@ -13,8 +13,12 @@ WOMD cannot represent everything the common schema can; the writer maps, and rep
   WOMD name wins);
 - ``lane_boundary`` polylines become road lines (AV2-style mark names mapped to the nearest RoadLineType),
   ``drivable_area`` polygons become closed road-edge boundaries;
-- columns WOMD lacks (``is_intersection``, ``category``, ``city``, ``split``) are not written; a target's
-  null difficulty is written as NONE.
+- columns WOMD lacks (``is_intersection``, ``turn_direction``, ``has_traffic_control``, ``category``,
+  ``city``, ``split``) are not written; a target's null difficulty is written as NONE;
+- ``lane_graph`` rows become the lane's ``exit_lanes`` (successor), ``entry_lanes`` (predecessor),
+  ``left/right_neighbors`` (with their index ranges and ``*_neighbor_boundary`` segments) and
+  ``left/right_boundaries``, in ``ordinal`` order; a boundary type that is not a RoadLineType (an AV2
+  mark type) is mapped as lane-boundary subtypes are; a null index is written as 0.
 
 Track and feature ids must be integers (WOMD ids are int32 / int64).
 """
@@ -115,7 +119,9 @@ def scenario_messages(tables: dict[str, pa.Table], report: WriteReport | None = 
     scenarios = tables["scenarios"]
     agents, map_table = tables["agents"], tables["map"]
     signals = tables.get("signals")
+    graph = tables.get("lane_graph")
     ids = scenarios.column("scenario_id").to_pylist()
+    graph_off = None if graph is None else scenario_row_slices(graph, ids)
     agent_off = scenario_row_slices(agents, ids)
     map_off = scenario_row_slices(map_table, ids)
     signal_off = None if signals is None else scenario_row_slices(signals, ids)
@@ -126,12 +132,18 @@ def scenario_messages(tables: dict[str, pa.Table], report: WriteReport | None = 
             _rows_at(map_table, map_off, index),
             None if signals is None else _rows_at(signals, signal_off, index),
             report,
+            None if graph is None else _rows_at(graph, graph_off, index),
         ).SerializeToString()
         report.num_scenarios += 1
 
 
 def _scenario(
-    row: dict, agents: pa.Table, map_table: pa.Table, signals: pa.Table | None, report: WriteReport
+    row: dict,
+    agents: pa.Table,
+    map_table: pa.Table,
+    signals: pa.Table | None,
+    report: WriteReport,
+    graph: pa.Table | None = None,
 ):
     scenario = wp.Scenario()
     scenario.scenario_id = row["scenario_id"]
@@ -191,7 +203,7 @@ def _scenario(
         if sdc_id is not None and track_ids[start] == sdc_id:
             scenario.sdc_track_index = k
 
-    _write_map(scenario, map_table, report)
+    _write_map(scenario, map_table, report, _rows_by_lane(graph))
     if signals is not None:
         steps = signals.column("step").to_pylist()
         lanes = signals.column("lane_id").to_pylist()
@@ -210,7 +222,63 @@ def _scenario(
     return scenario
 
 
-def _write_map(scenario, map_table: pa.Table, report: WriteReport) -> None:
+def _rows_by_lane(graph: pa.Table | None) -> dict[int, list[dict]]:
+    """A scenario's lane_graph rows grouped by ``lane_index`` (row order kept)."""
+    out: dict[int, list[dict]] = {}
+    if graph is not None:
+        for row in graph.to_pylist():
+            out.setdefault(row["lane_index"], []).append(row)
+    return out
+
+
+def _boundary_type(name: str | None, report: WriteReport) -> int:
+    name = name or "unknown"
+    if name not in ROAD_LINE_SUBTYPES:
+        mapped = LANE_BOUNDARY_TO_ROAD_LINE.get(name.lower(), "unknown")
+        report.mapped[f"boundary type {name} -> {mapped}"] += 1
+        name = mapped
+    return ROAD_LINE_SUBTYPES[name]
+
+
+def _fill_segment(segment, row: dict, report: WriteReport) -> None:
+    segment.lane_start_index = int(row["self_start"] or 0)
+    segment.lane_end_index = int(row["self_end"] or 0)
+    segment.boundary_feature_id = int(row["other_id"])
+    segment.boundary_type = _boundary_type(row["boundary_type"], report)
+
+
+def _write_topology(lane, rows: list[dict], report: WriteReport) -> None:
+    """The lane_graph rows of one lane as LaneCenter topology fields (rows in lane_graph order)."""
+    neighbors: dict[tuple[str, int], object] = {}
+    for row in rows:
+        relation = row["relation"]
+        if relation == "successor":
+            lane.exit_lanes.append(int(row["other_id"]))
+        elif relation == "predecessor":
+            lane.entry_lanes.append(int(row["other_id"]))
+        elif relation in ("left_neighbor", "right_neighbor"):
+            neighbor = getattr(lane, f"{relation}s").add()
+            neighbor.feature_id = int(row["other_id"])
+            neighbor.self_start_index = int(row["self_start"] or 0)
+            neighbor.self_end_index = int(row["self_end"] or 0)
+            neighbor.neighbor_start_index = int(row["other_start"] or 0)
+            neighbor.neighbor_end_index = int(row["other_end"] or 0)
+            neighbors[(relation, row["ordinal"])] = neighbor
+        elif relation in ("left_boundary", "right_boundary"):
+            side = relation.removesuffix("_boundary")
+            _fill_segment(getattr(lane, f"{side}_boundaries").add(), row, report)
+        else:  # *_neighbor_boundary: rows come after their neighbour's row
+            side = relation.removesuffix("_boundary")
+            neighbor = neighbors.get((side, row["neighbor_ordinal"]))
+            if neighbor is None:
+                report.mapped[f"{relation} without its neighbour row not written"] += 1
+                continue
+            _fill_segment(neighbor.boundaries.add(), row, report)
+
+
+def _write_map(
+    scenario, map_table: pa.Table, report: WriteReport, graph_rows: dict[int, list[dict]] | None = None
+) -> None:
     if map_table.num_rows == 0:
         return
     polyline_index = np.asarray(map_table.column("polyline_index").to_numpy(zero_copy_only=False))
@@ -226,6 +294,12 @@ def _write_map(scenario, map_table: pa.Table, report: WriteReport) -> None:
     speed = map_table.column("speed_limit_mph").to_pylist()
     related = map_table.column("related_ids").to_pylist()
     intersections = map_table.column("is_intersection").to_pylist()
+    names = map_table.column_names
+    interpolating = map_table.column("interpolating").to_pylist() if "interpolating" in names else None
+    lane_attributes = [
+        map_table.column(c).to_pylist() for c in ("turn_direction", "has_traffic_control") if c in names
+    ]
+    graph_rows = graph_rows or {}
     ones = np.ones(x.size, dtype=bool)
     # Point entries for each container field number used by the feature kinds (8 lane, 2 line/edge, 1 polygon).
     encoded = {
@@ -240,6 +314,8 @@ def _write_map(scenario, map_table: pa.Table, report: WriteReport) -> None:
         feature.id = int(ids[start])
         if intersections[start] is not None:
             report.mapped["map.is_intersection not written"] += 1
+        if any(values[start] is not None for values in lane_attributes):
+            report.mapped["map.turn_direction/has_traffic_control not written"] += 1
 
         def points(number: int, first: int = start, last: int = end) -> bytes:
             data, offsets = encoded[number]
@@ -253,6 +329,9 @@ def _write_map(scenario, map_table: pa.Table, report: WriteReport) -> None:
             if subtype is not None and subtype not in LANE_SUBTYPES:
                 report.mapped[f"lane subtype {subtype} -> undefined"] += 1
             lane.MergeFromString(points(8))
+            if interpolating is not None and interpolating[start]:
+                lane.interpolating = True
+            _write_topology(lane, graph_rows.get(int(polyline_index[start]), []), report)
         elif kind in ("road_line", "lane_boundary"):
             name = subtype or "unknown"
             if kind == "lane_boundary":

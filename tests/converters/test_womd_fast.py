@@ -44,6 +44,9 @@ def _same(a, b, where: str) -> None:
         if a.dtype.kind == "f":  # bit for bit: NaN payloads and -0.0 included
             a, b = a.view(f"u{a.itemsize}"), b.view(f"u{b.itemsize}")
         assert np.array_equal(a, b), where
+    elif dataclasses.is_dataclass(a):
+        for f in dataclasses.fields(a):
+            _same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
     elif isinstance(a, dict):
         assert a.keys() == b.keys(), where
         for key in a:
@@ -83,6 +86,12 @@ def _tiny(scenario_id: str = "00000000000000ab", num_steps: int = 3):
     lane.entry_lanes.extend([1, 2, 300])
     lane.left_neighbors.add(feature_id=7, self_start_index=1).boundaries.add(boundary_feature_id=3)
     lane.right_boundaries.add(lane_start_index=0, boundary_type=2)
+    lane.exit_lanes.extend([5, -3])
+    right = lane.right_neighbors.add(feature_id=8, self_end_index=3, neighbor_start_index=2, neighbor_end_index=-1)
+    right.boundaries.add(lane_start_index=1, lane_end_index=2, boundary_feature_id=103, boundary_type=7)
+    right.boundaries.add(boundary_feature_id=104)
+    lane.left_neighbors.add(feature_id=9)  # after a right neighbour: the file order is kept
+    lane.left_boundaries.add(lane_start_index=2, lane_end_index=3, boundary_feature_id=2**40, boundary_type=1)
     for i in range(4):
         lane.polyline.add(x=i, y=2 * i, z=0.5)
     s.map_features.add(id=101).stop_sign.lane.extend([100, 7, 2**40])
@@ -395,7 +404,7 @@ def test_random_corruption_never_crashes_and_matches_numpy():
 def test_extension_refuses_wrong_counts_and_buffers():
     records = [_tiny().SerializeToString()]
     counts = fast.count(records)
-    assert fast.count([b"\x0b"]) is None and fast.count([b""]) == (0,) * 10
+    assert fast.count([b"\x0b"]) is None and fast.count([b""]) == (0,) * 13
     with pytest.raises(ValueError, match="output buffers"):
         fast.fill(records, counts, ())
     with pytest.raises(TypeError):
@@ -403,7 +412,7 @@ def test_extension_refuses_wrong_counts_and_buffers():
     with pytest.raises(ValueError, match="counts out of range"):
         fast.fill(records, (-1,) + counts[1:], wd._fast_outputs(1, counts))
     with pytest.raises(ValueError, match="bytes, needs"):
-        fast.fill(records, counts, tuple(np.empty(1) for _ in range(31)))
+        fast.fill(records, counts, tuple(np.empty(1) for _ in range(34)))
     assert fast.fill(records, counts, wd._fast_outputs(1, counts)) == 0
     # Counts that do not belong to the records: a failure code, never a write past the buffers.
     for k in range(len(counts)):

@@ -153,3 +153,92 @@ def signals_columns(scenario) -> dict[str, list]:
             out["stop_y"].append(point.y if has and point.HasField("y") else None)
             out["stop_z"].append(point.z if has and point.HasField("z") else None)
     return out
+
+
+def lane_topology(scenario) -> dict[str, dict[str, list]]:
+    """Per lane with points (by id): its topology lists as protobuf objects read them.
+
+    ``{lane_id: {"entry": [ids], "exit": [ids], "left_neighbors": [(id, self_start, self_end,
+    neighbor_start, neighbor_end, [boundary segments])], "right_neighbors": ..., "left_boundaries":
+    [(lane_start, lane_end, boundary id, type name)], "right_boundaries": ..., "interpolating": bool}}``
+    """
+
+    def segments(values) -> list[tuple]:
+        return [
+            (
+                b.lane_start_index,
+                b.lane_end_index,
+                str(b.boundary_feature_id),
+                wp.subtype_name(wp.ROAD_LINE_TYPE_NAMES[b.boundary_type]),
+            )
+            for b in values
+        ]
+
+    out: dict[str, dict[str, list]] = {}
+    for feature in scenario.map_features:
+        if feature.WhichOneof("feature_data") != "lane" or not feature.lane.polyline:
+            continue
+        lane = feature.lane
+        out[str(feature.id)] = {
+            "entry": [str(v) for v in lane.entry_lanes],
+            "exit": [str(v) for v in lane.exit_lanes],
+            **{
+                f"{side}_neighbors": [
+                    (
+                        str(n.feature_id),
+                        n.self_start_index,
+                        n.self_end_index,
+                        n.neighbor_start_index,
+                        n.neighbor_end_index,
+                        segments(n.boundaries),
+                    )
+                    for n in getattr(lane, f"{side}_neighbors")
+                ]
+                for side in ("left", "right")
+            },
+            "left_boundaries": segments(lane.left_boundaries),
+            "right_boundaries": segments(lane.right_boundaries),
+            "interpolating": bool(lane.interpolating),
+        }
+    return out
+
+
+def topology_from_tables(graph, map_table) -> dict[str, dict[str, list]]:
+    """The same structure as :func:`lane_topology`, read back from ``lane_graph`` and ``map`` tables."""
+    out: dict[str, dict[str, list]] = {}
+    lanes = map_table.filter(pc_equal(map_table, "polyline_type", "lane_center")).to_pylist()
+    for row in lanes:
+        if row["point_index"] == 0:
+            out[row["polyline_id"]] = {
+                "entry": [],
+                "exit": [],
+                "left_neighbors": [],
+                "right_neighbors": [],
+                "left_boundaries": [],
+                "right_boundaries": [],
+                "interpolating": row["interpolating"],
+            }
+    for row in graph.to_pylist():
+        lane = out[row["lane_id"]]
+        relation = row["relation"]
+        segment = (row["self_start"], row["self_end"], row["other_id"], row["boundary_type"])
+        if relation == "successor":
+            lane["exit"].append(row["other_id"])
+        elif relation == "predecessor":
+            lane["entry"].append(row["other_id"])
+        elif relation.endswith("_neighbor"):
+            lane[f"{relation}s"].append(
+                (row["other_id"], row["self_start"], row["self_end"], row["other_start"], row["other_end"], [])
+            )
+        elif relation.endswith("_neighbor_boundary"):
+            side = relation.split("_")[0]
+            lane[f"{side}_neighbors"][row["neighbor_ordinal"]][5].append(segment)
+        else:
+            lane[f"{relation.split('_')[0]}_boundaries"].append(segment)
+    return out
+
+
+def pc_equal(table, column: str, value: str):
+    import pyarrow.compute as pc
+
+    return pc.equal(table.column(column), value)
