@@ -228,11 +228,14 @@ def map_table(
     subtype: Sequence[str | None],
     is_intersection: Sequence[bool | None] | None = None,
     related_ids: Sequence[list[str] | None] | None = None,
+    turn_direction: Sequence[str | None] | None = None,
+    has_traffic_control: Sequence[bool | None] | None = None,
 ) -> pa.Table:
     """A map table (one or more scenarios) from flat polyline points.
 
     Args:
-        scenario_ids, polyline_ids, polyline_type, subtype, is_intersection, related_ids: one entry per
+        scenario_ids, polyline_ids, polyline_type, subtype, is_intersection, related_ids, turn_direction,
+            has_traffic_control: one entry per
             polyline, polylines grouped by scenario; ``polyline_index`` restarts at 0 in each scenario.
         points: (M, 3) float64 x, y, z (NaN z becomes null).
         offsets: (P + 1,) int64 polyline boundaries into ``points``.
@@ -269,6 +272,10 @@ def map_table(
     }
     if is_intersection is not None:
         columns["is_intersection"] = per_point(is_intersection, pa.bool_())
+    if turn_direction is not None:
+        columns["turn_direction"] = per_point(turn_direction, pa.string())
+    if has_traffic_control is not None:
+        columns["has_traffic_control"] = per_point(has_traffic_control, pa.bool_())
     if related_ids is not None:
         # take() on a list array repeats each polyline's list for its points.
         columns["related_ids"] = pa.array(list(related_ids), pa.list_(pa.string())).take(indices)
@@ -303,8 +310,8 @@ def scenarios_table(rows: Sequence[Mapping[str, Any]]) -> pa.Table:
 
 
 def empty_tables() -> dict[str, pa.Table]:
-    """The ``scenarios``, ``agents`` and ``map`` tables of a part with no converted scenario (0 rows each)."""
-    return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map")}
+    """The tables of a part with no converted scenario (0 rows each)."""
+    return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map", "lane_graph")}
 
 
 def first_bad_row(bad: np.ndarray) -> int:

@@ -126,8 +126,41 @@ def _integer_ids(ids: list[str]) -> list[int]:
     return list(range(1, len(ids) + 1))
 
 
-def av2_map_json(map_rows: pl.DataFrame, *, include_centerline: bool = True) -> dict[str, Any]:
-    """The AV2 map JSON object of one scene's map rows.
+def _graph_by_lane(graph_rows: pa.Table | None) -> dict[str, dict[str, list[str]]]:
+    """``{lane_id: {relation: [other ids in ordinal order]}}`` of one scene's lane_graph rows."""
+    out: dict[str, dict[str, list[str]]] = {}
+    if graph_rows is None:
+        return out
+    for lane, relation, other in zip(
+        graph_rows.column("lane_id").to_pylist(),
+        graph_rows.column("relation").to_pylist(),
+        graph_rows.column("other_id").to_pylist(),
+    ):
+        out.setdefault(lane, {}).setdefault(relation, []).append(other)
+    return out
+
+
+def _lane_reference(other: str, id_of_lane: Mapping[str, int], scenario: str) -> int:
+    """The AV2 integer id of a lane reference: the written id of a lane of the map, else the id itself."""
+    if other in id_of_lane:
+        return id_of_lane[other]
+    try:
+        return int(other)
+    except ValueError:
+        raise ValueError(
+            f"scenario {scenario}: lane reference {other!r} is outside the map and not an integer id, "
+            "which an AV2 map cannot hold"
+        ) from None
+
+
+def av2_map_json(
+    map_rows: pl.DataFrame, *, include_centerline: bool = True, graph_rows: pa.Table | None = None
+) -> dict[str, Any]:
+    """The AV2 map JSON object of one scene's map rows (and its ``lane_graph`` rows, if given).
+
+    ``successor``/``predecessor`` rows become ``successors``/``predecessors`` (in ordinal order), the
+    first ``left_neighbor``/``right_neighbor`` row the neighbour id (AV2 has one per side); references to
+    lanes outside the map keep their id (an integer).
 
     Lanes get their ``lane_boundary`` polylines (``related_ids`` naming the lane; side from the id
     suffix ``_left``/``_right`` or else from the geometry); a missing side is the centerline offset by
@@ -143,6 +176,8 @@ def av2_map_json(map_rows: pl.DataFrame, *, include_centerline: bool = True) -> 
     lanes = [r for r in rows if r["polyline_type"] == "lane_center"]
     lane_ids = _integer_ids([r["polyline_id"] for r in lanes])
     id_of_lane = {r["polyline_id"]: i for r, i in zip(lanes, lane_ids)}
+    graph = _graph_by_lane(graph_rows)
+    scenario = str(map_rows["scenario_id"][0])
     boundaries: dict[str, dict[str, dict[str, Any]]] = {}
     for r in rows:
         if r["polyline_type"] == "lane_boundary":
@@ -178,6 +213,13 @@ def av2_map_json(map_rows: pl.DataFrame, *, include_centerline: bool = True) -> 
             "right_neighbor_id": None,
             "left_neighbor_id": None,
         }
+        relations = graph.get(lane["polyline_id"], {})
+        for relation, key in (("successor", "successors"), ("predecessor", "predecessors")):
+            segment[key] = [_lane_reference(o, id_of_lane, scenario) for o in relations.get(relation, [])]
+        for side in ("left", "right"):
+            others = relations.get(f"{side}_neighbor", [])
+            if others:
+                segment[f"{side}_neighbor_id"] = _lane_reference(others[0], id_of_lane, scenario)
         if include_centerline:
             segment["centerline"] = _xyz_list(center)
         out["lane_segments"][str(lane_id)] = segment
@@ -266,7 +308,8 @@ def write_av2_scenarios(
 
     Args:
         tables: ``scenarios``, ``agents`` and ``map`` tables in the common schema (e.g. from
-            ``rmpdata.synthetic.generate_scenes`` with ``SceneConfig.av2()``).
+            ``rmpdata.synthetic.generate_scenes`` with ``SceneConfig.av2()``), and ``lane_graph`` when
+            there is one (successors, predecessors and neighbours are written from it).
         out_dir: the split folder to write into.
         start_timestamp_ns: every scenario's ``start_timestamp``; ``end_timestamp`` adds its duration.
         include_centerline: also write each lane's centerline under the ``centerline`` key, as the
@@ -281,7 +324,13 @@ def write_av2_scenarios(
     """
     out_dir = Path(out_dir)
     written = []
-    for info, agents, map_rows in _scenes(tables):
+    graph = tables.get("lane_graph")
+    ids = tables["scenarios"].column("scenario_id").to_pylist()
+    graph_slices = scenario_row_slices(graph, ids) if graph is not None else None
+    for index, (info, agents, map_rows) in enumerate(_scenes(tables)):
+        graph_rows = None
+        if graph_slices is not None:
+            graph_rows = graph.slice(graph_slices[index], graph_slices[index + 1] - graph_slices[index])
         if info["current_step"] != av2.CURRENT_STEP:
             raise ValueError(
                 f"scenario {info['scenario_id']}: current step {info['current_step']}, but AV2 has "
@@ -289,7 +338,7 @@ def write_av2_scenarios(
             )
         folder = out_dir / str(info["scenario_id"])
         table = _av2_scenario_table(info, agents, start_timestamp_ns)
-        map_json = av2_map_json(map_rows, include_centerline=include_centerline)
+        map_json = av2_map_json(map_rows, include_centerline=include_centerline, graph_rows=graph_rows)
         # The map first: a scenario file that exists always has its map beside it.
         atomic_write_bytes(
             folder / f"{av2.MAP_PREFIX}{info['scenario_id']}.json", json.dumps(map_json).encode("utf-8")

@@ -20,6 +20,12 @@ key, which only some maps have, is not used), then its two ``lane_boundary`` pol
 (``<lane>_left``/``<lane>_right``, subtype = mark type, ``related_ids = [lane]``), the pedestrian
 crossings as ``crosswalk`` polygons (``edge1`` then ``edge2`` reversed) and the ``drivable_area``
 polygons. Lane subtype = ``lane_type`` (VEHICLE/BIKE/BUS), ``is_intersection`` kept.
+
+Lane graph: each lane's ``successors`` and ``predecessors`` (list order = ``ordinal``), its
+``left_neighbor_id``/``right_neighbor_id`` (when not null), and its two boundaries as ``left_boundary`` /
+``right_boundary`` rows naming the ``<lane>_left``/``<lane>_right`` polyline with the mark type (as in
+its subtype). A log map is a crop of the city map (100 m around the ego path), so ids it does not hold
+are kept with ``outside_crop``.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ from rmpdata.converters.argoverse_common import (
     scenarios_table,
 )
 from rmpdata.errors import InputError
+from rmpdata.lane_graph import graph_table
 from rmpdata.stage import PartOutput, PartTask
 
 SOURCE = "av2"
@@ -262,10 +269,14 @@ def _tables(pieces: Sequence[ScenarioColumns], centerline_points: int) -> dict[s
         return empty_tables()
     agents = concat_columns([p[1] for p in pieces])
     map_columns = concat_columns([p[2] for p in pieces])
+    map_part = _assemble_map(map_columns, centerline_points)
+    rows = {k.removeprefix("graph_"): v for k, v in map_columns.items() if k.startswith("graph_")}
+    scenario_ids = [p[0]["scenario_id"] for p in pieces]
     return {
         "scenarios": scenarios_table([p[0] for p in pieces]),
         "agents": agents_table(**agents),
-        "map": _assemble_map(map_columns, centerline_points),
+        "map": map_part,
+        "lane_graph": graph_table(rows, map_part, scenario_ids),
     }
 
 
@@ -276,7 +287,7 @@ def read_scenario(
     split: str | None = None,
     centerline_points: int = geometry.DEFAULT_CENTERLINE_POINTS,
 ) -> dict[str, pa.Table]:
-    """Convert one AV2 scenario (Parquet + map JSON) into ``scenarios``, ``agents`` and ``map`` tables.
+    """Convert one AV2 scenario (Parquet + map JSON) into ``scenarios``, ``agents``, ``map``, ``lane_graph``.
 
     Args:
         path: the ``scenario_<id>.parquet`` file.
@@ -503,7 +514,54 @@ _LANE_KEYS = (
     "right_lane_mark_type",
     "left_lane_boundary",
     "right_lane_boundary",
+    "successors",
+    "predecessors",
+    "left_neighbor_id",
+    "right_neighbor_id",
 )
+
+
+def _lane_references(value: Any, key: str, name: str, path: Path) -> list[str]:
+    """A lane's ``successors``/``predecessors`` (list of int) or neighbour id (int or null) as id strings."""
+    values = value if key in ("successors", "predecessors") else ([] if value is None else [value])
+    if not isinstance(values, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+        wanted = "a list of integer lane ids" if key in ("successors", "predecessors") else "an integer lane id or null"
+        raise InputError(f"{name}.{key} is not {wanted}", file=str(path))
+    return [str(v) for v in values]
+
+
+#: AV2 lane-segment keys of each lane_graph relation (neighbours: one id or null).
+_RELATION_KEYS = (
+    ("successor", "successors"),
+    ("predecessor", "predecessors"),
+    ("left_neighbor", "left_neighbor_id"),
+    ("right_neighbor", "right_neighbor_id"),
+)
+
+
+def _graph_rows(
+    scenario_id: str, values: list[dict[str, Any]], lane_ids: list[str], names: list[str], marks: list[str], path: Path
+) -> dict[str, list[Any]]:
+    """The lane_graph rows of one map's lanes (by id; :func:`rmpdata.lane_graph.graph_table` resolves them)."""
+    rows: dict[str, list[Any]] = {
+        k: [] for k in ("scenario_id", "lane_id", "relation", "ordinal", "other_id", "boundary_type")
+    }
+
+    def add(lane: str, relation: str, ordinal: int, other: str, boundary_type: str | None = None) -> None:
+        rows["scenario_id"].append(scenario_id)
+        rows["lane_id"].append(lane)
+        rows["relation"].append(relation)
+        rows["ordinal"].append(ordinal)
+        rows["other_id"].append(other)
+        rows["boundary_type"].append(boundary_type)
+
+    for k, (lane, lane_id, name) in enumerate(zip(values, lane_ids, names)):
+        for relation, key in _RELATION_KEYS:
+            for ordinal, other in enumerate(_lane_references(_field(lane, key, name, path), key, name, path)):
+                add(lane_id, relation, ordinal, other)
+        for j, side in enumerate(("left", "right")):
+            add(lane_id, f"{side}_boundary", 0, f"{lane_id}_{side}", marks[2 * k + j])
+    return rows
 
 
 def _load_json(path: Path) -> dict[str, Any]:
@@ -704,7 +762,9 @@ def _map_columns(path: Path, scenario_id: str) -> dict[str, Any]:
     marks = [m for pair in zip(left_marks, right_marks) for m in pair]
     num_crossings, num_areas = len(crossings), len(areas)
     polyline_ids = lane_ids + boundary_ids + crossing_ids + area_ids
+    graph = _graph_rows(scenario_id, values, lane_ids, lane_names, marks, path)
     return dict(
+        **{f"graph_{k}": v for k, v in graph.items()},
         scenario_ids=[scenario_id] * len(polyline_ids),
         polyline_ids=polyline_ids,
         points=points,
