@@ -30,6 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rmpdata.converters import av1_map, av2
+from rmpdata.geometry import select_polylines
 from rmpdata.dataset import atomic_write_bytes, scenario_row_slices
 
 #: AV2 ``start_timestamp`` of written scenarios (ns; any value works, this one is in the dataset's range).
@@ -400,10 +401,32 @@ def write_av1_sequences(
     return written
 
 
+def _same_lanes(ids: list[str], starts: np.ndarray, offsets: np.ndarray, xyz: np.ndarray) -> bool:
+    """True when the lane ids are integers and every id that repeats (across scenes) has the same points."""
+    try:
+        [int(i) for i in ids]
+    except ValueError:
+        return False
+    first: dict[str, int] = {}
+    for k, lane_id in enumerate(ids):
+        if lane_id not in first:
+            first[lane_id] = k
+            continue
+        j = first[lane_id]
+        if not np.array_equal(xyz[offsets[j] : offsets[j + 1]], xyz[offsets[k] : offsets[k + 1]], equal_nan=True):
+            return False
+    return True
+
+
 def vector_map_from_tables(tables: Mapping[str, pa.Table], city: str) -> av1_map.VectorMap:
     """An AV1 city map holding the ``lane_center`` polylines of every scene in ``tables``.
 
-    Lane ids are the polyline ids where they are distinct integers over all scenes, else 1..L in order.
+    Scenes cut from one city map share lanes: where the lane ids are integers and a repeated id always
+    has the same centerline, each lane is written once under its id (so converting the written map again
+    gives the same ids and graph). Otherwise every scene's lane is its own lane, numbered 1..L in order.
+    ``turn_direction``, ``has_traffic_control`` and ``is_intersection`` come from the map columns, the
+    successors, predecessors and neighbours from ``lane_graph`` when the tables have one (a reference
+    outside the scene's map keeps its id, which must then be an integer).
     """
     map_rows = pl.from_arrow(tables["map"]) if tables["map"].num_rows else pl.DataFrame()
     lanes = map_rows.filter(pl.col("polyline_type") == "lane_center") if map_rows.height else map_rows
@@ -415,14 +438,62 @@ def vector_map_from_tables(tables: Mapping[str, pa.Table], city: str) -> av1_map
     key = lanes.select(pl.struct("scenario_id", "polyline_index").rle_id())["scenario_id"].to_numpy()
     starts = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
     offsets = np.concatenate([starts, [lanes.height]]).astype(np.int64)
-    ids = _integer_ids(lanes["polyline_id"].to_numpy()[starts].astype(str).tolist())
-    z = lanes["z"].to_numpy().astype(np.float64)
-    return av1_map.VectorMap.unconnected_lanes(
-        city,
-        np.asarray(ids, dtype=np.int64),
-        np.stack([lanes["x"].to_numpy(), lanes["y"].to_numpy(), z], axis=1),
-        offsets,
-        is_intersection=lanes["is_intersection"].fill_null(False).to_numpy()[starts].astype(bool),
+    source_ids = lanes["polyline_id"].to_numpy()[starts].astype(str).tolist()
+    scenes = lanes["scenario_id"].to_numpy()[starts].astype(str).tolist()
+    xyz = np.stack([lanes["x"].to_numpy(), lanes["y"].to_numpy(), lanes["z"].to_numpy().astype(np.float64)], axis=1)
+    if _same_lanes(source_ids, starts, offsets, xyz):
+        keep = sorted({lane_id: k for k, lane_id in reversed(list(enumerate(source_ids)))}.values())
+        new_id = {(scene, lane_id): int(lane_id) for scene, lane_id in zip(scenes, source_ids)}
+    else:
+        keep = list(range(len(source_ids)))
+        new_id = {(scene, lane_id): k + 1 for k, (scene, lane_id) in enumerate(zip(scenes, source_ids))}
+    keep_array = np.asarray(keep, dtype=np.int64)
+    points, lane_offsets = select_polylines(xyz, offsets, keep_array)
+
+    def per_lane(column: str, default: Any) -> list[Any]:
+        if column not in lanes.columns:
+            return [default] * len(keep)
+        values = lanes[column].to_numpy()[starts]
+        return [default if values[k] is None else values[k] for k in keep]
+
+    relations: dict[tuple[str, str], dict[str, list[int]]] = {}
+    graph = tables.get("lane_graph")
+    if graph is not None:
+        for scene, lane, relation, other in zip(
+            graph.column("scenario_id").to_pylist(),
+            graph.column("lane_id").to_pylist(),
+            graph.column("relation").to_pylist(),
+            graph.column("other_id").to_pylist(),
+        ):
+            if relation not in ("successor", "predecessor", "left_neighbor", "right_neighbor"):
+                continue
+            target = new_id.get((scene, other))
+            if target is None:
+                try:
+                    target = int(other)
+                except ValueError:
+                    raise ValueError(
+                        f"scenario {scene}: lane {lane} {relation} {other!r} is outside the map and not an "
+                        "integer id, which an AV1 map cannot hold"
+                    ) from None
+            relations.setdefault((scene, lane), {}).setdefault(relation, []).append(target)
+    lane_relations = [relations.get((scenes[k], source_ids[k]), {}) for k in keep]
+
+    def neighbor(side: str) -> np.ndarray:
+        return np.array([r.get(f"{side}_neighbor", [-1])[0] for r in lane_relations], dtype=np.int64)
+
+    return av1_map.VectorMap(
+        city=city,
+        lane_ids=np.array([new_id[(scenes[k], source_ids[k])] for k in keep], dtype=np.int64),
+        points=points,
+        offsets=lane_offsets,
+        has_traffic_control=np.array(per_lane("has_traffic_control", False), dtype=bool),
+        is_intersection=np.array(per_lane("is_intersection", False), dtype=bool),
+        turn_direction=np.array([str(t).upper() for t in per_lane("turn_direction", "none")], dtype=object),
+        left_neighbor=neighbor("left"),
+        right_neighbor=neighbor("right"),
+        predecessors=tuple(tuple(r.get("predecessor", [])) for r in lane_relations),
+        successors=tuple(tuple(r.get("successor", [])) for r in lane_relations),
     )
 
 
@@ -445,7 +516,9 @@ def write_av1_city_maps(
         )
         selection = pa.array(ids.to_list(), pa.string())
         subset = {
-            "map": tables["map"].filter(pa.compute.is_in(tables["map"].column("scenario_id"), selection)),
+            name: tables[name].filter(pa.compute.is_in(tables[name].column("scenario_id"), selection))
+            for name in ("map", "lane_graph")
+            if tables.get(name) is not None
         }
         vector_map = vector_map_from_tables(subset, name)
         written.append(av1_map.write_vector_map(vector_map, map_dir / av1_map.map_file_name(name)))

@@ -22,7 +22,12 @@ so.
 Map: with ``map_dir`` (the folder of ``pruned_argoverse_<CITY>_<id>_vector_map.xml``) every scenario
 gets the ``lane_center`` polylines of its city that pass within ``map_radius`` metres (distance to the
 polyline, not only to its vertices) of an agent position observed in the history (steps 0..19; the future is not used, so the crop leaks nothing about
-it). Without it the map table is empty and the manifest records ``map: none``.
+it). Without it the map table is empty and the manifest records ``map: none``. Lanes carry
+``is_intersection``, ``turn_direction`` (lower case) and ``has_traffic_control``.
+
+Lane graph: each cropped lane's ``successor`` and ``predecessor`` tags (in file order, ``ordinal``) and
+its ``l_neighbor_id``/``r_neighbor_id`` (when not None). A reference to a lane the crop left out is kept
+with ``outside_crop`` (and a null ``other_index``), so the crop loses no connectivity.
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ from rmpdata.converters.argoverse_common import (
     scenarios_table,
 )
 from rmpdata.errors import InputError
+from rmpdata.lane_graph import graph_table
 from rmpdata.schema import empty_table
 from rmpdata.stage import PartOutput, PartTask
 
@@ -536,7 +542,7 @@ def _convert(
         is_scored=is_target,
     )
 
-    map_all, num_polylines = _maps(
+    map_all, graph_all, num_polylines = _maps(
         frame, files, codes, file_of_row, step, scenario_ids, cities, opts, skip_corrupt, errors
     )
     failed = {e.get("scenario_id") for e in errors} & set(scenario_ids.tolist())
@@ -567,7 +573,7 @@ def _convert(
         agents = agents.filter(
             pa.compute.invert(pa.compute.is_in(agents.column("scenario_id"), pa.array(sorted(failed))))
         )
-    return {"scenarios": scenarios_table(rows), "agents": agents, "map": map_all}
+    return {"scenarios": scenarios_table(rows), "agents": agents, "map": map_all, "lane_graph": graph_all}
 
 
 def _maps(
@@ -581,12 +587,13 @@ def _maps(
     opts: Av1Options,
     skip_corrupt: bool,
     errors: list[dict[str, Any]],
-) -> tuple[pa.Table, np.ndarray]:
-    """Cropped lane centerlines per scenario (none without a map folder); a missing city map is an error."""
+) -> tuple[pa.Table, pa.Table, np.ndarray]:
+    """Cropped lane centerlines and their lane graph per scenario (none without a map folder); a
+    missing city map is an error."""
     num_files = codes.size
     num_polylines = np.zeros(num_files, dtype=np.int64)
     if opts.map_dir is None:
-        return empty_table("map"), num_polylines
+        return empty_table("map"), empty_table("lane_graph"), num_polylines
     observed = step <= CURRENT_STEP
     xy = np.stack([frame["X"].to_numpy(), frame["Y"].to_numpy()], axis=1)[observed]
     observed_file = file_of_row[observed]
@@ -617,10 +624,13 @@ def _maps(
                 "points": points,
                 "counts": np.diff(offsets),
                 "is_intersection": vector_map.is_intersection[lanes],
+                "turn_direction": [str(t).lower() for t in vector_map.turn_direction[lanes]],
+                "has_traffic_control": vector_map.has_traffic_control[lanes],
+                **{f"graph_{k}": v for k, v in _graph_rows(vector_map, lanes, str(scenario_ids[f])).items()},
             }
         )
     if not pieces:
-        return empty_table("map"), num_polylines
+        return empty_table("map"), empty_table("lane_graph"), num_polylines
     columns = concat_columns(pieces)
     total = len(columns["scenario_ids"])
     table = map_table(
@@ -631,5 +641,30 @@ def _maps(
         polyline_type=["lane_center"] * total,
         subtype=[None] * total,
         is_intersection=columns["is_intersection"],
+        turn_direction=columns["turn_direction"],
+        has_traffic_control=columns["has_traffic_control"],
     )
-    return table, num_polylines
+    rows = {k.removeprefix("graph_"): v for k, v in columns.items() if k.startswith("graph_")}
+    scenario_order = list(dict.fromkeys(columns["scenario_ids"]))
+    return table, graph_table(rows, table, scenario_order), num_polylines
+
+
+def _graph_rows(vector_map: av1_map.VectorMap, lanes: np.ndarray, scenario_id: str) -> dict[str, list[Any]]:
+    """The lane_graph rows (by id) of the cropped ``lanes`` (indices into the city map)."""
+    rows: dict[str, list[Any]] = {k: [] for k in ("scenario_id", "lane_id", "relation", "ordinal", "other_id")}
+    for lane in lanes.tolist():
+        lane_id = str(int(vector_map.lane_ids[lane]))
+        left, right = int(vector_map.left_neighbor[lane]), int(vector_map.right_neighbor[lane])
+        for relation, others in (
+            ("successor", vector_map.successors[lane]),
+            ("predecessor", vector_map.predecessors[lane]),
+            ("left_neighbor", (left,) if left >= 0 else ()),
+            ("right_neighbor", (right,) if right >= 0 else ()),
+        ):
+            for ordinal, other in enumerate(others):
+                rows["scenario_id"].append(scenario_id)
+                rows["lane_id"].append(lane_id)
+                rows["relation"].append(relation)
+                rows["ordinal"].append(ordinal)
+                rows["other_id"].append(str(int(other)))
+    return rows
