@@ -78,7 +78,14 @@ def _convert(args: argparse.Namespace) -> int:
 def _validate(args: argparse.Namespace) -> int:
     from rmpdata.validate import validate
 
-    problems = validate(args.dataset, check_hashes=not args.no_hashes, raise_on_error=False)
+    report: dict[str, int] = {}
+    problems = validate(args.dataset, check_hashes=not args.no_hashes, raise_on_error=False, report=report)
+    if report.get("rows"):
+        print(
+            f"lane graph: {report['edges']:,} lane-lane edges, {report['outside_crop']:,} leave the map's crop, "
+            f"{report['non_mutual']:,} successor/predecessor edges not listed back by the other lane "
+            "(reported, not a failure)"
+        )
     if problems:
         print(f"{args.dataset}: INVALID, {len(problems)} problem(s):", file=sys.stderr)
         for problem in problems:

@@ -19,11 +19,18 @@ import pyarrow.parquet as pq
 from rmpdata import schema
 from rmpdata.dataset import MANIFEST_NAME, read_manifest, sha256_file
 from rmpdata.errors import RmpdataError, ValidationError
+from rmpdata.lanegraph import check_lane_graph
 
 MAX_PROBLEMS = 200
 
 
-def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: bool = True) -> list[str]:
+def validate(
+    path: Path | str,
+    *,
+    check_hashes: bool = True,
+    raise_on_error: bool = True,
+    report: dict[str, int] | None = None,
+) -> list[str]:
     """Validate the dataset at ``path``.
 
     Checks: manifest (schema version, parts, row counts and sha256 of every file), each file's Arrow
@@ -31,7 +38,14 @@ def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: boo
     track, steps ``0..num_steps-1`` in order, unique (scenario, track, step), ``track_index`` 0..N-1),
     keys that join across tables (every row's scenario is in the part's scenarios table, the same
     scenarios in part k of every table), ``current_step < num_steps``, timestamps length, unique
-    scenario ids, and finite coordinates on valid rows.
+    scenario ids, and finite coordinates on valid rows. ``lane_graph``: every reference resolves to the
+    named polyline of the same scenario (a lane, for lane-lane relations) or is flagged ``outside_crop``
+    (and then is not in the map), rows in the documented order (:func:`rmpdata.lanegraph.check_lane_graph`).
+
+    Args:
+        report: when given, filled with lane-graph figures that are reported, not failed: ``rows``,
+            ``edges``, ``outside_crop`` and ``non_mutual`` (successor/predecessor edges inside the map
+            whose other end does not list the reverse relation, which the sources promise).
 
     Returns:
         The list of problems (empty when valid).
@@ -50,10 +64,11 @@ def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: boo
         return problems
     _check_manifest_header(manifest, problems)
     seen_scenarios: dict[str, str] = {}
+    figures: dict[str, int] = report if report is not None else {}
     for record in manifest.get("parts", []):
         if len(problems) >= MAX_PROBLEMS:
             break
-        _check_part(path, manifest, record, problems, seen_scenarios, check_hashes)
+        _check_part(path, manifest, record, problems, seen_scenarios, check_hashes, figures)
     if problems and raise_on_error:
         raise ValidationError(problems)
     return problems
@@ -128,6 +143,7 @@ def _check_part(
     problems: list[str],
     seen_scenarios: dict[str, str],
     check_hashes: bool,
+    figures: dict[str, int],
 ) -> None:
     split = bool(manifest.get("is_split"))
     files = record.get("files", {})
@@ -175,6 +191,21 @@ def _check_part(
             continue
         if name in checks:
             checks[name](table, codes, ids, num_steps, files[name]["path"], problems, scenarios)
+    graph, map_table = tables.get("lane_graph"), tables.get("map")
+    if graph is not None and map_table is not None and _has_columns(graph, schema.LANE_GRAPH_SCHEMA):
+        if _has_columns(map_table, schema.MAP_SCHEMA, ("polyline_id", "polyline_index", "polyline_type")):
+            found, part_figures = check_lane_graph(graph, map_table, files["lane_graph"]["path"])
+            problems.extend(found)
+            for key, value in part_figures.items():
+                figures[key] = figures.get(key, 0) + value
+
+
+def _has_columns(table: pa.Table, target: pa.Schema, names: tuple[str, ...] | None = None) -> bool:
+    """True when ``table`` has the columns (all of ``target``'s required ones, or ``names``) with their types."""
+    wanted = names if names is not None else [f.name for f in target if not f.nullable] + ["other_index"]
+    return all(
+        n in table.column_names and table.schema.field(n).type == target.field(n).type for n in wanted
+    )
 
 
 def _scenario_codes(

@@ -59,7 +59,7 @@ from rmpdata.converters.argoverse_common import (
     scenarios_table,
 )
 from rmpdata.errors import InputError
-from rmpdata.lane_graph import graph_table
+from rmpdata.lanegraph import graph_table
 from rmpdata.schema import empty_table
 from rmpdata.stage import PartOutput, PartTask
 

@@ -60,7 +60,7 @@ from rmpdata.converters.argoverse_common import (
     scenarios_table,
 )
 from rmpdata.errors import InputError
-from rmpdata.lane_graph import graph_table
+from rmpdata.lanegraph import graph_table
 from rmpdata.stage import PartOutput, PartTask
 
 SOURCE = "av2"
@@ -542,7 +542,7 @@ _RELATION_KEYS = (
 def _graph_rows(
     scenario_id: str, values: list[dict[str, Any]], lane_ids: list[str], names: list[str], marks: list[str], path: Path
 ) -> dict[str, list[Any]]:
-    """The lane_graph rows of one map's lanes (by id; :func:`rmpdata.lane_graph.graph_table` resolves them)."""
+    """The lane_graph rows of one map's lanes (by id; :func:`rmpdata.lanegraph.graph_table` resolves them)."""
     rows: dict[str, list[Any]] = {
         k: [] for k in ("scenario_id", "lane_id", "relation", "ordinal", "other_id", "boundary_type")
     }

@@ -12,7 +12,7 @@ from sample_data import sample_path
 
 from rmpdata.converters import av2
 from rmpdata.converters.argoverse_writers import write_av2_scenarios
-from rmpdata.lane_graph import check_lane_graph, graph_figures, lane_graph
+from rmpdata.lanegraph import check_lane_graph, graph_figures, lane_graph
 
 SCENARIO_ID = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 

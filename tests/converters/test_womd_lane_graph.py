@@ -10,7 +10,7 @@ from sample_data import sample_path
 
 from rmpdata import schema
 from rmpdata.converters import tfrecord, womd, womd_writer
-from rmpdata.lane_graph import check_lane_graph, graph_figures, lane_graph
+from rmpdata.lanegraph import check_lane_graph, graph_figures, lane_graph
 
 SAMPLE = "womd/motion_data_one_scenario.tfrecord"
 
