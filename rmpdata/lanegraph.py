@@ -33,7 +33,14 @@ RELATION_CODES: dict[str, int] = {name: code for code, name in enumerate(schema.
 SUCCESSOR, PREDECESSOR, LEFT_NEIGHBOR, RIGHT_NEIGHBOR = range(4)
 #: Which relation the other end of each lane-lane relation must list back when the source promises it.
 MUTUAL: dict[str, str] = {"successor": "predecessor", "predecessor": "successor"}
-_OPTIONAL_COLUMNS = ("self_start", "self_end", "other_start", "other_end", "boundary_type", "neighbor_ordinal")
+_OPTIONAL_COLUMNS = (
+    "self_start",
+    "self_end",
+    "other_start",
+    "other_end",
+    "boundary_type",
+    "neighbor_ordinal",
+)
 
 
 def _first_points(map_table: pa.Table) -> pa.Table:
@@ -91,7 +98,9 @@ def graph_table(
     ):
         found = lookup.get((sid, lane))
         if found is None or found[1] != "lane_center":
-            raise ValueError(f"lane_graph: scenario {sid}: lane {lane} is not a lane_center polyline of its map")
+            raise ValueError(
+                f"lane_graph: scenario {sid}: lane {lane} is not a lane_center polyline of its map"
+            )
         if relation not in RELATION_CODES:
             raise ValueError(f"lane_graph: unknown relation {relation!r}")
         lane_index[r] = found[0]
@@ -327,7 +336,12 @@ def graph_figures(map_table: pa.Table, graph: pa.Table) -> dict[str, float]:
         figures[f"{relation}_edges"] = sum(1 for r in g.get("relation", []) if r == relation)
     figures["mean_successor_out_degree"] = figures["successor_edges"] / num_lanes if num_lanes else 0.0
     # Union-find over node keys (scenario, polyline_index).
-    node = {key: k for k, key in enumerate(zip(lanes.column("scenario_id").to_pylist(), lanes.column("polyline_index").to_pylist()))}
+    node = {
+        key: k
+        for k, key in enumerate(
+            zip(lanes.column("scenario_id").to_pylist(), lanes.column("polyline_index").to_pylist())
+        )
+    }
     parent = np.arange(len(node))
 
     def root(k: int) -> int:

@@ -203,9 +203,7 @@ def _check_part(
 def _has_columns(table: pa.Table, target: pa.Schema, names: tuple[str, ...] | None = None) -> bool:
     """True when ``table`` has the columns (all of ``target``'s required ones, or ``names``) with their types."""
     wanted = names if names is not None else [f.name for f in target if not f.nullable] + ["other_index"]
-    return all(
-        n in table.column_names and table.schema.field(n).type == target.field(n).type for n in wanted
-    )
+    return all(n in table.column_names and table.schema.field(n).type == target.field(n).type for n in wanted)
 
 
 def _scenario_codes(

@@ -39,7 +39,9 @@ def _set(table: pa.Table, row: int, column: str, value) -> pa.Table:
     values = table.column(column).to_pylist()
     values[row] = value
     index = table.schema.get_field_index(column)
-    return table.set_column(index, table.schema.field(index), pa.array(values, table.schema.field(index).type))
+    return table.set_column(
+        index, table.schema.field(index), pa.array(values, table.schema.field(index).type)
+    )
 
 
 def test_converted_dataset_is_valid_with_a_report(womd_dataset: Path) -> None:
@@ -56,7 +58,10 @@ def test_references_that_do_not_resolve_are_problems(womd_dataset: Path) -> None
     bad = _set(_set(graph, successor, "other_index", None), successor, "outside_crop", False)
     rewrite(womd_dataset, "lane_graph", "part-00000", bad)
     found = problems_of(womd_dataset)
-    assert "lane_graph/part-00000.parquet: table lane_graph, scenario 637f20cafde22ff8, column other_index" in found
+    assert (
+        "lane_graph/part-00000.parquet: table lane_graph, scenario 637f20cafde22ff8, column other_index"
+        in found
+    )
     assert "does not resolve to a polyline of the scenario and is not flagged outside_crop" in found
 
     rewrite(womd_dataset, "lane_graph", "part-00000", _set(bad, successor, "outside_crop", True))
@@ -71,7 +76,11 @@ def test_references_that_do_not_resolve_are_problems(womd_dataset: Path) -> None
 
 def test_non_mutual_pairs_are_reported_not_failed(womd_dataset: Path) -> None:
     graph = _graph(womd_dataset)
-    keep = pc.invert(pc.equal(pa.array(np.arange(graph.num_rows)), graph.column("relation").to_pylist().index("predecessor")))
+    keep = pc.invert(
+        pc.equal(
+            pa.array(np.arange(graph.num_rows)), graph.column("relation").to_pylist().index("predecessor")
+        )
+    )
     rewrite(womd_dataset, "lane_graph", "part-00000", graph.filter(keep))
     report: dict[str, int] = {}
     assert validate(womd_dataset, report=report) == []
@@ -101,7 +110,9 @@ def test_a_schema_1_0_dataset_still_opens_and_validates(womd_dataset: Path) -> N
     dataset = rmpdata.open(womd_dataset)
     assert dataset.map.select("x").collect().height == 19636
     assert not dataset.has_table("lane_graph")
-    with pytest.raises(RmpdataError, match=r"no lane_graph table \(schema version 1.0\); convert the source again"):
+    with pytest.raises(
+        RmpdataError, match=r"no lane_graph table \(schema version 1.0\); convert the source again"
+    ):
         rmpdata.lane_graph(dataset, "637f20cafde22ff8")
 
 

@@ -30,8 +30,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rmpdata.converters import av1_map, av2
-from rmpdata.geometry import select_polylines
 from rmpdata.dataset import atomic_write_bytes, scenario_row_slices
+from rmpdata.geometry import select_polylines
 
 #: AV2 ``start_timestamp`` of written scenarios (ns; any value works, this one is in the dataset's range).
 DEFAULT_AV2_START_NS = 315_986_559_400_000_000
@@ -413,7 +413,9 @@ def _same_lanes(ids: list[str], starts: np.ndarray, offsets: np.ndarray, xyz: np
             first[lane_id] = k
             continue
         j = first[lane_id]
-        if not np.array_equal(xyz[offsets[j] : offsets[j + 1]], xyz[offsets[k] : offsets[k + 1]], equal_nan=True):
+        if not np.array_equal(
+            xyz[offsets[j] : offsets[j + 1]], xyz[offsets[k] : offsets[k + 1]], equal_nan=True
+        ):
             return False
     return True
 
@@ -440,7 +442,9 @@ def vector_map_from_tables(tables: Mapping[str, pa.Table], city: str) -> av1_map
     offsets = np.concatenate([starts, [lanes.height]]).astype(np.int64)
     source_ids = lanes["polyline_id"].to_numpy()[starts].astype(str).tolist()
     scenes = lanes["scenario_id"].to_numpy()[starts].astype(str).tolist()
-    xyz = np.stack([lanes["x"].to_numpy(), lanes["y"].to_numpy(), lanes["z"].to_numpy().astype(np.float64)], axis=1)
+    xyz = np.stack(
+        [lanes["x"].to_numpy(), lanes["y"].to_numpy(), lanes["z"].to_numpy().astype(np.float64)], axis=1
+    )
     if _same_lanes(source_ids, starts, offsets, xyz):
         keep = sorted({lane_id: k for k, lane_id in reversed(list(enumerate(source_ids)))}.values())
         new_id = {(scene, lane_id): int(lane_id) for scene, lane_id in zip(scenes, source_ids)}

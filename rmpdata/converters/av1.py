@@ -651,7 +651,9 @@ def _maps(
 
 def _graph_rows(vector_map: av1_map.VectorMap, lanes: np.ndarray, scenario_id: str) -> dict[str, list[Any]]:
     """The lane_graph rows (by id) of the cropped ``lanes`` (indices into the city map)."""
-    rows: dict[str, list[Any]] = {k: [] for k in ("scenario_id", "lane_id", "relation", "ordinal", "other_id")}
+    rows: dict[str, list[Any]] = {
+        k: [] for k in ("scenario_id", "lane_id", "relation", "ordinal", "other_id")
+    }
     for lane in lanes.tolist():
         lane_id = str(int(vector_map.lane_ids[lane]))
         left, right = int(vector_map.left_neighbor[lane]), int(vector_map.right_neighbor[lane])

@@ -524,8 +524,14 @@ _LANE_KEYS = (
 def _lane_references(value: Any, key: str, name: str, path: Path) -> list[str]:
     """A lane's ``successors``/``predecessors`` (list of int) or neighbour id (int or null) as id strings."""
     values = value if key in ("successors", "predecessors") else ([] if value is None else [value])
-    if not isinstance(values, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
-        wanted = "a list of integer lane ids" if key in ("successors", "predecessors") else "an integer lane id or null"
+    if not isinstance(values, list) or not all(
+        isinstance(v, int) and not isinstance(v, bool) for v in values
+    ):
+        wanted = (
+            "a list of integer lane ids"
+            if key in ("successors", "predecessors")
+            else "an integer lane id or null"
+        )
         raise InputError(f"{name}.{key} is not {wanted}", file=str(path))
     return [str(v) for v in values]
 
@@ -540,7 +546,12 @@ _RELATION_KEYS = (
 
 
 def _graph_rows(
-    scenario_id: str, values: list[dict[str, Any]], lane_ids: list[str], names: list[str], marks: list[str], path: Path
+    scenario_id: str,
+    values: list[dict[str, Any]],
+    lane_ids: list[str],
+    names: list[str],
+    marks: list[str],
+    path: Path,
 ) -> dict[str, list[Any]]:
     """The lane_graph rows of one map's lanes (by id; :func:`rmpdata.lanegraph.graph_table` resolves them)."""
     rows: dict[str, list[Any]] = {

@@ -501,9 +501,7 @@ def scenario_tables(
             pa.float32(),
         ),
         "related_ids": related,
-        "interpolating": pa.array(
-            np.repeat(c.topology.interpolating, points_per), mask=row_kind != LANE
-        ),
+        "interpolating": pa.array(np.repeat(c.topology.interpolating, points_per), mask=row_kind != LANE),
     }
     # x and y are required; an absent coordinate reads as 0.0 (protobuf's default), as in the official API.
 
@@ -565,7 +563,8 @@ def scenario_tables(
 _RELATION_NAMES = pa.array(list(schema.LANE_RELATIONS), type=pa.string())
 _CODE = {name: code for code, name in enumerate(schema.LANE_RELATIONS)}
 _BOUNDARY_TYPE_NAMES = pa.array(
-    [subtype_name(ROAD_LINE_TYPE_NAMES.get(v, "TYPE_UNKNOWN")) for v in range(_SUBTYPE_SPAN)], type=pa.string()
+    [subtype_name(ROAD_LINE_TYPE_NAMES.get(v, "TYPE_UNKNOWN")) for v in range(_SUBTYPE_SPAN)],
+    type=pa.string(),
 )
 
 
@@ -659,7 +658,11 @@ def _lane_graph_table(
     other_feature = _resolve(keys, key_feature, scen, other)
     resolved = other_feature >= 0
     # Per-kind columns: each row's position in its own kind's arrays (links, neighbours, boundaries).
-    kind_row = order - np.where(order >= num_links, num_links, 0) - np.where(order >= num_links + num_neighbors, num_neighbors, 0)
+    kind_row = (
+        order
+        - np.where(order >= num_links, num_links, 0)
+        - np.where(order >= num_links + num_neighbors, num_neighbors, 0)
+    )
     is_neighbor = (order >= num_links) & (order < num_links + num_neighbors)
     is_boundary = order >= num_links + num_neighbors
     nb_at = np.where(is_neighbor, kind_row, 0)
@@ -669,10 +672,14 @@ def _lane_graph_table(
         values = np.zeros(order.size, dtype=np.int32)
         present = np.zeros(order.size, dtype=bool)
         if neighbor_values is not None and neighbor_values.size:
-            values = np.where(is_neighbor, neighbor_values[np.minimum(nb_at, neighbor_values.size - 1)], values)
+            values = np.where(
+                is_neighbor, neighbor_values[np.minimum(nb_at, neighbor_values.size - 1)], values
+            )
             present |= is_neighbor
         if boundary_values is not None and boundary_values.size:
-            values = np.where(is_boundary, boundary_values[np.minimum(bd_at, boundary_values.size - 1)], values)
+            values = np.where(
+                is_boundary, boundary_values[np.minimum(bd_at, boundary_values.size - 1)], values
+            )
             present |= is_boundary
         return pa.array(values.astype(np.int32), mask=~present)
 
@@ -691,7 +698,9 @@ def _lane_graph_table(
         "ordinal": pa.array(ordinal.astype(np.int32)),
         "other_id": pa.array(other).cast(pa.string()),
         "other_index": pa.array(
-            polyline_index[np.maximum(other_feature, 0)].astype(np.int32) if fid.size else other_feature.astype(np.int32),
+            polyline_index[np.maximum(other_feature, 0)].astype(np.int32)
+            if fid.size
+            else other_feature.astype(np.int32),
             mask=~resolved,
         ),
         "outside_crop": pa.array(~resolved),
@@ -704,5 +713,7 @@ def _lane_graph_table(
         ).filter(pa.array(np.ones(order.size, dtype=bool))),
         "neighbor_ordinal": pa.array(neighbor_ordinal, mask=~has_neighbor_ordinal),
     }
-    columns["boundary_type"] = pc.if_else(pa.array(is_boundary), columns["boundary_type"], pa.scalar(None, pa.string()))
+    columns["boundary_type"] = pc.if_else(
+        pa.array(is_boundary), columns["boundary_type"], pa.scalar(None, pa.string())
+    )
     return schema.conform(pa.table(columns), "lane_graph")

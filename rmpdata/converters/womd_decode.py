@@ -254,7 +254,9 @@ def _lane_topology(
 
     link_parts = [repeated_varint(buf, lanes, num) for num in (9, 10)]
     link_feature = np.concatenate([lane_feature[owner] for owner, _ in link_parts]).astype(np.int64)
-    link_field = np.concatenate([np.full(owner.size, num, np.int64) for (owner, _), num in zip(link_parts, (9, 10))])
+    link_field = np.concatenate(
+        [np.full(owner.size, num, np.int64) for (owner, _), num in zip(link_parts, (9, 10))]
+    )
     link_lane = np.concatenate([_int64(values.astype(np.uint64)) for _, values in link_parts])
 
     def sub_messages(numbers: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -274,7 +276,9 @@ def _lane_topology(
     nb_owner, nb_field, nb_start, nb_end = sub_messages((11, 12))
     neighbors = walk(buf, nb_start, nb_end)
     neighbors.check_wire(_NEIGHBOR_WIRES)
-    nb_id, nb_self_start, nb_self_end, nb_other_start, nb_other_end = varints(neighbors, nb_start.size, range(1, 6))
+    nb_id, nb_self_start, nb_self_end, nb_other_start, nb_other_end = varints(
+        neighbors, nb_start.size, range(1, 6)
+    )
     nbb_owner, nbb_start, nbb_length = neighbors.elements(neighbors.select(6, WIRE_LEN))
     problems.add_bad(neighbors.bad, lane_scen[nb_owner], "LaneNeighbor")
 

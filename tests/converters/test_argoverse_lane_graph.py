@@ -27,7 +27,11 @@ def _relations(graph: pa.Table) -> dict[str, dict[str, list]]:
     out: dict[str, dict[str, list]] = {}
     for row in graph.to_pylist():
         lane = out.setdefault(row["lane_id"], {})
-        value = (row["other_id"], row["boundary_type"]) if row["relation"].endswith("boundary") else row["other_id"]
+        value = (
+            (row["other_id"], row["boundary_type"])
+            if row["relation"].endswith("boundary")
+            else row["other_id"]
+        )
         lane.setdefault(row["relation"], []).append(value)
     return out
 

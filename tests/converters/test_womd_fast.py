@@ -87,7 +87,9 @@ def _tiny(scenario_id: str = "00000000000000ab", num_steps: int = 3):
     lane.left_neighbors.add(feature_id=7, self_start_index=1).boundaries.add(boundary_feature_id=3)
     lane.right_boundaries.add(lane_start_index=0, boundary_type=2)
     lane.exit_lanes.extend([5, -3])
-    right = lane.right_neighbors.add(feature_id=8, self_end_index=3, neighbor_start_index=2, neighbor_end_index=-1)
+    right = lane.right_neighbors.add(
+        feature_id=8, self_end_index=3, neighbor_start_index=2, neighbor_end_index=-1
+    )
     right.boundaries.add(lane_start_index=1, lane_end_index=2, boundary_feature_id=103, boundary_type=7)
     right.boundaries.add(boundary_feature_id=104)
     lane.left_neighbors.add(feature_id=9)  # after a right neighbour: the file order is kept

@@ -228,7 +228,14 @@ def topology_from_tables(graph, map_table) -> dict[str, dict[str, list]]:
             lane["entry"].append(row["other_id"])
         elif relation.endswith("_neighbor"):
             lane[f"{relation}s"].append(
-                (row["other_id"], row["self_start"], row["self_end"], row["other_start"], row["other_end"], [])
+                (
+                    row["other_id"],
+                    row["self_start"],
+                    row["self_end"],
+                    row["other_start"],
+                    row["other_end"],
+                    [],
+                )
             )
         elif relation.endswith("_neighbor_boundary"):
             side = relation.split("_")[0]
