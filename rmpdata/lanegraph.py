@@ -371,3 +371,21 @@ def graph_figures(map_table: pa.Table, graph: pa.Table) -> dict[str, float]:
     figures["components"] = len({root(k) for k in range(len(node))})
     figures["edges_outside_crop"] = outside
     return figures
+
+
+def dataset_graph_figures(dataset: Any) -> dict[str, float] | None:
+    """:func:`graph_figures` of a whole dataset (one part in memory at a time); None without a lane graph."""
+    from rmpdata.dataset import open_dataset
+
+    dataset = open_dataset(dataset)
+    if not dataset.has_table("lane_graph"):
+        return None
+    columns = {"map": ["scenario_id", "polyline_id", "polyline_index", "point_index", "polyline_type"]}
+    total: dict[str, float] = {}
+    for part in dataset.parts:
+        tables = dataset.read_part(part, ["map", "lane_graph"], columns=columns)
+        for key, value in graph_figures(tables["map"], tables["lane_graph"]).items():
+            total[key] = total.get(key, 0) + value
+    lanes = total.get("lanes", 0)
+    total["mean_successor_out_degree"] = total.get("successor_edges", 0) / lanes if lanes else 0.0
+    return total

@@ -150,3 +150,27 @@ def test_one_polars_join_builds_the_successor_graph(womd_dataset: Path) -> None:
     joined = edges.join(last, left_on=["scenario_id", "lane_id"], right_on=["scenario_id", "polyline_id"])
     gap = np.hypot(joined["x"] - joined["x_right"], joined["y"] - joined["y_right"])
     assert np.median(gap) < 1.0
+
+
+def test_masking_split_copies_it_and_stats_report_it(womd_dataset: Path, tmp_path: Path) -> None:
+    from rmpdata.masking.split import mask_dataset
+    from rmpdata.stats import ReportConfig, make_report
+
+    split = tmp_path / "split"
+    mask_dataset(womd_dataset, split, preset="rmp70", seed=3, progress=False)
+    parent_file = womd_dataset / "lane_graph" / "part-00000.parquet"
+    split_file = split / "lane_graph" / "part-00000.parquet"
+    assert split_file.read_bytes() == parent_file.read_bytes()
+    assert validate(split) == []
+    report = make_report(
+        [womd_dataset, split], tmp_path / "report", config=ReportConfig(progress=False, plots=False)
+    )
+    import polars as pl
+
+    figures = pl.read_parquet(report.tables["lane_graph"]).to_dicts()
+    assert [f["dataset"] for f in figures] == ["womd", "split"]
+    assert figures[0] == {**figures[1], "dataset": "womd"}
+    assert (
+        figures[0]["lanes"] == 199 and figures[0]["successor_edges"] == 193 and figures[0]["components"] == 6
+    )
+    assert "## Lane graph" in report.report_md.read_text()

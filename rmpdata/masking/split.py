@@ -38,7 +38,7 @@ from rmpdata.stage import PartOutput, PartTask, StageSummary, run_stage
 
 MASK_STAGE = "mask"
 #: Tables a split copies from its parent unchanged.
-COPIED_TABLES: tuple[str, ...] = ("map", "signals")
+COPIED_TABLES: tuple[str, ...] = ("map", "signals", "lane_graph")
 #: Parent tables a split is made from (it rebuilds or copies them); derived tables such as
 #: ``relative_motion`` are not among them, so adding one to the parent does not orphan its splits.
 PARENT_TABLES: tuple[str, ...] = ("scenarios", "agents", *COPIED_TABLES)
@@ -178,7 +178,7 @@ def _build_mask_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
 
 
 def copied_files(parent: Dataset, part: str) -> dict[str, str]:
-    """The parent's files of the tables a split keeps unchanged (map, signals), to copy as bytes."""
+    """The parent's files of the tables a split keeps unchanged (map, signals, lane_graph), to copy as bytes."""
     return {name: str(parent.part_file(part, name)) for name in COPIED_TABLES if parent.has_table(name)}
 
 

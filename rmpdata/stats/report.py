@@ -27,6 +27,7 @@ import pyarrow.parquet as pq
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
 from rmpdata.errors import RmpdataError
+from rmpdata.lanegraph import dataset_graph_figures
 from rmpdata.stage import show_progress
 from rmpdata.stats import distributions as dist
 from rmpdata.stats import plots
@@ -317,6 +318,19 @@ def make_report(
     )
 
 
+#: Columns of the ``lane_graph`` report table (one row per dataset that has a lane graph).
+LANE_GRAPH_COLUMNS: dict[str, pl.DataType] = {
+    "lanes": pl.Int64,
+    "successor_edges": pl.Int64,
+    "predecessor_edges": pl.Int64,
+    "left_neighbor_edges": pl.Int64,
+    "right_neighbor_edges": pl.Int64,
+    "mean_successor_out_degree": pl.Float64,
+    "components": pl.Int64,
+    "edges_outside_crop": pl.Int64,
+}
+
+
 def _build(
     datasets: Sequence[Dataset],
     labels: Sequence[str],
@@ -434,6 +448,13 @@ def _build(
             "selected_agents": pl.Int64,
         },
     )
+    graph_rows = []
+    for dataset, label in zip(datasets, labels):
+        graph = dataset_graph_figures(dataset)
+        if graph is not None:
+            graph_rows.append({"dataset": label, **{k: graph[k] for k in LANE_GRAPH_COLUMNS}})
+    if graph_rows:
+        tables["lane_graph"] = pl.DataFrame(graph_rows, schema={"dataset": pl.String, **LANE_GRAPH_COLUMNS})
     for name, frame in tables.items():
         _write_table(frame, tables_dir, name, written)
 
@@ -665,6 +686,19 @@ def _sections(
         sections.append(
             Section(
                 "Splits against their parents", ["What the corruption removed, figure by figure."], blocks
+            )
+        )
+    if "lane_graph" in tables:
+        sections.append(
+            Section(
+                "Lane graph",
+                [
+                    "Lanes and their connectivity (the lane_graph table), for datasets that have one. "
+                    "Components: connected parts of the undirected graph of lane-lane edges inside each "
+                    "scenario's map (an isolated lane counts as one); edges outside the crop name lanes the "
+                    "scenario's map does not hold."
+                ],
+                [TableBlock("lane_graph", "Lane graph per dataset", tables["lane_graph"])],
             )
         )
     scenario_rows = scenario_frame.head(limit).collect()
