@@ -21,6 +21,12 @@ For each it times, best of several runs:
   objects (no tables) -- the usual TensorFlow-free route, on up to 16 of the records;
 - ``stage``: ``rmpdata.converters.convert`` with one worker: the above plus the dataset writer (Parquet
   zstd, sha256, fsync, manifest).
+- ``lane graph``: what the ``lane_graph`` table (and the lanes' ``interpolating`` column) adds to the
+  stage: the decoder's time on the lane topology fields (``decode`` of the records against ``decode`` of
+  the same records with those fields cleared: an upper bound, as it includes skipping their bytes, which
+  a decoder without the lane graph also does), the extra ``tables`` time (same comparison), and the
+  Parquet encoding of the lane_graph table and of the map's extra column. Its share of the ``stage``
+  time and of the dataset's bytes is the figure of the goal (<= 5%).
 
 Times are CPU seconds of the one process, the least of interleaved rounds (baseline and conversion
 alternate, so both see the same load). Goal: convert <= 3x parse. It also reports scenes/s and MB/s per core (one process), bytes on disk
@@ -133,6 +139,34 @@ def read_through_objects(records: list[bytes]) -> None:
         del states, points, signals
 
 
+_TOPOLOGY_FIELDS = (
+    "entry_lanes",
+    "exit_lanes",
+    "left_neighbors",
+    "right_neighbors",
+    "left_boundaries",
+    "right_boundaries",
+    "interpolating",
+)
+
+
+def without_topology(records: list[bytes]) -> list[bytes]:
+    """The records with every lane's topology fields cleared (the baseline of the lane-graph cost)."""
+    cache: dict[bytes, bytes] = {}
+    out = []
+    for data in records:
+        if data not in cache:
+            scenario = Scenario()
+            scenario.ParseFromString(data)
+            for feature in scenario.map_features:
+                if feature.WhichOneof("feature_data") == "lane":
+                    for name in _TOPOLOGY_FIELDS:
+                        feature.lane.ClearField(name)
+            cache[data] = scenario.SerializeToString()
+        out.append(cache[data])
+    return out
+
+
 def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
     records = [r.data for f in files for r in tfrecord.read_records(f)]
     num = len(records)
@@ -164,9 +198,19 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         return run
 
     decoded = [womd_decode.decode_scenarios(batch) for batch in batches]
+    stripped = [without_topology(batch) for batch in batches]
+    decoded_stripped = [womd_decode.decode_scenarios(batch) for batch in stripped]
 
     def tables() -> None:
         for columns in decoded:
+            womd.scenario_tables(columns)
+
+    def decode_stripped() -> None:
+        for batch in stripped:
+            womd_decode.decode_scenarios(batch)
+
+    def tables_stripped() -> None:
+        for columns in decoded_stripped:
             womd.scenario_tables(columns)
 
     out = work / f"out-{name}"
@@ -183,12 +227,15 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         decode(womd_decode.DECODER),
         decode(womd_decode.DECODER_NUMPY),
         tables,
+        decode_stripped,
+        tables_stripped,
     )
     rounds = [[best_of(1, step) for step in steps] for _ in range(repeats)]
-    t_parse, t_read, t_convert, t_decode, t_decode_numpy, t_tables = (
+    t_parse, t_read, t_convert, t_decode, t_decode_numpy, t_tables, t_decode_bare, t_tables_bare = (
         min(r[i] for r in rounds) for i in range(len(steps))
     )
     decoded.clear()  # free the decoded columns before the stage runs
+    decoded_stripped.clear()
     t_stage = best_of(max(1, repeats - 2), stage)
 
     # What the storage alone costs: Parquet-encoding the tables the stage wrote, in memory, with the
@@ -207,18 +254,50 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         return run
 
     t_encode, t_encode_plain = best_of(repeats, encode(True)), best_of(repeats, encode(False))
+    graph_tables = [pq.read_table(path) for path in sorted(out.glob("lane_graph/*.parquet"))]
+    map_tables = [pq.read_table(path) for path in sorted(out.glob("map/*.parquet"))]
+
+    def encode_tables(tables_to_encode: list[pa.Table]) -> Callable[[], None]:
+        def run() -> None:
+            for table in tables_to_encode:
+                pq.write_table(table, pa.BufferOutputStream(), **parquet_write_options(table.schema))
+
+        return run
+
+    bare_maps = [t.drop_columns(["interpolating"]) for t in map_tables]
+    t_encode_graph = best_of(repeats, encode_tables(graph_tables))
+    t_encode_map, t_encode_bare_map = (
+        best_of(repeats, encode_tables(map_tables)),
+        best_of(repeats, encode_tables(bare_maps)),
+    )
     written.clear()
     subset = records[: max(1, min(len(records), 16))]
     t_objects = best_of(1, lambda: read_through_objects(subset)) * len(records) / len(subset)
     on_disk = dir_bytes(out)
+    sized = out
     if name == "real":
         # Repeats of one scene compress unrealistically well: measure the size on the single scene.
         single = work / "single"
         summary = convert("womd", [str(SAMPLE)], str(single), progress=False, overwrite=True)
         assert summary.ok
         on_disk, input_bytes_for_size = dir_bytes(single), SAMPLE.stat().st_size
+        sized = single
     else:
         input_bytes_for_size = input_bytes
+    graph_bytes = sum(p.stat().st_size for p in sized.glob("lane_graph/*.parquet"))
+    map_files = sorted(sized.glob("map/*.parquet"))
+    column_bytes = 0
+    for path in map_files:  # the map's interpolating column: the file against the file without it
+        table = pq.read_table(path).drop_columns(["interpolating"])
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink, **parquet_write_options(table.schema))
+        column_bytes += path.stat().st_size - sink.getvalue().size
+    t_graph = (
+        max(0.0, t_decode - t_decode_bare)
+        + max(0.0, t_tables - t_tables_bare)
+        + t_encode_graph
+        + max(0.0, t_encode_map - t_encode_bare_map)
+    )
     mb = input_bytes / 1e6
     result = {
         "corpus": name,
@@ -244,6 +323,14 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         "stage_scenes_per_s": round(num / t_stage, 1),
         "stage_MB_per_s": round(mb / t_stage, 1),
         "disk_over_input": round(on_disk / input_bytes_for_size, 3),
+        "lane_graph_decode_ms_per_scene": round(1e3 * (t_decode - t_decode_bare) / num, 3),
+        "lane_graph_tables_ms_per_scene": round(1e3 * (t_tables - t_tables_bare) / num, 3),
+        "lane_graph_encode_ms_per_scene": round(
+            1e3 * (t_encode_graph + t_encode_map - t_encode_bare_map) / num, 3
+        ),
+        "lane_graph_time_share_of_stage": round(t_graph / t_stage, 4),
+        "lane_graph_bytes": graph_bytes + column_bytes,
+        "lane_graph_bytes_share": round((graph_bytes + column_bytes) / on_disk, 4),
     }
     print(
         f"{name:9s} {num:4d} scenes {mb:7.1f} MB | parse {result['parse_ms_per_scene']:.2f} ms/scene | "
@@ -257,6 +344,14 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         f"alone {result['parquet_encode_ms_per_scene']:.2f} ({result['parquet_encode_over_parse']:.2f}x parse; "
         f"uncompressed {result['parquet_encode_uncompressed_over_parse']:.2f}x) | disk/input "
         f"{100 * result['disk_over_input']:.0f}% (goal <= 50%)",
+        flush=True,
+    )
+    print(
+        f"{name:9s} lane graph: decode +{result['lane_graph_decode_ms_per_scene']:.3f} ms/scene (upper bound), "
+        f"tables +{result['lane_graph_tables_ms_per_scene']:.3f}, Parquet +{result['lane_graph_encode_ms_per_scene']:.3f}"
+        f" = {100 * result['lane_graph_time_share_of_stage']:.1f}% of the stage time; "
+        f"{result['lane_graph_bytes']:,} bytes = {100 * result['lane_graph_bytes_share']:.1f}% of the dataset "
+        "(goal <= 5% each)",
         flush=True,
     )
     return result

@@ -483,11 +483,12 @@ def scenario_tables(
         mask=pa.array(~is_stop_row),
     )
     pts, pp = c.points, c.points_present
+    feature_strings = pa.array(c.feature_id).cast(pa.string())
     map_columns = {
         "scenario_id": _repeat(
             scenario_ids, np.bincount(feat_scen, weights=points_per, minlength=num).astype(np.int64)
         ),
-        "polyline_id": _repeat(pa.array(c.feature_id).cast(pa.string()), points_per),
+        "polyline_id": _repeat(feature_strings, points_per),
         "polyline_index": pa.array(np.repeat(polyline_index.astype(np.int32), points_per)),
         "point_index": pa.array(point_index.astype(np.int32)),
         "x": pa.array(pts["x"]),
@@ -555,7 +556,9 @@ def scenario_tables(
         "agents": schema.conform(pa.table(agents), "agents"),
         "map": schema.conform(pa.table(map_columns), "map"),
         "signals": schema.conform(pa.table(signals), "signals"),
-        "lane_graph": _lane_graph_table(c, scenario_ids, feat_scen, has_points, polyline_index),
+        "lane_graph": _lane_graph_table(
+            c, scenario_ids, feat_scen, has_points, polyline_index, feature_strings
+        ),
     }
     return tables, drops
 
@@ -582,35 +585,48 @@ def _ordinal_sorted(*keys: np.ndarray) -> np.ndarray:
 
 def _ordinal(feature: np.ndarray, field: np.ndarray) -> np.ndarray:
     """Position of each row in its (feature, field) list, rows in file order within a feature."""
-    order = np.lexsort((field, feature))
+    order = np.argsort((feature << 4) | (field & 15), kind="stable")  # one key: field numbers are < 16
     out = np.empty(feature.size, dtype=np.int64)
     out[order] = _ordinal_sorted(feature[order], field[order])
     return out
 
 
-def _feature_lookup(
-    feat_scen: np.ndarray, feature_id: np.ndarray, keep: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted keys of the (scenario, feature id) pairs of the features ``keep`` and their feature index."""
-    index = np.flatnonzero(keep)
-    key = _feature_key(feat_scen[index], feature_id[index])
-    order = np.argsort(key, kind="stable")
-    return key[order], index[order]
+#: Resolve ids through a dense (scenario, id) table when it has at most this many cells.
+_DENSE_LOOKUP_CELLS = 1 << 24
 
 
-def _feature_key(scen: np.ndarray, feature_id: np.ndarray) -> np.ndarray:
-    # WOMD feature ids are small non-negative integers; ids beyond 2**40 would alias (checked by caller).
-    return scen.astype(np.int64) * (1 << 40) + feature_id
+def _resolve(
+    feat_scen: np.ndarray, feature_id: np.ndarray, keep: np.ndarray, scen: np.ndarray, ids: np.ndarray
+) -> np.ndarray:
+    """Feature index of each (scenario ``scen``, id ``ids``) among the features ``keep``; -1 where none.
 
-
-def _resolve(keys: np.ndarray, index: np.ndarray, scen: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """Feature index of each (scenario, id), -1 where the scenario's map has no such polyline."""
-    if keys.size == 0:
+    The first feature of an id wins. WOMD ids are small integers, so a dense (scenario, id) table does it
+    in two gathers; other ids go through a sort.
+    """
+    index = np.flatnonzero(keep)[::-1]  # reversed: the first feature of a duplicated id is written last
+    if index.size == 0 or ids.size == 0:
         return np.full(ids.size, -1, dtype=np.int64)
-    wanted = _feature_key(scen, ids)
-    at = np.minimum(np.searchsorted(keys, wanted), keys.size - 1)
-    found = (keys[at] == wanted) & (ids >= 0) & (ids < (1 << 40))
-    return np.where(found, index[at], -1)
+    fid, fscen = feature_id[index], feat_scen[index]
+    low, high = min(int(fid.min()), int(ids.min())), max(int(fid.max()), int(ids.max()))
+    span = high - low + 1
+    num_scen = int(max(fscen.max(), scen.max())) + 1
+    if 0 < span and num_scen * span <= _DENSE_LOOKUP_CELLS:
+        table = np.full(num_scen * span, -1, dtype=np.int64)
+        table[fscen * span + (fid - low)] = index
+        return table[scen * span + (ids - low)]
+    # Sorted (scenario, id) pairs: lexsort the features, then look every query up by binary search.
+    order = np.lexsort((-np.arange(index.size), fid, fscen))
+    fscen, fid, index = fscen[order], fid[order], index[order]
+    lookup = np.full(ids.size, -1, dtype=np.int64)
+    for s in np.unique(scen):
+        in_scen = slice(*np.searchsorted(fscen, [s, s + 1]))
+        rows = np.flatnonzero(scen == s)
+        ids_here, features_here = fid[in_scen], index[in_scen]
+        at = np.minimum(np.searchsorted(ids_here, ids[rows]), max(ids_here.size - 1, 0))
+        if ids_here.size:
+            found = ids_here[at] == ids[rows]
+            lookup[rows[found]] = features_here[at[found]]
+    return lookup
 
 
 def _lane_graph_table(
@@ -619,15 +635,20 @@ def _lane_graph_table(
     feat_scen: np.ndarray,
     has_points: np.ndarray,
     polyline_index: np.ndarray,
+    feature_strings: pa.Array,
 ) -> pa.Table:
-    """The ``lane_graph`` rows of the decoded lanes (those with geometry), in the documented order."""
+    """The ``lane_graph`` rows of the decoded lanes (those with geometry), in the documented order.
+
+    ``feature_strings`` holds the feature ids as strings (as in ``map.polyline_id``), one per feature.
+    """
     t = c.topology
-    fid = c.feature_id
-    in_range = (fid >= 0) & (fid < (1 << 40))
-    keys, key_feature = _feature_lookup(feat_scen, fid, has_points & in_range)
+    num_links, num_neighbors, num_segments = (
+        t.link_feature.size,
+        t.neighbor_feature.size,
+        t.boundary_feature.size,
+    )
     nb_ordinal = _ordinal(t.neighbor_feature, t.neighbor_field)
     lane_level = t.boundary_neighbor < 0
-    nb_row = np.maximum(t.boundary_neighbor, 0)
     boundary_code = np.where(
         lane_level,
         np.where(t.boundary_field == 13, _CODE["left_boundary"], _CODE["right_boundary"]),
@@ -649,71 +670,53 @@ def _lane_graph_table(
         ]
     )
     other = np.concatenate([t.link_lane, t.neighbor_id, t.boundary_id])
-    num_links, num_neighbors = t.link_feature.size, t.neighbor_feature.size
-    keep = has_points[feature] if feature.size else np.zeros(0, dtype=bool)
-    order = np.flatnonzero(keep)
-    order = order[np.lexsort((ordinal[order], code[order], feature[order]))]
-    feature, code, ordinal, other = feature[order], code[order], ordinal[order], other[order]
+    no_link = np.zeros(num_links, dtype=np.int32)
+    self_start = np.concatenate([no_link, t.neighbor_self_start, t.boundary_start])
+    self_end = np.concatenate([no_link, t.neighbor_self_end, t.boundary_end])
+    other_start = np.concatenate([no_link, t.neighbor_start, np.zeros(num_segments, np.int32)])
+    other_end = np.concatenate([no_link, t.neighbor_end, np.zeros(num_segments, np.int32)])
+    kind = np.repeat(np.arange(3, dtype=np.int8), [num_links, num_neighbors, num_segments])
+    boundary_type = np.concatenate([np.zeros(num_links + num_neighbors, np.int64), t.boundary_type])
+    neighbor_ordinal = np.zeros(feature.size, dtype=np.int32)
+    if num_segments and num_neighbors:
+        at = np.maximum(t.boundary_neighbor, 0)
+        neighbor_ordinal[num_links + num_neighbors :] = np.where(lane_level, 0, nb_ordinal[at])
+    has_neighbor_ordinal = np.concatenate([np.zeros(num_links + num_neighbors, bool), ~lane_level])
+
+    # Rows of the lanes with geometry, sorted by (feature, relation, ordinal): one stable sort of one key.
+    keep = np.flatnonzero(has_points[feature]) if feature.size else np.zeros(0, np.int64)
+    key = (feature[keep] << 24) | (code[keep] << 20) | np.minimum(ordinal[keep], (1 << 20) - 1)
+    order = keep[np.argsort(key, kind="stable")]
+    feature, code, other, kind = feature[order], code[order], other[order], kind[order]
     scen = feat_scen[feature]
-    other_feature = _resolve(keys, key_feature, scen, other)
+    other_feature = _resolve(feat_scen, c.feature_id, has_points, scen, other)
     resolved = other_feature >= 0
-    # Per-kind columns: each row's position in its own kind's arrays (links, neighbours, boundaries).
-    kind_row = (
-        order
-        - np.where(order >= num_links, num_links, 0)
-        - np.where(order >= num_links + num_neighbors, num_neighbors, 0)
-    )
-    is_neighbor = (order >= num_links) & (order < num_links + num_neighbors)
-    is_boundary = order >= num_links + num_neighbors
-    nb_at = np.where(is_neighbor, kind_row, 0)
-    bd_at = np.where(is_boundary, kind_row, 0)
-
-    def pick(neighbor_values: np.ndarray | None, boundary_values: np.ndarray | None) -> pa.Array:
-        values = np.zeros(order.size, dtype=np.int32)
-        present = np.zeros(order.size, dtype=bool)
-        if neighbor_values is not None and neighbor_values.size:
-            values = np.where(
-                is_neighbor, neighbor_values[np.minimum(nb_at, neighbor_values.size - 1)], values
-            )
-            present |= is_neighbor
-        if boundary_values is not None and boundary_values.size:
-            values = np.where(
-                is_boundary, boundary_values[np.minimum(bd_at, boundary_values.size - 1)], values
-            )
-            present |= is_boundary
-        return pa.array(values.astype(np.int32), mask=~present)
-
-    boundary_type = np.zeros(order.size, dtype=np.int64)
-    if t.boundary_type.size:
-        boundary_type = np.where(is_boundary, t.boundary_type[np.minimum(bd_at, t.boundary_type.size - 1)], 0)
-    neighbor_ordinal = np.zeros(order.size, dtype=np.int32)
-    has_neighbor_ordinal = is_boundary & ~lane_level[bd_at] if t.boundary_feature.size else is_boundary
-    if nb_ordinal.size:
-        neighbor_ordinal = nb_ordinal[np.minimum(nb_row[bd_at], nb_ordinal.size - 1)].astype(np.int32)
+    resolved_feature = np.where(resolved, other_feature, 0)
+    # Other ids as strings: the feature's string where it resolves, formatted only where it does not; one take.
+    unresolved = np.flatnonzero(~resolved)
+    string_index = np.where(resolved, other_feature, 0)
+    strings = feature_strings
+    if unresolved.size:
+        string_index[unresolved] = len(feature_strings) + np.arange(unresolved.size)
+        strings = pa.concat_arrays([feature_strings, pa.array(other[unresolved]).cast(pa.string())])
+    other_strings = strings.take(pa.array(string_index))
+    is_link, is_boundary = kind == 0, kind == 2
     columns = {
         "scenario_id": scenario_ids.take(pa.array(scen)),
-        "lane_id": pa.array(fid[feature]).cast(pa.string()),
+        "lane_id": feature_strings.take(pa.array(feature)),
         "lane_index": pa.array(polyline_index[feature].astype(np.int32)),
         "relation": _RELATION_NAMES.take(pa.array(code)),
-        "ordinal": pa.array(ordinal.astype(np.int32)),
-        "other_id": pa.array(other).cast(pa.string()),
-        "other_index": pa.array(
-            polyline_index[np.maximum(other_feature, 0)].astype(np.int32)
-            if fid.size
-            else other_feature.astype(np.int32),
-            mask=~resolved,
-        ),
+        "ordinal": pa.array(ordinal[order].astype(np.int32)),
+        "other_id": other_strings,
+        "other_index": pa.array(polyline_index[resolved_feature].astype(np.int32), mask=~resolved),
         "outside_crop": pa.array(~resolved),
-        "self_start": pick(t.neighbor_self_start, t.boundary_start),
-        "self_end": pick(t.neighbor_self_end, t.boundary_end),
-        "other_start": pick(t.neighbor_start, None),
-        "other_end": pick(t.neighbor_end, None),
-        "boundary_type": pa.array(
-            _BOUNDARY_TYPE_NAMES.take(pa.array(np.minimum(boundary_type, _SUBTYPE_SPAN - 1))),
-        ).filter(pa.array(np.ones(order.size, dtype=bool))),
-        "neighbor_ordinal": pa.array(neighbor_ordinal, mask=~has_neighbor_ordinal),
+        "self_start": pa.array(self_start[order], mask=is_link),
+        "self_end": pa.array(self_end[order], mask=is_link),
+        "other_start": pa.array(other_start[order], mask=kind != 1),
+        "other_end": pa.array(other_end[order], mask=kind != 1),
+        "boundary_type": _BOUNDARY_TYPE_NAMES.take(
+            pa.array(np.minimum(boundary_type[order], _SUBTYPE_SPAN - 1), mask=~is_boundary)
+        ),
+        "neighbor_ordinal": pa.array(neighbor_ordinal[order], mask=~has_neighbor_ordinal[order]),
     }
-    columns["boundary_type"] = pc.if_else(
-        pa.array(is_boundary), columns["boundary_type"], pa.scalar(None, pa.string())
-    )
     return schema.conform(pa.table(columns), "lane_graph")
