@@ -179,8 +179,7 @@ class LaneTopology:
     """The connectivity fields of every ``LaneCenter`` of a batch (feature indices index the batch's features).
 
     Rows of each array group are in a canonical order both decoders give: links and boundary segments
-    sorted (stably, so file order inside) by feature then field (then neighbour row); neighbours in file
-    order per feature. ``*_field`` holds the LaneCenter field number: 9 entry_lanes, 10 exit_lanes,
+    sorted (stably, so file order inside) by feature then field; neighbours in file order per feature. ``*_field`` holds the LaneCenter field number: 9 entry_lanes, 10 exit_lanes,
     11 left_neighbors, 12 right_neighbors, 13 left_boundaries, 14 right_boundaries (a boundary segment
     inside a neighbour carries its neighbour's field, 11 or 12, and the neighbour's row).
     """
@@ -208,10 +207,12 @@ class LaneTopology:
 def _canonical_topology(topology: LaneTopology) -> LaneTopology:
     """Sort links and boundary segments into the canonical order (see :class:`LaneTopology`)."""
     t = topology
-    order = np.lexsort((t.link_field, t.link_feature))
+    # One stable sort of one key (field numbers are < 16). Boundary segments of one neighbour are
+    # contiguous and in neighbour order in both decoders, so (feature, field) keeps them grouped.
+    order = np.argsort((t.link_feature << 4) | t.link_field, kind="stable")
     for name in ("link_feature", "link_field", "link_lane"):
         setattr(t, name, getattr(t, name)[order])
-    order = np.lexsort((t.boundary_neighbor, t.boundary_field, t.boundary_feature))
+    order = np.argsort((t.boundary_feature << 4) | t.boundary_field, kind="stable")
     for name in (
         "boundary_feature",
         "boundary_field",
