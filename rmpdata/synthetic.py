@@ -334,6 +334,8 @@ class _Lane:
     #: A main-road movement through the stop-controlled junction: side-street traffic yields to it.
     priority: bool = False
     polyline: int = -1  # index into the scene's polylines, set when the map is emitted
+    #: Every piece's (centre, left boundary, right boundary) polyline indices, in driving order.
+    pieces: list[tuple[int, int, int]] = field(default_factory=list)
 
     @functools.cached_property
     def length(self) -> float:
@@ -941,6 +943,7 @@ def _emit_lanes(net: _Network, spacing: float, max_length: float) -> None:
         lane = net.lanes[index]
         centre = len(net.polylines)
         lane.polyline = centre
+        lane.pieces.append((centre, centre + 1, centre + 2))
         net.polylines.append(
             _Polyline(
                 points=_with_z(points, lane.z_offset),
@@ -1727,6 +1730,8 @@ class _Scene:
     signal_states: np.ndarray  # (L, T) int8 codes
     signal_lane_id: list[str]
     signal_stop: np.ndarray  # (L, 3) float64
+    #: lane_graph rows by polyline index (see :func:`_lane_graph_rows`).
+    graph: dict[str, np.ndarray]
 
 
 def _imperfections(
@@ -1915,6 +1920,7 @@ def _scene_finish(
             related.append(None)
     local = np.concatenate([line.points for line in lines])
     mx, my, mz = world(local[:, 0], local[:, 1], local[:, 2])
+    graph = _lane_graph_rows(net, new_index)
 
     stops = np.array([net.lanes[i].points[0] for i in net.signal_lanes]).reshape(-1, 2)
     stop_off = np.array([net.lanes[i].z_offset for i in net.signal_lanes])
@@ -1951,7 +1957,62 @@ def _scene_finish(
         signal_states=states,
         signal_lane_id=[lane_id[i] for i in net.signal_lanes],
         signal_stop=np.stack([sx, sy, sz], axis=1),
+        graph=graph,
     )
+
+
+def _lane_graph_rows(net: _Network, new_index: np.ndarray) -> dict[str, np.ndarray]:
+    """The lane graph the routes use, over the emitted polylines (indices in map order).
+
+    A lane emitted in pieces links them in order; its last piece links to the first piece of each
+    successor lane (the successors the routes choose from, in their order). Predecessors are the same
+    edges reversed (ordinal: the order of the predecessor lanes). Each piece's two lane_boundary
+    polylines are its left/right boundaries (type: the mark). The network has no lane neighbours, so
+    there are no neighbour rows.
+    """
+    lanes, relations, ordinals, others, marks = [], [], [], [], []
+
+    def add(lane: int, relation: int, ordinal: int, other: int, mark: str | None = None) -> None:
+        lanes.append(lane)
+        relations.append(relation)
+        ordinals.append(ordinal)
+        others.append(other)
+        marks.append(mark)
+
+    successors: list[tuple[int, int]] = []  # (piece, next piece) in emission order
+    for lane in net.lanes:
+        for (centre, _, _), (after, _, _) in zip(lane.pieces[:-1], lane.pieces[1:]):
+            successors.append((centre, after))
+        for nxt in lane.successors:
+            successors.append((lane.pieces[-1][0], net.lanes[nxt].pieces[0][0]))
+    count: dict[tuple[int, int], int] = {}
+    for a, b in successors:
+        add(a, _SUCCESSOR, count.setdefault((a, _SUCCESSOR), 0), b)
+        count[(a, _SUCCESSOR)] += 1
+    for a, b in sorted(successors, key=lambda edge: (edge[1], new_index[edge[0]])):
+        add(b, _PREDECESSOR, count.setdefault((b, _PREDECESSOR), 0), a)
+        count[(b, _PREDECESSOR)] += 1
+    for lane in net.lanes:
+        for centre, left, right in lane.pieces:
+            add(centre, _LEFT_BOUNDARY, 0, left, net.polylines[left].subtype)
+            add(centre, _RIGHT_BOUNDARY, 0, right, net.polylines[right].subtype)
+    lane_index = new_index[np.asarray(lanes, dtype=np.int64)] if lanes else np.zeros(0, np.int64)
+    other_index = new_index[np.asarray(others, dtype=np.int64)] if others else np.zeros(0, np.int64)
+    relation = np.asarray(relations, dtype=np.int64)
+    ordinal = np.asarray(ordinals, dtype=np.int64)
+    order = np.lexsort((ordinal, relation, lane_index))
+    return {
+        "lane_index": lane_index[order].astype(np.int32),
+        "relation": relation[order],
+        "ordinal": ordinal[order].astype(np.int32),
+        "other_index": other_index[order].astype(np.int32),
+        "boundary_type": np.asarray(marks, dtype=object)[order] if marks else np.zeros(0, object),
+    }
+
+
+_RELATION_CODE = {name: code for code, name in enumerate(schema.LANE_RELATIONS)}
+_SUCCESSOR, _PREDECESSOR = _RELATION_CODE["successor"], _RELATION_CODE["predecessor"]
+_LEFT_BOUNDARY, _RIGHT_BOUNDARY = _RELATION_CODE["left_boundary"], _RELATION_CODE["right_boundary"]
 
 
 def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
@@ -2103,7 +2164,45 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
         "agents": schema.conform(agents, "agents", split=False),
         "map": schema.conform(map_table, "map"),
         "signals": schema.conform(signals, "signals"),
+        "lane_graph": _lane_graph_table(scenes, scenario_ids),
     }
+
+
+def _lane_graph_table(scenes: list[_Scene], scenario_ids: pa.Array) -> pa.Table:
+    """The scenes' lane_graph rows as the ``lane_graph`` table (every reference is in the scene's map)."""
+    per_scene = np.array([sc.graph["lane_index"].size for sc in scenes])
+
+    def joined(name: str) -> np.ndarray:
+        return np.concatenate([sc.graph[name] for sc in scenes])
+
+    ids = pa.array([v for sc in scenes for v in sc.polyline_id], type=pa.string())
+    base = np.concatenate(([0], np.cumsum([len(sc.polyline_id) for sc in scenes])[:-1]))
+    scene_base = np.repeat(base, per_scene)
+    lane_index, other_index = joined("lane_index"), joined("other_index")
+    num = lane_index.size
+    no_range = pa.nulls(num, pa.int32())
+    return schema.conform(
+        pa.table(
+            {
+                "scenario_id": _repeat(scenario_ids, per_scene),
+                "lane_id": ids.take(pa.array(scene_base + lane_index)),
+                "lane_index": pa.array(lane_index),
+                "relation": pa.array(list(schema.LANE_RELATIONS), pa.string()).take(
+                    pa.array(joined("relation"))
+                ),
+                "ordinal": pa.array(joined("ordinal")),
+                "other_id": ids.take(pa.array(scene_base + other_index)),
+                "other_index": pa.array(other_index),
+                "outside_crop": pa.array(np.zeros(num, dtype=bool)),
+                "self_start": no_range,
+                "self_end": no_range,
+                "other_start": no_range,
+                "other_end": no_range,
+                "boundary_type": pa.array(list(joined("boundary_type")), pa.string()),
+            }
+        ),
+        "lane_graph",
+    )
 
 
 def generate_scenes(
@@ -2118,9 +2217,9 @@ def generate_scenes(
 ) -> dict[str, pa.Table]:
     """Generate scenes ``start_index .. start_index + num_scenes - 1`` as tables in the common schema.
 
-    Returns {"scenarios", "agents", "map", "signals"} conforming to :mod:`rmpdata.schema`, rows in the
-    schema's order (agents: scenario, track_index, step; map: scenario, polyline_index, point_index;
-    signals: scenario, step). Scene ``i`` depends only on ``(seed, i)`` and ``config``, so any chunking of
+    Returns {"scenarios", "agents", "map", "signals", "lane_graph"} conforming to :mod:`rmpdata.schema`,
+    rows in the schema's order (agents: scenario, track_index, step; map: scenario, polyline_index,
+    point_index; signals: scenario, step; lane_graph: scenario, lane_index, relation, ordinal). Scene ``i`` depends only on ``(seed, i)`` and ``config``, so any chunking of
     the index range gives the same scenes. ``num_steps`` / ``current_step`` / ``dt`` override ``config``
     (default :meth:`SceneConfig.womd`).
     """
@@ -2142,7 +2241,9 @@ def generate_scenes(
         for index, (net, placed), (along, speed) in zip(indices, started, motions)
     ]
     if not scenes:
-        return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map", "signals")}
+        return {
+            name: schema.empty_table(name) for name in ("scenarios", "agents", "map", "signals", "lane_graph")
+        }
     return _tables(scenes, cfg)
 
 
