@@ -368,11 +368,28 @@ def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
     return pc.run_end_decode(pa.RunEndEncodedArray.from_arrays(ends, values))
 
 
-_NUMPY_OF = {pa.float64(): np.float64, pa.float32(): np.float32, pa.int8(): np.int8}
+_NUMPY_OF = {
+    pa.float64(): np.float64,
+    pa.float32(): np.float32,
+    pa.int8(): np.int8,
+    pa.int32(): np.int32,
+    pa.int64(): np.int64,
+}
 
 
 def _masked(values: np.ndarray, valid: np.ndarray, dtype: pa.DataType) -> pa.Array:
-    """An Arrow array of ``values`` (cast to ``dtype``) with nulls where ``valid`` is False (no copy)."""
+    """An Arrow array of ``values`` (cast to ``dtype``) with nulls where ``valid`` is False (no copy).
+
+    ``pa.array(values, mask=...)`` costs ~4 us per thousand values; building the buffers is ~10x cheaper.
+    """
+    if pa.types.is_boolean(dtype):
+        data = pa.py_buffer(np.packbits(np.asarray(values, dtype=bool), bitorder="little"))
+        if valid.all():
+            return pa.Array.from_buffers(dtype, values.size, [None, data])
+        bitmap = pa.py_buffer(np.packbits(valid, bitorder="little"))
+        return pa.Array.from_buffers(
+            dtype, values.size, [bitmap, data], null_count=int(values.size - valid.sum())
+        )
     values = np.ascontiguousarray(values, dtype=_NUMPY_OF[dtype])
     if valid.all():
         return pa.Array.from_buffers(dtype, values.size, [None, pa.py_buffer(values)])
@@ -502,7 +519,9 @@ def scenario_tables(
             pa.float32(),
         ),
         "related_ids": related,
-        "interpolating": pa.array(np.repeat(c.topology.interpolating, points_per), mask=row_kind != LANE),
+        "interpolating": _masked(
+            np.repeat(c.topology.interpolating, points_per), row_kind == LANE, pa.bool_()
+        ),
     }
     # x and y are required; an absent coordinate reads as 0.0 (protobuf's default), as in the official API.
 
@@ -708,15 +727,15 @@ def _lane_graph_table(
         "relation": _RELATION_NAMES.take(pa.array(code)),
         "ordinal": pa.array(ordinal[order].astype(np.int32)),
         "other_id": other_strings,
-        "other_index": pa.array(polyline_index[resolved_feature].astype(np.int32), mask=~resolved),
+        "other_index": _masked(polyline_index[resolved_feature], resolved, pa.int32()),
         "outside_crop": pa.array(~resolved),
-        "self_start": pa.array(self_start[order], mask=is_link),
-        "self_end": pa.array(self_end[order], mask=is_link),
-        "other_start": pa.array(other_start[order], mask=kind != 1),
-        "other_end": pa.array(other_end[order], mask=kind != 1),
+        "self_start": _masked(self_start[order], ~is_link, pa.int32()),
+        "self_end": _masked(self_end[order], ~is_link, pa.int32()),
+        "other_start": _masked(other_start[order], kind == 1, pa.int32()),
+        "other_end": _masked(other_end[order], kind == 1, pa.int32()),
         "boundary_type": _BOUNDARY_TYPE_NAMES.take(
-            pa.array(np.minimum(boundary_type[order], _SUBTYPE_SPAN - 1), mask=~is_boundary)
+            _masked(np.minimum(boundary_type[order], _SUBTYPE_SPAN - 1), is_boundary, pa.int64())
         ),
-        "neighbor_ordinal": pa.array(neighbor_ordinal[order], mask=~has_neighbor_ordinal[order]),
+        "neighbor_ordinal": _masked(neighbor_ordinal[order], has_neighbor_ordinal[order], pa.int32()),
     }
     return schema.conform(pa.table(columns), "lane_graph")
