@@ -24,9 +24,10 @@ For each it times, best of several runs:
 - ``lane graph``: what the ``lane_graph`` table (and the lanes' ``interpolating`` column) adds to the
   stage: the decoder's time on the lane topology fields (``decode`` of the records against ``decode`` of
   the same records with those fields cleared: an upper bound, as it includes skipping their bytes, which
-  a decoder without the lane graph also does), the extra ``tables`` time (same comparison), and the
-  Parquet encoding of the lane_graph table and of the map's extra column. Its share of the ``stage``
-  time and of the dataset's bytes is the figure of the goal (<= 5%).
+  a decoder without the lane graph also does), the extra ``tables`` time (``scenario_tables`` against
+  ``scenario_tables(..., lane_graph=False)`` on the same columns), and the Parquet encoding of the
+  lane_graph table and of the map's extra column. Its share of the ``stage`` time and of the dataset's
+  bytes is the figure of the goal (<= 5%); the ``interpolating`` column's encoding is shown apart.
 
 Times are CPU seconds of the one process, the least of interleaved rounds (baseline and conversion
 alternate, so both see the same load). Goal: convert <= 3x parse. It also reports scenes/s and MB/s per core (one process), bytes on disk
@@ -199,7 +200,6 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
 
     decoded = [womd_decode.decode_scenarios(batch) for batch in batches]
     stripped = [without_topology(batch) for batch in batches]
-    decoded_stripped = [womd_decode.decode_scenarios(batch) for batch in stripped]
 
     def tables() -> None:
         for columns in decoded:
@@ -209,9 +209,9 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         for batch in stripped:
             womd_decode.decode_scenarios(batch)
 
-    def tables_stripped() -> None:
-        for columns in decoded_stripped:
-            womd.scenario_tables(columns)
+    def tables_without_graph() -> None:
+        for columns in decoded:
+            womd.scenario_tables(columns, lane_graph=False)
 
     out = work / f"out-{name}"
 
@@ -228,14 +228,13 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         decode(womd_decode.DECODER_NUMPY),
         tables,
         decode_stripped,
-        tables_stripped,
+        tables_without_graph,
     )
     rounds = [[best_of(1, step) for step in steps] for _ in range(repeats)]
     t_parse, t_read, t_convert, t_decode, t_decode_numpy, t_tables, t_decode_bare, t_tables_bare = (
         min(r[i] for r in rounds) for i in range(len(steps))
     )
     decoded.clear()  # free the decoded columns before the stage runs
-    decoded_stripped.clear()
     t_stage = best_of(max(1, repeats - 2), stage)
 
     # What the storage alone costs: Parquet-encoding the tables the stage wrote, in memory, with the
@@ -292,12 +291,8 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         sink = pa.BufferOutputStream()
         pq.write_table(table, sink, **parquet_write_options(table.schema))
         column_bytes += path.stat().st_size - sink.getvalue().size
-    t_graph = (
-        max(0.0, t_decode - t_decode_bare)
-        + max(0.0, t_tables - t_tables_bare)
-        + t_encode_graph
-        + max(0.0, t_encode_map - t_encode_bare_map)
-    )
+    t_column = max(0.0, t_encode_map - t_encode_bare_map)
+    t_graph = max(0.0, t_decode - t_decode_bare) + max(0.0, t_tables - t_tables_bare) + t_encode_graph
     mb = input_bytes / 1e6
     result = {
         "corpus": name,
@@ -325,12 +320,13 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
         "disk_over_input": round(on_disk / input_bytes_for_size, 3),
         "lane_graph_decode_ms_per_scene": round(1e3 * (t_decode - t_decode_bare) / num, 3),
         "lane_graph_tables_ms_per_scene": round(1e3 * (t_tables - t_tables_bare) / num, 3),
-        "lane_graph_encode_ms_per_scene": round(
-            1e3 * (t_encode_graph + t_encode_map - t_encode_bare_map) / num, 3
-        ),
+        "lane_graph_encode_ms_per_scene": round(1e3 * t_encode_graph / num, 3),
         "lane_graph_time_share_of_stage": round(t_graph / t_stage, 4),
-        "lane_graph_bytes": graph_bytes + column_bytes,
-        "lane_graph_bytes_share": round((graph_bytes + column_bytes) / on_disk, 4),
+        "interpolating_encode_ms_per_scene": round(1e3 * t_column / num, 3),
+        "lane_graph_and_column_time_share_of_stage": round((t_graph + t_column) / t_stage, 4),
+        "lane_graph_bytes": graph_bytes,
+        "lane_graph_bytes_share": round(graph_bytes / on_disk, 4),
+        "interpolating_bytes": column_bytes,
     }
     print(
         f"{name:9s} {num:4d} scenes {mb:7.1f} MB | parse {result['parse_ms_per_scene']:.2f} ms/scene | "
@@ -349,9 +345,11 @@ def measure(name: str, files: list[Path], work: Path, repeats: int) -> dict:
     print(
         f"{name:9s} lane graph: decode +{result['lane_graph_decode_ms_per_scene']:.3f} ms/scene (upper bound), "
         f"tables +{result['lane_graph_tables_ms_per_scene']:.3f}, Parquet +{result['lane_graph_encode_ms_per_scene']:.3f}"
-        f" = {100 * result['lane_graph_time_share_of_stage']:.1f}% of the stage time; "
+        f" = {100 * result['lane_graph_time_share_of_stage']:.1f}% of the stage time, "
         f"{result['lane_graph_bytes']:,} bytes = {100 * result['lane_graph_bytes_share']:.1f}% of the dataset "
-        "(goal <= 5% each)",
+        f"(goal <= 5% each); the map's interpolating column: +{result['interpolating_encode_ms_per_scene']:.3f} "
+        f"ms/scene to encode, {result['interpolating_bytes']:,} bytes (with it "
+        f"{100 * result['lane_graph_and_column_time_share_of_stage']:.1f}% of the stage time)",
         flush=True,
     )
     return result

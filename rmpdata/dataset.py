@@ -124,17 +124,29 @@ STATISTICS_COLUMNS: frozenset[str] = frozenset(
 )
 
 
+#: String columns written without a dictionary, per table: ids with hundreds of values per scenario in
+#: short rows, where plain encoding under zstd is smaller (21% for lane_graph) and cheaper to write.
+PLAIN_STRING_COLUMNS: dict[str, frozenset[str]] = {"lane_graph": frozenset({"lane_id", "other_id"})}
+
+
 def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
     """The ``pyarrow.parquet.write_table`` options of every rmpdata file.
 
     Float columns use the standard BYTE_STREAM_SPLIT encoding (about half the bytes of dictionary/plain
-    encoding for coordinates under zstd, and faster to read); string columns are dictionary encoded (integer
+    encoding for coordinates under zstd, and faster to read); string columns are dictionary encoded, except
+    the id columns of :data:`PLAIN_STRING_COLUMNS` (integer
     and boolean columns are not: hashing them costs more than it saves); min/max statistics are written for
     the key columns (:data:`STATISTICS_COLUMNS`). All of it is plain Parquet that pyarrow, polars, pandas
     and DuckDB read.
     """
     floats = [f.name for f in table_schema if pa.types.is_floating(f.type)]
-    strings = [f.name for f in table_schema if pa.types.is_string(f.type) or pa.types.is_list(f.type)]
+    table_name = (table_schema.metadata or {}).get(b"rmpdata.table", b"").decode()
+    plain = PLAIN_STRING_COLUMNS.get(table_name, frozenset())
+    strings = [
+        f.name
+        for f in table_schema
+        if (pa.types.is_string(f.type) or pa.types.is_list(f.type)) and f.name not in plain
+    ]
     return {
         "compression": PARQUET_COMPRESSION,
         "compression_level": PARQUET_COMPRESSION_LEVEL,

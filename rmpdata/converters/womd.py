@@ -403,11 +403,13 @@ def _masked(values: np.ndarray, valid: np.ndarray, dtype: pa.DataType) -> pa.Arr
 
 
 def scenario_tables(
-    columns: ScenarioColumns, *, split: str | None = None
+    columns: ScenarioColumns, *, split: str | None = None, lane_graph: bool = True
 ) -> tuple[dict[str, pa.Table], list[dict[str, Any]]]:
-    """Map decoded scenarios to the ``scenarios``, ``agents``, ``map`` and ``signals`` tables.
+    """Map decoded scenarios to the ``scenarios``, ``agents``, ``map``, ``signals`` and ``lane_graph`` tables.
 
-    Returns ``(tables, drops)``; ``drops`` lists map features without geometry.
+    Returns ``(tables, drops)``; ``drops`` lists map features without geometry. ``lane_graph=False``
+    leaves the lane_graph table empty and ``map.interpolating`` null: the baseline ``bench_womd``
+    measures the lane graph's cost against.
     """
     c = columns
     num = c.num_scenarios
@@ -519,8 +521,10 @@ def scenario_tables(
             pa.float32(),
         ),
         "related_ids": related,
-        "interpolating": _masked(
-            np.repeat(c.topology.interpolating, points_per), row_kind == LANE, pa.bool_()
+        "interpolating": (
+            _masked(np.repeat(c.topology.interpolating, points_per), row_kind == LANE, pa.bool_())
+            if lane_graph
+            else pa.nulls(int(points_per.sum()), pa.bool_())
         ),
     }
     # x and y are required; an absent coordinate reads as 0.0 (protobuf's default), as in the official API.
@@ -575,8 +579,10 @@ def scenario_tables(
         "agents": schema.conform(pa.table(agents), "agents"),
         "map": schema.conform(pa.table(map_columns), "map"),
         "signals": schema.conform(pa.table(signals), "signals"),
-        "lane_graph": _lane_graph_table(
-            c, scenario_ids, feat_scen, has_points, polyline_index, feature_strings
+        "lane_graph": (
+            _lane_graph_table(c, scenario_ids, feat_scen, has_points, polyline_index, feature_strings)
+            if lane_graph
+            else schema.empty_table("lane_graph")
         ),
     }
     return tables, drops
