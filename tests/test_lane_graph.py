@@ -15,11 +15,10 @@ from sample_data import sample_path
 from test_validate import problems_of, rewrite
 
 import rmpdata
-from rmpdata import schema
 from rmpdata.converters import convert
-from rmpdata.dataset import sha256_file
+from rmpdata.dataset import schema, sha256_file
+from rmpdata.dataset.validate import validate
 from rmpdata.errors import RmpdataError
-from rmpdata.validate import validate
 
 SAMPLE = "womd/motion_data_one_scenario.tfrecord"
 

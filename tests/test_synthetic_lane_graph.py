@@ -9,9 +9,11 @@ import polars as pl
 import pyarrow as pa
 import pytest
 
-from rmpdata.converters import av2, womd, womd_writer
-from rmpdata.converters.argoverse_writers import write_av2_scenarios
-from rmpdata.lanegraph import check_lane_graph, graph_figures
+from rmpdata.converters.argoverse import av2
+from rmpdata.converters.argoverse.writers import write_av2_scenarios
+from rmpdata.converters.womd import convert as womd
+from rmpdata.converters.womd import writer as womd_writer
+from rmpdata.dataset.lane_graph import check_lane_graph, graph_figures
 from rmpdata.synthetic import SceneConfig, generate_scenes
 
 

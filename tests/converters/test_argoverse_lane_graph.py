@@ -10,9 +10,9 @@ import pyarrow as pa
 import pytest
 from sample_data import sample_path
 
-from rmpdata.converters import av2
-from rmpdata.converters.argoverse_writers import write_av2_scenarios
-from rmpdata.lanegraph import check_lane_graph, graph_figures, lane_graph
+from rmpdata.converters.argoverse import av2
+from rmpdata.converters.argoverse.writers import write_av2_scenarios
+from rmpdata.dataset.lane_graph import check_lane_graph, graph_figures, lane_graph
 
 SCENARIO_ID = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 
@@ -111,7 +111,7 @@ def test_av2_bad_reference_is_an_input_error(av2_sample, tmp_path: Path) -> None
 def _city_map_along(xy: np.ndarray, city: str):
     """A hand-made AV1 city map: a chain of lanes along ``xy`` (N, 2), a parallel chain beside it, and
     two lanes far away that the chains reference (so a crop leaves them out)."""
-    from rmpdata.converters import av1_map
+    from rmpdata.converters.argoverse import av1_map
 
     chain = np.array_split(xy, 4)
     ids, points, offsets = [], [], [0]
@@ -160,8 +160,8 @@ def _city_map_along(xy: np.ndarray, city: str):
 def test_av1_graph_through_the_projects_xml_writer(shared_data: Path, tmp_path: Path) -> None:
     import polars as pl
 
-    from rmpdata.converters import av1, av1_map
-    from rmpdata.converters.argoverse_writers import write_av1_city_maps
+    from rmpdata.converters.argoverse import av1, av1_map
+    from rmpdata.converters.argoverse.writers import write_av1_city_maps
 
     csv = sample_path(shared_data, "av1/1.csv")
     frame = pl.read_csv(csv)

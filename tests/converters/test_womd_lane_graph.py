@@ -8,9 +8,11 @@ import pytest
 import womd_oracle as oracle
 from sample_data import sample_path
 
-from rmpdata import schema
-from rmpdata.converters import tfrecord, womd, womd_writer
-from rmpdata.lanegraph import check_lane_graph, graph_figures, lane_graph
+from rmpdata.converters.womd import convert as womd
+from rmpdata.converters.womd import tfrecord
+from rmpdata.converters.womd import writer as womd_writer
+from rmpdata.dataset import schema
+from rmpdata.dataset.lane_graph import check_lane_graph, graph_figures, lane_graph
 
 SAMPLE = "womd/motion_data_one_scenario.tfrecord"
 
@@ -94,7 +96,7 @@ def _record_with_lane_body(scenario, lane_id: int, body: bytes) -> bytes:
 
 
 def test_packed_and_unpacked_lane_lists_and_a_bad_boundary_type(tmp_path):
-    from rmpdata.converters import womd_proto as wp
+    from rmpdata.converters.womd import proto as wp
     from rmpdata.errors import InputError
 
     scenario = wp.Scenario(scenario_id="00000000000000aa", current_time_index=0)
