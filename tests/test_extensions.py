@@ -42,9 +42,13 @@ def test_one_switch_turns_every_compiled_path_off():
     ],
 )
 def test_the_old_switches_still_work_with_a_deprecation_warning(variable, expected):
+    from rmpdata.converters.womd import decode
+    from rmpdata.features import kernels
+
+    # the layouts the package expects (not copies of them, which go stale when an extension's outputs change)
     if (
-        extensions.load_extension("rmpdata.features._kernels", 2) is None
-        or extensions.load_extension("rmpdata.converters.womd._fast", 1) is None
+        extensions.load_extension("rmpdata.features._kernels", kernels.LAYOUT_VERSION) is None
+        or extensions.load_extension("rmpdata.converters.womd._fast", decode._FAST_LAYOUT) is None
     ):
         if os.environ.get("RMPDATA_REQUIRE_C") == "1":
             pytest.fail("RMPDATA_REQUIRE_C=1 but the compiled extensions are not built", pytrace=False)
