@@ -7,6 +7,7 @@ the only place that knows how that directory is laid out:
 - :mod:`rmpdata.dataset.reader`: :func:`open_dataset`, :class:`Dataset`, manifests and lineage;
 - :mod:`rmpdata.dataset.writer`: atomic part files and :class:`DatasetWriter`;
 - :mod:`rmpdata.dataset.grid`: the one dense-grid reader and check (observed span, gaps);
+- :mod:`rmpdata.dataset.lane_graph`: the ``lane_graph`` table (build, check, figures, edge arrays);
 - :mod:`rmpdata.dataset.validate` and :mod:`rmpdata.dataset.info`.
 
 The names below are re-exported so that ``from rmpdata.dataset import open_dataset`` keeps working.
