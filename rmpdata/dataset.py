@@ -18,10 +18,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
+import uuid
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,6 +30,18 @@ import pyarrow.parquet as pq
 
 from rmpdata import schema
 from rmpdata.errors import RmpdataError
+from rmpdata.storage import (
+    AnyPath,
+    ObjectPath,
+    as_path,
+    is_local,
+    open_input_stream,
+    open_output_stream,
+    parquet_source,
+    polars_source,
+    replace,
+    rmtree,
+)
 
 MANIFEST_NAME = "manifest.json"
 PART_RECORDS_DIR = "_parts"
@@ -44,10 +55,10 @@ def part_name(index: int) -> str:
     return f"part-{index:05d}"
 
 
-def sha256_file(path: Path, chunk_bytes: int = 1 << 20) -> str:
-    """Hex sha256 of a file, read in bounded chunks."""
+def sha256_file(path: AnyPath | str, chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file (local or on an object store), read in bounded chunks."""
     digest = hashlib.sha256()
-    with open(path, "rb") as handle:
+    with open_input_stream(as_path(path)) as handle:
         while chunk := handle.read(chunk_bytes):
             digest.update(chunk)
     return digest.hexdigest()
@@ -63,7 +74,9 @@ def config_hash(value: Any) -> str:
     return hashlib.sha256(canonical_json(value).encode()).hexdigest()
 
 
-def _fsync_dir(directory: Path) -> None:
+def _fsync_dir(directory: AnyPath) -> None:
+    if not is_local(directory):
+        return
     try:
         fd = os.open(directory, os.O_RDONLY)
     except OSError:
@@ -76,15 +89,29 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def _temporary_path(final: Path) -> Path:
-    # Hidden (leading dot) and pid-tagged, so globs over *.parquet never see it and two writers never collide.
-    return final.with_name(f".{final.name}.tmp-{os.getpid()}")
+def _temporary_path(final: AnyPath) -> AnyPath:
+    # Hidden (leading dot), so globs over *.parquet never see it; pid + random tag, so that two writers
+    # (two processes, or two nodes of a cluster whose pids may be equal) never collide.
+    return final.with_name(f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
-def atomic_write_bytes(path: Path, data: bytes | pa.Buffer) -> None:
-    """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+def atomic_write_bytes(path: AnyPath | str, data: bytes | pa.Buffer) -> None:
+    """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory.
+
+    On an object store: upload under a temporary key, then move it to ``path`` (so ``path`` never holds
+    part of a file, even if an upload fails half-way); the temporary key is deleted on failure.
+    """
+    path = as_path(path)
     tmp = _temporary_path(path)
+    if isinstance(path, ObjectPath):
+        try:
+            tmp.write_bytes(data)
+            replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
     with open(tmp, "wb") as handle:
         handle.write(data)
         handle.flush()
@@ -93,7 +120,7 @@ def atomic_write_bytes(path: Path, data: bytes | pa.Buffer) -> None:
     _fsync_dir(path.parent)
 
 
-def atomic_write_json(path: Path, value: Any) -> None:
+def atomic_write_json(path: AnyPath | str, value: Any) -> None:
     """Write ``value`` as indented, key-sorted JSON atomically."""
     atomic_write_bytes(path, (json.dumps(value, indent=2, sort_keys=True, default=str) + "\n").encode())
 
@@ -145,85 +172,101 @@ def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
     }
 
 
-def write_parquet_atomic(table: pa.Table, path: Path) -> str:
+def _encode_parquet(table: pa.Table) -> pa.Buffer:
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, **parquet_write_options(table.schema))
+    return sink.getvalue()
+
+
+def write_parquet_atomic(table: pa.Table, path: AnyPath | str) -> str:
     """Write one Parquet file (see :func:`parquet_write_options`) atomically; return its sha256.
 
     The file is encoded in memory (parts are bounded), so it is hashed without being read back.
     """
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, **parquet_write_options(table.schema))
-    data = sink.getvalue()
+    data = _encode_parquet(table)
     atomic_write_bytes(path, data)
     return hashlib.sha256(data).hexdigest()
 
 
 def read_parquet(
-    path: Path | str, columns: Sequence[str] | None = None, read_dictionary: Sequence[str] | None = None
+    path: AnyPath | str, columns: Sequence[str] | None = None, read_dictionary: Sequence[str] | None = None
 ) -> pa.Table:
-    """One Parquet file as an Arrow table, one chunk per row group.
+    """One Parquet file (local or on an object store) as an Arrow table, one chunk per row group.
 
     ``pq.ParquetFile.read`` rather than ``pq.read_table``: for a single file it gives the same table in
     fewer chunks (so columns convert to numpy without a copy) and in about two thirds of the time.
-    ``read_dictionary`` names string columns to keep dictionary-encoded.
+    ``read_dictionary`` names string columns to keep dictionary-encoded. On an object store the column
+    chunks are fetched in coalesced ranges (``pre_buffer``), not one request per page.
     """
-    with pq.ParquetFile(path, read_dictionary=read_dictionary) as parquet_file:
+    source, filesystem = parquet_source(as_path(path))
+    with pq.ParquetFile(
+        source, read_dictionary=read_dictionary, filesystem=filesystem, pre_buffer=filesystem is not None
+    ) as parquet_file:
         return parquet_file.read(columns=columns)
 
 
-def remove_temporaries(root: Path) -> None:
+def read_parquet_schema(path: AnyPath | str) -> pa.Schema:
+    """The Arrow schema of one Parquet file (local or on an object store), from its footer."""
+    source, filesystem = parquet_source(as_path(path))
+    return pq.read_schema(source, filesystem=filesystem)
+
+
+def remove_temporaries(root: AnyPath | str) -> None:
     """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>`` files)."""
+    root = as_path(root)
     if not root.is_dir():
         return
     for tmp in root.rglob(".*.tmp-*"):
         tmp.unlink(missing_ok=True)
 
 
-def _part_record_path(dataset_dir: Path, part: str) -> Path:
+def _part_record_path(dataset_dir: AnyPath, part: str) -> AnyPath:
     return dataset_dir / PART_RECORDS_DIR / f"{part}.json"
 
 
-def write_table_file(dataset_dir: Path | str, name: str, part: str, table: pa.Table) -> dict[str, Any]:
+def write_table_file(dataset_dir: AnyPath | str, name: str, part: str, table: pa.Table) -> dict[str, Any]:
     """Write table ``name`` of ``part`` atomically (cast to the schema); return its file info.
 
     The info (``path`` relative to the dataset, ``rows``, ``bytes``, ``sha256``) is what manifests record.
     """
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = as_path(dataset_dir)
     table = schema.conform(table, name)
-    path = dataset_dir / name / f"{part}.parquet"
-    digest = write_parquet_atomic(table, path)
+    data = _encode_parquet(table)
+    atomic_write_bytes(dataset_dir / name / f"{part}.parquet", data)
     return {
         "path": f"{name}/{part}.parquet",
         "rows": table.num_rows,
-        "bytes": path.stat().st_size,
-        "sha256": digest,
+        "bytes": data.size,
+        "sha256": hashlib.sha256(data).hexdigest(),
     }
 
 
-def copy_table_file(dataset_dir: Path | str, name: str, part: str, source: Path | str) -> dict[str, Any]:
+def copy_table_file(
+    dataset_dir: AnyPath | str, name: str, part: str, source: AnyPath | str
+) -> dict[str, Any]:
     """Copy an rmpdata Parquet file unchanged (a parent's ``map`` into a split) atomically; its file info.
 
     The source must already be a file of table ``name`` in the common schema (a part of another dataset):
     copying its bytes skips decoding and re-encoding tables that a stage does not change.
     """
-    dataset_dir = Path(dataset_dir)
-    source = Path(source)
-    data = source.read_bytes()
+    dataset_dir = as_path(dataset_dir)
+    data = as_path(source).read_bytes()
     path = dataset_dir / name / f"{part}.parquet"
     atomic_write_bytes(path, data)
     return {
         "path": f"{name}/{part}.parquet",
-        "rows": pq.read_metadata(source).num_rows,
+        "rows": pq.read_metadata(pa.BufferReader(data)).num_rows,
         "bytes": len(data),
         "sha256": hashlib.sha256(data).hexdigest(),
     }
 
 
 def write_part_files(
-    dataset_dir: Path | str,
+    dataset_dir: AnyPath | str,
     part: str,
     tables: Mapping[str, pa.Table],
     *,
-    copies: Mapping[str, Path | str] | None = None,
+    copies: Mapping[str, AnyPath | str] | None = None,
     inputs: Sequence[str] = (),
     drops: Sequence[Mapping[str, Any]] = (),
     errors: Sequence[Mapping[str, Any]] = (),
@@ -236,7 +279,7 @@ def write_part_files(
     ``copies`` maps table name -> an existing file of that table to copy unchanged (see
     :func:`copy_table_file`). Safe to call from worker processes: it touches only this part's files.
     """
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = as_path(dataset_dir)
     copies = dict(copies or {})
     both = sorted(set(copies) & set(tables))
     if both:
@@ -255,8 +298,42 @@ def write_part_files(
     )
 
 
+class _HashingSink:
+    """A file-like writer that hashes and counts what passes through it to an output stream.
+
+    Lets a streamed Parquet file on an object store be hashed as it is uploaded (reading it back would
+    cost a second transfer).
+    """
+
+    def __init__(self, stream: pa.NativeFile) -> None:
+        self._stream = stream
+        self.digest = hashlib.sha256()
+        self.size = 0
+        self.closed = False
+
+    def write(self, data: bytes) -> int:
+        self._stream.write(data)
+        self.digest.update(data)
+        self.size += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.size
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def writable(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._stream.close()
+
+
 def write_table_stream(
-    dataset_dir: Path | str, part: str, batches: Iterable[Mapping[str, pa.Table]]
+    dataset_dir: AnyPath | str, part: str, batches: Iterable[Mapping[str, pa.Table]]
 ) -> dict[str, dict[str, Any]]:
     """Write one part from a stream of table batches, one Parquet row group per batch; its file infos.
 
@@ -264,10 +341,14 @@ def write_table_stream(
     temporary file, fed batch by batch; only when the stream is exhausted are the files fsynced, hashed
     and renamed. If the stream raises, every temporary file is removed and nothing becomes visible.
     Every batch must hold the same tables (common-schema tables; cast with ``schema.conform``).
+    On an object store each file is uploaded under a temporary key, hashed as it goes, and moved to its
+    final key only when the stream is exhausted.
     """
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = as_path(dataset_dir)
+    remote = not is_local(dataset_dir)
     writers: dict[str, pq.ParquetWriter] = {}
-    temporaries: dict[str, Path] = {}
+    sinks: dict[str, _HashingSink] = {}
+    temporaries: dict[str, AnyPath] = {}
     rows: dict[str, int] = {}
     try:
         for batch in batches:
@@ -283,37 +364,42 @@ def write_table_stream(
                     temporaries[name] = _temporary_path(final)
                     options = parquet_write_options(table.schema)
                     options.pop("row_group_size")
-                    writers[name] = pq.ParquetWriter(temporaries[name], table.schema, **options)
+                    if remote:
+                        sinks[name] = _HashingSink(open_output_stream(temporaries[name]))
+                    target = sinks[name] if remote else str(temporaries[name])
+                    writers[name] = pq.ParquetWriter(target, table.schema, **options)
                     rows[name] = 0
                 writers[name].write_table(table, row_group_size=max(table.num_rows, 1))
                 rows[name] += table.num_rows
         for writer in writers.values():
             writer.close()
+        for sink in sinks.values():
+            sink.close()
     except BaseException:
         for writer in writers.values():
             writer.close()
+        for sink in sinks.values():
+            sink.close()
         for tmp in temporaries.values():
             tmp.unlink(missing_ok=True)
         raise
     files: dict[str, dict[str, Any]] = {}
     for name, tmp in temporaries.items():
-        with open(tmp, "rb+") as handle:
-            os.fsync(handle.fileno())
         final = dataset_dir / name / f"{part}.parquet"
-        digest = sha256_file(tmp)
-        os.replace(tmp, final)
+        if remote:
+            digest, size = sinks[name].digest.hexdigest(), sinks[name].size
+        else:
+            with open(tmp, "rb+") as handle:
+                os.fsync(handle.fileno())
+            digest, size = sha256_file(tmp), tmp.stat().st_size
+        replace(tmp, final)
         _fsync_dir(final.parent)
-        files[name] = {
-            "path": f"{name}/{part}.parquet",
-            "rows": rows[name],
-            "bytes": final.stat().st_size,
-            "sha256": digest,
-        }
+        files[name] = {"path": f"{name}/{part}.parquet", "rows": rows[name], "bytes": size, "sha256": digest}
     return files
 
 
 def write_part_record(
-    dataset_dir: Path | str,
+    dataset_dir: AnyPath | str,
     part: str,
     files: Mapping[str, Mapping[str, Any]],
     *,
@@ -324,7 +410,7 @@ def write_part_record(
     extra: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write the part record (the commit marker of a part whose files are written); return it."""
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = as_path(dataset_dir)
     files = {name: dict(files[name]) for name in sorted(files)}
     record = {
         "part": part,
@@ -340,8 +426,9 @@ def write_part_record(
     return record
 
 
-def verify_part_record(dataset_dir: Path, record: Mapping[str, Any]) -> bool:
+def verify_part_record(dataset_dir: AnyPath | str, record: Mapping[str, Any]) -> bool:
     """True when every file of ``record`` exists with the recorded size and sha256."""
+    dataset_dir = as_path(dataset_dir)
     for info in record.get("files", {}).values():
         path = dataset_dir / info["path"]
         if not path.is_file() or path.stat().st_size != info["bytes"]:
@@ -351,9 +438,9 @@ def verify_part_record(dataset_dir: Path, record: Mapping[str, Any]) -> bool:
     return True
 
 
-def read_manifest(path: Path | str) -> dict[str, Any]:
+def read_manifest(path: AnyPath | str) -> dict[str, Any]:
     """The parsed manifest.json of a dataset directory (``RmpdataError`` naming the file if unreadable)."""
-    manifest_path = Path(path) / MANIFEST_NAME
+    manifest_path = as_path(path) / MANIFEST_NAME
     if not manifest_path.is_file():
         raise RmpdataError(f"{path}: not a dataset directory (no {MANIFEST_NAME})")
     try:
@@ -362,16 +449,16 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
         raise RmpdataError(f"{manifest_path}: cannot read the manifest: {exc}") from exc
 
 
-def manifest_sha256(path: Path | str) -> str:
+def manifest_sha256(path: AnyPath | str) -> str:
     """sha256 of a dataset's manifest.json: the identity of a dataset (it hashes every file)."""
-    return sha256_file(Path(path) / MANIFEST_NAME)
+    return sha256_file(as_path(path) / MANIFEST_NAME)
 
 
 class DatasetWriter:
     """Writes a dataset directory part by part, resumably, and finalises its manifest.
 
     Args:
-        path: the output directory (created).
+        path: the output directory (created), or an object-store URI (``s3://bucket/prefix``).
         source: ``womd``, ``av1``, ``av2`` or ``synthetic``.
         stage: the stage that writes it (``convert``, ``synthetic``, ``mask``, ...).
         config: JSON-able stage configuration; recorded in the manifest. A re-run with a different
@@ -382,21 +469,21 @@ class DatasetWriter:
 
     def __init__(
         self,
-        path: Path | str,
+        path: AnyPath | str,
         *,
         source: str,
         stage: str,
         config: Mapping[str, Any] | None = None,
-        parent: Dataset | Path | str | None = None,
+        parent: Dataset | AnyPath | str | None = None,
         overwrite: bool = False,
     ) -> None:
-        self.path = Path(path)
+        self.path = as_path(path)
         self.source = source
         self.stage = stage
         self.config = dict(config or {})
         self.parent_info: dict[str, Any] | None = None
         if parent is not None:
-            parent_path = parent.path if isinstance(parent, Dataset) else Path(parent)
+            parent_path = parent.path if isinstance(parent, Dataset) else as_path(parent)
             if self.path.resolve() == parent_path.resolve():
                 raise RmpdataError(f"{self.path}: refusing to write a derived dataset over its parent")
             self.parent_info = {
@@ -415,7 +502,7 @@ class DatasetWriter:
                     f"{self.path}: refusing to overwrite a directory that is not an rmpdata dataset "
                     "(it has no manifest.json); choose an empty or new output directory"
                 )
-            shutil.rmtree(self.path)
+            rmtree(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
         remove_temporaries(self.path)
         self._records: dict[str, dict[str, Any]] = {}
@@ -529,7 +616,7 @@ class DatasetWriter:
         is_split = False
         if records and "agents" in records[0]["files"]:
             agents_file = self.path / records[0]["files"]["agents"]["path"]
-            is_split = "gt_valid" in pq.read_schema(agents_file).names
+            is_split = "gt_valid" in read_parquet_schema(agents_file).names
         manifest: dict[str, Any] = {
             "format": FORMAT_NAME,
             "schema_version": schema.SCHEMA_VERSION,
@@ -552,7 +639,7 @@ class DatasetWriter:
         if extra:
             manifest.update(dict(extra))
         atomic_write_json(self.path / MANIFEST_NAME, manifest)
-        shutil.rmtree(self.path / PART_RECORDS_DIR, ignore_errors=True)
+        rmtree(self.path / PART_RECORDS_DIR)
         return manifest
 
     def _carried_derived_tables(self, records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -617,8 +704,8 @@ class Dataset:
     a time, so memory stays bounded by the largest part.
     """
 
-    def __init__(self, path: Path | str) -> None:
-        self.path = Path(path)
+    def __init__(self, path: AnyPath | str) -> None:
+        self.path = as_path(path)
         self.manifest = read_manifest(self.path)
         if self.manifest.get("format") != FORMAT_NAME:
             raise RmpdataError(f"{self.path}: manifest is not an rmpdata dataset manifest")
@@ -653,14 +740,14 @@ class Dataset:
     def has_table(self, table: str) -> bool:
         return table in self.tables
 
-    def part_file(self, part: str, table: str) -> Path:
+    def part_file(self, part: str, table: str) -> AnyPath:
         """The Parquet file of ``table`` in ``part``."""
         record = self._records[part]
         if table not in record["files"]:
             raise KeyError(f"{self.path}: dataset has no {table!r} table (it has {', '.join(self.tables)})")
         return self.path / record["files"][table]["path"]
 
-    def files(self, table: str) -> list[Path]:
+    def files(self, table: str) -> list[AnyPath]:
         """The Parquet files of ``table``, one per part, in part order."""
         if not self.has_table(table):
             raise KeyError(f"{self.path}: dataset has no {table!r} table (it has {', '.join(self.tables)})")
@@ -671,7 +758,8 @@ class Dataset:
         files = self.files(table)
         if not files:
             return pl.LazyFrame(schema=pl.from_arrow(schema.empty_table(table)).schema)
-        return pl.scan_parquet([str(f) for f in files])
+        sources = [polars_source(f) for f in files]
+        return pl.scan_parquet([source for source, _ in sources], storage_options=sources[0][1])
 
     @property
     def scenarios(self) -> pl.LazyFrame:
@@ -746,13 +834,16 @@ class Dataset:
             yield Scene(scenario_id=info["scenario_id"], info=info, tables=batch)
 
 
-def open_dataset(path: Dataset | Path | str) -> Dataset:
-    """Open a dataset directory for reading (``rmpdata.open``); a :class:`Dataset` is returned as it is."""
+def open_dataset(path: Dataset | AnyPath | str) -> Dataset:
+    """Open a dataset for reading (``rmpdata.open``): a directory or an object-store URI (``s3://...``).
+
+    A :class:`Dataset` is returned as it is.
+    """
     return path if isinstance(path, Dataset) else Dataset(path)
 
 
 def add_table(
-    dataset: Dataset | Path | str,
+    dataset: Dataset | AnyPath | str,
     name: str,
     part_tables: Iterable[tuple[str, pa.Table]],
     *,
@@ -767,7 +858,7 @@ def add_table(
     the dataset exactly as it was, and the next run removes its stray files. ``config`` is recorded under
     ``manifest["derived"][name]``. Returns the new manifest.
     """
-    path = dataset.path if isinstance(dataset, Dataset) else Path(dataset)
+    path = dataset.path if isinstance(dataset, Dataset) else as_path(dataset)
     manifest = read_manifest(path)
     records = {r["part"]: r for r in manifest["parts"]}
     infos: dict[str, dict[str, Any]] = {}
