@@ -1,0 +1,1 @@
+"""How parts run: executors (serial, process pool, Ray) behind one protocol."""
