@@ -334,3 +334,75 @@ def polars_source(path: AnyPath) -> tuple[str, dict[str, str] | None]:
     elif os.environ.get("AWS_ENDPOINT_URL_S3", os.environ.get("AWS_ENDPOINT_URL", "")).startswith("http://"):
         options["aws_allow_http"] = "true"  # a local S3-compatible server (MinIO, moto) over plain HTTP
     return path.uri, options or None
+
+
+def has_magic(text: str) -> bool:
+    """True when ``text`` holds a glob wildcard (``*``, ``?``, ``[``)."""
+    return any(char in text for char in "*?[")
+
+
+def glob_uri(pattern: str) -> list[ObjectPath]:
+    """Files on an object store whose URI matches ``pattern``, sorted.
+
+    ``*`` and ``?`` never cross a ``/``; ``**/`` matches any number of folders. The listing starts at the
+    longest prefix without a wildcard (the bucket name may not hold one).
+    """
+    path = ObjectPath(pattern)
+    key = path._key
+    if not has_magic(key):
+        return [path] if path.is_file() else []
+    first = min(i for i, char in enumerate(key) if char in "*?[")
+    root = ObjectPath._make(path._scheme, path._netloc, key[: max(key.rfind("/", 0, first), 0)], path._query)
+    pieces = re.split(r"(\*\*/?|\*|\?|\[[^\]]*\])", key)
+    expression = re.compile("^" + "".join(_glob_piece(piece) for piece in pieces) + "$")
+    return sorted(
+        p
+        for p, info in root._walk(recursive=True)
+        if info.type == pafs.FileType.File and expression.match(p._key)
+    )
+
+
+def _glob_piece(piece: str) -> str:
+    if piece.startswith("**"):
+        return "(?:.*/)?" if piece.endswith("/") else ".*"
+    if piece == "*":
+        return "[^/]*"
+    if piece == "?":
+        return "[^/]"
+    if piece.startswith("[") and piece.endswith("]") and len(piece) > 2:
+        return "[" + ("^" + piece[2:-1] if piece[1] == "!" else piece[1:-1]) + "]"
+    return re.escape(piece)
+
+
+class local_copy:  # noqa: N801  (used as a context manager, like open())
+    """A local file with the contents of ``path``: the path itself when local, else a temporary download.
+
+    For readers that need a seekable local file (TFRecord framing, CSV): an object is streamed to a
+    temporary file in bounded chunks (memory holds one chunk, not the object), removed on exit.
+    """
+
+    def __init__(self, path: AnyPath | str, chunk_bytes: int = 8 << 20) -> None:
+        self.source = as_path(path)
+        self.chunk_bytes = chunk_bytes
+        self._tmp: Path | None = None
+
+    def __enter__(self) -> Path:
+        if isinstance(self.source, Path):
+            return self.source
+        import tempfile
+
+        handle, name = tempfile.mkstemp(prefix=".rmpdata-", suffix="-" + self.source.name)
+        self._tmp = Path(name)
+        try:
+            with os.fdopen(handle, "wb") as out, open_input_stream(self.source) as stream:
+                while chunk := stream.read(self.chunk_bytes):
+                    out.write(chunk)
+        except BaseException:
+            self._tmp.unlink(missing_ok=True)
+            raise
+        return self._tmp
+
+    def __exit__(self, *exc: object) -> None:
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+            self._tmp = None

@@ -9,6 +9,7 @@ from pathlib import Path
 import polars as pl
 import pyarrow as pa
 import pytest
+from sample_data import sample_path
 
 import rmpdata
 from rmpdata.dataset import read_parquet, write_table_stream
@@ -108,3 +109,46 @@ def test_opening_a_missing_s3_dataset_is_a_clear_error(s3_server):
 
 def _scenarios(index: int) -> pa.Table:
     return generate_scene(index, seed=5)["scenarios"]
+
+
+def test_womd_shards_on_s3_convert_to_the_same_parts(tmp_path, shared_data, s3_server):
+    from rmpdata.converters import convert, tfrecord
+
+    sample = sample_path(shared_data, "womd/motion_data_one_scenario.tfrecord")
+    shards = s3_server.uri("womd-input")
+    (record,) = tfrecord.read_records(sample)
+    for k in range(2):
+        (as_path(shards) / f"training.tfrecord-{k:05d}-of-00002").write_bytes(
+            tfrecord.encode_record(record.data) * (k + 1)
+        )
+    local_dir = tmp_path / "input"
+    local_dir.mkdir()
+    for k in range(2):
+        (local_dir / f"training.tfrecord-{k:05d}-of-00002").write_bytes(
+            (as_path(shards) / f"training.tfrecord-{k:05d}-of-00002").read_bytes()
+        )
+
+    from_local = convert("womd", [str(local_dir)], str(tmp_path / "a"), progress=False)
+    from_s3 = convert("womd", [shards + "/training.tfrecord-*"], str(tmp_path / "b"), progress=False)
+    from_prefix = convert("womd", [shards], s3_server.uri("womd-out"), progress=False)
+    assert from_local.ok and from_s3.ok and from_prefix.ok
+    assert from_s3.manifest["parts"][1]["inputs"] == [shards + "/training.tfrecord-00001-of-00002"]
+    files = _local_files(from_local.path)
+    assert {k: v for k, v in _local_files(from_s3.path).items() if k.endswith(".parquet")} == {
+        k: v for k, v in files.items() if k.endswith(".parquet")
+    }
+    remote = _remote_files(str(from_prefix.path), s3_server.keys(str(from_prefix.path)))
+    assert {k: v for k, v in remote.items() if k.endswith(".parquet")} == {
+        k: v for k, v in files.items() if k.endswith(".parquet")
+    }
+    assert rmpdata.open(str(from_prefix.path)).num_scenarios == 3
+
+
+def test_a_missing_s3_input_is_a_clear_error(s3_server):
+    from rmpdata.converters import tfrecord
+    from rmpdata.errors import InputError
+
+    with pytest.raises(InputError, match="glob matches no files"):
+        tfrecord.expand_inputs([s3_server.uri("none") + "/*.tfrecord"])
+    with pytest.raises(InputError, match="no such file or directory"):
+        tfrecord.expand_inputs([s3_server.uri("none")])

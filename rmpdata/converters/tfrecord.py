@@ -23,7 +23,8 @@ from typing import BinaryIO
 import crc32c as _crc32c
 import numpy as np
 
-from rmpdata.errors import InputError
+from rmpdata.errors import InputError, RmpdataError
+from rmpdata.storage import AnyPath, ObjectPath, as_path, glob_uri, has_magic, is_uri, local_copy
 
 _HEADER = struct.Struct("<QI")
 _FOOTER = struct.Struct("<I")
@@ -102,10 +103,16 @@ def read_records(
     """
     name = str(path)
     try:
-        stream = open(path, "rb", buffering=1 << 20)
-    except OSError as exc:
+        # An object-store input (s3://, gs://) is streamed to a local temporary file first: the reader
+        # seeks (resync after a corrupt length), and ranged requests per record would be slow.
+        # The copy is unlinked when the ``with`` ends; the open handle keeps reading it (POSIX).
+        with local_copy(path) as local:
+            stream = open(local, "rb", buffering=1 << 20)
+    except (OSError, RmpdataError) as exc:
         # Not a damaged record but an unreadable file: raised even with an ``errors`` list.
-        raise InputError(f"cannot open the file: {exc.strerror or exc}", file=name) from None
+        raise InputError(
+            f"cannot open the file: {getattr(exc, 'strerror', None) or exc}", file=name
+        ) from None
     with stream:
         try:
             yield from _read_stream(stream, name, verify_crc, errors)
@@ -217,16 +224,20 @@ def write_records(path: str | os.PathLike[str], records: Iterable[bytes]) -> int
     return count
 
 
-def expand_inputs(inputs: Iterable[str | os.PathLike[str]], *, pattern: str = "*.tfrecord*") -> list[Path]:
+def expand_inputs(inputs: Iterable[str | os.PathLike[str]], *, pattern: str = "*.tfrecord*") -> list[AnyPath]:
     """Files named by ``inputs``: files as given, globs expanded, directories searched recursively.
 
     Directories contribute files whose name matches ``pattern`` (WOMD shards are named like
     ``training.tfrecord-00000-of-01000``). The result is sorted and free of duplicates. An input that
-    matches nothing raises ``InputError``.
+    matches nothing raises ``InputError``. Inputs may be object-store URIs (``gs://bucket/training/``,
+    ``s3://bucket/training.tfrecord-*``).
     """
-    found: set[Path] = set()
+    found: set[AnyPath] = set()
     for item in inputs:
         text = str(item)
+        if is_uri(text) and isinstance(as_path(text), ObjectPath):
+            found.update(_expand_uri(text, pattern))
+            continue
         path = Path(text)
         if path.is_file():
             found.add(path)
@@ -245,9 +256,32 @@ def expand_inputs(inputs: Iterable[str | os.PathLike[str]], *, pattern: str = "*
     return sorted(found, key=lambda p: str(p))
 
 
+def _expand_uri(text: str, pattern: str) -> list[AnyPath]:
+    """The files an object-store input names (see :func:`expand_inputs`)."""
+    path = as_path(text)
+    try:
+        if has_magic(path.uri):
+            matches = glob_uri(text)
+            if not matches:
+                raise InputError("glob matches no files", file=text)
+            return list(matches)
+        if path.is_file():
+            return [path]
+        if path.is_dir():
+            matches = [p for p in path.rglob(pattern) if not p.name.startswith(".")]
+            if not matches:
+                raise InputError(f"directory has no files matching {pattern!r}", file=text)
+            return list(matches)
+    except (OSError, RmpdataError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"cannot list the input: {exc}", file=text) from None
+    raise InputError("no such file or directory", file=text)
+
+
 def iter_records(
     paths: Iterable[str | os.PathLike[str]], *, verify_crc: bool = True
-) -> Iterator[tuple[Path, Record]]:
+) -> Iterator[tuple[AnyPath, Record]]:
     """Records of many files/globs/directories in sorted file order, as ``(file, record)`` pairs."""
     for path in expand_inputs(paths):
         for record in read_records(path, verify_crc=verify_crc):

@@ -145,7 +145,7 @@ def plan(inputs: list[str], options: Mapping[str, Any] | argparse.Namespace | No
     task_options = {"verify_crc": opts.verify_crc, "split": opts.split}
     return [
         PartTask(
-            part=f"part-{k:05d}", inputs=(str(path),), size_bytes=os.path.getsize(path), options=task_options
+            part=f"part-{k:05d}", inputs=(str(path),), size_bytes=path.stat().st_size, options=task_options
         )
         for k, path in enumerate(expand_inputs(inputs))
     ]
