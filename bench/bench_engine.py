@@ -8,7 +8,9 @@ wall time of the stage, best of ``--rounds`` interleaved rounds (the machine is 
 disturbed run is the figure):
 
 - ``local x1`` and ``local x2``: this machine's executor, in this process and with a pool of 2 spawned
-  worker processes (the pool's start-up is part of every run, as it is of every command);
+  worker processes (the pool's start-up is part of every run, as it is of every command; it is also
+  measured apart, as a pool of 2 whose tasks only import the converter, so that the steady-state
+  ``local x2`` figure can be compared with Ray's warm workers);
 - ``ray x1`` and ``ray x2``: a local Ray cluster of 1 and 2 CPUs, started once per configuration in a child
   process; its fixed start-up cost (``ray.init`` plus the first task on every CPU, which starts and warms
   the worker processes) is measured apart and reported, and the conversions run on warm workers.
@@ -59,6 +61,22 @@ def part_digests(out: Path) -> list[tuple[str, str]]:
     """``(file, sha256)`` of every part file: what must be identical across engines."""
     manifest = json.loads((out / "manifest.json").read_text())
     return sorted((f["path"], f["sha256"]) for r in manifest["parts"] for f in r["files"].values())
+
+
+def _import_converter(_: int) -> int:
+    import rmpdata.converters.womd.convert  # noqa: F401  (what a conversion task imports first)
+
+    time.sleep(0.5)  # hold the worker, so that the second task goes to the second process
+    return 0
+
+
+def local_pool_startup() -> float:
+    """Seconds until a fresh pool of 2 spawned processes has run one importing task on each."""
+    from rmpdata.engine.executor import ProcessExecutor
+
+    started = time.perf_counter()
+    list(ProcessExecutor(2).map_unordered(_import_converter, range(2)))
+    return time.perf_counter() - started - 0.5
 
 
 def run_once(files: list[Path], out: Path, workers: int, engine: str) -> float:
@@ -133,9 +151,11 @@ def main() -> None:
         print(f"input: {args.shards} shards x {args.records} records = {scenes} scenes, {input_mb:.0f} MB")
 
         local: dict[int, list[float]] = {1: [], 2: []}
-        for k in range(args.rounds):  # interleaved: both see the same load
+        pool_startup: list[float] = []
+        for k in range(args.rounds):  # interleaved: all see the same load
             for workers in (1, 2):
                 local[workers].append(run_once(files, work / f"local{workers}-{k}", workers, "local"))
+            pool_startup.append(local_pool_startup())
         ray_runs = {}
         for cpus in (1, 2):
             child = subprocess.run(
@@ -182,6 +202,11 @@ def main() -> None:
         print(f"\nlocal x2 / local x1 speed-up: {local_scaling:.2f}x")
         print(f"ray x2 / ray x1 speed-up:     {ray_scaling:.2f}x  (goal >= 1.7x)")
         print(f"ray x2 time / local x2 time:  {ray_vs_local:.2f}   (goal <= 1.15)")
+        steady = best["local x2"] - min(pool_startup)
+        print(
+            f"local x2 pool start-up (spawn + imports): {min(pool_startup):.1f} s; local x2 without it "
+            f"{steady:.2f} s, ray x2 / that: {best['ray x2'] / steady:.2f}"
+        )
         for cpus in (1, 2):
             run = ray_runs[cpus]
             print(

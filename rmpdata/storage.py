@@ -252,7 +252,7 @@ class ObjectPath:
 AnyPath = Path | ObjectPath
 
 
-def as_path(value: str | os.PathLike[str] | ObjectPath) -> AnyPath:
+def as_path(value: str | os.PathLike[str] | AnyPath) -> AnyPath:
     """A local :class:`Path` for a path or ``file://`` URI, an :class:`ObjectPath` for any other URI."""
     if isinstance(value, (Path, ObjectPath)):
         return value
@@ -294,12 +294,12 @@ def parquet_source(path: AnyPath) -> tuple[str, pafs.FileSystem | None]:
 
 def replace(source: AnyPath, target: AnyPath) -> None:
     """Move ``source`` over ``target`` (both on the same filesystem): a rename locally, copy + delete remotely."""
-    if isinstance(source, ObjectPath) != isinstance(target, ObjectPath):
-        raise ValueError(f"cannot move {source} to {target}: different filesystems")
-    if isinstance(source, ObjectPath):
-        source.filesystem.move(source.fs_path, target.fs_path)  # type: ignore[union-attr]
-    else:
+    if isinstance(source, ObjectPath) and isinstance(target, ObjectPath):
+        source.filesystem.move(source.fs_path, target.fs_path)
+    elif isinstance(source, Path) and isinstance(target, Path):
         os.replace(source, target)
+    else:
+        raise ValueError(f"cannot move {source} to {target}: different filesystems")
 
 
 def rmtree(path: AnyPath) -> None:
@@ -381,7 +381,7 @@ class local_copy:  # noqa: N801  (used as a context manager, like open())
     temporary file in bounded chunks (memory holds one chunk, not the object), removed on exit.
     """
 
-    def __init__(self, path: AnyPath | str, chunk_bytes: int = 8 << 20) -> None:
+    def __init__(self, path: AnyPath | str | os.PathLike[str], chunk_bytes: int = 8 << 20) -> None:
         self.source = as_path(path)
         self.chunk_bytes = chunk_bytes
         self._tmp: Path | None = None

@@ -112,7 +112,8 @@ def _scenarios(index: int) -> pa.Table:
 
 
 def test_womd_shards_on_s3_convert_to_the_same_parts(tmp_path, shared_data, s3_server):
-    from rmpdata.converters import convert, tfrecord
+    from rmpdata.converters import convert
+    from rmpdata.converters.womd import tfrecord
 
     sample = sample_path(shared_data, "womd/motion_data_one_scenario.tfrecord")
     shards = s3_server.uri("womd-input")
@@ -145,7 +146,7 @@ def test_womd_shards_on_s3_convert_to_the_same_parts(tmp_path, shared_data, s3_s
 
 
 def test_a_missing_s3_input_is_a_clear_error(s3_server):
-    from rmpdata.converters import tfrecord
+    from rmpdata.converters.womd import tfrecord
     from rmpdata.errors import InputError
 
     with pytest.raises(InputError, match="glob matches no files"):

@@ -3,7 +3,8 @@
 Each source is one module behind one small contract (so a new dataset is one new file):
 
 - ``SOURCE``: the source name written into ``scenarios.source`` and the manifest (``womd``, ``av1``, ``av2``);
-- ``add_arguments(parser)``: source-specific options of ``rmpdata convert <source>``;
+- ``add_arguments(parser)``: source-specific options of ``rmpdata convert <source>`` (``parser`` is an
+  :class:`OptionParser`);
 - ``plan(inputs, options) -> list[PartTask]``: expand files/globs/directories into one task per output part,
   in a deterministic order (sorted paths);
 - ``build_part(task, skip_corrupt) -> PartOutput``: convert one task's inputs into tables (runs in a worker);
@@ -17,12 +18,26 @@ from __future__ import annotations
 
 import importlib
 from types import ModuleType
+from typing import TYPE_CHECKING, Any, Protocol
+
+if TYPE_CHECKING:
+    from rmpdata.engine.choice import EngineLike
+
+
+class OptionParser(Protocol):
+    """What ``add_arguments`` is given: anything with argparse's ``add_argument`` (the CLI passes its
+    subparser; converters do not import argparse, which belongs to :mod:`rmpdata.cli`)."""
+
+    def add_argument(self, *names: str, **kwargs: Any) -> Any:
+        """Declare one option, as :meth:`argparse.ArgumentParser.add_argument`."""
+        ...
+
 
 #: Source name -> module implementing the converter contract.
 CONVERTERS: dict[str, str] = {
-    "womd": "rmpdata.converters.womd",
-    "av2": "rmpdata.converters.av2",
-    "av1": "rmpdata.converters.av1",
+    "womd": "rmpdata.converters.womd.convert",
+    "av2": "rmpdata.converters.argoverse.av2",
+    "av1": "rmpdata.converters.argoverse.av1",
 }
 
 
@@ -43,8 +58,9 @@ def convert(
     skip_corrupt: bool = False,
     overwrite: bool = False,
     progress: bool | None = None,
+    engine: EngineLike = None,
 ):
-    """Convert native files of ``source`` into a dataset directory at ``out``.
+    """Convert native files of ``source`` into a dataset directory (or object-store URI) at ``out``.
 
     Args:
         source: ``womd``, ``av1`` or ``av2``.
@@ -52,12 +68,13 @@ def convert(
         out: the output dataset directory; an interrupted run re-run with the same arguments resumes.
         options: converter-specific options (see each module's ``add_arguments``).
         workers: processes (one output part per task; the output does not depend on this).
+        engine: ``local`` (default) or ``ray``: where the parts run (see :mod:`rmpdata.engine.choice`).
         skip_corrupt: skip corrupt scenarios (recorded in the manifest) instead of failing their part.
 
     Returns:
-        The :class:`rmpdata.stage.StageSummary`.
+        The :class:`rmpdata.engine.stage.StageSummary`.
     """
-    from rmpdata.stage import run_stage
+    from rmpdata.engine.stage import run_stage
 
     module = converter_module(source)
     options = dict(options or {})
@@ -73,4 +90,5 @@ def convert(
         progress=progress,
         skip_corrupt=skip_corrupt,
         overwrite=overwrite,
+        engine=engine,
     )

@@ -20,15 +20,17 @@ calibration), the parent's manifest hash, a content sha256 of every parent table
 ``apply`` checks the recipient's copy against) and of every split agents part (what the rebuilt split
 is verified against). Content digests hash column values and null masks, not Parquet bytes, so they do
 not depend on the Parquet writer's version.
+
+About 600 lines, one concept: the mask file format with its export and its apply (the two must stay
+in step, so they live together).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
-import multiprocessing
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,9 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
+from rmpdata.engine.choice import EngineLike, executor_for_engine
+from rmpdata.engine.progress import show_progress
+from rmpdata.engine.stage import PartOutput, PartTask, run_stage
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.kinematics import Rederive
 from rmpdata.masking.batch import (
@@ -64,7 +69,7 @@ from rmpdata.masking.split import (
     parent_file_hashes,
     parent_part_tasks,
 )
-from rmpdata.stage import PartOutput, PartTask, run_stage, show_progress
+from rmpdata.storage import as_path
 
 MASK_FORMAT = "rmpdata-mask"
 MASK_VERSION = 1
@@ -139,24 +144,20 @@ def dataset_part_digests(dataset: Dataset | Path | str, part: str) -> dict[str, 
 
 
 def _all_part_digests(
-    dataset: Dataset, workers: int, progress: bool | None
+    dataset: Dataset, workers: int, progress: bool | None, engine: EngineLike = None
 ) -> Iterator[tuple[str, dict[str, str]]]:
-    """``(part, digests)`` for every part, in part order, over ``workers`` processes."""
+    """``(part, digests)`` for every part, in part order, over ``workers`` processes (or Ray tasks)."""
     bar = tqdm(
         total=len(dataset.parts), unit="part", desc="check parent", disable=not show_progress(progress)
     )
+    digests = functools.partial(dataset_part_digests, str(dataset.path))
     try:
-        if workers <= 1 or len(dataset.parts) <= 1:
-            for part in dataset.parts:
-                yield part, dataset_part_digests(dataset, part)
-                bar.update(1)
-            return
-        context = multiprocessing.get_context("spawn")  # as rmpdata.stage: no fork under thread pools
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = [pool.submit(dataset_part_digests, str(dataset.path), part) for part in dataset.parts]
-            for part, future in zip(dataset.parts, futures):
-                yield part, future.result()
-                bar.update(1)
+        for part, got in zip(
+            dataset.parts,
+            executor_for_engine(engine, workers, len(dataset.parts)).map_ordered(digests, dataset.parts),
+        ):
+            yield part, got
+            bar.update(1)
     finally:
         bar.close()
 
@@ -569,17 +570,19 @@ def apply_mask(
     workers: int = 1,
     progress: bool | None = None,
     overwrite: bool = False,
+    engine: EngineLike = None,
 ) -> MaskSummary:
     """Rebuild the split a mask file describes from ``dataset`` at ``out`` (``rmpdata splits apply``).
 
     Every part of ``dataset`` is checked against the content digests of the split's parent first;
     any difference refuses (naming the part and table) before anything is written. Each rebuilt part
-    is verified against the exported split's agents digest.
+    is verified against the exported split's agents digest. ``dataset`` and ``out`` may be object-store
+    URIs; with ``engine="ray"`` the mask file must be readable at the same path by every node.
     """
     mask_file = Path(mask_file)
     metadata = read_mask_metadata(mask_file)
     dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
-    out = Path(out)
+    out = as_path(out)
     check_output_path(dataset, out)
     if dataset.parts != metadata["parts"]:
         raise RmpdataError(
@@ -587,7 +590,7 @@ def apply_mask(
             f"({len(dataset.parts)}), the mask file expects {len(metadata['parts'])}; refusing to apply"
         )
     expected = metadata["parent"]["content_sha256"]
-    for part, got in _all_part_digests(dataset, workers, progress):
+    for part, got in _all_part_digests(dataset, workers, progress, engine):
         for table, digest in expected[part].items():
             if got.get(table) != digest:
                 raise RmpdataError(
@@ -633,6 +636,7 @@ def apply_mask(
         progress=progress,
         overwrite=overwrite,
         finalize_extra=finalize_extra,
+        engine=engine,
     )
     realised = summary.manifest.get("masking", {}).get("realised", summarise({}))
     return MaskSummary(path=out, pipeline=pipeline, seed=seed, realised=realised, stage=summary)

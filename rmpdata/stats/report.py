@@ -10,6 +10,10 @@ Output directory layout::
 
 The report is built in a hidden temporary directory beside ``REPORT`` and renamed into place at the end,
 so an interrupted run leaves no half-written report.
+
+About 700 lines: one report (what to compute, the tables written, and the markdown/HTML assembled
+from them); the figures themselves are in ``completeness``/``distributions``, plots in ``plots``, HTML
+pieces in ``render``.
 """
 
 from __future__ import annotations
@@ -26,8 +30,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
+from rmpdata.engine.choice import EngineLike
+from rmpdata.engine.progress import show_progress
 from rmpdata.errors import RmpdataError
-from rmpdata.stage import show_progress
 from rmpdata.stats import distributions as dist
 from rmpdata.stats import plots
 from rmpdata.stats.completeness import (
@@ -43,6 +48,7 @@ from rmpdata.stats.render import (
     render_html,
     render_markdown,
 )
+from rmpdata.storage import as_path
 
 REPORT_MARKER = "report.json"
 REPORT_FORMAT = "rmpdata-stats-report"
@@ -182,7 +188,7 @@ def _find_pairs(
         if not match:  # the parent's manifest changed, but maybe only by a derived table (relative_motion)
             match = [o for o in labels if o != label and made_from(dataset.manifest, by_label[o])]
         if not match and parent.get("path"):
-            match = [o for o, p in paths.items() if o != label and p == Path(parent["path"]).resolve()]
+            match = [o for o, p in paths.items() if o != label and p == as_path(parent["path"]).resolve()]
             if match:
                 notes.append(
                     f"{label}: its parent {match[0]} changed since the split was made (manifest hash differs)"
@@ -276,6 +282,7 @@ def make_report(
     *,
     config: ReportConfig | None = None,
     labels: Sequence[str] | None = None,
+    engine: EngineLike = None,
 ) -> ReportSummary:
     """Measure observation completeness of datasets and splits and write tables, plots and a report.
 
@@ -285,6 +292,8 @@ def make_report(
         out: the report directory (replaced if it holds an earlier report; refused if it holds anything else).
         config: what to write (:class:`ReportConfig`).
         labels: names of the datasets in the report (default: their directory names, made unique).
+        engine: ``local`` (default) or ``ray``: where the per-part figures are computed (one task per part);
+            the report is the same on either.
 
     Returns:
         :class:`ReportSummary` with the paths written and each dataset's headline figures.
@@ -300,7 +309,7 @@ def make_report(
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        summary = _build(datasets, labels, pairs, notes, tmp, config)
+        summary = _build(datasets, labels, pairs, notes, tmp, config, engine)
         _replace_directory(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -324,6 +333,7 @@ def _build(
     notes: list[str],
     root: Path,
     config: ReportConfig,
+    engine: EngineLike = None,
 ) -> ReportSummary:
     tables_dir, plots_dir = root / "tables", root / "plots"
     tables_dir.mkdir(parents=True)
@@ -339,7 +349,9 @@ def _build(
     try:
         with _progress(sum(len(d.parts) for d in datasets), config.progress) as bar:
             for dataset, label in zip(datasets, labels):
-                for _, per_agent, per_scenario in iter_dataset_completeness(dataset, label=label):
+                for _, per_agent, per_scenario in iter_dataset_completeness(
+                    dataset, label=label, engine=engine
+                ):
                     agent_writer.write_table(per_agent.to_arrow())
                     scenario_writer.write_table(per_scenario.to_arrow())
                     bar.update(1)

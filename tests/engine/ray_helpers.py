@@ -30,3 +30,25 @@ def die_once(log_dir: str, value: int) -> int:
         marker.write_text(str(os.getpid()))
         time.sleep(120)  # the test kills this process long before
     return value + 100
+
+
+def die_once_then_build(marker_dir: str, task, skip_corrupt: bool):
+    """A synthetic part builder whose worker the test kills mid-part, once, on part-00001."""
+    from rmpdata.synthetic.stage import build_synthetic_part
+
+    marker = Path(marker_dir) / "pid-part-00001"
+    if task.part == "part-00001" and not marker.exists():
+        marker.write_text(str(os.getpid()))
+        time.sleep(120)  # killed long before
+    return build_synthetic_part(task, skip_corrupt)
+
+
+def kill_when_marked(marker: Path, timeout_s: float = 120.0) -> None:
+    """Wait for ``marker`` (a pid), then SIGKILL that process (a Ray worker mid-task)."""
+    import signal
+
+    deadline = time.monotonic() + timeout_s
+    while not marker.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.2)
+    os.kill(int(marker.read_text()), signal.SIGKILL)

@@ -1,0 +1,177 @@
+"""The dense agent grid: ``(num_tracks, num_steps)`` arrays from an agents table, the check that the rows
+form one, and what a track's validity row says (observed span, interior gaps).
+
+The agents table is grouped by scenario, then ``track_index``, then ``step`` (``rmpdata.dataset.schema``), so a
+column reshapes into a grid without sorting. Masking, stats, relative motion and metrics all work on
+these grids; :func:`broken_tracks` is the one check that a block of rows is a whole track in step order,
+:func:`observed_span` and :func:`interior_gaps` the one reading of first/last observed step and gaps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+
+from rmpdata.errors import RmpdataError
+
+
+@dataclass(frozen=True)
+class AgentGrid:
+    """Columns of an agents table as ``(num_tracks, num_steps)`` arrays.
+
+    Attributes:
+        num_steps: steps per track (the same for every scenario of the table).
+        columns: column name -> array of shape ``(num_tracks, num_steps)``. Nulls become NaN in float
+            columns and False in boolean columns; strings stay object arrays.
+        track_scenario: (num_tracks,) int64 index of each track's scenario, in table order.
+        scenario_ids: (num_scenarios,) the scenario ids in table order.
+        track_offsets: (num_scenarios + 1,) int64: scenario ``s`` owns tracks
+            ``track_offsets[s]:track_offsets[s + 1]``.
+    """
+
+    num_steps: int
+    columns: dict[str, np.ndarray]
+    track_scenario: np.ndarray
+    scenario_ids: np.ndarray
+    track_offsets: np.ndarray
+
+    @property
+    def num_tracks(self) -> int:
+        return int(self.track_scenario.shape[0])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+
+def broken_tracks(
+    steps: np.ndarray,
+    num_steps: int,
+    *,
+    track_index: np.ndarray | None = None,
+    expected_steps: np.ndarray | None = None,
+    consecutive: bool = False,
+) -> np.ndarray:
+    """(T,) bool: which blocks of ``num_steps`` consecutive rows are not one whole track in step order.
+
+    Args:
+        steps: (T * num_steps,) the ``step`` column (the caller checked the row count is a multiple).
+        num_steps: rows per track.
+        track_index: (T * num_steps,) the ``track_index`` column; when given, a block must hold one value.
+        expected_steps: (num_steps,) the steps a block must hold (default ``0..num_steps-1``).
+        consecutive: instead of ``expected_steps``, only require each step to follow the previous by one.
+    """
+    tracks = len(steps) // num_steps if num_steps else 0
+    grid = np.asarray(steps).reshape(tracks, num_steps)
+    if consecutive:
+        bad = (np.diff(grid, axis=1) != 1).any(axis=1)
+    else:
+        expected = np.arange(num_steps) if expected_steps is None else expected_steps
+        bad = (grid != expected[None, :]).any(axis=1)
+    if track_index is not None:
+        index = np.asarray(track_index).reshape(tracks, num_steps)
+        bad |= (index != index[:, :1]).any(axis=1)
+    return bad
+
+
+def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First and last observed step of each row of ``valid`` (N, H) and whether it has any.
+
+    Returns:
+        (first (N,) int64, last (N,) int64, any (N,) bool); first = last = -1 where nothing is observed.
+    """
+    any_obs = valid.any(axis=1)
+    h = valid.shape[1]
+    first = np.where(any_obs, np.argmax(valid, axis=1), -1)
+    last = np.where(any_obs, h - 1 - np.argmax(valid[:, ::-1], axis=1), -1)
+    return first.astype(np.int64), last.astype(np.int64), any_obs
+
+
+def interior_gaps(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gaps strictly between each row's first and last observed step.
+
+    Args:
+        valid: (N, H) bool observed steps.
+
+    Returns:
+        (gap count per row (N,) int64, row of each gap (G,) int64, length of each gap (G,) int64).
+    """
+    if valid.shape[1] < 2:
+        return np.zeros(valid.shape[0], np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    ends_gap = ~valid[:, :-1] & valid[:, 1:]  # a 0 -> 1 transition at step t + 1
+    seen = np.cumsum(valid, axis=1)[:, :-1] > 0  # an observed step at or before t
+    end_rows, end_steps = np.nonzero(ends_gap & seen)
+    # The matching start of each interior gap: the last observed step before it, plus one.
+    starts_gap = valid[:, :-1] & ~valid[:, 1:]
+    later_obs = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1][:, 1:] > 0  # an observed step after t
+    start_rows, start_steps = np.nonzero(starts_gap & later_obs)
+    lengths = (end_steps + 1) - (start_steps + 1)
+    counts = np.bincount(end_rows, minlength=valid.shape[0]).astype(np.int64)
+    return counts, end_rows.astype(np.int64), lengths.astype(np.int64)
+
+
+def _column_numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    if isinstance(column, pa.ChunkedArray):
+        column = column.combine_chunks()
+    kind = column.type
+    if pa.types.is_boolean(kind):
+        return column.fill_null(False).to_numpy(zero_copy_only=False)
+    if pa.types.is_floating(kind):
+        return column.to_numpy(zero_copy_only=False)  # nulls -> NaN
+    if pa.types.is_integer(kind):
+        if column.null_count:
+            return column.cast(pa.float64()).to_numpy(zero_copy_only=False)
+        return column.to_numpy(zero_copy_only=False)
+    return np.asarray(column.to_pylist(), dtype=object)
+
+
+def agent_grid(
+    agents: pa.Table | pl.DataFrame, columns: Sequence[str], num_steps: int | None = None
+) -> AgentGrid:
+    """Reshape ``columns`` of an agents table into ``(num_tracks, num_steps)`` arrays.
+
+    Args:
+        agents: agents rows of one or more scenarios with the same ``num_steps``, in contract order.
+        columns: the columns to reshape (any agents column; ``scenario_id`` and ``step`` are read anyway).
+        num_steps: steps per track; inferred as ``max(step) + 1`` when omitted.
+
+    Raises:
+        RmpdataError when the rows are not a dense grid in contract order.
+    """
+    table = agents.to_arrow() if isinstance(agents, pl.DataFrame) else agents
+    steps = _column_numpy(table.column("step")).astype(np.int64)
+    if num_steps is None:
+        num_steps = int(steps.max()) + 1 if steps.size else 0
+    if num_steps == 0 or table.num_rows % num_steps:
+        raise RmpdataError(
+            f"agents rows ({table.num_rows}) are not a whole number of {num_steps}-step tracks"
+        )
+    num_tracks = table.num_rows // num_steps
+    if broken_tracks(steps, num_steps).any():
+        raise RmpdataError("agents rows are not a dense grid ordered by track then step")
+    scenario_column = table.column("scenario_id")
+    if pa.types.is_integer(scenario_column.type):  # integer scenario codes: no string to encode
+        track_values = _column_numpy(scenario_column).reshape(num_tracks, num_steps)[:, 0]
+        if np.any(np.diff(track_values) < 0):
+            raise RmpdataError("agents rows are not grouped by scenario")
+        unique_values = np.unique(track_values)
+        codes = np.searchsorted(unique_values, track_values)
+        scenario_ids = unique_values.astype(object)
+    else:
+        scenario_codes = pa.compute.dictionary_encode(scenario_column).combine_chunks()
+        codes = scenario_codes.indices.to_numpy(zero_copy_only=False).reshape(num_tracks, num_steps)[:, 0]
+        if np.any(np.diff(codes) < 0):
+            raise RmpdataError("agents rows are not grouped by scenario")
+        scenario_ids = np.asarray(scenario_codes.dictionary.to_pylist(), dtype=object)
+    offsets = np.searchsorted(codes, np.arange(len(scenario_ids) + 1), side="left").astype(np.int64)
+    out = {name: _column_numpy(table.column(name)).reshape(num_tracks, num_steps) for name in columns}
+    return AgentGrid(
+        num_steps=num_steps,
+        columns=out,
+        track_scenario=codes.astype(np.int64),
+        scenario_ids=scenario_ids,
+        track_offsets=offsets,
+    )
