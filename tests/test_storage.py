@@ -153,3 +153,32 @@ def test_a_missing_s3_input_is_a_clear_error(s3_server):
         tfrecord.expand_inputs([s3_server.uri("none") + "/*.tfrecord"])
     with pytest.raises(InputError, match="no such file or directory"):
         tfrecord.expand_inputs([s3_server.uri("none")])
+
+
+def test_an_av2_scenario_folder_on_s3_converts_like_the_local_one(tmp_path, shared_data, s3_server):
+    from rmpdata.converters import convert
+
+    folder = sample_path(shared_data, "av2/0a1e6f0a-1817-4a98-b02e-db8c9327d151")
+    uri = s3_server.uri("av2/scenarios")
+    for file in folder.iterdir():
+        (as_path(uri) / folder.name / file.name).write_bytes(file.read_bytes())
+    local = convert("av2", [str(folder)], str(tmp_path / "local"), progress=False)
+    remote = convert("av2", [uri], str(tmp_path / "remote"), progress=False)
+    globbed = convert("av2", [uri + "/*/scenario_*.parquet"], str(tmp_path / "globbed"), progress=False)
+    assert local.ok and remote.ok and globbed.ok
+    parquet = {k: v for k, v in _local_files(local.path).items() if k.endswith(".parquet")}
+    for other in (remote, globbed):
+        assert {k: v for k, v in _local_files(other.path).items() if k.endswith(".parquet")} == parquet
+    assert remote.manifest["parts"][0]["inputs"][0].startswith(uri)
+
+
+def test_av1_csvs_on_s3_are_refused_before_any_work(tmp_path, s3_server):
+    from rmpdata.converters import convert
+    from rmpdata.errors import InputError
+
+    uri = s3_server.uri("av1")
+    (as_path(uri) / "1.csv").write_bytes(b"TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME\n")
+    with pytest.raises(InputError, match="not supported yet") as caught:
+        convert("av1", [uri], str(tmp_path / "out"), progress=False)
+    assert caught.value.file == uri + "/1.csv"
+    assert not (tmp_path / "out").exists()

@@ -62,6 +62,7 @@ from rmpdata.converters.argoverse.common import (
 from rmpdata.dataset.schema import empty_table
 from rmpdata.engine.stage import PartOutput, PartTask
 from rmpdata.errors import InputError
+from rmpdata.storage import is_local
 
 SOURCE = "av1"
 
@@ -198,6 +199,13 @@ def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> lis
     if opts.map_dir is not None and not Path(opts.map_dir).is_dir():
         raise InputError("the --map-dir folder does not exist", file=opts.map_dir)
     files = find_sequences(inputs)
+    remote = [f for f in files if not is_local(f)]
+    if remote:  # the CSV reader reads local files; say so before any work rather than fail in a worker
+        raise InputError(
+            "Argoverse 1 CSVs on object storage are not supported yet: copy them to a local or shared "
+            "filesystem first",
+            file=str(remote[0]),
+        )
     check_unique_ids(files, lambda path: path.stem)
     return chunk_tasks([[p] for p in files], opts.files_per_part, asdict(opts))
 

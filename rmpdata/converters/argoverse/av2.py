@@ -58,6 +58,7 @@ from rmpdata.converters.argoverse.common import (
 )
 from rmpdata.engine.stage import PartOutput, PartTask
 from rmpdata.errors import InputError
+from rmpdata.storage import as_path
 
 SOURCE = "av2"
 
@@ -247,7 +248,7 @@ def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> lis
 def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     """Convert the scenarios of one task (runs in a worker process); each table is built once per part."""
     opts = Av2Options.from_options(task.options)
-    scenario_files = [Path(p) for p in task.inputs if p.endswith(".parquet")]
+    scenario_files = [as_path(p) for p in task.inputs if p.endswith(".parquet")]
     convert = partial(scenario_columns, split=opts.split)
     pieces, errors = convert_each(scenario_files, convert, skip_corrupt)
     return PartOutput(tables=_tables(pieces, opts.centerline_points), errors=errors)
@@ -303,7 +304,7 @@ def scenario_columns(
 
     Lane centerlines are computed at assembly, for all scenarios of a part in one batch.
     """
-    path = Path(path)
+    path = as_path(path)
     if map_path is None:
         map_path = map_path_for(path)
         if map_path is None:
@@ -312,7 +313,7 @@ def scenario_columns(
                 file=str(path),
             )
     info, agents = _agent_columns(path)
-    map_columns = _map_columns(Path(map_path), info["scenario_id"])
+    map_columns = _map_columns(as_path(map_path), info["scenario_id"])
     info["split"] = split if split is not None else infer_split(path)
     info["num_polylines"] = len(map_columns["polyline_ids"])
     return info, agents, map_columns
@@ -322,8 +323,7 @@ def _read_parquet(path: Path) -> pa.Table:
     """The required columns of a scenario file; errors name a missing column, wrong type or null."""
     try:
         # One read of the whole (small) file, then decode from memory: faster than file-backed reads.
-        with open(path, "rb") as handle:
-            parquet = pq.ParquetFile(pa.BufferReader(handle.read()))
+        parquet = pq.ParquetFile(pa.BufferReader(as_path(path).read_bytes()))
         file_schema = parquet.schema_arrow
     except (OSError, pa.ArrowException) as exc:
         raise InputError(f"cannot read the scenario Parquet file: {exc}", file=str(path)) from None
@@ -511,8 +511,7 @@ _LANE_KEYS = (
 
 def _load_json(path: Path) -> dict[str, Any]:
     try:
-        with open(path, "rb") as handle:
-            data = json.load(handle)
+        data = json.loads(as_path(path).read_bytes())
     except FileNotFoundError:
         raise InputError("the map file does not exist", file=str(path)) from None
     except (OSError, ValueError) as exc:

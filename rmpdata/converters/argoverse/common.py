@@ -7,6 +7,7 @@ with every other converter; this module only holds the Argoverse-specific glue a
 
 from __future__ import annotations
 
+import fnmatch
 import glob
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -18,8 +19,9 @@ import pyarrow as pa
 from rmpdata import kinematics
 from rmpdata.dataset import part_name, schema
 from rmpdata.engine.stage import PartTask
-from rmpdata.errors import InputError
+from rmpdata.errors import InputError, RmpdataError
 from rmpdata.geometry import index_within_groups
+from rmpdata.storage import AnyPath, ObjectPath, as_path, glob_uri, has_magic
 
 #: Folder names that say which split a file belongs to (AV2 ``train/val/test``, AV1 ``.../<split>/data``).
 KNOWN_SPLITS: tuple[str, ...] = ("train", "val", "test", "test_obs", "forecasting_sample")
@@ -28,25 +30,30 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
-def infer_split(path: Path) -> str | None:
+def infer_split(path: AnyPath) -> str | None:
     """The split a native file belongs to, from the nearest known folder name above it (or ``None``)."""
-    for parent in list(path.parents)[:3]:
+    parents: list[AnyPath] = [*path.parents]
+    for parent in parents[:3]:
         if parent.name in KNOWN_SPLITS:
             return parent.name
     return None
 
 
-def expand_inputs(inputs: Sequence[str | Path], pattern: str, what: str) -> list[Path]:
+def expand_inputs(inputs: Sequence[str | AnyPath], pattern: str, what: str) -> list[AnyPath]:
     """The files named by ``inputs``: files as given, folders searched recursively for ``pattern``, globs.
 
     A folder search skips hidden files (names starting with ``.``); a file named explicitly is kept.
+    Inputs may be object-store URIs (``s3://bucket/val/``, ``s3://bucket/val/*/scenario_*.parquet``).
 
     A folder matched by a glob may hold no such files (it is skipped), but every input must give at
     least one file, else an InputError names it.
     """
-    found: set[Path] = set()
+    found: set[AnyPath] = set()
     for item in inputs:
         text = str(item)
+        if isinstance(item, ObjectPath) or isinstance(as_path(text), ObjectPath):
+            found.update(_expand_uri(text, pattern, what))
+            continue
         # A path that exists is taken literally, even when its name has glob characters ("data [v1]").
         is_glob = glob.has_magic(text) and not Path(text).exists()
         matches = [Path(p) for p in sorted(glob.glob(text))] if is_glob else [Path(text)]
@@ -64,12 +71,35 @@ def expand_inputs(inputs: Sequence[str | Path], pattern: str, what: str) -> list
         if not files:
             raise InputError(f"no {what} ({pattern}) in this {'pattern' if is_glob else 'folder'}", file=text)
         found.update(files)
-    return sorted(found)
+    return sorted(found, key=str)
 
 
-def check_unique_ids(paths: Sequence[Path], scenario_id: Callable[[Path], str]) -> None:
+def _expand_uri(text: str, pattern: str, what: str) -> list[AnyPath]:
+    """The files an object-store input names (see :func:`expand_inputs`)."""
+    path = ObjectPath(text)
+    try:
+        if has_magic(path.uri):
+            files: list[AnyPath] = [p for p in glob_uri(text) if fnmatch.fnmatchcase(p.name, pattern)]
+        elif path.is_file():
+            files = [path]
+        elif path.is_dir():
+            files = [p for p in path.rglob(pattern) if not p.name.startswith(".")]
+        else:
+            raise InputError("no such file or folder", file=text)
+    except RmpdataError as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"cannot list the input: {exc}", file=text) from None
+    except OSError as exc:
+        raise InputError(f"cannot list the input: {exc}", file=text) from None
+    if not files:
+        raise InputError(f"no {what} ({pattern}) under this URI", file=text)
+    return files
+
+
+def check_unique_ids(paths: Sequence[AnyPath], scenario_id: Callable[[AnyPath], str]) -> None:
     """Raise an InputError when two input files would give the same scenario id (e.g. two splits)."""
-    seen: dict[str, Path] = {}
+    seen: dict[str, AnyPath] = {}
     for path in paths:
         key = scenario_id(path)
         if key in seen:
@@ -82,7 +112,7 @@ def check_unique_ids(paths: Sequence[Path], scenario_id: Callable[[Path], str]) 
 
 
 def chunk_tasks(
-    groups: Sequence[Sequence[Path]], per_part: int, options: Mapping[str, Any]
+    groups: Sequence[Sequence[AnyPath]], per_part: int, options: Mapping[str, Any]
 ) -> list[PartTask]:
     """One :class:`PartTask` per ``per_part`` consecutive input groups (a group: the files of one scenario).
 
@@ -93,7 +123,9 @@ def chunk_tasks(
     tasks = []
     for index, start in enumerate(range(0, len(groups), per_part)):
         files = [str(f) for group in groups[start : start + per_part] for f in group]
-        size = sum(Path(f).stat().st_size for f in files if Path(f).exists())
+        size = sum(
+            group_file.stat().st_size for group in groups[start : start + per_part] for group_file in group
+        )
         tasks.append(
             PartTask(part=part_name(index), inputs=tuple(files), size_bytes=size, options=dict(options))
         )
