@@ -73,6 +73,7 @@ def ray_cluster(s3_server):
     from cluster import RAY_CPUS, RAY_OBJECT_STORE_BYTES
 
     ray.init(
+        address="local",  # always a new cluster of our own, whatever runs (or ran) on this machine
         num_cpus=RAY_CPUS,
         object_store_memory=RAY_OBJECT_STORE_BYTES,
         include_dashboard=False,

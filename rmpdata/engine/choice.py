@@ -27,7 +27,7 @@ class Engine:
     Attributes:
         kind: ``local`` or ``ray``.
         address: the Ray cluster (``host:port``, ``ray://host:port`` or ``auto``; ``None``: ``RAY_ADDRESS``,
-            else the cluster last started on this machine, else a new local one). Only for ``ray``.
+            else the cluster last started on this machine if it answers, else a new local one). Only for ``ray``.
     """
 
     kind: str = "local"

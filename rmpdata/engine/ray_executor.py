@@ -56,6 +56,24 @@ def import_ray() -> Any:
     return ray
 
 
+def _last_started_cluster() -> str | None:
+    """The address Ray recorded for the cluster last started on this machine (``ray start``), if any."""
+    try:
+        from ray._private.utils import read_ray_address
+
+        return read_ray_address() or None
+    except Exception:  # a private helper: if it moves, behave as if no cluster were recorded
+        return None
+
+
+def _reachable(address: str) -> bool:
+    try:
+        _probe(address)
+    except RmpdataError:
+        return False
+    return True
+
+
 def _probe(address: str) -> None:
     """Fail fast when ``address`` (``host:port`` or ``ray://host:port``) accepts no TCP connection."""
     client = address.startswith("ray://")
@@ -83,7 +101,8 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> Any:
     Args:
         address: ``host:port`` of a running cluster's head (as ``ray start --head`` prints it),
             ``ray://host:port`` (Ray client), ``auto`` (the cluster started on this machine), or ``None``:
-            ``RAY_ADDRESS`` if set, else the cluster last started on this machine, else a new local one.
+            ``RAY_ADDRESS`` if set, else the cluster last started on this machine if it answers, else a
+            new local one (``local`` forces a new local one).
         num_cpus: CPUs of a new local cluster (``None``: every core); ignored when connecting.
 
     Raises:
@@ -93,15 +112,28 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> Any:
     if ray.is_initialized():
         return ray
     address = address or os.environ.get("RAY_ADDRESS") or None
-    if address and address != "auto":
+    if address is None:
+        # Ray would connect to the cluster it last recorded, and wait minutes if that one is dead (its
+        # record outlives a killed cluster): use it only when it answers, else start a new local one.
+        recorded = _last_started_cluster()
+        address = recorded if recorded and _reachable(recorded) else "local"
+    elif address == "auto":
+        recorded = _last_started_cluster()
+        if recorded is None:
+            raise RmpdataError(
+                "--address auto: no Ray cluster was started on this machine (ray start --head)"
+            )
+        _probe(recorded)
+        address = recorded
+    elif address != "local":
         _probe(address)
     options: dict[str, Any] = {"include_dashboard": False, "logging_level": logging.WARNING}
-    if address is None:
+    if address == "local":
         options["num_cpus"] = num_cpus
     try:
         ray.init(address=address, **options)
     except ConnectionError as exc:
-        raise RmpdataError(f"cannot connect to the Ray cluster at {address or 'auto'}: {exc}") from None
+        raise RmpdataError(f"cannot connect to the Ray cluster at {address}: {exc}") from None
     return ray
 
 
