@@ -11,6 +11,7 @@ from rmpdata.cli.options import (
     EXIT_USAGE,
     add_run_options,
     engine_option,
+    positive_int,
     progress_option,
 )
 
@@ -23,12 +24,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "synthetic", help="generate procedural scenes (road network, agents, signals) as a dataset"
     )
     parser.add_argument("-o", "--out", required=True, help="output dataset directory")
-    parser.add_argument("--scenes", type=int, default=64, help="number of scenes (default 64)")
+    parser.add_argument("--scenes", type=positive_int, default=64, help="number of scenes (default 64)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--preset", choices=sorted(synthetic.PRESETS), default="womd", help="time layout (default womd)"
     )
-    parser.add_argument("--scenes-per-part", type=int, default=16)
+    parser.add_argument(
+        "--scenes-per-part", type=positive_int, default=16, help="scenes per output part (default 16)"
+    )
     parser.add_argument(
         "--source", default=None, help="source name written into the tables (default synthetic)"
     )

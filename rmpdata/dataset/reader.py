@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rmpdata.dataset import schema
@@ -25,6 +26,8 @@ from rmpdata.storage import (
 
 MANIFEST_NAME = "manifest.json"
 PART_RECORDS_DIR = "_parts"
+#: In ``_parts``: which stage is writing the directory (read when a run was interrupted before its manifest).
+RUN_RECORD_NAME = "run.json"
 FORMAT_NAME = "rmpdata-dataset"
 PARQUET_COMPRESSION = "zstd"
 PARQUET_COMPRESSION_LEVEL = 3
@@ -77,6 +80,22 @@ def read_parquet_schema(path: AnyPath | str) -> pa.Schema:
     return pq.read_schema(source, filesystem=filesystem)
 
 
+def read_scenario_rows(path: AnyPath | str, scenario_id: str) -> pa.Table:
+    """The rows of one scenario in a part file: only the row groups whose ``scenario_id`` statistics admit it
+    are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas)."""
+    source, filesystem = parquet_source(as_path(path))
+    with pq.ParquetFile(source, filesystem=filesystem) as parquet_file:
+        metadata = parquet_file.metadata
+        column = parquet_file.schema_arrow.get_field_index("scenario_id")
+        groups = []
+        for g in range(metadata.num_row_groups):
+            stats = metadata.row_group(g).column(column).statistics
+            if stats is None or not stats.has_min_max or stats.min <= scenario_id <= stats.max:
+                groups.append(g)
+        table = parquet_file.read_row_groups(groups) if groups else parquet_file.schema_arrow.empty_table()
+    return table.filter(pc.equal(table.column("scenario_id"), scenario_id))
+
+
 def verify_part_record(dataset_dir: AnyPath | str, record: Mapping[str, Any]) -> bool:
     """True when every file of ``record`` exists with the recorded size and sha256."""
     dataset_dir = as_path(dataset_dir)
@@ -89,10 +108,51 @@ def verify_part_record(dataset_dir: AnyPath | str, record: Mapping[str, Any]) ->
     return True
 
 
+def incomplete_run(path: AnyPath | str) -> dict[str, Any] | None:
+    """What an interrupted stage left in ``path`` (``{"stage", "source"}``) when it has no manifest yet."""
+    records_dir = as_path(path) / PART_RECORDS_DIR
+    if (as_path(path) / MANIFEST_NAME).is_file() or not records_dir.is_dir():
+        return None
+    try:
+        run = json.loads((records_dir / RUN_RECORD_NAME).read_text())
+    except (OSError, json.JSONDecodeError, ValueError):
+        run = {}
+    return {"stage": run.get("stage", "a stage"), "source": run.get("source", "")}
+
+
+def check_output_directory(path: AnyPath | str, *, overwrite: bool = False) -> None:
+    """Refuse an output ``path`` that a stage must not write into (``RmpdataError`` saying why).
+
+    Allowed: a new path, an empty directory, an rmpdata dataset or an interrupted run of one (resumed, or
+    replaced with ``overwrite``). Refused: an existing file, and a non-empty directory that is not rmpdata's
+    own (a report, a user's notes): ``overwrite`` never deletes such a directory.
+    """
+    path = as_path(path)
+    if not path.exists():
+        return
+    if not path.is_dir():
+        raise RmpdataError(f"{path}: the output exists and is a file, not a directory; name a new directory")
+    ours = (path / MANIFEST_NAME).is_file() or (path / PART_RECORDS_DIR).is_dir()
+    if not ours and any(path.iterdir()):
+        raise RmpdataError(
+            f"{path}: the output directory is not empty and is not an rmpdata dataset (no {MANIFEST_NAME}); "
+            "choose a new or empty directory"
+            + (" (--overwrite only replaces rmpdata's own datasets)" if overwrite else "")
+        )
+
+
 def read_manifest(path: AnyPath | str) -> dict[str, Any]:
     """The parsed manifest.json of a dataset directory (``RmpdataError`` naming the file if unreadable)."""
     manifest_path = as_path(path) / MANIFEST_NAME
     if not manifest_path.is_file():
+        run = incomplete_run(path)
+        if run is not None:
+            raise RmpdataError(
+                f"{path}: incomplete run of `{run['stage']}` (interrupted before its manifest was written): "
+                "re-run the same command to resume"
+            )
+        if not as_path(path).exists():
+            raise RmpdataError(f"{path}: not a dataset directory (no such directory)")
         raise RmpdataError(f"{path}: not a dataset directory (no {MANIFEST_NAME})")
     try:
         return json.loads(manifest_path.read_text())
@@ -126,7 +186,19 @@ def scenario_row_slices(table: pa.Table, scenario_ids: Sequence[str]) -> np.ndar
     num = len(scenario_ids)
     if table.num_rows == 0:
         return np.zeros(num + 1, dtype=np.int64)
-    codes = pa.compute.index_in(table.column("scenario_id"), value_set=pa.array(list(scenario_ids)))
+    value_set = pa.array(list(scenario_ids), pa.string())
+    column = table.column("scenario_id")
+    if pa.types.is_dictionary(column.type):
+        # Look up each chunk's (small) dictionary, then gather by the indices: no string is decoded per row.
+        codes = pa.chunked_array(
+            [
+                pc.take(pc.index_in(chunk.dictionary, value_set=value_set), chunk.indices)
+                for chunk in column.chunks
+            ],
+            type=pa.int32(),
+        )
+    else:
+        codes = pc.index_in(column, value_set=value_set)
     if codes.null_count:
         raise RmpdataError("rows name a scenario that is not in this part's scenarios table")
     codes_np = codes.to_numpy(zero_copy_only=False).astype(np.int64)
@@ -152,6 +224,57 @@ class Dataset:
 
     def __repr__(self) -> str:
         return f"Dataset({str(self.path)!r}, source={self.source!r}, parts={len(self.parts)})"
+
+    def __len__(self) -> int:
+        """The number of scenarios."""
+        return self.num_scenarios
+
+    def _part_index(self) -> dict[str, str]:
+        """Scenario id -> part, from the manifest's part index (or, for a dataset written before it existed,
+        from the parts' small scenarios files)."""
+        index = getattr(self, "_scenario_parts", None)
+        if index is None:
+            index = {}
+            for record in self.manifest.get("parts", []):
+                ids = record.get("scenario_ids")
+                if ids is None:
+                    path = self.path / record["files"]["scenarios"]["path"]
+                    ids = read_parquet(path, columns=["scenario_id"]).column("scenario_id").to_pylist()
+                for scenario_id in ids:
+                    index[scenario_id] = record["part"]
+            self._scenario_parts = index
+        return index
+
+    @property
+    def scenario_ids(self) -> list[str]:
+        """Every scenario id, in dataset order (part by part, in each part's order)."""
+        return list(self._part_index())
+
+    def part_of(self, scenario_id: str) -> str:
+        """The part that holds ``scenario_id`` (``KeyError`` naming the dataset when it has none)."""
+        try:
+            return self._part_index()[scenario_id]
+        except KeyError:
+            raise KeyError(f"{self.path}: no scenario {scenario_id!r} in this dataset") from None
+
+    def scenario(self, scenario_id: str, tables: Iterable[str] | None = None) -> Scene:
+        """One scenario as a :class:`Scene`, read from its part only (row groups of other scenarios skipped).
+
+        Raises:
+            KeyError when the dataset has no such scenario.
+        """
+        part = self.part_of(scenario_id)
+        record = self._records[part]
+        names = self.tables if tables is None else list(tables)
+        if "scenarios" not in names:
+            names = ["scenarios", *names]
+        out: dict[str, pa.Table] = {}
+        for name in names:
+            if name not in record["files"]:
+                raise KeyError(f"{self.path}: dataset has no {name!r} table")
+            out[name] = read_scenario_rows(self.path / record["files"][name]["path"], scenario_id)
+        info = out["scenarios"].to_pylist()[0]
+        return Scene(scenario_id=scenario_id, info=info, tables=out)
 
     @property
     def parts(self) -> list[str]:
@@ -225,8 +348,13 @@ class Dataset:
         part: str,
         tables: Iterable[str] | None = None,
         columns: Mapping[str, Sequence[str]] | None = None,
+        read_dictionary: Mapping[str, Sequence[str]] | None = None,
     ) -> dict[str, pa.Table]:
-        """Read one part's tables (all, or those named) as Arrow tables; ``columns`` limits columns per table."""
+        """Read one part's tables (all, or those named) as Arrow tables; ``columns`` limits columns per table.
+
+        ``read_dictionary`` names, per table, string columns to keep dictionary-encoded (decoding millions of
+        repeated ids is most of a read; a consumer that filters first decodes only what it keeps).
+        """
         record = self._records[part]
         names = self.tables if tables is None else list(tables)
         out = {}
@@ -234,7 +362,10 @@ class Dataset:
             if name not in record["files"]:
                 raise KeyError(f"{self.path}: dataset has no {name!r} table")
             cols = None if columns is None else columns.get(name)
-            out[name] = read_parquet(self.path / record["files"][name]["path"], columns=cols)
+            dictionary = None if read_dictionary is None else read_dictionary.get(name)
+            out[name] = read_parquet(
+                self.path / record["files"][name]["path"], columns=cols, read_dictionary=dictionary
+            )
         return out
 
     def iter_parts(self, tables: Iterable[str] | None = None) -> Iterator[tuple[str, dict[str, pa.Table]]]:

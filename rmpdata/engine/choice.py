@@ -13,8 +13,10 @@ not depend on the engine: a part's files depend only on its task (tests compare 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from rmpdata.engine.executor import Executor, executor_for
+if TYPE_CHECKING:  # the executors load only when a stage runs (the command line imports this module)
+    from rmpdata.engine.executor import Executor
 
 #: The engines a stage can run on.
 ENGINES = ("local", "ray")
@@ -42,6 +44,8 @@ class Engine:
     def executor(self, workers: int = 1, num_items: int | None = None) -> Executor:
         """The executor for ``workers`` and ``num_items`` items (see the module docstring)."""
         if self.kind == "local":
+            from rmpdata.engine.executor import executor_for
+
             return executor_for(workers, num_items)
         from rmpdata.engine.ray_executor import RayExecutor
 

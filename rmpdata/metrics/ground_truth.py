@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rmpdata.dataset.grid import broken_tracks
 from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, TRUTH_COLUMNS
@@ -41,14 +42,59 @@ def agents_columns(agents_schema_names: list[str], target_column: str, *, waymo:
     return list(dict.fromkeys(cols))
 
 
-def _frame(agents: pa.Table | pl.DataFrame) -> pl.DataFrame:
-    frame = agents if isinstance(agents, pl.DataFrame) else pl.from_arrow(agents)
+def _decoded(table: pa.Table) -> pa.Table:
+    """``table`` with dictionary-encoded columns (as ``evaluate`` reads strings) cast to plain strings."""
+    for i, field in enumerate(table.schema):
+        if pa.types.is_dictionary(field.type):
+            table = table.set_column(i, field.name, table.column(i).cast(field.type.value_type))
+    return table
+
+
+def _frame(
+    agents: pa.Table | pl.DataFrame, keep: pa.ChunkedArray | pa.Array | None = None, *, decode: bool = True
+) -> pl.DataFrame:
+    """The agents rows as polars (only the rows ``keep`` selects, filtered in Arrow first: the string
+    columns of a batch then decode only for the few rows a metric reads), truth columns renamed.
+
+    ``decode=False`` leaves dictionary-encoded string columns as polars Categoricals (cheap); the caller
+    casts the few rows it keeps (see :func:`_strings`).
+    """
+    if isinstance(agents, pl.DataFrame):
+        frame = agents if keep is None else agents.filter(pl.Series(keep.to_numpy(zero_copy_only=False)))
+    else:
+        if keep is None:
+            table = agents
+        elif pa.types.is_integer(keep.type):
+            table = agents.take(keep)
+        else:
+            table = agents.filter(keep)
+        converted = pl.from_arrow(_decoded(table) if decode else table)
+        assert isinstance(converted, pl.DataFrame)
+        frame = converted
     assert isinstance(frame, pl.DataFrame)
     if "gt_valid" in frame.columns:
         frame = frame.drop([c for c in STATE_COLUMNS if c in frame.columns]).rename(
             {f"gt_{c}": c for c in STATE_COLUMNS}
         )
     return frame
+
+
+def frame_columns(agents: pa.Table | pl.DataFrame) -> list[str]:
+    """Column names of an Arrow table or a polars frame."""
+    return list(agents.column_names if isinstance(agents, pa.Table) else agents.columns)
+
+
+def _select(agents: pa.Table | pl.DataFrame, columns: list[str]) -> pa.Table | pl.DataFrame:
+    names = frame_columns(agents)
+    keep = list(dict.fromkeys(c for c in columns if c in names))
+    return agents.select(keep)
+
+
+def _strings(
+    frame: pl.DataFrame, names: tuple[str, ...] = ("scenario_id", "track_id", "object_type")
+) -> pl.DataFrame:
+    """``frame`` with its Categorical string columns cast back to plain strings."""
+    return frame.with_columns(pl.col(n).cast(pl.String) for n in names if n in frame.columns)
 
 
 def _scenario_frame(scenarios: pa.Table | pl.DataFrame) -> pl.DataFrame:
@@ -88,7 +134,7 @@ def _reshape_checked(sub: pl.DataFrame, width: int, what: str, expected_steps: n
 
 def _column_grid(sub: pl.DataFrame, name: str, shape: tuple[int, int]) -> np.ndarray:
     """A column of a grid checked by :func:`_reshape_checked` as float64 (tracks, steps); nulls are NaN."""
-    return sub[name].to_numpy().astype(np.float64).reshape(shape)
+    return np.asarray(sub[name].to_numpy(), dtype=np.float64).reshape(shape)  # no copy when already float64
 
 
 def _valid_grid(sub: pl.DataFrame, shape: tuple[int, int]) -> np.ndarray:
@@ -151,10 +197,33 @@ def waymo_ground_truth(
     """
     scen = _scenario_frame(scenarios)
     _check_timing(scen, config.num_track_steps, config.current_step, "the Waymo metrics")
-    frame = _frame(agents)
     steps = np.concatenate(([config.current_step], config.prediction_track_steps())).astype(np.int64)
+    if isinstance(agents, pa.Table):
+        dense = _dense_waymo_ground_truth(scen, agents, config, steps, target_column)
+        if dense is not None:
+            return dense
     width = steps.size
-    sub = frame.filter(pl.col("step").is_in(steps.tolist()))
+    step_column = agents["step"] if isinstance(agents, pl.DataFrame) else agents.column("step")
+    if isinstance(agents, pl.DataFrame):
+        scored_rows = step_column.is_in(steps.tolist()).to_arrow()
+        target_future = (
+            agents[target_column].fill_null(False) & (step_column >= config.current_step)
+        ).to_arrow()
+    else:
+        target_future = pc.and_(
+            pc.fill_null(agents.column(target_column), False),
+            pc.greater_equal(step_column, config.current_step),
+        )
+        if agents.num_rows % config.num_track_steps == 0:
+            # Every scenario has num_track_steps steps (checked above), so in a dense grid the scored rows
+            # are at known offsets: take them (cheaper than a mask); _reshape_checked verifies them.
+            tracks = agents.num_rows // config.num_track_steps
+            scored_rows = pa.array(
+                (np.arange(tracks)[:, None] * config.num_track_steps + steps[None, :]).ravel()
+            )
+        else:  # not a dense grid: the mask picks what there is and _reshape_checked names the problem
+            scored_rows = pc.is_in(step_column, value_set=pa.array(steps, agents.schema.field("step").type))
+    sub = _frame(agents, scored_rows, decode=False)
     n = _reshape_checked(sub, width, "Waymo steps", steps)
 
     def grid(name: str) -> np.ndarray:
@@ -167,7 +236,7 @@ def waymo_ground_truth(
     vx, vy = grid("vx")[:, 0], grid("vy")[:, 0]
     # The op reads float velocities; invalid current states have none (speed 0).
     speed = np.where(valid[:, 0], np.hypot(np.nan_to_num(vx), np.nan_to_num(vy)), 0.0)
-    first = sub.gather_every(width)
+    first = _strings(sub.gather_every(width))
     object_type = (
         first["object_type"]
         .replace_strict(WAYMO_OBJECT_TYPE, default=TYPE_OTHER, return_dtype=pl.Int8)
@@ -189,7 +258,9 @@ def waymo_ground_truth(
     trajectory_type = np.full(n, -1, dtype=np.int8)
     target_rows = np.flatnonzero(is_target)
     if target_rows.size:
-        fut = frame.filter(pl.col(target_column) & (pl.col("step") >= config.current_step))
+        future_columns = ["scenario_id", "track_id", "track_index", "step", target_column]
+        future_columns += [c for c in frame_columns(agents) if c.removeprefix("gt_") in STATE_COLUMNS]
+        fut = _frame(_select(agents, future_columns), target_future)
         future_width = config.num_track_steps - config.current_step
         scored_steps = f"steps {config.current_step}..{config.num_track_steps - 1}"
         try:
@@ -218,6 +289,119 @@ def waymo_ground_truth(
         valid=valid,
         xy=xy,
         heading=np.nan_to_num(grid("heading")),
+        length=length,
+        width=width_m,
+        speed=speed,
+        object_type=object_type,
+        trajectory_type=trajectory_type,
+    )
+    keys = first.select("scenario_id", "track_id").with_columns(
+        gt_row=pl.Series(np.arange(n, dtype=np.int64)),
+        scenario_index=pl.Series(scenario_index.astype(np.int64)),
+    )
+    return gt, TargetKeys(keys.filter(pl.Series(is_target)))
+
+
+def _numpy(column: pa.ChunkedArray, dtype: type = np.float64) -> np.ndarray:
+    """A numeric Arrow column as numpy (nulls as NaN for floats)."""
+    return np.asarray(column.to_numpy(), dtype=dtype)
+
+
+def _dense_waymo_ground_truth(
+    scen: pl.DataFrame, agents: pa.Table, config: WaymoMetricsConfig, steps: np.ndarray, target_column: str
+) -> tuple[WaymoGroundTruth, TargetKeys] | None:
+    """:func:`waymo_ground_truth` on a dense grid, in numpy straight from the Arrow columns.
+
+    Every scenario has ``num_track_steps`` steps (checked by the caller), so a verified grid reshapes into
+    ``(tracks, steps)``: the scored steps and the targets' futures are slices, nothing is filtered or taken
+    row by row, and the string columns decode for one row per track. Returns ``None`` when the table is not
+    such a grid (the general path then names the problem) or a target flag is not constant over the future
+    (the general path names the track).
+    """
+    total = config.num_track_steps
+    if agents.num_rows % total:
+        return None
+    n = agents.num_rows // total
+    if n == 0:
+        return None
+    # One chunk per column: numeric columns without nulls then convert to numpy without a copy.
+    agents = agents.combine_chunks()
+    track_index = np.asarray(agents.column("track_index").to_numpy()).reshape(n, total)
+    step = np.asarray(agents.column("step").to_numpy()).reshape(n, total)
+    if (track_index != track_index[:, :1]).any() or (
+        step != np.arange(total, dtype=step.dtype)[None, :]
+    ).any():
+        return None
+    truth = "gt_" if "gt_valid" in agents.column_names else ""
+
+    def grid(name: str) -> np.ndarray:
+        # The source dtype (float32 for most): only the slices a caller takes are widened to float64.
+        column = agents.column(f"{truth}{name}" if name in STATE_COLUMNS else name)
+        return np.asarray(column.to_numpy()).reshape(n, total)
+
+    valid_all = _numpy(pc.fill_null(agents.column(f"{truth}valid"), False), bool).reshape(n, total)
+    flags = _numpy(pc.fill_null(agents.column(target_column), False), bool).reshape(n, total)
+    current = config.current_step
+    is_target = flags[:, current]
+    if (flags[:, current:] != is_target[:, None]).any():
+        return None
+    valid = valid_all[:, steps]
+    x_all, y_all = grid("x"), grid("y")
+    xy = np.stack([x_all[:, steps], y_all[:, steps]], axis=-1).astype(np.float64)
+    length = np.where(valid, np.nan_to_num(grid("length")[:, steps].astype(np.float64)), 0.0)
+    width_m = np.where(valid, np.nan_to_num(grid("width")[:, steps].astype(np.float64)), 0.0)
+    vx_all, vy_all = grid("vx"), grid("vy")
+    speed = np.where(
+        valid[:, 0],
+        np.hypot(
+            np.nan_to_num(vx_all[:, current].astype(np.float64)),
+            np.nan_to_num(vy_all[:, current].astype(np.float64)),
+        ),
+        0.0,
+    )
+    heading_all = grid("heading")
+    first_rows = pa.array(np.arange(n, dtype=np.int64) * total + current)
+    first_frame = pl.from_arrow(agents.select(["scenario_id", "track_id", "object_type"]).take(first_rows))
+    assert isinstance(first_frame, pl.DataFrame)
+    first = _strings(first_frame)
+    object_type = (
+        first["object_type"]
+        .replace_strict(WAYMO_OBJECT_TYPE, default=TYPE_OTHER, return_dtype=pl.Int8)
+        .to_numpy()
+        .astype(np.int8)
+    )
+    scenario_index = (
+        first.select("scenario_id")
+        .join(
+            scen.select("scenario_id", "scenario_index"), on="scenario_id", how="left", maintain_order="left"
+        )["scenario_index"]
+        .to_numpy()
+    )
+    if np.any(np.diff(scenario_index.astype(np.int64)) < 0):
+        raise InputError("agents rows are not grouped in the scenarios-table order", table="agents")
+    trajectory_type = np.full(n, -1, dtype=np.int8)
+    target_rows = np.flatnonzero(is_target)
+    if target_rows.size:
+        future = slice(current, total)
+        trajectory_type[target_rows] = classify_trajectories(
+            valid_all[target_rows, future],
+            np.stack(
+                [np.nan_to_num(x_all[target_rows, future]), np.nan_to_num(y_all[target_rows, future])],
+                axis=-1,
+            ),
+            np.nan_to_num(heading_all[target_rows, future]),
+            np.stack(
+                [np.nan_to_num(vx_all[target_rows, future]), np.nan_to_num(vy_all[target_rows, future])],
+                axis=-1,
+            ),
+            start_step=0,
+            version=config.trajectory_types,
+        )
+    gt = WaymoGroundTruth(
+        scenario_index=scenario_index.astype(np.int64),
+        valid=valid,
+        xy=xy,
+        heading=np.nan_to_num(heading_all[:, steps].astype(np.float64)),
         length=length,
         width=width_m,
         speed=speed,
@@ -270,7 +454,10 @@ def future_ground_truth(
             table="scenarios",
             scenario_id=str(scen["scenario_id"][i]),
         )
-    frame = _frame(agents).filter(pl.col(target_column).fill_null(False))
+    if isinstance(agents, pl.DataFrame):
+        frame = _frame(agents).filter(pl.col(target_column).fill_null(False))
+    else:
+        frame = _frame(agents, pc.fill_null(agents.column(target_column), False))
     frame = frame.join(
         scen.select("scenario_id", "current_step", "scenario_index"),
         on="scenario_id",

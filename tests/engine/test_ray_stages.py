@@ -100,6 +100,12 @@ def test_mask_relative_and_stats_on_ray_match_local(tmp_path, ray_engine):
     assert _files(tmp_path / "rel-ray") == _files(tmp_path / "rel-local")
     assert rmpdata.open(tmp_path / "rel-ray").manifest["counts"]["rows"]["relative_motion"] > 0
 
+    from rmpdata.subsets import shard
+
+    sharded = shard(dataset, tmp_path / "shard-local", parts=2, progress=False)
+    sharded_on_ray = shard(dataset, tmp_path / "shard-ray", parts=2, progress=False, engine="ray")
+    assert sharded.ok and _files(sharded_on_ray.path) == _files(sharded.path)
+
     inputs, labels = [dataset, local.path], ["data", "split"]
     report_local = make_report(inputs, tmp_path / "report-local", labels=labels)
     report_ray = make_report(inputs, tmp_path / "report-ray", labels=labels, engine="ray")
