@@ -21,6 +21,7 @@ LAYERS: dict[str, int] = {
     "rmpdata.geometry": 0,
     "rmpdata.kinematics": 0,
     "rmpdata.extensions": 0,
+    "rmpdata.storage": 0,
     "rmpdata.dataset": 1,
     "rmpdata.engine": 2,
     "rmpdata.converters": 3,
@@ -40,7 +41,7 @@ LAYERS: dict[str, int] = {
 #: The package's front door (``rmpdata.open``) may import anything; nothing inside imports it.
 FRONT_DOOR = "rmpdata"
 #: Third-party modules that only some rooms may import.
-RESTRICTED = {"argparse": ("rmpdata.cli",), "torch": ("rmpdata.train",)}
+RESTRICTED = {"argparse": ("rmpdata.cli",), "torch": ("rmpdata.train",), "ray": ("rmpdata.engine",)}
 
 
 def _module_name(path: Path) -> str:

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from rmpdata.cli.options import EXIT_OK, add_quiet_option, positive_int, progress_option
+from rmpdata.cli.options import (
+    EXIT_OK,
+    add_quiet_option,
+    engine_option,
+    positive_int,
+    progress_option,
+)
+from rmpdata.engine.choice import ENGINES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,6 +40,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--max-report-rows", type=positive_int, default=40, help="rows of long tables in the report"
     )
+    parser.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="local",
+        help="where the per-part figures are computed: local (default) or ray (one task per part)",
+    )
+    parser.add_argument(
+        "--address", default=None, help="with --engine ray: the Ray cluster (see `rmpdata convert`)"
+    )
     add_quiet_option(parser)
     parser.set_defaults(func=_stats)
 
@@ -46,6 +62,8 @@ def _stats(args: argparse.Namespace) -> int:
         max_report_rows=args.max_report_rows,
         progress=progress_option(args),
     )
-    summary = make_report(args.datasets, args.out, config=config, labels=args.labels)
+    summary = make_report(
+        args.datasets, args.out, config=config, labels=args.labels, engine=engine_option(args)
+    )
     print(summary.describe())
     return EXIT_OK

@@ -18,7 +18,10 @@ from __future__ import annotations
 
 import importlib
 from types import ModuleType
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
+
+if TYPE_CHECKING:
+    from rmpdata.engine.choice import EngineLike
 
 
 class OptionParser(Protocol):
@@ -55,8 +58,9 @@ def convert(
     skip_corrupt: bool = False,
     overwrite: bool = False,
     progress: bool | None = None,
+    engine: EngineLike = None,
 ):
-    """Convert native files of ``source`` into a dataset directory at ``out``.
+    """Convert native files of ``source`` into a dataset directory (or object-store URI) at ``out``.
 
     Args:
         source: ``womd``, ``av1`` or ``av2``.
@@ -64,6 +68,7 @@ def convert(
         out: the output dataset directory; an interrupted run re-run with the same arguments resumes.
         options: converter-specific options (see each module's ``add_arguments``).
         workers: processes (one output part per task; the output does not depend on this).
+        engine: ``local`` (default) or ``ray``: where the parts run (see :mod:`rmpdata.engine.choice`).
         skip_corrupt: skip corrupt scenarios (recorded in the manifest) instead of failing their part.
 
     Returns:
@@ -88,6 +93,7 @@ def convert(
         progress=progress,
         skip_corrupt=skip_corrupt,
         overwrite=overwrite,
+        engine=engine,
     )
     if summary.ok and summary.num_scenarios == 0 and any(t.size_bytes for t in tasks):
         raise RmpdataError(

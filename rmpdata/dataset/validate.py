@@ -8,24 +8,23 @@ Work is per part (vectorised with numpy), so memory stays bounded by the largest
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
-from rmpdata.dataset import MANIFEST_NAME, read_manifest, schema, sha256_file
+from rmpdata.dataset import MANIFEST_NAME, read_manifest, read_parquet, schema, sha256_file
 from rmpdata.dataset.lane_graph import check_lane_graph
 from rmpdata.errors import RmpdataError, ValidationError
 from rmpdata.geometry import index_within_groups
+from rmpdata.storage import AnyPath, as_path
 
 MAX_PROBLEMS = 200
 
 
 def validate(
-    path: Path | str,
+    path: AnyPath | str,
     *,
     check_hashes: bool = True,
     raise_on_error: bool = True,
@@ -55,7 +54,7 @@ def validate(
     Raises:
         ValidationError listing the problems when any are found and ``raise_on_error``.
     """
-    path = Path(path)
+    path = as_path(path)
     problems: list[str] = []
     try:
         manifest = read_manifest(path)
@@ -108,7 +107,7 @@ def _check_manifest_header(manifest: dict[str, Any], problems: list[str]) -> Non
 
 
 def _read_file(
-    path: Path, name: str, info: dict[str, Any], problems: list[str], split: bool, check_hashes: bool
+    path: AnyPath, name: str, info: dict[str, Any], problems: list[str], split: bool, check_hashes: bool
 ) -> pa.Table | None:
     rel = info.get("path", f"{name}/?")
     file = path / rel
@@ -123,7 +122,7 @@ def _read_file(
     elif check_hashes and sha256_file(file) != info.get("sha256"):
         problems.append(f"{rel}: table {name}: sha256 does not match the manifest")
     try:
-        table = pq.read_table(file)
+        table = read_parquet(file)
     except (pa.ArrowInvalid, OSError) as exc:
         problems.append(f"{rel}: table {name}: not a readable Parquet file ({exc})")
         return None
@@ -148,7 +147,7 @@ def _read_file(
 
 
 def _check_part(
-    path: Path,
+    path: AnyPath,
     manifest: dict[str, Any],
     record: dict[str, Any],
     problems: list[str],

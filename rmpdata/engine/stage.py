@@ -21,7 +21,7 @@ import pyarrow as pa
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, DatasetWriter, write_part_files, write_part_record, write_table_stream
-from rmpdata.engine.executor import executor_for
+from rmpdata.engine.choice import EngineLike, executor_for_engine
 from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError
 
@@ -160,6 +160,7 @@ def run_stage(
     overwrite: bool = False,
     finalize_extra: Callable[[list[dict[str, Any]]], Mapping[str, Any]] | None = None,
     unit: str = "B",
+    engine: EngineLike = None,
 ) -> StageSummary:
     """Run a stage: build every part not already written, then write the manifest.
 
@@ -169,6 +170,9 @@ def run_stage(
         out: the output dataset directory.
         source, stage, config, parent: recorded in the manifest (see :class:`DatasetWriter`).
         workers: processes; 1 runs in this process. The output is the same for any count.
+        engine: ``local`` (default) or ``ray`` (see :mod:`rmpdata.engine.choice`): where the parts run.
+            Each part's task writes its files to ``out`` itself (a path or an object-store URI); only
+            its part record comes back. The output is the same on either engine.
         progress: tqdm bar over input bytes (``None``: only on a terminal).
         skip_corrupt: passed to ``build_part``; corrupt scenarios are recorded and skipped.
         overwrite: delete an existing output first instead of resuming.
@@ -212,8 +216,10 @@ def run_stage(
         _execute, build_part, out=str(writer.path), skip_corrupt=skip_corrupt, stage_hash=writer.stage_hash
     )
     try:
-        for task, result in executor_for(workers, len(pending)).map_unordered(execute, pending):
-            collect(result, task)
+        if pending:
+            executor = executor_for_engine(engine, workers, len(pending))
+            for task, result in executor.map_unordered(execute, pending):
+                collect(result, task)
     finally:
         bar.close()
 

@@ -43,7 +43,7 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
-from rmpdata.engine.executor import executor_for
+from rmpdata.engine.choice import EngineLike, executor_for_engine
 from rmpdata.engine.progress import show_progress
 from rmpdata.engine.stage import PartOutput, PartTask, run_stage
 from rmpdata.errors import InputError, RmpdataError
@@ -69,6 +69,7 @@ from rmpdata.masking.split import (
     parent_file_hashes,
     parent_part_tasks,
 )
+from rmpdata.storage import as_path
 
 MASK_FORMAT = "rmpdata-mask"
 MASK_VERSION = 1
@@ -143,16 +144,17 @@ def dataset_part_digests(dataset: Dataset | Path | str, part: str) -> dict[str, 
 
 
 def _all_part_digests(
-    dataset: Dataset, workers: int, progress: bool | None
+    dataset: Dataset, workers: int, progress: bool | None, engine: EngineLike = None
 ) -> Iterator[tuple[str, dict[str, str]]]:
-    """``(part, digests)`` for every part, in part order, over ``workers`` processes."""
+    """``(part, digests)`` for every part, in part order, over ``workers`` processes (or Ray tasks)."""
     bar = tqdm(
         total=len(dataset.parts), unit="part", desc="check parent", disable=not show_progress(progress)
     )
     digests = functools.partial(dataset_part_digests, str(dataset.path))
     try:
         for part, got in zip(
-            dataset.parts, executor_for(workers, len(dataset.parts)).map_ordered(digests, dataset.parts)
+            dataset.parts,
+            executor_for_engine(engine, workers, len(dataset.parts)).map_ordered(digests, dataset.parts),
         ):
             yield part, got
             bar.update(1)
@@ -572,17 +574,19 @@ def apply_mask(
     workers: int = 1,
     progress: bool | None = None,
     overwrite: bool = False,
+    engine: EngineLike = None,
 ) -> MaskSummary:
     """Rebuild the split a mask file describes from ``dataset`` at ``out`` (``rmpdata splits apply``).
 
     Every part of ``dataset`` is checked against the content digests of the split's parent first;
     any difference refuses (naming the part and table) before anything is written. Each rebuilt part
-    is verified against the exported split's agents digest.
+    is verified against the exported split's agents digest. ``dataset`` and ``out`` may be object-store
+    URIs; with ``engine="ray"`` the mask file must be readable at the same path by every node.
     """
     mask_file = Path(mask_file)
     metadata = read_mask_metadata(mask_file)
     dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
-    out = Path(out)
+    out = as_path(out)
     check_output_path(dataset, out)
     if dataset.parts != metadata["parts"]:
         raise RmpdataError(
@@ -590,7 +594,7 @@ def apply_mask(
             f"({len(dataset.parts)}), the mask file expects {len(metadata['parts'])}; refusing to apply"
         )
     expected = metadata["parent"]["content_sha256"]
-    for part, got in _all_part_digests(dataset, workers, progress):
+    for part, got in _all_part_digests(dataset, workers, progress, engine):
         for table, digest in expected[part].items():
             if got.get(table) != digest:
                 raise RmpdataError(
@@ -636,6 +640,7 @@ def apply_mask(
         progress=progress,
         overwrite=overwrite,
         finalize_extra=finalize_extra,
+        engine=engine,
     )
     realised = summary.manifest.get("masking", {}).get("realised", summarise({}))
     return MaskSummary(path=out, pipeline=pipeline, seed=seed, realised=realised, stage=summary)
