@@ -16,6 +16,7 @@ from pathlib import Path
 from rmpdata.dataset import open_dataset
 from rmpdata.dataset.info import dataset_info, format_info
 from rmpdata.dataset.validate import validate
+from rmpdata.engine.choice import EngineLike
 from rmpdata.errors import RmpdataError
 
 SCENES_PER_FILE = 16
@@ -57,8 +58,12 @@ def run_demo(
     workers: int = 1,
     progress: bool | None = None,
     overwrite: bool = False,
+    engine: EngineLike = None,
 ) -> DemoResult:
-    """Run every stage on synthetic scenes under ``out``; returns where each product is."""
+    """Run every stage on synthetic scenes under ``out``; returns where each product is.
+
+    ``engine`` (``local`` or ``ray``) runs the parts of convert, relative, mask and stats.
+    """
     out = Path(out)
     if num_scenes < 1:
         raise RmpdataError(f"the demo needs at least one scene (got {num_scenes})")
@@ -89,7 +94,9 @@ def run_demo(
     from rmpdata.converters import convert
 
     dataset_dir = out / "dataset"
-    summary = convert("womd", [str(native_dir)], str(dataset_dir), workers=workers, progress=progress)
+    summary = convert(
+        "womd", [str(native_dir)], str(dataset_dir), workers=workers, progress=progress, engine=engine
+    )
     result.products["dataset"] = dataset_dir
     result.ok &= summary.ok
     _step(f"converted with the WOMD converter -> {dataset_dir} ({summary.seconds:.1f} s)")
@@ -100,7 +107,9 @@ def run_demo(
 
     from rmpdata.features.relative import compute_relative_motion
 
-    compute_relative_motion(dataset_dir, k=64, agents="targets", workers=workers, progress=progress)
+    compute_relative_motion(
+        dataset_dir, k=64, agents="targets", workers=workers, progress=progress, engine=engine
+    )
     rows = open_dataset(dataset_dir).manifest["counts"]["rows"]["relative_motion"]
     _step(f"relative motion of every target to its 64 nearest map segments: {rows:,} rows in {dataset_dir}")
 
@@ -108,7 +117,7 @@ def run_demo(
 
     split_dir = out / "split-rmp70"
     split = mask_dataset(
-        dataset_dir, split_dir, preset="rmp70", seed=seed, workers=workers, progress=progress
+        dataset_dir, split_dir, preset="rmp70", seed=seed, workers=workers, progress=progress, engine=engine
     )
     result.ok &= split.ok
     result.products["split"] = split_dir
@@ -121,7 +130,9 @@ def run_demo(
 
     from rmpdata.stats import make_report
 
-    report = make_report([dataset_dir, split_dir], out / "report", labels=["dataset", "split-rmp70"])
+    report = make_report(
+        [dataset_dir, split_dir], out / "report", labels=["dataset", "split-rmp70"], engine=engine
+    )
     result.products["report"] = report.report_html
     _step(f"completeness report -> {report.report_html} (and {report.report_md.name}, tables, plots)")
 

@@ -6,7 +6,14 @@ import argparse
 import json
 import sys
 
-from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, add_quiet_option, add_run_options, progress_option
+from rmpdata.cli.options import (
+    EXIT_FAILED,
+    EXIT_OK,
+    add_quiet_option,
+    add_run_options,
+    engine_option,
+    progress_option,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -93,6 +100,7 @@ def _mask(args: argparse.Namespace) -> int:
         preset=args.preset,
         seed=args.seed,
         workers=args.workers,
+        engine=engine_option(args),
         calibrate_from=args.calibrate_from,
         progress=progress_option(args),
         overwrite=args.overwrite,
@@ -118,6 +126,7 @@ def _apply(args: argparse.Namespace) -> int:
         args.dataset,
         args.out,
         workers=args.workers,
+        engine=engine_option(args),
         progress=progress_option(args),
         overwrite=args.overwrite,
     )
@@ -140,6 +149,7 @@ def _make(args: argparse.Namespace) -> int:
         seed=args.seed,
         agents=args.agents,
         workers=args.workers,
+        engine=engine_option(args),
         progress=progress_option(args),
         overwrite=args.overwrite,
         validate_parent=not args.no_validate,

@@ -1,16 +1,24 @@
 """Exit codes and the options every stage command shares, defined once.
 
-``--workers``, ``--quiet`` and ``--overwrite`` mean the same in every command that runs parts
-(:func:`add_run_options`); :func:`progress_option` turns ``--quiet`` into a stage's ``progress`` argument.
+``--workers``, ``--engine``, ``--address``, ``--quiet`` and ``--overwrite`` mean the same in every command that
+runs parts (:func:`add_run_options`); :func:`progress_option` turns ``--quiet`` into a stage's ``progress``
+argument and :func:`engine_option` ``--engine``/``--address`` into its ``engine``.
 """
 
 from __future__ import annotations
 
 import argparse
 
+from rmpdata.engine.choice import ENGINES, Engine
+from rmpdata.errors import RmpdataError
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
+
+
+class UsageError(RmpdataError):
+    """A command line whose options do not fit together (exit code 2, no traceback)."""
 
 
 def positive_int(text: str) -> int:
@@ -34,11 +42,41 @@ def add_quiet_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def add_run_options(parser: argparse.ArgumentParser) -> None:
-    """Add ``--workers N``, ``--quiet`` and ``--overwrite`` (the options of every stage command)."""
+def add_engine_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--workers N``, ``--engine local|ray`` and ``--address ADDR``. Read them with :func:`engine_option`."""
     parser.add_argument(
-        "--workers", type=positive_int, default=1, help="worker processes (output is the same for any count)"
+        "--workers",
+        type=positive_int,
+        default=1,
+        help="worker processes (output is the same for any count); with --engine ray: parts running at once "
+        "(default: every CPU of the cluster)",
     )
+    parser.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="local",
+        help="where parts run: local (this machine, default) or ray (a Ray cluster; pip install 'rmpdata[ray]')",
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="with --engine ray: the cluster (host:port as `ray start --head` prints, ray://host:port, or auto; "
+        "default: RAY_ADDRESS, else the cluster started on this machine, else a new local one)",
+    )
+
+
+def engine_option(args: argparse.Namespace) -> Engine:
+    """The ``engine`` argument of a stage from ``--engine`` and ``--address`` (a usage error when mixed up)."""
+    kind = getattr(args, "engine", "local")
+    address = getattr(args, "address", None)
+    if address is not None and kind != "ray":
+        raise UsageError("--address is for --engine ray")
+    return Engine(kind, address=address)
+
+
+def add_run_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--workers N``, ``--engine``, ``--address``, ``--quiet`` and ``--overwrite`` (every stage command)."""
+    add_engine_options(parser)
     add_quiet_option(parser)
     parser.add_argument(
         "--overwrite", action="store_true", help="delete an existing output instead of resuming"

@@ -10,6 +10,7 @@ from rmpdata.cli.options import (
     EXIT_OK,
     EXIT_USAGE,
     add_run_options,
+    engine_option,
     positive_int,
     progress_option,
 )
@@ -54,6 +55,7 @@ def _synthetic_command(args: argparse.Namespace) -> int:
         config=config,
         scenes_per_part=args.scenes_per_part,
         workers=args.workers,
+        engine=engine_option(args),
         progress=progress_option(args),
         overwrite=args.overwrite,
     )

@@ -7,6 +7,7 @@ the only place that knows how that directory is laid out:
 - :mod:`rmpdata.dataset.reader`: :func:`open_dataset`, :class:`Dataset`, manifests and lineage;
 - :mod:`rmpdata.dataset.writer`: atomic part files and :class:`DatasetWriter`;
 - :mod:`rmpdata.dataset.grid`: the one dense-grid reader and check (observed span, gaps);
+- :mod:`rmpdata.dataset.lane_graph`: the ``lane_graph`` table (build, check, figures, edge arrays);
 - :mod:`rmpdata.dataset.validate` and :mod:`rmpdata.dataset.info`.
 
 The names below are re-exported so that ``from rmpdata.dataset import open_dataset`` keeps working.
@@ -24,6 +25,7 @@ from rmpdata.dataset.reader import (
     part_name,
     read_manifest,
     read_parquet,
+    read_parquet_schema,
     scenario_row_slices,
     sha256_file,
     verify_part_record,
@@ -31,9 +33,11 @@ from rmpdata.dataset.reader import (
 from rmpdata.dataset.writer import (
     DatasetWriter,
     add_table,
+    add_table_files,
     atomic_write_bytes,
     atomic_write_json,
     copy_table_file,
+    derived_file_stem,
     parquet_write_options,
     remove_temporaries,
     write_parquet_atomic,
@@ -50,6 +54,8 @@ __all__ = [
     "DatasetWriter",
     "Scene",
     "add_table",
+    "add_table_files",
+    "derived_file_stem",
     "atomic_write_bytes",
     "atomic_write_json",
     "canonical_json",
@@ -61,6 +67,7 @@ __all__ = [
     "part_name",
     "read_manifest",
     "read_parquet",
+    "read_parquet_schema",
     "remove_temporaries",
     "scenario_row_slices",
     "sha256_file",

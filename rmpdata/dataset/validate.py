@@ -8,23 +8,28 @@ Work is per part (vectorised with numpy), so memory stays bounded by the largest
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
-from rmpdata.dataset import MANIFEST_NAME, read_manifest, schema, sha256_file
+from rmpdata.dataset import MANIFEST_NAME, read_manifest, read_parquet, schema, sha256_file
+from rmpdata.dataset.lane_graph import check_lane_graph
 from rmpdata.errors import RmpdataError, ValidationError
 from rmpdata.geometry import index_within_groups
+from rmpdata.storage import AnyPath, as_path
 
 MAX_PROBLEMS = 200
 
 
 def validate(
-    path: Path | str, *, check_hashes: bool = True, raise_on_error: bool = True, progress: bool | None = None
+    path: AnyPath | str,
+    *,
+    check_hashes: bool = True,
+    raise_on_error: bool = True,
+    progress: bool | None = None,
+    report: dict[str, int] | None = None,
 ) -> list[str]:
     """Validate the dataset at ``path``.
 
@@ -33,9 +38,15 @@ def validate(
     track, steps ``0..num_steps-1`` in order, unique (scenario, track, step), ``track_index`` 0..N-1),
     keys that join across tables (every row's scenario is in the part's scenarios table, the same
     scenarios in part k of every table), ``current_step < num_steps``, timestamps length, unique
-    scenario ids, and finite coordinates on valid rows.
+    scenario ids, and finite coordinates on valid rows. ``lane_graph``: every reference resolves to the
+    named polyline of the same scenario (a lane, for lane-lane relations) or is flagged ``outside_crop``
+    (and then is not in the map), rows in the documented order (:func:`rmpdata.dataset.lane_graph.check_lane_graph`).
 
-    ``progress``: a tqdm bar over parts (``None``: only on a terminal).
+    Args:
+        progress: a tqdm bar over parts (``None``: only on a terminal).
+        report: when given, filled with lane-graph figures that are reported, not failed: ``rows``,
+            ``edges``, ``outside_crop`` and ``non_mutual`` (successor/predecessor edges inside the map
+            whose other end does not list the reverse relation, which the sources promise).
 
     Returns:
         The list of problems (empty when valid).
@@ -43,7 +54,7 @@ def validate(
     Raises:
         ValidationError listing the problems when any are found and ``raise_on_error``.
     """
-    path = Path(path)
+    path = as_path(path)
     problems: list[str] = []
     try:
         manifest = read_manifest(path)
@@ -60,12 +71,13 @@ def validate(
     # The engine's show_progress rule (on for a terminal unless turned off), without importing a higher layer.
     shown = sys.stderr.isatty() if progress is None else progress
     seen_scenarios: dict[str, str] = {}
+    figures: dict[str, int] = report if report is not None else {}
     parts = manifest.get("parts", [])
     with tqdm(total=len(parts), unit="part", desc="validate", disable=not shown) as bar:
         for record in parts:
             if len(problems) >= MAX_PROBLEMS:
                 break
-            _check_part(path, manifest, record, problems, seen_scenarios, check_hashes)
+            _check_part(path, manifest, record, problems, seen_scenarios, check_hashes, figures)
             bar.update(1)
     if problems and raise_on_error:
         raise ValidationError(problems)
@@ -73,9 +85,10 @@ def validate(
 
 
 def _check_manifest_header(manifest: dict[str, Any], problems: list[str]) -> None:
-    if manifest.get("schema_version") != schema.SCHEMA_VERSION:
+    if manifest.get("schema_version") not in schema.READABLE_SCHEMA_VERSIONS:
         problems.append(
-            f"{MANIFEST_NAME}: schema_version {manifest.get('schema_version')!r}, expected {schema.SCHEMA_VERSION!r}"
+            f"{MANIFEST_NAME}: schema_version {manifest.get('schema_version')!r}, expected one of "
+            f"{', '.join(map(repr, schema.READABLE_SCHEMA_VERSIONS))}"
         )
     tables = manifest.get("tables", [])
     for required in schema.REQUIRED_TABLES:
@@ -94,7 +107,7 @@ def _check_manifest_header(manifest: dict[str, Any], problems: list[str]) -> Non
 
 
 def _read_file(
-    path: Path, name: str, info: dict[str, Any], problems: list[str], split: bool, check_hashes: bool
+    path: AnyPath, name: str, info: dict[str, Any], problems: list[str], split: bool, check_hashes: bool
 ) -> pa.Table | None:
     rel = info.get("path", f"{name}/?")
     file = path / rel
@@ -109,7 +122,7 @@ def _read_file(
     elif check_hashes and sha256_file(file) != info.get("sha256"):
         problems.append(f"{rel}: table {name}: sha256 does not match the manifest")
     try:
-        table = pq.read_table(file)
+        table = read_parquet(file)
     except (pa.ArrowInvalid, OSError) as exc:
         problems.append(f"{rel}: table {name}: not a readable Parquet file ({exc})")
         return None
@@ -134,12 +147,13 @@ def _read_file(
 
 
 def _check_part(
-    path: Path,
+    path: AnyPath,
     manifest: dict[str, Any],
     record: dict[str, Any],
     problems: list[str],
     seen_scenarios: dict[str, str],
     check_hashes: bool,
+    figures: dict[str, int],
 ) -> None:
     split = bool(manifest.get("is_split"))
     files = record.get("files", {})
@@ -187,6 +201,19 @@ def _check_part(
             continue
         if name in checks:
             checks[name](table, codes, ids, num_steps, files[name]["path"], problems, scenarios)
+    graph, map_table = tables.get("lane_graph"), tables.get("map")
+    if graph is not None and map_table is not None and _has_columns(graph, schema.LANE_GRAPH_SCHEMA):
+        if _has_columns(map_table, schema.MAP_SCHEMA, ("polyline_id", "polyline_index", "polyline_type")):
+            found, part_figures = check_lane_graph(graph, map_table, files["lane_graph"]["path"])
+            problems.extend(found)
+            for key, value in part_figures.items():
+                figures[key] = figures.get(key, 0) + value
+
+
+def _has_columns(table: pa.Table, target: pa.Schema, names: tuple[str, ...] | None = None) -> bool:
+    """True when ``table`` has the columns (all of ``target``'s required ones, or ``names``) with their types."""
+    wanted = names if names is not None else [f.name for f in target if not f.nullable] + ["other_index"]
+    return all(n in table.column_names and table.schema.field(n).type == target.field(n).type for n in wanted)
 
 
 def _scenario_codes(

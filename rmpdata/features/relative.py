@@ -43,18 +43,20 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import (
     Dataset,
-    add_table,
+    add_table_files,
+    derived_file_stem,
     open_dataset,
     read_parquet,
+    read_parquet_schema,
     schema,
     verify_part_record,
+    write_table_file,
 )
-from rmpdata.engine.executor import executor_for
+from rmpdata.engine.choice import EngineLike, executor_for_engine
 from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.features.relative_maths import (
@@ -81,6 +83,7 @@ from rmpdata.features.segments import (
     segment_config_for,
     segment_map,
 )
+from rmpdata.storage import AnyPath
 
 
 def _drop_records(
@@ -258,7 +261,7 @@ def _in_scenario_order(pieces: Sequence[pa.Table], scenario_ids: Sequence[str]) 
 class RelativeMotionSummary:
     """What :func:`compute_relative_motion` did."""
 
-    path: Path
+    path: AnyPath
     config: RelativeMotionConfig
     parts_written: int
     rows: int
@@ -293,7 +296,7 @@ def read_part_inputs(dataset: Dataset, part: str) -> dict[str, pa.Table]:
     tables = {}
     for name, columns in wanted.items():
         path = dataset.part_file(part, name)
-        file_schema = pq.read_schema(path)
+        file_schema = read_parquet_schema(path)
         present = [c for c in columns if c in file_schema.names]
         strings = [c for c in present if pa.types.is_string(file_schema.field(c).type)]
         tables[name] = read_parquet(
@@ -327,12 +330,27 @@ def _up_to_date(dataset: Dataset, config: RelativeMotionConfig) -> bool:
     return True
 
 
-def _computed_parts(
-    dataset_path: str, parts: Sequence[str], config_dict: Mapping[str, Any], workers: int
-) -> Iterator[tuple[str, tuple[pa.Table, list[dict[str, Any]]]]]:
-    """Yield ``(part, (table, drops))`` in part order, computing at most ``2 * workers`` parts ahead."""
-    compute = functools.partial(compute_part, dataset_path, config_dict=dict(config_dict))
-    return zip(parts, executor_for(workers, len(parts)).map_ordered(compute, parts))
+def write_part(
+    dataset_path: str, config_dict: Mapping[str, Any], item: tuple[str, str]
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Compute one part's ``relative_motion`` table and write its file (in a worker); its file info and drops.
+
+    ``item`` is ``(part, file stem)`` (the stem from :func:`rmpdata.dataset.derived_file_stem`). The file is
+    written straight to the dataset (a path or an object-store URI), so only its info travels back.
+    """
+    part, stem = item
+    table, drops = compute_part(dataset_path, part, config_dict)
+    return write_table_file(dataset_path, TABLE, stem, table), drops
+
+
+def _written_parts(
+    dataset: Dataset, config_dict: Mapping[str, Any], workers: int, engine: EngineLike
+) -> Iterator[tuple[str, tuple[dict[str, Any], list[dict[str, Any]]]]]:
+    """Yield ``(part, (file info, drops))`` in part order, at most ``2 * workers`` parts ahead."""
+    parts = dataset.parts
+    items = [(part, derived_file_stem(dataset.manifest, TABLE, part)) for part in parts]
+    write = functools.partial(write_part, str(dataset.path), dict(config_dict))
+    return zip(parts, executor_for_engine(engine, workers, len(parts)).map_ordered(write, items))
 
 
 def compute_relative_motion(
@@ -344,6 +362,7 @@ def compute_relative_motion(
     segments: SegmentConfig | None = None,
     progress: bool | None = None,
     force: bool = False,
+    engine: EngineLike = None,
 ) -> RelativeMotionSummary:
     """Compute the ``relative_motion`` table of a dataset (or split) and write it into the dataset.
 
@@ -352,13 +371,14 @@ def compute_relative_motion(
     records ``derived.relative_motion`` = ``{"config": ..., "drops": [...]}`` (the selected agents that got
     no rows: never observed at or before the current step, or no map segments in their scenario). Re-running with the same
     config on an unchanged table does nothing; another config replaces the table. The files do not depend
-    on ``workers``.
+    on ``workers`` or ``engine``.
 
     Args:
         dataset_path: the dataset directory.
         k: nearest segments per agent, or ``"all"``/``None``.
         agents: ``targets``, ``scored`` or ``all``.
         workers: processes (1: in this process).
+        engine: ``local`` (default) or ``ray``: where the parts run; each part's task writes its own file.
         segments: segmentation config (default: :func:`rmpdata.features.segments.segment_config_for` the
             dataset's source: P 20, G 1 m, Argoverse maps densified to 0.5 m).
         progress: tqdm bar over parts (``None``: only on a terminal).
@@ -382,22 +402,20 @@ def compute_relative_motion(
     drops: list[dict[str, Any]] = []
     rows = 0
 
-    def tables() -> Iterator[tuple[str, pa.Table]]:
+    def files() -> Iterator[tuple[str, dict[str, Any]]]:
         nonlocal rows
         bar = tqdm(
             total=len(dataset.parts), unit="part", desc="relative", disable=not show_progress(progress)
         )
         with bar:
-            for part, (table, part_drops) in _computed_parts(
-                str(dataset.path), dataset.parts, config.as_dict(), workers
-            ):
+            for part, (info, part_drops) in _written_parts(dataset, config.as_dict(), workers, engine):
                 drops.extend(part_drops)
-                rows += table.num_rows
+                rows += info["rows"]
                 bar.update(1)
-                yield part, table
+                yield part, info
 
-    # add_table consumes the generator before it writes the manifest, so `drops` is complete by then.
-    add_table(dataset.path, TABLE, tables(), config={"config": config.as_dict(), "drops": drops})
+    # add_table_files consumes the generator before it writes the manifest, so `drops` is complete by then.
+    add_table_files(dataset.path, TABLE, files(), config={"config": config.as_dict(), "drops": drops})
     return RelativeMotionSummary(
         dataset.path, config, len(dataset.parts), rows, len(drops), time.perf_counter() - started
     )

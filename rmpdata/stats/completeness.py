@@ -32,16 +32,18 @@ Histories up to 64 steps are supported (WOMD 11, Argoverse 1 20, Argoverse 2 50)
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from pathlib import Path
+import functools
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import polars as pl
 
-from rmpdata.dataset import Dataset
+from rmpdata.dataset import Dataset, open_dataset
 from rmpdata.dataset.grid import broken_tracks
 from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, AGENT_TRACK_COLUMNS, AgentGroup
+from rmpdata.engine.choice import EngineLike, as_engine, executor_for_engine
 from rmpdata.errors import InputError
+from rmpdata.storage import AnyPath, polars_source
 
 #: Longest history (``current_step + 1``) the 64-bit step masks hold.
 MAX_HISTORY_STEPS = 64
@@ -454,7 +456,7 @@ def check_columns(dataset: Dataset) -> None:
             raise InputError(f"missing column(s) {', '.join(missing)}", file=str(dataset.path), table=table)
 
 
-def _check_grid(per_agent: pl.DataFrame, agent_file: Path) -> None:
+def _check_grid(per_agent: pl.DataFrame, agent_file: AnyPath) -> None:
     """``InputError`` naming the file and scenario when the rows break the dense, ordered grid contract."""
     orphan = pl.col("current_step").is_null()
     broken = ~pl.col("_consistent") | (pl.col("_rows") != pl.col("num_steps"))
@@ -483,10 +485,10 @@ def _check_grid(per_agent: pl.DataFrame, agent_file: Path) -> None:
 PARTS_IN_FLIGHT = 2
 
 
-def _fold_part(rows: pl.DataFrame, scenario_file: Path) -> pl.DataFrame:
+def _fold_part(rows: pl.DataFrame, scenario_file: AnyPath) -> pl.DataFrame:
     """One part's tracks: by blocks when all its scenarios share ``num_steps`` (the usual case), else by
     runs starting at step 0 (a sorted-key group-by that works on any contiguous layout)."""
-    steps = pl.read_parquet(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
+    steps = _scan(scenario_file).select("num_steps").collect()["num_steps"].unique().to_list()
     if len(steps) == 1 and steps[0] > 0 and rows.height % steps[0] == 0:
         tracks = _fold_blocks(rows, steps[0])
         if tracks["_consistent"].all():
@@ -494,14 +496,66 @@ def _fold_part(rows: pl.DataFrame, scenario_file: Path) -> pl.DataFrame:
     return _fold_rows(rows.lazy(), ordered=True).collect()
 
 
+def _scan(path: AnyPath) -> pl.LazyFrame:
+    """A polars scan of one part file, local or on an object store."""
+    source, options = polars_source(path)
+    return pl.scan_parquet(source, storage_options=options)
+
+
+def _chunk_completeness(
+    chunk: Sequence[tuple[str, AnyPath, AnyPath]], label: str, history: int
+) -> list[tuple[str, pl.DataFrame, pl.DataFrame]]:
+    """``(part, agents, scenarios)`` of a few parts ``(part, agents file, scenarios file)``, side by side."""
+    # Read the chunk's parts side by side (polars decodes them in parallel), fold each part's
+    # tracks, then the per-track figures of all of them in one more parallel collect.
+    frames = pl.collect_all([_scan(a).select(AGENT_INPUT_COLUMNS) for _, a, _ in chunk], engine="streaming")
+    folds = [_fold_part(rows, s) for rows, (_, _, s) in zip(frames, chunk)]
+    del frames
+    queries = [
+        _agent_completeness(
+            pl.LazyFrame(),
+            _scan(s).select(SCENARIO_INPUT_COLUMNS),
+            dataset=label,
+            max_history_steps=history,
+            ordered=True,
+            tracks=fold.lazy(),
+            with_checks=True,
+        )
+        for (_, _, s), fold in zip(chunk, folds)
+    ]
+    results = pl.collect_all(queries)
+    out = []
+    for (part, agent_file, scenario_file), per_agent in zip(chunk, results):
+        _check_grid(per_agent, agent_file)
+        per_agent = per_agent.drop("_rows", "_consistent")
+        scenarios = _scan(scenario_file).select(SCENARIO_INPUT_COLUMNS)
+        out.append((part, per_agent, scenario_completeness(per_agent, scenarios, dataset=label).collect()))
+    return out
+
+
+def part_completeness(
+    dataset_path: str, label: str, history: int, part: str
+) -> tuple[str, pl.DataFrame, pl.DataFrame]:
+    """``(part, agents, scenarios)`` completeness of one part (top level: runs in a worker or Ray task)."""
+    dataset = open_dataset(dataset_path)
+    chunk = [(part, dataset.part_file(part, "agents"), dataset.part_file(part, "scenarios"))]
+    return _chunk_completeness(chunk, label, history)[0]
+
+
 def iter_dataset_completeness(
-    dataset: Dataset, *, label: str = "", parts_in_flight: int = PARTS_IN_FLIGHT
+    dataset: Dataset,
+    *,
+    label: str = "",
+    parts_in_flight: int = PARTS_IN_FLIGHT,
+    engine: EngineLike = None,
 ) -> Iterator[tuple[str, pl.DataFrame, pl.DataFrame]]:
     """Per-agent and per-scenario completeness of a dataset (or split), part by part.
 
     ``parts_in_flight`` parts are read and computed at a time (their polars queries run side by side),
     so memory is bounded by that many parts however many parts there are. Rows come out in the dataset's order (scenarios-table order, then ``track_index``), and a
     part's figures depend only on that part, so the output does not depend on threads or scheduling.
+    With ``engine="ray"`` every part is one Ray task (its per-agent and per-scenario frames, about one
+    row per track, come back to the driver in part order); the frames are the same as locally.
 
     Yields:
         ``(part, agents, scenarios)``: the part name, its :data:`AGENT_COMPLETENESS_SCHEMA` frame and its
@@ -512,33 +566,11 @@ def iter_dataset_completeness(
     check_columns(dataset)
     history = max_history_steps(dataset.lazy("scenarios"), where=str(dataset.path))
     label = label or dataset.path.name
+    if as_engine(engine).kind != "local":
+        compute = functools.partial(part_completeness, str(dataset.path), label, history)
+        yield from executor_for_engine(engine, 1, len(dataset.parts)).map_ordered(compute, dataset.parts)
+        return
     work = list(zip(dataset.parts, dataset.files("agents"), dataset.files("scenarios")))
     step = max(1, parts_in_flight)
     for start in range(0, len(work), step):
-        chunk = work[start : start + step]
-        # Read the chunk's parts side by side (polars decodes them in parallel), fold each part's
-        # tracks, then the per-track figures of all of them in one more parallel collect.
-        frames = pl.collect_all(
-            [pl.scan_parquet(a).select(AGENT_INPUT_COLUMNS) for _, a, _ in chunk], engine="streaming"
-        )
-        folds = [_fold_part(rows, s) for rows, (_, _, s) in zip(frames, chunk)]
-        del frames
-        queries = [
-            _agent_completeness(
-                pl.LazyFrame(),
-                pl.scan_parquet(s).select(SCENARIO_INPUT_COLUMNS),
-                dataset=label,
-                max_history_steps=history,
-                ordered=True,
-                tracks=fold.lazy(),
-                with_checks=True,
-            )
-            for (_, _, s), fold in zip(chunk, folds)
-        ]
-        results = pl.collect_all(queries)
-        for (part, agent_file, scenario_file), per_agent in zip(chunk, results):
-            _check_grid(per_agent, agent_file)
-            per_agent = per_agent.drop("_rows", "_consistent")
-            scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
-            per_scenario = scenario_completeness(per_agent, scenarios, dataset=label).collect()
-            yield part, per_agent, per_scenario
+        yield from _chunk_completeness(work[start : start + step], label, history)

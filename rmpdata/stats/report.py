@@ -30,6 +30,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
+from rmpdata.dataset.lane_graph import dataset_graph_figures
+from rmpdata.engine.choice import EngineLike
 from rmpdata.engine.progress import show_progress
 from rmpdata.errors import RmpdataError
 from rmpdata.stats import distributions as dist
@@ -47,6 +49,7 @@ from rmpdata.stats.render import (
     render_html,
     render_markdown,
 )
+from rmpdata.storage import as_path
 
 REPORT_MARKER = "report.json"
 REPORT_FORMAT = "rmpdata-stats-report"
@@ -186,7 +189,7 @@ def _find_pairs(
         if not match:  # the parent's manifest changed, but maybe only by a derived table (relative_motion)
             match = [o for o in labels if o != label and made_from(dataset.manifest, by_label[o])]
         if not match and parent.get("path"):
-            match = [o for o, p in paths.items() if o != label and p == Path(parent["path"]).resolve()]
+            match = [o for o, p in paths.items() if o != label and p == as_path(parent["path"]).resolve()]
             if match:
                 notes.append(
                     f"{label}: its parent {match[0]} changed since the split was made (manifest hash differs)"
@@ -286,6 +289,7 @@ def make_report(
     *,
     config: ReportConfig | None = None,
     labels: Sequence[str] | None = None,
+    engine: EngineLike = None,
 ) -> ReportSummary:
     """Measure observation completeness of datasets and splits and write tables, plots and a report.
 
@@ -295,6 +299,8 @@ def make_report(
         out: the report directory (replaced if it holds an earlier report; refused if it holds anything else).
         config: what to write (:class:`ReportConfig`).
         labels: names of the datasets in the report (default: their directory names, made unique).
+        engine: ``local`` (default) or ``ray``: where the per-part figures are computed (one task per part);
+            the report is the same on either.
 
     Returns:
         :class:`ReportSummary` with the paths written and each dataset's headline figures.
@@ -310,7 +316,7 @@ def make_report(
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        summary = _build(datasets, labels, pairs, notes, tmp, config)
+        summary = _build(datasets, labels, pairs, notes, tmp, config, engine)
         _replace_directory(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -327,6 +333,19 @@ def make_report(
     )
 
 
+#: Columns of the ``lane_graph`` report table (one row per dataset that has a lane graph).
+LANE_GRAPH_COLUMNS: dict[str, pl.DataType] = {
+    "lanes": pl.Int64,
+    "successor_edges": pl.Int64,
+    "predecessor_edges": pl.Int64,
+    "left_neighbor_edges": pl.Int64,
+    "right_neighbor_edges": pl.Int64,
+    "mean_successor_out_degree": pl.Float64,
+    "components": pl.Int64,
+    "edges_outside_crop": pl.Int64,
+}
+
+
 def _build(
     datasets: Sequence[Dataset],
     labels: Sequence[str],
@@ -334,6 +353,7 @@ def _build(
     notes: list[str],
     root: Path,
     config: ReportConfig,
+    engine: EngineLike = None,
 ) -> ReportSummary:
     tables_dir, plots_dir = root / "tables", root / "plots"
     tables_dir.mkdir(parents=True)
@@ -349,7 +369,9 @@ def _build(
     try:
         with _progress(sum(len(d.parts) for d in datasets), config.progress) as bar:
             for dataset, label in zip(datasets, labels):
-                for _, per_agent, per_scenario in iter_dataset_completeness(dataset, label=label):
+                for _, per_agent, per_scenario in iter_dataset_completeness(
+                    dataset, label=label, engine=engine
+                ):
                     agent_writer.write_table(per_agent.to_arrow())
                     scenario_writer.write_table(per_scenario.to_arrow())
                     bar.update(1)
@@ -444,6 +466,13 @@ def _build(
             "selected_agents": pl.Int64,
         },
     )
+    graph_rows = []
+    for dataset, label in zip(datasets, labels):
+        graph = dataset_graph_figures(dataset)
+        if graph is not None:
+            graph_rows.append({"dataset": label, **{k: graph[k] for k in LANE_GRAPH_COLUMNS}})
+    if graph_rows:
+        tables["lane_graph"] = pl.DataFrame(graph_rows, schema={"dataset": pl.String, **LANE_GRAPH_COLUMNS})
     for name, frame in tables.items():
         _write_table(frame, tables_dir, name, written)
 
@@ -699,6 +728,19 @@ def _sections(
         sections.append(
             Section(
                 "Splits against their parents", ["What the corruption removed, figure by figure."], blocks
+            )
+        )
+    if "lane_graph" in tables:
+        sections.append(
+            Section(
+                "Lane graph",
+                [
+                    "Lanes and their connectivity (the lane_graph table), for datasets that have one. "
+                    "Components: connected parts of the undirected graph of lane-lane edges inside each "
+                    "scenario's map (an isolated lane counts as one); edges outside the crop name lanes the "
+                    "scenario's map does not hold."
+                ],
+                [TableBlock("lane_graph", "Lane graph per dataset", tables["lane_graph"])],
             )
         )
     scenario_rows = scenario_frame.head(limit).collect()

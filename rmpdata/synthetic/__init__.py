@@ -23,7 +23,7 @@ world pose, as real datasets use city coordinates.
 
 Modules, in dependency order: :mod:`~rmpdata.synthetic.config` (SceneConfig, presets, seeding),
 :mod:`~rmpdata.synthetic.shapes` (local-frame geometry), :mod:`~rmpdata.synthetic.roads` (the network and
-map), :mod:`~rmpdata.synthetic.signals`, :mod:`~rmpdata.synthetic.agents` (placement and driving model),
+map), :mod:`~rmpdata.synthetic.lane_graph` (its connectivity as lane_graph rows), :mod:`~rmpdata.synthetic.signals`, :mod:`~rmpdata.synthetic.agents` (placement and driving model),
 :mod:`~rmpdata.synthetic.scenes` (one scene, tables) and :mod:`~rmpdata.synthetic.stage` (a dataset on disk).
 """
 

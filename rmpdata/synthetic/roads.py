@@ -82,6 +82,8 @@ class _Lane:
     #: A main-road movement through the stop-controlled junction: side-street traffic yields to it.
     priority: bool = False
     polyline: int = -1  # index into the scene's polylines, set when the map is emitted
+    #: Every piece's (centre, left boundary, right boundary) polyline indices, in driving order.
+    pieces: list[tuple[int, int, int]] = field(default_factory=list)
 
     @functools.cached_property
     def length(self) -> float:
@@ -689,6 +691,7 @@ def _emit_lanes(net: _Network, spacing: float, max_length: float) -> None:
         lane = net.lanes[index]
         centre = len(net.polylines)
         lane.polyline = centre
+        lane.pieces.append((centre, centre + 1, centre + 2))
         net.polylines.append(
             _Polyline(
                 points=_with_z(points, lane.z_offset),

@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 
 from rmpdata.converters.argoverse import av1_map, av2
 from rmpdata.dataset import atomic_write_bytes, scenario_row_slices
+from rmpdata.geometry import select_polylines
 
 #: AV2 ``start_timestamp`` of written scenarios (ns; any value works, this one is in the dataset's range).
 DEFAULT_AV2_START_NS = 315_986_559_400_000_000
@@ -127,8 +128,41 @@ def _integer_ids(ids: list[str]) -> list[int]:
     return list(range(1, len(ids) + 1))
 
 
-def av2_map_json(map_rows: pl.DataFrame, *, include_centerline: bool = True) -> dict[str, Any]:
-    """The AV2 map JSON object of one scene's map rows.
+def _graph_by_lane(graph_rows: pa.Table | None) -> dict[str, dict[str, list[str]]]:
+    """``{lane_id: {relation: [other ids in ordinal order]}}`` of one scene's lane_graph rows."""
+    out: dict[str, dict[str, list[str]]] = {}
+    if graph_rows is None:
+        return out
+    for lane, relation, other in zip(
+        graph_rows.column("lane_id").to_pylist(),
+        graph_rows.column("relation").to_pylist(),
+        graph_rows.column("other_id").to_pylist(),
+    ):
+        out.setdefault(lane, {}).setdefault(relation, []).append(other)
+    return out
+
+
+def _lane_reference(other: str, id_of_lane: Mapping[str, int], scenario: str) -> int:
+    """The AV2 integer id of a lane reference: the written id of a lane of the map, else the id itself."""
+    if other in id_of_lane:
+        return id_of_lane[other]
+    try:
+        return int(other)
+    except ValueError:
+        raise ValueError(
+            f"scenario {scenario}: lane reference {other!r} is outside the map and not an integer id, "
+            "which an AV2 map cannot hold"
+        ) from None
+
+
+def av2_map_json(
+    map_rows: pl.DataFrame, *, include_centerline: bool = True, graph_rows: pa.Table | None = None
+) -> dict[str, Any]:
+    """The AV2 map JSON object of one scene's map rows (and its ``lane_graph`` rows, if given).
+
+    ``successor``/``predecessor`` rows become ``successors``/``predecessors`` (in ordinal order), the
+    first ``left_neighbor``/``right_neighbor`` row the neighbour id (AV2 has one per side); references to
+    lanes outside the map keep their id (an integer).
 
     Lanes get their ``lane_boundary`` polylines (``related_ids`` naming the lane; side from the id
     suffix ``_left``/``_right`` or else from the geometry); a missing side is the centerline offset by
@@ -144,6 +178,8 @@ def av2_map_json(map_rows: pl.DataFrame, *, include_centerline: bool = True) -> 
     lanes = [r for r in rows if r["polyline_type"] == "lane_center"]
     lane_ids = _integer_ids([r["polyline_id"] for r in lanes])
     id_of_lane = {r["polyline_id"]: i for r, i in zip(lanes, lane_ids)}
+    graph = _graph_by_lane(graph_rows)
+    scenario = str(map_rows["scenario_id"][0])
     boundaries: dict[str, dict[str, dict[str, Any]]] = {}
     for r in rows:
         if r["polyline_type"] == "lane_boundary":
@@ -179,6 +215,13 @@ def av2_map_json(map_rows: pl.DataFrame, *, include_centerline: bool = True) -> 
             "right_neighbor_id": None,
             "left_neighbor_id": None,
         }
+        relations = graph.get(lane["polyline_id"], {})
+        for relation, key in (("successor", "successors"), ("predecessor", "predecessors")):
+            segment[key] = [_lane_reference(o, id_of_lane, scenario) for o in relations.get(relation, [])]
+        for side in ("left", "right"):
+            others = relations.get(f"{side}_neighbor", [])
+            if others:
+                segment[f"{side}_neighbor_id"] = _lane_reference(others[0], id_of_lane, scenario)
         if include_centerline:
             segment["centerline"] = _xyz_list(center)
         out["lane_segments"][str(lane_id)] = segment
@@ -267,7 +310,8 @@ def write_av2_scenarios(
 
     Args:
         tables: ``scenarios``, ``agents`` and ``map`` tables in the common schema (e.g. from
-            ``rmpdata.synthetic.generate_scenes`` with ``SceneConfig.av2()``).
+            ``rmpdata.synthetic.generate_scenes`` with ``SceneConfig.av2()``), and ``lane_graph`` when
+            there is one (successors, predecessors and neighbours are written from it).
         out_dir: the split folder to write into.
         start_timestamp_ns: every scenario's ``start_timestamp``; ``end_timestamp`` adds its duration.
         include_centerline: also write each lane's centerline under the ``centerline`` key, as the
@@ -282,7 +326,13 @@ def write_av2_scenarios(
     """
     out_dir = Path(out_dir)
     written = []
-    for info, agents, map_rows in _scenes(tables):
+    graph = tables.get("lane_graph")
+    ids = tables["scenarios"].column("scenario_id").to_pylist()
+    graph_slices = scenario_row_slices(graph, ids) if graph is not None else None
+    for index, (info, agents, map_rows) in enumerate(_scenes(tables)):
+        graph_rows = None
+        if graph_slices is not None:
+            graph_rows = graph.slice(graph_slices[index], graph_slices[index + 1] - graph_slices[index])
         if info["current_step"] != av2.CURRENT_STEP:
             raise ValueError(
                 f"scenario {info['scenario_id']}: current step {info['current_step']}, but AV2 has "
@@ -290,7 +340,7 @@ def write_av2_scenarios(
             )
         folder = out_dir / str(info["scenario_id"])
         table = _av2_scenario_table(info, agents, start_timestamp_ns)
-        map_json = av2_map_json(map_rows, include_centerline=include_centerline)
+        map_json = av2_map_json(map_rows, include_centerline=include_centerline, graph_rows=graph_rows)
         # The map first: a scenario file that exists always has its map beside it.
         atomic_write_bytes(
             folder / f"{av2.MAP_PREFIX}{info['scenario_id']}.json", json.dumps(map_json).encode("utf-8")
@@ -352,10 +402,34 @@ def write_av1_sequences(
     return written
 
 
+def _same_lanes(ids: list[str], starts: np.ndarray, offsets: np.ndarray, xyz: np.ndarray) -> bool:
+    """True when the lane ids are integers and every id that repeats (across scenes) has the same points."""
+    try:
+        [int(i) for i in ids]
+    except ValueError:
+        return False
+    first: dict[str, int] = {}
+    for k, lane_id in enumerate(ids):
+        if lane_id not in first:
+            first[lane_id] = k
+            continue
+        j = first[lane_id]
+        if not np.array_equal(
+            xyz[offsets[j] : offsets[j + 1]], xyz[offsets[k] : offsets[k + 1]], equal_nan=True
+        ):
+            return False
+    return True
+
+
 def vector_map_from_tables(tables: Mapping[str, pa.Table], city: str) -> av1_map.VectorMap:
     """An AV1 city map holding the ``lane_center`` polylines of every scene in ``tables``.
 
-    Lane ids are the polyline ids where they are distinct integers over all scenes, else 1..L in order.
+    Scenes cut from one city map share lanes: where the lane ids are integers and a repeated id always
+    has the same centerline, each lane is written once under its id (so converting the written map again
+    gives the same ids and graph). Otherwise every scene's lane is its own lane, numbered 1..L in order.
+    ``turn_direction``, ``has_traffic_control`` and ``is_intersection`` come from the map columns, the
+    successors, predecessors and neighbours from ``lane_graph`` when the tables have one (a reference
+    outside the scene's map keeps its id, which must then be an integer).
     """
     map_rows = pl.from_arrow(tables["map"]) if tables["map"].num_rows else pl.DataFrame()
     lanes = map_rows.filter(pl.col("polyline_type") == "lane_center") if map_rows.height else map_rows
@@ -367,14 +441,64 @@ def vector_map_from_tables(tables: Mapping[str, pa.Table], city: str) -> av1_map
     key = lanes.select(pl.struct("scenario_id", "polyline_index").rle_id())["scenario_id"].to_numpy()
     starts = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
     offsets = np.concatenate([starts, [lanes.height]]).astype(np.int64)
-    ids = _integer_ids(lanes["polyline_id"].to_numpy()[starts].astype(str).tolist())
-    z = lanes["z"].to_numpy().astype(np.float64)
-    return av1_map.VectorMap.unconnected_lanes(
-        city,
-        np.asarray(ids, dtype=np.int64),
-        np.stack([lanes["x"].to_numpy(), lanes["y"].to_numpy(), z], axis=1),
-        offsets,
-        is_intersection=lanes["is_intersection"].fill_null(False).to_numpy()[starts].astype(bool),
+    source_ids = lanes["polyline_id"].to_numpy()[starts].astype(str).tolist()
+    scenes = lanes["scenario_id"].to_numpy()[starts].astype(str).tolist()
+    xyz = np.stack(
+        [lanes["x"].to_numpy(), lanes["y"].to_numpy(), lanes["z"].to_numpy().astype(np.float64)], axis=1
+    )
+    if _same_lanes(source_ids, starts, offsets, xyz):
+        keep = sorted({lane_id: k for k, lane_id in reversed(list(enumerate(source_ids)))}.values())
+        new_id = {(scene, lane_id): int(lane_id) for scene, lane_id in zip(scenes, source_ids)}
+    else:
+        keep = list(range(len(source_ids)))
+        new_id = {(scene, lane_id): k + 1 for k, (scene, lane_id) in enumerate(zip(scenes, source_ids))}
+    keep_array = np.asarray(keep, dtype=np.int64)
+    points, lane_offsets = select_polylines(xyz, offsets, keep_array)
+
+    def per_lane(column: str, default: Any) -> list[Any]:
+        if column not in lanes.columns:
+            return [default] * len(keep)
+        values = lanes[column].to_numpy()[starts]
+        return [default if values[k] is None else values[k] for k in keep]
+
+    relations: dict[tuple[str, str], dict[str, list[int]]] = {}
+    graph = tables.get("lane_graph")
+    if graph is not None:
+        for scene, lane, relation, other in zip(
+            graph.column("scenario_id").to_pylist(),
+            graph.column("lane_id").to_pylist(),
+            graph.column("relation").to_pylist(),
+            graph.column("other_id").to_pylist(),
+        ):
+            if relation not in ("successor", "predecessor", "left_neighbor", "right_neighbor"):
+                continue
+            target = new_id.get((scene, other))
+            if target is None:
+                try:
+                    target = int(other)
+                except ValueError:
+                    raise ValueError(
+                        f"scenario {scene}: lane {lane} {relation} {other!r} is outside the map and not an "
+                        "integer id, which an AV1 map cannot hold"
+                    ) from None
+            relations.setdefault((scene, lane), {}).setdefault(relation, []).append(target)
+    lane_relations = [relations.get((scenes[k], source_ids[k]), {}) for k in keep]
+
+    def neighbor(side: str) -> np.ndarray:
+        return np.array([r.get(f"{side}_neighbor", [-1])[0] for r in lane_relations], dtype=np.int64)
+
+    return av1_map.VectorMap(
+        city=city,
+        lane_ids=np.array([new_id[(scenes[k], source_ids[k])] for k in keep], dtype=np.int64),
+        points=points,
+        offsets=lane_offsets,
+        has_traffic_control=np.array(per_lane("has_traffic_control", False), dtype=bool),
+        is_intersection=np.array(per_lane("is_intersection", False), dtype=bool),
+        turn_direction=np.array([str(t).upper() for t in per_lane("turn_direction", "none")], dtype=object),
+        left_neighbor=neighbor("left"),
+        right_neighbor=neighbor("right"),
+        predecessors=tuple(tuple(r.get("predecessor", [])) for r in lane_relations),
+        successors=tuple(tuple(r.get("successor", [])) for r in lane_relations),
     )
 
 
@@ -397,7 +521,9 @@ def write_av1_city_maps(
         )
         selection = pa.array(ids.to_list(), pa.string())
         subset = {
-            "map": tables["map"].filter(pc.is_in(tables["map"].column("scenario_id"), selection)),
+            name: tables[name].filter(pc.is_in(tables[name].column("scenario_id"), selection))
+            for name in ("map", "lane_graph")
+            if tables.get(name) is not None
         }
         vector_map = vector_map_from_tables(subset, name)
         written.append(av1_map.write_vector_map(vector_map, map_dir / av1_map.map_file_name(name)))
