@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, add_run_options, positive_int, progress_option
+from rmpdata.cli.options import (
+    EXIT_FAILED,
+    EXIT_OK,
+    add_run_options,
+    engine_option,
+    positive_int,
+    progress_option,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -61,6 +68,7 @@ def _robustness(args: argparse.Namespace) -> int:
         predictors,
         metric=args.metric,
         workers=args.workers,
+        engine=engine_option(args),
         plots=not args.no_plots,
         progress=progress_option(args),
         overwrite=args.overwrite,

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from rmpdata.dataset import atomic_write_bytes, atomic_write_json
-from rmpdata.engine.executor import executor_for
+from rmpdata.engine.choice import EngineLike, executor_for_engine
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.metrics.evaluate import EvaluationOptions, evaluate
 from rmpdata.metrics.predictions import write_predictions
@@ -154,9 +154,14 @@ def _run_indexed(item: tuple[int, Job]) -> JobResult:
 
 
 def run_jobs(
-    jobs: Sequence[Job], *, workers: int = 1, on_done: Callable[[JobResult], None] | None = None
+    jobs: Sequence[Job],
+    *,
+    workers: int = 1,
+    engine: EngineLike = None,
+    on_done: Callable[[JobResult], None] | None = None,
 ) -> list[JobResult]:
-    """Run every job (cached ones answer at once), on ``workers`` processes; results in ``jobs`` order."""
+    """Run every job (cached ones answer at once) on ``engine`` (local: ``workers`` processes; ray: a
+    cluster); results in ``jobs`` order."""
     results: dict[int, JobResult] = {}
     pending = []
     for i, job in enumerate(jobs):
@@ -167,7 +172,7 @@ def run_jobs(
         results[i] = JobResult(job.level.family, job.level.name, job.predictor.label, scores, False, False)
         if on_done:
             on_done(results[i])
-    executor = executor_for(workers, len(pending))
+    executor = executor_for_engine(engine, workers, len(pending))
     # Each worker process gets its share of the cores (set before it starts, read when torch loads).
     with _thread_share(executor.workers):
         for (i, _), result in executor.map_unordered(_run_indexed, [(i, jobs[i]) for i in pending]):

@@ -28,6 +28,7 @@ import polars as pl
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import atomic_write_bytes, atomic_write_json, config_hash
+from rmpdata.engine.choice import EngineLike
 from rmpdata.engine.progress import show_progress
 from rmpdata.errors import RmpdataError
 from rmpdata.robustness.jobs import Job, JobResult, run_jobs
@@ -108,6 +109,7 @@ def run_robustness(
     *,
     metric: str | None = None,
     workers: int = 1,
+    engine: EngineLike = None,
     plots: bool = True,
     progress: bool | None = None,
     overwrite: bool = False,
@@ -120,6 +122,7 @@ def run_robustness(
         predictors: from :func:`rmpdata.robustness.predictors.make_predictors`.
         metric: the official metric (default: the suites' source's, see :mod:`rmpdata.robustness.levels`).
         workers: processes running (level, model) jobs; the files do not depend on it.
+        engine: ``local`` (default: ``workers`` processes here) or ``ray`` (jobs as Ray tasks on a cluster).
         plots: draw ``curves.png`` per family (needs matplotlib).
         overwrite: delete an earlier robustness run in ``out`` first instead of resuming it.
 
@@ -145,7 +148,7 @@ def run_robustness(
     out.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=len(jobs), unit="job", desc="robustness", disable=not show_progress(progress))
     with bar:
-        results = run_jobs(jobs, workers=workers, on_done=lambda _: bar.update(1))
+        results = run_jobs(jobs, workers=workers, engine=engine, on_done=lambda _: bar.update(1))
     scores = {(r.family, r.level_name, r.model): r.scores for r in results if r.scores is not None}
     failures = [r.failure for r in results if r.failure is not None]
     table = tidy_table(loaded, models, scores)

@@ -367,3 +367,20 @@ def test_degradation_figures_by_hand():
     assert column("overlap_rate", "relative_degradation") == [None] * 4
     assert column("overlap_rate", "first_10pct_loss_level") == [None] * 4
     assert column("min_ade", "reference_level") == [20.0] * 4
+
+
+@pytest.mark.ray
+def test_jobs_on_ray_give_the_files_of_a_local_run(suites, baseline_run, tmp_path, ray_cluster):
+    out = tmp_path / "ray"
+    summary = run_robustness(
+        [suites["random_steps"], suites["noise"]],
+        out,
+        make_predictors(baselines=["ctrv"]),
+        engine="ray",
+        progress=False,
+    )
+    assert summary.ok and summary.scored == 6
+    local = _files(baseline_run)
+    for name, data in _files(out).items():
+        if name.endswith((".parquet", ".csv", ".png")) or name.startswith("levels"):
+            assert data == local[name], name
