@@ -180,7 +180,7 @@ def test_s3_round_trip_on_ray(tmp_path, s3_server, ray_engine):
         keys = s3_server.keys(uri)
         remote_parts = {k: v for k, v in _remote_files(uri, keys).items() if k.endswith(".parquet")}
         local_parts = {k: v for k, v in _files(path).items() if k.endswith(".parquet")}
-        assert remote_parts == local_parts and len(remote_parts) == 8
+        assert remote_parts == local_parts and len(remote_parts) == 2 * len(rmpdata.open(path).tables)
 
     # relative motion written into the split on S3 by Ray tasks; stats read both datasets from S3
     compute_relative_motion(split_uri, k=8, progress=False, engine="ray")
