@@ -165,6 +165,31 @@ class SuiteSummary:
         return "\n".join(lines)
 
 
+def check_suite_directory(out: AnyPath, level_names: list[str]) -> None:
+    """Refuse a suite output that holds anything but this suite's own files (``RmpdataError`` saying why).
+
+    Allowed: a new path, an empty directory, or a suite directory (``suite.json`` and level splits), which a
+    re-run resumes. A user's folder (notes, a report, another dataset's parts) is never written into.
+
+    Args:
+        out: the suite directory.
+        level_names: the directory name of every level's split.
+    """
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise RmpdataError(f"{out}: the output exists and is a file, not a directory; name a new directory")
+    entries = sorted(entry.name for entry in out.iterdir())
+    if SUITE_MANIFEST in entries:
+        return
+    foreign = [name for name in entries if name not in level_names]
+    if foreign:
+        raise RmpdataError(
+            f"{out}: the output directory is not empty and is not an rmpdata suite (no {SUITE_MANIFEST}; "
+            f"holds {', '.join(foreign[:5])}); choose a new or empty directory"
+        )
+
+
 def make_suite(
     dataset: Dataset | Path | str,
     out: Path | str,
@@ -197,6 +222,7 @@ def make_suite(
     check_parent(dataset, validate_parent, progress)
     if (out_path / "manifest.json").is_file():
         raise RmpdataError(f"{out_path} is a dataset; a suite needs a directory of its own")
+    check_suite_directory(out_path, names)
     splits: list[MaskSummary] = []
     entries: list[dict[str, Any]] = []
     for value, pipeline in zip(level_values, pipelines):

@@ -10,6 +10,7 @@ import pytest
 from masking_helpers import make_tables, write_dataset
 
 from rmpdata.cli import main
+from rmpdata.errors import RmpdataError
 from rmpdata.masking import Pipeline, hashing, load_preset, make_suite, preset_names
 from rmpdata.masking.config import ConfigError
 from rmpdata.masking.distributions import IntDistribution
@@ -164,3 +165,23 @@ def test_hash_is_stable_and_uniform():
     assert abs(np.corrcoef(u[:, 0], u[:, 1])[0, 1]) < 0.05
     z = hashing.standard_normal(hashing.hash_strings([str(i) for i in range(5000)]), np.uint64(2), 20, 0)
     assert abs(z.mean()) < 0.02 and abs(z.std() - 1) < 0.02
+
+
+def test_make_suite_refuses_a_foreign_non_empty_folder_and_writes_nothing(parent, tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("a user's notes")
+    with pytest.raises(RmpdataError, match="not an rmpdata suite"):
+        make_suite(parent, out, family="random_steps", levels="0,0.5", progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    code = main(
+        ["splits", "make", str(parent), "-o", str(out), "--family", "random_steps", "--levels", "0,0.5"]
+    )
+    assert code != 0 and "not an rmpdata suite" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    # A suite directory itself is resumed, not refused.
+    suite = tmp_path / "suite"
+    make_suite(parent, suite, family="random_steps", levels="0,0.5", progress=False)
+    before = (suite / "suite.json").read_bytes()
+    make_suite(parent, suite, family="random_steps", levels="0,0.5", progress=False)
+    assert (suite / "suite.json").read_bytes() == before
