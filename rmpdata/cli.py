@@ -22,6 +22,7 @@ COMMAND_MODULES: list[str] = [
     "rmpdata.metrics.cli",
     "rmpdata.masking.cli",
     "rmpdata.synthetic",
+    "rmpdata.train.cli",
 ]
 
 EXIT_OK = 0
