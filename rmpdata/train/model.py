@@ -175,8 +175,9 @@ class RecoveryModule(nn.Module):
     def __init__(self, width: int, history_steps: int) -> None:
         super().__init__()
         self.history_steps = history_steps
-        self.decode = _mlp(width, 2 * width, history_steps * 4)
-        self.encode = PointNetEncoder(4 + history_steps, width)
+        # Kept lean on purpose: the module should add at most ~5% of the parameters (the paper: +1.2%).
+        self.decode = _mlp(width, width, history_steps * 4)
+        self.point = nn.Sequential(nn.Linear(4 + history_steps, width), nn.ReLU(), nn.Linear(width, width))
         self.register_buffer(
             "scale", torch.tensor([POSITION_SCALE, POSITION_SCALE, VELOCITY_SCALE, VELOCITY_SCALE]), persistent=False
         )
@@ -189,7 +190,7 @@ class RecoveryModule(nn.Module):
             [recovered / self.scale, self.steps.expand(b, n, -1, -1)], dim=-1
         )  # (B, N, T_p, 4 + T_p)
         valid = mask.unsqueeze(-1).expand(b, n, self.history_steps)
-        return tokens + self.encode(points, valid), recovered
+        return tokens + masked_max(self.point(points), valid, dim=2), recovered
 
 
 class MotionDecoder(nn.Module):
