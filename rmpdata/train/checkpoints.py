@@ -60,9 +60,13 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds for a foreign or truncated file
-        raise CheckpointError(f"{path}: not a readable rmpdata checkpoint ({type(exc).__name__}: {exc})") from None
+        raise CheckpointError(
+            f"{path}: not a readable rmpdata checkpoint ({type(exc).__name__}: {exc})"
+        ) from None
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not an rmpdata checkpoint (format {state.get('format') if isinstance(state, dict) else None!r})")
+        raise CheckpointError(
+            f"{path}: not an rmpdata checkpoint (format {state.get('format') if isinstance(state, dict) else None!r})"
+        )
     major = str(state.get("rmpdata_version", "")).split(".")[:2]
     if major != _version().split(".")[:2]:
         raise CheckpointError(
@@ -71,14 +75,20 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
     return state
 
 
-def write_run_file(run_dir: Path, config: TrainConfig, shape: DatasetShape, manifest_sha256: str, train_path: str) -> None:
+def write_run_file(
+    run_dir: Path, config: TrainConfig, shape: DatasetShape, manifest_sha256: str, train_path: str
+) -> None:
     atomic_write_json(
         Path(run_dir) / RUN_FILE,
         {
             "format": "rmpdata.train.run/1",
             "rmpdata_version": _version(),
             "config": config.to_dict(),
-            "shape": {"source": shape.source, "num_steps": shape.num_steps, "current_step": shape.current_step},
+            "shape": {
+                "source": shape.source,
+                "num_steps": shape.num_steps,
+                "current_step": shape.current_step,
+            },
             "train_manifest_sha256": manifest_sha256,
             "train_data": train_path,
         },
@@ -116,7 +126,9 @@ def check_compatible(state: dict[str, Any], config: TrainConfig, shape: DatasetS
     """A CheckpointError when the checkpoint was made with another model config or time layout."""
     saved = from_dict(json.loads(state["config"]), source=where)
     if saved.model != config.model or saved.data != config.data:
-        raise CheckpointError(f"{where}: checkpoint was trained with another config ({saved.name}, not {config.name})")
+        raise CheckpointError(
+            f"{where}: checkpoint was trained with another config ({saved.name}, not {config.name})"
+        )
     saved_shape = DatasetShape(**json.loads(state["shape"]))
     if (saved_shape.num_steps, saved_shape.current_step) != (shape.num_steps, shape.current_step):
         raise CheckpointError(f"{where}: checkpoint is for {saved_shape}, not {shape}")

@@ -26,13 +26,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--val", help="validation dataset or split (official metrics after every epoch)")
     p.add_argument("-o", "--out", required=True, help="run directory")
     p.add_argument(
-        "--config", default="tiny", help="named config (tiny, small, paper, tiny-a/b/c, small-a/b/c) or a TOML file"
+        "--config",
+        default="tiny",
+        help="named config (tiny, small, paper, tiny-a/b/c, small-a/b/c) or a TOML file",
     )
     p.add_argument("--epochs", type=positive_int, help="override optim.epochs")
     p.add_argument("--batch-size", type=positive_int, help="override optim.batch_size")
     p.add_argument("--lr", type=float, help="override optim.lr")
     p.add_argument("--samples", choices=("targets", "scored", "full_future"), help="override data.samples")
-    p.add_argument("--mask-preset", help="override optim.mask_preset: a preset name (rmp70), a pipeline file, or none")
+    p.add_argument(
+        "--mask-preset", help="override optim.mask_preset: a preset name (rmp70), a pipeline file, or none"
+    )
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (default 0)")
     p.add_argument("--seed", type=int, default=0)
@@ -42,10 +46,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
-    q = subparsers.add_parser("predict", help="predictions of a trained run (or a physics baseline) on a dataset")
+    q = subparsers.add_parser(
+        "predict", help="predictions of a trained run (or a physics baseline) on a dataset"
+    )
     q.add_argument("inputs", nargs="+", metavar="RUN DATA", help="RUN DATA, or DATA alone with --baseline")
     q.add_argument("-o", "--out", required=True, help="predictions Parquet file")
-    q.add_argument("--baseline", choices=BASELINES, help="a physics baseline instead of a run (ctrv: constant turn rate)")
+    q.add_argument(
+        "--baseline", choices=BASELINES, help="a physics baseline instead of a run (ctrv: constant turn rate)"
+    )
     q.add_argument("--checkpoint", default="best", help="best (default), last, or a checkpoint path")
     q.add_argument("--agents", choices=("targets", "scored"), default="targets", help="agents to predict")
     q.add_argument("--device", default="cpu")
@@ -92,7 +100,11 @@ def _train(args: argparse.Namespace) -> int:
     )
     line = f"{result.run_dir}: {result.epochs} epoch(s), {result.global_step} steps, {result.parameters:,} parameters, {result.seconds:.1f} s"
     if result.last_validation:
-        shown = {k: v for k, v in result.last_validation.items() if k.endswith("k6") or k in ("min_ade", "min_fde", "soft_map", "map")}
+        shown = {
+            k: v
+            for k, v in result.last_validation.items()
+            if k.endswith("k6") or k in ("min_ade", "min_fde", "soft_map", "map")
+        }
         line += "; validation " + ", ".join(f"{k} {v:.3f}" for k, v in sorted(shown.items()))
     if result.stopped_early:
         line += " (stopped by --max-minutes)"
@@ -129,5 +141,8 @@ def _predict(args: argparse.Namespace) -> int:
         what = f"run {args.inputs[0]} ({args.checkpoint})"
     write_predictions(table, args.out)
     tracks = len(set(zip(table.column("scenario_id").to_pylist(), table.column("track_id").to_pylist())))
-    print(f"{args.out}: {tracks:,} agents x {table.num_rows // max(tracks, 1)} modes from {what}", file=sys.stdout)
+    print(
+        f"{args.out}: {tracks:,} agents x {table.num_rows // max(tracks, 1)} modes from {what}",
+        file=sys.stdout,
+    )
     return EXIT_OK

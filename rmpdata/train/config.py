@@ -104,9 +104,13 @@ class ModelConfig:
             if getattr(self, name) < 0:
                 raise TrainConfigError(f"model.{name} must be >= 0")
         if self.width % self.heads:
-            raise TrainConfigError(f"model.width ({self.width}) must be a multiple of model.heads ({self.heads})")
+            raise TrainConfigError(
+                f"model.width ({self.width}) must be a multiple of model.heads ({self.heads})"
+            )
         if self.width % 4:
-            raise TrainConfigError(f"model.width must be a multiple of 4 (sinusoidal encoding), got {self.width}")
+            raise TrainConfigError(
+                f"model.width must be a multiple of 4 (sinusoidal encoding), got {self.width}"
+            )
         if self.tokeniser not in TOKENISERS:
             raise TrainConfigError(f"model.tokeniser must be one of {', '.join(TOKENISERS)}")
 
@@ -176,7 +180,9 @@ class TrainConfig:
         """A copy with fields changed (``section`` = data/model/optim, or None for ``name``)."""
         if section is None:
             return dataclasses.replace(self, **changes).check()
-        return dataclasses.replace(self, **{section: dataclasses.replace(getattr(self, section), **changes)}).check()
+        return dataclasses.replace(
+            self, **{section: dataclasses.replace(getattr(self, section), **changes)}
+        ).check()
 
 
 _SECTIONS = {"data": DataConfig, "model": ModelConfig, "optim": OptimConfig}
@@ -187,7 +193,9 @@ def _positive(value: Any, name: str) -> None:
         raise TrainConfigError(f"{name} must be a positive integer, got {value!r}")
 
 
-def from_dict(spec: dict[str, Any], *, source: str = "config", base: TrainConfig | None = None) -> TrainConfig:
+def from_dict(
+    spec: dict[str, Any], *, source: str = "config", base: TrainConfig | None = None
+) -> TrainConfig:
     """A config from a dict with sections ``data``, ``model``, ``optim`` (and ``name``, ``base``).
 
     Fields absent from ``spec`` keep the value of ``base`` (or of the named config ``spec["base"]``).
@@ -198,7 +206,9 @@ def from_dict(spec: dict[str, Any], *, source: str = "config", base: TrainConfig
     base = base or TrainConfig()
     unknown = sorted(set(spec) - {"name", *_SECTIONS})
     if unknown:
-        raise TrainConfigError(f"{source}: unknown field(s) {', '.join(unknown)} (sections: data, model, optim)")
+        raise TrainConfigError(
+            f"{source}: unknown field(s) {', '.join(unknown)} (sections: data, model, optim)"
+        )
     sections: dict[str, Any] = {}
     for name, kind in _SECTIONS.items():
         values = spec.get(name, {})

@@ -141,7 +141,7 @@ def _selected_tracks(
     valid = _bool(agents.column(truth)).reshape(num_tracks, num_steps)
     observed = _bool(agents.column("valid")).reshape(num_tracks, num_steps)[:, : current_step + 1]
     if samples == "full_future":
-        chosen = valid[:, current_step : num_steps].all(axis=1)
+        chosen = valid[:, current_step:num_steps].all(axis=1)
     else:
         column = {"targets": "is_target", "scored": "is_scored"}[samples]
         chosen = _bool(_first_rows(agents.column(column), num_tracks, num_steps))
@@ -169,7 +169,9 @@ class PartSamples:
         return int(self.scenario_id.shape[0])
 
 
-def _rotate(x: np.ndarray, y: np.ndarray, cos_r: np.ndarray, sin_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _rotate(
+    x: np.ndarray, y: np.ndarray, cos_r: np.ndarray, sin_r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """World vectors into the agent frame (rotation by -r); ``cos_r``/``sin_r`` broadcast against x, y."""
     return cos_r * x + sin_r * y, -sin_r * x + cos_r * y
 
@@ -299,7 +301,10 @@ def build_part_samples(
     ).astype(np.float32)
     last = np.where(obs_valid.any(axis=1), hist - 1 - np.argmax(obs_valid[:, ::-1], axis=1), 0)[agent_rows]
     agent_position = np.stack(
-        [np.take_along_axis(px, last[..., None], -1)[..., 0], np.take_along_axis(py, last[..., None], -1)[..., 0]],
+        [
+            np.take_along_axis(px, last[..., None], -1)[..., 0],
+            np.take_along_axis(py, last[..., None], -1)[..., 0],
+        ],
         axis=-1,
     )
     agent_position = np.where(agent_ok[..., None], np.nan_to_num(agent_position), 0.0).astype(np.float32)
@@ -314,14 +319,19 @@ def build_part_samples(
     size = np.where(agent_ok[..., None] & np.isfinite(size), size, 0.0).astype(np.float32)
 
     # Ground truth: recovery targets (every agent's history) and the target's future.
-    tx, ty, tvx, tvy, tvalid = ("gt_x", "gt_y", "gt_vx", "gt_vy", "gt_valid") if truth_cols else _OBSERVED_TRUTH
+    tx, ty, tvx, tvy, tvalid = (
+        ("gt_x", "gt_y", "gt_vx", "gt_vy", "gt_valid") if truth_cols else _OBSERVED_TRUTH
+    )
     gx, gy = positions(tx, ty, slice(0, hist))
     gvx, gvy = _rotate(g[tvx][agent_rows, :hist], g[tvy][agent_rows, :hist], cr, sr)
     history_valid = g[tvalid][agent_rows, :hist] & agent_ok[:, :, None] & np.isfinite(gx) & np.isfinite(gy)
     history = np.stack([gx, gy, np.nan_to_num(gvx), np.nan_to_num(gvy)], axis=-1)
     history = np.where(history_valid[..., None], history, 0.0).astype(np.float32)
     fx, fy = _rotate(
-        g[tx][rows, hist:] - origin[:, 0, None], g[ty][rows, hist:] - origin[:, 1, None], cos_r[:, None], sin_r[:, None]
+        g[tx][rows, hist:] - origin[:, 0, None],
+        g[ty][rows, hist:] - origin[:, 1, None],
+        cos_r[:, None],
+        sin_r[:, None],
     )
     future_valid = g[tvalid][rows, hist:] & np.isfinite(fx) & np.isfinite(fy) & sample_valid[:, None]
     future = np.where(future_valid[..., None], np.stack([fx, fy], axis=-1), 0.0).astype(np.float32)
@@ -342,9 +352,23 @@ def build_part_samples(
         "rotation": rotation,
     }
     arrays.update(
-        _map_arrays(tables.get("map"), scenario_ids, shape.source, config, g, rows, hist, sample_scenario, origin, rotation)
+        _map_arrays(
+            tables.get("map"),
+            scenario_ids,
+            shape.source,
+            config,
+            g,
+            rows,
+            hist,
+            sample_scenario,
+            origin,
+            rotation,
+        )
     )
-    track_ids = np.asarray(_first_rows(agents.column("track_id"), num_tracks, t_all).take(pa.array(rows)).to_pylist(), dtype=object)
+    track_ids = np.asarray(
+        _first_rows(agents.column("track_id"), num_tracks, t_all).take(pa.array(rows)).to_pylist(),
+        dtype=object,
+    )
     return PartSamples(
         scenario_id=np.asarray(scenario_ids, dtype=object)[sample_scenario], track_id=track_ids, arrays=arrays
     )
@@ -400,7 +424,9 @@ def _map_arrays(
     points, point_valid = segments.padded_points()
     cos_r, sin_r = np.cos(rotation)[:, None, None], np.sin(rotation)[:, None, None]
     pts = points[seg]  # (S, K, P, 2)
-    px, py = _rotate(pts[..., 0] - origin[:, 0, None, None], pts[..., 1] - origin[:, 1, None, None], cos_r, sin_r)
+    px, py = _rotate(
+        pts[..., 0] - origin[:, 0, None, None], pts[..., 1] - origin[:, 1, None, None], cos_r, sin_r
+    )
     pvalid = point_valid[seg] & exists[..., None]
     # Point direction: towards the next point (the last point repeats its predecessor's).
     dx = np.diff(px, axis=-1, append=px[..., -1:])
@@ -492,10 +518,16 @@ class AgentForecastDataset(torch.utils.data.Dataset):
             tables = self.dataset.read_part(
                 part,
                 ["agents"],
-                columns={"agents": ["valid", "is_target", "is_scored", "track_id"] + (["gt_valid", "gt_track_id"] if self.dataset.is_split else [])},
+                columns={
+                    "agents": ["valid", "is_target", "is_scored", "track_id"]
+                    + (["gt_valid", "gt_track_id"] if self.dataset.is_split else [])
+                },
             )
             chosen = _selected_tracks(
-                tables["agents"], self.shape.num_steps, self.shape.current_step, config.samples,
+                tables["agents"],
+                self.shape.num_steps,
+                self.shape.current_step,
+                config.samples,
                 training or self.pipeline is not None,
             )
             counts.append(int(chosen.sum()))
@@ -588,7 +620,10 @@ def sample_tensors(samples: PartSamples, i: int, history_steps: int) -> dict[str
     point_valid = a["map_point_valid"][i, :n_l]
     points_per_segment = point_valid.shape[-1]
     map_features = np.concatenate(
-        [a["map_points"][i, :n_l], np.broadcast_to(map_type[:, None, :], (n_l, points_per_segment, NUM_POLYLINE_TYPES))],
+        [
+            a["map_points"][i, :n_l],
+            np.broadcast_to(map_type[:, None, :], (n_l, points_per_segment, NUM_POLYLINE_TYPES)),
+        ],
         axis=-1,
     )
     map_features = np.where(point_valid[..., None], map_features, 0.0).astype(np.float32)
@@ -670,7 +705,8 @@ class PartGroupedSampler(torch.utils.data.Sampler[int]):
             return np.arange(int(self.offsets[-1]))
         rng = np.random.default_rng([self.seed, self.epoch])
         pieces = [
-            self.offsets[p] + rng.permutation(int(self.offsets[p + 1] - self.offsets[p])) for p in rng.permutation(parts)
+            self.offsets[p] + rng.permutation(int(self.offsets[p + 1] - self.offsets[p]))
+            for p in rng.permutation(parts)
         ]
         return np.concatenate(pieces) if pieces else np.zeros(0, dtype=np.int64)
 

@@ -94,13 +94,23 @@ def _flatten_scores(scores: dict[str, Any], metric: str) -> dict[str, float]:
     return {k: float(v) for k, v in values.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
-def validate_model(model: RecoverThenPredict, data: AgentForecastDataset, dataset_dir: Path, *, device: str, batch_size: int, workers: int) -> dict[str, float]:
+def validate_model(
+    model: RecoverThenPredict,
+    data: AgentForecastDataset,
+    dataset_dir: Path,
+    *,
+    device: str,
+    batch_size: int,
+    workers: int,
+) -> dict[str, float]:
     """The source's official metrics of ``model`` on a validation dataset (targets)."""
     from rmpdata.metrics.evaluate import EvaluationOptions, evaluate
 
     metric = VALIDATION.get(data.shape.source, ("waymo", "soft_map", False))[0]
     table = predict_with_model(model, data, device=device, batch_size=batch_size, workers=workers)
-    scores = evaluate(table, dataset_dir, metric, options=EvaluationOptions(progress=False, allow_missing_scenarios=True))
+    scores = evaluate(
+        table, dataset_dir, metric, options=EvaluationOptions(progress=False, allow_missing_scenarios=True)
+    )
     return _flatten_scores(scores, metric)
 
 
@@ -122,7 +132,11 @@ def _truncate_metrics(path: Path, epochs_done: int) -> None:
     """Keep only the lines of completed epochs (a resumed run rewrites what the killed one logged after)."""
     if not path.exists():
         return
-    kept = [line for line in path.read_text().splitlines() if line and json.loads(line).get("epoch", 0) < epochs_done]
+    kept = [
+        line
+        for line in path.read_text().splitlines()
+        if line and json.loads(line).get("epoch", 0) < epochs_done
+    ]
     atomic_write_bytes(path, ("\n".join(kept) + ("\n" if kept else "")).encode())
 
 
@@ -168,6 +182,25 @@ def train(
     pipeline = resolve_mask_pipeline(config.optim.mask_preset)
     if pipeline is not None and not train_ds.is_split:
         pipeline.check_history(shape.history_steps, source=config.optim.mask_preset)
+    # The samples first: a dataset without samples is refused before anything is written.
+    data = AgentForecastDataset(
+        train_ds,
+        config.data,
+        pipeline=pipeline,
+        seed=seed,
+        training=True,
+        cache_parts=len(train_ds.parts) if pipeline is None or train_ds.is_split else 2,
+    )
+    val = (
+        AgentForecastDataset(
+            val_ds,
+            DataConfig(**{**config.data.__dict__, "samples": "targets"}),
+            training=False,
+            cache_parts=len(val_ds.parts),
+        )
+        if val_ds is not None
+        else None
+    )
     train_hash = manifest_sha256(train_ds.path)
     start_epoch, global_step, best_value = 0, 0, None
     last = checkpoint_dir(run_dir) / "last.pt"
@@ -175,7 +208,9 @@ def train(
     if resume:
         saved_config, saved_shape, raw = read_run(run_dir)
         if saved_config.replace("optim", epochs=config.optim.epochs) != config:  # more epochs may be asked
-            raise CheckpointError(f"{run_dir}: --resume with another config than the run's ({saved_config.name})")
+            raise CheckpointError(
+                f"{run_dir}: --resume with another config than the run's ({saved_config.name})"
+            )
         if raw["train_manifest_sha256"] != train_hash:
             raise CheckpointError(f"{run_dir}: --resume on other training data than the run's")
         if last.exists():
@@ -186,7 +221,9 @@ def train(
         _truncate_metrics(run_dir / METRICS_FILE, start_epoch)
     else:
         if (run_dir / RUN_FILE).exists():
-            raise RmpdataError(f"{run_dir}: already holds a run; pass --resume to continue it or choose another -o")
+            raise RmpdataError(
+                f"{run_dir}: already holds a run; pass --resume to continue it or choose another -o"
+            )
         run_dir.mkdir(parents=True, exist_ok=True)
         write_run_file(run_dir, config, shape, train_hash, str(train_ds.path))
 
@@ -202,18 +239,13 @@ def train(
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
 
-    data = AgentForecastDataset(
-        train_ds, config.data, pipeline=pipeline, seed=seed, training=True,
-        cache_parts=len(train_ds.parts) if pipeline is None or train_ds.is_split else 2,
-    )
-    val = (
-        AgentForecastDataset(val_ds, DataConfig(**{**config.data.__dict__, "samples": "targets"}), training=False, cache_parts=len(val_ds.parts))
-        if val_ds is not None
-        else None
-    )
     sampler = PartGroupedSampler(data, shuffle=True, seed=seed)
     loader = torch.utils.data.DataLoader(
-        data, batch_size=optim.batch_size, sampler=sampler, collate_fn=collate, num_workers=workers,
+        data,
+        batch_size=optim.batch_size,
+        sampler=sampler,
+        collate_fn=collate,
+        num_workers=workers,
         persistent_workers=False,
     )
     metrics_path = run_dir / METRICS_FILE
@@ -241,7 +273,9 @@ def train(
                 break
             inputs = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
             outputs = model(inputs)
-            terms = total_loss(outputs, inputs, kind=optim.prediction_loss, recovery_weight=optim.recovery_weight)
+            terms = total_loss(
+                outputs, inputs, kind=optim.prediction_loss, recovery_weight=optim.recovery_weight
+            )
             optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), optim.grad_clip)
@@ -249,7 +283,9 @@ def train(
             global_step += 1
             values = terms.as_floats()
             if not math.isfinite(values["loss"]):
-                raise RmpdataError(f"training diverged at epoch {epoch + 1}, step {step + 1}: loss {values['loss']}")
+                raise RmpdataError(
+                    f"training diverged at epoch {epoch + 1}, step {step + 1}: loss {values['loss']}"
+                )
             for k, v in values.items():
                 sums[k] = sums.get(k, 0.0) + v
             count += 1
@@ -285,7 +321,9 @@ def train(
         }
         improved = False
         if val is not None and val_ds is not None:
-            values = validate_model(model, val, val_ds.path, device=device, batch_size=optim.batch_size, workers=workers)
+            values = validate_model(
+                model, val, val_ds.path, device=device, batch_size=optim.batch_size, workers=workers
+            )
             record["val"] = values
             result.last_validation = values
             current = _pick(values, best_name)
@@ -295,7 +333,9 @@ def train(
                 best_value, improved = current, True
         state_out = {
             "config": json.dumps(config.to_dict(), sort_keys=True),
-            "shape": json.dumps({"source": shape.source, "num_steps": shape.num_steps, "current_step": shape.current_step}),
+            "shape": json.dumps(
+                {"source": shape.source, "num_steps": shape.num_steps, "current_step": shape.current_step}
+            ),
             "train_manifest_sha256": train_hash,
             "epoch": epoch + 1,
             "global_step": global_step,

@@ -74,10 +74,14 @@ def prediction_loss(
     return (per_sample * counted).sum() / denominator, (ce * counted).sum() / denominator
 
 
-def recovery_loss(recovered: torch.Tensor, history: torch.Tensor, history_valid: torch.Tensor) -> torch.Tensor:
+def recovery_loss(
+    recovered: torch.Tensor, history: torch.Tensor, history_valid: torch.Tensor
+) -> torch.Tensor:
     """Mean L1 of the recovered history (B, N_a, T_p, 4) against the truth over valid truth steps only."""
     weights = history_valid.unsqueeze(-1).to(recovered.dtype)
-    return (torch.abs(recovered - history) * weights).sum() / (weights.sum() * recovered.shape[-1]).clamp(min=1.0)
+    return (torch.abs(recovered - history) * weights).sum() / (weights.sum() * recovered.shape[-1]).clamp(
+        min=1.0
+    )
 
 
 def total_loss(
@@ -97,4 +101,6 @@ def total_loss(
         recovery = recovery_loss(outputs["recovered"], batch["history"], batch["history_valid"])
     else:
         recovery = torch.zeros((), dtype=regression.dtype)
-    return LossTerms(regression + classification + recovery_weight * recovery, regression, classification, recovery)
+    return LossTerms(
+        regression + classification + recovery_weight * recovery, regression, classification, recovery
+    )

@@ -45,7 +45,9 @@ VELOCITY_SCALE = 5.0
 
 
 def _mlp(inputs: int, hidden: int, outputs: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(inputs, hidden), nn.LayerNorm(hidden), nn.ReLU(), nn.Linear(hidden, outputs))
+    return nn.Sequential(
+        nn.Linear(inputs, hidden), nn.LayerNorm(hidden), nn.ReLU(), nn.Linear(hidden, outputs)
+    )
 
 
 def masked_max(values: torch.Tensor, mask: torch.Tensor, dim: int) -> torch.Tensor:
@@ -151,7 +153,9 @@ class LocalAttentionLayer(nn.Module):
         def heads(t: torch.Tensor) -> torch.Tensor:
             return t.reshape(b, n, self.heads, d // self.heads).transpose(1, 2)
 
-        attended = F.scaled_dot_product_attention(heads(q), heads(k), heads(v), attn_mask=allowed.unsqueeze(1))
+        attended = F.scaled_dot_product_attention(
+            heads(q), heads(k), heads(v), attn_mask=allowed.unsqueeze(1)
+        )
         x = x + self.proj(attended.transpose(1, 2).reshape(b, n, d))
         return x + self.ffn(self.norm2(x))
 
@@ -179,7 +183,9 @@ class RecoveryModule(nn.Module):
         self.decode = _mlp(width, width, history_steps * 4)
         self.point = nn.Sequential(nn.Linear(4 + history_steps, width), nn.ReLU(), nn.Linear(width, width))
         self.register_buffer(
-            "scale", torch.tensor([POSITION_SCALE, POSITION_SCALE, VELOCITY_SCALE, VELOCITY_SCALE]), persistent=False
+            "scale",
+            torch.tensor([POSITION_SCALE, POSITION_SCALE, VELOCITY_SCALE, VELOCITY_SCALE]),
+            persistent=False,
         )
         self.register_buffer("steps", torch.eye(history_steps), persistent=False)
 
@@ -201,7 +207,9 @@ class MotionDecoder(nn.Module):
         self.future_steps = future_steps
         self.queries = nn.Parameter(torch.randn(num_modes, width) * 0.1)
         self.layers = nn.ModuleList(
-            nn.TransformerDecoderLayer(width, heads, 2 * width, dropout=0.0, batch_first=True, norm_first=True)
+            nn.TransformerDecoderLayer(
+                width, heads, 2 * width, dropout=0.0, batch_first=True, norm_first=True
+            )
             for _ in range(layers)
         )
         self.norm = nn.LayerNorm(width)
@@ -288,9 +296,12 @@ class RecoverThenPredict(nn.Module):
         mask = torch.cat([agent_mask, map_mask], dim=1)
         position = torch.cat([batch["agent_position"], batch["map_position"]], dim=1)
         kinds = torch.cat(
-            [torch.zeros_like(agent_mask, dtype=torch.long), torch.ones_like(map_mask, dtype=torch.long)], dim=1
+            [torch.zeros_like(agent_mask, dtype=torch.long), torch.ones_like(map_mask, dtype=torch.long)],
+            dim=1,
         )
-        encoding = self.position_mlp(sinusoidal_encoding(position, tokens.shape[-1])) + self.type_embedding(kinds)
+        encoding = self.position_mlp(sinusoidal_encoding(position, tokens.shape[-1])) + self.type_embedding(
+            kinds
+        )
         allowed = local_neighbourhood(position, mask, self.config.local_k)
         for layer in self.before:
             tokens = layer(tokens, encoding, allowed)

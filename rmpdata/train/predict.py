@@ -71,7 +71,9 @@ def predict_with_model(
     return predictions_table(scenario_ids, track_ids, xy, prob)
 
 
-def load_model(run_dir: Path | str, checkpoint: str = "best", device: str = "cpu") -> tuple[RecoverThenPredict, dict]:
+def load_model(
+    run_dir: Path | str, checkpoint: str = "best", device: str = "cpu"
+) -> tuple[RecoverThenPredict, dict]:
     """The run's model with a checkpoint's weights (``best``, ``last`` or a path), in eval mode."""
     config, shape, raw = read_run(run_dir)
     path = resolve_checkpoint(run_dir, checkpoint)
@@ -111,7 +113,8 @@ def predict_dataset(
     shape = dataset_shape(dataset)
     if shape.source != trained.source and {shape.source, trained.source} != {"womd", "synthetic"}:
         raise InputError(
-            f"the run was trained on {trained.source} data; this dataset is {shape.source}", file=str(dataset.path)
+            f"the run was trained on {trained.source} data; this dataset is {shape.source}",
+            file=str(dataset.path),
         )
     if (shape.num_steps, shape.current_step) != (trained.num_steps, trained.current_step):
         raise InputError(

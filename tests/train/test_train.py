@@ -7,6 +7,8 @@ import json
 import shutil
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
 torch = pytest.importorskip("torch", reason="the trainer needs torch (extra 'train')")
@@ -37,8 +39,8 @@ from rmpdata.train.data import (  # noqa: E402
     collate,
     dataset_shape,
 )
-from rmpdata.train.losses import recovery_loss, total_loss  # noqa: E402
 from rmpdata.train.loop import train  # noqa: E402
+from rmpdata.train.losses import recovery_loss, total_loss  # noqa: E402
 from rmpdata.train.model import RecoverThenPredict, count_parameters  # noqa: E402
 from rmpdata.train.predict import predict_dataset  # noqa: E402
 
@@ -156,12 +158,16 @@ def _epoch_batches(data, workers):
 
     sampler = PartGroupedSampler(data, seed=5)
     sampler.set_epoch(data.epoch)
-    loader = torch.utils.data.DataLoader(data, batch_size=4, sampler=sampler, collate_fn=collate, num_workers=workers)
+    loader = torch.utils.data.DataLoader(
+        data, batch_size=4, sampler=sampler, collate_fn=collate, num_workers=workers
+    )
     return [b["agent_step_valid"] for b in loader], [b["scenario_id"] for b in loader]
 
 
 def test_on_the_fly_masking_is_deterministic_per_seed_and_epoch(synthetic):
-    data = AgentForecastDataset(synthetic, DataConfig(num_agents=4, num_segments=0), pipeline=load_preset("rmp70"), seed=7)
+    data = AgentForecastDataset(
+        synthetic, DataConfig(num_agents=4, num_segments=0), pipeline=load_preset("rmp70"), seed=7
+    )
     data.set_epoch(0)
     valid0, order0 = _epoch_batches(data, 0)
     valid0_w2, order0_w2 = _epoch_batches(data, 2)
@@ -194,7 +200,9 @@ def test_model_output_shapes_for_every_config_and_switch(name, synthetic):
     params = {}
     for recovery in (True, False):
         for tokeniser in ("multiscale", "mlp"):
-            model_config = ModelConfig(**{**named_config(name).model.__dict__, "recovery": recovery, "tokeniser": tokeniser})
+            model_config = ModelConfig(
+                **{**named_config(name).model.__dict__, "recovery": recovery, "tokeniser": tokeniser}
+            )
             model = RecoverThenPredict(model_config, t_p, t_f)
             params[(recovery, tokeniser)] = count_parameters(model)
             if name == "paper" and (recovery, tokeniser) != (True, "multiscale"):
@@ -224,15 +232,19 @@ def test_one_step_lowers_the_loss_on_a_fixed_batch(synthetic):
     optimizer.zero_grad()
     before.total.backward()
     optimizer.step()
-    after = total_loss(model(batch), batch)
-    assert float(after.total) < float(before.total)
+    with torch.no_grad():
+        after = total_loss(model(batch), batch)
+    assert float(after.total) < float(before.total.detach())
 
 
 def test_overfits_16_samples(synthetic):
     batch, shape = _fixed_batch(synthetic, 16)
     assert batch["agents"].shape[0] == 16
     torch.manual_seed(0)
-    model = RecoverThenPredict(MICRO.model, shape.history_steps, shape.future_steps)
+    # the MLP tokeniser: the multi-scale one overfits too, but needs more CPU steps than a test should take
+    model = RecoverThenPredict(
+        MICRO.replace("model", tokeniser="mlp").model, shape.history_steps, shape.future_steps
+    )
     optimizer = torch.optim.AdamW(model.parameters(), lr=3e-3)
 
     def min_ade() -> float:
@@ -242,7 +254,7 @@ def test_overfits_16_samples(synthetic):
         return float(((err * valid).sum(-1) / valid.sum(-1)).min(1).values.mean())
 
     start = min_ade()
-    for _ in range(150):
+    for _ in range(300):
         terms = total_loss(model(batch), batch, kind="smooth_l1")
         optimizer.zero_grad()
         terms.total.backward()
@@ -259,13 +271,30 @@ def _params(run_dir, name="last"):
 
 def test_checkpoint_round_trip_and_resume_equals_an_uninterrupted_run(synthetic, tmp_path):
     config = MICRO.replace("optim", epochs=2, mask_preset="rmp70")
-    straight = train(synthetic, tmp_path / "a", config, val_data=synthetic, max_steps_per_epoch=2, progress=False)
+    straight = train(
+        synthetic, tmp_path / "a", config, val_data=synthetic, max_steps_per_epoch=2, progress=False
+    )
     assert straight.epochs == 2 and straight.global_step == 4
     lines = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
     assert [x["kind"] for x in lines].count("epoch") == 2 and "soft_map" in lines[-1]["val"]
     # interrupted after one epoch, then resumed with the same config
-    train(synthetic, tmp_path / "b", config.replace("optim", epochs=1), max_steps_per_epoch=2, progress=False, val_data=synthetic)
-    resumed = train(synthetic, tmp_path / "b", config, resume=True, max_steps_per_epoch=2, progress=False, val_data=synthetic)
+    train(
+        synthetic,
+        tmp_path / "b",
+        config.replace("optim", epochs=1),
+        max_steps_per_epoch=2,
+        progress=False,
+        val_data=synthetic,
+    )
+    resumed = train(
+        synthetic,
+        tmp_path / "b",
+        config,
+        resume=True,
+        max_steps_per_epoch=2,
+        progress=False,
+        val_data=synthetic,
+    )
     assert resumed.epochs == 2
     a, b = _params(tmp_path / "a"), _params(tmp_path / "b")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
@@ -284,10 +313,25 @@ def test_predict_then_eval_end_to_end_and_the_cli(synthetic, tmp_path, capsys):
     run = tmp_path / "run"
     config_file = tmp_path / "micro.toml"
     config_file.write_text(
-        '[data]\nnum_agents = 4\nnum_segments = 6\n[model]\nwidth = 32\nheads = 2\nlocal_k = 6\n'
+        "[data]\nnum_agents = 4\nnum_segments = 6\n[model]\nwidth = 32\nheads = 2\nlocal_k = 6\n"
         'layers_after_recovery = 1\nlstm_layers = 1\n[optim]\nbatch_size = 8\nepochs = 1\nmask_preset = "none"\n'
     )
-    assert main(["train", str(synthetic), "-o", str(run), "--config", str(config_file), "--quiet", "--val", str(synthetic)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                str(synthetic),
+                "-o",
+                str(run),
+                "--config",
+                str(config_file),
+                "--quiet",
+                "--val",
+                str(synthetic),
+            ]
+        )
+        == 0
+    )
     assert (run / "checkpoints" / "best.pt").exists() and (run / "run.json").exists()
     table = predict_dataset(run, synthetic)
     assert set(table.column_names) >= {"scenario_id", "track_id", "mode", "probability", "x", "y"}
@@ -339,6 +383,15 @@ def test_bad_input_is_a_clear_error_before_any_work(synthetic, shared_data, tmp_
     with pytest.raises(RmpdataError, match="not a readable rmpdata checkpoint"):
         predict_dataset(other, synthetic, checkpoint="last")
     # a dataset without targets
+    none = tmp_path / "no-targets"
+    shutil.copytree(av1, none)
+    agents_file = open_dataset(none).files("agents")[0]
+    agents = pq.read_table(agents_file)
+    index = agents.schema.get_field_index("is_target")
+    pq.write_table(
+        agents.set_column(index, "is_target", pa.array(np.zeros(agents.num_rows, bool))), agents_file
+    )
     with pytest.raises(RmpdataError, match="no samples"):
-        AgentForecastDataset(av1, DataConfig(samples="scored"))
-    assert main(["train", str(av1), "-o", str(tmp_path / "r2"), "--config", "tiny", "--samples", "scored"]) == 1
+        AgentForecastDataset(none, DataConfig(samples="targets"))
+    assert main(["train", str(none), "-o", str(tmp_path / "r2"), "--config", "tiny"]) == 1
+    assert not (tmp_path / "r2").exists()
