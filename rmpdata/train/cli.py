@@ -40,6 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (default 0)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--amp", action="store_true", help="bfloat16 mixed precision on CUDA (no effect on CPU)")
     p.add_argument("--resume", action="store_true", help="continue the run in -o from its last checkpoint")
     p.add_argument("--max-minutes", type=float, help="start no epoch that would end after this many minutes")
     p.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
@@ -97,6 +98,7 @@ def _train(args: argparse.Namespace) -> int:
         resume=args.resume,
         progress=progress_option(args),
         max_minutes=args.max_minutes,
+        amp=args.amp,
     )
     line = f"{result.run_dir}: {result.epochs} epoch(s), {result.global_step} steps, {result.parameters:,} parameters, {result.seconds:.1f} s"
     if result.last_validation:

@@ -153,6 +153,7 @@ def train(
     progress: bool | None = None,
     max_minutes: float | None = None,
     max_steps_per_epoch: int | None = None,
+    amp: bool = False,
 ) -> TrainResult:
     """Train a model on a dataset or split and write a run directory (see :mod:`rmpdata.train.checkpoints`).
 
@@ -166,6 +167,7 @@ def train(
         resume: continue from ``checkpoints/last.pt`` (the config must be the same).
         max_minutes: do not start an epoch that would end after this many minutes (estimated from the last).
         max_steps_per_epoch: cut every epoch after this many steps (tests, smoke runs).
+        amp: bfloat16 autocast of the forward pass on CUDA (ignored on CPU).
     """
     started = time.perf_counter()
     config.check()
@@ -272,7 +274,9 @@ def train(
             if max_steps_per_epoch is not None and step >= max_steps_per_epoch:
                 break
             inputs = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-            outputs = model(inputs)
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp and device.startswith("cuda")):
+                outputs = model(inputs)
+            outputs = {k: v.float() for k, v in outputs.items()}
             terms = total_loss(
                 outputs, inputs, kind=optim.prediction_loss, recovery_weight=optim.recovery_weight
             )
