@@ -56,9 +56,10 @@ from rmpdata.dataset import Dataset, open_dataset
 from rmpdata.errors import InputError
 from rmpdata.geometry import wrap_angle
 from rmpdata.grid import agent_grid
+from rmpdata.kinematics import Rederive
 from rmpdata.masking import hashing
 from rmpdata.masking.config import Pipeline
-from rmpdata.masking.split import corrupt_part
+from rmpdata.masking.split import corrupt_part, split_rederive
 from rmpdata.relative import relative_features
 from rmpdata.schema import OBJECT_TYPES, POLYLINE_TYPES
 from rmpdata.segments import segment_config_for, segment_map
@@ -185,6 +186,7 @@ def build_part_samples(
     seed: int = 0,
     training: bool = True,
     where: str = "",
+    rederive: Rederive | None = None,
 ) -> PartSamples:
     """All samples of one part (see the module docstring), vectorised over samples.
 
@@ -194,6 +196,8 @@ def build_part_samples(
         shape: the dataset's time layout.
         pipeline: corrupt the (clean) agents with this masking pipeline first, seeded by ``seed``.
         training: samples need a valid future step (True) or an observed state (False, prediction).
+        rederive: with ``pipeline``, the kinematic columns re-derived from the observed positions (as
+            ``rmpdata mask`` does: AV1's derived velocities and headings must not carry dropped steps).
     """
     scenarios, agents = tables["scenarios"], tables["agents"]
     t_all, cur = shape.num_steps, shape.current_step
@@ -207,7 +211,9 @@ def build_part_samples(
         agents = agents.set_column(
             agents.schema.get_field_index("is_scored"), "is_scored", pa.array(is_scored.ravel())
         )
-        corrupted, _ = corrupt_part({"scenarios": scenarios, "agents": agents}, pipeline, seed, where=where)
+        corrupted, _ = corrupt_part(
+            {"scenarios": scenarios, "agents": agents}, pipeline, seed, where=where, rederive=rederive
+        )
         agents = corrupted["agents"]
         # Id-switch fragments are appended after each scenario's tracks: selection is recomputed on
         # the corrupted table (the truth decides, so the same agents are samples).
@@ -507,6 +513,8 @@ class AgentForecastDataset(torch.utils.data.Dataset):
         self.config = config
         self.shape = dataset_shape(self.dataset)
         self.pipeline = None if self.dataset.is_split else pipeline
+        # what `rmpdata mask` would re-derive from the observed positions of this dataset
+        self.rederive = split_rederive(self.dataset, self.pipeline) if self.pipeline is not None else None
         self.seed = int(seed)
         self.training = training
         self.cache_parts = max(1, int(cache_parts))
@@ -573,6 +581,7 @@ class AgentForecastDataset(torch.utils.data.Dataset):
             seed=epoch_seed(self.seed, self.epoch) if self.uses_masking else 0,
             training=self.training,
             where=f"{self.dataset.path}/{key[0]}",
+            rederive=self.rederive,
         )
         if built.num_samples != self.part_counts[part_index]:  # the selection reads the truth only
             raise InputError(
