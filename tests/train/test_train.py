@@ -395,3 +395,25 @@ def test_bad_input_is_a_clear_error_before_any_work(synthetic, shared_data, tmp_
         AgentForecastDataset(none, DataConfig(samples="targets"))
     assert main(["train", str(none), "-o", str(tmp_path / "r2"), "--config", "tiny"]) == 1
     assert not (tmp_path / "r2").exists()
+
+
+def test_on_the_fly_masking_equals_the_split_rmpdata_mask_makes(shared_data, tmp_path):
+    """Same generators, same seed, same re-derived AV1 kinematics: the inputs of epoch e are those of the
+    split ``rmpdata mask --preset rmp70 --seed epoch_seed(seed, e)`` makes."""
+    from rmpdata.train.data import epoch_seed
+
+    folder = sample_path(shared_data, "av1")
+    convert("av1", [str(folder / f"{n}.csv") for n in (1, 2, 3, 4)], str(tmp_path / "ds"), progress=False)
+    config = DataConfig(num_agents=6, num_segments=0, samples="targets")
+    data = AgentForecastDataset(tmp_path / "ds", config, pipeline=load_preset("rmp70"), seed=11)
+    data.set_epoch(2)
+    mask_dataset(tmp_path / "ds", tmp_path / "split", preset="rmp70", seed=epoch_seed(11, 2), progress=False)
+    split = AgentForecastDataset(tmp_path / "split", config)
+    assert len(data) == len(split) == 4
+    for i in range(4):
+        a, b = data[i], split[i]
+        for key in ("agents", "agent_step_valid", "history", "history_valid", "future"):
+            assert torch.equal(a[key], b[key]), key
+    # and the history really is corrupted (and velocities re-derived, not the clean ones)
+    clean = AgentForecastDataset(tmp_path / "ds", config)
+    assert not torch.equal(clean[0]["agents"], data[0]["agents"])
