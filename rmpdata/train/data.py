@@ -492,8 +492,8 @@ class AgentForecastDataset(torch.utils.data.Dataset):
     Args:
         dataset: a dataset or split directory (or an opened :class:`rmpdata.dataset.Dataset`).
         config: sizes and the sample selection (``samples``: targets, scored or full_future).
-        pipeline: on-the-fly corruption of a clean dataset (ignored with a warning-free no-op on a split:
-            ``uses_masking`` tells which); ``None`` for none.
+        pipeline: on-the-fly corruption of a clean dataset; a split is used as it is and the pipeline is
+            not applied to it (``uses_masking`` says which); ``None`` for none.
         seed: the masking seed (each epoch draws from ``(seed, epoch)``).
         training: samples need a valid future step (True) or only an observed state (False).
         cache_parts: parts kept built in memory (LRU).
