@@ -65,7 +65,9 @@ from rmpdata.schema import OBJECT_TYPES, POLYLINE_TYPES
 from rmpdata.segments import segment_config_for, segment_map
 from rmpdata.train.config import DataConfig
 
-AGENT_FEATURES = ("x", "y", "sin_heading", "cos_heading", "vx", "vy", "ax", "ay")
+#: ``velocity_valid``: the step's velocity is known (a re-derived split leaves a lone observed state without
+#: one: a zero velocity must not read as a standing agent).
+AGENT_FEATURES = ("x", "y", "sin_heading", "cos_heading", "vx", "vy", "ax", "ay", "velocity_valid")
 MAP_FEATURES = ("x", "y", "sin_direction", "cos_direction")
 RELATIVE_FEATURES = ("dx", "dy", "distance", "sin_orientation", "cos_orientation", "valid")
 NUM_OBJECT_TYPES = len(OBJECT_TYPES) + 1  # + unknown code
@@ -302,6 +304,7 @@ def build_part_samples(
             vy,
             ax,
             ay,
+            vel_ok,
         ],
         axis=-1,
     ).astype(np.float32)
@@ -610,7 +613,7 @@ def sample_tensors(samples: PartSamples, i: int, history_steps: int) -> dict[str
     a = samples.arrays
     n_a = int(a["num_agents"][i])
     n_l = int(a["num_segments"][i])
-    numeric = a["agent_numeric"][i, :n_a]  # (n_a, T, 8)
+    numeric = a["agent_numeric"][i, :n_a]  # (n_a, T, len(AGENT_FEATURES))
     valid = a["agent_step_valid"][i, :n_a]
     type_onehot = np.eye(NUM_OBJECT_TYPES, dtype=np.float32)[a["agent_type"][i, :n_a]]
     steps = np.eye(history_steps, dtype=np.float32)

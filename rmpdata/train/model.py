@@ -231,7 +231,7 @@ class MotionDecoder(nn.Module):
 
 
 def _agent_input_scale(history_steps: int) -> torch.Tensor:
-    numeric = [1 / POSITION_SCALE] * 2 + [1.0, 1.0] + [1 / VELOCITY_SCALE] * 4
+    numeric = [1 / POSITION_SCALE] * 2 + [1.0, 1.0] + [1 / VELOCITY_SCALE] * 4 + [1.0]
     assert len(numeric) == len(AGENT_FEATURES)
     rest = [1.0] * NUM_OBJECT_TYPES + [1 / VELOCITY_SCALE] * 2 + [1.0] + [1.0] * history_steps
     return torch.tensor(numeric + rest)

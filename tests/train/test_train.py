@@ -78,7 +78,7 @@ def _check_sample(sample, shape, config: DataConfig):
     assert sample["agent_step_valid"].shape == (n_a, t_p)
     # invalid steps are zero everywhere; the valid flag feature equals the mask
     valid = sample["agent_step_valid"]
-    assert torch.equal(sample["agents"][..., 8 + 12 + 2] > 0, valid)
+    assert torch.equal(sample["agents"][..., 9 + 12 + 2] > 0, valid)
     assert torch.all(sample["agents"][~valid] == 0)
     assert sample["future"].shape == (shape.future_steps, 2)
     assert sample["history"].shape == (n_a, t_p, 4)
