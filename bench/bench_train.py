@@ -7,10 +7,12 @@ the same cores:
   for the AV1 layout (20 history / 30 future steps) and the WOMD layout (11 / 80);
   goal (issue 12): the module adds at most 5% of the parameters (the paper measured +1.2% on MTR);
 - step time (forward + backward + AdamW step) of ``tiny`` with and without recovery on the same fixed
-  batches; goal: the module costs at most 5% of the step time (paper +1.1%);
+  batches, the fastest step of rounds that alternate the two models (robust to a shared machine);
+  goal: the module costs at most 5% of the step time (paper +1.1%);
 - training samples/s of ``tiny`` (batch size of the config), and data-loading samples/s of the torch
   Dataset + collate over the same data (parts built from the Parquet files: clean, and with on-the-fly
-  ``rmp70`` masking, which rebuilds every part each epoch); goal: loading >= 3x what ``tiny`` trains;
+  ``rmp70`` masking, which rebuilds every part each epoch), over every sample (a part is built once, as in
+  an epoch); goal: loading >= 3x what ``tiny`` trains;
 - peak resident memory of the process (``ru_maxrss``) after each phase;
 - on a GPU (when torch sees one): the step time of ``small`` and ``paper`` on it.
 
@@ -61,26 +63,37 @@ def parameter_table() -> None:
             print(f"  {name:6s} {label:11s} {on:>10,} / {off:>10,}  +{100 * (on / off - 1):.2f}%")
 
 
-def step_seconds(model: torch.nn.Module, batches: list[dict], device: str, repeats: int) -> float:
-    """Median seconds of one training step over the fixed batches (after one warm-up pass)."""
+def step_times(model: torch.nn.Module, batches: list[dict], device: str) -> list[float]:
+    """Seconds of one training step (forward, backward, AdamW) on each of the fixed batches."""
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
     moved = [{k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in b.items()} for b in batches]
     times = []
+    for batch in moved:
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        terms = total_loss(model(batch), batch)
+        optimizer.zero_grad()
+        terms.total.backward()
+        optimizer.step()
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def interleaved_step_seconds(models: dict, batches: list[dict], device: str, repeats: int) -> dict:
+    """Per model, the fastest step over ``repeats`` rounds that alternate the models (one warm-up round).
+
+    Alternating and taking the minimum keeps a noisy shared machine from favouring one model.
+    """
+    best = {name: float("inf") for name in models}
     for r in range(repeats + 1):
-        for batch in moved:
-            if device.startswith("cuda"):
-                torch.cuda.synchronize()
-            start = time.perf_counter()
-            terms = total_loss(model(batch), batch)
-            optimizer.zero_grad()
-            terms.total.backward()
-            optimizer.step()
-            if device.startswith("cuda"):
-                torch.cuda.synchronize()
+        for name, model in models.items():
+            times = step_times(model, batches, device)
             if r:
-                times.append(time.perf_counter() - start)
-    times.sort()
-    return times[len(times) // 2]
+                best[name] = min(best[name], min(times))
+    return best
 
 
 def loading_rate(data: AgentForecastDataset, batch_size: int, max_batches: int) -> tuple[float, int]:
@@ -129,7 +142,7 @@ def main() -> None:
             f"{clean.shape.history_steps} history / {clean.shape.future_steps} future steps"
         )
         batch_size = tiny.optim.batch_size
-        max_batches = 20 if args.quick else 80
+        max_batches = 10**9  # whole parts: the build of a part is paid once per part, as in training
         clean_rate, n_clean = loading_rate(clean, batch_size, max_batches)
         masked_rate, n_masked = loading_rate(masked, batch_size, max_batches)
         print(
@@ -137,19 +150,19 @@ def main() -> None:
             f"({n_clean} samples), on-the-fly rmp70 {masked_rate:,.0f} samples/s ({n_masked}); peak RSS {peak_mib():,.0f} MiB"
         )
 
-        count = 3 if args.quick else 6
+        count = 2 if args.quick else 4
         batches = [
             collate([clean[(b * batch_size + i) % len(clean)] for i in range(batch_size)])
             for b in range(count)
         ]
-        repeats = 1 if args.quick else 3
-        seconds = {}
+        repeats = 2 if args.quick else 5
+        models = {}
         for recovery in (True, False):
             torch.manual_seed(0)
-            model = RecoverThenPredict(
+            models[recovery] = RecoverThenPredict(
                 with_recovery(tiny.model, recovery), clean.shape.history_steps, clean.shape.future_steps
             )
-            seconds[recovery] = step_seconds(model, batches, "cpu", repeats)
+        seconds = interleaved_step_seconds(models, batches, "cpu", repeats)
         train_rate = batch_size / seconds[True]
         print(
             f"tiny step (batch {batch_size}, CPU): {1000 * seconds[True]:.0f} ms with recovery, "
@@ -170,7 +183,7 @@ def main() -> None:
                 model = RecoverThenPredict(
                     config.model, data.shape.history_steps, data.shape.future_steps
                 ).cuda()
-                s = step_seconds(model, gpu_batches, "cuda", 3)
+                s = interleaved_step_seconds({name: model}, gpu_batches, "cuda", 3)[name]
                 print(
                     f"GPU {torch.cuda.get_device_name()}: {name} step (batch 32) {1000 * s:.1f} ms, "
                     f"peak GPU memory {torch.cuda.max_memory_allocated() / 2**20:,.0f} MiB"

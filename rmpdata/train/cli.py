@@ -102,12 +102,9 @@ def _train(args: argparse.Namespace) -> int:
     )
     line = f"{result.run_dir}: {result.epochs} epoch(s), {result.global_step} steps, {result.parameters:,} parameters, {result.seconds:.1f} s"
     if result.last_validation:
-        shown = {
-            k: v
-            for k, v in result.last_validation.items()
-            if k.endswith("k6") or k in ("min_ade", "min_fde", "soft_map", "map")
-        }
-        line += "; validation " + ", ".join(f"{k} {v:.3f}" for k, v in sorted(shown.items()))
+        wanted = ("minADE_6", "minFDE_6", "brier-minFDE_6", "MR_6", "min_ade", "min_fde", "soft_map", "map")
+        shown = {k: v for k, v in result.last_validation.items() if k in wanted}
+        line += "; validation " + ", ".join(f"{k} {v:.3f}" for k, v in shown.items())
     if result.stopped_early:
         line += " (stopped by --max-minutes)"
     print(line)
