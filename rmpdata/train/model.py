@@ -174,29 +174,34 @@ def local_neighbourhood(position: torch.Tensor, mask: torch.Tensor, k: int) -> t
 
 
 class RecoveryModule(nn.Module):
-    """Agent token -> recovered history (T_p, 4) -> PointNet-like encoding added to the token."""
+    """Agent token -> recovered history (T_p, 4) -> PointNet-like encoding added to the token.
+
+    Kept lean on purpose (the paper's module adds +1.2% parameters / +1.1% step time to MTR): the point
+    encoder works at a quarter of the width, with a learned per-step bias instead of a step one-hot.
+    """
 
     def __init__(self, width: int, history_steps: int) -> None:
         super().__init__()
         self.history_steps = history_steps
-        # Kept lean on purpose: the module should add at most ~5% of the parameters (the paper: +1.2%).
+        hidden = max(8, width // 4)
         self.decode = _mlp(width, width, history_steps * 4)
-        self.point = nn.Sequential(nn.Linear(4 + history_steps, width), nn.ReLU(), nn.Linear(width, width))
+        self.point_in = nn.Linear(4, hidden)
+        self.step_bias = nn.Parameter(torch.zeros(history_steps, hidden))
+        self.point_hidden = nn.Linear(hidden, hidden)
+        self.out = nn.Linear(hidden, width)
         self.register_buffer(
             "scale",
             torch.tensor([POSITION_SCALE, POSITION_SCALE, VELOCITY_SCALE, VELOCITY_SCALE]),
             persistent=False,
         )
-        self.register_buffer("steps", torch.eye(history_steps), persistent=False)
 
     def forward(self, tokens: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         b, n, _ = tokens.shape
-        recovered = self.decode(tokens).reshape(b, n, self.history_steps, 4) * self.scale
-        points = torch.cat(
-            [recovered / self.scale, self.steps.expand(b, n, -1, -1)], dim=-1
-        )  # (B, N, T_p, 4 + T_p)
-        valid = mask.unsqueeze(-1).expand(b, n, self.history_steps)
-        return tokens + masked_max(self.point(points), valid, dim=2), recovered
+        normalised = self.decode(tokens).reshape(b, n, self.history_steps, 4)
+        points = self.point_hidden(F.relu(self.point_in(normalised) + self.step_bias))  # (B, N, T_p, h)
+        # every step of a real agent is a point; padded agents are masked out of the residual
+        encoding = self.out(points.max(dim=2).values) * mask.unsqueeze(-1)
+        return tokens + encoding, normalised * self.scale
 
 
 class MotionDecoder(nn.Module):
