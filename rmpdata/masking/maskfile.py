@@ -20,15 +20,17 @@ calibration), the parent's manifest hash, a content sha256 of every parent table
 ``apply`` checks the recipient's copy against) and of every split agents part (what the rebuilt split
 is verified against). Content digests hash column values and null masks, not Parquet bytes, so they do
 not depend on the Parquet writer's version.
+
+About 600 lines, one concept: the mask file format with its export and its apply (the two must stay
+in step, so they live together).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
-import multiprocessing
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,9 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
+from rmpdata.engine.executor import executor_for
+from rmpdata.engine.progress import show_progress
+from rmpdata.engine.stage import PartOutput, PartTask, run_stage
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.kinematics import Rederive
 from rmpdata.masking.batch import (
@@ -64,7 +69,6 @@ from rmpdata.masking.split import (
     parent_file_hashes,
     parent_part_tasks,
 )
-from rmpdata.stage import PartOutput, PartTask, run_stage, show_progress
 
 MASK_FORMAT = "rmpdata-mask"
 MASK_VERSION = 1
@@ -145,18 +149,13 @@ def _all_part_digests(
     bar = tqdm(
         total=len(dataset.parts), unit="part", desc="check parent", disable=not show_progress(progress)
     )
+    digests = functools.partial(dataset_part_digests, str(dataset.path))
     try:
-        if workers <= 1 or len(dataset.parts) <= 1:
-            for part in dataset.parts:
-                yield part, dataset_part_digests(dataset, part)
-                bar.update(1)
-            return
-        context = multiprocessing.get_context("spawn")  # as rmpdata.stage: no fork under thread pools
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = [pool.submit(dataset_part_digests, str(dataset.path), part) for part in dataset.parts]
-            for part, future in zip(dataset.parts, futures):
-                yield part, future.result()
-                bar.update(1)
+        for part, got in zip(
+            dataset.parts, executor_for(workers, len(dataset.parts)).map_ordered(digests, dataset.parts)
+        ):
+            yield part, got
+            bar.update(1)
     finally:
         bar.close()
 

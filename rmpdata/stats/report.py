@@ -10,6 +10,10 @@ Output directory layout::
 
 The report is built in a hidden temporary directory beside ``REPORT`` and renamed into place at the end,
 so an interrupted run leaves no half-written report.
+
+About 700 lines: one report (what to compute, the tables written, and the markdown/HTML assembled
+from them); the figures themselves are in ``completeness``/``distributions``, plots in ``plots``, HTML
+pieces in ``render``.
 """
 
 from __future__ import annotations
@@ -26,8 +30,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
+from rmpdata.engine.progress import show_progress
 from rmpdata.errors import RmpdataError
-from rmpdata.stage import show_progress
 from rmpdata.stats import distributions as dist
 from rmpdata.stats import plots
 from rmpdata.stats.completeness import (

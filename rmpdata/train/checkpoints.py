@@ -36,7 +36,7 @@ class CheckpointError(RmpdataError):
 
 
 def _version() -> str:
-    from rmpdata import __version__
+    from rmpdata.version import __version__
 
     return __version__
 

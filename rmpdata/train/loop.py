@@ -154,6 +154,7 @@ def train(
     max_minutes: float | None = None,
     max_steps_per_epoch: int | None = None,
     amp: bool = False,
+    threads: int | None = None,
 ) -> TrainResult:
     """Train a model on a dataset or split and write a run directory (see :mod:`rmpdata.train.checkpoints`).
 
@@ -168,9 +169,12 @@ def train(
         max_minutes: do not start an epoch that would end after this many minutes (estimated from the last).
         max_steps_per_epoch: cut every epoch after this many steps (tests, smoke runs).
         amp: bfloat16 autocast of the forward pass on CUDA (ignored on CPU).
+        threads: torch CPU threads (``torch.set_num_threads``); None leaves torch's choice.
     """
     started = time.perf_counter()
     config.check()
+    if threads is not None:
+        torch.set_num_threads(int(threads))
     run_dir = Path(run_dir)
     train_ds = open_dataset(train_data)
     shape = dataset_shape(train_ds)

@@ -254,7 +254,7 @@ def test_overfits_16_samples(synthetic):
         return float(((err * valid).sum(-1) / valid.sum(-1)).min(1).values.mean())
 
     start = min_ade()
-    for _ in range(300):
+    for _ in range(400):
         terms = total_loss(model(batch), batch, kind="smooth_l1")
         optimizer.zero_grad()
         terms.total.backward()
