@@ -6,10 +6,16 @@ import argparse
 import json
 import sys
 
-from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, add_run_options, progress_option
+from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, add_run_options, positive_int, progress_option
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``validate``, ``info`` and ``demo`` (``convert`` is :func:`register_convert`)."""
+    _register_others(subparsers)
+
+
+def register_convert(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``convert`` (it imports every converter module, for their options: only when it is run)."""
     from rmpdata.converters import CONVERTERS, converter_module
 
     convert = subparsers.add_parser("convert", help="convert native dataset files into an rmpdata dataset")
@@ -29,19 +35,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         module.add_arguments(sub)
         sub.set_defaults(func=_convert)
 
+
+def _register_others(subparsers: argparse._SubParsersAction) -> None:
     validate = subparsers.add_parser("validate", help="check a dataset against the schema and its manifest")
-    validate.add_argument("dataset")
+    validate.add_argument("dataset", help="the dataset (or split) directory")
     validate.add_argument("--no-hashes", action="store_true", help="skip sha256 checks of the part files")
+    validate.add_argument("--quiet", action="store_true", help="no progress bar")
     validate.set_defaults(func=_validate)
 
     info = subparsers.add_parser("info", help="counts per table, sources, steps, agent types, valid fraction")
-    info.add_argument("dataset")
+    info.add_argument("dataset", help="the dataset (or split) directory")
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(func=_info)
 
     demo = subparsers.add_parser("demo", help="the whole pipeline on synthetic scenes (no downloads)")
     demo.add_argument("-o", "--out", default="rmpdata-demo", help="output folder (default ./rmpdata-demo)")
-    demo.add_argument("--scenes", type=int, default=64, help="synthetic scenes (default 64)")
+    demo.add_argument("--scenes", type=positive_int, default=64, help="synthetic scenes (default 64)")
     demo.add_argument("--seed", type=int, default=0)
     add_run_options(demo)
     demo.set_defaults(func=_demo)
@@ -68,7 +77,9 @@ def _convert(args: argparse.Namespace) -> int:
 def _validate(args: argparse.Namespace) -> int:
     from rmpdata.dataset.validate import validate
 
-    problems = validate(args.dataset, check_hashes=not args.no_hashes, raise_on_error=False)
+    problems = validate(
+        args.dataset, check_hashes=not args.no_hashes, raise_on_error=False, progress=progress_option(args)
+    )
     if problems:
         print(f"{args.dataset}: INVALID, {len(problems)} problem(s):", file=sys.stderr)
         for problem in problems:

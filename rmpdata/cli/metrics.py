@@ -16,19 +16,35 @@ from pathlib import Path
 from typing import Any
 
 from rmpdata.cli.options import EXIT_OK, add_quiet_option, positive_int, progress_option
-from rmpdata.dataset import atomic_write_bytes
-from rmpdata.metrics.evaluate import METRICS, EvaluationOptions, evaluate
-from rmpdata.metrics.waymo import WaymoMetricsConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``eval`` and ``export-submission`` subcommands."""
-    p = subparsers.add_parser("eval", help="score a predictions table on a dataset with the official metrics")
-    p.add_argument(
-        "--predictions", required=True, type=Path, help="predictions Parquet (see docs/metrics.md)"
+    from rmpdata.metrics.evaluate import METRICS
+
+    p = subparsers.add_parser(
+        "eval",
+        help="score predictions or a submission with the official metrics",
+        description="Score predictions on a dataset's ground truth with the official metrics: Waymo (minADE, "
+        "minFDE, miss rate, overlap, mAP, Soft mAP per type and horizon) or Argoverse (brier-minFDE, minADE, "
+        "minFDE, miss rate at K=1 and K=6). Reads a predictions Parquet or any file export-submission writes.",
     )
-    p.add_argument("--dataset", required=True, type=Path, help="dataset directory with the ground truth")
-    p.add_argument("--metric", required=True, choices=METRICS)
+    p.add_argument(
+        "--predictions",
+        required=True,
+        type=Path,
+        help="predictions Parquet (scenario_id, track_id, mode, probability, x, y: see docs/metrics.md), a Waymo "
+        "submission (.bin or .tar.gz) or an AV2 submission Parquet",
+    )
+    p.add_argument(
+        "--dataset", required=True, type=Path, help="dataset (or split) directory with the ground truth"
+    )
+    p.add_argument(
+        "--metric",
+        choices=METRICS,
+        default=None,
+        help="default: the dataset source's own (womd: waymo, av2: av2, av1: av1); must fit the source",
+    )
     p.add_argument("-o", "--output", type=Path, help="write the full result as JSON here")
     p.add_argument(
         "--trajectory-types",
@@ -50,20 +66,50 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_eval)
 
     e = subparsers.add_parser(
-        "export-submission", help="write predictions as an official challenge submission"
+        "export-submission",
+        help="write predictions as an official challenge submission",
+        description="Write a predictions Parquet as an official submission: the Waymo Motion Challenge "
+        "MotionChallengeSubmission (sharded, with the .tar.gz the leaderboard takes) or the Argoverse 2 "
+        "submission Parquet. `rmpdata eval` scores either file locally.",
     )
-    e.add_argument("--predictions", required=True, type=Path)
-    e.add_argument("--format", required=True, choices=("waymo", "av2"))
-    e.add_argument("-o", "--output", required=True, type=Path)
-    e.add_argument("--account-name", default="", help="Waymo: registered e-mail")
-    e.add_argument("--method-name", default="", help="Waymo: unique method name")
-    e.add_argument("--author", action="append", default=[], help="Waymo: author (repeatable)")
-    e.add_argument("--affiliation", default="")
-    e.add_argument("--description", default="")
-    e.add_argument("--method-link", default="")
-    e.add_argument("--num-model-parameters", default="", help='Waymo: e.g. "200K"')
     e.add_argument(
-        "--interactive", action="store_true", help="Waymo: an interaction-prediction (joint) submission"
+        "--predictions", required=True, type=Path, help="predictions Parquet (see docs/metrics.md)"
+    )
+    e.add_argument("--format", required=True, choices=("waymo", "av2"))
+    e.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        type=Path,
+        help="waymo: NAME.tar.gz (the leaderboard upload; its shards go into the folder NAME beside it) or one "
+        "MotionChallengeSubmission file under any other name; av2: the submission Parquet",
+    )
+    waymo = e.add_argument_group("Waymo submission header (account and method name required)")
+    waymo.add_argument("--account-name", default="", help="the e-mail registered with waymo.com/open")
+    waymo.add_argument("--method-name", default="", help="a unique method name (shown on the leaderboard)")
+    waymo.add_argument("--author", action="append", default=[], help="an author (repeatable, in order)")
+    waymo.add_argument("--affiliation", default="", help="the authors' affiliation")
+    waymo.add_argument("--description", default="", help="a short description of the method")
+    waymo.add_argument("--method-link", default="", help="a link to the paper or code")
+    waymo.add_argument("--uses-lidar-data", action="store_true", help="the method uses lidar data")
+    waymo.add_argument("--uses-camera-data", action="store_true", help="the method uses camera data")
+    waymo.add_argument(
+        "--uses-public-model-pretraining",
+        action="store_true",
+        help="the method uses a publicly pretrained model",
+    )
+    waymo.add_argument(
+        "--public-model-name", action="append", default=[], help="a public pretrained model used (repeatable)"
+    )
+    waymo.add_argument("--num-model-parameters", default="", help='the model size, e.g. "200K" or "1.2M"')
+    waymo.add_argument(
+        "--scenarios-per-shard",
+        type=positive_int,
+        default=5000,
+        help="scenarios per shard file (default 5000)",
+    )
+    waymo.add_argument(
+        "--interactive", action="store_true", help="an interaction-prediction (joint) submission"
     )
     e.set_defaults(func=_export)
 
@@ -95,6 +141,10 @@ def format_result(result: dict[str, Any]) -> str:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    from rmpdata.dataset import atomic_write_bytes
+    from rmpdata.metrics.evaluate import EvaluationOptions, evaluate
+    from rmpdata.metrics.waymo import WaymoMetricsConfig
+
     config = WaymoMetricsConfig(trajectory_types=args.trajectory_types, overlap_heading=args.overlap_heading)
     result = evaluate(
         args.predictions,
@@ -117,21 +167,45 @@ def _eval(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from rmpdata.metrics.submission import write_av2_submission, write_waymo_submission
 
-    if args.format == "waymo":
-        size = write_waymo_submission(
+    if args.format == "av2":
+        rows = write_av2_submission(args.predictions, args.output)
+        print(f"wrote {args.output} ({rows} rows, AV2 submission parquet)")
+        return EXIT_OK
+    from rmpdata.metrics.submission_package import check_header, write_waymo_package
+
+    check_header(args.account_name, args.method_name)
+    fields = {
+        "authors": args.author,
+        "affiliation": args.affiliation,
+        "description": args.description,
+        "method_link": args.method_link,
+        "uses_lidar_data": args.uses_lidar_data,
+        "uses_camera_data": args.uses_camera_data,
+        "uses_public_model_pretraining": args.uses_public_model_pretraining,
+        "public_model_names": args.public_model_name,
+        "num_model_parameters": args.num_model_parameters,
+        "interactive": args.interactive,
+    }
+    if args.output.name.endswith(".tar.gz"):
+        package = write_waymo_package(
             args.predictions,
             args.output,
             account_name=args.account_name,
             unique_method_name=args.method_name,
-            authors=args.author,
-            affiliation=args.affiliation,
-            description=args.description,
-            method_link=args.method_link,
-            num_model_parameters=args.num_model_parameters,
-            interactive=args.interactive,
+            scenarios_per_shard=args.scenarios_per_shard,
+            **fields,
         )
-        print(f"wrote {args.output} ({size} bytes, MotionChallengeSubmission)")
-    else:
-        rows = write_av2_submission(args.predictions, args.output)
-        print(f"wrote {args.output} ({rows} rows, AV2 submission parquet)")
+        print(
+            f"wrote {package.archive} ({package.archive_bytes} bytes: {len(package.shards)} MotionChallengeSubmission "
+            f"shard(s), {package.num_scenarios} scenarios, in {package.shards[0].parent}/); upload the .tar.gz"
+        )
+        return EXIT_OK
+    size = write_waymo_submission(
+        args.predictions,
+        args.output,
+        account_name=args.account_name,
+        unique_method_name=args.method_name,
+        **fields,
+    )
+    print(f"wrote {args.output} ({size} bytes, MotionChallengeSubmission)")
     return EXIT_OK
