@@ -6,7 +6,14 @@ import argparse
 import json
 import sys
 
-from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, add_run_options, positive_int, progress_option
+from rmpdata.cli.options import (
+    EXIT_FAILED,
+    EXIT_OK,
+    add_run_options,
+    engine_option,
+    positive_int,
+    progress_option,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -59,13 +66,15 @@ def _register_others(subparsers: argparse._SubParsersAction) -> None:
 def _convert(args: argparse.Namespace) -> int:
     from rmpdata.converters import convert
 
-    options = {k: v for k, v in vars(args).items() if k not in {"func", "command", "source", "inputs", "out"}}
+    stage_only = {"func", "command", "source", "inputs", "out", "engine", "address"}
+    options = {k: v for k, v in vars(args).items() if k not in stage_only}
     summary = convert(
         args.source,
         args.inputs,
         args.out,
         options=options,
         workers=args.workers,
+        engine=engine_option(args),
         skip_corrupt=args.skip_corrupt,
         overwrite=args.overwrite,
         progress=progress_option(args),
@@ -77,9 +86,20 @@ def _convert(args: argparse.Namespace) -> int:
 def _validate(args: argparse.Namespace) -> int:
     from rmpdata.dataset.validate import validate
 
+    report: dict[str, int] = {}
     problems = validate(
-        args.dataset, check_hashes=not args.no_hashes, raise_on_error=False, progress=progress_option(args)
+        args.dataset,
+        check_hashes=not args.no_hashes,
+        raise_on_error=False,
+        progress=progress_option(args),
+        report=report,
     )
+    if report.get("rows"):
+        print(
+            f"lane graph: {report['edges']:,} lane-lane edges, {report['outside_crop']:,} leave the map's crop, "
+            f"{report['non_mutual']:,} successor/predecessor edges not listed back by the other lane "
+            "(reported, not a failure)"
+        )
     if problems:
         print(f"{args.dataset}: INVALID, {len(problems)} problem(s):", file=sys.stderr)
         for problem in problems:
@@ -105,6 +125,7 @@ def _demo(args: argparse.Namespace) -> int:
         num_scenes=args.scenes,
         seed=args.seed,
         workers=args.workers,
+        engine=engine_option(args),
         progress=progress_option(args),
         overwrite=args.overwrite,
     )

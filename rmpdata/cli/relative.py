@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from rmpdata.cli.options import EXIT_OK, add_quiet_option, positive_int, progress_option
+from rmpdata.cli.options import (
+    EXIT_OK,
+    add_engine_options,
+    add_quiet_option,
+    engine_option,
+    positive_int,
+    progress_option,
+)
 from rmpdata.dataset import open_dataset
 from rmpdata.dataset.schema import AGENT_SETS
 from rmpdata.features.relative import compute_relative_motion, parse_k
@@ -56,9 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--k", type=_k, default=256, help="nearest segments per agent, or 'all' (default 256)"
     )
     parser.add_argument("--agents", choices=AGENT_SETS, default="targets", help="agent set (default targets)")
-    parser.add_argument(
-        "--workers", type=positive_int, default=1, help="worker processes (output is the same for any count)"
-    )
+    add_engine_options(parser)
     parser.add_argument(
         "--max-points", type=positive_int, default=20, help="points per map segment at most (default 20)"
     )
@@ -91,6 +96,7 @@ def _run(args: argparse.Namespace) -> int:
         k=args.k,
         agents=args.agents,
         workers=args.workers,
+        engine=engine_option(args),
         segments=segments,
         progress=progress_option(args),
         force=args.force,

@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, positive_int, progress_option
+from rmpdata.cli.options import (
+    EXIT_FAILED,
+    EXIT_OK,
+    add_engine_options,
+    engine_option,
+    positive_int,
+    progress_option,
+)
 
 if TYPE_CHECKING:
     from rmpdata.engine.stage import StageSummary
@@ -13,9 +20,7 @@ if TYPE_CHECKING:
 
 def _run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--out", required=True, help="the output dataset directory")
-    parser.add_argument(
-        "--workers", type=positive_int, default=1, help="worker processes (output is the same for any count)"
-    )
+    add_engine_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output dataset")
 
@@ -89,19 +94,34 @@ def _subset(args: argparse.Namespace) -> int:
         sample=args.sample,
         seed=args.seed,
     )
-    kwargs = {"workers": args.workers, "progress": progress_option(args), "overwrite": args.overwrite}
+    kwargs = {
+        "workers": args.workers,
+        "engine": engine_option(args),
+        "progress": progress_option(args),
+        "overwrite": args.overwrite,
+    }
     return _finish(subset(args.dataset, args.out, selection, **kwargs))
 
 
 def _merge(args: argparse.Namespace) -> int:
     from rmpdata.subsets import merge
 
-    kwargs = {"workers": args.workers, "progress": progress_option(args), "overwrite": args.overwrite}
+    kwargs = {
+        "workers": args.workers,
+        "engine": engine_option(args),
+        "progress": progress_option(args),
+        "overwrite": args.overwrite,
+    }
     return _finish(merge(args.datasets, args.out, **kwargs))
 
 
 def _shard(args: argparse.Namespace) -> int:
     from rmpdata.subsets import shard
 
-    kwargs = {"workers": args.workers, "progress": progress_option(args), "overwrite": args.overwrite}
+    kwargs = {
+        "workers": args.workers,
+        "engine": engine_option(args),
+        "progress": progress_option(args),
+        "overwrite": args.overwrite,
+    }
     return _finish(shard(args.dataset, args.out, parts=args.parts, **kwargs))

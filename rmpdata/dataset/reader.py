@@ -6,7 +6,6 @@ import hashlib
 import json
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,6 +16,13 @@ import pyarrow.parquet as pq
 
 from rmpdata.dataset import schema
 from rmpdata.errors import RmpdataError
+from rmpdata.storage import (
+    AnyPath,
+    as_path,
+    open_input_stream,
+    parquet_source,
+    polars_source,
+)
 
 MANIFEST_NAME = "manifest.json"
 PART_RECORDS_DIR = "_parts"
@@ -32,10 +38,10 @@ def part_name(index: int) -> str:
     return f"part-{index:05d}"
 
 
-def sha256_file(path: Path, chunk_bytes: int = 1 << 20) -> str:
-    """Hex sha256 of a file, read in bounded chunks."""
+def sha256_file(path: AnyPath | str, chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file (local or on an object store), read in bounded chunks."""
     digest = hashlib.sha256()
-    with open(path, "rb") as handle:
+    with open_input_stream(as_path(path)) as handle:
         while chunk := handle.read(chunk_bytes):
             digest.update(chunk)
     return digest.hexdigest()
@@ -52,22 +58,33 @@ def config_hash(value: Any) -> str:
 
 
 def read_parquet(
-    path: Path | str, columns: Sequence[str] | None = None, read_dictionary: Sequence[str] | None = None
+    path: AnyPath | str, columns: Sequence[str] | None = None, read_dictionary: Sequence[str] | None = None
 ) -> pa.Table:
-    """One Parquet file as an Arrow table, one chunk per row group.
+    """One Parquet file (local or on an object store) as an Arrow table, one chunk per row group.
 
     ``pq.ParquetFile.read`` rather than ``pq.read_table``: for a single file it gives the same table in
     fewer chunks (so columns convert to numpy without a copy) and in about two thirds of the time.
-    ``read_dictionary`` names string columns to keep dictionary-encoded.
+    ``read_dictionary`` names string columns to keep dictionary-encoded. On an object store the column
+    chunks are fetched in coalesced ranges (``pre_buffer``), not one request per page.
     """
-    with pq.ParquetFile(path, read_dictionary=read_dictionary) as parquet_file:
+    source, filesystem = parquet_source(as_path(path))
+    with pq.ParquetFile(
+        source, read_dictionary=read_dictionary, filesystem=filesystem, pre_buffer=filesystem is not None
+    ) as parquet_file:
         return parquet_file.read(columns=columns)
 
 
-def read_scenario_rows(path: Path | str, scenario_id: str) -> pa.Table:
+def read_parquet_schema(path: AnyPath | str) -> pa.Schema:
+    """The Arrow schema of one Parquet file (local or on an object store), from its footer."""
+    source, filesystem = parquet_source(as_path(path))
+    return pq.read_schema(source, filesystem=filesystem)
+
+
+def read_scenario_rows(path: AnyPath | str, scenario_id: str) -> pa.Table:
     """The rows of one scenario in a part file: only the row groups whose ``scenario_id`` statistics admit it
     are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas)."""
-    with pq.ParquetFile(path) as parquet_file:
+    source, filesystem = parquet_source(as_path(path))
+    with pq.ParquetFile(source, filesystem=filesystem) as parquet_file:
         metadata = parquet_file.metadata
         column = parquet_file.schema_arrow.get_field_index("scenario_id")
         groups = []
@@ -79,8 +96,9 @@ def read_scenario_rows(path: Path | str, scenario_id: str) -> pa.Table:
     return table.filter(pc.equal(table.column("scenario_id"), scenario_id))
 
 
-def verify_part_record(dataset_dir: Path, record: Mapping[str, Any]) -> bool:
+def verify_part_record(dataset_dir: AnyPath | str, record: Mapping[str, Any]) -> bool:
     """True when every file of ``record`` exists with the recorded size and sha256."""
+    dataset_dir = as_path(dataset_dir)
     for info in record.get("files", {}).values():
         path = dataset_dir / info["path"]
         if not path.is_file() or path.stat().st_size != info["bytes"]:
@@ -90,10 +108,10 @@ def verify_part_record(dataset_dir: Path, record: Mapping[str, Any]) -> bool:
     return True
 
 
-def incomplete_run(path: Path | str) -> dict[str, Any] | None:
+def incomplete_run(path: AnyPath | str) -> dict[str, Any] | None:
     """What an interrupted stage left in ``path`` (``{"stage", "source"}``) when it has no manifest yet."""
-    records_dir = Path(path) / PART_RECORDS_DIR
-    if (Path(path) / MANIFEST_NAME).is_file() or not records_dir.is_dir():
+    records_dir = as_path(path) / PART_RECORDS_DIR
+    if (as_path(path) / MANIFEST_NAME).is_file() or not records_dir.is_dir():
         return None
     try:
         run = json.loads((records_dir / RUN_RECORD_NAME).read_text())
@@ -102,14 +120,14 @@ def incomplete_run(path: Path | str) -> dict[str, Any] | None:
     return {"stage": run.get("stage", "a stage"), "source": run.get("source", "")}
 
 
-def check_output_directory(path: Path | str, *, overwrite: bool = False) -> None:
+def check_output_directory(path: AnyPath | str, *, overwrite: bool = False) -> None:
     """Refuse an output ``path`` that a stage must not write into (``RmpdataError`` saying why).
 
     Allowed: a new path, an empty directory, an rmpdata dataset or an interrupted run of one (resumed, or
     replaced with ``overwrite``). Refused: an existing file, and a non-empty directory that is not rmpdata's
     own (a report, a user's notes): ``overwrite`` never deletes such a directory.
     """
-    path = Path(path)
+    path = as_path(path)
     if not path.exists():
         return
     if not path.is_dir():
@@ -123,9 +141,9 @@ def check_output_directory(path: Path | str, *, overwrite: bool = False) -> None
         )
 
 
-def read_manifest(path: Path | str) -> dict[str, Any]:
+def read_manifest(path: AnyPath | str) -> dict[str, Any]:
     """The parsed manifest.json of a dataset directory (``RmpdataError`` naming the file if unreadable)."""
-    manifest_path = Path(path) / MANIFEST_NAME
+    manifest_path = as_path(path) / MANIFEST_NAME
     if not manifest_path.is_file():
         run = incomplete_run(path)
         if run is not None:
@@ -133,7 +151,7 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
                 f"{path}: incomplete run of `{run['stage']}` (interrupted before its manifest was written): "
                 "re-run the same command to resume"
             )
-        if not Path(path).exists():
+        if not as_path(path).exists():
             raise RmpdataError(f"{path}: not a dataset directory (no such directory)")
         raise RmpdataError(f"{path}: not a dataset directory (no {MANIFEST_NAME})")
     try:
@@ -142,9 +160,9 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
         raise RmpdataError(f"{manifest_path}: cannot read the manifest: {exc}") from exc
 
 
-def manifest_sha256(path: Path | str) -> str:
+def manifest_sha256(path: AnyPath | str) -> str:
     """sha256 of a dataset's manifest.json: the identity of a dataset (it hashes every file)."""
-    return sha256_file(Path(path) / MANIFEST_NAME)
+    return sha256_file(as_path(path) / MANIFEST_NAME)
 
 
 @dataclass(frozen=True)
@@ -197,8 +215,8 @@ class Dataset:
     a time, so memory stays bounded by the largest part.
     """
 
-    def __init__(self, path: Path | str) -> None:
-        self.path = Path(path)
+    def __init__(self, path: AnyPath | str) -> None:
+        self.path = as_path(path)
         self.manifest = read_manifest(self.path)
         if self.manifest.get("format") != FORMAT_NAME:
             raise RmpdataError(f"{self.path}: manifest is not an rmpdata dataset manifest")
@@ -284,14 +302,14 @@ class Dataset:
     def has_table(self, table: str) -> bool:
         return table in self.tables
 
-    def part_file(self, part: str, table: str) -> Path:
+    def part_file(self, part: str, table: str) -> AnyPath:
         """The Parquet file of ``table`` in ``part``."""
         record = self._records[part]
         if table not in record["files"]:
             raise KeyError(f"{self.path}: dataset has no {table!r} table (it has {', '.join(self.tables)})")
         return self.path / record["files"][table]["path"]
 
-    def files(self, table: str) -> list[Path]:
+    def files(self, table: str) -> list[AnyPath]:
         """The Parquet files of ``table``, one per part, in part order."""
         if not self.has_table(table):
             raise KeyError(f"{self.path}: dataset has no {table!r} table (it has {', '.join(self.tables)})")
@@ -302,7 +320,8 @@ class Dataset:
         files = self.files(table)
         if not files:
             return pl.LazyFrame(schema=pl.from_arrow(schema.empty_table(table)).schema)
-        return pl.scan_parquet([str(f) for f in files])
+        sources = [polars_source(f) for f in files]
+        return pl.scan_parquet([source for source, _ in sources], storage_options=sources[0][1])
 
     @property
     def scenarios(self) -> pl.LazyFrame:
@@ -385,6 +404,9 @@ class Dataset:
             yield Scene(scenario_id=info["scenario_id"], info=info, tables=batch)
 
 
-def open_dataset(path: Dataset | Path | str) -> Dataset:
-    """Open a dataset directory for reading (``rmpdata.open``); a :class:`Dataset` is returned as it is."""
+def open_dataset(path: Dataset | AnyPath | str) -> Dataset:
+    """Open a dataset for reading (``rmpdata.open``): a directory or an object-store URI (``s3://...``).
+
+    A :class:`Dataset` is returned as it is.
+    """
     return path if isinstance(path, Dataset) else Dataset(path)

@@ -21,9 +21,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
-from collections.abc import Iterable, Mapping, Sequence
-from pathlib import Path
+import uuid
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
 import pyarrow as pa
@@ -43,13 +42,17 @@ from rmpdata.dataset.reader import (
     manifest_sha256,
     read_manifest,
     read_parquet,
+    read_parquet_schema,
     sha256_file,
     verify_part_record,
 )
 from rmpdata.errors import RmpdataError
+from rmpdata.storage import AnyPath, ObjectPath, as_path, is_local, open_output_stream, replace, rmtree
 
 
-def _fsync_dir(directory: Path) -> None:
+def _fsync_dir(directory: AnyPath) -> None:
+    if not is_local(directory):
+        return
     try:
         fd = os.open(directory, os.O_RDONLY)
     except OSError:
@@ -62,15 +65,29 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def _temporary_path(final: Path) -> Path:
-    # Hidden (leading dot) and pid-tagged, so globs over *.parquet never see it and two writers never collide.
-    return final.with_name(f".{final.name}.tmp-{os.getpid()}")
+def _temporary_path(final: AnyPath) -> AnyPath:
+    # Hidden (leading dot), so globs over *.parquet never see it; pid + random tag, so that two writers
+    # (two processes, or two nodes of a cluster whose pids may be equal) never collide.
+    return final.with_name(f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
-def atomic_write_bytes(path: Path, data: bytes | pa.Buffer) -> None:
-    """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+def atomic_write_bytes(path: AnyPath | str, data: bytes | pa.Buffer) -> None:
+    """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory.
+
+    On an object store: upload under a temporary key, then move it to ``path`` (so ``path`` never holds
+    part of a file, even if an upload fails half-way); the temporary key is deleted on failure.
+    """
+    path = as_path(path)
     tmp = _temporary_path(path)
+    if isinstance(path, ObjectPath):
+        try:
+            tmp.write_bytes(data)
+            replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
     with open(tmp, "wb") as handle:
         handle.write(data)
         handle.flush()
@@ -79,7 +96,7 @@ def atomic_write_bytes(path: Path, data: bytes | pa.Buffer) -> None:
     _fsync_dir(path.parent)
 
 
-def atomic_write_json(path: Path, value: Any) -> None:
+def atomic_write_json(path: AnyPath | str, value: Any) -> None:
     """Write ``value`` as indented, key-sorted JSON atomically."""
     atomic_write_bytes(path, (json.dumps(value, indent=2, sort_keys=True, default=str) + "\n").encode())
 
@@ -110,17 +127,29 @@ STATISTICS_COLUMNS: frozenset[str] = frozenset(
 )
 
 
+#: String columns written without a dictionary, per table: ids with hundreds of values per scenario in
+#: short rows, where plain encoding under zstd is smaller (21% for lane_graph) and cheaper to write.
+PLAIN_STRING_COLUMNS: dict[str, frozenset[str]] = {"lane_graph": frozenset({"lane_id", "other_id"})}
+
+
 def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
     """The ``pyarrow.parquet.write_table`` options of every rmpdata file.
 
     Float columns use the standard BYTE_STREAM_SPLIT encoding (about half the bytes of dictionary/plain
-    encoding for coordinates under zstd, and faster to read); string columns are dictionary encoded (integer
+    encoding for coordinates under zstd, and faster to read); string columns are dictionary encoded, except
+    the id columns of :data:`PLAIN_STRING_COLUMNS` (integer
     and boolean columns are not: hashing them costs more than it saves); min/max statistics are written for
     the key columns (:data:`STATISTICS_COLUMNS`). All of it is plain Parquet that pyarrow, polars, pandas
     and DuckDB read.
     """
     floats = [f.name for f in table_schema if pa.types.is_floating(f.type)]
-    strings = [f.name for f in table_schema if pa.types.is_string(f.type) or pa.types.is_list(f.type)]
+    table_name = (table_schema.metadata or {}).get(b"rmpdata.table", b"").decode()
+    plain = PLAIN_STRING_COLUMNS.get(table_name, frozenset())
+    strings = [
+        f.name
+        for f in table_schema
+        if (pa.types.is_string(f.type) or pa.types.is_list(f.type)) and f.name not in plain
+    ]
     return {
         "compression": PARQUET_COMPRESSION,
         "compression_level": PARQUET_COMPRESSION_LEVEL,
@@ -131,72 +160,78 @@ def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
     }
 
 
-def write_parquet_atomic(table: pa.Table, path: Path) -> str:
+def _encode_parquet(table: pa.Table) -> pa.Buffer:
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, **parquet_write_options(table.schema))
+    return sink.getvalue()
+
+
+def write_parquet_atomic(table: pa.Table, path: AnyPath | str) -> str:
     """Write one Parquet file (see :func:`parquet_write_options`) atomically; return its sha256.
 
     The file is encoded in memory (parts are bounded), so it is hashed without being read back.
     """
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, **parquet_write_options(table.schema))
-    data = sink.getvalue()
+    data = _encode_parquet(table)
     atomic_write_bytes(path, data)
     return hashlib.sha256(data).hexdigest()
 
 
-def remove_temporaries(root: Path) -> None:
+def remove_temporaries(root: AnyPath | str) -> None:
     """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>`` files)."""
+    root = as_path(root)
     if not root.is_dir():
         return
     for tmp in root.rglob(".*.tmp-*"):
         tmp.unlink(missing_ok=True)
 
 
-def _part_record_path(dataset_dir: Path, part: str) -> Path:
+def _part_record_path(dataset_dir: AnyPath, part: str) -> AnyPath:
     return dataset_dir / PART_RECORDS_DIR / f"{part}.json"
 
 
-def write_table_file(dataset_dir: Path | str, name: str, part: str, table: pa.Table) -> dict[str, Any]:
+def write_table_file(dataset_dir: AnyPath | str, name: str, part: str, table: pa.Table) -> dict[str, Any]:
     """Write table ``name`` of ``part`` atomically (cast to the schema); return its file info.
 
     The info (``path`` relative to the dataset, ``rows``, ``bytes``, ``sha256``) is what manifests record.
     """
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = as_path(dataset_dir)
     table = schema.conform(table, name)
-    path = dataset_dir / name / f"{part}.parquet"
-    digest = write_parquet_atomic(table, path)
+    data = _encode_parquet(table)
+    atomic_write_bytes(dataset_dir / name / f"{part}.parquet", data)
     return {
         "path": f"{name}/{part}.parquet",
         "rows": table.num_rows,
-        "bytes": path.stat().st_size,
-        "sha256": digest,
+        "bytes": data.size,
+        "sha256": hashlib.sha256(data).hexdigest(),
     }
 
 
-def copy_table_file(dataset_dir: Path | str, name: str, part: str, source: Path | str) -> dict[str, Any]:
+def copy_table_file(
+    dataset_dir: AnyPath | str, name: str, part: str, source: AnyPath | str
+) -> dict[str, Any]:
     """Copy an rmpdata Parquet file unchanged (a parent's ``map`` into a split) atomically; its file info.
 
     The source must already be a file of table ``name`` in the common schema (a part of another dataset):
     copying its bytes skips decoding and re-encoding tables that a stage does not change.
     """
-    dataset_dir = Path(dataset_dir)
-    source = Path(source)
-    data = source.read_bytes()
+    dataset_dir = as_path(dataset_dir)
+    data = as_path(source).read_bytes()
     path = dataset_dir / name / f"{part}.parquet"
     atomic_write_bytes(path, data)
     return {
         "path": f"{name}/{part}.parquet",
-        "rows": pq.read_metadata(source).num_rows,
+        "rows": pq.read_metadata(pa.BufferReader(data)).num_rows,
         "bytes": len(data),
         "sha256": hashlib.sha256(data).hexdigest(),
     }
 
 
 def write_part_files(
-    dataset_dir: Path | str,
+    dataset_dir: AnyPath | str,
     part: str,
     tables: Mapping[str, pa.Table],
     *,
-    copies: Mapping[str, Path | str] | None = None,
+    copies: Mapping[str, AnyPath | str] | None = None,
     inputs: Sequence[str] = (),
     drops: Sequence[Mapping[str, Any]] = (),
     errors: Sequence[Mapping[str, Any]] = (),
@@ -209,7 +244,7 @@ def write_part_files(
     ``copies`` maps table name -> an existing file of that table to copy unchanged (see
     :func:`copy_table_file`). Safe to call from worker processes: it touches only this part's files.
     """
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = as_path(dataset_dir)
     copies = dict(copies or {})
     both = sorted(set(copies) & set(tables))
     if both:
@@ -228,8 +263,42 @@ def write_part_files(
     )
 
 
+class _HashingSink:
+    """A file-like writer that hashes and counts what passes through it to an output stream.
+
+    Lets a streamed Parquet file on an object store be hashed as it is uploaded (reading it back would
+    cost a second transfer).
+    """
+
+    def __init__(self, stream: pa.NativeFile) -> None:
+        self._stream = stream
+        self.digest = hashlib.sha256()
+        self.size = 0
+        self.closed = False
+
+    def write(self, data: bytes) -> int:
+        self._stream.write(data)
+        self.digest.update(data)
+        self.size += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.size
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def writable(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._stream.close()
+
+
 def write_table_stream(
-    dataset_dir: Path | str, part: str, batches: Iterable[Mapping[str, pa.Table]]
+    dataset_dir: AnyPath | str, part: str, batches: Iterable[Mapping[str, pa.Table]]
 ) -> dict[str, dict[str, Any]]:
     """Write one part from a stream of table batches, one Parquet row group per batch; its file infos.
 
@@ -237,10 +306,14 @@ def write_table_stream(
     temporary file, fed batch by batch; only when the stream is exhausted are the files fsynced, hashed
     and renamed. If the stream raises, every temporary file is removed and nothing becomes visible.
     Every batch must hold the same tables (common-schema tables; cast with ``schema.conform``).
+    On an object store each file is uploaded under a temporary key, hashed as it goes, and moved to its
+    final key only when the stream is exhausted.
     """
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = as_path(dataset_dir)
+    remote = not is_local(dataset_dir)
     writers: dict[str, pq.ParquetWriter] = {}
-    temporaries: dict[str, Path] = {}
+    sinks: dict[str, _HashingSink] = {}
+    temporaries: dict[str, AnyPath] = {}
     rows: dict[str, int] = {}
     try:
         for batch in batches:
@@ -256,37 +329,42 @@ def write_table_stream(
                     temporaries[name] = _temporary_path(final)
                     options = parquet_write_options(table.schema)
                     options.pop("row_group_size")
-                    writers[name] = pq.ParquetWriter(temporaries[name], table.schema, **options)
+                    if remote:
+                        sinks[name] = _HashingSink(open_output_stream(temporaries[name]))
+                    target = sinks[name] if remote else str(temporaries[name])
+                    writers[name] = pq.ParquetWriter(target, table.schema, **options)
                     rows[name] = 0
                 writers[name].write_table(table, row_group_size=max(table.num_rows, 1))
                 rows[name] += table.num_rows
         for writer in writers.values():
             writer.close()
+        for sink in sinks.values():
+            sink.close()
     except BaseException:
         for writer in writers.values():
             writer.close()
+        for sink in sinks.values():
+            sink.close()
         for tmp in temporaries.values():
             tmp.unlink(missing_ok=True)
         raise
     files: dict[str, dict[str, Any]] = {}
     for name, tmp in temporaries.items():
-        with open(tmp, "rb+") as handle:
-            os.fsync(handle.fileno())
         final = dataset_dir / name / f"{part}.parquet"
-        digest = sha256_file(tmp)
-        os.replace(tmp, final)
+        if remote:
+            digest, size = sinks[name].digest.hexdigest(), sinks[name].size
+        else:
+            with open(tmp, "rb+") as handle:
+                os.fsync(handle.fileno())
+            digest, size = sha256_file(tmp), tmp.stat().st_size
+        replace(tmp, final)
         _fsync_dir(final.parent)
-        files[name] = {
-            "path": f"{name}/{part}.parquet",
-            "rows": rows[name],
-            "bytes": final.stat().st_size,
-            "sha256": digest,
-        }
+        files[name] = {"path": f"{name}/{part}.parquet", "rows": rows[name], "bytes": size, "sha256": digest}
     return files
 
 
 def write_part_record(
-    dataset_dir: Path | str,
+    dataset_dir: AnyPath | str,
     part: str,
     files: Mapping[str, Mapping[str, Any]],
     *,
@@ -297,7 +375,7 @@ def write_part_record(
     extra: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write the part record (the commit marker of a part whose files are written); return it."""
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = as_path(dataset_dir)
     files = {name: dict(files[name]) for name in sorted(files)}
     record = {
         "part": part,
@@ -317,7 +395,7 @@ class DatasetWriter:
     """Writes a dataset directory part by part, resumably, and finalises its manifest.
 
     Args:
-        path: the output directory (created).
+        path: the output directory (created), or an object-store URI (``s3://bucket/prefix``).
         source: ``womd``, ``av1``, ``av2`` or ``synthetic``.
         stage: the stage that writes it (``convert``, ``synthetic``, ``mask``, ...).
         config: JSON-able stage configuration; recorded in the manifest. A re-run with a different
@@ -328,21 +406,21 @@ class DatasetWriter:
 
     def __init__(
         self,
-        path: Path | str,
+        path: AnyPath | str,
         *,
         source: str,
         stage: str,
         config: Mapping[str, Any] | None = None,
-        parent: Dataset | Path | str | None = None,
+        parent: Dataset | AnyPath | str | None = None,
         overwrite: bool = False,
     ) -> None:
-        self.path = Path(path)
+        self.path = as_path(path)
         self.source = source
         self.stage = stage
         self.config = dict(config or {})
         self.parent_info: dict[str, Any] | None = None
         if parent is not None:
-            parent_path = parent.path if isinstance(parent, Dataset) else Path(parent)
+            parent_path = parent.path if isinstance(parent, Dataset) else as_path(parent)
             if self.path.resolve() == parent_path.resolve():
                 raise RmpdataError(f"{self.path}: refusing to write a derived dataset over its parent")
             self.parent_info = {
@@ -354,7 +432,7 @@ class DatasetWriter:
         )
         check_output_directory(self.path, overwrite=overwrite)
         if overwrite and self.path.exists():
-            shutil.rmtree(self.path)
+            rmtree(self.path)
         try:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -480,7 +558,7 @@ class DatasetWriter:
         is_split = False
         if records and "agents" in records[0]["files"]:
             agents_file = self.path / records[0]["files"]["agents"]["path"]
-            is_split = "gt_valid" in pq.read_schema(agents_file).names
+            is_split = "gt_valid" in read_parquet_schema(agents_file).names
         manifest: dict[str, Any] = {
             "format": FORMAT_NAME,
             "schema_version": schema.SCHEMA_VERSION,
@@ -503,7 +581,7 @@ class DatasetWriter:
         if extra:
             manifest.update(dict(extra))
         atomic_write_json(self.path / MANIFEST_NAME, manifest)
-        shutil.rmtree(self.path / PART_RECORDS_DIR, ignore_errors=True)
+        rmtree(self.path / PART_RECORDS_DIR)
         return manifest
 
     def _carried_derived_tables(self, records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -530,8 +608,21 @@ def _package_version() -> str:
     return __version__
 
 
+def derived_file_stem(manifest: Mapping[str, Any], name: str, part: str) -> str:
+    """The file stem a new version of derived table ``name`` of ``part`` is written under.
+
+    ``part-00000``, or ``part-00000.1`` when the manifest's current file is ``part-00000.parquet``: a new
+    version never overwrites the file the manifest still points at.
+    """
+    records = {r["part"]: r for r in manifest["parts"]}
+    if part not in records:
+        raise RmpdataError(f"dataset has no part {part!r}")
+    current = records[part]["files"].get(name, {}).get("path")
+    return f"{part}.1" if current == f"{name}/{part}.parquet" else part
+
+
 def add_table(
-    dataset: Dataset | Path | str,
+    dataset: Dataset | AnyPath | str,
     name: str,
     part_tables: Iterable[tuple[str, pa.Table]],
     *,
@@ -546,16 +637,43 @@ def add_table(
     the dataset exactly as it was, and the next run removes its stray files. ``config`` is recorded under
     ``manifest["derived"][name]``. Returns the new manifest.
     """
-    path = dataset.path if isinstance(dataset, Dataset) else Path(dataset)
+    path = dataset.path if isinstance(dataset, Dataset) else as_path(dataset)
     manifest = read_manifest(path)
+
+    def written() -> Iterator[tuple[str, dict[str, Any]]]:
+        for part, table in part_tables:
+            try:
+                stem = derived_file_stem(manifest, name, part)
+            except RmpdataError as exc:
+                raise RmpdataError(f"{path}: {exc}") from None
+            yield part, write_table_file(path, name, stem, table)
+
+    return add_table_files(path, name, written(), config=config, manifest=manifest)
+
+
+def add_table_files(
+    dataset: Dataset | AnyPath | str,
+    name: str,
+    part_files: Iterable[tuple[str, Mapping[str, Any]]],
+    *,
+    config: Mapping[str, Any] | None = None,
+    manifest: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Record a derived table whose part files are already written (by workers, e.g. Ray tasks).
+
+    ``part_files`` yields ``(part, file info)`` for every part (infos as :func:`write_table_file` returns
+    them, written under :func:`derived_file_stem`). The manifest is rewritten atomically once every part
+    is there, then unreferenced files of the table are removed (see :func:`add_table`). Returns the new
+    manifest.
+    """
+    path = dataset.path if isinstance(dataset, Dataset) else as_path(dataset)
+    manifest = manifest if manifest is not None else read_manifest(path)
     records = {r["part"]: r for r in manifest["parts"]}
     infos: dict[str, dict[str, Any]] = {}
-    for part, table in part_tables:
+    for part, info in part_files:
         if part not in records:
             raise RmpdataError(f"{path}: dataset has no part {part!r}")
-        current = records[part]["files"].get(name, {}).get("path")
-        file_stem = f"{part}.1" if current == f"{name}/{part}.parquet" else part
-        infos[part] = write_table_file(path, name, file_stem, table)
+        infos[part] = dict(info)
     missing = [p for p in records if p not in infos]
     if missing:
         raise RmpdataError(f"{path}: table {name!r} was not given parts {', '.join(missing[:5])}")

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from rmpdata.dataset import Dataset, atomic_write_json, manifest_sha256, open_dataset
+from rmpdata.engine.choice import EngineLike
 from rmpdata.errors import RmpdataError
 from rmpdata.masking.config import (
     ConfigError,
@@ -41,6 +42,7 @@ from rmpdata.masking.split import (
     check_pipeline_fits,
     run_mask_stage,
 )
+from rmpdata.storage import AnyPath, as_path
 
 SUITE_FORMAT = "rmpdata-suite"
 SUITE_MANIFEST = "suite.json"
@@ -146,7 +148,7 @@ def level_name(family: str, level: float) -> str:
 class SuiteSummary:
     """What ``make_suite`` wrote: the suite manifest and the split of every level."""
 
-    path: Path
+    path: AnyPath
     manifest: dict[str, Any]
     splits: list[MaskSummary]
 
@@ -175,36 +177,38 @@ def make_suite(
     progress: bool | None = None,
     overwrite: bool = False,
     validate_parent: bool = True,
+    engine: EngineLike = None,
 ) -> SuiteSummary:
     """Write one split per level of ``family`` under ``out`` and ``out/suite.json`` (``rmpdata splits make``).
 
     Every level's config is checked against the dataset before the first split is written.
     """
     dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
-    out = Path(out)
+    out_path = as_path(out)
     level_values = parse_levels(levels) if isinstance(levels, str) else [float(v) for v in levels]
     pipelines = [level_pipeline(family, v, agents=agents) for v in level_values]
     names = [p.name for p in pipelines]
     if len(set(names)) != len(names):
         clash = sorted({n for n in names if names.count(n) > 1})
         raise ConfigError(f"suite {family}: levels {levels!r} give the same split name(s) {', '.join(clash)}")
-    check_output_path(dataset, out)
+    check_output_path(dataset, out_path)
     for pipeline in pipelines:  # every level fits before the parent's validation pass
         check_pipeline_fits(pipeline, dataset, source=f"suite {family}")
     check_parent(dataset, validate_parent, progress)
-    if (out / "manifest.json").is_file():
-        raise RmpdataError(f"{out} is a dataset; a suite needs a directory of its own")
+    if (out_path / "manifest.json").is_file():
+        raise RmpdataError(f"{out_path} is a dataset; a suite needs a directory of its own")
     splits: list[MaskSummary] = []
     entries: list[dict[str, Any]] = []
     for value, pipeline in zip(level_values, pipelines):
         summary = run_mask_stage(
             dataset,
-            out / pipeline.name,
+            out_path / pipeline.name,
             pipeline,
             seed,
             workers=workers,
             progress=progress,
             overwrite=overwrite,
+            engine=engine,
         )
         splits.append(summary)
         entries.append(
@@ -226,5 +230,5 @@ def make_suite(
         "parent": {"path": str(dataset.path), "manifest_sha256": manifest_sha256(dataset.path)},
         "levels": entries,
     }
-    atomic_write_json(out / SUITE_MANIFEST, manifest)
-    return SuiteSummary(path=out, manifest=manifest, splits=splits)
+    atomic_write_json(out_path / SUITE_MANIFEST, manifest)
+    return SuiteSummary(path=out_path, manifest=manifest, splits=splits)

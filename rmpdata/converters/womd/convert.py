@@ -19,9 +19,13 @@ Mapping decisions (also in docs/womd.md):
   lower case without ``TYPE_`` (lane type ``surface_street``, road line type ``solid_single_white``, road
   edge type ``road_edge_boundary``; absent -> the enum's 0 value, as protobuf reads it); lanes carry ``speed_limit_mph``; crosswalks, speed bumps and
   driveways are polygons (implicitly closed, :data:`rmpdata.dataset.schema.POLYGON_TYPES`); a stop sign is one
-  point with ``related_ids`` = the lanes it controls. Lane topology (entry/exit lanes, neighbours,
-  boundaries) has no column in the common schema and is not kept. A feature without any point (no
-  geometry) is recorded in the part's drops.
+  point with ``related_ids`` = the lanes it controls; lanes carry ``interpolating``. A feature without
+  any point (no geometry) is recorded in the part's drops.
+- lane_graph: every lane's ``exit_lanes`` (relation ``successor``), ``entry_lanes`` (``predecessor``),
+  ``left_neighbors``/``right_neighbors`` (with the self and neighbour start/end indices),
+  ``left_boundaries``/``right_boundaries`` (lane start/end index, boundary feature id, its road line type)
+  and the boundary segments of each neighbour (``*_neighbor_boundary``), in the source's list order
+  (``ordinal``). An id that names no polyline of the scenario's map is kept with ``outside_crop``.
 - signals: one row per lane state per step: ``lane_id`` = str(lane), ``state`` from
   :data:`rmpdata.dataset.schema.SIGNAL_STATES`, the stop point.
 
@@ -145,7 +149,7 @@ def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list:
     task_options = {"verify_crc": opts.verify_crc, "split": opts.split}
     return [
         PartTask(
-            part=f"part-{k:05d}", inputs=(str(path),), size_bytes=os.path.getsize(path), options=task_options
+            part=f"part-{k:05d}", inputs=(str(path),), size_bytes=path.stat().st_size, options=task_options
         )
         for k, path in enumerate(expand_inputs(inputs))
     ]
@@ -292,7 +296,7 @@ def read_womd(
 
 
 def _concat(pieces: list[dict[str, pa.Table]]) -> dict[str, pa.Table]:
-    names = ("scenarios", "agents", "map", "signals")
+    names = ("scenarios", "agents", "map", "signals", "lane_graph")
     if not pieces:
         return {n: schema.empty_table(n) for n in names}
     return {n: pa.concat_tables([p[n] for p in pieces]) for n in names}
@@ -364,11 +368,28 @@ def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
     return pc.run_end_decode(pa.RunEndEncodedArray.from_arrays(ends, values))
 
 
-_NUMPY_OF = {pa.float64(): np.float64, pa.float32(): np.float32, pa.int8(): np.int8}
+_NUMPY_OF = {
+    pa.float64(): np.float64,
+    pa.float32(): np.float32,
+    pa.int8(): np.int8,
+    pa.int32(): np.int32,
+    pa.int64(): np.int64,
+}
 
 
 def _masked(values: np.ndarray, valid: np.ndarray, dtype: pa.DataType) -> pa.Array:
-    """An Arrow array of ``values`` (cast to ``dtype``) with nulls where ``valid`` is False (no copy)."""
+    """An Arrow array of ``values`` (cast to ``dtype``) with nulls where ``valid`` is False (no copy).
+
+    ``pa.array(values, mask=...)`` costs ~4 us per thousand values; building the buffers is ~10x cheaper.
+    """
+    if pa.types.is_boolean(dtype):
+        data = pa.py_buffer(np.packbits(np.asarray(values, dtype=bool), bitorder="little"))
+        if valid.all():
+            return pa.Array.from_buffers(dtype, values.size, [None, data])
+        bitmap = pa.py_buffer(np.packbits(valid, bitorder="little"))
+        return pa.Array.from_buffers(
+            dtype, values.size, [bitmap, data], null_count=int(values.size - valid.sum())
+        )
     values = np.ascontiguousarray(values, dtype=_NUMPY_OF[dtype])
     if valid.all():
         return pa.Array.from_buffers(dtype, values.size, [None, pa.py_buffer(values)])
@@ -382,11 +403,13 @@ def _masked(values: np.ndarray, valid: np.ndarray, dtype: pa.DataType) -> pa.Arr
 
 
 def scenario_tables(
-    columns: ScenarioColumns, *, split: str | None = None
+    columns: ScenarioColumns, *, split: str | None = None, lane_graph: bool = True
 ) -> tuple[dict[str, pa.Table], list[dict[str, Any]]]:
-    """Map decoded scenarios to the ``scenarios``, ``agents``, ``map`` and ``signals`` tables.
+    """Map decoded scenarios to the ``scenarios``, ``agents``, ``map``, ``signals`` and ``lane_graph`` tables.
 
-    Returns ``(tables, drops)``; ``drops`` lists map features without geometry.
+    Returns ``(tables, drops)``; ``drops`` lists map features without geometry. ``lane_graph=False``
+    leaves the lane_graph table empty and ``map.interpolating`` null: the baseline ``bench_womd``
+    measures the lane graph's cost against.
     """
     c = columns
     num = c.num_scenarios
@@ -479,11 +502,12 @@ def scenario_tables(
         mask=pa.array(~is_stop_row),
     )
     pts, pp = c.points, c.points_present
+    feature_strings = pa.array(c.feature_id).cast(pa.string())
     map_columns = {
         "scenario_id": _repeat(
             scenario_ids, np.bincount(feat_scen, weights=points_per, minlength=num).astype(np.int64)
         ),
-        "polyline_id": _repeat(pa.array(c.feature_id).cast(pa.string()), points_per),
+        "polyline_id": _repeat(feature_strings, points_per),
         "polyline_index": pa.array(np.repeat(polyline_index.astype(np.int32), points_per)),
         "point_index": pa.array(point_index.astype(np.int32)),
         "x": pa.array(pts["x"]),
@@ -497,6 +521,11 @@ def scenario_tables(
             pa.float32(),
         ),
         "related_ids": related,
+        "interpolating": (
+            _masked(np.repeat(c.topology.interpolating, points_per), row_kind == LANE, pa.bool_())
+            if lane_graph
+            else pa.nulls(int(points_per.sum()), pa.bool_())
+        ),
     }
     # x and y are required; an absent coordinate reads as 0.0 (protobuf's default), as in the official API.
 
@@ -550,5 +579,169 @@ def scenario_tables(
         "agents": schema.conform(pa.table(agents), "agents"),
         "map": schema.conform(pa.table(map_columns), "map"),
         "signals": schema.conform(pa.table(signals), "signals"),
+        "lane_graph": (
+            _lane_graph_table(c, scenario_ids, feat_scen, has_points, polyline_index, feature_strings)
+            if lane_graph
+            else schema.empty_table("lane_graph")
+        ),
     }
     return tables, drops
+
+
+_RELATION_NAMES = pa.array(list(schema.LANE_RELATIONS), type=pa.string())
+_CODE = {name: code for code, name in enumerate(schema.LANE_RELATIONS)}
+_BOUNDARY_TYPE_NAMES = pa.array(
+    [subtype_name(ROAD_LINE_TYPE_NAMES.get(v, "TYPE_UNKNOWN")) for v in range(_SUBTYPE_SPAN)],
+    type=pa.string(),
+)
+
+
+def _ordinal_sorted(*keys: np.ndarray) -> np.ndarray:
+    """Position of each row within its run of equal ``keys`` (rows sorted by the keys)."""
+    n = keys[0].size
+    new = np.ones(n, dtype=bool)
+    if n:
+        new[1:] = False
+        for key in keys:
+            new[1:] |= key[1:] != key[:-1]
+    starts = np.flatnonzero(new)
+    return np.arange(n) - np.repeat(starts, np.diff(np.r_[starts, n]))
+
+
+def _ordinal(feature: np.ndarray, field: np.ndarray) -> np.ndarray:
+    """Position of each row in its (feature, field) list, rows in file order within a feature."""
+    order = np.argsort((feature << 4) | (field & 15), kind="stable")  # one key: field numbers are < 16
+    out = np.empty(feature.size, dtype=np.int64)
+    out[order] = _ordinal_sorted(feature[order], field[order])
+    return out
+
+
+#: Resolve ids through a dense (scenario, id) table when it has at most this many cells.
+_DENSE_LOOKUP_CELLS = 1 << 24
+
+
+def _resolve(
+    feat_scen: np.ndarray, feature_id: np.ndarray, keep: np.ndarray, scen: np.ndarray, ids: np.ndarray
+) -> np.ndarray:
+    """Feature index of each (scenario ``scen``, id ``ids``) among the features ``keep``; -1 where none.
+
+    The first feature of an id wins. WOMD ids are small integers, so a dense (scenario, id) table does it
+    in two gathers; other ids go through a sort.
+    """
+    index = np.flatnonzero(keep)[::-1]  # reversed: the first feature of a duplicated id is written last
+    if index.size == 0 or ids.size == 0:
+        return np.full(ids.size, -1, dtype=np.int64)
+    fid, fscen = feature_id[index], feat_scen[index]
+    low, high = min(int(fid.min()), int(ids.min())), max(int(fid.max()), int(ids.max()))
+    span = high - low + 1
+    num_scen = int(max(fscen.max(), scen.max())) + 1
+    if 0 < span and num_scen * span <= _DENSE_LOOKUP_CELLS:
+        table = np.full(num_scen * span, -1, dtype=np.int64)
+        table[fscen * span + (fid - low)] = index
+        return table[scen * span + (ids - low)]
+    # Sorted (scenario, id) pairs: lexsort the features, then look every query up by binary search.
+    order = np.lexsort((-np.arange(index.size), fid, fscen))
+    fscen, fid, index = fscen[order], fid[order], index[order]
+    lookup = np.full(ids.size, -1, dtype=np.int64)
+    for s in np.unique(scen):
+        in_scen = slice(*np.searchsorted(fscen, [s, s + 1]))
+        rows = np.flatnonzero(scen == s)
+        ids_here, features_here = fid[in_scen], index[in_scen]
+        at = np.minimum(np.searchsorted(ids_here, ids[rows]), max(ids_here.size - 1, 0))
+        if ids_here.size:
+            found = ids_here[at] == ids[rows]
+            lookup[rows[found]] = features_here[at[found]]
+    return lookup
+
+
+def _lane_graph_table(
+    c: ScenarioColumns,
+    scenario_ids: pa.Array,
+    feat_scen: np.ndarray,
+    has_points: np.ndarray,
+    polyline_index: np.ndarray,
+    feature_strings: pa.Array,
+) -> pa.Table:
+    """The ``lane_graph`` rows of the decoded lanes (those with geometry), in the documented order.
+
+    ``feature_strings`` holds the feature ids as strings (as in ``map.polyline_id``), one per feature.
+    """
+    t = c.topology
+    num_links, num_neighbors, num_segments = (
+        t.link_feature.size,
+        t.neighbor_feature.size,
+        t.boundary_feature.size,
+    )
+    nb_ordinal = _ordinal(t.neighbor_feature, t.neighbor_field)
+    lane_level = t.boundary_neighbor < 0
+    boundary_code = np.where(
+        lane_level,
+        np.where(t.boundary_field == 13, _CODE["left_boundary"], _CODE["right_boundary"]),
+        np.where(t.boundary_field == 11, _CODE["left_neighbor_boundary"], _CODE["right_neighbor_boundary"]),
+    )
+    feature = np.concatenate([t.link_feature, t.neighbor_feature, t.boundary_feature])
+    code = np.concatenate(
+        [
+            np.where(t.link_field == 10, _CODE["successor"], _CODE["predecessor"]),
+            np.where(t.neighbor_field == 11, _CODE["left_neighbor"], _CODE["right_neighbor"]),
+            boundary_code,
+        ]
+    )
+    ordinal = np.concatenate(
+        [
+            _ordinal_sorted(t.link_feature, t.link_field),
+            nb_ordinal,
+            _ordinal_sorted(t.boundary_feature, t.boundary_field),
+        ]
+    )
+    other = np.concatenate([t.link_lane, t.neighbor_id, t.boundary_id])
+    no_link = np.zeros(num_links, dtype=np.int32)
+    self_start = np.concatenate([no_link, t.neighbor_self_start, t.boundary_start])
+    self_end = np.concatenate([no_link, t.neighbor_self_end, t.boundary_end])
+    other_start = np.concatenate([no_link, t.neighbor_start, np.zeros(num_segments, np.int32)])
+    other_end = np.concatenate([no_link, t.neighbor_end, np.zeros(num_segments, np.int32)])
+    kind = np.repeat(np.arange(3, dtype=np.int8), [num_links, num_neighbors, num_segments])
+    boundary_type = np.concatenate([np.zeros(num_links + num_neighbors, np.int64), t.boundary_type])
+    neighbor_ordinal = np.zeros(feature.size, dtype=np.int32)
+    if num_segments and num_neighbors:
+        at = np.maximum(t.boundary_neighbor, 0)
+        neighbor_ordinal[num_links + num_neighbors :] = np.where(lane_level, 0, nb_ordinal[at])
+    has_neighbor_ordinal = np.concatenate([np.zeros(num_links + num_neighbors, bool), ~lane_level])
+
+    # Rows of the lanes with geometry, sorted by (feature, relation, ordinal): one stable sort of one key.
+    keep = np.flatnonzero(has_points[feature]) if feature.size else np.zeros(0, np.int64)
+    key = (feature[keep] << 24) | (code[keep] << 20) | np.minimum(ordinal[keep], (1 << 20) - 1)
+    order = keep[np.argsort(key, kind="stable")]
+    feature, code, other, kind = feature[order], code[order], other[order], kind[order]
+    scen = feat_scen[feature]
+    other_feature = _resolve(feat_scen, c.feature_id, has_points, scen, other)
+    resolved = other_feature >= 0
+    resolved_feature = np.where(resolved, other_feature, 0)
+    # Other ids as strings: the feature's string where it resolves, formatted only where it does not; one take.
+    unresolved = np.flatnonzero(~resolved)
+    string_index = np.where(resolved, other_feature, 0)
+    strings = feature_strings
+    if unresolved.size:
+        string_index[unresolved] = len(feature_strings) + np.arange(unresolved.size)
+        strings = pa.concat_arrays([feature_strings, pa.array(other[unresolved]).cast(pa.string())])
+    other_strings = strings.take(pa.array(string_index))
+    is_link, is_boundary = kind == 0, kind == 2
+    columns = {
+        "scenario_id": scenario_ids.take(pa.array(scen)),
+        "lane_id": feature_strings.take(pa.array(feature)),
+        "lane_index": pa.array(polyline_index[feature].astype(np.int32)),
+        "relation": _RELATION_NAMES.take(pa.array(code)),
+        "ordinal": pa.array(ordinal[order].astype(np.int32)),
+        "other_id": other_strings,
+        "other_index": _masked(polyline_index[resolved_feature], resolved, pa.int32()),
+        "outside_crop": pa.array(~resolved),
+        "self_start": _masked(self_start[order], ~is_link, pa.int32()),
+        "self_end": _masked(self_end[order], ~is_link, pa.int32()),
+        "other_start": _masked(other_start[order], kind == 1, pa.int32()),
+        "other_end": _masked(other_end[order], kind == 1, pa.int32()),
+        "boundary_type": _BOUNDARY_TYPE_NAMES.take(
+            _masked(np.minimum(boundary_type[order], _SUBTYPE_SPAN - 1), is_boundary, pa.int64())
+        ),
+        "neighbor_ordinal": _masked(neighbor_ordinal[order], has_neighbor_ordinal[order], pa.int32()),
+    }
+    return schema.conform(pa.table(columns), "lane_graph")
