@@ -23,6 +23,7 @@ from rmpdata.dataset import atomic_write_bytes, manifest_sha256, open_dataset
 from rmpdata.errors import RmpdataError
 from rmpdata.masking.config import Pipeline
 from rmpdata.masking.split import resolve_pipeline
+from rmpdata.storage import AnyPath
 from rmpdata.train.checkpoints import (
     METRICS_FILE,
     RUN_FILE,
@@ -97,7 +98,7 @@ def _flatten_scores(scores: dict[str, Any], metric: str) -> dict[str, float]:
 def validate_model(
     model: RecoverThenPredict,
     data: AgentForecastDataset,
-    dataset_dir: Path,
+    dataset_dir: AnyPath,
     *,
     device: str,
     batch_size: int,
@@ -109,7 +110,10 @@ def validate_model(
     metric = VALIDATION.get(data.shape.source, ("waymo", "soft_map", False))[0]
     table = predict_with_model(model, data, device=device, batch_size=batch_size, workers=workers)
     scores = evaluate(
-        table, dataset_dir, metric, options=EvaluationOptions(progress=False, allow_missing_scenarios=True)
+        table,
+        str(dataset_dir),
+        metric,
+        options=EvaluationOptions(progress=False, allow_missing_scenarios=True),
     )
     return _flatten_scores(scores, metric)
 

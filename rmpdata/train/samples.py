@@ -120,7 +120,7 @@ def _selected_tracks(
         chosen &= valid[:, current_step + 1 :].any(axis=1)
     else:  # prediction: only agents with something observed (others get none, as the baseline)
         chosen &= observed.any(axis=1)
-    return chosen
+    return np.asarray(chosen, dtype=bool)
 
 
 @dataclass
