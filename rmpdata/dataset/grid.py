@@ -18,6 +18,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata.errors import RmpdataError
+from rmpdata.geometry import index_within_groups
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,34 @@ def broken_tracks(
         index = np.asarray(track_index).reshape(tracks, num_steps)
         bad |= (index != index[:, :1]).any(axis=1)
     return bad
+
+
+def track_blocks(scenario: np.ndarray, track_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Runs of rows with the same (scenario, track_index): where each starts and how many rows it has.
+
+    The ragged counterpart of :func:`broken_tracks`, for tables whose scenarios may differ in ``num_steps``
+    or whose blocks may have the wrong length (``validate`` reports both).
+
+    Args:
+        scenario: (R,) int64 scenario code of each row.
+        track_index: (R,) int64 ``track_index`` column.
+
+    Returns:
+        (starts (B,) int64 first row of each block, lengths (B,) int64 rows per block).
+    """
+    new_block = np.ones(len(scenario), dtype=bool)
+    new_block[1:] = (scenario[1:] != scenario[:-1]) | (track_index[1:] != track_index[:-1])
+    starts = np.flatnonzero(new_block)
+    return starts, np.diff(np.append(starts, len(scenario)))
+
+
+def misplaced_steps(steps: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """(R,) bool: rows whose ``step`` is not their position in their block (blocks of ``lengths`` rows).
+
+    A block is one whole track in step order exactly when none of its rows is misplaced and its length is
+    the scenario's ``num_steps``: the rule :func:`broken_tracks` applies to equal-length blocks.
+    """
+    return steps != index_within_groups(lengths)
 
 
 def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

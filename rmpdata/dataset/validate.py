@@ -15,6 +15,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata.dataset import MANIFEST_NAME, read_manifest, read_parquet, schema, sha256_file
+from rmpdata.dataset.grid import misplaced_steps, track_blocks
 from rmpdata.dataset.lane_graph import check_lane_graph
 from rmpdata.errors import RmpdataError, ValidationError
 from rmpdata.geometry import index_within_groups
@@ -256,10 +257,7 @@ def _check_agents(
     track_index = table.column("track_index").to_numpy(zero_copy_only=False).astype(np.int64)
     step = table.column("step").to_numpy(zero_copy_only=False).astype(np.int64)
     # Blocks of rows with the same (scenario, track_index): each must be one whole track.
-    new_block = np.ones(len(codes), dtype=bool)
-    new_block[1:] = (codes[1:] != codes[:-1]) | (track_index[1:] != track_index[:-1])
-    starts = np.flatnonzero(new_block)
-    lengths = np.diff(np.append(starts, len(codes)))
+    starts, lengths = track_blocks(codes, track_index)
     block_scenario = codes[starts]
     expected_len = num_steps[block_scenario]
     for b in np.flatnonzero(lengths != expected_len)[:10]:
@@ -267,19 +265,17 @@ def _check_agents(
             f"{rel}: table agents, scenario {ids[block_scenario[b]]}, column step: track_index "
             f"{track_index[starts[b]]} has {lengths[b]} rows, expected {expected_len[b]} (missing or duplicate step)"
         )
-    position = index_within_groups(lengths)
-    bad_step = np.flatnonzero(step != position)
+    bad_step = np.flatnonzero(misplaced_steps(step, lengths))
     if bad_step.size:
         r = bad_step[0]
+        position = r - starts[np.searchsorted(starts, r, side="right") - 1]
         problems.append(
             f"{rel}: table agents, scenario {ids[codes[r]]}, column step: track_index {track_index[r]} has step "
-            f"{step[r]} at position {position[r]} (steps must be 0..num_steps-1 in order, unique)"
+            f"{step[r]} at position {position} (steps must be 0..num_steps-1 in order, unique)"
         )
     # track_index runs 0..N-1 within each scenario, so (scenario, track, step) keys are unique.
-    first_block = np.ones(len(starts), dtype=bool)
-    first_block[1:] = block_scenario[1:] != block_scenario[:-1]
-    scenario_block_start = np.maximum.accumulate(np.where(first_block, np.arange(len(starts)), 0))
-    expected_index = np.arange(len(starts)) - scenario_block_start
+    _, tracks_in_run = track_blocks(block_scenario, np.zeros_like(block_scenario))
+    expected_index = index_within_groups(tracks_in_run)
     bad_index = np.flatnonzero(track_index[starts] != expected_index)
     if bad_index.size:
         b = bad_index[0]
