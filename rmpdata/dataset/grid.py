@@ -4,7 +4,8 @@ form one, and what a track's validity row says (observed span, interior gaps).
 The agents table is grouped by scenario, then ``track_index``, then ``step`` (``rmpdata.dataset.schema``), so a
 column reshapes into a grid without sorting. Masking, stats, relative motion and metrics all work on
 these grids; :func:`broken_tracks` is the one check that a block of rows is a whole track in step order,
-:func:`observed_span` and :func:`interior_gaps` the one reading of first/last observed step and gaps.
+:func:`observed_span` and :func:`interior_gaps` the one reading of first/last observed step and gaps
+(:func:`mask_observed_span` and :func:`mask_interior_gaps` the same on packed 64-bit step masks).
 """
 
 from __future__ import annotations
@@ -141,6 +142,64 @@ def interior_gaps(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     lengths = (end_steps + 1) - (start_steps + 1)
     counts = np.bincount(end_rows, minlength=valid.shape[0]).astype(np.int64)
     return counts, end_rows.astype(np.int64), lengths.astype(np.int64)
+
+
+#: Steps a packed validity mask holds: bit ``s`` of a track's UInt64 is "valid at step s".
+MASK_STEPS = 64
+
+_U64 = pl.UInt64()
+_ALL_BITS = (1 << 64) - 1
+
+# The same readings (observed span, interior gaps) on packed 64-bit masks, as polars expressions: the
+# form the completeness statistics use, because it also works on rows in any order (a group-by ORs the
+# step bits) where no dense grid exists, and it keeps a lazy query over a part in bounded memory.
+
+
+def pack_step_masks(valid: np.ndarray) -> np.ndarray:
+    """(N,) uint64 masks of a validity grid ``valid`` (N, H) bool: bit ``s`` set = valid at step ``s < 64``."""
+    first = valid[:, :MASK_STEPS]
+    if first.shape[1] < MASK_STEPS:
+        first = np.pad(first, ((0, 0), (0, MASK_STEPS - first.shape[1])))
+    # Little-endian bit order: bit s of the uint64 is step s.
+    return np.packbits(first, axis=1, bitorder="little").view("<u8").reshape(valid.shape[0])
+
+
+def step_bit(num_steps: int = MASK_STEPS) -> pl.Expr:
+    """2**step where the row is valid and step < 64, else 0 (UInt64): bit ``step`` of the track's mask."""
+    powers = pl.Series([1 << s if s < MASK_STEPS else 0 for s in range(num_steps)], dtype=_U64)
+    return (
+        pl.when(pl.col("valid") & pl.col("step").is_between(0, num_steps - 1))
+        .then(pl.lit(powers).gather(pl.col("step").clip(0, num_steps - 1)))
+        .otherwise(pl.lit(0, _U64))
+    )
+
+
+def low_bits(count: pl.Expr) -> pl.Expr:
+    """``2**count - 1`` as UInt64 for ``count`` in 0..64: a mask of bits ``0..count-1``."""
+    # 2.0**k is exact in float64 for k < 64; 64 itself would overflow the cast, so it is a literal.
+    below = (pl.lit(2.0).pow(pl.min_horizontal(count, pl.lit(63))).cast(_U64) - pl.lit(1, _U64)).cast(_U64)
+    return pl.when(count >= MASK_STEPS).then(pl.lit(_ALL_BITS, _U64)).otherwise(below)
+
+
+def run_starts(mask: pl.Expr) -> pl.Expr:
+    """Number of runs of set bits in ``mask`` (bits set whose lower neighbour is clear), Int32."""
+    return (mask & ~(mask * pl.lit(2, _U64))).bitwise_count_ones().cast(pl.Int32)
+
+
+def mask_observed_span(mask: pl.Expr) -> tuple[pl.Expr, pl.Expr]:
+    """:func:`observed_span` on UInt64 masks: (first, last) observed step, Int32, null where none is set."""
+    observed = mask != 0
+    first = pl.when(observed).then(mask.bitwise_trailing_zeros().cast(pl.Int32))
+    last = pl.when(observed).then((63 - mask.bitwise_leading_zeros().cast(pl.Int32)).cast(pl.Int32))
+    return first, last
+
+
+def mask_interior_gaps(mask: pl.Expr, first: pl.Expr, last: pl.Expr) -> pl.Expr:
+    """:func:`interior_gaps` on UInt64 masks: the unobserved steps strictly inside ``[first, last]``
+    (the union of all gaps) as a UInt64 mask, 0 where nothing is observed; ``first``/``last`` from
+    :func:`mask_observed_span`. :func:`run_starts` of it counts the gaps."""
+    span = pl.when(mask != 0).then(low_bits(last + 1) ^ low_bits(first))
+    return (span & ~mask).fill_null(pl.lit(0, _U64))
 
 
 def _column_numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:

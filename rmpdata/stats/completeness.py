@@ -25,7 +25,7 @@ what was observed after corruption, so the same code measures a raw dataset and 
 How it is computed: each track's validity is folded into a 64-bit mask (bit ``s`` = valid at step ``s``)
 plus its count of valid steps, by reshaping a part's rows to the dense ``(tracks, num_steps)`` grid of the
 row-order contract (or, for arbitrary rows, by a polars group-by); everything else is bit arithmetic on
-that one integer per track, in polars (popcount, trailing/leading zeros; gap runs of length >= L are counted by
+that one integer per track, in polars (the mask primitives of ``rmpdata.dataset.grid``: popcount, trailing/leading zeros; gap runs of length >= L are counted by
 eroding the mask of interior unobserved steps L - 1 times). No per-agent Python, one pass over the rows.
 Histories up to 64 steps are supported (WOMD 11, Argoverse 1 20, Argoverse 2 50).
 """
@@ -39,14 +39,23 @@ import numpy as np
 import polars as pl
 
 from rmpdata.dataset import Dataset, open_dataset
-from rmpdata.dataset.grid import broken_tracks
+from rmpdata.dataset.grid import (
+    MASK_STEPS,
+    broken_tracks,
+    mask_interior_gaps,
+    mask_observed_span,
+    pack_step_masks,
+    step_bit,
+)
+from rmpdata.dataset.grid import low_bits as _low_bits
+from rmpdata.dataset.grid import run_starts as _run_starts
 from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, AGENT_TRACK_COLUMNS, AgentGroup
 from rmpdata.engine.choice import EngineLike, as_engine, executor_for_engine
 from rmpdata.errors import InputError
 from rmpdata.storage import AnyPath, polars_source
 
 #: Longest history (``current_step + 1``) the 64-bit step masks hold.
-MAX_HISTORY_STEPS = 64
+MAX_HISTORY_STEPS = MASK_STEPS
 
 #: Columns the statistics read from the ``agents`` table.
 AGENT_INPUT_COLUMNS: tuple[str, ...] = (*AGENT_KEY_COLUMNS, "valid", *AGENT_TRACK_COLUMNS)
@@ -103,29 +112,6 @@ SCENARIO_COMPLETENESS_SCHEMA: dict[str, pl.DataType] = {
 }
 
 _U64 = pl.UInt64()
-_ALL_BITS = (1 << 64) - 1
-
-
-def _low_bits(count: pl.Expr) -> pl.Expr:
-    """``2**count - 1`` as UInt64 for ``count`` in 0..64: a mask of bits ``0..count-1``."""
-    # 2.0**k is exact in float64 for k < 64; 64 itself would overflow the cast, so it is a literal.
-    below = (pl.lit(2.0).pow(pl.min_horizontal(count, pl.lit(63))).cast(_U64) - pl.lit(1, _U64)).cast(_U64)
-    return pl.when(count >= MAX_HISTORY_STEPS).then(pl.lit(_ALL_BITS, _U64)).otherwise(below)
-
-
-def _run_starts(mask: pl.Expr) -> pl.Expr:
-    """Number of runs of set bits in ``mask`` (bits set whose lower neighbour is clear)."""
-    return (mask & ~(mask * pl.lit(2, _U64))).bitwise_count_ones().cast(pl.Int32)
-
-
-def _step_bit(num_steps: int = MAX_HISTORY_STEPS) -> pl.Expr:
-    """2**step where the row is valid and step < 64, else 0 (UInt64): bit ``step`` of the track's mask."""
-    powers = pl.Series([1 << s if s < MAX_HISTORY_STEPS else 0 for s in range(num_steps)], dtype=_U64)
-    return (
-        pl.when(pl.col("valid") & pl.col("step").is_between(0, num_steps - 1))
-        .then(pl.lit(powers).gather(pl.col("step").clip(0, num_steps - 1)))
-        .otherwise(pl.lit(0, _U64))
-    )
 
 
 _TRACK_ATTRIBUTES = (
@@ -156,11 +142,7 @@ def _fold_blocks(rows: pl.DataFrame, num_steps: int) -> pl.DataFrame:
     n = num_steps
     tracks = rows.height // n
     valid = rows["valid"].to_numpy().reshape(tracks, n)
-    first = valid[:, :MAX_HISTORY_STEPS]
-    if first.shape[1] < MAX_HISTORY_STEPS:
-        first = np.pad(first, ((0, 0), (0, MAX_HISTORY_STEPS - first.shape[1])))
-    # Little-endian bit order: bit s of the uint64 is step s.
-    mask = np.packbits(first, axis=1, bitorder="little").view("<u8").reshape(tracks)
+    mask = pack_step_masks(valid)
     consistent = ~broken_tracks(rows["step"].to_numpy(), n, track_index=rows["track_index"].to_numpy())
     return rows.select(_TRACK_ATTRIBUTES)[np.arange(0, tracks * n, n)].with_columns(
         step_mask=pl.Series(mask, dtype=_U64),
@@ -172,7 +154,7 @@ def _fold_blocks(rows: pl.DataFrame, num_steps: int) -> pl.DataFrame:
 
 def _fold_rows(agents: pl.LazyFrame, *, ordered: bool) -> pl.LazyFrame:
     """One row per track by grouping rows: by position when ``ordered`` (contract order), else by key."""
-    rows = agents.with_columns(_bit=_step_bit())
+    rows = agents.with_columns(_bit=step_bit())
     if ordered:
         # Every track is a contiguous run starting at step 0, so a running count of step-0 rows numbers
         # the tracks; grouping by a sorted integer key takes a slice per group.
@@ -266,21 +248,17 @@ def _agent_completeness(
     frame = frame.with_columns(history_steps=history_steps).with_columns(
         history_mask=pl.col("step_mask") & _low_bits(pl.col("history_steps"))
     )
-    observed = pl.col("history_mask") != 0
+    first_step, last_step = mask_observed_span(pl.col("history_mask"))
     frame = frame.with_columns(
         history_observed=pl.col("history_mask").bitwise_count_ones().cast(pl.Int32),
-        first_observed_step=pl.when(observed).then(
-            pl.col("history_mask").bitwise_trailing_zeros().cast(pl.Int32)
-        ),
-        last_observed_step=pl.when(observed).then(
-            (63 - pl.col("history_mask").bitwise_leading_zeros().cast(pl.Int32)).cast(pl.Int32)
-        ),
+        first_observed_step=first_step,
+        last_observed_step=last_step,
     )
-    # Unobserved steps strictly inside [first, last]: the union of all gaps.
-    span = pl.when(observed).then(
-        _low_bits(pl.col("last_observed_step") + 1) ^ _low_bits(pl.col("first_observed_step"))
+    frame = frame.with_columns(
+        gap_mask=mask_interior_gaps(
+            pl.col("history_mask"), pl.col("first_observed_step"), pl.col("last_observed_step")
+        )
     )
-    frame = frame.with_columns(gap_mask=(span & ~pl.col("history_mask")).fill_null(pl.lit(0, _U64)))
 
     # Runs of length >= L in gap_mask are the runs of the mask eroded L - 1 times (bit s survives when
     # bits s..s+L-1 are all set); counting run starts of each erosion gives the gap-length histogram.
