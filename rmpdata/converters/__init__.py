@@ -26,7 +26,8 @@ if TYPE_CHECKING:
 
 class OptionParser(Protocol):
     """What ``add_arguments`` is given: anything with argparse's ``add_argument`` (the CLI passes its
-    subparser; converters do not import argparse, which belongs to :mod:`rmpdata.cli`)."""
+    subparser; converters do not import argparse, which belongs to :mod:`rmpdata.cli`).
+    """
 
     def add_argument(self, *names: str, **kwargs: Any) -> Any:
         """Declare one option, as :meth:`argparse.ArgumentParser.add_argument`."""

@@ -197,7 +197,8 @@ def mask_observed_span(mask: pl.Expr) -> tuple[pl.Expr, pl.Expr]:
 def mask_interior_gaps(mask: pl.Expr, first: pl.Expr, last: pl.Expr) -> pl.Expr:
     """:func:`interior_gaps` on UInt64 masks: the unobserved steps strictly inside ``[first, last]``
     (the union of all gaps) as a UInt64 mask, 0 where nothing is observed; ``first``/``last`` from
-    :func:`mask_observed_span`. :func:`run_starts` of it counts the gaps."""
+    :func:`mask_observed_span`. :func:`run_starts` of it counts the gaps.
+    """
     span = pl.when(mask != 0).then(low_bits(last + 1) ^ low_bits(first))
     return (span & ~mask).fill_null(pl.lit(0, _U64))
 

@@ -326,7 +326,8 @@ def check_lane_graph(graph: pa.Table, map_table: pa.Table, rel: str) -> tuple[li
 def graph_figures(map_table: pa.Table, graph: pa.Table) -> dict[str, float]:
     """Lane-graph figures of a set of scenarios: lanes, edges per relation, mean successor out-degree,
     connected components (of the undirected graph of all lane-lane edges inside the crop, per scenario;
-    an isolated lane is a component), and edges leaving the crop."""
+    an isolated lane is a component), and edges leaving the crop.
+    """
     first = _first_points(map_table)
     lanes = first.filter(pc.equal(first.column("polyline_type"), "lane_center"))
     num_lanes = lanes.num_rows

@@ -82,7 +82,8 @@ def read_parquet_schema(path: AnyPath | str) -> pa.Schema:
 
 def read_scenario_rows(path: AnyPath | str, scenario_id: str) -> pa.Table:
     """The rows of one scenario in a part file: only the row groups whose ``scenario_id`` statistics admit it
-    are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas)."""
+    are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas).
+    """
     source, filesystem = parquet_source(as_path(path))
     with pq.ParquetFile(source, filesystem=filesystem) as parquet_file:
         metadata = parquet_file.metadata
@@ -231,7 +232,8 @@ class Dataset:
 
     def _part_index(self) -> dict[str, str]:
         """Scenario id -> part, from the manifest's part index (or, for a dataset written before it existed,
-        from the parts' small scenarios files)."""
+        from the parts' small scenarios files).
+        """
         index = getattr(self, "_scenario_parts", None)
         if index is None:
             index = {}

@@ -87,7 +87,8 @@ AGENT_SETS: tuple[str, ...] = tuple(s.value for s in AgentSet)
 class AgentGroup(str, Enum):
     """The partition of agents in the completeness statistics (column ``agent_group``): each agent is in
     the first group that applies, in this order. Not a selection (that is :class:`AgentSet`): ``target``
-    is the targets set, ``scored`` the scored agents that are not targets, then the SDC, then the rest."""
+    is the targets set, ``scored`` the scored agents that are not targets, then the SDC, then the rest.
+    """
 
     TARGET = "target"
     SCORED = "scored"

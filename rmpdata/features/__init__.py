@@ -1,2 +1,3 @@
 """Derived features: map segments (:mod:`~rmpdata.features.segments`), relative motion of agents to the map
-(:mod:`~rmpdata.features.relative`) and their compiled kernels (:mod:`~rmpdata.features.kernels`)."""
+(:mod:`~rmpdata.features.relative`) and their compiled kernels (:mod:`~rmpdata.features.kernels`).
+"""

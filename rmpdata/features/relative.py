@@ -95,7 +95,8 @@ def _drop_records(
     current_steps: np.ndarray,
 ) -> list[dict[str, Any]]:
     """One record per selected agent that gets no rows: never observed at or before the current step
-    (no reference position), or in a scenario without map segments (nothing to relate it to)."""
+    (no reference position), or in a scenario without map segments (nothing to relate it to).
+    """
     dropped = np.flatnonzero(~has_reference | (num_segments == 0))
     records = []
     for a in dropped:

@@ -218,7 +218,8 @@ def _squared_distances(
     centres: np.ndarray, reference: np.ndarray, first: np.ndarray, count: np.ndarray, width: int
 ) -> np.ndarray:
     """(A, width) float64 squared distances from each agent's reference (A, 2) to its candidate segments
-    ``first[a] .. first[a] + count[a] - 1`` of ``centres`` (S, 2), metres^2; ``inf`` past ``count[a]``."""
+    ``first[a] .. first[a] + count[a] - 1`` of ``centres`` (S, 2), metres^2; ``inf`` past ``count[a]``.
+    """
     out = np.empty((reference.shape[0], width))
     if kernels.fast is not None:
         kernels.fast.squared_distances(

@@ -642,7 +642,8 @@ def _point_sums_c(
 ) -> _Sums | None:
     """The same as :func:`_point_sums_numpy` in one compiled pass; ``None`` when the rows need the numpy
     path (a column of another type, nulls, or a bad row, which the numpy path then names). The per-point
-    arrays are made by a second call, only if they are used."""
+    arrays are made by a second call, only if they are used.
+    """
     columns = {}
     for name, dtype in (
         ("x", pa.float64()),

@@ -142,7 +142,8 @@ def _span_distributions(
     own: np.ndarray, pooled: np.ndarray, field: str, fallback: IntDistribution
 ) -> tuple[IntDistribution, ...]:
     """One distribution per span from (S, H) histograms: the type's own where it has ``MIN_CELL``
-    samples, else all types', else the type's histogram over all spans, else ``fallback``."""
+    samples, else all types', else the type's histogram over all spans, else ``fallback``.
+    """
     marginal = own.sum(axis=0)
     out = []
     for w in range(own.shape[0]):

@@ -104,7 +104,8 @@ def _check_probability(value: float, where: str, name: str) -> None:
 @dataclass(frozen=True)
 class RandomSteps(GeneratorConfig):
     """Drop each eligible history step with probability ``ratio`` (``exact``: exactly
-    ``floor(ratio * eligible + 0.5)`` steps per track, chosen uniformly)."""
+    ``floor(ratio * eligible + 0.5)`` steps per track, chosen uniformly).
+    """
 
     name: ClassVar[str] = "random_steps"
     ratio: float = 0.7
@@ -198,7 +199,8 @@ class Occlusion(GeneratorConfig):
 class IdSwitch(GeneratorConfig):
     """With ``probability`` per track, the identity changes at a random observed history step ``s``:
     steps before ``s`` become a separate short track with a new id (``<track_id>~<s>``) that ends there,
-    the agent keeps steps from ``s`` on. A track switches at most once per split."""
+    the agent keeps steps from ``s`` on. A track switches at most once per split.
+    """
 
     name: ClassVar[str] = "id_switch"
     probability: float = 0.1
@@ -211,7 +213,8 @@ class IdSwitch(GeneratorConfig):
 @dataclass(frozen=True)
 class DropAgent(GeneratorConfig):
     """With ``probability`` per track, the agent is missed for its whole history (its current step too,
-    unless kept)."""
+    unless kept).
+    """
 
     name: ClassVar[str] = "drop_agent"
     agents: str = "non_targets"

@@ -96,7 +96,8 @@ def _describe_counts(counts: Mapping[str, int]) -> dict[str, Any]:
 
 def summarise(total: Mapping[str, Any]) -> dict[str, Any]:
     """Fractions from summed figures: observed fraction of the true history per group and type,
-    gaps per track and their mean length, switches, and the RMS of the noise per column."""
+    gaps per track and their mean length, switches, and the RMS of the noise per column.
+    """
     return {
         "observed_fraction": {
             g: _describe_counts(c)["observed_fraction"] for g, c in total.get("groups", {}).items()

@@ -265,7 +265,8 @@ def check_pipeline_fits(
 
 def check_uncalibrated_defaults(pipeline: Pipeline, dataset: Dataset, *, source: str | None = None) -> None:
     """Raise :class:`ConfigError` when ``pipeline`` runs its ``calibrate = true`` generators on their
-    built-in parameters (no ``--calibrate-from``) over a history length they were not fitted to."""
+    built-in parameters (no ``--calibrate-from``) over a history length they were not fitted to.
+    """
     fitted = pipeline.defaults_history_steps
     if fitted is None or not pipeline.needs_calibration:
         return

@@ -52,7 +52,8 @@ _INTEGER_FAMILIES = frozenset({"truncate", "occlusion", "downsample"})
 
 def parse_levels(text: str) -> list[float]:
     """Parse ``"0,0.1,...,0.9"`` (``a,b,...,z`` is the progression a, a + (b - a), ... up to z;
-    ``a,...,z`` steps by 1) or a plain comma list."""
+    ``a,...,z`` steps by 1) or a plain comma list.
+    """
     items = [s.strip() for s in text.split(",") if s.strip()]
     if not items:
         raise ConfigError("--levels: no levels given")

@@ -83,6 +83,7 @@ def top_k_modes(
 
     Args:
         probability: (A, M) or None; mode_valid: (A, M) bool (valid modes first).
+
     Returns:
         index (A, K) int64 into the M modes, kept (A, K) bool, probability (A, K) or None.
     """
@@ -109,6 +110,7 @@ def displacement_errors(
 
     Args:
         predictions: (A, K, T, 2); gt: (A, T, 2); gt_valid: (A, T) bool or None (all valid).
+
     Returns:
         ade (A, K): mean Euclidean error over the valid steps; fde (A, K): error at step T - 1.
     """
@@ -221,6 +223,7 @@ def actor_collisions(
     Args:
         trajectories: (n, T, 2) one trajectory per actor (its scenario's chosen world).
         actor_scenario: (n,) scenario index, non-decreasing.
+
     Returns:
         (n,) bool.
     """

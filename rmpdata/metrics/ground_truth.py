@@ -191,6 +191,7 @@ def waymo_ground_truth(
 
     Returns:
         the :class:`WaymoGroundTruth` (trajectory types filled for the targets) and the targets' keys.
+
     Raises:
         InputError when a scenario does not have 91 steps with current step 10 (challenge config), or
         the grid is broken.

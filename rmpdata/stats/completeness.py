@@ -229,7 +229,8 @@ def _agent_completeness(
 ) -> pl.LazyFrame:
     """:func:`agent_completeness`. ``tracks``: the tracks already folded (then ``agents`` is not read).
     ``with_checks`` adds ``_rows`` (rows per track) and ``_consistent`` (the track's rows are one track,
-    steps in order) for the caller to verify the grid."""
+    steps in order) for the caller to verify the grid.
+    """
     if not 1 <= max_history_steps <= MAX_HISTORY_STEPS:
         raise ValueError(f"max_history_steps must be in 1..{MAX_HISTORY_STEPS}, got {max_history_steps}")
     if tracks is None:
@@ -465,7 +466,8 @@ PARTS_IN_FLIGHT = 2
 
 def _fold_part(rows: pl.DataFrame, scenario_file: AnyPath) -> pl.DataFrame:
     """One part's tracks: by blocks when all its scenarios share ``num_steps`` (the usual case), else by
-    runs starting at step 0 (a sorted-key group-by that works on any contiguous layout)."""
+    runs starting at step 0 (a sorted-key group-by that works on any contiguous layout).
+    """
     steps = _scan(scenario_file).select("num_steps").collect()["num_steps"].unique().to_list()
     if len(steps) == 1 and steps[0] > 0 and rows.height % steps[0] == 0:
         tracks = _fold_blocks(rows, steps[0])

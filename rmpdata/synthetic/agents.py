@@ -143,7 +143,8 @@ def _chain_geometry(
     net: _Network, chain: list[int], signal_row: dict[int, int], speed_factor: float, speed_max: float
 ) -> tuple[list[np.ndarray], list[tuple[float, int, int]], tuple[float, float]]:
     """Route pieces (N, 4: x, y, height offset, desired speed m/s) along ``chain``, its stop lines
-    (s along the route, kind 1 signal / 2 stop sign, signal row) and its priority zone (s_in, s_out)."""
+    (s along the route, kind 1 signal / 2 stop sign, signal row) and its priority zone (s_in, s_out).
+    """
     pieces, stops, s = [], [], 0.0
     zone = (math.inf, -math.inf)
     for position, index in enumerate(chain):
@@ -168,7 +169,8 @@ def _chain_geometry(
 class _Routes:
     """Movers' routes resampled every ``_ROUTE_SPACING`` m, concatenated: points (P, 3) (x, y, height
     offset), unwrapped heading (P,), speed cap (P,) (desired speed, curves and the braking to reach them), and per mover the first point (M,), point count (M,), point spacing (M,)
-    and on-map length (M,)."""
+    and on-map length (M,).
+    """
 
     points: np.ndarray
     heading: np.ndarray

@@ -515,7 +515,8 @@ def _junction_features(
     net: _Network, node: int, arms: list[dict], rng: np.random.Generator, spacing: float, area_spacing: float
 ) -> None:
     """Curb corners, crosswalks (all arms at node 0, some at node 1), crossing walkways and the junction's
-    drivable area."""
+    drivable area.
+    """
     corners = []
     for k, arm in enumerate(arms):
         road = net.roads[arm["road"]]
@@ -587,7 +588,8 @@ def _walkway_across(
 
 def _sidewalk(net: _Network, road: _Road, side: int) -> np.ndarray:
     """The sidewalk centre line (N, 2) along ``road`` on its left (+1) or right (-1), 3.5 m past the edge
-    (computed once per road and side)."""
+    (computed once per road and side).
+    """
     key = (id(road), side)
     if key not in net.sidewalks:
         net.sidewalks[key] = _resample(_offset(road.ref, side * (road.half_width(side) + 3.5)), 0.5)
@@ -666,7 +668,8 @@ def _side_features(net: _Network, rng: np.random.Generator, area_spacing: float)
 def _emit_lanes(net: _Network, spacing: float, max_length: float) -> None:
     """Lane centres and their AV2-style left/right boundaries (offset by half the lane width), appended as
     polylines. Lanes longer than ``max_length`` are emitted as consecutive pieces (like WOMD lane
-    segments); a lane's ``polyline`` is its last piece, where stop lines and signals are."""
+    segments); a lane's ``polyline`` is its last piece, where stop lines and signals are.
+    """
     pieces: list[tuple[int, np.ndarray]] = []
     for index, lane in enumerate(net.lanes):
         parts = 1 if lane.is_intersection else max(1, int(math.ceil(lane.length / max_length)))

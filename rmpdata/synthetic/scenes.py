@@ -75,7 +75,8 @@ def _imperfections(
     high: int,
 ) -> np.ndarray:
     """``valid`` (A, T) with late starts, early ends and gaps applied to ``eligible`` tracks (A,) inside
-    steps ``[low, high)``; every track keeps at least one valid step."""
+    steps ``[low, high)``; every track keeps at least one valid step.
+    """
     num_tracks, num_steps = valid.shape
     steps = np.arange(num_steps)[None, :]
     span = max(high - low, 1)
@@ -292,7 +293,8 @@ def _scene_finish(
 
 def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
     """``values[i]`` repeated ``counts[i]`` (> 0) times, by run-end decoding (much faster than ``take``
-    for strings with nulls)."""
+    for strings with nulls).
+    """
     ends = pa.array(np.cumsum(counts, dtype=np.int64))
     return pc.run_end_decode(pa.RunEndEncodedArray.from_arrays(ends, values))
 
@@ -537,7 +539,8 @@ def iter_scene_batches(
     start_index: int = 0,
 ) -> Iterator[dict[str, pa.Table]]:
     """Scenes ``start_index ..`` in batches of ``batch_size`` (bounded memory); the concatenation of the
-    batches equals ``generate_scenes(num_scenes, ...)``."""
+    batches equals ``generate_scenes(num_scenes, ...)``.
+    """
     if batch_size < 1:
         raise ValueError(f"iter_scene_batches: batch_size must be >= 1, got {batch_size}")
     for first in range(start_index, start_index + num_scenes, batch_size):

@@ -21,7 +21,8 @@ def _arc_length(points: np.ndarray) -> np.ndarray:
 
 def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
     """Resample a polyline (N, D) to points evenly spaced in x-y (M, D), M >= 2, spacing <= ``spacing``;
-    the other columns (height offset, speed, ...) are interpolated linearly."""
+    the other columns (height offset, speed, ...) are interpolated linearly.
+    """
     flat, _ = _resample_batch(points, np.array([len(points)]), spacing)
     return flat
 
@@ -93,7 +94,8 @@ def _reference_line(
     start: np.ndarray, heading: float, length: float, straight: float, curvature: float
 ) -> np.ndarray:
     """A road reference line (N, 2) sampled every 0.25 m: straight for ``straight`` m, then a constant
-    ``curvature`` (1/m, positive turns left)."""
+    ``curvature`` (1/m, positive turns left).
+    """
     count = max(int(math.ceil(length / 0.25)), 1) + 1
     s = np.linspace(0.0, length, count)
     h = heading + curvature * np.clip(s - straight, 0.0, None)
@@ -117,7 +119,8 @@ _HERMITE_BASIS = _hermite_basis(64)
 
 def _hermite(p0: np.ndarray, d0: np.ndarray, p1: np.ndarray, d1: np.ndarray, scale: float) -> np.ndarray:
     """A cubic Hermite curve (64, 2) from ``p0`` heading ``d0`` to ``p1`` heading ``d1`` (unit vectors);
-    tangent magnitudes are ``scale`` times the chord (1.17 approximates a circular quarter turn)."""
+    tangent magnitudes are ``scale`` times the chord (1.17 approximates a circular quarter turn).
+    """
     m = scale * math.hypot(p1[0] - p0[0], p1[1] - p0[1])
     b = _HERMITE_BASIS  # elementwise, not BLAS: bit-identical on every machine
     return b[:, 0:1] * p0 + b[:, 1:2] * (m * d0) + b[:, 2:3] * p1 + b[:, 3:4] * (m * d1)

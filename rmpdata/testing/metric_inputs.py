@@ -218,6 +218,7 @@ def synthetic_predictions(
 
     Args:
         steps: track steps of the predicted points (default the Waymo ones, 15..90 every 5).
+
     Returns:
         xy (A, num_modes, P, 2) m and confidence (A, num_modes).
     """

@@ -165,7 +165,8 @@ def reference_average_precision(
     samples: list[tuple[float, bool]], num_gt: int, float32: bool = True
 ) -> float:
     """The official backward walk over the PR curve, literally (float precision/recall and products
-    when ``float32``, as ``PrSample`` and ``ComputeMeanAveragePrecision``; a double total)."""
+    when ``float32``, as ``PrSample`` and ``ComputeMeanAveragePrecision``; a double total).
+    """
     if not samples:
         return 0.0
     f = _f32 if float32 else float

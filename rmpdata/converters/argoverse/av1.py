@@ -613,7 +613,8 @@ def _maps(
     errors: list[dict[str, Any]],
 ) -> tuple[pa.Table, pa.Table, np.ndarray]:
     """Cropped lane centerlines and their lane graph per scenario (none without a map folder); a
-    missing city map is an error."""
+    missing city map is an error.
+    """
     num_files = codes.size
     num_polylines = np.zeros(num_files, dtype=np.int64)
     if opts.map_dir is None:

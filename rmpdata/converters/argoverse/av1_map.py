@@ -175,7 +175,8 @@ def _parse_fast(data: bytes) -> _RawMap | None:
     """Parse the regular layout the Argoverse files (and :func:`write_vector_map`) use with regular
     expressions over the bytes, about an order of magnitude faster than ElementTree. Returns ``None``
     at the first thing outside that layout (other attribute orders, comments, entities, odd closing),
-    so the caller parses with ElementTree instead, which also gives the precise error."""
+    so the caller parses with ElementTree instead, which also gives the precise error.
+    """
     if b"<!--" in data or b"&" in data or b"<![CDATA[" in data or not data.rstrip().endswith(b">"):
         return None
     nodes = _NODE.findall(data)

@@ -25,6 +25,7 @@ def average_precision(
         confidence: (S,) sample confidences; true_positive: (S,) bool; num_ground_truth: bucket's count.
         float32_like_official: precision and recall are ``float`` in the op's ``PrSample`` and each
             rectangle is a float product (added to a double total); ``False`` computes in float64.
+
     Returns:
         AP in [0, 1]; 0 for no samples.
     """

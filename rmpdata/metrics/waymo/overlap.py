@@ -27,6 +27,7 @@ def boxes_intersect(
 
     Args:
         center_a, center_b: (n, 2) m; heading_a, heading_b: (n,) rad; length/width: (n,) m.
+
     Returns:
         (n,) bool.
     """

@@ -26,6 +26,7 @@ def normalize_angle_float32(angle: np.ndarray) -> np.ndarray:
 
     Args:
         angle: (...) rad, rounded to float32.
+
     Returns:
         (...) float32 rad in [-pi, pi).
     """
@@ -46,6 +47,7 @@ def subsample_10hz(xy: np.ndarray, config: WaymoMetricsConfig | None = None) -> 
 
     Args:
         xy: (..., track_future_samples, 2) predicted points at the track rate.
+
     Returns:
         (..., P, 2) points at the prediction rate.
     """
@@ -62,6 +64,7 @@ def speed_scale(speed: np.ndarray, config: WaymoMetricsConfig) -> np.ndarray:
 
     Args:
         speed: (A,) ground-truth speed at the current step.
+
     Returns:
         (A,) scale factors.
     """
@@ -97,6 +100,7 @@ def classify_trajectories(
         velocity: (N, T, 2) m/s.
         start_step: the current step (10).
         version: ``"current"`` or ``"legacy"`` rules (spec W7).
+
     Returns:
         (N,) int8 :class:`TrajectoryType` values, ``-1`` where the start state is invalid or no later
         state is valid. RIGHT_U_TURN is *not* merged here (see :func:`map_bucket`).
@@ -175,7 +179,7 @@ def classify_trajectories(
 
 
 def map_bucket(trajectory_type: np.ndarray) -> np.ndarray:
-    """mAP bucket of a trajectory type: RIGHT_U_TURN is binned with RIGHT_TURN; -1 stays -1."""
+    """MAP bucket of a trajectory type: RIGHT_U_TURN is binned with RIGHT_TURN; -1 stays -1."""
     t = np.asarray(trajectory_type, dtype=np.int8)
     return np.where(t == TrajectoryType.RIGHT_U_TURN, np.int8(TrajectoryType.RIGHT_TURN), t).astype(np.int8)
 
@@ -185,6 +189,7 @@ def predicted_headings(xy: np.ndarray, mode: Literal["circular", "legacy"] = "ci
 
     Args:
         xy: (..., P, 2) predicted points, P >= 2.
+
     Returns:
         (..., P) rad: first point uses segment 0->1, the last the final segment, the others the mean of
         the outgoing and incoming segment directions (circular mean, or (a + b) / 2 for ``legacy``).
