@@ -141,7 +141,7 @@ def run_demo(
     from rmpdata.metrics.predictions import write_predictions
 
     predictions_path = out / "predictions-baseline.parquet"
-    write_predictions(predict_dataset(split_dir), predictions_path)
+    write_predictions(predict_dataset(str(split_dir)), predictions_path)
     scores = evaluate(predictions_path, dataset_dir, "waymo")
     averages = scores["averages"]
     result.figures.update({f"waymo_{k}": v for k, v in averages.items() if isinstance(v, float)})

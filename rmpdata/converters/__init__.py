@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
     from rmpdata.engine.choice import EngineLike
+    from rmpdata.engine.stage import StageSummary
 
 
 class OptionParser(Protocol):
@@ -60,7 +61,7 @@ def convert(
     overwrite: bool = False,
     progress: bool | None = None,
     engine: EngineLike = None,
-):
+) -> StageSummary:
     """Convert native files of ``source`` into a dataset directory (or object-store URI) at ``out``.
 
     Args:

@@ -114,7 +114,7 @@ def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     Returns:
         (first (N,) int64, last (N,) int64, any (N,) bool); first = last = -1 where nothing is observed.
     """
-    any_obs = valid.any(axis=1)
+    any_obs = np.asarray(valid.any(axis=1))
     h = valid.shape[1]
     first = np.where(any_obs, np.argmax(valid, axis=1), -1)
     last = np.where(any_obs, h - 1 - np.argmax(valid[:, ::-1], axis=1), -1)

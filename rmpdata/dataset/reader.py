@@ -321,7 +321,9 @@ class Dataset:
         """A polars LazyFrame over every part of ``table``."""
         files = self.files(table)
         if not files:
-            return pl.LazyFrame(schema=pl.from_arrow(schema.empty_table(table)).schema)
+            empty = pl.from_arrow(schema.empty_table(table))
+            assert isinstance(empty, pl.DataFrame)  # a table, not an array, gives a DataFrame
+            return pl.LazyFrame(schema=empty.schema)
         sources = [polars_source(f) for f in files]
         return pl.scan_parquet([source for source, _ in sources], storage_options=sources[0][1])
 

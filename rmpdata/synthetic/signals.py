@@ -40,6 +40,7 @@ def _signal_states(net: _Network, rng: np.random.Generator, cfg: SceneConfig) ->
     balls = np.array([c["go"], c["caution"], c["stop"]])
     states = np.empty((len(lanes), cfg.num_steps), dtype=np.int8)
     for row, lane in enumerate(lanes):
+        assert lane.signal is not None  # only signalised lanes are passed in
         _, group, movement = lane.signal
         table = arrows if movement == "left_pocket" else balls
         states[row] = np.where(active_group == group, table[active_kind], table[2])
