@@ -52,6 +52,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "eval": ("rmpdata.cli.metrics", "score predictions or a submission with the official metrics"),
     "export-submission": ("rmpdata.cli.metrics", "write predictions as an official challenge submission"),
+    "train": ("rmpdata.cli.train", "train the recover-then-predict model on a dataset or split"),
+    "predict": ("rmpdata.cli.train", "predictions of a trained run (or a physics baseline) on a dataset"),
     "demo": ("rmpdata.cli.core", "the whole pipeline on synthetic scenes (no downloads)"),
 }
 
