@@ -22,11 +22,13 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
     from rmpdata.engine.choice import EngineLike
+    from rmpdata.engine.stage import StageSummary
 
 
 class OptionParser(Protocol):
     """What ``add_arguments`` is given: anything with argparse's ``add_argument`` (the CLI passes its
-    subparser; converters do not import argparse, which belongs to :mod:`rmpdata.cli`)."""
+    subparser; converters do not import argparse, which belongs to :mod:`rmpdata.cli`).
+    """
 
     def add_argument(self, *names: str, **kwargs: Any) -> Any:
         """Declare one option, as :meth:`argparse.ArgumentParser.add_argument`."""
@@ -59,7 +61,7 @@ def convert(
     overwrite: bool = False,
     progress: bool | None = None,
     engine: EngineLike = None,
-):
+) -> StageSummary:
     """Convert native files of ``source`` into a dataset directory (or object-store URI) at ``out``.
 
     Args:

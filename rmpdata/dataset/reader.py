@@ -82,7 +82,8 @@ def read_parquet_schema(path: AnyPath | str) -> pa.Schema:
 
 def read_scenario_rows(path: AnyPath | str, scenario_id: str) -> pa.Table:
     """The rows of one scenario in a part file: only the row groups whose ``scenario_id`` statistics admit it
-    are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas)."""
+    are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas).
+    """
     source, filesystem = parquet_source(as_path(path))
     with pq.ParquetFile(source, filesystem=filesystem) as parquet_file:
         metadata = parquet_file.metadata
@@ -231,7 +232,8 @@ class Dataset:
 
     def _part_index(self) -> dict[str, str]:
         """Scenario id -> part, from the manifest's part index (or, for a dataset written before it existed,
-        from the parts' small scenarios files)."""
+        from the parts' small scenarios files).
+        """
         index = getattr(self, "_scenario_parts", None)
         if index is None:
             index = {}
@@ -319,7 +321,9 @@ class Dataset:
         """A polars LazyFrame over every part of ``table``."""
         files = self.files(table)
         if not files:
-            return pl.LazyFrame(schema=pl.from_arrow(schema.empty_table(table)).schema)
+            empty = pl.from_arrow(schema.empty_table(table))
+            assert isinstance(empty, pl.DataFrame)  # a table, not an array, gives a DataFrame
+            return pl.LazyFrame(schema=empty.schema)
         sources = [polars_source(f) for f in files]
         return pl.scan_parquet([source for source, _ in sources], storage_options=sources[0][1])
 
