@@ -79,6 +79,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RmpdataError as exc:
         print(f"rmpdata {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except OSError as exc:
+        from rmpdata.dataset import is_disk_full
+
+        if not is_disk_full(exc):
+            raise
+        # A full disk that a writer did not name itself (a library's own temporary file, say).
+        where = f" while writing {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"rmpdata {args.command}: error: disk full{where}: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"rmpdata {args.command}: interrupted; re-run the same command to resume", file=sys.stderr)
         return 130

@@ -15,9 +15,13 @@ inputs, config and seed give byte-identical datasets.
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import hashlib
 import json
+import logging
 import os
+import re
 import shutil
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -30,18 +34,115 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rmpdata import schema
-from rmpdata.errors import RmpdataError
+from rmpdata.errors import DiskFullError, InputError, OutputLockedError, RmpdataError
+
+log = logging.getLogger(__name__)
 
 MANIFEST_NAME = "manifest.json"
 PART_RECORDS_DIR = "_parts"
 FORMAT_NAME = "rmpdata-dataset"
 PARQUET_COMPRESSION = "zstd"
 PARQUET_COMPRESSION_LEVEL = 3
+#: The lock file a writer holds (``fcntl.flock``) while it writes into a dataset directory.
+LOCK_NAME = ".rmpdata.lock"
+
+#: The part names rmpdata writes (:func:`part_name`); a manifest naming any other part is refused.
+PART_NAME_PATTERN = re.compile(r"part-[0-9]{5,9}")
+#: Table names: lower-case identifiers (they are directory names inside the dataset).
+TABLE_NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]{0,63}")
+#: A part file's name: ``part-00000.parquet``, or ``part-00000.1.parquet`` (``add_table``'s second name).
+PART_FILE_PATTERN = re.compile(r"(part-[0-9]{5,9})(?:\.[0-9]{1,3})?\.parquet")
 
 
 def part_name(index: int) -> str:
     """The name of part ``index``: ``part-00000``, ``part-00001``, ..."""
     return f"part-{index:05d}"
+
+
+def check_part_name(part: Any, where: str = "part") -> str:
+    """``part`` if it is a part name rmpdata writes (``part-00000``), else ``RmpdataError``.
+
+    Part names become file names, so one read from a manifest must never be a path (``../x``).
+    """
+    if not isinstance(part, str) or not PART_NAME_PATTERN.fullmatch(part):
+        raise RmpdataError(
+            f"{where}: {part!r} is not a part name rmpdata writes (part-00000, part-00001, ...)"
+        )
+    return part
+
+
+def check_table_name(name: Any, where: str = "table") -> str:
+    """``name`` if it is a valid table name (a lower-case identifier), else ``RmpdataError``."""
+    if not isinstance(name, str) or not TABLE_NAME_PATTERN.fullmatch(name):
+        raise RmpdataError(f"{where}: {name!r} is not a table name (lower-case letters, digits, _)")
+    return name
+
+
+def dataset_file(root: Path | str, rel: Any, *, table: str, part: str, where: str = MANIFEST_NAME) -> Path:
+    """The file ``rel`` of ``table`` in ``part`` of the dataset at ``root``, checked to stay inside it.
+
+    A manifest may come from someone else, so a recorded path is accepted only in the form rmpdata
+    writes (``<table>/<part>[.N].parquet``) and only if it resolves (symbolic links followed) to a file
+    below ``root``; anything else raises ``RmpdataError`` naming the manifest, part and path.
+    """
+    root = Path(root)
+    check_part_name(part, where)
+    check_table_name(table, f"{where}: part {part}")
+    if not isinstance(rel, str):
+        raise RmpdataError(f"{where}: part {part}, table {table}: file path {rel!r} is not a string")
+    head, _, name = rel.partition("/")
+    match = PART_FILE_PATTERN.fullmatch(name)
+    if head != table or match is None or match.group(1) != part:
+        raise RmpdataError(
+            f"{where}: part {part}, table {table}: file path {rel!r} is not one rmpdata writes "
+            f"({table}/{part}.parquet); refusing to read or write it"
+        )
+    path = root / rel
+    resolved_root = root.resolve()
+    resolved = path.resolve()
+    if resolved_root not in resolved.parents:
+        raise RmpdataError(
+            f"{where}: part {part}, table {table}: file path {rel!r} resolves to {resolved}, outside the "
+            f"dataset {resolved_root}; refusing to read or write it"
+        )
+    return path
+
+
+def manifest_path_problems(root: Path | str, manifest: Mapping[str, Any]) -> list[str]:
+    """Every part name and file path of ``manifest`` that rmpdata would not write (see :func:`dataset_file`)."""
+    problems: list[str] = []
+    parts = manifest.get("parts", [])
+    if not isinstance(parts, list):
+        return [f"{MANIFEST_NAME}: 'parts' is not a list"]
+    for index, record in enumerate(parts):
+        if not isinstance(record, dict) or not isinstance(record.get("files", {}), dict):
+            problems.append(f"{MANIFEST_NAME}: parts[{index}] is not a part record")
+            continue
+        problems.extend(part_record_problems(root, record))
+    return problems
+
+
+def part_record_problems(
+    root: Path | str, record: Mapping[str, Any], where: str = MANIFEST_NAME
+) -> list[str]:
+    """The unsafe part name and file paths of one part record (empty when it is safe to use)."""
+    try:
+        part = check_part_name(record.get("part"), where)
+    except RmpdataError as exc:
+        return [str(exc)]
+    problems = []
+    for table, info in record.get("files", {}).items():
+        try:
+            dataset_file(
+                root,
+                info.get("path") if isinstance(info, dict) else info,
+                table=table,
+                part=part,
+                where=where,
+            )
+        except RmpdataError as exc:
+            problems.append(str(exc))
+    return problems
 
 
 def sha256_file(path: Path, chunk_bytes: int = 1 << 20) -> str:
@@ -81,15 +182,46 @@ def _temporary_path(final: Path) -> Path:
     return final.with_name(f".{final.name}.tmp-{os.getpid()}")
 
 
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` says the disk (or the quota) is full: ``ENOSPC``/``EDQUOT``, also from Arrow's I/O."""
+    if not isinstance(exc, OSError):
+        return False
+    return exc.errno in (errno.ENOSPC, errno.EDQUOT) or "No space left on device" in str(exc)
+
+
+def disk_full_error(path: Path | str, exc: BaseException) -> DiskFullError:
+    """The clear error for a full disk while writing ``path``: the file and the bytes still free."""
+    path = Path(path)
+    try:
+        free = f"{shutil.disk_usage(path.parent if path.parent.exists() else Path.cwd()).free:,}"
+    except OSError:
+        free = "unknown"
+    return DiskFullError(
+        f"disk full while writing {path} ({free} bytes free); nothing half-written was kept: free some "
+        "space and re-run the same command to resume"
+    )
+
+
 def atomic_write_bytes(path: Path, data: bytes | pa.Buffer) -> None:
-    """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory."""
+    """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory.
+
+    On any error the temporary file is removed (so a full disk is not kept full); a full disk raises
+    :class:`rmpdata.errors.DiskFullError` naming ``path``.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temporary_path(path)
-    with open(tmp, "wb") as handle:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if is_disk_full(exc):
+            raise disk_full_error(path, exc) from exc
+        raise
     _fsync_dir(path.parent)
 
 
@@ -142,6 +274,9 @@ def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
         "use_byte_stream_split": floats or False,
         "write_statistics": [f.name for f in table_schema if f.name in STATISTICS_COLUMNS],
         "row_group_size": 1 << 20,
+        # A CRC-32 per page, checked by every rmpdata read (read_parquet): bit rot in a part is caught by
+        # the Parquet library instead of flowing into derived tables. Readers that ignore it still work.
+        "write_page_checksum": True,
     }
 
 
@@ -165,21 +300,139 @@ def read_parquet(
     ``pq.ParquetFile.read`` rather than ``pq.read_table``: for a single file it gives the same table in
     fewer chunks (so columns convert to numpy without a copy) and in about two thirds of the time.
     ``read_dictionary`` names string columns to keep dictionary-encoded.
+
+    Page checksums (written by every rmpdata writer) are verified: a damaged page raises
+    ``InputError`` naming the file instead of giving wrong values.
     """
-    with pq.ParquetFile(path, read_dictionary=read_dictionary) as parquet_file:
-        return parquet_file.read(columns=columns)
+    try:
+        with pq.ParquetFile(
+            path, read_dictionary=read_dictionary, page_checksum_verification=True
+        ) as parquet_file:
+            return parquet_file.read(columns=columns)
+    except (OSError, pa.ArrowException) as exc:
+        if isinstance(exc, FileNotFoundError):
+            raise
+        raise InputError(f"cannot read the Parquet file (damaged?): {exc}", file=str(path)) from exc
 
 
-def remove_temporaries(root: Path) -> None:
-    """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>`` files)."""
+def process_alive(pid: int) -> bool:
+    """Whether a process with id ``pid`` runs on this machine (a writer that may still use its files)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, under another user
+        return True
+    return True
+
+
+def temporary_writer_pid(path: Path) -> int | None:
+    """The pid a temporary name (``.<name>.tmp-<pid>``) was written by, or ``None`` if it is not one."""
+    match = re.fullmatch(r"\..+\.tmp-([0-9]{1,10})", path.name)
+    return int(match.group(1)) if match else None
+
+
+def remove_temporaries(root: Path, *, pattern: str = ".*.tmp-*", recursive: bool = True) -> list[Path]:
+    """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>`` files).
+
+    Only temporaries whose writer process is gone are removed: a live writer's files are its own.
+    Returns the paths removed.
+    """
+    removed: list[Path] = []
     if not root.is_dir():
-        return
-    for tmp in root.rglob(".*.tmp-*"):
-        tmp.unlink(missing_ok=True)
+        return removed
+    for tmp in root.rglob(pattern) if recursive else root.glob(pattern):
+        pid = temporary_writer_pid(tmp)
+        if pid is None or process_alive(pid):
+            continue
+        if tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed
+
+
+class OutputLock:
+    """An exclusive ``fcntl.flock`` on ``<directory>/.rmpdata.lock`` for as long as one run writes there.
+
+    The lock file holds the writer's pid (for the message a second writer gets). The kernel drops the
+    lock when the process dies, however it dies, so a killed run never blocks the next one.
+    """
+
+    def __init__(self, directory: Path | str) -> None:
+        self.directory = Path(directory)
+        self.path = self.directory / LOCK_NAME
+        self._fd: int | None = None
+
+    def acquire(self) -> OutputLock:
+        """Take the lock, or raise :class:`rmpdata.errors.OutputLockedError` naming the holder's pid."""
+        if self._fd is not None:
+            return self
+        self.directory.mkdir(parents=True, exist_ok=True)
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise OutputLockedError(
+                    f"{self.directory}: another rmpdata process (pid {holder}) is writing here; wait for it "
+                    "to finish (or stop it) and re-run, or choose another output directory"
+                ) from None
+            # The holder before us may have removed the file after we opened it: lock the file that is there.
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        """Drop the lock and remove the lock file (idempotent)."""
+        if self._fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def __enter__(self) -> OutputLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
 def _part_record_path(dataset_dir: Path, part: str) -> Path:
-    return dataset_dir / PART_RECORDS_DIR / f"{part}.json"
+    return dataset_dir / PART_RECORDS_DIR / f"{check_part_name(part)}.json"
+
+
+def _table_path(dataset_dir: Path, name: str, file_stem: str) -> Path:
+    """``<dataset>/<name>/<file_stem>.parquet`` after checking that both names are ones rmpdata writes."""
+    check_table_name(name)
+    if not PART_FILE_PATTERN.fullmatch(f"{file_stem}.parquet"):
+        raise RmpdataError(f"{file_stem!r} is not a part file name rmpdata writes")
+    return dataset_dir / name / f"{file_stem}.parquet"
 
 
 def write_table_file(dataset_dir: Path | str, name: str, part: str, table: pa.Table) -> dict[str, Any]:
@@ -188,8 +441,8 @@ def write_table_file(dataset_dir: Path | str, name: str, part: str, table: pa.Ta
     The info (``path`` relative to the dataset, ``rows``, ``bytes``, ``sha256``) is what manifests record.
     """
     dataset_dir = Path(dataset_dir)
+    path = _table_path(dataset_dir, name, part)
     table = schema.conform(table, name)
-    path = dataset_dir / name / f"{part}.parquet"
     digest = write_parquet_atomic(table, path)
     return {
         "path": f"{name}/{part}.parquet",
@@ -207,8 +460,8 @@ def copy_table_file(dataset_dir: Path | str, name: str, part: str, source: Path 
     """
     dataset_dir = Path(dataset_dir)
     source = Path(source)
+    path = _table_path(dataset_dir, name, part)
     data = source.read_bytes()
-    path = dataset_dir / name / f"{part}.parquet"
     atomic_write_bytes(path, data)
     return {
         "path": f"{name}/{part}.parquet",
@@ -229,6 +482,7 @@ def write_part_files(
     errors: Sequence[Mapping[str, Any]] = (),
     stage_hash: str = "",
     extra: Mapping[str, Any] | None = None,
+    input_files: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Write every table of one part atomically, then its part record; return the record.
 
@@ -252,6 +506,7 @@ def write_part_files(
         errors=errors,
         stage_hash=stage_hash,
         extra=extra,
+        input_files=input_files,
     )
 
 
@@ -278,7 +533,7 @@ def write_table_stream(
             for name in sorted(batch):
                 table = schema.conform(batch[name], name)
                 if name not in writers:
-                    final = dataset_dir / name / f"{part}.parquet"
+                    final = _table_path(dataset_dir, name, part)
                     final.parent.mkdir(parents=True, exist_ok=True)
                     temporaries[name] = _temporary_path(final)
                     options = parquet_write_options(table.schema)
@@ -287,28 +542,35 @@ def write_table_stream(
                     rows[name] = 0
                 writers[name].write_table(table, row_group_size=max(table.num_rows, 1))
                 rows[name] += table.num_rows
+        for name in list(writers):
+            writers.pop(name).close()
+        files: dict[str, dict[str, Any]] = {}
+        for name, tmp in temporaries.items():
+            with open(tmp, "rb+") as handle:
+                os.fsync(handle.fileno())
+            final = dataset_dir / name / f"{part}.parquet"
+            digest = sha256_file(tmp)
+            os.replace(tmp, final)
+            _fsync_dir(final.parent)
+            files[name] = {
+                "path": f"{name}/{part}.parquet",
+                "rows": rows[name],
+                "bytes": final.stat().st_size,
+                "sha256": digest,
+            }
+    except BaseException as exc:
+        # Close every writer (a close that fails too, e.g. on a full disk, must not skip the cleanup).
         for writer in writers.values():
-            writer.close()
-    except BaseException:
-        for writer in writers.values():
-            writer.close()
+            try:
+                writer.close()
+            except Exception:  # noqa: BLE001  (the first error is the one raised)
+                pass
         for tmp in temporaries.values():
             tmp.unlink(missing_ok=True)
+        if is_disk_full(exc):
+            name = next(reversed(temporaries), "")
+            raise disk_full_error(dataset_dir / name / f"{part}.parquet", exc) from exc
         raise
-    files: dict[str, dict[str, Any]] = {}
-    for name, tmp in temporaries.items():
-        with open(tmp, "rb+") as handle:
-            os.fsync(handle.fileno())
-        final = dataset_dir / name / f"{part}.parquet"
-        digest = sha256_file(tmp)
-        os.replace(tmp, final)
-        _fsync_dir(final.parent)
-        files[name] = {
-            "path": f"{name}/{part}.parquet",
-            "rows": rows[name],
-            "bytes": final.stat().st_size,
-            "sha256": digest,
-        }
     return files
 
 
@@ -322,13 +584,21 @@ def write_part_record(
     errors: Sequence[Mapping[str, Any]] = (),
     stage_hash: str = "",
     extra: Mapping[str, Any] | None = None,
+    input_files: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """Write the part record (the commit marker of a part whose files are written); return it."""
+    """Write the part record (the commit marker of a part whose files are written); return it.
+
+    ``input_files`` (default: :func:`input_fingerprints` of ``inputs``) identifies what the part was made
+    from, so a re-run whose inputs changed redoes the part instead of keeping it.
+    """
     dataset_dir = Path(dataset_dir)
     files = {name: dict(files[name]) for name in sorted(files)}
     record = {
         "part": part,
         "inputs": list(inputs),
+        "input_files": [dict(f) for f in input_files]
+        if input_files is not None
+        else input_fingerprints(inputs),
         "num_scenarios": files["scenarios"]["rows"] if "scenarios" in files else 0,
         "files": files,
         "drops": [dict(d) for d in drops],
@@ -340,8 +610,50 @@ def write_part_record(
     return record
 
 
+def input_fingerprints(inputs: Sequence[str]) -> list[dict[str, Any]]:
+    """What identifies each input of a part: ``path``, and for a local file its ``bytes`` and ``sha256``.
+
+    Inputs that are not local files (a parent part ``<dataset>:<part>``, whose identity the stage hash
+    already pins through the parent's manifest hash) are recorded by name only.
+    """
+    out: list[dict[str, Any]] = []
+    for item in inputs:
+        path = Path(item)
+        if path.is_file():
+            out.append({"path": str(item), "bytes": path.stat().st_size, "sha256": sha256_file(path)})
+        else:
+            out.append({"path": str(item)})
+    return out
+
+
+def changed_input(record: Mapping[str, Any], inputs: Sequence[str]) -> str | None:
+    """Why the part ``record`` describes was not made from ``inputs`` as they are now (``None``: it was).
+
+    Compares the input names, then each local file's size and sha256 with the recorded ones.
+    """
+    recorded = list(record.get("inputs", []))
+    if recorded != list(inputs):
+        old = ", ".join(recorded[:3]) + (" ..." if len(recorded) > 3 else "")
+        new = ", ".join(list(inputs)[:3]) + (" ..." if len(inputs) > 3 else "")
+        return f"it was made from {old or 'no inputs'}, this run gives {new or 'no inputs'}"
+    for info in record.get("input_files", []):
+        if not isinstance(info, dict) or "sha256" not in info:
+            continue
+        path = Path(str(info.get("path")))
+        if not path.is_file():
+            return f"its input {path} is gone"
+        size = path.stat().st_size
+        if size != info.get("bytes"):
+            return f"its input {path} changed ({info.get('bytes')} bytes then, {size} now)"
+        if sha256_file(path) != info["sha256"]:
+            return f"its input {path} changed (same size, different content)"
+    return None
+
+
 def verify_part_record(dataset_dir: Path, record: Mapping[str, Any]) -> bool:
     """True when every file of ``record`` exists with the recorded size and sha256."""
+    if part_record_problems(dataset_dir, record):
+        return False
     for info in record.get("files", {}).values():
         path = dataset_dir / info["path"]
         if not path.is_file() or path.stat().st_size != info["bytes"]:
@@ -410,16 +722,42 @@ class DatasetWriter:
             looks_like_dataset = (self.path / MANIFEST_NAME).is_file() or (
                 self.path / PART_RECORDS_DIR
             ).is_dir()
-            if self.path.is_dir() and any(self.path.iterdir()) and not looks_like_dataset:
+            others = [p for p in self.path.iterdir() if p.name != LOCK_NAME] if self.path.is_dir() else []
+            if others and not looks_like_dataset:
                 raise RmpdataError(
                     f"{self.path}: refusing to overwrite a directory that is not an rmpdata dataset "
                     "(it has no manifest.json); choose an empty or new output directory"
                 )
-            shutil.rmtree(self.path)
-        self.path.mkdir(parents=True, exist_ok=True)
-        remove_temporaries(self.path)
-        self._records: dict[str, dict[str, Any]] = {}
-        self._load_existing_records()
+        elif (self.path / MANIFEST_NAME).is_file():
+            self._check_stage_hash(read_manifest(self.path))  # the clear refusal comes before the lock
+        # Everything below deletes or writes: one run at a time (released by finalize or close).
+        self._lock = OutputLock(self.path).acquire()
+        try:
+            if overwrite:
+                for child in self.path.iterdir():
+                    if child.name == LOCK_NAME:
+                        continue
+                    if child.is_dir() and not child.is_symlink():
+                        shutil.rmtree(child)
+                    else:
+                        child.unlink()
+            remove_temporaries(self.path)
+            self._records: dict[str, dict[str, Any]] = {}
+            self._load_existing_records()
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def close(self) -> None:
+        """Release the output lock without finalising (``finalize`` releases it too)."""
+        self._lock.release()
+
+    def _check_stage_hash(self, manifest: Mapping[str, Any]) -> None:
+        if manifest.get("stage_hash") != self.stage_hash:
+            raise RmpdataError(
+                f"{self.path} already holds a dataset written with another source, stage, config or "
+                "parent; choose another output directory or pass overwrite (--overwrite)"
+            )
 
     def _load_existing_records(self) -> None:
         existing: list[dict[str, Any]] = []
@@ -428,10 +766,11 @@ class DatasetWriter:
         if manifest_path.is_file():
             manifest = read_manifest(self.path)
             self._previous_manifest = manifest
-            if manifest.get("stage_hash") != self.stage_hash:
+            self._check_stage_hash(manifest)
+            problems = manifest_path_problems(self.path, manifest)
+            if problems:
                 raise RmpdataError(
-                    f"{self.path} already holds a dataset written with another source, stage, config or "
-                    "parent; choose another output directory or pass overwrite (--overwrite)"
+                    f"{manifest_path}: {problems[0]}; refusing to resume into it (pass --overwrite to replace it)"
                 )
             derived = set(manifest.get("derived", {}))
             for record in manifest.get("parts", []):
@@ -441,9 +780,13 @@ class DatasetWriter:
         if records_dir.is_dir():
             for record_path in sorted(records_dir.glob("part-*.json")):
                 try:
-                    existing.append(json.loads(record_path.read_text()))
+                    loaded = json.loads(record_path.read_text())
                 except (OSError, json.JSONDecodeError):
-                    record_path.unlink(missing_ok=True)  # a torn record: the part is simply redone
+                    loaded = None
+                if not isinstance(loaded, dict) or part_record_problems(self.path, loaded, str(record_path)):
+                    record_path.unlink(missing_ok=True)  # a torn or foreign record: the part is simply redone
+                    continue
+                existing.append(loaded)
         for record in existing:
             if record.get("stage_hash") != self.stage_hash:
                 raise RmpdataError(
@@ -452,11 +795,22 @@ class DatasetWriter:
                 )
             self._records[record["part"]] = record
 
-    def part_done(self, part: str) -> bool:
-        """True when ``part`` was written earlier and its files still verify (so a re-run keeps it)."""
+    def part_done(self, part: str, inputs: Sequence[str] | None = None) -> bool:
+        """True when ``part`` was written earlier and its files still verify (so a re-run keeps it).
+
+        With ``inputs`` (the inputs this run would make the part from), the part is also redone when they
+        are not the ones it was made from, or a local input file's size or sha256 changed since: a warning
+        names the changed input.
+        """
         record = self._records.get(part)
         if record is None:
             return False
+        if inputs is not None:
+            reason = changed_input(record, inputs)
+            if reason is not None:
+                log.warning("%s: rewriting part %s: %s", self.path, part, reason)
+                del self._records[part]
+                return False
         if verify_part_record(self.path, record):
             return True
         del self._records[part]
@@ -553,7 +907,23 @@ class DatasetWriter:
             manifest.update(dict(extra))
         atomic_write_json(self.path / MANIFEST_NAME, manifest)
         shutil.rmtree(self.path / PART_RECORDS_DIR, ignore_errors=True)
+        self._remove_unreferenced_files(manifest)
+        self._lock.release()
         return manifest
+
+    def _remove_unreferenced_files(self, manifest: Mapping[str, Any]) -> None:
+        """Delete part files the new manifest does not name (parts of an earlier run with more inputs).
+
+        Only files named like parts, in table folders of this or the previous manifest, are touched.
+        """
+        referenced = {info["path"] for r in manifest["parts"] for info in r["files"].values()}
+        tables = set(manifest["tables"]) | set((self._previous_manifest or {}).get("tables", []))
+        for name in sorted(tables):
+            if not TABLE_NAME_PATTERN.fullmatch(name) or not (self.path / name).is_dir():
+                continue
+            for file in (self.path / name).glob("part-*.parquet"):
+                if PART_FILE_PATTERN.fullmatch(file.name) and f"{name}/{file.name}" not in referenced:
+                    file.unlink(missing_ok=True)
 
     def _carried_derived_tables(self, records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         """Derived tables (``add_table``) of the previous manifest that still describe these parts.
@@ -622,6 +992,10 @@ class Dataset:
         self.manifest = read_manifest(self.path)
         if self.manifest.get("format") != FORMAT_NAME:
             raise RmpdataError(f"{self.path}: manifest is not an rmpdata dataset manifest")
+        problems = manifest_path_problems(self.path, self.manifest)
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise RmpdataError(f"{self.path}: {problems[0]}{more}; run rmpdata validate for the full list")
         self._records = {r["part"]: r for r in self.manifest.get("parts", [])}
 
     def __repr__(self) -> str:
@@ -768,7 +1142,17 @@ def add_table(
     ``manifest["derived"][name]``. Returns the new manifest.
     """
     path = dataset.path if isinstance(dataset, Dataset) else Path(dataset)
-    manifest = read_manifest(path)
+    check_table_name(name)
+    with OutputLock(path):
+        # Temporaries of an add_table that was killed (its writer is gone) are removed first.
+        remove_temporaries(path / name)
+        return _add_table_locked(path, name, part_tables, config)
+
+
+def _add_table_locked(
+    path: Path, name: str, part_tables: Iterable[tuple[str, pa.Table]], config: Mapping[str, Any] | None
+) -> dict[str, Any]:
+    manifest = Dataset(path).manifest  # checks every part name and path of the manifest
     records = {r["part"]: r for r in manifest["parts"]}
     infos: dict[str, dict[str, Any]] = {}
     for part, table in part_tables:

@@ -61,3 +61,11 @@ class ValidationError(RmpdataError):
         head = "\n  ".join(problems[:20])
         more = f"\n  ... and {len(problems) - 20} more" if len(problems) > 20 else ""
         super().__init__(f"dataset is invalid ({len(problems)} problem(s)):\n  {head}{more}")
+
+
+class DiskFullError(RmpdataError):
+    """The disk (or quota) filled up while writing; the message names the file and the bytes free."""
+
+
+class OutputLockedError(RmpdataError):
+    """Another rmpdata process is writing into the same output directory (it holds the lock)."""

@@ -869,7 +869,9 @@ def _up_to_date(dataset: Dataset, config: RelativeMotionConfig) -> bool:
         return False
     for record in dataset.manifest["parts"]:
         info = record["files"].get(TABLE)
-        if info is None or not verify_part_record(dataset.path, {"files": {TABLE: info}}):
+        if info is None or not verify_part_record(
+            dataset.path, {"part": record["part"], "files": {TABLE: info}}
+        ):
             return False
     return True
 

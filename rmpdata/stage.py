@@ -22,7 +22,14 @@ from typing import Any
 import pyarrow as pa
 from tqdm.auto import tqdm
 
-from rmpdata.dataset import Dataset, DatasetWriter, write_part_files, write_part_record, write_table_stream
+from rmpdata.dataset import (
+    Dataset,
+    DatasetWriter,
+    input_fingerprints,
+    write_part_files,
+    write_part_record,
+    write_table_stream,
+)
 from rmpdata.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -109,6 +116,8 @@ def _execute(
     build_part: BuildPart, task: PartTask, out: str, skip_corrupt: bool, stage_hash: str
 ) -> tuple[str, dict[str, Any] | None, dict[str, Any] | None]:
     """Build and write one part (in a worker). Returns ``(part, record, failure)``."""
+    # Fingerprinted before reading, so a part never records an input that changed while it was built.
+    input_files = input_fingerprints(task.inputs)
     try:
         output = build_part(task, skip_corrupt)
     except InputError as exc:
@@ -124,6 +133,7 @@ def _execute(
             errors=output.errors,
             stage_hash=stage_hash,
             extra=output.extra or None,
+            input_files=input_files,
         )
         return task.part, record, None
     if output.tables or output.copies:
@@ -141,6 +151,7 @@ def _execute(
         errors=output.errors,
         stage_hash=stage_hash,
         extra=output.extra or None,
+        input_files=input_files,
     )
     return task.part, record, None
 
@@ -190,7 +201,27 @@ def run_stage(
     if len({t.part for t in tasks}) != len(tasks):
         raise ValueError("task part names must be unique")
     writer = DatasetWriter(out, source=source, stage=stage, config=config, parent=parent, overwrite=overwrite)
-    pending = [t for t in tasks if not writer.part_done(t.part)]
+    try:
+        return _run_locked(
+            tasks, build_part, writer, workers, progress, skip_corrupt, finalize_extra, unit, started
+        )
+    finally:
+        writer.close()  # the output lock (finalize releases it too; a failure must not keep it)
+
+
+def _run_locked(
+    tasks: Sequence[PartTask],
+    build_part: BuildPart,
+    writer: DatasetWriter,
+    workers: int,
+    progress: bool | None,
+    skip_corrupt: bool,
+    finalize_extra: Callable[[list[dict[str, Any]]], Mapping[str, Any]] | None,
+    unit: str,
+    started: float,
+) -> StageSummary:
+    stage = writer.stage
+    pending = [t for t in tasks if not writer.part_done(t.part, t.inputs)]
     kept = len(tasks) - len(pending)
     failures: list[dict[str, Any]] = []
 

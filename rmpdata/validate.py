@@ -17,7 +17,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rmpdata import schema
-from rmpdata.dataset import MANIFEST_NAME, read_manifest, sha256_file
+from rmpdata.dataset import MANIFEST_NAME, part_record_problems, read_manifest, sha256_file
 from rmpdata.errors import RmpdataError, ValidationError
 
 MAX_PROBLEMS = 200
@@ -50,9 +50,21 @@ def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: boo
         return problems
     _check_manifest_header(manifest, problems)
     seen_scenarios: dict[str, str] = {}
-    for record in manifest.get("parts", []):
+    parts = manifest.get("parts", [])
+    if not isinstance(parts, list):
+        problems.append(f"{MANIFEST_NAME}: 'parts' is not a list")
+        parts = []
+    for index, record in enumerate(parts):
         if len(problems) >= MAX_PROBLEMS:
             break
+        if not isinstance(record, dict) or not isinstance(record.get("files", {}), dict):
+            problems.append(f"{MANIFEST_NAME}: parts[{index}] is not a part record")
+            continue
+        # A part name or file path rmpdata would not write (../x, /abs) is reported and never opened.
+        unsafe = part_record_problems(path, record)
+        if unsafe:
+            problems.extend(unsafe)
+            continue
         _check_part(path, manifest, record, problems, seen_scenarios, check_hashes)
     if problems and raise_on_error:
         raise ValidationError(problems)
@@ -96,8 +108,9 @@ def _read_file(
     elif check_hashes and sha256_file(file) != info.get("sha256"):
         problems.append(f"{rel}: table {name}: sha256 does not match the manifest")
     try:
-        table = pq.read_table(file)
-    except (pa.ArrowInvalid, OSError) as exc:
+        with pq.ParquetFile(file, page_checksum_verification=True) as parquet_file:
+            table = parquet_file.read()
+    except (pa.ArrowException, OSError) as exc:
         problems.append(f"{rel}: table {name}: not a readable Parquet file ({exc})")
         return None
     if table.num_rows != info.get("rows"):

@@ -14,6 +14,7 @@ so an interrupted run leaves no half-written report.
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import shutil
@@ -25,7 +26,14 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
+from rmpdata.dataset import (
+    Dataset,
+    disk_full_error,
+    is_disk_full,
+    manifest_sha256,
+    open_dataset,
+    remove_temporaries,
+)
 from rmpdata.errors import RmpdataError
 from rmpdata.stage import show_progress
 from rmpdata.stats import distributions as dist
@@ -298,10 +306,16 @@ def make_report(
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    # Folders of earlier runs that were killed before they could clean up (their process is gone).
+    remove_temporaries(out.parent, pattern=f".{glob.escape(out.name)}.tmp-*", recursive=False)
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         summary = _build(datasets, labels, pairs, notes, tmp, config)
         _replace_directory(tmp, out)
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise disk_full_error(Path(exc.filename) if exc.filename else out, exc) from exc
+        raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     relocate = lambda p: out / p.relative_to(tmp)  # noqa: E731  (paths were built under tmp)

@@ -1,0 +1,11 @@
+"""Make the shared test helpers (``factories``, ``masking_helpers``) importable from the fault tests."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+_TESTS = Path(__file__).resolve().parent.parent
+for folder in (_TESTS, _TESTS / "masking"):
+    if str(folder) not in sys.path:
+        sys.path.insert(0, str(folder))
