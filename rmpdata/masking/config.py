@@ -280,6 +280,24 @@ GENERATORS: dict[str, type[GeneratorConfig]] = {
 }
 
 
+#: Bounds on what a pipeline file (which may come from someone else, inside a mask file) can make
+#: this machine hold: generators per pipeline, entries of a ``*_by_span`` list (a history has at most
+#: ~110 steps), and distribution values in all (each distribution is bounded by ``MAX_VALUE``).
+MAX_GENERATORS = 64
+MAX_SPAN_ENTRIES = 256
+MAX_PIPELINE_VALUES = 1_000_000
+
+
+def _distribution_values(config: GeneratorConfig) -> int:
+    """How many values the distributions of a generator config hold."""
+    total = 0
+    for f in fields(config):
+        value = getattr(config, f.name)
+        items = value if isinstance(value, tuple) else (value,)
+        total += sum(len(v.values) for v in items if isinstance(v, IntDistribution))
+    return total
+
+
 def generator_from_dict(spec: dict[str, Any], where: str) -> GeneratorConfig:
     """Build one generator config from its table/dict (``name`` selects the kind)."""
     if not isinstance(spec, dict):
@@ -303,6 +321,11 @@ def generator_from_dict(spec: dict[str, Any], where: str) -> GeneratorConfig:
             elif key.endswith("_by_span"):
                 if not isinstance(value, list):
                     raise ConfigError(f"{where}: {key} must be a list of distributions")
+                if len(value) > MAX_SPAN_ENTRIES:
+                    raise ConfigError(
+                        f"{where}: {key} has {len(value)} entries; at most {MAX_SPAN_ENTRIES} "
+                        "(one per interior span of a history)"
+                    )
                 value = tuple(IntDistribution.parse(v, field=f"{key}[{i}]") for i, v in enumerate(value))
             elif key == "types":
                 if isinstance(value, str):
@@ -392,7 +415,19 @@ class Pipeline:
         gens = spec.get("generators")
         if not isinstance(gens, list) or not gens:
             raise ConfigError(f"{source}: 'generators' must be a non-empty list of generator tables")
-        configs = tuple(generator_from_dict(g, f"{source}: generator {i + 1}") for i, g in enumerate(gens))
+        if len(gens) > MAX_GENERATORS:
+            raise ConfigError(f"{source}: {len(gens)} generators; a pipeline has at most {MAX_GENERATORS}")
+        configs_list: list[GeneratorConfig] = []
+        values = 0
+        for i, g in enumerate(gens):
+            configs_list.append(generator_from_dict(g, f"{source}: generator {i + 1}"))
+            values += _distribution_values(configs_list[-1])
+            if values > MAX_PIPELINE_VALUES:  # checked as it goes: one generator's worth at most on top
+                raise ConfigError(
+                    f"{source}: generator {i + 1}: the pipeline's distributions hold more than "
+                    f"{MAX_PIPELINE_VALUES:,} values in all; refusing it"
+                )
+        configs = tuple(configs_list)
         return cls(
             generators=configs,
             name=str(spec.get("name", "")),

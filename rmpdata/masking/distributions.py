@@ -18,16 +18,33 @@ from typing import Any
 
 import numpy as np
 
+#: The largest magnitude a parameter may take. Parameters count steps or gaps of one history (the
+#: longest history of any source is 50 steps, a whole AV2 scenario 110), so this bounds what a pipeline
+#: file can make a machine allocate (a distribution holds at most 2 * MAX_VALUE + 1 values) while
+#: leaving room for any dataset; the data-dependent bounds (history length) are checked later.
+MAX_VALUE = 1_000
+
 
 class DistributionError(ValueError):
     """A distribution spec that cannot be parsed; the message names the field."""
 
 
 def _integer(value: Any, field: str, what: str) -> int:
-    """``value`` as an int if it is a whole number (not a bool), else :class:`DistributionError`."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not float(value).is_integer():
+    """``value`` as an int if it is a whole number (not a bool) of magnitude <= :data:`MAX_VALUE`."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise DistributionError(f"{field}: {what}: expected a whole number, got {value!r}")
+    if not float(value).is_integer():
+        raise DistributionError(f"{field}: {what}: expected a whole number, got {value!r}")
+    _bounded(value, field, what)
     return int(value)
+
+
+def _bounded(value: float, field: str, what: str) -> None:
+    if abs(value) > MAX_VALUE:
+        raise DistributionError(
+            f"{field}: {what}: {value!r} is beyond the largest supported value {MAX_VALUE} "
+            "(parameters count steps or gaps of one scenario's history)"
+        )
 
 
 @dataclass(frozen=True)
@@ -55,8 +72,14 @@ class IntDistribution:
             raise DistributionError(f"{field}: values and weights must be non-empty lists of equal length")
         if not np.all(np.isfinite(wts)) or np.any(wts < 0) or wts.sum() <= 0:
             raise DistributionError(f"{field}: weights must be finite, >= 0 and not all 0")
+        if vals.size > 2 * MAX_VALUE + 1:
+            raise DistributionError(f"{field}: {vals.size} values, more than the {2 * MAX_VALUE + 1} allowed")
+        if vals.dtype.kind not in "iuf" or not np.all(np.isfinite(vals)):
+            raise DistributionError(f"{field}: values must be integers")
         if not np.all(np.equal(np.mod(vals, 1), 0)):
             raise DistributionError(f"{field}: values must be integers")
+        if vals.size and np.abs(vals).max() > MAX_VALUE:
+            _bounded(float(np.abs(vals).max()), field, "values")
         vals = vals.astype(np.int64)
         uniq, inverse = np.unique(vals, return_inverse=True)
         summed = np.bincount(inverse, weights=wts, minlength=uniq.size)
@@ -93,7 +116,8 @@ class IntDistribution:
             lam = float(rate)
             if not lam >= 0 or not math.isfinite(lam):
                 raise DistributionError(f"{field}: poisson rate must be a finite number >= 0")
-            default_top = max(10, math.ceil(lam + 10 * math.sqrt(lam + 1)))
+            _bounded(lam, field, "poisson rate")
+            default_top = min(MAX_VALUE, max(10, math.ceil(lam + 10 * math.sqrt(lam + 1))))
             top = _integer(spec.get("max", default_top), field, "poisson max")
             if top < 0:
                 raise DistributionError(f"{field}: poisson max must be >= 0, got {top}")

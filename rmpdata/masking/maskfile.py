@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing
+import re
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -40,7 +41,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
-from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
+from rmpdata.dataset import Dataset, check_part_name, open_dataset, sha256_file, write_parquet_atomic
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.masking.batch import (
     FRAGMENT_SEPARATOR,
@@ -453,12 +454,120 @@ def read_mask_metadata(path: Path | str) -> dict[str, Any]:
     raw = (schema.metadata or {}).get(METADATA_KEY)
     if raw is None:
         raise RmpdataError(f"{path}: not an rmpdata mask file (no {METADATA_KEY.decode()} metadata)")
-    metadata = json.loads(raw)
+    key = METADATA_KEY.decode()
+    try:
+        metadata = json.loads(raw)
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise RmpdataError(f"{path}: metadata {key} is not JSON ({exc})") from None
+    if not isinstance(metadata, dict):
+        raise RmpdataError(f"{path}: metadata {key} is not a JSON object")
     if metadata.get("format") != MASK_FORMAT or metadata.get("version") != MASK_VERSION:
         raise RmpdataError(
             f"{path}: unsupported mask file format {metadata.get('format')} v{metadata.get('version')}"
         )
+    check_mask_metadata(metadata, path)
     return metadata
+
+
+_SHA256_HEX = re.compile(r"[0-9a-f]{64}")
+
+
+def check_mask_metadata(metadata: dict[str, Any], path: Path | str) -> None:
+    """Raise ``RmpdataError`` naming the file and the field when a mask file's metadata is not usable.
+
+    Checks every field ``apply`` reads (a mask file may come from someone else): ``parts`` (part names
+    rmpdata writes), ``config.seed`` (an integer in 0..2**63-1), ``config.pipeline`` (a table),
+    ``masking`` (a table), ``parent.content_sha256`` (a sha256 per pinned table of every part) and
+    ``split.agents_content_sha256`` (a sha256 per part).
+    """
+    where = f"{path}: metadata {METADATA_KEY.decode()}"
+
+    def field(container: Any, name: str, kind: type, label: str) -> Any:
+        if not isinstance(container, dict) or name not in container:
+            raise RmpdataError(f"{where}: field {label} is missing")
+        value = container[name]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise RmpdataError(f"{where}: field {label} must be a {kind.__name__}, got {value!r:.80}")
+        return value
+
+    def digest(value: Any, label: str) -> None:
+        if not isinstance(value, str) or not _SHA256_HEX.fullmatch(value):
+            raise RmpdataError(
+                f"{where}: field {label} is not a sha256 digest (64 hex digits): {value!r:.80}"
+            )
+
+    parts = field(metadata, "parts", list, "parts")
+    for i, part in enumerate(parts):
+        try:
+            check_part_name(part, f"{where}: field parts[{i}]")
+        except RmpdataError as exc:
+            raise RmpdataError(str(exc)) from None
+    if len(set(parts)) != len(parts):
+        raise RmpdataError(f"{where}: field parts names a part twice")
+    config = field(metadata, "config", dict, "config")
+    field(config, "pipeline", dict, "config.pipeline")
+    seed = field(config, "seed", int, "config.seed")
+    if not 0 <= seed < 2**63:
+        raise RmpdataError(f"{where}: field config.seed must be in 0..2**63-1, got {seed}")
+    field(metadata, "masking", dict, "masking")
+    parent = field(metadata, "parent", dict, "parent")
+    recorded = parent.get("manifest_sha256")
+    if recorded is not None:
+        digest(recorded, "parent.manifest_sha256")
+    content = field(parent, "content_sha256", dict, "parent.content_sha256")
+    split = field(metadata, "split", dict, "split")
+    agents = field(split, "agents_content_sha256", dict, "split.agents_content_sha256")
+    for part in parts:
+        tables = field(content, part, dict, f"parent.content_sha256.{part}")
+        if not tables:
+            raise RmpdataError(f"{where}: field parent.content_sha256.{part} pins no table")
+        for table, value in tables.items():
+            digest(value, f"parent.content_sha256.{part}.{table}")
+        digest(
+            field(agents, part, str, f"split.agents_content_sha256.{part}"),
+            f"split.agents_content_sha256.{part}",
+        )
+
+
+#: Bytes a mask row may hold beyond its per-step noise values (part, scenario and track ids, bitmask).
+MASK_ROW_FIXED_BYTES = 1024
+#: Bytes a mask row may hold per history step (one int64 per noise column and the bitmask bit).
+MASK_ROW_STEP_BYTES = 8 * len(NOISE_COLUMNS) + 1
+
+
+def check_mask_size(path: Path | str, dataset: Dataset) -> None:
+    """Refuse, before reading any row, a mask file larger than the split of ``dataset`` can be.
+
+    A split has one mask row per changed track, and at most one extra track per track (an id-switch
+    fragment), so a mask file has at most twice the dataset's tracks as rows; each row's values are
+    bounded by the longest scenario. Both are checked from the Parquet footer, so a small file whose
+    rows would decompress to gigabytes (one row repeated millions of times) is refused unread.
+    """
+    try:
+        metadata = pq.read_metadata(path)
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise RmpdataError(f"{path}: cannot read the mask file: {exc}") from exc
+    tracks = 0
+    longest = 0
+    for part in dataset.parts:
+        scenarios = dataset.read_part(part, ["scenarios"], columns={"scenarios": ["num_agents", "num_steps"]})
+        scen = scenarios["scenarios"]
+        if scen.num_rows:
+            tracks += int(pc.sum(scen.column("num_agents")).as_py() or 0)
+            longest = max(longest, int(pc.max(scen.column("num_steps")).as_py() or 0))
+    max_rows = 2 * tracks
+    if metadata.num_rows > max_rows:
+        raise RmpdataError(
+            f"{path}: the mask file has {metadata.num_rows:,} rows, but a split of {dataset.path} "
+            f"({tracks:,} tracks) has at most {max_rows:,}; refusing to read it"
+        )
+    uncompressed = sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups))
+    max_bytes = metadata.num_rows * (MASK_ROW_FIXED_BYTES + MASK_ROW_STEP_BYTES * longest) + (1 << 20)
+    if uncompressed > max_bytes:
+        raise RmpdataError(
+            f"{path}: the mask file's rows hold {uncompressed:,} bytes uncompressed, more than "
+            f"{max_bytes:,} for {metadata.num_rows:,} rows of {longest}-step scenarios; refusing to read it"
+        )
 
 
 def _set_observation(batch: TrackBatch, run: ScenarioRun, rows: pl.DataFrame, where: str) -> int:
@@ -566,6 +675,7 @@ def apply_mask(
             f"{dataset.path} is not the split's parent: it has parts {dataset.parts[:3]}... "
             f"({len(dataset.parts)}), the mask file expects {len(metadata['parts'])}; refusing to apply"
         )
+    check_mask_size(mask_file, dataset)
     expected = metadata["parent"]["content_sha256"]
     for part, got in _all_part_digests(dataset, workers, progress):
         for table, digest in expected[part].items():

@@ -46,6 +46,10 @@ SUITE_FORMAT = "rmpdata-suite"
 SUITE_MANIFEST = "suite.json"
 FAMILIES: tuple[str, ...] = ("random_steps", "truncate", "occlusion", "downsample", "noise")
 _INTEGER_FAMILIES = frozenset({"truncate", "occlusion", "downsample"})
+#: A suite writes one split per level, so a level list (which a shared command line may carry) is bounded.
+MAX_LEVELS = 256
+#: Levels are ratios, step counts or noise scales (metres): nothing meaningful is larger.
+MAX_LEVEL_VALUE = 1e6
 
 
 def parse_levels(text: str) -> list[float]:
@@ -66,6 +70,11 @@ def parse_levels(text: str) -> list[float]:
             if step <= 0 or end < out[-1]:
                 raise ConfigError(f"--levels {text!r}: '...' needs an increasing progression")
             count = int(math.floor((end - out[-1]) / step + 1e-9))
+            if len(out) + count > MAX_LEVELS:  # before materialising the progression
+                raise ConfigError(
+                    f"--levels {text!r}: the progression has {len(out) + count:,} levels; a suite has at "
+                    f"most {MAX_LEVELS} (each level is a split)"
+                )
             start = out[-1]
             out.extend(round(start + k * step, 10) for k in range(1, count + 1))
             if abs(out[-1] - end) > 1e-9:
@@ -74,6 +83,8 @@ def parse_levels(text: str) -> list[float]:
             continue
         out.append(_number(item, text))
         i += 1
+    if len(out) > MAX_LEVELS:
+        raise ConfigError(f"--levels {text!r}: {len(out)} levels; a suite has at most {MAX_LEVELS}")
     if len(set(out)) != len(out):
         raise ConfigError(f"--levels {text!r}: levels repeat")
     return out
@@ -81,9 +92,14 @@ def parse_levels(text: str) -> list[float]:
 
 def _number(item: str, text: str) -> float:
     try:
-        return float(item)
+        value = float(item)
     except ValueError as exc:
         raise ConfigError(f"--levels {text!r}: {item!r} is not a number") from exc
+    if not math.isfinite(value) or abs(value) > MAX_LEVEL_VALUE:
+        raise ConfigError(
+            f"--levels {text!r}: {item!r} is not a level (a finite number of magnitude <= {MAX_LEVEL_VALUE:g})"
+        )
+    return value
 
 
 def level_generator(family: str, level: float, *, agents: str = "all") -> GeneratorConfig:
