@@ -59,11 +59,31 @@ def _read_exact(stream: BinaryIO, size: int) -> bytes:
     return chunks[0] if len(chunks) == 1 else b"".join(chunks)
 
 
-def _find_next_header(stream: BinaryIO, start: int) -> int | None:
-    """Byte offset of the next plausible record header at or after ``start`` (None at end of file).
+def _record_at(stream: BinaryIO, position: int, file_size: int | None) -> bool:
+    """Whether a whole valid record (header CRC, length within the file, data CRC) starts at ``position``."""
+    stream.seek(position)
+    header = _read_exact(stream, _HEADER.size)
+    if len(header) < _HEADER.size:
+        return False
+    length, length_crc = _HEADER.unpack(header)
+    if masked_crc32c(header[:8]) != length_crc or length > MAX_RECORD_BYTES:
+        return False
+    if file_size is not None and position + _HEADER.size + length + _FOOTER.size > file_size:
+        return False
+    data = _read_exact(stream, length)
+    footer = _read_exact(stream, _FOOTER.size)
+    if len(data) < length or len(footer) < _FOOTER.size:
+        return False
+    return masked_crc32c(data) == _FOOTER.unpack(footer)[0]
 
-    Used to resynchronise after a corrupt length field: a header is where the masked CRC of 8 bytes
-    equals the next 4 bytes and the length is plausible (a false match has probability 2**-32).
+
+def _find_next_record(stream: BinaryIO, start: int, file_size: int | None) -> int | None:
+    """Byte offset of the next whole valid record at or after ``start`` (``None``: none before the end).
+
+    Used to resynchronise after any damage (a corrupt length, a payload whose CRC fails, a length that
+    runs past the end of the file): the claimed length of a damaged record is not trusted, bytes are
+    scanned instead. A candidate must have a valid header CRC *and* a valid data CRC, so a false match
+    inside a payload needs two 32-bit coincidences.
     """
     block = 1 << 20
     position = start
@@ -78,8 +98,10 @@ def _find_next_header(stream: BinaryIO, start: int) -> int | None:
         high = view[4 : 4 + count] | view[5 : 5 + count] | view[6 : 6 + count] | view[7 : 7 + count]
         for candidate in np.flatnonzero((high == 0) & (view[3 : 3 + count] < 0x80)):
             header = buffer[candidate : candidate + _HEADER.size]
-            length, length_crc = _HEADER.unpack(header)
-            if masked_crc32c(header[:8]) == length_crc:
+            _, length_crc = _HEADER.unpack(header)
+            if masked_crc32c(header[:8]) == length_crc and _record_at(
+                stream, position + int(candidate), file_size
+            ):
                 return position + int(candidate)
         if len(buffer) < block + _HEADER.size:
             return None
@@ -96,9 +118,9 @@ def read_records(
 
     A truncated header, length or payload, a length CRC mismatch or a data CRC mismatch raises
     ``InputError(file=..., record=i, offset=byte offset of record i)``. With an ``errors`` list the
-    error is appended there instead and reading goes on: after a bad payload or data CRC with the next
-    record, after a bad length by scanning for the next valid header (so only the damaged record is lost;
-    record indices after such a resync count the records actually found).
+    error is appended there instead and reading goes on at the next whole valid record found by
+    scanning the bytes after the damaged record's header (its claimed length is not trusted): so exactly
+    the damaged records are lost, each listed. Record indices after a resync count the records found.
     """
     name = str(path)
     try:
@@ -128,8 +150,7 @@ def _read_stream(
         if not header:
             return
         problem = None
-        resync = False
-        truncated = False  # the file ends inside this record: nothing follows it
+        truncated = False  # the file ends inside this record (unless a valid record follows after all)
         data = b""
         length = 0
         if len(header) < _HEADER.size:
@@ -143,10 +164,8 @@ def _read_stream(
                     f"length CRC mismatch (stored {length_crc:#010x}, computed {computed:#010x}); "
                     "the length field is corrupt"
                 )
-                resync = True
             elif length > MAX_RECORD_BYTES:
                 problem = f"record length {length} is implausible"
-                resync = True
         available = None if file_size is None else max(file_size - offset - _HEADER.size, 0)
         if problem is None and available is not None and length + _FOOTER.size > available:
             problem = (
@@ -174,22 +193,26 @@ def _read_stream(
                     )
         if problem is None:
             yield Record(data, index, offset)
-        else:
-            error = InputError(problem, file=name, record=index, offset=offset)
-            if errors is None:
-                raise error
-            errors.append(error)
-            if resync:
-                next_offset = _find_next_header(stream, offset + 1)
-                if next_offset is None:
-                    return
-                offset = next_offset
-                index += 1
-                continue
-            if truncated:
-                return
+            index += 1
+            offset += _HEADER.size + length + _FOOTER.size
+            continue
+        if errors is None:
+            raise InputError(problem, file=name, record=index, offset=offset)
+        # Resynchronise on the next whole valid record after this header: a damaged record's length is
+        # not trusted (a payload that lost or gained bytes, or a length that runs past the end).
+        next_offset = (
+            None if file_size is None and truncated else _find_next_record(stream, offset + 1, file_size)
+        )
+        if truncated and next_offset is not None:
+            problem = (
+                f"record length {length} runs past the end of the file, but a valid record follows at byte "
+                f"offset {next_offset}: the length field is corrupt"
+            )
+        errors.append(InputError(problem, file=name, record=index, offset=offset))
+        if next_offset is None:
+            return
+        offset = next_offset
         index += 1
-        offset += _HEADER.size + length + _FOOTER.size
 
 
 def encode_record(data: bytes) -> bytes:

@@ -163,3 +163,35 @@ def test_a_corrupt_length_never_reads_past_the_end_of_the_file(tmp_path):
     assert len(errors) == 1 and errors[0].record == 1 and errors[0].offset == 26
     assert "truncated record" in errors[0].reason and f"found {20 + 4}" in errors[0].reason
     assert peak < 16 << 20  # the claimed gigabyte was never allocated (1 MiB is the read buffer)
+
+
+def test_a_payload_that_lost_bytes_costs_only_its_own_record(tmp_path):
+    # The length is intact (its CRC holds) but the payload lost 5 bytes, so the claimed length runs into
+    # the next record: jumping by it would land inside record 2 and lose it. Exactly record 1 is lost.
+    records = [bytes([65 + i]) * (40 + i) for i in range(4)]
+    path = _write(tmp_path, records)
+    offsets = [r.offset for r in tfrecord.read_records(path)]
+    data = bytearray(path.read_bytes())
+    del data[offsets[1] + 12 + 3 : offsets[1] + 12 + 8]
+    path.write_bytes(bytes(data))
+    errors: list[InputError] = []
+    got = list(tfrecord.read_records(path, errors=errors))
+    assert [r.data for r in got] == [records[0], records[2], records[3]]
+    assert [(e.record, e.offset) for e in errors] == [(1, offsets[1])] and "data CRC" in errors[0].reason
+
+
+def test_a_valid_length_past_the_end_of_the_file_loses_only_its_record_and_lists_it(tmp_path):
+    records = [bytes([65 + i]) * (40 + i) for i in range(4)]
+    path = _write(tmp_path, records)
+    offsets = [r.offset for r in tfrecord.read_records(path)]
+    data = bytearray(path.read_bytes())
+    length = struct.pack("<Q", 10_000)  # longer than the whole file, with a valid length CRC
+    data[offsets[1] : offsets[1] + 12] = length + struct.pack("<I", tfrecord.masked_crc32c(length))
+    path.write_bytes(bytes(data))
+    errors: list[InputError] = []
+    got = list(tfrecord.read_records(path, errors=errors))
+    assert [r.data for r in got] == [records[0], records[2], records[3]]
+    assert [(e.record, e.offset) for e in errors] == [(1, offsets[1])]
+    assert "runs past the end of the file" in errors[0].reason and str(offsets[2]) in errors[0].reason
+    with pytest.raises(InputError, match="truncated record"):  # without an errors list it still fails
+        list(tfrecord.read_records(path))
