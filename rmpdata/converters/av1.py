@@ -31,7 +31,7 @@ import argparse
 import csv
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -191,8 +191,11 @@ def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> lis
 def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     """Convert the sequences of one task (runs in a worker process)."""
     opts = Av1Options.from_options(task.options)
-    tables, errors = read_sequences([Path(p) for p in task.inputs], opts, skip_corrupt=skip_corrupt)
-    return PartOutput(tables=tables, errors=errors)
+    drops: list[dict[str, Any]] = []
+    tables, errors = read_sequences(
+        [Path(p) for p in task.inputs], opts, skip_corrupt=skip_corrupt, drops=drops
+    )
+    return PartOutput(tables=tables, errors=errors, drops=drops)
 
 
 # ------------------------------------------------------------------------------------------ reading
@@ -325,7 +328,11 @@ def _first_error_per_file(
 
 
 def read_sequences(
-    files: Sequence[Path | str], options: Av1Options | None = None, *, skip_corrupt: bool = False
+    files: Sequence[Path | str],
+    options: Av1Options | None = None,
+    *,
+    skip_corrupt: bool = False,
+    drops: list[dict[str, Any]] | None = None,
 ) -> tuple[dict[str, pa.Table], list[dict[str, Any]]]:
     """Convert sequence CSVs into ``scenarios``, ``agents`` and ``map`` tables (one scenario per file).
 
@@ -333,6 +340,8 @@ def read_sequences(
         files: the CSVs, in output order.
         options: conversion options (map folder, crop radius, heading speed threshold, split).
         skip_corrupt: record bad files in the returned errors instead of raising.
+        drops: where to record what a converted sequence lacks (no ``AV`` track: no sdc; several: the
+            first is the sdc), see :func:`sequence_role_problems`.
 
     Returns:
         ``(tables, errors)``; ``errors`` holds ``InputError.as_record()`` of every skipped file.
@@ -353,6 +362,10 @@ def read_sequences(
     for code in range(len(files)):
         if code not in present:
             bad[code] = InputError("the sequence file has no rows", file=str(files[code]))
+    role_errors, role_drops = sequence_role_problems(frame, files, skip=set(bad))
+    bad.update(role_errors)
+    if drops is not None:
+        drops.extend(role_drops)
     if bad:
         if not skip_corrupt:
             raise bad[min(bad)]
@@ -362,6 +375,82 @@ def read_sequences(
         return empty_tables(), errors
     tables = _convert(frame, files, opts, skip_corrupt, errors)
     return tables, errors
+
+
+def sequence_role_problems(
+    frame: pl.DataFrame,
+    files: Sequence[Path],
+    *,
+    skip: Iterable[int] = (),
+) -> tuple[dict[int, InputError], list[dict[str, Any]]]:
+    """Sequences whose target (``AGENT``) or ego vehicle (``AV``) is missing or ambiguous.
+
+    Every Argoverse 1 forecasting sequence has exactly one ``AGENT`` (the track to forecast) and one
+    ``AV``. A sequence with no ``AGENT`` has no target and one with several has an ambiguous target: both
+    are errors (the sequence is refused, or with ``--skip-corrupt`` skipped and listed). A sequence with
+    no ``AV`` is converted without an sdc (``sdc_track_id`` null) and one with several ``AV`` tracks
+    takes the first as the sdc: both are recorded as drops so that nothing is silent.
+
+    Args:
+        frame: validated rows of ``files`` (``_file`` codes, ``TRACK_ID``, ``OBJECT_TYPE``).
+        files: the sequence files, indexed by ``_file``.
+        skip: file codes already found bad (not checked again).
+
+    Returns:
+        ``(errors by file code, drop records)``.
+    """
+    errors: dict[int, InputError] = {}
+    drops: list[dict[str, Any]] = []
+    if frame.height == 0:
+        return errors, drops
+    roles = (
+        frame.filter(pl.col("OBJECT_TYPE").is_in(["AGENT", "AV"]))
+        .group_by("_file", "OBJECT_TYPE")
+        .agg(pl.col("TRACK_ID").unique().sort().alias("ids"))
+    )
+    ids: dict[tuple[int, str], list[str]] = {
+        (int(code), str(kind)): list(track_ids) for code, kind, track_ids in roles.iter_rows()
+    }
+    present = sorted(set(np.unique(frame["_file"].to_numpy()).tolist()) - set(skip))
+    for code in present:
+        path = files[code]
+        agents = ids.get((code, "AGENT"), [])
+        avs = ids.get((code, "AV"), [])
+        if not agents:
+            errors[code] = InputError(
+                "the sequence has no AGENT track, so it has no target to forecast",
+                file=str(path),
+                column="OBJECT_TYPE",
+            )
+        elif len(agents) > 1:
+            errors[code] = InputError(
+                f"the sequence has {len(agents)} AGENT tracks ({', '.join(agents[:5])}); Argoverse 1 has exactly "
+                "one, so the target is ambiguous",
+                file=str(path),
+                column="OBJECT_TYPE",
+            )
+        if code in errors:
+            continue
+        if not avs:
+            drops.append(
+                {
+                    "file": str(path),
+                    "scenario_id": path.stem,
+                    "table": "agents",
+                    "reason": "the sequence has no AV track: converted without an sdc (sdc_track_id is null)",
+                }
+            )
+        elif len(avs) > 1:
+            drops.append(
+                {
+                    "file": str(path),
+                    "scenario_id": path.stem,
+                    "table": "agents",
+                    "reason": f"the sequence has {len(avs)} AV tracks ({', '.join(avs[:5])}): sdc_track_id is "
+                    "the first, each is flagged is_sdc",
+                }
+            )
+    return errors, drops
 
 
 def _validated(

@@ -355,3 +355,54 @@ def test_folder_search_skips_hidden_files(tmp_path: Path) -> None:
     assert av1.find_sequences([tmp_path]) == [tmp_path / "1.csv", tmp_path / "sub" / "2.csv"]
     tables, errors = av1.read_sequences(av1.find_sequences([tmp_path]))
     assert errors == [] and tables["scenarios"]["scenario_id"].to_pylist() == ["1", "2"]
+
+
+def _with_roles(rows: list[str], agent_to: str | None = None, av_to: str | None = None) -> list[str]:
+    """The rows with the AGENT (or AV) track's OBJECT_TYPE replaced by ``agent_to`` (``av_to``)."""
+    out = []
+    for row in rows:
+        if agent_to is not None:
+            row = row.replace(",AGENT,", f",{agent_to},")
+        if av_to is not None:
+            row = row.replace(",AV,", f",{av_to},")
+        out.append(row)
+    return out
+
+
+def test_a_sequence_without_or_with_two_agent_tracks_is_refused_or_listed(tmp_path: Path) -> None:
+    no_agent = _write_csv(tmp_path / "10.csv", _with_roles(_sequence_rows(), agent_to="OTHERS"))
+    with pytest.raises(InputError, match="no AGENT track, so it has no target") as info:
+        av1.read_sequences([no_agent])
+    assert info.value.file == str(no_agent) and info.value.column == "OBJECT_TYPE"
+    two = _sequence_rows() + [
+        r.replace("-000000000009,OTHERS,", "-000000000009,AGENT,")
+        for r in _sequence_rows()
+        if ",OTHERS," in r
+    ]
+    two = [r for r in two if ",OTHERS," not in r]
+    two_agents = _write_csv(tmp_path / "11.csv", two)
+    with pytest.raises(InputError, match="2 AGENT tracks .*the target is ambiguous"):
+        av1.read_sequences([two_agents])
+    good = _write_csv(tmp_path / "12.csv", _sequence_rows())
+    out = tmp_path / "ds"
+    summary = convert("av1", [str(tmp_path)], out, progress=False, skip_corrupt=True)
+    reasons = {e["file"]: e["reason"] for e in summary.manifest["errors"]}
+    assert sorted(reasons) == [str(no_agent), str(two_agents)] and "ambiguous" in reasons[str(two_agents)]
+    assert open_dataset(out).scenarios.collect()["scenario_id"].to_list() == [good.stem]
+
+
+def test_a_sequence_without_an_av_track_is_converted_and_its_missing_sdc_recorded(tmp_path: Path) -> None:
+    path = _write_csv(tmp_path / "13.csv", _with_roles(_sequence_rows(), av_to="OTHERS"))
+    drops: list[dict] = []
+    tables, errors = av1.read_sequences([path], drops=drops)
+    assert errors == [] and tables["scenarios"].column("sdc_track_id").to_pylist() == [None]
+    assert drops == [
+        {
+            "file": str(path),
+            "scenario_id": "13",
+            "table": "agents",
+            "reason": "the sequence has no AV track: converted without an sdc (sdc_track_id is null)",
+        }
+    ]
+    summary = convert("av1", [str(path)], tmp_path / "ds", progress=False)
+    assert summary.ok and summary.manifest["drops"] == drops
