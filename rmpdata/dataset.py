@@ -315,6 +315,15 @@ def read_parquet(
         raise InputError(f"cannot read the Parquet file (damaged?): {exc}", file=str(path)) from exc
 
 
+def read_frame(path: Path | str, columns: Sequence[str] | None = None) -> pl.DataFrame:
+    """One Parquet file as a polars DataFrame, read by :func:`read_parquet` (page checksums verified).
+
+    polars' own reader does not check Parquet page checksums, so every rmpdata stage that computes from
+    a part reads it through pyarrow and hands the table to polars (without a copy for most columns).
+    """
+    return pl.from_arrow(read_parquet(path, columns=columns))
+
+
 def process_alive(pid: int) -> bool:
     """Whether a process with id ``pid`` runs on this machine (a writer that may still use its files)."""
     if pid <= 0:

@@ -7,7 +7,8 @@ from typing import Any
 
 import polars as pl
 
-from rmpdata.dataset import Dataset, open_dataset
+from rmpdata import schema
+from rmpdata.dataset import Dataset, open_dataset, read_frame
 
 
 def dataset_info(path: Path | str) -> dict[str, Any]:
@@ -20,23 +21,47 @@ def dataset_info(path: Path | str) -> dict[str, Any]:
     """
     dataset = path if isinstance(path, Dataset) else open_dataset(path)
     manifest = dataset.manifest
-    scenarios = dataset.scenarios.select("scenario_id", "source", "num_steps", "current_step", "dt").collect()
-    agents = dataset.agents.join(
-        dataset.scenarios.select("scenario_id", "current_step"), on="scenario_id", how="left"
+    # Part by part through pyarrow (page checksums verified: a damaged part is an error, not a figure).
+    scenario_frames: list[pl.DataFrame] = []
+    counts = {"rows": 0, "valid_rows": 0, "history_rows": 0, "history_valid": 0}
+    type_counts: dict[str, int] = {}
+    for part in dataset.parts:
+        scen = read_frame(
+            dataset.part_file(part, "scenarios"), ["scenario_id", "source", "num_steps", "current_step", "dt"]
+        )
+        scenario_frames.append(scen)
+        agents = read_frame(
+            dataset.part_file(part, "agents"), ["scenario_id", "step", "valid", "object_type"]
+        )
+        figures = (
+            agents.join(scen.select("scenario_id", "current_step"), on="scenario_id", how="left")
+            .select(
+                pl.len().alias("rows"),
+                pl.col("valid").sum().alias("valid_rows"),
+                (pl.col("step") <= pl.col("current_step")).sum().alias("history_rows"),
+                (pl.col("valid") & (pl.col("step") <= pl.col("current_step"))).sum().alias("history_valid"),
+            )
+            .row(0, named=True)
+        )
+        for key in counts:
+            counts[key] += int(figures[key] or 0)
+        for object_type, tracks in (
+            agents.filter(pl.col("step") == 0).group_by("object_type").agg(pl.len()).iter_rows()
+        ):
+            type_counts[object_type] = type_counts.get(object_type, 0) + int(tracks)
+        del agents
+    scenarios = (
+        pl.concat(scenario_frames)
+        if scenario_frames
+        else pl.from_arrow(schema.empty_table("scenarios")).select(
+            "scenario_id", "source", "num_steps", "current_step", "dt"
+        )
     )
-    validity = agents.select(
-        pl.len().alias("rows"),
-        pl.col("valid").sum().alias("valid_rows"),
-        (pl.col("step") <= pl.col("current_step")).sum().alias("history_rows"),
-        (pl.col("valid") & (pl.col("step") <= pl.col("current_step"))).sum().alias("history_valid"),
-    ).collect(engine="streaming")
-    types = (
-        dataset.agents.filter(pl.col("step") == 0)
-        .group_by("object_type")
-        .agg(pl.len().alias("tracks"))
-        .sort("object_type")
-        .collect(engine="streaming")
+    types = pl.DataFrame(
+        {"object_type": sorted(type_counts), "tracks": [type_counts[t] for t in sorted(type_counts)]},
+        schema={"object_type": pl.String, "tracks": pl.UInt32},
     )
+    validity = pl.DataFrame([counts])
     v = validity.row(0, named=True)
     return {
         "path": str(dataset.path),

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from rmpdata.dataset import Dataset
+from rmpdata.dataset import Dataset, read_frame
 from rmpdata.errors import InputError
 
 #: Longest history (``current_step + 1``) the 64-bit step masks hold.
@@ -499,7 +499,7 @@ PARTS_IN_FLIGHT = 2
 def _fold_part(rows: pl.DataFrame, scenario_file: Path) -> pl.DataFrame:
     """One part's tracks: by blocks when all its scenarios share ``num_steps`` (the usual case), else by
     runs starting at step 0 (a sorted-key group-by that works on any contiguous layout)."""
-    steps = pl.read_parquet(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
+    steps = read_frame(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
     if len(steps) == 1 and steps[0] > 0 and rows.height % steps[0] == 0:
         tracks = _fold_blocks(rows, steps[0])
         if tracks["_consistent"].all():
@@ -529,17 +529,16 @@ def iter_dataset_completeness(
     step = max(1, parts_in_flight)
     for start in range(0, len(work), step):
         chunk = work[start : start + step]
-        # Read the chunk's parts side by side (polars decodes them in parallel), fold each part's
-        # tracks, then the per-track figures of all of them in one more parallel collect.
-        frames = pl.collect_all(
-            [pl.scan_parquet(a).select(AGENT_INPUT_COLUMNS) for _, a, _ in chunk], engine="streaming"
-        )
+        # Read the chunk's parts through pyarrow (which verifies their page checksums; polars' reader
+        # does not), fold each part's tracks, then the per-track figures of all of them in one parallel
+        # collect.
+        frames = [read_frame(a, columns=AGENT_INPUT_COLUMNS) for _, a, _ in chunk]
         folds = [_fold_part(rows, s) for rows, (_, _, s) in zip(frames, chunk)]
         del frames
         queries = [
             _agent_completeness(
                 pl.LazyFrame(),
-                pl.scan_parquet(s).select(SCENARIO_INPUT_COLUMNS),
+                read_frame(s, columns=SCENARIO_INPUT_COLUMNS).lazy(),
                 dataset=label,
                 max_history_steps=history,
                 ordered=True,
@@ -552,6 +551,6 @@ def iter_dataset_completeness(
         for (part, agent_file, scenario_file), per_agent in zip(chunk, results):
             _check_grid(per_agent, agent_file)
             per_agent = per_agent.drop("_rows", "_consistent")
-            scenarios = pl.scan_parquet(scenario_file).select(SCENARIO_INPUT_COLUMNS)
+            scenarios = read_frame(scenario_file, columns=SCENARIO_INPUT_COLUMNS).lazy()
             per_scenario = scenario_completeness(per_agent, scenarios, dataset=label).collect()
             yield part, per_agent, per_scenario
