@@ -7,7 +7,9 @@ the same run and on the same tables:
   rename, sha256, manifest) against ``pyarrow.parquet.write_table`` of the same tables with the same
   compression (and with pyarrow's defaults, for reference);
 - read: ``Dataset.read_part`` of every part against ``pyarrow.parquet.read_table`` of the same files, and
-  a full ``rmpdata.open(path).agents.collect()``.
+  a full ``rmpdata.open(path).agents.collect()``;
+- page checksums: reading every file of the dataset with ``page_checksum_verification`` on (what
+  every rmpdata read does) against off, alternated so that both see the same cache (goal: < 5%).
 
 Prints agent rows per second, bytes on disk per scene and the layer/plain ratios (goal: <= 1.3x).
 Usage: python bench/bench_dataset.py [--scenes 256] [--per-part 32] [--quick]
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -78,6 +81,20 @@ def main() -> None:
         t_read_plain = best_of(args.repeats, lambda: [pq.read_table(f) for f in files])
         t_read_layer = best_of(args.repeats, lambda: list(dataset.iter_parts()))
         t_read_lazy = best_of(args.repeats, lambda: dataset.agents.collect())
+        layer_files = sorted((root / "layer").rglob("*.parquet"))
+
+        def read_all(verify: bool) -> None:
+            for f in layer_files:
+                with pq.ParquetFile(f, page_checksum_verification=verify) as parquet_file:
+                    parquet_file.read()
+
+        crc_off, crc_on = [], []
+        for _ in range(max(5, 3 * args.repeats)):  # alternated: the same cache state for both
+            crc_off.append(best_of(1, lambda: read_all(False)))
+            crc_on.append(best_of(1, lambda: read_all(True)))
+        t_crc_off, t_crc_on = min(crc_off), min(crc_on)
+        # On a shared machine single timings swing by more than the effect: the median of paired ratios.
+        crc_cost = statistics.median(on / off for on, off in zip(crc_on, crc_off)) - 1
         disk = sum(p.stat().st_size for p in (root / "layer").rglob("*") if p.is_file())
     finally:
         shutil.rmtree(root, ignore_errors=True)
@@ -97,6 +114,10 @@ def main() -> None:
         f"  read   pyarrow read_table         {t_read_plain:7.3f} s  {agent_rows / t_read_plain / 1e6:6.2f} M agent rows/s"
     )
     print(f"  read   rmpdata .agents.collect()  {t_read_lazy:7.3f} s (polars, agents table only)")
+    print(
+        f"  read   page checksums verified    {t_crc_on:7.3f} s  vs not verified {t_crc_off:7.3f} s: "
+        f"{100 * crc_cost:+.1f}% of the read time (median of {len(crc_on)} paired runs; goal < 5%)"
+    )
     print(f"  bytes on disk per scene           {disk / args.scenes / 1024:7.1f} KiB (all tables, zstd)")
     print(
         f"  ratio write layer/plain = {t_layer / t_plain:.2f}x, read layer/plain = {t_read_layer / t_read_plain:.2f}x (goal <= 1.3x)"
