@@ -2,7 +2,7 @@
 
 For each stage (``convert womd``, ``mask``, ``relative``, ``stats``) and worker count (1 and 2; ``stats``
 has no workers), a run is killed with SIGKILL (the whole process group, workers too) at a moment drawn
-uniformly from 5%..95% of that stage's uninterrupted wall time, then the same command is re-run to the
+uniformly from 5%..95% of that stage's uninterrupted wall time at that worker count, then the same command is re-run to the
 end. Every re-run must exit 0 and leave files byte-identical to an uninterrupted run, with no temporary
 file (``.*.tmp-<pid>``) and no lock file left anywhere. Also checked: a second writer started while the
 first holds the output is refused (exit 1, "another rmpdata process (pid N) is writing here") and the
@@ -120,6 +120,10 @@ def main(argv: list[str] | None = None) -> int:
             for workers in plan[stage.name]:
                 tally = Tally()
                 command = [*stage.args, *(["--workers", str(workers)] if stage.name != "stats" else [])]
+                if command != stage.args:  # kill moments span this worker count's own run time
+                    same, seconds = _reference(base, stage, command)
+                    if same != reference:
+                        tally.failures.append(f"{workers} workers give other files than 1 worker")
                 for _ in range(args.kills):
                     delay = rng.uniform(0.05, 0.95) * seconds
                     _kill_and_rerun(base, stage, command, delay, reference, tally)
@@ -159,6 +163,7 @@ def _fresh(base: Path, stage: Stage, name: str) -> Path:
 
 
 def _reference(base: Path, stage: Stage, command: list[str]) -> tuple[dict[str, bytes], float]:
+    """The files and wall time of one uninterrupted run."""
     work = _fresh(base, stage, "reference")
     begun = time.perf_counter()
     result = run(command, work)
