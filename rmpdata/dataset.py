@@ -315,13 +315,24 @@ def read_parquet(
         raise InputError(f"cannot read the Parquet file (damaged?): {exc}", file=str(path)) from exc
 
 
-def read_frame(path: Path | str, columns: Sequence[str] | None = None) -> pl.DataFrame:
+def read_frame(
+    path: Path | str, columns: Sequence[str] | None = None, *, categorical: bool = False
+) -> pl.DataFrame:
     """One Parquet file as a polars DataFrame, read by :func:`read_parquet` (page checksums verified).
 
     polars' own reader does not check Parquet page checksums, so every rmpdata stage that computes from
     a part reads it through pyarrow and hands the table to polars (without a copy for most columns).
+    ``categorical`` keeps string columns dictionary-encoded (polars ``Categorical``): about 4x faster
+    than decoding them, for callers that reduce rows before they need the strings.
     """
-    return pl.from_arrow(read_parquet(path, columns=columns))
+    strings = None
+    if categorical:
+        file_schema = pq.read_schema(path)
+        wanted = file_schema.names if columns is None else [c for c in columns if c in file_schema.names]
+        strings = [c for c in wanted if pa.types.is_string(file_schema.field(c).type)]
+    frame = pl.from_arrow(read_parquet(path, columns=columns, read_dictionary=strings))
+    assert isinstance(frame, pl.DataFrame)
+    return frame
 
 
 def process_alive(pid: int) -> bool:

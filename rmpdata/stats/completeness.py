@@ -500,11 +500,14 @@ def _fold_part(rows: pl.DataFrame, scenario_file: Path) -> pl.DataFrame:
     """One part's tracks: by blocks when all its scenarios share ``num_steps`` (the usual case), else by
     runs starting at step 0 (a sorted-key group-by that works on any contiguous layout)."""
     steps = read_frame(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
+    # The rows' strings are Categorical (read undecoded, see iter_dataset_completeness): decoded here,
+    # once per track instead of once per row.
+    decode = pl.col(pl.Categorical).cast(pl.String)
     if len(steps) == 1 and steps[0] > 0 and rows.height % steps[0] == 0:
         tracks = _fold_blocks(rows, steps[0])
         if tracks["_consistent"].all():
-            return tracks
-    return _fold_rows(rows.lazy(), ordered=True).collect()
+            return tracks.with_columns(decode)
+    return _fold_rows(rows.lazy(), ordered=True).collect().with_columns(decode)
 
 
 def iter_dataset_completeness(
@@ -532,7 +535,7 @@ def iter_dataset_completeness(
         # Read the chunk's parts through pyarrow (which verifies their page checksums; polars' reader
         # does not), fold each part's tracks, then the per-track figures of all of them in one parallel
         # collect.
-        frames = [read_frame(a, columns=AGENT_INPUT_COLUMNS) for _, a, _ in chunk]
+        frames = [read_frame(a, columns=AGENT_INPUT_COLUMNS, categorical=True) for _, a, _ in chunk]
         folds = [_fold_part(rows, s) for rows, (_, _, s) in zip(frames, chunk)]
         del frames
         queries = [
