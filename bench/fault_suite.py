@@ -227,7 +227,7 @@ SECOND_WRITER = """
 import sys, time
 from pathlib import Path
 from rmpdata.cli import build_parser, main
-import rmpdata.converters.womd, rmpdata.stage  # noqa: E401,F401  (imported before the race starts)
+import rmpdata.converters.womd, rmpdata.engine.stage  # noqa: E401,F401  (imported before the race starts)
 build_parser()
 lock = Path(sys.argv[1])
 Path(sys.argv[2]).touch()  # ready: the parent starts the first writer now

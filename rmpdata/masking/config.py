@@ -24,21 +24,21 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar
 
-try:
+if sys.version_info >= (3, 11):
     import tomllib
-except ModuleNotFoundError:  # Python 3.10: the tomli backport has the same API
-    import tomli as tomllib  # type: ignore[no-redef]
+else:  # Python 3.10: the tomli backport has the same API
+    import tomli as tomllib
 
+from rmpdata.dataset.schema import AGENT_SETS, OBJECT_TYPES
 from rmpdata.errors import RmpdataError
 from rmpdata.masking.distributions import DistributionError, IntDistribution
-from rmpdata.schema import OBJECT_TYPES
 
-AGENT_GROUPS: tuple[str, ...] = ("targets", "scored", "non_targets", "all")
 #: A pipeline's ``kinematics``: ``keep`` re-derives only what the parent flags as derived (AV1),
 #: ``rederive`` re-derives heading and velocity from the observed positions for every source.
 KINEMATICS_MODES: tuple[str, ...] = ("keep", "rederive")
@@ -55,7 +55,7 @@ class GeneratorConfig:
 
     Attributes:
         agents: ``targets`` (is_target), ``scored`` (is_scored), ``non_targets`` (not is_target) or ``all``.
-        types: object types to act on (``rmpdata.schema.OBJECT_TYPES``); empty means every type.
+        types: object types to act on (``rmpdata.dataset.schema.OBJECT_TYPES``); empty means every type.
         include_sdc: act on the self-driving car too (off by default: the ego pose is known exactly).
         keep_current: ``None`` keeps the current step of predicted agents (is_target or is_scored),
             ``True`` of every selected agent, ``False`` of none.
@@ -69,10 +69,8 @@ class GeneratorConfig:
 
     def check(self, where: str) -> None:
         """Raise :class:`ConfigError` for out-of-range fields (``where`` names the generator)."""
-        if self.agents not in AGENT_GROUPS:
-            raise ConfigError(
-                f"{where}: agents must be one of {', '.join(AGENT_GROUPS)}, got {self.agents!r}"
-            )
+        if self.agents not in AGENT_SETS:
+            raise ConfigError(f"{where}: agents must be one of {', '.join(AGENT_SETS)}, got {self.agents!r}")
         unknown = [t for t in self.types if t not in OBJECT_TYPES]
         if unknown:
             raise ConfigError(

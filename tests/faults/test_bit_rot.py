@@ -11,8 +11,8 @@ from masking_helpers import make_tables, write_dataset
 
 from rmpdata.cli import main
 from rmpdata.dataset import read_parquet
+from rmpdata.dataset.validate import validate
 from rmpdata.errors import InputError
-from rmpdata.validate import validate
 
 
 def _flip_inside_page(path: Path, column: str) -> None:

@@ -11,8 +11,8 @@ from masking_helpers import make_tables, write_dataset
 import rmpdata
 from rmpdata.cli import main
 from rmpdata.dataset import DatasetWriter, add_table, dataset_file
+from rmpdata.dataset.validate import validate
 from rmpdata.errors import RmpdataError
-from rmpdata.validate import validate
 
 
 def _dataset(tmp_path: Path) -> Path:

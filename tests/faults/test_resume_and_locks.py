@@ -9,15 +9,15 @@ from pathlib import Path
 
 import pyarrow as pa
 import pytest
-from factories import build_tiny_part, tiny_scenes
 from masking_helpers import make_tables, write_dataset
 
 import rmpdata
 from rmpdata.cli import main
 from rmpdata.dataset import LOCK_NAME, DatasetWriter, OutputLock, add_table, part_name, remove_temporaries
 from rmpdata.demo import write_womd_files
+from rmpdata.engine.stage import PartTask, run_stage
 from rmpdata.errors import OutputLockedError
-from rmpdata.stage import PartTask, run_stage
+from rmpdata.testing.factories import build_tiny_part, tiny_scenes
 
 
 def _dead_pid() -> int:
