@@ -54,7 +54,7 @@ def dataset_info(path: Path | str) -> dict[str, Any]:
     scenarios = (
         pl.concat(scenario_frames)
         if scenario_frames
-        else pl.from_arrow(schema.empty_table("scenarios")).select(
+        else pl.DataFrame(schema.empty_table("scenarios")).select(
             "scenario_id", "source", "num_steps", "current_step", "dt"
         )
     )
