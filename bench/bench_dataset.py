@@ -9,7 +9,8 @@ the same run and on the same tables:
 - read: ``Dataset.read_part`` of every part against ``pyarrow.parquet.read_table`` of the same files, and
   a full ``rmpdata.open(path).agents.collect()``;
 - page checksums: reading every file of the dataset with ``page_checksum_verification`` on (what
-  every rmpdata read does) against off, alternated so that both see the same cache (goal: < 5%).
+  every rmpdata read does) against off, alternated so that both see the same cache, in CPU seconds of
+  single-threaded reads (goal: < 5%).
 
 Prints agent rows per second, bytes on disk per scene and the layer/plain ratios (goal: <= 1.3x).
 Usage: python bench/bench_dataset.py [--scenes 256] [--per-part 32] [--quick]
@@ -22,6 +23,7 @@ import shutil
 import statistics
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -83,18 +85,26 @@ def main() -> None:
         t_read_lazy = best_of(args.repeats, lambda: dataset.agents.collect())
         layer_files = sorted((root / "layer").rglob("*.parquet"))
 
-        def read_all(verify: bool) -> None:
+        def read_all(verify: bool) -> float:
+            # Single-threaded and timed in CPU seconds: on a shared machine wall time swings by more
+            # than the effect, while the CPU a read costs does not depend on what else runs.
+            started = time.process_time()
             for f in layer_files:
                 with pq.ParquetFile(f, page_checksum_verification=verify) as parquet_file:
-                    parquet_file.read()
+                    parquet_file.read(use_threads=False)
+            return time.process_time() - started
 
         crc_off, crc_on = [], []
         for _ in range(max(5, 3 * args.repeats)):  # alternated: the same cache state for both
-            crc_off.append(best_of(1, lambda: read_all(False)))
-            crc_on.append(best_of(1, lambda: read_all(True)))
+            crc_off.append(read_all(False))
+            crc_on.append(read_all(True))
         t_crc_off, t_crc_on = min(crc_off), min(crc_on)
-        # On a shared machine single timings swing by more than the effect: the median of paired ratios.
         crc_cost = statistics.median(on / off for on, off in zip(crc_on, crc_off)) - 1
+        # What the check itself must cost: one CRC-32 (Parquet's page checksum) over every byte read.
+        all_bytes = b"".join(f.read_bytes() for f in layer_files)
+        crc_started = time.process_time()
+        zlib.crc32(all_bytes)
+        crc_floor = (time.process_time() - crc_started) / statistics.median(crc_off)
         disk = sum(p.stat().st_size for p in (root / "layer").rglob("*") if p.is_file())
     finally:
         shutil.rmtree(root, ignore_errors=True)
@@ -115,9 +125,10 @@ def main() -> None:
     )
     print(f"  read   rmpdata .agents.collect()  {t_read_lazy:7.3f} s (polars, agents table only)")
     print(
-        f"  read   page checksums verified    {t_crc_on:7.3f} s  vs not verified {t_crc_off:7.3f} s: "
-        f"{100 * crc_cost:+.1f}% of the read time (median of {len(crc_on)} paired runs; goal < 5%)"
+        f"  read   page checksums verified    {t_crc_on:7.3f} CPU s vs not verified {t_crc_off:7.3f} CPU s "
+        f"(1 thread): {100 * crc_cost:+.1f}% of the read (median of {len(crc_on)} paired runs; goal < 5%)"
     )
+    print(f"         CRC-32 of every byte read (the check's own work): {100 * crc_floor:.1f}% of the read")
     print(f"  bytes on disk per scene           {disk / args.scenes / 1024:7.1f} KiB (all tables, zstd)")
     print(
         f"  ratio write layer/plain = {t_layer / t_plain:.2f}x, read layer/plain = {t_read_layer / t_read_plain:.2f}x (goal <= 1.3x)"
