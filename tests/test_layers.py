@@ -26,6 +26,7 @@ LAYERS: dict[str, int] = {
     "rmpdata.converters": 3,
     "rmpdata.synthetic": 3,
     "rmpdata.features": 3,
+    "rmpdata.subsets": 3,
     "rmpdata.masking": 4,
     "rmpdata.metrics": 4,
     "rmpdata.stats": 5,

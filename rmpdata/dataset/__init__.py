@@ -13,6 +13,7 @@ The names below are re-exported so that ``from rmpdata.dataset import open_datas
 """
 
 from rmpdata.dataset.reader import (
+    LOCK_NAME,
     MANIFEST_NAME,
     PART_RECORDS_DIR,
     Dataset,
@@ -37,7 +38,6 @@ from rmpdata.dataset.reader import (
     verify_part_record,
 )
 from rmpdata.dataset.writer import (
-    LOCK_NAME,
     DatasetWriter,
     OutputLock,
     add_table,

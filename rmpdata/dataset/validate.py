@@ -24,7 +24,9 @@ from rmpdata.geometry import index_within_groups
 MAX_PROBLEMS = 200
 
 
-def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: bool = True) -> list[str]:
+def validate(
+    path: Path | str, *, check_hashes: bool = True, raise_on_error: bool = True, progress: bool | None = None
+) -> list[str]:
     """Validate the dataset at ``path``.
 
     Checks: manifest (schema version, parts, row counts and sha256 of every file), each file's Arrow
@@ -33,6 +35,8 @@ def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: boo
     keys that join across tables (every row's scenario is in the part's scenarios table, the same
     scenarios in part k of every table), ``current_step < num_steps``, timestamps length, unique
     scenario ids, and finite coordinates on valid rows.
+
+    ``progress``: a tqdm bar over parts (``None``: only on a terminal).
 
     Returns:
         The list of problems (empty when valid).
@@ -50,23 +54,31 @@ def validate(path: Path | str, *, check_hashes: bool = True, raise_on_error: boo
             raise ValidationError(problems) from exc
         return problems
     _check_manifest_header(manifest, problems)
+    import sys
+
+    from tqdm.auto import tqdm
+
+    # The engine's show_progress rule (on for a terminal unless turned off), without importing a higher layer.
+    shown = sys.stderr.isatty() if progress is None else progress
     seen_scenarios: dict[str, str] = {}
     parts = manifest.get("parts", [])
     if not isinstance(parts, list):
         problems.append(f"{MANIFEST_NAME}: 'parts' is not a list")
         parts = []
-    for index, record in enumerate(parts):
-        if len(problems) >= MAX_PROBLEMS:
-            break
-        if not isinstance(record, dict) or not isinstance(record.get("files", {}), dict):
-            problems.append(f"{MANIFEST_NAME}: parts[{index}] is not a part record")
-            continue
-        # A part name or file path rmpdata would not write (../x, /abs) is reported and never opened.
-        unsafe = part_record_problems(path, record)
-        if unsafe:
-            problems.extend(unsafe)
-            continue
-        _check_part(path, manifest, record, problems, seen_scenarios, check_hashes)
+    with tqdm(total=len(parts), unit="part", desc="validate", disable=not shown) as bar:
+        for index, record in enumerate(parts):
+            if len(problems) >= MAX_PROBLEMS:
+                break
+            bar.update(1)
+            if not isinstance(record, dict) or not isinstance(record.get("files", {}), dict):
+                problems.append(f"{MANIFEST_NAME}: parts[{index}] is not a part record")
+                continue
+            # A part name or file path rmpdata would not write (../x, /abs) is reported and never opened.
+            unsafe = part_record_problems(path, record)
+            if unsafe:
+                problems.extend(unsafe)
+                continue
+            _check_part(path, manifest, record, problems, seen_scenarios, check_hashes)
     if problems and raise_on_error:
         raise ValidationError(problems)
     return problems

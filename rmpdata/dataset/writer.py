@@ -36,14 +36,17 @@ import pyarrow.parquet as pq
 from rmpdata.dataset import schema
 from rmpdata.dataset.reader import (
     FORMAT_NAME,
+    LOCK_NAME,
     MANIFEST_NAME,
     PARQUET_COMPRESSION,
     PARQUET_COMPRESSION_LEVEL,
     PART_FILE_PATTERN,
     PART_RECORDS_DIR,
+    RUN_RECORD_NAME,
     TABLE_NAME_PATTERN,
     Dataset,
     changed_input,
+    check_output_directory,
     check_part_name,
     check_table_name,
     config_hash,
@@ -52,15 +55,13 @@ from rmpdata.dataset.reader import (
     manifest_sha256,
     part_record_problems,
     read_manifest,
+    read_parquet,
     sha256_file,
     verify_part_record,
 )
 from rmpdata.errors import DiskFullError, OutputLockedError, RmpdataError
 
 log = logging.getLogger(__name__)
-
-#: The lock file a writer holds (``fcntl.flock``) while it writes into a dataset directory.
-LOCK_NAME = ".rmpdata.lock"
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -525,18 +526,13 @@ class DatasetWriter:
         self.stage_hash = config_hash(
             {"source": source, "stage": stage, "config": self.config, "parent": self.parent_info}
         )
-        if overwrite and self.path.exists():
-            looks_like_dataset = (self.path / MANIFEST_NAME).is_file() or (
-                self.path / PART_RECORDS_DIR
-            ).is_dir()
-            others = [p for p in self.path.iterdir() if p.name != LOCK_NAME] if self.path.is_dir() else []
-            if others and not looks_like_dataset:
-                raise RmpdataError(
-                    f"{self.path}: refusing to overwrite a directory that is not an rmpdata dataset "
-                    "(it has no manifest.json); choose an empty or new output directory"
-                )
-        elif (self.path / MANIFEST_NAME).is_file():
+        check_output_directory(self.path, overwrite=overwrite)
+        if not overwrite and (self.path / MANIFEST_NAME).is_file():
             self._check_stage_hash(read_manifest(self.path))  # the clear refusal comes before the lock
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RmpdataError(f"{self.path}: cannot create the output directory: {exc.strerror}") from exc
         # Everything below deletes or writes: one run at a time (released by finalize or close).
         self._lock = OutputLock(self.path).acquire()
         try:
@@ -549,6 +545,11 @@ class DatasetWriter:
                     else:
                         child.unlink()
             remove_temporaries(self.path)
+            if not (self.path / MANIFEST_NAME).is_file():
+                # Written first, so that a run interrupted before its manifest is recognised as one.
+                atomic_write_json(
+                    self.path / PART_RECORDS_DIR / RUN_RECORD_NAME, {"stage": stage, "source": source}
+                )
             self._records: dict[str, dict[str, Any]] = {}
             self._load_existing_records()
         except BaseException:
@@ -680,6 +681,10 @@ class DatasetWriter:
                         self.path, name, record["part"], schema.empty_table(name)
                     )
             atomic_write_json(_part_record_path(self.path, record["part"]), record)
+        for record in records:  # the part index: which part holds which scenario (random access)
+            if "scenario_ids" not in record and "scenarios" in record["files"]:
+                ids = read_parquet(self.path / record["files"]["scenarios"]["path"], columns=["scenario_id"])
+                record["scenario_ids"] = ids.column("scenario_id").to_pylist()
         derived = self._carried_derived_tables(records)
         for name in derived:
             previous = {r["part"]: r["files"][name] for r in self._previous_manifest["parts"]}
