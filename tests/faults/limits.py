@@ -8,8 +8,9 @@ import sys
 from collections.abc import Sequence
 
 #: The cap the hostile-input tests set: a refused input must be refused well within it (the bombs they
-#: feed want 4 GB to 80 GB). Importing rmpdata with numpy, pyarrow and polars takes under 1 GiB.
-MEMORY_LIMIT_BYTES = 2 << 30
+#: feed want 3.7 GB to 80 GB). Importing rmpdata with numpy, pyarrow and polars takes about 1 GiB of
+#: address space and applying an intact small mask file under 3 GiB (thread pools reserve address space).
+MEMORY_LIMIT_BYTES = 3 << 30
 
 
 def run_limited(
