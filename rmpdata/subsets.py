@@ -24,8 +24,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset, part_name, scenario_row_slices, schema
+from rmpdata.engine.choice import EngineLike
 from rmpdata.engine.stage import PartOutput, PartTask, StageSummary, run_stage
 from rmpdata.errors import InputError, RmpdataError
+from rmpdata.storage import AnyPath
 
 #: Tables every dataset has; other (derived) tables are carried where every parent has them.
 BASE_TABLES = ("scenarios", "agents", "map")
@@ -196,6 +198,7 @@ def subset(
     selection: Selection,
     *,
     workers: int = 1,
+    engine: EngineLike = None,
     progress: bool | None = None,
     overwrite: bool = False,
 ) -> StageSummary:
@@ -237,6 +240,7 @@ def subset(
         config={"selection": selection.to_json(), "selected": len(chosen)},
         parent=ds,
         workers=workers,
+        engine=engine,
         progress=progress,
         overwrite=overwrite,
         finalize_extra=lambda _records: {"lineage": lineage},
@@ -248,6 +252,7 @@ def merge(
     out: Path | str,
     *,
     workers: int = 1,
+    engine: EngineLike = None,
     progress: bool | None = None,
     overwrite: bool = False,
 ) -> StageSummary:
@@ -271,7 +276,7 @@ def merge(
                 raise RmpdataError(
                     f"cannot merge {first.path} and {ds.path}: their {what} differs ({mine} vs {theirs})"
                 )
-    seen: dict[str, Path] = {}
+    seen: dict[str, AnyPath] = {}
     for ds in opened:
         for sid in ds.scenario_ids:
             if sid in seen:
@@ -308,6 +313,7 @@ def merge(
         stage="merge",
         config={"parents": parents},
         workers=workers,
+        engine=engine,
         progress=progress,
         overwrite=overwrite,
         finalize_extra=lambda _records: {"lineage": lineage},
@@ -320,6 +326,7 @@ def shard(
     *,
     parts: int,
     workers: int = 1,
+    engine: EngineLike = None,
     progress: bool | None = None,
     overwrite: bool = False,
 ) -> StageSummary:
@@ -373,6 +380,7 @@ def shard(
         config={"parts": num},
         parent=ds,
         workers=workers,
+        engine=engine,
         progress=progress,
         overwrite=overwrite,
         finalize_extra=lambda _records: {"lineage": lineage},

@@ -19,7 +19,7 @@ import sys
 import traceback
 from collections.abc import Sequence
 
-from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from rmpdata.cli.options import EXIT_FAILED, EXIT_OK, EXIT_USAGE, UsageError
 
 #: Subcommand -> (module whose ``register`` adds it, or ``module:function``; the line ``rmpdata --help`` shows).
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -143,6 +143,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         return int(args.func(args) or EXIT_OK)
+    except UsageError as exc:
+        print(f"rmpdata {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except RmpdataError as exc:
         print(f"rmpdata {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_FAILED

@@ -7,6 +7,7 @@ the only place that knows how that directory is laid out:
 - :mod:`rmpdata.dataset.reader`: :func:`open_dataset`, :class:`Dataset`, manifests and lineage;
 - :mod:`rmpdata.dataset.writer`: atomic part files and :class:`DatasetWriter`;
 - :mod:`rmpdata.dataset.grid`: the one dense-grid reader and check (observed span, gaps);
+- :mod:`rmpdata.dataset.lane_graph`: the ``lane_graph`` table (build, check, figures, edge arrays);
 - :mod:`rmpdata.dataset.validate` and :mod:`rmpdata.dataset.info`.
 
 The names below are re-exported so that ``from rmpdata.dataset import open_dataset`` keeps working.
@@ -33,6 +34,7 @@ from rmpdata.dataset.reader import (
     read_frame,
     read_manifest,
     read_parquet,
+    read_parquet_schema,
     scenario_row_slices,
     sha256_file,
     verify_part_record,
@@ -41,9 +43,11 @@ from rmpdata.dataset.writer import (
     DatasetWriter,
     OutputLock,
     add_table,
+    add_table_files,
     atomic_write_bytes,
     atomic_write_json,
     copy_table_file,
+    derived_file_stem,
     disk_full_error,
     is_disk_full,
     parquet_write_options,
@@ -64,6 +68,8 @@ __all__ = [
     "OutputLock",
     "Scene",
     "add_table",
+    "add_table_files",
+    "derived_file_stem",
     "atomic_write_bytes",
     "atomic_write_json",
     "canonical_json",
@@ -85,6 +91,7 @@ __all__ = [
     "read_frame",
     "read_manifest",
     "read_parquet",
+    "read_parquet_schema",
     "remove_temporaries",
     "scenario_row_slices",
     "sha256_file",

@@ -28,7 +28,7 @@ from rmpdata.dataset import (
     write_part_record,
     write_table_stream,
 )
-from rmpdata.engine.executor import executor_for
+from rmpdata.engine.choice import EngineLike, executor_for_engine
 from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError
 
@@ -171,6 +171,7 @@ def run_stage(
     overwrite: bool = False,
     finalize_extra: Callable[[list[dict[str, Any]]], Mapping[str, Any]] | None = None,
     unit: str = "B",
+    engine: EngineLike = None,
 ) -> StageSummary:
     """Run a stage: build every part not already written, then write the manifest.
 
@@ -180,6 +181,9 @@ def run_stage(
         out: the output dataset directory.
         source, stage, config, parent: recorded in the manifest (see :class:`DatasetWriter`).
         workers: processes; 1 runs in this process. The output is the same for any count.
+        engine: ``local`` (default) or ``ray`` (see :mod:`rmpdata.engine.choice`): where the parts run.
+            Each part's task writes its files to ``out`` itself (a path or an object-store URI); only
+            its part record comes back. The output is the same on either engine.
         progress: tqdm bar over input bytes (``None``: only on a terminal).
         skip_corrupt: passed to ``build_part``; corrupt scenarios are recorded and skipped.
         overwrite: delete an existing output first instead of resuming.
@@ -196,7 +200,7 @@ def run_stage(
     writer = DatasetWriter(out, source=source, stage=stage, config=config, parent=parent, overwrite=overwrite)
     try:
         return _run_locked(
-            tasks, build_part, writer, workers, progress, skip_corrupt, finalize_extra, unit, started
+            tasks, build_part, writer, workers, progress, skip_corrupt, finalize_extra, unit, started, engine
         )
     finally:
         writer.close()  # the output lock (finalize releases it too; a failure must not keep it)
@@ -212,6 +216,7 @@ def _run_locked(
     finalize_extra: Callable[[list[dict[str, Any]]], Mapping[str, Any]] | None,
     unit: str,
     started: float,
+    engine: EngineLike,
 ) -> StageSummary:
     stage = writer.stage
     pending = [t for t in tasks if not writer.part_done(t.part, t.inputs)]
@@ -243,8 +248,10 @@ def _run_locked(
         _execute, build_part, out=str(writer.path), skip_corrupt=skip_corrupt, stage_hash=writer.stage_hash
     )
     try:
-        for task, result in executor_for(workers, len(pending)).map_unordered(execute, pending):
-            collect(result, task)
+        if pending:
+            executor = executor_for_engine(engine, workers, len(pending))
+            for task, result in executor.map_unordered(execute, pending):
+                collect(result, task)
     finally:
         bar.close()
 

@@ -25,6 +25,7 @@ import pyarrow as pa
 from rmpdata import kinematics
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
 from rmpdata.dataset.schema import empty_table
+from rmpdata.engine.choice import EngineLike
 from rmpdata.engine.stage import PartOutput, PartTask, StageSummary, run_stage
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.kinematics import Rederive
@@ -39,10 +40,11 @@ from rmpdata.masking.batch import (
 from rmpdata.masking.config import ConfigError, Pipeline, load_pipeline, load_preset
 from rmpdata.masking.figures import add_figures, part_figures, summarise
 from rmpdata.masking.generators import apply_pipeline
+from rmpdata.storage import AnyPath, as_path
 
 MASK_STAGE = "mask"
 #: Tables a split copies from its parent unchanged.
-COPIED_TABLES: tuple[str, ...] = ("map", "signals")
+COPIED_TABLES: tuple[str, ...] = ("map", "signals", "lane_graph")
 #: Parent tables a split is made from (it rebuilds or copies them); derived tables such as
 #: ``relative_motion`` are not among them, so adding one to the parent does not orphan its splits.
 PARENT_TABLES: tuple[str, ...] = ("scenarios", "agents", *COPIED_TABLES)
@@ -215,7 +217,7 @@ def _build_mask_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
 
 
 def copied_files(parent: Dataset, part: str) -> dict[str, str]:
-    """The parent's files of the tables a split keeps unchanged (map, signals), to copy as bytes."""
+    """The parent's files of the tables a split keeps unchanged (map, signals, lane_graph), to copy as bytes."""
     return {name: str(parent.part_file(part, name)) for name in COPIED_TABLES if parent.has_table(name)}
 
 
@@ -276,7 +278,7 @@ def check_uncalibrated_defaults(pipeline: Pipeline, dataset: Dataset, *, source:
         )
 
 
-def check_output_path(dataset: Dataset, out: Path) -> None:
+def check_output_path(dataset: Dataset, out: AnyPath) -> None:
     """Raise :class:`RmpdataError` when ``out`` is the parent dataset or inside it."""
     if out.resolve() == dataset.path.resolve():
         raise RmpdataError(f"{out}: refusing to write a split over its parent dataset")
@@ -310,7 +312,7 @@ def parent_part_tasks(
 
 def run_mask_stage(
     dataset: Dataset,
-    out: Path,
+    out: AnyPath,
     pipeline: Pipeline,
     seed: int,
     *,
@@ -319,6 +321,7 @@ def run_mask_stage(
     progress: bool | None = None,
     overwrite: bool = False,
     parts: Sequence[str] | None = None,
+    engine: EngineLike = None,
 ) -> MaskSummary:
     """Run the mask stage (checks already done): one task per parent part."""
     pipeline_json = pipeline.to_json()
@@ -368,9 +371,10 @@ def run_mask_stage(
         progress=progress,
         overwrite=overwrite,
         finalize_extra=finalize_extra,
+        engine=engine,
     )
     realised = summary.manifest.get("masking", {}).get("realised", summarise({}))
-    return MaskSummary(path=Path(out), pipeline=pipeline, seed=int(seed), realised=realised, stage=summary)
+    return MaskSummary(path=as_path(out), pipeline=pipeline, seed=int(seed), realised=realised, stage=summary)
 
 
 def mask_dataset(
@@ -385,15 +389,17 @@ def mask_dataset(
     progress: bool | None = None,
     overwrite: bool = False,
     validate_parent: bool = True,
+    engine: EngineLike = None,
 ) -> MaskSummary:
     """Make a split of ``dataset`` at ``out`` (``rmpdata mask``).
 
     Args:
-        dataset: the parent dataset (or split) directory.
-        out: the split directory (never the parent, never inside it).
+        dataset: the parent dataset (or split) directory, or an object-store URI.
+        out: the split directory or URI (never the parent, never inside it).
         config: a pipeline (object, dict, or TOML/JSON file); or ``preset``: a shipped preset name.
         seed: the seed of every random draw (0 <= seed < 2**63).
         workers: processes; the split is the same for any count.
+        engine: ``local`` (default) or ``ray``: where the parts run; the split is the same on either.
         calibrate_from: a reference dataset; generators with ``calibrate = true`` are fitted to it.
         progress: a progress bar (``None``: only on a terminal).
         overwrite: delete an existing split at ``out`` first (otherwise an interrupted run resumes).
@@ -410,7 +416,7 @@ def mask_dataset(
     except ValueError as exc:
         raise ConfigError(str(exc)) from exc
     dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
-    out = Path(out)
+    out = as_path(out)
     pipeline = resolve_pipeline(config, preset)
     source = f"preset {preset}" if preset is not None else _config_source(config)
     # Cheap checks first: a bad output path or a generator that cannot fit the history must not wait
@@ -442,6 +448,7 @@ def mask_dataset(
         workers=workers,
         progress=progress,
         overwrite=overwrite,
+        engine=engine,
     )
 
 

@@ -15,6 +15,7 @@ from rmpdata.dataset import schema
 from rmpdata.geometry import index_within_groups, wrap_angle
 from rmpdata.synthetic.agents import _finish_agents, _place_agents, _Placed, _simulate_scenes
 from rmpdata.synthetic.config import _FLOAT32_PI_BELOW, SceneConfig, _rng, scenario_id_for
+from rmpdata.synthetic.lane_graph import lane_graph_rows
 from rmpdata.synthetic.roads import _build_network, _emit_lanes, _Network
 from rmpdata.synthetic.signals import _signal_states
 
@@ -59,6 +60,8 @@ class _Scene:
     signal_states: np.ndarray  # (L, T) int8 codes
     signal_lane_id: list[str]
     signal_stop: np.ndarray  # (L, 3) float64
+    #: lane_graph rows by polyline index (see :func:`rmpdata.synthetic.lane_graph.lane_graph_rows`).
+    graph: dict[str, np.ndarray]
 
 
 def _imperfections(
@@ -246,6 +249,7 @@ def _scene_finish(
             related.append(None)
     local = np.concatenate([line.points for line in lines])
     mx, my, mz = world(local[:, 0], local[:, 1], local[:, 2])
+    graph = lane_graph_rows(net, new_index)
 
     stops = np.array([net.lanes[i].points[0] for i in net.signal_lanes]).reshape(-1, 2)
     stop_off = np.array([net.lanes[i].z_offset for i in net.signal_lanes])
@@ -282,6 +286,7 @@ def _scene_finish(
         signal_states=states,
         signal_lane_id=[lane_id[i] for i in net.signal_lanes],
         signal_stop=np.stack([sx, sy, sz], axis=1),
+        graph=graph,
     )
 
 
@@ -293,7 +298,7 @@ def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
 
 
 def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
-    """The four tables of ``scenes``, conforming to :mod:`rmpdata.dataset.schema`, rows in contract order."""
+    """The five tables of ``scenes``, conforming to :mod:`rmpdata.dataset.schema`, rows in contract order."""
     num_steps = cfg.num_steps
     scenario_ids = pa.array([sc.scenario_id for sc in scenes], type=pa.string())
     tracks = np.array([len(sc.track_id) for sc in scenes])
@@ -434,7 +439,45 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
         "agents": schema.conform(agents, "agents", split=False),
         "map": schema.conform(map_table, "map"),
         "signals": schema.conform(signals, "signals"),
+        "lane_graph": _lane_graph_table(scenes, scenario_ids),
     }
+
+
+def _lane_graph_table(scenes: list[_Scene], scenario_ids: pa.Array) -> pa.Table:
+    """The scenes' lane_graph rows as the ``lane_graph`` table (every reference is in the scene's map)."""
+    per_scene = np.array([sc.graph["lane_index"].size for sc in scenes])
+
+    def joined(name: str) -> np.ndarray:
+        return np.concatenate([sc.graph[name] for sc in scenes])
+
+    ids = pa.array([v for sc in scenes for v in sc.polyline_id], type=pa.string())
+    base = np.concatenate(([0], np.cumsum([len(sc.polyline_id) for sc in scenes])[:-1]))
+    scene_base = np.repeat(base, per_scene)
+    lane_index, other_index = joined("lane_index"), joined("other_index")
+    num = lane_index.size
+    no_range = pa.nulls(num, pa.int32())
+    return schema.conform(
+        pa.table(
+            {
+                "scenario_id": _repeat(scenario_ids, per_scene),
+                "lane_id": ids.take(pa.array(scene_base + lane_index)),
+                "lane_index": pa.array(lane_index),
+                "relation": pa.array(list(schema.LANE_RELATIONS), pa.string()).take(
+                    pa.array(joined("relation"))
+                ),
+                "ordinal": pa.array(joined("ordinal")),
+                "other_id": ids.take(pa.array(scene_base + other_index)),
+                "other_index": pa.array(other_index),
+                "outside_crop": pa.array(np.zeros(num, dtype=bool)),
+                "self_start": no_range,
+                "self_end": no_range,
+                "other_start": no_range,
+                "other_end": no_range,
+                "boundary_type": pa.array(list(joined("boundary_type")), pa.string()),
+            }
+        ),
+        "lane_graph",
+    )
 
 
 def generate_scenes(
@@ -449,9 +492,10 @@ def generate_scenes(
 ) -> dict[str, pa.Table]:
     """Generate scenes ``start_index .. start_index + num_scenes - 1`` as tables in the common schema.
 
-    Returns {"scenarios", "agents", "map", "signals"} conforming to :mod:`rmpdata.dataset.schema`, rows in the
-    schema's order (agents: scenario, track_index, step; map: scenario, polyline_index, point_index;
-    signals: scenario, step). Scene ``i`` depends only on ``(seed, i)`` and ``config``, so any chunking of
+    Returns {"scenarios", "agents", "map", "signals", "lane_graph"} conforming to
+    :mod:`rmpdata.dataset.schema`, rows in the schema's order (agents: scenario, track_index, step; map:
+    scenario, polyline_index, point_index; signals: scenario, step; lane_graph: scenario, lane_index,
+    relation, ordinal). Scene ``i`` depends only on ``(seed, i)`` and ``config``, so any chunking of
     the index range gives the same scenes. ``num_steps`` / ``current_step`` / ``dt`` override ``config``
     (default :meth:`SceneConfig.womd`).
     """
@@ -473,7 +517,9 @@ def generate_scenes(
         for index, (net, placed), (along, speed) in zip(indices, started, motions)
     ]
     if not scenes:
-        return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map", "signals")}
+        return {
+            name: schema.empty_table(name) for name in ("scenarios", "agents", "map", "signals", "lane_graph")
+        }
     return _tables(scenes, cfg)
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from rmpdata.engine.choice import EngineLike
     from rmpdata.engine.stage import PartOutput, PartTask, StageSummary
 from rmpdata.synthetic.config import SceneConfig
 from rmpdata.synthetic.scenes import generate_scenes
@@ -59,11 +60,12 @@ def write_synthetic_dataset(
     workers: int = 1,
     progress: bool | None = None,
     overwrite: bool = False,
+    engine: EngineLike = None,
 ) -> StageSummary:
     """Generate ``num_scenes`` scenes into a dataset directory at ``out`` (``scenes_per_part`` per part).
 
-    Parts are generated in worker processes and written atomically; a re-run resumes. The files do not
-    depend on ``workers``.
+    Parts are generated in worker processes (``engine="ray"``: Ray tasks) and written atomically; a re-run
+    resumes. ``out`` may be an object-store URI. The files depend on neither ``workers`` nor ``engine``.
     """
     from rmpdata.dataset import part_name
     from rmpdata.engine.stage import PartTask, run_stage
@@ -97,4 +99,5 @@ def write_synthetic_dataset(
         progress=progress,
         overwrite=overwrite,
         unit="part",
+        engine=engine,
     )

@@ -25,9 +25,14 @@ because the schema requires a finite heading on valid rows. The manifest's confi
 Map: with ``map_dir`` (the folder of ``pruned_argoverse_<CITY>_<id>_vector_map.xml``) every scenario
 gets the ``lane_center`` polylines of its city that pass within ``map_radius`` metres (distance to the
 polyline, not only to its vertices) of an agent position observed in the history (steps 0..19; the future is not used, so the crop leaks nothing about
-it). Without it the map table is empty and the manifest records ``map: none``.
+it). Without it the map table is empty and the manifest records ``map: none``. Lanes carry
+``is_intersection``, ``turn_direction`` (lower case) and ``has_traffic_control``.
 
-About 650 lines: one converter behind the converter contract (one module per source, as trajdata
+Lane graph: each cropped lane's ``successor`` and ``predecessor`` tags (in file order, ``ordinal``) and
+its ``l_neighbor_id``/``r_neighbor_id`` (when not None). A reference to a lane the crop left out is kept
+with ``outside_crop`` (and a null ``other_index``), so the crop loses no connectivity.
+
+About 680 lines: one converter behind the converter contract (one module per source, as trajdata
 does), reading, kinematics derivation and tables of AV1 together; its city maps are in ``av1_map``.
 """
 
@@ -60,9 +65,11 @@ from rmpdata.converters.argoverse.common import (
     map_table,
     scenarios_table,
 )
+from rmpdata.dataset.lane_graph import graph_table
 from rmpdata.dataset.schema import empty_table
 from rmpdata.engine.stage import PartOutput, PartTask
 from rmpdata.errors import InputError
+from rmpdata.storage import is_local
 
 SOURCE = "av1"
 
@@ -204,6 +211,13 @@ def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> lis
             file=opts.map_dir,
         )
     files = find_sequences(inputs)
+    remote = [f for f in files if not is_local(f)]
+    if remote:  # the CSV reader reads local files; say so before any work rather than fail in a worker
+        raise InputError(
+            "Argoverse 1 CSVs on object storage are not supported yet: copy them to a local or shared "
+            "filesystem first",
+            file=str(remote[0]),
+        )
     check_unique_ids(files, lambda path: path.stem)
     return chunk_tasks([[p] for p in files], opts.files_per_part, asdict(opts))
 
@@ -643,7 +657,7 @@ def _convert(
         is_scored=is_target,
     )
 
-    map_all, num_polylines = _maps(
+    map_all, graph_all, num_polylines = _maps(
         frame, files, codes, file_of_row, step, scenario_ids, cities, opts, skip_corrupt, errors
     )
     failed = {e.get("scenario_id") for e in errors} & set(scenario_ids.tolist())
@@ -672,7 +686,7 @@ def _convert(
         )
     if failed:
         agents = agents.filter(pc.invert(pc.is_in(agents.column("scenario_id"), pa.array(sorted(failed)))))
-    return {"scenarios": scenarios_table(rows), "agents": agents, "map": map_all}
+    return {"scenarios": scenarios_table(rows), "agents": agents, "map": map_all, "lane_graph": graph_all}
 
 
 def _maps(
@@ -686,12 +700,13 @@ def _maps(
     opts: Av1Options,
     skip_corrupt: bool,
     errors: list[dict[str, Any]],
-) -> tuple[pa.Table, np.ndarray]:
-    """Cropped lane centerlines per scenario (none without a map folder); a missing city map is an error."""
+) -> tuple[pa.Table, pa.Table, np.ndarray]:
+    """Cropped lane centerlines and their lane graph per scenario (none without a map folder); a
+    missing city map is an error."""
     num_files = codes.size
     num_polylines = np.zeros(num_files, dtype=np.int64)
     if opts.map_dir is None:
-        return empty_table("map"), num_polylines
+        return empty_table("map"), empty_table("lane_graph"), num_polylines
     observed = step <= CURRENT_STEP
     xy = np.stack([frame["X"].to_numpy(), frame["Y"].to_numpy()], axis=1)[observed]
     observed_file = file_of_row[observed]
@@ -722,10 +737,13 @@ def _maps(
                 "points": points,
                 "counts": np.diff(offsets),
                 "is_intersection": vector_map.is_intersection[lanes],
+                "turn_direction": [str(t).lower() for t in vector_map.turn_direction[lanes]],
+                "has_traffic_control": vector_map.has_traffic_control[lanes],
+                **{f"graph_{k}": v for k, v in _graph_rows(vector_map, lanes, str(scenario_ids[f])).items()},
             }
         )
     if not pieces:
-        return empty_table("map"), num_polylines
+        return empty_table("map"), empty_table("lane_graph"), num_polylines
     columns = concat_columns(pieces)
     total = len(columns["scenario_ids"])
     table = map_table(
@@ -736,5 +754,32 @@ def _maps(
         polyline_type=["lane_center"] * total,
         subtype=[None] * total,
         is_intersection=columns["is_intersection"],
+        turn_direction=columns["turn_direction"],
+        has_traffic_control=columns["has_traffic_control"],
     )
-    return table, num_polylines
+    rows = {k.removeprefix("graph_"): v for k, v in columns.items() if k.startswith("graph_")}
+    scenario_order = list(dict.fromkeys(columns["scenario_ids"]))
+    return table, graph_table(rows, table, scenario_order), num_polylines
+
+
+def _graph_rows(vector_map: av1_map.VectorMap, lanes: np.ndarray, scenario_id: str) -> dict[str, list[Any]]:
+    """The lane_graph rows (by id) of the cropped ``lanes`` (indices into the city map)."""
+    rows: dict[str, list[Any]] = {
+        k: [] for k in ("scenario_id", "lane_id", "relation", "ordinal", "other_id")
+    }
+    for lane in lanes.tolist():
+        lane_id = str(int(vector_map.lane_ids[lane]))
+        left, right = int(vector_map.left_neighbor[lane]), int(vector_map.right_neighbor[lane])
+        for relation, others in (
+            ("successor", vector_map.successors[lane]),
+            ("predecessor", vector_map.predecessors[lane]),
+            ("left_neighbor", (left,) if left >= 0 else ()),
+            ("right_neighbor", (right,) if right >= 0 else ()),
+        ):
+            for ordinal, other in enumerate(others):
+                rows["scenario_id"].append(scenario_id)
+                rows["lane_id"].append(lane_id)
+                rows["relation"].append(relation)
+                rows["ordinal"].append(ordinal)
+                rows["other_id"].append(str(int(other)))
+    return rows

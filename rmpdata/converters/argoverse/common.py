@@ -7,6 +7,7 @@ with every other converter; this module only holds the Argoverse-specific glue a
 
 from __future__ import annotations
 
+import fnmatch
 import glob
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -19,8 +20,9 @@ import pyarrow.compute as pc
 from rmpdata import kinematics
 from rmpdata.dataset import part_name, schema
 from rmpdata.engine.stage import PartTask
-from rmpdata.errors import InputError
+from rmpdata.errors import InputError, RmpdataError
 from rmpdata.geometry import index_within_groups
+from rmpdata.storage import AnyPath, ObjectPath, as_path, glob_uri, has_magic
 
 #: Folder names that say which split a file belongs to (AV2 ``train/val/test``, AV1 ``.../<split>/data``).
 KNOWN_SPLITS: tuple[str, ...] = ("train", "val", "test", "test_obs", "forecasting_sample")
@@ -29,25 +31,30 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
-def infer_split(path: Path) -> str | None:
+def infer_split(path: AnyPath) -> str | None:
     """The split a native file belongs to, from the nearest known folder name above it (or ``None``)."""
-    for parent in list(path.parents)[:3]:
+    parents: list[AnyPath] = [*path.parents]
+    for parent in parents[:3]:
         if parent.name in KNOWN_SPLITS:
             return parent.name
     return None
 
 
-def expand_inputs(inputs: Sequence[str | Path], pattern: str, what: str) -> list[Path]:
+def expand_inputs(inputs: Sequence[str | AnyPath], pattern: str, what: str) -> list[AnyPath]:
     """The files named by ``inputs``: files as given, folders searched recursively for ``pattern``, globs.
 
     A folder search skips hidden files (names starting with ``.``); a file named explicitly is kept.
+    Inputs may be object-store URIs (``s3://bucket/val/``, ``s3://bucket/val/*/scenario_*.parquet``).
 
     A folder matched by a glob may hold no such files (it is skipped), but every input must give at
     least one file, else an InputError names it.
     """
-    found: set[Path] = set()
+    found: set[AnyPath] = set()
     for item in inputs:
         text = str(item)
+        if isinstance(item, ObjectPath) or isinstance(as_path(text), ObjectPath):
+            found.update(_expand_uri(text, pattern, what))
+            continue
         # A path that exists is taken literally, even when its name has glob characters ("data [v1]").
         is_glob = glob.has_magic(text) and not Path(text).exists()
         matches = [Path(p) for p in sorted(glob.glob(text))] if is_glob else [Path(text)]
@@ -65,12 +72,35 @@ def expand_inputs(inputs: Sequence[str | Path], pattern: str, what: str) -> list
         if not files:
             raise InputError(f"no {what} ({pattern}) in this {'pattern' if is_glob else 'folder'}", file=text)
         found.update(files)
-    return sorted(found)
+    return sorted(found, key=str)
 
 
-def check_unique_ids(paths: Sequence[Path], scenario_id: Callable[[Path], str]) -> None:
+def _expand_uri(text: str, pattern: str, what: str) -> list[AnyPath]:
+    """The files an object-store input names (see :func:`expand_inputs`)."""
+    path = ObjectPath(text)
+    try:
+        if has_magic(path.uri):
+            files: list[AnyPath] = [p for p in glob_uri(text) if fnmatch.fnmatchcase(p.name, pattern)]
+        elif path.is_file():
+            files = [path]
+        elif path.is_dir():
+            files = [p for p in path.rglob(pattern) if not p.name.startswith(".")]
+        else:
+            raise InputError("no such file or folder", file=text)
+    except RmpdataError as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"cannot list the input: {exc}", file=text) from None
+    except OSError as exc:
+        raise InputError(f"cannot list the input: {exc}", file=text) from None
+    if not files:
+        raise InputError(f"no {what} ({pattern}) under this URI", file=text)
+    return files
+
+
+def check_unique_ids(paths: Sequence[AnyPath], scenario_id: Callable[[AnyPath], str]) -> None:
     """Raise an InputError when two input files would give the same scenario id (e.g. two splits)."""
-    seen: dict[str, Path] = {}
+    seen: dict[str, AnyPath] = {}
     for path in paths:
         key = scenario_id(path)
         if key in seen:
@@ -83,7 +113,7 @@ def check_unique_ids(paths: Sequence[Path], scenario_id: Callable[[Path], str]) 
 
 
 def chunk_tasks(
-    groups: Sequence[Sequence[Path]], per_part: int, options: Mapping[str, Any]
+    groups: Sequence[Sequence[AnyPath]], per_part: int, options: Mapping[str, Any]
 ) -> list[PartTask]:
     """One :class:`PartTask` per ``per_part`` consecutive input groups (a group: the files of one scenario).
 
@@ -94,7 +124,9 @@ def chunk_tasks(
     tasks = []
     for index, start in enumerate(range(0, len(groups), per_part)):
         files = [str(f) for group in groups[start : start + per_part] for f in group]
-        size = sum(Path(f).stat().st_size for f in files if Path(f).exists())
+        size = sum(
+            group_file.stat().st_size for group in groups[start : start + per_part] for group_file in group
+        )
         tasks.append(
             PartTask(part=part_name(index), inputs=tuple(files), size_bytes=size, options=dict(options))
         )
@@ -222,11 +254,14 @@ def map_table(
     subtype: Sequence[str | None],
     is_intersection: Sequence[bool | None] | None = None,
     related_ids: Sequence[list[str] | None] | None = None,
+    turn_direction: Sequence[str | None] | None = None,
+    has_traffic_control: Sequence[bool | None] | None = None,
 ) -> pa.Table:
     """A map table (one or more scenarios) from flat polyline points.
 
     Args:
-        scenario_ids, polyline_ids, polyline_type, subtype, is_intersection, related_ids: one entry per
+        scenario_ids, polyline_ids, polyline_type, subtype, is_intersection, related_ids, turn_direction,
+            has_traffic_control: one entry per
             polyline, polylines grouped by scenario; ``polyline_index`` restarts at 0 in each scenario.
         points: (M, 3) float64 x, y, z (NaN z becomes null).
         offsets: (P + 1,) int64 polyline boundaries into ``points``.
@@ -263,6 +298,10 @@ def map_table(
     }
     if is_intersection is not None:
         columns["is_intersection"] = per_point(is_intersection, pa.bool_())
+    if turn_direction is not None:
+        columns["turn_direction"] = per_point(turn_direction, pa.string())
+    if has_traffic_control is not None:
+        columns["has_traffic_control"] = per_point(has_traffic_control, pa.bool_())
     if related_ids is not None:
         # take() on a list array repeats each polyline's list for its points.
         columns["related_ids"] = pa.array(list(related_ids), pa.list_(pa.string())).take(indices)
@@ -297,8 +336,8 @@ def scenarios_table(rows: Sequence[Mapping[str, Any]]) -> pa.Table:
 
 
 def empty_tables() -> dict[str, pa.Table]:
-    """The ``scenarios``, ``agents`` and ``map`` tables of a part with no converted scenario (0 rows each)."""
-    return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map")}
+    """The tables of a part with no converted scenario (0 rows each)."""
+    return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map", "lane_graph")}
 
 
 def first_bad_row(bad: np.ndarray) -> int:
