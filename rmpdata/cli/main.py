@@ -161,6 +161,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # a path the user named that cannot be read or written
         if verbose:
             traceback.print_exception(exc)
+        from rmpdata.dataset import is_disk_full
+
+        if is_disk_full(exc):  # one a writer did not name itself (a library's own temporary file, say)
+            where = f" while writing {exc.filename}" if exc.filename else ""
+            print(f"rmpdata {args.command}: error: disk full{where}: {exc}", file=sys.stderr)
+            return EXIT_FAILED
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"rmpdata {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_FAILED

@@ -1,11 +1,17 @@
-"""Reading dataset directories: names and hashes of part files, manifests, and :class:`Dataset` (tables, parts, scenes, lineage of splits) through :func:`open_dataset`."""
+"""Reading dataset directories: names and hashes of part files, manifests, and :class:`Dataset` (tables, parts, scenes, lineage of splits) through :func:`open_dataset`.
+
+A manifest may come from someone else, so every part name and file path it holds is checked
+(:func:`dataset_file`) before anything is opened, and every Parquet read verifies page checksums.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
+import re
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -15,7 +21,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rmpdata.dataset import schema
-from rmpdata.errors import RmpdataError
+from rmpdata.errors import InputError, RmpdataError
 from rmpdata.storage import (
     AnyPath,
     as_path,
@@ -25,17 +31,128 @@ from rmpdata.storage import (
 )
 
 MANIFEST_NAME = "manifest.json"
+
+
 PART_RECORDS_DIR = "_parts"
 #: In ``_parts``: which stage is writing the directory (read when a run was interrupted before its manifest).
 RUN_RECORD_NAME = "run.json"
+#: The lock file a writer holds (``fcntl.flock``) while it writes into a dataset directory.
+LOCK_NAME = ".rmpdata.lock"
 FORMAT_NAME = "rmpdata-dataset"
+
+
 PARQUET_COMPRESSION = "zstd"
+
+
 PARQUET_COMPRESSION_LEVEL = 3
+
+
+#: The part names rmpdata writes (:func:`part_name`); a manifest naming any other part is refused.
+PART_NAME_PATTERN = re.compile(r"part-[0-9]{5,9}")
+
+
+#: Table names: lower-case identifiers (they are directory names inside the dataset).
+TABLE_NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]{0,63}")
+
+
+#: A part file's name: ``part-00000.parquet``, or ``part-00000.1.parquet`` (``add_table``'s second name).
+PART_FILE_PATTERN = re.compile(r"(part-[0-9]{5,9})(?:\.[0-9]{1,3})?\.parquet")
 
 
 def part_name(index: int) -> str:
     """The name of part ``index``: ``part-00000``, ``part-00001``, ..."""
     return f"part-{index:05d}"
+
+
+def check_part_name(part: Any, where: str = "part") -> str:
+    """``part`` if it is a part name rmpdata writes (``part-00000``), else ``RmpdataError``.
+
+    Part names become file names, so one read from a manifest must never be a path (``../x``).
+    """
+    if not isinstance(part, str) or not PART_NAME_PATTERN.fullmatch(part):
+        raise RmpdataError(
+            f"{where}: {part!r} is not a part name rmpdata writes (part-00000, part-00001, ...)"
+        )
+    return part
+
+
+def check_table_name(name: Any, where: str = "table") -> str:
+    """``name`` if it is a valid table name (a lower-case identifier), else ``RmpdataError``."""
+    if not isinstance(name, str) or not TABLE_NAME_PATTERN.fullmatch(name):
+        raise RmpdataError(f"{where}: {name!r} is not a table name (lower-case letters, digits, _)")
+    return name
+
+
+def dataset_file(
+    root: AnyPath | str, rel: Any, *, table: str, part: str, where: str = MANIFEST_NAME
+) -> AnyPath:
+    """The file ``rel`` of ``table`` in ``part`` of the dataset at ``root``, checked to stay inside it.
+
+    A manifest may come from someone else, so a recorded path is accepted only in the form rmpdata
+    writes (``<table>/<part>[.N].parquet``) and, for a local dataset, only if it resolves (symbolic
+    links followed) to a file below ``root``; anything else raises ``RmpdataError`` naming the manifest,
+    part and path. On an object store there are no links: the syntax check alone keeps the key below ``root``.
+    """
+    root = as_path(root)
+    check_part_name(part, where)
+    check_table_name(table, f"{where}: part {part}")
+    if not isinstance(rel, str):
+        raise RmpdataError(f"{where}: part {part}, table {table}: file path {rel!r} is not a string")
+    head, _, name = rel.partition("/")
+    match = PART_FILE_PATTERN.fullmatch(name)
+    if head != table or match is None or match.group(1) != part:
+        raise RmpdataError(
+            f"{where}: part {part}, table {table}: file path {rel!r} is not one rmpdata writes "
+            f"({table}/{part}.parquet); refusing to read or write it"
+        )
+    path = root / rel
+    if not isinstance(root, Path):
+        return path
+    resolved_root = root.resolve()
+    resolved = path.resolve()
+    if resolved_root not in resolved.parents:
+        raise RmpdataError(
+            f"{where}: part {part}, table {table}: file path {rel!r} resolves to {resolved}, outside the "
+            f"dataset {resolved_root}; refusing to read or write it"
+        )
+    return path
+
+
+def manifest_path_problems(root: AnyPath | str, manifest: Mapping[str, Any]) -> list[str]:
+    """Every part name and file path of ``manifest`` that rmpdata would not write (see :func:`dataset_file`)."""
+    problems: list[str] = []
+    parts = manifest.get("parts", [])
+    if not isinstance(parts, list):
+        return [f"{MANIFEST_NAME}: 'parts' is not a list"]
+    for index, record in enumerate(parts):
+        if not isinstance(record, dict) or not isinstance(record.get("files", {}), dict):
+            problems.append(f"{MANIFEST_NAME}: parts[{index}] is not a part record")
+            continue
+        problems.extend(part_record_problems(root, record))
+    return problems
+
+
+def part_record_problems(
+    root: AnyPath | str, record: Mapping[str, Any], where: str = MANIFEST_NAME
+) -> list[str]:
+    """The unsafe part name and file paths of one part record (empty when it is safe to use)."""
+    try:
+        part = check_part_name(record.get("part"), where)
+    except RmpdataError as exc:
+        return [str(exc)]
+    problems = []
+    for table, info in record.get("files", {}).items():
+        try:
+            dataset_file(
+                root,
+                info.get("path") if isinstance(info, dict) else info,
+                table=table,
+                part=part,
+                where=where,
+            )
+        except RmpdataError as exc:
+            problems.append(str(exc))
+    return problems
 
 
 def sha256_file(path: AnyPath | str, chunk_bytes: int = 1 << 20) -> str:
@@ -66,12 +183,84 @@ def read_parquet(
     fewer chunks (so columns convert to numpy without a copy) and in about two thirds of the time.
     ``read_dictionary`` names string columns to keep dictionary-encoded. On an object store the column
     chunks are fetched in coalesced ranges (``pre_buffer``), not one request per page.
+
+    Page checksums (written by every rmpdata writer) are verified, locally and on an object store: a
+    damaged page raises ``InputError`` naming the file instead of giving wrong values.
     """
     source, filesystem = parquet_source(as_path(path))
-    with pq.ParquetFile(
-        source, read_dictionary=read_dictionary, filesystem=filesystem, pre_buffer=filesystem is not None
-    ) as parquet_file:
-        return parquet_file.read(columns=columns)
+    try:
+        with pq.ParquetFile(
+            source,
+            read_dictionary=read_dictionary,
+            filesystem=filesystem,
+            pre_buffer=filesystem is not None,
+            page_checksum_verification=True,
+        ) as parquet_file:
+            return parquet_file.read(columns=columns)
+    except (OSError, pa.ArrowException) as exc:
+        if isinstance(exc, FileNotFoundError):
+            raise
+        raise InputError(f"cannot read the Parquet file (damaged?): {exc}", file=str(path)) from exc
+
+
+def read_frame(
+    path: AnyPath | str, columns: Sequence[str] | None = None, *, categorical: bool = False
+) -> pl.DataFrame:
+    """One Parquet file as a polars DataFrame, read by :func:`read_parquet` (page checksums verified).
+
+    polars' own reader does not check Parquet page checksums, so every rmpdata stage that computes from
+    a part reads it through pyarrow and hands the table to polars (without a copy for most columns).
+    ``categorical`` keeps string columns dictionary-encoded (polars ``Categorical``): about 4x faster
+    than decoding them, for callers that reduce rows before they need the strings.
+    """
+    strings = None
+    if categorical:
+        file_schema = read_parquet_schema(path)
+        wanted = file_schema.names if columns is None else [c for c in columns if c in file_schema.names]
+        strings = [c for c in wanted if pa.types.is_string(file_schema.field(c).type)]
+    frame = pl.from_arrow(read_parquet(path, columns=columns, read_dictionary=strings))
+    assert isinstance(frame, pl.DataFrame)
+    return frame
+
+
+def input_fingerprints(inputs: Sequence[str]) -> list[dict[str, Any]]:
+    """What identifies each input of a part: ``path``, and for a local file its ``bytes`` and ``sha256``.
+
+    Inputs that are not local files (a parent part ``<dataset>:<part>``, whose identity the stage hash
+    already pins through the parent's manifest hash) are recorded by name only.
+    """
+    out: list[dict[str, Any]] = []
+    for item in inputs:
+        path = as_path(item)
+        if path.is_file():
+            out.append({"path": str(item), "bytes": path.stat().st_size, "sha256": sha256_file(path)})
+        else:
+            out.append({"path": str(item)})
+    return out
+
+
+def changed_input(record: Mapping[str, Any], inputs: Sequence[str]) -> str | None:
+    """Why the part ``record`` describes was not made from ``inputs`` as they are now (``None``: it was).
+
+    Compares the input names, then each local file's size and sha256 with the recorded ones.
+    """
+    recorded = list(record.get("inputs", []))
+    if recorded != list(inputs):
+        old = ", ".join(recorded[:3]) + (" ..." if len(recorded) > 3 else "")
+        new = ", ".join(list(inputs)[:3]) + (" ..." if len(inputs) > 3 else "")
+        return f"it was made from {old or 'no inputs'}, this run gives {new or 'no inputs'}"
+    for info in record.get("input_files", []):
+        if not isinstance(info, dict) or "sha256" not in info:
+            continue
+        path = as_path(str(info.get("path")))
+        if not path.is_file():
+            return f"its input {path} is gone"
+        size = path.stat().st_size
+        if size != info.get("bytes"):
+            return f"its input {path} changed ({info.get('bytes')} bytes then, {size} now)"
+        if sha256_file(path) != info["sha256"]:
+            return f"its input {path} changed (same size, different content)"
+    return None
 
 
 def read_parquet_schema(path: AnyPath | str) -> pa.Schema:
@@ -85,7 +274,7 @@ def read_scenario_rows(path: AnyPath | str, scenario_id: str) -> pa.Table:
     are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas).
     """
     source, filesystem = parquet_source(as_path(path))
-    with pq.ParquetFile(source, filesystem=filesystem) as parquet_file:
+    with pq.ParquetFile(source, filesystem=filesystem, page_checksum_verification=True) as parquet_file:
         metadata = parquet_file.metadata
         column = parquet_file.schema_arrow.get_field_index("scenario_id")
         groups = []
@@ -100,6 +289,8 @@ def read_scenario_rows(path: AnyPath | str, scenario_id: str) -> pa.Table:
 def verify_part_record(dataset_dir: AnyPath | str, record: Mapping[str, Any]) -> bool:
     """True when every file of ``record`` exists with the recorded size and sha256."""
     dataset_dir = as_path(dataset_dir)
+    if part_record_problems(dataset_dir, record):
+        return False
     for info in record.get("files", {}).values():
         path = dataset_dir / info["path"]
         if not path.is_file() or path.stat().st_size != info["bytes"]:
@@ -134,7 +325,8 @@ def check_output_directory(path: AnyPath | str, *, overwrite: bool = False) -> N
     if not path.is_dir():
         raise RmpdataError(f"{path}: the output exists and is a file, not a directory; name a new directory")
     ours = (path / MANIFEST_NAME).is_file() or (path / PART_RECORDS_DIR).is_dir()
-    if not ours and any(path.iterdir()):
+    # A lock file alone is a writer that has just started (or one that was killed before it wrote).
+    if not ours and any(p.name != LOCK_NAME for p in path.iterdir()):
         raise RmpdataError(
             f"{path}: the output directory is not empty and is not an rmpdata dataset (no {MANIFEST_NAME}); "
             "choose a new or empty directory"
@@ -221,6 +413,10 @@ class Dataset:
         self.manifest = read_manifest(self.path)
         if self.manifest.get("format") != FORMAT_NAME:
             raise RmpdataError(f"{self.path}: manifest is not an rmpdata dataset manifest")
+        problems = manifest_path_problems(self.path, self.manifest)
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise RmpdataError(f"{self.path}: {problems[0]}{more}; run rmpdata validate for the full list")
         self._records = {r["part"]: r for r in self.manifest.get("parts", [])}
 
     def __repr__(self) -> str:

@@ -17,6 +17,7 @@ import pyarrow.compute as pc
 from rmpdata.dataset import MANIFEST_NAME, read_manifest, read_parquet, schema, sha256_file
 from rmpdata.dataset.grid import misplaced_steps, track_blocks
 from rmpdata.dataset.lane_graph import check_lane_graph
+from rmpdata.dataset.reader import part_record_problems
 from rmpdata.errors import RmpdataError, ValidationError
 from rmpdata.geometry import index_within_groups
 from rmpdata.storage import AnyPath, as_path
@@ -74,12 +75,23 @@ def validate(
     seen_scenarios: dict[str, str] = {}
     figures: dict[str, int] = report if report is not None else {}
     parts = manifest.get("parts", [])
+    if not isinstance(parts, list):
+        problems.append(f"{MANIFEST_NAME}: 'parts' is not a list")
+        parts = []
     with tqdm(total=len(parts), unit="part", desc="validate", disable=not shown) as bar:
-        for record in parts:
+        for index, record in enumerate(parts):
             if len(problems) >= MAX_PROBLEMS:
                 break
-            _check_part(path, manifest, record, problems, seen_scenarios, check_hashes, figures)
             bar.update(1)
+            if not isinstance(record, dict) or not isinstance(record.get("files", {}), dict):
+                problems.append(f"{MANIFEST_NAME}: parts[{index}] is not a part record")
+                continue
+            # A part name or file path rmpdata would not write (../x, /abs) is reported and never opened.
+            unsafe = part_record_problems(path, record)
+            if unsafe:
+                problems.extend(unsafe)
+                continue
+            _check_part(path, manifest, record, problems, seen_scenarios, check_hashes, figures)
     if problems and raise_on_error:
         raise ValidationError(problems)
     return problems
@@ -124,7 +136,7 @@ def _read_file(
         problems.append(f"{rel}: table {name}: sha256 does not match the manifest")
     try:
         table = read_parquet(file)
-    except (pa.ArrowInvalid, OSError) as exc:
+    except (pa.ArrowException, OSError, RmpdataError) as exc:
         problems.append(f"{rel}: table {name}: not a readable Parquet file ({exc})")
         return None
     if table.num_rows != info.get("rows"):

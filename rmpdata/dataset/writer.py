@@ -18,11 +18,17 @@ This module writes (atomic files, part records, :class:`DatasetWriter`, :func:`a
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import hashlib
 import json
+import logging
 import os
+import re
+import shutil
 import uuid
 from collections.abc import Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
@@ -31,23 +37,34 @@ import pyarrow.parquet as pq
 from rmpdata.dataset import schema
 from rmpdata.dataset.reader import (
     FORMAT_NAME,
+    LOCK_NAME,
     MANIFEST_NAME,
     PARQUET_COMPRESSION,
     PARQUET_COMPRESSION_LEVEL,
+    PART_FILE_PATTERN,
     PART_RECORDS_DIR,
     RUN_RECORD_NAME,
+    TABLE_NAME_PATTERN,
     Dataset,
+    changed_input,
     check_output_directory,
+    check_part_name,
+    check_table_name,
     config_hash,
+    input_fingerprints,
+    manifest_path_problems,
     manifest_sha256,
+    part_record_problems,
     read_manifest,
     read_parquet,
     read_parquet_schema,
     sha256_file,
     verify_part_record,
 )
-from rmpdata.errors import RmpdataError
+from rmpdata.errors import DiskFullError, OutputLockedError, RmpdataError
 from rmpdata.storage import AnyPath, ObjectPath, as_path, is_local, open_output_stream, replace, rmtree
+
+log = logging.getLogger(__name__)
 
 
 def _fsync_dir(directory: AnyPath) -> None:
@@ -71,11 +88,35 @@ def _temporary_path(final: AnyPath) -> AnyPath:
     return final.with_name(f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` says the disk (or the quota) is full: ``ENOSPC``/``EDQUOT``, also from Arrow's I/O."""
+    if not isinstance(exc, OSError):
+        return False
+    return exc.errno in (errno.ENOSPC, errno.EDQUOT) or "No space left on device" in str(exc)
+
+
+def disk_full_error(path: AnyPath | str, exc: BaseException) -> DiskFullError:
+    """The clear error for a full disk while writing ``path``: the file and the bytes still free."""
+    path = as_path(path)
+    free = "unknown"
+    if isinstance(path, Path):
+        try:
+            free = f"{shutil.disk_usage(path.parent if path.parent.exists() else Path.cwd()).free:,}"
+        except OSError:
+            pass
+    return DiskFullError(
+        f"disk full while writing {path} ({free} bytes free); nothing half-written was kept: free some "
+        "space and re-run the same command to resume"
+    )
+
+
 def atomic_write_bytes(path: AnyPath | str, data: bytes | pa.Buffer) -> None:
     """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory.
 
-    On an object store: upload under a temporary key, then move it to ``path`` (so ``path`` never holds
-    part of a file, even if an upload fails half-way); the temporary key is deleted on failure.
+    On any error the temporary file is removed (so a full disk is not kept full); a full disk raises
+    :class:`rmpdata.errors.DiskFullError` naming ``path``. On an object store: upload under a temporary
+    key, then move it to ``path`` (so ``path`` never holds part of a file, even if an upload fails
+    half-way); the temporary key is deleted on failure.
     """
     path = as_path(path)
     tmp = _temporary_path(path)
@@ -88,11 +129,17 @@ def atomic_write_bytes(path: AnyPath | str, data: bytes | pa.Buffer) -> None:
             raise
         return
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(tmp, "wb") as handle:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if is_disk_full(exc):
+            raise disk_full_error(path, exc) from exc
+        raise
     _fsync_dir(path.parent)
 
 
@@ -157,6 +204,9 @@ def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
         "use_byte_stream_split": floats or False,
         "write_statistics": [f.name for f in table_schema if f.name in STATISTICS_COLUMNS],
         "row_group_size": 1 << 20,
+        # A CRC-32 per page, checked by every rmpdata read (read_parquet): bit rot in a part is caught by
+        # the Parquet library instead of flowing into derived tables. Readers that ignore it still work.
+        "write_page_checksum": True,
     }
 
 
@@ -176,17 +226,137 @@ def write_parquet_atomic(table: pa.Table, path: AnyPath | str) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def remove_temporaries(root: AnyPath | str) -> None:
-    """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>`` files)."""
+def process_alive(pid: int) -> bool:
+    """Whether a process with id ``pid`` runs on this machine (a writer that may still use its files)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, under another user
+        return True
+    return True
+
+
+#: ``.<name>.tmp-<pid>-<hex>`` (atomic writes), or ``.<name>.tmp-<pid>`` (the stats report's folder).
+_TEMPORARY_NAME = re.compile(r"\..+\.tmp-([0-9]{1,10})(?:-[0-9a-f]{1,32})?")
+
+
+def temporary_writer_pid(path: AnyPath) -> int | None:
+    """The pid a temporary name (``.<name>.tmp-<pid>-<hex>``) was written by, or ``None`` if it is not one."""
+    match = _TEMPORARY_NAME.fullmatch(path.name)
+    return int(match.group(1)) if match else None
+
+
+def remove_temporaries(
+    root: AnyPath | str, *, pattern: str = ".*.tmp-*", recursive: bool = True
+) -> list[AnyPath]:
+    """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>-<hex>`` files).
+
+    Locally only temporaries whose writer process is gone are removed: a live writer's files are its own.
+    On an object store a pid says nothing (the writer may run on another node), so every temporary key
+    under ``root`` is removed, as before a run starts. Returns the paths removed.
+    """
     root = as_path(root)
+    removed: list[AnyPath] = []
     if not root.is_dir():
-        return
-    for tmp in root.rglob(".*.tmp-*"):
-        tmp.unlink(missing_ok=True)
+        return removed
+    for tmp in root.rglob(pattern) if recursive else root.glob(pattern):
+        pid = temporary_writer_pid(tmp)
+        if pid is None or (isinstance(tmp, Path) and process_alive(pid)):
+            continue
+        if isinstance(tmp, ObjectPath):
+            tmp.unlink(missing_ok=True)
+        elif tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed
+
+
+class OutputLock:
+    """An exclusive ``fcntl.flock`` on ``<directory>/.rmpdata.lock`` for as long as one run writes there.
+
+    The lock file holds the writer's pid (for the message a second writer gets). The kernel drops the
+    lock when the process dies, however it dies, so a killed run never blocks the next one.
+    """
+
+    def __init__(self, directory: AnyPath | str) -> None:
+        self.directory = as_path(directory)
+        self.path = self.directory / LOCK_NAME
+        self._fd: int | None = None
+
+    def acquire(self) -> OutputLock:
+        """Take the lock, or raise :class:`rmpdata.errors.OutputLockedError` naming the holder's pid.
+
+        On an object store there is no lock to take (no ``flock`` across nodes): nothing is done there.
+        """
+        if self._fd is not None or not isinstance(self.directory, Path):
+            return self
+        self.directory.mkdir(parents=True, exist_ok=True)
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise OutputLockedError(
+                    f"{self.directory}: another rmpdata process (pid {holder}) is writing here; wait for it "
+                    "to finish (or stop it) and re-run, or choose another output directory"
+                ) from None
+            # The holder before us may have removed the file after we opened it: lock the file that is there.
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        """Drop the lock and remove the lock file (idempotent)."""
+        if self._fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def __enter__(self) -> OutputLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
 def _part_record_path(dataset_dir: AnyPath, part: str) -> AnyPath:
-    return dataset_dir / PART_RECORDS_DIR / f"{part}.json"
+    return dataset_dir / PART_RECORDS_DIR / f"{check_part_name(part)}.json"
+
+
+def _table_path(dataset_dir: AnyPath, name: str, file_stem: str) -> AnyPath:
+    """``<dataset>/<name>/<file_stem>.parquet`` after checking that both names are ones rmpdata writes."""
+    check_table_name(name)
+    if not PART_FILE_PATTERN.fullmatch(f"{file_stem}.parquet"):
+        raise RmpdataError(f"{file_stem!r} is not a part file name rmpdata writes")
+    return dataset_dir / name / f"{file_stem}.parquet"
 
 
 def write_table_file(dataset_dir: AnyPath | str, name: str, part: str, table: pa.Table) -> dict[str, Any]:
@@ -195,9 +365,10 @@ def write_table_file(dataset_dir: AnyPath | str, name: str, part: str, table: pa
     The info (``path`` relative to the dataset, ``rows``, ``bytes``, ``sha256``) is what manifests record.
     """
     dataset_dir = as_path(dataset_dir)
+    path = _table_path(dataset_dir, name, part)
     table = schema.conform(table, name)
     data = _encode_parquet(table)
-    atomic_write_bytes(dataset_dir / name / f"{part}.parquet", data)
+    atomic_write_bytes(path, data)
     return {
         "path": f"{name}/{part}.parquet",
         "rows": table.num_rows,
@@ -215,8 +386,8 @@ def copy_table_file(
     copying its bytes skips decoding and re-encoding tables that a stage does not change.
     """
     dataset_dir = as_path(dataset_dir)
+    path = _table_path(dataset_dir, name, part)
     data = as_path(source).read_bytes()
-    path = dataset_dir / name / f"{part}.parquet"
     atomic_write_bytes(path, data)
     return {
         "path": f"{name}/{part}.parquet",
@@ -237,6 +408,7 @@ def write_part_files(
     errors: Sequence[Mapping[str, Any]] = (),
     stage_hash: str = "",
     extra: Mapping[str, Any] | None = None,
+    input_files: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Write every table of one part atomically, then its part record; return the record.
 
@@ -260,6 +432,7 @@ def write_part_files(
         errors=errors,
         stage_hash=stage_hash,
         extra=extra,
+        input_files=input_files,
     )
 
 
@@ -324,7 +497,7 @@ def write_table_stream(
             for name in sorted(batch):
                 table = schema.conform(batch[name], name)
                 if name not in writers:
-                    final = dataset_dir / name / f"{part}.parquet"
+                    final = _table_path(dataset_dir, name, part)
                     final.parent.mkdir(parents=True, exist_ok=True)
                     temporaries[name] = _temporary_path(final)
                     options = parquet_write_options(table.schema)
@@ -336,30 +509,45 @@ def write_table_stream(
                     rows[name] = 0
                 writers[name].write_table(table, row_group_size=max(table.num_rows, 1))
                 rows[name] += table.num_rows
+        for name in list(writers):
+            writers.pop(name).close()
+        for name in list(sinks):
+            sinks[name].close()
+        files: dict[str, dict[str, Any]] = {}
+        for name, tmp in temporaries.items():
+            final = dataset_dir / name / f"{part}.parquet"
+            if remote:
+                digest, size = sinks[name].digest.hexdigest(), sinks[name].size
+            else:
+                with open(tmp, "rb+") as handle:
+                    os.fsync(handle.fileno())
+                digest, size = sha256_file(tmp), tmp.stat().st_size
+            replace(tmp, final)
+            _fsync_dir(final.parent)
+            files[name] = {
+                "path": f"{name}/{part}.parquet",
+                "rows": rows[name],
+                "bytes": size,
+                "sha256": digest,
+            }
+    except BaseException as exc:
+        # Close every writer (a close that fails too, e.g. on a full disk, must not skip the cleanup).
         for writer in writers.values():
-            writer.close()
+            try:
+                writer.close()
+            except Exception:  # noqa: BLE001  (the first error is the one raised)
+                pass
         for sink in sinks.values():
-            sink.close()
-    except BaseException:
-        for writer in writers.values():
-            writer.close()
-        for sink in sinks.values():
-            sink.close()
+            try:
+                sink.close()
+            except Exception:  # noqa: BLE001
+                pass
         for tmp in temporaries.values():
             tmp.unlink(missing_ok=True)
+        if is_disk_full(exc):
+            name = next(reversed(temporaries), "")
+            raise disk_full_error(dataset_dir / name / f"{part}.parquet", exc) from exc
         raise
-    files: dict[str, dict[str, Any]] = {}
-    for name, tmp in temporaries.items():
-        final = dataset_dir / name / f"{part}.parquet"
-        if remote:
-            digest, size = sinks[name].digest.hexdigest(), sinks[name].size
-        else:
-            with open(tmp, "rb+") as handle:
-                os.fsync(handle.fileno())
-            digest, size = sha256_file(tmp), tmp.stat().st_size
-        replace(tmp, final)
-        _fsync_dir(final.parent)
-        files[name] = {"path": f"{name}/{part}.parquet", "rows": rows[name], "bytes": size, "sha256": digest}
     return files
 
 
@@ -373,13 +561,21 @@ def write_part_record(
     errors: Sequence[Mapping[str, Any]] = (),
     stage_hash: str = "",
     extra: Mapping[str, Any] | None = None,
+    input_files: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """Write the part record (the commit marker of a part whose files are written); return it."""
+    """Write the part record (the commit marker of a part whose files are written); return it.
+
+    ``input_files`` (default: :func:`input_fingerprints` of ``inputs``) identifies what the part was made
+    from, so a re-run whose inputs changed redoes the part instead of keeping it.
+    """
     dataset_dir = as_path(dataset_dir)
     files = {name: dict(files[name]) for name in sorted(files)}
     record = {
         "part": part,
         "inputs": list(inputs),
+        "input_files": [dict(f) for f in input_files]
+        if input_files is not None
+        else input_fingerprints(inputs),
         "num_scenarios": files["scenarios"]["rows"] if "scenarios" in files else 0,
         "files": files,
         "drops": [dict(d) for d in drops],
@@ -431,20 +627,47 @@ class DatasetWriter:
             {"source": source, "stage": stage, "config": self.config, "parent": self.parent_info}
         )
         check_output_directory(self.path, overwrite=overwrite)
-        if overwrite and self.path.exists():
-            rmtree(self.path)
+        if not overwrite and (self.path / MANIFEST_NAME).is_file():
+            self._check_stage_hash(read_manifest(self.path))  # the clear refusal comes before the lock
         try:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise RmpdataError(f"{self.path}: cannot create the output directory: {exc.strerror}") from exc
-        remove_temporaries(self.path)
-        if not (self.path / MANIFEST_NAME).is_file():
-            # Written first, so that a run interrupted before its manifest is recognised as one.
-            atomic_write_json(
-                self.path / PART_RECORDS_DIR / RUN_RECORD_NAME, {"stage": stage, "source": source}
+        # Everything below deletes or writes: one run at a time (released by finalize or close).
+        self._lock = OutputLock(self.path).acquire()
+        try:
+            if overwrite and isinstance(self.path, ObjectPath):
+                rmtree(self.path)
+            elif overwrite:
+                for child in self.path.iterdir():
+                    if child.name == LOCK_NAME:
+                        continue
+                    if child.is_dir() and not child.is_symlink():
+                        shutil.rmtree(child)
+                    else:
+                        child.unlink()
+            remove_temporaries(self.path)
+            if not (self.path / MANIFEST_NAME).is_file():
+                # Written first, so that a run interrupted before its manifest is recognised as one.
+                atomic_write_json(
+                    self.path / PART_RECORDS_DIR / RUN_RECORD_NAME, {"stage": stage, "source": source}
+                )
+            self._records: dict[str, dict[str, Any]] = {}
+            self._load_existing_records()
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def close(self) -> None:
+        """Release the output lock without finalising (``finalize`` releases it too)."""
+        self._lock.release()
+
+    def _check_stage_hash(self, manifest: Mapping[str, Any]) -> None:
+        if manifest.get("stage_hash") != self.stage_hash:
+            raise RmpdataError(
+                f"{self.path} already holds a dataset written with another source, stage, config or "
+                "parent; choose another output directory or pass overwrite (--overwrite)"
             )
-        self._records: dict[str, dict[str, Any]] = {}
-        self._load_existing_records()
 
     def _load_existing_records(self) -> None:
         existing: list[dict[str, Any]] = []
@@ -453,10 +676,11 @@ class DatasetWriter:
         if manifest_path.is_file():
             manifest = read_manifest(self.path)
             self._previous_manifest = manifest
-            if manifest.get("stage_hash") != self.stage_hash:
+            self._check_stage_hash(manifest)
+            problems = manifest_path_problems(self.path, manifest)
+            if problems:
                 raise RmpdataError(
-                    f"{self.path} already holds a dataset written with another source, stage, config or "
-                    "parent; choose another output directory or pass overwrite (--overwrite)"
+                    f"{manifest_path}: {problems[0]}; refusing to resume into it (pass --overwrite to replace it)"
                 )
             derived = set(manifest.get("derived", {}))
             for record in manifest.get("parts", []):
@@ -466,9 +690,13 @@ class DatasetWriter:
         if records_dir.is_dir():
             for record_path in sorted(records_dir.glob("part-*.json")):
                 try:
-                    existing.append(json.loads(record_path.read_text()))
+                    loaded = json.loads(record_path.read_text())
                 except (OSError, json.JSONDecodeError):
-                    record_path.unlink(missing_ok=True)  # a torn record: the part is simply redone
+                    loaded = None
+                if not isinstance(loaded, dict) or part_record_problems(self.path, loaded, str(record_path)):
+                    record_path.unlink(missing_ok=True)  # a torn or foreign record: the part is simply redone
+                    continue
+                existing.append(loaded)
         for record in existing:
             if record.get("stage_hash") != self.stage_hash:
                 raise RmpdataError(
@@ -477,11 +705,22 @@ class DatasetWriter:
                 )
             self._records[record["part"]] = record
 
-    def part_done(self, part: str) -> bool:
-        """True when ``part`` was written earlier and its files still verify (so a re-run keeps it)."""
+    def part_done(self, part: str, inputs: Sequence[str] | None = None) -> bool:
+        """True when ``part`` was written earlier and its files still verify (so a re-run keeps it).
+
+        With ``inputs`` (the inputs this run would make the part from), the part is also redone when they
+        are not the ones it was made from, or a local input file's size or sha256 changed since: a warning
+        names the changed input.
+        """
         record = self._records.get(part)
         if record is None:
             return False
+        if inputs is not None:
+            reason = changed_input(record, inputs)
+            if reason is not None:
+                log.warning("%s: rewriting part %s: %s", self.path, part, reason)
+                del self._records[part]
+                return False
         if verify_part_record(self.path, record):
             return True
         del self._records[part]
@@ -582,7 +821,23 @@ class DatasetWriter:
             manifest.update(dict(extra))
         atomic_write_json(self.path / MANIFEST_NAME, manifest)
         rmtree(self.path / PART_RECORDS_DIR)
+        self._remove_unreferenced_files(manifest)
+        self._lock.release()
         return manifest
+
+    def _remove_unreferenced_files(self, manifest: Mapping[str, Any]) -> None:
+        """Delete part files the new manifest does not name (parts of an earlier run with more inputs).
+
+        Only files named like parts, in table folders of this or the previous manifest, are touched.
+        """
+        referenced = {info["path"] for r in manifest["parts"] for info in r["files"].values()}
+        tables = set(manifest["tables"]) | set((self._previous_manifest or {}).get("tables", []))
+        for name in sorted(tables):
+            if not TABLE_NAME_PATTERN.fullmatch(name) or not (self.path / name).is_dir():
+                continue
+            for file in (self.path / name).glob("part-*.parquet"):
+                if PART_FILE_PATTERN.fullmatch(file.name) and f"{name}/{file.name}" not in referenced:
+                    file.unlink(missing_ok=True)
 
     def _carried_derived_tables(self, records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         """Derived tables (``add_table``) of the previous manifest that still describe these parts.
@@ -638,17 +893,21 @@ def add_table(
     ``manifest["derived"][name]``. Returns the new manifest.
     """
     path = dataset.path if isinstance(dataset, Dataset) else as_path(dataset)
-    manifest = read_manifest(path)
+    check_table_name(name)
+    with OutputLock(path):
+        # Temporaries of an add_table that was killed (its writer is gone) are removed first.
+        remove_temporaries(path / name)
+        manifest = Dataset(path).manifest  # checks every part name and path of the manifest
 
-    def written() -> Iterator[tuple[str, dict[str, Any]]]:
-        for part, table in part_tables:
-            try:
-                stem = derived_file_stem(manifest, name, part)
-            except RmpdataError as exc:
-                raise RmpdataError(f"{path}: {exc}") from None
-            yield part, write_table_file(path, name, stem, table)
+        def written() -> Iterator[tuple[str, dict[str, Any]]]:
+            for part, table in part_tables:
+                try:
+                    stem = derived_file_stem(manifest, name, part)
+                except RmpdataError as exc:
+                    raise RmpdataError(f"{path}: {exc}") from None
+                yield part, write_table_file(path, name, stem, table)
 
-    return add_table_files(path, name, written(), config=config, manifest=manifest)
+        return _record_table_files(path, name, written(), config, manifest)
 
 
 def add_table_files(
@@ -657,17 +916,29 @@ def add_table_files(
     part_files: Iterable[tuple[str, Mapping[str, Any]]],
     *,
     config: Mapping[str, Any] | None = None,
-    manifest: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Record a derived table whose part files are already written (by workers, e.g. Ray tasks).
 
     ``part_files`` yields ``(part, file info)`` for every part (infos as :func:`write_table_file` returns
     them, written under :func:`derived_file_stem`). The manifest is rewritten atomically once every part
-    is there, then unreferenced files of the table are removed (see :func:`add_table`). Returns the new
-    manifest.
+    is there, then unreferenced files of the table are removed (see :func:`add_table`), under the
+    output lock. Returns the new manifest.
     """
     path = dataset.path if isinstance(dataset, Dataset) else as_path(dataset)
-    manifest = manifest if manifest is not None else read_manifest(path)
+    check_table_name(name)
+    with OutputLock(path):
+        remove_temporaries(path / name)
+        manifest = Dataset(path).manifest  # checks every part name and path of the manifest
+        return _record_table_files(path, name, part_files, config, manifest)
+
+
+def _record_table_files(
+    path: AnyPath,
+    name: str,
+    part_files: Iterable[tuple[str, Mapping[str, Any]]],
+    config: Mapping[str, Any] | None,
+    manifest: dict[str, Any],
+) -> dict[str, Any]:
     records = {r["part"]: r for r in manifest["parts"]}
     infos: dict[str, dict[str, Any]] = {}
     for part, info in part_files:

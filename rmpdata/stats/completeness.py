@@ -38,7 +38,7 @@ from collections.abc import Iterator, Sequence
 import numpy as np
 import polars as pl
 
-from rmpdata.dataset import Dataset, open_dataset
+from rmpdata.dataset import Dataset, open_dataset, read_frame
 from rmpdata.dataset.grid import (
     MASK_STEPS,
     broken_tracks,
@@ -468,12 +468,15 @@ def _fold_part(rows: pl.DataFrame, scenario_file: AnyPath) -> pl.DataFrame:
     """One part's tracks: by blocks when all its scenarios share ``num_steps`` (the usual case), else by
     runs starting at step 0 (a sorted-key group-by that works on any contiguous layout).
     """
-    steps = _scan(scenario_file).select("num_steps").collect()["num_steps"].unique().to_list()
+    steps = read_frame(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
+    # The rows' strings are Categorical (read undecoded, see iter_dataset_completeness): decoded here,
+    # once per track instead of once per row.
+    decode = pl.col(pl.Categorical).cast(pl.String)
     if len(steps) == 1 and steps[0] > 0 and rows.height % steps[0] == 0:
         tracks = _fold_blocks(rows, steps[0])
         if tracks["_consistent"].all():
-            return tracks
-    return _fold_rows(rows.lazy(), ordered=True).collect()
+            return tracks.with_columns(decode)
+    return _fold_rows(rows.lazy(), ordered=True).collect().with_columns(decode)
 
 
 def _scan(path: AnyPath) -> pl.LazyFrame:
@@ -486,15 +489,16 @@ def _chunk_completeness(
     chunk: Sequence[tuple[str, AnyPath, AnyPath]], label: str, history: int
 ) -> list[tuple[str, pl.DataFrame, pl.DataFrame]]:
     """``(part, agents, scenarios)`` of a few parts ``(part, agents file, scenarios file)``, side by side."""
-    # Read the chunk's parts side by side (polars decodes them in parallel), fold each part's
-    # tracks, then the per-track figures of all of them in one more parallel collect.
-    frames = pl.collect_all([_scan(a).select(AGENT_INPUT_COLUMNS) for _, a, _ in chunk], engine="streaming")
+    # Read the chunk's parts through pyarrow (which verifies their page checksums; polars' reader
+    # does not), fold each part's tracks, then the per-track figures of all of them in one parallel
+    # collect.
+    frames = [read_frame(a, columns=AGENT_INPUT_COLUMNS, categorical=True) for _, a, _ in chunk]
     folds = [_fold_part(rows, s) for rows, (_, _, s) in zip(frames, chunk)]
     del frames
     queries = [
         _agent_completeness(
             pl.LazyFrame(),
-            _scan(s).select(SCENARIO_INPUT_COLUMNS),
+            read_frame(s, columns=SCENARIO_INPUT_COLUMNS).lazy(),
             dataset=label,
             max_history_steps=history,
             ordered=True,
@@ -508,7 +512,7 @@ def _chunk_completeness(
     for (part, agent_file, scenario_file), per_agent in zip(chunk, results):
         _check_grid(per_agent, agent_file)
         per_agent = per_agent.drop("_rows", "_consistent")
-        scenarios = _scan(scenario_file).select(SCENARIO_INPUT_COLUMNS)
+        scenarios = read_frame(scenario_file, columns=SCENARIO_INPUT_COLUMNS).lazy()
         out.append((part, per_agent, scenario_completeness(per_agent, scenarios, dataset=label).collect()))
     return out
 

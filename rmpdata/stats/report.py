@@ -18,6 +18,7 @@ pieces in ``render``.
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import shutil
@@ -29,7 +30,14 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
+from rmpdata.dataset import (
+    Dataset,
+    disk_full_error,
+    is_disk_full,
+    manifest_sha256,
+    open_dataset,
+    remove_temporaries,
+)
 from rmpdata.dataset.lane_graph import dataset_graph_figures
 from rmpdata.engine.choice import EngineLike
 from rmpdata.engine.progress import show_progress
@@ -314,10 +322,16 @@ def make_report(
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    # Folders of earlier runs that were killed before they could clean up (their process is gone).
+    remove_temporaries(out.parent, pattern=f".{glob.escape(out.name)}.tmp-*", recursive=False)
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         summary = _build(datasets, labels, pairs, notes, tmp, config, engine)
         _replace_directory(tmp, out)
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise disk_full_error(Path(exc.filename) if exc.filename else out, exc) from exc
+        raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     relocate = lambda p: out / p.relative_to(tmp)  # noqa: E731  (paths were built under tmp)
