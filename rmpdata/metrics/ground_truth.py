@@ -238,21 +238,7 @@ def waymo_ground_truth(
     # The op reads float velocities; invalid current states have none (speed 0).
     speed = np.where(valid[:, 0], np.hypot(np.nan_to_num(vx), np.nan_to_num(vy)), 0.0)
     first = _strings(sub.gather_every(width))
-    object_type = (
-        first["object_type"]
-        .replace_strict(WAYMO_OBJECT_TYPE, default=TYPE_OTHER, return_dtype=pl.Int8)
-        .to_numpy()
-        .astype(np.int8)
-    )
-    scenario_index = (
-        first.select("scenario_id")
-        .join(
-            scen.select("scenario_id", "scenario_index"), on="scenario_id", how="left", maintain_order="left"
-        )["scenario_index"]
-        .to_numpy()
-    )
-    if np.any(np.diff(scenario_index.astype(np.int64)) < 0):
-        raise InputError("agents rows are not grouped in the scenarios-table order", table="agents")
+    object_type, scenario_index = _track_types_and_scenarios(first, scen)
     is_target = first[target_column].fill_null(False).to_numpy()
 
     # Trajectory types of the targets from their whole future (independent of the measurement step).
@@ -365,21 +351,7 @@ def _dense_waymo_ground_truth(
     first_frame = pl.from_arrow(agents.select(["scenario_id", "track_id", "object_type"]).take(first_rows))
     assert isinstance(first_frame, pl.DataFrame)
     first = _strings(first_frame)
-    object_type = (
-        first["object_type"]
-        .replace_strict(WAYMO_OBJECT_TYPE, default=TYPE_OTHER, return_dtype=pl.Int8)
-        .to_numpy()
-        .astype(np.int8)
-    )
-    scenario_index = (
-        first.select("scenario_id")
-        .join(
-            scen.select("scenario_id", "scenario_index"), on="scenario_id", how="left", maintain_order="left"
-        )["scenario_index"]
-        .to_numpy()
-    )
-    if np.any(np.diff(scenario_index.astype(np.int64)) < 0):
-        raise InputError("agents rows are not grouped in the scenarios-table order", table="agents")
+    object_type, scenario_index = _track_types_and_scenarios(first, scen)
     trajectory_type = np.full(n, -1, dtype=np.int8)
     target_rows = np.flatnonzero(is_target)
     if target_rows.size:
@@ -480,3 +452,31 @@ def future_ground_truth(
         gt_row=pl.Series(np.arange(n, dtype=np.int64)), scenario_index=pl.col("scenario_index").cast(pl.Int64)
     )
     return FutureGroundTruth(TargetKeys(keys), xy, valid, scen.height)
+
+
+def _track_types_and_scenarios(first: pl.DataFrame, scen: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Each track's Waymo object-type code (N,) int8 and its scenario's row in ``scen`` (N,).
+
+    Args:
+        first: one row per track (``scenario_id``, ``object_type``), in agents-row order.
+        scen: the scenarios with their ``scenario_index``.
+
+    Raises:
+        InputError when the tracks are not grouped in the scenarios-table order.
+    """
+    object_type = (
+        first["object_type"]
+        .replace_strict(WAYMO_OBJECT_TYPE, default=TYPE_OTHER, return_dtype=pl.Int8)
+        .to_numpy()
+        .astype(np.int8)
+    )
+    scenario_index = (
+        first.select("scenario_id")
+        .join(
+            scen.select("scenario_id", "scenario_index"), on="scenario_id", how="left", maintain_order="left"
+        )["scenario_index"]
+        .to_numpy()
+    )
+    if np.any(np.diff(scenario_index.astype(np.int64)) < 0):
+        raise InputError("agents rows are not grouped in the scenarios-table order", table="agents")
+    return object_type, scenario_index
