@@ -56,12 +56,17 @@ def _unpack(work: Path, limit: int | None) -> Path:
     done = folder / ".unpacked"
     if not done.is_file():
         folder.mkdir(parents=True, exist_ok=True)
-        with tarfile.open(TARBALL) as archive:
-            members = [m for m in archive.getmembers() if m.isfile() and m.name.endswith(".csv")]
-            members.sort(key=lambda m: m.name)
-            for member in members[:limit] if limit else members:
+        # One pass in archive order: seeking back in an xz stream decompresses it again from the start.
+        with tarfile.open(TARBALL, mode="r|xz") as archive:
+            for member in archive:
+                if not (member.isfile() and member.name.endswith(".csv")):
+                    continue
                 member.name = Path(member.name).name  # flat, whatever folder the tarball used
                 archive.extract(member, folder, filter="data")
+        if limit:
+            # the first N sequences by name, whatever order the archive holds them in
+            for extra in sorted(folder.glob("*.csv"), key=lambda p: p.name)[limit:]:
+                extra.unlink()
         done.write_text("ok\n")
     return folder
 

@@ -18,6 +18,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent.parent / "rmpdata"
 LAYERS: dict[str, int] = {
     "rmpdata.version": 0,
     "rmpdata.errors": 0,
+    "rmpdata.arrays": 0,
     "rmpdata.geometry": 0,
     "rmpdata.kinematics": 0,
     "rmpdata.extensions": 0,
