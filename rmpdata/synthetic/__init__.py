@@ -22,9 +22,12 @@ identical tables, so workers can generate in parallel. Scenario ids are 16 hex c
 world pose, as real datasets use city coordinates.
 
 Modules, in dependency order: :mod:`~rmpdata.synthetic.config` (SceneConfig, presets, seeding),
-:mod:`~rmpdata.synthetic.shapes` (local-frame geometry), :mod:`~rmpdata.synthetic.roads` (the network and
-map), :mod:`~rmpdata.synthetic.lane_graph` (its connectivity as lane_graph rows), :mod:`~rmpdata.synthetic.signals`, :mod:`~rmpdata.synthetic.agents` (placement and driving model),
-:mod:`~rmpdata.synthetic.scenes` (one scene, tables) and :mod:`~rmpdata.synthetic.stage` (a dataset on disk).
+:mod:`~rmpdata.synthetic.shapes` (local-frame geometry), :mod:`~rmpdata.synthetic.network` (the network's
+types), :mod:`~rmpdata.synthetic.junctions` (connectors, crosswalks), :mod:`~rmpdata.synthetic.roads` (the
+network and map), :mod:`~rmpdata.synthetic.lane_graph` (its connectivity as lane_graph rows),
+:mod:`~rmpdata.synthetic.signals`, :mod:`~rmpdata.synthetic.driving` (routes and the driving model),
+:mod:`~rmpdata.synthetic.agents` (placement), :mod:`~rmpdata.synthetic.scenes` (one scene, tables) and
+:mod:`~rmpdata.synthetic.stage` (a dataset on disk).
 """
 
 from rmpdata.synthetic.config import SceneConfig, scenario_id_for

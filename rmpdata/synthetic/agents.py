@@ -1,8 +1,8 @@
-"""The agents of a synthetic scene: sizes, kinematics, lane routes driven with an intelligent-driver model (follow, brake for red lights and curves, stop at stop signs), pedestrians on sidewalks and crosswalks, parked and static objects.
+"""The agents of a synthetic scene: sizes, kinematics, placement on lanes, sidewalks and parking.
 
-It is one concept, the agent model (placement on the network, routes, the driving model that
-simulates them); kept whole because the placement and the simulation share the private mover/route types;
-about 700 lines.
+Movers get lane routes (driven by :mod:`rmpdata.synthetic.driving`: follow, brake for red lights and
+curves, stop at stop signs), pedestrians walk sidewalks and crosswalks, parked cars and static objects
+stand still.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from rmpdata.synthetic.config import _CAUTION, _MPH, _RED, SceneConfig
-from rmpdata.synthetic.roads import _Network, _with_z
+from rmpdata.synthetic.driving import _MAX_STOPS, _build_routes, _route_states, _Routes, _simulate
+from rmpdata.synthetic.network import _Network, _with_z
 from rmpdata.synthetic.shapes import _arc_length
 
 # --------------------------------------------------------------------------------------------------
@@ -36,67 +37,27 @@ _SIZES: dict[str, tuple[tuple[float, float, float, float], ...]] = {
 
 #: Driver / walker model ranges per moving type: desired speed factor of the limit (or absolute m/s for
 #: pedestrians and cyclists), max acceleration, comfortable and max braking (m/s^2), time headway (s),
-#: standstill gap (m), lateral acceleration limit in curves (m/s^2).
-_KINEMATICS: dict[str, dict[str, tuple[float, float] | float]] = {
-    "vehicle": dict(
-        speed=(0.8, 1.1),
-        a_max=(1.2, 2.5),
-        b_comf=(2.0, 3.0),
-        b_max=6.0,
-        headway=(1.0, 1.8),
-        gap=2.0,
-        a_lat=(2.0, 3.5),
-    ),
-    "bus": dict(
-        speed=(0.7, 0.9),
-        a_max=(0.8, 1.2),
-        b_comf=(1.5, 2.0),
-        b_max=4.5,
-        headway=(1.5, 2.0),
-        gap=3.0,
-        a_lat=(1.5, 2.0),
-    ),
-    "motorcyclist": dict(
-        speed=(0.9, 1.2),
-        a_max=(2.0, 3.5),
-        b_comf=(2.0, 3.0),
-        b_max=6.5,
-        headway=(0.8, 1.4),
-        gap=2.0,
-        a_lat=(2.5, 4.0),
-    ),
-    "cyclist": dict(
-        speed=(3.5, 7.0),
-        a_max=(0.6, 1.2),
-        b_comf=(1.0, 1.5),
-        b_max=3.5,
-        headway=(1.0, 1.5),
-        gap=1.5,
-        a_lat=(1.5, 2.5),
-    ),
-    "pedestrian": dict(
-        speed=(0.9, 1.7),
-        a_max=(0.4, 0.9),
-        b_comf=(0.8, 1.2),
-        b_max=2.5,
-        headway=(0.5, 0.8),
-        gap=0.5,
-        a_lat=(0.8, 1.2),
-    ),
+#: standstill gap (m), lateral acceleration limit in curves (m/s^2); one row per type, in the order of
+#: ``_KINEMATIC_FIELDS``.
+_KINEMATIC_FIELDS = ("speed", "a_max", "b_comf", "b_max", "headway", "gap", "a_lat")
+_KINEMATICS: dict[str, tuple[tuple[float, float] | float, ...]] = {
+    #               speed        a_max       b_comf     b_max  headway     gap  a_lat
+    "vehicle": ((0.8, 1.1), (1.2, 2.5), (2.0, 3.0), 6.0, (1.0, 1.8), 2.0, (2.0, 3.5)),
+    "bus": ((0.7, 0.9), (0.8, 1.2), (1.5, 2.0), 4.5, (1.5, 2.0), 3.0, (1.5, 2.0)),
+    "motorcyclist": ((0.9, 1.2), (2.0, 3.5), (2.0, 3.0), 6.5, (0.8, 1.4), 2.0, (2.5, 4.0)),
+    "cyclist": ((3.5, 7.0), (0.6, 1.2), (1.0, 1.5), 3.5, (1.0, 1.5), 1.5, (1.5, 2.5)),
+    "pedestrian": ((0.9, 1.7), (0.4, 0.9), (0.8, 1.2), 2.5, (0.5, 0.8), 0.5, (0.8, 1.2)),
 }
 
+#: Per moving type: the field names, the low ends and the high ends of its ranges (a fixed value is both).
 _KINEMATIC_TABLE = {
     name: (
-        tuple(spec),
-        np.array([v[0] if isinstance(v, tuple) else v for v in spec.values()]),
-        np.array([v[1] if isinstance(v, tuple) else v for v in spec.values()]),
+        _KINEMATIC_FIELDS,
+        np.array([v[0] if isinstance(v, tuple) else v for v in spec]),
+        np.array([v[1] if isinstance(v, tuple) else v for v in spec]),
     )
     for name, spec in _KINEMATICS.items()
 }
-
-_ROUTE_SPACING = 0.5  # m between resampled route points
-_EXTRAPOLATE_MARGIN_M = 10.0  # routes continue straight past the map edge (agents there are unobserved)
-_MAX_STOPS = 3
 
 
 _SIZE_TABLE = {name: np.array(spec).T for name, spec in _SIZES.items()}  # (4: mean sd low high, 3)
@@ -163,231 +124,6 @@ def _chain_geometry(
         if lane.stop_sign and position + 1 < len(chain):
             stops.append((s, 2, 0))
     return pieces, stops, zone
-
-
-@dataclass
-class _Routes:
-    """Movers' routes resampled every ``_ROUTE_SPACING`` m, concatenated: points (P, 3) (x, y, height
-    offset), unwrapped heading (P,), speed cap (P,) (desired speed, curves and the braking to reach them), and per mover the first point (M,), point count (M,), point spacing (M,)
-    and on-map length (M,).
-    """
-
-    points: np.ndarray
-    heading: np.ndarray
-    speed_cap: np.ndarray
-    first: np.ndarray
-    count: np.ndarray
-    step: np.ndarray
-    on_map: np.ndarray
-
-
-def _build_routes(movers: list[_Mover], a_lat: np.ndarray, b_comf: np.ndarray, horizon: float) -> _Routes:
-    """Resample every mover's route at once, extended straight past its end far enough for the mover
-    to stay on it for ``horizon`` seconds (movers never exceed their route's highest desired speed).
-
-    All routes are laid end to end on one long arc-length axis with a gap between them, so one
-    ``np.interp`` per column resamples all of them without mixing neighbours.
-    """
-    raw = [np.concatenate(mover.points) for mover in movers]
-    raw_count = np.array([len(r) for r in raw])
-    route_of_raw = np.repeat(np.arange(len(movers)), raw_count)
-    pts = np.concatenate(raw)  # (R, 4): x, y, height offset, desired speed
-    last = np.cumsum(raw_count) - 1
-    tail = pts[last, :2] - pts[last - 1, :2]
-    tail /= np.maximum(np.hypot(tail[:, 0], tail[:, 1]), 1e-9)[:, None]
-    d = np.diff(pts[:, :2], axis=0)
-    seg = np.hypot(d[:, 0], d[:, 1])
-    seg[last[:-1]] = 0.0  # no length between one route's end and the next route's start
-    s_raw = np.concatenate(([0.0], np.cumsum(seg)))
-    route_start = s_raw[last - raw_count + 1]
-    on_map = s_raw[last] - route_start
-    top_speed = np.maximum.reduceat(pts[:, 3], last - raw_count + 1)
-    s0 = np.array([mover.s0 for mover in movers])
-    extension = np.maximum(s0 + top_speed * horizon - on_map, 0.0) + _EXTRAPOLATE_MARGIN_M
-    length = on_map + extension
-    count = np.ceil(length / _ROUTE_SPACING).astype(np.int64) + 1
-    step = length / (count - 1)
-    gap = 4000.0  # > any reachable speed cap^2 / (2 b), keeps the backward pass inside one route
-    base = np.concatenate(([0.0], np.cumsum(length + gap)[:-1]))
-    # Raw points on the long axis, plus each route's far extrapolated end point.
-    axis_raw = s_raw - route_start[route_of_raw] + base[route_of_raw]
-    far = np.concatenate([pts[last, :2] + extension[:, None] * tail, pts[last, 2:]], axis=1)
-    axis_far = base + length
-    insert_at = last + 1
-    axis_all = np.insert(axis_raw, insert_at, axis_far)
-    pts_all = np.insert(pts, insert_at, far, axis=0)
-    keep = np.concatenate(([True], np.diff(axis_all) > 1e-9))
-    axis_all, pts_all = axis_all[keep], pts_all[keep]
-    first = np.concatenate(([0], np.cumsum(count)[:-1]))
-    route_of = np.repeat(np.arange(len(movers)), count)
-    local = (np.arange(count.sum()) - first[route_of]) * step[route_of]
-    grid = local + base[route_of]
-    route = np.stack([np.interp(grid, axis_all, pts_all[:, c]) for c in range(4)], axis=1)
-
-    tangent = np.empty((len(route), 2))
-    tangent[1:-1] = route[2:, :2] - route[:-2, :2]
-    ends = first + count - 1
-    tangent[first] = route[first + 1, :2] - route[first, :2]
-    tangent[ends] = route[ends, :2] - route[ends - 1, :2]
-    heading = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
-    turn = np.abs(np.diff(heading, append=heading[-1]))
-    turn[ends] = 0.0
-    curvature = np.convolve(turn, np.ones(5) / 5, mode="same") / step[route_of]
-    v_curve_sq = np.minimum(a_lat[route_of] / np.maximum(curvature, 1e-6), route[:, 3] ** 2)
-    # Slow down *before* a curve: the cap at s is the best speed from which every later cap is reachable
-    # with comfortable braking: cap(s)^2 = 2 b min_{s' >= s} (v(s')^2 / 2b + s' - s).
-    two_b = 2.0 * b_comf[route_of]
-    reach = np.minimum.accumulate((v_curve_sq / two_b + grid)[::-1])[::-1] - grid
-    return _Routes(
-        points=route[:, :3],
-        heading=heading,
-        speed_cap=np.sqrt(np.maximum(reach * two_b, 0.0)),
-        first=first,
-        count=count,
-        step=step,
-        on_map=on_map,
-    )
-
-
-def _simulate(
-    routes: _Routes, p: dict[str, np.ndarray], states: np.ndarray, cfg: SceneConfig, scene_sizes: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Distance along the route (T, M) and speed (T, M) of every mover, with an intelligent-driver model.
-
-    Each vehicle or cyclist accelerates toward its speed cap (desired speed, slower in curves), keeps a
-    time headway to whatever is in its path (the nearest mover ahead within its lateral band, refreshed
-    every few steps, or the mover ahead in its start lane), brakes for red (and, when it comfortably can,
-    yellow) lights at stop lines, stops at stop signs and then waits until the main road is clear, and
-    brakes to a standstill while paused. Pedestrians keep their pace and have right of way.
-    """
-    num_steps, dt = cfg.num_steps, cfg.dt
-    movers = len(p["s0"])
-    s, v = p["s0"].copy(), p["v0"].copy()
-    along = np.empty((num_steps, movers))
-    speed = np.empty((num_steps, movers))
-    a_max, b_comf, b_max = p["a_max"], p["b_comf"], p["b_max"]
-    headway, standstill = p["headway"], p["gap"]
-    inv_sqrt_ab = 1.0 / (2.0 * np.sqrt(a_max * b_comf))
-    half_length = 0.5 * p["length"]
-    reacts = ~p["is_pedestrian"]
-    # Start-lane leader (robust on curves, where the straight "in my path" test looks past the lane).
-    group_leader = p["leader"]
-    has_group_leader = group_leader >= 0
-    group_lead = np.where(has_group_leader, group_leader, 0)
-    group_gap_offset = half_length + half_length[group_lead]
-    group_until = p["start_length"][group_lead] + 20.0
-    # Pairwise "in my path" test within each scene (block a:b): lateral band.
-    scene_start = np.concatenate(([0], np.cumsum(scene_sizes)[:-1]))
-    blocks = [(a, a + n) for a, n in zip(scene_start.tolist(), scene_sizes.tolist())]
-    bands = [0.5 * (p["width"][a:b, None] + p["width"][None, a:b]) + 0.4 for a, b in blocks]
-    not_self = [~np.eye(b - a, dtype=bool) for a, b in blocks]
-    path_leader = np.zeros(movers, dtype=np.int64)
-    has_path_leader = np.zeros(movers, dtype=bool)
-    refresh = 3  # steps between searches for the mover in each path
-    # Stop lines.
-    stop_s, kind = p["stop_s"], p["stop_kind"]
-    if len(states):
-        light = np.moveaxis(states[p["stop_row"]], 2, 0)  # (T, M, K)
-    else:
-        light = np.zeros((num_steps, movers, _MAX_STOPS), dtype=np.int8)
-    red_all = np.isin(light, _RED) & (kind == 1)[None]
-    caution_all = np.isin(light, _CAUTION) & (kind == 1)[None]
-    sign = kind == 2
-    released = np.zeros(stop_s.shape, dtype=bool)
-    waited = np.zeros(stop_s.shape, dtype=np.int32)
-    wait_steps = max(1, int(round(1.0 / dt)))
-    zone_in, zone_out = p["zone_in"], p["zone_out"]
-    red_limit = 1.5 * b_max[:, None]
-    caution_limit = b_comf[:, None]
-    steps = np.arange(num_steps)
-    paused_all = p["standing"][:, None] | (
-        (steps[None, :] >= p["pause_start"][:, None]) & (steps[None, :] < p["pause_end"][:, None])
-    )
-    first, last_segment = routes.first, routes.count - 2
-    inv_step = 1.0 / routes.step
-    # Per route point: position, heading direction and their increments to the next point.
-    px, py = routes.points[:, 0], routes.points[:, 1]
-    pc, ps = np.cos(routes.heading), np.sin(routes.heading)
-    dpx, dpy, dpc, dps = (np.append(np.diff(a), 0.0) for a in (px, py, pc, ps))
-    inv_cap4 = 1.0 / np.maximum(routes.speed_cap, 0.1) ** 4
-    for t in range(num_steps):
-        along[t], speed[t] = s, v
-        f = s * inv_step
-        i0 = np.minimum(f.astype(np.int64), last_segment)
-        w = np.minimum(f - i0, 1.0)
-        g = first + i0
-        x = px[g] + w * dpx[g]
-        y = py[g] + w * dpy[g]
-        cos_h = pc[g] + w * dpc[g]  # (nearly unit: the heading turns little between route points)
-        sin_h = ps[g] + w * dps[g]
-        if t % refresh == 0:
-            for (a, b), band, other in zip(blocks, bands, not_self):
-                dx = x[None, a:b] - x[a:b, None]
-                dy = y[None, a:b] - y[a:b, None]
-                lon = dx * cos_h[a:b, None] + dy * sin_h[a:b, None]
-                lat = dy * cos_h[a:b, None] - dx * sin_h[a:b, None]
-                in_path = (lon > 0.0) & (lon < 60.0) & (np.abs(lat) < band) & other
-                has_path_leader[a:b] = in_path.any(axis=1)
-                path_leader[a:b] = a + np.where(in_path, lon, np.inf).argmin(axis=1)
-        # Follow the mover in my path and the start-lane leader; the tighter one wins.
-        j = path_leader
-        lon_j = (x[j] - x) * cos_h + (y[j] - y) * sin_h
-        v_j = v[j] * (cos_h[j] * cos_h + sin_h[j] * sin_h)
-        wanted = standstill + v * headway + v * (v - v_j) * inv_sqrt_ab
-        follow = np.where(
-            has_path_leader,
-            (np.maximum(wanted, 0.0) / np.maximum(lon_j - half_length - half_length[j], 0.1)) ** 2,
-            0.0,
-        )
-        group_gap = s[group_lead] - s - group_gap_offset
-        wanted = standstill + v * headway + v * (v - v[group_lead]) * inv_sqrt_ab
-        use_group = has_group_leader & (s[group_lead] < group_until)
-        follow = np.maximum(
-            follow, np.where(use_group, (np.maximum(wanted, 0.0) / np.maximum(group_gap, 0.1)) ** 2, 0.0)
-        )
-        follow = np.where(reacts, follow, 0.0)
-        # Stop lines ahead that apply now.
-        to_line = stop_s - (s + half_length)[:, None]
-        ahead = to_line > -0.5
-        brake_needed = (v * v)[:, None] / (2.0 * np.maximum(to_line, 0.05))
-        active = ahead & (
-            (red_all[t] & (brake_needed < red_limit))
-            | (caution_all[t] & (to_line > 0.0) & (brake_needed < caution_limit))
-            | (sign & ~released)
-        )
-        wanted_line = 1.0 + v * headway + v * v * inv_sqrt_ab
-        line = np.where(active, (wanted_line[:, None] / np.maximum(to_line, 0.1)) ** 2, 0.0).max(axis=1)
-        v2 = v * v
-        acc = a_max * (1.0 - v2 * v2 * inv_cap4[g] - np.maximum(follow, line))
-        acc = np.where(paused_all[:, t], -np.minimum(b_comf, v / dt), acc)
-        acc = np.clip(acc, -b_max, a_max)
-        # Stop signs: stand a second at the line, then go once nobody is in or near the junction.
-        # Busy: a main-road mover inside the junction, or arriving within ~3 s (queued ones do not count).
-        front = s + half_length
-        arriving = (front < zone_in) & (zone_in - front < 3.0 * v + 2.0) & (v > 0.5)
-        busy = arriving | ((front >= zone_in) & (s - half_length < zone_out))
-        busy_scene = np.repeat(np.logical_or.reduceat(busy, scene_start), scene_sizes)
-        waited += sign & (np.abs(to_line) < 3.0) & (v[:, None] < 0.3)
-        released |= (waited >= wait_steps) & ~busy_scene[:, None]
-        v_next = v + acc * dt
-        moved = np.where(v_next < 0.0, v * v / (2.0 * np.maximum(-acc, 1e-9)), 0.5 * (v + v_next) * dt)
-        s = s + moved
-        v = np.maximum(v_next, 0.0)
-    return along, speed
-
-
-def _route_states(
-    routes: _Routes, along: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """x, y, height offset and heading (each (T, M)) at distances ``along`` (T, M) on the routes."""
-    f = along / routes.step
-    i0 = np.clip(np.floor(f).astype(np.int64), 0, routes.count - 2)
-    w = np.clip(f - i0, 0.0, 1.0)
-    g = routes.first + i0
-    p0, p1 = routes.points[g], routes.points[g + 1]
-    xyz = p0 * (1.0 - w)[..., None] + p1 * w[..., None]
-    heading = routes.heading[g] * (1.0 - w) + routes.heading[g + 1] * w
-    return xyz[..., 0], xyz[..., 1], xyz[..., 2], heading
 
 
 @dataclass
@@ -604,7 +340,9 @@ def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, sta
     for _ in range(4):
         safe = np.sqrt(p["v0"][lead] ** 2 + 2.0 * p["b_comf"] * np.maximum(gap, 0.0))
         p["v0"] = np.where(has_leader, np.minimum(p["v0"], safe), p["v0"])
-    routes = _build_routes(movers, p["a_lat"], p["b_comf"], horizon)
+    routes = _build_routes(
+        [np.concatenate(mv.points) for mv in movers], p["s0"], p["a_lat"], p["b_comf"], horizon
+    )
 
     # Parked cars and static objects.
     statics_type, statics_pose = [], []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rmpdata.dataset import schema
-from rmpdata.synthetic.roads import _Network
+from rmpdata.synthetic.network import _Network
 
 _RELATION_CODE = {name: code for code, name in enumerate(schema.LANE_RELATIONS)}
 _SUCCESSOR, _PREDECESSOR = _RELATION_CODE["successor"], _RELATION_CODE["predecessor"]

@@ -1,26 +1,35 @@
-"""The road network of a synthetic scene: a signalised main junction, a stop-controlled side street, sometimes a freeway, and every map kind of the schema (lane centres, boundaries, road lines and edges, crosswalks, speed bumps, driveways, drivable areas).
+"""The road network of a synthetic scene: a signalised main junction, a stop-controlled side street, sometimes a freeway.
 
-It is one concept, the network builder (junction arms, side street, freeway, then every map kind
-emitted from the same lanes), kept whole because its pieces share the private network types; about 700 lines.
+Lays the roads out, builds their lanes and side features (drivable areas, sidewalks, parking, driveways,
+speed bumps, the stop sign), connects the junctions (:mod:`~rmpdata.synthetic.junctions`) and emits every
+map kind of the schema from the same lanes (lane centres, boundaries, road lines and edges). The types
+are in :mod:`~rmpdata.synthetic.network`.
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from rmpdata.geometry import wrap_angle
 from rmpdata.synthetic.config import SceneConfig
+from rmpdata.synthetic.junctions import _connect_junction, _junction_features
+from rmpdata.synthetic.network import (
+    _Lane,
+    _Network,
+    _Polyline,
+    _rectangle,
+    _resample_polygon,
+    _Road,
+    _sidewalk,
+    _with_z,
+)
 from rmpdata.synthetic.shapes import (
     _arc_length,
-    _hermite,
     _normals,
     _offset,
     _reference_line,
-    _resample,
     _resample_batch,
     _split,
     _unit,
@@ -28,78 +37,6 @@ from rmpdata.synthetic.shapes import (
 
 # --------------------------------------------------------------------------------------------------
 # Road network
-
-
-@dataclass
-class _Road:
-    """A road: a reference line with ``n_fwd`` lanes along it (right side) and ``n_bwd`` against it."""
-
-    ref: np.ndarray
-    n_fwd: int
-    n_bwd: int
-    lane_width: float
-    median: float
-    bike: bool
-    speed_mph: float
-    lane_type: str
-    start_node: int | None
-    end_node: int | None
-    z_offset: float = 0.0
-    sidewalks: bool = True
-    parking: bool = True
-    centre_line: str = "solid_double_yellow"
-    #: Whether the innermost lane arriving at the start / end node is a dedicated left-turn lane.
-    pocket_at_start: bool = False
-    pocket_at_end: bool = False
-
-    bike_width: float = 1.6
-
-    def half_width(self, side: int) -> float:
-        """Distance from the reference line to the road edge on the left (+1) or right (-1) side."""
-        lanes = self.n_bwd if side > 0 else self.n_fwd
-        return self.median / 2 + lanes * self.lane_width + (self.bike_width if self.bike else 0.0)
-
-
-@dataclass
-class _Lane:
-    """A lane centre line and what agents and writers need to know about it."""
-
-    points: np.ndarray  # (N, 2)
-    width: float
-    lane_type: str
-    speed_mph: float
-    is_intersection: bool
-    left_mark: str
-    right_mark: str
-    z_offset: float = 0.0
-    is_bike: bool = False
-    successors: list[int] = field(default_factory=list)
-    #: Junction node this lane arrives at (None for lanes that leave the map or cross a junction).
-    end_node: int | None = None
-    #: For connectors: (node, signal group, movement) where movement is "left_pocket", "left", "through".
-    signal: tuple[int, int, str] | None = None
-    stop_sign: bool = False  # a stop sign controls the end of this lane
-    #: A main-road movement through the stop-controlled junction: side-street traffic yields to it.
-    priority: bool = False
-    polyline: int = -1  # index into the scene's polylines, set when the map is emitted
-    #: Every piece's (centre, left boundary, right boundary) polyline indices, in driving order.
-    pieces: list[tuple[int, int, int]] = field(default_factory=list)
-
-    @functools.cached_property
-    def length(self) -> float:
-        """Length of the lane (m)."""
-        return float(_arc_length(self.points)[-1])
-
-
-@dataclass
-class _Polyline:
-    points: np.ndarray  # (N, 3) local frame
-    kind: str
-    subtype: str | None = None
-    speed_mph: float | None = None
-    is_intersection: bool | None = None
-    related: list[int] | None = None  # polyline indices, turned into ids at the end
-    related_lanes: list[int] | None = None  # lane indices (the lanes' last pieces), turned into ids
 
 
 _MARK_FOR_LINE = {
@@ -110,21 +47,6 @@ _MARK_FOR_LINE = {
     "broken_single_white": "dashed_white",
     "solid_single_white": "solid_white",
 }
-
-
-@dataclass
-class _Network:
-    roads: list[_Road]
-    lanes: list[_Lane] = field(default_factory=list)
-    polylines: list[_Polyline] = field(default_factory=list)
-    #: Pedestrian paths (N, 2) along sidewalks and across crosswalks.
-    walkways: list[np.ndarray] = field(default_factory=list)
-    #: Parking slots: (point (2,), heading) beside road edges.
-    parking: list[tuple[np.ndarray, float]] = field(default_factory=list)
-    #: Signalised node: list of groups, each a list of arm indices; and the per-lane signal plans.
-    signal_groups: dict[int, list[list[int]]] = field(default_factory=dict)
-    signal_lanes: list[int] = field(default_factory=list)
-    sidewalks: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
 
 
 def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road], dict[int, np.ndarray]]:
@@ -329,29 +251,6 @@ def _road_lanes(net: _Network, road_index: int, spacing: float) -> dict[tuple[st
     return out
 
 
-def _with_z(points: np.ndarray, z: float) -> np.ndarray:
-    """(N, 2) -> (N, 3) with a constant height offset (the ground slope is added at the end)."""
-    out = np.empty((len(points), 3))
-    out[:, :2] = points
-    out[:, 2] = z
-    return out
-
-
-def _rectangle(
-    centre: np.ndarray, along: np.ndarray, half_along: float, left: float, right: float
-) -> np.ndarray:
-    """Four corners (4, 2) of a rectangle spanning ``-right..left`` across ``along`` (counter-clockwise)."""
-    across = np.array([-along[1], along[0]])
-    return np.stack(
-        [
-            centre - half_along * along - right * across,
-            centre + half_along * along - right * across,
-            centre + half_along * along + left * across,
-            centre - half_along * along + left * across,
-        ]
-    )
-
-
 def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
     """Roads, lanes, junction connectors, lines, edges, crossings, signs and areas of one scene."""
     roads, centres = _build_roads(rng, cfg)
@@ -406,201 +305,6 @@ def _build_network(rng: np.random.Generator, cfg: SceneConfig) -> _Network:
 
     _side_features(net, rng, cfg.drivable_area_spacing_m)
     return net
-
-
-def _turn(arm_in: dict, arm_out: dict) -> str | None:
-    """Movement from ``arm_in`` to ``arm_out``: "left", "right", "through" or None (a U-turn)."""
-    travel = arm_in["angle"] + np.pi
-    delta = float(wrap_angle(arm_out["angle"] - travel))
-    if abs(delta) < np.pi / 4:
-        return "through"
-    if abs(delta) > 0.85 * np.pi:
-        return None
-    return "left" if delta > 0 else "right"
-
-
-def _connect_junction(net: _Network, node: int, arms: list[dict]) -> None:
-    """Connector lanes through a junction (and, at node 0, their signal groups)."""
-    if node == 0:
-        # Split phasing: each arm has its own green, so movements through the box never cross.
-        groups = [[k] for k in range(len(arms))]
-        net.signal_groups[node] = groups
-        group_of = {k: k for k in range(len(arms))}
-    # At node 1 the side street (the arm that is neither of the two collinear main-road arms) stops.
-    minor_arm = None
-    if node == 1:
-        pairs = [(a, b) for a in range(3) for b in range(a + 1, 3)]
-        a, b = max(pairs, key=lambda p: abs(float(wrap_angle(arms[p[0]]["angle"] - arms[p[1]]["angle"]))))
-        minor_arm = 3 - a - b
-
-    for k, arm in enumerate(arms):
-        arriving = arm["arriving"]
-        n_in = len(arriving)
-        turns = {j: _turn(arm, other) for j, other in enumerate(arms) if j != k}
-        has_left = any(t == "left" for t in turns.values())
-        pocket = bool(arm["pocket"] and has_left and n_in >= 2)
-        through_lanes = list(range(1, n_in)) if pocket else list(range(n_in))
-        for j, movement in turns.items():
-            if movement is None:
-                continue
-            if node == 1 and j == minor_arm and movement == "left":
-                continue  # no left turns into the side street (nobody would yield to oncoming traffic)
-            leaving = arms[j]["leaving"]
-            if not leaving:
-                continue
-            if movement == "left":
-                pairs_in_out = [(0, 0)]
-            elif movement == "right":
-                pairs_in_out = [(n_in - 1, len(leaving) - 1)]
-            else:
-                pairs_in_out = [(lane, min(t, len(leaving) - 1)) for t, lane in enumerate(through_lanes)]
-            for i, o in pairs_in_out:
-                if movement == "left" and pocket:
-                    kind = "left_pocket"
-                elif movement == "right" and pocket and n_in == 2 and i == 0:
-                    continue
-                else:
-                    kind = "left" if movement == "left" else "through"
-                src, dst = net.lanes[arriving[i]], net.lanes[leaving[o]]
-                connector = _connector(src, dst, movement)
-                if node == 0:
-                    connector.signal = (node, group_of[k], kind)
-                if node == 1 and k == minor_arm:
-                    src.stop_sign = True
-                if node == 1 and k != minor_arm:
-                    connector.priority = True
-                src.successors.append(len(net.lanes))
-                connector.successors.append(leaving[o])
-                net.lanes.append(connector)
-            # Bike lanes: through to the opposite bike lane, right into the outer lane or bike lane.
-            bike_in = arm["bike_arriving"]
-            if bike_in is not None and movement in ("through", "right"):
-                target = arms[j]["bike_leaving"]
-                if target is None:
-                    target = leaving[-1]
-                src, dst = net.lanes[bike_in], net.lanes[target]
-                connector = _connector(src, dst, movement)
-                connector.lane_type = "bike_lane"
-                connector.is_bike = True
-                connector.width = src.width
-                if node == 0:
-                    connector.signal = (node, group_of[k], "through")
-                src.successors.append(len(net.lanes))
-                connector.successors.append(target)
-                net.lanes.append(connector)
-
-
-def _connector(src: _Lane, dst: _Lane, movement: str) -> _Lane:
-    """A lane from the end of ``src`` to the start of ``dst`` (raw Hermite curve, resampled later)."""
-    p0, p1 = src.points[-1], dst.points[0]
-    d0 = src.points[-1] - src.points[-2]
-    d1 = dst.points[1] - dst.points[0]
-    d0 = d0 / np.linalg.norm(d0)
-    d1 = d1 / np.linalg.norm(d1)
-    curve = _hermite(p0, d0, p1, d1, 1.0 if movement == "through" else 1.17)
-    return _Lane(
-        points=curve,  # resampled with all connectors in _build_network
-        width=src.width,
-        lane_type=src.lane_type,
-        speed_mph=src.speed_mph,
-        is_intersection=True,
-        left_mark="none",
-        right_mark="none",
-        z_offset=src.z_offset,
-        end_node=None,
-    )
-
-
-def _junction_features(
-    net: _Network, node: int, arms: list[dict], rng: np.random.Generator, spacing: float, area_spacing: float
-) -> None:
-    """Curb corners, crosswalks (all arms at node 0, some at node 1), crossing walkways and the junction's
-    drivable area.
-    """
-    corners = []
-    for k, arm in enumerate(arms):
-        road = net.roads[arm["road"]]
-        nxt = arms[(k + 1) % len(arms)]
-        nroad = net.roads[nxt["road"]]
-        u, v = arm["outward"], nxt["outward"]
-        n_u, n_v = np.array([-u[1], u[0]]), np.array([-v[1], v[0]])
-        # Edge on the counter-clockwise side of this arm, and on the clockwise side of the next arm.
-        at_start = arm["at_start"]
-        left_half = road.half_width(1 if at_start else -1)
-        n_at_start = nxt["at_start"]
-        right_half = nroad.half_width(-1 if n_at_start else 1)
-        p0 = arm["point"] + left_half * n_u
-        p1 = nxt["point"] - right_half * n_v
-        corners.extend([p0, p1])
-        curb = _hermite(p0, -u, p1, v, 0.6)
-        net.polylines.append(
-            _Polyline(
-                points=_with_z(_resample(curb, spacing), 0.0), kind="road_edge", subtype="road_edge_boundary"
-            )
-        )
-        if node == 0 or (node == 1 and rng.random() < 0.5):
-            # Crosswalk just inside the stop line, spanning the whole road.
-            distance_in = float(rng.uniform(1.0, 1.5))
-            width = float(rng.uniform(3.0, 4.0))
-            cw_centre = arm["point"] - (distance_in + width / 2) * u
-            left = road.half_width(1 if at_start else -1)
-            right = road.half_width(-1 if at_start else 1)
-            polygon = _rectangle(cw_centre, u, width / 2, left + 0.5, right + 0.5)
-            net.polylines.append(_Polyline(points=_with_z(polygon, 0.0), kind="crosswalk"))
-            if road.sidewalks:
-                net.walkways.append(
-                    _walkway_across(net, road, at_start, cw_centre, n_u, left + 0.5, right + 0.5, spacing)
-                )
-    area = np.array(corners)
-    net.polylines.append(
-        _Polyline(points=_with_z(_resample_polygon(area, area_spacing), 0.0), kind="drivable_area")
-    )
-
-
-def _walkway_across(
-    net: _Network,
-    road: _Road,
-    at_start: bool,
-    centre: np.ndarray,
-    n_u: np.ndarray,
-    left: float,
-    right: float,
-    spacing: float,
-) -> np.ndarray:
-    """A pedestrian path: along one sidewalk toward the junction, across the crosswalk, away on the other."""
-    walk_left = _sidewalk(net, road, 1)
-    walk_right = _sidewalk(net, road, -1)
-    if not at_start:
-        walk_left, walk_right = walk_right[::-1], walk_left[::-1]
-    # Sidewalks run away from the junction here; "left" is the counter-clockwise side (+n_u).
-    start_side = walk_left[:60][::-1]
-    end_side = walk_right[:60]
-    path = _resample(
-        np.concatenate([start_side, [centre + left * n_u], [centre - right * n_u], end_side]), 0.5
-    )
-    # Round the corners (people do not turn on the spot): a 2.5 m moving average, ends kept.
-    kernel = np.ones(5) / 5
-    smooth = path.copy()
-    smooth[2:-2, 0] = np.convolve(path[:, 0], kernel, mode="valid")
-    smooth[2:-2, 1] = np.convolve(path[:, 1], kernel, mode="valid")
-    return _resample(smooth, spacing)
-
-
-def _sidewalk(net: _Network, road: _Road, side: int) -> np.ndarray:
-    """The sidewalk centre line (N, 2) along ``road`` on its left (+1) or right (-1), 3.5 m past the edge
-    (computed once per road and side).
-    """
-    key = (id(road), side)
-    if key not in net.sidewalks:
-        net.sidewalks[key] = _resample(_offset(road.ref, side * (road.half_width(side) + 3.5)), 0.5)
-    return net.sidewalks[key]
-
-
-def _resample_polygon(vertices: np.ndarray, spacing: float) -> np.ndarray:
-    """A closed polygon (N, 2) densified to about ``spacing`` m, without repeating the first vertex."""
-    closed = np.concatenate([vertices, vertices[:1]])
-    dense = _resample(closed, spacing)
-    return dense[:-1]
 
 
 def _side_features(net: _Network, rng: np.random.Generator, area_spacing: float) -> None:

@@ -16,7 +16,8 @@ from rmpdata.geometry import index_within_groups, wrap_angle
 from rmpdata.synthetic.agents import _finish_agents, _place_agents, _Placed, _simulate_scenes
 from rmpdata.synthetic.config import _FLOAT32_PI_BELOW, SceneConfig, _rng, scenario_id_for
 from rmpdata.synthetic.lane_graph import lane_graph_rows
-from rmpdata.synthetic.roads import _build_network, _emit_lanes, _Network
+from rmpdata.synthetic.network import _Network
+from rmpdata.synthetic.roads import _build_network, _emit_lanes
 from rmpdata.synthetic.signals import _signal_states
 
 # --------------------------------------------------------------------------------------------------

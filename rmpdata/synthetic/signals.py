@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rmpdata.synthetic.config import _STATE_CODE, SceneConfig
-from rmpdata.synthetic.roads import _Network
+from rmpdata.synthetic.network import _Network
 
 # --------------------------------------------------------------------------------------------------
 # Traffic signals
