@@ -98,6 +98,17 @@ def _expand_uri(text: str, pattern: str, what: str) -> list[AnyPath]:
     return files
 
 
+def given_options(options: Mapping[str, Any] | None, names: Sequence[str]) -> dict[str, Any]:
+    """The entries of ``options`` named in ``names`` whose value is not ``None`` (unknown keys dropped).
+
+    Args:
+        options: a converter's options (e.g. ``vars(args)``), or ``None`` for none.
+        names: the option names the converter knows.
+    """
+    options = options or {}
+    return {k: options[k] for k in names if options.get(k) is not None}
+
+
 def check_unique_ids(paths: Sequence[AnyPath], scenario_id: Callable[[AnyPath], str]) -> None:
     """Raise an InputError when two input files would give the same scenario id (e.g. two splits)."""
     seen: dict[str, AnyPath] = {}
