@@ -35,8 +35,9 @@ Decisions (documented here because both consumers depend on them):
   coincide, and where the edge directions cancel out; there ``direction`` is 0 and ``has_direction``
   is False.
 
-About 820 lines, one concept: map segmentation (validate, densify, cut into segments), with the numpy
-path beside the compiled one it must equal bit for bit.
+The config and its per-source defaults are :mod:`~rmpdata.features.segment_config`; the point pass
+(checks, densification, cut, per-segment sums; numpy and compiled) is :mod:`~rmpdata.features.segment_points`.
+This module decodes the map table's columns and assembles :class:`MapSegments`.
 """
 
 from __future__ import annotations
@@ -50,76 +51,24 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata.dataset.schema import POLYGON_TYPES, POLYLINE_TYPES
+from rmpdata.arrays import AnyArray
+from rmpdata.dataset.schema import POLYLINE_TYPES
 from rmpdata.errors import InputError
 from rmpdata.features import kernels
-from rmpdata.geometry import index_within_groups
-
-#: Below this edge length (m) two consecutive points count as the same point (the edge has no direction).
-MIN_EDGE_LENGTH_M = 1e-6
+from rmpdata.features.segment_config import SegmentConfig, segment_config_for
+from rmpdata.features.segment_points import PointArrays, _point_sums_c, _point_sums_numpy
 
 _MAP_COLUMNS = ("scenario_id", "polyline_id", "polyline_index", "point_index", "x", "y", "polyline_type")
 
 
-@dataclass(frozen=True)
-class SegmentConfig:
-    """How polylines are cut into segments.
+class _PointColumn:
+    """A read-only attribute of :class:`MapSegments`: one field of its :class:`PointArrays` (made on first use)."""
 
-    Attributes:
-        max_points: at most this many points per segment (P, MTR uses 20).
-        max_gap_m: a segment never spans two consecutive points more than this far apart (G, metres).
-        balance_chunks: cut a run of ``n`` points into ``ceil(n / P)`` near-equal segments (True) or
-            greedily into ``P, P, ..., rest`` (False).
-        densify_m: when set, first interpolate points so that no edge of a polyline is longer than this
-            (metres); ``None`` uses the map's points as they are.
-        densify_types: the polyline types densified (``None``: every type).
-    """
+    def __init__(self, name: str) -> None:
+        self.name = name
 
-    max_points: int = 20
-    max_gap_m: float = 1.0
-    balance_chunks: bool = True
-    densify_m: float | None = None
-    densify_types: tuple[str, ...] | None = None
-
-    def __post_init__(self) -> None:
-        if int(self.max_points) != self.max_points or self.max_points < 1:
-            raise ValueError(f"max_points must be a positive integer, got {self.max_points!r}")
-        if not np.isfinite(self.max_gap_m) or self.max_gap_m <= 0:
-            raise ValueError(f"max_gap_m must be a positive number of metres, got {self.max_gap_m!r}")
-        if self.densify_m is not None and not (np.isfinite(self.densify_m) and self.densify_m > 0):
-            raise ValueError(f"densify_m must be a positive number of metres or None, got {self.densify_m!r}")
-        if self.densify_types is not None:
-            unknown = sorted(set(self.densify_types) - set(POLYLINE_TYPES))
-            if unknown:
-                raise ValueError(f"densify_types: unknown polyline type(s) {', '.join(unknown)}")
-            object.__setattr__(self, "densify_types", tuple(sorted(set(self.densify_types))))
-
-    def as_dict(self) -> dict[str, object]:
-        """JSON-able form (for manifests)."""
-        return {
-            "max_points": int(self.max_points),
-            "max_gap_m": float(self.max_gap_m),
-            "balance_chunks": bool(self.balance_chunks),
-            "densify_m": None if self.densify_m is None else float(self.densify_m),
-            "densify_types": None if self.densify_types is None else list(self.densify_types),
-        }
-
-
-#: Sources whose polylines are sparse vertex lists and get densified by default (see the module docstring).
-SPARSE_POLYLINE_SOURCES: frozenset[str] = frozenset({"av1", "av2"})
-#: Spacing used for them: WOMD's own map sampling.
-DEFAULT_DENSIFY_M = 0.5
-
-
-def segment_config_for(source: str, **overrides: object) -> SegmentConfig:
-    """The default segmentation for a dataset ``source`` (``womd``, ``av1``, ``av2``, ``synthetic``).
-
-    P = 20 points and G = 1 m everywhere; Argoverse maps are first densified to 0.5 m, and so are the
-    polygons (stored as bare corners) of the other sources. ``overrides`` replace any field.
-    """
-    types = None if source in SPARSE_POLYLINE_SOURCES else tuple(sorted(POLYGON_TYPES))
-    fields: dict[str, object] = {"densify_m": DEFAULT_DENSIFY_M, "densify_types": types, **overrides}
-    return SegmentConfig(**fields)  # type: ignore[arg-type]
+    def __get__(self, segments: MapSegments, owner: type | None = None) -> AnyArray:
+        return getattr(segments.point_arrays(), self.name)
 
 
 @dataclass(frozen=True)
@@ -200,25 +149,11 @@ class MapSegments:
             object.__setattr__(self, "points_source", source)  # frozen dataclass: cache once, by hand
         return source
 
-    @property
-    def point_x(self) -> np.ndarray:
-        return self.point_arrays().x
-
-    @property
-    def point_y(self) -> np.ndarray:
-        return self.point_arrays().y
-
-    @property
-    def point_segment(self) -> np.ndarray:
-        return self.point_arrays().segment
-
-    @property
-    def point_row(self) -> np.ndarray:
-        return self.point_arrays().row
-
-    @property
-    def point_is_original(self) -> np.ndarray:
-        return self.point_arrays().original
+    point_x = _PointColumn("x")
+    point_y = _PointColumn("y")
+    point_segment = _PointColumn("segment")
+    point_row = _PointColumn("row")
+    point_is_original = _PointColumn("original")
 
     @functools.cached_property
     def polyline_id(self) -> np.ndarray:
@@ -306,15 +241,6 @@ class MapSegments:
             return np.zeros((*indices.shape, 2)), mask
         points = np.stack([self.point_x[indices], self.point_y[indices]], axis=-1)
         return np.where(mask[..., None], points, 0.0), mask
-
-
-def _column_numpy(table: pa.Table, name: str, dtype: type) -> np.ndarray:
-    column = table.column(name)
-    if column.null_count and name in ("x", "y"):
-        raise InputError(
-            f"map column {name!r} has {column.null_count} null value(s)", table="map", column=name
-        )
-    return np.asarray(column.to_numpy(), dtype=dtype)
 
 
 def string_runs(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, pa.Array]:
@@ -461,259 +387,6 @@ def _empty_segments(config: SegmentConfig, scenario_ids: tuple[str, ...]) -> Map
     )
 
 
-def _densify(
-    x: np.ndarray, y: np.ndarray, z: np.ndarray, same_polyline: np.ndarray, spacing: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Interpolate points on every edge longer than ``spacing``.
-
-    Args:
-        x, y, z: (M,) float64 points (z may be NaN).
-        same_polyline: (M - 1,) bool edge i (row i -> i + 1) lies inside one polyline and is to be
-            densified.
-        spacing: the longest edge allowed, metres.
-
-    Returns:
-        ``(x, y, z, row)`` for the M' >= M points; ``row`` (M',) int64 is the map row each point is or follows.
-    """
-    step_x, step_y = np.diff(x), np.diff(y)
-    long_edge = same_polyline & (step_x * step_x + step_y * step_y > spacing * spacing)
-    if not long_edge.any():
-        return x, y, z, np.arange(x.shape[0], dtype=np.int64)
-    pieces = np.ones(x.shape[0], dtype=np.int64)
-    pieces[:-1][long_edge] = np.ceil(np.hypot(step_x[long_edge], step_y[long_edge]) / spacing).astype(
-        np.int64
-    )
-    row = np.repeat(np.arange(x.shape[0], dtype=np.int64), pieces)
-    # Position k of the pieces after a row, as a fraction: 0 for the original point itself.
-    fraction = index_within_groups(pieces) / np.repeat(pieces, pieces)
-    moved = np.flatnonzero(fraction > 0)
-    start, end = row[moved], row[moved] + 1
-
-    def lerp(values: np.ndarray) -> np.ndarray:
-        out = values[row]  # original points keep their exact values (and a missing z stays NaN)
-        out[moved] += fraction[moved] * (values[end] - values[start])
-        return out
-
-    return lerp(x), lerp(y), lerp(z), row
-
-
-@dataclass(frozen=True)
-class PointArrays:
-    """The ``M`` points of a segmentation (map rows plus interpolated points), in segment order."""
-
-    x: np.ndarray  # (M,) float64 metres, world frame
-    y: np.ndarray  # (M,) float64
-    segment: np.ndarray  # (M,) int64 segment of the point
-    row: np.ndarray  # (M,) int64 map row the point is (or follows, when interpolated)
-    original: np.ndarray  # (M,) bool the point is a map row
-
-
-@dataclass(frozen=True)
-class _Sums:
-    """What both segmentation paths produce: per-segment sums, and the points (or how to make them).
-
-    Every sum is accumulated point by point from 0.0 (the order of ``numpy.bincount``), so the compiled
-    and the numpy path agree bit for bit.
-    """
-
-    polyline: np.ndarray  # (M_rows,) int polyline_index of every map row
-    point: np.ndarray  # (M_rows,) int point_index of every map row
-    num_points_total: int  # M, after densification
-    points: PointArrays | Callable[[], PointArrays]
-    first_point: np.ndarray  # (S,) int64
-    first_row: np.ndarray  # (S,) int64
-    sum_x: np.ndarray  # (S,) float64 sums of the points' x, y
-    sum_y: np.ndarray
-    sum_z: np.ndarray  # (S,) float64 sum of the finite z, and their count
-    count_z: np.ndarray
-    unit_x: np.ndarray  # (S,) float64 sums of the unit vectors of the segment's edges
-    unit_y: np.ndarray
-    num_edges: np.ndarray  # (S,) int64 edges longer than MIN_EDGE_LENGTH_M
-
-
-def _point_sums_numpy(
-    table: pa.Table,
-    codes: np.ndarray,
-    own_ids: tuple[str, ...],
-    densify_rows: np.ndarray | None,
-    config: SegmentConfig,
-) -> _Sums:
-    """Validate the rows, densify, cut and sum with numpy (the reference path; raises on bad rows)."""
-    num_rows = table.num_rows
-    x = _column_numpy(table, "x", np.float64)
-    y = _column_numpy(table, "y", np.float64)
-    bad = ~(np.isfinite(x) & np.isfinite(y))
-    if bad.any():
-        row = int(np.flatnonzero(bad)[0])
-        raise InputError("non-finite map coordinate", table="map", row=row, scenario_id=own_ids[codes[row]])
-    polyline = _column_numpy(table, "polyline_index", np.int64)
-    point = _column_numpy(table, "point_index", np.int64)
-
-    same_scenario = codes[1:] == codes[:-1]
-    same_polyline = same_scenario & (polyline[1:] == polyline[:-1])
-    out_of_order = (same_scenario & (polyline[1:] < polyline[:-1])) | (
-        same_polyline & (point[1:] <= point[:-1])
-    )
-    if out_of_order.any():
-        row = int(np.flatnonzero(out_of_order)[0]) + 1
-        raise InputError(
-            "map rows are not ordered by polyline_index, then increasing point_index",
-            table="map",
-            row=row,
-            scenario_id=own_ids[codes[row]],
-        )
-
-    z = np.asarray(table.column("z").to_numpy(), dtype=np.float64) if "z" in table.column_names else None
-    if config.densify_m is not None:
-        densified = same_polyline if densify_rows is None else same_polyline & densify_rows[:-1]
-        x, y, z_dense, row_of = _densify(
-            x, y, np.full(num_rows, np.nan) if z is None else z, densified, config.densify_m
-        )
-        z = None if z is None else z_dense
-        num_points_total = x.shape[0]
-        same_polyline = (codes[row_of[1:]] == codes[row_of[:-1]]) & (
-            polyline[row_of[1:]] == polyline[row_of[:-1]]
-        )
-        is_original = np.ones(num_points_total, dtype=bool)
-        is_original[1:] = row_of[1:] != row_of[:-1]
-    else:
-        num_points_total = num_rows
-        row_of = np.arange(num_rows, dtype=np.int64)
-        is_original = np.ones(num_rows, dtype=bool)
-
-    # A "run" is a maximal stretch of a polyline without a gap over max_gap_m.
-    step_x, step_y = np.diff(x), np.diff(y)
-    step_length = np.sqrt(step_x * step_x + step_y * step_y)
-    run_start = np.ones(num_points_total, dtype=bool)
-    run_start[1:] = ~same_polyline | (step_length > config.max_gap_m)
-    run_first = np.flatnonzero(run_start)
-    run_length = np.diff(np.append(run_first, num_points_total))
-    # Cut each run into chunks, working on the (few) chunk starts, not on every point: chunk j of a
-    # run of n points in c chunks starts at ceil(j n / c) (balanced) or j P (greedy).
-    chunks = -(-run_length // config.max_points)  # ceil(n / P) >= 1
-    run_of_chunk = np.repeat(np.arange(run_first.size), chunks)
-    j = index_within_groups(chunks)
-    if config.balance_chunks:
-        n, c = run_length[run_of_chunk], chunks[run_of_chunk]
-        first_point = run_first[run_of_chunk] + (j * n + c - 1) // c
-    else:
-        first_point = run_first[run_of_chunk] + j * config.max_points
-    num_segments = first_point.size
-    segment_start = np.zeros(num_points_total, dtype=np.int64)
-    segment_start[first_point[1:]] = 1
-    point_segment = np.cumsum(segment_start)
-
-    def per_segment(weights: np.ndarray) -> np.ndarray:
-        return np.bincount(point_segment, weights=weights, minlength=num_segments)
-
-    if z is not None:  # nulls are NaN: the mean of the points that have a z
-        has_z = np.isfinite(z)
-        sum_z, count_z = per_segment(np.where(has_z, z, 0.0)), per_segment(has_z)
-    else:
-        sum_z = count_z = np.zeros(num_segments)
-    # Unit edge vectors; edge i joins points i and i + 1 and belongs to a segment when both its ends do
-    # (the edge joining two segments weighs 0).
-    inner_edge = np.zeros(num_points_total, dtype=bool)
-    inner_edge[:-1] = (point_segment[1:] == point_segment[:-1]) & (step_length > MIN_EDGE_LENGTH_M)
-    unit_x = np.zeros(num_points_total)
-    unit_y = np.zeros(num_points_total)
-    np.divide(step_x, step_length, out=unit_x[:-1], where=inner_edge[:-1])
-    np.divide(step_y, step_length, out=unit_y[:-1], where=inner_edge[:-1])
-    first_point = first_point.astype(np.int64)
-    return _Sums(
-        polyline=polyline,
-        point=point,
-        num_points_total=int(num_points_total),
-        points=PointArrays(x=x, y=y, segment=point_segment, row=row_of, original=is_original),
-        first_point=first_point,
-        first_row=row_of[first_point],
-        sum_x=per_segment(x),
-        sum_y=per_segment(y),
-        sum_z=sum_z,
-        count_z=count_z,
-        unit_x=per_segment(unit_x),
-        unit_y=per_segment(unit_y),
-        num_edges=np.bincount(point_segment, weights=inner_edge, minlength=num_segments).astype(np.int64),
-    )
-
-
-def _point_sums_c(
-    table: pa.Table, codes: np.ndarray, densify_rows: np.ndarray | None, config: SegmentConfig
-) -> _Sums | None:
-    """The same as :func:`_point_sums_numpy` in one compiled pass; ``None`` when the rows need the numpy
-    path (a column of another type, nulls, or a bad row, which the numpy path then names). The per-point
-    arrays are made by a second call, only if they are used.
-    """
-    columns = {}
-    for name, dtype in (
-        ("x", pa.float64()),
-        ("y", pa.float64()),
-        ("polyline_index", pa.int32()),
-        ("point_index", pa.int32()),
-    ):
-        column = table.column(name)
-        if column.type != dtype or column.null_count:
-            return None
-        columns[name] = _contiguous(column)
-    z = None
-    if "z" in table.column_names:
-        z = np.ascontiguousarray(_contiguous(table.column("z"), nulls=np.nan), dtype=np.float64)
-    arguments = (
-        columns["x"],
-        columns["y"],
-        z,
-        np.ascontiguousarray(codes, dtype=np.int32),
-        columns["polyline_index"],
-        columns["point_index"],
-        None if densify_rows is None else np.ascontiguousarray(densify_rows, dtype=np.uint8),
-        -1.0 if config.densify_m is None else float(config.densify_m),
-        int(config.max_points),
-        float(config.max_gap_m),
-        bool(config.balance_chunks),
-        MIN_EDGE_LENGTH_M,
-    )
-    out = kernels.fast.segment(*arguments, False)
-    if isinstance(out, int):
-        return None
-    total, _, (first, first_row, sx, sy, sz, cz, ux, uy, edges) = out
-
-    def points() -> PointArrays:
-        _, (x, y, row, segment, original), _ = kernels.built.segment(*arguments, True)
-        return PointArrays(
-            x=np.frombuffer(x, dtype=np.float64),
-            y=np.frombuffer(y, dtype=np.float64),
-            segment=np.frombuffer(segment, dtype=np.int64),
-            row=np.frombuffer(row, dtype=np.int64),
-            original=np.frombuffer(original, dtype=np.bool_),
-        )
-
-    f64, i64 = np.float64, np.int64
-    return _Sums(
-        polyline=columns["polyline_index"],
-        point=columns["point_index"],
-        num_points_total=int(total),
-        points=points,
-        first_point=np.frombuffer(first, dtype=i64),
-        first_row=np.frombuffer(first_row, dtype=i64),
-        sum_x=np.frombuffer(sx, dtype=f64),
-        sum_y=np.frombuffer(sy, dtype=f64),
-        sum_z=np.frombuffer(sz, dtype=f64),
-        count_z=np.frombuffer(cz, dtype=f64),
-        unit_x=np.frombuffer(ux, dtype=f64),
-        unit_y=np.frombuffer(uy, dtype=f64),
-        num_edges=np.frombuffer(edges, dtype=i64),
-    )
-
-
-def _contiguous(column: pa.ChunkedArray, nulls: float | None = None) -> np.ndarray:
-    """A column as one numpy array, without a copy when it is one chunk without nulls."""
-    if column.num_chunks == 1 and not column.null_count:
-        return column.chunk(0).to_numpy()
-    if nulls is not None and column.null_count:
-        column = pc.fill_null(column, nulls)
-    return column.to_numpy()
-
-
 def segment_map(
     map_table: pa.Table | pl.DataFrame,
     config: SegmentConfig | None = None,
@@ -824,3 +497,14 @@ def segment_map(
         points_source=sums.points,
         labels=labels,
     )
+
+
+__all__ = [
+    "MapSegments",
+    "PointArrays",
+    "SegmentConfig",
+    "scenario_codes",
+    "segment_config_for",
+    "segment_map",
+    "string_runs",
+]
