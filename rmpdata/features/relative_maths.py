@@ -12,10 +12,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.arrays import AnyArray, Float32Array, FloatArray, IntArray, UInt8Array
 from rmpdata.dataset import (
     schema,
 )
@@ -243,17 +245,17 @@ def _squared_distances(
 
 
 def _element_features_numpy(
-    centre_x: np.ndarray,
-    centre_y: np.ndarray,
-    direction: np.ndarray,
-    flags: np.ndarray,
-    local_x: np.ndarray,
-    local_y: np.ndarray,
-    cos_h: np.ndarray,
-    sin_h: np.ndarray,
-    heading: np.ndarray,
-    step_valid: np.ndarray,
-    out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    centre_x: Float32Array,
+    centre_y: Float32Array,
+    direction: FloatArray,
+    flags: AnyArray,
+    local_x: Float32Array,
+    local_y: Float32Array,
+    cos_h: Float32Array,
+    sin_h: Float32Array,
+    heading: FloatArray,
+    step_valid: UInt8Array,
+    out: tuple[Float32Array, ...],
 ) -> None:
     """The (agent, rank, step) block of :func:`relative_features` (see ``features`` in _kernels.c)."""
     dx, dy, distance, rel_orientation = out
@@ -377,8 +379,9 @@ def relative_features(
     }
 
 
-def _select_tracks(is_target: np.ndarray, is_scored: np.ndarray, agents: str) -> np.ndarray:
-    return np.flatnonzero(AgentSet(agents).select(is_target, is_scored))
+def _select_tracks(is_target: npt.ArrayLike, is_scored: npt.ArrayLike, agents: str) -> IntArray:
+    """Rows ``(n,) int64`` of the agents in the set ``agents`` (an :class:`AgentSet` value), from ``(N,)`` bool flags."""
+    return np.flatnonzero(AgentSet(agents).select(np.asarray(is_target), np.asarray(is_scored)))
 
 
 def scene_relative_motion(

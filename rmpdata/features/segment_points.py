@@ -216,6 +216,9 @@ def _point_sums_c(
     path (a column of another type, nulls, or a bad row, which the numpy path then names). The per-point
     arrays are made by a second call, only if they are used.
     """
+    fast = kernels.fast
+    if fast is None:
+        return None
     columns = {}
     for name, dtype in (
         ("x", pa.float64()),
@@ -244,13 +247,13 @@ def _point_sums_c(
         bool(config.balance_chunks),
         MIN_EDGE_LENGTH_M,
     )
-    out = kernels.fast.segment(*arguments, False)
+    out = fast.segment(*arguments, False)
     if isinstance(out, int):
         return None
     total, _, (first, first_row, sx, sy, sz, cz, ux, uy, edges) = out
 
     def points() -> PointArrays:
-        _, (x, y, row, segment, original), _ = kernels.built.segment(*arguments, True)
+        _, (x, y, row, segment, original), _ = fast.segment(*arguments, True)
         return PointArrays(
             x=np.frombuffer(x, dtype=np.float64),
             y=np.frombuffer(y, dtype=np.float64),

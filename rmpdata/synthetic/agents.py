@@ -173,7 +173,7 @@ def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, sta
         "parked": int(round(total * rng.uniform(0.15, 0.25))),
     }
     while sum(counts.values()) > total - 2 and sum(counts.values()) > 0:
-        counts[max(counts, key=counts.get)] -= 1
+        counts[max(counts, key=counts.__getitem__)] -= 1
     counts["parked"] = min(counts["parked"], len(net.parking))
     num_vehicles = total - sum(counts.values())  # the sdc included
     horizon = num_steps * dt
@@ -347,7 +347,9 @@ def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, sta
     # Parked cars and static objects.
     statics_type, statics_pose = [], []
     num_parked = counts["parked"] + min(leftovers, len(net.parking) - counts["parked"])
-    slots = rng.choice(len(net.parking), size=num_parked, replace=False) if num_parked else []
+    slots: list[int] = (
+        rng.choice(len(net.parking), size=num_parked, replace=False).tolist() if num_parked else []
+    )
     for slot in slots:
         point, slot_heading = net.parking[int(slot)]
         flip = np.pi if rng.random() < 0.1 else 0.0

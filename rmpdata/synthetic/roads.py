@@ -9,6 +9,7 @@ are in :mod:`~rmpdata.synthetic.network`.
 from __future__ import annotations
 
 import math
+from typing import TypedDict
 
 import numpy as np
 
@@ -49,16 +50,28 @@ _MARK_FOR_LINE = {
 }
 
 
+class _RoadSpec(TypedDict):
+    """The lane layout of one junction arm (the keyword arguments of :class:`_Road` it decides)."""
+
+    n_fwd: int
+    n_bwd: int
+    lane_width: float
+    median: float
+    bike: bool
+    speed_mph: float
+    centre_line: str
+
+
 def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road], dict[int, np.ndarray]]:
     """The roads of one scene and the centre of each junction node (0: signalised, 1: stop-controlled)."""
     four_way = rng.random() < cfg.four_way_prob
     angles = np.array([0.0, 0.5, 1.0, 1.5]) * np.pi + rng.uniform(-0.17, 0.17, 4)
     # Opposite arms are one road through the junction: arm k + 2 mirrors arm k's lanes, so every lane
     # going straight across has a lane to go to.
-    specs = []
+    specs: list[_RoadSpec] = []
     for _ in range(2):
         specs.append(
-            dict(
+            _RoadSpec(
                 n_fwd=int(rng.choice([1, 2, 2, 3])),
                 n_bwd=int(rng.choice([1, 2, 2, 3])),
                 lane_width=float(rng.uniform(3.3, 3.8)),
@@ -77,7 +90,7 @@ def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road
                 ),
             )
         )
-    specs += [dict(specs[k], n_fwd=specs[k]["n_bwd"], n_bwd=specs[k]["n_fwd"]) for k in range(2)]
+    specs += [specs[k] | {"n_fwd": specs[k]["n_bwd"], "n_bwd": specs[k]["n_fwd"]} for k in range(2)]
     if not four_way:
         dropped = int(rng.integers(4))
         angles = np.delete(angles, dropped)
@@ -326,10 +339,10 @@ def _side_features(net: _Network, rng: np.random.Generator, area_spacing: float)
         if road.parking:
             normals = _normals(road.ref)
             tangents = np.stack([normals[:, 1], -normals[:, 0]], axis=1)
-            i = np.minimum(np.searchsorted(s_ref, np.arange(8.0, length - 4.0, 6.5)), len(s_ref) - 1)
-            along = np.arctan2(tangents[i, 1], tangents[i, 0])
+            slot_at = np.minimum(np.searchsorted(s_ref, np.arange(8.0, length - 4.0, 6.5)), len(s_ref) - 1)
+            along = np.arctan2(tangents[slot_at, 1], tangents[slot_at, 0])
             for side in (1, -1):
-                points = road.ref[i] + side * (road.half_width(side) + 1.2) * normals[i]
+                points = road.ref[slot_at] + side * (road.half_width(side) + 1.2) * normals[slot_at]
                 # Cars park facing the traffic of their side of the road.
                 net.parking.extend(zip(points, (along + (np.pi if side > 0 else 0.0)).tolist()))
         if road.lane_type != "freeway" and (driveways == 0 or rng.random() < 0.5):
@@ -392,8 +405,8 @@ def _emit_lanes(net: _Network, spacing: float, max_length: float) -> None:
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
     half = np.repeat([net.lanes[index].width / 2 for index, _ in pieces], counts)[:, None]
     sides = np.concatenate([flat + half * normal, flat - half * normal])
-    boundaries, boundary_counts = _resample_batch(sides, np.concatenate([counts, counts]), spacing)
-    boundaries = _split(boundaries, boundary_counts)
+    flat_boundaries, boundary_counts = _resample_batch(sides, np.concatenate([counts, counts]), spacing)
+    boundaries = _split(flat_boundaries, boundary_counts)
     for k, (index, points) in enumerate(pieces):
         lane = net.lanes[index]
         centre = len(net.polylines)

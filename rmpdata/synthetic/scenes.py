@@ -6,6 +6,7 @@ import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -78,13 +79,13 @@ def _imperfections(
     """``valid`` (A, T) with late starts, early ends and gaps applied to ``eligible`` tracks (A,) inside
     steps ``[low, high)``; every track keeps at least one valid step.
     """
-    num_tracks, num_steps = valid.shape
+    num_tracks, num_steps = map(int, valid.shape)
     steps = np.arange(num_steps)[None, :]
     span = max(high - low, 1)
-    start = low + rng.integers(0, max(span // 2, 1), num_tracks)[:, None]
-    end = high - rng.integers(0, max(span // 2, 1), num_tracks)[:, None]
-    gap_start = low + rng.integers(0, span, num_tracks)[:, None]
-    gap_length = rng.integers(2, 16, num_tracks)[:, None]
+    start = low + rng.integers(0, max(span // 2, 1), size=num_tracks)[:, None]
+    end = high - rng.integers(0, max(span // 2, 1), size=num_tracks)[:, None]
+    gap_start = low + rng.integers(0, span, size=num_tracks)[:, None]
+    gap_length = rng.integers(2, 16, size=num_tracks)[:, None]
     use_late = (eligible & (rng.random(num_tracks) < late))[:, None]
     use_early = (eligible & (rng.random(num_tracks) < early))[:, None]
     use_gap = (eligible & (rng.random(num_tracks) < gap))[:, None]
@@ -183,11 +184,11 @@ def _scene_finish(
             px, py = agents.x[pool, now], agents.y[pool, now]
             distance = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
             distance[np.arange(len(pool)), np.arange(len(pool))] = np.inf
-            a, b = np.unravel_index(int(np.argmin(distance)), distance.shape)
+            a, b = (int(i) for i in np.unravel_index(int(np.argmin(distance)), distance.shape))
             is_interest[pool[[a, b]]] = True
-    focal = chosen[0] if len(chosen) else -1
+    focal = int(chosen[0]) if len(chosen) else -1
     category = []
-    complete = valid.all(axis=1)
+    complete = np.asarray(valid.all(axis=1))
     for a in range(num_tracks):
         if a == focal:
             category.append("FOCAL_TRACK")
@@ -241,7 +242,7 @@ def _scene_finish(
     point_counts = np.array([len(line.points) for line in lines])
     map_polyline = np.repeat(np.arange(len(lines), dtype=np.int32), point_counts)
     map_point_index = index_within_groups(point_counts).astype(np.int32)
-    related = []
+    related: list[list[str] | None] = []
     for line in lines:
         if line.related is not None:
             related.append([str(polyline_ids[new_index[i]]) for i in line.related])
@@ -505,7 +506,7 @@ def generate_scenes(
     if num_scenes < 0:
         raise ValueError(f"generate_scenes: num_scenes must be >= 0, got {num_scenes}")
     cfg = config if config is not None else SceneConfig.womd()
-    overrides = {
+    overrides: dict[str, Any] = {
         k: v
         for k, v in (("num_steps", num_steps), ("current_step", current_step), ("dt", dt))
         if v is not None

@@ -30,9 +30,10 @@ def _config_options(config: SceneConfig) -> dict[str, Any]:
 
 def _config_from_options(options: dict[str, Any]) -> SceneConfig:
     fields = {f.name: f for f in dataclasses.fields(SceneConfig)}
-    return SceneConfig(
-        **{k: tuple(v) if isinstance(v, list) else v for k, v in options.items() if k in fields}
-    )
+    values: dict[str, Any] = {
+        k: tuple(v) if isinstance(v, list) else v for k, v in options.items() if k in fields
+    }
+    return SceneConfig(**values)
 
 
 def build_synthetic_part(task: PartTask, skip_corrupt: bool) -> PartOutput:

@@ -75,7 +75,7 @@ from rmpdata.dataset.lane_graph import graph_table
 from rmpdata.dataset.schema import empty_table
 from rmpdata.engine.stage import PartOutput, PartTask
 from rmpdata.errors import InputError
-from rmpdata.storage import is_local
+from rmpdata.storage import AnyPath, is_local
 
 SOURCE = "av1"
 
@@ -183,12 +183,12 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
 # ----------------------------------------------------------------------------------------- planning
 
 
-def _sequence_key(path: Path) -> tuple[str, int, str]:
+def _sequence_key(path: AnyPath) -> tuple[str, int, str]:
     stem = path.stem
     return (str(path.parent), int(stem) if stem.isdigit() else -1, path.name)
 
 
-def find_sequences(inputs: Sequence[str | Path]) -> list[Path]:
+def find_sequences(inputs: Sequence[str | Path]) -> list[AnyPath]:
     """The sequence CSVs named by ``inputs`` (files, folders searched recursively, globs), in order."""
     return sorted(expand_inputs(inputs, "*.csv", "Argoverse 1 sequence CSVs"), key=_sequence_key)
 
@@ -251,19 +251,18 @@ def read_sequences(
         InputError naming the file, the row (0-based data row; the message gives the line) and reason.
     """
     opts = options or Av1Options()
-    files = [Path(f) for f in files]
-    frame, files, read_errors = read_frames(files, skip_corrupt)
+    frame, paths, read_errors = read_frames([Path(f) for f in files], skip_corrupt)
     errors = [e.as_record() for e in read_errors]
-    if frame.height == 0 and not files:
+    if frame.height == 0 and not paths:
         return empty_tables(), errors
 
-    frame, files, bad = validated_rows(frame, files)
+    frame, paths, bad = validated_rows(frame, paths)
     # A file with a header and no rows would otherwise vanish from the output without a trace.
     present = set(np.unique(frame["_file"].to_numpy()).tolist()) if frame.height else set()
-    for code in range(len(files)):
+    for code in range(len(paths)):
         if code not in present:
-            bad[code] = InputError("the sequence file has no rows", file=str(files[code]))
-    role_errors, role_drops = sequence_role_problems(frame, files, skip=set(bad))
+            bad[code] = InputError("the sequence file has no rows", file=str(paths[code]))
+    role_errors, role_drops = sequence_role_problems(frame, paths, skip=set(bad))
     bad.update(role_errors)
     if drops is not None:
         drops.extend(role_drops)
@@ -274,7 +273,7 @@ def read_sequences(
         frame = frame.filter(~pl.col("_file").is_in(list(bad)))
     if frame.height == 0:
         return empty_tables(), errors
-    tables = _convert(frame, files, opts, skip_corrupt, errors)
+    tables = _convert(frame, paths, opts, skip_corrupt, errors)
     return tables, errors
 
 
@@ -349,7 +348,9 @@ def _convert(
     map_all, graph_all, num_polylines = _maps(
         frame, files, codes, file_of_row, step, scenario_ids, cities, opts, skip_corrupt, errors
     )
-    failed = {e.get("scenario_id") for e in errors} & set(scenario_ids.tolist())
+    failed = {str(e["scenario_id"]) for e in errors if e.get("scenario_id") is not None} & set(
+        scenario_ids.tolist()
+    )
     sdc_of_file: dict[int, str] = {}
     for index in np.flatnonzero(is_sdc)[::-1]:  # the first AV track of each file wins
         sdc_of_file[int(file_of_track[index])] = str(track_ids[index])

@@ -65,7 +65,7 @@ from rmpdata.converters.argoverse.common import (
 from rmpdata.dataset.lane_graph import graph_table
 from rmpdata.engine.stage import PartOutput, PartTask
 from rmpdata.errors import InputError
-from rmpdata.storage import as_path
+from rmpdata.storage import AnyPath, as_path
 
 SOURCE = "av2"
 
@@ -207,18 +207,18 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
 # ----------------------------------------------------------------------------------------- planning
 
 
-def find_scenarios(inputs: Sequence[str | Path]) -> list[Path]:
+def find_scenarios(inputs: Sequence[str | Path]) -> list[AnyPath]:
     """The scenario Parquet files named by ``inputs`` (files, folders searched recursively, globs), sorted."""
     return sorted(expand_inputs(inputs, f"{SCENARIO_PREFIX}*.parquet", "AV2 scenario files"), key=str)
 
 
-def scenario_id_from_name(path: Path) -> str:
+def scenario_id_from_name(path: AnyPath) -> str:
     """The scenario id in a ``scenario_<id>.parquet`` file name (the stem otherwise)."""
     stem = path.stem
     return stem[len(SCENARIO_PREFIX) :] if stem.startswith(SCENARIO_PREFIX) else stem
 
 
-def map_path_for(scenario_path: Path) -> Path | None:
+def map_path_for(scenario_path: AnyPath) -> AnyPath | None:
     """The map JSON of a scenario: ``log_map_archive_<id>.json`` beside it, else the folder's only map.
 
     The fallback (a map under another name, as ``from_map_dir`` of the av2 API accepts) applies only
@@ -231,8 +231,8 @@ def map_path_for(scenario_path: Path) -> Path | None:
     scenarios = list(scenario_path.parent.glob(f"{SCENARIO_PREFIX}*.parquet"))
     if len(scenarios) > 1:
         return None
-    candidates = sorted(scenario_path.parent.glob(f"{MAP_PREFIX}*.json"))
-    return candidates[0] if len(candidates) == 1 else None
+    candidates: list[AnyPath] = [*scenario_path.parent.glob(f"{MAP_PREFIX}*.json")]
+    return candidates[0] if len(candidates) == 1 else None  # only one: no order to decide
 
 
 def plan(inputs: Sequence[str | Path], options: Mapping[str, Any] | None) -> list[PartTask]:
@@ -310,22 +310,21 @@ def scenario_columns(
 
     Lane centerlines are computed at assembly, for all scenarios of a part in one batch.
     """
-    path = as_path(path)
-    if map_path is None:
-        map_path = map_path_for(path)
-        if map_path is None:
-            raise InputError(
-                f"the scenario's map file {MAP_PREFIX}{scenario_id_from_name(path)}.json is missing from {path.parent}",
-                file=str(path),
-            )
-    info, agents = _agent_columns(path)
-    map_columns = _map_columns(as_path(map_path), info["scenario_id"])
-    info["split"] = split if split is not None else infer_split(path)
+    scenario = as_path(path)
+    found = map_path_for(scenario) if map_path is None else as_path(map_path)
+    if found is None:
+        raise InputError(
+            f"the scenario's map file {MAP_PREFIX}{scenario_id_from_name(scenario)}.json is missing from {scenario.parent}",
+            file=str(scenario),
+        )
+    info, agents = _agent_columns(scenario)
+    map_columns = _map_columns(found, info["scenario_id"])
+    info["split"] = split if split is not None else infer_split(scenario)
     info["num_polylines"] = len(map_columns["polyline_ids"])
     return info, agents, map_columns
 
 
-def _read_parquet(path: Path) -> pa.Table:
+def _read_parquet(path: AnyPath) -> pa.Table:
     """The required columns of a scenario file; errors name a missing column, wrong type or null."""
     try:
         # One read of the whole (small) file, then decode from memory: faster than file-backed reads.
@@ -361,7 +360,7 @@ def _numpy(table: pa.Table, name: str) -> np.ndarray:
     return table.column(name).to_numpy()
 
 
-def _codes_below(table: pa.Table, name: str, upper: int, reason: str, path: Path) -> IntArray:
+def _codes_below(table: pa.Table, name: str, upper: int, reason: str, path: AnyPath) -> IntArray:
     """Column ``name`` as int64 ``(R,)``, checked to lie in ``0..upper - 1``.
 
     Args:
@@ -391,7 +390,7 @@ def read_scenario_agents(path: Path | str) -> tuple[dict[str, Any], pa.Table]:
     return info, agents_table(**columns)
 
 
-def _agent_columns(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+def _agent_columns(path: AnyPath) -> tuple[dict[str, Any], dict[str, Any]]:
     """Validate one scenario file and lay its rows out on the dense grid (``agents_table`` keywords)."""
     table = _read_parquet(path)
     if table.num_rows == 0:

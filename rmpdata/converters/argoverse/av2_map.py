@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 from operator import itemgetter
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,7 +20,7 @@ import pyarrow as pa
 from rmpdata import geometry
 from rmpdata.converters.argoverse.common import first_bad_row, map_table
 from rmpdata.errors import InputError
-from rmpdata.storage import as_path
+from rmpdata.storage import AnyPath, as_path
 
 _XYZ = itemgetter("x", "y", "z")
 
@@ -41,7 +40,7 @@ _LANE_KEYS = (
 )
 
 
-def _lane_references(value: Any, key: str, name: str, path: Path) -> list[str]:
+def _lane_references(value: Any, key: str, name: str, path: AnyPath) -> list[str]:
     """A lane's ``successors``/``predecessors`` (list of int) or neighbour id (int or null) as id strings."""
     values = value if key in ("successors", "predecessors") else ([] if value is None else [value])
     if not isinstance(values, list) or not all(
@@ -71,7 +70,7 @@ def _graph_rows(
     lane_ids: list[str],
     names: list[str],
     marks: list[str],
-    path: Path,
+    path: AnyPath,
 ) -> dict[str, list[Any]]:
     """The lane_graph rows of one map's lanes (by id; :func:`rmpdata.dataset.lane_graph.graph_table` resolves them)."""
     rows: dict[str, list[Any]] = {
@@ -95,7 +94,7 @@ def _graph_rows(
     return rows
 
 
-def _load_json(path: Path) -> dict[str, Any]:
+def _load_json(path: AnyPath) -> dict[str, Any]:
     try:
         data = json.loads(as_path(path).read_bytes())
     except FileNotFoundError:
@@ -107,7 +106,9 @@ def _load_json(path: Path) -> dict[str, Any]:
     return data
 
 
-def _elements(data: dict[str, Any], key: str, path: Path, required: bool) -> list[tuple[str, dict[str, Any]]]:
+def _elements(
+    data: dict[str, Any], key: str, path: AnyPath, required: bool
+) -> list[tuple[str, dict[str, Any]]]:
     value = data.get(key)
     if value is None:
         if required:
@@ -118,7 +119,7 @@ def _elements(data: dict[str, Any], key: str, path: Path, required: bool) -> lis
     return list(value.items())
 
 
-def _flatten(polylines: list[Any], names: list[str], path: Path) -> tuple[np.ndarray, np.ndarray]:
+def _flatten(polylines: list[Any], names: list[str], path: AnyPath) -> tuple[np.ndarray, np.ndarray]:
     """Flat (M, 3) points and (P + 1,) offsets of lists of xyz dicts; errors name the element."""
     try:
         counts = np.fromiter((len(p) for p in polylines), dtype=np.int64, count=len(polylines))
@@ -142,7 +143,7 @@ def _flatten(polylines: list[Any], names: list[str], path: Path) -> tuple[np.nda
     return points, offsets
 
 
-def _diagnose_points(polylines: list[Any], names: list[str], path: Path) -> None:
+def _diagnose_points(polylines: list[Any], names: list[str], path: AnyPath) -> None:
     """Raise an InputError naming the first malformed polyline or point (slow; only after a failure)."""
     for polyline, name in zip(polylines, names):
         if not isinstance(polyline, list):
@@ -154,13 +155,13 @@ def _diagnose_points(polylines: list[Any], names: list[str], path: Path) -> None
                 raise InputError(f"{name}[{index}] has a non-numeric coordinate", file=str(path))
 
 
-def _field(element: dict[str, Any], key: str, name: str, path: Path) -> Any:
+def _field(element: dict[str, Any], key: str, name: str, path: AnyPath) -> Any:
     if not isinstance(element, dict) or key not in element:
         raise InputError(f"{name} has no {key!r}", file=str(path))
     return element[key]
 
 
-def _check_distinct_ids(ids: list[str], names: list[str], path: Path) -> None:
+def _check_distinct_ids(ids: list[str], names: list[str], path: AnyPath) -> None:
     """Raise an InputError naming two elements of one kind that share an ``id``.
 
     The av2 API keys each kind by ``id``, so the second would silently replace the first.
@@ -175,7 +176,7 @@ def _check_distinct_ids(ids: list[str], names: list[str], path: Path) -> None:
 
 
 def read_map(
-    path: Path | str, scenario_id: str, *, centerline_points: int = geometry.DEFAULT_CENTERLINE_POINTS
+    path: AnyPath | str, scenario_id: str, *, centerline_points: int = geometry.DEFAULT_CENTERLINE_POINTS
 ) -> pa.Table:
     """The map table of one AV2 map JSON (``log_map_archive_<id>.json``), for ``scenario_id``.
 
@@ -185,7 +186,7 @@ def read_map(
     Raises:
         InputError naming the file and the element (e.g. ``lane_segments['123'].left_lane_boundary``).
     """
-    return _assemble_map(_map_columns(Path(path), scenario_id), centerline_points)
+    return _assemble_map(_map_columns(as_path(path), scenario_id), centerline_points)
 
 
 def _assemble_map(columns: dict[str, Any], centerline_points: int) -> pa.Table:
@@ -228,7 +229,7 @@ def _assemble_map(columns: dict[str, Any], centerline_points: int) -> pa.Table:
     )
 
 
-def _map_columns(path: Path, scenario_id: str) -> dict[str, Any]:
+def _map_columns(path: AnyPath, scenario_id: str) -> dict[str, Any]:
     """One map's polylines as columns; lane centerlines are left to :func:`_assemble_map`."""
     data = _load_json(path)
     lanes = _elements(data, "lane_segments", path, required=True)

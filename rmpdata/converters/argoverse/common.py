@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.compute as pc
 
@@ -351,6 +352,6 @@ def empty_tables() -> dict[str, pa.Table]:
     return {name: schema.empty_table(name) for name in ("scenarios", "agents", "map", "lane_graph")}
 
 
-def first_bad_row(bad: np.ndarray) -> int:
+def first_bad_row(bad: npt.ArrayLike) -> int:
     """Index of the first True in a boolean mask (the caller knows there is one)."""
     return int(np.flatnonzero(bad)[0])

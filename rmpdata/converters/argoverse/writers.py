@@ -51,12 +51,20 @@ def _scenes(tables: Mapping[str, pa.Table]) -> Iterator[tuple[dict[str, Any], pl
     agent_slices = scenario_row_slices(agents, ids)
     map_slices = scenario_row_slices(map_rows, ids) if map_rows is not None else None
     for index, info in enumerate(scenarios.to_pylist()):
-        a = pl.from_arrow(agents.slice(agent_slices[index], agent_slices[index + 1] - agent_slices[index]))
-        if map_slices is None:
+        a = _frame(agents.slice(agent_slices[index], agent_slices[index + 1] - agent_slices[index]))
+        if map_rows is None or map_slices is None:
             m = pl.DataFrame()
         else:
-            m = pl.from_arrow(map_rows.slice(map_slices[index], map_slices[index + 1] - map_slices[index]))
+            m = _frame(map_rows.slice(map_slices[index], map_slices[index + 1] - map_slices[index]))
         yield info, a, m
+
+
+def _frame(table: pa.Table) -> pl.DataFrame:
+    """``table`` as a polars DataFrame (``pl.from_arrow`` of a Table always gives one; its stub says Series too)."""
+    frame = pl.from_arrow(table)
+    if not isinstance(frame, pl.DataFrame):
+        raise TypeError(f"expected a DataFrame from an Arrow table, got {type(frame).__name__}")
+    return frame
 
 
 def _focal_track(tracks: pl.DataFrame) -> str | None:
@@ -219,9 +227,9 @@ def av2_map_json(
         for relation, key in (("successor", "successors"), ("predecessor", "predecessors")):
             segment[key] = [_lane_reference(o, id_of_lane, scenario) for o in relations.get(relation, [])]
         for side in ("left", "right"):
-            others = relations.get(f"{side}_neighbor", [])
-            if others:
-                segment[f"{side}_neighbor_id"] = _lane_reference(others[0], id_of_lane, scenario)
+            neighbours = relations.get(f"{side}_neighbor", [])
+            if neighbours:
+                segment[f"{side}_neighbor_id"] = _lane_reference(neighbours[0], id_of_lane, scenario)
         if include_centerline:
             segment["centerline"] = _xyz_list(center)
         out["lane_segments"][str(lane_id)] = segment
@@ -331,7 +339,7 @@ def write_av2_scenarios(
     graph_slices = scenario_row_slices(graph, ids) if graph is not None else None
     for index, (info, agents, map_rows) in enumerate(_scenes(tables)):
         graph_rows = None
-        if graph_slices is not None:
+        if graph is not None and graph_slices is not None:
             graph_rows = graph.slice(graph_slices[index], graph_slices[index + 1] - graph_slices[index])
         if info["current_step"] != av2.CURRENT_STEP:
             raise ValueError(
@@ -431,7 +439,7 @@ def vector_map_from_tables(tables: Mapping[str, pa.Table], city: str) -> av1_map
     successors, predecessors and neighbours from ``lane_graph`` when the tables have one (a reference
     outside the scene's map keeps its id, which must then be an integer).
     """
-    map_rows = pl.from_arrow(tables["map"]) if tables["map"].num_rows else pl.DataFrame()
+    map_rows = _frame(tables["map"]) if tables["map"].num_rows else pl.DataFrame()
     lanes = map_rows.filter(pl.col("polyline_type") == "lane_center") if map_rows.height else map_rows
     if lanes.height == 0:
         return av1_map.VectorMap.unconnected_lanes(
@@ -510,7 +518,7 @@ def write_av1_city_maps(
     Scenes of one city share its map, so lanes of scenes that overlap in space are all near each of them.
     """
     map_dir = Path(map_dir)
-    scenarios = pl.from_arrow(tables["scenarios"])
+    scenarios = _frame(tables["scenarios"])
     cities = [city] if city else sorted({c or "PIT" for c in scenarios["city"].to_list()})
     written = []
     for name in cities:
