@@ -14,12 +14,15 @@ polyline starts or ends with a repeated vertex.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
+
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, IntArray
 
 #: Points per computed lane centerline, as in the Argoverse 2 API (``NUM_CENTERLINE_INTERP_PTS``).
 DEFAULT_CENTERLINE_POINTS = 10
 
 
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
+def wrap_angle(angle: npt.ArrayLike) -> FloatArray:
     """Angles wrapped to ``[-pi, pi)`` (radians, any shape; NaN stays NaN)."""
     angle = np.asarray(angle, dtype=np.float64)
     finite = np.isfinite(angle)
@@ -28,12 +31,12 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     return np.where(finite, wrapped, np.nan)
 
 
-def offsets_from_counts(counts: np.ndarray) -> np.ndarray:
+def offsets_from_counts(counts: npt.ArrayLike) -> IntArray:
     """Flat-batch offsets of items with ``counts`` (P,) elements each: (P + 1,) int64, starting at 0."""
     return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
 
-def _dedupe_consecutive(points: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _dedupe_consecutive(points: FloatArray, offsets: IntArray) -> tuple[FloatArray, IntArray]:
     """Drop vertices equal to their predecessor in the same polyline. Returns ``(points, offsets)``."""
     num_points = points.shape[0]
     keep = np.ones(num_points, dtype=bool)
@@ -45,7 +48,7 @@ def _dedupe_consecutive(points: np.ndarray, offsets: np.ndarray) -> tuple[np.nda
     return points[keep], kept_before[offsets]
 
 
-def resample_polylines(points: np.ndarray, offsets: np.ndarray, num_points: int) -> np.ndarray:
+def resample_polylines(points: npt.ArrayLike, offsets: IntArray, num_points: int) -> FloatArray:
     """Resample every polyline to ``num_points`` points equally spaced by chord length.
 
     Args:
@@ -100,19 +103,19 @@ def resample_polylines(points: np.ndarray, offsets: np.ndarray, num_points: int)
     return out.reshape(num_polylines, num_points, dim)
 
 
-def interp_arc(points: np.ndarray, num_points: int) -> np.ndarray:
+def interp_arc(points: npt.ArrayLike, num_points: int) -> FloatArray:
     """Resample one polyline, ``(N, D) -> (num_points, D)``, equally spaced by chord length."""
     points = np.asarray(points, dtype=np.float64)
     return resample_polylines(points, np.array([0, points.shape[0]]), num_points)[0]
 
 
 def lane_centerlines(
-    left_points: np.ndarray,
-    left_offsets: np.ndarray,
-    right_points: np.ndarray,
-    right_offsets: np.ndarray,
+    left_points: npt.ArrayLike,
+    left_offsets: npt.ArrayLike,
+    right_points: npt.ArrayLike,
+    right_offsets: npt.ArrayLike,
     num_points: int = DEFAULT_CENTERLINE_POINTS,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[FloatArray, IntArray]:
     """Lane centerlines as the midpoints of the two lane boundaries (the Argoverse 2 construction).
 
     Both boundaries of a lane are resampled to ``num_points`` points by chord length and averaged point
@@ -121,8 +124,10 @@ def lane_centerlines(
     as the API's "mid pivot arc" does; unlike the API, which returns 2-D points there, z is kept.
 
     Args:
-        left_points, right_points: (M_l, D) and (M_r, D) boundary vertices of all lanes, flat.
-        left_offsets, right_offsets: (L + 1,) boundaries of each lane's polyline.
+        left_points: (M_l, D) left boundary vertices of all lanes, flat (metres).
+        left_offsets: (L + 1,) int boundaries of each lane's left polyline in ``left_points``.
+        right_points: (M_r, D) right boundary vertices of all lanes, flat (metres).
+        right_offsets: (L + 1,) int boundaries of each lane's right polyline in ``right_points``.
         num_points: points per centerline in the regular case.
 
     Returns:
@@ -163,32 +168,30 @@ def lane_centerlines(
     return out, offsets
 
 
-def select_polylines(
-    points: np.ndarray, offsets: np.ndarray, index: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The polylines ``index`` of a flat batch, as a new flat batch ``(points, offsets)``."""
+def select_polylines(points: AnyArray, offsets: IntArray, index: IntArray) -> tuple[AnyArray, IntArray]:
+    """The polylines ``index`` ``(K,)`` of a flat batch ``points`` ``(M, D)`` / ``offsets`` ``(P + 1,)``, as a new flat batch ``(points, offsets)``."""
     counts = offsets[index + 1] - offsets[index]
     rows = ragged_rows(offsets[index], counts)
     return points[rows], offsets_from_counts(counts)
 
 
-def index_within_groups(counts: np.ndarray) -> np.ndarray:
+def index_within_groups(counts: npt.ArrayLike) -> IntArray:
     """Concatenated ``arange(count)`` for every count: (sum(counts),) int64, each item's index in its group."""
     counts = np.asarray(counts)
     group_start = np.cumsum(counts) - counts
     return np.arange(int(counts.sum())) - np.repeat(group_start, counts)
 
 
-def ragged_rows(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Concatenated ``arange(start, start + count)`` for every pair, without a Python loop."""
+def ragged_rows(starts: IntArray, counts: IntArray) -> IntArray:
+    """Concatenated ``arange(start, start + count)`` for every pair of ``(G,)`` starts and counts: ``(sum(counts),)`` int64."""
     if int(counts.sum()) == 0:
         return np.zeros(0, dtype=np.int64)
     return np.repeat(starts, counts) + index_within_groups(counts)
 
 
 def finite_difference_velocity(
-    x: np.ndarray, y: np.ndarray, t: np.ndarray, valid: np.ndarray, track_start: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+    x: FloatArray, y: FloatArray, t: FloatArray, valid: BoolArray, track_start: BoolArray
+) -> tuple[FloatArray, FloatArray]:
     """Velocity from positions by finite differences over the real time stamps.
 
     Rows are flat: tracks are contiguous runs of rows in step order, and ``track_start`` marks the
@@ -199,7 +202,8 @@ def finite_difference_velocity(
     invalid rows.
 
     Args:
-        x, y: (R,) positions in metres (any value where invalid).
+        x: (R,) x positions in metres (any value where invalid).
+        y: (R,) y positions in metres (any value where invalid).
         t: (R,) time of each row in seconds (strictly increasing within a track).
         valid: (R,) bool, the state exists.
         track_start: (R,) bool, the row starts a new track.
@@ -224,14 +228,21 @@ def finite_difference_velocity(
 
 
 def heading_from_velocity(
-    vx: np.ndarray, vy: np.ndarray, valid: np.ndarray, track_start: np.ndarray, min_speed: float
-) -> np.ndarray:
+    vx: FloatArray, vy: FloatArray, valid: BoolArray, track_start: BoolArray, min_speed: float
+) -> FloatArray:
     """Heading (rad, ``[-pi, pi)``) as the direction of motion, held through slow stretches.
 
     Where the speed is at least ``min_speed`` the heading is ``atan2(vy, vx)``. Below it the direction
     of a position difference is mostly measurement noise, so a slow row takes the heading of the
     nearest earlier fast row of the same run of valid rows, or else the nearest later one; a run that
     is never fast has no heading (NaN). Row layout as in :func:`finite_difference_velocity`.
+
+    Args:
+        vx: (R,) velocity x in m/s (NaN where undefined).
+        vy: (R,) velocity y in m/s (NaN where undefined).
+        valid: (R,) bool, the state exists.
+        track_start: (R,) bool, the row starts a new track (or segment).
+        min_speed: m/s; slower rows take a neighbouring fast row's heading.
 
     Returns:
         (R,) float64 radians, NaN where undefined.
@@ -254,8 +265,8 @@ def heading_from_velocity(
 
 
 def fill_undefined_heading(
-    heading: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray, track_start: np.ndarray
-) -> np.ndarray:
+    heading: FloatArray, x: FloatArray, y: FloatArray, valid: BoolArray, track_start: BoolArray
+) -> FloatArray:
     """Give every valid row a heading: where ``heading`` is NaN, use the direction of the run's net motion.
 
     A run of consecutive valid rows that never moved fast enough for :func:`heading_from_velocity`
@@ -263,6 +274,13 @@ def fill_undefined_heading(
     a run with no net displacement (a single observation, or no motion at all) gets 0. These values
     say nothing about the object's real orientation; they exist because the schema requires a finite
     heading on valid rows. Row layout as in :func:`finite_difference_velocity`.
+
+    Args:
+        heading: (R,) radians, NaN where undefined (e.g. from :func:`heading_from_velocity`).
+        x: (R,) x positions in metres.
+        y: (R,) y positions in metres.
+        valid: (R,) bool, the state exists.
+        track_start: (R,) bool, the row starts a new track (or segment).
 
     Returns:
         (R,) float64 radians in ``[-pi, pi)``, NaN exactly where ``valid`` is false.

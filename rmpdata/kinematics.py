@@ -31,6 +31,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata import geometry
+from rmpdata.arrays import AnyArray, BoolArray, Float32Array, FloatArray, IntArray
 
 #: Id of the derivation rule recorded in manifests (``config.kinematics.rule``).
 RULE = "no-crossing-current-step"
@@ -42,7 +43,7 @@ DEFAULT_HEADING_MIN_SPEED = 0.5
 _PI32 = np.float32(np.pi)
 
 
-def segment_starts(step: np.ndarray, current_step: np.ndarray | int) -> np.ndarray:
+def segment_starts(step: IntArray, current_step: IntArray | int) -> BoolArray:
     """(R,) bool: rows that start a segment, the first step of a track and the first future step.
 
     Args:
@@ -54,17 +55,18 @@ def segment_starts(step: np.ndarray, current_step: np.ndarray | int) -> np.ndarr
 
 
 def derive_kinematics(
-    x: np.ndarray,
-    y: np.ndarray,
-    t: np.ndarray,
-    valid: np.ndarray,
-    segment_start: np.ndarray,
+    x: FloatArray,
+    y: FloatArray,
+    t: FloatArray,
+    valid: BoolArray,
+    segment_start: BoolArray,
     heading_min_speed: float = DEFAULT_HEADING_MIN_SPEED,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Velocity and heading of flat rows from positions, differences never leaving a segment's runs.
 
     Args:
-        x, y: (R,) float64 positions in metres (any value where invalid).
+        x: (R,) float64 x positions in metres (any value where invalid).
+        y: (R,) float64 y positions in metres (any value where invalid).
         t: (R,) float64 time of each row in seconds (strictly increasing within a track).
         valid: (R,) bool, the position exists.
         segment_start: (R,) bool, the row starts a segment (:func:`segment_starts`); segments are
@@ -83,12 +85,16 @@ def derive_kinematics(
 
 
 def derive_history_grid(
-    x: np.ndarray, y: np.ndarray, t: np.ndarray, valid: np.ndarray, heading_min_speed: float
-) -> dict[str, np.ndarray]:
+    x: FloatArray, y: FloatArray, t: FloatArray, valid: BoolArray, heading_min_speed: float
+) -> dict[str, FloatArray]:
     """:func:`derive_kinematics` on (N, H) history grids (one segment per row).
 
     Args:
-        x, y: (N, H) float64 positions, metres; t: (N, H) float64 seconds; valid: (N, H) bool observed.
+        x: (N, H) float64 x positions, metres.
+        y: (N, H) float64 y positions, metres.
+        t: (N, H) float64 time of each step, seconds.
+        valid: (N, H) bool, the position was observed.
+        heading_min_speed: m/s below which the heading is held from the nearest faster step.
 
     Returns:
         ``{"vx", "vy", "heading"}`` -> (N, H) float64 (m/s, rad), NaN where undefined.
@@ -107,14 +113,16 @@ def derive_history_grid(
     return {"vx": vx.reshape(n, h), "vy": vy.reshape(n, h), "heading": heading.reshape(n, h)}
 
 
-def float_values(values: np.ndarray, keep: np.ndarray, kind: pa.DataType) -> tuple[np.ndarray, np.ndarray]:
+def float_values(values: FloatArray, keep: BoolArray, kind: pa.DataType) -> tuple[AnyArray, BoolArray]:
     """Values and validity as a column of ``kind`` stores them: nulls where ``keep`` is False or NaN.
 
     Headings (float32) stay in ``[-pi, pi)`` after the cast: an angle just below pi rounds to
     float32(pi), which is mapped to -pi.
 
     Args:
-        values: (R,) float64; keep: (R,) bool.
+        values: (R,) float64.
+        keep: (R,) bool, False where the row is null whatever its value.
+        kind: the Arrow float type of the column (``pa.float32()`` or ``pa.float64()``).
 
     Returns:
         ``(values, valid)``: (R,) of ``kind``'s numpy dtype (0 under nulls) and (R,) bool.
@@ -125,7 +133,7 @@ def float_values(values: np.ndarray, keep: np.ndarray, kind: pa.DataType) -> tup
     return out, valid
 
 
-def heading_values(heading: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def heading_values(heading: FloatArray, keep: BoolArray) -> tuple[Float32Array, BoolArray]:
     """float32 headings in ``[-pi, pi)`` with their validity (see :func:`float_values`)."""
     out, valid = float_values(heading, keep, pa.float32())
     out[out >= _PI32] = -_PI32

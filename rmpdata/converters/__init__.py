@@ -26,8 +26,9 @@ if TYPE_CHECKING:
 
 
 class OptionParser(Protocol):
-    """What ``add_arguments`` is given: anything with argparse's ``add_argument`` (the CLI passes its
-    subparser; converters do not import argparse, which belongs to :mod:`rmpdata.cli`).
+    """What ``add_arguments`` is given: anything with argparse's ``add_argument``.
+
+    The CLI passes its subparser; converters do not import argparse, which belongs to :mod:`rmpdata.cli`.
     """
 
     def add_argument(self, *names: str, **kwargs: Any) -> Any:
@@ -72,6 +73,8 @@ def convert(
         workers: processes (one output part per task; the output does not depend on this).
         engine: ``local`` (default) or ``ray``: where the parts run (see :mod:`rmpdata.engine.choice`).
         skip_corrupt: skip corrupt scenarios (recorded in the manifest) instead of failing their part.
+        overwrite: delete an existing dataset at ``out`` first instead of resuming it.
+        progress: a progress bar over input bytes (``None``: only on a terminal).
 
     Returns:
         The :class:`rmpdata.engine.stage.StageSummary`.

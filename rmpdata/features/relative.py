@@ -94,8 +94,18 @@ def _drop_records(
     num_segments: np.ndarray,
     current_steps: np.ndarray,
 ) -> list[dict[str, Any]]:
-    """One record per selected agent that gets no rows: never observed at or before the current step
-    (no reference position), or in a scenario without map segments (nothing to relate it to).
+    """One drop record per selected agent that gets no rows.
+
+    Such an agent was never observed at or before the current step (no reference position), or is in a
+    scenario without map segments (nothing to relate it to).
+
+    Args:
+        scenario_ids: the part's scenario ids, in order.
+        agent_scenario: (A,) int position of each selected agent's scenario in ``scenario_ids``.
+        track_ids: (A,) object (str) track ids.
+        has_reference: (A,) bool the agent has a reference position.
+        num_segments: (C,) int map segments per scenario.
+        current_steps: (C,) int current step per scenario.
     """
     dropped = np.flatnonzero(~has_reference | (num_segments == 0))
     records = []

@@ -1,5 +1,7 @@
-"""Relative motion of one scene, in memory: the config, nearest segments, the per-step features of the
-segments in an agent's frame, :func:`scene_relative_motion`, and the rows of the ``relative_motion`` table.
+"""Relative motion of one scene, in memory: the config, nearest segments, per-step features, table rows.
+
+The per-step features are those of the nearest segments in an agent's frame
+(:func:`scene_relative_motion`); the rows are those of the ``relative_motion`` table.
 
 The definitions (frames, units, validity) are in :mod:`rmpdata.features.relative`, which re-exports this
 module's public names; parts and the dataset-level stage are there too.
@@ -139,10 +141,12 @@ class RelativeMotion:
 
     @property
     def num_agents(self) -> int:
+        """A, the number of selected agents."""
         return int(self.track_index.shape[0])
 
     @property
     def k(self) -> int:
+        """K, the number of nearest-segment ranks per agent."""
         return int(self.segment_index.shape[1])
 
     @property
@@ -217,10 +221,16 @@ def nearest_segments(squared_distance: np.ndarray, k: int) -> np.ndarray:
 
 
 def _squared_distances(
-    centres: np.ndarray, reference: np.ndarray, first: np.ndarray, count: np.ndarray, width: int
-) -> np.ndarray:
-    """(A, width) float64 squared distances from each agent's reference (A, 2) to its candidate segments
-    ``first[a] .. first[a] + count[a] - 1`` of ``centres`` (S, 2), metres^2; ``inf`` past ``count[a]``.
+    centres: FloatArray, reference: FloatArray, first: IntArray, count: IntArray, width: int
+) -> FloatArray:
+    """(A, width) float64 squared distances (metres^2) from each agent to its candidate segments.
+
+    Args:
+        centres: (S, 2) segment centres, metres.
+        reference: (A, 2) each agent's reference position, metres.
+        first: (A,) first candidate segment of each agent.
+        count: (A,) candidates of each agent (``first[a] .. first[a] + count[a] - 1``).
+        width: columns of the result; ``inf`` past ``count[a]``.
     """
     out = np.empty((reference.shape[0], width))
     if kernels.fast is not None:
@@ -543,7 +553,8 @@ def _rows_table(
         scenario_ids: the batch's scenario ids.
         agent_scenario: (N,) int position of each agent's scenario in ``scenario_ids``.
         track_ids: (N,) object (str).
-        segment_index, polyline_index: (N, K) int32.
+        segment_index: (N, K) int32 segment of each rank.
+        polyline_index: (N, K) int32 its source polyline.
         exists: (N, K) bool the rank exists (a prefix of each row).
         step_valid: (N, T) bool.
         values: dx, dy, distance, rel_orientation, each (N, K, T) float32.

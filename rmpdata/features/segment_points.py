@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.arrays import BoolArray, FloatArray, IntArray
 from rmpdata.errors import InputError
 from rmpdata.features import kernels
 from rmpdata.features.segment_config import SegmentConfig
@@ -34,12 +35,14 @@ def _column_numpy(table: pa.Table, name: str, dtype: type) -> np.ndarray:
 
 
 def _densify(
-    x: np.ndarray, y: np.ndarray, z: np.ndarray, same_polyline: np.ndarray, spacing: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    x: FloatArray, y: FloatArray, z: FloatArray, same_polyline: BoolArray, spacing: float
+) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
     """Interpolate points on every edge longer than ``spacing``.
 
     Args:
-        x, y, z: (M,) float64 points (z may be NaN).
+        x: (M,) float64 point x, metres.
+        y: (M,) float64 point y, metres.
+        z: (M,) float64 point z, metres (may be NaN).
         same_polyline: (M - 1,) bool edge i (row i -> i + 1) lies inside one polyline and is to be
             densified.
         spacing: the longest edge allowed, metres.
@@ -212,9 +215,16 @@ def _point_sums_numpy(
 def _point_sums_c(
     table: pa.Table, codes: np.ndarray, densify_rows: np.ndarray | None, config: SegmentConfig
 ) -> _Sums | None:
-    """The same as :func:`_point_sums_numpy` in one compiled pass; ``None`` when the rows need the numpy
-    path (a column of another type, nulls, or a bad row, which the numpy path then names). The per-point
-    arrays are made by a second call, only if they are used.
+    """The same as :func:`_point_sums_numpy` in one compiled pass, or ``None`` where the numpy path must run.
+
+    ``None`` when the rows need the numpy path (a column of another type, nulls, or a bad row, which the
+    numpy path then names). The per-point arrays are made by a second call, only if they are used.
+
+    Args:
+        table: the map rows.
+        codes: (M,) int scenario code of every row.
+        densify_rows: (M,) bool rows whose polyline type is densified, or ``None`` for all.
+        config: the segmentation config.
     """
     fast = kernels.fast
     if fast is None:

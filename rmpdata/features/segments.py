@@ -57,6 +57,7 @@ from rmpdata.errors import InputError
 from rmpdata.features import kernels
 from rmpdata.features.segment_config import SegmentConfig, segment_config_for
 from rmpdata.features.segment_points import PointArrays, _point_sums_c, _point_sums_numpy
+from rmpdata.geometry import index_within_groups
 
 _MAP_COLUMNS = ("scenario_id", "polyline_id", "polyline_index", "point_index", "x", "y", "polyline_type")
 
@@ -451,7 +452,6 @@ def segment_map(
     polyline = sums.polyline
     point = sums.point
     first_point = sums.first_point
-    num_segments = first_point.size
     num_points = np.diff(np.append(first_point, sums.num_points_total))
     first_row = sums.first_row
     centre = np.stack([sums.sum_x, sums.sum_y], axis=1) / num_points[:, None]
@@ -468,7 +468,7 @@ def segment_map(
     scenario_offsets = np.searchsorted(segment_scenario, np.arange(len(own_ids) + 1), side="left").astype(
         np.int64
     )
-    segment_index = (np.arange(num_segments) - scenario_offsets[segment_scenario]).astype(np.int32)
+    segment_index = index_within_groups(np.diff(scenario_offsets)).astype(np.int32)
 
     if row_types is not None:  # already checked and coded per row for densification
         type_code = row_types[first_row]

@@ -103,8 +103,10 @@ def _lane_chain(net: _Network, start: int, rng: np.random.Generator, needed: flo
 def _chain_geometry(
     net: _Network, chain: list[int], signal_row: dict[int, int], speed_factor: float, speed_max: float
 ) -> tuple[list[np.ndarray], list[tuple[float, int, int]], tuple[float, float]]:
-    """Route pieces (N, 4: x, y, height offset, desired speed m/s) along ``chain``, its stop lines
-    (s along the route, kind 1 signal / 2 stop sign, signal row) and its priority zone (s_in, s_out).
+    """A route along the lanes ``chain``: its pieces, its stop lines and its priority zone.
+
+    Pieces are (N, 4): x, y, height offset (m) and desired speed (m/s); stop lines are (s along the route
+    in m, kind 1 signal / 2 stop sign, signal row); the priority zone is (s_in, s_out) in m.
     """
     pieces, stops, s = [], [], 0.0
     zone = (math.inf, -math.inf)

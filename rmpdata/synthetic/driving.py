@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rmpdata.arrays import FloatArray
+from rmpdata.geometry import index_within_groups
 from rmpdata.synthetic.config import _CAUTION, _RED, SceneConfig
 
 _ROUTE_SPACING = 0.5  # m between resampled route points
@@ -25,9 +26,11 @@ _MAX_STOPS = 3
 
 @dataclass
 class _Routes:
-    """Movers' routes resampled every ``_ROUTE_SPACING`` m, concatenated: points (P, 3) (x, y, height
-    offset), unwrapped heading (P,), speed cap (P,) (desired speed, curves and the braking to reach them), and per mover the first point (M,), point count (M,), point spacing (M,)
-    and on-map length (M,).
+    """Movers' routes resampled every ``_ROUTE_SPACING`` m, concatenated.
+
+    Per point: ``points`` (P, 3) (x, y, height offset, m), unwrapped ``heading`` (P,) rad, ``speed_cap``
+    (P,) m/s (desired speed, curves and the braking to reach them). Per mover: ``first`` point (M,),
+    point ``count`` (M,), point spacing ``step`` (M,) m and ``on_map`` length (M,) m.
     """
 
     points: np.ndarray
@@ -42,10 +45,10 @@ class _Routes:
 def _build_routes(
     raw: list[FloatArray], s0: FloatArray, a_lat: FloatArray, b_comf: FloatArray, horizon: float
 ) -> _Routes:
-    """Resample every mover's route at once, extended straight past its end far enough for the mover
-    to stay on it for ``horizon`` seconds (movers never exceed their route's highest desired speed).
+    """Resample every mover's route at once, extended straight past its end for ``horizon`` seconds.
 
-    All routes are laid end to end on one long arc-length axis with a gap between them, so one
+    The extension is long enough for the mover to stay on its route (movers never exceed their route's
+    highest desired speed). All routes are laid end to end on one long arc-length axis with a gap between them, so one
     ``np.interp`` per column resamples all of them without mixing neighbours.
     """
     movers = len(raw)
@@ -79,7 +82,7 @@ def _build_routes(
     axis_all, pts_all = axis_all[keep], pts_all[keep]
     first = np.concatenate(([0], np.cumsum(count)[:-1]))
     route_of = np.repeat(np.arange(movers), count)
-    local = (np.arange(count.sum()) - first[route_of]) * step[route_of]
+    local = index_within_groups(count) * step[route_of]
     grid = local + base[route_of]
     route = np.stack([np.interp(grid, axis_all, pts_all[:, c]) for c in range(4)], axis=1)
 

@@ -129,8 +129,9 @@ def _connector(src: _Lane, dst: _Lane, movement: str) -> _Lane:
 def _junction_features(
     net: _Network, node: int, arms: list[dict], rng: np.random.Generator, spacing: float, area_spacing: float
 ) -> None:
-    """Curb corners, crosswalks (all arms at node 0, some at node 1), crossing walkways and the junction's
-    drivable area.
+    """Curb corners, crosswalks, crossing walkways and the drivable area of junction ``node``.
+
+    Node 0 gets a crosswalk on every arm, node 1 on some.
     """
     corners = []
     for k, arm in enumerate(arms):

@@ -126,8 +126,9 @@ def _rectangle(
 
 
 def _sidewalk(net: _Network, road: _Road, side: int) -> np.ndarray:
-    """The sidewalk centre line (N, 2) along ``road`` on its left (+1) or right (-1), 3.5 m past the edge
-    (computed once per road and side).
+    """The sidewalk centre line (N, 2) along ``road`` on its left (+1) or right (-1), 3.5 m past the edge.
+
+    Computed once per road and side (cached in ``net.sidewalks``).
     """
     key = (id(road), side)
     if key not in net.sidewalks:

@@ -383,8 +383,9 @@ def _side_features(net: _Network, rng: np.random.Generator, area_spacing: float)
 
 
 def _emit_lanes(net: _Network, spacing: float, max_length: float) -> None:
-    """Lane centres and their AV2-style left/right boundaries (offset by half the lane width), appended as
-    polylines. Lanes longer than ``max_length`` are emitted as consecutive pieces (like WOMD lane
+    """Append lane centres and their AV2-style left/right boundaries (half a lane width out) as polylines.
+
+    Lanes longer than ``max_length`` are emitted as consecutive pieces (like WOMD lane
     segments); a lane's ``polyline`` is its last piece, where stop lines and signals are.
     """
     pieces: list[tuple[int, np.ndarray]] = []

@@ -76,8 +76,9 @@ def _imperfections(
     low: int,
     high: int,
 ) -> np.ndarray:
-    """``valid`` (A, T) with late starts, early ends and gaps applied to ``eligible`` tracks (A,) inside
-    steps ``[low, high)``; every track keeps at least one valid step.
+    """``valid`` (A, T) with late starts, early ends and gaps applied to ``eligible`` tracks (A,).
+
+    Only steps ``[low, high)`` change; every track keeps at least one valid step.
     """
     num_tracks, num_steps = map(int, valid.shape)
     steps = np.arange(num_steps)[None, :]
@@ -294,8 +295,9 @@ def _scene_finish(
 
 
 def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
-    """``values[i]`` repeated ``counts[i]`` (> 0) times, by run-end decoding (much faster than ``take``
-    for strings with nulls).
+    """``values[i]`` repeated ``counts[i]`` (> 0) times, by run-end decoding.
+
+    Much faster than ``take`` for strings with nulls.
     """
     ends = pa.array(np.cumsum(counts, dtype=np.int64))
     return pc.run_end_decode(pa.RunEndEncodedArray.from_arrays(ends, values))
@@ -540,8 +542,9 @@ def iter_scene_batches(
     batch_size: int = 16,
     start_index: int = 0,
 ) -> Iterator[dict[str, pa.Table]]:
-    """Scenes ``start_index ..`` in batches of ``batch_size`` (bounded memory); the concatenation of the
-    batches equals ``generate_scenes(num_scenes, ...)``.
+    """Scenes ``start_index ..`` in batches of ``batch_size`` (bounded memory).
+
+    The concatenation of the batches equals ``generate_scenes(num_scenes, ...)``.
     """
     if batch_size < 1:
         raise ValueError(f"iter_scene_batches: batch_size must be >= 1, got {batch_size}")

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from rmpdata.geometry import index_within_groups
+
 # --------------------------------------------------------------------------------------------------
 # Geometry helpers (local frame, metres)
 
@@ -20,8 +22,9 @@ def _arc_length(points: np.ndarray) -> np.ndarray:
 
 
 def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Resample a polyline (N, D) to points evenly spaced in x-y (M, D), M >= 2, spacing <= ``spacing``;
-    the other columns (height offset, speed, ...) are interpolated linearly.
+    """Resample a polyline (N, D) to points evenly spaced in x-y (M, D), M >= 2, spacing <= ``spacing``.
+
+    The other columns (height offset, speed, ...) are interpolated linearly.
     """
     flat, _ = _resample_batch(points, np.array([len(points)]), spacing)
     return flat
@@ -56,7 +59,7 @@ def _resample_batch(flat: np.ndarray, counts: np.ndarray, spacing: float) -> tup
         axis, flat = axis[keep], flat[keep]
     new_first = np.concatenate(([0], np.cumsum(new_counts)[:-1]))
     new_owner = np.repeat(np.arange(len(counts)), new_counts)
-    grid = (np.arange(int(new_counts.sum())) - new_first[new_owner]) * step[new_owner] + base[new_owner]
+    grid = index_within_groups(new_counts) * step[new_owner] + base[new_owner]
     grid[new_first + new_counts - 1] = base + length  # exact end points
     out = np.empty((len(grid), flat.shape[1]))
     for c in range(flat.shape[1]):
@@ -93,8 +96,9 @@ def _offset(points: np.ndarray, distance: float) -> np.ndarray:
 def _reference_line(
     start: np.ndarray, heading: float, length: float, straight: float, curvature: float
 ) -> np.ndarray:
-    """A road reference line (N, 2) sampled every 0.25 m: straight for ``straight`` m, then a constant
-    ``curvature`` (1/m, positive turns left).
+    """A road reference line (N, 2) sampled every 0.25 m: straight, then curving.
+
+    Straight for ``straight`` m, then a constant ``curvature`` (1/m, positive turns left).
     """
     count = max(int(math.ceil(length / 0.25)), 1) + 1
     s = np.linspace(0.0, length, count)
@@ -118,8 +122,9 @@ _HERMITE_BASIS = _hermite_basis(64)
 
 
 def _hermite(p0: np.ndarray, d0: np.ndarray, p1: np.ndarray, d1: np.ndarray, scale: float) -> np.ndarray:
-    """A cubic Hermite curve (64, 2) from ``p0`` heading ``d0`` to ``p1`` heading ``d1`` (unit vectors);
-    tangent magnitudes are ``scale`` times the chord (1.17 approximates a circular quarter turn).
+    """A cubic Hermite curve (64, 2) from ``p0`` heading ``d0`` to ``p1`` heading ``d1`` (unit vectors).
+
+    Tangent magnitudes are ``scale`` times the chord (1.17 approximates a circular quarter turn).
     """
     m = scale * math.hypot(p1[0] - p0[0], p1[1] - p0[1])
     b = _HERMITE_BASIS  # elementwise, not BLAS: bit-identical on every machine

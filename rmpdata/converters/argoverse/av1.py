@@ -313,7 +313,7 @@ def _convert(
     x[cell] = frame["X"].to_numpy()
     y[cell] = frame["Y"].to_numpy()
     track_of_row = np.repeat(np.arange(num_tracks), steps_of_track)
-    step_of_row = np.arange(num_rows) - track_row_start[track_of_row]
+    step_of_row = geometry.index_within_groups(steps_of_track)
     t = times[step_start[file_of_track][track_of_row] + step_of_row]
     # History and future are separate segments: no difference crosses the current step.
     segment_start = kinematics.segment_starts(step_of_row, CURRENT_STEP)
@@ -391,8 +391,9 @@ def _maps(
     skip_corrupt: bool,
     errors: list[dict[str, Any]],
 ) -> tuple[pa.Table, pa.Table, np.ndarray]:
-    """Cropped lane centerlines and their lane graph per scenario (none without a map folder); a
-    missing city map is an error.
+    """Cropped lane centerlines and their lane graph per scenario (none without a map folder).
+
+    A missing city map is an error (raised, or recorded in ``errors`` with ``skip_corrupt``).
     """
     num_files = codes.size
     num_polylines = np.zeros(num_files, dtype=np.int64)

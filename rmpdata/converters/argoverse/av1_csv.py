@@ -1,5 +1,7 @@
-"""Argoverse 1 sequence CSVs -> validated polars rows: the header check, one multi-threaded scan per part, and
-the first bad row of every file (nulls, unparsable values, duplicate rows, missing ``AV``/``AGENT`` roles).
+"""Argoverse 1 sequence CSVs -> validated polars rows.
+
+The header check, one multi-threaded scan per part, and the first bad row of every file (nulls,
+unparsable values, duplicate rows, missing ``AV``/``AGENT`` roles).
 
 Every problem is an :class:`~rmpdata.errors.InputError` naming the file, the 0-based data row and the
 reason; :mod:`rmpdata.converters.argoverse.av1` decides whether it raises or records it.

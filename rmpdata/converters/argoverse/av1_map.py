@@ -69,7 +69,10 @@ class VectorMap:
         """Lanes with no traffic control, turn direction, neighbours, predecessors or successors.
 
         Args:
-            lane_ids, points, offsets: as the attributes of the same names.
+            city: the city name.
+            lane_ids: (L,) int64 lane ids.
+            points: (M, 3) float64 centerline vertices of all lanes, flat, metres.
+            offsets: (L + 1,) int64 lane boundaries into ``points``.
             is_intersection: (L,) bool; all False when omitted.
         """
         num = int(np.asarray(lane_ids).shape[0])
@@ -89,6 +92,7 @@ class VectorMap:
 
     @property
     def num_lanes(self) -> int:
+        """L, the number of lanes."""
         return int(self.lane_ids.shape[0])
 
     @cached_property
@@ -172,8 +176,9 @@ _ND = re.compile(rb'<nd\s+ref="(-?\d+)"\s*/>')
 
 
 def _parse_fast(data: bytes) -> _RawMap | None:
-    """Parse the regular layout the Argoverse files (and :func:`write_vector_map`) use with regular
-    expressions over the bytes, about an order of magnitude faster than ElementTree. Returns ``None``
+    """Parse the regular layout of the Argoverse files (and :func:`write_vector_map`), or return ``None``.
+
+    Regular expressions over the bytes, about an order of magnitude faster than ElementTree. Returns ``None``
     at the first thing outside that layout (other attribute orders, comments, entities, odd closing),
     so the caller parses with ElementTree instead, which also gives the precise error.
     """

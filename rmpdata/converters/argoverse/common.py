@@ -1,5 +1,7 @@
-"""What the Argoverse 1 and Argoverse 2 converters share: part planning, per-scenario error handling,
-split names, and assembling dense agents tables from flat numpy arrays.
+"""What the Argoverse 1 and Argoverse 2 converters share.
+
+Part planning, per-scenario error handling, split names, option parsing, and assembling dense agents
+and map tables from flat numpy arrays.
 
 The stage machinery itself (workers, resumability, progress, manifest) is :mod:`rmpdata.engine.stage`, shared
 with every other converter; this module only holds the Argoverse-specific glue around it.
@@ -200,13 +202,21 @@ def agents_table(
     """An agents table (dense grid, contract order) from per-track and flat per-row arrays.
 
     Args:
-        scenario_ids, track_ids, object_type, source_type: (N,) object arrays, one per track, tracks in
-            ``track_index`` order within each scenario and scenarios in part order.
+        scenario_ids: (N,) object (str) scenario of each track; tracks are in ``track_index`` order
+            within each scenario and scenarios in part order (so are all per-track arrays).
+        track_ids: (N,) object (str) track ids.
         num_steps: (N,) int steps of each track (its scenario's ``num_steps``).
         valid: (R,) bool with R = ``num_steps.sum()``, rows track-major then step.
-        x, y: (R,) float64 metres; heading (R,) radians; vx, vy (R,) m/s. Invalid rows and NaN values
-            become nulls.
-        is_sdc, is_target, is_scored: (N,) bool per track.
+        x: (R,) float64 metres; invalid rows and NaN values become nulls (so for every state column).
+        y: (R,) float64 metres.
+        heading: (R,) float64 radians.
+        vx: (R,) float64 m/s.
+        vy: (R,) float64 m/s.
+        object_type: (N,) object (str) rmpdata object type names.
+        source_type: (N,) object (str) the source's own type names.
+        is_sdc: (N,) bool the track is the self-driving car.
+        is_target: (N,) bool the track is a prediction target.
+        is_scored: (N,) bool the track is scored.
         category: (N,) object array of category names (or ``None``: all null).
 
     Returns:
@@ -219,9 +229,8 @@ def agents_table(
     scenario_start = np.ones(num_tracks, dtype=bool)
     if num_tracks > 1:
         scenario_start[1:] = scenario_ids[1:] != scenario_ids[:-1]
-    scenario_group = np.cumsum(scenario_start) - 1
     first_track = np.flatnonzero(scenario_start)
-    track_index = np.arange(num_tracks) - first_track[scenario_group]
+    track_index = index_within_groups(np.diff(np.append(first_track, num_tracks)))
     step = index_within_groups(num_steps)
     valid = np.asarray(valid, dtype=bool)
 
@@ -272,9 +281,15 @@ def map_table(
     """A map table (one or more scenarios) from flat polyline points.
 
     Args:
-        scenario_ids, polyline_ids, polyline_type, subtype, is_intersection, related_ids, turn_direction,
-            has_traffic_control: one entry per
-            polyline, polylines grouped by scenario; ``polyline_index`` restarts at 0 in each scenario.
+        scenario_ids: the scenario of each polyline (one entry per polyline, as every per-polyline
+            argument); polylines are grouped by scenario and ``polyline_index`` restarts at 0 in each.
+        polyline_ids: the polyline ids.
+        polyline_type: schema polyline type names.
+        subtype: subtypes (``None`` where there is none).
+        is_intersection: lane flags (``None``: all null).
+        related_ids: ids of related polylines (``None``: all null).
+        turn_direction: AV1 turn directions (``None``: all null).
+        has_traffic_control: AV1 traffic control flags (``None``: all null).
         points: (M, 3) float64 x, y, z (NaN z becomes null).
         offsets: (P + 1,) int64 polyline boundaries into ``points``.
     """
@@ -282,7 +297,7 @@ def map_table(
     counts = np.diff(offsets)
     num_polylines = counts.shape[0]
     polyline_of_point = np.repeat(np.arange(num_polylines), counts)
-    point_index = np.arange(points.shape[0]) - offsets[:-1][polyline_of_point]
+    point_index = index_within_groups(counts)
     indices = pa.array(polyline_of_point, pa.int32())
     scenario_array = pa.array(list(scenario_ids), pa.string())
     scenario_start = np.ones(num_polylines, dtype=bool)
@@ -291,7 +306,7 @@ def map_table(
             zero_copy_only=False
         )
     first_polyline = np.flatnonzero(scenario_start)
-    polyline_index = np.arange(num_polylines) - first_polyline[np.cumsum(scenario_start) - 1]
+    polyline_index = index_within_groups(np.diff(np.append(first_polyline, num_polylines)))
 
     def per_point(values: Sequence[Any], kind: pa.DataType) -> pa.Array:
         return pa.array(list(values), kind).take(indices)
