@@ -33,3 +33,11 @@ def sample_path(shared: Path, relative: str) -> Path:
     if not path.exists():
         missing(f"sample {relative} not found under {shared}")
     return path
+
+
+def extension_missing(what: str, *, module_level: bool = False) -> None:
+    """Skip because ``what`` (e.g. ``"rmpdata.features._kernels is not built"``) is true, or fail with
+    ``RMPDATA_REQUIRE_C=1`` (CI builds the extensions); ``module_level`` skips the calling test module."""
+    if os.environ.get("RMPDATA_REQUIRE_C") == "1":
+        pytest.fail(f"RMPDATA_REQUIRE_C=1 but {what}", pytrace=False)
+    pytest.skip(f"{what} (pip install the package with a C compiler)", allow_module_level=module_level)

@@ -4,15 +4,11 @@ import subprocess
 import sys
 
 from rmpdata.cli import main
-from rmpdata.dataset import DatasetWriter, part_name
-from rmpdata.testing.factories import tiny_scenes
+from rmpdata.testing.factories import tiny_scenes, write_scenes
 
 
 def tiny_dataset(path):
-    writer = DatasetWriter(path, source="synthetic", stage="test")
-    writer.write_part(part_name(0), tiny_scenes(3))
-    writer.finalize()
-    return path
+    return write_scenes(path, [tiny_scenes(3)])
 
 
 def test_help_lists_every_stage():

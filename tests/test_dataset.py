@@ -18,15 +18,12 @@ from rmpdata.dataset.grid import agent_grid
 from rmpdata.dataset.validate import validate
 from rmpdata.engine.stage import PartTask, run_stage
 from rmpdata.errors import RmpdataError
-from rmpdata.testing.factories import build_tiny_part, tiny_scenes
+from rmpdata.testing.factories import build_tiny_part, tiny_scenes, write_scenes
 
 
 def write_tiny(path: Path, parts: int = 2, scenes_per_part: int = 2) -> Path:
-    writer = DatasetWriter(path, source="synthetic", stage="test", config={"parts": parts})
-    for k in range(parts):
-        writer.write_part(part_name(k), tiny_scenes(scenes_per_part, offset=k * scenes_per_part))
-    writer.finalize()
-    return path
+    pieces = [tiny_scenes(scenes_per_part, offset=k * scenes_per_part) for k in range(parts)]
+    return write_scenes(path, pieces, config={"parts": parts})
 
 
 def dataset_bytes(path: Path) -> dict[str, bytes]:

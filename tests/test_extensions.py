@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from sample_data import extension_missing
 
 from rmpdata import extensions
 
@@ -50,9 +51,7 @@ def test_the_old_switches_still_work_with_a_deprecation_warning(variable, expect
         extensions.load_extension("rmpdata.features._kernels", kernels.LAYOUT_VERSION) is None
         or extensions.load_extension("rmpdata.converters.womd._fast", decode._FAST_LAYOUT) is None
     ):
-        if os.environ.get("RMPDATA_REQUIRE_C") == "1":
-            pytest.fail("RMPDATA_REQUIRE_C=1 but the compiled extensions are not built", pytrace=False)
-        pytest.skip("the compiled extensions are not built (pip install the package with a C compiler)")
+        extension_missing("the compiled extensions are not built")
     done = _run(**{variable: "numpy"})
     assert done.stdout.split() == expected
     assert f"DeprecationWarning: {variable}=numpy is deprecated" in done.stderr

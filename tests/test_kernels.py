@@ -16,6 +16,7 @@ import sys
 import numpy as np
 import pyarrow as pa
 import pytest
+from sample_data import extension_missing
 
 import rmpdata
 from rmpdata.dataset.schema import conform
@@ -24,12 +25,7 @@ from rmpdata.features import kernels, relative, segments
 from rmpdata.synthetic import SceneConfig, generate_scenes
 
 if kernels.built is None:
-    if os.environ.get("RMPDATA_REQUIRE_C") == "1":
-        pytest.fail("RMPDATA_REQUIRE_C=1 but rmpdata.features._kernels is not built", pytrace=False)
-    pytest.skip(
-        "rmpdata.features._kernels is not built (pip install the package with a C compiler)",
-        allow_module_level=True,
-    )
+    extension_missing("rmpdata.features._kernels is not built", module_level=True)
 
 CONFIGS = {
     "default": segments.SegmentConfig(),

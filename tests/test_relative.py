@@ -28,7 +28,8 @@ from rmpdata.features.relative import (
 )
 from rmpdata.features.segments import segment_map
 from rmpdata.geometry import wrap_angle
-from rmpdata.testing.factories import tiny_scenes
+from rmpdata.testing import factories
+from rmpdata.testing.factories import tiny_scenes, write_scenes
 
 #: The real-sample fixture (converted WOMD / AV2 datasets) shared with the segmentation tests.
 converted = test_segments.converted
@@ -44,56 +45,16 @@ def agents_table(
     scenario_id: str = "s",
     track_ids: list[str] | None = None,
 ) -> pa.Table:
-    """Agents rows of one scenario from (N, T) arrays (invalid rows get nulls)."""
-    num_tracks, num_steps = valid.shape
-    track_ids = track_ids or [f"t{i}" for i in range(num_tracks)]
-    is_target = np.ones(num_tracks, bool) if is_target is None else is_target
-    rows = num_tracks * num_steps
-
-    def col(values: np.ndarray, kind: pa.DataType) -> pa.Array:
-        flat = np.asarray(values, dtype=np.float64).reshape(-1)
-        return pa.array(flat, type=kind, mask=~valid.reshape(-1) | np.isnan(flat))
-
-    table = pa.table(
-        {
-            "scenario_id": [scenario_id] * rows,
-            "track_id": np.repeat(np.asarray(track_ids, dtype=object), num_steps).tolist(),
-            "track_index": pa.array(np.repeat(np.arange(num_tracks), num_steps), pa.int32()),
-            "step": pa.array(np.tile(np.arange(num_steps), num_tracks), pa.int32()),
-            "valid": pa.array(valid.reshape(-1)),
-            "x": col(x, pa.float64()),
-            "y": col(y, pa.float64()),
-            "heading": col(heading, pa.float32()),
-            "object_type": ["vehicle"] * rows,
-            "is_sdc": pa.array(np.zeros(rows, bool)),
-            "is_target": pa.array(np.repeat(is_target, num_steps)),
-            "is_scored": pa.array(np.repeat(is_target, num_steps)),
-            "is_interest": pa.array(np.zeros(rows, bool)),
-        }
-    )
-    return conform(table, "agents")
+    """Agents rows of one scenario from (N, T) arrays (invalid rows get nulls); every track a target by default."""
+    is_target = np.ones(valid.shape[0], bool) if is_target is None else is_target
+    states = {"x": x, "y": y, "heading": heading}
+    return factories.agents_table(scenario_id, valid, states, track_id=track_ids, is_target=is_target)
 
 
 def map_table(
     polylines: list[np.ndarray], scenario_id: str = "s", kinds: list[str] | None = None
 ) -> pa.Table:
-    lengths = [len(p) for p in polylines]
-    points = np.concatenate(polylines)
-    kinds = kinds or ["lane_center"] * len(polylines)
-    return conform(
-        pa.table(
-            {
-                "scenario_id": [scenario_id] * len(points),
-                "polyline_id": [str(100 + i) for i, n in enumerate(lengths) for _ in range(n)],
-                "polyline_index": pa.array(np.repeat(np.arange(len(lengths)), lengths), pa.int32()),
-                "point_index": pa.array(np.concatenate([np.arange(n) for n in lengths]), pa.int32()),
-                "x": points[:, 0],
-                "y": points[:, 1],
-                "polyline_type": [k for k, n in zip(kinds, lengths) for _ in range(n)],
-            }
-        ),
-        "map",
-    )
+    return factories.map_table(scenario_id, polylines, polyline_type=kinds or "lane_center")
 
 
 def test_agent_heading_north_beside_an_east_west_lane():
@@ -321,11 +282,8 @@ def test_bad_scenes_raise_input_errors():
 
 
 def write_dataset(path: Path, parts: int = 2) -> Path:
-    writer = DatasetWriter(path, source="synthetic", stage="test", config={"parts": parts})
-    for k in range(parts):
-        writer.write_part(part_name(k), tiny_scenes(2, offset=2 * k, current_step=2))
-    writer.finalize()
-    return path
+    pieces = [tiny_scenes(2, offset=2 * k, current_step=2) for k in range(parts)]
+    return write_scenes(path, pieces, config={"parts": parts})
 
 
 def test_dataset_stage_writes_a_valid_table_and_records_drops(tmp_path):

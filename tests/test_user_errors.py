@@ -16,7 +16,7 @@ from sample_data import sample_path
 
 from rmpdata.cli import main
 from rmpdata.dataset import DatasetWriter, part_name
-from rmpdata.testing.factories import tiny_scenes
+from rmpdata.testing.factories import tiny_scenes, write_scenes
 
 WOMD = "womd/motion_data_one_scenario.tfrecord"
 AV2 = "av2/0a1e6f0a-1817-4a98-b02e-db8c9327d151"
@@ -30,10 +30,7 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
 
 
 def tiny_dataset(path: Path) -> Path:
-    writer = DatasetWriter(path, source="synthetic", stage="test")
-    writer.write_part(part_name(0), tiny_scenes(3))
-    writer.finalize()
-    return path
+    return write_scenes(path, [tiny_scenes(3)])
 
 
 @pytest.fixture(scope="module")

@@ -8,19 +8,15 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
-from rmpdata.dataset import DatasetWriter, part_name, sha256_file
+from rmpdata.dataset import sha256_file
 from rmpdata.dataset.validate import validate
 from rmpdata.errors import ValidationError
-from rmpdata.testing.factories import tiny_scenes
+from rmpdata.testing.factories import tiny_scenes, write_scenes
 
 
 @pytest.fixture()
 def dataset(tmp_path) -> Path:
-    writer = DatasetWriter(tmp_path / "ds", source="synthetic", stage="test")
-    for k in range(2):
-        writer.write_part(part_name(k), tiny_scenes(2, offset=2 * k))
-    writer.finalize()
-    return tmp_path / "ds"
+    return write_scenes(tmp_path / "ds", [tiny_scenes(2, offset=2 * k) for k in range(2)])
 
 
 def rewrite(dataset: Path, table_name: str, part: str, table: pa.Table) -> None:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, Int8Array, IntArray
+from rmpdata.dataset import schema
 from rmpdata.geometry import index_within_groups
 from rmpdata.metrics.waymo import (
     TYPE_CYCLIST,
@@ -25,6 +27,7 @@ from rmpdata.metrics.waymo import (
     WaymoPredictionBatch,
     classify_trajectories,
 )
+from rmpdata.testing.factories import agents_table, scenarios_table
 
 _TYPE_NAMES = {
     TYPE_VEHICLE: "vehicle",
@@ -50,19 +53,19 @@ class SyntheticScenes:
     target_rows (A,) rows of the predicted tracks; num_scenarios; num_steps; current_step; dt.
     """
 
-    scenario_index: np.ndarray
-    object_type: np.ndarray
-    x0: np.ndarray
-    y0: np.ndarray
-    heading0: np.ndarray
-    speed: np.ndarray
-    yaw_rate: np.ndarray
-    length: np.ndarray
-    width: np.ndarray
-    first_step: np.ndarray
-    last_step: np.ndarray
-    drop_seed: np.ndarray
-    target_rows: np.ndarray
+    scenario_index: IntArray
+    object_type: Int8Array
+    x0: FloatArray
+    y0: FloatArray
+    heading0: FloatArray
+    speed: FloatArray
+    yaw_rate: FloatArray
+    length: FloatArray
+    width: FloatArray
+    first_step: IntArray
+    last_step: IntArray
+    drop_seed: IntArray
+    target_rows: IntArray
     num_scenarios: int
     num_steps: int = 91
     current_step: int = 10
@@ -70,9 +73,10 @@ class SyntheticScenes:
 
     @property
     def num_tracks(self) -> int:
+        """N, the tracks of every scenario together."""
         return int(self.x0.shape[0])
 
-    def states(self, steps: np.ndarray, rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def states(self, steps: IntArray, rows: IntArray | None = None) -> dict[str, AnyArray]:
         """Ground-truth states of ``rows`` (default all) at ``steps``: arrays (n, len(steps))."""
         rows = np.arange(self.num_tracks) if rows is None else rows
         steps = np.asarray(steps, dtype=np.int64)
@@ -101,7 +105,8 @@ class SyntheticScenes:
         }
 
     @property
-    def is_target(self) -> np.ndarray:
+    def is_target(self) -> BoolArray:
+        """(N,) bool: the tracks at ``target_rows``, the ones with predictions."""
         out = np.zeros(self.num_tracks, dtype=bool)
         out[self.target_rows] = True
         return out
@@ -212,11 +217,14 @@ def waymo_ground_truth_from_scenes(scenes: SyntheticScenes, config: WaymoMetrics
 
 
 def synthetic_predictions(
-    scenes: SyntheticScenes, seed: int, *, num_modes: int = 6, steps: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
+    scenes: SyntheticScenes, seed: int, *, num_modes: int = 6, steps: IntArray | None = None
+) -> tuple[FloatArray, FloatArray]:
     """Predicted modes of every target: truth plus mode-dependent drift and noise.
 
     Args:
+        scenes: the synthetic scenes whose targets are predicted.
+        seed: seed of the drift and noise.
+        num_modes: modes per target.
         steps: track steps of the predicted points (default the Waymo ones, 15..90 every 5).
 
     Returns:
@@ -262,81 +270,52 @@ def synthetic_waymo_batch(
 def scenes_to_tables(
     scenes: SyntheticScenes, *, source: str = "womd", prefix: str = "s"
 ) -> dict[str, pa.Table]:
-    """``scenarios`` and ``agents`` tables (common schema, all 91 steps) of synthetic scenes."""
-    from rmpdata.dataset import schema
+    """``scenarios`` and ``agents`` tables (common schema, every step) and an empty map of synthetic scenes.
 
-    steps = np.arange(scenes.num_steps)
-    s = scenes.states(steps)
-    n, t = s["valid"].shape
+    Args:
+        scenes: the synthetic scenes.
+        source: the scenarios' source name.
+        prefix: scenario ids are ``{prefix}000000``, ``{prefix}000001``, ...
+    """
+    s = scenes.states(np.arange(scenes.num_steps))
     ids = _scenario_ids(scenes, prefix)
-    counts, local, track_ids = _track_numbering(scenes)
-    valid = s["valid"].reshape(-1)
-
-    def col(name: str) -> np.ndarray:
-        values = s[name].reshape(-1).astype(np.float64)
-        return np.where(valid, values, np.nan)
-
-    def nullable(values: np.ndarray, dtype: pa.DataType) -> pa.Array:
-        return pa.array(values, type=dtype, mask=~valid)
-
-    types = np.array([_TYPE_NAMES[int(x)] for x in scenes.object_type], dtype=object)
-    agents = pa.table(
+    counts, _, track_ids = _track_numbering(scenes)
+    agents = agents_table(
+        ids[scenes.scenario_index].tolist(),
+        s["valid"],
         {
-            "scenario_id": pa.array(np.repeat(ids[scenes.scenario_index], t).tolist(), pa.string()),
-            "track_id": pa.array(np.repeat(track_ids, t).tolist(), pa.string()),
-            "track_index": pa.array(np.repeat(local, t).astype(np.int32)),
-            "step": pa.array(np.tile(steps, n).astype(np.int32)),
-            "valid": pa.array(valid),
-            "x": nullable(col("x"), pa.float64()),
-            "y": nullable(col("y"), pa.float64()),
-            "z": nullable(np.zeros(n * t), pa.float64()),
-            "heading": nullable(col("heading"), pa.float32()),
-            "vx": nullable(col("vx"), pa.float32()),
-            "vy": nullable(col("vy"), pa.float32()),
-            "length": nullable(col("length"), pa.float32()),
-            "width": nullable(col("width"), pa.float32()),
-            "height": nullable(np.full(n * t, 1.5), pa.float32()),
-            "object_type": pa.array(np.repeat(types, t).tolist(), pa.string()),
-            "is_sdc": pa.array(np.zeros(n * t, dtype=bool)),
-            "is_target": pa.array(np.repeat(scenes.is_target, t)),
-            "is_scored": pa.array(np.repeat(scenes.is_target, t)),
-            "is_interest": pa.array(np.zeros(n * t, dtype=bool)),
-        }
+            **{name: s[name] for name in ("x", "y", "heading", "vx", "vy", "length", "width")},
+            "z": np.zeros(s["valid"].shape),
+            "height": np.full(s["valid"].shape, 1.5),
+        },
+        track_id=track_ids.tolist(),
+        object_type=[_TYPE_NAMES[int(x)] for x in scenes.object_type],
+        is_target=scenes.is_target,
     )
-    scenarios = pa.table(
-        {
-            "scenario_id": pa.array(ids.tolist(), pa.string()),
-            "source": pa.array([source] * scenes.num_scenarios, pa.string()),
-            "num_steps": pa.array(np.full(scenes.num_scenarios, t, dtype=np.int32)),
-            "current_step": pa.array(np.full(scenes.num_scenarios, scenes.current_step, dtype=np.int32)),
-            "dt": pa.array(np.full(scenes.num_scenarios, scenes.dt)),
-            "timestamps_s": pa.array(
-                [list(steps * scenes.dt)] * scenes.num_scenarios, pa.list_(pa.float64())
-            ),
-            "num_agents": pa.array(counts.astype(np.int32)),
-            "num_polylines": pa.array(np.zeros(scenes.num_scenarios, dtype=np.int32)),
-        }
+    scenarios = scenarios_table(
+        ids.tolist(),
+        num_steps=scenes.num_steps,
+        current_step=scenes.current_step,
+        num_agents=counts.tolist(),
+        source=source,
+        dt=scenes.dt,
     )
-    return {
-        "scenarios": schema.conform(scenarios, "scenarios"),
-        "agents": schema.conform(agents, "agents"),
-        "map": schema.empty_table("map"),
-    }
+    return {"scenarios": scenarios, "agents": agents, "map": schema.empty_table("map")}
 
 
-def _scenario_ids(scenes: SyntheticScenes, prefix: str) -> np.ndarray:
+def _scenario_ids(scenes: SyntheticScenes, prefix: str) -> AnyArray:
     """(S,) object array of str: ``{prefix}000000``, ``{prefix}000001``, ..."""
     return np.array([f"{prefix}{i:06d}" for i in range(scenes.num_scenarios)], dtype=object)
 
 
-def _track_numbering(scenes: SyntheticScenes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _track_numbering(scenes: SyntheticScenes) -> tuple[IntArray, IntArray, AnyArray]:
     """Tracks per scenario (S,), each track's index in its scenario (N,) and its id ``1000 + index`` (N,)."""
     counts = np.bincount(scenes.scenario_index, minlength=scenes.num_scenarios)
     local = index_within_groups(counts)
     return counts, local, (1000 + local).astype(str).astype(object)
 
 
-def scene_track_keys(scenes: SyntheticScenes, *, prefix: str = "s") -> tuple[np.ndarray, np.ndarray]:
+def scene_track_keys(scenes: SyntheticScenes, *, prefix: str = "s") -> tuple[AnyArray, AnyArray]:
     """(scenario_id, track_id) of every target, matching :func:`scenes_to_tables`."""
     rows = scenes.target_rows
     return _scenario_ids(scenes, prefix)[scenes.scenario_index[rows]], _track_numbering(scenes)[2][rows]

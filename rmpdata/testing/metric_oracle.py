@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from rmpdata.arrays import FloatArray
 from rmpdata.metrics.waymo import (
     NUM_TRAJECTORY_TYPES,
     OBJECT_TYPE_NAMES,
@@ -164,8 +165,15 @@ def _wrap_angle_float32(angle: float) -> float:
 def reference_average_precision(
     samples: list[tuple[float, bool]], num_gt: int, float32: bool = True
 ) -> float:
-    """The official backward walk over the PR curve, literally (float precision/recall and products
-    when ``float32``, as ``PrSample`` and ``ComputeMeanAveragePrecision``; a double total).
+    """The official backward walk over the PR curve, literally.
+
+    Precision, recall and their products are floats when ``float32`` (as ``PrSample`` and
+    ``ComputeMeanAveragePrecision``); the total is a double.
+
+    Args:
+        samples: (score, is true positive) of every prediction.
+        num_gt: how many ground-truth objects the recall counts against.
+        float32: round like the official float32 arithmetic.
     """
     if not samples:
         return 0.0
@@ -319,8 +327,9 @@ def reference_waymo_metrics(
                 best = math.inf
                 for k in modes:
                     values = [_object_ade(gt, row, traj[(k, j)], m, final) for j, row in objects]
-                    if all(v is not None for v in values):
-                        best = min(best, sum(values) / len(values))
+                    known = [v for v in values if v is not None]
+                    if len(known) == len(values):
+                        best = min(best, sum(known) / len(known))
                 if best < math.inf:
                     st[key].append(best)
 
@@ -426,9 +435,9 @@ def _r(value: float, config: WaymoMetricsConfig) -> float:
 
 
 def reference_argoverse_single(
-    predictions: np.ndarray,
-    gt: np.ndarray,
-    probabilities: np.ndarray | None,
+    predictions: FloatArray,
+    gt: FloatArray,
+    probabilities: FloatArray | None,
     k: int,
     miss_threshold: float = 2.0,
     version: str = "av2",
@@ -436,7 +445,12 @@ def reference_argoverse_single(
     """AV1 ``get_displacement_errors_and_miss_rate`` semantics, one sequence at a time.
 
     Args:
-        predictions: (A, M, T, 2); gt: (A, T, 2); probabilities: (A, M) or None.
+        predictions: (A, M, T, 2) predicted positions [m] of A agents, M modes, T steps.
+        gt: (A, T, 2) true positions [m].
+        probabilities: (A, M) mode probabilities, or None (modes in their given order).
+        k: how many modes count (the most probable ones when probabilities are given).
+        miss_threshold: final displacement [m] above which a prediction misses.
+        version: ``av1`` adds the probability-weighted p-minADE/p-minFDE/p-MR; ``av2`` has Brier only.
     """
     sums: dict[str, float] = {}
     n = predictions.shape[0]

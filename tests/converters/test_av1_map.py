@@ -10,37 +10,52 @@ import pytest
 from rmpdata.converters.argoverse import av1_map
 from rmpdata.errors import InputError
 
+
+def _way(lane_id: str, tags: dict[str, str], nodes: list[int], *, links: str = "") -> str:
+    """One ``<way>`` of a vector map: its tags, then its node refs, then ``links`` (predecessor/successor tags)."""
+    lines = [f'  <way lane_id="{lane_id}">']
+    lines += [f'    <tag k="{k}" v="{v}"/>' for k, v in tags.items()]
+    lines += [f'    <nd ref="{n}"/>' for n in nodes]
+    return "\n".join(lines) + "\n" + links + "  </way>\n"
+
+
 #: A hand-written map in the layout of argoverse-api's vector_map_loader docstring.
-DOCUMENTED_XML = """<?xml version="1.0" encoding="utf-8"?>
+DOCUMENTED_XML = (
+    """<?xml version="1.0" encoding="utf-8"?>
 <ArgoverseVectorMap>
   <node id="0" x="3168.066310258233" y="1674.663991981186"/>
   <node id="1" x="3168.0663" y="1680.5" height="12.5"/>
   <node id="2" x="3170.25" y="1690.0"/>
   <node id="7" x="-5.0" y="0.25"/>
-  <way lane_id="9604854">
-    <tag k="has_traffic_control" v="True"/>
-    <tag k="turn_direction" v="LEFT"/>
-    <tag k="is_intersection" v="True"/>
-    <tag k="l_neighbor_id" v="None"/>
-    <tag k="r_neighbor_id" v="9604855"/>
-    <nd ref="0"/>
-    <nd ref="1"/>
-    <nd ref="2"/>
-    <tag k="predecessor" v="9608794"/>
+"""
+    + _way(
+        "9604854",
+        {
+            "has_traffic_control": "True",
+            "turn_direction": "LEFT",
+            "is_intersection": "True",
+            "l_neighbor_id": "None",
+            "r_neighbor_id": "9604855",
+        },
+        [0, 1, 2],
+        links="""    <tag k="predecessor" v="9608794"/>
     <tag k="successor" v="9609147"/>
     <tag k="successor" v="9609148"/>
-  </way>
-  <way lane_id="9604855">
-    <tag k="has_traffic_control" v="False"/>
-    <tag k="turn_direction" v="NONE"/>
-    <tag k="is_intersection" v="False"/>
-    <tag k="l_neighbor_id" v="9604854"/>
-    <tag k="r_neighbor_id" v="None"/>
-    <nd ref="2"/>
-    <nd ref="7"/>
-  </way>
-</ArgoverseVectorMap>
-"""
+""",
+    )
+    + _way(
+        "9604855",
+        {
+            "has_traffic_control": "False",
+            "turn_direction": "NONE",
+            "is_intersection": "False",
+            "l_neighbor_id": "9604854",
+            "r_neighbor_id": "None",
+        },
+        [2, 7],
+    )
+    + "</ArgoverseVectorMap>\n"
+)
 
 
 def _write(tmp_path: Path, text: str, name: str = "pruned_argoverse_PIT_10314_vector_map.xml") -> Path:

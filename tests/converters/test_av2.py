@@ -344,6 +344,14 @@ def _rewrite(folder: Path, change) -> None:
     pq.write_table(change(table), _parquet(folder))
 
 
+def _rewrite_map(folder: Path, change):
+    """Apply ``change`` to the scenario's map JSON in place; what ``change`` returns."""
+    data = json.loads(_map(folder).read_text())
+    result = change(data)
+    _map(folder).write_text(json.dumps(data))
+    return result
+
+
 def test_missing_column(scenario_copy: Path) -> None:
     _rewrite(scenario_copy, lambda t: t.drop(["heading"]))
     with pytest.raises(InputError, match="column 'heading' is missing") as info:
@@ -387,25 +395,36 @@ def test_missing_map_file(scenario_copy: Path) -> None:
     assert info.value.file == str(_parquet(scenario_copy))
 
 
-def test_lane_with_an_empty_boundary(scenario_copy: Path) -> None:
-    data = json.loads(_map(scenario_copy).read_text())
+def _empty_boundary(data: dict) -> str:
     data["lane_segments"]["205119120"]["right_lane_boundary"] = []
-    _map(scenario_copy).write_text(json.dumps(data))
-    with pytest.raises(
-        InputError, match=r"lane_segments\['205119120'\].right_lane_boundary is empty"
-    ) as info:
+    return r"lane_segments\['205119120'\].right_lane_boundary is empty"
+
+
+def _two_lanes_with_one_id(data: dict) -> str:
+    lanes = data["lane_segments"]
+    first, second = list(lanes)[:2]
+    lanes[second]["id"] = lanes[first]["id"]
+    return rf"lane_segments\['{second}'\] has id {first}, as lane_segments"
+
+
+@pytest.mark.parametrize("break_map", [_empty_boundary, _two_lanes_with_one_id], ids=lambda f: f.__name__[1:])
+def test_bad_map_is_named(scenario_copy: Path, break_map) -> None:
+    match = _rewrite_map(scenario_copy, break_map)
+    with pytest.raises(InputError, match=match) as info:
         av2.read_scenario(_parquet(scenario_copy))
     assert info.value.file == str(_map(scenario_copy))
 
 
 def test_map_point_without_z_and_non_finite(scenario_copy: Path) -> None:
-    data = json.loads(_map(scenario_copy).read_text())
-    del data["lane_segments"]["205119120"]["left_lane_boundary"][1]["z"]
-    _map(scenario_copy).write_text(json.dumps(data))
+    _rewrite_map(
+        scenario_copy, lambda data: data["lane_segments"]["205119120"]["left_lane_boundary"][1].pop("z")
+    )
     with pytest.raises(InputError, match=r"left_lane_boundary\[1\] is not an \{x, y, z\} point"):
         av2.read_map(_map(scenario_copy), SCENARIO_ID)
-    data["lane_segments"]["205119120"]["left_lane_boundary"][1]["z"] = float("nan")
-    _map(scenario_copy).write_text(json.dumps(data))
+    _rewrite_map(
+        scenario_copy,
+        lambda data: data["lane_segments"]["205119120"]["left_lane_boundary"][1].update(z=float("nan")),
+    )
     with pytest.raises(InputError, match=r"left_lane_boundary\[1\] has a non-finite coordinate"):
         av2.read_map(_map(scenario_copy), SCENARIO_ID)
 
@@ -513,18 +532,6 @@ def test_writer_leaves_no_half_written_scenario(tmp_path: Path, monkeypatch: pyt
     folder = write_av2_scenarios(_synthetic(1), tmp_path)[0]
     assert sorted(p.name.split("_")[0] for p in folder.iterdir()) == ["log", "scenario"]
     assert av2.read_scenario(next(folder.glob("scenario_*.parquet")))["scenarios"].num_rows == 1
-
-
-def test_two_lanes_with_one_id(scenario_copy: Path) -> None:
-    data = json.loads(_map(scenario_copy).read_text())
-    keys = list(data["lane_segments"])
-    data["lane_segments"][keys[1]]["id"] = data["lane_segments"][keys[0]]["id"]
-    _map(scenario_copy).write_text(json.dumps(data))
-    with pytest.raises(
-        InputError, match=rf"lane_segments\['{keys[1]}'\] has id {keys[0]}, as lane_segments"
-    ) as info:
-        av2.read_scenario(_parquet(scenario_copy))
-    assert info.value.file == str(_map(scenario_copy))
 
 
 def test_heading_just_below_pi_stays_below_pi_in_float32(scenario_copy: Path) -> None:

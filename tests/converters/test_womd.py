@@ -26,10 +26,7 @@ SAMPLE = "womd/motion_data_one_scenario.tfrecord"
 
 @pytest.fixture(scope="module")
 def sample(shared_data):
-    path = sample_path(shared_data, SAMPLE)
-    result = womd.convert_file(path)
-    (record,) = tfrecord.read_records(path)
-    return path, result, oracle.parse(record.data)
+    return oracle.read_sample(shared_data, SAMPLE)
 
 
 def _by_track(agents: pa.Table, column: str) -> list:
@@ -155,26 +152,10 @@ def test_round_trip_agents(synthetic, round_trip):
     _, report, result = round_trip
     before, after = synthetic["agents"], result.tables["agents"]
     assert report.num_scenarios == 3 and after.num_rows == before.num_rows
-    same = [
-        "scenario_id",
-        "track_id",
-        "track_index",
-        "step",
-        "valid",
-        "x",
-        "y",
-        "z",
-        "heading",
-        "vx",
-        "vy",
-        "length",
-        "width",
-        "height",
-        "is_sdc",
-        "is_target",
-        "is_interest",
-        "difficulty",
-    ]
+    # Every agents column but the types (compared below, through the WOMD enum), is_scored (WOMD's is the
+    # target flag) and category (an Argoverse column).
+    derived = ("object_type", "source_type", "is_scored", "category")
+    same = [c for c in schema.schema_for("agents").names if c not in derived]
     for column in same:
         assert after.column(column).equals(before.column(column)), column
     expected_types = [

@@ -18,7 +18,7 @@ import sys
 import numpy as np
 import protobuf_bytes as pb
 import pytest
-from sample_data import sample_path
+from sample_data import extension_missing, sample_path
 
 from rmpdata.converters.womd import convert as womd
 from rmpdata.converters.womd import decode as wd
@@ -31,12 +31,7 @@ SAMPLE = "womd/motion_data_one_scenario.tfrecord"
 C, NUMPY = wd.DECODER_C, wd.DECODER_NUMPY
 
 if wd._womd_fast is None:
-    if os.environ.get("RMPDATA_REQUIRE_C") == "1":
-        pytest.fail("RMPDATA_REQUIRE_C=1 but rmpdata.converters.womd._fast is not built", pytrace=False)
-    pytest.skip(
-        "rmpdata.converters.womd._fast is not built (pip install the package with a C compiler)",
-        allow_module_level=True,
-    )
+    extension_missing("rmpdata.converters.womd._fast is not built", module_level=True)
 fast = wd._womd_fast
 
 

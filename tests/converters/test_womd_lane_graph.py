@@ -6,7 +6,6 @@ from __future__ import annotations
 import pyarrow as pa
 import pytest
 import womd_oracle as oracle
-from sample_data import sample_path
 
 from rmpdata.converters.womd import convert as womd
 from rmpdata.converters.womd import tfrecord
@@ -19,10 +18,8 @@ SAMPLE = "womd/motion_data_one_scenario.tfrecord"
 
 @pytest.fixture(scope="module")
 def sample(shared_data):
-    path = sample_path(shared_data, SAMPLE)
-    result = womd.convert_file(path)
-    (record,) = tfrecord.read_records(path)
-    return result.tables, oracle.parse(record.data)
+    _, result, scenario = oracle.read_sample(shared_data, SAMPLE)
+    return result.tables, scenario
 
 
 def test_every_lane_equals_the_protobuf_oracle(sample):

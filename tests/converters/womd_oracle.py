@@ -6,9 +6,14 @@ classes and plain Python loops, following the mapping documented in rmpdata.conv
 
 from __future__ import annotations
 
-import numpy as np
+from pathlib import Path
 
+import numpy as np
+from sample_data import sample_path
+
+from rmpdata.converters.womd import convert as womd
 from rmpdata.converters.womd import proto as wp
+from rmpdata.converters.womd import tfrecord
 from rmpdata.dataset import schema
 
 OBJECT_TYPES = {0: "unknown", 1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "other"}
@@ -23,6 +28,25 @@ KINDS = {
 }
 
 
+#: The agents and map columns the oracle reads from a Scenario (the rest are the scenario id, columns the
+#: converter derives, or columns of other sources).
+AGENT_COLUMNS = [
+    c for c in schema.schema_for("agents").names if c not in ("scenario_id", "is_scored", "category")
+]
+MAP_COLUMNS = [
+    c
+    for c in schema.schema_for("map").names
+    if c not in ("scenario_id", "is_intersection", "interpolating", "turn_direction", "has_traffic_control")
+]
+
+
+def read_sample(shared_data: Path, relative: str = "womd/motion_data_one_scenario.tfrecord"):
+    """The real one-scenario sample: its path, the converter's result and the oracle's parsed Scenario."""
+    path = sample_path(shared_data, relative)
+    (record,) = tfrecord.read_records(path)
+    return path, womd.convert_file(path), parse(record.data)
+
+
 def parse(data: bytes):
     scenario = wp.Scenario()
     scenario.ParseFromString(data)
@@ -30,30 +54,7 @@ def parse(data: bytes):
 
 
 def agents_columns(scenario) -> dict[str, list]:
-    out: dict[str, list] = {
-        k: []
-        for k in (
-            "track_id",
-            "track_index",
-            "step",
-            "valid",
-            "x",
-            "y",
-            "z",
-            "heading",
-            "vx",
-            "vy",
-            "length",
-            "width",
-            "height",
-            "object_type",
-            "source_type",
-            "is_sdc",
-            "is_target",
-            "difficulty",
-            "is_interest",
-        )
-    }
+    out: dict[str, list] = {k: [] for k in AGENT_COLUMNS}
     targets = {r.track_index: int(r.difficulty) for r in scenario.tracks_to_predict}
     interest = set(scenario.objects_of_interest)
     names = {
@@ -86,21 +87,7 @@ def agents_columns(scenario) -> dict[str, list]:
 
 
 def map_columns(scenario) -> dict[str, list]:
-    out: dict[str, list] = {
-        k: []
-        for k in (
-            "polyline_id",
-            "polyline_index",
-            "point_index",
-            "x",
-            "y",
-            "z",
-            "polyline_type",
-            "subtype",
-            "speed_limit_mph",
-            "related_ids",
-        )
-    }
+    out: dict[str, list] = {k: [] for k in MAP_COLUMNS}
     index = 0
     for feature in scenario.map_features:
         kind = feature.WhichOneof("feature_data")

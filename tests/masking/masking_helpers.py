@@ -7,8 +7,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from rmpdata.dataset import DatasetWriter, part_name
-from rmpdata.dataset.schema import conform
+from rmpdata.testing.factories import scene_parts, scene_tables, write_scenes
 
 TYPES = ("vehicle", "pedestrian", "cyclist")
 
@@ -31,79 +30,19 @@ def make_tables(
     Args:
         valid: optional (num_scenes * tracks, num_steps) bool validity.
     """
-    rng = np.random.default_rng(seed)
-    n = num_scenes * tracks
-    t = num_steps
-    scenario_ids = [f"{prefix}{seed}-{i:05d}" for i in range(num_scenes)]
-    track_in_scene = np.tile(np.arange(tracks), num_scenes)
-    if valid is None:
-        valid = np.ones((n, t), dtype=bool)
-    start = rng.uniform(-500, 500, size=(n, 2))
-    speed = rng.uniform(0, 15, size=n)
-    heading = rng.uniform(-np.pi, np.pi, size=n)
-    steps = np.arange(t)
-    x = start[:, :1] + np.cos(heading)[:, None] * speed[:, None] * 0.1 * steps
-    y = start[:, 1:] + np.sin(heading)[:, None] * speed[:, None] * 0.1 * steps
-    flat_valid = valid.ravel()
-
-    def masked(values: np.ndarray, dtype) -> pa.Array:
-        return pa.array(values.ravel().astype(dtype), mask=~flat_valid)
-
-    types = np.array(TYPES)[track_in_scene % len(TYPES)]
-    is_target = (track_in_scene >= 1) & (track_in_scene <= targets)
-    agents = pa.table(
-        {
-            "scenario_id": pa.array(np.repeat(np.array(scenario_ids), tracks * t)),
-            "track_id": pa.array(np.repeat((track_in_scene + 100).astype(str), t)),
-            "track_index": pa.array(np.repeat(track_in_scene, t).astype(np.int32)),
-            "step": pa.array(np.tile(steps, n).astype(np.int32)),
-            "valid": pa.array(flat_valid),
-            "x": masked(x, np.float64),
-            "y": masked(y, np.float64),
-            "z": masked(np.zeros((n, t)), np.float64),
-            "heading": masked(np.repeat(heading[:, None], t, axis=1), np.float32),
-            "vx": masked(np.repeat((np.cos(heading) * speed)[:, None], t, axis=1), np.float32),
-            "vy": masked(np.repeat((np.sin(heading) * speed)[:, None], t, axis=1), np.float32),
-            "length": masked(np.full((n, t), 4.5), np.float32),
-            "width": masked(np.full((n, t), 2.0), np.float32),
-            "height": masked(np.full((n, t), 1.6), np.float32),
-            "object_type": pa.array(np.repeat(types, t)),
-            "is_sdc": pa.array(np.repeat(track_in_scene == 0, t)),
-            "is_target": pa.array(np.repeat(is_target, t)),
-            "is_scored": pa.array(np.repeat(is_target, t)),
-            "is_interest": pa.array(np.zeros(n * t, dtype=bool)),
-        }
+    return scene_tables(
+        num_scenes,
+        tracks=tracks,
+        num_steps=num_steps,
+        current_step=current_step,
+        valid=valid,
+        seed=seed,
+        types=TYPES,
+        targets=range(1, targets + 1),
+        scenario_ids=[f"{prefix}{seed}-{i:05d}" for i in range(num_scenes)],
+        sizes=(4.5, 2.0, 1.6),
+        lane=("1", 3, 0.0),
     )
-    scenarios = pa.table(
-        {
-            "scenario_id": pa.array(scenario_ids),
-            "source": pa.array(["synthetic"] * num_scenes),
-            "num_steps": pa.array([t] * num_scenes, pa.int32()),
-            "current_step": pa.array([current_step] * num_scenes, pa.int32()),
-            "dt": pa.array([0.1] * num_scenes),
-            "timestamps_s": pa.array([list(np.arange(t) * 0.1)] * num_scenes, pa.list_(pa.float64())),
-            "sdc_track_id": pa.array(["100"] * num_scenes),
-            "num_agents": pa.array([tracks] * num_scenes, pa.int32()),
-            "num_polylines": pa.array([1] * num_scenes, pa.int32()),
-        }
-    )
-    points = 3
-    map_table = pa.table(
-        {
-            "scenario_id": pa.array(np.repeat(np.array(scenario_ids), points)),
-            "polyline_id": pa.array(["1"] * points * num_scenes),
-            "polyline_index": pa.array(np.zeros(points * num_scenes, np.int32)),
-            "point_index": pa.array(np.tile(np.arange(points, dtype=np.int32), num_scenes)),
-            "x": pa.array(np.tile(np.arange(points, dtype=float), num_scenes)),
-            "y": pa.array(np.zeros(points * num_scenes)),
-            "polyline_type": pa.array(["lane_center"] * points * num_scenes),
-        }
-    )
-    return {
-        "scenarios": conform(scenarios, "scenarios"),
-        "agents": conform(agents, "agents"),
-        "map": conform(map_table, "map"),
-    }
 
 
 def slice_scenes(tables: dict[str, pa.Table], start: int, stop: int) -> dict[str, pa.Table]:
@@ -120,17 +59,8 @@ def slice_scenes(tables: dict[str, pa.Table], start: int, stop: int) -> dict[str
 
 def write_dataset(path: Path, tables: dict[str, pa.Table], *, parts: int = 1) -> Path:
     """Write ``tables`` as a dataset of ``parts`` parts (scenes split evenly)."""
-    writer = DatasetWriter(path, source="synthetic", stage="synthetic", config={"test": True})
-    if parts == 1:  # any tables, also scenes of different sizes
-        writer.write_part(part_name(0), tables)
-        writer.finalize()
-        return path
-    count = tables["scenarios"].num_rows
-    bounds = np.linspace(0, count, parts + 1).astype(int)
-    for k in range(parts):
-        writer.write_part(part_name(k), slice_scenes(tables, int(bounds[k]), int(bounds[k + 1])))
-    writer.finalize()
-    return path
+    pieces = [tables] if parts == 1 else scene_parts(tables, parts)  # one part: any tables
+    return write_scenes(path, pieces, stage="synthetic", config={"test": True})
 
 
 def imperfect_validity(

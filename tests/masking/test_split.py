@@ -309,7 +309,7 @@ def test_per_track_results_do_not_depend_on_sharding_or_scenario_order(tmp_path)
     import pyarrow as pa
     from masking_helpers import slice_scenes
 
-    from rmpdata.dataset import DatasetWriter, part_name
+    from rmpdata.testing.factories import write_scenes
 
     tables = make_tables(12, tracks=6, num_steps=20, current_step=10, seed=7)
     pipeline = {
@@ -324,12 +324,11 @@ def test_per_track_results_do_not_depend_on_sharding_or_scenario_order(tmp_path)
     }
 
     def write(path, partition):
-        writer = DatasetWriter(path, source="synthetic", stage="synthetic", config={})
-        for k, scenes in enumerate(partition):
+        parts = []
+        for scenes in partition:
             pieces = [slice_scenes(tables, i, i + 1) for i in scenes]
-            writer.write_part(part_name(k), {n: pa.concat_tables([p[n] for p in pieces]) for n in pieces[0]})
-        writer.finalize()
-        return path
+            parts.append({n: pa.concat_tables([p[n] for p in pieces]) for n in pieces[0]})
+        return write_scenes(path, parts, stage="synthetic")
 
     a = write(tmp_path / "a", [range(0, 4), range(4, 8), range(8, 12)])
     b = write(tmp_path / "b", [[7, 2, 11, 0, 5, 9], [1, 3, 4, 6, 8, 10]])

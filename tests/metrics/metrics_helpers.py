@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 from sample_data import sample_path
 
+from rmpdata.cli import main
 from rmpdata.metrics.waymo import TYPE_VEHICLE, WaymoGroundTruth, WaymoMetricsConfig, WaymoPredictionBatch
 
 P = 16
@@ -82,3 +83,15 @@ def convert_sample(shared_data: Path, out: Path, source: str, relative_path: str
     dataset = out / "ds"
     convert(source, [str(sample_path(shared_data, relative_path))], str(dataset), progress=False)
     return dataset
+
+
+def cli_eval(predictions: Path | str, dataset: Path | str, *options: str) -> int:
+    """Exit code of ``rmpdata eval --predictions PREDICTIONS --dataset DATASET OPTIONS...``."""
+    return main(["eval", "--predictions", str(predictions), "--dataset", str(dataset), *options])
+
+
+def cli_export(predictions: Path | str, fmt: str, out: Path | str, *options: str) -> int:
+    """Exit code of ``rmpdata export-submission --predictions PREDICTIONS --format FMT -o OUT OPTIONS...``."""
+    return main(
+        ["export-submission", "--predictions", str(predictions), "--format", fmt, "-o", str(out), *options]
+    )

@@ -8,6 +8,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from metrics_helpers import cli_eval, cli_export
 
 from rmpdata.cli import main
 from rmpdata.dataset import DatasetWriter
@@ -23,6 +24,7 @@ from rmpdata.metrics.submission import (
     write_waymo_submission,
 )
 from rmpdata.metrics.waymo import WaymoAccumulator, WaymoMetricsConfig, WaymoPredictionBatch, score_samples
+from rmpdata.testing.factories import scene_parts, write_scenes
 from rmpdata.testing.metric_inputs import (
     scene_track_keys,
     scenes_to_tables,
@@ -34,23 +36,7 @@ from rmpdata.testing.metric_inputs import (
 
 def write_dataset(path, scenes, parts=1, source="womd"):
     tables = scenes_to_tables(scenes, source=source)
-    writer = DatasetWriter(path, source="synthetic", stage="test", config={"parts": parts})
-    ids = tables["scenarios"].column("scenario_id").to_pylist()
-    bounds = np.linspace(0, len(ids), parts + 1).astype(int)
-    agent_sid = np.asarray(tables["agents"].column("scenario_id").to_pylist())
-    for i in range(parts):
-        keep = set(ids[bounds[i] : bounds[i + 1]])
-        mask = pa.array(np.isin(agent_sid, list(keep)))
-        writer.write_part(
-            f"part-{i:05d}",
-            {
-                "scenarios": tables["scenarios"].slice(bounds[i], bounds[i + 1] - bounds[i]),
-                "agents": tables["agents"].filter(mask),
-                "map": tables["map"],
-            },
-        )
-    writer.finalize()
-    return path
+    return write_scenes(path, scene_parts(tables, parts), config={"parts": parts})
 
 
 @pytest.fixture(scope="module")
@@ -96,19 +82,7 @@ def test_evaluate_waymo_10hz_predictions_are_subsampled(waymo_case):
 def test_cli_eval_prints_table_and_writes_json(waymo_case, capsys):
     root = waymo_case[0]
     out = root / "result.json"
-    code = main(
-        [
-            "eval",
-            "--predictions",
-            str(root / "pred.parquet"),
-            "--dataset",
-            str(root / "ds"),
-            "--metric",
-            "waymo",
-            "-o",
-            str(out),
-        ]
-    )
+    code = cli_eval(str(root / "pred.parquet"), str(root / "ds"), "--metric", "waymo", "-o", str(out))
     assert code == 0
     printed = capsys.readouterr().out
     assert "TYPE_VEHICLE_5" in printed and "Soft mAP" in printed
@@ -116,20 +90,15 @@ def test_cli_eval_prints_table_and_writes_json(waymo_case, capsys):
     assert data["metric"] == "waymo" and "TYPE_CYCLIST_15" in data["breakdowns"]
     legacy = root / "legacy.json"
     assert (
-        main(
-            [
-                "eval",
-                "--predictions",
-                str(root / "pred.parquet"),
-                "--dataset",
-                str(root / "ds"),
-                "--metric",
-                "waymo",
-                "--trajectory-types",
-                "legacy",
-                "-o",
-                str(legacy),
-            ]
+        cli_eval(
+            str(root / "pred.parquet"),
+            str(root / "ds"),
+            "--metric",
+            "waymo",
+            "--trajectory-types",
+            "legacy",
+            "-o",
+            str(legacy),
         )
         == 0
     )
@@ -140,7 +109,7 @@ def test_cli_reports_bad_input_without_traceback(waymo_case, capsys):
     root, _, xy, conf, sid, tid = waymo_case
     bad = root / "bad.parquet"
     write_predictions(predictions_table(sid[1:], tid[1:], xy[1:], conf[1:]), bad)
-    code = main(["eval", "--predictions", str(bad), "--dataset", str(root / "ds"), "--metric", "waymo"])
+    code = cli_eval(str(bad), str(root / "ds"), "--metric", "waymo")
     assert code == 1
     err = capsys.readouterr().err
     assert f"scenario {sid[0]}" in err and "no predictions" in err
@@ -497,24 +466,18 @@ def test_split_datasets_are_scored_on_the_source_truth(tmp_path):
 def test_cli_export_submission(waymo_case, av2_case, tmp_path, capsys):
     root = waymo_case[0]
     out = tmp_path / "waymo.bin"
-    code = main(
-        [
-            "export-submission",
-            "--predictions",
-            str(root / "pred.parquet"),
-            "--format",
-            "waymo",
-            "-o",
-            str(out),
-            "--account-name",
-            "me@example.com",
-            "--method-name",
-            "m",
-            "--author",
-            "A",
-            "--num-model-parameters",
-            "3M",
-        ]
+    code = cli_export(
+        str(root / "pred.parquet"),
+        "waymo",
+        str(out),
+        "--account-name",
+        "me@example.com",
+        "--method-name",
+        "m",
+        "--author",
+        "A",
+        "--num-model-parameters",
+        "3M",
     )
     assert code == 0 and "MotionChallengeSubmission" in capsys.readouterr().out
     message = MotionChallengeSubmission()
@@ -523,20 +486,7 @@ def test_cli_export_submission(waymo_case, av2_case, tmp_path, capsys):
     _, _, xy, prob, sid, tid, _ = av2_case
     write_predictions(predictions_table(sid, tid, xy, prob), tmp_path / "av2_pred.parquet")
     out2 = tmp_path / "av2.parquet"
-    assert (
-        main(
-            [
-                "export-submission",
-                "--predictions",
-                str(tmp_path / "av2_pred.parquet"),
-                "--format",
-                "av2",
-                "-o",
-                str(out2),
-            ]
-        )
-        == 0
-    )
+    assert cli_export(str(tmp_path / "av2_pred.parquet"), "av2", str(out2)) == 0
     assert pq.read_schema(out2).names == [
         "scenario_id",
         "track_id",

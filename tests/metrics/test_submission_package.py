@@ -5,10 +5,10 @@ from __future__ import annotations
 import tarfile
 
 import pytest
+from metrics_helpers import cli_eval, cli_export
 from sample_data import sample_path
 
 from rmpdata.baselines import predict_dataset
-from rmpdata.cli import main
 from rmpdata.converters import convert
 from rmpdata.errors import RmpdataError
 from rmpdata.metrics.evaluate import evaluate
@@ -29,17 +29,19 @@ def waymo_predictions(tmp_path_factory):
 
 
 def test_package_shards_archive_and_header(waymo_predictions, tmp_path):
-    root = waymo_predictions
-    package = write_waymo_package(
-        root / "pred.parquet",
-        tmp_path / "upload.tar.gz",
-        scenarios_per_shard=2,
-        authors=["A", "B"],
-        affiliation="Lab",
-        uses_lidar_data=True,
-        num_model_parameters="0",
-        **HEADER,
-    )
+    def write():
+        return write_waymo_package(
+            waymo_predictions / "pred.parquet",
+            tmp_path / "upload.tar.gz",
+            scenarios_per_shard=2,
+            authors=["A", "B"],
+            affiliation="Lab",
+            uses_lidar_data=True,
+            num_model_parameters="0",
+            **HEADER,
+        )
+
+    package = write()
     assert package.num_scenarios == 5 and len(package.shards) == 3
     assert [p.name for p in package.shards] == [
         f"motion_submission.binproto-{k:05d}-of-00003" for k in range(3)
@@ -60,16 +62,7 @@ def test_package_shards_archive_and_header(waymo_predictions, tmp_path):
             ids |= {s.scenario_id for s in message.scenario_predictions}
     assert len(ids) == 5
     first = package.archive.read_bytes()
-    again = write_waymo_package(
-        root / "pred.parquet",
-        tmp_path / "upload.tar.gz",
-        scenarios_per_shard=2,
-        authors=["A", "B"],
-        affiliation="Lab",
-        uses_lidar_data=True,
-        num_model_parameters="0",
-        **HEADER,
-    )
+    again = write()
     assert again.archive.read_bytes() == first  # deterministic: no times or owners in the archive
 
 
@@ -78,18 +71,8 @@ def test_package_refused_without_account_or_method(waymo_predictions, tmp_path, 
         write_waymo_package(
             waymo_predictions / "pred.parquet", tmp_path / "x.tar.gz", account_name="", unique_method_name="m"
         )
-    code = main(
-        [
-            "export-submission",
-            "--predictions",
-            str(waymo_predictions / "pred.parquet"),
-            "--format",
-            "waymo",
-            "-o",
-            str(tmp_path / "y.tar.gz"),
-            "--account-name",
-            "a@b",
-        ]
+    code = cli_export(
+        str(waymo_predictions / "pred.parquet"), "waymo", str(tmp_path / "y.tar.gz"), "--account-name", "a@b"
     )
     assert code == 1 and "--method-name" in capsys.readouterr().err
     assert not (tmp_path / "y.tar.gz").exists()
@@ -99,40 +82,28 @@ def test_eval_reads_waymo_archive_file_and_av2_parquet(waymo_predictions, tmp_pa
     root = waymo_predictions
     direct = evaluate(root / "pred.parquet", root / "ds")
     assert (
-        main(
-            [
-                "export-submission",
-                "--predictions",
-                str(root / "pred.parquet"),
-                "--format",
-                "waymo",
-                "-o",
-                str(tmp_path / "sub.tar.gz"),
-                "--account-name",
-                "a@b",
-                "--method-name",
-                "m",
-                "--scenarios-per-shard",
-                "2",
-            ]
+        cli_export(
+            str(root / "pred.parquet"),
+            "waymo",
+            str(tmp_path / "sub.tar.gz"),
+            "--account-name",
+            "a@b",
+            "--method-name",
+            "m",
+            "--scenarios-per-shard",
+            "2",
         )
         == 0
     )
     assert (
-        main(
-            [
-                "export-submission",
-                "--predictions",
-                str(root / "pred.parquet"),
-                "--format",
-                "waymo",
-                "-o",
-                str(tmp_path / "one.bin"),
-                "--account-name",
-                "a@b",
-                "--method-name",
-                "m",
-            ]
+        cli_export(
+            str(root / "pred.parquet"),
+            "waymo",
+            str(tmp_path / "one.bin"),
+            "--account-name",
+            "a@b",
+            "--method-name",
+            "m",
         )
         == 0
     )
@@ -143,24 +114,11 @@ def test_eval_reads_waymo_archive_file_and_av2_parquet(waymo_predictions, tmp_pa
     ds = tmp_path / "av2"
     convert("av2", [str(sample_path(shared_data, "av2/0a1e6f0a-1817-4a98-b02e-db8c9327d151"))], str(ds))
     write_predictions(predict_dataset(ds, stride=1), tmp_path / "av2_pred.parquet")
-    assert (
-        main(
-            [
-                "export-submission",
-                "--predictions",
-                str(tmp_path / "av2_pred.parquet"),
-                "--format",
-                "av2",
-                "-o",
-                str(tmp_path / "av2_sub.parquet"),
-            ]
-        )
-        == 0
-    )
+    assert cli_export(str(tmp_path / "av2_pred.parquet"), "av2", str(tmp_path / "av2_sub.parquet")) == 0
     capsys.readouterr()
     assert (
         evaluate(tmp_path / "av2_sub.parquet", ds)["values"]
         == evaluate(tmp_path / "av2_pred.parquet", ds)["values"]
     )
-    assert main(["eval", "--predictions", str(tmp_path / "av2_sub.parquet"), "--dataset", str(ds)]) == 0
+    assert cli_eval(str(tmp_path / "av2_sub.parquet"), str(ds)) == 0
     assert "brier" in capsys.readouterr().out

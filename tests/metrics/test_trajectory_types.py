@@ -175,6 +175,11 @@ def _official_track(points, angle=0.0):
     return np.ones(len(pts), dtype=bool), pts, heading + angle, velocity
 
 
+#: The official U-turn cases share their first nine points (the right ones mirror the left ones in y) and
+#: differ in the last two.
+_LEFT_U_TURN_START = [(0, 0), (-2, 0), (-4, 0), (-6, -2), (-6, -4), (-4, -6), (-2, -8), (0, -10), (2, -10)]
+_RIGHT_U_TURN_START = [(x, -y) for x, y in _LEFT_U_TURN_START]
+
 OFFICIAL_CLASSIFY_CASES = {
     "stationary": ([(0, 0), (0, 0.1), (0, 0.2), (0, 0.3), (0, 0.4)], T.STATIONARY),
     "straight": ([(0, 0), (0, 1), (0, 2), (0, 3), (0, 4)], T.STRAIGHT),
@@ -247,66 +252,12 @@ OFFICIAL_CLASSIFY_CASES = {
         ],
         T.LEFT_U_TURN,
     ),
-    "left_u_turn_180": (
-        [
-            (0, 0),
-            (-2, 0),
-            (-4, 0),
-            (-6, -2),
-            (-6, -4),
-            (-4, -6),
-            (-2, -8),
-            (0, -10),
-            (2, -10),
-            (4, -10),
-            (6, -10),
-        ],
-        T.LEFT_U_TURN,
-    ),
-    "left_u_turn_gt_180": (
-        [
-            (0, 0),
-            (-2, 0),
-            (-4, 0),
-            (-6, -2),
-            (-6, -4),
-            (-4, -6),
-            (-2, -8),
-            (0, -10),
-            (2, -10),
-            (4, -9),
-            (6, -8),
-        ],
-        T.LEFT_U_TURN,
-    ),
-    "left_u_turn_lt_180": (
-        [
-            (0, 0),
-            (-2, 0),
-            (-4, 0),
-            (-6, -2),
-            (-6, -4),
-            (-4, -6),
-            (-2, -8),
-            (0, -10),
-            (2, -10),
-            (4, -10),
-            (6, -11),
-        ],
-        T.LEFT_U_TURN,
-    ),
-    "right_u_turn_180": (
-        [(0, 0), (-2, 0), (-4, 0), (-6, 2), (-6, 4), (-4, 6), (-2, 8), (0, 10), (2, 10), (4, 10), (6, 10)],
-        T.RIGHT_U_TURN,
-    ),
-    "right_u_turn_gt_180": (
-        [(0, 0), (-2, 0), (-4, 0), (-6, 2), (-6, 4), (-4, 6), (-2, 8), (0, 10), (2, 10), (4, 9), (6, 8)],
-        T.RIGHT_U_TURN,
-    ),
-    "right_u_turn_lt_180": (
-        [(0, 0), (-2, 0), (-4, 0), (-6, 2), (-6, 4), (-4, 6), (-2, 8), (0, 10), (2, 10), (4, 11), (6, 12)],
-        T.RIGHT_U_TURN,
-    ),
+    "left_u_turn_180": ([*_LEFT_U_TURN_START, (4, -10), (6, -10)], T.LEFT_U_TURN),
+    "left_u_turn_gt_180": ([*_LEFT_U_TURN_START, (4, -9), (6, -8)], T.LEFT_U_TURN),
+    "left_u_turn_lt_180": ([*_LEFT_U_TURN_START, (4, -10), (6, -11)], T.LEFT_U_TURN),
+    "right_u_turn_180": ([*_RIGHT_U_TURN_START, (4, 10), (6, 10)], T.RIGHT_U_TURN),
+    "right_u_turn_gt_180": ([*_RIGHT_U_TURN_START, (4, 9), (6, 8)], T.RIGHT_U_TURN),
+    "right_u_turn_lt_180": ([*_RIGHT_U_TURN_START, (4, 11), (6, 12)], T.RIGHT_U_TURN),
     "right_u_turn": (
         [(0, 0), (2, 2), (2, 4), (4, 4), (6, 2), (7, 0), (8, -2), (9, -4), (10, -6), (12, -8), (14, -10)],
         T.RIGHT_U_TURN,

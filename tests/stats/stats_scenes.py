@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from rmpdata.dataset import DatasetWriter
+from rmpdata.dataset import schema
+from rmpdata.testing.factories import agents_table, scenarios_table, write_scenes
 
 
 @dataclass(frozen=True)
@@ -33,75 +34,55 @@ class HandScene:
 
 
 def scene_tables(scenes: Sequence[HandScene]) -> dict[str, pa.Table]:
-    """Scenarios, agents and (empty) map tables of ``scenes`` in the common schema's row order."""
-    scen_rows = []
-    cols: dict[str, list] = {
-        k: []
-        for k in (
-            "scenario_id",
-            "track_id",
-            "track_index",
-            "step",
-            "valid",
-            "x",
-            "y",
-            "object_type",
-            "is_sdc",
-            "is_target",
-            "is_scored",
-            "is_interest",
-        )
-    }
-    for scene in scenes:
-        num_steps = len(scene.tracks[0].pattern) if scene.tracks else scene.current_step + 1
-        sdc = next((f"t{i}" for i, t in enumerate(scene.tracks) if t.is_sdc), None)
-        scen_rows.append(
-            {
-                "scenario_id": scene.scenario_id,
-                "source": scene.source,
-                "split": scene.split,
-                "city": None,
-                "num_steps": num_steps,
-                "current_step": scene.current_step,
-                "dt": 0.1,
-                "timestamps_s": [0.1 * s for s in range(num_steps)],
-                "sdc_track_id": sdc,
-                "num_agents": len(scene.tracks),
-                "num_polylines": 0,
-            }
-        )
-        for index, track in enumerate(scene.tracks):
-            assert len(track.pattern) == num_steps
-            for step, char in enumerate(track.pattern):
-                valid = char == "1"
-                cols["scenario_id"].append(scene.scenario_id)
-                cols["track_id"].append(f"t{index}")
-                cols["track_index"].append(index)
-                cols["step"].append(step)
-                cols["valid"].append(valid)
-                cols["x"].append(float(step) if valid else None)
-                cols["y"].append(0.0 if valid else None)
-                cols["object_type"].append(track.object_type)
-                cols["is_sdc"].append(track.is_sdc)
-                cols["is_target"].append(track.is_target)
-                cols["is_scored"].append(track.is_scored)
-                cols["is_interest"].append(False)
-    from rmpdata.dataset import schema
+    """Scenarios, agents and (empty) map tables of ``scenes`` in the common schema's row order.
 
-    scenarios = schema.conform(pa.Table.from_pylist(scen_rows), "scenarios")
-    agents = schema.conform(pa.table(cols), "agents")
-    return {"scenarios": scenarios, "agents": agents, "map": schema.empty_table("map")}
+    Track ``k`` is ``t{k}``, at ``x = step``, ``y = 0`` where its pattern says observed.
+    """
+    agents = []
+    for scene in scenes:
+        if not scene.tracks:
+            continue
+        valid = np.array([[c == "1" for c in t.pattern] for t in scene.tracks], dtype=bool)
+        steps = np.broadcast_to(np.arange(valid.shape[1], dtype=np.float64), valid.shape)
+        agents.append(
+            agents_table(
+                scene.scenario_id,
+                valid,
+                {"x": steps, "y": np.zeros(valid.shape)},
+                object_type=[t.object_type for t in scene.tracks],
+                is_sdc=np.array([t.is_sdc for t in scene.tracks]),
+                is_target=np.array([t.is_target for t in scene.tracks]),
+                is_scored=np.array([t.is_scored for t in scene.tracks]),
+            )
+        )
+    scenarios = scenarios_table(
+        [scene.scenario_id for scene in scenes],
+        num_steps=[_num_steps(scene) for scene in scenes],
+        current_step=[scene.current_step for scene in scenes],
+        num_agents=[len(scene.tracks) for scene in scenes],
+        source=[scene.source for scene in scenes],
+        split=[scene.split for scene in scenes],
+        sdc_track_id=[next((f"t{i}" for i, t in enumerate(s.tracks) if t.is_sdc), None) for s in scenes],
+    )
+    return {
+        "scenarios": scenarios,
+        "agents": pa.concat_tables(agents) if agents else schema.empty_table("agents"),
+        "map": schema.empty_table("map"),
+    }
+
+
+def _num_steps(scene: HandScene) -> int:
+    """Steps of ``scene``: its patterns' length (they must agree), or up to the current step without tracks."""
+    lengths = {len(t.pattern) for t in scene.tracks}
+    assert len(lengths) <= 1, f"{scene.scenario_id}: patterns of different lengths"
+    return lengths.pop() if lengths else scene.current_step + 1
 
 
 def write_hand_dataset(
     path: Path, parts: Sequence[Sequence[HandScene]], *, source: str = "synthetic"
 ) -> Path:
     """Write ``parts`` (each a list of scenes) as a dataset directory at ``path``."""
-    writer = DatasetWriter(path, source=source, stage="handmade", config={})
-    for index, scenes in enumerate(parts):
-        writer.write_part(f"part-{index:05d}", scene_tables(scenes))
-    writer.finalize()
-    return path
+    return write_scenes(path, [scene_tables(scenes) for scenes in parts], source=source, stage="handmade")
 
 
 def random_patterns(rng: np.random.Generator, num_tracks: int, num_steps: int, p: float) -> list[str]:
@@ -147,9 +128,9 @@ def write_synthetic(path: Path, *, num_scenes: int, seed: int, scenes_per_part: 
     """Synthetic WOMD-sized scenes (:func:`rmpdata.synthetic.generate_scenes`) as a dataset at ``path``."""
     from rmpdata.synthetic import generate_scenes
 
-    writer = DatasetWriter(path, source="synthetic", stage="synthetic", config={"seed": seed})
-    for k, start in enumerate(range(0, num_scenes, scenes_per_part)):
-        count = min(scenes_per_part, num_scenes - start)
-        writer.write_part(f"part-{k:05d}", generate_scenes(count, seed=seed, start_index=start))
-    writer.finalize()
-    return path
+    starts = range(0, num_scenes, scenes_per_part)
+    parts = (
+        generate_scenes(min(scenes_per_part, num_scenes - start), seed=seed, start_index=start)
+        for start in starts
+    )
+    return write_scenes(path, parts, stage="synthetic", config={"seed": seed})
