@@ -15,7 +15,6 @@ import test_segments
 
 import rmpdata
 from rmpdata.cli import main as cli_main
-from rmpdata.dataset import DatasetWriter, part_name
 from rmpdata.dataset.schema import GROUND_TRUTH_FIELDS, RELATIVE_MOTION_SCHEMA, conform
 from rmpdata.dataset.validate import validate
 from rmpdata.errors import InputError
@@ -318,9 +317,7 @@ def test_dataset_stage_writes_a_valid_table_and_records_drops(tmp_path):
 def test_dataset_stage_is_independent_of_workers_and_names_drops(tmp_path):
     one = write_dataset(tmp_path / "one")
     two = write_dataset(tmp_path / "two")
-    writer = DatasetWriter(tmp_path / "late", source="synthetic", stage="test", config={})
-    writer.write_part(part_name(0), tiny_scenes(1, current_step=0))
-    writer.finalize()
+    write_scenes(tmp_path / "late", [tiny_scenes(1, current_step=0)], stage="test")
     compute_relative_motion(one, agents="all", workers=1, progress=False)
     compute_relative_motion(two, agents="all", workers=2, progress=False)
     for a, b in zip(rmpdata.open(one).files("relative_motion"), rmpdata.open(two).files("relative_motion")):
@@ -391,9 +388,11 @@ def test_agents_of_a_scenario_without_map_are_recorded_as_drops(tmp_path):
         scenarios.schema.field("num_polylines"),
         polylines.cast(scenarios.schema.field("num_polylines").type),
     )
-    writer = DatasetWriter(tmp_path / "no-map", source="synthetic", stage="test", config={})
-    writer.write_part(part_name(0), {**tables, "scenarios": scenarios, "map": tables["map"].filter(keep)})
-    writer.finalize()
+    write_scenes(
+        tmp_path / "no-map",
+        [{**tables, "scenarios": scenarios, "map": tables["map"].filter(keep)}],
+        stage="test",
+    )
     summary = compute_relative_motion(tmp_path / "no-map", agents="all", progress=False)
     drops = rmpdata.open(tmp_path / "no-map").manifest["derived"]["relative_motion"]["drops"]
     no_map = [d for d in drops if d["scenario_id"] == "scene0001"]
@@ -457,9 +456,7 @@ def test_a_corrupt_part_names_its_file_and_commits_nothing(tmp_path):
     path = write_dataset(tmp_path / "ds", parts=1)
     tables = rmpdata.open(path).read_part("part-00000")
     bad_map = tables["map"].take([1, 0, *range(2, tables["map"].num_rows)])  # points out of order
-    writer = DatasetWriter(tmp_path / "bad", source="synthetic", stage="test", config={})
-    writer.write_part(part_name(0), {**tables, "map": bad_map})
-    writer.finalize()
+    write_scenes(tmp_path / "bad", [{**tables, "map": bad_map}], stage="test")
     manifest_before = (tmp_path / "bad" / "manifest.json").read_bytes()
     with pytest.raises(InputError, match=r"map/part-00000.parquet.*scenario scene0000.*point_index"):
         compute_relative_motion(tmp_path / "bad", progress=False)

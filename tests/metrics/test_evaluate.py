@@ -11,7 +11,6 @@ import pytest
 from metrics_helpers import cli_eval, cli_export
 
 from rmpdata.cli import main
-from rmpdata.dataset import DatasetWriter
 from rmpdata.errors import InputError
 from rmpdata.metrics.argoverse import ArgoverseAccumulator, av1_config, av2_config, single_agent_scores
 from rmpdata.metrics.evaluate import EvaluationOptions, evaluate
@@ -451,9 +450,7 @@ def test_split_datasets_are_scored_on_the_source_truth(tmp_path):
         observed = observed.append_column(name, column)
     observed = observed.append_column("gt_track_id", agents.column("track_id"))
     split_tables = dict(tables, agents=schema.conform(observed, "agents", split=True))
-    writer = DatasetWriter(tmp_path / "split", source="synthetic", stage="test", config={})
-    writer.write_part("part-00000", split_tables)
-    writer.finalize()
+    write_scenes(tmp_path / "split", [split_tables], stage="test")
     write_dataset(tmp_path / "plain", scenes)
     xy, conf = synthetic_predictions(scenes, 32)
     sid, tid = scene_track_keys(scenes)

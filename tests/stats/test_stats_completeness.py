@@ -12,6 +12,7 @@ from stats_scenes import HandScene, Track, random_patterns, reference, scene_tab
 import rmpdata
 from rmpdata.errors import InputError
 from rmpdata.stats import AGENT_COMPLETENESS_SCHEMA, SCENARIO_COMPLETENESS_SCHEMA, iter_dataset_completeness
+from rmpdata.testing.factories import write_scenes
 
 
 def completeness(path: Path) -> tuple[pl.DataFrame, pl.DataFrame]:
@@ -192,8 +193,6 @@ def test_part_with_mixed_num_steps(tmp_path: Path) -> None:
 def test_rows_out_of_order_are_a_clear_error(tmp_path: Path, breakage: str) -> None:
     import pyarrow as pa
 
-    from rmpdata.dataset import DatasetWriter
-
     tables = scene_tables([HandScene("bad", 2, [Track("1011"), Track("1111")])])
     agents = tables["agents"]
     if breakage == "swapped steps":
@@ -204,9 +203,7 @@ def test_rows_out_of_order_are_a_clear_error(tmp_path: Path, breakage: str) -> N
         tables["agents"] = agents.set_column(
             agents.schema.get_field_index("step"), "step", pa.array(steps, pa.int32())
         )
-    writer = DatasetWriter(tmp_path / "bad", source="synthetic", stage="handmade", config={})
-    writer.write_part("part-00000", tables)
-    writer.finalize()
+    write_scenes(tmp_path / "bad", [tables], stage="handmade")
     with pytest.raises(InputError, match="dense grid") as info:
         completeness(tmp_path / "bad")
     assert "agents/part-00000.parquet" in str(info.value) and "scenario bad" in str(info.value)
@@ -231,8 +228,6 @@ def test_parts_in_flight_do_not_change_output(tmp_path: Path) -> None:
 def test_scenario_ids_from_num_agents_and_when_num_agents_is_wrong(tmp_path: Path) -> None:
     import pyarrow as pa
 
-    from rmpdata.dataset import DatasetWriter
-
     scenes = [
         HandScene("a", 2, [Track("1101"), Track("0111")]),
         HandScene("empty", 2, []),
@@ -242,9 +237,7 @@ def test_scenario_ids_from_num_agents_and_when_num_agents_is_wrong(tmp_path: Pat
     scenarios = tables["scenarios"]
     index = scenarios.schema.get_field_index("num_steps")
     tables["scenarios"] = scenarios.set_column(index, "num_steps", pa.array([4, 4, 4], pa.int32()))
-    writer = DatasetWriter(tmp_path / "good", source="synthetic", stage="handmade", config={})
-    writer.write_part("part-00000", tables)
-    writer.finalize()
+    write_scenes(tmp_path / "good", [tables], stage="handmade")
     good, per_scenario = completeness(tmp_path / "good")
     assert good["scenario_id"].to_list() == ["a", "a", "b"]
     assert per_scenario["agents"].to_list() == [2, 0, 1]
@@ -252,8 +245,6 @@ def test_scenario_ids_from_num_agents_and_when_num_agents_is_wrong(tmp_path: Pat
     # Same total, wrong split between scenarios: the fast path notices and reads the rows' own ids.
     index = scenarios.schema.get_field_index("num_agents")
     wrong = tables["scenarios"].set_column(index, "num_agents", pa.array([1, 0, 2], pa.int32()))
-    writer = DatasetWriter(tmp_path / "wrong", source="synthetic", stage="handmade", config={})
-    writer.write_part("part-00000", {**tables, "scenarios": wrong})
-    writer.finalize()
+    write_scenes(tmp_path / "wrong", [{**tables, "scenarios": wrong}], stage="handmade")
     again, _ = completeness(tmp_path / "wrong")
     assert again.equals(good.with_columns(dataset=pl.lit("wrong")))
