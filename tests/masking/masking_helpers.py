@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from rmpdata.testing.factories import scene_parts, scene_tables, write_scenes
 
@@ -61,6 +64,17 @@ def write_dataset(path: Path, tables: dict[str, pa.Table], *, parts: int = 1) ->
     """Write ``tables`` as a dataset of ``parts`` parts (scenes split evenly)."""
     pieces = [tables] if parts == 1 else scene_parts(tables, parts)  # one part: any tables
     return write_scenes(path, pieces, stage="synthetic", config={"test": True})
+
+
+def tampered_copy(source: Path, copy: Path, part: str, change: Callable[[pa.Table], pa.Table]) -> Path:
+    """Copy the dataset ``source`` to ``copy`` and rewrite the agents file of ``part`` with ``change``.
+
+    The manifest is copied unchanged, so its checksums no longer match the rewritten file.
+    """
+    shutil.copytree(source, copy)
+    agents_file = copy / "agents" / f"{part}.parquet"
+    pq.write_table(change(pq.read_table(agents_file)), agents_file)
+    return copy
 
 
 def imperfect_validity(

@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from masking_helpers import imperfect_validity, make_tables, write_dataset
+from masking_helpers import imperfect_validity, make_tables, tampered_copy, write_dataset
 
 from rmpdata.dataset import open_dataset
 from rmpdata.errors import RmpdataError
@@ -87,14 +87,13 @@ def test_mask_file_is_plain_parquet_without_data(made):
 
 def test_apply_onto_a_different_parent_is_refused(made, tmp_path):
     parent, _, mask_file, _ = made
-    other = tmp_path / "other"
-    shutil.copytree(parent, other)
-    agents_file = other / "agents" / "part-00001.parquet"
-    table = pq.read_table(agents_file)
-    x = table.column("x").to_pylist()
-    x[5] = (x[5] or 0.0) + 0.001
-    table = table.set_column(table.schema.get_field_index("x"), "x", pa.array(x, pa.float64()))
-    pq.write_table(table, agents_file)
+
+    def move_one_point(table: pa.Table) -> pa.Table:
+        x = table.column("x").to_pylist()
+        x[5] = (x[5] or 0.0) + 0.001
+        return table.set_column(table.schema.get_field_index("x"), "x", pa.array(x, pa.float64()))
+
+    other = tampered_copy(parent, tmp_path / "other", "part-00001", move_one_point)
     with pytest.raises(RmpdataError, match=r"not the split's parent: agents/part-00001 content differs"):
         apply_mask(mask_file, other, tmp_path / "never", progress=False)
     assert not (tmp_path / "never").exists()
@@ -152,17 +151,18 @@ def test_large_position_and_heading_noise_round_trip(tmp_path):
 
 def test_export_refuses_noise_it_cannot_record(made, tmp_path):
     _, split, _, _ = made
-    tampered = tmp_path / "tampered"
-    shutil.copytree(split, tampered)
-    agents_file = tampered / "agents" / "part-00000.parquet"
-    table = pq.read_table(agents_file)
-    valid = table.column("valid").to_numpy(zero_copy_only=False)
-    steps = table.column("step").to_numpy()
-    row = int(np.flatnonzero(valid & (steps <= CURRENT))[0])
-    x = table.column("x").to_numpy(zero_copy_only=False).copy()
-    x[row] += 0.3e-6  # less than one 2**-20 m quantum: not a noise the mask stage could have added
-    table = table.set_column(table.schema.get_field_index("x"), "x", pa.array(x, pa.float64(), mask=~valid))
-    pq.write_table(table, agents_file)
+
+    def off_the_quantum(table: pa.Table) -> pa.Table:
+        valid = table.column("valid").to_numpy(zero_copy_only=False)
+        steps = table.column("step").to_numpy()
+        row = int(np.flatnonzero(valid & (steps <= CURRENT))[0])
+        x = table.column("x").to_numpy(zero_copy_only=False).copy()
+        x[row] += 0.3e-6  # less than one 2**-20 m quantum: not a noise the mask stage could have added
+        return table.set_column(
+            table.schema.get_field_index("x"), "x", pa.array(x, pa.float64(), mask=~valid)
+        )
+
+    tampered = tampered_copy(split, tmp_path / "tampered", "part-00000", off_the_quantum)
     out = tmp_path / "m.parquet"
     with pytest.raises(RmpdataError, match=r"part part-00000, scenario .* x noise .* refusing to export"):
         export_mask(tampered, out, parent=open_dataset(split).manifest["parent"]["path"])

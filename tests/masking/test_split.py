@@ -4,13 +4,11 @@ and bad configs or outputs are refused before any work."""
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import polars as pl
-import pyarrow.parquet as pq
 import pytest
-from masking_helpers import imperfect_validity, make_tables, write_dataset
+from masking_helpers import imperfect_validity, make_tables, tampered_copy, write_dataset
 
 from rmpdata.dataset import manifest_sha256, open_dataset
 from rmpdata.dataset.validate import validate
@@ -204,11 +202,7 @@ def test_a_split_is_never_written_over_or_inside_its_parent(parent):
 
 
 def test_a_parent_that_fails_validation_is_refused(parent, tmp_path):
-    broken = tmp_path / "broken"
-    shutil.copytree(parent, broken)
-    agents_file = broken / "agents" / "part-00001.parquet"
-    table = pq.read_table(agents_file)
-    pq.write_table(table.slice(0, table.num_rows - 1), agents_file)
+    broken = tampered_copy(parent, tmp_path / "broken", "part-00001", lambda t: t.slice(0, t.num_rows - 1))
     with pytest.raises(ValidationError):
         mask_dataset(broken, tmp_path / "out", preset="rmp70", progress=False)
     assert not (tmp_path / "out").exists()
