@@ -142,7 +142,7 @@ WRITER_SCRIPT = textwrap.dedent(
     import os, signal, sys
     sys.path.insert(0, {tests!r})
     from rmpdata.testing.factories import tiny_scenes
-    from rmpdata.dataset import writer as dataset
+    from rmpdata.dataset import atomic as dataset
     from rmpdata.dataset import DatasetWriter, part_name
 
     crash = sys.argv[2] == "crash"

@@ -5,7 +5,10 @@ the only place that knows how that directory is laid out:
 
 - :mod:`rmpdata.dataset.schema`: tables, columns, types, vocabularies;
 - :mod:`rmpdata.dataset.reader`: :func:`open_dataset`, :class:`Dataset`, manifests and lineage;
-- :mod:`rmpdata.dataset.writer`: atomic part files and :class:`DatasetWriter`;
+- :mod:`rmpdata.dataset.writer`: :class:`DatasetWriter` and :func:`add_table`, over
+  :mod:`~rmpdata.dataset.atomic` (atomic files, temporaries, disk full), :mod:`~rmpdata.dataset.lock`
+  (the output lock), :mod:`~rmpdata.dataset.table_files` (one table's Parquet file of a part) and
+  :mod:`~rmpdata.dataset.part_records` (part records with input fingerprints);
 - :mod:`rmpdata.dataset.grid`: the one dense-grid reader and check (observed span, gaps);
 - :mod:`rmpdata.dataset.lane_graph`: the ``lane_graph`` table (build, check, figures, edge arrays);
 - :mod:`rmpdata.dataset.validate` and :mod:`rmpdata.dataset.info`.
@@ -13,6 +16,21 @@ the only place that knows how that directory is laid out:
 The names below are re-exported so that ``from rmpdata.dataset import open_dataset`` keeps working.
 """
 
+from rmpdata.dataset.atomic import (
+    atomic_write_bytes,
+    atomic_write_json,
+    disk_full_error,
+    is_disk_full,
+    remove_temporaries,
+)
+from rmpdata.dataset.lock import OutputLock
+from rmpdata.dataset.part_records import (
+    changed_input,
+    input_fingerprints,
+    verify_part_record,
+    write_part_files,
+    write_part_record,
+)
 from rmpdata.dataset.reader import (
     LOCK_NAME,
     MANIFEST_NAME,
@@ -20,12 +38,10 @@ from rmpdata.dataset.reader import (
     Dataset,
     Scene,
     canonical_json,
-    changed_input,
     check_part_name,
     check_table_name,
     config_hash,
     dataset_file,
-    input_fingerprints,
     manifest_path_problems,
     manifest_sha256,
     open_dataset,
@@ -37,27 +53,15 @@ from rmpdata.dataset.reader import (
     read_parquet_schema,
     scenario_row_slices,
     sha256_file,
-    verify_part_record,
 )
-from rmpdata.dataset.writer import (
-    DatasetWriter,
-    OutputLock,
-    add_table,
-    add_table_files,
-    atomic_write_bytes,
-    atomic_write_json,
+from rmpdata.dataset.table_files import (
     copy_table_file,
-    derived_file_stem,
-    disk_full_error,
-    is_disk_full,
     parquet_write_options,
-    remove_temporaries,
     write_parquet_atomic,
-    write_part_files,
-    write_part_record,
     write_table_file,
     write_table_stream,
 )
+from rmpdata.dataset.writer import DatasetWriter, add_table, add_table_files, derived_file_stem
 
 __all__ = [
     "MANIFEST_NAME",

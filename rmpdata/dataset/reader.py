@@ -34,10 +34,16 @@ MANIFEST_NAME = "manifest.json"
 
 
 PART_RECORDS_DIR = "_parts"
+
+
 #: In ``_parts``: which stage is writing the directory (read when a run was interrupted before its manifest).
 RUN_RECORD_NAME = "run.json"
+
+
 #: The lock file a writer holds (``fcntl.flock``) while it writes into a dataset directory.
 LOCK_NAME = ".rmpdata.lock"
+
+
 FORMAT_NAME = "rmpdata-dataset"
 
 
@@ -223,46 +229,6 @@ def read_frame(
     return frame
 
 
-def input_fingerprints(inputs: Sequence[str]) -> list[dict[str, Any]]:
-    """What identifies each input of a part: ``path``, and for a local file its ``bytes`` and ``sha256``.
-
-    Inputs that are not local files (a parent part ``<dataset>:<part>``, whose identity the stage hash
-    already pins through the parent's manifest hash) are recorded by name only.
-    """
-    out: list[dict[str, Any]] = []
-    for item in inputs:
-        path = as_path(item)
-        if path.is_file():
-            out.append({"path": str(item), "bytes": path.stat().st_size, "sha256": sha256_file(path)})
-        else:
-            out.append({"path": str(item)})
-    return out
-
-
-def changed_input(record: Mapping[str, Any], inputs: Sequence[str]) -> str | None:
-    """Why the part ``record`` describes was not made from ``inputs`` as they are now (``None``: it was).
-
-    Compares the input names, then each local file's size and sha256 with the recorded ones.
-    """
-    recorded = list(record.get("inputs", []))
-    if recorded != list(inputs):
-        old = ", ".join(recorded[:3]) + (" ..." if len(recorded) > 3 else "")
-        new = ", ".join(list(inputs)[:3]) + (" ..." if len(inputs) > 3 else "")
-        return f"it was made from {old or 'no inputs'}, this run gives {new or 'no inputs'}"
-    for info in record.get("input_files", []):
-        if not isinstance(info, dict) or "sha256" not in info:
-            continue
-        path = as_path(str(info.get("path")))
-        if not path.is_file():
-            return f"its input {path} is gone"
-        size = path.stat().st_size
-        if size != info.get("bytes"):
-            return f"its input {path} changed ({info.get('bytes')} bytes then, {size} now)"
-        if sha256_file(path) != info["sha256"]:
-            return f"its input {path} changed (same size, different content)"
-    return None
-
-
 def read_parquet_schema(path: AnyPath | str) -> pa.Schema:
     """The Arrow schema of one Parquet file (local or on an object store), from its footer."""
     source, filesystem = parquet_source(as_path(path))
@@ -284,20 +250,6 @@ def read_scenario_rows(path: AnyPath | str, scenario_id: str) -> pa.Table:
                 groups.append(g)
         table = parquet_file.read_row_groups(groups) if groups else parquet_file.schema_arrow.empty_table()
     return table.filter(pc.equal(table.column("scenario_id"), scenario_id))
-
-
-def verify_part_record(dataset_dir: AnyPath | str, record: Mapping[str, Any]) -> bool:
-    """True when every file of ``record`` exists with the recorded size and sha256."""
-    dataset_dir = as_path(dataset_dir)
-    if part_record_problems(dataset_dir, record):
-        return False
-    for info in record.get("files", {}).values():
-        path = dataset_dir / info["path"]
-        if not path.is_file() or path.stat().st_size != info["bytes"]:
-            return False
-        if sha256_file(path) != info["sha256"]:
-            return False
-    return True
 
 
 def incomplete_run(path: AnyPath | str) -> dict[str, Any] | None:

@@ -1,4 +1,4 @@
-"""Dataset directories: sharded Parquet tables written atomically, a manifest, and readers.
+"""Dataset directories written part by part: :class:`DatasetWriter` (resume, finalize) and :func:`add_table`.
 
 Layout (see DESIGN.md)::
 
@@ -12,579 +12,49 @@ one whose files still hash to the recorded values is kept. ``finalize`` folds th
 ``manifest.json`` (atomically) and removes ``_parts``. Manifests hold no wall-clock times, so the same
 inputs, config and seed give byte-identical datasets.
 
-This module writes (atomic files, part records, :class:`DatasetWriter`, :func:`add_table`); reading is
-:mod:`rmpdata.dataset.reader`.
+The pieces live beside this module: atomic files and temporaries (:mod:`rmpdata.dataset.atomic`), the
+output lock (:mod:`rmpdata.dataset.lock`), one table's file (:mod:`rmpdata.dataset.table_files`), part
+records and input fingerprints (:mod:`rmpdata.dataset.part_records`); reading is :mod:`rmpdata.dataset.reader`.
 """
 
 from __future__ import annotations
 
-import errno
-import fcntl
-import hashlib
 import json
 import logging
-import os
-import re
 import shutil
-import uuid
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from rmpdata.dataset import schema
+from rmpdata.dataset.atomic import atomic_write_json, remove_temporaries
+from rmpdata.dataset.lock import OutputLock
+from rmpdata.dataset.part_records import changed_input, part_record_path, verify_part_record, write_part_files
 from rmpdata.dataset.reader import (
     FORMAT_NAME,
     LOCK_NAME,
     MANIFEST_NAME,
-    PARQUET_COMPRESSION,
-    PARQUET_COMPRESSION_LEVEL,
     PART_FILE_PATTERN,
     PART_RECORDS_DIR,
     RUN_RECORD_NAME,
     TABLE_NAME_PATTERN,
     Dataset,
-    changed_input,
     check_output_directory,
-    check_part_name,
     check_table_name,
     config_hash,
-    input_fingerprints,
     manifest_path_problems,
     manifest_sha256,
     part_record_problems,
     read_manifest,
     read_parquet,
     read_parquet_schema,
-    sha256_file,
-    verify_part_record,
 )
-from rmpdata.errors import DiskFullError, OutputLockedError, RmpdataError
-from rmpdata.storage import AnyPath, ObjectPath, as_path, is_local, open_output_stream, replace, rmtree
+from rmpdata.dataset.table_files import write_table_file
+from rmpdata.errors import RmpdataError
+from rmpdata.storage import AnyPath, ObjectPath, as_path, rmtree
 
 log = logging.getLogger(__name__)
-
-
-def _fsync_dir(directory: AnyPath) -> None:
-    if not is_local(directory):
-        return
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _temporary_path(final: AnyPath) -> AnyPath:
-    # Hidden (leading dot), so globs over *.parquet never see it; pid + random tag, so that two writers
-    # (two processes, or two nodes of a cluster whose pids may be equal) never collide.
-    return final.with_name(f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-
-
-def is_disk_full(exc: BaseException) -> bool:
-    """Whether ``exc`` says the disk (or the quota) is full: ``ENOSPC``/``EDQUOT``, also from Arrow's I/O."""
-    if not isinstance(exc, OSError):
-        return False
-    return exc.errno in (errno.ENOSPC, errno.EDQUOT) or "No space left on device" in str(exc)
-
-
-def disk_full_error(path: AnyPath | str, exc: BaseException) -> DiskFullError:
-    """The clear error for a full disk while writing ``path``: the file and the bytes still free."""
-    path = as_path(path)
-    free = "unknown"
-    if isinstance(path, Path):
-        try:
-            free = f"{shutil.disk_usage(path.parent if path.parent.exists() else Path.cwd()).free:,}"
-        except OSError:
-            pass
-    return DiskFullError(
-        f"disk full while writing {path} ({free} bytes free); nothing half-written was kept: free some "
-        "space and re-run the same command to resume"
-    )
-
-
-def atomic_write_bytes(path: AnyPath | str, data: bytes | pa.Buffer) -> None:
-    """Write ``data`` to ``path`` atomically: temporary name, fsync, rename, fsync of the directory.
-
-    On any error the temporary file is removed (so a full disk is not kept full); a full disk raises
-    :class:`rmpdata.errors.DiskFullError` naming ``path``. On an object store: upload under a temporary
-    key, then move it to ``path`` (so ``path`` never holds part of a file, even if an upload fails
-    half-way); the temporary key is deleted on failure.
-    """
-    path = as_path(path)
-    tmp = _temporary_path(path)
-    if isinstance(path, ObjectPath):
-        try:
-            tmp.write_bytes(data)
-            replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        with open(tmp, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        tmp.unlink(missing_ok=True)
-        if is_disk_full(exc):
-            raise disk_full_error(path, exc) from exc
-        raise
-    _fsync_dir(path.parent)
-
-
-def atomic_write_json(path: AnyPath | str, value: Any) -> None:
-    """Write ``value`` as indented, key-sorted JSON atomically."""
-    atomic_write_bytes(path, (json.dumps(value, indent=2, sort_keys=True, default=str) + "\n").encode())
-
-
-#: Columns whose Parquet min/max statistics are written: the keys queries filter on. Statistics of the
-#: coordinate and state columns cost ~15% of the write time and serve no common query.
-STATISTICS_COLUMNS: frozenset[str] = frozenset(
-    {
-        "scenario_id",
-        "source",
-        "split",
-        "track_id",
-        "track_index",
-        "step",
-        "valid",
-        "object_type",
-        "is_sdc",
-        "is_target",
-        "is_scored",
-        "polyline_id",
-        "polyline_index",
-        "polyline_type",
-        "lane_id",
-        "rank",
-        "gt_valid",
-        "gt_track_id",
-    }
-)
-
-
-#: String columns written without a dictionary, per table: ids with hundreds of values per scenario in
-#: short rows, where plain encoding under zstd is smaller (21% for lane_graph) and cheaper to write.
-PLAIN_STRING_COLUMNS: dict[str, frozenset[str]] = {"lane_graph": frozenset({"lane_id", "other_id"})}
-
-
-def parquet_write_options(table_schema: pa.Schema) -> dict[str, Any]:
-    """The ``pyarrow.parquet.write_table`` options of every rmpdata file.
-
-    Float columns use the standard BYTE_STREAM_SPLIT encoding (about half the bytes of dictionary/plain
-    encoding for coordinates under zstd, and faster to read); string columns are dictionary encoded, except
-    the id columns of :data:`PLAIN_STRING_COLUMNS` (integer
-    and boolean columns are not: hashing them costs more than it saves); min/max statistics are written for
-    the key columns (:data:`STATISTICS_COLUMNS`). All of it is plain Parquet that pyarrow, polars, pandas
-    and DuckDB read.
-    """
-    floats = [f.name for f in table_schema if pa.types.is_floating(f.type)]
-    table_name = (table_schema.metadata or {}).get(b"rmpdata.table", b"").decode()
-    plain = PLAIN_STRING_COLUMNS.get(table_name, frozenset())
-    strings = [
-        f.name
-        for f in table_schema
-        if (pa.types.is_string(f.type) or pa.types.is_list(f.type)) and f.name not in plain
-    ]
-    return {
-        "compression": PARQUET_COMPRESSION,
-        "compression_level": PARQUET_COMPRESSION_LEVEL,
-        "use_dictionary": strings,
-        "use_byte_stream_split": floats or False,
-        "write_statistics": [f.name for f in table_schema if f.name in STATISTICS_COLUMNS],
-        "row_group_size": 1 << 20,
-        # A CRC-32 per page, checked by every rmpdata read (read_parquet): bit rot in a part is caught by
-        # the Parquet library instead of flowing into derived tables. Readers that ignore it still work.
-        "write_page_checksum": True,
-    }
-
-
-def _encode_parquet(table: pa.Table) -> pa.Buffer:
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, **parquet_write_options(table.schema))
-    return sink.getvalue()
-
-
-def write_parquet_atomic(table: pa.Table, path: AnyPath | str) -> str:
-    """Write one Parquet file (see :func:`parquet_write_options`) atomically; return its sha256.
-
-    The file is encoded in memory (parts are bounded), so it is hashed without being read back.
-    """
-    data = _encode_parquet(table)
-    atomic_write_bytes(path, data)
-    return hashlib.sha256(data).hexdigest()
-
-
-def process_alive(pid: int) -> bool:
-    """Whether a process with id ``pid`` runs on this machine (a writer that may still use its files)."""
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # it exists, under another user
-        return True
-    return True
-
-
-#: ``.<name>.tmp-<pid>-<hex>`` (atomic writes), or ``.<name>.tmp-<pid>`` (the stats report's folder).
-_TEMPORARY_NAME = re.compile(r"\..+\.tmp-([0-9]{1,10})(?:-[0-9a-f]{1,32})?")
-
-
-def temporary_writer_pid(path: AnyPath) -> int | None:
-    """The pid a temporary name (``.<name>.tmp-<pid>-<hex>``) was written by, or ``None`` if it is not one."""
-    match = _TEMPORARY_NAME.fullmatch(path.name)
-    return int(match.group(1)) if match else None
-
-
-def remove_temporaries(
-    root: AnyPath | str, *, pattern: str = ".*.tmp-*", recursive: bool = True
-) -> list[AnyPath]:
-    """Delete leftovers of interrupted atomic writes under ``root`` (hidden ``.*.tmp-<pid>-<hex>`` files).
-
-    Locally only temporaries whose writer process is gone are removed: a live writer's files are its own.
-    On an object store a pid says nothing (the writer may run on another node), so every temporary key
-    under ``root`` is removed, as before a run starts. Returns the paths removed.
-    """
-    root = as_path(root)
-    removed: list[AnyPath] = []
-    if not root.is_dir():
-        return removed
-    for tmp in root.rglob(pattern) if recursive else root.glob(pattern):
-        pid = temporary_writer_pid(tmp)
-        if pid is None or (isinstance(tmp, Path) and process_alive(pid)):
-            continue
-        if isinstance(tmp, ObjectPath):
-            tmp.unlink(missing_ok=True)
-        elif tmp.is_dir() and not tmp.is_symlink():
-            shutil.rmtree(tmp, ignore_errors=True)
-        else:
-            tmp.unlink(missing_ok=True)
-        removed.append(tmp)
-    return removed
-
-
-class OutputLock:
-    """An exclusive ``fcntl.flock`` on ``<directory>/.rmpdata.lock`` for as long as one run writes there.
-
-    The lock file holds the writer's pid (for the message a second writer gets). The kernel drops the
-    lock when the process dies, however it dies, so a killed run never blocks the next one.
-    """
-
-    def __init__(self, directory: AnyPath | str) -> None:
-        self.directory = as_path(directory)
-        self.path = self.directory / LOCK_NAME
-        self._fd: int | None = None
-
-    def acquire(self) -> OutputLock:
-        """Take the lock, or raise :class:`rmpdata.errors.OutputLockedError` naming the holder's pid.
-
-        On an object store there is no lock to take (no ``flock`` across nodes): nothing is done there.
-        """
-        if self._fd is not None or not isinstance(self.directory, Path):
-            return self
-        self.directory.mkdir(parents=True, exist_ok=True)
-        while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
-                os.close(fd)
-                raise OutputLockedError(
-                    f"{self.directory}: another rmpdata process (pid {holder}) is writing here; wait for it "
-                    "to finish (or stop it) and re-run, or choose another output directory"
-                ) from None
-            # The holder before us may have removed the file after we opened it: lock the file that is there.
-            try:
-                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                break
-            os.close(fd)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        self._fd = fd
-        return self
-
-    def release(self) -> None:
-        """Drop the lock and remove the lock file (idempotent)."""
-        if self._fd is None:
-            return
-        try:
-            self.path.unlink(missing_ok=True)
-        except OSError:
-            pass
-        os.close(self._fd)
-        self._fd = None
-
-    @property
-    def held(self) -> bool:
-        return self._fd is not None
-
-    def __enter__(self) -> OutputLock:
-        return self.acquire()
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
-
-    def __del__(self) -> None:
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
-
-
-def _part_record_path(dataset_dir: AnyPath, part: str) -> AnyPath:
-    return dataset_dir / PART_RECORDS_DIR / f"{check_part_name(part)}.json"
-
-
-def _table_path(dataset_dir: AnyPath, name: str, file_stem: str) -> AnyPath:
-    """``<dataset>/<name>/<file_stem>.parquet`` after checking that both names are ones rmpdata writes."""
-    check_table_name(name)
-    if not PART_FILE_PATTERN.fullmatch(f"{file_stem}.parquet"):
-        raise RmpdataError(f"{file_stem!r} is not a part file name rmpdata writes")
-    return dataset_dir / name / f"{file_stem}.parquet"
-
-
-def write_table_file(dataset_dir: AnyPath | str, name: str, part: str, table: pa.Table) -> dict[str, Any]:
-    """Write table ``name`` of ``part`` atomically (cast to the schema); return its file info.
-
-    The info (``path`` relative to the dataset, ``rows``, ``bytes``, ``sha256``) is what manifests record.
-    """
-    dataset_dir = as_path(dataset_dir)
-    path = _table_path(dataset_dir, name, part)
-    table = schema.conform(table, name)
-    data = _encode_parquet(table)
-    atomic_write_bytes(path, data)
-    return {
-        "path": f"{name}/{part}.parquet",
-        "rows": table.num_rows,
-        "bytes": data.size,
-        "sha256": hashlib.sha256(data).hexdigest(),
-    }
-
-
-def copy_table_file(
-    dataset_dir: AnyPath | str, name: str, part: str, source: AnyPath | str
-) -> dict[str, Any]:
-    """Copy an rmpdata Parquet file unchanged (a parent's ``map`` into a split) atomically; its file info.
-
-    The source must already be a file of table ``name`` in the common schema (a part of another dataset):
-    copying its bytes skips decoding and re-encoding tables that a stage does not change.
-    """
-    dataset_dir = as_path(dataset_dir)
-    path = _table_path(dataset_dir, name, part)
-    data = as_path(source).read_bytes()
-    atomic_write_bytes(path, data)
-    return {
-        "path": f"{name}/{part}.parquet",
-        "rows": pq.read_metadata(pa.BufferReader(data)).num_rows,
-        "bytes": len(data),
-        "sha256": hashlib.sha256(data).hexdigest(),
-    }
-
-
-def write_part_files(
-    dataset_dir: AnyPath | str,
-    part: str,
-    tables: Mapping[str, pa.Table],
-    *,
-    copies: Mapping[str, AnyPath | str] | None = None,
-    inputs: Sequence[str] = (),
-    drops: Sequence[Mapping[str, Any]] = (),
-    errors: Sequence[Mapping[str, Any]] = (),
-    stage_hash: str = "",
-    extra: Mapping[str, Any] | None = None,
-    input_files: Sequence[Mapping[str, Any]] | None = None,
-) -> dict[str, Any]:
-    """Write every table of one part atomically, then its part record; return the record.
-
-    ``tables`` maps table name -> table in the common schema (cast with :func:`rmpdata.dataset.schema.conform`);
-    ``copies`` maps table name -> an existing file of that table to copy unchanged (see
-    :func:`copy_table_file`). Safe to call from worker processes: it touches only this part's files.
-    """
-    dataset_dir = as_path(dataset_dir)
-    copies = dict(copies or {})
-    both = sorted(set(copies) & set(tables))
-    if both:
-        raise ValueError(f"tables given both as a table and as a file to copy: {', '.join(both)}")
-    files = {name: write_table_file(dataset_dir, name, part, tables[name]) for name in sorted(tables)}
-    files.update({name: copy_table_file(dataset_dir, name, part, copies[name]) for name in sorted(copies)})
-    return write_part_record(
-        dataset_dir,
-        part,
-        files,
-        inputs=inputs,
-        drops=drops,
-        errors=errors,
-        stage_hash=stage_hash,
-        extra=extra,
-        input_files=input_files,
-    )
-
-
-class _HashingSink:
-    """A file-like writer that hashes and counts what passes through it to an output stream.
-
-    Lets a streamed Parquet file on an object store be hashed as it is uploaded (reading it back would
-    cost a second transfer).
-    """
-
-    def __init__(self, stream: pa.NativeFile) -> None:
-        self._stream = stream
-        self.digest = hashlib.sha256()
-        self.size = 0
-        self.closed = False
-
-    def write(self, data: bytes) -> int:
-        self._stream.write(data)
-        self.digest.update(data)
-        self.size += len(data)
-        return len(data)
-
-    def tell(self) -> int:
-        return self.size
-
-    def flush(self) -> None:
-        self._stream.flush()
-
-    def writable(self) -> bool:
-        return True
-
-    def close(self) -> None:
-        if not self.closed:
-            self.closed = True
-            self._stream.close()
-
-
-def write_table_stream(
-    dataset_dir: AnyPath | str, part: str, batches: Iterable[Mapping[str, pa.Table]]
-) -> dict[str, dict[str, Any]]:
-    """Write one part from a stream of table batches, one Parquet row group per batch; its file infos.
-
-    Memory holds one batch, not the whole part: each table gets a ``ParquetWriter`` on a hidden
-    temporary file, fed batch by batch; only when the stream is exhausted are the files fsynced, hashed
-    and renamed. If the stream raises, every temporary file is removed and nothing becomes visible.
-    Every batch must hold the same tables (common-schema tables; cast with ``schema.conform``).
-    On an object store each file is uploaded under a temporary key, hashed as it goes, and moved to its
-    final key only when the stream is exhausted.
-    """
-    dataset_dir = as_path(dataset_dir)
-    remote = not is_local(dataset_dir)
-    writers: dict[str, pq.ParquetWriter] = {}
-    sinks: dict[str, _HashingSink] = {}
-    temporaries: dict[str, AnyPath] = {}
-    rows: dict[str, int] = {}
-    try:
-        for batch in batches:
-            if writers and set(batch) != set(writers):
-                raise ValueError(
-                    f"part {part}: batches hold different tables ({sorted(batch)} vs {sorted(writers)})"
-                )
-            for name in sorted(batch):
-                table = schema.conform(batch[name], name)
-                if name not in writers:
-                    final = _table_path(dataset_dir, name, part)
-                    final.parent.mkdir(parents=True, exist_ok=True)
-                    temporaries[name] = _temporary_path(final)
-                    options = parquet_write_options(table.schema)
-                    options.pop("row_group_size")
-                    if remote:
-                        sinks[name] = _HashingSink(open_output_stream(temporaries[name]))
-                    target = sinks[name] if remote else str(temporaries[name])
-                    writers[name] = pq.ParquetWriter(target, table.schema, **options)
-                    rows[name] = 0
-                writers[name].write_table(table, row_group_size=max(table.num_rows, 1))
-                rows[name] += table.num_rows
-        for name in list(writers):
-            writers.pop(name).close()
-        for name in list(sinks):
-            sinks[name].close()
-        files: dict[str, dict[str, Any]] = {}
-        for name, tmp in temporaries.items():
-            final = dataset_dir / name / f"{part}.parquet"
-            if remote:
-                digest, size = sinks[name].digest.hexdigest(), sinks[name].size
-            else:
-                with open(tmp, "rb+") as handle:
-                    os.fsync(handle.fileno())
-                digest, size = sha256_file(tmp), tmp.stat().st_size
-            replace(tmp, final)
-            _fsync_dir(final.parent)
-            files[name] = {
-                "path": f"{name}/{part}.parquet",
-                "rows": rows[name],
-                "bytes": size,
-                "sha256": digest,
-            }
-    except BaseException as exc:
-        # Close every writer (a close that fails too, e.g. on a full disk, must not skip the cleanup).
-        for writer in writers.values():
-            try:
-                writer.close()
-            except Exception:  # noqa: BLE001  (the first error is the one raised)
-                pass
-        for sink in sinks.values():
-            try:
-                sink.close()
-            except Exception:  # noqa: BLE001
-                pass
-        for tmp in temporaries.values():
-            tmp.unlink(missing_ok=True)
-        if is_disk_full(exc):
-            name = next(reversed(temporaries), "")
-            raise disk_full_error(dataset_dir / name / f"{part}.parquet", exc) from exc
-        raise
-    return files
-
-
-def write_part_record(
-    dataset_dir: AnyPath | str,
-    part: str,
-    files: Mapping[str, Mapping[str, Any]],
-    *,
-    inputs: Sequence[str] = (),
-    drops: Sequence[Mapping[str, Any]] = (),
-    errors: Sequence[Mapping[str, Any]] = (),
-    stage_hash: str = "",
-    extra: Mapping[str, Any] | None = None,
-    input_files: Sequence[Mapping[str, Any]] | None = None,
-) -> dict[str, Any]:
-    """Write the part record (the commit marker of a part whose files are written); return it.
-
-    ``input_files`` (default: :func:`input_fingerprints` of ``inputs``) identifies what the part was made
-    from, so a re-run whose inputs changed redoes the part instead of keeping it.
-    """
-    dataset_dir = as_path(dataset_dir)
-    files = {name: dict(files[name]) for name in sorted(files)}
-    record = {
-        "part": part,
-        "inputs": list(inputs),
-        "input_files": [dict(f) for f in input_files]
-        if input_files is not None
-        else input_fingerprints(inputs),
-        "num_scenarios": files["scenarios"]["rows"] if "scenarios" in files else 0,
-        "files": files,
-        "drops": [dict(d) for d in drops],
-        "errors": [dict(e) for e in errors],
-        "stage_hash": stage_hash,
-        **(dict(extra) if extra else {}),
-    }
-    atomic_write_json(_part_record_path(dataset_dir, part), record)
-    return record
 
 
 class DatasetWriter:
@@ -782,7 +252,7 @@ class DatasetWriter:
                     record["files"][name] = write_table_file(
                         self.path, name, record["part"], schema.empty_table(name)
                     )
-            atomic_write_json(_part_record_path(self.path, record["part"]), record)
+            atomic_write_json(part_record_path(self.path, record["part"]), record)
         for record in records:  # the part index: which part holds which scenario (random access)
             if "scenario_ids" not in record and "scenarios" in record["files"]:
                 ids = read_parquet(self.path / record["files"]["scenarios"]["path"], columns=["scenario_id"])
