@@ -13,7 +13,8 @@ import numpy as np
 
 from rmpdata.dataset.grid import interior_gaps, observed_span
 from rmpdata.dataset.schema import OBJECT_TYPES, AgentSet
-from rmpdata.masking.batch import NOISE_QUANTUM, SplitLayout, TrackBatch
+from rmpdata.masking.batch import NOISE_QUANTUM, TrackBatch
+from rmpdata.masking.split_rows import SplitLayout
 
 _COUNTS: tuple[str, ...] = (
     "tracks",

@@ -29,17 +29,11 @@ from rmpdata.engine.choice import EngineLike
 from rmpdata.engine.stage import PartOutput, PartTask, StageSummary, run_stage
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.kinematics import Rederive
-from rmpdata.masking.batch import (
-    ScenarioRun,
-    TrackBatch,
-    fragment_counts,
-    scenario_runs,
-    split_agents,
-    track_batch,
-)
+from rmpdata.masking.batch import ScenarioRun, TrackBatch, scenario_runs, track_batch
 from rmpdata.masking.config import ConfigError, Pipeline, load_pipeline, load_preset
 from rmpdata.masking.figures import add_figures, part_figures, summarise
 from rmpdata.masking.generators import apply_pipeline
+from rmpdata.masking.split_rows import fragment_counts, split_agents
 from rmpdata.storage import AnyPath, as_path
 
 MASK_STAGE = "mask"
@@ -131,7 +125,7 @@ def build_split_part(
         corrupt: changes a batch in place (a pipeline, or a mask file's recorded observation).
         where: the part's name for errors.
         rederive: observed columns re-derived from the split's observed (noisy) positions
-            (:func:`rmpdata.masking.batch.split_agents`); noise drawn for them is discarded, since the
+            (:func:`rmpdata.masking.split_rows.split_agents`); noise drawn for them is discarded, since the
             derivation from noisy positions replaces it.
 
     Returns:

@@ -8,7 +8,7 @@ from masking_helpers import imperfect_validity, make_tables
 
 from rmpdata.dataset.grid import interior_gaps
 from rmpdata.masking import hashing
-from rmpdata.masking.batch import split_agents, track_batch
+from rmpdata.masking.batch import track_batch
 from rmpdata.masking.config import (
     Downsample,
     DropAgent,
@@ -21,6 +21,7 @@ from rmpdata.masking.config import (
 )
 from rmpdata.masking.distributions import IntDistribution
 from rmpdata.masking.generators import GENERATOR_FUNCTIONS, apply_pipeline, eligible_steps, selected_tracks
+from rmpdata.masking.split_rows import split_agents
 
 SCENES, TRACKS, STEPS, CURRENT = 500, 10, 20, 10
 H = CURRENT + 1
