@@ -25,7 +25,7 @@ import pyarrow.compute as pc
 
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset, part_name, scenario_row_slices, schema
 from rmpdata.engine.choice import EngineLike
-from rmpdata.engine.stage import PartOutput, PartTask, StageSummary, run_stage
+from rmpdata.engine.stage import BuildPart, PartOutput, PartTask, StageSummary, run_stage
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.storage import AnyPath
 
@@ -192,6 +192,64 @@ def _tables_of(ds: Dataset) -> list[str]:
     return list(ds.tables)
 
 
+def _whole_part_task(index: int, ds: Dataset, record: Mapping[str, Any], options: dict[str, Any]) -> PartTask:
+    """Output part ``index`` made from one part of ``ds`` (``record``: its manifest row)."""
+    return PartTask(
+        part=part_name(index),
+        inputs=(f"{ds.path}:{record['part']}",),
+        size_bytes=int(record["files"]["agents"]["bytes"]),
+        options=options,
+    )
+
+
+def _run_operation(
+    operation: str,
+    tasks: Sequence[PartTask],
+    build_part: BuildPart,
+    out: Path | str,
+    *,
+    source: str,
+    config: Mapping[str, Any],
+    parent: Dataset | None,
+    lineage: Mapping[str, Any],
+    workers: int,
+    engine: EngineLike,
+    progress: bool | None,
+    overwrite: bool,
+) -> StageSummary:
+    """Run ``tasks`` as stage ``operation`` and record ``{"operation": operation, **lineage}`` in the manifest.
+
+    Args:
+        operation: ``subset``, ``merge`` or ``shard`` (the stage name too).
+        tasks: one per output part, in dataset order.
+        build_part: the worker that builds a part from its task.
+        out: the output dataset directory.
+        source: the datasets' source.
+        config: the stage config recorded in the manifest.
+        parent: the one parent dataset (``None`` for a merge of several).
+        lineage: where the new dataset came from (``parents`` and what the operation did).
+        workers: processes (the output is the same for any count).
+        engine: where the parts run (``local`` or ``ray``).
+        progress: show a progress bar (``None``: when the output is a terminal).
+        overwrite: replace an existing dataset at ``out``.
+    """
+    recorded = {"operation": operation, **lineage}
+    return run_stage(
+        tasks,
+        build_part,
+        out,
+        source=source,
+        stage=operation,
+        config=config,
+        parent=parent,
+        workers=workers,
+        engine=engine,
+        progress=progress,
+        overwrite=overwrite,
+        finalize_extra=lambda _records: {"lineage": recorded},
+    )
+
+
 def subset(
     dataset: Dataset | Path | str,
     out: Path | str,
@@ -224,26 +282,20 @@ def subset(
             "scenario_ids": keep,
             "whole": len(keep) == len(part_ids),
         }
-        size = int(record["files"]["agents"]["bytes"])
-        tasks.append(
-            PartTask(
-                part=part_name(len(tasks)), inputs=(f"{ds.path}:{part}",), size_bytes=size, options=options
-            )
-        )
-    lineage = {"operation": "subset", "parents": [_parent_info(ds)], "selection": selection.to_json()}
-    return run_stage(
+        tasks.append(_whole_part_task(len(tasks), ds, record, options))
+    return _run_operation(
+        "subset",
         tasks,
         _filter_part,
         out,
         source=ds.source,
-        stage="subset",
         config={"selection": selection.to_json(), "selected": len(chosen)},
         parent=ds,
+        lineage={"parents": [_parent_info(ds)], "selection": selection.to_json()},
         workers=workers,
         engine=engine,
         progress=progress,
         overwrite=overwrite,
-        finalize_extra=lambda _records: {"lineage": lineage},
     )
 
 
@@ -294,29 +346,21 @@ def merge(
     for ds in opened:
         for record in ds.manifest["parts"]:
             options = {"dataset": str(ds.path), "part": record["part"], "tables": common}
-            size = int(record["files"]["agents"]["bytes"])
-            tasks.append(
-                PartTask(
-                    part=part_name(len(tasks)),
-                    inputs=(f"{ds.path}:{record['part']}",),
-                    size_bytes=size,
-                    options=options,
-                )
-            )
+            tasks.append(_whole_part_task(len(tasks), ds, record, options))
     parents = [_parent_info(ds) for ds in opened]
-    lineage = {"operation": "merge", "parents": parents, "tables_not_carried": dropped}
-    return run_stage(
+    return _run_operation(
+        "merge",
         tasks,
         _copy_part,
         out,
         source=first.source,
-        stage="merge",
         config={"parents": parents},
+        parent=None,
+        lineage={"parents": parents, "tables_not_carried": dropped},
         workers=workers,
         engine=engine,
         progress=progress,
         overwrite=overwrite,
-        finalize_extra=lambda _records: {"lineage": lineage},
     )
 
 
@@ -370,20 +414,19 @@ def shard(
                 options=options,
             )
         )
-    lineage = {"operation": "shard", "parents": [_parent_info(ds)], "parts": num}
-    return run_stage(
+    return _run_operation(
+        "shard",
         tasks,
         _gather_part,
         out,
         source=ds.source,
-        stage="shard",
         config={"parts": num},
         parent=ds,
+        lineage={"parents": [_parent_info(ds)], "parts": num},
         workers=workers,
         engine=engine,
         progress=progress,
         overwrite=overwrite,
-        finalize_extra=lambda _records: {"lineage": lineage},
     )
 
 

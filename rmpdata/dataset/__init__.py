@@ -58,6 +58,7 @@ from rmpdata.dataset.table_files import (
     copy_table_file,
     parquet_write_options,
     write_parquet_atomic,
+    write_part_tables,
     write_table_file,
     write_table_stream,
 )
@@ -103,6 +104,7 @@ __all__ = [
     "write_parquet_atomic",
     "write_part_files",
     "write_part_record",
+    "write_part_tables",
     "write_table_file",
     "write_table_stream",
 ]

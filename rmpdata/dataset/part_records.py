@@ -19,7 +19,7 @@ from rmpdata.dataset.reader import (
     part_record_problems,
     sha256_file,
 )
-from rmpdata.dataset.table_files import copy_table_file, write_table_file
+from rmpdata.dataset.table_files import write_part_tables
 from rmpdata.storage import AnyPath, as_path
 
 
@@ -34,37 +34,22 @@ def write_part_files(
     tables: Mapping[str, pa.Table],
     *,
     copies: Mapping[str, AnyPath | str] | None = None,
-    inputs: Sequence[str] = (),
-    drops: Sequence[Mapping[str, Any]] = (),
-    errors: Sequence[Mapping[str, Any]] = (),
-    stage_hash: str = "",
-    extra: Mapping[str, Any] | None = None,
-    input_files: Sequence[Mapping[str, Any]] | None = None,
+    **record: Any,
 ) -> dict[str, Any]:
     """Write every table of one part atomically, then its part record; return the record.
 
-    ``tables`` maps table name -> table in the common schema (cast with :func:`rmpdata.dataset.schema.conform`);
-    ``copies`` maps table name -> an existing file of that table to copy unchanged (see
-    :func:`copy_table_file`). Safe to call from worker processes: it touches only this part's files.
+    Safe to call from worker processes: it touches only this part's files.
+
+    Args:
+        dataset_dir: the dataset directory (or object-store URI).
+        part: the part's name (``part-00000``).
+        tables: table name -> table in the common schema (see :func:`~rmpdata.dataset.table_files.write_part_tables`).
+        copies: table name -> an existing file of that table to copy unchanged.
+        **record: what the record says beside the files: the keyword arguments of :func:`write_part_record`
+            (``inputs``, ``drops``, ``errors``, ``stage_hash``, ``extra``, ``input_files``).
     """
-    dataset_dir = as_path(dataset_dir)
-    copies = dict(copies or {})
-    both = sorted(set(copies) & set(tables))
-    if both:
-        raise ValueError(f"tables given both as a table and as a file to copy: {', '.join(both)}")
-    files = {name: write_table_file(dataset_dir, name, part, tables[name]) for name in sorted(tables)}
-    files.update({name: copy_table_file(dataset_dir, name, part, copies[name]) for name in sorted(copies)})
-    return write_part_record(
-        dataset_dir,
-        part,
-        files,
-        inputs=inputs,
-        drops=drops,
-        errors=errors,
-        stage_hash=stage_hash,
-        extra=extra,
-        input_files=input_files,
-    )
+    files = write_part_tables(dataset_dir, part, tables, copies)
+    return write_part_record(dataset_dir, part, files, **record)
 
 
 def write_part_record(

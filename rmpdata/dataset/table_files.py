@@ -156,6 +156,30 @@ def copy_table_file(
     }
 
 
+def write_part_tables(
+    dataset_dir: AnyPath | str,
+    part: str,
+    tables: Mapping[str, pa.Table],
+    copies: Mapping[str, AnyPath | str] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Write every table of one part atomically (no part record yet); their file infos by table name.
+
+    Args:
+        dataset_dir: the dataset directory (or object-store URI).
+        part: the part's name (``part-00000``).
+        tables: table name -> table in the common schema (cast with :func:`rmpdata.dataset.schema.conform`).
+        copies: table name -> an existing file of that table to copy unchanged (see :func:`copy_table_file`).
+    """
+    dataset_dir = as_path(dataset_dir)
+    copies = dict(copies or {})
+    both = sorted(set(copies) & set(tables))
+    if both:
+        raise ValueError(f"tables given both as a table and as a file to copy: {', '.join(both)}")
+    files = {name: write_table_file(dataset_dir, name, part, tables[name]) for name in sorted(tables)}
+    files.update({name: copy_table_file(dataset_dir, name, part, copies[name]) for name in sorted(copies)})
+    return files
+
+
 class _HashingSink:
     """A file-like writer that hashes and counts what passes through it to an output stream.
 

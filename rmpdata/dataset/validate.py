@@ -8,12 +8,14 @@ Work is per part (vectorised with numpy), so memory stays bounded by the largest
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.arrays import IntArray
 from rmpdata.dataset import MANIFEST_NAME, read_manifest, read_parquet, schema, sha256_file
 from rmpdata.dataset.grid import misplaced_steps, track_blocks
 from rmpdata.dataset.lane_graph import check_lane_graph
@@ -159,6 +161,26 @@ def _read_file(
     return table
 
 
+@dataclass(frozen=True)
+class _TableCheck:
+    """One table of a part under check, with what its checks need and where they report."""
+
+    #: The table's rows.
+    table: pa.Table
+    #: (R,) int64 index into ``ids`` of each row's scenario.
+    codes: IntArray
+    #: The part's scenario ids, in its scenarios-table order.
+    ids: list[str]
+    #: (S,) int64 steps of each scenario.
+    num_steps: IntArray
+    #: The table's file, relative to the dataset (problems start with it).
+    rel: str
+    #: Problems found so far; checks append to it.
+    problems: list[str]
+    #: The part's scenarios table.
+    scenarios: pa.Table
+
+
 def _check_part(
     path: AnyPath,
     manifest: dict[str, Any],
@@ -202,7 +224,7 @@ def _check_part(
         problems.append(
             f"{rel}: scenario {ids[i]}, column timestamps_s: {stamps_len[i]} values, expected {num_steps[i]}"
         )
-    checks: dict[str, Callable[..., None]] = {
+    checks: dict[str, Callable[[_TableCheck], None]] = {
         "agents": _check_agents,
         "map": _check_map,
     }
@@ -213,7 +235,7 @@ def _check_part(
         if codes is None:
             continue
         if name in checks:
-            checks[name](table, codes, ids, num_steps, files[name]["path"], problems, scenarios)
+            checks[name](_TableCheck(table, codes, ids, num_steps, files[name]["path"], problems, scenarios))
     graph, map_table = tables.get("lane_graph"), tables.get("map")
     if graph is not None and map_table is not None and _has_columns(graph, schema.LANE_GRAPH_SCHEMA):
         if _has_columns(map_table, schema.MAP_SCHEMA, ("polyline_id", "polyline_index", "polyline_type")):
@@ -252,15 +274,16 @@ def _scenario_codes(
     return codes_np
 
 
-def _check_agents(
-    table: pa.Table,
-    codes: np.ndarray,
-    ids: list[str],
-    num_steps: np.ndarray,
-    rel: str,
-    problems: list[str],
-    scenarios: pa.Table,
-) -> None:
+def _check_agents(checked: _TableCheck) -> None:
+    """Dense-grid keys, finite coordinates of valid rows and ``num_agents`` of an agents table."""
+    table, codes, ids, num_steps, rel, problems = (
+        checked.table,
+        checked.codes,
+        checked.ids,
+        checked.num_steps,
+        checked.rel,
+        checked.problems,
+    )
     if table.num_rows == 0:
         return
     needed = ("track_index", "step", "valid", "x", "y")
@@ -314,7 +337,7 @@ def _check_agents(
                 f"{rel}: table agents, scenario {ids[codes[r]]}, column {column}: {bad.size} valid row(s) with a "
                 f"non-finite value (first: track_index {track_index[r]}, step {step[r]})"
             )
-    num_agents = scenarios.column("num_agents").to_numpy(zero_copy_only=False).astype(np.int64)
+    num_agents = checked.scenarios.column("num_agents").to_numpy(zero_copy_only=False).astype(np.int64)
     tracks_per_scenario = np.bincount(block_scenario, minlength=len(ids))
     for s in np.flatnonzero(tracks_per_scenario != num_agents)[:10]:
         problems.append(
@@ -323,15 +346,15 @@ def _check_agents(
         )
 
 
-def _check_map(
-    table: pa.Table,
-    codes: np.ndarray,
-    ids: list[str],
-    num_steps: np.ndarray,
-    rel: str,
-    problems: list[str],
-    scenarios: pa.Table,
-) -> None:
+def _check_map(checked: _TableCheck) -> None:
+    """Finite coordinates of a map table."""
+    table, codes, ids, rel, problems = (
+        checked.table,
+        checked.codes,
+        checked.ids,
+        checked.rel,
+        checked.problems,
+    )
     if table.num_rows == 0 or "x" not in table.column_names or "y" not in table.column_names:
         return
     for column in ("x", "y"):

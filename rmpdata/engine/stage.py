@@ -24,8 +24,8 @@ from rmpdata.dataset import (
     Dataset,
     DatasetWriter,
     input_fingerprints,
-    write_part_files,
     write_part_record,
+    write_part_tables,
     write_table_stream,
 )
 from rmpdata.engine.choice import EngineLike, executor_for_engine
@@ -123,25 +123,14 @@ def _execute(
     except InputError as exc:
         return task.part, None, _failure(task, exc)
     if output.batches is None:
-        record = write_part_files(
-            out,
-            task.part,
-            output.tables,
-            copies=output.copies,
-            inputs=task.inputs,
-            drops=output.drops,
-            errors=output.errors,
-            stage_hash=stage_hash,
-            extra=output.extra or None,
-            input_files=input_files,
-        )
-        return task.part, record, None
-    if output.tables or output.copies:
-        raise ValueError("a PartOutput gives either tables/copies or batches, not both")
-    try:
-        files = write_table_stream(out, task.part, output.batches)
-    except InputError as exc:
-        return task.part, None, _failure(task, exc)
+        files = write_part_tables(out, task.part, output.tables, output.copies)
+    else:
+        if output.tables or output.copies:
+            raise ValueError("a PartOutput gives either tables/copies or batches, not both")
+        try:
+            files = write_table_stream(out, task.part, output.batches)
+        except InputError as exc:
+            return task.part, None, _failure(task, exc)
     record = write_part_record(
         out,
         task.part,

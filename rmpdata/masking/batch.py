@@ -227,25 +227,19 @@ def track_batch(
         )
     scen_first = _first_rows(agents.column("scenario_id"), num_tracks, num_steps)
     codes = pc.index_in(scen_first, value_set=pa.array(scenario_ids, type=pa.string()))
+
+    def track_error(message: str, track: int) -> InputError:
+        return InputError(
+            message, file=where, table="agents", scenario_id=scen_first[track].as_py(), row=track * num_steps
+        )
+
     if codes.null_count:
         track = int(np.flatnonzero(codes.is_null().to_numpy(zero_copy_only=False))[0])
-        raise InputError(
-            "agents rows name a scenario not in the scenarios table",
-            file=where,
-            table="agents",
-            scenario_id=scen_first[track].as_py(),
-            row=track * num_steps,
-        )
+        raise track_error("agents rows name a scenario not in the scenarios table", track)
     track_scenario = codes.to_numpy(zero_copy_only=False).astype(np.int64)
     if np.any(np.diff(track_scenario) < 0):
         track = int(np.flatnonzero(np.diff(track_scenario) < 0)[0]) + 1
-        raise InputError(
-            "agents rows are not grouped by scenario in scenarios order",
-            file=where,
-            table="agents",
-            scenario_id=scen_first[track].as_py(),
-            row=track * num_steps,
-        )
+        raise track_error("agents rows are not grouped by scenario in scenarios order", track)
     track_ids = _first_rows(agents.column("track_id"), num_tracks, num_steps)
     scenario_hashes = hashing.hash_strings(scenario_ids)
     keys = hashing.track_keys(seed, scenario_hashes[track_scenario], hashing.hash_strings(track_ids))

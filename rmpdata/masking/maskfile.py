@@ -23,7 +23,7 @@ from tqdm.auto import tqdm
 from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
 from rmpdata.engine.choice import EngineLike
 from rmpdata.engine.progress import show_progress
-from rmpdata.engine.stage import PartOutput, PartTask, run_stage
+from rmpdata.engine.stage import PartOutput, PartTask
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.kinematics import Rederive
 from rmpdata.masking.batch import (
@@ -58,6 +58,7 @@ from rmpdata.masking.split import (
     made_from,
     parent_file_hashes,
     parent_part_tasks,
+    run_split_stage,
 )
 from rmpdata.storage import as_path
 
@@ -475,19 +476,18 @@ def apply_mask(
         masking["realised"] = summarise(total)
         return {"masking": masking, "mask_file": {"path": str(mask_file), "sha256": mask_sha}}
 
-    summary = run_stage(
+    return run_split_stage(
         tasks,
         _build_applied_part,
         out,
-        source=metadata.get("source") or dataset.source,
-        stage=MASK_STAGE,
-        config=config,
         parent=dataset,
+        source=metadata.get("source") or dataset.source,
+        config=config,
+        pipeline=pipeline,
+        seed=seed,
+        finalize_extra=finalize_extra,
         workers=workers,
         progress=progress,
         overwrite=overwrite,
-        finalize_extra=finalize_extra,
         engine=engine,
     )
-    realised = summary.manifest.get("masking", {}).get("realised", summarise({}))
-    return MaskSummary(path=out, pipeline=pipeline, seed=seed, realised=realised, stage=summary)

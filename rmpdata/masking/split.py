@@ -26,7 +26,7 @@ from rmpdata import kinematics
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
 from rmpdata.dataset.schema import empty_table
 from rmpdata.engine.choice import EngineLike
-from rmpdata.engine.stage import PartOutput, PartTask, StageSummary, run_stage
+from rmpdata.engine.stage import BuildPart, PartOutput, PartTask, StageSummary, run_stage
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.kinematics import Rederive
 from rmpdata.masking.batch import ScenarioRun, TrackBatch, scenario_runs, track_batch
@@ -80,7 +80,7 @@ class MaskSummary:
         stage: the stage summary (parts written / kept / failed).
     """
 
-    path: Path
+    path: AnyPath
     pipeline: Pipeline
     seed: int
     realised: dict[str, Any]
@@ -354,14 +354,64 @@ def run_mask_stage(
             }
         }
 
-    summary = run_stage(
+    return run_split_stage(
         tasks,
         _build_mask_part,
         out,
+        parent=dataset,
         source=dataset.source,
+        config=config,
+        pipeline=pipeline,
+        seed=int(seed),
+        finalize_extra=finalize_extra,
+        workers=workers,
+        progress=progress,
+        overwrite=overwrite,
+        engine=engine,
+    )
+
+
+def run_split_stage(
+    tasks: Sequence[PartTask],
+    build_part: BuildPart,
+    out: AnyPath,
+    *,
+    parent: Dataset,
+    source: str,
+    config: Mapping[str, Any],
+    pipeline: Pipeline,
+    seed: int,
+    finalize_extra: Callable[[list[dict[str, Any]]], Mapping[str, Any]],
+    workers: int,
+    progress: bool | None,
+    overwrite: bool,
+    engine: EngineLike,
+) -> MaskSummary:
+    """Write a split of ``parent`` at ``out`` as stage ``mask`` (masking it, or applying a mask file).
+
+    Args:
+        tasks: one per parent part (:func:`parent_part_tasks`).
+        build_part: the worker that builds a split part from its task.
+        out: the split directory.
+        parent: the dataset the split is made from.
+        source: the source recorded in the manifest.
+        config: the stage config recorded in the manifest (pipeline, seed, kinematics, ...).
+        pipeline: the pipeline as run, for the summary.
+        seed: the seed, for the summary.
+        finalize_extra: the manifest's ``masking`` entries from the part records.
+        workers: processes (the output is the same for any count).
+        progress: show progress bars (``None``: when stderr is a terminal).
+        overwrite: replace an existing split at ``out``.
+        engine: where the parts run (``local`` or ``ray``).
+    """
+    summary = run_stage(
+        tasks,
+        build_part,
+        out,
+        source=source,
         stage=MASK_STAGE,
         config=config,
-        parent=dataset,
+        parent=parent,
         workers=workers,
         progress=progress,
         overwrite=overwrite,
@@ -369,7 +419,7 @@ def run_mask_stage(
         engine=engine,
     )
     realised = summary.manifest.get("masking", {}).get("realised", summarise({}))
-    return MaskSummary(path=as_path(out), pipeline=pipeline, seed=int(seed), realised=realised, stage=summary)
+    return MaskSummary(path=out, pipeline=pipeline, seed=seed, realised=realised, stage=summary)
 
 
 def mask_dataset(
