@@ -126,6 +126,7 @@ class ObjectPath:
         return ObjectPath._make(self._scheme, self._netloc, key.strip("/"), self._query)
 
     def joinpath(self, *names: str) -> ObjectPath:
+        """This path with ``names`` appended, one key segment each."""
         path = self
         for name in names:
             path = path / name
@@ -133,25 +134,30 @@ class ObjectPath:
 
     @property
     def name(self) -> str:
+        """The last key segment (``""`` at a bucket's root)."""
         return self._key.rsplit("/", 1)[-1] if self._key else ""
 
     @property
     def stem(self) -> str:
+        """The name without its last suffix."""
         name = self.name
         return name[: name.rfind(".")] if "." in name.lstrip(".") else name
 
     @property
     def suffix(self) -> str:
+        """The name's last suffix (``.parquet``), or ``""``."""
         name = self.name
         return name[name.rfind(".") :] if "." in name.lstrip(".") else ""
 
     @property
     def parent(self) -> ObjectPath:
+        """The prefix one segment up."""
         key = self._key.rsplit("/", 1)[0] if "/" in self._key else ""
         return ObjectPath._make(self._scheme, self._netloc, key, self._query)
 
     @property
     def parents(self) -> list[ObjectPath]:
+        """Every prefix above this path, nearest first, down to the bucket's root."""
         out, path = [], self
         while path._key:
             path = path.parent
@@ -159,6 +165,7 @@ class ObjectPath:
         return out
 
     def with_name(self, name: str) -> ObjectPath:
+        """A sibling path: the same prefix, the last segment replaced by ``name``."""
         return self.parent / name
 
     def resolve(self) -> ObjectPath:
@@ -168,6 +175,7 @@ class ObjectPath:
     absolute = resolve
 
     def as_posix(self) -> str:
+        """The URI as a string (a URI has only forward slashes)."""
         return str(self)
 
     # -- queries -----------------------------------------------------------------------------------------
@@ -175,9 +183,11 @@ class ObjectPath:
         return self.filesystem.get_file_info(self.fs_path)
 
     def exists(self) -> bool:
+        """Whether a file or a prefix exists at this path."""
         return self._info().type != pafs.FileType.NotFound
 
     def is_file(self) -> bool:
+        """Whether a file (an object) exists at this key."""
         return self._info().type == pafs.FileType.File
 
     def is_dir(self) -> bool:
@@ -185,6 +195,7 @@ class ObjectPath:
         return self._info().type == pafs.FileType.Directory
 
     def stat(self) -> FileStat:
+        """The object's size (``FileNotFoundError`` when there is no file here)."""
         info = self._info()
         if info.type != pafs.FileType.File:
             raise FileNotFoundError(str(self))
@@ -198,6 +209,7 @@ class ObjectPath:
                 yield self / info.path[len(prefix) :], info
 
     def iterdir(self) -> Iterator[ObjectPath]:
+        """The files and prefixes directly under this prefix."""
         for path, _ in self._walk(recursive=False):
             yield path
 
@@ -215,6 +227,7 @@ class ObjectPath:
 
     # -- reading and writing ------------------------------------------------------------------------------
     def read_bytes(self) -> bytes:
+        """The object's whole content (``FileNotFoundError`` naming the URI when absent)."""
         try:
             with self.filesystem.open_input_stream(self.fs_path) as stream:
                 return stream.read()
@@ -226,6 +239,7 @@ class ObjectPath:
             raise
 
     def read_text(self, encoding: str = "utf-8") -> str:
+        """The object's content decoded as text."""
         return self.read_bytes().decode(encoding)
 
     def write_bytes(self, data: bytes | pa.Buffer) -> int:
@@ -235,9 +249,11 @@ class ObjectPath:
         return len(data)
 
     def write_text(self, text: str, encoding: str = "utf-8") -> int:
+        """Upload ``text`` encoded (not atomic by itself); returns the bytes written."""
         return self.write_bytes(text.encode(encoding))
 
     def unlink(self, missing_ok: bool = False) -> None:
+        """Delete the object (``FileNotFoundError`` when absent, unless ``missing_ok``)."""
         try:
             self.filesystem.delete_file(self.fs_path)
         except FileNotFoundError:

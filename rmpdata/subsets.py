@@ -55,6 +55,7 @@ class Selection:
     seed: int = 0
 
     def to_json(self) -> dict[str, Any]:
+        """The selection as JSON (recorded in the subset's manifest and config)."""
         ids = self.scenario_ids
         return {
             "scenario_ids": None if ids is None else list(ids),

@@ -13,17 +13,17 @@ import re
 import shutil
 import uuid
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import pyarrow as pa
 
 from rmpdata.errors import DiskFullError
-from rmpdata.storage import AnyPath, ObjectPath, as_path, is_local, replace
+from rmpdata.storage import AnyPath, ObjectPath, as_path, replace
 
 
 def fsync_directory(directory: AnyPath) -> None:
     """Flush ``directory``'s entries to disk (so a rename survives a crash); a no-op on object stores."""
-    if not is_local(directory):
+    if not isinstance(directory, Path):  # an object store has no directories to flush
         return
     try:
         fd = os.open(directory, os.O_RDONLY)
@@ -37,6 +37,10 @@ def fsync_directory(directory: AnyPath) -> None:
         os.close(fd)
 
 
+@overload
+def temporary_path(final: Path) -> Path: ...
+@overload
+def temporary_path(final: ObjectPath) -> ObjectPath: ...
 def temporary_path(final: AnyPath) -> AnyPath:
     """The hidden temporary name ``.<name>.tmp-<pid>-<hex>`` beside ``final`` that a write goes to first."""
     # Hidden (leading dot), so globs over *.parquet never see it; pid + random tag, so that two writers
@@ -75,15 +79,16 @@ def atomic_write_bytes(path: AnyPath | str, data: bytes | pa.Buffer) -> None:
     half-way); the temporary key is deleted on failure.
     """
     path = as_path(path)
-    tmp = temporary_path(path)
     if isinstance(path, ObjectPath):
+        key = temporary_path(path)
         try:
-            tmp.write_bytes(data)
-            replace(tmp, path)
+            key.write_bytes(data)
+            replace(key, path)
         except BaseException:
-            tmp.unlink(missing_ok=True)
+            key.unlink(missing_ok=True)
             raise
         return
+    tmp = temporary_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         with open(tmp, "wb") as handle:

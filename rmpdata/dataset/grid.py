@@ -44,6 +44,7 @@ class AgentGrid:
 
     @property
     def num_tracks(self) -> int:
+        """Number of tracks ``N`` in the grid."""
         return int(self.track_scenario.shape[0])
 
     def __getitem__(self, name: str) -> np.ndarray:

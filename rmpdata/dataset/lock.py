@@ -33,8 +33,9 @@ class OutputLock:
         if self._fd is not None or not isinstance(self.directory, Path):
             return self
         self.directory.mkdir(parents=True, exist_ok=True)
+        lock_path = self.directory / LOCK_NAME
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -46,7 +47,7 @@ class OutputLock:
                 ) from None
             # The holder before us may have removed the file after we opened it: lock the file that is there.
             try:
-                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+                same = os.stat(lock_path).st_ino == os.fstat(fd).st_ino
             except FileNotFoundError:
                 same = False
             if same:
@@ -70,6 +71,7 @@ class OutputLock:
 
     @property
     def held(self) -> bool:
+        """Whether this process holds the lock now."""
         return self._fd is not None
 
     def __enter__(self) -> OutputLock:

@@ -433,6 +433,7 @@ class Dataset:
 
     @property
     def source(self) -> str:
+        """The source the dataset came from (``womd``, ``av1``, ``av2``, ``synthetic``), from the manifest."""
         return self.manifest.get("source", "")
 
     @property
@@ -447,9 +448,11 @@ class Dataset:
 
     @property
     def num_scenarios(self) -> int:
+        """The number of scenarios, from the manifest's counts."""
         return int(self.manifest.get("counts", {}).get("scenarios", 0))
 
     def has_table(self, table: str) -> bool:
+        """Whether the dataset has a table named ``table``."""
         return table in self.tables
 
     def part_file(self, part: str, table: str) -> AnyPath:
@@ -477,22 +480,27 @@ class Dataset:
 
     @property
     def scenarios(self) -> pl.LazyFrame:
+        """The ``scenarios`` table over every part (one row per scenario)."""
         return self.lazy("scenarios")
 
     @property
     def agents(self) -> pl.LazyFrame:
+        """The ``agents`` table over every part (the dense grid: one row per track per step)."""
         return self.lazy("agents")
 
     @property
     def map(self) -> pl.LazyFrame:
+        """The ``map`` table over every part (one row per polyline point)."""
         return self.lazy("map")
 
     @property
     def signals(self) -> pl.LazyFrame:
+        """The ``signals`` table over every part (traffic-signal states)."""
         return self.lazy("signals")
 
     @property
     def relative_motion(self) -> pl.LazyFrame:
+        """The ``relative_motion`` table over every part (added by ``rmpdata relative``)."""
         return self.lazy("relative_motion")
 
     def read_part(

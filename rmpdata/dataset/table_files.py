@@ -30,7 +30,7 @@ from rmpdata.dataset.reader import (
     sha256_file,
 )
 from rmpdata.errors import RmpdataError
-from rmpdata.storage import AnyPath, as_path, is_local, open_output_stream, replace
+from rmpdata.storage import AnyPath, ObjectPath, as_path, is_local, open_output_stream, replace
 
 #: Columns whose Parquet min/max statistics are written: the keys queries filter on. Statistics of the
 #: coordinate and state columns cost ~15% of the write time and serve no common query.
@@ -260,7 +260,7 @@ def write_table_stream(
         files: dict[str, dict[str, Any]] = {}
         for name, tmp in temporaries.items():
             final = dataset_dir / name / f"{part}.parquet"
-            if remote:
+            if isinstance(tmp, ObjectPath):  # uploaded, and hashed on the way
                 digest, size = sinks[name].digest.hexdigest(), sinks[name].size
             else:
                 with open(tmp, "rb+") as handle:

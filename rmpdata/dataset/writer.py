@@ -23,6 +23,7 @@ import json
 import logging
 import shutil
 from collections.abc import Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
@@ -108,7 +109,7 @@ class DatasetWriter:
         try:
             if overwrite and isinstance(self.path, ObjectPath):
                 rmtree(self.path)
-            elif overwrite:
+            elif overwrite and isinstance(self.path, Path):
                 for child in self.path.iterdir():
                     if child.name == LOCK_NAME:
                         continue
@@ -158,7 +159,8 @@ class DatasetWriter:
                 existing.append({**record, "files": base})
         records_dir = self.path / PART_RECORDS_DIR
         if records_dir.is_dir():
-            for record_path in sorted(records_dir.glob("part-*.json")):
+            record_paths: Iterable[AnyPath] = records_dir.glob("part-*.json")
+            for record_path in sorted(record_paths, key=lambda p: p.name):
                 try:
                     loaded = json.loads(record_path.read_text())
                 except (OSError, json.JSONDecodeError):
@@ -258,8 +260,9 @@ class DatasetWriter:
                 ids = read_parquet(self.path / record["files"]["scenarios"]["path"], columns=["scenario_id"])
                 record["scenario_ids"] = ids.column("scenario_id").to_pylist()
         derived = self._carried_derived_tables(records)
+        previous_parts = (self._previous_manifest or {}).get("parts", [])  # derived is empty without one
         for name in derived:
-            previous = {r["part"]: r["files"][name] for r in self._previous_manifest["parts"]}
+            previous = {r["part"]: r["files"][name] for r in previous_parts}
             for record in records:
                 record["files"][name] = previous[record["part"]]
         tables = sorted(set(tables) | set(derived))

@@ -52,6 +52,7 @@ class Engine:
         return RayExecutor(self.address, max_in_flight=workers if workers > 1 else None)
 
     def as_dict(self) -> dict[str, str | None]:
+        """The engine as JSON: ``{"kind": ..., "address": ...}`` (address ``None`` for a local engine)."""
         return {"kind": self.kind, "address": self.address}
 
 

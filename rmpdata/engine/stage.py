@@ -31,6 +31,7 @@ from rmpdata.dataset import (
 from rmpdata.engine.choice import EngineLike, executor_for_engine
 from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError
+from rmpdata.storage import AnyPath
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +74,7 @@ BuildPart = Callable[[PartTask, bool], PartOutput]
 class StageSummary:
     """What a stage did: parts written, kept from an earlier run, and failed; scenario/row counts."""
 
-    path: Path
+    path: AnyPath
     parts_written: int
     parts_kept: int
     failures: list[dict[str, Any]]
@@ -82,10 +83,12 @@ class StageSummary:
 
     @property
     def ok(self) -> bool:
+        """True when no part failed."""
         return not self.failures
 
     @property
     def num_scenarios(self) -> int:
+        """The number of scenarios in the written dataset (from its manifest)."""
         return int(self.manifest["counts"]["scenarios"])
 
     def describe(self) -> str:
@@ -148,7 +151,7 @@ def _execute(
 def run_stage(
     tasks: Sequence[PartTask],
     build_part: BuildPart,
-    out: Path | str,
+    out: AnyPath | str,
     *,
     source: str,
     stage: str,
@@ -229,7 +232,7 @@ def _run_locked(
             failures.append(failure)
             # Not an error log: the summary prints every failure once (a log line would print it twice).
             log.info("%s", failure["message"])
-        else:
+        elif record is not None:
             writer.add_record(record)
         bar.update(weight(task))
 
@@ -245,7 +248,7 @@ def _run_locked(
         bar.close()
 
     good_parts = [t.part for t in tasks if writer.record(t.part) is not None]
-    records = [writer.record(p) for p in good_parts]
+    records = [record for p in good_parts if (record := writer.record(p)) is not None]
     extra = dict(finalize_extra(records)) if finalize_extra is not None else None
     manifest = writer.finalize(parts=good_parts, failures=failures, extra=extra)
     return StageSummary(

@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+from numpy.typing import NDArray
 
+from rmpdata.arrays import BoolArray, Int32Array, IntArray, UInt64Array
 from rmpdata.dataset.grid import broken_tracks
 from rmpdata.dataset.schema import OBJECT_TYPES
 from rmpdata.errors import InputError
@@ -89,33 +91,31 @@ class TrackBatch:
     num_steps: int
     current_step: int
     scenario_ids: list[str]
-    track_scenario: np.ndarray
-    track_index: np.ndarray
-    keys: np.ndarray
-    type_code: np.ndarray
-    is_target: np.ndarray
-    is_scored: np.ndarray
-    is_sdc: np.ndarray
-    truth_valid: np.ndarray
-    base_valid: np.ndarray
-    valid: np.ndarray
-    noise: dict[str, np.ndarray] = field(default_factory=dict)
-    switch_step: np.ndarray | None = None
+    track_scenario: IntArray
+    track_index: Int32Array
+    keys: UInt64Array
+    type_code: NDArray[np.int16]
+    is_target: BoolArray
+    is_scored: BoolArray
+    is_sdc: BoolArray
+    truth_valid: BoolArray
+    base_valid: BoolArray
+    valid: BoolArray
+    switch_step: Int32Array
+    noise: dict[str, IntArray] = field(default_factory=dict)
     track_ids: pa.Array | None = None
-
-    def __post_init__(self) -> None:
-        if self.switch_step is None:
-            self.switch_step = np.full(self.num_tracks, -1, dtype=np.int32)
 
     @property
     def num_tracks(self) -> int:
+        """Number of tracks ``N``."""
         return int(self.keys.shape[0])
 
     @property
     def history_steps(self) -> int:
+        """History steps ``H`` (steps ``0..current_step``)."""
         return self.current_step + 1
 
-    def noise_array(self, column: str) -> np.ndarray:
+    def noise_array(self, column: str) -> IntArray:
         """The (N, H) int64 noise accumulator of ``column`` (created as zeros)."""
         if column not in self.noise:
             self.noise[column] = np.zeros((self.num_tracks, self.history_steps), dtype=np.int64)
@@ -269,6 +269,7 @@ def track_batch(
         truth_valid=np.ascontiguousarray(truth_valid),
         base_valid=np.ascontiguousarray(base_valid),
         valid=base_valid.copy(),
+        switch_step=np.full(num_tracks, -1, dtype=np.int32),
         track_ids=track_ids,
     )
 

@@ -59,6 +59,7 @@ class ObservationProfile:
 
     @classmethod
     def empty(cls, history_steps: int) -> ObservationProfile:
+        """A profile with no tracks counted, for a history of ``history_steps`` steps."""
         k = len(OBJECT_TYPES) + 1
         h = history_steps
         s = max(h - 1, 1)

@@ -112,6 +112,7 @@ class RandomSteps(GeneratorConfig):
     exact: bool = False
 
     def check(self, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` unless ``ratio`` is a probability."""
         super().check(where)
         _check_probability(self.ratio, where, "ratio")
 
@@ -130,6 +131,7 @@ class Truncate(GeneratorConfig):
     calibrate: bool = False
 
     def check(self, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` unless every length is at least one step."""
         super().check(where)
         if self.length.min < 1:
             raise ConfigError(
@@ -137,6 +139,7 @@ class Truncate(GeneratorConfig):
             )
 
     def check_history(self, history_steps: int, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` when a length exceeds a ``history_steps``-step history."""
         if self.length.max > history_steps:
             raise ConfigError(
                 f"{where}: length {self.length.max} is longer than the history ({history_steps} steps)"
@@ -165,16 +168,20 @@ class Occlusion(GeneratorConfig):
     calibrate: bool = False
 
     def count_distributions(self) -> tuple[IntDistribution, ...]:
+        """The gap-count distributions: one per observed-span length, or the single ``gap_count``."""
         return self.gap_count_by_span or (self.gap_count,)
 
     def length_distributions(self) -> tuple[IntDistribution, ...]:
+        """The gap-length distributions: one per observed-span length, or the single ``gap_length``."""
         return self.gap_length_by_span or (self.gap_length,)
 
     @property
     def max_gaps(self) -> int:
+        """The most gaps any track can get."""
         return max(d.max for d in self.count_distributions())
 
     def check(self, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` for a gap count outside 0..64 or a gap shorter than one step."""
         super().check(where)
         for d in self.count_distributions():
             if d.min < 0:
@@ -186,6 +193,7 @@ class Occlusion(GeneratorConfig):
                 raise ConfigError(f"{where}: gap_length must be >= 1, got {d.min}")
 
     def check_history(self, history_steps: int, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` when a gap cannot fit inside a ``history_steps``-step history."""
         # An interior gap leaves an observed step on each side.
         longest = max(d.max for d in self.length_distributions())
         if longest > history_steps - 2:
@@ -206,6 +214,7 @@ class IdSwitch(GeneratorConfig):
     probability: float = 0.1
 
     def check(self, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` unless ``probability`` is a probability."""
         super().check(where)
         _check_probability(self.probability, where, "probability")
 
@@ -221,6 +230,7 @@ class DropAgent(GeneratorConfig):
     probability: float = 0.1
 
     def check(self, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` unless ``probability`` is a probability."""
         super().check(where)
         _check_probability(self.probability, where, "probability")
 
@@ -233,11 +243,13 @@ class Downsample(GeneratorConfig):
     every: int = 2
 
     def check(self, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` unless ``every`` is an integer of at least 1."""
         super().check(where)
         if not (isinstance(self.every, int) and self.every >= 1):
             raise ConfigError(f"{where}: every must be an integer >= 1, got {self.every!r}")
 
     def check_history(self, history_steps: int, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` when ``every`` exceeds a ``history_steps``-step history."""
         if self.every > history_steps:
             raise ConfigError(
                 f"{where}: every {self.every} is longer than the history ({history_steps} steps)"
@@ -265,6 +277,7 @@ class Noise(GeneratorConfig):
     type_scale: tuple[tuple[str, float], ...] = ()
 
     def check(self, where: str) -> None:
+        """Raise :class:`ConfigError` naming ``where`` for an unknown kind, a std or type scale outside [0, 1000), a bad correlation."""
         super().check(where)
         if self.kind not in NOISE_KINDS:
             raise ConfigError(f"{where}: kind must be one of {', '.join(NOISE_KINDS)}, got {self.kind!r}")
@@ -460,9 +473,11 @@ class Pipeline:
 
     @property
     def needs_calibration(self) -> bool:
+        """Whether a generator asks to be calibrated from a reference dataset."""
         return any(getattr(g, "calibrate", False) for g in self.generators)
 
     def replace(self, **changes: Any) -> Pipeline:
+        """A copy of the pipeline with the fields in ``changes`` replaced."""
         return dataclasses.replace(self, **changes)
 
 

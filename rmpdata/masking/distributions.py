@@ -61,6 +61,7 @@ class IntDistribution:
 
     @classmethod
     def fixed(cls, value: int) -> IntDistribution:
+        """The distribution that always gives ``value``."""
         return cls((int(value),), (1.0,))
 
     @classmethod
@@ -135,14 +136,17 @@ class IntDistribution:
 
     @property
     def min(self) -> int:
+        """The smallest value with non-zero probability."""
         return self.values[0]
 
     @property
     def max(self) -> int:
+        """The largest value with non-zero probability."""
         return self.values[-1]
 
     @property
     def mean(self) -> float:
+        """The expected value."""
         return float(np.dot(self.values, self.probabilities))
 
     def sample(self, u: np.ndarray) -> np.ndarray:

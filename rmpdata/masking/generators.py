@@ -10,6 +10,7 @@ scenario_id, track_id, generator position and name, step).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -201,8 +202,8 @@ def noise(batch: TrackBatch, config: Noise, stream: np.uint64) -> None:
         return
     idx = np.flatnonzero(selected)
     scale_of_type = np.ones(UNKNOWN_TYPE_CODE + 1, dtype=np.float64)
-    for type_name, scale in config.type_scale:
-        scale_of_type[OBJECT_TYPES.index(type_name)] = scale
+    for type_name, type_scale in config.type_scale:
+        scale_of_type[OBJECT_TYPES.index(type_name)] = type_scale
     scale = scale_of_type[batch.type_code[idx]][:, None]
     observed = batch.valid[idx]
     h = batch.history_steps
@@ -233,7 +234,9 @@ def noise(batch: TrackBatch, config: Noise, stream: np.uint64) -> None:
                 target[idx] = wrap_heading_quanta(target[idx])
 
 
-GENERATOR_FUNCTIONS: dict[str, Callable[[TrackBatch, GeneratorConfig, np.uint64], None]] = {
+#: Generator name -> its function ``(batch, config, stream)``; each takes its own config class
+#: (``GENERATORS[name]``), which a dict's value type cannot say, hence ``Any`` for the config.
+GENERATOR_FUNCTIONS: dict[str, Callable[[TrackBatch, Any, np.uint64], None]] = {
     RandomSteps.name: random_steps,
     Truncate.name: truncate,
     Occlusion.name: occlusion,

@@ -60,7 +60,7 @@ from rmpdata.masking.split import (
     parent_part_tasks,
     run_split_stage,
 )
-from rmpdata.storage import as_path
+from rmpdata.storage import AnyPath, as_path
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ class ExportSummary:
     path: Path
     bytes: int
     tracks: int
-    split: Path
+    split: AnyPath
 
 
 def _first_row_values(table: pa.Table, column: str, num_tracks: int, num_steps: int) -> pa.Array:
@@ -261,13 +261,13 @@ def export_mask(
     if not split.is_split or manifest.get("stage") != MASK_STAGE or "masking" not in manifest:
         raise RmpdataError(f"{split.path}: not a masking split (made by rmpdata mask)")
     recorded = manifest.get("parent") or {}
-    parent_path = Path(parent.path if isinstance(parent, Dataset) else parent) if parent else None
+    parent_path = as_path(parent.path if isinstance(parent, Dataset) else parent) if parent else None
     if parent_path is None:
         if not recorded.get("path"):
             raise RmpdataError(
                 f"{split.path}: the manifest names no parent; pass the parent dataset (--parent)"
             )
-        parent_path = Path(recorded["path"])
+        parent_path = as_path(recorded["path"])
     if not (parent_path / "manifest.json").is_file():
         raise RmpdataError(f"{parent_path}: the split's parent dataset is not there; pass it with --parent")
     parent_ds = open_dataset(parent_path)
@@ -386,6 +386,7 @@ def _build_applied_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     where = f"{mask_file} ({task.part})"
     tables = parent.read_part(task.part, ["scenarios", "agents"])
     rows = pl.from_arrow(pq.read_table(mask_file, filters=[("part", "=", task.part)]))
+    assert isinstance(rows, pl.DataFrame)  # a table, not an array, gives a DataFrame
     used = [0]
 
     def corrupt(batch: TrackBatch, run: ScenarioRun) -> None:
@@ -416,7 +417,7 @@ def _build_applied_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
 def apply_mask(
     mask_file: Path | str,
     dataset: Dataset | Path | str,
-    out: Path | str,
+    out: AnyPath | str,
     *,
     workers: int = 1,
     progress: bool | None = None,

@@ -88,6 +88,7 @@ class MaskSummary:
 
     @property
     def ok(self) -> bool:
+        """True when no part of the split failed."""
         return self.stage.ok
 
     @property
@@ -219,15 +220,15 @@ def resolve_pipeline(
     config: Pipeline | str | Path | Mapping[str, Any] | None = None, preset: str | None = None
 ) -> Pipeline:
     """A pipeline from exactly one of: a :class:`Pipeline`, a dict, a TOML/JSON file path, a preset name."""
-    if (config is None) == (preset is None):
-        raise ConfigError("give exactly one of a pipeline config (--config FILE) or a preset (--preset NAME)")
-    if preset is not None:
+    if preset is not None and config is None:
         return load_preset(preset)
-    if isinstance(config, Pipeline):
-        return config
-    if isinstance(config, Mapping):
-        return Pipeline.from_dict(dict(config))
-    return load_pipeline(config)
+    if config is not None and preset is None:
+        if isinstance(config, Pipeline):
+            return config
+        if isinstance(config, Mapping):
+            return Pipeline.from_dict(dict(config))
+        return load_pipeline(config)
+    raise ConfigError("give exactly one of a pipeline config (--config FILE) or a preset (--preset NAME)")
 
 
 def _config_source(config: Pipeline | str | Path | Mapping[str, Any] | None) -> str | None:
@@ -424,7 +425,7 @@ def run_split_stage(
 
 def mask_dataset(
     dataset: Dataset | Path | str,
-    out: Path | str,
+    out: AnyPath | str,
     *,
     config: Pipeline | str | Path | Mapping[str, Any] | None = None,
     preset: str | None = None,

@@ -171,9 +171,11 @@ class SuiteSummary:
 
     @property
     def ok(self) -> bool:
+        """True when every split of the suite was written without a failed part."""
         return all(s.ok for s in self.splits)
 
     def describe(self) -> str:
+        """A few human lines: the suite, and each level's observed fraction."""
         lines = [f"wrote suite {self.path} ({self.manifest['family']}, {len(self.splits)} levels)"]
         for entry in self.manifest["levels"]:
             fraction = entry["observed_fraction"]
