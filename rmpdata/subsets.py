@@ -1,8 +1,9 @@
-"""Cut and combine datasets: ``subset`` (select scenarios), ``merge`` (put datasets together), ``shard``
-(re-partition). Each writes a normal dataset directory through the stage machinery (atomic parts,
-resumable, the same files for any worker count) whose manifest records its lineage: the parents with their
-manifest hashes, the operation and the selection, and (through the part index) every scenario id it holds.
-A subset is therefore reproducible from its manifest, and a split's subset keeps its ``gt_*`` columns.
+"""Cut and combine datasets: ``subset`` (select scenarios), ``merge`` (put together), ``shard`` (re-partition).
+
+Each writes a normal dataset directory through the stage machinery (atomic parts, resumable, the same files
+for any worker count) whose manifest records its lineage: the parents with their manifest hashes, the
+operation and the selection, and (through the part index) every scenario id it holds. A subset is therefore
+reproducible from its manifest, and a split's subset keeps its ``gt_*`` columns.
 
 Part layout: a subset keeps the parent's parts (part k holds the selected scenarios of parent part k;
 parts left empty are dropped); a merge lays the parents' parts end to end; a shard splits the scenarios, in

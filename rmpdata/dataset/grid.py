@@ -1,5 +1,6 @@
-"""The dense agent grid: ``(num_tracks, num_steps)`` arrays from an agents table, the check that the rows
-form one, and what a track's validity row says (observed span, interior gaps).
+"""The dense agent grid: ``(num_tracks, num_steps)`` arrays from an agents table, and the check of one.
+
+Also what a track's validity row says (observed span, interior gaps).
 
 The agents table is grouped by scenario, then ``track_index``, then ``step`` (``rmpdata.dataset.schema``), so a
 column reshapes into a grid without sorting. Masking, stats, relative motion and metrics all work on
@@ -196,8 +197,9 @@ def mask_observed_span(mask: pl.Expr) -> tuple[pl.Expr, pl.Expr]:
 
 
 def mask_interior_gaps(mask: pl.Expr, first: pl.Expr, last: pl.Expr) -> pl.Expr:
-    """:func:`interior_gaps` on UInt64 masks: the unobserved steps strictly inside ``[first, last]``
-    (the union of all gaps) as a UInt64 mask, 0 where nothing is observed; ``first``/``last`` from
+    """:func:`interior_gaps` on UInt64 step masks: the unobserved steps inside ``[first, last]``.
+
+    The union of all gaps, as a UInt64 mask (0 where nothing is observed); ``first``/``last`` come from
     :func:`mask_observed_span`. :func:`run_starts` of it counts the gaps.
     """
     span = pl.when(mask != 0).then(low_bits(last + 1) ^ low_bits(first))

@@ -324,9 +324,10 @@ def check_lane_graph(graph: pa.Table, map_table: pa.Table, rel: str) -> tuple[li
 
 
 def graph_figures(map_table: pa.Table, graph: pa.Table) -> dict[str, float]:
-    """Lane-graph figures of a set of scenarios: lanes, edges per relation, mean successor out-degree,
-    connected components (of the undirected graph of all lane-lane edges inside the crop, per scenario;
-    an isolated lane is a component), and edges leaving the crop.
+    """Lane-graph figures of a set of scenarios: lanes, edges, out-degree, components, edges leaving the crop.
+
+    Edges are counted per relation; the mean out-degree is of successor edges; components are those of the
+    undirected graph of all lane-lane edges inside the crop, per scenario (an isolated lane is a component).
     """
     first = _first_points(map_table)
     lanes = first.filter(pc.equal(first.column("polyline_type"), "lane_center"))

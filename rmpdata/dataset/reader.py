@@ -236,8 +236,10 @@ def read_parquet_schema(path: AnyPath | str) -> pa.Schema:
 
 
 def read_scenario_rows(path: AnyPath | str, scenario_id: str) -> pa.Table:
-    """The rows of one scenario in a part file: only the row groups whose ``scenario_id`` statistics admit it
-    are read (plain ``ParquetFile``: ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas).
+    """The rows of one scenario in a part file, reading only the row groups that may hold it.
+
+    Row groups whose ``scenario_id`` statistics exclude it are skipped (plain ``ParquetFile``:
+    ``pq.read_table(filters=...)`` would import pyarrow.dataset and pandas).
     """
     source, filesystem = parquet_source(as_path(path))
     with pq.ParquetFile(source, filesystem=filesystem, page_checksum_verification=True) as parquet_file:
@@ -379,8 +381,9 @@ class Dataset:
         return self.num_scenarios
 
     def _part_index(self) -> dict[str, str]:
-        """Scenario id -> part, from the manifest's part index (or, for a dataset written before it existed,
-        from the parts' small scenarios files).
+        """Scenario id -> part, from the manifest's part index.
+
+        For a dataset written before the index existed, from the parts' small scenarios files.
         """
         index = getattr(self, "_scenario_parts", None)
         if index is None:

@@ -54,8 +54,9 @@ TRUTH_COLUMNS: tuple[str, ...] = ("valid", "x", "y", "heading", "vx", "vy")
 
 
 class AgentSet(str, Enum):
-    """The one vocabulary of "which agents": masking generators and their figures, the statistics, relative
-    motion and the trainer select agents with it (a config or a command names it by its value).
+    """The one vocabulary of "which agents" (a config or a command names a set by its value).
+
+    Masking generators and their figures, the statistics, relative motion and the trainer select agents with it.
 
     ``targets`` are ``agents.is_target``, ``scored`` are ``agents.is_scored``, ``non_targets`` are the rest
     (``~is_target``) and ``all`` is every agent.
@@ -85,9 +86,10 @@ AGENT_SETS: tuple[str, ...] = tuple(s.value for s in AgentSet)
 
 
 class AgentGroup(str, Enum):
-    """The partition of agents in the completeness statistics (column ``agent_group``): each agent is in
-    the first group that applies, in this order. Not a selection (that is :class:`AgentSet`): ``target``
-    is the targets set, ``scored`` the scored agents that are not targets, then the SDC, then the rest.
+    """The partition of agents in the completeness statistics (column ``agent_group``).
+
+    Each agent is in the first group that applies, in this order. Not a selection (that is :class:`AgentSet`):
+    ``target`` is the targets set, ``scored`` the scored agents that are not targets, then the SDC, then the rest.
     """
 
     TARGET = "target"

@@ -47,6 +47,10 @@ def validate(
     (and then is not in the map), rows in the documented order (:func:`rmpdata.dataset.lane_graph.check_lane_graph`).
 
     Args:
+        path: the dataset directory, or an object-store URI.
+        check_hashes: also check every file's sha256 against the manifest (reads every byte; sizes are
+            always checked).
+        raise_on_error: raise :class:`ValidationError` when problems are found (else only return them).
         progress: a tqdm bar over parts (``None``: only on a terminal).
         report: when given, filled with lane-graph figures that are reported, not failed: ``rows``,
             ``edges``, ``outside_crop`` and ``non_mutual`` (successor/predecessor edges inside the map

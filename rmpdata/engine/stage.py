@@ -171,7 +171,10 @@ def run_stage(
         tasks: one per output part, in dataset order (part names must be unique).
         build_part: top-level function ``(task, skip_corrupt) -> PartOutput``; runs in workers.
         out: the output dataset directory.
-        source, stage, config, parent: recorded in the manifest (see :class:`DatasetWriter`).
+        source: the source the dataset comes from (``womd``, ``av1``, ``av2``, ``synthetic``).
+        stage: the stage's name (``convert``, ``mask``, ...).
+        config: the stage's JSON-able configuration; a re-run with another config does not resume.
+        parent: the dataset this one derives from (recorded with its manifest hash).
         workers: processes; 1 runs in this process. The output is the same for any count.
         engine: ``local`` (default) or ``ray`` (see :mod:`rmpdata.engine.choice`): where the parts run.
             Each part's task writes its files to ``out`` itself (a path or an object-store URI); only

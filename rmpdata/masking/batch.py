@@ -178,8 +178,9 @@ def bool_values(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
 
 
 def take_sorted(column: pa.ChunkedArray | pa.Array, rows: np.ndarray) -> pa.Array:
-    """``column`` at ascending ``rows``, taken chunk by chunk (``ChunkedArray.take`` first concatenates
-    every chunk, which for a string column costs more than the take).
+    """``column`` at ascending ``rows``, taken chunk by chunk.
+
+    ``ChunkedArray.take`` first concatenates every chunk, which for a string column costs more than the take.
     """
     if isinstance(column, pa.Array):
         return column.take(pa.array(rows))

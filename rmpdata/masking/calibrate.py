@@ -142,8 +142,10 @@ def _categorical(counts: np.ndarray, field: str) -> IntDistribution:
 def _span_distributions(
     own: np.ndarray, pooled: np.ndarray, field: str, fallback: IntDistribution
 ) -> tuple[IntDistribution, ...]:
-    """One distribution per span from (S, H) histograms: the type's own where it has ``MIN_CELL``
-    samples, else all types', else the type's histogram over all spans, else ``fallback``.
+    """One distribution per span from (S, H) histograms, falling back where samples are few.
+
+    The type's own where it has ``MIN_CELL`` samples, else all types', else the type's histogram over all
+    spans, else ``fallback``.
     """
     marginal = own.sum(axis=0)
     out = []

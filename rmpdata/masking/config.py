@@ -103,8 +103,9 @@ def _check_probability(value: float, where: str, name: str) -> None:
 
 @dataclass(frozen=True)
 class RandomSteps(GeneratorConfig):
-    """Drop each eligible history step with probability ``ratio`` (``exact``: exactly
-    ``floor(ratio * eligible + 0.5)`` steps per track, chosen uniformly).
+    """Drop each eligible history step with probability ``ratio``.
+
+    With ``exact``: exactly ``floor(ratio * eligible + 0.5)`` steps per track, chosen uniformly.
     """
 
     name: ClassVar[str] = "random_steps"
@@ -205,8 +206,9 @@ class Occlusion(GeneratorConfig):
 
 @dataclass(frozen=True)
 class IdSwitch(GeneratorConfig):
-    """With ``probability`` per track, the identity changes at a random observed history step ``s``:
-    steps before ``s`` become a separate short track with a new id (``<track_id>~<s>``) that ends there,
+    """With ``probability`` per track, the identity changes at a random observed history step ``s``.
+
+    Steps before ``s`` become a separate short track with a new id (``<track_id>~<s>``) that ends there,
     the agent keeps steps from ``s`` on. A track switches at most once per split.
     """
 
@@ -221,8 +223,9 @@ class IdSwitch(GeneratorConfig):
 
 @dataclass(frozen=True)
 class DropAgent(GeneratorConfig):
-    """With ``probability`` per track, the agent is missed for its whole history (its current step too,
-    unless kept).
+    """With ``probability`` per track, the agent is missed for its whole history.
+
+    Its current step too, unless kept.
     """
 
     name: ClassVar[str] = "drop_agent"

@@ -96,8 +96,10 @@ def _describe_counts(counts: Mapping[str, int]) -> dict[str, Any]:
 
 
 def summarise(total: Mapping[str, Any]) -> dict[str, Any]:
-    """Fractions from summed figures: observed fraction of the true history per group and type,
-    gaps per track and their mean length, switches, and the RMS of the noise per column.
+    """Fractions from summed figures.
+
+    The observed fraction of the true history per group and type, gaps per track and their mean length,
+    switches, and the RMS of the noise per column.
     """
     return {
         "observed_fraction": {

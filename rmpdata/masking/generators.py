@@ -81,8 +81,9 @@ def _drop(batch: TrackBatch, idx: np.ndarray, drop: np.ndarray) -> None:
 
 
 def random_steps(batch: TrackBatch, config: RandomSteps, stream: np.uint64) -> None:
-    """Drop each eligible step with probability ``ratio``, or exactly ``floor(ratio * n + 0.5)`` of a
-    track's ``n`` eligible steps (``exact``).
+    """Drop each eligible step with probability ``ratio``.
+
+    With ``exact``: exactly ``floor(ratio * n + 0.5)`` of a track's ``n`` eligible steps.
     """
     idx, eligible = eligible_subset(batch, config)
     u = hashing.uniform(batch.keys[idx], stream, hashing.step_counters(batch.history_steps, 0))
@@ -118,8 +119,10 @@ def _sample_by_span(distributions: tuple, span: np.ndarray, u: np.ndarray) -> np
 
 
 def occlusion(batch: TrackBatch, config: Occlusion, stream: np.uint64) -> None:
-    """Place ``gap_count`` non-overlapping gaps of ``gap_length`` steps strictly between the first and
-    last observed history step of each selected track (at least one observed step between gaps).
+    """Place ``gap_count`` gaps of ``gap_length`` steps inside each selected track's observed history.
+
+    The gaps do not overlap and lie strictly between the first and last observed history step, with at
+    least one observed step between two gaps.
     """
     selected = selected_tracks(batch, config)
     max_gaps = config.max_gaps

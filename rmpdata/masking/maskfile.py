@@ -248,6 +248,7 @@ def export_mask(
         out: the mask file to write (atomically).
         parent: the split's parent dataset (default: the path its manifest records). It must be the
             dataset the split was made from (same manifest hash): the mask file pins its content.
+        progress: a progress bar over parts (``None``: only on a terminal).
 
     Raises:
         RmpdataError when ``split`` is not a split, or the parent is missing or not the split's parent.

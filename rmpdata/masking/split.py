@@ -259,8 +259,10 @@ def check_pipeline_fits(
 
 
 def check_uncalibrated_defaults(pipeline: Pipeline, dataset: Dataset, *, source: str | None = None) -> None:
-    """Raise :class:`ConfigError` when ``pipeline`` runs its ``calibrate = true`` generators on their
-    built-in parameters (no ``--calibrate-from``) over a history length they were not fitted to.
+    """Raise :class:`ConfigError` for calibrated generators run uncalibrated on a history they do not fit.
+
+    That is: ``pipeline`` runs its ``calibrate = true`` generators on their built-in parameters (no
+    ``--calibrate-from``) over a history length they were not fitted to.
     """
     fitted = pipeline.defaults_history_steps
     if fitted is None or not pipeline.needs_calibration:
@@ -442,7 +444,8 @@ def mask_dataset(
     Args:
         dataset: the parent dataset (or split) directory, or an object-store URI.
         out: the split directory or URI (never the parent, never inside it).
-        config: a pipeline (object, dict, or TOML/JSON file); or ``preset``: a shipped preset name.
+        config: a pipeline (object, dict, or TOML/JSON file); give this or ``preset``.
+        preset: a shipped preset name (``rmp70``, ``occlusion``, ...); give this or ``config``.
         seed: the seed of every random draw (0 <= seed < 2**63).
         workers: processes; the split is the same for any count.
         engine: ``local`` (default) or ``ray``: where the parts run; the split is the same on either.

@@ -55,8 +55,9 @@ MAX_LEVEL_VALUE = 1e6
 
 
 def parse_levels(text: str) -> list[float]:
-    """Parse ``"0,0.1,...,0.9"`` (``a,b,...,z`` is the progression a, a + (b - a), ... up to z;
-    ``a,...,z`` steps by 1) or a plain comma list.
+    """Parse a level list: ``"0,0.1,...,0.9"`` (a progression) or a plain comma list.
+
+    ``a,b,...,z`` is the progression a, a + (b - a), ... up to z; ``a,...,z`` steps by 1.
     """
     items = [s.strip() for s in text.split(",") if s.strip()]
     if not items:
