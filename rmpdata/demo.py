@@ -131,7 +131,11 @@ def run_demo(
     from rmpdata.stats import make_report
 
     report = make_report(
-        [dataset_dir, split_dir], out / "report", labels=["dataset", "split-rmp70"], engine=engine
+        [dataset_dir, split_dir],
+        out / "report",
+        labels=["dataset", "split-rmp70"],
+        workers=workers,
+        engine=engine,
     )
     result.products["report"] = report.report_html
     _step(f"completeness report -> {report.report_html} (and {report.report_md.name}, tables, plots)")

@@ -6,12 +6,12 @@ import argparse
 
 from rmpdata.cli.options import (
     EXIT_OK,
+    add_engine_options,
     add_quiet_option,
     engine_option,
     positive_int,
     progress_option,
 )
-from rmpdata.engine.choice import ENGINES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,15 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--max-report-rows", type=positive_int, default=40, help="rows of long tables in the report"
     )
-    parser.add_argument(
-        "--engine",
-        choices=ENGINES,
-        default="local",
-        help="where the per-part figures are computed: local (default) or ray (one task per part)",
-    )
-    parser.add_argument(
-        "--address", default=None, help="with --engine ray: the Ray cluster (see `rmpdata convert`)"
-    )
+    add_engine_options(parser)
     add_quiet_option(parser)
     parser.set_defaults(func=_stats)
 
@@ -63,7 +55,12 @@ def _stats(args: argparse.Namespace) -> int:
         progress=progress_option(args),
     )
     summary = make_report(
-        args.datasets, args.out, config=config, labels=args.labels, engine=engine_option(args)
+        args.datasets,
+        args.out,
+        config=config,
+        labels=args.labels,
+        workers=args.workers,
+        engine=engine_option(args),
     )
     print(summary.describe())
     return EXIT_OK

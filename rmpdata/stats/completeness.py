@@ -33,12 +33,12 @@ Histories up to 64 steps are supported (WOMD 11, Argoverse 1 20, Argoverse 2 50)
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 
 import numpy as np
 import polars as pl
 
-from rmpdata.dataset import Dataset, open_dataset, read_frame
+from rmpdata.dataset import Dataset, read_frame
 from rmpdata.dataset.grid import (
     MASK_STEPS,
     broken_tracks,
@@ -50,7 +50,7 @@ from rmpdata.dataset.grid import (
 from rmpdata.dataset.grid import low_bits as _low_bits
 from rmpdata.dataset.grid import run_starts as _run_starts
 from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, AGENT_TRACK_COLUMNS, AgentGroup
-from rmpdata.engine.choice import EngineLike, as_engine, executor_for_engine
+from rmpdata.engine.choice import EngineLike, executor_for_engine
 from rmpdata.errors import InputError
 from rmpdata.storage import AnyPath, polars_source
 
@@ -460,10 +460,6 @@ def _check_grid(per_agent: pl.DataFrame, agent_file: AnyPath) -> None:
     )
 
 
-#: Parts computed at once by :func:`iter_dataset_completeness` (their queries run side by side).
-PARTS_IN_FLIGHT = 2
-
-
 def _fold_part(rows: pl.DataFrame, scenario_file: AnyPath) -> pl.DataFrame:
     """One part's tracks: by blocks when all its scenarios share ``num_steps`` (the usual case), else by
     runs starting at step 0 (a sorted-key group-by that works on any contiguous layout).
@@ -485,61 +481,60 @@ def _scan(path: AnyPath) -> pl.LazyFrame:
     return pl.scan_parquet(source, storage_options=options)
 
 
-def _chunk_completeness(
-    chunk: Sequence[tuple[str, AnyPath, AnyPath]], label: str, history: int
-) -> list[tuple[str, pl.DataFrame, pl.DataFrame]]:
-    """``(part, agents, scenarios)`` of a few parts ``(part, agents file, scenarios file)``, side by side."""
-    # Read the chunk's parts through pyarrow (which verifies their page checksums; polars' reader
-    # does not), fold each part's tracks, then the per-track figures of all of them in one parallel
-    # collect.
-    frames = [read_frame(a, columns=AGENT_INPUT_COLUMNS, categorical=True) for _, a, _ in chunk]
-    folds = [_fold_part(rows, s) for rows, (_, _, s) in zip(frames, chunk)]
-    del frames
-    queries = [
-        _agent_completeness(
-            pl.LazyFrame(),
-            read_frame(s, columns=SCENARIO_INPUT_COLUMNS).lazy(),
-            dataset=label,
-            max_history_steps=history,
-            ordered=True,
-            tracks=fold.lazy(),
-            with_checks=True,
-        )
-        for (_, _, s), fold in zip(chunk, folds)
-    ]
-    results = pl.collect_all(queries)
-    out = []
-    for (part, agent_file, scenario_file), per_agent in zip(chunk, results):
-        _check_grid(per_agent, agent_file)
-        per_agent = per_agent.drop("_rows", "_consistent")
-        scenarios = read_frame(scenario_file, columns=SCENARIO_INPUT_COLUMNS).lazy()
-        out.append((part, per_agent, scenario_completeness(per_agent, scenarios, dataset=label).collect()))
-    return out
-
-
 def part_completeness(
-    dataset_path: str, label: str, history: int, part: str
+    part: tuple[str, AnyPath, AnyPath], label: str, history: int
 ) -> tuple[str, pl.DataFrame, pl.DataFrame]:
-    """``(part, agents, scenarios)`` completeness of one part (top level: runs in a worker or Ray task)."""
-    dataset = open_dataset(dataset_path)
-    chunk = [(part, dataset.part_file(part, "agents"), dataset.part_file(part, "scenarios"))]
-    return _chunk_completeness(chunk, label, history)[0]
+    """Completeness of one part (top level: runs in this process, a worker process or a Ray task).
+
+    Args:
+        part: ``(name, agents file, scenarios file)`` of the part, e.g. ``("part-00000", ..., ...)``.
+        label: the ``dataset`` column's value.
+        history: the longest history in the dataset (steps, ``current_step + 1``), at most 64.
+
+    Returns:
+        ``(name, agents, scenarios)``: the part name, its :data:`AGENT_COMPLETENESS_SCHEMA` frame (one row
+        per track) and its :data:`SCENARIO_COMPLETENESS_SCHEMA` frame (one row per scenario).
+    """
+    name, agent_file, scenario_file = part
+    # Read through pyarrow (which verifies the page checksums; polars' reader does not), fold the part's
+    # tracks, then the per-track figures in one collect.
+    folded = _fold_part(read_frame(agent_file, columns=AGENT_INPUT_COLUMNS, categorical=True), scenario_file)
+    scenarios = read_frame(scenario_file, columns=SCENARIO_INPUT_COLUMNS).lazy()
+    per_agent = _agent_completeness(
+        pl.LazyFrame(),
+        scenarios,
+        dataset=label,
+        max_history_steps=history,
+        ordered=True,
+        tracks=folded.lazy(),
+        with_checks=True,
+    ).collect()
+    _check_grid(per_agent, agent_file)
+    per_agent = per_agent.drop("_rows", "_consistent")
+    return name, per_agent, scenario_completeness(per_agent, scenarios, dataset=label).collect()
 
 
 def iter_dataset_completeness(
     dataset: Dataset,
     *,
     label: str = "",
-    parts_in_flight: int = PARTS_IN_FLIGHT,
+    workers: int = 1,
     engine: EngineLike = None,
 ) -> Iterator[tuple[str, pl.DataFrame, pl.DataFrame]]:
     """Per-agent and per-scenario completeness of a dataset (or split), part by part.
 
-    ``parts_in_flight`` parts are read and computed at a time (their polars queries run side by side),
-    so memory is bounded by that many parts however many parts there are. Rows come out in the dataset's order (scenarios-table order, then ``track_index``), and a
-    part's figures depend only on that part, so the output does not depend on threads or scheduling.
-    With ``engine="ray"`` every part is one Ray task (its per-agent and per-scenario frames, about one
-    row per track, come back to the driver in part order); the frames are the same as locally.
+    Every part is one item of the executor's ordered map (:mod:`rmpdata.engine.executor`): ``workers``
+    processes (1: this process) or, with ``engine="ray"``, one Ray task per part. At most a few parts'
+    results are held at a time (the executor's bound), so memory does not grow with the number of parts.
+    Rows come out in the dataset's order (part order, scenarios-table order, then ``track_index``), and a
+    part's figures depend only on that part, so the output does not depend on the worker count, the
+    engine, threads or scheduling.
+
+    Args:
+        dataset: the dataset or split.
+        label: the ``dataset`` column's value (default: the directory name).
+        workers: worker processes on this machine (with ``engine="ray"``: parts running at once).
+        engine: ``local`` (default) or ``ray``.
 
     Yields:
         ``(part, agents, scenarios)``: the part name, its :data:`AGENT_COMPLETENESS_SCHEMA` frame and its
@@ -550,11 +545,6 @@ def iter_dataset_completeness(
     check_columns(dataset)
     history = max_history_steps(dataset.lazy("scenarios"), where=str(dataset.path))
     label = label or dataset.path.name
-    if as_engine(engine).kind != "local":
-        compute = functools.partial(part_completeness, str(dataset.path), label, history)
-        yield from executor_for_engine(engine, 1, len(dataset.parts)).map_ordered(compute, dataset.parts)
-        return
-    work = list(zip(dataset.parts, dataset.files("agents"), dataset.files("scenarios")))
-    step = max(1, parts_in_flight)
-    for start in range(0, len(work), step):
-        yield from _chunk_completeness(work[start : start + step], label, history)
+    parts = list(zip(dataset.parts, dataset.files("agents"), dataset.files("scenarios")))
+    compute = functools.partial(part_completeness, label=label, history=history)
+    yield from executor_for_engine(engine, workers, len(parts)).map_ordered(compute, parts)

@@ -297,6 +297,7 @@ def make_report(
     *,
     config: ReportConfig | None = None,
     labels: Sequence[str] | None = None,
+    workers: int = 1,
     engine: EngineLike = None,
 ) -> ReportSummary:
     """Measure observation completeness of datasets and splits and write tables, plots and a report.
@@ -307,6 +308,8 @@ def make_report(
         out: the report directory (replaced if it holds an earlier report; refused if it holds anything else).
         config: what to write (:class:`ReportConfig`).
         labels: names of the datasets in the report (default: their directory names, made unique).
+        workers: processes computing the per-part figures (through :mod:`rmpdata.engine.executor`); the
+            report is the same for any count.
         engine: ``local`` (default) or ``ray``: where the per-part figures are computed (one task per part);
             the report is the same on either.
 
@@ -326,7 +329,7 @@ def make_report(
     remove_temporaries(out.parent, pattern=f".{glob.escape(out.name)}.tmp-*", recursive=False)
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        summary = _build(datasets, labels, pairs, notes, tmp, config, engine)
+        summary = _build(datasets, labels, pairs, notes, tmp, config, workers, engine)
         _replace_directory(tmp, out)
     except OSError as exc:
         if is_disk_full(exc):
@@ -367,7 +370,8 @@ def _build(
     notes: list[str],
     root: Path,
     config: ReportConfig,
-    engine: EngineLike = None,
+    workers: int,
+    engine: EngineLike,
 ) -> ReportSummary:
     tables_dir, plots_dir = root / "tables", root / "plots"
     tables_dir.mkdir(parents=True)
@@ -384,7 +388,7 @@ def _build(
         with _progress(sum(len(d.parts) for d in datasets), config.progress) as bar:
             for dataset, label in zip(datasets, labels):
                 for _, per_agent, per_scenario in iter_dataset_completeness(
-                    dataset, label=label, engine=engine
+                    dataset, label=label, workers=workers, engine=engine
                 ):
                     agent_writer.write_table(per_agent.to_arrow())
                     scenario_writer.write_table(per_scenario.to_arrow())

@@ -212,7 +212,7 @@ def test_rows_out_of_order_are_a_clear_error(tmp_path: Path, breakage: str) -> N
     assert "agents/part-00000.parquet" in str(info.value) and "scenario bad" in str(info.value)
 
 
-def test_parts_in_flight_do_not_change_output(tmp_path: Path) -> None:
+def test_workers_do_not_change_output(tmp_path: Path) -> None:
     rng = np.random.default_rng(9)
     parts = [
         [HandScene(f"p{k}-{i}", 5, [Track(p) for p in random_patterns(rng, 6, 12, 0.7)]) for i in range(3)]
@@ -220,8 +220,8 @@ def test_parts_in_flight_do_not_change_output(tmp_path: Path) -> None:
     ]
     dataset = rmpdata.open(write_hand_dataset(tmp_path / "d", parts))
     outputs = []
-    for in_flight in (1, 2, 4):
-        results = list(iter_dataset_completeness(dataset, parts_in_flight=in_flight))
+    for workers in (1, 2):
+        results = list(iter_dataset_completeness(dataset, workers=workers))
         assert [part for part, _, _ in results] == dataset.parts
         outputs.append((pl.concat([a for _, a, _ in results]), pl.concat([s for _, _, s in results])))
     for agents, scenarios in outputs[1:]:

@@ -160,6 +160,18 @@ def test_same_inputs_give_identical_files(inputs: dict[str, Path], tmp_path: Pat
     assert digests(again.out) == digests(report.out)
 
 
+def test_one_and_two_workers_give_identical_tables(inputs: dict[str, Path], tmp_path: Path, report) -> None:
+    # Two workers through the command line (the executor's process pool); the fixture ran in-process.
+    out = tmp_path / "two"
+    datasets = [str(inputs["womd"]), str(inputs["split"]), str(inputs["av1"])]
+    assert main(["stats", *datasets, "-o", str(out), "--no-plots", "--workers", "2", "--quiet"]) == 0
+    for name in TABLES:
+        for suffix in (".parquet", ".csv"):
+            one, two = report.out / "tables" / f"{name}{suffix}", out / "tables" / f"{name}{suffix}"
+            if one.exists() or two.exists():
+                assert one.read_bytes() == two.read_bytes(), f"{name}{suffix}"
+
+
 def test_report_without_matplotlib(inputs: dict[str, Path], tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(stats_plots, "matplotlib_available", lambda: False)
     summary = make_report([inputs["av1"]], tmp_path / "r", config=ReportConfig(progress=False))
