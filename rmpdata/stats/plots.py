@@ -94,6 +94,42 @@ def _selection_series(
     return series
 
 
+def _gap_lengths(rows: pl.DataFrame) -> list[int]:
+    """Every gap length from 1 to the longest in ``rows`` (steps), the x positions of a gap plot."""
+    return list(range(1, int(rows.select(pl.col("gap_length").max()).item()) + 1))
+
+
+def _fraction_axis(axis: Any, bins: pl.DataFrame, title: str) -> None:
+    """Ticks, labels and title of an observed-fraction panel (``bins``: ``bin``, ``bin_label`` in order)."""
+    axis.set_xticks(list(range(bins.height)), bins["bin_label"].to_list(), rotation=60, fontsize=7)
+    axis.set_xlabel("observed fraction of history")
+    axis.set_ylabel("% of agents")
+    axis.set_title(title, fontsize=10)
+
+
+def _gap_axis(axis: Any, title: str) -> None:
+    """Title and labels of a gap-length panel."""
+    axis.set_title(title, fontsize=10)
+    axis.set_xlabel("gap length (steps)")
+    axis.set_ylabel("% of gaps")
+
+
+def _first_step_axis(axis: Any, tick_labels: Sequence[str], title: str) -> None:
+    """Ticks (at most about 12 labelled steps), labels and title of a first-observed-step panel."""
+    positions = list(range(len(tick_labels)))
+    step = max(1, len(tick_labels) // 12)
+    axis.set_xticks(positions[::step], tick_labels[::step], fontsize=7)
+    axis.set_xlabel("first observed step")
+    axis.set_ylabel("% of agents")
+    axis.set_title(title, fontsize=10)
+
+
+def _selection_legend(axis: Any) -> None:
+    """The legend and horizontal grid lines of a selected-against-not panel."""
+    axis.legend(fontsize=8)
+    axis.grid(axis="y", alpha=0.3)
+
+
 def plot_observed_fraction_by_selection(
     histogram: pl.DataFrame, datasets: Sequence[str], path: Path, *, titles: dict[str, str] | None = None
 ) -> Path:
@@ -114,12 +150,8 @@ def plot_observed_fraction_by_selection(
         bins = rows.select("bin", "bin_label").unique().sort("bin")
         series = _selection_series(rows, "bin", bins["bin"].to_list(), "share", "agents")
         _bars(axis, list(range(bins.height)), series)
-        axis.set_xticks(list(range(bins.height)), bins["bin_label"].to_list(), rotation=60, fontsize=7)
-        axis.set_xlabel("observed fraction of history")
-        axis.set_ylabel("% of agents")
-        axis.set_title((titles or {}).get(label, label), fontsize=10)
-        axis.legend(fontsize=8)
-        axis.grid(axis="y", alpha=0.3)
+        _fraction_axis(axis, bins, (titles or {}).get(label, label))
+        _selection_legend(axis)
     return _save(figure, path)
 
 
@@ -134,20 +166,17 @@ def plot_gap_lengths_by_selection(
     figure, axes = _figure(len(datasets))
     for axis, label in zip(axes, datasets):
         rows = gaps.filter(pl.col("dataset") == label)
-        axis.set_title((titles or {}).get(label, label), fontsize=10)
-        axis.set_xlabel("gap length (steps)")
-        axis.set_ylabel("% of gaps")
+        _gap_axis(axis, (titles or {}).get(label, label))
         if rows.height == 0:
             axis.text(0.5, 0.5, "no gaps", ha="center", va="center", transform=axis.transAxes)
             axis.set_xticks([])
             continue
-        lengths = list(range(1, int(rows["gap_length"].max()) + 1))
+        lengths = _gap_lengths(rows)
         series = _selection_series(rows, "gap_length", lengths, "gap_share", "gaps")
         series = [(name.replace("n=", "gaps="), colour, heights) for name, colour, heights in series]
         _bars(axis, lengths, series)
         _integer_ticks(axis)
-        axis.legend(fontsize=8)
-        axis.grid(axis="y", alpha=0.3)
+        _selection_legend(axis)
     return _save(figure, path)
 
 
@@ -185,15 +214,9 @@ def plot_first_observed_by_selection(
             continue
         keys, tick_labels = _first_step_keys(rows, (current_steps or {}).get(label))
         series = _selection_series(rows, "first_observed_step", keys, "share", "agents")
-        positions = list(range(len(keys)))
-        _bars(axis, positions, series)
-        step = max(1, len(keys) // 12)
-        axis.set_xticks(positions[::step], tick_labels[::step], fontsize=7)
-        axis.set_xlabel("first observed step")
-        axis.set_ylabel("% of agents")
-        axis.set_title((titles or {}).get(label, label), fontsize=10)
-        axis.legend(fontsize=8)
-        axis.grid(axis="y", alpha=0.3)
+        _bars(axis, list(range(len(keys))), series)
+        _first_step_axis(axis, tick_labels, (titles or {}).get(label, label))
+        _selection_legend(axis)
     return _save(figure, path)
 
 
@@ -226,17 +249,12 @@ def plot_split_against_parent(
 
     bins = histogram.select("bin", "bin_label").unique().sort("bin")
     _bars(axes[0], list(range(bins.height)), series(histogram, "bin", bins["bin"].to_list(), "share"))
-    axes[0].set_xticks(list(range(bins.height)), bins["bin_label"].to_list(), rotation=60, fontsize=7)
-    axes[0].set_xlabel("observed fraction of history")
-    axes[0].set_ylabel("% of agents")
-    axes[0].set_title("observed fraction (all agents)", fontsize=10)
+    _fraction_axis(axes[0], bins, "observed fraction (all agents)")
 
-    axes[1].set_title("gap lengths (all agents)", fontsize=10)
-    axes[1].set_xlabel("gap length (steps)")
-    axes[1].set_ylabel("% of gaps")
+    _gap_axis(axes[1], "gap lengths (all agents)")
     pair_gaps = gaps.filter(pl.col("dataset").is_in([parent, split]))
     if pair_gaps.height:
-        lengths = list(range(1, int(pair_gaps["gap_length"].max()) + 1))
+        lengths = _gap_lengths(pair_gaps)
         _bars(axes[1], lengths, series(pair_gaps, "gap_length", lengths, "gap_share"))
         _integer_ticks(axes[1])
     else:
@@ -244,13 +262,8 @@ def plot_split_against_parent(
 
     pair_first = first.filter(pl.col("dataset").is_in([parent, split]))
     keys, tick_labels = _first_step_keys(pair_first, current_step)
-    positions = list(range(len(keys)))
-    _bars(axes[2], positions, series(pair_first, "first_observed_step", keys, "share"))
-    step = max(1, len(keys) // 12)
-    axes[2].set_xticks(positions[::step], tick_labels[::step], fontsize=7)
-    axes[2].set_xlabel("first observed step")
-    axes[2].set_ylabel("% of agents")
-    axes[2].set_title("first observed step (all agents)", fontsize=10)
+    _bars(axes[2], list(range(len(keys))), series(pair_first, "first_observed_step", keys, "share"))
+    _first_step_axis(axes[2], tick_labels, "first observed step (all agents)")
     for axis in axes:
         axis.grid(axis="y", alpha=0.3)
         if axis.get_legend_handles_labels()[0]:

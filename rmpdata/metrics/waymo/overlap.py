@@ -125,7 +125,7 @@ def _find_overlaps(
     obs_x_hi = np.where(o_valid, ox, -np.inf).max(axis=1) + obs_pad
     obs_y_lo = np.where(o_valid, oy, np.inf).min(axis=1) - obs_pad
     obs_y_hi = np.where(o_valid, oy, -np.inf).max(axis=1) + obs_pad
-    has_area = (length > 0).any(axis=1)
+    has_area = np.asarray((length > 0).any(axis=1))  # (N,); asarray: the stubs allow a scalar
     pred_live = (length > 0) & (width > 0)
 
     num_samples = rows.size

@@ -102,10 +102,11 @@ def score_samples(
     with np.errstate(invalid="ignore", divide="ignore"):
         ade = np.where(present[:, None, :, None], cum_err / cum_cnt[:, None], 0.0)
     absent = ~present[:, :, None]
-    ade_ok = mode_valid[:, :, None] & ((cum_cnt > 0) | absent).all(axis=1)[:, None, :]
+    # asarray: the stubs type .all(axis=...) as possibly a scalar.
+    ade_ok = mode_valid[:, :, None] & np.asarray(((cum_cnt > 0) | absent).all(axis=1))[:, None, :]
     fde = dist[..., steps]
     gv_steps = gt_valid[..., steps]  # (A, J, M)
-    fde_ok = mode_valid[:, :, None] & (gv_steps | absent).all(axis=1)[:, None, :]
+    fde_ok = mode_valid[:, :, None] & np.asarray((gv_steps | absent).all(axis=1))[:, None, :]
     min_ade = _masked_min(ade.sum(axis=2) / num_objects[:, None, None], ade_ok)
     min_fde = _masked_min(fde.sum(axis=2) / num_objects[:, None, None], fde_ok)
 
