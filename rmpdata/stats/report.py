@@ -11,9 +11,9 @@ Output directory layout::
 The report is built in a hidden temporary directory beside ``REPORT`` and renamed into place at the end,
 so an interrupted run leaves no half-written report.
 
-About 700 lines: one report (what to compute, the tables written, and the markdown/HTML assembled
-from them); the figures themselves are in ``completeness``/``distributions``, plots in ``plots``, HTML
-pieces in ``render``.
+This module computes and writes the report; the figures themselves are in ``completeness`` and
+``distributions``, the plots in ``plots``, the report's text in ``sections`` (rendered by ``render``), and
+its config and result types in ``report_types``.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ import json
 import os
 import shutil
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import polars as pl
 import pyarrow as pa
@@ -49,15 +49,13 @@ from rmpdata.stats.completeness import (
     SCENARIO_COMPLETENESS_SCHEMA,
     iter_dataset_completeness,
 )
-from rmpdata.stats.render import (
-    ImageBlock,
-    Section,
-    TableBlock,
-    format_value,
-    render_html,
-    render_markdown,
-)
+from rmpdata.stats.render import render_html, render_markdown
+from rmpdata.stats.report_types import DatasetFigures, ReportConfig, ReportSummary
+from rmpdata.stats.sections import report_sections
 from rmpdata.storage import as_path
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 REPORT_MARKER = "report.json"
 REPORT_FORMAT = "rmpdata-stats-report"
@@ -76,90 +74,6 @@ TABLE_DESCRIPTIONS: dict[str, str] = {
     "gap_lengths": "gaps by length in steps, per dataset and selection",
     "split_comparison": "each split beside the dataset it was made from",
 }
-
-#: Columns of the summaries shown in the report (the files have every column).
-_REPORT_SUMMARY_COLUMNS = (
-    "agents",
-    "complete_share",
-    "observed_fraction_mean",
-    "observed_fraction_q05",
-    "observed_fraction_q50",
-    "observed_at_current_share",
-    "never_observed_share",
-    "with_gap_share",
-    "longest_gap_max",
-    "future_observed_fraction_mean",
-)
-
-
-@dataclass(frozen=True)
-class ReportConfig:
-    """What :func:`make_report` writes.
-
-    Attributes:
-        plots: draw PNG plots (needs matplotlib; without it the report says so and has tables only).
-        agent_csv: also write the per-agent table as CSV (it has one row per agent; Parquet is always written).
-        max_report_rows: rows of a long table shown in report.md/html (the files have them all).
-        progress: tqdm progress bar over dataset parts (``None``: only when stderr is a terminal).
-    """
-
-    plots: bool = True
-    agent_csv: bool = True
-    max_report_rows: int = 40
-    progress: bool | None = None
-
-    def __post_init__(self) -> None:
-        if isinstance(self.max_report_rows, bool) or not isinstance(self.max_report_rows, int):
-            raise RmpdataError(f"max_report_rows must be an integer, got {self.max_report_rows!r}")
-        if self.max_report_rows < 1:
-            raise RmpdataError(f"max_report_rows must be at least 1, got {self.max_report_rows}")
-
-
-@dataclass(frozen=True)
-class DatasetFigures:
-    """Headline figures of one measured dataset."""
-
-    label: str
-    path: Path
-    source: str
-    is_split: bool
-    parent: str | None  # label of its parent among the inputs
-    scenarios: int
-    agents: int
-    selected_agents: int
-    selected_complete_share: float | None
-    other_complete_share: float | None
-
-
-@dataclass(frozen=True)
-class ReportSummary:
-    """Where a report was written and its headline figures."""
-
-    out: Path
-    report_md: Path
-    report_html: Path
-    tables: dict[str, Path]
-    plots: dict[str, Path]
-    datasets: tuple[DatasetFigures, ...]
-    pairs: tuple[tuple[str, str], ...] = field(default_factory=tuple)  # (parent, split) labels
-    notes: tuple[str, ...] = field(default_factory=tuple)
-
-    def describe(self) -> str:
-        """A few lines for a terminal: where the report is and selected vs other complete shares."""
-
-        def pct(value: float | None) -> str:
-            return "–" if value is None else f"{100 * value:.1f}%"
-
-        lines = [f"report: {self.report_html}", f"        {self.report_md}"]
-        for d in self.datasets:
-            lines.append(
-                f"  {d.label}: {d.scenarios:,} scenarios, {d.agents:,} agents; complete history: "
-                f"selected {pct(d.selected_complete_share)}, others {pct(d.other_complete_share)}"
-            )
-        for parent, split in self.pairs:
-            lines.append(f"  {split} is a split of {parent} (compared side by side)")
-        lines.extend(f"  note: {n}" for n in self.notes)
-        return "\n".join(lines)
 
 
 def _unique_labels(datasets: Sequence[Dataset], labels: Sequence[str] | None) -> list[str]:
@@ -265,16 +179,11 @@ def _share_or_none(frame: pl.DataFrame, label: str, selected: bool) -> float | N
     return None if rows.height == 0 else rows["complete_share"][0]
 
 
-def _progress(total: int, enabled: bool | None):
+def _progress(total: int, unit: str, desc: str, enabled: bool | None) -> tqdm:
+    """A progress bar over ``total`` units (off unless ``enabled``, or stderr is a terminal for ``None``)."""
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="part", desc="stats", disable=not show_progress(enabled))
-
-
-def _plot_progress(total: int, enabled: bool | None):
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="plot", desc="plots", disable=not show_progress(enabled))
+    return tqdm(total=total, unit=unit, desc=desc, disable=not show_progress(enabled))
 
 
 def _replace_directory(tmp: Path, out: Path) -> None:
@@ -352,14 +261,14 @@ def make_report(
 
 #: Columns of the ``lane_graph`` report table (one row per dataset that has a lane graph).
 LANE_GRAPH_COLUMNS: dict[str, pl.DataType] = {
-    "lanes": pl.Int64,
-    "successor_edges": pl.Int64,
-    "predecessor_edges": pl.Int64,
-    "left_neighbor_edges": pl.Int64,
-    "right_neighbor_edges": pl.Int64,
-    "mean_successor_out_degree": pl.Float64,
-    "components": pl.Int64,
-    "edges_outside_crop": pl.Int64,
+    "lanes": pl.Int64(),
+    "successor_edges": pl.Int64(),
+    "predecessor_edges": pl.Int64(),
+    "left_neighbor_edges": pl.Int64(),
+    "right_neighbor_edges": pl.Int64(),
+    "mean_successor_out_degree": pl.Float64(),
+    "components": pl.Int64(),
+    "edges_outside_crop": pl.Int64(),
 }
 
 
@@ -385,7 +294,7 @@ def _build(
         scenario_path, _arrow_schema(SCENARIO_COMPLETENESS_SCHEMA), compression="zstd"
     )
     try:
-        with _progress(sum(len(d.parts) for d in datasets), config.progress) as bar:
+        with _progress(sum(len(d.parts) for d in datasets), "part", "stats", config.progress) as bar:
             for dataset, label in zip(datasets, labels):
                 for _, per_agent, per_scenario in iter_dataset_completeness(
                     dataset, label=label, workers=workers, engine=engine
@@ -508,7 +417,7 @@ def _build(
             .iter_rows(named=True)
             if row["current_step"] is not None
         }
-        bar = _plot_progress(3 + len(pairs), config.progress)
+        bar = _progress(3 + len(pairs), "plot", "plots", config.progress)
         plot_paths["observed_fraction"] = plots.plot_observed_fraction_by_selection(
             tables["observed_fraction_histogram"], labels, plots_dir / "observed_fraction.png", titles=titles
         )
@@ -545,7 +454,7 @@ def _build(
         bar.close()
 
     # 5. Report text.
-    sections = _sections(tables, scenario_frame, figures, pairs, plot_paths, root, notes, config)
+    sections = report_sections(tables, scenario_frame, figures, pairs, plot_paths, root, notes, config)
     title = "Observation completeness: " + ", ".join(labels)
     (root / "report.md").write_text(render_markdown(title, sections), encoding="utf-8")
     (root / "report.html").write_text(render_html(title, sections, root), encoding="utf-8")
@@ -577,204 +486,3 @@ def _build(
         pairs=tuple(pairs),
         notes=tuple(notes),
     )
-
-
-def _summary_view(frame: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
-    return frame.select([*keys, *[c for c in _REPORT_SUMMARY_COLUMNS if c in frame.columns]])
-
-
-def _histogram_view(histogram: pl.DataFrame) -> pl.DataFrame:
-    """One row per (dataset, selection), one column per bin: the shares a reader compares."""
-    if histogram.height == 0:
-        return histogram
-    labels = histogram.select("bin", "bin_label").unique().sort("bin")["bin_label"].to_list()
-    wide = histogram.pivot(
-        on="bin_label", index=["dataset", "is_selected"], values="share", maintain_order=True
-    )
-    return wide.select("dataset", "is_selected", *labels)
-
-
-def _comparison_view(comparison: pl.DataFrame) -> pl.DataFrame:
-    """Values formatted by what each metric is (shares in %, their change in percentage points)."""
-    rows = []
-    for row in comparison.iter_rows(named=True):
-        metric = row["metric"]
-        integral = metric in ("agents", "longest_gap_max")
-        parent, split, change = row["parent_value"], row["split_value"], row["change"]
-        if integral:
-            parent, split = (None if v is None else int(v) for v in (parent, split))
-        if change is None:
-            change_text = "–"
-        elif metric.endswith("_share") or metric.startswith("observed_fraction") or "fraction" in metric:
-            change_text = f"{100 * change:+.1f} pp"
-        else:
-            change_text = f"{change:+.3f}" if not integral else f"{int(change):+d}"
-        rows.append(
-            {
-                "parent": row["parent"],
-                "split": row["split"],
-                "metric": metric,
-                "parent_value": format_value(metric, parent),
-                "split_value": format_value(metric, split),
-                "change": change_text,
-            }
-        )
-    return pl.DataFrame(
-        rows,
-        schema={c: pl.String for c in ("parent", "split", "metric", "parent_value", "split_value", "change")},
-    )
-
-
-def _head(name: str, caption: str, frame: pl.DataFrame, limit: int) -> TableBlock:
-    return TableBlock(
-        name, caption, frame.head(limit), total_rows=frame.height if frame.height > limit else None
-    )
-
-
-def _sections(
-    tables: dict[str, pl.DataFrame],
-    scenario_frame: pl.LazyFrame,
-    figures: Sequence[DatasetFigures],
-    pairs: Sequence[tuple[str, str]],
-    plot_paths: dict[str, Path],
-    root: Path,
-    notes: Sequence[str],
-    config: ReportConfig,
-) -> list[Section]:
-    limit = config.max_report_rows
-
-    def image(name: str, caption: str) -> list[ImageBlock]:
-        if name not in plot_paths:
-            return []
-        return [ImageBlock(name, caption, plot_paths[name].relative_to(root))]
-
-    headline = []
-    for f in figures:
-        if f.selected_agents and f.selected_complete_share is not None and f.other_complete_share is not None:
-            headline.append(
-                f"{f.label}: {100 * f.selected_complete_share:.1f}% of the {f.selected_agents:,} selected agents "
-                f"have a complete history, against {100 * f.other_complete_share:.1f}% of the "
-                f"{f.agents - f.selected_agents:,} others."
-            )
-    sections = [
-        Section(
-            "Datasets",
-            [
-                "Observation completeness of every agent's history (steps 0 to the current step). An agent is "
-                "selected when the benchmark asks for its prediction (target or scored). A gap is a run of "
-                "unobserved history steps between two observed ones; steps before the first observation and "
-                "after the last one are counted by the first and last observed step instead.",
-                *notes,
-            ],
-            [TableBlock("datasets", "Datasets measured", tables["datasets"])],
-        ),
-        Section(
-            "Selected against other agents",
-            headline,
-            [
-                *image(
-                    "observed_fraction",
-                    "Observed fraction of history: selected (target or scored) against other agents",
-                ),
-                TableBlock(
-                    "summary_by_selection",
-                    "Completeness by selection",
-                    _summary_view(tables["summary_by_selection"], ["dataset", "is_selected"]),
-                ),
-                _head(
-                    "observed_fraction_histogram",
-                    "Observed fraction of history: share of agents per bin",
-                    _histogram_view(tables["observed_fraction_histogram"]),
-                    limit,
-                ),
-            ],
-        ),
-        Section(
-            "Agent groups and object types",
-            ["Agent groups in precedence order: target > scored > sdc > other."],
-            [
-                TableBlock(
-                    "summary_by_group",
-                    "Completeness by agent group",
-                    _summary_view(tables["summary_by_group"], ["dataset", "agent_group"]),
-                ),
-                TableBlock(
-                    "summary_by_object_type",
-                    "Completeness by object type",
-                    _summary_view(tables["summary_by_object_type"], ["dataset", "object_type"]),
-                ),
-                TableBlock(
-                    "summary_by_source_split",
-                    "Completeness by source and source split",
-                    _summary_view(tables["summary_by_source_split"], ["dataset", "source", "split"]),
-                ),
-            ],
-        ),
-        Section(
-            "Gaps",
-            [],
-            [
-                *image("gap_lengths", "Gap lengths (steps): selected against other agents"),
-                _head("gap_lengths", "Gaps by length", tables["gap_lengths"], limit),
-            ],
-        ),
-        Section(
-            "First observed step",
-            [],
-            [
-                *image("first_observed_step", "First observed history step: selected against other agents"),
-                _head(
-                    "first_observed_step",
-                    "Agents by first observed step",
-                    tables["first_observed_step"],
-                    limit,
-                ),
-            ],
-        ),
-    ]
-    if pairs:
-        blocks: list[TableBlock | ImageBlock] = []
-        for i, (parent, split) in enumerate(pairs):
-            blocks += image(f"split_{i}", f"{split} (split) beside {parent} (parent)")
-        blocks.append(
-            TableBlock(
-                "split_comparison",
-                "Splits against their parents",
-                _comparison_view(tables["split_comparison"]),
-            )
-        )
-        sections.append(
-            Section(
-                "Splits against their parents", ["What the corruption removed, figure by figure."], blocks
-            )
-        )
-    if "lane_graph" in tables:
-        sections.append(
-            Section(
-                "Lane graph",
-                [
-                    "Lanes and their connectivity (the lane_graph table), for datasets that have one. "
-                    "Components: connected parts of the undirected graph of lane-lane edges inside each "
-                    "scenario's map (an isolated lane counts as one); edges outside the crop name lanes the "
-                    "scenario's map does not hold."
-                ],
-                [TableBlock("lane_graph", "Lane graph per dataset", tables["lane_graph"])],
-            )
-        )
-    scenario_rows = scenario_frame.head(limit).collect()
-    total = sum(f.scenarios for f in figures)
-    sections.append(
-        Section(
-            "Scenarios",
-            [],
-            [
-                TableBlock(
-                    "scenario_completeness",
-                    "Completeness per scenario",
-                    scenario_rows,
-                    total_rows=total if total > scenario_rows.height else None,
-                )
-            ],
-        )
-    )
-    return sections
