@@ -17,6 +17,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, Int8Array
 from rmpdata.dataset.grid import broken_tracks
 from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, TRUTH_COLUMNS
 from rmpdata.errors import InputError
@@ -271,19 +272,63 @@ def waymo_ground_truth(
             start_step=0,
             version=config.trajectory_types,
         )
+    heading = np.nan_to_num(grid("heading"))
+    return _with_target_keys(
+        first,
+        is_target,
+        scenario_index,
+        valid,
+        xy,
+        heading,
+        length,
+        width_m,
+        speed,
+        object_type,
+        trajectory_type,
+    )
+
+
+def _with_target_keys(
+    first: pl.DataFrame,
+    is_target: BoolArray,
+    scenario_index: AnyArray,
+    valid: BoolArray,
+    xy: FloatArray,
+    heading: FloatArray,
+    length: FloatArray,
+    width: FloatArray,
+    speed: FloatArray,
+    object_type: AnyArray,
+    trajectory_type: Int8Array,
+) -> tuple[WaymoGroundTruth, TargetKeys]:
+    """The :class:`WaymoGroundTruth` of ``N`` tracks at the ``S = 1 + P`` scored steps, and its targets' keys.
+
+    Args:
+        first: one row per track (``scenario_id``, ``track_id``), in ground-truth row order.
+        is_target: (N,) bool, the tracks to predict.
+        scenario_index: (N,) integer index of each track's scenario in the batch.
+        valid: (N, S) bool.
+        xy: (N, S, 2) float64 positions [m].
+        heading: (N, S) float64 [rad].
+        length: (N, S) float64 box lengths [m] (0 where invalid).
+        width: (N, S) float64 box widths [m] (0 where invalid).
+        speed: (N,) float64 speed at the current step [m/s] (0 where invalid).
+        object_type: (N,) int8 Waymo ``ObjectType`` codes.
+        trajectory_type: (N,) int8 trajectory types of the targets (-1 for the others).
+    """
     gt = WaymoGroundTruth(
         scenario_index=scenario_index.astype(np.int64),
         valid=valid,
         xy=xy,
-        heading=np.nan_to_num(grid("heading")),
+        heading=heading,
         length=length,
-        width=width_m,
+        width=width,
         speed=speed,
         object_type=object_type,
         trajectory_type=trajectory_type,
     )
     keys = first.select("scenario_id", "track_id").with_columns(
-        gt_row=pl.Series(np.arange(n, dtype=np.int64)),
+        gt_row=pl.Series(np.arange(len(first), dtype=np.int64)),
         scenario_index=pl.Series(scenario_index.astype(np.int64)),
     )
     return gt, TargetKeys(keys.filter(pl.Series(is_target)))
@@ -370,22 +415,20 @@ def _dense_waymo_ground_truth(
             start_step=0,
             version=config.trajectory_types,
         )
-    gt = WaymoGroundTruth(
-        scenario_index=scenario_index.astype(np.int64),
-        valid=valid,
-        xy=xy,
-        heading=np.nan_to_num(heading_all[:, steps].astype(np.float64)),
-        length=length,
-        width=width_m,
-        speed=speed,
-        object_type=object_type,
-        trajectory_type=trajectory_type,
+    heading = np.nan_to_num(heading_all[:, steps].astype(np.float64))
+    return _with_target_keys(
+        first,
+        is_target,
+        scenario_index,
+        valid,
+        xy,
+        heading,
+        length,
+        width_m,
+        speed,
+        object_type,
+        trajectory_type,
     )
-    keys = first.select("scenario_id", "track_id").with_columns(
-        gt_row=pl.Series(np.arange(n, dtype=np.int64)),
-        scenario_index=pl.Series(scenario_index.astype(np.int64)),
-    )
-    return gt, TargetKeys(keys.filter(pl.Series(is_target)))
 
 
 @dataclass(frozen=True)
