@@ -9,10 +9,12 @@ import sys
 from rmpdata.cli.options import (
     EXIT_FAILED,
     EXIT_OK,
+    add_quiet_option,
     add_run_options,
-    engine_option,
+    finish,
     positive_int,
     progress_option,
+    run_arguments,
 )
 
 
@@ -47,7 +49,7 @@ def _register_others(subparsers: argparse._SubParsersAction) -> None:
     validate = subparsers.add_parser("validate", help="check a dataset against the schema and its manifest")
     validate.add_argument("dataset", help="the dataset (or split) directory")
     validate.add_argument("--no-hashes", action="store_true", help="skip sha256 checks of the part files")
-    validate.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(validate)
     validate.set_defaults(func=_validate)
 
     info = subparsers.add_parser("info", help="counts per table, sources, steps, agent types, valid fraction")
@@ -73,14 +75,10 @@ def _convert(args: argparse.Namespace) -> int:
         args.inputs,
         args.out,
         options=options,
-        workers=args.workers,
-        engine=engine_option(args),
         skip_corrupt=args.skip_corrupt,
-        overwrite=args.overwrite,
-        progress=progress_option(args),
+        **run_arguments(args),
     )
-    print(summary.describe())
-    return EXIT_OK if summary.ok else EXIT_FAILED
+    return finish(summary)
 
 
 def _validate(args: argparse.Namespace) -> int:
@@ -120,13 +118,5 @@ def _info(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from rmpdata.demo import run_demo
 
-    result = run_demo(
-        args.out,
-        num_scenes=args.scenes,
-        seed=args.seed,
-        workers=args.workers,
-        engine=engine_option(args),
-        progress=progress_option(args),
-        overwrite=args.overwrite,
-    )
+    result = run_demo(args.out, num_scenes=args.scenes, seed=args.seed, **run_arguments(args))
     return EXIT_OK if result.ok else EXIT_FAILED

@@ -11,8 +11,9 @@ from rmpdata.cli.options import (
     EXIT_OK,
     add_quiet_option,
     add_run_options,
-    engine_option,
+    finish,
     progress_option,
+    run_arguments,
 )
 
 
@@ -99,12 +100,9 @@ def _mask(args: argparse.Namespace) -> int:
         config=args.config,
         preset=args.preset,
         seed=args.seed,
-        workers=args.workers,
-        engine=engine_option(args),
         calibrate_from=args.calibrate_from,
-        progress=progress_option(args),
-        overwrite=args.overwrite,
         validate_parent=not args.no_validate,
+        **run_arguments(args),
     )
     print(json.dumps(summary.realised, indent=2) if args.json else summary.describe())
     return EXIT_OK if summary.ok else EXIT_FAILED
@@ -121,15 +119,7 @@ def _export(args: argparse.Namespace) -> int:
 def _apply(args: argparse.Namespace) -> int:
     from rmpdata.masking.maskfile import apply_mask
 
-    summary = apply_mask(
-        args.mask_file,
-        args.dataset,
-        args.out,
-        workers=args.workers,
-        engine=engine_option(args),
-        progress=progress_option(args),
-        overwrite=args.overwrite,
-    )
+    summary = apply_mask(args.mask_file, args.dataset, args.out, **run_arguments(args))
     print(summary.describe())
     if summary.ok:
         print("verified: every rebuilt part matches the exported split's checksum")
@@ -148,11 +138,7 @@ def _make(args: argparse.Namespace) -> int:
         levels=args.levels,
         seed=args.seed,
         agents=args.agents,
-        workers=args.workers,
-        engine=engine_option(args),
-        progress=progress_option(args),
-        overwrite=args.overwrite,
         validate_parent=not args.no_validate,
+        **run_arguments(args),
     )
-    print(summary.describe())
-    return EXIT_OK if summary.ok else EXIT_FAILED
+    return finish(summary)

@@ -2,12 +2,15 @@
 
 ``--workers``, ``--engine``, ``--address``, ``--quiet`` and ``--overwrite`` mean the same in every command that
 runs parts (:func:`add_run_options`); :func:`progress_option` turns ``--quiet`` into a stage's ``progress``
-argument and :func:`engine_option` ``--engine``/``--address`` into its ``engine``.
+argument, :func:`engine_option` ``--engine``/``--address`` into its ``engine``, and :func:`run_arguments` all
+of them into the four keyword arguments every stage function takes. :func:`finish` prints a stage's summary
+and turns it into the exit code.
 """
 
 from __future__ import annotations
 
 import argparse
+from typing import Protocol, TypedDict
 
 from rmpdata.engine.choice import ENGINES, Engine
 from rmpdata.errors import RmpdataError
@@ -81,3 +84,41 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--overwrite", action="store_true", help="delete an existing output instead of resuming"
     )
+
+
+class RunArguments(TypedDict):
+    """The keyword arguments every stage function takes, as the command line gave them."""
+
+    workers: int
+    engine: Engine
+    progress: bool | None
+    overwrite: bool
+
+
+def run_arguments(args: argparse.Namespace) -> RunArguments:
+    """``workers``, ``engine``, ``progress`` and ``overwrite`` of a stage from :func:`add_run_options`' options."""
+    return RunArguments(
+        workers=args.workers,
+        engine=engine_option(args),
+        progress=progress_option(args),
+        overwrite=args.overwrite,
+    )
+
+
+class StageResult(Protocol):
+    """What a stage function returns: a summary that describes itself and says whether every part worked."""
+
+    @property
+    def ok(self) -> bool:
+        """``True`` when nothing failed."""
+        ...
+
+    def describe(self) -> str:
+        """A few lines for a terminal."""
+        ...
+
+
+def finish(summary: StageResult) -> int:
+    """Print ``summary.describe()`` and return the exit code: :data:`EXIT_OK` if ``summary.ok``, else failed."""
+    print(summary.describe())
+    return EXIT_OK if summary.ok else EXIT_FAILED

@@ -4,14 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rmpdata.cli.options import (
-    EXIT_FAILED,
-    EXIT_OK,
-    add_run_options,
-    engine_option,
-    positive_int,
-    progress_option,
-)
+from rmpdata.cli.options import add_run_options, finish, positive_int, run_arguments
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -63,15 +56,6 @@ def _robustness(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
     )
     summary = run_robustness(
-        args.suites,
-        args.out,
-        predictors,
-        metric=args.metric,
-        workers=args.workers,
-        engine=engine_option(args),
-        plots=not args.no_plots,
-        progress=progress_option(args),
-        overwrite=args.overwrite,
+        args.suites, args.out, predictors, metric=args.metric, plots=not args.no_plots, **run_arguments(args)
     )
-    print(summary.describe())
-    return EXIT_OK if summary.ok else EXIT_FAILED
+    return finish(summary)

@@ -5,14 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from rmpdata.cli.options import (
-    EXIT_FAILED,
-    EXIT_OK,
-    add_engine_options,
-    engine_option,
-    positive_int,
-    progress_option,
-)
+from rmpdata.cli.options import add_engine_options, add_quiet_option, finish, positive_int, run_arguments
 
 if TYPE_CHECKING:
     from rmpdata.engine.stage import StageSummary
@@ -21,7 +14,7 @@ if TYPE_CHECKING:
 def _run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--out", required=True, help="the output dataset directory")
     add_engine_options(parser)
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output dataset")
 
 
@@ -78,9 +71,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _finish(summary: StageSummary) -> int:
     from rmpdata.subsets import describe_lineage
 
-    print(summary.describe())
+    code = finish(summary)
     print(describe_lineage(summary.manifest))
-    return EXIT_OK if summary.ok else EXIT_FAILED
+    return code
 
 
 def _subset(args: argparse.Namespace) -> int:
@@ -94,34 +87,16 @@ def _subset(args: argparse.Namespace) -> int:
         sample=args.sample,
         seed=args.seed,
     )
-    kwargs = {
-        "workers": args.workers,
-        "engine": engine_option(args),
-        "progress": progress_option(args),
-        "overwrite": args.overwrite,
-    }
-    return _finish(subset(args.dataset, args.out, selection, **kwargs))
+    return _finish(subset(args.dataset, args.out, selection, **run_arguments(args)))
 
 
 def _merge(args: argparse.Namespace) -> int:
     from rmpdata.subsets import merge
 
-    kwargs = {
-        "workers": args.workers,
-        "engine": engine_option(args),
-        "progress": progress_option(args),
-        "overwrite": args.overwrite,
-    }
-    return _finish(merge(args.datasets, args.out, **kwargs))
+    return _finish(merge(args.datasets, args.out, **run_arguments(args)))
 
 
 def _shard(args: argparse.Namespace) -> int:
     from rmpdata.subsets import shard
 
-    kwargs = {
-        "workers": args.workers,
-        "engine": engine_option(args),
-        "progress": progress_option(args),
-        "overwrite": args.overwrite,
-    }
-    return _finish(shard(args.dataset, args.out, parts=args.parts, **kwargs))
+    return _finish(shard(args.dataset, args.out, parts=args.parts, **run_arguments(args)))

@@ -17,7 +17,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata.arrays import AnyArray, BoolArray, FloatArray, Int8Array
+from rmpdata.arrays import BoolArray
 from rmpdata.dataset.grid import broken_tracks
 from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, TRUTH_COLUMNS
 from rmpdata.errors import InputError
@@ -273,65 +273,25 @@ def waymo_ground_truth(
             version=config.trajectory_types,
         )
     heading = np.nan_to_num(grid("heading"))
-    return _with_target_keys(
-        first,
-        is_target,
-        scenario_index,
-        valid,
-        xy,
-        heading,
-        length,
-        width_m,
-        speed,
-        object_type,
-        trajectory_type,
-    )
+    # WaymoGroundTruth's fields in order: scenario_index, valid, xy, heading, length, width, speed, types.
+    index = scenario_index.astype(np.int64)
+    gt = WaymoGroundTruth(index, valid, xy, heading, length, width_m, speed, object_type, trajectory_type)
+    return gt, _target_keys(first, gt, is_target)
 
 
-def _with_target_keys(
-    first: pl.DataFrame,
-    is_target: BoolArray,
-    scenario_index: AnyArray,
-    valid: BoolArray,
-    xy: FloatArray,
-    heading: FloatArray,
-    length: FloatArray,
-    width: FloatArray,
-    speed: FloatArray,
-    object_type: AnyArray,
-    trajectory_type: Int8Array,
-) -> tuple[WaymoGroundTruth, TargetKeys]:
-    """The :class:`WaymoGroundTruth` of ``N`` tracks at the ``S = 1 + P`` scored steps, and its targets' keys.
+def _target_keys(first: pl.DataFrame, gt: WaymoGroundTruth, is_target: BoolArray) -> TargetKeys:
+    """The keys of the target rows of ``gt``.
 
     Args:
-        first: one row per track (``scenario_id``, ``track_id``), in ground-truth row order.
+        first: one row per track of ``gt`` (``scenario_id``, ``track_id``), in its row order.
+        gt: the ground truth of those ``N`` tracks.
         is_target: (N,) bool, the tracks to predict.
-        scenario_index: (N,) integer index of each track's scenario in the batch.
-        valid: (N, S) bool.
-        xy: (N, S, 2) float64 positions [m].
-        heading: (N, S) float64 [rad].
-        length: (N, S) float64 box lengths [m] (0 where invalid).
-        width: (N, S) float64 box widths [m] (0 where invalid).
-        speed: (N,) float64 speed at the current step [m/s] (0 where invalid).
-        object_type: (N,) int8 Waymo ``ObjectType`` codes.
-        trajectory_type: (N,) int8 trajectory types of the targets (-1 for the others).
     """
-    gt = WaymoGroundTruth(
-        scenario_index=scenario_index.astype(np.int64),
-        valid=valid,
-        xy=xy,
-        heading=heading,
-        length=length,
-        width=width,
-        speed=speed,
-        object_type=object_type,
-        trajectory_type=trajectory_type,
-    )
     keys = first.select("scenario_id", "track_id").with_columns(
         gt_row=pl.Series(np.arange(len(first), dtype=np.int64)),
-        scenario_index=pl.Series(scenario_index.astype(np.int64)),
+        scenario_index=pl.Series(gt.scenario_index),
     )
-    return gt, TargetKeys(keys.filter(pl.Series(is_target)))
+    return TargetKeys(keys.filter(pl.Series(is_target)))
 
 
 def _numpy(column: pa.ChunkedArray, dtype: type = np.float64) -> np.ndarray:
@@ -416,19 +376,10 @@ def _dense_waymo_ground_truth(
             version=config.trajectory_types,
         )
     heading = np.nan_to_num(heading_all[:, steps].astype(np.float64))
-    return _with_target_keys(
-        first,
-        is_target,
-        scenario_index,
-        valid,
-        xy,
-        heading,
-        length,
-        width_m,
-        speed,
-        object_type,
-        trajectory_type,
-    )
+    # WaymoGroundTruth's fields in order: scenario_index, valid, xy, heading, length, width, speed, types.
+    index = scenario_index.astype(np.int64)
+    gt = WaymoGroundTruth(index, valid, xy, heading, length, width_m, speed, object_type, trajectory_type)
+    return gt, _target_keys(first, gt, is_target)
 
 
 @dataclass(frozen=True)
