@@ -48,6 +48,7 @@ def constant_turn_rate_rollout(
         velocity: (A, 2) m/s, the last observed velocity.
         heading: (A,) rad, the last observed heading (used when the agent is nearly still).
         horizon_s: (A, T) seconds from each agent's last observation to each predicted point.
+        config: the modes (speed scale, turn rate, probability of each) and the still-agent threshold.
 
     Returns:
         (A, K, T, 2) predicted positions, m.
@@ -86,6 +87,7 @@ def predict_dataset(
         dataset: a dataset or split directory.
         stride: steps between predicted points.
         agents: ``targets`` (``is_target``) or ``scored`` (``is_scored``).
+        config: the constant-turn-rate modes (see :class:`ConstantTurnRateModes`).
     """
     dataset = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
     select = {"targets": "is_target", "scored": "is_scored"}[agents]

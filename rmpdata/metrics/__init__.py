@@ -1,5 +1,7 @@
-"""Official motion-forecasting metrics: Waymo (minADE, minFDE, miss rate, overlap rate, mAP, Soft mAP)
-and Argoverse 1/2 (minADE, minFDE, MR, brier-minFDE, ...), vectorised, without TensorFlow.
+"""Official motion-forecasting metrics, vectorised, without TensorFlow.
+
+Waymo (minADE, minFDE, miss rate, overlap rate, mAP, Soft mAP) and Argoverse 1/2 (minADE, minFDE, MR,
+brier-minFDE, ...).
 
 Entry points: :func:`rmpdata.metrics.evaluate.evaluate` (predictions table x dataset -> scores),
 :mod:`rmpdata.metrics.waymo` and :mod:`rmpdata.metrics.argoverse` (array-level metrics),

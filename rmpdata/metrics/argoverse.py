@@ -58,6 +58,7 @@ class ArgoverseConfig:
 
     @property
     def max_modes(self) -> int:
+        """The largest K scored: modes read per agent."""
         return max(self.ks)
 
 
@@ -82,7 +83,9 @@ def top_k_modes(
     first K, divide by their sum. Without: the first K in submission order.
 
     Args:
-        probability: (A, M) or None; mode_valid: (A, M) bool (valid modes first).
+        probability: (A, M) mode probabilities, or None (submission order decides).
+        mode_valid: (A, M) bool (valid modes first).
+        k: modes kept per agent (at most M).
 
     Returns:
         index (A, K) int64 into the M modes, kept (A, K) bool, probability (A, K) or None.
@@ -109,7 +112,9 @@ def displacement_errors(
     """Per-mode ADE and FDE (``compute_ade`` / ``compute_fde`` for many agents at once).
 
     Args:
-        predictions: (A, K, T, 2); gt: (A, T, 2); gt_valid: (A, T) bool or None (all valid).
+        predictions: (A, K, T, 2) predicted positions [m].
+        gt: (A, T, 2) ground-truth positions [m].
+        gt_valid: (A, T) bool, or None (all valid).
 
     Returns:
         ade (A, K): mean Euclidean error over the valid steps; fde (A, K): error at step T - 1.
@@ -158,8 +163,13 @@ def single_agent_scores(
     """Best-of-K scores of every agent (AV1 ``get_displacement_errors_and_miss_rate`` semantics).
 
     Args:
-        predictions: (A, M, T, 2) modes in submission order; gt: (A, T, 2); mode_valid: (A, M) bool;
-        probability: (A, M) or None; k: modes kept; gt_valid: (A, T) or None.
+        predictions: (A, M, T, 2) modes in submission order [m].
+        gt: (A, T, 2) ground-truth positions [m].
+        mode_valid: (A, M) bool.
+        probability: (A, M) mode probabilities, or None.
+        k: modes kept.
+        gt_valid: (A, T) bool, or None (all valid).
+        config: miss threshold and version (default :class:`ArgoverseConfig`).
     """
     config = config or ArgoverseConfig()
     index, kept, renormalised = top_k_modes(probability, mode_valid, k)
@@ -223,6 +233,7 @@ def actor_collisions(
     Args:
         trajectories: (n, T, 2) one trajectory per actor (its scenario's chosen world).
         actor_scenario: (n,) scenario index, non-decreasing.
+        threshold_m: the distance [m] under which two actors collide.
 
     Returns:
         (n,) bool.
@@ -259,10 +270,15 @@ def world_scores(
     """AV2 multi-agent scores: best world by mean FDE over each scenario's scored actors.
 
     Args:
-        predictions: (n, M, T, 2) every scored actor's modes (mode m = world m of its scenario).
-        gt: (n, T, 2); actor_scenario: (n,) int64 scenario index in [0, S), every scenario has actors.
-        world_probability: (S, M) per-scenario world probabilities; world_valid: (S, M) bool.
+        predictions: (n, M, T, 2) every scored actor's modes [m] (mode m = world m of its scenario).
+        gt: (n, T, 2) ground-truth positions [m].
+        actor_scenario: (n,) int64 scenario index in [0, S), every scenario has actors.
+        num_scenarios: S.
+        world_probability: (S, M) per-scenario world probabilities.
+        world_valid: (S, M) bool.
         k: worlds kept (top K by probability, renormalised).
+        gt_valid: (n, T) bool, or None (all valid).
+        config: miss threshold and version (default :class:`ArgoverseConfig`).
     """
     config = config or ArgoverseConfig()
     index, kept, renormalised = top_k_modes(world_probability, world_valid, k)
@@ -322,11 +338,13 @@ class ArgoverseAccumulator:
         self._counts[name] = self._counts.get(name, 0) + int(ok.sum())
 
     def add_single(self, scores: SingleAgentScores) -> None:
+        """Add a batch of single-agent scores (sums and counts of every metric at their K)."""
         keys = self.SINGLE_KEYS + (self.AV1_KEYS if self.config.version == "av1" else ())
         for name, attr in keys:
             self._add(f"{name}_{scores.k}", getattr(scores, attr))
 
     def add_worlds(self, scores: WorldScores) -> None:
+        """Add a batch of multi-agent (world) scores (sums and counts of every metric at their K)."""
         self._add(f"avgMinFDE_{scores.k}", scores.avg_min_fde)
         self._add(f"avgMinADE_{scores.k}", scores.avg_min_ade)
         self._add(f"avgBrierMinFDE_{scores.k}", scores.brier_avg_min_fde)

@@ -54,10 +54,10 @@ def _decoded(table: pa.Table) -> pa.Table:
 def _frame(
     agents: pa.Table | pl.DataFrame, keep: pa.ChunkedArray | pa.Array | None = None, *, decode: bool = True
 ) -> pl.DataFrame:
-    """The agents rows as polars (only the rows ``keep`` selects, filtered in Arrow first: the string
-    columns of a batch then decode only for the few rows a metric reads), truth columns renamed.
+    """The agents rows as polars: only the rows ``keep`` selects, truth columns renamed.
 
-    ``decode=False`` leaves dictionary-encoded string columns as polars Categoricals (cheap); the caller
+    The rows are filtered in Arrow first, so the string columns of a batch decode only for the few rows a
+    metric reads. ``decode=False`` leaves dictionary-encoded string columns as polars Categoricals (cheap); the caller
     casts the few rows it keeps (see :func:`_strings`).
     """
     if isinstance(agents, pl.DataFrame):

@@ -74,10 +74,12 @@ class PredictionSet:
 
     @property
     def num_tracks(self) -> int:
+        """A, the predicted tracks."""
         return int(self.scenario_id.shape[0])
 
     @property
     def num_points(self) -> int:
+        """T, the predicted points per mode."""
         return int(self.xy.shape[2])
 
     @property
@@ -128,7 +130,10 @@ def predictions_table(
     """Build a predictions table from arrays of A tracks with M modes each.
 
     Args:
-        scenario_id, track_id: (A,) str; xy: (A, M, T, 2) m; probability: (A, M) or None.
+        scenario_id: (A,) str, the scenario of each track.
+        track_id: (A,) str.
+        xy: (A, M, T, 2) predicted positions [m].
+        probability: (A, M) mode probabilities, or None (no probabilities).
     """
     xy = np.asarray(xy, dtype=np.float64)
     num_tracks, num_modes = xy.shape[:2]

@@ -308,10 +308,10 @@ def read_av2_submission(path: Path | str) -> pa.Table:
 
 
 def read_any(path: Path | str) -> Path | pa.Table:
-    """What ``rmpdata eval --predictions`` reads: a predictions Parquet, or any submission ``export-submission``
-    writes (Waymo ``MotionChallengeSubmission`` file or ``.tar.gz``; AV2 submission Parquet).
+    """What ``rmpdata eval --predictions`` reads: a predictions Parquet, or any submission file.
 
-    Returns the path itself for a predictions Parquet (read later, with its own checks), else the
+    A submission is any file ``export-submission`` writes: a Waymo ``MotionChallengeSubmission`` file or
+    ``.tar.gz``, or an AV2 submission Parquet. Returns the path itself for a predictions Parquet (read later, with its own checks), else the
     submission as a predictions table.
     """
     path = Path(path)

@@ -100,7 +100,8 @@ def write_waymo_package(
         predictions: a predictions table or Parquet path (16 points at 2 Hz or 80 at 10 Hz per mode).
         out: the archive, ``NAME.tar.gz``; the shards go into the folder ``NAME`` beside it, named
             ``motion_submission.binproto-00000-of-00009`` and so on.
-        account_name, unique_method_name: required (see :func:`check_header`).
+        account_name: the e-mail registered with waymo.com/open (required, see :func:`check_header`).
+        unique_method_name: the method's name on the leaderboard (required).
         scenarios_per_shard: scenarios in each shard file.
         fields: the other header fields of :func:`rmpdata.metrics.submission.waymo_submission` (authors,
             affiliation, description, method_link, uses_lidar_data, uses_camera_data,

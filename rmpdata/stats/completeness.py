@@ -135,6 +135,7 @@ def _fold_blocks(rows: pl.DataFrame, num_steps: int) -> pl.DataFrame:
 
     Args:
         rows: (T * num_steps) rows with at least :data:`AGENT_INPUT_COLUMNS`.
+        num_steps: steps of every scenario of the part (rows per track).
 
     Returns:
         (T,) rows: the track attributes, ``step_mask`` (UInt64), ``valid_steps``, ``_rows``, ``_consistent``.
@@ -227,9 +228,11 @@ def _agent_completeness(
     tracks: pl.LazyFrame | None = None,
     with_checks: bool = False,
 ) -> pl.LazyFrame:
-    """:func:`agent_completeness`. ``tracks``: the tracks already folded (then ``agents`` is not read).
-    ``with_checks`` adds ``_rows`` (rows per track) and ``_consistent`` (the track's rows are one track,
-    steps in order) for the caller to verify the grid.
+    """:func:`agent_completeness`, with two options for the callers that fold the tracks themselves.
+
+    ``tracks``: the tracks already folded (then ``agents`` is not read). ``with_checks`` adds ``_rows``
+    (rows per track) and ``_consistent`` (the track's rows are one track, steps in order) for the caller
+    to verify the grid.
     """
     if not 1 <= max_history_steps <= MAX_HISTORY_STEPS:
         raise ValueError(f"max_history_steps must be in 1..{MAX_HISTORY_STEPS}, got {max_history_steps}")
@@ -353,6 +356,7 @@ def scenario_completeness(
         scenarios: the ``scenarios`` rows they come from; when given, every one of them gets a row (a
             scenario without agents shows 0 agents) in this table's order, and ``dataset`` labels them.
             Without it, scenarios come in the order they first appear in ``agent_table``.
+        dataset: the ``dataset`` label of the rows (with ``scenarios``; default: the agent rows' label).
 
     Returns:
         LazyFrame with :data:`SCENARIO_COMPLETENESS_SCHEMA`: agents, targets, selected agents, agents with a
@@ -461,8 +465,10 @@ def _check_grid(per_agent: pl.DataFrame, agent_file: AnyPath) -> None:
 
 
 def _fold_part(rows: pl.DataFrame, scenario_file: AnyPath) -> pl.DataFrame:
-    """One part's tracks: by blocks when all its scenarios share ``num_steps`` (the usual case), else by
-    runs starting at step 0 (a sorted-key group-by that works on any contiguous layout).
+    """One part's tracks, folded to one row each (see :func:`_fold_blocks`).
+
+    By blocks when all its scenarios share ``num_steps`` (the usual case), else by runs starting at step 0
+    (a sorted-key group-by that works on any contiguous layout).
     """
     steps = read_frame(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
     # The rows' strings are Categorical (read undecoded, see iter_dataset_completeness): decoded here,

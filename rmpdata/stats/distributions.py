@@ -36,8 +36,9 @@ DEFAULT_QUANTILES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 @dataclass(frozen=True)
 class FractionBins:
-    """Fixed histogram bins for a fraction in [0, 1]: ``num_bins`` equal half-open bins ``[k/n, (k+1)/n)``;
-    when ``separate_never``, a first bin holding exactly 0 (never observed), so that agents never seen are
+    """Fixed histogram bins for a fraction in [0, 1].
+
+    ``num_bins`` equal half-open bins ``[k/n, (k+1)/n)``; when ``separate_never``, a first bin holding exactly 0 (never observed), so that agents never seen are
     not mixed with barely seen ones; when ``separate_complete``, a last bin holding exactly 1.0 (complete),
     so that "complete" is never mixed with "almost complete".
     """
@@ -48,6 +49,7 @@ class FractionBins:
 
     @property
     def size(self) -> int:
+        """Bins in all (the equal bins plus the separate ``never`` and ``complete`` bins)."""
         return self.num_bins + int(self.separate_complete) + int(self.separate_never)
 
     def labels(self) -> list[str]:

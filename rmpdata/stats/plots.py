@@ -162,6 +162,9 @@ def plot_gap_lengths_by_selection(
 
     Args:
         gaps: :func:`~rmpdata.stats.distributions.gap_length_distribution` by ``[dataset, is_selected]``.
+        datasets: dataset labels in panel order.
+        path: the PNG to write.
+        titles: panel title per label (default the label).
     """
     figure, axes = _figure(len(datasets))
     for axis, label in zip(axes, datasets):
@@ -205,6 +208,9 @@ def plot_first_observed_by_selection(
     Args:
         first: :func:`~rmpdata.stats.distributions.first_observed_step_distribution` by
             ``[dataset, is_selected]``.
+        datasets: dataset labels in panel order.
+        path: the PNG to write.
+        titles: panel title per label (default the label).
         current_steps: each dataset's current step: its axis runs from step 0 to it.
     """
     figure, axes = _figure(len(datasets))
@@ -233,8 +239,13 @@ def plot_split_against_parent(
     """A split beside the dataset it was made from: observed fraction, gap lengths, first observed step.
 
     Args:
-        parent, split: dataset labels.
-        histogram, gaps, first: the distributions by ``[dataset]`` (all agents).
+        parent: the parent dataset's label.
+        split: the split's label.
+        histogram: the observed-fraction histogram by ``[dataset]`` (all agents).
+        gaps: the gap-length distribution by ``[dataset]``.
+        first: the first-observed-step distribution by ``[dataset]``.
+        path: the PNG to write.
+        current_step: the later current step of the two: the first-observed axis runs from step 0 to it.
     """
     figure, axes = _figure(3)
     pair = ((parent, f"{parent} (parent)", PARENT_COLOUR), (split, f"{split} (split)", SPLIT_COLOUR))

@@ -39,6 +39,8 @@ class ImageBlock:
 
 @dataclass(frozen=True)
 class Section:
+    """One section of a report: a heading, its paragraphs, then its tables and images in order."""
+
     title: str
     paragraphs: Sequence[str] = ()
     blocks: Sequence[TableBlock | ImageBlock] = field(default_factory=tuple)
@@ -128,6 +130,8 @@ def render_html(title: str, sections: Sequence[Section], report_dir: Path) -> st
     """The report as one HTML page with its CSS inline and every image embedded as a data URI.
 
     Args:
+        title: the page's title and first heading.
+        sections: the report's sections, in order.
         report_dir: the directory image paths are relative to (read to embed the PNG bytes).
     """
     out = [

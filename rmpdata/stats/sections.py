@@ -92,6 +92,18 @@ def report_sections(
     notes: Sequence[str],
     config: ReportConfig,
 ) -> list[Section]:
+    """The sections of report.md and report.html, in reading order.
+
+    Args:
+        tables: every report table by name (``datasets``, the summaries, distributions, comparisons).
+        scenario_frame: the per-scenario completeness rows (only the first rows are shown).
+        figures: each dataset's headline figures, in input order.
+        pairs: ``(parent, split)`` labels of the splits given with their parents.
+        plot_paths: the PNG of each plot drawn, by name (none without matplotlib).
+        root: the report directory (image paths are written relative to it).
+        notes: remarks on the inputs (unpaired splits, skipped plots), shown under "Datasets".
+        config: ``max_report_rows`` caps long tables.
+    """
     limit = config.max_report_rows
 
     def image(name: str, caption: str) -> list[ImageBlock]:

@@ -22,7 +22,9 @@ def average_precision(
     every later one closes a rectangle.
 
     Args:
-        confidence: (S,) sample confidences; true_positive: (S,) bool; num_ground_truth: bucket's count.
+        confidence: (S,) sample confidences.
+        true_positive: (S,) bool, whether each sample matched.
+        num_ground_truth: the bucket's count of ground-truth objects.
         float32_like_official: precision and recall are ``float`` in the op's ``PrSample`` and each
             rectangle is a float product (added to a double total); ``False`` computes in float64.
 

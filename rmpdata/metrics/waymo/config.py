@@ -134,6 +134,7 @@ class WaymoMetricsConfig:
 
     @property
     def current_step(self) -> int:
+        """Index of the current state in a ground-truth track (10)."""
         return self.track_history_samples
 
     def prediction_track_steps(self) -> np.ndarray:

@@ -40,6 +40,7 @@ class WaymoGroundTruth:
 
     @property
     def num_tracks(self) -> int:
+        """N, the ground-truth tracks."""
         return int(self.valid.shape[0])
 
 
@@ -66,6 +67,7 @@ class WaymoPredictionBatch:
 
     @property
     def num_samples(self) -> int:
+        """A, the prediction samples (one per object, or per joint prediction)."""
         return int(self.track.shape[0])
 
     def joint(self) -> tuple[np.ndarray, np.ndarray]:

@@ -26,7 +26,14 @@ def boxes_intersect(
     separates them, touching included as separated; a box with zero length or width has no area.
 
     Args:
-        center_a, center_b: (n, 2) m; heading_a, heading_b: (n,) rad; length/width: (n,) m.
+        center_a: (n, 2) centres of the first boxes [m].
+        heading_a: (n,) their headings [rad].
+        length_a: (n,) their lengths [m].
+        width_a: (n,) their widths [m].
+        center_b: (n, 2) centres of the second boxes [m].
+        heading_b: (n,) their headings [rad].
+        length_b: (n,) their lengths [m].
+        width_b: (n,) their widths [m].
 
     Returns:
         (n,) bool.

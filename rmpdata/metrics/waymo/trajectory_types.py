@@ -46,7 +46,8 @@ def subsample_10hz(xy: np.ndarray, config: WaymoMetricsConfig | None = None) -> 
     """Keep the challenge points of a 10 Hz prediction: indices ratio-1, 2*ratio-1, ... (4, 9, ..., 79).
 
     Args:
-        xy: (..., track_future_samples, 2) predicted points at the track rate.
+        xy: (..., track_future_samples, 2) predicted points at the track rate [m].
+        config: the rates (default :class:`WaymoMetricsConfig`).
 
     Returns:
         (..., P, 2) points at the prediction rate.
@@ -63,7 +64,8 @@ def speed_scale(speed: np.ndarray, config: WaymoMetricsConfig) -> np.ndarray:
     """Miss-threshold scale from the current speed (m/s): 0.5 below 1.4, 1.0 above 11, linear between.
 
     Args:
-        speed: (A,) ground-truth speed at the current step.
+        speed: (A,) ground-truth speed at the current step [m/s].
+        config: the speed bounds and scales.
 
     Returns:
         (A,) scale factors.
@@ -188,7 +190,8 @@ def predicted_headings(xy: np.ndarray, mode: Literal["circular", "legacy"] = "ci
     """Box heading at every predicted point from the path itself (``PredictionToPolygon``).
 
     Args:
-        xy: (..., P, 2) predicted points, P >= 2.
+        xy: (..., P, 2) predicted points [m], P >= 2.
+        mode: ``circular`` (the mean direction, 2025+) or ``legacy`` ((a + b) / 2).
 
     Returns:
         (..., P) rad: first point uses segment 0->1, the last the final segment, the others the mean of
