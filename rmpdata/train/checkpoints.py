@@ -42,6 +42,7 @@ def _version() -> str:
 
 
 def checkpoint_dir(run_dir: Path) -> Path:
+    """The folder of a run's checkpoints (``RUN/checkpoints``)."""
     return Path(run_dir) / "checkpoints"
 
 
@@ -78,6 +79,15 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
 def write_run_file(
     run_dir: Path, config: TrainConfig, shape: DatasetShape, manifest_sha256: str, train_path: str
 ) -> None:
+    """Write the run file (atomically): format, version, config, time layout and training data.
+
+    Args:
+        run_dir: the run directory.
+        config: the trainer config.
+        shape: the training data's time layout (a model is built for it).
+        manifest_sha256: the hash of the training data's manifest.
+        train_path: where the training data was read from.
+    """
     atomic_write_json(
         Path(run_dir) / RUN_FILE,
         {

@@ -59,6 +59,7 @@ class DataConfig:
     neighbour_radius_m: float = 100.0
 
     def check(self) -> None:
+        """Raise :class:`TrainConfigError` for a value out of range (sizes, sample selection)."""
         _positive(self.num_agents, "data.num_agents")
         if self.num_segments < 0:
             raise TrainConfigError(f"data.num_segments must be >= 0, got {self.num_segments}")
@@ -98,6 +99,7 @@ class ModelConfig:
     lstm_layers: int = 2
 
     def check(self) -> None:
+        """Raise :class:`TrainConfigError` for a value out of range (widths, heads, layer counts)."""
         for name in ("width", "heads", "local_k", "num_modes", "lstm_layers", "decoder_layers"):
             _positive(getattr(self, name), f"model.{name}")
         for name in ("layers_before_recovery", "layers_after_recovery"):
@@ -145,6 +147,7 @@ class OptimConfig:
     log_every: int = 50
 
     def check(self) -> None:
+        """Raise :class:`TrainConfigError` for a value out of range (rates, epochs, loss kind)."""
         if not self.lr > 0:
             raise TrainConfigError("optim.lr must be positive")
         for name in ("lr_halve_every", "epochs", "batch_size", "log_every"):
@@ -165,15 +168,18 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
 
     def check(self) -> TrainConfig:
+        """Check every section (raise :class:`TrainConfigError`) and return the config itself."""
         self.data.check()
         self.model.check()
         self.optim.check()
         return self
 
     def to_dict(self) -> dict[str, Any]:
+        """The config as nested plain dicts (JSON-ready)."""
         return dataclasses.asdict(self)
 
     def to_json(self) -> str:
+        """The config as JSON with sorted keys (the same config gives the same text)."""
         return json.dumps(self.to_dict(), sort_keys=True)
 
     def replace(self, section: str | None = None, **changes: Any) -> TrainConfig:

@@ -154,6 +154,7 @@ class AgentForecastDataset(torch.utils.data.Dataset):
 
     @property
     def uses_masking(self) -> bool:
+        """Whether samples are corrupted on the fly (a dataset with a masking pipeline, not a split)."""
         return self.pipeline is not None
 
     def set_epoch(self, epoch: int) -> None:
@@ -297,8 +298,11 @@ def collate(samples: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 class PartGroupedSampler(torch.utils.data.Sampler[int]):
-    """Sample indices part by part: the part order and the order within each part are shuffled with a
-    generator seeded by ``(seed, epoch)`` (``shuffle=False``: dataset order). Call :meth:`set_epoch`."""
+    """Sample indices part by part, shuffled by ``(seed, epoch)``.
+
+    The part order and the order within each part are shuffled with a generator seeded by
+    ``(seed, epoch)`` (``shuffle=False``: dataset order). Call :meth:`set_epoch`.
+    """
 
     def __init__(self, dataset: AgentForecastDataset, *, shuffle: bool = True, seed: int = 0) -> None:
         self.offsets = dataset.part_offsets
@@ -307,12 +311,14 @@ class PartGroupedSampler(torch.utils.data.Sampler[int]):
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
+        """Use the order of ``epoch`` from now on."""
         self.epoch = int(epoch)
 
     def __len__(self) -> int:
         return int(self.offsets[-1])
 
     def indices(self) -> np.ndarray:
+        """(S,) int64 sample indices of the current epoch, part by part."""
         parts = np.arange(self.offsets.size - 1)
         if not self.shuffle:
             return np.arange(int(self.offsets[-1]))

@@ -169,7 +169,9 @@ def train(
         val_data: validated after every epoch with the source's official metrics; picks ``best.pt``.
         device: ``cpu`` (default, tested) or ``cuda``.
         workers: DataLoader worker processes (the samples do not depend on it).
+        seed: seeds the initial weights, the sample order and the on-the-fly masking.
         resume: continue from ``checkpoints/last.pt`` (the config must be the same).
+        progress: a tqdm bar per epoch (``None``: only when stderr is a terminal).
         max_minutes: do not start an epoch that would end after this many minutes (estimated from the last).
         max_steps_per_epoch: cut every epoch after this many steps (tests, smoke runs).
         amp: bfloat16 autocast of the forward pass on CUDA (ignored on CPU).

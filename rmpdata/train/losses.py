@@ -23,6 +23,7 @@ class LossTerms:
     recovery: torch.Tensor
 
     def as_floats(self) -> dict[str, float]:
+        """The terms as Python floats (``loss``, ``prediction_loss``, ``score_loss``, ``recovery_loss``)."""
         return {
             "loss": float(self.total.detach()),
             "prediction_loss": float(self.prediction.detach()),
@@ -35,7 +36,9 @@ def winner_modes(trajectory: torch.Tensor, future: torch.Tensor, future_valid: t
     """(B,) index of the mode with the smallest average displacement over valid future steps.
 
     Args:
-        trajectory: (B, K, T_f, 2) metres; future: (B, T_f, 2) metres; future_valid: (B, T_f) bool.
+        trajectory: (B, K, T_f, 2) predicted positions [m].
+        future: (B, T_f, 2) true future positions [m].
+        future_valid: (B, T_f) bool.
     """
     error = torch.linalg.norm(trajectory - future.unsqueeze(1), dim=-1)  # (B, K, T_f)
     weights = future_valid.unsqueeze(1).to(error.dtype)
@@ -55,8 +58,12 @@ def prediction_loss(
     """(regression, classification) losses of the winning modes, averaged over counted samples.
 
     Args:
-        trajectory, scale: (B, K, T_f, 2) metres (scale: Laplace b > 0); logits: (B, K).
-        future: (B, T_f, 2); future_valid: (B, T_f) bool; sample_valid: (B,) bool.
+        trajectory: (B, K, T_f, 2) predicted positions [m].
+        scale: (B, K, T_f, 2) Laplace scales b > 0 [m].
+        logits: (B, K) mode scores.
+        future: (B, T_f, 2) true future positions [m].
+        future_valid: (B, T_f) bool.
+        sample_valid: (B,) bool, the samples counted.
         kind: ``laplace`` (NLL of the winner: |x - mu| / b + log 2b, per coordinate) or ``smooth_l1``.
     """
     counted = sample_valid & future_valid.any(dim=1)
@@ -87,7 +94,7 @@ def recovery_loss(
 def total_loss(
     outputs: dict[str, torch.Tensor], batch: dict, *, kind: str = "laplace", recovery_weight: float = 1.0
 ) -> LossTerms:
-    """prediction + classification + recovery_weight x recovery (recovery 0 without the module)."""
+    """Prediction + classification + recovery_weight x recovery (recovery 0 without the module)."""
     regression, classification = prediction_loss(
         outputs["trajectory"],
         outputs["scale"],

@@ -80,6 +80,7 @@ class SequenceTokeniser(nn.Module):
             self.out = _mlp(features * steps, width, width)
 
     def forward(self, sequences: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """(B, N, d) tokens from (B, N, T, F) sequences and their (B, N, T) validity (invalid steps zeroed)."""
         b, n, t, f = sequences.shape
         x = sequences * valid.unsqueeze(-1)
         if self.kind != "multiscale":
@@ -99,6 +100,7 @@ class PointNetEncoder(nn.Module):
         self.out = _mlp(width, width, width)
 
     def forward(self, points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """(B, N, d) from (B, N, P, F) point sets and their (B, N, P) validity (max over valid points)."""
         return self.out(masked_max(self.point(points), valid, dim=2))
 
 
@@ -112,6 +114,7 @@ class ContextGating(nn.Module):
         self.norm = nn.LayerNorm(width)
 
     def forward(self, x: torch.Tensor, context_set: torch.Tensor, context_mask: torch.Tensor) -> torch.Tensor:
+        """(B, N, d) ``x`` gated by the max of the valid ``context_set`` tokens (B, M, d), mask (B, M)."""
         context = masked_max(context_set, context_mask, dim=1)  # (B, d)
         return self.norm(x + self.element(x) * torch.sigmoid(self.context(context)).unsqueeze(1))
 
@@ -127,6 +130,7 @@ class MultiContextGating(nn.Module):
     def forward(
         self, x: torch.Tensor, x_mask: torch.Tensor, y: torch.Tensor, y_mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(``x`` gated by pooled ``y``, ``y`` gated by pooled ``x``); shapes as given, (B, N, d) and (B, M, d)."""
         return self.x_by_y(x, y, y_mask), self.y_by_x(y, x, x_mask)
 
 
@@ -145,6 +149,7 @@ class LocalAttentionLayer(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(width, 2 * width), nn.ReLU(), nn.Linear(2 * width, width))
 
     def forward(self, x: torch.Tensor, encoding: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+        """(B, N, d) tokens after the layer; ``encoding`` (B, N, d) positions, ``allowed`` (B, N, N) bool."""
         b, n, d = x.shape
         h = self.norm1(x)
         q, k = self.qk(h + encoding).chunk(2, dim=-1)  # positions steer who attends to whom
@@ -196,6 +201,7 @@ class RecoveryModule(nn.Module):
         )
 
     def forward(self, tokens: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(tokens with the encoding added (B, N, d), recovered history (B, N, T_p, 4) in model units x scale)."""
         b, n, _ = tokens.shape
         normalised = self.decode(tokens).reshape(b, n, self.history_steps, 4)
         points = self.point_hidden(F.relu(self.point_in(normalised) + self.step_bias))  # (B, N, T_p, h)
@@ -224,6 +230,7 @@ class MotionDecoder(nn.Module):
     def forward(
         self, target: torch.Tensor, memory: torch.Tensor, memory_mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(trajectory (B, K, T_f, 2) m, Laplace scale (B, K, T_f, 2) m, mode logits (B, K)) of the target."""
         b = target.shape[0]
         q = self.queries.unsqueeze(0) + target.unsqueeze(1)  # (B, K, d)
         for layer in self.layers:
@@ -287,6 +294,7 @@ class RecoverThenPredict(nn.Module):
         self.register_buffer("map_scale", _map_input_scale(), persistent=False)
 
     def forward(self, batch: dict[str, Any]) -> dict[str, torch.Tensor]:
+        """``trajectory``, ``scale``, ``logits`` (and ``recovered`` with the recovery module) of a batch."""
         agent_mask, map_mask = batch["agent_mask"], batch["map_mask"]
         agents = self.agent_tokeniser(batch["agents"] * self.agent_scale, batch["agent_step_valid"])
         relative = self.relative_tokeniser(batch["relative"] * self.relative_scale, batch["relative_valid"])

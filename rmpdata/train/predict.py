@@ -100,6 +100,9 @@ def predict_dataset(
         run_dir: a directory written by ``rmpdata train``.
         dataset_dir: a dataset or split of the same source and time layout as the training data.
         checkpoint: ``best``, ``last`` or a checkpoint path.
+        device: ``cpu`` or ``cuda``.
+        batch_size: samples per forward pass.
+        workers: DataLoader worker processes (the predictions do not depend on it).
         agents: ``targets`` (``is_target``) or ``scored`` (``is_scored``: AV2 multi-agent).
 
     Raises:

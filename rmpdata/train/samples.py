@@ -61,10 +61,12 @@ class DatasetShape:
 
     @property
     def history_steps(self) -> int:
+        """Steps 0..current_step: ``current_step + 1``."""
         return self.current_step + 1
 
     @property
     def future_steps(self) -> int:
+        """Steps after the current one: ``num_steps - current_step - 1``."""
         return self.num_steps - self.current_step - 1
 
 
@@ -133,6 +135,7 @@ class PartSamples:
 
     @property
     def num_samples(self) -> int:
+        """S, the samples of the part (one per selected agent)."""
         return int(self.scenario_id.shape[0])
 
 
@@ -161,7 +164,9 @@ def build_part_samples(
         config: sizes and the sample selection.
         shape: the dataset's time layout.
         pipeline: corrupt the (clean) agents with this masking pipeline first, seeded by ``seed``.
+        seed: the masking seed (the same seed and part give the same corruption).
         training: samples need a valid future step (True) or an observed state (False, prediction).
+        where: the part's name, for errors.
         rederive: with ``pipeline``, the kinematic columns re-derived from the observed positions (as
             ``rmpdata mask`` does: AV1's derived velocities and headings must not carry dropped steps).
     """
