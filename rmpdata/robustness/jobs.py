@@ -44,6 +44,7 @@ class Job:
 
     @property
     def stride(self) -> int:
+        """Steps between predicted points for the job's metric (5 on WOMD: 2 Hz; 1 on Argoverse)."""
         return PREDICTION_STRIDE[self.metric]
 
     def prediction_key(self) -> dict[str, Any]:
@@ -127,8 +128,11 @@ def run_job(job: Job) -> JobResult:
 
 @contextmanager
 def _thread_share(workers: int) -> Iterator[None]:
-    """Worker processes started inside get their share of the cores for torch/BLAS (the variables are
-    read when torch is first imported there); the caller's environment is restored afterwards."""
+    """Give worker processes started inside their share of the cores for torch/BLAS.
+
+    The variables are read when torch is first imported there; the caller's environment is restored
+    afterwards.
+    """
     if workers <= 1:  # this process: leave its threads alone
         yield
         return
@@ -160,8 +164,10 @@ def run_jobs(
     engine: EngineLike = None,
     on_done: Callable[[JobResult], None] | None = None,
 ) -> list[JobResult]:
-    """Run every job (cached ones answer at once) on ``engine`` (local: ``workers`` processes; ray: a
-    cluster); results in ``jobs`` order."""
+    """Run every job (cached ones answer at once); results in ``jobs`` order.
+
+    The jobs run on ``engine`` (local: ``workers`` processes; ray: a cluster).
+    """
     results: dict[int, JobResult] = {}
     pending = []
     for i, job in enumerate(jobs):

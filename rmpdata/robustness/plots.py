@@ -21,8 +21,10 @@ _COLUMNS = 3
 
 
 def _figure(num_panels: int) -> tuple[Any, list[Any]]:
-    """A figure of ``num_panels`` axes, laid out once by hand (constrained layout costs about as much as
-    drawing the whole figure)."""
+    """A figure of ``num_panels`` axes, laid out once by hand.
+
+    Constrained layout would cost about as much as drawing the whole figure.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -51,7 +53,10 @@ def plot_family_curves(
 
     Args:
         table: the tidy robustness table (:func:`rmpdata.robustness.table.tidy_table`).
-        models: line order and legend; metrics: panel order (metrics without rows are left out).
+        family: the corruption family drawn (one suite).
+        models: line order and legend.
+        metrics: panel order (metrics without rows are left out).
+        path: the PNG to write.
     """
     rows = table.filter(pl.col("family") == family)
     shown = [m for m in metrics if rows.filter(pl.col("metric") == m).height]

@@ -47,8 +47,10 @@ class Predictor(Protocol):
         ...
 
     def prepare(self, level_names: list[str]) -> Predictor:
-        """The predictor ready to run ``level_names``: inputs checked (an :class:`RmpdataError` before any
-        work starts) and the fingerprint computed once."""
+        """The predictor ready to run ``level_names``, its inputs checked and its fingerprint computed once.
+
+        A problem with the inputs raises an :class:`RmpdataError` before any work starts.
+        """
         ...
 
     def fingerprint(self) -> dict[str, Any]:
@@ -92,12 +94,15 @@ class ConstantTurnRate:
 
     @property
     def produces_files(self) -> bool:
+        """True: the baseline's predictions are computed and kept."""
         return True
 
     def prepare(self, level_names: list[str]) -> ConstantTurnRate:
+        """The baseline itself (it needs no inputs)."""
         return self
 
     def fingerprint(self) -> dict[str, Any]:
+        """The baseline's kind and its modes (speed scales, turn rates, probabilities)."""
         from rmpdata.baselines import ConstantTurnRateModes
 
         modes = ConstantTurnRateModes()
@@ -109,9 +114,11 @@ class ConstantTurnRate:
         }
 
     def describe(self) -> str:
+        """One line for the report."""
         return "constant speed and turn rate from the last observed state, 6 modes (rmpdata.baselines)"
 
     def predict(self, split: Path, level_name: str, *, stride: int) -> pa.Table:
+        """The baseline's predictions table on ``split`` (points every ``stride`` steps)."""
         from rmpdata.baselines import predict_dataset
 
         return predict_dataset(str(split), stride=stride)
@@ -132,9 +139,11 @@ class TrainedRun:
 
     @property
     def produces_files(self) -> bool:
+        """True: the run's predictions are computed and kept."""
         return True
 
     def prepare(self, level_names: list[str]) -> TrainedRun:
+        """The run with its digest (the trainer must be installed; a checkpoint path must exist)."""
         _trainer_predict()  # the trainer is installed, or a clear error now
         digest = _run_digest(self.run_dir)
         if self.checkpoint not in ("best", "last"):  # a checkpoint file, perhaps outside the run
@@ -145,8 +154,11 @@ class TrainedRun:
         return replace(self, run_sha256=digest)
 
     def fingerprint(self) -> dict[str, Any]:
-        """The checkpoint and configuration bytes of the run (its logs excluded), the checkpoint choice
-        and the device (CPU and CUDA kernels may differ in the last bits)."""
+        """The run's checkpoint and configuration bytes, the checkpoint choice and the device.
+
+        The run's logs are excluded; the device counts because CPU and CUDA kernels may differ in the last
+        bits.
+        """
         return {
             "kind": self.kind,
             "run_sha256": self.run_sha256 or _run_digest(self.run_dir),
@@ -155,9 +167,11 @@ class TrainedRun:
         }
 
     def describe(self) -> str:
+        """One line for the report: the run, its checkpoint and device."""
         return f"trained run {self.run_dir} (checkpoint {self.checkpoint}, {self.device})"
 
     def predict(self, split: Path, level_name: str, *, stride: int) -> pa.Table:
+        """The run's predictions table on ``split`` (the model's own point spacing; ``stride`` unused)."""
         predict_dataset = _trainer_predict()
         return predict_dataset(
             self.run_dir, split, checkpoint=self.checkpoint, device=self.device, batch_size=self.batch_size
@@ -207,9 +221,11 @@ class ExternalPredictions:
 
     @property
     def produces_files(self) -> bool:
+        """False: the predictions are read from the team's files, nothing is computed."""
         return False
 
     def file_for(self, level_name: str) -> Path:
+        """The predictions file of a level: ``directory/<level name>.parquet``."""
         return self.directory / f"{level_name}.parquet"
 
     def prepare(self, level_names: list[str]) -> ExternalPredictions:
@@ -229,6 +245,7 @@ class ExternalPredictions:
         return ExternalPredictions(self.label, self.directory, hashes, self.kind)
 
     def fingerprint(self) -> dict[str, Any]:
+        """The kind and a hash over every level's file hash."""
         return {"kind": self.kind, "files": config_hash(dict(self.file_hashes))}
 
     def level_fingerprint(self, level_name: str) -> dict[str, Any]:
@@ -237,9 +254,11 @@ class ExternalPredictions:
         return {"kind": self.kind, "file_sha256": digest}
 
     def describe(self) -> str:
+        """One line for the report: where the files are."""
         return f"predictions files in {self.directory} (one per level)"
 
     def predict(self, split: Path, level_name: str, *, stride: int) -> Path:
+        """The level's predictions file (read by the scorer; ``split`` and ``stride`` unused)."""
         return self.file_for(level_name)
 
 
@@ -264,8 +283,10 @@ def make_predictors(
     device: str = "cpu",
     batch_size: int = 64,
 ) -> list[Any]:
-    """Predictors from command-line specs (``PATH`` or ``LABEL=PATH``): trained runs, then baselines, then
-    external predictions, each in the order given."""
+    """Predictors from command-line specs (``PATH`` or ``LABEL=PATH``).
+
+    Trained runs, then baselines, then external predictions, each in the order given.
+    """
     out: list[Any] = []
     for spec in models:
         label, path = split_label(spec)

@@ -64,9 +64,11 @@ class RobustnessSummary:
 
     @property
     def ok(self) -> bool:
+        """True when no job failed."""
         return not self.failures
 
     def describe(self) -> str:
+        """A few lines for a terminal: where the report and table are, what ran, what failed."""
         lines = [
             f"report: {self.report_html}",
             f"        {self.report_md}",
@@ -124,6 +126,7 @@ def run_robustness(
         workers: processes running (level, model) jobs; the files do not depend on it.
         engine: ``local`` (default: ``workers`` processes here) or ``ray`` (jobs as Ray tasks on a cluster).
         plots: draw ``curves.png`` per family (needs matplotlib).
+        progress: a progress bar over the jobs (``None``: only when stderr is a terminal).
         overwrite: delete an earlier robustness run in ``out`` first instead of resuming it.
 
     Returns:

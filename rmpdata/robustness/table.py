@@ -78,8 +78,11 @@ def metric_values(result: dict[str, Any]) -> list[tuple[str, float | None, int]]
 def tidy_table(
     suites: Sequence[Suite], models: Sequence[str], scores: dict[tuple[str, str, str], dict[str, Any]]
 ) -> pl.DataFrame:
-    """The table of every scored (family, level, model), in suite, level (least corrupted first), model
-    and metric order; levels or models without scores (failed jobs) have no rows."""
+    """The table of every scored (family, level, model).
+
+    Rows are in suite, level (least corrupted first), model and metric order; levels or models without
+    scores (failed jobs) have no rows.
+    """
     rows = []
     for suite in suites:
         for level in suite.levels:
@@ -147,8 +150,11 @@ def with_degradation(table: pl.DataFrame, suites: Sequence[Suite]) -> pl.DataFra
 
 
 def summary_table(table: pl.DataFrame) -> pl.DataFrame:
-    """One row per (family, model, metric): reference value, value and degradation at the most corrupted
-    level scored, the largest relative loss, and the first level that loses more than 10%."""
+    """One row per (family, model, metric): how much the metric degrades with corruption.
+
+    The reference value, the value and degradation at the most corrupted level scored, the largest
+    relative loss, and the first level that loses more than 10%.
+    """
     if table.height == 0:
         return pl.DataFrame(
             schema={
