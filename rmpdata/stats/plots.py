@@ -8,7 +8,7 @@ figure state are left alone) and saved without a timestamp, so the same tables g
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +130,17 @@ def _selection_legend(axis: Any) -> None:
     axis.grid(axis="y", alpha=0.3)
 
 
+def _agent_panels(
+    axes: Sequence[Any], table: pl.DataFrame, datasets: Sequence[str], titles: dict[str, str] | None
+) -> Iterator[tuple[Any, str, pl.DataFrame, str]]:
+    """``(axis, label, rows, title)`` per dataset that has agents; a panel without any says "no agents"."""
+    for axis, label in zip(axes, datasets):
+        rows = table.filter(pl.col("dataset") == label)
+        title = (titles or {}).get(label, label)
+        if not _nothing(axis, rows, "agents", title):
+            yield axis, label, rows, title
+
+
 def plot_observed_fraction_by_selection(
     histogram: pl.DataFrame, datasets: Sequence[str], path: Path, *, titles: dict[str, str] | None = None
 ) -> Path:
@@ -143,14 +154,11 @@ def plot_observed_fraction_by_selection(
         titles: panel title per label (default the label).
     """
     figure, axes = _figure(len(datasets))
-    for axis, label in zip(axes, datasets):
-        rows = histogram.filter(pl.col("dataset") == label)
-        if _nothing(axis, rows, "agents", (titles or {}).get(label, label)):
-            continue
+    for axis, _, rows, title in _agent_panels(axes, histogram, datasets, titles):
         bins = rows.select("bin", "bin_label").unique().sort("bin")
         series = _selection_series(rows, "bin", bins["bin"].to_list(), "share", "agents")
         _bars(axis, list(range(bins.height)), series)
-        _fraction_axis(axis, bins, (titles or {}).get(label, label))
+        _fraction_axis(axis, bins, title)
         _selection_legend(axis)
     return _save(figure, path)
 
@@ -214,14 +222,11 @@ def plot_first_observed_by_selection(
         current_steps: each dataset's current step: its axis runs from step 0 to it.
     """
     figure, axes = _figure(len(datasets))
-    for axis, label in zip(axes, datasets):
-        rows = first.filter(pl.col("dataset") == label)
-        if _nothing(axis, rows, "agents", (titles or {}).get(label, label)):
-            continue
+    for axis, label, rows, title in _agent_panels(axes, first, datasets, titles):
         keys, tick_labels = _first_step_keys(rows, (current_steps or {}).get(label))
         series = _selection_series(rows, "first_observed_step", keys, "share", "agents")
         _bars(axis, list(range(len(keys))), series)
-        _first_step_axis(axis, tick_labels, (titles or {}).get(label, label))
+        _first_step_axis(axis, tick_labels, title)
         _selection_legend(axis)
     return _save(figure, path)
 
