@@ -15,7 +15,6 @@ import test_segments
 
 import rmpdata
 from rmpdata.cli import main as cli_main
-from rmpdata.dataset import DatasetWriter, part_name
 from rmpdata.dataset.schema import GROUND_TRUTH_FIELDS, RELATIVE_MOTION_SCHEMA, conform
 from rmpdata.dataset.validate import validate
 from rmpdata.errors import InputError
@@ -28,7 +27,8 @@ from rmpdata.features.relative import (
 )
 from rmpdata.features.segments import segment_map
 from rmpdata.geometry import wrap_angle
-from rmpdata.testing.factories import tiny_scenes
+from rmpdata.testing import factories
+from rmpdata.testing.factories import tiny_scenes, write_scenes
 
 #: The real-sample fixture (converted WOMD / AV2 datasets) shared with the segmentation tests.
 converted = test_segments.converted
@@ -44,56 +44,16 @@ def agents_table(
     scenario_id: str = "s",
     track_ids: list[str] | None = None,
 ) -> pa.Table:
-    """Agents rows of one scenario from (N, T) arrays (invalid rows get nulls)."""
-    num_tracks, num_steps = valid.shape
-    track_ids = track_ids or [f"t{i}" for i in range(num_tracks)]
-    is_target = np.ones(num_tracks, bool) if is_target is None else is_target
-    rows = num_tracks * num_steps
-
-    def col(values: np.ndarray, kind: pa.DataType) -> pa.Array:
-        flat = np.asarray(values, dtype=np.float64).reshape(-1)
-        return pa.array(flat, type=kind, mask=~valid.reshape(-1) | np.isnan(flat))
-
-    table = pa.table(
-        {
-            "scenario_id": [scenario_id] * rows,
-            "track_id": np.repeat(np.asarray(track_ids, dtype=object), num_steps).tolist(),
-            "track_index": pa.array(np.repeat(np.arange(num_tracks), num_steps), pa.int32()),
-            "step": pa.array(np.tile(np.arange(num_steps), num_tracks), pa.int32()),
-            "valid": pa.array(valid.reshape(-1)),
-            "x": col(x, pa.float64()),
-            "y": col(y, pa.float64()),
-            "heading": col(heading, pa.float32()),
-            "object_type": ["vehicle"] * rows,
-            "is_sdc": pa.array(np.zeros(rows, bool)),
-            "is_target": pa.array(np.repeat(is_target, num_steps)),
-            "is_scored": pa.array(np.repeat(is_target, num_steps)),
-            "is_interest": pa.array(np.zeros(rows, bool)),
-        }
-    )
-    return conform(table, "agents")
+    """Agents rows of one scenario from (N, T) arrays (invalid rows get nulls); every track a target by default."""
+    is_target = np.ones(valid.shape[0], bool) if is_target is None else is_target
+    states = {"x": x, "y": y, "heading": heading}
+    return factories.agents_table(scenario_id, valid, states, track_id=track_ids, is_target=is_target)
 
 
 def map_table(
     polylines: list[np.ndarray], scenario_id: str = "s", kinds: list[str] | None = None
 ) -> pa.Table:
-    lengths = [len(p) for p in polylines]
-    points = np.concatenate(polylines)
-    kinds = kinds or ["lane_center"] * len(polylines)
-    return conform(
-        pa.table(
-            {
-                "scenario_id": [scenario_id] * len(points),
-                "polyline_id": [str(100 + i) for i, n in enumerate(lengths) for _ in range(n)],
-                "polyline_index": pa.array(np.repeat(np.arange(len(lengths)), lengths), pa.int32()),
-                "point_index": pa.array(np.concatenate([np.arange(n) for n in lengths]), pa.int32()),
-                "x": points[:, 0],
-                "y": points[:, 1],
-                "polyline_type": [k for k, n in zip(kinds, lengths) for _ in range(n)],
-            }
-        ),
-        "map",
-    )
+    return factories.map_table(scenario_id, polylines, polyline_type=kinds or "lane_center")
 
 
 def test_agent_heading_north_beside_an_east_west_lane():
@@ -321,11 +281,8 @@ def test_bad_scenes_raise_input_errors():
 
 
 def write_dataset(path: Path, parts: int = 2) -> Path:
-    writer = DatasetWriter(path, source="synthetic", stage="test", config={"parts": parts})
-    for k in range(parts):
-        writer.write_part(part_name(k), tiny_scenes(2, offset=2 * k, current_step=2))
-    writer.finalize()
-    return path
+    pieces = [tiny_scenes(2, offset=2 * k, current_step=2) for k in range(parts)]
+    return write_scenes(path, pieces, config={"parts": parts})
 
 
 def test_dataset_stage_writes_a_valid_table_and_records_drops(tmp_path):
@@ -360,9 +317,7 @@ def test_dataset_stage_writes_a_valid_table_and_records_drops(tmp_path):
 def test_dataset_stage_is_independent_of_workers_and_names_drops(tmp_path):
     one = write_dataset(tmp_path / "one")
     two = write_dataset(tmp_path / "two")
-    writer = DatasetWriter(tmp_path / "late", source="synthetic", stage="test", config={})
-    writer.write_part(part_name(0), tiny_scenes(1, current_step=0))
-    writer.finalize()
+    write_scenes(tmp_path / "late", [tiny_scenes(1, current_step=0)], stage="test")
     compute_relative_motion(one, agents="all", workers=1, progress=False)
     compute_relative_motion(two, agents="all", workers=2, progress=False)
     for a, b in zip(rmpdata.open(one).files("relative_motion"), rmpdata.open(two).files("relative_motion")):
@@ -433,9 +388,11 @@ def test_agents_of_a_scenario_without_map_are_recorded_as_drops(tmp_path):
         scenarios.schema.field("num_polylines"),
         polylines.cast(scenarios.schema.field("num_polylines").type),
     )
-    writer = DatasetWriter(tmp_path / "no-map", source="synthetic", stage="test", config={})
-    writer.write_part(part_name(0), {**tables, "scenarios": scenarios, "map": tables["map"].filter(keep)})
-    writer.finalize()
+    write_scenes(
+        tmp_path / "no-map",
+        [{**tables, "scenarios": scenarios, "map": tables["map"].filter(keep)}],
+        stage="test",
+    )
     summary = compute_relative_motion(tmp_path / "no-map", agents="all", progress=False)
     drops = rmpdata.open(tmp_path / "no-map").manifest["derived"]["relative_motion"]["drops"]
     no_map = [d for d in drops if d["scenario_id"] == "scene0001"]
@@ -499,9 +456,7 @@ def test_a_corrupt_part_names_its_file_and_commits_nothing(tmp_path):
     path = write_dataset(tmp_path / "ds", parts=1)
     tables = rmpdata.open(path).read_part("part-00000")
     bad_map = tables["map"].take([1, 0, *range(2, tables["map"].num_rows)])  # points out of order
-    writer = DatasetWriter(tmp_path / "bad", source="synthetic", stage="test", config={})
-    writer.write_part(part_name(0), {**tables, "map": bad_map})
-    writer.finalize()
+    write_scenes(tmp_path / "bad", [{**tables, "map": bad_map}], stage="test")
     manifest_before = (tmp_path / "bad" / "manifest.json").read_bytes()
     with pytest.raises(InputError, match=r"map/part-00000.parquet.*scenario scene0000.*point_index"):
         compute_relative_motion(tmp_path / "bad", progress=False)
