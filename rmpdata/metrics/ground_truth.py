@@ -17,6 +17,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.arrays import BoolArray
 from rmpdata.dataset.grid import broken_tracks
 from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, TRUTH_COLUMNS
 from rmpdata.errors import InputError
@@ -53,10 +54,10 @@ def _decoded(table: pa.Table) -> pa.Table:
 def _frame(
     agents: pa.Table | pl.DataFrame, keep: pa.ChunkedArray | pa.Array | None = None, *, decode: bool = True
 ) -> pl.DataFrame:
-    """The agents rows as polars (only the rows ``keep`` selects, filtered in Arrow first: the string
-    columns of a batch then decode only for the few rows a metric reads), truth columns renamed.
+    """The agents rows as polars: only the rows ``keep`` selects, truth columns renamed.
 
-    ``decode=False`` leaves dictionary-encoded string columns as polars Categoricals (cheap); the caller
+    The rows are filtered in Arrow first, so the string columns of a batch decode only for the few rows a
+    metric reads. ``decode=False`` leaves dictionary-encoded string columns as polars Categoricals (cheap); the caller
     casts the few rows it keeps (see :func:`_strings`).
     """
     if isinstance(agents, pl.DataFrame):
@@ -271,22 +272,26 @@ def waymo_ground_truth(
             start_step=0,
             version=config.trajectory_types,
         )
-    gt = WaymoGroundTruth(
-        scenario_index=scenario_index.astype(np.int64),
-        valid=valid,
-        xy=xy,
-        heading=np.nan_to_num(grid("heading")),
-        length=length,
-        width=width_m,
-        speed=speed,
-        object_type=object_type,
-        trajectory_type=trajectory_type,
-    )
+    heading = np.nan_to_num(grid("heading"))
+    # WaymoGroundTruth's fields in order: scenario_index, valid, xy, heading, length, width, speed, types.
+    index = scenario_index.astype(np.int64)
+    gt = WaymoGroundTruth(index, valid, xy, heading, length, width_m, speed, object_type, trajectory_type)
+    return gt, _target_keys(first, gt, is_target)
+
+
+def _target_keys(first: pl.DataFrame, gt: WaymoGroundTruth, is_target: BoolArray) -> TargetKeys:
+    """The keys of the target rows of ``gt``.
+
+    Args:
+        first: one row per track of ``gt`` (``scenario_id``, ``track_id``), in its row order.
+        gt: the ground truth of those ``N`` tracks.
+        is_target: (N,) bool, the tracks to predict.
+    """
     keys = first.select("scenario_id", "track_id").with_columns(
-        gt_row=pl.Series(np.arange(n, dtype=np.int64)),
-        scenario_index=pl.Series(scenario_index.astype(np.int64)),
+        gt_row=pl.Series(np.arange(len(first), dtype=np.int64)),
+        scenario_index=pl.Series(gt.scenario_index),
     )
-    return gt, TargetKeys(keys.filter(pl.Series(is_target)))
+    return TargetKeys(keys.filter(pl.Series(is_target)))
 
 
 def _numpy(column: pa.ChunkedArray, dtype: type = np.float64) -> np.ndarray:
@@ -370,22 +375,11 @@ def _dense_waymo_ground_truth(
             start_step=0,
             version=config.trajectory_types,
         )
-    gt = WaymoGroundTruth(
-        scenario_index=scenario_index.astype(np.int64),
-        valid=valid,
-        xy=xy,
-        heading=np.nan_to_num(heading_all[:, steps].astype(np.float64)),
-        length=length,
-        width=width_m,
-        speed=speed,
-        object_type=object_type,
-        trajectory_type=trajectory_type,
-    )
-    keys = first.select("scenario_id", "track_id").with_columns(
-        gt_row=pl.Series(np.arange(n, dtype=np.int64)),
-        scenario_index=pl.Series(scenario_index.astype(np.int64)),
-    )
-    return gt, TargetKeys(keys.filter(pl.Series(is_target)))
+    heading = np.nan_to_num(heading_all[:, steps].astype(np.float64))
+    # WaymoGroundTruth's fields in order: scenario_index, valid, xy, heading, length, width, speed, types.
+    index = scenario_index.astype(np.int64)
+    gt = WaymoGroundTruth(index, valid, xy, heading, length, width_m, speed, object_type, trajectory_type)
+    return gt, _target_keys(first, gt, is_target)
 
 
 @dataclass(frozen=True)
