@@ -7,7 +7,8 @@ Regenerates the figure of ``docs/robustness.md`` (the seed paper's Figures 7-8 a
 2. trains the three ablation variants with the trainer's named configs (``rmpdata train --config``):
    (a) ``SIZE-a``: no recovery module, clean data; (b) ``SIZE-b``: no recovery, on-the-fly ``rmp70``
    masking (augmentation only); (c) ``SIZE-c``: the recovery module with ``rmp70``; every agent with a full
-   future is a sample; each run gets the same time budget (``--minutes``) and seed;
+   future is a sample; each run gets the same seed and the same number of epochs (``--epochs``) or, without
+   it, the same time budget (``--minutes``); ``--parallel`` trains the three at once;
 3. builds a random-steps suite (0, 0.3, 0.5, 0.7, 0.9) and a truncation suite (20, 10, 5, 2, 1 kept
    steps) of the validation set (``rmpdata splits make``);
 4. runs ``rmpdata robustness`` on both with the three runs and the CTRV baseline, and prints
@@ -17,6 +18,7 @@ Regenerates the figure of ``docs/robustness.md`` (the seed paper's Figures 7-8 a
 No checkpoint is picked on the validation set (its levels are the test here): every run is scored with
 its last checkpoint. Every step resumes: re-running the script recomputes nothing that is there.
 
+    python bench/robustness_av1.py --work /tmp/robustness-av1 --epochs 3 --parallel   # the recorded run (docs/robustness.md)
     python bench/robustness_av1.py --work /tmp/robustness-av1                 # 3 x 30 min of training on 2 cores
     python bench/robustness_av1.py --work /tmp/ra --minutes 2 --train-sequences 300   # a smoke run (~10 min)
 
@@ -77,21 +79,46 @@ def _convert(inputs: Path, out: Path, workers: int) -> Path:
     return out
 
 
-def _train(train: Path, run: Path, config: str, args: argparse.Namespace) -> Path:
-    if (run / "checkpoints" / "last.pt").is_file() and (run / ".finished").is_file():
-        return run
+def _finished(run: Path) -> bool:
+    return (run / "checkpoints" / "last.pt").is_file() and (run / ".finished").is_file()
+
+
+def _train_command(train: Path, run: Path, config: str, args: argparse.Namespace) -> list[str]:
     command = ["train", str(train), "-o", str(run), "--config", config, "--samples", "full_future"]
     command += ["--seed", str(args.seed), "--max-minutes", str(args.minutes), "--quiet"]
     if args.epochs:
         command += ["--epochs", str(args.epochs)]
-    if args.threads:
-        command += ["--threads", str(args.threads)]
+    threads = args.threads or (1 if args.parallel else None)
+    if threads:
+        command += ["--threads", str(threads)]
     if run.exists():
         command.append("--resume")
-    started = time.perf_counter()
-    _rmpdata(*command)
-    (run / ".finished").write_text(f"{time.perf_counter() - started:.1f} s\n")
-    return run
+    return command
+
+
+def _train_all(train: Path, work: Path, args: argparse.Namespace) -> dict[str, Path]:
+    """Train the variants one after the other, or (``--parallel``) as one process each at the same time."""
+    runs = {v: work / "runs" / v for v in VARIANTS}
+    todo = {v: run for v, run in runs.items() if not _finished(run)}
+    (work / "runs").mkdir(parents=True, exist_ok=True)
+    commands = {v: _train_command(train, run, f"{args.size}-{v}", args) for v, run in todo.items()}
+    if args.parallel:
+        started = time.perf_counter()
+        processes = {}
+        for v, command in commands.items():
+            print("$ rmpdata " + " ".join(command) + " &", flush=True)
+            processes[v] = subprocess.Popen([sys.executable, "-m", "rmpdata.cli", *command])
+        for v, process in processes.items():
+            if process.wait() != 0:
+                sys.exit(f"training variant {v} failed (exit {process.returncode})")
+            seconds = time.perf_counter() - started
+            (todo[v] / ".finished").write_text(f"{seconds:.1f} s ({len(todo)} runs in parallel)\n")
+    else:
+        for v, command in commands.items():
+            started = time.perf_counter()
+            _rmpdata(*command)
+            (todo[v] / ".finished").write_text(f"{time.perf_counter() - started:.1f} s\n")
+    return runs
 
 
 def _suite(validation: Path, out: Path, family: str, levels: str, workers: int) -> Path:
@@ -157,6 +184,11 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, help="override the config's epochs")
     parser.add_argument("--threads", type=int, help="torch CPU threads while training")
     parser.add_argument(
+        "--parallel",
+        action="store_true",
+        help="train the three variants at once, one process each (one torch thread each unless --threads)",
+    )
+    parser.add_argument(
         "--train-sequences", type=int, help="use only the first N training sequences (smoke runs)"
     )
     parser.add_argument("--seed", type=int, default=0)
@@ -169,7 +201,7 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     train = _convert(_unpack(work, args.train_sequences), work / "train", args.workers)
     validation = _convert(VALIDATION, work / "validation", args.workers)
-    runs = {v: _train(train, work / "runs" / v, f"{args.size}-{v}", args) for v in VARIANTS}
+    runs = _train_all(train, work, args)
     suites = [
         _suite(validation, work / "suite-random_steps", "random_steps", RANDOM_STEPS, args.workers),
         _suite(validation, work / "suite-truncate", "truncate", TRUNCATE, args.workers),
@@ -192,6 +224,7 @@ def main() -> None:
         "minutes": args.minutes,
         "epochs": args.epochs,
         "seed": args.seed,
+        "parallel": args.parallel,
         "train_sequences": args.train_sequences or 2534,
     }
     (work / "experiment.json").write_text(json.dumps(figures, indent=2) + "\n")
