@@ -20,10 +20,10 @@ import protobuf_bytes as pb
 import pytest
 from sample_data import sample_path
 
+from rmpdata.converters.womd import compiled, tfrecord
 from rmpdata.converters.womd import convert as womd
 from rmpdata.converters.womd import decode as wd
 from rmpdata.converters.womd import proto as wp
-from rmpdata.converters.womd import tfrecord
 from rmpdata.converters.womd import writer as womd_writer
 from rmpdata.synthetic import generate_scenes
 
@@ -414,16 +414,16 @@ def test_extension_refuses_wrong_counts_and_buffers():
     with pytest.raises(TypeError):
         fast.count([object()])
     with pytest.raises(ValueError, match="counts out of range"):
-        fast.fill(records, (-1,) + counts[1:], wd._fast_outputs(1, counts))
+        fast.fill(records, (-1,) + counts[1:], compiled.fast_outputs(1, counts))
     with pytest.raises(ValueError, match="bytes, needs"):
         fast.fill(records, counts, tuple(np.empty(1) for _ in range(34)))
-    assert fast.fill(records, counts, wd._fast_outputs(1, counts)) == 0
+    assert fast.fill(records, counts, compiled.fast_outputs(1, counts)) == 0
     # Counts that do not belong to the records: a failure code, never a write past the buffers.
     for k in range(len(counts)):
         for delta in (-1, 1):
             wrong = tuple(max(0, c + delta) if j == k else c for j, c in enumerate(counts))
             if wrong != counts:
-                assert fast.fill(records, wrong, wd._fast_outputs(1, wrong)) != 0
+                assert fast.fill(records, wrong, compiled.fast_outputs(1, wrong)) != 0
 
 
 def test_decoder_choice_and_override():
