@@ -4,7 +4,7 @@
  * Two passes over a batch of serialized Scenario records (a list of bytes-like objects):
  *   count(records) -> tuple of element counts (timestamps, tracks, states, ...), or None if malformed;
  *   fill(records, counts, outputs) -> 0, or a negative code if malformed or the counts do not match,
- * where `outputs` are the writable buffers (numpy arrays, see decode._output_layout) that Python
+ * where `outputs` are the writable buffers (numpy arrays, see compiled._output_layout) that Python
  * allocated from the counts. Both passes walk the records in the same order, so the counts of the first
  * pass are the sizes the second fills; every write of the second is checked against them as well.
  * Compilers that do not define __BYTE_ORDER__ (MSVC) or big-endian hosts do not build it: the optional
@@ -30,7 +30,7 @@
 
 #define BAD (-1)
 
-/* Bumped whenever the outputs of `fill` change: the Python side refuses a stale build (see womd/decode.py). */
+/* Bumped whenever the outputs of `fill` change: the Python side refuses a stale build (see womd/compiled.py). */
 #define LAYOUT_VERSION 2
 
 /* Wire types. */
@@ -105,6 +105,7 @@ typedef struct {
     double *gx, *gy, *gz;
     uint8_t *gpresent; /* 3 x G */
     uint64_t *link, *neighbor, *boundary; /* E x NLINK, B x NNEIGHBOR, U x NBOUNDARY */
+    uint64_t scratch[8]; /* the row the first pass writes to (it only counts) */
 } Ctx;
 
 /* In the second pass: is there room for `k` more elements at position `at` of capacity `cap`? */
@@ -183,18 +184,58 @@ static inline int next_field(const uint8_t **pp, const uint8_t *end, Field *f)
     }
 }
 
-/* Packed varints in a payload: count them, and store them (second pass) at out[*at...]. */
-static int packed_varints(Ctx *c, const uint8_t *p, const uint8_t *end, uint64_t *out, Py_ssize_t *at,
-                          Py_ssize_t cap)
+/* The next field at *pp, like next_field; fields first..last must be varints and are stored at
+   v[num - first]. 1 when the field was one of them, 0 when it is another one (in *f), BAD if malformed. */
+static inline int next_field_varints(const uint8_t **pp, const uint8_t *end, Field *f, uint32_t first,
+                                     uint32_t last, uint64_t *v)
 {
+    if (next_field(pp, end, f)) return BAD;
+    if (f->num < first || f->num > last) return 0;
+    if (f->wire != W_VARINT) return BAD;
+    v[f->num - first] = f->v;
+    return 1;
+}
+
+/* The next row of `width` values of `table` (rows so far *rows, capacity `cap`), and *rows + 1 rows from
+   now on. NULL when there is no room (second pass); the first pass only counts: it gets a scratch row. */
+static inline uint64_t *next_row(Ctx *c, uint64_t *table, Py_ssize_t *rows, Py_ssize_t cap, int width)
+{
+    if (NO_ROOM(c, *rows, cap, 1)) return NULL;
+    uint64_t *row = c->fill ? table + (Py_ssize_t)width * *rows : c->scratch;
+    (*rows)++;
+    return row;
+}
+
+/* One value appended (second pass) at out[*at], capacity `cap`. 0 on success. */
+static inline int push_u64(Ctx *c, uint64_t *out, Py_ssize_t *at, Py_ssize_t cap, uint64_t v)
+{
+    uint64_t *row = next_row(c, out, at, cap, 1);
+    if (row == NULL) return BAD;
+    *row = v;
+    return 0;
+}
+
+/* A repeated varint field `f`, unpacked (one varint) or packed (a payload of them): appended at out[*at...]. */
+static int repeated_varints(Ctx *c, const Field *f, uint64_t *out, Py_ssize_t *at, Py_ssize_t cap)
+{
+    if (f->wire == W_VARINT) return push_u64(c, out, at, cap, f->v);
+    if (f->wire != W_LEN) return BAD;
+    const uint8_t *p = f->data, *end = f->data + f->len;
     while (p < end) {
         uint64_t v;
-        if (rd_varint(&p, end, &v)) return BAD;
-        if (NO_ROOM(c, *at, cap, 1)) return BAD;
-        if (c->fill) out[*at] = v;
-        (*at)++;
+        if (rd_varint(&p, end, &v) || push_u64(c, out, at, cap, v)) return BAD;
     }
     return 0;
+}
+
+/* A parser of one sub-message kind (its payload p..end). */
+typedef int (*Parser)(Ctx *c, const uint8_t *p, const uint8_t *end);
+
+/* The length-delimited field `f` through `parse`. 0 on success. */
+static inline int sub_message(Ctx *c, const Field *f, Parser parse)
+{
+    if (f->wire != W_LEN) return BAD;
+    return parse(c, f->data, f->data + f->len);
 }
 
 /* MapPoint: 1 x, 2 y, 3 z (doubles); presence flags at present[0], present[stride], present[2 * stride]. */
@@ -322,52 +363,42 @@ static int parse_state(Ctx *c, const uint8_t *p, const uint8_t *end)
     return 0;
 }
 
+/* One ObjectState of a track (second pass: decoded into the state columns). */
+static inline int add_state(Ctx *c, const uint8_t *p, const uint8_t *end)
+{
+    if (NO_ROOM(c, c->R, c->capR, 1)) return BAD;
+    if (c->fill && parse_state(c, p, end)) return BAD;
+    c->R++;
+    return 0;
+}
+
 /* Track: 1 id, 2 object_type, 3 states. */
 static int parse_track(Ctx *c, const uint8_t *p, const uint8_t *end)
 {
-    uint64_t id = 0, type = 0, states = 0;
+    uint64_t v[2] = {0, 0}; /* id, object_type */
+    uint64_t states = 0;
     while (p < end) {
         /* Runs of states: tag 0x1A and a one-byte length. */
         if (*p == 0x1A && end - p >= 2 && p[1] < 0x80) {
             const uint8_t *body = p + 2, *body_end = body + p[1];
-            if (body_end > end) return BAD;
-            if (NO_ROOM(c, c->R, c->capR, 1)) return BAD;
-            if (c->fill && parse_state(c, body, body_end)) return BAD;
-            c->R++;
+            if (body_end > end || add_state(c, body, body_end)) return BAD;
             states++;
             p = body_end;
             continue;
         }
         Field f;
-        if (next_field(&p, end, &f)) return BAD;
-        switch (f.num) {
-        case 1:
-            if (f.wire != W_VARINT) return BAD;
-            id = f.v;
-            break;
-        case 2:
-            if (f.wire != W_VARINT) return BAD;
-            type = f.v;
-            break;
-        case 3:
-            if (f.wire != W_LEN) return BAD;
-            if (NO_ROOM(c, c->R, c->capR, 1)) return BAD;
-            if (c->fill && parse_state(c, f.data, f.data + f.len)) return BAD;
-            c->R++;
+        int got = next_field_varints(&p, end, &f, 1, 2, v);
+        if (got < 0) return BAD;
+        if (got == 0 && f.num == 3) {
+            if (sub_message(c, &f, add_state)) return BAD;
             states++;
-            break;
-        default:
-            break;
         }
     }
-    if (NO_ROOM(c, c->K, c->capK, 1)) return BAD;
-    if (c->fill) {
-        uint64_t *row = c->track + NTRACK * c->K;
-        row[TR_ID] = id;
-        row[TR_TYPE] = type;
-        row[TR_N_STATES] = states;
-    }
-    c->K++;
+    uint64_t *row = next_row(c, c->track, &c->K, c->capK, NTRACK);
+    if (row == NULL) return BAD;
+    row[TR_ID] = v[0];
+    row[TR_TYPE] = v[1];
+    row[TR_N_STATES] = states;
     return 0;
 }
 
@@ -386,14 +417,11 @@ static inline int add_point(Ctx *c, const uint8_t *p, const uint8_t *end)
 /* An entry/exit lane id (field 9 or 10) of the lane being parsed (feature c->P). */
 static int add_link(Ctx *c, uint32_t field, uint64_t lane)
 {
-    if (NO_ROOM(c, c->E, c->capE, 1)) return BAD;
-    if (c->fill) {
-        uint64_t *row = c->link + NLINK * c->E;
-        row[LK_FEATURE] = (uint64_t)c->P;
-        row[LK_FIELD] = field;
-        row[LK_LANE] = lane;
-    }
-    c->E++;
+    uint64_t *row = next_row(c, c->link, &c->E, c->capE, NLINK);
+    if (row == NULL) return BAD;
+    row[LK_FEATURE] = (uint64_t)c->P;
+    row[LK_FIELD] = field;
+    row[LK_LANE] = lane;
     return 0;
 }
 
@@ -403,24 +431,17 @@ static int parse_boundary(Ctx *c, uint32_t field, uint64_t neighbor, const uint8
     uint64_t v[4] = {0, 0, 0, 0};
     while (p < end) {
         Field f;
-        if (next_field(&p, end, &f)) return BAD;
-        if (f.num >= 1 && f.num <= 4) {
-            if (f.wire != W_VARINT) return BAD;
-            v[f.num - 1] = f.v;
-        }
+        if (next_field_varints(&p, end, &f, 1, 4, v) < 0) return BAD;
     }
-    if (NO_ROOM(c, c->U, c->capU, 1)) return BAD;
-    if (c->fill) {
-        uint64_t *row = c->boundary + NBOUNDARY * c->U;
-        row[BS_FEATURE] = (uint64_t)c->P;
-        row[BS_FIELD] = field;
-        row[BS_NEIGHBOR] = neighbor;
-        row[BS_START] = v[0];
-        row[BS_END] = v[1];
-        row[BS_ID] = v[2];
-        row[BS_TYPE] = v[3];
-    }
-    c->U++;
+    uint64_t *row = next_row(c, c->boundary, &c->U, c->capU, NBOUNDARY);
+    if (row == NULL) return BAD;
+    row[BS_FEATURE] = (uint64_t)c->P;
+    row[BS_FIELD] = field;
+    row[BS_NEIGHBOR] = neighbor;
+    row[BS_START] = v[0];
+    row[BS_END] = v[1];
+    row[BS_ID] = v[2];
+    row[BS_TYPE] = v[3];
     return 0;
 }
 
@@ -432,27 +453,22 @@ static int parse_neighbor(Ctx *c, uint32_t field, const uint8_t *p, const uint8_
     Py_ssize_t row_index = c->B;
     while (p < end) {
         Field f;
-        if (next_field(&p, end, &f)) return BAD;
-        if (f.num >= 1 && f.num <= 5) {
-            if (f.wire != W_VARINT) return BAD;
-            v[f.num - 1] = f.v;
-        } else if (f.num == 6) {
+        int got = next_field_varints(&p, end, &f, 1, 5, v);
+        if (got < 0) return BAD;
+        if (got == 0 && f.num == 6) {
             if (f.wire != W_LEN) return BAD;
             if (parse_boundary(c, field, (uint64_t)row_index, f.data, f.data + f.len)) return BAD;
         }
     }
-    if (NO_ROOM(c, c->B, c->capB, 1)) return BAD;
-    if (c->fill) {
-        uint64_t *row = c->neighbor + NNEIGHBOR * c->B;
-        row[NB_FEATURE] = (uint64_t)c->P;
-        row[NB_FIELD] = field;
-        row[NB_ID] = v[0];
-        row[NB_SELF_START] = v[1];
-        row[NB_SELF_END] = v[2];
-        row[NB_START] = v[3];
-        row[NB_END] = v[4];
-    }
-    c->B++;
+    uint64_t *row = next_row(c, c->neighbor, &c->B, c->capB, NNEIGHBOR);
+    if (row == NULL) return BAD;
+    row[NB_FEATURE] = (uint64_t)c->P;
+    row[NB_FIELD] = field;
+    row[NB_ID] = v[0];
+    row[NB_SELF_START] = v[1];
+    row[NB_SELF_END] = v[2];
+    row[NB_START] = v[3];
+    row[NB_END] = v[4];
     return 0;
 }
 
@@ -537,18 +553,9 @@ static int parse_body(Ctx *c, int kind, const uint8_t *p, const uint8_t *end, ui
             break;
         case K_STOP:
             if (f.num == 1) {
-                if (f.wire == W_VARINT) {
-                    if (NO_ROOM(c, c->L, c->capL, 1)) return BAD;
-                    if (c->fill) c->stop_lane[c->L] = f.v;
-                    c->L++;
-                    (*stop_lanes)++;
-                } else if (f.wire == W_LEN) {
-                    Py_ssize_t before = c->L;
-                    if (packed_varints(c, f.data, f.data + f.len, c->stop_lane, &c->L, c->capL)) return BAD;
-                    *stop_lanes += (uint64_t)(c->L - before);
-                } else {
-                    return BAD;
-                }
+                Py_ssize_t before = c->L;
+                if (repeated_varints(c, &f, c->stop_lane, &c->L, c->capL)) return BAD;
+                *stop_lanes += (uint64_t)(c->L - before);
             }
             break;
         default:
@@ -572,72 +579,54 @@ static int parse_feature(Ctx *c, const uint8_t *p, const uint8_t *end)
     uint8_t speed_has = 0;
     while (p < end) {
         Field f;
-        if (next_field(&p, end, &f)) return BAD;
-        switch (f.num) {
-        case 1:
-            if (f.wire != W_VARINT) return BAD;
-            id = f.v;
-            break;
-        case K_LANE: case K_LINE: case K_EDGE: case K_STOP: case K_CROSSWALK: case K_BUMP: case K_DRIVEWAY:
+        int got = next_field_varints(&p, end, &f, 1, 1, &id);
+        if (got < 0) return BAD;
+        if (got == 0 && f.num >= K_LANE && f.num <= K_DRIVEWAY && f.num != 6) { /* 6 is not a feature kind */
             if (f.wire != W_LEN) return BAD;
             kind = (int)f.num;
             body = f.data;
             body_end = f.data + f.len;
-            break;
-        default:
-            break;
         }
     }
     if (body != NULL &&
         parse_body(c, kind, body, body_end, &subtype, &speed, &speed_has, &points, &stop_lanes, &interpolating))
         return BAD;
-    if (NO_ROOM(c, c->P, c->capP, 1)) return BAD;
+    Py_ssize_t at = c->P;
+    uint64_t *row = next_row(c, c->feat, &c->P, c->capP, NFEAT);
+    if (row == NULL) return BAD;
+    row[FE_ID] = id;
+    row[FE_KIND] = (uint64_t)kind;
+    row[FE_SUBTYPE] = subtype;
+    row[FE_N_POINTS] = points;
+    row[FE_N_STOP_LANES] = stop_lanes;
+    row[FE_INTERPOLATING] = interpolating;
     if (c->fill) {
-        uint64_t *row = c->feat + NFEAT * c->P;
-        row[FE_ID] = id;
-        row[FE_KIND] = (uint64_t)kind;
-        row[FE_SUBTYPE] = subtype;
-        row[FE_N_POINTS] = points;
-        row[FE_N_STOP_LANES] = stop_lanes;
-        row[FE_INTERPOLATING] = interpolating;
-        c->speed[c->P] = speed;
-        c->speed_has[c->P] = speed_has;
+        c->speed[at] = speed;
+        c->speed_has[at] = speed_has;
     }
-    c->P++;
     return 0;
 }
 
 /* TrafficSignalLaneState: 1 lane, 2 state, 3 stop_point (a MapPoint; the last one wins). */
 static int parse_lane_state(Ctx *c, const uint8_t *p, const uint8_t *end)
 {
-    uint64_t lane = 0, state = 0;
+    uint64_t v[2] = {0, 0}; /* lane, state */
     const uint8_t *stop = NULL, *stop_end = NULL;
     while (p < end) {
         Field f;
-        if (next_field(&p, end, &f)) return BAD;
-        switch (f.num) {
-        case 1:
-            if (f.wire != W_VARINT) return BAD;
-            lane = f.v;
-            break;
-        case 2:
-            if (f.wire != W_VARINT) return BAD;
-            state = f.v;
-            break;
-        case 3:
+        int got = next_field_varints(&p, end, &f, 1, 2, v);
+        if (got < 0) return BAD;
+        if (got == 0 && f.num == 3) {
             if (f.wire != W_LEN) return BAD;
             stop = f.data;
             stop_end = f.data + f.len;
-            break;
-        default:
-            break;
         }
     }
     if (NO_ROOM(c, c->G, c->capG, 1)) return BAD;
     if (c->fill) {
         Py_ssize_t g = c->G;
-        c->glane[g] = lane;
-        c->gstate[g] = state;
+        c->glane[g] = v[0];
+        c->gstate[g] = v[1];
         if (stop != NULL) {
             if (parse_point(stop, stop_end, c->gx + g, c->gy + g, c->gz + g, c->gpresent + g, c->capG)) return BAD;
         } else {
@@ -657,8 +646,7 @@ static int parse_dms(Ctx *c, const uint8_t *p, const uint8_t *end)
         Field f;
         if (next_field(&p, end, &f)) return BAD;
         if (f.num == 1) {
-            if (f.wire != W_LEN) return BAD;
-            if (parse_lane_state(c, f.data, f.data + f.len)) return BAD;
+            if (sub_message(c, &f, parse_lane_state)) return BAD;
             states++;
         }
     }
@@ -671,22 +659,15 @@ static int parse_dms(Ctx *c, const uint8_t *p, const uint8_t *end)
 /* RequiredPrediction: 1 track_index, 2 difficulty. */
 static int parse_required(Ctx *c, const uint8_t *p, const uint8_t *end)
 {
-    uint64_t index = 0, difficulty = 0;
+    uint64_t v[2] = {0, 0}; /* track_index, difficulty */
     while (p < end) {
         Field f;
-        if (next_field(&p, end, &f)) return BAD;
-        if (f.num == 1 || f.num == 2) {
-            if (f.wire != W_VARINT) return BAD;
-            if (f.num == 1) index = f.v;
-            else difficulty = f.v;
-        }
+        if (next_field_varints(&p, end, &f, 1, 2, v) < 0) return BAD;
     }
-    if (NO_ROOM(c, c->Q, c->capQ, 1)) return BAD;
-    if (c->fill) {
-        c->pred[2 * c->Q] = index;
-        c->pred[2 * c->Q + 1] = difficulty;
-    }
-    c->Q++;
+    uint64_t *row = next_row(c, c->pred, &c->Q, c->capQ, 2);
+    if (row == NULL) return BAD;
+    row[0] = v[0];
+    row[1] = v[1];
     return 0;
 }
 
@@ -724,19 +705,10 @@ static int parse_scenario(Ctx *c, Py_ssize_t s, const uint8_t *p, const uint8_t 
             }
             break;
         case 2:
-            if (f.wire != W_LEN) return BAD;
-            if (parse_track(c, f.data, f.data + f.len)) return BAD;
+            if (sub_message(c, &f, parse_track)) return BAD;
             break;
         case 4:
-            if (f.wire == W_VARINT) {
-                if (NO_ROOM(c, c->I, c->capI, 1)) return BAD;
-                if (c->fill) c->interest[c->I] = f.v;
-                c->I++;
-            } else if (f.wire == W_LEN) {
-                if (packed_varints(c, f.data, f.data + f.len, c->interest, &c->I, c->capI)) return BAD;
-            } else {
-                return BAD;
-            }
+            if (repeated_varints(c, &f, c->interest, &c->I, c->capI)) return BAD;
             break;
         case 5:
             if (f.wire != W_LEN) return BAD;
@@ -750,20 +722,17 @@ static int parse_scenario(Ctx *c, Py_ssize_t s, const uint8_t *p, const uint8_t 
             sdc_has = 1;
             break;
         case 7:
-            if (f.wire != W_LEN) return BAD;
-            if (parse_dms(c, f.data, f.data + f.len)) return BAD;
+            if (sub_message(c, &f, parse_dms)) return BAD;
             break;
         case 8:
-            if (f.wire != W_LEN) return BAD;
-            if (parse_feature(c, f.data, f.data + f.len)) return BAD;
+            if (sub_message(c, &f, parse_feature)) return BAD;
             break;
         case 10:
             if (f.wire != W_VARINT) return BAD;
             current = f.v;
             break;
         case 11:
-            if (f.wire != W_LEN) return BAD;
-            if (parse_required(c, f.data, f.data + f.len)) return BAD;
+            if (sub_message(c, &f, parse_required)) return BAD;
             break;
         default:
             break;
