@@ -8,6 +8,7 @@ import numpy as np
 import protobuf_bytes as pb
 import pytest
 
+from rmpdata.converters.womd import fixed_layout as wf
 from rmpdata.converters.womd import proto as wp
 from rmpdata.converters.womd import wire as ww
 
@@ -118,14 +119,14 @@ def test_decode_fixed_bulk_and_exact_paths_agree_with_protobuf():
         expected.append(parsed)
     data, buf, starts, ends = _batch(messages)
     spec = (
-        ww.FixedField("center_x", 2, "double"),
-        ww.FixedField("center_y", 3, "double"),
-        ww.FixedField("center_z", 4, "double"),
-        ww.FixedField("length", 5, "float"),
-        ww.FixedField("heading", 8, "float"),
-        ww.FixedField("valid", 11, "varint"),
+        wf.FixedField("center_x", 2, "double"),
+        wf.FixedField("center_y", 3, "double"),
+        wf.FixedField("center_z", 4, "double"),
+        wf.FixedField("length", 5, "float"),
+        wf.FixedField("heading", 8, "float"),
+        wf.FixedField("valid", 11, "varint"),
     )
-    values, present, bad = ww.decode_fixed(buf, starts, ends, spec)
+    values, present, bad = wf.decode_fixed(buf, starts, ends, spec)
     assert not bad.any()
     for field in spec:
         has = [m.HasField(field.name) for m in expected]
@@ -141,8 +142,8 @@ def test_decode_fixed_wrong_wire_type_is_bad():
     good = wp.MapPoint(x=1.0, y=2.0, z=3.0).SerializeToString()
     wrong = pb.field(1, 0, pb.varint(5)) + pb.field(2, 1, bytes(8))
     data, buf, starts, ends = _batch([good] * 20 + [wrong])
-    spec = (ww.FixedField("x", 1, "double"), ww.FixedField("y", 2, "double"))
-    values, present, bad = ww.decode_fixed(buf, starts, ends, spec)
+    spec = (wf.FixedField("x", 1, "double"), wf.FixedField("y", 2, "double"))
+    values, present, bad = wf.decode_fixed(buf, starts, ends, spec)
     assert (bad[:20] == 0).all() and "wrong wire type" in ww.REASONS[int(bad[20])]
     assert values["x"][:20].tolist() == [1.0] * 20
 
@@ -150,7 +151,7 @@ def test_decode_fixed_wrong_wire_type_is_bad():
 def test_encode_repeated_parses_with_protobuf():
     x = np.array([1.0, -2.5, 3.25])
     present_z = np.array([True, False, True])
-    encoded, offsets = ww.encode_repeated(
+    encoded, offsets = wf.encode_repeated(
         8,
         [
             (1, "double", x, np.ones(3, bool)),

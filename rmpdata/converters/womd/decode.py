@@ -52,6 +52,7 @@ from rmpdata.converters.womd.columns import as_int64 as _int64
 from rmpdata.converters.womd.compiled import EXTENSION as _womd_fast
 from rmpdata.converters.womd.compiled import NAME as _FAST_NAME
 from rmpdata.converters.womd.compiled import decode_fast as _decode_fast
+from rmpdata.converters.womd.fixed_layout import FixedField, decode_fixed
 from rmpdata.converters.womd.wire import (
     PAD,
     WIRE_FIXED32,
@@ -59,8 +60,6 @@ from rmpdata.converters.womd.wire import (
     WIRE_LEN,
     WIRE_VARINT,
     Fields,
-    FixedField,
-    decode_fixed,
     gather_fixed,
     repeated_fixed,
     repeated_varint,

@@ -36,9 +36,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata.converters.womd import proto as wp
+from rmpdata.converters.womd.fixed_layout import encode_repeated
 from rmpdata.converters.womd.proto import subtype_name
 from rmpdata.converters.womd.tfrecord import write_records
-from rmpdata.converters.womd.wire import encode_repeated
 from rmpdata.dataset import scenario_row_slices, schema
 
 #: Common-schema object type -> WOMD Track.ObjectType value.
