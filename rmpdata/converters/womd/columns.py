@@ -446,13 +446,12 @@ def assemble(raw: RawScenarios, problems: Problems) -> ScenarioColumns:
         lambda u: f"a lane boundary segment has type {boundary_type[u]}, not a RoadLine.RoadLineType",
     )
     for kind, codes in _SUBTYPE_CODES.items():
+
+        def bad_type(p: int, kind_name: str = FEATURE_KINDS[kind]) -> str:
+            return f"map feature {r.feature_id[p]} ({kind_name}) has type {r.subtype[p]}, not in its enum"
+
         problems.add(
-            (r.feature_kind == kind) & ~np.isin(r.subtype, codes),
-            feat_scen,
-            "feature type",
-            lambda p, kind=kind: (
-                f"map feature {r.feature_id[p]} ({FEATURE_KINDS[kind]}) has type {r.subtype[p]}, not in its enum"
-            ),
+            (r.feature_kind == kind) & ~np.isin(r.subtype, codes), feat_scen, "feature type", bad_type
         )
 
     problems.add(

@@ -43,7 +43,7 @@ import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pyarrow as pa
 
@@ -54,6 +54,10 @@ from rmpdata.converters.womd.tables import SOURCE, scenario_tables
 from rmpdata.converters.womd.tfrecord import Record, expand_inputs, read_records
 from rmpdata.dataset import schema
 from rmpdata.errors import InputError
+from rmpdata.storage import AnyPath, ObjectPath
+
+if TYPE_CHECKING:
+    from rmpdata.engine.stage import PartOutput, PartTask
 
 __all__ = ["SOURCE", "build_part", "config", "convert_file", "plan", "read_womd", "scenario_tables"]
 
@@ -121,7 +125,7 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
     }
 
 
-def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list:
+def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list[PartTask]:
     """One task per input file (files, globs, directories searched for ``*.tfrecord*``), sorted by path."""
     from rmpdata.engine.stage import PartTask
 
@@ -135,9 +139,9 @@ def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list:
     ]
 
 
-def infer_split(path: str | os.PathLike[str]) -> str | None:
+def infer_split(path: str | os.PathLike[str] | AnyPath) -> str | None:
     """The WOMD split a shard belongs to, from its name (``validation.tfrecord-00003-of-00150``) or folder."""
-    path = Path(path)
+    path = path if isinstance(path, ObjectPath) else Path(path)
     match = re.match(r"^(.+?)\.tfrecord", path.name)
     if match and match.group(1) in KNOWN_SPLITS:
         return match.group(1)
@@ -146,7 +150,7 @@ def infer_split(path: str | os.PathLike[str]) -> str | None:
     return None
 
 
-def build_part(task, skip_corrupt: bool):
+def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     """Convert one WOMD file into the part's tables (runs in a worker process).
 
     The tables are streamed batch by batch (a Parquet row group per batch of scenarios), so a worker's
@@ -183,7 +187,7 @@ class FileResult:
 
 
 def iter_file_tables(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | AnyPath,
     *,
     split: str | None = None,
     verify_crc: bool = True,
@@ -232,7 +236,7 @@ def iter_file_tables(
 
 
 def convert_file(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | AnyPath,
     *,
     split: str | None = None,
     verify_crc: bool = True,

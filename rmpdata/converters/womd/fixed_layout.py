@@ -217,20 +217,20 @@ def decode_fixed(
                     break
     rest = np.flatnonzero(leftover)
     if rest.size:
-        fields = walk(buf, starts[rest], ends[rest])
-        fields.check_wire({f.number: (f.wire,) for f in spec})
-        bad[rest] = fields.bad
+        walked = walk(buf, starts[rest], ends[rest])
+        walked.check_wire({f.number: (f.wire,) for f in spec})
+        bad[rest] = walked.bad
         for field in spec:
-            index = fields.last(field.number, field.wire, rest.size)
+            index = walked.last(field.number, field.wire, rest.size)
             has = index >= 0
             if field.kind == "varint":
-                got = fields.value[index[has]]
+                got = walked.value[index[has]]
             elif field.kind == "message":
-                got = fields.last_start(index[has])
-                values[f"{field.name}.length"][rest[has]] = fields.length[index[has]]
+                got = walked.last_start(index[has])
+                values[f"{field.name}.length"][rest[has]] = walked.length[index[has]]
             else:
                 got = gather_fixed(
-                    buf, fields.last_start(index[has]), "<f8" if field.kind == "double" else "<f4"
+                    buf, walked.last_start(index[has]), "<f8" if field.kind == "double" else "<f4"
                 )
             values[field.name][rest[has]] = got
             present[field.name][rest[has]] = True

@@ -23,10 +23,12 @@ The layout templates and the encoder of small fixed-layout messages are in
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
+from rmpdata.arrays import Int8Array, IntArray, UInt64Array
 from rmpdata.geometry import index_within_groups
 
 #: Bytes of zero padding the walker needs after the last message (varint reads look ahead 10 bytes).
@@ -98,15 +100,15 @@ class Fields:
     reason code per message (0 = well formed).
     """
 
-    msg: np.ndarray
-    num: np.ndarray
-    wire: np.ndarray
-    start: np.ndarray
-    length: np.ndarray
-    value: np.ndarray
-    count: np.ndarray
-    stride: np.ndarray
-    bad: np.ndarray
+    msg: IntArray
+    num: IntArray
+    wire: IntArray
+    start: IntArray
+    length: IntArray
+    value: UInt64Array
+    count: IntArray
+    stride: IntArray
+    bad: Int8Array
 
     def select(self, num: int, wire: int | None = None) -> np.ndarray:
         """Indices of the entries with number ``num`` (and wire type ``wire``), in message order."""
@@ -148,7 +150,7 @@ class Fields:
         steps[first] = jump
         return np.repeat(self.msg[index], count), np.cumsum(steps), np.repeat(self.length[index], count)
 
-    def check_wire(self, expected: dict[int, tuple[int, ...]]) -> None:
+    def check_wire(self, expected: Mapping[int, tuple[int, ...]]) -> None:
         """Mark messages bad where a known field number carries an unexpected wire type."""
         if self.num.size == 0:
             return
@@ -262,8 +264,10 @@ def walk(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> Fields:
     return _assemble(pieces, bad, emitted)
 
 
-def _reason(wire, num, tag_len, varint_len, field_end, end) -> np.ndarray:
-    """Reason codes (see REASONS) for fields found broken."""
+def _reason(
+    wire: IntArray, num: IntArray, tag_len: IntArray, varint_len: IntArray, field_end: IntArray, end: IntArray
+) -> Int8Array:
+    """(F,) int8 reason codes (see REASONS) of fields ``(F,)`` found broken (lengths in bytes, 0 = unreadable)."""
     reason = np.full(wire.size, _R_OVERRUN, dtype=np.int8)
     reason[field_end > end] = _R_OVERRUN
     reason[num == 0] = _R_FIELD0
@@ -347,7 +351,8 @@ def _assemble(pieces: list[tuple[np.ndarray, ...]], bad: np.ndarray, emitted: np
         placed = np.empty_like(column)
         placed[dest] = column
         out.append(placed)
-    return Fields(*out, bad)
+    msg, num, wire, start, length, value, count, stride = out
+    return Fields(msg, num, wire, start, length, value, count, stride, bad)
 
 
 def walk_sequential(data: bytes, starts: np.ndarray, ends: np.ndarray) -> Fields:
@@ -413,11 +418,13 @@ def walk_sequential(data: bytes, starts: np.ndarray, ends: np.ndarray) -> Fields
         except _Broken as broken:
             bad[m] = broken.reason
     table = np.array(entries, dtype=np.int64).reshape(-1, 6)
-    msg, num, wire, start, length, count = (np.ascontiguousarray(table[:, j]) for j in range(6))
+    e_msg, e_num, e_wire, e_start, e_length, e_count = (np.ascontiguousarray(table[:, j]) for j in range(6))
     # The stride of a run: its header (tag, length prefix) plus its value.
-    header_size = _varint_size(num << 3) + np.where(wire == WIRE_LEN, _varint_size(length), 0)
-    stride = np.where(count > 1, header_size + np.where(wire == WIRE_VARINT, 0, length), 0)
-    return Fields(msg, num, wire, start, length, np.array(values, dtype=np.uint64), count, stride, bad)
+    header_size = _varint_size(e_num << 3) + np.where(e_wire == WIRE_LEN, _varint_size(e_length), 0)
+    stride = np.where(e_count > 1, header_size + np.where(e_wire == WIRE_VARINT, 0, e_length), 0)
+    return Fields(
+        e_msg, e_num, e_wire, e_start, e_length, np.array(values, dtype=np.uint64), e_count, stride, bad
+    )
 
 
 def _varint_size(values: np.ndarray) -> np.ndarray:

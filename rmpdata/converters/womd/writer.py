@@ -30,11 +30,15 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+from google.protobuf.message import Message
+from numpy.typing import DTypeLike
 
+from rmpdata.arrays import AnyArray, BoolArray
 from rmpdata.converters.womd import proto as wp
 from rmpdata.converters.womd.fixed_layout import encode_repeated
 from rmpdata.converters.womd.proto import subtype_name
@@ -100,7 +104,7 @@ def _rows_at(table: pa.Table, offsets: np.ndarray, index: int) -> pa.Table:
     return table.slice(offsets[index], offsets[index + 1] - offsets[index])
 
 
-def _numbers(table: pa.Table, name: str, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
+def _numbers(table: pa.Table, name: str, dtype: DTypeLike = np.float64) -> tuple[AnyArray, BoolArray]:
     """Column values (nulls as 0) and presence mask."""
     column = table.column(name)
     present = ~np.asarray(column.is_null().to_numpy(zero_copy_only=False), dtype=bool)
@@ -129,9 +133,9 @@ def scenario_messages(tables: dict[str, pa.Table], report: WriteReport | None = 
             row,
             _rows_at(agents, agent_off, index),
             _rows_at(map_table, map_off, index),
-            None if signals is None else _rows_at(signals, signal_off, index),
+            None if signal_off is None else _rows_at(signals, signal_off, index),
             report,
-            None if graph is None else _rows_at(graph, graph_off, index),
+            None if graph_off is None else _rows_at(graph, graph_off, index),
         ).SerializeToString()
         report.num_scenarios += 1
 
@@ -143,7 +147,7 @@ def _scenario(
     signals: pa.Table | None,
     report: WriteReport,
     graph: pa.Table | None = None,
-):
+) -> Message:
     scenario = wp.Scenario()
     scenario.scenario_id = row["scenario_id"]
     timestamps = list(row["timestamps_s"])
@@ -239,16 +243,16 @@ def _boundary_type(name: str | None, report: WriteReport) -> int:
     return ROAD_LINE_SUBTYPES[name]
 
 
-def _fill_segment(segment, row: dict, report: WriteReport) -> None:
+def _fill_segment(segment: Any, row: dict, report: WriteReport) -> None:
     segment.lane_start_index = int(row["self_start"] or 0)
     segment.lane_end_index = int(row["self_end"] or 0)
     segment.boundary_feature_id = int(row["other_id"])
     segment.boundary_type = _boundary_type(row["boundary_type"], report)
 
 
-def _write_topology(lane, rows: list[dict], report: WriteReport) -> None:
+def _write_topology(lane: Any, rows: list[dict], report: WriteReport) -> None:
     """The lane_graph rows of one lane as LaneCenter topology fields (rows in lane_graph order)."""
-    neighbors: dict[tuple[str, int], object] = {}
+    neighbors: dict[tuple[str, int], Any] = {}
     for row in rows:
         relation = row["relation"]
         if relation == "successor":
@@ -276,7 +280,7 @@ def _write_topology(lane, rows: list[dict], report: WriteReport) -> None:
 
 
 def _write_map(
-    scenario, map_table: pa.Table, report: WriteReport, graph_rows: dict[int, list[dict]] | None = None
+    scenario: Any, map_table: pa.Table, report: WriteReport, graph_rows: dict[int, list[dict]] | None = None
 ) -> None:
     if map_table.num_rows == 0:
         return
