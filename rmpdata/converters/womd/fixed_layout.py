@@ -34,6 +34,7 @@ class FixedField:
 
     @property
     def wire(self) -> int:
+        """The wire type the field has on the wire (``WIRE_FIXED64``, ``WIRE_FIXED32``, ``WIRE_VARINT``, ``WIRE_LEN``)."""
         return {"double": WIRE_FIXED64, "float": WIRE_FIXED32, "varint": WIRE_VARINT, "message": WIRE_LEN}[
             self.kind
         ]
