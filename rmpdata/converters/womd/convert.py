@@ -89,7 +89,14 @@ class WomdOptions:
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any] | None) -> WomdOptions:
-        """Options from a dict or a CLI namespace (unknown keys are ignored)."""
+        """Options from a dict or a CLI namespace (unknown keys are ignored).
+
+        Args:
+            options: ``verify_crc`` and ``split`` (either may be absent), or None for the defaults.
+
+        Returns:
+            The options.
+        """
         if options is None:
             return cls()
         if not isinstance(options, Mapping):  # a CLI namespace
@@ -101,7 +108,11 @@ class WomdOptions:
 
 
 def add_arguments(parser: OptionParser) -> None:
-    """Source-specific options of ``rmpdata convert womd``."""
+    """Source-specific options of ``rmpdata convert womd``.
+
+    Args:
+        parser: the subcommand's option parser.
+    """
     parser.add_argument(
         "--split",
         default=None,
@@ -116,7 +127,14 @@ def add_arguments(parser: OptionParser) -> None:
 
 
 def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
-    """The stage config recorded in the manifest."""
+    """The stage config recorded in the manifest.
+
+    Args:
+        options: the converter options (see :class:`WomdOptions`).
+
+    Returns:
+        The JSON-able config.
+    """
     opts = WomdOptions.from_mapping(options)
     return {
         "converter": "womd",
@@ -126,7 +144,15 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
 
 
 def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list[PartTask]:
-    """One task per input file (files, globs, directories searched for ``*.tfrecord*``), sorted by path."""
+    """One task per input file, sorted by path.
+
+    Args:
+        inputs: files, globs and directories (searched for ``*.tfrecord*``).
+        options: the converter options (see :class:`WomdOptions`).
+
+    Returns:
+        The part tasks, ``part-00000`` first.
+    """
     from rmpdata.engine.stage import PartTask
 
     opts = WomdOptions.from_mapping(options)
@@ -140,7 +166,14 @@ def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list[PartTask]
 
 
 def infer_split(path: str | os.PathLike[str] | AnyPath) -> str | None:
-    """The WOMD split a shard belongs to, from its name (``validation.tfrecord-00003-of-00150``) or folder."""
+    """The WOMD split a shard belongs to, from its name (``validation.tfrecord-00003-of-00150``) or folder.
+
+    Args:
+        path: the shard's path.
+
+    Returns:
+        One of :data:`KNOWN_SPLITS`, or None.
+    """
     path = path if isinstance(path, ObjectPath) else Path(path)
     match = re.match(r"^(.+?)\.tfrecord", path.name)
     if match and match.group(1) in KNOWN_SPLITS:
@@ -155,6 +188,13 @@ def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
 
     The tables are streamed batch by batch (a Parquet row group per batch of scenarios), so a worker's
     memory holds one batch, whatever the size of the file.
+
+    Args:
+        task: the part's task (one input file; options ``verify_crc`` and ``split``).
+        skip_corrupt: leave bad scenarios out (recorded as errors) instead of raising.
+
+    Returns:
+        The part's output, its table batches still to be consumed.
     """
     from rmpdata.engine.stage import PartOutput
 
@@ -202,6 +242,18 @@ def iter_file_tables(
     least one (possibly empty) batch. Without ``skip_corrupt`` the first bad record or scenario raises
     ``InputError``; with it, bad scenarios are left out and appended to ``errors`` (sorted by offset when
     the file is done). Dropped map features go to ``drops``; an empty file adds a warning to ``extra``.
+
+    Args:
+        path: the file.
+        split: ``scenarios.split`` (None: null).
+        verify_crc: verify both TFRecord CRCs of every record.
+        skip_corrupt: leave bad scenarios out instead of raising.
+        drops: receives the dropped map features.
+        errors: receives the bad records and scenarios (with ``skip_corrupt``).
+        extra: receives ``warnings`` (an empty file).
+
+    Yields:
+        Table name -> the table of one batch of scenarios.
     """
     name = str(path)
     frame_errors: list[InputError] | None = [] if skip_corrupt else None
@@ -244,7 +296,15 @@ def convert_file(
 ) -> FileResult:
     """Convert one WOMD scenario TFRecord file into tables in the common schema, in memory.
 
-    See :func:`iter_file_tables` (which the converter stage uses to stream instead).
+    Args:
+        path: the file.
+        split: ``scenarios.split`` (None: null).
+        verify_crc: verify both TFRecord CRCs of every record.
+        skip_corrupt: leave bad scenarios out (in ``errors``) instead of raising ``InputError``.
+
+    Returns:
+        The tables, drops, errors and warnings (see :func:`iter_file_tables`, which the converter stage
+        uses to stream instead).
     """
     drops: list[dict[str, Any]] = []
     errors: list[dict[str, Any]] = []
@@ -269,7 +329,16 @@ def read_womd(
     split: str | None = None,
     verify_crc: bool = True,
 ) -> dict[str, pa.Table]:
-    """Convert WOMD files (files, globs, directories) in memory: tables of all their scenarios."""
+    """Convert WOMD files in memory: the tables of all their scenarios.
+
+    Args:
+        inputs: files, globs and directories (or one of them).
+        split: ``scenarios.split`` for every file; None infers it per file (:func:`infer_split`).
+        verify_crc: verify both TFRecord CRCs of every record.
+
+    Returns:
+        Table name -> the concatenated table.
+    """
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     results = [

@@ -133,7 +133,7 @@ _POLYGON_WIRES = {1: _L}
 _REQUIRED_WIRES = {1: _V, 2: _V}
 
 
-def _body_wire_table() -> np.ndarray:
+def _body_wire_table() -> BoolArray:
     """allowed[kind, field number, wire type] for the bodies of map features (unknown numbers: any)."""
     allowed = np.ones((max(FEATURE_KINDS) + 1, 16, 8), dtype=bool)
     for kind, wires in (
@@ -160,11 +160,11 @@ _BOUNDARY_WIRES = {1: _V, 2: _V, 3: _V, 4: _V}
 
 
 def _lane_topology(
-    buf: np.ndarray,
+    buf: UInt8Array,
     bodies: Fields,
-    lane_bodies: np.ndarray,
-    body_feature: np.ndarray,
-    body_scen: np.ndarray,
+    lane_bodies: IntArray,
+    body_feature: IntArray,
+    body_scen: IntArray,
     num_features: int,
     problems: Problems,
 ) -> LaneTopology:
@@ -184,12 +184,12 @@ def _lane_topology(
     )
     link_lane = np.concatenate([values.astype(np.uint64) for _, values in link_parts])
 
-    def sub_messages(numbers: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def sub_messages(numbers: tuple[int, ...]) -> tuple[IntArray, IntArray, IntArray, IntArray]:
         index = np.flatnonzero(np.isin(lanes.num, numbers) & (lanes.wire == WIRE_LEN))
         owner, start, length = lanes.elements(index)
         return owner, np.repeat(lanes.num[index], lanes.count[index]), start, start + length
 
-    def varints(fields: Fields, count: int, numbers: range) -> list[np.ndarray]:
+    def varints(fields: Fields, count: int, numbers: range) -> list[UInt64Array]:
         out = []
         for num in numbers:
             at = fields.last(num, WIRE_VARINT, count)
@@ -236,19 +236,28 @@ def _rows(*columns: AnyArray) -> UInt64Array:
 
 
 def _children(
-    fields: Fields, num: int, parent_scenario: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    fields: Fields, num: int, parent_scenario: IntArray
+) -> tuple[IntArray, IntArray, IntArray, IntArray]:
     """Sub-messages in field ``num``: ``(parent index, start, end, scenario index)`` in order."""
     parent, start, length = fields.elements(fields.select(num, WIRE_LEN))
     return parent, start, start + length, parent_scenario[parent]
 
 
 def decode_scenarios(records: list[bytes], *, decoder: str | None = None) -> ScenarioColumns:
-    """Decode serialized ``Scenario`` messages (one per element of ``records``) into columns.
+    """Decode serialized ``Scenario`` messages into columns.
 
-    ``decoder`` ("rmpdata-c" or "rmpdata-numpy", default :data:`DECODER`) picks the implementation; both
-    give the same columns and problems. The C path hands a batch it does not accept (malformed or
-    inconsistent records) to the numpy path.
+    Both implementations give the same columns and problems. The C path hands a batch it does not accept
+    (malformed or inconsistent records) to the numpy path.
+
+    Args:
+        records: one serialized ``Scenario`` per element (any bytes-like objects).
+        decoder: "rmpdata-c" or "rmpdata-numpy"; default :data:`DECODER`.
+
+    Returns:
+        The batch's columns; ``problems`` names the scenarios that are malformed or inconsistent.
+
+    Raises:
+        ValueError: ``decoder`` is not one of the two.
     """
     decoder = DECODER if decoder is None else decoder
     if decoder not in (DECODER_C, DECODER_NUMPY):
@@ -464,7 +473,7 @@ def _decode(data: bytes, buf: UInt8Array, scen_start: IntArray, scen_end: IntArr
     return assemble(raw_columns, problems)
 
 
-def _subset(fields: Fields, messages: np.ndarray) -> Fields:
+def _subset(fields: Fields, messages: IntArray) -> Fields:
     """The fields of ``messages`` (sorted indices into the walked batch), renumbered 0..len-1.
 
     The subset has its own ``bad`` array; merge it back with :func:`_merge_bad`.
@@ -485,7 +494,7 @@ def _subset(fields: Fields, messages: np.ndarray) -> Fields:
     )
 
 
-def _merge_bad(fields: Fields, messages: np.ndarray, subset: Fields) -> None:
+def _merge_bad(fields: Fields, messages: IntArray, subset: Fields) -> None:
     """Copy reason codes found on a subset back to the parent's messages (first reason wins)."""
     newly = (fields.bad[messages] == 0) & (subset.bad != 0)
     fields.bad[messages[newly]] = subset.bad[newly]

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rmpdata.arrays import AnyArray, BoolArray, Int8Array, IntArray, UInt8Array
 from rmpdata.converters.womd.wire import (
     WIRE_FIXED32,
     WIRE_FIXED64,
@@ -87,7 +88,7 @@ def _layout(message: bytes) -> list[tuple[int, int, int, bytes, int, int]] | Non
     return out
 
 
-def _layout_mask(layout: list[tuple[int, int, int, bytes, int, int]], size: int) -> np.ndarray:
+def _layout_mask(layout: list[tuple[int, int, int, bytes, int, int]], size: int) -> UInt8Array:
     """Per byte of a message of ``size`` bytes: the bits that define its layout (uint8 (size,)).
 
     Tag and length-prefix bytes count fully; of a varint value only the continuation bits count; fixed
@@ -101,11 +102,19 @@ def _layout_mask(layout: list[tuple[int, int, int, bytes, int, int]], size: int)
     return mask
 
 
-def gather_blocks(buf: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
-    """The ``size`` bytes at each of ``starts`` (M,) as a contiguous (M, size) uint8 matrix.
+def gather_blocks(buf: UInt8Array, starts: IntArray, size: int) -> UInt8Array:
+    """The ``size`` bytes at each of ``starts`` as a contiguous matrix.
 
     One gather of ``size``-byte records (numpy copies each as a unit), several times cheaper than one
     gather per field.
+
+    Args:
+        buf: the batch's bytes (at least ``size`` bytes after every start).
+        starts: (M,) int64 byte positions.
+        size: bytes per row.
+
+    Returns:
+        (M, size) uint8.
     """
     records = np.ndarray(
         shape=(buf.size - size + 1,), dtype=np.dtype((np.void, size)), buffer=buf, strides=(1,)
@@ -113,33 +122,44 @@ def gather_blocks(buf: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
     return records[starts].view(np.uint8).reshape(starts.size, size)
 
 
-def _column(block: np.ndarray, offset: int, dtype: str) -> np.ndarray:
+def _column(block: UInt8Array, offset: int, dtype: str) -> AnyArray:
     """The little-endian ``dtype`` values at byte ``offset`` of every row of ``block`` (M, size)."""
     rows, size = block.shape
     return np.ndarray(shape=(rows,), dtype=dtype, buffer=block, offset=offset, strides=(size,))
 
 
 def decode_fixed(
-    buf: np.ndarray,
-    starts: np.ndarray,
-    ends: np.ndarray,
+    buf: UInt8Array,
+    starts: IntArray,
+    ends: IntArray,
     spec: tuple[FixedField, ...],
     *,
     max_layouts: int = 8,
     min_share: float = 0.02,
     max_size: int = 96,
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
+) -> tuple[dict[str, AnyArray], dict[str, BoolArray], Int8Array]:
     """Decode many small messages of scalar fields into columns.
 
     The common message sizes (each at least ``min_share`` of the messages) get a layout template from
     their first message. All messages are gathered once as rows of a byte matrix as wide as the largest
     template; a message whose layout bytes (tags, length prefixes, varint continuation bits) equal its
     size's template is decoded by reading columns of that matrix. The rest goes through the exact
-    lock-step :func:`walk`.
-
-    Returns ``(values, present, bad)``: per field name a (M,) array (float64 / float32 / uint64, 0 where
-    absent) and a (M,) presence mask; ``bad`` (M,) reason codes. Unknown fields are skipped; for a field
+    lock-step :func:`~rmpdata.converters.womd.wire.walk`. Unknown fields are skipped; for a field
     repeated inside one message the last value wins, as in protobuf.
+
+    Args:
+        buf: the batch's bytes, padded by :data:`~rmpdata.converters.womd.wire.PAD`.
+        starts: (M,) int64 first byte of each message.
+        ends: (M,) int64 end (exclusive) of each message.
+        spec: the fields to read (others are skipped).
+        max_layouts: at most this many templates (the most common sizes).
+        min_share: a size gets a template when at least this share of the messages has it.
+        max_size: messages larger than this many bytes get no template.
+
+    Returns:
+        ``(values, present, bad)``: per field name a (M,) array (float64 / float32 / uint64, 0 where
+        absent; a sub-message field gives its payload's start, and its length under ``"<name>.length"``),
+        per field name a (M,) presence mask, and (M,) int8 reason codes (0 = well formed).
     """
     starts = np.asarray(starts, dtype=np.int64)
     ends = np.asarray(ends, dtype=np.int64)
@@ -195,6 +215,7 @@ def decode_fixed(
                 match &= ((block[:, offsets] & bits) == want).all(axis=1)
                 everything = bool(match.all())
                 for field, voff, vsize in fields:
+                    got: AnyArray
                     if field.kind == "varint":
                         got = _column(block, voff, "u1").astype(np.uint64)
                         if vsize > 1:
@@ -240,14 +261,18 @@ def decode_fixed(
 
 def encode_repeated(
     container_field: int,
-    fields: list[tuple[int, str, np.ndarray, np.ndarray]],
-) -> tuple[bytes, np.ndarray]:
+    fields: list[tuple[int, str, AnyArray, BoolArray]],
+) -> tuple[bytes, IntArray]:
     """Encode M small messages of scalar fields as M entries of repeated field ``container_field``.
 
-    ``fields`` is ``[(number, kind, values (M,), present (M,) bool)]`` with kind ``"double"``, ``"float"``
-    or ``"bool"``; fields are written in the given order, absent ones left out (proto2 presence).
-    Returns ``(bytes, offsets (M+1,))``: entry i is ``bytes[offsets[i]:offsets[i+1]]`` (tag, length,
-    payload), so the entries of consecutive messages can be merged into their parent in one call.
+    Args:
+        container_field: the field number of the repeated field in the parent message.
+        fields: ``[(number, kind, values (M,), present (M,) bool)]`` with kind ``"double"``, ``"float"``
+            or ``"bool"``; written in the given order, absent ones left out (proto2 presence).
+
+    Returns:
+        ``(bytes, offsets (M+1,) int64)``: entry i is ``bytes[offsets[i]:offsets[i+1]]`` (tag, length,
+        payload), so the entries of consecutive messages can be merged into their parent in one call.
     """
     sizes = {"double": 9, "float": 5, "bool": 2}
     present = (

@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.arrays import AnyArray, BoolArray, IntArray
 from rmpdata.converters.womd.columns import (
     FEATURE_KINDS,
     LANE,
@@ -44,7 +45,7 @@ _KIND_NAMES = pa.array(
 )
 
 
-def _subtype_table() -> tuple[np.ndarray, pa.Array]:
+def _subtype_table() -> tuple[IntArray, pa.Array]:
     """Names of (feature kind, enum value) at ``base[kind] + value``; null for kinds without a type."""
     enums = {LANE: LANE_TYPE_NAMES, ROAD_LINE: ROAD_LINE_TYPE_NAMES, ROAD_EDGE: ROAD_EDGE_TYPE_NAMES}
     base = np.arange(max(FEATURE_KINDS) + 1, dtype=np.int64) * _SUBTYPE_SPAN
@@ -58,7 +59,7 @@ def _subtype_table() -> tuple[np.ndarray, pa.Array]:
 _SUBTYPE_CODE_BASE, _SUBTYPE_NAMES = _subtype_table()
 
 
-def _names(lookup: dict[int, str], codes: np.ndarray) -> pa.Array:
+def _names(lookup: dict[int, str], codes: IntArray) -> pa.Array:
     """Strings of enum ``codes`` (every code is in ``lookup``)."""
     keys = sorted(lookup)
     table = pa.array([lookup[k] for k in keys], type=pa.string())
@@ -66,7 +67,7 @@ def _names(lookup: dict[int, str], codes: np.ndarray) -> pa.Array:
     return table.take(pa.array(position.astype(np.int64)))
 
 
-def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
+def _repeat(values: pa.Array, counts: IntArray) -> pa.Array:
     """``values[i]`` repeated ``counts[i]`` times, in order (rows grouped in runs: a run-end decode)."""
     keep = counts > 0
     if not keep.all():
@@ -87,7 +88,7 @@ _NUMPY_OF = {
 }
 
 
-def _masked(values: np.ndarray, valid: np.ndarray, dtype: pa.DataType) -> pa.Array:
+def _masked(values: AnyArray, valid: BoolArray, dtype: pa.DataType) -> pa.Array:
     """An Arrow array of ``values`` (cast to ``dtype``) with nulls where ``valid`` is False (no copy).
 
     ``pa.array(values, mask=...)`` costs ~4 us per thousand values; building the buffers is ~10x cheaper.
@@ -117,9 +118,14 @@ def scenario_tables(
 ) -> tuple[dict[str, pa.Table], list[dict[str, Any]]]:
     """Map decoded scenarios to the ``scenarios``, ``agents``, ``map``, ``signals`` and ``lane_graph`` tables.
 
-    Returns ``(tables, drops)``; ``drops`` lists map features without geometry. ``lane_graph=False``
-    leaves the lane_graph table empty and ``map.interpolating`` null: the baseline ``bench_womd``
-    measures the lane graph's cost against.
+    Args:
+        columns: the decoded batch (without problems).
+        split: the WOMD split recorded in the scenarios table (None: unknown).
+        lane_graph: False leaves the lane_graph table empty and ``map.interpolating`` null: the baseline
+            ``bench_womd`` measures the lane graph's cost against.
+
+    Returns:
+        ``(tables, drops)``; ``drops`` lists map features without geometry.
     """
     c = columns
     num = c.num_scenarios
@@ -168,12 +174,12 @@ def scenario_tables(
         agents[out] = _masked(st[name], valid & sp[name], dtype)
     agents["object_type"] = _repeat(track_object_type, steps_per_track)
     agents["source_type"] = _repeat(track_source_type, steps_per_track)
-    target_rows = np.repeat(is_target, steps_per_track)
+    target_steps = np.repeat(is_target, steps_per_track)
     agents["is_sdc"] = pa.array(np.repeat(is_sdc, steps_per_track))
-    agents["is_target"] = pa.array(target_rows)
-    agents["is_scored"] = pa.array(target_rows)
+    agents["is_target"] = pa.array(target_steps)
+    agents["is_scored"] = pa.array(target_steps)
     agents["is_interest"] = pa.array(np.repeat(is_interest, steps_per_track))
-    agents["difficulty"] = _masked(np.repeat(difficulty, steps_per_track), target_rows, pa.int8())
+    agents["difficulty"] = _masked(np.repeat(difficulty, steps_per_track), target_steps, pa.int8())
 
     # --- map -----------------------------------------------------------------------------------------
     num_features = c.feature_id.size
@@ -306,7 +312,7 @@ _BOUNDARY_TYPE_NAMES = pa.array(
 )
 
 
-def _ordinal_sorted(*keys: np.ndarray) -> np.ndarray:
+def _ordinal_sorted(*keys: IntArray) -> IntArray:
     """Position of each row within its run of equal ``keys`` (rows sorted by the keys)."""
     n = keys[0].size
     new = np.ones(n, dtype=bool)
@@ -318,7 +324,7 @@ def _ordinal_sorted(*keys: np.ndarray) -> np.ndarray:
     return np.arange(n) - np.repeat(starts, np.diff(np.r_[starts, n]))
 
 
-def _ordinal(feature: np.ndarray, field: np.ndarray) -> np.ndarray:
+def _ordinal(feature: IntArray, field: IntArray) -> IntArray:
     """Position of each row in its (feature, field) list, rows in file order within a feature."""
     order = np.argsort((feature << 4) | (field & 15), kind="stable")  # one key: field numbers are < 16
     out = np.empty(feature.size, dtype=np.int64)
@@ -331,8 +337,8 @@ _DENSE_LOOKUP_CELLS = 1 << 24
 
 
 def _resolve(
-    feat_scen: np.ndarray, feature_id: np.ndarray, keep: np.ndarray, scen: np.ndarray, ids: np.ndarray
-) -> np.ndarray:
+    feat_scen: IntArray, feature_id: IntArray, keep: BoolArray, scen: IntArray, ids: IntArray
+) -> IntArray:
     """Feature index of each (scenario ``scen``, id ``ids``) among the features ``keep``; -1 where none.
 
     The first feature of an id wins. WOMD ids are small integers, so a dense (scenario, id) table does it
@@ -367,9 +373,9 @@ def _resolve(
 def _lane_graph_table(
     c: ScenarioColumns,
     scenario_ids: pa.Array,
-    feat_scen: np.ndarray,
-    has_points: np.ndarray,
-    polyline_index: np.ndarray,
+    feat_scen: IntArray,
+    has_points: BoolArray,
+    polyline_index: IntArray,
     feature_strings: pa.Array,
 ) -> pa.Table:
     """The ``lane_graph`` rows of the decoded lanes (those with geometry), in the documented order.

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rmpdata.arrays import Int8Array, IntArray, UInt64Array
+from rmpdata.arrays import AnyArray, Int8Array, IntArray, UInt8Array, UInt64Array
 from rmpdata.geometry import index_within_groups
 
 #: Bytes of zero padding the walker needs after the last message (varint reads look ahead 10 bytes).
@@ -53,10 +53,15 @@ _ARANGE10 = np.arange(10, dtype=np.int64)
 _MAX_GATHER = 1 << 22
 
 
-def read_varints(buf: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Varints starting at ``pos`` (int64, (N,)) in ``buf`` (uint8, padded by :data:`PAD`).
+def read_varints(buf: UInt8Array, pos: IntArray) -> tuple[UInt64Array, IntArray]:
+    """Varints starting at byte positions ``pos`` in ``buf``.
 
-    Returns ``(values uint64 (N,), byte lengths int64 (N,))``; length 0 marks a varint of more than 10 bytes.
+    Args:
+        buf: the batch's bytes, padded by :data:`PAD`.
+        pos: (N,) byte position of each varint.
+
+    Returns:
+        ``(values (N,) uint64, byte lengths (N,) int64)``; length 0 marks a varint of more than 10 bytes.
     """
     first = buf[pos]
     values = first.astype(np.uint64)
@@ -78,8 +83,17 @@ def read_varints(buf: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return values, lengths
 
 
-def gather_fixed(buf: np.ndarray, pos: np.ndarray, dtype: str) -> np.ndarray:
-    """Little-endian fixed-width values (``"<f8"``, ``"<f4"``, ...) at byte positions ``pos`` (N,)."""
+def gather_fixed(buf: UInt8Array, pos: IntArray, dtype: str) -> AnyArray:
+    """Little-endian fixed-width values at byte positions ``pos``.
+
+    Args:
+        buf: the batch's bytes (at least the value's width after every position).
+        pos: (N,) byte position of each value.
+        dtype: the values' numpy type (``"<f8"``, ``"<f4"``, ...).
+
+    Returns:
+        (N,) values of ``dtype``.
+    """
     width = np.dtype(dtype).itemsize
     if pos.size == 0:
         return np.empty(0, dtype=dtype)
@@ -110,17 +124,33 @@ class Fields:
     stride: IntArray
     bad: Int8Array
 
-    def select(self, num: int, wire: int | None = None) -> np.ndarray:
-        """Indices of the entries with number ``num`` (and wire type ``wire``), in message order."""
+    def select(self, num: int, wire: int | None = None) -> IntArray:
+        """Indices of the entries with number ``num`` (and wire type ``wire``, if given), in message order.
+
+        Args:
+            num: the field number.
+            wire: the wire type, or None for any.
+
+        Returns:
+            (E,) int64 entry indices.
+        """
         mask = self.num == num
         if wire is not None:
             mask &= self.wire == wire
         return np.flatnonzero(mask)
 
-    def last(self, num: int, wire: int, num_messages: int) -> np.ndarray:
-        """(M,) entry index of the last field ``num`` of each message (proto "last one wins"), -1 where absent.
+    def last(self, num: int, wire: int, num_messages: int) -> IntArray:
+        """The entry of the last field ``num`` of each message (proto's "last one wins").
 
         The value itself starts at :meth:`last_start` of that entry.
+
+        Args:
+            num: the field number.
+            wire: its wire type (entries of another wire type are not it).
+            num_messages: M, the number of messages walked.
+
+        Returns:
+            (M,) int64 entry index, -1 where the message has no such field.
         """
         index = self.select(num, wire)
         out = np.full(num_messages, -1, dtype=np.int64)
@@ -130,12 +160,12 @@ class Fields:
             out[msg[keep]] = index[keep]
         return out
 
-    def last_start(self, index: np.ndarray) -> np.ndarray:
-        """Start of the last element of the runs ``index``."""
+    def last_start(self, index: IntArray) -> IntArray:
+        """(E,) int64 byte position of the last element of each of the runs ``index`` (E,)."""
         return self.start[index] + (self.count[index] - 1) * self.stride[index]
 
-    def elements(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The runs ``index`` expanded to single fields: ``(msg, start, length)`` each (E,), in order."""
+    def elements(self, index: IntArray) -> tuple[IntArray, IntArray, IntArray]:
+        """The runs ``index`` (R,) expanded to single fields: ``(msg, start, length)`` each (E,) int64, in order."""
         count = self.count[index]
         if index.size == 0 or (count == 1).all():
             return self.msg[index], self.start[index], self.length[index]
@@ -151,7 +181,11 @@ class Fields:
         return np.repeat(self.msg[index], count), np.cumsum(steps), np.repeat(self.length[index], count)
 
     def check_wire(self, expected: Mapping[int, tuple[int, ...]]) -> None:
-        """Mark messages bad where a known field number carries an unexpected wire type."""
+        """Mark messages bad where a known field number carries an unexpected wire type.
+
+        Args:
+            expected: field number -> the wire types it may have (numbers not in it may have any).
+        """
         if self.num.size == 0:
             return
         top = max(expected) + 1
@@ -163,8 +197,8 @@ class Fields:
         if wrong.any():
             self.mark(self.msg[wrong], _R_WRONG_WIRE)
 
-    def mark(self, messages: np.ndarray, reason: int) -> None:
-        """Give ``messages`` the reason code ``reason`` unless they already have one."""
+    def mark(self, messages: IntArray, reason: int) -> None:
+        """Give ``messages`` (N,) (message indices) the reason code ``reason`` unless they already have one."""
         messages = messages[self.bad[messages] == 0]
         self.bad[messages] = reason
 
@@ -173,11 +207,18 @@ _FIXED_SIZE = np.array([0, 8, 0, 0, 0, 4, 0, 0], dtype=np.int64)
 _WIRE_OK = np.array([True, True, True, False, False, True, False, False])
 
 
-def walk(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> Fields:
+def walk(buf: UInt8Array, starts: IntArray, ends: IntArray) -> Fields:
     """Split every message ``buf[starts[i]:ends[i]]`` into its fields, all messages in lock step.
 
-    ``buf`` is uint8 with :data:`PAD` zero bytes after the data; ``starts``/``ends`` are int64 (M,).
     Malformed messages get a reason code in ``Fields.bad`` and contribute the fields read before the fault.
+
+    Args:
+        buf: the batch's bytes, with :data:`PAD` zero bytes after the data.
+        starts: (M,) int64 first byte of each message.
+        ends: (M,) int64 end (exclusive) of each message.
+
+    Returns:
+        The fields of all messages.
     """
     starts = np.asarray(starts, dtype=np.int64)
     ends = np.asarray(ends, dtype=np.int64)
@@ -355,12 +396,20 @@ def _assemble(pieces: list[tuple[np.ndarray, ...]], bad: np.ndarray, emitted: np
     return Fields(msg, num, wire, start, length, value, count, stride, bad)
 
 
-def walk_sequential(data: bytes, starts: np.ndarray, ends: np.ndarray) -> Fields:
+def walk_sequential(data: bytes, starts: IntArray, ends: IntArray) -> Fields:
     """The same result as :func:`walk`, one message after the other in plain Python.
 
     For the few large messages at the top of a batch (one ``Scenario`` has ~600 fields), where a
-    lock-step iteration would cost more than it saves. ``data`` is the batch's bytes (no padding needed).
-    Runs of identical headers (unpacked timestamps, equal-sized dynamic map states) become one entry.
+    lock-step iteration would cost more than it saves. Runs of identical headers (unpacked timestamps,
+    equal-sized dynamic map states) become one entry.
+
+    Args:
+        data: the batch's bytes (no padding needed).
+        starts: (M,) int64 first byte of each message.
+        ends: (M,) int64 end (exclusive) of each message.
+
+    Returns:
+        The fields of all messages.
     """
     entries: list[int] = []  # flat: message, number, wire type, start, length, count per field
     values: list[int] = []  # kept apart: varint values may exceed int64
@@ -454,10 +503,19 @@ def _varint_py(data: bytes, pos: int, end: int) -> tuple[int, int]:
     raise _Broken(_R_VARINT)
 
 
-def repeated_fixed(buf: np.ndarray, fields: Fields, num: int, dtype: str) -> tuple[np.ndarray, np.ndarray]:
-    """A repeated fixed-width scalar field, packed or unpacked: ``(message index (V,), values (V,))``.
+def repeated_fixed(buf: UInt8Array, fields: Fields, num: int, dtype: str) -> tuple[IntArray, AnyArray]:
+    """A repeated fixed-width scalar field, packed or unpacked, of every walked message.
 
     Messages whose packed payload is not a multiple of the element size are marked bad.
+
+    Args:
+        buf: the batch's bytes (padded).
+        fields: the walked messages.
+        num: the field number.
+        dtype: the element type (``"<f8"`` or ``"<f4"``).
+
+    Returns:
+        ``(message index (V,) int64, values (V,) of dtype)``, in message and field order.
     """
     width = np.dtype(dtype).itemsize
     wire_single = WIRE_FIXED64 if width == 8 else WIRE_FIXED32
@@ -474,8 +532,17 @@ def repeated_fixed(buf: np.ndarray, fields: Fields, num: int, dtype: str) -> tup
     return msg[owner], gather_fixed(buf, start[owner] + step * width, dtype)
 
 
-def repeated_varint(buf: np.ndarray, fields: Fields, num: int) -> tuple[np.ndarray, np.ndarray]:
-    """A repeated varint field, packed or unpacked: ``(message index (V,), values uint64 (V,))``."""
+def repeated_varint(buf: UInt8Array, fields: Fields, num: int) -> tuple[IntArray, UInt64Array]:
+    """A repeated varint field, packed or unpacked, of every walked message.
+
+    Args:
+        buf: the batch's bytes (padded).
+        fields: the walked messages.
+        num: the field number.
+
+    Returns:
+        ``(message index (V,) int64, values (V,) uint64)``, in message and field order.
+    """
     unpacked = fields.select(num, WIRE_VARINT)
     packed = fields.select(num, WIRE_LEN)
     if packed.size == 0:
