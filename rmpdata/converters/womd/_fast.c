@@ -238,6 +238,31 @@ static inline int sub_message(Ctx *c, const Field *f, Parser parse)
     return parse(c, f->data, f->data + f->len);
 }
 
+/* The fast case of a double field numbered first..last (< 16): its one-byte tag and 8 bytes at *pp. 1 when
+   it is one (stored at v[num - first], has[num - first] = 1, *pp moved past it), else 0. */
+static inline int one_byte_f64(const uint8_t **pp, const uint8_t *end, uint32_t first, uint32_t last,
+                               double *v, uint8_t *has)
+{
+    const uint8_t *p = *pp;
+    uint32_t num = (uint32_t)(*p >> 3);
+    if ((*p & 7) != W_F64 || num < first || num > last || end - p < 9) return 0;
+    v[num - first] = ld_f64(p + 1);
+    has[num - first] = 1;
+    *pp = p + 9;
+    return 1;
+}
+
+/* A double field numbered first..last, already read into `f` (the general case): stored at v[num - first]
+   with has[num - first] = 1. 1 when `f` is one of them, 0 when it is another field, BAD for a wrong wire type. */
+static inline int f64_field(const Field *f, uint32_t first, uint32_t last, double *v, uint8_t *has)
+{
+    if (f->num < first || f->num > last) return 0;
+    if (f->wire != W_F64) return BAD;
+    v[f->num - first] = ld_f64(f->data);
+    has[f->num - first] = 1;
+    return 1;
+}
+
 /* MapPoint: 1 x, 2 y, 3 z (doubles); presence flags at present[0], present[stride], present[2 * stride]. */
 static int parse_point(const uint8_t *p, const uint8_t *end, double *x, double *y, double *z, uint8_t *present,
                        Py_ssize_t stride)
@@ -252,22 +277,9 @@ static int parse_point(const uint8_t *p, const uint8_t *end, double *x, double *
     double v[3] = {0.0, 0.0, 0.0};
     uint8_t has[3] = {0, 0, 0};
     while (p < end) {
-        /* The common case: a one-byte tag of a known field. */
-        uint8_t t = *p;
-        if ((t == 0x09 || t == 0x11 || t == 0x19) && end - p >= 9) {
-            int k = (t >> 3) - 1;
-            v[k] = ld_f64(p + 1);
-            has[k] = 1;
-            p += 9;
-            continue;
-        }
+        if (one_byte_f64(&p, end, 1, 3, v, has)) continue; /* the common case */
         Field f;
-        if (next_field(&p, end, &f)) return BAD;
-        if (f.num >= 1 && f.num <= 3) {
-            if (f.wire != W_F64) return BAD;
-            v[f.num - 1] = ld_f64(f.data);
-            has[f.num - 1] = 1;
-        }
+        if (next_field(&p, end, &f) || f64_field(&f, 1, 3, v, has) < 0) return BAD;
     }
     *x = v[0];
     *y = v[1];
@@ -312,14 +324,8 @@ static int parse_state(Ctx *c, const uint8_t *p, const uint8_t *end)
     uint64_t valid = 0;
     uint8_t has[10] = {0};
     while (p < end) {
+        if (one_byte_f64(&p, end, 2, 4, d, has)) continue;
         uint8_t t = *p;
-        if ((t == 0x11 || t == 0x19 || t == 0x21) && end - p >= 9) {
-            int k = (t >> 3) - 2;
-            d[k] = ld_f64(p + 1);
-            has[k] = 1;
-            p += 9;
-            continue;
-        }
         if ((t & 7) == W_F32 && t >= 0x2D && t <= 0x55 && end - p >= 5) {
             int k = (t >> 3) - 5;
             f32[k] = ld_f32(p + 1);
@@ -335,11 +341,10 @@ static int parse_state(Ctx *c, const uint8_t *p, const uint8_t *end)
         }
         Field f;
         if (next_field(&p, end, &f)) return BAD;
-        if (f.num >= 2 && f.num <= 4) {
-            if (f.wire != W_F64) return BAD;
-            d[f.num - 2] = ld_f64(f.data);
-            has[f.num - 2] = 1;
-        } else if (f.num >= 5 && f.num <= 10) {
+        int got = f64_field(&f, 2, 4, d, has);
+        if (got < 0) return BAD;
+        if (got) continue;
+        if (f.num >= 5 && f.num <= 10) {
             if (f.wire != W_F32) return BAD;
             f32[f.num - 5] = ld_f32(f.data);
             has[3 + f.num - 5] = 1;
