@@ -50,6 +50,7 @@ from rmpdata.converters.womd.columns import (
 from rmpdata.converters.womd.columns import as_int32 as _int32
 from rmpdata.converters.womd.columns import as_int64 as _int64
 from rmpdata.converters.womd.compiled import EXTENSION as _womd_fast
+from rmpdata.converters.womd.compiled import LAYOUT as _FAST_LAYOUT  # noqa: F401 (tests/test_extensions.py)
 from rmpdata.converters.womd.compiled import NAME as _FAST_NAME
 from rmpdata.converters.womd.compiled import decode_fast as _decode_fast
 from rmpdata.converters.womd.fixed_layout import FixedField, decode_fixed
