@@ -4,13 +4,11 @@ and bad configs or outputs are refused before any work."""
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import polars as pl
-import pyarrow.parquet as pq
 import pytest
-from masking_helpers import imperfect_validity, make_tables, write_dataset
+from masking_helpers import imperfect_validity, make_tables, tampered_copy, write_dataset
 
 from rmpdata.dataset import manifest_sha256, open_dataset
 from rmpdata.dataset.validate import validate
@@ -204,11 +202,7 @@ def test_a_split_is_never_written_over_or_inside_its_parent(parent):
 
 
 def test_a_parent_that_fails_validation_is_refused(parent, tmp_path):
-    broken = tmp_path / "broken"
-    shutil.copytree(parent, broken)
-    agents_file = broken / "agents" / "part-00001.parquet"
-    table = pq.read_table(agents_file)
-    pq.write_table(table.slice(0, table.num_rows - 1), agents_file)
+    broken = tampered_copy(parent, tmp_path / "broken", "part-00001", lambda t: t.slice(0, t.num_rows - 1))
     with pytest.raises(ValidationError):
         mask_dataset(broken, tmp_path / "out", preset="rmp70", progress=False)
     assert not (tmp_path / "out").exists()
@@ -309,7 +303,7 @@ def test_per_track_results_do_not_depend_on_sharding_or_scenario_order(tmp_path)
     import pyarrow as pa
     from masking_helpers import slice_scenes
 
-    from rmpdata.dataset import DatasetWriter, part_name
+    from rmpdata.testing.factories import write_scenes
 
     tables = make_tables(12, tracks=6, num_steps=20, current_step=10, seed=7)
     pipeline = {
@@ -324,12 +318,11 @@ def test_per_track_results_do_not_depend_on_sharding_or_scenario_order(tmp_path)
     }
 
     def write(path, partition):
-        writer = DatasetWriter(path, source="synthetic", stage="synthetic", config={})
-        for k, scenes in enumerate(partition):
+        parts = []
+        for scenes in partition:
             pieces = [slice_scenes(tables, i, i + 1) for i in scenes]
-            writer.write_part(part_name(k), {n: pa.concat_tables([p[n] for p in pieces]) for n in pieces[0]})
-        writer.finalize()
-        return path
+            parts.append({n: pa.concat_tables([p[n] for p in pieces]) for n in pieces[0]})
+        return write_scenes(path, parts, stage="synthetic")
 
     a = write(tmp_path / "a", [range(0, 4), range(4, 8), range(8, 12)])
     b = write(tmp_path / "b", [[7, 2, 11, 0, 5, 9], [1, 3, 4, 6, 8, 10]])
