@@ -24,13 +24,14 @@ from rmpdata.dataset import (
     Dataset,
     DatasetWriter,
     input_fingerprints,
-    write_part_files,
     write_part_record,
+    write_part_tables,
     write_table_stream,
 )
 from rmpdata.engine.choice import EngineLike, executor_for_engine
 from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError
+from rmpdata.storage import AnyPath
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +74,7 @@ BuildPart = Callable[[PartTask, bool], PartOutput]
 class StageSummary:
     """What a stage did: parts written, kept from an earlier run, and failed; scenario/row counts."""
 
-    path: Path
+    path: AnyPath
     parts_written: int
     parts_kept: int
     failures: list[dict[str, Any]]
@@ -82,10 +83,12 @@ class StageSummary:
 
     @property
     def ok(self) -> bool:
+        """True when no part failed."""
         return not self.failures
 
     @property
     def num_scenarios(self) -> int:
+        """The number of scenarios in the written dataset (from its manifest)."""
         return int(self.manifest["counts"]["scenarios"])
 
     def describe(self) -> str:
@@ -123,25 +126,14 @@ def _execute(
     except InputError as exc:
         return task.part, None, _failure(task, exc)
     if output.batches is None:
-        record = write_part_files(
-            out,
-            task.part,
-            output.tables,
-            copies=output.copies,
-            inputs=task.inputs,
-            drops=output.drops,
-            errors=output.errors,
-            stage_hash=stage_hash,
-            extra=output.extra or None,
-            input_files=input_files,
-        )
-        return task.part, record, None
-    if output.tables or output.copies:
-        raise ValueError("a PartOutput gives either tables/copies or batches, not both")
-    try:
-        files = write_table_stream(out, task.part, output.batches)
-    except InputError as exc:
-        return task.part, None, _failure(task, exc)
+        files = write_part_tables(out, task.part, output.tables, output.copies)
+    else:
+        if output.tables or output.copies:
+            raise ValueError("a PartOutput gives either tables/copies or batches, not both")
+        try:
+            files = write_table_stream(out, task.part, output.batches)
+        except InputError as exc:
+            return task.part, None, _failure(task, exc)
     record = write_part_record(
         out,
         task.part,
@@ -159,7 +151,7 @@ def _execute(
 def run_stage(
     tasks: Sequence[PartTask],
     build_part: BuildPart,
-    out: Path | str,
+    out: AnyPath | str,
     *,
     source: str,
     stage: str,
@@ -179,7 +171,10 @@ def run_stage(
         tasks: one per output part, in dataset order (part names must be unique).
         build_part: top-level function ``(task, skip_corrupt) -> PartOutput``; runs in workers.
         out: the output dataset directory.
-        source, stage, config, parent: recorded in the manifest (see :class:`DatasetWriter`).
+        source: the source the dataset comes from (``womd``, ``av1``, ``av2``, ``synthetic``).
+        stage: the stage's name (``convert``, ``mask``, ...).
+        config: the stage's JSON-able configuration; a re-run with another config does not resume.
+        parent: the dataset this one derives from (recorded with its manifest hash).
         workers: processes; 1 runs in this process. The output is the same for any count.
         engine: ``local`` (default) or ``ray`` (see :mod:`rmpdata.engine.choice`): where the parts run.
             Each part's task writes its files to ``out`` itself (a path or an object-store URI); only
@@ -240,7 +235,7 @@ def _run_locked(
             failures.append(failure)
             # Not an error log: the summary prints every failure once (a log line would print it twice).
             log.info("%s", failure["message"])
-        else:
+        elif record is not None:
             writer.add_record(record)
         bar.update(weight(task))
 
@@ -256,7 +251,7 @@ def _run_locked(
         bar.close()
 
     good_parts = [t.part for t in tasks if writer.record(t.part) is not None]
-    records = [writer.record(p) for p in good_parts]
+    records = [record for p in good_parts if (record := writer.record(p)) is not None]
     extra = dict(finalize_extra(records)) if finalize_extra is not None else None
     manifest = writer.finalize(parts=good_parts, failures=failures, extra=extra)
     return StageSummary(

@@ -10,6 +10,7 @@ scenario_id, track_id, generator position and name, step).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -80,8 +81,9 @@ def _drop(batch: TrackBatch, idx: np.ndarray, drop: np.ndarray) -> None:
 
 
 def random_steps(batch: TrackBatch, config: RandomSteps, stream: np.uint64) -> None:
-    """Drop each eligible step with probability ``ratio``, or exactly ``floor(ratio * n + 0.5)`` of a
-    track's ``n`` eligible steps (``exact``).
+    """Drop each eligible step with probability ``ratio``.
+
+    With ``exact``: exactly ``floor(ratio * n + 0.5)`` of a track's ``n`` eligible steps.
     """
     idx, eligible = eligible_subset(batch, config)
     u = hashing.uniform(batch.keys[idx], stream, hashing.step_counters(batch.history_steps, 0))
@@ -117,8 +119,10 @@ def _sample_by_span(distributions: tuple, span: np.ndarray, u: np.ndarray) -> np
 
 
 def occlusion(batch: TrackBatch, config: Occlusion, stream: np.uint64) -> None:
-    """Place ``gap_count`` non-overlapping gaps of ``gap_length`` steps strictly between the first and
-    last observed history step of each selected track (at least one observed step between gaps).
+    """Place ``gap_count`` gaps of ``gap_length`` steps inside each selected track's observed history.
+
+    The gaps do not overlap and lie strictly between the first and last observed history step, with at
+    least one observed step between two gaps.
     """
     selected = selected_tracks(batch, config)
     max_gaps = config.max_gaps
@@ -201,8 +205,8 @@ def noise(batch: TrackBatch, config: Noise, stream: np.uint64) -> None:
         return
     idx = np.flatnonzero(selected)
     scale_of_type = np.ones(UNKNOWN_TYPE_CODE + 1, dtype=np.float64)
-    for type_name, scale in config.type_scale:
-        scale_of_type[OBJECT_TYPES.index(type_name)] = scale
+    for type_name, type_scale in config.type_scale:
+        scale_of_type[OBJECT_TYPES.index(type_name)] = type_scale
     scale = scale_of_type[batch.type_code[idx]][:, None]
     observed = batch.valid[idx]
     h = batch.history_steps
@@ -233,7 +237,9 @@ def noise(batch: TrackBatch, config: Noise, stream: np.uint64) -> None:
                 target[idx] = wrap_heading_quanta(target[idx])
 
 
-GENERATOR_FUNCTIONS: dict[str, Callable[[TrackBatch, GeneratorConfig, np.uint64], None]] = {
+#: Generator name -> its function ``(batch, config, stream)``; each takes its own config class
+#: (``GENERATORS[name]``), which a dict's value type cannot say, hence ``Any`` for the config.
+GENERATOR_FUNCTIONS: dict[str, Callable[[TrackBatch, Any, np.uint64], None]] = {
     RandomSteps.name: random_steps,
     Truncate.name: truncate,
     Occlusion.name: occlusion,

@@ -26,20 +26,14 @@ from rmpdata import kinematics
 from rmpdata.dataset import Dataset, manifest_sha256, open_dataset
 from rmpdata.dataset.schema import empty_table
 from rmpdata.engine.choice import EngineLike
-from rmpdata.engine.stage import PartOutput, PartTask, StageSummary, run_stage
+from rmpdata.engine.stage import BuildPart, PartOutput, PartTask, StageSummary, run_stage
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.kinematics import Rederive
-from rmpdata.masking.batch import (
-    ScenarioRun,
-    TrackBatch,
-    fragment_counts,
-    scenario_runs,
-    split_agents,
-    track_batch,
-)
+from rmpdata.masking.batch import ScenarioRun, TrackBatch, scenario_runs, track_batch
 from rmpdata.masking.config import ConfigError, Pipeline, load_pipeline, load_preset
 from rmpdata.masking.figures import add_figures, part_figures, summarise
 from rmpdata.masking.generators import apply_pipeline
+from rmpdata.masking.split_rows import fragment_counts, split_agents
 from rmpdata.storage import AnyPath, as_path
 
 MASK_STAGE = "mask"
@@ -86,7 +80,7 @@ class MaskSummary:
         stage: the stage summary (parts written / kept / failed).
     """
 
-    path: Path
+    path: AnyPath
     pipeline: Pipeline
     seed: int
     realised: dict[str, Any]
@@ -94,6 +88,7 @@ class MaskSummary:
 
     @property
     def ok(self) -> bool:
+        """True when no part of the split failed."""
         return self.stage.ok
 
     @property
@@ -131,7 +126,7 @@ def build_split_part(
         corrupt: changes a batch in place (a pipeline, or a mask file's recorded observation).
         where: the part's name for errors.
         rederive: observed columns re-derived from the split's observed (noisy) positions
-            (:func:`rmpdata.masking.batch.split_agents`); noise drawn for them is discarded, since the
+            (:func:`rmpdata.masking.split_rows.split_agents`); noise drawn for them is discarded, since the
             derivation from noisy positions replaces it.
 
     Returns:
@@ -225,15 +220,15 @@ def resolve_pipeline(
     config: Pipeline | str | Path | Mapping[str, Any] | None = None, preset: str | None = None
 ) -> Pipeline:
     """A pipeline from exactly one of: a :class:`Pipeline`, a dict, a TOML/JSON file path, a preset name."""
-    if (config is None) == (preset is None):
-        raise ConfigError("give exactly one of a pipeline config (--config FILE) or a preset (--preset NAME)")
-    if preset is not None:
+    if preset is not None and config is None:
         return load_preset(preset)
-    if isinstance(config, Pipeline):
-        return config
-    if isinstance(config, Mapping):
-        return Pipeline.from_dict(dict(config))
-    return load_pipeline(config)
+    if config is not None and preset is None:
+        if isinstance(config, Pipeline):
+            return config
+        if isinstance(config, Mapping):
+            return Pipeline.from_dict(dict(config))
+        return load_pipeline(config)
+    raise ConfigError("give exactly one of a pipeline config (--config FILE) or a preset (--preset NAME)")
 
 
 def _config_source(config: Pipeline | str | Path | Mapping[str, Any] | None) -> str | None:
@@ -264,8 +259,10 @@ def check_pipeline_fits(
 
 
 def check_uncalibrated_defaults(pipeline: Pipeline, dataset: Dataset, *, source: str | None = None) -> None:
-    """Raise :class:`ConfigError` when ``pipeline`` runs its ``calibrate = true`` generators on their
-    built-in parameters (no ``--calibrate-from``) over a history length they were not fitted to.
+    """Raise :class:`ConfigError` for calibrated generators run uncalibrated on a history they do not fit.
+
+    That is: ``pipeline`` runs its ``calibrate = true`` generators on their built-in parameters (no
+    ``--calibrate-from``) over a history length they were not fitted to.
     """
     fitted = pipeline.defaults_history_steps
     if fitted is None or not pipeline.needs_calibration:
@@ -360,14 +357,64 @@ def run_mask_stage(
             }
         }
 
-    summary = run_stage(
+    return run_split_stage(
         tasks,
         _build_mask_part,
         out,
+        parent=dataset,
         source=dataset.source,
+        config=config,
+        pipeline=pipeline,
+        seed=int(seed),
+        finalize_extra=finalize_extra,
+        workers=workers,
+        progress=progress,
+        overwrite=overwrite,
+        engine=engine,
+    )
+
+
+def run_split_stage(
+    tasks: Sequence[PartTask],
+    build_part: BuildPart,
+    out: AnyPath,
+    *,
+    parent: Dataset,
+    source: str,
+    config: Mapping[str, Any],
+    pipeline: Pipeline,
+    seed: int,
+    finalize_extra: Callable[[list[dict[str, Any]]], Mapping[str, Any]],
+    workers: int,
+    progress: bool | None,
+    overwrite: bool,
+    engine: EngineLike,
+) -> MaskSummary:
+    """Write a split of ``parent`` at ``out`` as stage ``mask`` (masking it, or applying a mask file).
+
+    Args:
+        tasks: one per parent part (:func:`parent_part_tasks`).
+        build_part: the worker that builds a split part from its task.
+        out: the split directory.
+        parent: the dataset the split is made from.
+        source: the source recorded in the manifest.
+        config: the stage config recorded in the manifest (pipeline, seed, kinematics, ...).
+        pipeline: the pipeline as run, for the summary.
+        seed: the seed, for the summary.
+        finalize_extra: the manifest's ``masking`` entries from the part records.
+        workers: processes (the output is the same for any count).
+        progress: show progress bars (``None``: when stderr is a terminal).
+        overwrite: replace an existing split at ``out``.
+        engine: where the parts run (``local`` or ``ray``).
+    """
+    summary = run_stage(
+        tasks,
+        build_part,
+        out,
+        source=source,
         stage=MASK_STAGE,
         config=config,
-        parent=dataset,
+        parent=parent,
         workers=workers,
         progress=progress,
         overwrite=overwrite,
@@ -375,12 +422,12 @@ def run_mask_stage(
         engine=engine,
     )
     realised = summary.manifest.get("masking", {}).get("realised", summarise({}))
-    return MaskSummary(path=as_path(out), pipeline=pipeline, seed=int(seed), realised=realised, stage=summary)
+    return MaskSummary(path=out, pipeline=pipeline, seed=seed, realised=realised, stage=summary)
 
 
 def mask_dataset(
     dataset: Dataset | Path | str,
-    out: Path | str,
+    out: AnyPath | str,
     *,
     config: Pipeline | str | Path | Mapping[str, Any] | None = None,
     preset: str | None = None,
@@ -397,7 +444,8 @@ def mask_dataset(
     Args:
         dataset: the parent dataset (or split) directory, or an object-store URI.
         out: the split directory or URI (never the parent, never inside it).
-        config: a pipeline (object, dict, or TOML/JSON file); or ``preset``: a shipped preset name.
+        config: a pipeline (object, dict, or TOML/JSON file); give this or ``preset``.
+        preset: a shipped preset name (``rmp70``, ``occlusion``, ...); give this or ``config``.
         seed: the seed of every random draw (0 <= seed < 2**63).
         workers: processes; the split is the same for any count.
         engine: ``local`` (default) or ``ray``: where the parts run; the split is the same on either.
