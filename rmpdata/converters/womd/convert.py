@@ -43,39 +43,25 @@ import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from rmpdata.converters import OptionParser
 from rmpdata.converters.womd import decode as womd_decode
-from rmpdata.converters.womd.decode import (
-    FEATURE_KINDS,
-    LANE,
-    ROAD_EDGE,
-    ROAD_LINE,
-    STOP_SIGN,
-    ScenarioColumns,
-    decode_scenarios,
-    track_keys,
-)
-from rmpdata.converters.womd.proto import (
-    LANE_TYPE_NAMES,
-    OBJECT_TYPE_NAMES,
-    ROAD_EDGE_TYPE_NAMES,
-    ROAD_LINE_TYPE_NAMES,
-    subtype_name,
-)
+from rmpdata.converters.womd.decode import decode_scenarios
+from rmpdata.converters.womd.tables import SOURCE, scenario_tables
 from rmpdata.converters.womd.tfrecord import Record, expand_inputs, read_records
 from rmpdata.dataset import schema
 from rmpdata.errors import InputError
-from rmpdata.geometry import index_within_groups
+from rmpdata.storage import AnyPath, ObjectPath
+
+if TYPE_CHECKING:
+    from rmpdata.engine.stage import PartOutput, PartTask
+
+__all__ = ["SOURCE", "build_part", "config", "convert_file", "plan", "read_womd", "scenario_tables"]
 
 log = logging.getLogger(__name__)
-
-SOURCE = "womd"
 
 #: WOMD split names as they prefix the shard file names (``<split>.tfrecord-XXXXX-of-NNNNN``).
 KNOWN_SPLITS: tuple[str, ...] = (
@@ -86,8 +72,6 @@ KNOWN_SPLITS: tuple[str, ...] = (
     "testing_interactive",
     "training_20s",
 )
-#: Common-schema object type of each ``Track.ObjectType`` value.
-OBJECT_TYPE_MAP: dict[int, str] = {0: "unknown", 1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "other"}
 #: Decode this many scenarios (or bytes) at once: large enough to amortise numpy call overhead,
 #: small enough to bound memory (~1 MB per scenario).
 BATCH_SCENARIOS = 32
@@ -105,7 +89,14 @@ class WomdOptions:
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any] | None) -> WomdOptions:
-        """Options from a dict or a CLI namespace (unknown keys are ignored)."""
+        """Options from a dict or a CLI namespace (unknown keys are ignored).
+
+        Args:
+            options: ``verify_crc`` and ``split`` (either may be absent), or None for the defaults.
+
+        Returns:
+            The options.
+        """
         if options is None:
             return cls()
         if not isinstance(options, Mapping):  # a CLI namespace
@@ -117,7 +108,11 @@ class WomdOptions:
 
 
 def add_arguments(parser: OptionParser) -> None:
-    """Source-specific options of ``rmpdata convert womd``."""
+    """Source-specific options of ``rmpdata convert womd``.
+
+    Args:
+        parser: the subcommand's option parser.
+    """
     parser.add_argument(
         "--split",
         default=None,
@@ -132,7 +127,14 @@ def add_arguments(parser: OptionParser) -> None:
 
 
 def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
-    """The stage config recorded in the manifest."""
+    """The stage config recorded in the manifest.
+
+    Args:
+        options: the converter options (see :class:`WomdOptions`).
+
+    Returns:
+        The JSON-able config.
+    """
     opts = WomdOptions.from_mapping(options)
     return {
         "converter": "womd",
@@ -141,8 +143,16 @@ def config(options: Mapping[str, Any] | None) -> dict[str, Any]:
     }
 
 
-def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list:
-    """One task per input file (files, globs, directories searched for ``*.tfrecord*``), sorted by path."""
+def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list[PartTask]:
+    """One task per input file, sorted by path.
+
+    Args:
+        inputs: files, globs and directories (searched for ``*.tfrecord*``).
+        options: the converter options (see :class:`WomdOptions`).
+
+    Returns:
+        The part tasks, ``part-00000`` first.
+    """
     from rmpdata.engine.stage import PartTask
 
     opts = WomdOptions.from_mapping(options)
@@ -155,9 +165,16 @@ def plan(inputs: list[str], options: Mapping[str, Any] | None) -> list:
     ]
 
 
-def infer_split(path: str | os.PathLike[str]) -> str | None:
-    """The WOMD split a shard belongs to, from its name (``validation.tfrecord-00003-of-00150``) or folder."""
-    path = Path(path)
+def infer_split(path: str | os.PathLike[str] | AnyPath) -> str | None:
+    """The WOMD split a shard belongs to, from its name (``validation.tfrecord-00003-of-00150``) or folder.
+
+    Args:
+        path: the shard's path.
+
+    Returns:
+        One of :data:`KNOWN_SPLITS`, or None.
+    """
+    path = path if isinstance(path, ObjectPath) else Path(path)
     match = re.match(r"^(.+?)\.tfrecord", path.name)
     if match and match.group(1) in KNOWN_SPLITS:
         return match.group(1)
@@ -166,11 +183,18 @@ def infer_split(path: str | os.PathLike[str]) -> str | None:
     return None
 
 
-def build_part(task, skip_corrupt: bool):
+def build_part(task: PartTask, skip_corrupt: bool) -> PartOutput:
     """Convert one WOMD file into the part's tables (runs in a worker process).
 
     The tables are streamed batch by batch (a Parquet row group per batch of scenarios), so a worker's
     memory holds one batch, whatever the size of the file.
+
+    Args:
+        task: the part's task (one input file; options ``verify_crc`` and ``split``).
+        skip_corrupt: leave bad scenarios out (recorded as errors) instead of raising.
+
+    Returns:
+        The part's output, its table batches still to be consumed.
     """
     from rmpdata.engine.stage import PartOutput
 
@@ -203,7 +227,7 @@ class FileResult:
 
 
 def iter_file_tables(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | AnyPath,
     *,
     split: str | None = None,
     verify_crc: bool = True,
@@ -218,6 +242,18 @@ def iter_file_tables(
     least one (possibly empty) batch. Without ``skip_corrupt`` the first bad record or scenario raises
     ``InputError``; with it, bad scenarios are left out and appended to ``errors`` (sorted by offset when
     the file is done). Dropped map features go to ``drops``; an empty file adds a warning to ``extra``.
+
+    Args:
+        path: the file.
+        split: ``scenarios.split`` (None: null).
+        verify_crc: verify both TFRecord CRCs of every record.
+        skip_corrupt: leave bad scenarios out instead of raising.
+        drops: receives the dropped map features.
+        errors: receives the bad records and scenarios (with ``skip_corrupt``).
+        extra: receives ``warnings`` (an empty file).
+
+    Yields:
+        Table name -> the table of one batch of scenarios.
     """
     name = str(path)
     frame_errors: list[InputError] | None = [] if skip_corrupt else None
@@ -252,7 +288,7 @@ def iter_file_tables(
 
 
 def convert_file(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | AnyPath,
     *,
     split: str | None = None,
     verify_crc: bool = True,
@@ -260,7 +296,15 @@ def convert_file(
 ) -> FileResult:
     """Convert one WOMD scenario TFRecord file into tables in the common schema, in memory.
 
-    See :func:`iter_file_tables` (which the converter stage uses to stream instead).
+    Args:
+        path: the file.
+        split: ``scenarios.split`` (None: null).
+        verify_crc: verify both TFRecord CRCs of every record.
+        skip_corrupt: leave bad scenarios out (in ``errors``) instead of raising ``InputError``.
+
+    Returns:
+        The tables, drops, errors and warnings (see :func:`iter_file_tables`, which the converter stage
+        uses to stream instead).
     """
     drops: list[dict[str, Any]] = []
     errors: list[dict[str, Any]] = []
@@ -285,7 +329,16 @@ def read_womd(
     split: str | None = None,
     verify_crc: bool = True,
 ) -> dict[str, pa.Table]:
-    """Convert WOMD files (files, globs, directories) in memory: tables of all their scenarios."""
+    """Convert WOMD files in memory: the tables of all their scenarios.
+
+    Args:
+        inputs: files, globs and directories (or one of them).
+        split: ``scenarios.split`` for every file; None infers it per file (:func:`infer_split`).
+        verify_crc: verify both TFRecord CRCs of every record.
+
+    Returns:
+        Table name -> the concatenated table.
+    """
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     results = [
@@ -326,422 +379,3 @@ def _convert_batch(
             i, reason = next(iter(columns.problems.items()))
             raise InputError(reason, file=file, record=batch[i].index, offset=batch[i].offset)
     return scenario_tables(columns, split=split)
-
-
-_SUBTYPE_SPAN = 16  # enum values per feature kind in the subtype table (the largest enum has 9)
-_KIND_NAMES = pa.array(
-    [FEATURE_KINDS.get(k, "none") for k in range(max(FEATURE_KINDS) + 1)], type=pa.string()
-)
-
-
-def _subtype_table() -> tuple[np.ndarray, pa.Array]:
-    """Names of (feature kind, enum value) at ``base[kind] + value``; null for kinds without a type."""
-    enums = {LANE: LANE_TYPE_NAMES, ROAD_LINE: ROAD_LINE_TYPE_NAMES, ROAD_EDGE: ROAD_EDGE_TYPE_NAMES}
-    base = np.arange(max(FEATURE_KINDS) + 1, dtype=np.int64) * _SUBTYPE_SPAN
-    names: list[str | None] = []
-    for kind in range(max(FEATURE_KINDS) + 1):
-        lookup = enums.get(kind, {})
-        names.extend(subtype_name(lookup[v]) if v in lookup else None for v in range(_SUBTYPE_SPAN))
-    return base, pa.array(names, type=pa.string())
-
-
-_SUBTYPE_CODE_BASE, _SUBTYPE_NAMES = _subtype_table()
-
-
-def _names(lookup: dict[int, str], codes: np.ndarray) -> pa.Array:
-    """Strings of enum ``codes`` (every code is in ``lookup``)."""
-    keys = sorted(lookup)
-    table = pa.array([lookup[k] for k in keys], type=pa.string())
-    position = np.searchsorted(np.array(keys), codes)
-    return table.take(pa.array(position.astype(np.int64)))
-
-
-def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
-    """``values[i]`` repeated ``counts[i]`` times, in order (rows grouped in runs: a run-end decode)."""
-    keep = counts > 0
-    if not keep.all():
-        values = values.filter(pa.array(keep))
-        counts = counts[keep]
-    if counts.size == 0:
-        return pa.array([], type=values.type)
-    ends = pa.array(np.cumsum(counts).astype(np.int32))
-    return pc.run_end_decode(pa.RunEndEncodedArray.from_arrays(ends, values))
-
-
-_NUMPY_OF = {
-    pa.float64(): np.float64,
-    pa.float32(): np.float32,
-    pa.int8(): np.int8,
-    pa.int32(): np.int32,
-    pa.int64(): np.int64,
-}
-
-
-def _masked(values: np.ndarray, valid: np.ndarray, dtype: pa.DataType) -> pa.Array:
-    """An Arrow array of ``values`` (cast to ``dtype``) with nulls where ``valid`` is False (no copy).
-
-    ``pa.array(values, mask=...)`` costs ~4 us per thousand values; building the buffers is ~10x cheaper.
-    """
-    if pa.types.is_boolean(dtype):
-        data = pa.py_buffer(np.packbits(np.asarray(values, dtype=bool), bitorder="little"))
-        if valid.all():
-            return pa.Array.from_buffers(dtype, values.size, [None, data])
-        bitmap = pa.py_buffer(np.packbits(valid, bitorder="little"))
-        return pa.Array.from_buffers(
-            dtype, values.size, [bitmap, data], null_count=int(values.size - valid.sum())
-        )
-    values = np.ascontiguousarray(values, dtype=_NUMPY_OF[dtype])
-    if valid.all():
-        return pa.Array.from_buffers(dtype, values.size, [None, pa.py_buffer(values)])
-    bitmap = np.packbits(valid, bitorder="little")
-    return pa.Array.from_buffers(
-        dtype,
-        values.size,
-        [pa.py_buffer(bitmap), pa.py_buffer(values)],
-        null_count=int(values.size - valid.sum()),
-    )
-
-
-def scenario_tables(
-    columns: ScenarioColumns, *, split: str | None = None, lane_graph: bool = True
-) -> tuple[dict[str, pa.Table], list[dict[str, Any]]]:
-    """Map decoded scenarios to the ``scenarios``, ``agents``, ``map``, ``signals`` and ``lane_graph`` tables.
-
-    Returns ``(tables, drops)``; ``drops`` lists map features without geometry. ``lane_graph=False``
-    leaves the lane_graph table empty and ``map.interpolating`` null: the baseline ``bench_womd``
-    measures the lane graph's cost against.
-    """
-    c = columns
-    num = c.num_scenarios
-    scenario_ids = pa.array(c.scenario_id, type=pa.string())
-    num_steps = np.diff(c.timestamp_offsets)
-    tracks_per = np.diff(c.track_offsets)
-    num_tracks = c.track_id.size
-    track_scen = np.repeat(np.arange(num), tracks_per)
-    track_index = np.arange(num_tracks) - c.track_offsets[:-1][track_scen]
-    track_ids = pa.array(c.track_id).cast(pa.string())
-
-    # --- agents --------------------------------------------------------------------------------------
-    steps_per_track = num_steps[track_scen]
-    step = index_within_groups(steps_per_track)
-    st, sp = c.states, c.states_present
-    valid = sp["valid"] & (st["valid"] != 0)
-    is_sdc = np.zeros(num_tracks, dtype=bool)
-    has_sdc = np.flatnonzero(c.sdc_track_index >= 0)
-    is_sdc[c.track_offsets[has_sdc] + c.sdc_track_index[has_sdc]] = True
-    is_target = np.zeros(num_tracks, dtype=bool)
-    difficulty = np.zeros(num_tracks, dtype=np.int8)
-    target_rows = c.track_offsets[c.predict_scenario] + c.predict_track_index
-    is_target[target_rows] = True
-    difficulty[target_rows] = c.predict_difficulty
-    is_interest = np.isin(track_keys(track_scen, c.track_id), track_keys(c.interest_scenario, c.interest_id))
-    track_object_type = pa.array([OBJECT_TYPE_MAP[int(t)] for t in c.track_type], type=pa.string())
-    track_source_type = pa.array([OBJECT_TYPE_NAMES[int(t)] for t in c.track_type], type=pa.string())
-    agents = {
-        "scenario_id": _repeat(scenario_ids, tracks_per * num_steps),
-        "track_id": _repeat(track_ids, steps_per_track),
-        "track_index": pa.array(np.repeat(track_index.astype(np.int32), steps_per_track)),
-        "step": pa.array(step.astype(np.int32)),
-        "valid": pa.array(valid),
-    }
-    for out, name, dtype in (
-        ("x", "x", pa.float64()),
-        ("y", "y", pa.float64()),
-        ("z", "z", pa.float64()),
-        ("heading", "heading", pa.float32()),
-        ("vx", "vx", pa.float32()),
-        ("vy", "vy", pa.float32()),
-        ("length", "length", pa.float32()),
-        ("width", "width", pa.float32()),
-        ("height", "height", pa.float32()),
-    ):
-        agents[out] = _masked(st[name], valid & sp[name], dtype)
-    agents["object_type"] = _repeat(track_object_type, steps_per_track)
-    agents["source_type"] = _repeat(track_source_type, steps_per_track)
-    target_rows = np.repeat(is_target, steps_per_track)
-    agents["is_sdc"] = pa.array(np.repeat(is_sdc, steps_per_track))
-    agents["is_target"] = pa.array(target_rows)
-    agents["is_scored"] = pa.array(target_rows)
-    agents["is_interest"] = pa.array(np.repeat(is_interest, steps_per_track))
-    agents["difficulty"] = _masked(np.repeat(difficulty, steps_per_track), target_rows, pa.int8())
-
-    # --- map -----------------------------------------------------------------------------------------
-    num_features = c.feature_id.size
-    feat_scen = np.repeat(np.arange(num), np.diff(c.feature_offsets))
-    points_per = np.diff(c.point_offsets)
-    has_points = points_per > 0
-    drops = [
-        {
-            "scenario_id": c.scenario_id[int(feat_scen[f])],
-            "table": "map",
-            "polyline_id": str(int(c.feature_id[f])),
-            "reason": f"map feature {int(c.feature_id[f])} "
-            f"({FEATURE_KINDS.get(int(c.feature_kind[f]), 'no feature_data')}) has no points",
-        }
-        for f in np.flatnonzero(~has_points)
-    ]
-    polyline_rank = np.cumsum(has_points) - 1
-    scen_first = np.r_[0, np.cumsum(has_points)][c.feature_offsets[:-1]]
-    polyline_index = polyline_rank - scen_first[feat_scen] if num_features else polyline_rank
-    num_polylines = np.bincount(feat_scen[has_points], minlength=num) if num_features else np.zeros(num, int)
-    # Per-row values of a feature by np.repeat (rows are grouped by feature): cheaper than a gather.
-    point_index = index_within_groups(points_per)
-    # polyline_type and subtype: per feature one take from a small table of (kind, enum value) names.
-    row_kind = np.repeat(c.feature_kind, points_per)
-    feature_code = _SUBTYPE_CODE_BASE[c.feature_kind] + np.minimum(c.feature_subtype, _SUBTYPE_SPAN - 1)
-    # related_ids: the controlled lanes of each stop sign (one point per stop sign), null elsewhere.
-    stop_counts = (
-        np.bincount(c.stop_lane_feature, minlength=num_features) if num_features else np.zeros(0, np.int64)
-    )
-    is_stop_row = row_kind == STOP_SIGN
-    row_lists = np.where(is_stop_row & (point_index == 0), np.repeat(stop_counts, points_per), 0)
-    stop_has_points = np.repeat(has_points, stop_counts)
-    related = pa.ListArray.from_arrays(
-        pa.array(np.r_[0, np.cumsum(row_lists)].astype(np.int32)),
-        pa.array(c.stop_lane_id[stop_has_points]).cast(pa.string()),
-        mask=pa.array(~is_stop_row),
-    )
-    pts, pp = c.points, c.points_present
-    feature_strings = pa.array(c.feature_id).cast(pa.string())
-    map_columns = {
-        "scenario_id": _repeat(
-            scenario_ids, np.bincount(feat_scen, weights=points_per, minlength=num).astype(np.int64)
-        ),
-        "polyline_id": _repeat(feature_strings, points_per),
-        "polyline_index": pa.array(np.repeat(polyline_index.astype(np.int32), points_per)),
-        "point_index": pa.array(point_index.astype(np.int32)),
-        "x": pa.array(pts["x"]),
-        "y": pa.array(pts["y"]),
-        "z": _masked(pts["z"], pp["z"], pa.float64()),
-        "polyline_type": _repeat(_KIND_NAMES.take(pa.array(c.feature_kind)), points_per),
-        "subtype": _repeat(_SUBTYPE_NAMES.take(pa.array(feature_code)), points_per),
-        "speed_limit_mph": _masked(
-            np.repeat(c.speed_limit_mph.astype(np.float32), points_per),
-            np.repeat(c.speed_limit_present, points_per),
-            pa.float32(),
-        ),
-        "related_ids": related,
-        "interpolating": (
-            _masked(np.repeat(c.topology.interpolating, points_per), row_kind == LANE, pa.bool_())
-            if lane_graph
-            else pa.nulls(int(points_per.sum()), pa.bool_())
-        ),
-    }
-    # x and y are required; an absent coordinate reads as 0.0 (protobuf's default), as in the official API.
-
-    # --- signals -------------------------------------------------------------------------------------
-    dms_per = np.diff(c.signal_step_offsets)
-    dms_scen = np.repeat(np.arange(num), dms_per)
-    dms_step = np.arange(dms_scen.size) - c.signal_step_offsets[:-1][dms_scen]
-    state_dms = np.repeat(np.arange(dms_scen.size), np.diff(c.signal_state_offsets))
-    signals = {
-        "scenario_id": _repeat(scenario_ids, np.diff(c.signal_state_offsets[c.signal_step_offsets])),
-        "step": pa.array(dms_step[state_dms].astype(np.int32)),
-        "lane_id": pa.array(c.signal_lane).cast(pa.string()),
-        "state": _names(dict(enumerate(schema.SIGNAL_STATES)), c.signal_state),
-        "stop_x": _masked(c.signal_stop["x"], c.signal_stop_present["x"], pa.float64()),
-        "stop_y": _masked(c.signal_stop["y"], c.signal_stop_present["y"], pa.float64()),
-        "stop_z": _masked(c.signal_stop["z"], c.signal_stop_present["z"], pa.float64()),
-    }
-
-    # --- scenarios -----------------------------------------------------------------------------------
-    ts = c.timestamps
-    first = ts[c.timestamp_offsets[:-1]] if ts.size else np.zeros(num)
-    relative = ts - np.repeat(first, num_steps)
-    dt = np.array(
-        [
-            float(np.median(np.diff(ts[a:b]))) if b - a > 1 else 0.1
-            for a, b in zip(c.timestamp_offsets[:-1], c.timestamp_offsets[1:])
-        ],
-        dtype=np.float64,
-    )
-    sdc_ids = [
-        str(int(c.track_id[c.track_offsets[s] + c.sdc_track_index[s]])) if c.sdc_track_index[s] >= 0 else None
-        for s in range(num)
-    ]
-    scenarios = {
-        "scenario_id": scenario_ids,
-        "source": pa.array([SOURCE] * num, type=pa.string()),
-        "split": pa.array([split] * num, type=pa.string()),
-        "city": pa.nulls(num, type=pa.string()),
-        "num_steps": pa.array(num_steps.astype(np.int32)),
-        "current_step": pa.array(c.current_time_index.astype(np.int32)),
-        "dt": pa.array(dt),
-        "timestamps_s": pa.ListArray.from_arrays(
-            pa.array(c.timestamp_offsets.astype(np.int32)), pa.array(relative)
-        ),
-        "sdc_track_id": pa.array(sdc_ids, type=pa.string()),
-        "num_agents": pa.array(tracks_per.astype(np.int32)),
-        "num_polylines": pa.array(num_polylines.astype(np.int32)),
-    }
-    tables = {
-        "scenarios": schema.conform(pa.table(scenarios), "scenarios"),
-        "agents": schema.conform(pa.table(agents), "agents"),
-        "map": schema.conform(pa.table(map_columns), "map"),
-        "signals": schema.conform(pa.table(signals), "signals"),
-        "lane_graph": (
-            _lane_graph_table(c, scenario_ids, feat_scen, has_points, polyline_index, feature_strings)
-            if lane_graph
-            else schema.empty_table("lane_graph")
-        ),
-    }
-    return tables, drops
-
-
-_RELATION_NAMES = pa.array(list(schema.LANE_RELATIONS), type=pa.string())
-_CODE = {name: code for code, name in enumerate(schema.LANE_RELATIONS)}
-_BOUNDARY_TYPE_NAMES = pa.array(
-    [subtype_name(ROAD_LINE_TYPE_NAMES.get(v, "TYPE_UNKNOWN")) for v in range(_SUBTYPE_SPAN)],
-    type=pa.string(),
-)
-
-
-def _ordinal_sorted(*keys: np.ndarray) -> np.ndarray:
-    """Position of each row within its run of equal ``keys`` (rows sorted by the keys)."""
-    n = keys[0].size
-    new = np.ones(n, dtype=bool)
-    if n:
-        new[1:] = False
-        for key in keys:
-            new[1:] |= key[1:] != key[:-1]
-    starts = np.flatnonzero(new)
-    return np.arange(n) - np.repeat(starts, np.diff(np.r_[starts, n]))
-
-
-def _ordinal(feature: np.ndarray, field: np.ndarray) -> np.ndarray:
-    """Position of each row in its (feature, field) list, rows in file order within a feature."""
-    order = np.argsort((feature << 4) | (field & 15), kind="stable")  # one key: field numbers are < 16
-    out = np.empty(feature.size, dtype=np.int64)
-    out[order] = _ordinal_sorted(feature[order], field[order])
-    return out
-
-
-#: Resolve ids through a dense (scenario, id) table when it has at most this many cells.
-_DENSE_LOOKUP_CELLS = 1 << 24
-
-
-def _resolve(
-    feat_scen: np.ndarray, feature_id: np.ndarray, keep: np.ndarray, scen: np.ndarray, ids: np.ndarray
-) -> np.ndarray:
-    """Feature index of each (scenario ``scen``, id ``ids``) among the features ``keep``; -1 where none.
-
-    The first feature of an id wins. WOMD ids are small integers, so a dense (scenario, id) table does it
-    in two gathers; other ids go through a sort.
-    """
-    index = np.flatnonzero(keep)[::-1]  # reversed: the first feature of a duplicated id is written last
-    if index.size == 0 or ids.size == 0:
-        return np.full(ids.size, -1, dtype=np.int64)
-    fid, fscen = feature_id[index], feat_scen[index]
-    low, high = min(int(fid.min()), int(ids.min())), max(int(fid.max()), int(ids.max()))
-    span = high - low + 1
-    num_scen = int(max(fscen.max(), scen.max())) + 1
-    if 0 < span and num_scen * span <= _DENSE_LOOKUP_CELLS:
-        table = np.full(num_scen * span, -1, dtype=np.int64)
-        table[fscen * span + (fid - low)] = index
-        return table[scen * span + (ids - low)]
-    # Sorted (scenario, id) pairs: lexsort the features, then look every query up by binary search.
-    order = np.lexsort((-np.arange(index.size), fid, fscen))
-    fscen, fid, index = fscen[order], fid[order], index[order]
-    lookup = np.full(ids.size, -1, dtype=np.int64)
-    for s in np.unique(scen):
-        in_scen = slice(*np.searchsorted(fscen, [s, s + 1]))
-        rows = np.flatnonzero(scen == s)
-        ids_here, features_here = fid[in_scen], index[in_scen]
-        at = np.minimum(np.searchsorted(ids_here, ids[rows]), max(ids_here.size - 1, 0))
-        if ids_here.size:
-            found = ids_here[at] == ids[rows]
-            lookup[rows[found]] = features_here[at[found]]
-    return lookup
-
-
-def _lane_graph_table(
-    c: ScenarioColumns,
-    scenario_ids: pa.Array,
-    feat_scen: np.ndarray,
-    has_points: np.ndarray,
-    polyline_index: np.ndarray,
-    feature_strings: pa.Array,
-) -> pa.Table:
-    """The ``lane_graph`` rows of the decoded lanes (those with geometry), in the documented order.
-
-    ``feature_strings`` holds the feature ids as strings (as in ``map.polyline_id``), one per feature.
-    """
-    t = c.topology
-    num_links, num_neighbors, num_segments = (
-        t.link_feature.size,
-        t.neighbor_feature.size,
-        t.boundary_feature.size,
-    )
-    nb_ordinal = _ordinal(t.neighbor_feature, t.neighbor_field)
-    lane_level = t.boundary_neighbor < 0
-    boundary_code = np.where(
-        lane_level,
-        np.where(t.boundary_field == 13, _CODE["left_boundary"], _CODE["right_boundary"]),
-        np.where(t.boundary_field == 11, _CODE["left_neighbor_boundary"], _CODE["right_neighbor_boundary"]),
-    )
-    feature = np.concatenate([t.link_feature, t.neighbor_feature, t.boundary_feature])
-    code = np.concatenate(
-        [
-            np.where(t.link_field == 10, _CODE["successor"], _CODE["predecessor"]),
-            np.where(t.neighbor_field == 11, _CODE["left_neighbor"], _CODE["right_neighbor"]),
-            boundary_code,
-        ]
-    )
-    ordinal = np.concatenate(
-        [
-            _ordinal_sorted(t.link_feature, t.link_field),
-            nb_ordinal,
-            _ordinal_sorted(t.boundary_feature, t.boundary_field),
-        ]
-    )
-    other = np.concatenate([t.link_lane, t.neighbor_id, t.boundary_id])
-    no_link = np.zeros(num_links, dtype=np.int32)
-    self_start = np.concatenate([no_link, t.neighbor_self_start, t.boundary_start])
-    self_end = np.concatenate([no_link, t.neighbor_self_end, t.boundary_end])
-    other_start = np.concatenate([no_link, t.neighbor_start, np.zeros(num_segments, np.int32)])
-    other_end = np.concatenate([no_link, t.neighbor_end, np.zeros(num_segments, np.int32)])
-    kind = np.repeat(np.arange(3, dtype=np.int8), [num_links, num_neighbors, num_segments])
-    boundary_type = np.concatenate([np.zeros(num_links + num_neighbors, np.int64), t.boundary_type])
-    neighbor_ordinal = np.zeros(feature.size, dtype=np.int32)
-    if num_segments and num_neighbors:
-        at = np.maximum(t.boundary_neighbor, 0)
-        neighbor_ordinal[num_links + num_neighbors :] = np.where(lane_level, 0, nb_ordinal[at])
-    has_neighbor_ordinal = np.concatenate([np.zeros(num_links + num_neighbors, bool), ~lane_level])
-
-    # Rows of the lanes with geometry, sorted by (feature, relation, ordinal): one stable sort of one key.
-    keep = np.flatnonzero(has_points[feature]) if feature.size else np.zeros(0, np.int64)
-    key = (feature[keep] << 24) | (code[keep] << 20) | np.minimum(ordinal[keep], (1 << 20) - 1)
-    order = keep[np.argsort(key, kind="stable")]
-    feature, code, other, kind = feature[order], code[order], other[order], kind[order]
-    scen = feat_scen[feature]
-    other_feature = _resolve(feat_scen, c.feature_id, has_points, scen, other)
-    resolved = other_feature >= 0
-    resolved_feature = np.where(resolved, other_feature, 0)
-    # Other ids as strings: the feature's string where it resolves, formatted only where it does not; one take.
-    unresolved = np.flatnonzero(~resolved)
-    string_index = np.where(resolved, other_feature, 0)
-    strings = feature_strings
-    if unresolved.size:
-        string_index[unresolved] = len(feature_strings) + np.arange(unresolved.size)
-        strings = pa.concat_arrays([feature_strings, pa.array(other[unresolved]).cast(pa.string())])
-    other_strings = strings.take(pa.array(string_index))
-    is_link, is_boundary = kind == 0, kind == 2
-    columns = {
-        "scenario_id": scenario_ids.take(pa.array(scen)),
-        "lane_id": feature_strings.take(pa.array(feature)),
-        "lane_index": pa.array(polyline_index[feature].astype(np.int32)),
-        "relation": _RELATION_NAMES.take(pa.array(code)),
-        "ordinal": pa.array(ordinal[order].astype(np.int32)),
-        "other_id": other_strings,
-        "other_index": _masked(polyline_index[resolved_feature], resolved, pa.int32()),
-        "outside_crop": pa.array(~resolved),
-        "self_start": _masked(self_start[order], ~is_link, pa.int32()),
-        "self_end": _masked(self_end[order], ~is_link, pa.int32()),
-        "other_start": _masked(other_start[order], kind == 1, pa.int32()),
-        "other_end": _masked(other_end[order], kind == 1, pa.int32()),
-        "boundary_type": _BOUNDARY_TYPE_NAMES.take(
-            _masked(np.minimum(boundary_type[order], _SUBTYPE_SPAN - 1), is_boundary, pa.int64())
-        ),
-        "neighbor_ordinal": _masked(neighbor_ordinal[order], has_neighbor_ordinal[order], pa.int32()),
-    }
-    return schema.conform(pa.table(columns), "lane_graph")

@@ -9,7 +9,7 @@ of every message at once. Two tricks keep the number of iterations small:
 - runs: a repeated field whose consecutive elements have the same header (tag and length prefix) has a
   fixed stride, so one iteration consumes the whole run (91 object states of a track, the points of a
   polyline, unpacked timestamps) after checking the header bytes at every stride;
-- layout templates (:func:`decode_fixed`): for small fixed-layout messages (``ObjectState``, ``MapPoint``)
+- layout templates (:func:`~rmpdata.converters.womd.fixed_layout.decode_fixed`): for small fixed-layout messages (``ObjectState``, ``MapPoint``)
   all messages of one byte length that share the layout of a first example (checked byte by byte at its
   tag, length and varint positions) are decoded with one gather per field, no walking at all.
 
@@ -17,17 +17,19 @@ Everything else (absent fields, any field order, unknown fields, packed or unpac
 multi-byte varints) goes through the general lock-step walk, which is exact. A malformed message is
 marked bad with a reason code (``REASONS``) instead of raising, so the caller can name the scenario.
 
-About 750 lines, one concept: the vectorised protobuf wire-format walker (varints, tags, length-delimited
-fields, packed arrays) and its encoder, which the decoder and the native writer share.
+The layout templates and the encoder of small fixed-layout messages are in
+:mod:`rmpdata.converters.womd.fixed_layout`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from rmpdata.geometry import index_within_groups, offsets_from_counts
+from rmpdata.arrays import AnyArray, Int8Array, IntArray, UInt8Array, UInt64Array
+from rmpdata.geometry import index_within_groups
 
 #: Bytes of zero padding the walker needs after the last message (varint reads look ahead 10 bytes).
 PAD = 16
@@ -51,10 +53,15 @@ _ARANGE10 = np.arange(10, dtype=np.int64)
 _MAX_GATHER = 1 << 22
 
 
-def read_varints(buf: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Varints starting at ``pos`` (int64, (N,)) in ``buf`` (uint8, padded by :data:`PAD`).
+def read_varints(buf: UInt8Array, pos: IntArray) -> tuple[UInt64Array, IntArray]:
+    """Varints starting at byte positions ``pos`` in ``buf``.
 
-    Returns ``(values uint64 (N,), byte lengths int64 (N,))``; length 0 marks a varint of more than 10 bytes.
+    Args:
+        buf: the batch's bytes, padded by :data:`PAD`.
+        pos: (N,) byte position of each varint.
+
+    Returns:
+        ``(values (N,) uint64, byte lengths (N,) int64)``; length 0 marks a varint of more than 10 bytes.
     """
     first = buf[pos]
     values = first.astype(np.uint64)
@@ -76,8 +83,17 @@ def read_varints(buf: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return values, lengths
 
 
-def gather_fixed(buf: np.ndarray, pos: np.ndarray, dtype: str) -> np.ndarray:
-    """Little-endian fixed-width values (``"<f8"``, ``"<f4"``, ...) at byte positions ``pos`` (N,)."""
+def gather_fixed(buf: UInt8Array, pos: IntArray, dtype: str) -> AnyArray:
+    """Little-endian fixed-width values at byte positions ``pos``.
+
+    Args:
+        buf: the batch's bytes (at least the value's width after every position).
+        pos: (N,) byte position of each value.
+        dtype: the values' numpy type (``"<f8"``, ``"<f4"``, ...).
+
+    Returns:
+        (N,) values of ``dtype``.
+    """
     width = np.dtype(dtype).itemsize
     if pos.size == 0:
         return np.empty(0, dtype=dtype)
@@ -98,27 +114,43 @@ class Fields:
     reason code per message (0 = well formed).
     """
 
-    msg: np.ndarray
-    num: np.ndarray
-    wire: np.ndarray
-    start: np.ndarray
-    length: np.ndarray
-    value: np.ndarray
-    count: np.ndarray
-    stride: np.ndarray
-    bad: np.ndarray
+    msg: IntArray
+    num: IntArray
+    wire: IntArray
+    start: IntArray
+    length: IntArray
+    value: UInt64Array
+    count: IntArray
+    stride: IntArray
+    bad: Int8Array
 
-    def select(self, num: int, wire: int | None = None) -> np.ndarray:
-        """Indices of the entries with number ``num`` (and wire type ``wire``), in message order."""
+    def select(self, num: int, wire: int | None = None) -> IntArray:
+        """Indices of the entries with number ``num`` (and wire type ``wire``, if given), in message order.
+
+        Args:
+            num: the field number.
+            wire: the wire type, or None for any.
+
+        Returns:
+            (E,) int64 entry indices.
+        """
         mask = self.num == num
         if wire is not None:
             mask &= self.wire == wire
         return np.flatnonzero(mask)
 
-    def last(self, num: int, wire: int, num_messages: int) -> np.ndarray:
-        """(M,) entry index of the last field ``num`` of each message (proto "last one wins"), -1 where absent.
+    def last(self, num: int, wire: int, num_messages: int) -> IntArray:
+        """The entry of the last field ``num`` of each message (proto's "last one wins").
 
         The value itself starts at :meth:`last_start` of that entry.
+
+        Args:
+            num: the field number.
+            wire: its wire type (entries of another wire type are not it).
+            num_messages: M, the number of messages walked.
+
+        Returns:
+            (M,) int64 entry index, -1 where the message has no such field.
         """
         index = self.select(num, wire)
         out = np.full(num_messages, -1, dtype=np.int64)
@@ -128,12 +160,12 @@ class Fields:
             out[msg[keep]] = index[keep]
         return out
 
-    def last_start(self, index: np.ndarray) -> np.ndarray:
-        """Start of the last element of the runs ``index``."""
+    def last_start(self, index: IntArray) -> IntArray:
+        """(E,) int64 byte position of the last element of each of the runs ``index`` (E,)."""
         return self.start[index] + (self.count[index] - 1) * self.stride[index]
 
-    def elements(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The runs ``index`` expanded to single fields: ``(msg, start, length)`` each (E,), in order."""
+    def elements(self, index: IntArray) -> tuple[IntArray, IntArray, IntArray]:
+        """The runs ``index`` (R,) expanded to single fields: ``(msg, start, length)`` each (E,) int64, in order."""
         count = self.count[index]
         if index.size == 0 or (count == 1).all():
             return self.msg[index], self.start[index], self.length[index]
@@ -148,8 +180,12 @@ class Fields:
         steps[first] = jump
         return np.repeat(self.msg[index], count), np.cumsum(steps), np.repeat(self.length[index], count)
 
-    def check_wire(self, expected: dict[int, tuple[int, ...]]) -> None:
-        """Mark messages bad where a known field number carries an unexpected wire type."""
+    def check_wire(self, expected: Mapping[int, tuple[int, ...]]) -> None:
+        """Mark messages bad where a known field number carries an unexpected wire type.
+
+        Args:
+            expected: field number -> the wire types it may have (numbers not in it may have any).
+        """
         if self.num.size == 0:
             return
         top = max(expected) + 1
@@ -161,8 +197,8 @@ class Fields:
         if wrong.any():
             self.mark(self.msg[wrong], _R_WRONG_WIRE)
 
-    def mark(self, messages: np.ndarray, reason: int) -> None:
-        """Give ``messages`` the reason code ``reason`` unless they already have one."""
+    def mark(self, messages: IntArray, reason: int) -> None:
+        """Give ``messages`` (N,) (message indices) the reason code ``reason`` unless they already have one."""
         messages = messages[self.bad[messages] == 0]
         self.bad[messages] = reason
 
@@ -171,11 +207,18 @@ _FIXED_SIZE = np.array([0, 8, 0, 0, 0, 4, 0, 0], dtype=np.int64)
 _WIRE_OK = np.array([True, True, True, False, False, True, False, False])
 
 
-def walk(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> Fields:
+def walk(buf: UInt8Array, starts: IntArray, ends: IntArray) -> Fields:
     """Split every message ``buf[starts[i]:ends[i]]`` into its fields, all messages in lock step.
 
-    ``buf`` is uint8 with :data:`PAD` zero bytes after the data; ``starts``/``ends`` are int64 (M,).
     Malformed messages get a reason code in ``Fields.bad`` and contribute the fields read before the fault.
+
+    Args:
+        buf: the batch's bytes, with :data:`PAD` zero bytes after the data.
+        starts: (M,) int64 first byte of each message.
+        ends: (M,) int64 end (exclusive) of each message.
+
+    Returns:
+        The fields of all messages.
     """
     starts = np.asarray(starts, dtype=np.int64)
     ends = np.asarray(ends, dtype=np.int64)
@@ -262,8 +305,10 @@ def walk(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> Fields:
     return _assemble(pieces, bad, emitted)
 
 
-def _reason(wire, num, tag_len, varint_len, field_end, end) -> np.ndarray:
-    """Reason codes (see REASONS) for fields found broken."""
+def _reason(
+    wire: IntArray, num: IntArray, tag_len: IntArray, varint_len: IntArray, field_end: IntArray, end: IntArray
+) -> Int8Array:
+    """(F,) int8 reason codes (see REASONS) of fields ``(F,)`` found broken (lengths in bytes, 0 = unreadable)."""
     reason = np.full(wire.size, _R_OVERRUN, dtype=np.int8)
     reason[field_end > end] = _R_OVERRUN
     reason[num == 0] = _R_FIELD0
@@ -347,15 +392,24 @@ def _assemble(pieces: list[tuple[np.ndarray, ...]], bad: np.ndarray, emitted: np
         placed = np.empty_like(column)
         placed[dest] = column
         out.append(placed)
-    return Fields(*out, bad)
+    msg, num, wire, start, length, value, count, stride = out
+    return Fields(msg, num, wire, start, length, value, count, stride, bad)
 
 
-def walk_sequential(data: bytes, starts: np.ndarray, ends: np.ndarray) -> Fields:
+def walk_sequential(data: bytes, starts: IntArray, ends: IntArray) -> Fields:
     """The same result as :func:`walk`, one message after the other in plain Python.
 
     For the few large messages at the top of a batch (one ``Scenario`` has ~600 fields), where a
-    lock-step iteration would cost more than it saves. ``data`` is the batch's bytes (no padding needed).
-    Runs of identical headers (unpacked timestamps, equal-sized dynamic map states) become one entry.
+    lock-step iteration would cost more than it saves. Runs of identical headers (unpacked timestamps,
+    equal-sized dynamic map states) become one entry.
+
+    Args:
+        data: the batch's bytes (no padding needed).
+        starts: (M,) int64 first byte of each message.
+        ends: (M,) int64 end (exclusive) of each message.
+
+    Returns:
+        The fields of all messages.
     """
     entries: list[int] = []  # flat: message, number, wire type, start, length, count per field
     values: list[int] = []  # kept apart: varint values may exceed int64
@@ -413,11 +467,13 @@ def walk_sequential(data: bytes, starts: np.ndarray, ends: np.ndarray) -> Fields
         except _Broken as broken:
             bad[m] = broken.reason
     table = np.array(entries, dtype=np.int64).reshape(-1, 6)
-    msg, num, wire, start, length, count = (np.ascontiguousarray(table[:, j]) for j in range(6))
+    e_msg, e_num, e_wire, e_start, e_length, e_count = (np.ascontiguousarray(table[:, j]) for j in range(6))
     # The stride of a run: its header (tag, length prefix) plus its value.
-    header_size = _varint_size(num << 3) + np.where(wire == WIRE_LEN, _varint_size(length), 0)
-    stride = np.where(count > 1, header_size + np.where(wire == WIRE_VARINT, 0, length), 0)
-    return Fields(msg, num, wire, start, length, np.array(values, dtype=np.uint64), count, stride, bad)
+    header_size = _varint_size(e_num << 3) + np.where(e_wire == WIRE_LEN, _varint_size(e_length), 0)
+    stride = np.where(e_count > 1, header_size + np.where(e_wire == WIRE_VARINT, 0, e_length), 0)
+    return Fields(
+        e_msg, e_num, e_wire, e_start, e_length, np.array(values, dtype=np.uint64), e_count, stride, bad
+    )
 
 
 def _varint_size(values: np.ndarray) -> np.ndarray:
@@ -447,10 +503,19 @@ def _varint_py(data: bytes, pos: int, end: int) -> tuple[int, int]:
     raise _Broken(_R_VARINT)
 
 
-def repeated_fixed(buf: np.ndarray, fields: Fields, num: int, dtype: str) -> tuple[np.ndarray, np.ndarray]:
-    """A repeated fixed-width scalar field, packed or unpacked: ``(message index (V,), values (V,))``.
+def repeated_fixed(buf: UInt8Array, fields: Fields, num: int, dtype: str) -> tuple[IntArray, AnyArray]:
+    """A repeated fixed-width scalar field, packed or unpacked, of every walked message.
 
     Messages whose packed payload is not a multiple of the element size are marked bad.
+
+    Args:
+        buf: the batch's bytes (padded).
+        fields: the walked messages.
+        num: the field number.
+        dtype: the element type (``"<f8"`` or ``"<f4"``).
+
+    Returns:
+        ``(message index (V,) int64, values (V,) of dtype)``, in message and field order.
     """
     width = np.dtype(dtype).itemsize
     wire_single = WIRE_FIXED64 if width == 8 else WIRE_FIXED32
@@ -467,8 +532,17 @@ def repeated_fixed(buf: np.ndarray, fields: Fields, num: int, dtype: str) -> tup
     return msg[owner], gather_fixed(buf, start[owner] + step * width, dtype)
 
 
-def repeated_varint(buf: np.ndarray, fields: Fields, num: int) -> tuple[np.ndarray, np.ndarray]:
-    """A repeated varint field, packed or unpacked: ``(message index (V,), values uint64 (V,))``."""
+def repeated_varint(buf: UInt8Array, fields: Fields, num: int) -> tuple[IntArray, UInt64Array]:
+    """A repeated varint field, packed or unpacked, of every walked message.
+
+    Args:
+        buf: the batch's bytes (padded).
+        fields: the walked messages.
+        num: the field number.
+
+    Returns:
+        ``(message index (V,) int64, values (V,) uint64)``, in message and field order.
+    """
     unpacked = fields.select(num, WIRE_VARINT)
     packed = fields.select(num, WIRE_LEN)
     if packed.size == 0:
@@ -501,260 +575,3 @@ def repeated_varint(buf: np.ndarray, fields: Fields, num: int) -> tuple[np.ndarr
     vals = np.concatenate([fields.value[unpacked], values.astype(np.uint64)])
     order = np.argsort(entry, kind="stable")
     return msgs[order], vals[order]
-
-
-@dataclass(frozen=True)
-class FixedField:
-    """One scalar field of a small fixed-layout message: name, number and type."""
-
-    name: str
-    number: int
-    kind: str  # "double", "float", "varint" (bool/int/enum) or "message" (a sub-message: its byte range)
-
-    @property
-    def wire(self) -> int:
-        return {"double": WIRE_FIXED64, "float": WIRE_FIXED32, "varint": WIRE_VARINT, "message": WIRE_LEN}[
-            self.kind
-        ]
-
-
-def _layout(message: bytes) -> list[tuple[int, int, int, bytes, int, int]] | None:
-    """Field layout of one message: ``(num, wire, header offset, header bytes, value offset, value size)``."""
-    out = []
-    pos = 0
-    size = len(message)
-
-    def varint(at: int) -> tuple[int, int]:
-        result = shift = 0
-        for i in range(10):
-            if at + i >= size:
-                return -1, 0
-            byte = message[at + i]
-            result |= (byte & 0x7F) << shift
-            shift += 7
-            if byte < 0x80:
-                return result, i + 1
-        return -1, 0
-
-    while pos < size:
-        tag, n = varint(pos)
-        if n == 0:
-            return None
-        num, wire = tag >> 3, tag & 7
-        vpos = pos + n
-        if wire == WIRE_VARINT:
-            _, m = varint(vpos)
-            if m == 0:
-                return None
-            hdr_end, vsize = vpos, m
-        elif wire == WIRE_FIXED64:
-            hdr_end, vsize = vpos, 8
-        elif wire == WIRE_FIXED32:
-            hdr_end, vsize = vpos, 4
-        elif wire == WIRE_LEN:
-            length, m = varint(vpos)
-            if m == 0:
-                return None
-            hdr_end, vsize = vpos + m, length
-        else:
-            return None
-        if num == 0 or hdr_end + vsize > size:
-            return None
-        out.append((num, wire, pos, bytes(message[pos:hdr_end]), hdr_end, vsize))
-        pos = hdr_end + vsize
-    return out
-
-
-def _layout_mask(layout: list[tuple[int, int, int, bytes, int, int]], size: int) -> np.ndarray:
-    """Per byte of a message of ``size`` bytes: the bits that define its layout (uint8 (size,)).
-
-    Tag and length-prefix bytes count fully; of a varint value only the continuation bits count; fixed
-    values and payloads not at all. Two messages of one size with equal masked bytes parse alike.
-    """
-    mask = np.zeros(size, dtype=np.uint8)
-    for _num, wire, hoff, hbytes, voff, vsize in layout:
-        mask[hoff : hoff + len(hbytes)] = 0xFF
-        if wire == WIRE_VARINT:
-            mask[voff : voff + vsize] = 0x80
-    return mask
-
-
-def gather_blocks(buf: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
-    """The ``size`` bytes at each of ``starts`` (M,) as a contiguous (M, size) uint8 matrix.
-
-    One gather of ``size``-byte records (numpy copies each as a unit), several times cheaper than one
-    gather per field.
-    """
-    records = np.ndarray(
-        shape=(buf.size - size + 1,), dtype=np.dtype((np.void, size)), buffer=buf, strides=(1,)
-    )
-    return records[starts].view(np.uint8).reshape(starts.size, size)
-
-
-def _column(block: np.ndarray, offset: int, dtype: str) -> np.ndarray:
-    """The little-endian ``dtype`` values at byte ``offset`` of every row of ``block`` (M, size)."""
-    rows, size = block.shape
-    return np.ndarray(shape=(rows,), dtype=dtype, buffer=block, offset=offset, strides=(size,))
-
-
-def decode_fixed(
-    buf: np.ndarray,
-    starts: np.ndarray,
-    ends: np.ndarray,
-    spec: tuple[FixedField, ...],
-    *,
-    max_layouts: int = 8,
-    min_share: float = 0.02,
-    max_size: int = 96,
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
-    """Decode many small messages of scalar fields into columns.
-
-    The common message sizes (each at least ``min_share`` of the messages) get a layout template from
-    their first message. All messages are gathered once as rows of a byte matrix as wide as the largest
-    template; a message whose layout bytes (tags, length prefixes, varint continuation bits) equal its
-    size's template is decoded by reading columns of that matrix. The rest goes through the exact
-    lock-step :func:`walk`.
-
-    Returns ``(values, present, bad)``: per field name a (M,) array (float64 / float32 / uint64, 0 where
-    absent) and a (M,) presence mask; ``bad`` (M,) reason codes. Unknown fields are skipped; for a field
-    repeated inside one message the last value wins, as in protobuf.
-    """
-    starts = np.asarray(starts, dtype=np.int64)
-    ends = np.asarray(ends, dtype=np.int64)
-    count = starts.size
-    dtypes = {"double": np.float64, "float": np.float32, "varint": np.uint64, "message": np.int64}
-    values = {f.name: np.zeros(count, dtype=dtypes[f.kind]) for f in spec}
-    # A sub-message field's value is its payload's start in ``buf``; its length goes to "<name>.length".
-    values.update({f"{f.name}.length": np.zeros(count, dtype=np.int64) for f in spec if f.kind == "message"})
-    present = {f.name: np.zeros(count, dtype=bool) for f in spec}
-    bad = np.zeros(count, dtype=np.int8)
-    by_num = {f.number: f for f in spec}
-    sizes = ends - starts
-    leftover = np.ones(count, dtype=bool)
-    templates = []
-    if count:
-        # Templates from a sample: the common sizes show in any few thousand messages.
-        step = max(1, count // 4096)
-        sample = sizes[::step]
-        histogram = np.bincount(np.minimum(sample, max_size + 1))
-        histogram[max_size + 1 :] = 0
-        for size in np.argsort(-histogram, kind="stable")[:max_layouts]:
-            size = int(size)
-            if histogram[size] < max(1, min_share * sample.size):
-                break
-            first = int(starts[::step][np.argmax(sample == size)])
-            example = buf[first : first + size].copy()
-            layout = _layout(example.tobytes())
-            if layout is None or any(n in by_num and w != by_num[n].wire for n, w, *_ in layout):
-                continue  # malformed or wrong wire types: the exact path marks these bad
-            templates.append((size, example, layout))
-    if templates:
-        width = max(size for size, _, _ in templates)
-        checks = []
-        for size, example, layout in templates:
-            mask = _layout_mask(layout, size)
-            offsets = np.flatnonzero(mask)
-            fields = [(by_num[num], voff, vsize) for num, _w, _h, _hb, voff, vsize in layout if num in by_num]
-            checks.append((size, offsets, mask[offsets], example[offsets] & mask[offsets], fields))
-        # Row chunks keep the byte matrix in cache while its columns are read (~1 MB per chunk).
-        chunk = max(1024, (1 << 20) // width)
-        for a in range(0, count, chunk):
-            b = min(count, a + chunk)
-            if starts[b - 1] + width <= buf.size:  # starts ascend: only the last chunk can reach the end
-                in_range = None
-                block = gather_blocks(buf, starts[a:b], width)
-            else:
-                in_range = starts[a:b] + width <= buf.size
-                block = gather_blocks(buf, np.where(in_range, starts[a:b], 0), width)
-            for size, offsets, bits, want, fields in checks:
-                match = sizes[a:b] == size
-                if in_range is not None:
-                    match &= in_range
-                match &= ((block[:, offsets] & bits) == want).all(axis=1)
-                everything = bool(match.all())
-                for field, voff, vsize in fields:
-                    if field.kind == "varint":
-                        got = _column(block, voff, "u1").astype(np.uint64)
-                        if vsize > 1:
-                            got &= np.uint64(0x7F)
-                            for j in range(1, vsize):
-                                byte = _column(block, voff + j, "u1").astype(np.uint64) & np.uint64(0x7F)
-                                got |= byte << np.uint64(7 * j)
-                    elif field.kind == "message":
-                        got = starts[a:b] + voff
-                        values[f"{field.name}.length"][a:b][match] = vsize
-                    else:
-                        got = _column(block, voff, "<f8" if field.kind == "double" else "<f4")
-                    if everything:
-                        values[field.name][a:b] = got
-                        present[field.name][a:b] = True
-                    else:
-                        np.copyto(values[field.name][a:b], got, where=match)
-                        present[field.name][a:b] |= match
-                leftover[a:b] &= ~match
-                if everything:
-                    break
-    rest = np.flatnonzero(leftover)
-    if rest.size:
-        fields = walk(buf, starts[rest], ends[rest])
-        fields.check_wire({f.number: (f.wire,) for f in spec})
-        bad[rest] = fields.bad
-        for field in spec:
-            index = fields.last(field.number, field.wire, rest.size)
-            has = index >= 0
-            if field.kind == "varint":
-                got = fields.value[index[has]]
-            elif field.kind == "message":
-                got = fields.last_start(index[has])
-                values[f"{field.name}.length"][rest[has]] = fields.length[index[has]]
-            else:
-                got = gather_fixed(
-                    buf, fields.last_start(index[has]), "<f8" if field.kind == "double" else "<f4"
-                )
-            values[field.name][rest[has]] = got
-            present[field.name][rest[has]] = True
-    return values, present, bad
-
-
-def encode_repeated(
-    container_field: int,
-    fields: list[tuple[int, str, np.ndarray, np.ndarray]],
-) -> tuple[bytes, np.ndarray]:
-    """Encode M small messages of scalar fields as M entries of repeated field ``container_field``.
-
-    ``fields`` is ``[(number, kind, values (M,), present (M,) bool)]`` with kind ``"double"``, ``"float"``
-    or ``"bool"``; fields are written in the given order, absent ones left out (proto2 presence).
-    Returns ``(bytes, offsets (M+1,))``: entry i is ``bytes[offsets[i]:offsets[i+1]]`` (tag, length,
-    payload), so the entries of consecutive messages can be merged into their parent in one call.
-    """
-    sizes = {"double": 9, "float": 5, "bool": 2}
-    present = (
-        np.stack([np.asarray(p, dtype=bool) for _, _, _, p in fields], axis=1)
-        if fields
-        else np.zeros((0, 0), bool)
-    )
-    field_size = np.array([sizes[kind] for _, kind, _, _ in fields], dtype=np.int64)
-    used = present * field_size[None, :]
-    within = np.cumsum(used, axis=1) - used
-    payload = used.sum(axis=1)
-    if (payload >= 128).any():
-        raise ValueError("encode_repeated: messages of 128 bytes or more are not supported")
-    entry = payload + 2
-    offsets = offsets_from_counts(entry)
-    out = np.zeros(int(offsets[-1]), dtype=np.uint8)
-    out[offsets[:-1]] = (container_field << 3) | WIRE_LEN
-    out[offsets[:-1] + 1] = payload.astype(np.uint8)
-    for j, (number, kind, values, _p) in enumerate(fields):
-        rows = np.flatnonzero(present[:, j])
-        at = offsets[:-1][rows] + 2 + within[rows, j]
-        if kind == "double":
-            out[at] = (number << 3) | WIRE_FIXED64
-            raw = np.ascontiguousarray(np.asarray(values, dtype="<f8")[rows]).view(np.uint8).reshape(-1, 8)
-        elif kind == "float":
-            out[at] = (number << 3) | WIRE_FIXED32
-            raw = np.ascontiguousarray(np.asarray(values, dtype="<f4")[rows]).view(np.uint8).reshape(-1, 4)
-        else:
-            out[at] = (number << 3) | WIRE_VARINT
-            raw = np.asarray(values, dtype=bool)[rows].astype(np.uint8).reshape(-1, 1)
-        out[(at + 1)[:, None] + np.arange(raw.shape[1])] = raw
-    return out.tobytes(), offsets
