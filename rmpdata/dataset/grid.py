@@ -18,7 +18,9 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
+from numpy.typing import NDArray
 
+from rmpdata.arrays import AnyArray, BoolArray, IntArray, UInt64Array
 from rmpdata.errors import RmpdataError
 from rmpdata.geometry import index_within_groups
 
@@ -29,44 +31,47 @@ class AgentGrid:
 
     Attributes:
         num_steps: steps per track (the same for every scenario of the table).
-        columns: column name -> array of shape ``(num_tracks, num_steps)``. Nulls become NaN in float
-            columns and False in boolean columns; strings stay object arrays.
+        columns: column name -> array of shape ``(num_tracks, num_steps)`` in the column's own units
+            (``x`` [m], ``vx`` [m/s], ``heading`` [rad], ...). Nulls become NaN in float columns (integer
+            columns with nulls become float64) and False in boolean columns; strings stay object arrays.
         track_scenario: (num_tracks,) int64 index of each track's scenario, in table order.
-        scenario_ids: (num_scenarios,) the scenario ids in table order.
+        scenario_ids: (num_scenarios,) object, the scenario ids (str, or int for integer codes) in table order.
         track_offsets: (num_scenarios + 1,) int64: scenario ``s`` owns tracks
             ``track_offsets[s]:track_offsets[s + 1]``.
     """
 
     num_steps: int
-    columns: dict[str, np.ndarray]
-    track_scenario: np.ndarray
-    scenario_ids: np.ndarray
-    track_offsets: np.ndarray
+    columns: dict[str, AnyArray]
+    track_scenario: IntArray
+    scenario_ids: NDArray[np.object_]
+    track_offsets: IntArray
 
     @property
     def num_tracks(self) -> int:
         """Number of tracks ``N`` in the grid."""
         return int(self.track_scenario.shape[0])
 
-    def __getitem__(self, name: str) -> np.ndarray:
+    def __getitem__(self, name: str) -> AnyArray:
+        """The ``(num_tracks, num_steps)`` grid of column ``name`` (dtype as in :attr:`columns`)."""
         return self.columns[name]
 
 
 def broken_tracks(
-    steps: np.ndarray,
+    steps: AnyArray,
     num_steps: int,
     *,
-    track_index: np.ndarray | None = None,
-    expected_steps: np.ndarray | None = None,
+    track_index: AnyArray | None = None,
+    expected_steps: AnyArray | None = None,
     consecutive: bool = False,
-) -> np.ndarray:
+) -> BoolArray:
     """(T,) bool: which blocks of ``num_steps`` consecutive rows are not one whole track in step order.
 
     Args:
-        steps: (T * num_steps,) the ``step`` column (the caller checked the row count is a multiple).
+        steps: (T * num_steps,) the ``step`` column, any integer dtype (int32 as stored, int64 once cast);
+            the caller checked the row count is a multiple.
         num_steps: rows per track.
-        track_index: (T * num_steps,) the ``track_index`` column; when given, a block must hold one value.
-        expected_steps: (num_steps,) the steps a block must hold (default ``0..num_steps-1``).
+        track_index: (T * num_steps,) integer ``track_index`` column; when given, a block must hold one value.
+        expected_steps: (num_steps,) integer, the steps a block must hold (default ``0..num_steps-1``).
         consecutive: instead of ``expected_steps``, only require each step to follow the previous by one.
     """
     tracks = len(steps) // num_steps if num_steps else 0
@@ -82,7 +87,7 @@ def broken_tracks(
     return bad
 
 
-def track_blocks(scenario: np.ndarray, track_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def track_blocks(scenario: IntArray, track_index: IntArray) -> tuple[IntArray, IntArray]:
     """Runs of rows with the same (scenario, track_index): where each starts and how many rows it has.
 
     The ragged counterpart of :func:`broken_tracks`, for tables whose scenarios may differ in ``num_steps``
@@ -101,8 +106,10 @@ def track_blocks(scenario: np.ndarray, track_index: np.ndarray) -> tuple[np.ndar
     return starts, np.diff(np.append(starts, len(scenario)))
 
 
-def misplaced_steps(steps: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """(R,) bool: rows whose ``step`` is not their position in their block (blocks of ``lengths`` rows).
+def misplaced_steps(steps: IntArray, lengths: IntArray) -> BoolArray:
+    """(R,) bool: rows whose ``step`` (R,) int64 is not their position in their block.
+
+    The blocks are consecutive runs of ``lengths`` (B,) int64 rows (``lengths.sum() == R``).
 
     A block is one whole track in step order exactly when none of its rows is misplaced and its length is
     the scenario's ``num_steps``: the rule :func:`broken_tracks` applies to equal-length blocks.
@@ -110,8 +117,8 @@ def misplaced_steps(steps: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     return steps != index_within_groups(lengths)
 
 
-def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First and last observed step of each row of ``valid`` (N, H) and whether it has any.
+def observed_span(valid: BoolArray) -> tuple[IntArray, IntArray, BoolArray]:
+    """First and last observed step of each row of ``valid`` (N, H) bool and whether it has any.
 
     Returns:
         (first (N,) int64, last (N,) int64, any (N,) bool); first = last = -1 where nothing is observed.
@@ -123,14 +130,14 @@ def observed_span(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return first.astype(np.int64), last.astype(np.int64), any_obs
 
 
-def interior_gaps(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def interior_gaps(valid: BoolArray) -> tuple[IntArray, IntArray, IntArray]:
     """Gaps strictly between each row's first and last observed step.
 
     Args:
         valid: (N, H) bool observed steps.
 
     Returns:
-        (gap count per row (N,) int64, row of each gap (G,) int64, length of each gap (G,) int64).
+        (gap count per row (N,) int64, row of each gap (G,) int64, length of each gap (G,) int64 [steps]).
     """
     if valid.shape[1] < 2:
         return np.zeros(valid.shape[0], np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -157,7 +164,7 @@ _ALL_BITS = (1 << 64) - 1
 # step bits) where no dense grid exists, and it keeps a lazy query over a part in bounded memory.
 
 
-def pack_step_masks(valid: np.ndarray) -> np.ndarray:
+def pack_step_masks(valid: BoolArray) -> UInt64Array:
     """(N,) uint64 masks of a validity grid ``valid`` (N, H) bool: bit ``s`` set = valid at step ``s < 64``."""
     first = valid[:, :MASK_STEPS]
     if first.shape[1] < MASK_STEPS:
@@ -206,7 +213,8 @@ def mask_interior_gaps(mask: pl.Expr, first: pl.Expr, last: pl.Expr) -> pl.Expr:
     return (span & ~mask).fill_null(pl.lit(0, _U64))
 
 
-def _column_numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
+def _column_numpy(column: pa.ChunkedArray | pa.Array) -> AnyArray:
+    """(R,) numpy values of a column: bool (nulls False), float (nulls NaN), int (float64 if nulls), else object."""
     if isinstance(column, pa.ChunkedArray):
         column = column.combine_chunks()
     kind = column.type

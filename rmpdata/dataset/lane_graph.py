@@ -24,7 +24,9 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+from numpy.typing import NDArray
 
+from rmpdata.arrays import Int8Array, Int32Array, IntArray
 from rmpdata.dataset import schema
 from rmpdata.errors import RmpdataError
 
@@ -146,15 +148,15 @@ class LaneGraph:
     """
 
     scenario_id: str
-    lane_ids: np.ndarray  # (N,) str: map.polyline_id of each node
-    polyline_index: np.ndarray  # (N,) int32: map.polyline_index of each node
-    edge_index: np.ndarray  # (2, E) int64
-    edge_relation: np.ndarray  # (E,) int8
+    lane_ids: NDArray[np.object_]  # (N,) object (str): map.polyline_id of each node
+    polyline_index: Int32Array  # (N,) int32: map.polyline_index of each node
+    edge_index: IntArray  # (2, E) int64 node numbers
+    edge_relation: Int8Array  # (E,) int8 relation codes
     num_outside_crop: int
     relations: tuple[str, ...] = schema.LANE_EDGE_RELATIONS
 
-    def edges(self, relation: str) -> np.ndarray:
-        """The ``(2, E_r)`` edges of one relation (``"successor"``, ...)."""
+    def edges(self, relation: str) -> IntArray:
+        """The ``(2, E_r)`` int64 edges (node numbers) of one relation (``"successor"``, ...)."""
         return self.edge_index[:, self.edge_relation == self.relations.index(relation)]
 
 

@@ -20,6 +20,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from rmpdata.arrays import IntArray
 from rmpdata.dataset import schema
 from rmpdata.errors import InputError, RmpdataError
 from rmpdata.storage import (
@@ -321,7 +322,7 @@ class Scene:
     tables: dict[str, pa.Table] = field(repr=False)
 
 
-def scenario_row_slices(table: pa.Table, scenario_ids: Sequence[str]) -> np.ndarray:
+def scenario_row_slices(table: pa.Table, scenario_ids: Sequence[str]) -> IntArray:
     """Row offsets of each scenario in a table grouped by scenario in ``scenario_ids`` order.
 
     Returns:

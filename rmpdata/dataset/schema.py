@@ -34,6 +34,8 @@ from enum import Enum
 import numpy as np
 import pyarrow as pa
 
+from rmpdata.arrays import BoolArray
+
 SCHEMA_VERSION = "1.1"
 #: Versions this release reads and validates (older ones lack only optional tables and nullable columns).
 READABLE_SCHEMA_VERSIONS: tuple[str, ...] = ("1.0", "1.1")
@@ -70,7 +72,7 @@ class AgentSet(str, Enum):
     def __str__(self) -> str:
         return self.value
 
-    def select(self, is_target: np.ndarray, is_scored: np.ndarray) -> np.ndarray:
+    def select(self, is_target: BoolArray, is_scored: BoolArray) -> BoolArray:
         """(N,) bool, a new array: which of N agents (flags ``is_target``, ``is_scored``, each (N,) bool) are in the set."""
         if self is AgentSet.TARGETS:
             return np.array(is_target, dtype=bool)

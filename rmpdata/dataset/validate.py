@@ -257,7 +257,12 @@ def _has_columns(table: pa.Table, target: pa.Schema, names: tuple[str, ...] | No
 
 def _scenario_codes(
     table: pa.Table, ids: list[str], rel: str, name: str, problems: list[str]
-) -> np.ndarray | None:
+) -> IntArray | None:
+    """(R,) int64 scenario code (position in ``ids``) of each row of ``table``.
+
+    None, with a problem appended, when a row names a scenario not in ``ids`` or the rows are not grouped in
+    ``ids`` order.
+    """
     if table.num_rows == 0:
         return np.zeros(0, dtype=np.int64)
     codes = pc.index_in(table.column("scenario_id"), value_set=pa.array(ids, pa.string()))

@@ -200,7 +200,7 @@ def build_part_samples(
     dt_by_scenario = scenarios.column("dt").to_numpy(zero_copy_only=False).astype(np.float64)
 
     obs_valid = g["valid"][:, :hist] & np.isfinite(g["x"][:, :hist]) & np.isfinite(g["y"][:, :hist])
-    has_ref = obs_valid.any(axis=1)
+    has_ref = np.asarray(obs_valid.any(axis=1))  # an array, not a scalar, for the type checker
     ref_step = np.where(has_ref, hist - 1 - np.argmax(obs_valid[:, ::-1], axis=1), 0)
     tr = np.arange(num_tracks)
     ref_xy = np.stack([g["x"][tr, ref_step], g["y"][tr, ref_step]], axis=1)
