@@ -170,15 +170,15 @@ def scenario_runs(scenarios: pa.Table, agents: pa.Table, where: str = "") -> lis
     ]
 
 
-def bool_values(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
-    """A bool column as a numpy array, nulls read as ``False``."""
+def bool_values(column: pa.ChunkedArray | pa.Array) -> BoolArray:
+    """A bool column of R rows as an (R,) bool numpy array, nulls read as ``False``."""
     if column.null_count:
         column = column.fill_null(False)
     return column.to_numpy(zero_copy_only=False)
 
 
-def take_sorted(column: pa.ChunkedArray | pa.Array, rows: np.ndarray) -> pa.Array:
-    """``column`` at ascending ``rows``, taken chunk by chunk.
+def take_sorted(column: pa.ChunkedArray | pa.Array, rows: IntArray) -> pa.Array:
+    """``column`` at ascending ``rows`` ((M,) int64 row numbers), taken chunk by chunk.
 
     ``ChunkedArray.take`` first concatenates every chunk, which for a string column costs more than the take.
     """
@@ -275,7 +275,7 @@ def track_batch(
     )
 
 
-def wrap_heading_quanta(quanta: np.ndarray) -> np.ndarray:
+def wrap_heading_quanta(quanta: IntArray) -> IntArray:
     """Heading noise (int64 quanta, any shape) reduced to ``-HALF_PERIOD .. HALF_PERIOD`` quanta.
 
     The reduced noise differs from the drawn one by whole periods (``HEADING_NOISE_PERIOD`` quanta,

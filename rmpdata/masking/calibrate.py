@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from rmpdata.arrays import IntArray
 from rmpdata.dataset import Dataset, manifest_sha256
 from rmpdata.dataset.grid import interior_gaps, observed_span
 from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, AGENT_TRACK_COLUMNS, OBJECT_TYPES, AgentSet
@@ -51,11 +52,11 @@ class ObservationProfile:
     """
 
     history_steps: int
-    tracks: np.ndarray
-    lengths: np.ndarray
-    span_tracks: np.ndarray
-    span_gap_counts: np.ndarray
-    span_gap_lengths: np.ndarray
+    tracks: IntArray
+    lengths: IntArray
+    span_tracks: IntArray
+    span_gap_counts: IntArray
+    span_gap_lengths: IntArray
 
     @classmethod
     def empty(cls, history_steps: int) -> ObservationProfile:
@@ -134,15 +135,18 @@ def _add_to_profile(profile: ObservationProfile, batch: TrackBatch, config: Gene
     np.add.at(profile.span_gap_lengths, (codes[gap_rows], span[gap_rows], gap_len), 1)
 
 
-def _categorical(counts: np.ndarray, field: str) -> IntDistribution:
+def _categorical(counts: IntArray, field: str) -> IntDistribution:
+    """The distribution of the values (indices) with non-zero counts in ``counts`` (V,) int64."""
     values = np.flatnonzero(counts)
     return IntDistribution.categorical(values, counts[values].astype(np.float64), field=field)
 
 
 def _span_distributions(
-    own: np.ndarray, pooled: np.ndarray, field: str, fallback: IntDistribution
+    own: IntArray, pooled: IntArray, field: str, fallback: IntDistribution
 ) -> tuple[IntDistribution, ...]:
-    """One distribution per span from (S, H) histograms, falling back where samples are few.
+    """One distribution per span from (S, H) int64 histograms, falling back where samples are few.
+
+    ``own`` is the type's histograms, ``pooled`` all types'.
 
     The type's own where it has ``MIN_CELL`` samples, else all types', else the type's histogram over all
     spans, else ``fallback``.

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from rmpdata.arrays import FloatArray, IntArray
+
 #: The largest magnitude a parameter may take. Parameters count steps or gaps of one history (the
 #: longest history of any source is 50 steps, a whole AV2 scenario 110), so this bounds what a pipeline
 #: file can make a machine allocate (a distribution holds at most 2 * MAX_VALUE + 1 values) while
@@ -149,14 +151,14 @@ class IntDistribution:
         """The expected value."""
         return float(np.dot(self.values, self.probabilities))
 
-    def sample(self, u: np.ndarray) -> np.ndarray:
+    def sample(self, u: FloatArray) -> IntArray:
         """Inverse-CDF samples.
 
         Args:
-            u: uniforms in [0, 1), any shape.
+            u: float64 uniforms in [0, 1), any shape.
 
         Returns:
-            int64 array of the same shape.
+            int64 values (the distribution's units, e.g. steps) of the same shape.
         """
         values = np.asarray(self.values, dtype=np.int64)
         if values.size == 1:

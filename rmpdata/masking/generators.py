@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from rmpdata.arrays import BoolArray, FloatArray, IntArray
 from rmpdata.dataset.grid import observed_span
 from rmpdata.dataset.schema import OBJECT_TYPES, AgentSet
 from rmpdata.masking import hashing
@@ -31,7 +32,7 @@ from rmpdata.masking.config import (
 )
 
 
-def selected_tracks(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:
+def selected_tracks(batch: TrackBatch, config: GeneratorConfig) -> BoolArray:
     """(N,) bool: the tracks ``config.agents`` / ``types`` / ``include_sdc`` select."""
     chosen = AgentSet(config.agents).select(
         batch.is_target, batch.is_scored
@@ -45,8 +46,8 @@ def selected_tracks(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:
     return chosen
 
 
-def kept_current(batch: TrackBatch, config: GeneratorConfig, selected: np.ndarray) -> np.ndarray:
-    """(N,) bool: selected tracks whose current step must stay observed."""
+def kept_current(batch: TrackBatch, config: GeneratorConfig, selected: BoolArray) -> BoolArray:
+    """(N,) bool: the ``selected`` (N,) bool tracks whose current step must stay observed."""
     if config.keep_current is None:
         return selected & (batch.is_target | batch.is_scored)
     if config.keep_current:
@@ -54,7 +55,7 @@ def kept_current(batch: TrackBatch, config: GeneratorConfig, selected: np.ndarra
     return np.zeros_like(selected)
 
 
-def eligible_steps(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:
+def eligible_steps(batch: TrackBatch, config: GeneratorConfig) -> BoolArray:
     """(N, H) bool: observed history steps of selected tracks that the generator may drop."""
     idx, eligible = eligible_subset(batch, config)
     out = np.zeros_like(batch.valid)
@@ -62,7 +63,7 @@ def eligible_steps(batch: TrackBatch, config: GeneratorConfig) -> np.ndarray:
     return out
 
 
-def eligible_subset(batch: TrackBatch, config: GeneratorConfig) -> tuple[np.ndarray, np.ndarray]:
+def eligible_subset(batch: TrackBatch, config: GeneratorConfig) -> tuple[IntArray, BoolArray]:
     """The selected tracks and their droppable steps: ((n,) int64 track indices, (n, H) bool).
 
     Generators work on this subset only, so a generator restricted to one type costs what that type has.
@@ -75,7 +76,8 @@ def eligible_subset(batch: TrackBatch, config: GeneratorConfig) -> tuple[np.ndar
     return idx, eligible
 
 
-def _drop(batch: TrackBatch, idx: np.ndarray, drop: np.ndarray) -> None:
+def _drop(batch: TrackBatch, idx: IntArray, drop: BoolArray) -> None:
+    """Clear ``batch.valid`` of tracks ``idx`` (n,) int64 where ``drop`` (n, H) bool is set."""
     if idx.size:
         batch.valid[idx] &= ~drop
 
@@ -106,8 +108,11 @@ def truncate(batch: TrackBatch, config: Truncate, stream: np.uint64) -> None:
     _drop(batch, idx, drop)
 
 
-def _sample_by_span(distributions: tuple, span: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Sample ``u`` (n, k) with distribution ``distributions[min(span, len - 1)]`` per row."""
+def _sample_by_span(distributions: tuple, span: IntArray, u: FloatArray) -> IntArray:
+    """(n, k) int64 samples of uniforms ``u`` (n, k) float64 by ``distributions[min(span, len - 1)]`` per row.
+
+    ``span`` is the (n,) int64 interior span of each row [steps].
+    """
     if len(distributions) == 1:
         return distributions[0].sample(u)
     which = np.minimum(span, len(distributions) - 1)

@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
+from rmpdata.arrays import FloatArray, UInt64Array
+
 GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX_1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX_2 = np.uint64(0x94D049BB133111EB)
@@ -29,7 +31,7 @@ TRACK_COUNTER_BASE = 1 << 40
 STEP_STRIDE = 64
 
 
-def mix64(z: np.ndarray) -> np.ndarray:
+def mix64(z: UInt64Array) -> UInt64Array:
     """splitmix64 finaliser of a uint64 array (any shape); returns a new uint64 array of the same shape."""
     z = np.asarray(z, dtype=np.uint64)
     with np.errstate(over="ignore"):
@@ -38,7 +40,7 @@ def mix64(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def hash_strings(values: pa.Array | pa.ChunkedArray | list[str]) -> np.ndarray:
+def hash_strings(values: pa.Array | pa.ChunkedArray | list[str]) -> UInt64Array:
     """Stable 64-bit hashes of strings (FNV-1a over UTF-8 bytes, finalised by ``mix64``).
 
     Args:
@@ -87,7 +89,7 @@ def seed_key(seed: int) -> np.uint64:
     return mix64(np.array([seed], dtype=np.uint64) ^ _SEED_SALT)[0]
 
 
-def track_keys(seed: int, scenario_hashes: np.ndarray, track_hashes: np.ndarray) -> np.ndarray:
+def track_keys(seed: int, scenario_hashes: UInt64Array, track_hashes: UInt64Array) -> UInt64Array:
     """Per-track keys from the seed, the track's scenario id hash and its track id hash.
 
     Args:
@@ -112,7 +114,7 @@ def stream_id(position: int, name: str) -> np.uint64:
     return hash_strings([f"{position}:{name}"])[0]
 
 
-def random_u64(keys: np.ndarray, stream: np.uint64, counters: np.ndarray) -> np.ndarray:
+def random_u64(keys: UInt64Array, stream: np.uint64, counters: UInt64Array) -> UInt64Array:
     """Raw 64-bit draws for every (track, counter) pair.
 
     Args:
@@ -129,26 +131,31 @@ def random_u64(keys: np.ndarray, stream: np.uint64, counters: np.ndarray) -> np.
     return mix64(keys[:, None] ^ salt[None, :])
 
 
-def uniform(keys: np.ndarray, stream: np.uint64, counters: np.ndarray) -> np.ndarray:
-    """(N, M) float64 uniforms in [0, 1) with 53 random bits (see :func:`random_u64`)."""
+def uniform(keys: UInt64Array, stream: np.uint64, counters: UInt64Array) -> FloatArray:
+    """(N, M) float64 uniforms in [0, 1) with 53 random bits, from (N,) uint64 keys and (M,) uint64 counters.
+
+    See :func:`random_u64`.
+    """
     bits = random_u64(keys, stream, counters) >> np.uint64(11)
     return bits.astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
-def step_counters(num_steps: int, draw: int) -> np.ndarray:
-    """(num_steps,) counters of per-step draw number ``draw`` (0 <= draw < STEP_STRIDE)."""
+def step_counters(num_steps: int, draw: int) -> UInt64Array:
+    """(num_steps,) uint64 counters of per-step draw number ``draw`` (0 <= draw < STEP_STRIDE)."""
     return np.arange(num_steps, dtype=np.uint64) * np.uint64(STEP_STRIDE) + np.uint64(draw)
 
 
-def track_counters(num_draws: int, first: int = 0) -> np.ndarray:
-    """(num_draws,) counters of per-track draws ``first .. first + num_draws - 1``."""
+def track_counters(num_draws: int, first: int = 0) -> UInt64Array:
+    """(num_draws,) uint64 counters of per-track draws ``first .. first + num_draws - 1``."""
     return np.arange(first, first + num_draws, dtype=np.uint64) + np.uint64(TRACK_COUNTER_BASE)
 
 
 def standard_normal_pair(
-    keys: np.ndarray, stream: np.uint64, num_steps: int, draw: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Two independent (N, num_steps) standard normal arrays by Box-Muller.
+    keys: UInt64Array, stream: np.uint64, num_steps: int, draw: int
+) -> tuple[FloatArray, FloatArray]:
+    """Two independent (N, num_steps) float64 standard normal arrays (unit variance) by Box-Muller.
+
+    ``keys`` are the (N,) uint64 track keys.
 
     Both uniforms come from one 64-bit draw per step (per-step draw number ``draw``): its high and low
     32 bits. 32 bits are plenty here (the largest radius is 6.7 sigma) and it halves the hashing.
@@ -162,8 +169,8 @@ def standard_normal_pair(
     return radius * np.cos(angle), radius * np.sin(angle)
 
 
-def standard_normal(keys: np.ndarray, stream: np.uint64, num_steps: int, draw: int) -> np.ndarray:
-    """(N, num_steps) standard normal draws (the first of :func:`standard_normal_pair`)."""
+def standard_normal(keys: UInt64Array, stream: np.uint64, num_steps: int, draw: int) -> FloatArray:
+    """(N, num_steps) float64 standard normal draws from (N,) uint64 ``keys``, by two uniforms per step."""
     u1 = uniform(keys, stream, step_counters(num_steps, draw))
     u2 = uniform(keys, stream, step_counters(num_steps, draw + 1))
     return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)

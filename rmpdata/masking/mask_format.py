@@ -40,6 +40,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
+from rmpdata.arrays import BoolArray
 from rmpdata.dataset import Dataset, check_part_name, open_dataset
 from rmpdata.engine.choice import EngineLike, executor_for_engine
 from rmpdata.engine.progress import show_progress
@@ -146,7 +147,7 @@ def all_part_digests(
         bar.close()
 
 
-def binary_rows(bits: np.ndarray) -> pa.Array:
+def binary_rows(bits: BoolArray) -> pa.Array:
     """(M, H) bool -> M binary values of ``ceil(H / 8)`` bytes (little-endian bit order)."""
     packed = np.packbits(bits, axis=1, bitorder="little")
     count, width = packed.shape
@@ -156,8 +157,8 @@ def binary_rows(bits: np.ndarray) -> pa.Array:
     )
 
 
-def unpack_rows(values: pa.Array, history: int, where: str) -> np.ndarray:
-    """Inverse of :func:`binary_rows` for a history of ``history`` steps."""
+def unpack_rows(values: pa.Array, history: int, where: str) -> BoolArray:
+    """Inverse of :func:`binary_rows`: (M, history) bool from M values of ``ceil(history / 8)`` bytes."""
     width = (history + 7) // 8
     if isinstance(values, pa.ChunkedArray):
         values = values.combine_chunks()

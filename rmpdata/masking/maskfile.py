@@ -20,6 +20,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
+from rmpdata.arrays import BoolArray, FloatArray, IntArray
 from rmpdata.dataset import Dataset, open_dataset, sha256_file, write_parquet_atomic
 from rmpdata.engine.choice import EngineLike
 from rmpdata.engine.progress import show_progress
@@ -81,18 +82,23 @@ def _first_row_values(table: pa.Table, column: str, num_tracks: int, num_steps: 
     )
 
 
-def _float_grid(table: pa.Table, column: str, num_tracks: int, num_steps: int, history: int) -> np.ndarray:
+def _float_grid(table: pa.Table, column: str, num_tracks: int, num_steps: int, history: int) -> FloatArray:
+    """(num_tracks, history) float64 history of ``column`` in its units (nulls NaN)."""
     values = table.column(column).combine_chunks().to_numpy(zero_copy_only=False).astype(np.float64)
     return values.reshape(num_tracks, num_steps)[:, :history]
 
 
-def _bool_grid(table: pa.Table, column: str, num_tracks: int, num_steps: int, history: int) -> np.ndarray:
+def _bool_grid(table: pa.Table, column: str, num_tracks: int, num_steps: int, history: int) -> BoolArray:
+    """(num_tracks, history) bool history of ``column`` (nulls False)."""
     values = table.column(column).combine_chunks().fill_null(False).to_numpy(zero_copy_only=False)
     return values.reshape(num_tracks, num_steps)[:, :history]
 
 
-def _noise_quanta(observed: np.ndarray, base: np.ndarray, column: str) -> np.ndarray:
-    """Integer noise recovered from observed and base values (zero where either is missing)."""
+def _noise_quanta(observed: FloatArray, base: FloatArray, column: str) -> IntArray:
+    """(N, H) int64 noise in ``NOISE_QUANTUM[column]`` units from (N, H) float64 observed and base values.
+
+    Zero where either is missing.
+    """
     delta = observed - base
     if column == "heading":
         delta = np.mod(delta + np.pi, 2.0 * np.pi) - np.pi
@@ -103,15 +109,18 @@ def _noise_quanta(observed: np.ndarray, base: np.ndarray, column: str) -> np.nda
 def _check_noise_recorded(
     part: str,
     column: str,
-    quanta: np.ndarray,
-    observed: np.ndarray,
-    base: np.ndarray,
-    split_valid: np.ndarray,
+    quanta: IntArray,
+    observed: FloatArray,
+    base: FloatArray,
+    split_valid: BoolArray,
     split_rows: pa.Table,
     scenario_ids: pa.Array,
     track_ids: pa.Array,
 ) -> None:
     """``RmpdataError`` unless ``base + quanta`` rebuilds the split's ``column`` exactly where observed.
+
+    ``quanta`` is (N, H) int64 in ``NOISE_QUANTUM[column]`` units; ``observed`` and ``base`` are (N, H)
+    float64 in the column's units ([m], [rad], [m/s]); ``split_valid`` is (N, H) bool.
 
     ``apply`` adds the recorded quanta to the recipient's values the way the mask stage did; if the
     recovered integers do not give the split's values back (noise too large for the column's float
@@ -136,8 +145,8 @@ def _check_noise_recorded(
         )
 
 
-def _noise_lists(quanta: np.ndarray, observed: np.ndarray) -> pa.Array:
-    """One list per row: ``quanta`` at the row's observed steps; null where the row has no noise."""
+def _noise_lists(quanta: IntArray, observed: BoolArray) -> pa.Array:
+    """One list per row: ``quanta`` (M, H) int64 at the row's ``observed`` (M, H) steps; null if no noise."""
     has = np.any((quanta != 0) & observed, axis=1)
     counts = np.where(has, observed.sum(axis=1), 0)
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
@@ -200,7 +209,7 @@ def _run_rows(
     split_valid = _bool_grid(split_rows, "valid", n_split, t, h)
     base_valid = _bool_grid(parent_rows, "valid", n_parent, t, h)[source]
     changed = ~original | np.any(split_valid != base_valid, axis=1)
-    quanta: dict[str, np.ndarray] = {}
+    quanta: dict[str, IntArray] = {}
     for column in NOISE_COLUMNS:
         if column in rederived:
             quanta[column] = np.zeros((n_split, h), dtype=np.int64)

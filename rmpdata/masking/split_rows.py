@@ -28,6 +28,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata import kinematics
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, IntArray
 from rmpdata.dataset.schema import SPLIT_AGENTS_SCHEMA
 from rmpdata.kinematics import Rederive
 from rmpdata.masking.batch import (
@@ -51,9 +52,9 @@ class SplitLayout:
         fragment_valid: (F, H) bool observed history of each fragment.
     """
 
-    kept_valid: np.ndarray
-    fragment_tracks: np.ndarray
-    fragment_valid: np.ndarray
+    kept_valid: BoolArray
+    fragment_tracks: IntArray
+    fragment_valid: BoolArray
 
 
 def split_layout(batch: TrackBatch) -> SplitLayout:
@@ -72,8 +73,8 @@ def _numpy_dtype(kind: pa.DataType) -> np.dtype:
     return np.dtype(kind.to_pandas_dtype())
 
 
-def _with_nulls(column: pa.ChunkedArray, keep: np.ndarray) -> pa.ChunkedArray:
-    """``column`` with the rows where ``keep`` (flat bool) is False made null; value buffers are shared."""
+def _with_nulls(column: pa.ChunkedArray, keep: BoolArray) -> pa.ChunkedArray:
+    """``column`` with the rows where ``keep`` (R,) bool is False made null; value buffers are shared."""
     chunks = []
     start = 0
     for chunk in column.chunks:
@@ -98,14 +99,14 @@ def _with_nulls(column: pa.ChunkedArray, keep: np.ndarray) -> pa.ChunkedArray:
     return pa.chunked_array(chunks, type=column.type)
 
 
-def _chunk_values(chunk: pa.Array) -> np.ndarray:
-    """Read-only numpy view of a fixed-width chunk's values (nulls included, as stored)."""
+def _chunk_values(chunk: pa.Array) -> AnyArray:
+    """Read-only (len,) view of a fixed-width chunk's values in its own dtype (nulls included, as stored)."""
     return np.frombuffer(chunk.buffers()[1], dtype=_numpy_dtype(chunk.type), count=chunk.offset + len(chunk))[
         chunk.offset :
     ]
 
 
-def _chunk_validity(chunk: pa.Array) -> np.ndarray:
+def _chunk_validity(chunk: pa.Array) -> BoolArray:
     """(len,) bool validity of a chunk."""
     validity = chunk.buffers()[0]
     if validity is None or chunk.null_count == 0:
@@ -114,8 +115,12 @@ def _chunk_validity(chunk: pa.Array) -> np.ndarray:
     return bits[chunk.offset : chunk.offset + len(chunk)].astype(bool)
 
 
-def gather(column: pa.ChunkedArray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Values (as stored, also under nulls) and validity of a fixed-width column at ascending ``rows``."""
+def gather(column: pa.ChunkedArray, rows: IntArray) -> tuple[AnyArray, BoolArray]:
+    """Values and validity of a fixed-width column at ascending ``rows`` (M,) int64.
+
+    Returns:
+        ((M,) values in the column's dtype and units, as stored, also under nulls; (M,) bool validity).
+    """
     values = np.empty(rows.size, dtype=_numpy_dtype(column.type))
     valid = np.empty(rows.size, dtype=bool)
     start = 0
@@ -131,9 +136,12 @@ def gather(column: pa.ChunkedArray, rows: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def _with_noise(
-    column: pa.ChunkedArray, q: np.ndarray, name: str, keep: np.ndarray, num_steps: int
+    column: pa.ChunkedArray, q: IntArray, name: str, keep: BoolArray, num_steps: int
 ) -> pa.ChunkedArray:
     """``column`` plus ``q * quantum`` where ``q`` is not 0 (heading wrapped), rows not in ``keep`` null.
+
+    ``q`` is the (N, H) int64 history noise in units of ``NOISE_QUANTUM[name]`` ([m], [rad], [m/s]); ``keep``
+    the (N * num_steps,) bool rows that stay non-null.
 
     Rows without noise keep their exact bytes (a heading stored as float32(pi), just above pi, is not
     re-wrapped), so a mask file, which records only non-zero noise, rebuilds them the same.
@@ -178,7 +186,7 @@ def split_agents(
     agents: pa.Table,
     batch: TrackBatch,
     rederive: Rederive | None = None,
-    times: np.ndarray | None = None,
+    times: FloatArray | None = None,
 ) -> tuple[pa.Table, SplitLayout]:
     """The split's agents rows for a corrupted batch (see the module docstring for fragments).
 
@@ -230,22 +238,28 @@ def split_agents(
 
 
 def _history_positions(
-    table: pa.Table, rows: np.ndarray, count: int, num_steps: int, history: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(count, H) x, y (values as stored, also under nulls) and whether both are present, at ``rows``."""
+    table: pa.Table, rows: IntArray, count: int, num_steps: int, history: int
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """(count, H) float64 x, y [m] (as stored, also under nulls) and bool both-present, at ``rows``.
+
+    ``rows`` is (count * num_steps,) int64: whole tracks in ascending order.
+    """
     x, x_valid = gather(table.column("x"), rows)
     y, y_valid = gather(table.column("y"), rows)
 
-    def grid(values: np.ndarray) -> np.ndarray:
+    def grid(values: AnyArray) -> AnyArray:
         return values.reshape(count, num_steps)[:, :history]
 
     return grid(x).astype(np.float64), grid(y).astype(np.float64), grid(x_valid & y_valid)
 
 
 def _with_rederived(
-    table: pa.Table, batch: TrackBatch, layout: SplitLayout, rederive: Rederive, times: np.ndarray
+    table: pa.Table, batch: TrackBatch, layout: SplitLayout, rederive: Rederive, times: FloatArray
 ) -> pa.Table:
-    """``table`` with the history of ``rederive.columns`` derived from the kept observed positions."""
+    """``table`` with the history of ``rederive.columns`` derived from the kept observed positions.
+
+    ``times`` is (S, num_steps) float64 [s], the steps' times of each batch scenario.
+    """
     n, t, h = batch.num_tracks, batch.num_steps, batch.history_steps
     rows = np.arange(n * t, dtype=np.int64)
     x, y, present = _history_positions(table, rows, n, t, h)
@@ -273,7 +287,7 @@ def _with_fragments(
     batch: TrackBatch,
     layout: SplitLayout,
     rederive: Rederive | None = None,
-    times: np.ndarray | None = None,
+    times: FloatArray | None = None,
 ) -> pa.Table:
     """Append the id-switch fragments as new tracks, each after its scenario's tracks.
 
@@ -357,6 +371,6 @@ def _with_fragments(
     return pa.concat_tables(pieces)
 
 
-def fragment_counts(batch: TrackBatch, layout: SplitLayout) -> np.ndarray:
+def fragment_counts(batch: TrackBatch, layout: SplitLayout) -> IntArray:
     """(S,) int64 number of fragment tracks added to each scenario of the batch."""
     return np.bincount(batch.track_scenario[layout.fragment_tracks], minlength=len(batch.scenario_ids))
