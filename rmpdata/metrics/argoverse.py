@@ -24,6 +24,7 @@ from typing import Literal
 
 import numpy as np
 
+from rmpdata.arrays import BoolArray, FloatArray, IntArray
 from rmpdata.geometry import index_within_groups
 
 LOW_PROB_THRESHOLD_FOR_METRICS = 0.05
@@ -75,8 +76,8 @@ def av2_config(**overrides: object) -> ArgoverseConfig:
 
 
 def top_k_modes(
-    probability: np.ndarray | None, mode_valid: np.ndarray, k: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    probability: FloatArray | None, mode_valid: BoolArray, k: int
+) -> tuple[IntArray, BoolArray, FloatArray | None]:
     """The K modes to score per agent, and their renormalised probabilities.
 
     With probabilities: a stable sort by descending probability (ties keep submission order), keep the
@@ -107,8 +108,8 @@ def top_k_modes(
 
 
 def displacement_errors(
-    predictions: np.ndarray, gt: np.ndarray, gt_valid: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
+    predictions: FloatArray, gt: FloatArray, gt_valid: BoolArray | None = None
+) -> tuple[FloatArray, FloatArray]:
     """Per-mode ADE and FDE (``compute_ade`` / ``compute_fde`` for many agents at once).
 
     Args:
@@ -138,26 +139,26 @@ class SingleAgentScores:
     """
 
     k: int
-    best_mode: np.ndarray
-    min_ade: np.ndarray
-    min_fde: np.ndarray
-    miss: np.ndarray
-    best_probability: np.ndarray
-    brier_min_ade: np.ndarray
-    brier_min_fde: np.ndarray
-    p_min_ade: np.ndarray
-    p_min_fde: np.ndarray
-    p_miss: np.ndarray
+    best_mode: IntArray
+    min_ade: FloatArray
+    min_fde: FloatArray
+    miss: FloatArray
+    best_probability: FloatArray
+    brier_min_ade: FloatArray
+    brier_min_fde: FloatArray
+    p_min_ade: FloatArray
+    p_min_fde: FloatArray
+    p_miss: FloatArray
 
 
 def single_agent_scores(
-    predictions: np.ndarray,
-    gt: np.ndarray,
-    mode_valid: np.ndarray,
-    probability: np.ndarray | None,
+    predictions: FloatArray,
+    gt: FloatArray,
+    mode_valid: BoolArray,
+    probability: FloatArray | None,
     k: int,
     *,
-    gt_valid: np.ndarray | None = None,
+    gt_valid: BoolArray | None = None,
     config: ArgoverseConfig | None = None,
 ) -> SingleAgentScores:
     """Best-of-K scores of every agent (AV1 ``get_displacement_errors_and_miss_rate`` semantics).
@@ -213,21 +214,21 @@ class WorldScores:
     """
 
     k: int
-    best_world: np.ndarray
-    avg_min_fde: np.ndarray
-    avg_min_ade: np.ndarray
-    world_probability: np.ndarray
-    brier_avg_min_fde: np.ndarray
-    actor_miss: np.ndarray
-    actor_collision: np.ndarray
+    best_world: IntArray
+    avg_min_fde: FloatArray
+    avg_min_ade: FloatArray
+    world_probability: FloatArray
+    brier_avg_min_fde: FloatArray
+    actor_miss: FloatArray
+    actor_collision: FloatArray
 
 
 COLLISION_THRESHOLD_M = 1.0
 
 
 def actor_collisions(
-    trajectories: np.ndarray, actor_scenario: np.ndarray, threshold_m: float = COLLISION_THRESHOLD_M
-) -> np.ndarray:
+    trajectories: FloatArray, actor_scenario: IntArray, threshold_m: float = COLLISION_THRESHOLD_M
+) -> BoolArray:
     """Whether each actor comes strictly within ``threshold_m`` of another actor of its scenario.
 
     Args:
@@ -256,15 +257,15 @@ def actor_collisions(
 
 
 def world_scores(
-    predictions: np.ndarray,
-    gt: np.ndarray,
-    actor_scenario: np.ndarray,
+    predictions: FloatArray,
+    gt: FloatArray,
+    actor_scenario: IntArray,
     num_scenarios: int,
-    world_probability: np.ndarray,
-    world_valid: np.ndarray,
+    world_probability: FloatArray,
+    world_valid: BoolArray,
     k: int,
     *,
-    gt_valid: np.ndarray | None = None,
+    gt_valid: BoolArray | None = None,
     config: ArgoverseConfig | None = None,
 ) -> WorldScores:
     """AV2 multi-agent scores: best world by mean FDE over each scenario's scored actors.
@@ -332,7 +333,8 @@ class ArgoverseAccumulator:
         self._counts: dict[str, int] = {}
         self.num_excluded = 0
 
-    def _add(self, name: str, values: np.ndarray) -> None:
+    def _add(self, name: str, values: FloatArray) -> None:
+        # values: (A,) or (S,) float64 per agent or scenario; NaN contributes nothing.
         ok = ~np.isnan(values)
         self._sums[name] = self._sums.get(name, 0.0) + float(values[ok].sum())
         self._counts[name] = self._counts.get(name, 0) + int(ok.sum())

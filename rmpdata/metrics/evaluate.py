@@ -34,6 +34,7 @@ import polars as pl
 import pyarrow as pa
 from tqdm.auto import tqdm
 
+from rmpdata.arrays import BoolArray, FloatArray, IntArray
 from rmpdata.dataset import Dataset, open_dataset, scenario_row_slices
 from rmpdata.engine.progress import show_progress
 from rmpdata.errors import InputError
@@ -420,13 +421,13 @@ def evaluate(
     return out
 
 
-def _scenario_groups(scenario_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _scenario_groups(scenario_index: IntArray) -> tuple[IntArray, IntArray]:
     """Rows grouped by their (sorted) scenario: ``(group of each row (n,), first row of each group (G,))``."""
     uniq, group = np.unique(scenario_index, return_inverse=True)
     return group, np.searchsorted(group, np.arange(uniq.size))
 
 
-def _joint_by_scenario(single: WaymoPredictionBatch, scenario_index: np.ndarray) -> WaymoPredictionBatch:
+def _joint_by_scenario(single: WaymoPredictionBatch, scenario_index: IntArray) -> WaymoPredictionBatch:
     """One joint sample per scenario: mode m of the scenario's targets is one joint prediction."""
     sample, first = _scenario_groups(scenario_index)
     slot = np.arange(sample.size) - first[sample]
@@ -440,13 +441,21 @@ def _joint_by_scenario(single: WaymoPredictionBatch, scenario_index: np.ndarray)
 
 
 def _check_top_k_sums(
-    prob: np.ndarray,
-    mode_valid: np.ndarray,
+    prob: FloatArray,
+    mode_valid: BoolArray,
     config: ArgoverseConfig,
     preds: PredictionSet,
-    pred_row: np.ndarray,
+    pred_row: IntArray,
 ) -> None:
-    """The kept top-K probabilities must have a positive sum (renormalisation divides by it)."""
+    """The kept top-K probabilities must have a positive sum (renormalisation divides by it).
+
+    Args:
+        prob: (A, M) float64 mode probabilities (NaN padding).
+        mode_valid: (A, M) bool, the submitted modes.
+        config: the K values checked.
+        preds: the predictions, named in the error.
+        pred_row: (A,) int64 row of each track in the predictions table.
+    """
     p = np.where(mode_valid, np.nan_to_num(prob), -np.inf)
     for k in config.ks:
         top = -np.sort(-p, axis=1)[:, :k]

@@ -17,7 +17,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata.arrays import BoolArray
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, Int8Array, IntArray
 from rmpdata.dataset.grid import broken_tracks
 from rmpdata.dataset.schema import AGENT_KEY_COLUMNS, TRUTH_COLUMNS
 from rmpdata.errors import InputError
@@ -104,7 +104,7 @@ def _scenario_frame(scenarios: pa.Table | pl.DataFrame) -> pl.DataFrame:
     return frame.select("scenario_id", "num_steps", "current_step").with_row_index("scenario_index")
 
 
-def _reshape_checked(sub: pl.DataFrame, width: int, what: str, expected_steps: np.ndarray | None) -> int:
+def _reshape_checked(sub: pl.DataFrame, width: int, what: str, expected_steps: IntArray | None) -> int:
     """Number of tracks in ``sub`` (rows grouped per track, ``width`` rows each); verify the grid."""
     if sub.height % width:
         raise InputError(
@@ -133,12 +133,12 @@ def _reshape_checked(sub: pl.DataFrame, width: int, what: str, expected_steps: n
     return n
 
 
-def _column_grid(sub: pl.DataFrame, name: str, shape: tuple[int, int]) -> np.ndarray:
+def _column_grid(sub: pl.DataFrame, name: str, shape: tuple[int, int]) -> FloatArray:
     """A column of a grid checked by :func:`_reshape_checked` as float64 (tracks, steps); nulls are NaN."""
     return np.asarray(sub[name].to_numpy(), dtype=np.float64).reshape(shape)  # no copy when already float64
 
 
-def _valid_grid(sub: pl.DataFrame, shape: tuple[int, int]) -> np.ndarray:
+def _valid_grid(sub: pl.DataFrame, shape: tuple[int, int]) -> BoolArray:
     """The ``valid`` column of such a grid as bool (tracks, steps); a null is not valid."""
     return sub["valid"].fill_null(False).to_numpy().reshape(shape)
 
@@ -228,7 +228,7 @@ def waymo_ground_truth(
     sub = _frame(agents, scored_rows, decode=False)
     n = _reshape_checked(sub, width, "Waymo steps", steps)
 
-    def grid(name: str) -> np.ndarray:
+    def grid(name: str) -> FloatArray:
         return _column_grid(sub, name, (n, width))
 
     valid = _valid_grid(sub, (n, width))
@@ -260,7 +260,7 @@ def waymo_ground_truth(
                 "target tracks do not have every future step", table="agents"
             )
 
-        def fgrid(name: str) -> np.ndarray:
+        def fgrid(name: str) -> FloatArray:
             return np.nan_to_num(_column_grid(fut, name, (m, future_width)))
 
         f_valid = _valid_grid(fut, (m, future_width))
@@ -294,13 +294,13 @@ def _target_keys(first: pl.DataFrame, gt: WaymoGroundTruth, is_target: BoolArray
     return TargetKeys(keys.filter(pl.Series(is_target)))
 
 
-def _numpy(column: pa.ChunkedArray, dtype: type = np.float64) -> np.ndarray:
+def _numpy(column: pa.ChunkedArray, dtype: type = np.float64) -> AnyArray:
     """A numeric Arrow column as numpy (nulls as NaN for floats)."""
     return np.asarray(column.to_numpy(), dtype=dtype)
 
 
 def _dense_waymo_ground_truth(
-    scen: pl.DataFrame, agents: pa.Table, config: WaymoMetricsConfig, steps: np.ndarray, target_column: str
+    scen: pl.DataFrame, agents: pa.Table, config: WaymoMetricsConfig, steps: IntArray, target_column: str
 ) -> tuple[WaymoGroundTruth, TargetKeys] | None:
     """:func:`waymo_ground_truth` on a dense grid, in numpy straight from the Arrow columns.
 
@@ -326,7 +326,7 @@ def _dense_waymo_ground_truth(
         return None
     truth = "gt_" if "gt_valid" in agents.column_names else ""
 
-    def grid(name: str) -> np.ndarray:
+    def grid(name: str) -> AnyArray:
         # The source dtype (float32 for most): only the slices a caller takes are widened to float64.
         column = agents.column(f"{truth}{name}" if name in STATE_COLUMNS else name)
         return np.asarray(column.to_numpy()).reshape(n, total)
@@ -393,8 +393,8 @@ class FutureGroundTruth:
     """
 
     keys: TargetKeys
-    xy: np.ndarray
-    valid: np.ndarray
+    xy: FloatArray
+    valid: BoolArray
     num_scenarios: int
 
 
@@ -448,7 +448,7 @@ def future_ground_truth(
     return FutureGroundTruth(TargetKeys(keys), xy, valid, scen.height)
 
 
-def _track_types_and_scenarios(first: pl.DataFrame, scen: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+def _track_types_and_scenarios(first: pl.DataFrame, scen: pl.DataFrame) -> tuple[Int8Array, AnyArray]:
     """Each track's Waymo object-type code (N,) int8 and its scenario's row in ``scen`` (N,).
 
     Args:

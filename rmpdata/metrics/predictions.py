@@ -31,7 +31,9 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+from numpy.typing import NDArray
 
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, IntArray
 from rmpdata.dataset import atomic_write_bytes, read_parquet
 from rmpdata.errors import InputError
 
@@ -64,11 +66,11 @@ class PredictionSet:
         source: the file (or ``"<table>"``) it came from, for error messages.
     """
 
-    scenario_id: np.ndarray
-    track_id: np.ndarray
-    xy: np.ndarray
-    probability: np.ndarray
-    mode_valid: np.ndarray
+    scenario_id: NDArray[np.object_]
+    track_id: NDArray[np.object_]
+    xy: FloatArray
+    probability: FloatArray
+    mode_valid: BoolArray
     has_probability: bool
     source: str = "<table>"
 
@@ -83,11 +85,11 @@ class PredictionSet:
         return int(self.xy.shape[2])
 
     @property
-    def num_modes(self) -> np.ndarray:
+    def num_modes(self) -> IntArray:
         """(A,) number of submitted modes per track."""
         return self.mode_valid.sum(axis=1)
 
-    def scenario_starts(self) -> np.ndarray:
+    def scenario_starts(self) -> IntArray:
         """(S,) int64 index of the first track of each scenario (tracks are grouped by scenario)."""
         sid = self.scenario_id
         return np.flatnonzero(np.concatenate(([True], sid[1:] != sid[:-1])))
@@ -122,10 +124,10 @@ class PredictionSet:
 
 
 def predictions_table(
-    scenario_id: np.ndarray | list[str],
-    track_id: np.ndarray | list[str],
-    xy: np.ndarray,
-    probability: np.ndarray | None = None,
+    scenario_id: AnyArray | list[str],
+    track_id: AnyArray | list[str],
+    xy: FloatArray,
+    probability: FloatArray | None = None,
 ) -> pa.Table:
     """Build a predictions table from arrays of A tracks with M modes each.
 
@@ -162,8 +164,11 @@ def as_prediction_set(predictions: PredictionSet | Path | str | pa.Table | pl.Da
     return predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
 
 
-def _first_row_error(reason: str, source: str, frame: pl.DataFrame, mask: np.ndarray) -> InputError:
-    """An error naming the first offending row (its index in the input table), scenario and track."""
+def _first_row_error(reason: str, source: str, frame: pl.DataFrame, mask: BoolArray) -> InputError:
+    """An error naming the first offending row (its index in the input table), scenario and track.
+
+    ``mask`` is (rows,) bool over ``frame``'s rows, True where the row is bad.
+    """
     i = int(np.flatnonzero(mask)[0])
     count = int(mask.sum())
     more = f" ({count} rows in all)" if count > 1 else ""
@@ -297,7 +302,7 @@ def read_predictions(source: Path | str | pa.Table | pl.DataFrame) -> Prediction
     )
 
 
-def _flat_values(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
+def _flat_values(column: pa.ChunkedArray | pa.Array) -> FloatArray:
     """All list elements of a list column as one float64 array (nulls inside lists -> NaN)."""
     if isinstance(column, pa.ChunkedArray):
         column = column.combine_chunks()

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rmpdata.arrays import BoolArray, FloatArray, Int8Array, IntArray
 from rmpdata.metrics.waymo.average_precision import average_precision
 from rmpdata.metrics.waymo.config import (
     NUM_TRAJECTORY_TYPES,
@@ -22,17 +23,25 @@ from rmpdata.metrics.waymo.scores import WaymoSampleScores, score_samples
 
 @dataclass
 class _StepPool:
-    ade_sum: np.ndarray
-    ade_n: np.ndarray
-    fde_sum: np.ndarray
-    fde_n: np.ndarray
-    miss_sum: np.ndarray
-    miss_n: np.ndarray
-    overlap_sum: np.ndarray
-    overlap_n: np.ndarray
-    num_gt: np.ndarray  # (types, buckets)
-    pr: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
-    soft: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
+    """Pooled sums of one measurement step.
+
+    ``*_sum`` / ``*_n``: (types,) float64 sums of the per-sample values (ADE and FDE [m], miss and overlap
+    0/1) and their sample counts; ``num_gt``: (types, buckets) int64 ground-truth trajectories per mAP
+    bucket; ``pr`` / ``soft``: per batch, the PR samples of mAP / Soft mAP as (object type (n,) int8,
+    bucket (n,) int8, confidence (n,) float64, true positive (n,) bool).
+    """
+
+    ade_sum: FloatArray
+    ade_n: FloatArray
+    fde_sum: FloatArray
+    fde_n: FloatArray
+    miss_sum: FloatArray
+    miss_n: FloatArray
+    overlap_sum: FloatArray
+    overlap_n: FloatArray
+    num_gt: IntArray  # (types, buckets)
+    pr: list[tuple[Int8Array, Int8Array, FloatArray, BoolArray]] = field(default_factory=list)
+    soft: list[tuple[Int8Array, Int8Array, FloatArray, BoolArray]] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -96,7 +105,7 @@ class WaymoAccumulator:
         self.config = config or WaymoMetricsConfig()
         n_types = len(OBJECT_TYPE_NAMES)
 
-        def zeros() -> np.ndarray:
+        def zeros() -> FloatArray:
             return np.zeros(n_types, dtype=np.float64)
 
         self._pools = [
@@ -192,10 +201,10 @@ def _mean(total: float, count: float) -> float:
 
 
 def _mean_aps(
-    chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
-    num_gt: np.ndarray,
+    chunks: list[tuple[Int8Array, Int8Array, FloatArray, BoolArray]],
+    num_gt: IntArray,
     float32_like_official: bool,
-) -> np.ndarray:
+) -> FloatArray:
     """(types,) mean AP over each type's buckets that have at least one PR sample (0 if none).
 
     The pooled samples are concatenated and grouped by (type, bucket) once for all types.

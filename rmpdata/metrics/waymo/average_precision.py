@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from rmpdata.arrays import BoolArray, FloatArray
+
 # --- AP ----------------------------------------------------------------------------------------------
 
 
 def average_precision(
-    confidence: np.ndarray,
-    true_positive: np.ndarray,
+    confidence: FloatArray,
+    true_positive: BoolArray,
     num_ground_truth: int,
     *,
     float32_like_official: bool = True,

@@ -8,6 +8,8 @@ from typing import Literal
 
 import numpy as np
 
+from rmpdata.arrays import IntArray
+
 # --- enums -------------------------------------------------------------------------------------------
 
 #: Waymo ``Track.ObjectType`` values.
@@ -137,7 +139,7 @@ class WaymoMetricsConfig:
         """Index of the current state in a ground-truth track (10)."""
         return self.track_history_samples
 
-    def prediction_track_steps(self) -> np.ndarray:
+    def prediction_track_steps(self) -> IntArray:
         """(P,) track step of every prediction index: ``(p + 1) * ratio + history`` (15, 20, ..., 90)."""
         p = np.arange(self.num_prediction_points)
         return (p + 1) * self.step_ratio + self.track_history_samples

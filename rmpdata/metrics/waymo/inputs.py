@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rmpdata.arrays import BoolArray, FloatArray, Int8Array, IntArray
+
 # --- inputs ------------------------------------------------------------------------------------------
 
 
@@ -28,15 +30,15 @@ class WaymoGroundTruth:
             for predicted tracks only; -1 elsewhere or when unclassifiable).
     """
 
-    scenario_index: np.ndarray
-    valid: np.ndarray
-    xy: np.ndarray
-    heading: np.ndarray
-    length: np.ndarray
-    width: np.ndarray
-    speed: np.ndarray
-    object_type: np.ndarray
-    trajectory_type: np.ndarray
+    scenario_index: IntArray
+    valid: BoolArray
+    xy: FloatArray
+    heading: FloatArray
+    length: FloatArray
+    width: FloatArray
+    speed: FloatArray
+    object_type: Int8Array
+    trajectory_type: Int8Array
 
     @property
     def num_tracks(self) -> int:
@@ -60,17 +62,17 @@ class WaymoPredictionBatch:
             at least one mode; valid modes come first).
     """
 
-    track: np.ndarray
-    xy: np.ndarray
-    confidence: np.ndarray
-    mode_valid: np.ndarray
+    track: IntArray
+    xy: FloatArray
+    confidence: FloatArray
+    mode_valid: BoolArray
 
     @property
     def num_samples(self) -> int:
         """A, the prediction samples (one per object, or per joint prediction)."""
         return int(self.track.shape[0])
 
-    def joint(self) -> tuple[np.ndarray, np.ndarray]:
+    def joint(self) -> tuple[IntArray, FloatArray]:
         """``track`` as (A, J) and ``xy`` as (A, K, J, P, 2) (J = 1 for single-object samples)."""
         track = np.asarray(self.track, dtype=np.int64)
         if track.ndim == 1:

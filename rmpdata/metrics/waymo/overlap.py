@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rmpdata.arrays import BoolArray, Float32Array, FloatArray, IntArray
 from rmpdata.geometry import index_within_groups
 from rmpdata.metrics.waymo.config import WaymoMetricsConfig
 from rmpdata.metrics.waymo.inputs import WaymoGroundTruth
@@ -11,15 +12,15 @@ from rmpdata.metrics.waymo.trajectory_types import predicted_headings
 
 
 def boxes_intersect(
-    center_a: np.ndarray,
-    heading_a: np.ndarray,
-    length_a: np.ndarray,
-    width_a: np.ndarray,
-    center_b: np.ndarray,
-    heading_b: np.ndarray,
-    length_b: np.ndarray,
-    width_b: np.ndarray,
-) -> np.ndarray:
+    center_a: FloatArray,
+    heading_a: FloatArray,
+    length_a: FloatArray,
+    width_a: FloatArray,
+    center_b: FloatArray,
+    heading_b: FloatArray,
+    length_b: FloatArray,
+    width_b: FloatArray,
+) -> BoolArray:
     """Whether pairs of oriented boxes intersect with positive area (separating-axis test).
 
     Two convex boxes with positive area have a positive-area intersection exactly when no edge normal
@@ -55,15 +56,15 @@ def boxes_intersect(
 
 def _overlap_rate_samples(
     gt: WaymoGroundTruth,
-    track: np.ndarray,
-    pred_xy: np.ndarray,
-    confidence: np.ndarray,
-    mode_valid: np.ndarray,
-    total_confidence: np.ndarray,
-    steps: np.ndarray,
+    track: IntArray,
+    pred_xy: FloatArray,
+    confidence: FloatArray,
+    mode_valid: BoolArray,
+    total_confidence: FloatArray | Float32Array,
+    steps: IntArray,
     config: WaymoMetricsConfig,
     chunk_pairs: int,
-) -> np.ndarray:
+) -> FloatArray:
     """Overlap measurement (0/1) of each sample at each measurement step (W6). Returns (A, M).
 
     Args: track (A, J) rows (-1 padding); pred_xy (A, K, J, P, 2); total_confidence (A,) sum over
@@ -77,7 +78,8 @@ def _overlap_rate_samples(
         total = total_confidence[:, None]
         uniform = np.broadcast_to(1.0 / mode_valid.sum(axis=1, keepdims=True), confidence.shape)
         with np.errstate(invalid="ignore", divide="ignore"):
-            normalized = np.where(total == 0.0, uniform, confidence.astype(total.dtype) / total)
+            # np.divide: the stubs cannot divide an array of the runtime dtype ``total.dtype``.
+            normalized = np.where(total == 0.0, uniform, np.divide(confidence.astype(total.dtype), total))
         chosen = np.argmax(np.where(mode_valid, normalized, -np.inf), axis=1)
         sample, obj = np.nonzero(track >= 0)  # every object of every sample, flattened
         rows = track[sample, obj]
@@ -95,15 +97,20 @@ def _overlap_rate_samples(
 
 def _find_overlaps(
     gt: WaymoGroundTruth,
-    rows: np.ndarray,
-    path: np.ndarray,
-    heading: np.ndarray,
-    length: np.ndarray,
-    width: np.ndarray,
-    out: np.ndarray,
+    rows: IntArray,
+    path: FloatArray,
+    heading: FloatArray,
+    length: FloatArray,
+    width: FloatArray,
+    out: BoolArray,
     chunk_pairs: int,
 ) -> None:
-    """Set ``out[a, p]`` where sample a's box at point p overlaps another track's GT box."""
+    """Set ``out[a, p]`` where sample a's box at point p overlaps another track's GT box.
+
+    Args: rows (n,) int64 ground-truth row of each predicted object; path (n, P, 2) its chosen mode's
+    points [m]; heading (n, P) [rad]; length, width (n, P) its box [m]; out (n, P) bool, written in place;
+    chunk_pairs: (object, obstacle) pairs tested per chunk (bounds the memory).
+    """
     obstacle = np.flatnonzero(gt.valid[:, 0])  # valid at the current step
     if obstacle.size == 0:
         return

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rmpdata.arrays import BoolArray, FloatArray, Int8Array
 from rmpdata.metrics.waymo.config import UNCLASSIFIED, WaymoMetricsConfig
 from rmpdata.metrics.waymo.inputs import (
     OBJECT_TYPE_PRIORITY,
@@ -32,21 +33,22 @@ class WaymoSampleScores:
         measured: (A, M) bool, the sample counts as a ground-truth trajectory of its bucket.
     """
 
-    object_type: np.ndarray
-    bucket: np.ndarray
-    min_ade: np.ndarray
-    min_fde: np.ndarray
-    miss: np.ndarray
-    overlap: np.ndarray
-    pr_confidence: np.ndarray
-    pr_included: np.ndarray
-    pr_true_positive: np.ndarray
-    soft_included: np.ndarray
-    soft_true_positive: np.ndarray
-    measured: np.ndarray
+    object_type: Int8Array
+    bucket: Int8Array
+    min_ade: FloatArray
+    min_fde: FloatArray
+    miss: FloatArray
+    overlap: FloatArray
+    pr_confidence: FloatArray
+    pr_included: BoolArray
+    pr_true_positive: BoolArray
+    soft_included: BoolArray
+    soft_true_positive: BoolArray
+    measured: BoolArray
 
 
-def _rounded(x: np.ndarray, config: WaymoMetricsConfig) -> np.ndarray:
+def _rounded(x: FloatArray, config: WaymoMetricsConfig) -> FloatArray:
+    """``x`` (any shape) as float64, through float32 first when the official float arithmetic is replayed."""
     x = np.asarray(x)
     return x.astype(np.float32).astype(np.float64) if config.float32_like_official else x.astype(np.float64)
 
@@ -120,7 +122,7 @@ def score_samples(
     lat_thr = np.array([config._value(s.lateral_miss_threshold) for s in config.step_configurations])
     lon_thr = np.array([config._value(s.longitudinal_miss_threshold) for s in config.step_configurations])
     hit = (np.abs(lateral) / scale <= lat_thr) & (np.abs(longitudinal) / scale <= lon_thr)
-    hit = (hit | absent[:, None]).all(axis=2)  # (A, K, M)
+    hit = np.asarray((hit | absent[:, None]).all(axis=2))  # (A, K, M)
     measurable = fde_ok  # (A, K, M): a match needs what the FDE needs, every object's GT at the step
     match = hit & measurable
     any_measurable = measurable.any(axis=1)
@@ -164,7 +166,7 @@ def score_samples(
     )
 
 
-def _masked_min(values: np.ndarray, ok: np.ndarray) -> np.ndarray:
+def _masked_min(values: FloatArray, ok: BoolArray) -> FloatArray:
     """Minimum over axis 1 of ``values`` where ``ok``; NaN where nothing is ok. (A, K, M) -> (A, M)."""
     best = np.where(ok, values, np.inf).min(axis=1)
     return np.where(np.isfinite(best), best, np.nan)

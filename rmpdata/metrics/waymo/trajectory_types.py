@@ -6,17 +6,18 @@ from typing import Literal
 
 import numpy as np
 
+from rmpdata.arrays import BoolArray, Float32Array, FloatArray, Int8Array
 from rmpdata.metrics.waymo.config import UNCLASSIFIED, TrajectoryType, WaymoMetricsConfig
 
 # --- geometry helpers --------------------------------------------------------------------------------
 
 
-def normalize_angle(angle: np.ndarray) -> np.ndarray:
+def normalize_angle(angle: FloatArray) -> FloatArray:
     """Wrap angles (rad) to [-pi, pi)."""
     return np.mod(np.asarray(angle, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
 
 
-def normalize_angle_float32(angle: np.ndarray) -> np.ndarray:
+def normalize_angle_float32(angle: FloatArray | Float32Array) -> Float32Array:
     """Wrap float32 angles (rad) to [-pi, pi) with the single-precision steps of the C++ code.
 
     ``ClassifyTrack`` wraps a ``float`` heading difference with ``NormalizeAngle<float>``
@@ -42,7 +43,7 @@ def normalize_angle_float32(angle: np.ndarray) -> np.ndarray:
     return (positive + low).astype(f32)
 
 
-def subsample_10hz(xy: np.ndarray, config: WaymoMetricsConfig | None = None) -> np.ndarray:
+def subsample_10hz(xy: FloatArray, config: WaymoMetricsConfig | None = None) -> FloatArray:
     """Keep the challenge points of a 10 Hz prediction: indices ratio-1, 2*ratio-1, ... (4, 9, ..., 79).
 
     Args:
@@ -60,7 +61,7 @@ def subsample_10hz(xy: np.ndarray, config: WaymoMetricsConfig | None = None) -> 
     return xy[..., config.step_ratio - 1 :: config.step_ratio, :]
 
 
-def speed_scale(speed: np.ndarray, config: WaymoMetricsConfig) -> np.ndarray:
+def speed_scale(speed: FloatArray, config: WaymoMetricsConfig) -> FloatArray:
     """Miss-threshold scale from the current speed (m/s): 0.5 below 1.4, 1.0 above 11, linear between.
 
     Args:
@@ -79,14 +80,14 @@ def speed_scale(speed: np.ndarray, config: WaymoMetricsConfig) -> np.ndarray:
 
 
 def classify_trajectories(
-    valid: np.ndarray,
-    xy: np.ndarray,
-    heading: np.ndarray,
-    velocity: np.ndarray,
+    valid: BoolArray,
+    xy: FloatArray,
+    heading: FloatArray,
+    velocity: FloatArray,
     *,
     start_step: int = 10,
     version: Literal["current", "legacy"] = "current",
-) -> np.ndarray:
+) -> Int8Array:
     """Trajectory type of each ground-truth track (``ClassifyTrack``), vectorised.
 
     The end state is the last valid one after ``start_step`` (whole future, independent of the
@@ -146,7 +147,7 @@ def classify_trajectories(
     result = np.empty(rows.size, dtype=np.int8)
     decided = np.zeros(rows.size, dtype=bool)
 
-    def assign(mask: np.ndarray, value: int | np.ndarray) -> None:
+    def assign(mask: BoolArray, value: int | int | Int8Array) -> None:
         take = mask & ~decided
         result[take] = value if np.isscalar(value) else np.asarray(value)[take]
         decided[take] = True
@@ -180,13 +181,13 @@ def classify_trajectories(
     return out
 
 
-def map_bucket(trajectory_type: np.ndarray) -> np.ndarray:
+def map_bucket(trajectory_type: Int8Array) -> Int8Array:
     """MAP bucket of a trajectory type: RIGHT_U_TURN is binned with RIGHT_TURN; -1 stays -1."""
     t = np.asarray(trajectory_type, dtype=np.int8)
     return np.where(t == TrajectoryType.RIGHT_U_TURN, np.int8(TrajectoryType.RIGHT_TURN), t).astype(np.int8)
 
 
-def predicted_headings(xy: np.ndarray, mode: Literal["circular", "legacy"] = "circular") -> np.ndarray:
+def predicted_headings(xy: FloatArray, mode: Literal["circular", "legacy"] = "circular") -> FloatArray:
     """Box heading at every predicted point from the path itself (``PredictionToPolygon``).
 
     Args:
