@@ -13,6 +13,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.arrays import BoolArray, Float32Array, FloatArray, IntArray
 from rmpdata.dataset import Dataset, open_dataset
 from rmpdata.dataset.grid import AgentGrid, agent_grid
 from rmpdata.metrics.predictions import predictions_table
@@ -35,23 +36,23 @@ class ConstantTurnRateModes:
 
 
 def constant_turn_rate_rollout(
-    position: np.ndarray,
-    velocity: np.ndarray,
-    heading: np.ndarray,
-    horizon_s: np.ndarray,
+    position: FloatArray,
+    velocity: FloatArray | Float32Array,
+    heading: FloatArray | Float32Array,
+    horizon_s: FloatArray,
     config: ConstantTurnRateModes = ConstantTurnRateModes(),
-) -> np.ndarray:
+) -> FloatArray:
     """Roll every agent forward under each mode.
 
     Args:
-        position: (A, 2) m, the last observed position.
-        velocity: (A, 2) m/s, the last observed velocity.
-        heading: (A,) rad, the last observed heading (used when the agent is nearly still).
-        horizon_s: (A, T) seconds from each agent's last observation to each predicted point.
+        position: (A, 2) float64 m, the last observed position.
+        velocity: (A, 2) m/s, the last observed velocity (float32, the grid's precision, or float64).
+        heading: (A,) rad (float32 or float64), the last observed heading (used when the agent is nearly still).
+        horizon_s: (A, T) float64 seconds from each agent's last observation to each predicted point.
         config: the modes (speed scale, turn rate, probability of each) and the still-agent threshold.
 
     Returns:
-        (A, K, T, 2) predicted positions, m.
+        (A, K, T, 2) float64 predicted positions, m.
     """
     speed = np.hypot(velocity[:, 0], velocity[:, 1])
     direction = np.where(
@@ -157,9 +158,9 @@ def _predict_part(
 
 
 def _last_velocity(
-    grid: AgentGrid, observed: np.ndarray, rows: np.ndarray, last: np.ndarray, stamps: np.ndarray
-) -> np.ndarray:
-    """Velocity at each chosen agent's last observed state, m/s, shape (A, 2).
+    grid: AgentGrid, observed: BoolArray, rows: IntArray, last: IntArray, stamps: FloatArray
+) -> Float32Array:
+    """Velocity at each chosen agent's last observed state, m/s, shape (A, 2) float32.
 
     The observed velocity where the state has one; where it is null (a lone observation on a split whose
     kinematics were re-derived from the observed positions, docs/masking.md), the difference between the
@@ -169,9 +170,9 @@ def _last_velocity(
     Args:
         grid: the agent grid (``x``, ``y``, ``vx``, ``vy`` of shape (N, T)).
         observed: (A, T) bool, observed at or before the current step, for the chosen agents.
-        rows: (A,) the chosen agents' rows in the grid.
-        last: (A,) each chosen agent's last observed step.
-        stamps: (A, T) s, each chosen agent's scenario time stamps.
+        rows: (A,) int64, the chosen agents' rows in the grid.
+        last: (A,) int64, each chosen agent's last observed step.
+        stamps: (A, T) float64 s, each chosen agent's scenario time stamps.
     """
     pick = (rows, last)
     # The grid's own precision (float32), so that observed velocities give the same rollout as before.

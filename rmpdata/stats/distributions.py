@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
+from rmpdata.arrays import FloatArray, IntArray
 from rmpdata.dataset.schema import AGENT_GROUPS
 
 #: Columns the distributions may be grouped by.
@@ -108,10 +109,11 @@ def _collect(frame: pl.LazyFrame) -> pl.DataFrame:
     return frame.collect(engine="streaming")
 
 
-def _interpolated_quantiles(
-    values: np.ndarray, counts: np.ndarray, quantiles: Sequence[float]
-) -> list[float]:
-    """Quantiles of a sample given as sorted distinct ``values`` with their ``counts`` (linear method)."""
+def _interpolated_quantiles(values: FloatArray, counts: IntArray, quantiles: Sequence[float]) -> list[float]:
+    """Quantiles of a sample given as sorted distinct ``values`` with their ``counts`` (linear method).
+
+    ``values``: (n,) float64 sorted distinct values (observed fractions, no unit); ``counts``: (n,) int64.
+    """
     total = int(counts.sum())
     if total == 0:
         return [float("nan")] * len(quantiles)
