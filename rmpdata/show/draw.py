@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import polars as pl
 
+from rmpdata.arrays import FloatArray
 from rmpdata.dataset import Dataset
 from rmpdata.errors import RmpdataError
 from rmpdata.show.scene_data import SceneData, load_scene
@@ -81,8 +82,8 @@ def _draw_map(ax: Any, data: SceneData, limits: tuple[float, float, float, float
     from matplotlib.collections import LineCollection, PolyCollection
 
     xmin, xmax, ymin, ymax = limits
-    lines: dict[str, list[np.ndarray]] = {}
-    fills: dict[str, list[np.ndarray]] = {}
+    lines: dict[str, list[FloatArray]] = {}
+    fills: dict[str, list[FloatArray]] = {}
     stops = []
     for kind, points in data.map_lines:
         inside = (
@@ -118,7 +119,8 @@ def _draw_map(ax: Any, data: SceneData, limits: tuple[float, float, float, float
         )
 
 
-def _box(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
+def _box(x: float, y: float, heading: float, length: float, width: float) -> FloatArray:
+    """The (4, 2) corners [m] of a box centred at ``(x, y)`` [m] with ``heading`` [rad], length and width [m]."""
     c, s = np.cos(heading), np.sin(heading)
     corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [length / 2, width / 2]
     return corners @ np.array([[c, s], [-s, c]]) + [x, y]
@@ -132,8 +134,8 @@ def _limits(data: SceneData) -> tuple[float, float, float, float]:
     return cx - half, cx + half, cy - half, cy + half
 
 
-def _segments(points: np.ndarray) -> list[np.ndarray]:
-    """The finite runs of a (T, 2) polyline (a gap in validity breaks the line)."""
+def _segments(points: FloatArray) -> list[FloatArray]:
+    """The finite runs, each (n, 2) with n >= 2, of a (T, 2) polyline [m] (a gap in validity breaks the line)."""
     finite = np.isfinite(points).all(axis=1)
     edges = np.flatnonzero(np.diff(np.r_[False, finite, False].astype(np.int8)))
     return [points[a:b] for a, b in zip(edges[::2], edges[1::2]) if b - a >= 2]
@@ -145,13 +147,13 @@ def _draw_tracks(ax: Any, data: SceneData, step: int | None = None) -> None:
 
     current = data.current_step if step is None else step
     is_split = data.observed_xy is not None
-    history: list[tuple[np.ndarray, str, float]] = []
-    future: list[tuple[np.ndarray, str, float]] = []
-    dots: list[tuple[np.ndarray, str, float]] = []
-    dropped: list[np.ndarray] = []
-    switched: list[np.ndarray] = []
-    boxes: list[tuple[np.ndarray, str]] = []
-    points_here: list[tuple[np.ndarray, str]] = []
+    history: list[tuple[FloatArray, str, float]] = []
+    future: list[tuple[FloatArray, str, float]] = []
+    dots: list[tuple[FloatArray, str, float]] = []
+    dropped: list[FloatArray] = []
+    switched: list[FloatArray] = []
+    boxes: list[tuple[FloatArray, str]] = []
+    points_here: list[tuple[FloatArray, str]] = []
     for i in range(len(data.track_ids)):
         colour = _track_colour(data, i)
         important = bool(data.is_target[i] or data.is_sdc[i])

@@ -13,7 +13,9 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+from numpy.typing import NDArray
 
+from rmpdata.arrays import BoolArray, FloatArray
 from rmpdata.dataset import Dataset, open_dataset
 from rmpdata.errors import InputError
 
@@ -41,20 +43,20 @@ class SceneData:
     source: str
     num_steps: int
     current_step: int
-    track_ids: np.ndarray
-    object_type: np.ndarray
-    is_target: np.ndarray
-    is_sdc: np.ndarray
-    xy: np.ndarray
-    heading: np.ndarray
-    length: np.ndarray
-    width: np.ndarray
-    observed_xy: np.ndarray | None
-    switched: np.ndarray | None
-    map_lines: list[tuple[str, np.ndarray]]
-    signal_xy: np.ndarray
+    track_ids: NDArray[np.object_]
+    object_type: NDArray[np.object_]
+    is_target: BoolArray
+    is_sdc: BoolArray
+    xy: FloatArray
+    heading: FloatArray
+    length: FloatArray
+    width: FloatArray
+    observed_xy: FloatArray | None
+    switched: BoolArray | None
+    map_lines: list[tuple[str, FloatArray]]
+    signal_xy: FloatArray
     signal_state: list[str]
-    predictions: list[tuple[str, np.ndarray, np.ndarray]]
+    predictions: list[tuple[str, FloatArray, FloatArray]]
 
     #: ``all``: the view covers every track; ``targets``: the targets and the SDC only (a closer look).
     focus: str = "all"
@@ -89,7 +91,8 @@ def _polars(table: Any) -> pl.DataFrame:
     return frame
 
 
-def _grid(agents: pl.DataFrame, num_steps: int, column: str, valid: str) -> np.ndarray:
+def _grid(agents: pl.DataFrame, num_steps: int, column: str, valid: str) -> FloatArray:
+    """``column`` as a (tracks, num_steps) float64 grid, NaN where ``valid`` is not true."""
     values = agents[column].cast(pl.Float64).to_numpy().astype(np.float64)
     values = np.where(agents[valid].fill_null(False).to_numpy(), values, np.nan)
     return values.reshape(-1, num_steps)
@@ -143,7 +146,7 @@ def load_scene(
         observed, switched = None, None
         track_ids = first["track_id"].to_numpy()
     size = agents.filter(pl.col("step") == current)
-    map_lines: list[tuple[str, np.ndarray]] = []
+    map_lines: list[tuple[str, FloatArray]] = []
     if "map" in base.tables and base.tables["map"].num_rows:
         map_frame = _polars(base.tables["map"]).sort("polyline_index", "point_index")
         xs, ys = map_frame["x"].to_numpy(), map_frame["y"].to_numpy()
@@ -187,7 +190,7 @@ def load_scene(
 
 def _load_predictions(
     predictions: Path | str | pl.DataFrame | None, scenario_id: str, max_modes: int
-) -> list[tuple[str, np.ndarray, np.ndarray]]:
+) -> list[tuple[str, FloatArray, FloatArray]]:
     if predictions is None:
         return []
     if isinstance(predictions, pl.DataFrame):
