@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from rmpdata.arrays import IntArray
 from rmpdata.dataset import Dataset, open_dataset
 from rmpdata.errors import InputError
 from rmpdata.masking.config import Pipeline
@@ -317,7 +318,7 @@ class PartGroupedSampler(torch.utils.data.Sampler[int]):
     def __len__(self) -> int:
         return int(self.offsets[-1])
 
-    def indices(self) -> np.ndarray:
+    def indices(self) -> IntArray:
         """(S,) int64 sample indices of the current epoch, part by part."""
         parts = np.arange(self.offsets.size - 1)
         if not self.shuffle:

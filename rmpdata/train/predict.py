@@ -13,6 +13,7 @@ import numpy as np
 import pyarrow as pa
 import torch
 
+from rmpdata.arrays import FloatArray
 from rmpdata.dataset import open_dataset
 from rmpdata.errors import InputError
 from rmpdata.metrics.predictions import predictions_table, write_predictions
@@ -22,8 +23,8 @@ from rmpdata.train.data import AgentForecastDataset, PartGroupedSampler, collate
 from rmpdata.train.model import RecoverThenPredict
 
 
-def to_world(local: np.ndarray, origin: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """(A, ..., 2) agent-frame points -> world frame, given (A, 2) origins and (A,) headings (rad)."""
+def to_world(local: FloatArray, origin: FloatArray, rotation: FloatArray) -> FloatArray:
+    """(A, ..., 2) float64 agent-frame points [m] -> world frame [m], given (A, 2) origins [m] and (A,) headings [rad]."""
     c = np.cos(rotation).reshape((-1,) + (1,) * (local.ndim - 2))
     s = np.sin(rotation).reshape(c.shape)
     x = c * local[..., 0] - s * local[..., 1]

@@ -15,7 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+from numpy.typing import NDArray
 
+from rmpdata.arrays import AnyArray, BoolArray, Float32Array, FloatArray, IntArray
 from rmpdata.dataset import Dataset
 from rmpdata.dataset.grid import agent_grid
 from rmpdata.dataset.schema import OBJECT_TYPES, POLYLINE_TYPES
@@ -97,13 +99,14 @@ def _first_rows(column: pa.ChunkedArray, num_tracks: int, num_steps: int) -> pa.
     return column.take(pa.array(np.arange(num_tracks, dtype=np.int64) * num_steps))
 
 
-def _bool(column: pa.ChunkedArray) -> np.ndarray:
+def _bool(column: pa.ChunkedArray) -> BoolArray:
+    """A boolean column as a (rows,) bool array, null as False."""
     return column.fill_null(False).to_numpy(zero_copy_only=False).astype(bool)
 
 
 def _selected_tracks(
     agents: pa.Table, num_steps: int, current_step: int, samples: str, training: bool
-) -> np.ndarray:
+) -> BoolArray:
     """(N,) bool: the tracks that are samples, from the truth (``gt_valid`` where a split has it)."""
     num_tracks = agents.num_rows // num_steps
     truth = "gt_valid" if "gt_valid" in agents.column_names else "valid"
@@ -127,11 +130,17 @@ def _selected_tracks(
 
 @dataclass
 class PartSamples:
-    """Every sample of one part, as arrays (S samples; shapes of the module table plus a leading S)."""
+    """Every sample of one part, as arrays (S samples; shapes of the module table plus a leading S).
 
-    scenario_id: np.ndarray
-    track_id: np.ndarray
-    arrays: dict[str, np.ndarray]
+    Attributes:
+        scenario_id: (S,) object array of str; track_id: (S,) object array of str (the target's id).
+        arrays: name -> array; dtypes differ by name (float32 features, bool masks, int64 codes, float64
+            ``origin`` [m] and ``rotation`` [rad]), as the module table lists.
+    """
+
+    scenario_id: NDArray[np.object_]
+    track_id: NDArray[np.object_]
+    arrays: dict[str, AnyArray]
 
     @property
     def num_samples(self) -> int:
@@ -140,9 +149,13 @@ class PartSamples:
 
 
 def _rotate(
-    x: np.ndarray, y: np.ndarray, cos_r: np.ndarray, sin_r: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """World vectors into the agent frame (rotation by -r); ``cos_r``/``sin_r`` broadcast against x, y."""
+    x: FloatArray | Float32Array, y: FloatArray | Float32Array, cos_r: FloatArray, sin_r: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """World vectors into the agent frame (rotation by -r); ``cos_r``/``sin_r`` broadcast against x, y.
+
+    ``x``, ``y``: components of positions [m] or velocities [m/s] (float32 or float64, any shape);
+    ``cos_r``, ``sin_r``: float64 of the frame heading. Returns the rotated components, float64, same units.
+    """
     return cos_r * x + sin_r * y, -sin_r * x + cos_r * y
 
 
@@ -248,7 +261,7 @@ def build_part_samples(
     cr, sr = cos_r[:, None, None], sin_r[:, None, None]
     ox, oy = origin[:, 0, None, None], origin[:, 1, None, None]
 
-    def positions(xname: str, yname: str, steps: slice) -> tuple[np.ndarray, np.ndarray]:
+    def positions(xname: str, yname: str, steps: slice) -> tuple[FloatArray, FloatArray]:
         px, py = _rotate(g[xname][agent_rows, steps] - ox, g[yname][agent_rows, steps] - oy, cr, sr)
         return px, py
 
@@ -314,7 +327,7 @@ def build_part_samples(
     future_valid = g[tvalid][rows, hist:] & np.isfinite(fx) & np.isfinite(fy) & sample_valid[:, None]
     future = np.where(future_valid[..., None], np.stack([fx, fy], axis=-1), 0.0).astype(np.float32)
 
-    arrays: dict[str, np.ndarray] = {
+    arrays: dict[str, AnyArray] = {
         "agent_numeric": agent_numeric,
         "agent_step_valid": step_valid,
         "agent_type": type_code[agent_rows],
@@ -361,14 +374,20 @@ def _map_arrays(
     scenario_ids: Sequence[str],
     source: str,
     config: DataConfig,
-    g: Mapping[str, np.ndarray],
-    rows: np.ndarray,
+    g: Mapping[str, AnyArray],
+    rows: IntArray,
     hist: int,
-    sample_scenario: np.ndarray,
-    origin: np.ndarray,
-    rotation: np.ndarray,
-) -> dict[str, np.ndarray]:
-    """Map segments and the relative-motion tensor of every sample (observed target states only)."""
+    sample_scenario: IntArray,
+    origin: FloatArray,
+    rotation: FloatArray,
+) -> dict[str, AnyArray]:
+    """Map segments and the relative-motion tensor of every sample (observed target states only).
+
+    Args: ``g`` the agent grid's columns, (N, T) each, of mixed dtypes; ``rows`` (S,) int64 grid row of each
+    sample's target; ``hist`` history steps; ``sample_scenario`` (S,) int64 scenario of each sample;
+    ``origin`` (S, 2) float64 [m] and ``rotation`` (S,) float64 [rad] of each sample's frame. Returns the map
+    arrays of the module table by name (float32 points [m], bool masks, int64 types and counts).
+    """
     num_samples = rows.size
     segments = None
     if map_table is not None and map_table.num_rows and config.num_segments:
