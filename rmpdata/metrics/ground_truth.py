@@ -295,7 +295,7 @@ def _target_keys(first: pl.DataFrame, gt: WaymoGroundTruth, is_target: BoolArray
 
 
 def _numpy(column: pa.ChunkedArray, dtype: type = np.float64) -> AnyArray:
-    """A numeric Arrow column as numpy (nulls as NaN for floats)."""
+    """A numeric Arrow column as a (rows,) numpy array of ``dtype`` (nulls as NaN for floats)."""
     return np.asarray(column.to_numpy(), dtype=dtype)
 
 
@@ -450,6 +450,9 @@ def future_ground_truth(
 
 def _track_types_and_scenarios(first: pl.DataFrame, scen: pl.DataFrame) -> tuple[Int8Array, AnyArray]:
     """Each track's Waymo object-type code (N,) int8 and its scenario's row in ``scen`` (N,).
+
+    The row is polars' row index, uint32; float64 with NaN where a track names a scenario absent from
+    ``scen`` (hence ``AnyArray``).
 
     Args:
         first: one row per track (``scenario_id``, ``object_type``), in agents-row order.

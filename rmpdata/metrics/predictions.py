@@ -132,10 +132,10 @@ def predictions_table(
     """Build a predictions table from arrays of A tracks with M modes each.
 
     Args:
-        scenario_id: (A,) str, the scenario of each track.
-        track_id: (A,) str.
-        xy: (A, M, T, 2) predicted positions [m].
-        probability: (A, M) mode probabilities, or None (no probabilities).
+        scenario_id: (A,) str (a list, or an object or unicode array), the scenario of each track.
+        track_id: (A,) str, likewise.
+        xy: (A, M, T, 2) float64 predicted positions [m].
+        probability: (A, M) float64 mode probabilities, or None (no probabilities).
     """
     xy = np.asarray(xy, dtype=np.float64)
     num_tracks, num_modes = xy.shape[:2]
