@@ -449,17 +449,15 @@ def future_ground_truth(
 
 
 def _track_types_and_scenarios(first: pl.DataFrame, scen: pl.DataFrame) -> tuple[Int8Array, AnyArray]:
-    """Each track's Waymo object-type code (N,) int8 and its scenario's row in ``scen`` (N,).
-
-    The row is polars' row index, uint32; float64 with NaN where a track names a scenario absent from
-    ``scen`` (hence ``AnyArray``).
+    """Each track's Waymo object-type code (N,) int8 and its scenario's row in ``scen`` (N,) uint32.
 
     Args:
         first: one row per track (``scenario_id``, ``object_type``), in agents-row order.
         scen: the scenarios with their ``scenario_index``.
 
     Raises:
-        InputError when the tracks are not grouped in the scenarios-table order.
+        InputError when a track names a scenario absent from ``scen``, or the tracks are not grouped in
+        the scenarios-table order.
     """
     object_type = (
         first["object_type"]
@@ -467,13 +465,18 @@ def _track_types_and_scenarios(first: pl.DataFrame, scen: pl.DataFrame) -> tuple
         .to_numpy()
         .astype(np.int8)
     )
-    scenario_index = (
-        first.select("scenario_id")
-        .join(
-            scen.select("scenario_id", "scenario_index"), on="scenario_id", how="left", maintain_order="left"
-        )["scenario_index"]
-        .to_numpy()
+    joined = first.select("scenario_id").join(
+        scen.select("scenario_id", "scenario_index"), on="scenario_id", how="left", maintain_order="left"
     )
+    unknown = joined.filter(pl.col("scenario_index").is_null())["scenario_id"].unique(maintain_order=True)
+    if len(unknown):
+        # a NaN row would become the smallest int64 below and pass the grouping check
+        raise InputError(
+            f"agents rows name scenario {unknown[0]!r} that is not in this part's scenarios table"
+            + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""),
+            table="agents",
+        )
+    scenario_index = joined["scenario_index"].to_numpy()
     if np.any(np.diff(scenario_index.astype(np.int64)) < 0):
         raise InputError("agents rows are not grouped in the scenarios-table order", table="agents")
     return object_type, scenario_index

@@ -558,3 +558,18 @@ def test_target_flag_set_on_only_some_steps_names_scenario_and_track(metric, ste
         else:
             future_ground_truth(tables["scenarios"], agents, 60)
     assert info.value.scenario_id == sid[victim] and repr(str(tid[victim])) in str(info.value)
+
+
+@pytest.mark.parametrize("position", ["last", "first"])
+def test_agents_of_a_scenario_missing_from_the_scenarios_table_are_named(position):
+    from rmpdata.metrics.ground_truth import waymo_ground_truth
+
+    tables = scenes_to_tables(synthetic_scenes(3, 12, tracks_per_scenario=(4, 6)), source="womd")
+    scenarios = tables["scenarios"]
+    ids = scenarios.column("scenario_id").to_pylist()
+    missing = ids[-1] if position == "last" else ids[0]
+    # before: a track of the missing last scenario got a NaN row that passed the grouping check
+    kept = scenarios.filter(pa.array([s != missing for s in ids]))
+    with pytest.raises(InputError, match="not in this part's scenarios table") as info:
+        waymo_ground_truth(kept, tables["agents"], WaymoMetricsConfig())
+    assert repr(missing) in str(info.value)
