@@ -22,8 +22,10 @@ __all__ = [
     "Float32Array",
     "FloatArray",
     "Int8Array",
+    "Int16Array",
     "Int32Array",
     "IntArray",
+    "ObjectArray",
     "UInt8Array",
     "UInt64Array",
 ]
@@ -38,10 +40,14 @@ IntArray = NDArray[np.int64]
 Int32Array = NDArray[np.int32]
 #: int8 vocabulary codes (agent type, track state).
 Int8Array = NDArray[np.int8]
+#: int16 codes (the masking batch's type codes).
+Int16Array = NDArray[np.int16]
 #: uint8 raw bytes.
 UInt8Array = NDArray[np.uint8]
 #: uint64 hashes and seeds.
 UInt64Array = NDArray[np.uint64]
+#: Python objects, in practice ``str`` ids (scenario, track, polyline ids).
+ObjectArray = NDArray[np.object_]
 #: masks (``True`` = observed / selected).
 BoolArray = NDArray[np.bool_]
 #: an array whose dtype the caller decides (generic helpers).

@@ -18,9 +18,8 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
-from numpy.typing import NDArray
 
-from rmpdata.arrays import AnyArray, BoolArray, IntArray, UInt64Array
+from rmpdata.arrays import AnyArray, BoolArray, IntArray, ObjectArray, UInt64Array
 from rmpdata.errors import RmpdataError
 from rmpdata.geometry import index_within_groups
 
@@ -43,7 +42,7 @@ class AgentGrid:
     num_steps: int
     columns: dict[str, AnyArray]
     track_scenario: IntArray
-    scenario_ids: NDArray[np.object_]
+    scenario_ids: ObjectArray
     track_offsets: IntArray
 
     @property

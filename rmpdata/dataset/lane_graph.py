@@ -24,9 +24,8 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-from numpy.typing import NDArray
 
-from rmpdata.arrays import Int8Array, Int32Array, IntArray
+from rmpdata.arrays import Int8Array, Int32Array, IntArray, ObjectArray
 from rmpdata.dataset import schema
 from rmpdata.errors import RmpdataError
 
@@ -148,7 +147,7 @@ class LaneGraph:
     """
 
     scenario_id: str
-    lane_ids: NDArray[np.object_]  # (N,) object (str): map.polyline_id of each node
+    lane_ids: ObjectArray  # (N,) object (str): map.polyline_id of each node
     polyline_index: Int32Array  # (N,) int32: map.polyline_index of each node
     edge_index: IntArray  # (2, E) int64 node numbers
     edge_relation: Int8Array  # (E,) int8 relation codes

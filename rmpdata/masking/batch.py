@@ -13,9 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-from numpy.typing import NDArray
 
-from rmpdata.arrays import BoolArray, Int32Array, IntArray, UInt64Array
+from rmpdata.arrays import BoolArray, Int16Array, Int32Array, IntArray, UInt64Array
 from rmpdata.dataset.grid import broken_tracks
 from rmpdata.dataset.schema import OBJECT_TYPES
 from rmpdata.errors import InputError
@@ -94,7 +93,7 @@ class TrackBatch:
     track_scenario: IntArray
     track_index: Int32Array
     keys: UInt64Array
-    type_code: NDArray[np.int16]
+    type_code: Int16Array
     is_target: BoolArray
     is_scored: BoolArray
     is_sdc: BoolArray

@@ -31,9 +31,8 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
-from numpy.typing import NDArray
 
-from rmpdata.arrays import AnyArray, BoolArray, FloatArray, IntArray
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, IntArray, ObjectArray
 from rmpdata.dataset import atomic_write_bytes, read_parquet
 from rmpdata.errors import InputError
 
@@ -66,8 +65,8 @@ class PredictionSet:
         source: the file (or ``"<table>"``) it came from, for error messages.
     """
 
-    scenario_id: NDArray[np.object_]
-    track_id: NDArray[np.object_]
+    scenario_id: ObjectArray
+    track_id: ObjectArray
     xy: FloatArray
     probability: FloatArray
     mode_valid: BoolArray

@@ -13,9 +13,8 @@ from typing import Any
 
 import numpy as np
 import polars as pl
-from numpy.typing import NDArray
 
-from rmpdata.arrays import BoolArray, FloatArray
+from rmpdata.arrays import BoolArray, FloatArray, ObjectArray
 from rmpdata.dataset import Dataset, open_dataset
 from rmpdata.errors import InputError
 
@@ -43,8 +42,8 @@ class SceneData:
     source: str
     num_steps: int
     current_step: int
-    track_ids: NDArray[np.object_]
-    object_type: NDArray[np.object_]
+    track_ids: ObjectArray
+    object_type: ObjectArray
     is_target: BoolArray
     is_sdc: BoolArray
     xy: FloatArray

@@ -15,9 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-from numpy.typing import NDArray
 
-from rmpdata.arrays import AnyArray, BoolArray, Float32Array, FloatArray, IntArray
+from rmpdata.arrays import AnyArray, BoolArray, Float32Array, FloatArray, IntArray, ObjectArray
 from rmpdata.dataset import Dataset
 from rmpdata.dataset.grid import agent_grid
 from rmpdata.dataset.schema import OBJECT_TYPES, POLYLINE_TYPES
@@ -138,8 +137,8 @@ class PartSamples:
             ``origin`` [m] and ``rotation`` [rad]), as the module table lists.
     """
 
-    scenario_id: NDArray[np.object_]
-    track_id: NDArray[np.object_]
+    scenario_id: ObjectArray
+    track_id: ObjectArray
     arrays: dict[str, AnyArray]
 
     @property
