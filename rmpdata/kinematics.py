@@ -140,8 +140,12 @@ def heading_values(heading: FloatArray, keep: BoolArray) -> tuple[Float32Array, 
     return out, valid
 
 
-def column_array(name: str, values: np.ndarray, keep: np.ndarray, kind: pa.DataType) -> pa.Array:
-    """A derived column (``heading`` wrapped as in :func:`heading_values`) as an Arrow array of ``kind``."""
+def column_array(name: str, values: FloatArray, keep: BoolArray, kind: pa.DataType) -> pa.Array:
+    """A derived column (``heading`` wrapped as in :func:`heading_values`) as an Arrow array of ``kind``.
+
+    ``values`` are ``(R,) float64`` (m/s for velocities, rad for heading), ``keep`` the ``(R,) bool`` rows
+    to keep (others, and NaN values, become nulls).
+    """
     if name == "heading":
         out, valid = heading_values(values, keep)
     else:
@@ -222,7 +226,7 @@ def describe(config: Mapping[str, Any]) -> str | None:
     )
 
 
-def history_times(timestamps: pa.Array | pa.ChunkedArray, num_steps: int) -> np.ndarray:
+def history_times(timestamps: pa.Array | pa.ChunkedArray, num_steps: int) -> FloatArray:
     """(S, num_steps) float64 seconds from a scenarios table's ``timestamps_s`` lists.
 
     Raises:

@@ -50,6 +50,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata import geometry, kinematics
+from rmpdata.arrays import IntArray
 from rmpdata.converters import OptionParser
 from rmpdata.converters.argoverse import av1_map
 from rmpdata.converters.argoverse.av1_csv import (
@@ -60,6 +61,7 @@ from rmpdata.converters.argoverse.av1_csv import (
     validated_rows,
 )
 from rmpdata.converters.argoverse.common import (
+    ObjectArray,
     agents_table,
     check_unique_ids,
     chunk_tasks,
@@ -382,17 +384,20 @@ def _convert(
 def _maps(
     frame: pl.DataFrame,
     files: list[Path],
-    codes: np.ndarray,
-    file_of_row: np.ndarray,
-    step: np.ndarray,
-    scenario_ids: np.ndarray,
-    cities: np.ndarray,
+    codes: IntArray,
+    file_of_row: IntArray,
+    step: IntArray,
+    scenario_ids: ObjectArray,
+    cities: ObjectArray,
     opts: Av1Options,
     skip_corrupt: bool,
     errors: list[dict[str, Any]],
-) -> tuple[pa.Table, pa.Table, np.ndarray]:
+) -> tuple[pa.Table, pa.Table, IntArray]:
     """Cropped lane centerlines and their lane graph per scenario (none without a map folder).
 
+    ``codes`` are the ``(F,) int64`` file codes (indices into ``files``), ``scenario_ids`` and ``cities``
+    ``(F,)`` str per file; ``file_of_row`` and ``step`` are ``(R,) int64`` per CSV row of ``frame``.
+    Returns the map and lane_graph tables and the ``(F,) int64`` number of lanes kept per file.
     A missing city map is an error (raised, or recorded in ``errors`` with ``skip_corrupt``).
     """
     num_files = codes.size
@@ -454,8 +459,8 @@ def _maps(
     return table, graph_table(rows, table, scenario_order), num_polylines
 
 
-def _graph_rows(vector_map: av1_map.VectorMap, lanes: np.ndarray, scenario_id: str) -> dict[str, list[Any]]:
-    """The lane_graph rows (by id) of the cropped ``lanes`` (indices into the city map)."""
+def _graph_rows(vector_map: av1_map.VectorMap, lanes: IntArray, scenario_id: str) -> dict[str, list[Any]]:
+    """The lane_graph rows (by id) of the cropped ``lanes`` (``(K,) int64`` indices into the city map)."""
     rows: dict[str, list[Any]] = {
         k: [] for k in ("scenario_id", "lane_id", "relation", "ordinal", "other_id")
     }

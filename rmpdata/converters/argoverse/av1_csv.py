@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from rmpdata.arrays import BoolArray, IntArray
 from rmpdata.errors import InputError
 
 OBSERVED_STEPS = 20  # history steps of a train/val sequence (2 s at 10 Hz); test sequences have only these
@@ -137,14 +138,15 @@ def _empty_frame() -> pl.DataFrame:
 
 
 def _first_error_per_file(
-    checks: Sequence[tuple[np.ndarray, Any]],
-    file_of_row: np.ndarray,
-    row_in_file: np.ndarray,
+    checks: Sequence[tuple[BoolArray, Any]],
+    file_of_row: IntArray,
+    row_in_file: IntArray,
     files: Sequence[Path],
 ) -> dict[int, InputError]:
     """For every file with a bad row: the error of its earliest bad row over all checks.
 
-    ``checks`` pairs a (R,) bad-row mask with ``reason(row) -> (text, column)``.
+    ``checks`` pairs a (R,) bool bad-row mask with ``reason(row) -> (text, column)``; ``file_of_row`` and
+    ``row_in_file`` are the (R,) int64 file code and row number (in its file) of each row.
     """
     best: dict[int, tuple[int, InputError]] = {}
     for mask, reason in checks:
@@ -252,7 +254,7 @@ def validated_rows(
         return frame, files, {}
     file_of_row = frame["_file"].to_numpy()
     row_in_file = frame["_row"].to_numpy()
-    checks: list[tuple[np.ndarray, Any]] = []
+    checks: list[tuple[BoolArray, Any]] = []
     for name in CSV_COLUMNS:
         column = frame[name]
         if column.null_count():

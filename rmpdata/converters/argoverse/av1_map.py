@@ -20,7 +20,9 @@ from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
+from rmpdata.arrays import BoolArray, FloatArray, IntArray
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.errors import InputError
 from rmpdata.geometry import offsets_from_counts, ragged_rows, select_polylines
@@ -46,14 +48,14 @@ class VectorMap:
     """
 
     city: str
-    lane_ids: np.ndarray
-    points: np.ndarray
-    offsets: np.ndarray
-    has_traffic_control: np.ndarray
-    is_intersection: np.ndarray
-    turn_direction: np.ndarray
-    left_neighbor: np.ndarray
-    right_neighbor: np.ndarray
+    lane_ids: IntArray
+    points: FloatArray
+    offsets: IntArray
+    has_traffic_control: BoolArray
+    is_intersection: BoolArray
+    turn_direction: NDArray[np.object_]
+    left_neighbor: IntArray
+    right_neighbor: IntArray
     predecessors: tuple[tuple[int, ...], ...]
     successors: tuple[tuple[int, ...], ...]
 
@@ -61,10 +63,10 @@ class VectorMap:
     def unconnected_lanes(
         cls,
         city: str,
-        lane_ids: np.ndarray,
-        points: np.ndarray,
-        offsets: np.ndarray,
-        is_intersection: np.ndarray | None = None,
+        lane_ids: IntArray,
+        points: FloatArray,
+        offsets: IntArray,
+        is_intersection: BoolArray | None = None,
     ) -> VectorMap:
         """Lanes with no traffic control, turn direction, neighbours, predecessors or successors.
 
@@ -96,7 +98,7 @@ class VectorMap:
         return int(self.lane_ids.shape[0])
 
     @cached_property
-    def bboxes(self) -> np.ndarray:
+    def bboxes(self) -> FloatArray:
         """(L, 4) float64 ``xmin, ymin, xmax, ymax`` of every lane centerline (computed once)."""
         if not self.num_lanes:
             return np.zeros((0, 4))
@@ -160,8 +162,8 @@ def read_vector_map(path: Path | str) -> VectorMap:
 class _RawMap:
     """Elements of a vector-map XML as parsed, before validation and array building."""
 
-    node_ids: np.ndarray  # (N,) int64
-    node_xyz: np.ndarray  # (N, 3) float64, NaN z without height
+    node_ids: IntArray  # (N,) int64
+    node_xyz: FloatArray  # (N, 3) float64 metres, NaN z without height
     lane_ids: list[int]
     refs: list[list[int]]
     tags: list[dict[str, str]]
@@ -448,9 +450,7 @@ def write_vector_map(vector_map: VectorMap, path: Path | str) -> Path:
     return path
 
 
-def crop_lanes(
-    vector_map: VectorMap, positions: np.ndarray, radius: float, *, chunk: int = 2048
-) -> np.ndarray:
+def crop_lanes(vector_map: VectorMap, positions: FloatArray, radius: float, *, chunk: int = 2048) -> IntArray:
     """Indices (ascending, i.e. file order) of the lanes whose centerline passes within ``radius`` of a position.
 
     The distance is to the centerline polyline (its segments, not only its vertices: a long straight
@@ -466,6 +466,9 @@ def crop_lanes(
         positions: (N, 2) float64 agent positions (m, city frame).
         radius: metres.
         chunk: vertices or segments compared per block (bounds memory at ``chunk * N`` floats).
+
+    Returns:
+        (K,) int64 lane indices into the map's lanes.
     """
     positions = np.unique(np.asarray(positions, dtype=np.float64).reshape(-1, 2), axis=0)
     if positions.shape[0] == 0 or vector_map.num_lanes == 0:
@@ -504,8 +507,8 @@ def crop_lanes(
     return candidates[keep].astype(np.int64)
 
 
-def _closest_point(start: np.ndarray, end: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """The point of segment ``start..end`` closest to ``target`` (arrays broadcast, last axis x, y)."""
+def _closest_point(start: FloatArray, end: FloatArray, target: FloatArray) -> FloatArray:
+    """The point (m) of segment ``start..end`` closest to ``target`` (float64 m, broadcast, last axis x, y)."""
     direction = end - start
     length2 = (direction * direction).sum(axis=-1, keepdims=True)
     along = ((target - start) * direction).sum(axis=-1, keepdims=True)
@@ -514,8 +517,8 @@ def _closest_point(start: np.ndarray, end: np.ndarray, target: np.ndarray) -> np
 
 
 def _segment_min_squared_distance(
-    start: np.ndarray, end: np.ndarray, targets: np.ndarray, chunk: int
-) -> np.ndarray:
+    start: FloatArray, end: FloatArray, targets: FloatArray, chunk: int
+) -> FloatArray:
     """(S,) squared distance (m^2) from each segment (``start``/``end`` (S, 2)) to its nearest target (T, 2).
 
     As :func:`_min_squared_distance`: the nearest target in float32 (local frame), its distance in float64.
@@ -539,7 +542,7 @@ def _segment_min_squared_distance(
     return (difference * difference).sum(axis=1)
 
 
-def _min_squared_distance(points: np.ndarray, targets: np.ndarray, chunk: int) -> np.ndarray:
+def _min_squared_distance(points: FloatArray, targets: FloatArray, chunk: int) -> FloatArray:
     """(P,) squared distance (m^2) from each of ``points`` (P, 2) to its nearest of ``targets`` (T, 2).
 
     Both are in a local frame (metres from an origin near them), so float32 differences keep

@@ -46,7 +46,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rmpdata import geometry
-from rmpdata.arrays import IntArray
+from rmpdata.arrays import AnyArray, IntArray
 from rmpdata.converters import OptionParser
 from rmpdata.converters.argoverse.av2_map import _assemble_map, _map_columns, read_map
 from rmpdata.converters.argoverse.common import (
@@ -356,7 +356,8 @@ def _read_parquet(path: AnyPath) -> pa.Table:
     return table
 
 
-def _numpy(table: pa.Table, name: str) -> np.ndarray:
+def _numpy(table: pa.Table, name: str) -> AnyArray:
+    """Column ``name`` as a (R,) array of the column's own dtype."""
     return table.column(name).to_numpy()
 
 

@@ -18,6 +18,7 @@ import numpy as np
 import pyarrow as pa
 
 from rmpdata import geometry
+from rmpdata.arrays import FloatArray, IntArray
 from rmpdata.converters.argoverse.common import first_bad_row, map_table
 from rmpdata.errors import InputError
 from rmpdata.storage import AnyPath, as_path
@@ -119,8 +120,8 @@ def _elements(
     return list(value.items())
 
 
-def _flatten(polylines: list[Any], names: list[str], path: AnyPath) -> tuple[np.ndarray, np.ndarray]:
-    """Flat (M, 3) points and (P + 1,) offsets of lists of xyz dicts; errors name the element."""
+def _flatten(polylines: list[Any], names: list[str], path: AnyPath) -> tuple[FloatArray, IntArray]:
+    """Flat (M, 3) float64 points (m) and (P + 1,) int64 offsets of lists of xyz dicts; errors name the element."""
     try:
         counts = np.fromiter((len(p) for p in polylines), dtype=np.int64, count=len(polylines))
         points = np.array([_XYZ(p) for polyline in polylines for p in polyline], dtype=np.float64).reshape(

@@ -21,6 +21,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata import kinematics
+from rmpdata.arrays import BoolArray, FloatArray, IntArray
 from rmpdata.dataset import part_name, schema
 from rmpdata.engine.stage import PartTask
 from rmpdata.errors import InputError, RmpdataError
@@ -29,6 +30,9 @@ from rmpdata.storage import AnyPath, ObjectPath, as_path, glob_uri, has_magic
 
 #: Folder names that say which split a file belongs to (AV2 ``train/val/test``, AV1 ``.../<split>/data``).
 KNOWN_SPLITS: tuple[str, ...] = ("train", "val", "test", "test_obs", "forecasting_sample")
+
+#: str values in an object array (scenario and track ids, type names).
+ObjectArray = npt.NDArray[np.object_]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -166,14 +170,14 @@ def convert_each(
     return converted, errors
 
 
-def _nullable(values: np.ndarray, mask: np.ndarray, kind: pa.DataType) -> pa.Array:
-    """A float column with nulls where ``mask`` is False or the value is NaN."""
+def _nullable(values: FloatArray, mask: BoolArray, kind: pa.DataType) -> pa.Array:
+    """A float column from ``(R,) float64`` values with nulls where the ``(R,) bool`` ``mask`` is False or NaN."""
     out, valid = kinematics.float_values(values, mask, kind)
     return pa.array(out, type=kind, mask=~valid)
 
 
-def _heading_column(heading: np.ndarray, mask: np.ndarray) -> pa.Array:
-    """float32 heading with nulls like :func:`_nullable`, kept in ``[-pi, pi)`` after the cast.
+def _heading_column(heading: FloatArray, mask: BoolArray) -> pa.Array:
+    """float32 heading (``(R,)`` radians) with nulls like :func:`_nullable`, kept in ``[-pi, pi)`` after the cast.
 
     An angle just below pi rounds to float32(pi), so the cast alone could leave the half-open range.
     """
@@ -183,21 +187,21 @@ def _heading_column(heading: np.ndarray, mask: np.ndarray) -> pa.Array:
 
 def agents_table(
     *,
-    scenario_ids: np.ndarray,
-    track_ids: np.ndarray,
-    num_steps: np.ndarray,
-    valid: np.ndarray,
-    x: np.ndarray,
-    y: np.ndarray,
-    heading: np.ndarray,
-    vx: np.ndarray,
-    vy: np.ndarray,
-    object_type: np.ndarray,
-    source_type: np.ndarray,
-    is_sdc: np.ndarray,
-    is_target: np.ndarray,
-    is_scored: np.ndarray,
-    category: np.ndarray | None = None,
+    scenario_ids: ObjectArray,
+    track_ids: ObjectArray,
+    num_steps: IntArray,
+    valid: BoolArray,
+    x: FloatArray,
+    y: FloatArray,
+    heading: FloatArray,
+    vx: FloatArray,
+    vy: FloatArray,
+    object_type: ObjectArray,
+    source_type: ObjectArray,
+    is_sdc: BoolArray,
+    is_target: BoolArray,
+    is_scored: BoolArray,
+    category: ObjectArray | None = None,
 ) -> pa.Table:
     """An agents table (dense grid, contract order) from per-track and flat per-row arrays.
 
@@ -236,10 +240,10 @@ def agents_table(
 
     track_rows = pa.array(track_of_row.astype(np.int32))
 
-    def per_row(values: np.ndarray, kind: pa.DataType) -> pa.Array:
+    def per_row(values: ObjectArray, kind: pa.DataType) -> pa.Array:
         return pa.array(list(values), kind).take(track_rows)
 
-    def per_row_bool(values: np.ndarray) -> pa.Array:
+    def per_row_bool(values: BoolArray) -> pa.Array:
         return pa.array(np.asarray(values, dtype=bool)[track_of_row])
 
     columns = {
@@ -269,8 +273,8 @@ def map_table(
     *,
     scenario_ids: Sequence[str],
     polyline_ids: Sequence[str],
-    points: np.ndarray,
-    offsets: np.ndarray,
+    points: FloatArray,
+    offsets: IntArray,
     polyline_type: Sequence[str],
     subtype: Sequence[str | None],
     is_intersection: Sequence[bool | None] | None = None,

@@ -30,6 +30,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from rmpdata.arrays import FloatArray, IntArray
 from rmpdata.converters.argoverse import av1_map, av2
 from rmpdata.dataset import atomic_write_bytes, scenario_row_slices
 from rmpdata.geometry import select_polylines
@@ -96,17 +97,19 @@ def _polylines(map_rows: pl.DataFrame) -> pl.DataFrame:
     )
 
 
-def _points(row: Mapping[str, Any]) -> np.ndarray:
+def _points(row: Mapping[str, Any]) -> FloatArray:
+    """(N, 3) float64 x, y, z (m; a null z as 0) of one polyline's row of lists."""
     z = [0.0 if v is None else v for v in row["z"]]
     return np.stack([np.asarray(row["x"], float), np.asarray(row["y"], float), np.asarray(z, float)], axis=1)
 
 
-def _xyz_list(points: np.ndarray) -> list[dict[str, float]]:
+def _xyz_list(points: FloatArray) -> list[dict[str, float]]:
+    """One ``{x, y, z}`` dict (m) per row of (N, 3) float64 ``points``."""
     return [{"x": x, "y": y, "z": z} for x, y, z in points.tolist()]
 
 
-def _offset_line(points: np.ndarray, distance: float) -> np.ndarray:
-    """The polyline shifted ``distance`` metres to its left (negative: right), in the ground plane."""
+def _offset_line(points: FloatArray, distance: float) -> FloatArray:
+    """The (N, 3) float64 polyline (m) shifted ``distance`` metres to its left (negative: right), in the ground plane."""
     if points.shape[0] < 2:
         return points.copy()
     tangent = np.gradient(points[:, :2], axis=0)
@@ -118,8 +121,8 @@ def _offset_line(points: np.ndarray, distance: float) -> np.ndarray:
     return out
 
 
-def _side(center: np.ndarray, boundary: np.ndarray) -> str:
-    """``left`` or ``right``: on which side of the centerline's direction the boundary lies."""
+def _side(center: FloatArray, boundary: FloatArray) -> str:
+    """``left`` or ``right``: on which side of the centerline's direction the boundary lies (both (N, 3) m)."""
     direction = center[-1, :2] - center[0, :2]
     offset = boundary[:, :2].mean(axis=0) - center[:, :2].mean(axis=0)
     return "left" if direction[0] * offset[1] - direction[1] * offset[0] > 0 else "right"
@@ -196,7 +199,7 @@ def av2_map_json(
     marks = set(av2.LANE_MARK_TYPES)
     for lane, lane_id in zip(lanes, lane_ids):
         center = _points(lane)
-        sides: dict[str, tuple[np.ndarray, str]] = {}
+        sides: dict[str, tuple[FloatArray, str]] = {}
         for polyline_id, b in boundaries.get(lane["polyline_id"], {}).items():
             points = _points(b)
             side = (
@@ -410,8 +413,11 @@ def write_av1_sequences(
     return written
 
 
-def _same_lanes(ids: list[str], starts: np.ndarray, offsets: np.ndarray, xyz: np.ndarray) -> bool:
-    """True when the lane ids are integers and every id that repeats (across scenes) has the same points."""
+def _same_lanes(ids: list[str], starts: IntArray, offsets: IntArray, xyz: FloatArray) -> bool:
+    """True when the lane ids are integers and every id that repeats (across scenes) has the same points.
+
+    ``offsets`` are the (L + 1,) int64 lane boundaries into the (M, 3) float64 ``xyz`` (m).
+    """
     try:
         [int(i) for i in ids]
     except ValueError:
@@ -492,7 +498,7 @@ def vector_map_from_tables(tables: Mapping[str, pa.Table], city: str) -> av1_map
             relations.setdefault((scene, lane), {}).setdefault(relation, []).append(target)
     lane_relations = [relations.get((scenes[k], source_ids[k]), {}) for k in keep]
 
-    def neighbor(side: str) -> np.ndarray:
+    def neighbor(side: str) -> IntArray:
         return np.array([r.get(f"{side}_neighbor", [-1])[0] for r in lane_relations], dtype=np.int64)
 
     return av1_map.VectorMap(

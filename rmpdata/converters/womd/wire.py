@@ -227,7 +227,7 @@ def walk(buf: UInt8Array, starts: IntArray, ends: IntArray) -> Fields:
     emitted = np.zeros(num_messages, dtype=np.int64)
     pos = starts.copy()
     active = np.flatnonzero(pos < ends)
-    pieces: list[tuple[np.ndarray, ...]] = []
+    pieces: list[tuple[AnyArray, ...]] = []
     pairs = np.ndarray(shape=(buf.size - 1,), dtype="<u2", buffer=buf, strides=(1,))
     while active.size:
         p = pos[active]
@@ -319,18 +319,21 @@ def _reason(
 
 
 def _extend_runs(
-    buf: np.ndarray,
-    p: np.ndarray,
-    stride: np.ndarray,
-    header: np.ndarray,
-    end: np.ndarray,
-    count: np.ndarray,
-    where: np.ndarray,
+    buf: UInt8Array,
+    p: IntArray,
+    stride: IntArray,
+    header: IntArray,
+    end: IntArray,
+    count: IntArray,
+    where: IntArray,
 ) -> None:
     """Set ``count[where]`` to the length of the run of identical headers starting at ``p``.
 
     Checks the header bytes at strides ``k = 1..K`` with K doubling for the runs still going, so the
-    work is proportional to the run lengths found.
+    work is proportional to the run lengths found. ``buf`` is the batch's bytes; ``p``, ``stride``,
+    ``header`` (header size) and ``end`` are ``(R,) int64`` byte positions and sizes of the R runs
+    examined; ``count`` is the ``(E,) int64`` run length of every entry, ``where`` the ``(R,) int64``
+    entries written.
     """
     max_run = (end - p) // stride
     run = np.ones(p.size, dtype=np.int64)
@@ -378,7 +381,12 @@ def _extend_runs(
     count[where] = run
 
 
-def _assemble(pieces: list[tuple[np.ndarray, ...]], bad: np.ndarray, emitted: np.ndarray) -> Fields:
+def _assemble(pieces: list[tuple[AnyArray, ...]], bad: Int8Array, emitted: IntArray) -> Fields:
+    """Fields from the per-iteration ``pieces`` of :func:`walk`, placed in message order.
+
+    ``pieces`` hold columns of mixed dtype (message first, sequence number last); ``bad`` is the
+    ``(M,) int8`` failure reason and ``emitted`` the ``(M,) int64`` entry count of each of the M messages.
+    """
     if not pieces:
         empty = np.empty(0, dtype=np.int64)
         return Fields(empty, empty, empty, empty, empty, empty.astype(np.uint64), empty, empty, bad)
@@ -476,8 +484,8 @@ def walk_sequential(data: bytes, starts: IntArray, ends: IntArray) -> Fields:
     )
 
 
-def _varint_size(values: np.ndarray) -> np.ndarray:
-    """Bytes of the (minimal) varint encoding of non-negative ``values``."""
+def _varint_size(values: IntArray) -> IntArray:
+    """Bytes, ``(N,) int64``, of the (minimal) varint encoding of non-negative ``(N,) int64`` ``values``."""
     size = np.ones(values.shape, dtype=np.int64)
     for shift in range(7, 64, 7):
         size += values >= (1 << shift)

@@ -38,7 +38,7 @@ import pyarrow.compute as pc
 from google.protobuf.message import Message
 from numpy.typing import DTypeLike
 
-from rmpdata.arrays import AnyArray, BoolArray
+from rmpdata.arrays import AnyArray, BoolArray, IntArray
 from rmpdata.converters.womd import proto as wp
 from rmpdata.converters.womd.fixed_layout import encode_repeated
 from rmpdata.converters.womd.proto import subtype_name
@@ -99,8 +99,8 @@ class WriteReport:
     mapped: Counter = field(default_factory=Counter)
 
 
-def _rows_at(table: pa.Table, offsets: np.ndarray, index: int) -> pa.Table:
-    """The rows of scenario ``index`` in a table grouped by scenario (``offsets`` from scenario_row_slices)."""
+def _rows_at(table: pa.Table, offsets: IntArray, index: int) -> pa.Table:
+    """The rows of scenario ``index`` in a table grouped by scenario (``(S + 1,) int64`` ``offsets`` from scenario_row_slices)."""
     return table.slice(offsets[index], offsets[index + 1] - offsets[index])
 
 
