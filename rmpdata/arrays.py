@@ -24,6 +24,7 @@ __all__ = [
     "Int8Array",
     "Int32Array",
     "IntArray",
+    "ObjectArray",
     "UInt8Array",
     "UInt64Array",
 ]
@@ -42,6 +43,8 @@ Int8Array = NDArray[np.int8]
 UInt8Array = NDArray[np.uint8]
 #: uint64 hashes and seeds.
 UInt64Array = NDArray[np.uint64]
+#: Python objects, in practice str (scenario and track ids, type names read from Arrow or CSV).
+ObjectArray = NDArray[np.object_]
 #: masks (``True`` = observed / selected).
 BoolArray = NDArray[np.bool_]
 #: an array whose dtype the caller decides (generic helpers).

@@ -45,6 +45,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from tqdm.auto import tqdm
 
+from rmpdata.arrays import AnyArray, BoolArray, Int32Array, IntArray, ObjectArray
 from rmpdata.dataset import (
     Dataset,
     add_table_files,
@@ -88,11 +89,11 @@ from rmpdata.storage import AnyPath
 
 def _drop_records(
     scenario_ids: Sequence[str],
-    agent_scenario: np.ndarray,
-    track_ids: np.ndarray,
-    has_reference: np.ndarray,
-    num_segments: np.ndarray,
-    current_steps: np.ndarray,
+    agent_scenario: IntArray,
+    track_ids: ObjectArray,
+    has_reference: BoolArray,
+    num_segments: IntArray,
+    current_steps: IntArray,
 ) -> list[dict[str, Any]]:
     """One drop record per selected agent that gets no rows.
 
@@ -101,11 +102,11 @@ def _drop_records(
 
     Args:
         scenario_ids: the part's scenario ids, in order.
-        agent_scenario: (A,) int position of each selected agent's scenario in ``scenario_ids``.
+        agent_scenario: (A,) int64 position of each selected agent's scenario in ``scenario_ids``.
         track_ids: (A,) object (str) track ids.
         has_reference: (A,) bool the agent has a reference position.
-        num_segments: (C,) int map segments per scenario.
-        current_steps: (C,) int current step per scenario.
+        num_segments: (A,) int64 map segments in each agent's scenario.
+        current_steps: (C,) int64 current step per scenario.
     """
     dropped = np.flatnonzero(~has_reference | (num_segments == 0))
     records = []
@@ -171,10 +172,10 @@ def relative_motion_tables(
     # Per scenario only the cheap part: check its grid and pick its agents. Then one feature call per
     # number of history steps, over the agents of every scenario that has it.
     # groups[T]: (first agent number, grid columns, chosen tracks) of each scenario with T history steps.
-    groups: dict[int, list[tuple[int, Mapping[str, np.ndarray], np.ndarray]]] = {}
-    picked_rows: list[np.ndarray] = []
-    picked_scenario: list[np.ndarray] = []
-    picked_index: list[np.ndarray] = []
+    groups: dict[int, list[tuple[int, Mapping[str, AnyArray], IntArray]]] = {}
+    picked_rows: list[IntArray] = []
+    picked_scenario: list[IntArray] = []
+    picked_index: list[Int32Array] = []
     num_picked = 0
     for index, scenario_id in enumerate(scenario_ids):
         start, stop = int(row_offsets[index]), int(row_offsets[index + 1])

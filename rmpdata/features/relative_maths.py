@@ -19,7 +19,16 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata.arrays import AnyArray, Float32Array, FloatArray, IntArray, UInt8Array
+from rmpdata.arrays import (
+    AnyArray,
+    BoolArray,
+    Float32Array,
+    FloatArray,
+    Int32Array,
+    IntArray,
+    ObjectArray,
+    UInt8Array,
+)
 from rmpdata.dataset import (
     schema,
 )
@@ -127,17 +136,17 @@ class RelativeMotion:
 
     scenario_id: str
     current_step: int
-    track_index: np.ndarray
-    track_id: np.ndarray
-    has_reference: np.ndarray
-    reference_step: np.ndarray
-    segment_index: np.ndarray
-    polyline_index: np.ndarray
-    step_valid: np.ndarray
-    dx: np.ndarray
-    dy: np.ndarray
-    distance: np.ndarray
-    rel_orientation: np.ndarray
+    track_index: Int32Array
+    track_id: ObjectArray
+    has_reference: BoolArray
+    reference_step: Int32Array
+    segment_index: Int32Array
+    polyline_index: Int32Array
+    step_valid: BoolArray
+    dx: Float32Array
+    dy: Float32Array
+    distance: Float32Array
+    rel_orientation: Float32Array
 
     @property
     def num_agents(self) -> int:
@@ -150,12 +159,12 @@ class RelativeMotion:
         return int(self.segment_index.shape[1])
 
     @property
-    def valid(self) -> np.ndarray:
+    def valid(self) -> BoolArray:
         """(A, K, T) bool validity of every feature row (a read-only broadcast view)."""
         valid = self.step_valid & self.has_reference[:, None]
         return np.broadcast_to(valid[:, None, :], self.dx.shape)
 
-    def features(self) -> np.ndarray:
+    def features(self) -> Float32Array:
         """(A, K, T, 4) float32 ``[dx, dy, distance, rel_orientation]`` (NaN where invalid; mask with ``valid``)."""
         return np.stack([self.dx, self.dy, self.distance, self.rel_orientation], axis=-1)
 
@@ -179,7 +188,8 @@ class RelativeMotion:
         )
 
 
-def _to_float32_wrapped(angle: np.ndarray) -> np.ndarray:
+def _to_float32_wrapped(angle: FloatArray) -> Float32Array:
+    """float32 radians in [-pi, pi) of float64 ``angle`` radians already in [-pi, pi) (any shape)."""
     # Rounding can land on float32(pi) (or, in float32 arithmetic, just above -pi's bound); keep [-pi, pi).
     out = angle.astype(np.float32, copy=False)
     return np.where(
@@ -187,13 +197,13 @@ def _to_float32_wrapped(angle: np.ndarray) -> np.ndarray:
     )
 
 
-def _wrap_to_pi(angle: np.ndarray) -> np.ndarray:
-    """float64 radians (any finite value) wrapped to [-pi, pi)."""
+def _wrap_to_pi(angle: FloatArray) -> FloatArray:
+    """float64 radians (any finite value, any shape) wrapped to [-pi, pi)."""
     wrapped = np.mod(angle + np.pi, 2 * np.pi) - np.pi
     return np.where(wrapped >= np.pi, wrapped - 2 * np.pi, wrapped)
 
 
-def nearest_segments(squared_distance: np.ndarray, k: int) -> np.ndarray:
+def nearest_segments(squared_distance: FloatArray, k: int) -> IntArray:
     """The ``k`` nearest segments per agent, nearest first; equal distances keep segment order.
 
     Args:
@@ -287,15 +297,15 @@ def _element_features_numpy(
 
 
 def relative_features(
-    positions: np.ndarray,
-    headings: np.ndarray,
-    observed: np.ndarray,
-    centres: np.ndarray,
-    directions: np.ndarray,
-    has_direction: np.ndarray,
+    positions: FloatArray,
+    headings: FloatArray,
+    observed: BoolArray,
+    centres: FloatArray,
+    directions: FloatArray,
+    has_direction: BoolArray,
     k: int | None,
-    segment_ranges: np.ndarray | None = None,
-) -> dict[str, np.ndarray]:
+    segment_ranges: IntArray | None = None,
+) -> dict[str, AnyArray]:
     """The numeric core: nearest segments and their relative motion, vectorised over agents, segments, steps.
 
     Args:
@@ -303,11 +313,11 @@ def relative_features(
             not observed).
         headings: (A, T) float64 radians.
         observed: (A, T) bool the state at the step is observed (only those steps are used).
-        centres: (S, 2) float64 segment centres, world frame.
+        centres: (S, 2) float64 segment centres, world frame, metres.
         directions: (S,) float64 segment directions, radians in [-pi, pi).
         has_direction: (S,) bool.
         k: number of nearest segments (``None``: all of an agent's candidates).
-        segment_ranges: (A, 2) int ``[start, stop)`` of the segments each agent picks from (agents of a
+        segment_ranges: (A, 2) int64 ``[start, stop)`` of the segments each agent picks from (agents of a
             batch of scenarios share one ``centres`` array); default: all ``S`` for every agent.
 
     Returns:
@@ -330,7 +340,7 @@ def relative_features(
     finite_position = np.isfinite(positions).all(axis=-1)
     has_position = observed & finite_position
     step_valid = has_position & np.isfinite(headings)
-    has_reference = has_position.any(axis=1)
+    has_reference = np.asarray(has_position.any(axis=1))  # (A,) bool; asarray only narrows the type
     reference_step = np.where(has_reference, num_steps - 1 - np.argmax(has_position[:, ::-1], axis=1), 0)
     reference = positions[np.arange(num_agents), reference_step]
     reference = np.where(has_reference[:, None], reference, 0.0)
@@ -473,11 +483,11 @@ _GRID_COLUMNS = ("track_index", "valid", "x", "y", "heading", "is_target", "is_s
 
 
 def _grid(
-    table: pa.Table, num_steps: int | None, scenario_id: str | None, codes: np.ndarray | None = None
+    table: pa.Table, num_steps: int | None, scenario_id: str | None, codes: Int32Array | None = None
 ) -> AgentGrid:
     """The (tracks, steps) arrays relative motion reads; only observed columns, never ``gt_*``.
 
-    ``codes``: the rows' (M,) scenario codes when the caller has them (:func:`scenario_codes`).
+    ``codes``: the rows' (M,) int32 scenario codes when the caller has them (:func:`scenario_codes`).
     """
     # The grid only needs to know where scenarios change: integer codes, not the id strings.
     if codes is None:
@@ -491,8 +501,8 @@ def _grid(
         raise InputError(str(exc), table="agents", scenario_id=scenario_id) from exc
 
 
-def _take_track_ids(track_ids: pa.ChunkedArray, rows: np.ndarray) -> np.ndarray:
-    """(A,) object (str) ``track_id`` of the given agents rows."""
+def _take_track_ids(track_ids: pa.ChunkedArray, rows: IntArray) -> ObjectArray:
+    """(A,) object (str) ``track_id`` of the given (A,) int64 agents rows."""
     taken = pc.take(track_ids, pa.array(rows)).combine_chunks()
     if pa.types.is_dictionary(taken.type):
         taken = taken.cast(pa.string())
@@ -500,13 +510,13 @@ def _take_track_ids(track_ids: pa.ChunkedArray, rows: np.ndarray) -> np.ndarray:
 
 
 def _chosen_tracks(
-    columns: Mapping[str, np.ndarray],
+    columns: Mapping[str, AnyArray],
     num_steps: int,
     scenario_id: str,
     current_step: int,
     config: RelativeMotionConfig,
-) -> np.ndarray:
-    """Track positions (rows of the (N, num_steps) grid) of the selected agents of one scenario."""
+) -> IntArray:
+    """Track positions, (A,) int64 rows of the (N, num_steps) grid ``columns``, of the selected agents of one scenario."""
     if not 0 <= current_step < num_steps:
         raise InputError(
             f"current_step {current_step} is not in 0..{num_steps - 1}",
@@ -519,16 +529,16 @@ def _chosen_tracks(
     return _select_tracks(columns["is_target"].any(axis=1), columns["is_scored"].any(axis=1), config.agents)
 
 
-def _float_column(values: np.ndarray, validity: pa.Array | None) -> pa.Array:
-    """A float32 column over ``values`` (no copy); null where ``validity`` is False (or, without it, NaN)."""
+def _float_column(values: Float32Array, validity: pa.Array | None) -> pa.Array:
+    """A float32 column over (R,) ``values`` (no copy); null where ``validity`` is False (or, without it, NaN)."""
     if validity is None:
         return pa.array(values, type=pa.float32(), mask=np.isnan(values))
     # A boolean array's bits are exactly a validity bitmap.
     return pa.Array.from_buffers(pa.float32(), values.size, [validity.buffers()[1], pa.py_buffer(values)])
 
 
-def _string_runs_column(values: Sequence[str], counts: np.ndarray) -> pa.Array:
-    """A string column holding ``values[i]`` ``counts[i]`` times in a row, in order."""
+def _string_runs_column(values: Sequence[str], counts: IntArray) -> pa.Array:
+    """A string column holding ``values[i]`` ``counts[i]`` ((N,) int64) times in a row, in order."""
     keep = counts > 0
     ends = np.cumsum(counts[keep])
     runs = pa.RunEndEncodedArray.from_arrays(
@@ -539,19 +549,19 @@ def _string_runs_column(values: Sequence[str], counts: np.ndarray) -> pa.Array:
 
 def _rows_table(
     scenario_ids: Sequence[str],
-    agent_scenario: np.ndarray,
-    track_ids: np.ndarray,
-    segment_index: np.ndarray,
-    polyline_index: np.ndarray,
-    exists: np.ndarray,
-    step_valid: np.ndarray,
-    values: Sequence[np.ndarray],
+    agent_scenario: IntArray,
+    track_ids: ObjectArray,
+    segment_index: Int32Array,
+    polyline_index: Int32Array,
+    exists: BoolArray,
+    step_valid: BoolArray,
+    values: Sequence[Float32Array],
 ) -> pa.Table:
     """The ``relative_motion`` rows of ``N`` agents already in table order.
 
     Args:
         scenario_ids: the batch's scenario ids.
-        agent_scenario: (N,) int position of each agent's scenario in ``scenario_ids``.
+        agent_scenario: (N,) int64 position of each agent's scenario in ``scenario_ids``.
         track_ids: (N,) object (str).
         segment_index: (N, K) int32 segment of each rank.
         polyline_index: (N, K) int32 its source polyline.
@@ -595,6 +605,9 @@ def _rows_table(
     return pa.Table.from_pydict(columns, schema=schema.RELATIVE_MOTION_SCHEMA)
 
 
-def _table_order(track_ids: np.ndarray, track_index: np.ndarray, agent_scenario: np.ndarray) -> np.ndarray:
-    """Positions of agents in table order: by scenario, then ``track_id``, ties (never expected) by index."""
+def _table_order(track_ids: ObjectArray, track_index: Int32Array, agent_scenario: IntArray) -> IntArray:
+    """Positions of agents in table order: by scenario, then ``track_id``, ties (never expected) by index.
+
+    All arguments are (A,) per agent (str ids, int32 track index, int64 scenario position); returns (A,) int64.
+    """
     return np.lexsort((track_index, track_ids.astype(str), agent_scenario))

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata.arrays import BoolArray, FloatArray, IntArray
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, Int32Array, IntArray
 from rmpdata.errors import InputError
 from rmpdata.features import kernels
 from rmpdata.features.segment_config import SegmentConfig
@@ -25,7 +26,8 @@ from rmpdata.geometry import index_within_groups
 MIN_EDGE_LENGTH_M = 1e-6
 
 
-def _column_numpy(table: pa.Table, name: str, dtype: type) -> np.ndarray:
+def _column_numpy(table: pa.Table, name: str, dtype: type) -> AnyArray:
+    """Map column ``name`` as an (M,) array of ``dtype``; null x or y is an error."""
     column = table.column(name)
     if column.null_count and name in ("x", "y"):
         raise InputError(
@@ -64,7 +66,7 @@ def _densify(
     moved = np.flatnonzero(fraction > 0)
     start, end = row[moved], row[moved] + 1
 
-    def lerp(values: np.ndarray) -> np.ndarray:
+    def lerp(values: FloatArray) -> FloatArray:
         out = values[row]  # original points keep their exact values (and a missing z stays NaN)
         out[moved] += fraction[moved] * (values[end] - values[start])
         return out
@@ -76,11 +78,11 @@ def _densify(
 class PointArrays:
     """The ``M`` points of a segmentation (map rows plus interpolated points), in segment order."""
 
-    x: np.ndarray  # (M,) float64 metres, world frame
-    y: np.ndarray  # (M,) float64
-    segment: np.ndarray  # (M,) int64 segment of the point
-    row: np.ndarray  # (M,) int64 map row the point is (or follows, when interpolated)
-    original: np.ndarray  # (M,) bool the point is a map row
+    x: FloatArray  # (M,) float64 metres, world frame
+    y: FloatArray  # (M,) float64 metres
+    segment: IntArray  # (M,) int64 segment of the point
+    row: IntArray  # (M,) int64 map row the point is (or follows, when interpolated)
+    original: BoolArray  # (M,) bool the point is a map row
 
 
 @dataclass(frozen=True)
@@ -91,29 +93,33 @@ class _Sums:
     and the numpy path agree bit for bit.
     """
 
-    polyline: np.ndarray  # (M_rows,) int polyline_index of every map row
-    point: np.ndarray  # (M_rows,) int point_index of every map row
+    # int64 from the numpy path, int32 (the schema's type, no copy) from the compiled one.
+    polyline: AnyArray  # (M_rows,) int polyline_index of every map row
+    point: AnyArray  # (M_rows,) int point_index of every map row
     num_points_total: int  # M, after densification
     points: PointArrays | Callable[[], PointArrays]
-    first_point: np.ndarray  # (S,) int64
-    first_row: np.ndarray  # (S,) int64
-    sum_x: np.ndarray  # (S,) float64 sums of the points' x, y
-    sum_y: np.ndarray
-    sum_z: np.ndarray  # (S,) float64 sum of the finite z, and their count
-    count_z: np.ndarray
-    unit_x: np.ndarray  # (S,) float64 sums of the unit vectors of the segment's edges
-    unit_y: np.ndarray
-    num_edges: np.ndarray  # (S,) int64 edges longer than MIN_EDGE_LENGTH_M
+    first_point: IntArray  # (S,) int64
+    first_row: IntArray  # (S,) int64
+    sum_x: FloatArray  # (S,) float64 sums of the points' x, y (m)
+    sum_y: FloatArray
+    sum_z: FloatArray  # (S,) float64 sum of the finite z (m), and their count (float64)
+    count_z: FloatArray
+    unit_x: FloatArray  # (S,) float64 sums of the unit vectors of the segment's edges
+    unit_y: FloatArray
+    num_edges: IntArray  # (S,) int64 edges longer than MIN_EDGE_LENGTH_M
 
 
 def _point_sums_numpy(
     table: pa.Table,
-    codes: np.ndarray,
+    codes: Int32Array,
     own_ids: tuple[str, ...],
-    densify_rows: np.ndarray | None,
+    densify_rows: BoolArray | None,
     config: SegmentConfig,
 ) -> _Sums:
-    """Validate the rows, densify, cut and sum with numpy (the reference path; raises on bad rows)."""
+    """Validate the rows, densify, cut and sum with numpy (the reference path; raises on bad rows).
+
+    ``codes`` and ``densify_rows`` as in :func:`_point_sums_c`; ``own_ids`` names the scenarios of errors.
+    """
     num_rows = table.num_rows
     x = _column_numpy(table, "x", np.float64)
     y = _column_numpy(table, "y", np.float64)
@@ -178,8 +184,9 @@ def _point_sums_numpy(
     segment_start[first_point[1:]] = 1
     point_segment = np.cumsum(segment_start)
 
-    def per_segment(weights: np.ndarray) -> np.ndarray:
-        return np.bincount(point_segment, weights=weights, minlength=num_segments)
+    def per_segment(weights: AnyArray) -> FloatArray:
+        # Weighted, bincount gives float64 (numpy's stubs say intp for every call).
+        return cast(FloatArray, np.bincount(point_segment, weights=weights, minlength=num_segments))
 
     if z is not None:  # nulls are NaN: the mean of the points that have a z
         has_z = np.isfinite(z)
@@ -213,7 +220,7 @@ def _point_sums_numpy(
 
 
 def _point_sums_c(
-    table: pa.Table, codes: np.ndarray, densify_rows: np.ndarray | None, config: SegmentConfig
+    table: pa.Table, codes: Int32Array, densify_rows: BoolArray | None, config: SegmentConfig
 ) -> _Sums | None:
     """The same as :func:`_point_sums_numpy` in one compiled pass, or ``None`` where the numpy path must run.
 
@@ -222,7 +229,7 @@ def _point_sums_c(
 
     Args:
         table: the map rows.
-        codes: (M,) int scenario code of every row.
+        codes: (M,) int32 scenario code of every row.
         densify_rows: (M,) bool rows whose polyline type is densified, or ``None`` for all.
         config: the segmentation config.
     """
@@ -290,8 +297,8 @@ def _point_sums_c(
     )
 
 
-def _contiguous(column: pa.ChunkedArray, nulls: float | None = None) -> np.ndarray:
-    """A column as one numpy array, without a copy when it is one chunk without nulls."""
+def _contiguous(column: pa.ChunkedArray, nulls: float | None = None) -> AnyArray:
+    """A column as one (N,) numpy array of its own dtype, without a copy when it is one chunk without nulls."""
     if column.num_chunks == 1 and not column.null_count:
         return column.chunk(0).to_numpy()
     if nulls is not None and column.null_count:

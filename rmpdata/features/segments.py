@@ -51,7 +51,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rmpdata.arrays import AnyArray
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, Int8Array, Int32Array, IntArray, ObjectArray
 from rmpdata.dataset.schema import POLYLINE_TYPES
 from rmpdata.errors import InputError
 from rmpdata.features import kernels
@@ -112,19 +112,19 @@ class MapSegments:
 
     config: SegmentConfig
     scenario_ids: tuple[str, ...]
-    scenario_offsets: np.ndarray
-    segment_index: np.ndarray
-    scenario_code: np.ndarray
-    polyline_index: np.ndarray
-    type_code: np.ndarray
-    first_point: np.ndarray
-    first_point_index: np.ndarray
-    num_points: np.ndarray
-    centre: np.ndarray
-    centre_z: np.ndarray
-    direction: np.ndarray
-    has_direction: np.ndarray
-    first_row: np.ndarray
+    scenario_offsets: IntArray
+    segment_index: Int32Array
+    scenario_code: Int32Array
+    polyline_index: Int32Array
+    type_code: Int8Array
+    first_point: IntArray
+    first_point_index: Int32Array
+    num_points: Int32Array
+    centre: FloatArray
+    centre_z: FloatArray
+    direction: FloatArray
+    has_direction: BoolArray
+    first_row: IntArray
     #: The per-point arrays, or a function that makes them (called once, on first use).
     points_source: PointArrays | Callable[[], PointArrays] = field(repr=False, compare=False)
     #: The map rows' polyline_id (and subtype when present) columns, rows as ``point_row`` counts them.
@@ -138,7 +138,7 @@ class MapSegments:
         return int(self.segment_index.shape[0])
 
     @property
-    def points(self) -> np.ndarray:
+    def points(self) -> FloatArray:
         """(M, 2) float64 (x, y) of every point, metres, world frame."""
         return np.stack([self.point_x, self.point_y], axis=1)
 
@@ -157,18 +157,19 @@ class MapSegments:
     point_is_original = _PointColumn("original")
 
     @functools.cached_property
-    def polyline_id(self) -> np.ndarray:
+    def polyline_id(self) -> ObjectArray:
         """(S,) object (str) the source polyline's id."""
         return self._label("polyline_id")
 
     @functools.cached_property
-    def subtype(self) -> np.ndarray:
+    def subtype(self) -> ObjectArray:
         """(S,) object (str or None) the source polyline's subtype (None where the map has no subtype)."""
         if "subtype" not in self.labels.column_names:
             return np.full(len(self), None, dtype=object)
         return self._label("subtype")
 
-    def _label(self, name: str) -> np.ndarray:
+    def _label(self, name: str) -> ObjectArray:
+        """(S,) object (str) the ``labels`` column ``name`` at each segment's first row."""
         return (
             _take_strings(self.labels.column(name), self.first_row)
             .to_numpy(zero_copy_only=False)
@@ -176,7 +177,7 @@ class MapSegments:
         )
 
     @property
-    def polyline_type(self) -> np.ndarray:
+    def polyline_type(self) -> ObjectArray:
         """(S,) object (str) polyline type names."""
         return np.asarray(POLYLINE_TYPES, dtype=object)[self.type_code]
 
@@ -224,7 +225,7 @@ class MapSegments:
             labels=self.labels.slice(row0, max(0, end_row - row0)),
         )
 
-    def padded_point_indices(self) -> tuple[np.ndarray, np.ndarray]:
+    def padded_point_indices(self) -> tuple[IntArray, BoolArray]:
         """Positions in ``points`` of every segment's points, padded to ``max_points``.
 
         Returns:
@@ -235,7 +236,7 @@ class MapSegments:
         mask = offsets[None, :] < self.num_points[:, None]
         return np.where(mask, self.first_point[:, None] + offsets[None, :], 0), mask
 
-    def padded_points(self) -> tuple[np.ndarray, np.ndarray]:
+    def padded_points(self) -> tuple[FloatArray, BoolArray]:
         """Every segment's (x, y) points, padded: ((S, P, 2) float64 metres, 0 where padded; (S, P) bool mask)."""
         indices, mask = self.padded_point_indices()
         if not len(self.point_x):
@@ -244,7 +245,7 @@ class MapSegments:
         return np.where(mask[..., None], points, 0.0), mask
 
 
-def string_runs(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, pa.Array]:
+def string_runs(column: pa.ChunkedArray | pa.Array) -> tuple[IntArray, pa.Array]:
     """Runs of equal consecutive values of a (non-dictionary) string column.
 
     Returns:
@@ -284,7 +285,7 @@ def string_runs(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, pa.Arra
 
 def scenario_codes(
     column: pa.ChunkedArray | pa.Array, table: str = "map"
-) -> tuple[tuple[str, ...], np.ndarray]:
+) -> tuple[tuple[str, ...], Int32Array]:
     """Scenario ids in order of appearance and the (M,) int32 position of every row's scenario in them.
 
     Works on plain or dictionary-encoded string columns (read with ``read_dictionary``): either way it
@@ -319,8 +320,11 @@ def scenario_codes(
     return tuple(run_values.to_pylist()), codes
 
 
-def _row_type_codes(column: pa.ChunkedArray, scenario_ids: tuple[str, ...], codes: np.ndarray) -> np.ndarray:
-    """(M,) int8 polyline type code of every row; a dictionary column maps its few values, not its rows."""
+def _row_type_codes(column: pa.ChunkedArray, scenario_ids: tuple[str, ...], codes: Int32Array) -> Int8Array:
+    """(M,) int8 polyline type code of every row; a dictionary column maps its few values, not its rows.
+
+    ``codes`` are the rows' (M,) int32 scenario positions in ``scenario_ids`` (for the error's scenario).
+    """
     if pa.types.is_dictionary(column.type):
         combined = column.unify_dictionaries().combine_chunks()
         indices = combined.indices.to_numpy(zero_copy_only=False)
@@ -341,13 +345,14 @@ def _row_type_codes(column: pa.ChunkedArray, scenario_ids: tuple[str, ...], code
     return np.repeat(run_codes, np.diff(np.append(starts, len(column))))
 
 
-def _take_strings(column: pa.ChunkedArray, rows: np.ndarray) -> pa.Array:
-    """``column[rows]`` as plain strings (dictionary-encoded columns decoded for these rows only)."""
+def _take_strings(column: pa.ChunkedArray, rows: IntArray) -> pa.Array:
+    """``column[rows]`` ((N,) int64 rows) as plain strings (dictionary-encoded columns decoded for these rows only)."""
     taken = pc.take(column, pa.array(rows)).combine_chunks()
     return taken.cast(pa.string()) if pa.types.is_dictionary(taken.type) else taken
 
 
-def _type_codes(types: pa.Array, scenario_ids: tuple[str, ...], scenario_of: np.ndarray) -> np.ndarray:
+def _type_codes(types: pa.Array, scenario_ids: tuple[str, ...], scenario_of: Int32Array) -> Int8Array:
+    """(N,) int8 polyline type codes of (N,) type names; ``scenario_of`` (N,) int32 names the scenario of an error."""
     codes = pc.index_in(types, value_set=pa.array(list(POLYLINE_TYPES)))
     if codes.null_count:
         bad = int(np.flatnonzero(codes.is_null().to_numpy(zero_copy_only=False))[0])

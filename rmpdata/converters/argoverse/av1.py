@@ -50,7 +50,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata import geometry, kinematics
-from rmpdata.arrays import IntArray
+from rmpdata.arrays import IntArray, ObjectArray
 from rmpdata.converters import OptionParser
 from rmpdata.converters.argoverse import av1_map
 from rmpdata.converters.argoverse.av1_csv import (
@@ -61,7 +61,6 @@ from rmpdata.converters.argoverse.av1_csv import (
     validated_rows,
 )
 from rmpdata.converters.argoverse.common import (
-    ObjectArray,
     agents_table,
     check_unique_ids,
     chunk_tasks,

@@ -20,9 +20,8 @@ from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
-from rmpdata.arrays import BoolArray, FloatArray, IntArray
+from rmpdata.arrays import BoolArray, FloatArray, IntArray, ObjectArray
 from rmpdata.dataset import atomic_write_bytes
 from rmpdata.errors import InputError
 from rmpdata.geometry import offsets_from_counts, ragged_rows, select_polylines
@@ -53,7 +52,7 @@ class VectorMap:
     offsets: IntArray
     has_traffic_control: BoolArray
     is_intersection: BoolArray
-    turn_direction: NDArray[np.object_]
+    turn_direction: ObjectArray
     left_neighbor: IntArray
     right_neighbor: IntArray
     predecessors: tuple[tuple[int, ...], ...]

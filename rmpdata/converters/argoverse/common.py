@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rmpdata import kinematics
-from rmpdata.arrays import BoolArray, FloatArray, IntArray
+from rmpdata.arrays import BoolArray, FloatArray, IntArray, ObjectArray
 from rmpdata.dataset import part_name, schema
 from rmpdata.engine.stage import PartTask
 from rmpdata.errors import InputError, RmpdataError
@@ -30,9 +30,6 @@ from rmpdata.storage import AnyPath, ObjectPath, as_path, glob_uri, has_magic
 
 #: Folder names that say which split a file belongs to (AV2 ``train/val/test``, AV1 ``.../<split>/data``).
 KNOWN_SPLITS: tuple[str, ...] = ("train", "val", "test", "test_obs", "forecasting_sample")
-
-#: str values in an object array (scenario and track ids, type names).
-ObjectArray = npt.NDArray[np.object_]
 
 T = TypeVar("T")
 R = TypeVar("R")
