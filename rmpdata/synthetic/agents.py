@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rmpdata.arrays import AnyArray, BoolArray, FloatArray, Int8Array
 from rmpdata.synthetic.config import _CAUTION, _MPH, _RED, SceneConfig
 from rmpdata.synthetic.driving import _MAX_STOPS, _build_routes, _route_states, _Routes, _simulate
 from rmpdata.synthetic.network import _Network, _with_z
@@ -73,7 +74,9 @@ def _sizes(rng: np.random.Generator, object_type: str) -> tuple[float, float, fl
 @dataclass
 class _Mover:
     object_type: str
-    points: list[np.ndarray]  # pieces of the route, (N, 4): x, y, height offset, desired speed
+    points: list[
+        FloatArray
+    ]  # pieces of the route, (N, 4) float64: x, y, height offset (m), desired speed (m/s)
     stops: list[tuple[float, int, int]]  # (s, kind 1 signal / 2 stop sign, signal row)
     group: int  # agents with the same group follow each other (same start lane); -1 none
     s0: float
@@ -102,10 +105,10 @@ def _lane_chain(net: _Network, start: int, rng: np.random.Generator, needed: flo
 
 def _chain_geometry(
     net: _Network, chain: list[int], signal_row: dict[int, int], speed_factor: float, speed_max: float
-) -> tuple[list[np.ndarray], list[tuple[float, int, int]], tuple[float, float]]:
+) -> tuple[list[FloatArray], list[tuple[float, int, int]], tuple[float, float]]:
     """A route along the lanes ``chain``: its pieces, its stop lines and its priority zone.
 
-    Pieces are (N, 4): x, y, height offset (m) and desired speed (m/s); stop lines are (s along the route
+    Pieces are (N, 4) float64: x, y, height offset (m) and desired speed (m/s); stop lines are (s along the route
     in m, kind 1 signal / 2 stop sign, signal row); the priority zone is (s_in, s_out) in m.
     """
     pieces, stops, s = [], [], 0.0
@@ -133,16 +136,16 @@ class _Agents:
     """Per-agent (A,) and per-agent-step (A, T) arrays of one scene, local frame."""
 
     object_type: list[str]
-    length: np.ndarray
-    width: np.ndarray
-    height: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    z_offset: np.ndarray
-    heading: np.ndarray
-    speed: np.ndarray
-    valid: np.ndarray
-    moving: np.ndarray  # (A,) bool: a mover that is not standing
+    length: FloatArray  # (A,) float64 metres
+    width: FloatArray
+    height: FloatArray
+    x: FloatArray  # (A, T) float64 metres
+    y: FloatArray
+    z_offset: FloatArray  # (A, T) float64 metres above the ground
+    heading: FloatArray  # (A, T) float64 radians
+    speed: FloatArray  # (A, T) float64 m/s
+    valid: BoolArray  # (A, T) bool
+    moving: BoolArray  # (A,) bool: a mover that is not standing
     sdc: int
 
 
@@ -151,19 +154,22 @@ class _Placed:
     """One scene's agents before simulation: movers (routes, model parameters ``p``), statics."""
 
     routes: _Routes
-    p: dict[str, np.ndarray]
-    states: np.ndarray  # (L, T) signal codes
+    p: dict[str, AnyArray]  # (M,) per mover: float64 parameters, int64 leader and stop_row, bool standing
+    states: Int8Array  # (L, T) int8 signal codes
     mover_type: list[str]
-    mover_width: np.ndarray
-    mover_height: np.ndarray
+    mover_width: FloatArray  # (M,) float64 metres
+    mover_height: FloatArray
     static_type: list[str]
-    static_xy: np.ndarray  # (S, 2)
-    static_heading: np.ndarray  # (S,)
-    static_sizes: np.ndarray  # (S, 3)
+    static_xy: FloatArray  # (S, 2) float64 metres
+    static_heading: FloatArray  # (S,) float64 radians
+    static_sizes: FloatArray  # (S, 3) float64 length, width, height in metres
 
 
-def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, states: np.ndarray) -> _Placed:
-    """Place the agents of one scene: movers on lanes and walkways (with routes), parked cars, objects."""
+def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, states: Int8Array) -> _Placed:
+    """Place the agents of one scene: movers on lanes and walkways (with routes), parked cars, objects.
+
+    ``states`` are the (L, T) int8 signal codes of the scene's signalised lanes.
+    """
     num_steps, dt = cfg.num_steps, cfg.dt
     total = int(rng.integers(cfg.num_agents[0], cfg.num_agents[1] + 1))
     counts = {
@@ -199,7 +205,7 @@ def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, sta
         return dict(zip(keys, rng.uniform(low, high).tolist()))
 
     def place_on_lane(
-        object_type: str, lanes: list[int], lane_weights: np.ndarray | None, sdc: bool = False
+        object_type: str, lanes: list[int], lane_weights: FloatArray | None, sdc: bool = False
     ) -> bool:
         length, width, height = _sizes(rng, object_type)
         kin = kinematics(object_type)
@@ -382,15 +388,16 @@ def _place_agents(net: _Network, rng: np.random.Generator, cfg: SceneConfig, sta
     )
 
 
-def _finish_agents(placed: _Placed, along: np.ndarray, speed: np.ndarray, num_steps: int) -> _Agents:
-    """Agent arrays of one scene from its placement and the simulated distance/speed (T, M)."""
+def _finish_agents(placed: _Placed, along: FloatArray, speed: FloatArray, num_steps: int) -> _Agents:
+    """Agent arrays of one scene from its placement and the simulated distance (m) and speed (m/s), (T, M) float64."""
     routes, p = placed.routes, placed.p
     x, y, z_off, heading = _route_states(routes, along)
     on_map = along <= routes.on_map[None, :]
     on_map[:, 0] = True  # the sdc is always observed, on the map or not
     n_static = len(placed.static_type)
 
-    def stack(moving_part: np.ndarray, static_values: np.ndarray) -> np.ndarray:
+    def stack(moving_part: FloatArray, static_values: FloatArray) -> FloatArray:
+        """(A, T): the movers' (T, M) values transposed, then each static's (S,) value at every step."""
         return np.concatenate([moving_part.T, np.repeat(static_values[:, None], num_steps, axis=1)], axis=0)
 
     return _Agents(
@@ -409,8 +416,8 @@ def _finish_agents(placed: _Placed, along: np.ndarray, speed: np.ndarray, num_st
     )
 
 
-def _simulate_scenes(placed: list[_Placed], cfg: SceneConfig) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Simulate the movers of several scenes in one driver-model loop; (along, speed) (T, M) per scene.
+def _simulate_scenes(placed: list[_Placed], cfg: SceneConfig) -> list[tuple[FloatArray, FloatArray]]:
+    """Simulate the movers of several scenes in one driver-model loop; (along [m], speed [m/s]) (T, M) float64 per scene.
 
     Scenes only share the loop, not interactions: every operation is elementwise or confined to one
     scene's block, so a scene's result does not depend on which scenes it is simulated with.

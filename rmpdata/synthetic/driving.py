@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rmpdata.arrays import FloatArray
+from rmpdata.arrays import AnyArray, FloatArray, Int8Array, IntArray
 from rmpdata.geometry import index_within_groups
 from rmpdata.synthetic.config import _CAUTION, _RED, SceneConfig
 
@@ -28,18 +28,19 @@ _MAX_STOPS = 3
 class _Routes:
     """Movers' routes resampled every ``_ROUTE_SPACING`` m, concatenated.
 
-    Per point: ``points`` (P, 3) (x, y, height offset, m), unwrapped ``heading`` (P,) rad, ``speed_cap``
-    (P,) m/s (desired speed, curves and the braking to reach them). Per mover: ``first`` point (M,),
-    point ``count`` (M,), point spacing ``step`` (M,) m and ``on_map`` length (M,) m.
+    Per point: ``points`` (P, 3) float64 (x, y, height offset, m), unwrapped ``heading`` (P,) float64 rad,
+    ``speed_cap`` (P,) float64 m/s (desired speed, curves and the braking to reach them). Per mover: ``first``
+    point (M,) int64, point ``count`` (M,) int64, point spacing ``step`` (M,) float64 m and ``on_map``
+    length (M,) float64 m.
     """
 
-    points: np.ndarray
-    heading: np.ndarray
-    speed_cap: np.ndarray
-    first: np.ndarray
-    count: np.ndarray
-    step: np.ndarray
-    on_map: np.ndarray
+    points: FloatArray
+    heading: FloatArray
+    speed_cap: FloatArray
+    first: IntArray
+    count: IntArray
+    step: FloatArray
+    on_map: FloatArray
 
 
 def _build_routes(
@@ -112,9 +113,12 @@ def _build_routes(
 
 
 def _simulate(
-    routes: _Routes, p: dict[str, np.ndarray], states: np.ndarray, cfg: SceneConfig, scene_sizes: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Distance along the route (T, M) and speed (T, M) of every mover, with an intelligent-driver model.
+    routes: _Routes, p: dict[str, AnyArray], states: Int8Array, cfg: SceneConfig, scene_sizes: IntArray
+) -> tuple[FloatArray, FloatArray]:
+    """Distance along the route (T, M) float64 m and speed (T, M) float64 m/s of every mover, with an intelligent-driver model.
+
+    ``p`` holds the (M,) model parameters (as :class:`rmpdata.synthetic.agents._Placed`), ``states`` the
+    (L, T) int8 signal codes, ``scene_sizes`` the (C,) int64 movers per scene (the movers are grouped by scene).
 
     Each vehicle or cyclist accelerates toward its speed cap (desired speed, slower in curves), keeps a
     time headway to whatever is in its path (the nearest mover ahead within its lateral band, refreshed
@@ -239,9 +243,9 @@ def _simulate(
 
 
 def _route_states(
-    routes: _Routes, along: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """x, y, height offset and heading (each (T, M)) at distances ``along`` (T, M) on the routes."""
+    routes: _Routes, along: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """x, y, height offset (m) and heading (rad), each (T, M) float64, at distances ``along`` (T, M) m on the routes."""
     f = along / routes.step
     i0 = np.clip(np.floor(f).astype(np.int64), 0, routes.count - 2)
     w = np.clip(f - i0, 0.0, 1.0)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rmpdata.arrays import FloatArray
 from rmpdata.geometry import wrap_angle
 from rmpdata.synthetic.network import (
     _Lane,
@@ -177,13 +178,17 @@ def _walkway_across(
     net: _Network,
     road: _Road,
     at_start: bool,
-    centre: np.ndarray,
-    n_u: np.ndarray,
+    centre: FloatArray,
+    n_u: FloatArray,
     left: float,
     right: float,
     spacing: float,
-) -> np.ndarray:
-    """A pedestrian path: along one sidewalk toward the junction, across the crosswalk, away on the other."""
+) -> FloatArray:
+    """A pedestrian path, (N, 2) float64 m: along one sidewalk toward the junction, across the crosswalk, away on the other.
+
+    ``centre`` (2,) m is the crosswalk's centre, ``n_u`` its (2,) unit direction across the road; the
+    crossing spans ``left`` and ``right`` m from the centre.
+    """
     walk_left = _sidewalk(net, road, 1)
     walk_right = _sidewalk(net, road, -1)
     if not at_start:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rmpdata.arrays import AnyArray, IntArray
 from rmpdata.dataset import schema
 from rmpdata.synthetic.network import _Network
 
@@ -12,10 +13,10 @@ _SUCCESSOR, _PREDECESSOR = _RELATION_CODE["successor"], _RELATION_CODE["predeces
 _LEFT_BOUNDARY, _RIGHT_BOUNDARY = _RELATION_CODE["left_boundary"], _RELATION_CODE["right_boundary"]
 
 
-def lane_graph_rows(net: _Network, new_index: np.ndarray) -> dict[str, np.ndarray]:
+def lane_graph_rows(net: _Network, new_index: IntArray) -> dict[str, AnyArray]:
     """The lane graph the routes use, over the emitted polylines (indices in map order).
 
-    ``new_index`` (P,) int maps an emitted polyline to its index in the scene's map. A lane emitted in
+    ``new_index`` (P,) int64 maps an emitted polyline to its index in the scene's map. A lane emitted in
     pieces links them in order; its last piece links to the first piece of each successor lane (the
     successors the routes choose from, in their order). Predecessors are the same edges reversed (ordinal:
     the order of the predecessor lanes). Each piece's two lane_boundary polylines are its left/right

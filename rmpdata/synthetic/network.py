@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rmpdata.arrays import FloatArray
 from rmpdata.synthetic.shapes import _arc_length, _offset, _resample
 
 
@@ -19,7 +20,7 @@ from rmpdata.synthetic.shapes import _arc_length, _offset, _resample
 class _Road:
     """A road: a reference line with ``n_fwd`` lanes along it (right side) and ``n_bwd`` against it."""
 
-    ref: np.ndarray
+    ref: FloatArray  # (N, 2) float64 reference line, metres
     n_fwd: int
     n_bwd: int
     lane_width: float
@@ -49,7 +50,7 @@ class _Road:
 class _Lane:
     """A lane centre line and what agents and writers need to know about it."""
 
-    points: np.ndarray  # (N, 2)
+    points: FloatArray  # (N, 2) float64 metres
     width: float
     lane_type: str
     speed_mph: float
@@ -78,7 +79,7 @@ class _Lane:
 
 @dataclass
 class _Polyline:
-    points: np.ndarray  # (N, 3) local frame
+    points: FloatArray  # (N, 3) float64 x, y, height offset in metres, local frame
     kind: str
     subtype: str | None = None
     speed_mph: float | None = None
@@ -92,17 +93,17 @@ class _Network:
     roads: list[_Road]
     lanes: list[_Lane] = field(default_factory=list)
     polylines: list[_Polyline] = field(default_factory=list)
-    #: Pedestrian paths (N, 2) along sidewalks and across crosswalks.
-    walkways: list[np.ndarray] = field(default_factory=list)
-    #: Parking slots: (point (2,), heading) beside road edges.
-    parking: list[tuple[np.ndarray, float]] = field(default_factory=list)
+    #: Pedestrian paths (N, 2) float64 m along sidewalks and across crosswalks.
+    walkways: list[FloatArray] = field(default_factory=list)
+    #: Parking slots: (point (2,) float64 m, heading rad) beside road edges.
+    parking: list[tuple[FloatArray, float]] = field(default_factory=list)
     #: Signalised node: list of groups, each a list of arm indices; and the per-lane signal plans.
     signal_groups: dict[int, list[list[int]]] = field(default_factory=dict)
     signal_lanes: list[int] = field(default_factory=list)
-    sidewalks: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+    sidewalks: dict[tuple[int, int], FloatArray] = field(default_factory=dict)
 
 
-def _with_z(points: np.ndarray, z: float) -> np.ndarray:
+def _with_z(points: FloatArray, z: float) -> FloatArray:
     """(N, 2) -> (N, 3) with a constant height offset (the ground slope is added at the end)."""
     out = np.empty((len(points), 3))
     out[:, :2] = points
@@ -111,8 +112,8 @@ def _with_z(points: np.ndarray, z: float) -> np.ndarray:
 
 
 def _rectangle(
-    centre: np.ndarray, along: np.ndarray, half_along: float, left: float, right: float
-) -> np.ndarray:
+    centre: FloatArray, along: FloatArray, half_along: float, left: float, right: float
+) -> FloatArray:
     """Four corners (4, 2) of a rectangle spanning ``-right..left`` across ``along`` (counter-clockwise)."""
     across = np.array([-along[1], along[0]])
     return np.stack(
@@ -125,7 +126,7 @@ def _rectangle(
     )
 
 
-def _sidewalk(net: _Network, road: _Road, side: int) -> np.ndarray:
+def _sidewalk(net: _Network, road: _Road, side: int) -> FloatArray:
     """The sidewalk centre line (N, 2) along ``road`` on its left (+1) or right (-1), 3.5 m past the edge.
 
     Computed once per road and side (cached in ``net.sidewalks``).
@@ -136,7 +137,7 @@ def _sidewalk(net: _Network, road: _Road, side: int) -> np.ndarray:
     return net.sidewalks[key]
 
 
-def _resample_polygon(vertices: np.ndarray, spacing: float) -> np.ndarray:
+def _resample_polygon(vertices: FloatArray, spacing: float) -> FloatArray:
     """A closed polygon (N, 2) densified to about ``spacing`` m, without repeating the first vertex."""
     closed = np.concatenate([vertices, vertices[:1]])
     dense = _resample(closed, spacing)

@@ -13,6 +13,7 @@ from typing import TypedDict
 
 import numpy as np
 
+from rmpdata.arrays import FloatArray
 from rmpdata.geometry import wrap_angle
 from rmpdata.synthetic.config import SceneConfig
 from rmpdata.synthetic.junctions import _connect_junction, _junction_features
@@ -62,8 +63,8 @@ class _RoadSpec(TypedDict):
     centre_line: str
 
 
-def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road], dict[int, np.ndarray]]:
-    """The roads of one scene and the centre of each junction node (0: signalised, 1: stop-controlled)."""
+def _build_roads(rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[_Road], dict[int, FloatArray]]:
+    """The roads of one scene and the (2,) float64 centre (m) of each junction node (0: signalised, 1: stop-controlled)."""
     four_way = rng.random() < cfg.four_way_prob
     angles = np.array([0.0, 0.5, 1.0, 1.5]) * np.pi + rng.uniform(-0.17, 0.17, 4)
     # Opposite arms are one road through the junction: arm k + 2 mirrors arm k's lanes, so every lane
@@ -388,7 +389,7 @@ def _emit_lanes(net: _Network, spacing: float, max_length: float) -> None:
     Lanes longer than ``max_length`` are emitted as consecutive pieces (like WOMD lane
     segments); a lane's ``polyline`` is its last piece, where stop lines and signals are.
     """
-    pieces: list[tuple[int, np.ndarray]] = []
+    pieces: list[tuple[int, FloatArray]] = []
     for index, lane in enumerate(net.lanes):
         parts = 1 if lane.is_intersection else max(1, int(math.ceil(lane.length / max_length)))
         parts = min(parts, len(lane.points) - 1)

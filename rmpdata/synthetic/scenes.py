@@ -12,6 +12,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rmpdata.arrays import AnyArray, BoolArray, Float32Array, FloatArray, Int8Array, Int32Array, IntArray
 from rmpdata.dataset import schema
 from rmpdata.geometry import index_within_groups, wrap_angle
 from rmpdata.synthetic.agents import _finish_agents, _place_agents, _Placed, _simulate_scenes
@@ -35,48 +36,48 @@ class _Scene:
     track_id: list[str]
     object_type: list[str]
     category: list[str]
-    valid: np.ndarray  # (A, T) bool
-    x: np.ndarray  # (A, T) float64
-    y: np.ndarray
-    z: np.ndarray
-    heading: np.ndarray  # (A, T) float32
-    vx: np.ndarray
-    vy: np.ndarray
-    length: np.ndarray  # (A,) float32
-    width: np.ndarray
-    height: np.ndarray
-    is_sdc: np.ndarray  # (A,) bool
-    is_target: np.ndarray
-    is_interest: np.ndarray
-    difficulty: np.ndarray  # (A,) int8, 0 where none
-    map_points: np.ndarray  # (N, 3) float64
-    map_polyline: np.ndarray  # (N,) polyline index of each point
-    map_point_index: np.ndarray  # (N,)
-    map_counts: np.ndarray  # (P,) points per polyline
+    valid: BoolArray  # (A, T) bool
+    x: FloatArray  # (A, T) float64 metres, world frame
+    y: FloatArray
+    z: FloatArray
+    heading: Float32Array  # (A, T) float32 radians
+    vx: Float32Array  # (A, T) float32 m/s
+    vy: Float32Array
+    length: Float32Array  # (A,) float32 metres
+    width: Float32Array
+    height: Float32Array
+    is_sdc: BoolArray  # (A,) bool
+    is_target: BoolArray
+    is_interest: BoolArray
+    difficulty: Int8Array  # (A,) int8, 0 where none
+    map_points: FloatArray  # (N, 3) float64 metres, world frame
+    map_polyline: Int32Array  # (N,) int32 polyline index of each point
+    map_point_index: Int32Array  # (N,) int32
+    map_counts: IntArray  # (P,) int64 points per polyline
     polyline_id: list[str]
     polyline_type: list[str]
     polyline_subtype: list[str | None]
     polyline_speed: list[float | None]
     polyline_intersection: list[bool | None]
     polyline_related: list[list[str] | None]
-    signal_states: np.ndarray  # (L, T) int8 codes
+    signal_states: Int8Array  # (L, T) int8 codes
     signal_lane_id: list[str]
-    signal_stop: np.ndarray  # (L, 3) float64
+    signal_stop: FloatArray  # (L, 3) float64 metres
     #: lane_graph rows by polyline index (see :func:`rmpdata.synthetic.lane_graph.lane_graph_rows`).
-    graph: dict[str, np.ndarray]
+    graph: dict[str, AnyArray]  # int32, int64 and object columns
 
 
 def _imperfections(
     rng: np.random.Generator,
-    valid: np.ndarray,
-    eligible: np.ndarray,
+    valid: BoolArray,
+    eligible: BoolArray,
     late: float,
     early: float,
     gap: float,
     low: int,
     high: int,
-) -> np.ndarray:
-    """``valid`` (A, T) with late starts, early ends and gaps applied to ``eligible`` tracks (A,).
+) -> BoolArray:
+    """``valid`` (A, T) bool with late starts, early ends and gaps applied to ``eligible`` (A,) bool tracks.
 
     Only steps ``[low, high)`` change; every track keeps at least one valid step.
     """
@@ -124,10 +125,13 @@ def _scene_finish(
     cfg: SceneConfig,
     net: _Network,
     placed: _Placed,
-    along: np.ndarray,
-    speed: np.ndarray,
+    along: FloatArray,
+    speed: FloatArray,
 ) -> _Scene:
-    """Labels, imperfections, world pose and map assembly of a simulated scene."""
+    """Labels, imperfections, world pose and map assembly of a simulated scene.
+
+    ``along`` (m along the route) and ``speed`` (m/s) are the movers' (T, M) float64 simulated states.
+    """
     agents = _finish_agents(placed, along, speed, cfg.num_steps)
     states = placed.states
     rng = _rng(seed, index, "labels")
@@ -213,7 +217,8 @@ def _scene_finish(
     gx, gy = pose.uniform(-0.02, 0.02, 2)
     cos_phi, sin_phi = math.cos(phi), math.sin(phi)
 
-    def world(xl: np.ndarray, yl: np.ndarray, z_off: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def world(xl: FloatArray, yl: FloatArray, z_off: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """World x, y, z (m) of local-frame float64 x, y and height offset (m), any one shape."""
         return (
             cos_phi * xl - sin_phi * yl + tx,
             sin_phi * xl + cos_phi * yl + ty,
@@ -294,8 +299,8 @@ def _scene_finish(
     )
 
 
-def _repeat(values: pa.Array, counts: np.ndarray) -> pa.Array:
-    """``values[i]`` repeated ``counts[i]`` (> 0) times, by run-end decoding.
+def _repeat(values: pa.Array, counts: IntArray) -> pa.Array:
+    """``values[i]`` repeated ``counts[i]`` ((N,) int64, > 0) times, by run-end decoding.
 
     Much faster than ``take`` for strings with nulls.
     """
@@ -332,10 +337,10 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
     valid = np.concatenate([sc.valid.reshape(-1) for sc in scenes])
     invalid = ~valid
 
-    def per_step(name: str) -> np.ndarray:
+    def per_step(name: str) -> AnyArray:  # the column's own dtype
         return np.concatenate([getattr(sc, name).reshape(-1) for sc in scenes])
 
-    def per_track(name: str) -> np.ndarray:
+    def per_track(name: str) -> AnyArray:
         return np.concatenate([getattr(sc, name) for sc in scenes])
 
     def strings(name: str) -> pa.Array:
@@ -343,7 +348,7 @@ def _tables(scenes: list[_Scene], cfg: SceneConfig) -> dict[str, pa.Table]:
 
     steps_per_track = np.full(int(tracks.sum()), num_steps)
 
-    def masked(values: np.ndarray) -> pa.Array:
+    def masked(values: AnyArray) -> pa.Array:
         return pa.array(values, mask=invalid)
 
     lengths = per_track("length")[track_of_row]
@@ -453,7 +458,7 @@ def _lane_graph_table(scenes: list[_Scene], scenario_ids: pa.Array) -> pa.Table:
     """The scenes' lane_graph rows as the ``lane_graph`` table (every reference is in the scene's map)."""
     per_scene = np.array([sc.graph["lane_index"].size for sc in scenes])
 
-    def joined(name: str) -> np.ndarray:
+    def joined(name: str) -> AnyArray:
         return np.concatenate([sc.graph[name] for sc in scenes])
 
     ids = pa.array([v for sc in scenes for v in sc.polyline_id], type=pa.string())

@@ -6,13 +6,14 @@ import math
 
 import numpy as np
 
+from rmpdata.arrays import FloatArray, IntArray
 from rmpdata.geometry import index_within_groups
 
 # --------------------------------------------------------------------------------------------------
-# Geometry helpers (local frame, metres)
+# Geometry helpers (local frame, metres; every point array is float64)
 
 
-def _arc_length(points: np.ndarray) -> np.ndarray:
+def _arc_length(points: FloatArray) -> FloatArray:
     """Cumulative arc length (N,) in the x-y plane of a polyline (N, D >= 2); other columns ride along."""
     d = np.diff(points[:, :2], axis=0)
     out = np.empty(len(points))
@@ -21,7 +22,7 @@ def _arc_length(points: np.ndarray) -> np.ndarray:
     return out
 
 
-def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
+def _resample(points: FloatArray, spacing: float) -> FloatArray:
     """Resample a polyline (N, D) to points evenly spaced in x-y (M, D), M >= 2, spacing <= ``spacing``.
 
     The other columns (height offset, speed, ...) are interpolated linearly.
@@ -30,12 +31,12 @@ def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
     return flat
 
 
-def _resample_batch(flat: np.ndarray, counts: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+def _resample_batch(flat: FloatArray, counts: IntArray, spacing: float) -> tuple[FloatArray, IntArray]:
     """Resample K polylines stored end to end in ``flat`` (sum(counts), D), like :func:`_resample` each.
 
     The polylines are laid out on one long arc-length axis with gaps between them, so one ``np.interp``
-    per column resamples all of them. Returns the resampled polylines end to end (M, D) and their point
-    counts (K,).
+    per column resamples all of them. Returns the resampled polylines end to end (M, D) float64 and their
+    point counts (K,) int64.
     """
     counts = np.asarray(counts, dtype=np.int64)
     first = np.concatenate(([0], np.cumsum(counts)[:-1]))
@@ -67,12 +68,12 @@ def _resample_batch(flat: np.ndarray, counts: np.ndarray, spacing: float) -> tup
     return out, new_counts
 
 
-def _split(flat: np.ndarray, counts: np.ndarray) -> list[np.ndarray]:
+def _split(flat: FloatArray, counts: IntArray) -> list[FloatArray]:
     """The K polylines (counts[k], D) stored end to end in ``flat``."""
     return np.split(flat, np.cumsum(counts)[:-1])
 
 
-def _tangents(points: np.ndarray) -> np.ndarray:
+def _tangents(points: FloatArray) -> FloatArray:
     """Unit tangents (N, 2) of a polyline (N, >= 2) by central differences (one-sided at the ends)."""
     t = np.empty((len(points), 2))
     t[1:-1] = points[2:, :2] - points[:-2, :2]
@@ -82,20 +83,20 @@ def _tangents(points: np.ndarray) -> np.ndarray:
     return t
 
 
-def _normals(points: np.ndarray) -> np.ndarray:
+def _normals(points: FloatArray) -> FloatArray:
     """Unit left normals (N, 2) of a polyline (N, 2)."""
     t = _tangents(points)
     return np.stack([-t[:, 1], t[:, 0]], axis=1)
 
 
-def _offset(points: np.ndarray, distance: float) -> np.ndarray:
+def _offset(points: FloatArray, distance: float) -> FloatArray:
     """The polyline (N, 2) shifted ``distance`` metres to its left (negative: right)."""
     return points + distance * _normals(points)
 
 
 def _reference_line(
-    start: np.ndarray, heading: float, length: float, straight: float, curvature: float
-) -> np.ndarray:
+    start: FloatArray, heading: float, length: float, straight: float, curvature: float
+) -> FloatArray:
     """A road reference line (N, 2) sampled every 0.25 m: straight, then curving.
 
     Straight for ``straight`` m, then a constant ``curvature`` (1/m, positive turns left).
@@ -112,7 +113,7 @@ def _reference_line(
     return xy
 
 
-def _hermite_basis(count: int) -> np.ndarray:
+def _hermite_basis(count: int) -> FloatArray:
     """Cubic Hermite basis (count, 4): weights of p0, m0, p1, m1 at ``count`` even parameters in [0, 1]."""
     t = np.linspace(0.0, 1.0, count)
     return np.stack([2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2], axis=1)
@@ -121,7 +122,7 @@ def _hermite_basis(count: int) -> np.ndarray:
 _HERMITE_BASIS = _hermite_basis(64)
 
 
-def _hermite(p0: np.ndarray, d0: np.ndarray, p1: np.ndarray, d1: np.ndarray, scale: float) -> np.ndarray:
+def _hermite(p0: FloatArray, d0: FloatArray, p1: FloatArray, d1: FloatArray, scale: float) -> FloatArray:
     """A cubic Hermite curve (64, 2) from ``p0`` heading ``d0`` to ``p1`` heading ``d1`` (unit vectors).
 
     Tangent magnitudes are ``scale`` times the chord (1.17 approximates a circular quarter turn).
@@ -131,5 +132,6 @@ def _hermite(p0: np.ndarray, d0: np.ndarray, p1: np.ndarray, d1: np.ndarray, sca
     return b[:, 0:1] * p0 + b[:, 1:2] * (m * d0) + b[:, 2:3] * p1 + b[:, 3:4] * (m * d1)
 
 
-def _unit(angle: float) -> np.ndarray:
+def _unit(angle: float) -> FloatArray:
+    """The (2,) float64 unit vector at ``angle`` radians."""
     return np.array([math.cos(angle), math.sin(angle)])

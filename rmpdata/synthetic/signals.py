@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rmpdata.arrays import Int8Array
 from rmpdata.synthetic.config import _STATE_CODE, SceneConfig
 from rmpdata.synthetic.network import _Network
 
@@ -11,8 +12,8 @@ from rmpdata.synthetic.network import _Network
 # Traffic signals
 
 
-def _signal_states(net: _Network, rng: np.random.Generator, cfg: SceneConfig) -> np.ndarray:
-    """Signal state codes (L, T) of the signalised lanes ``net.signal_lanes`` at every step.
+def _signal_states(net: _Network, rng: np.random.Generator, cfg: SceneConfig) -> Int8Array:
+    """Signal state codes, (L, T) int8, of the signalised lanes ``net.signal_lanes`` at every step.
 
     Split phasing: each arm in turn gets green (arrow_go on its left-turn lane), 3 s yellow, then 2-3 s
     all-red; the cycle starts at a random offset. Movements of different arms never run together.
