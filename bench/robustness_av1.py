@@ -110,6 +110,8 @@ def _train_all(train: Path, work: Path, args: argparse.Namespace) -> dict[str, P
             processes[v] = subprocess.Popen([sys.executable, "-m", "rmpdata.cli", *command])
         for v, process in processes.items():
             if process.wait() != 0:
+                for other in processes.values():
+                    other.terminate()  # the runs resume from their last epoch on the next call
                 sys.exit(f"training variant {v} failed (exit {process.returncode})")
             seconds = time.perf_counter() - started
             (todo[v] / ".finished").write_text(f"{seconds:.1f} s ({len(todo)} runs in parallel)\n")
