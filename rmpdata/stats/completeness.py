@@ -464,13 +464,13 @@ def _check_grid(per_agent: pl.DataFrame, agent_file: AnyPath) -> None:
     )
 
 
-def _fold_part(rows: pl.DataFrame, scenario_file: AnyPath) -> pl.DataFrame:
+def _fold_part(rows: pl.DataFrame, num_steps: pl.Series) -> pl.DataFrame:
     """One part's tracks, folded to one row each (see :func:`_fold_blocks`).
 
     By blocks when all its scenarios share ``num_steps`` (the usual case), else by runs starting at step 0
-    (a sorted-key group-by that works on any contiguous layout).
+    (a sorted-key group-by that works on any contiguous layout). ``num_steps``: the part's scenarios'.
     """
-    steps = read_frame(scenario_file, columns=["num_steps"])["num_steps"].unique().to_list()
+    steps = num_steps.unique().to_list()
     # The rows' strings are Categorical (read undecoded, see iter_dataset_completeness): decoded here,
     # once per track instead of once per row.
     decode = pl.col(pl.Categorical).cast(pl.String)
@@ -504,8 +504,11 @@ def part_completeness(
     name, agent_file, scenario_file = part
     # Read through pyarrow (which verifies the page checksums; polars' reader does not), fold the part's
     # tracks, then the per-track figures in one collect.
-    folded = _fold_part(read_frame(agent_file, columns=AGENT_INPUT_COLUMNS, categorical=True), scenario_file)
-    scenarios = read_frame(scenario_file, columns=SCENARIO_INPUT_COLUMNS).lazy()
+    scenario_rows = read_frame(scenario_file, columns=SCENARIO_INPUT_COLUMNS)
+    rows = read_frame(agent_file, columns=AGENT_INPUT_COLUMNS, categorical=True)
+    folded = _fold_part(rows, scenario_rows["num_steps"])
+    del rows
+    scenarios = scenario_rows.lazy()
     per_agent = _agent_completeness(
         pl.LazyFrame(),
         scenarios,
